@@ -1,0 +1,202 @@
+"""A corpus folder: ``takes.csv`` (take, bvh, labels, factor columns…), BVH files, HTK labels, ``corpus.toml``."""
+
+from __future__ import annotations
+
+import csv
+import io
+import tomllib
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_text_atomic
+from .bvh import Motion, read_bvh
+from .errors import CorpusError
+from .labels import Segment, read_lab
+
+HEADER = ("take", "bvh", "labels")
+
+
+@dataclass(frozen=True, eq=False)
+class Take:
+    """One recorded performance: its motion, its labelled primitives, its factor vector (m,)."""
+
+    name: str
+    motion: Motion
+    segments: tuple[Segment, ...]
+    factors: np.ndarray
+    bvh_path: Path
+    lab_path: Path | None
+
+    @property
+    def sequence(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.segments)
+
+
+@dataclass(frozen=True, eq=False)
+class Corpus:
+    """Takes sharing one skeleton layout and frame rate; ``factor_names`` name the columns of every take's factors."""
+
+    root: Path
+    takes: tuple[Take, ...]
+    factor_names: tuple[str, ...]
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def skeleton(self):  # noqa: ANN201 - Skeleton; the first take's (all share names and channels)
+        return self.takes[0].motion.skeleton
+
+    @property
+    def frame_time(self) -> float:
+        return self.takes[0].motion.frame_time
+
+    @property
+    def factors(self) -> np.ndarray:
+        """(N, m) factor matrix, one row per take."""
+        return np.array([t.factors for t in self.takes], dtype=float).reshape(len(self.takes), len(self.factor_names))
+
+    @property
+    def n_frames(self) -> int:
+        return sum(t.motion.n_frames for t in self.takes)
+
+    def primitive_counts(self) -> Counter:
+        return Counter(s.name for t in self.takes for s in t.segments)
+
+    @property
+    def primitives(self) -> tuple[str, ...]:
+        """Primitive names in order of first appearance."""
+        seen: dict[str, None] = {}
+        for t in self.takes:
+            for s in t.segments:
+                seen.setdefault(s.name, None)
+        return tuple(seen)
+
+    def most_common_sequence(self) -> tuple[str, ...]:
+        return Counter(t.sequence for t in self.takes if t.segments).most_common(1)[0][0]
+
+    def subset(self, keep: list[int]) -> Corpus:
+        """A corpus of the takes at the given indices."""
+        return Corpus(self.root, tuple(self.takes[i] for i in keep), self.factor_names, self.meta)
+
+    def map_motions(self, fn) -> Corpus:  # noqa: ANN001 - Callable[[Motion], Motion]
+        """The same corpus with every take's motion transformed by ``fn`` (frame counts must not change)."""
+        takes = []
+        for t in self.takes:
+            m = fn(t.motion)
+            if m.n_frames != t.motion.n_frames:
+                raise CorpusError(f"{t.bvh_path}: a motion transform changed the frame count")
+            takes.append(Take(t.name, m, t.segments, t.factors, t.bvh_path, t.lab_path))
+        return Corpus(self.root, tuple(takes), self.factor_names, self.meta)
+
+    @classmethod
+    def load(cls, folder: str | Path, primitives: set[str] | None = None) -> Corpus:
+        """Read and validate a corpus folder; every error names the file and line."""
+        root = Path(folder)
+        csv_path = root / "takes.csv"
+        if not root.is_dir():
+            raise CorpusError(f"{root}: not a folder (a corpus is a folder with takes.csv)")
+        if not csv_path.is_file():
+            raise CorpusError(f"{csv_path}: missing (a corpus folder needs takes.csv with columns take,bvh,labels,<factors…>)")
+        meta: dict = {}
+        toml_path = root / "corpus.toml"
+        if toml_path.is_file():
+            try:
+                meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
+        rows = _read_rows(csv_path)
+        header, body = rows[0], rows[1:]
+        factor_names = tuple(header[1][3:])
+        if len(set(factor_names)) != len(factor_names):
+            raise CorpusError(f"{csv_path}: line 1: factor columns must have distinct names")
+        if not body:
+            raise CorpusError(f"{csv_path}: no takes (only a header line)")
+        takes: list[Take] = []
+        names: set[str] = set()
+        for line_no, row in body:
+            where = f"{csv_path}: line {line_no}"
+            if len(row) != len(header[1]):
+                raise CorpusError(f"{where}: {len(row)} columns, expected {len(header[1])} ({','.join(header[1])})")
+            name, bvh_rel, lab_rel = (c.strip() for c in row[:3])
+            if not name:
+                raise CorpusError(f"{where}: empty take name")
+            if name in names:
+                raise CorpusError(f"{where}: take {name!r} appears twice")
+            names.add(name)
+            factors = []
+            for fname, cell in zip(factor_names, row[3:]):
+                try:
+                    val = float(cell)
+                except ValueError:
+                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
+                if not np.isfinite(val):
+                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not finite")
+                factors.append(val)
+            bvh_path = root / bvh_rel
+            if not bvh_rel or not bvh_path.is_file():
+                raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
+            motion = _read_motion(bvh_path)
+            segs: list[Segment] = []
+            lab_path = None
+            if lab_rel:
+                lab_path = root / lab_rel
+                if not lab_path.is_file():
+                    raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
+                segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
+            takes.append(Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path))
+        first = takes[0]
+        for t in takes[1:]:
+            if not t.motion.skeleton.same_layout(first.motion.skeleton):
+                raise CorpusError(
+                    f"{t.bvh_path}: its skeleton (joints, hierarchy, channel orders) differs from {first.bvh_path}'s; "
+                    "a corpus needs one skeleton layout"
+                )
+            if not np.isclose(t.motion.frame_time, first.motion.frame_time, rtol=1e-4):
+                raise CorpusError(
+                    f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
+                )
+        return cls(root, tuple(takes), factor_names, meta)
+
+
+def _read_motion(path: Path) -> Motion:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return read_bvh(path)
+
+
+def _read_rows(csv_path: Path) -> list[tuple[int, list[str]]]:
+    """(line number, cells) for the header and every non-blank row."""
+    try:
+        text = csv_path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise CorpusError(f"{csv_path}: not UTF-8 text") from None
+    rows: list[tuple[int, list[str]]] = []
+    reader = csv.reader(io.StringIO(text))
+    try:
+        for row in reader:
+            if any(c.strip() for c in row):
+                rows.append((reader.line_num, row))
+    except csv.Error as exc:
+        raise CorpusError(f"{csv_path}: line {reader.line_num}: {exc}") from None
+    if not rows:
+        raise CorpusError(f"{csv_path}: empty (expected a header take,bvh,labels,<factors…>)")
+    got = tuple(c.strip() for c in rows[0][1][:3])
+    if got != HEADER:
+        raise CorpusError(f"{csv_path}: line {rows[0][0]}: the header must start with take,bvh,labels; found {','.join(rows[0][1])}")
+    rows[0] = (rows[0][0], [c.strip() for c in rows[0][1]])
+    return rows
+
+
+def write_takes_csv(path: Path, rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> None:
+    """Write ``takes.csv`` atomically."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(HEADER) + list(factor_names))
+    for take, bvh, lab, factors in rows:
+        w.writerow([take, bvh, lab] + [f"{v:.6g}" for v in factors])
+    write_text_atomic(path, buf.getvalue())
+
+

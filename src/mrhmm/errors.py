@@ -1,0 +1,27 @@
+"""The project's own error type: every bad input ends as one of these, never a traceback."""
+
+from __future__ import annotations
+
+
+class MrhmmError(Exception):
+    """An error a user can act on: the message names the file, the line or frame, and what was expected."""
+
+
+class BvhError(MrhmmError):
+    """A BVH file that cannot be read or does not fit what was asked of it."""
+
+
+class LabelError(MrhmmError):
+    """An HTK label file that is malformed or does not fit its motion."""
+
+
+class CorpusError(MrhmmError):
+    """A corpus folder (takes.csv, corpus.toml, the files they name) that is inconsistent."""
+
+
+class ModelError(MrhmmError):
+    """A model file that is truncated, corrupted, or from an unknown format version; or training that cannot proceed."""
+
+
+class FactorError(MrhmmError):
+    """Factor values that are unknown, non-numeric, or too far outside the training range."""

@@ -1,0 +1,32 @@
+"""The command line: info on BVH files and corpora, one-line errors with exit status 2."""
+
+import pytest
+
+from mrhmm.cli import main
+
+from conftest import CMU, make_corpus
+
+
+def test_info_bvh(capsys):
+    path = next(p for p in CMU if p.name.startswith("143_20"))
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "31 (7 End Sites)" in out and "163 at 30 fps" in out and "5.433 s" in out
+    assert "ZYX: 31 joint(s)" in out and "19 joints (60 static values)" in out
+
+
+def test_info_corpus(tmp_path, rng, capsys):
+    d = make_corpus(tmp_path / "c", rng)
+    assert main(["info", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "takes        3, 36 frames" in out and "a ×3" in out and "fx" in out and "0 .. 3" in out
+
+
+@pytest.mark.parametrize("content", ["HIERARCHY\nROOT A\n{\n OFFSET 0 0\n", "garbage"])
+def test_errors_are_one_line_exit_2(tmp_path, capsys, content):
+    p = tmp_path / "bad.bvh"
+    p.write_text(content)
+    assert main(["info", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mrhmm: error: ") and "bad.bvh" in err and err.count("\n") == 1
+    assert main(["info", str(tmp_path / "none.bvh")]) == 2

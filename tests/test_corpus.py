@@ -1,0 +1,57 @@
+"""Corpus folders: loading, validation errors that name the file and line."""
+
+import numpy as np
+import pytest
+
+from mrhmm import Corpus, CorpusError, LabelError
+
+from conftest import make_corpus
+
+
+def test_load(tmp_path, rng):
+    c = Corpus.load(make_corpus(tmp_path / "c", rng))
+    assert len(c.takes) == 3 and c.factor_names == ("fx", "fy")
+    np.testing.assert_allclose(c.factors, [[0, 0], [1.5, -1], [3, -2]])
+    assert c.primitives == ("a", "b", "c") and c.primitive_counts()["b"] == 3
+    assert c.most_common_sequence() == ("a", "b", "c")
+    assert c.meta["units"] == "cm" and c.n_frames == 36
+
+
+def edit(path, old, new):
+    path.write_text(path.read_text().replace(old, new, 1))
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda d: edit(d / "takes.csv", "take1,t1.bvh,t1.lab,1.5", "take1,t1.bvh,t1.lab,abc"), r"takes.csv: line 3: factor fx = 'abc' is not a number"),
+        (lambda d: edit(d / "takes.csv", "take1,t1.bvh,t1.lab,1.5,-1", "take1,t1.bvh,t1.lab,1.5"), r"line 3: 4 columns, expected 5"),
+        (lambda d: edit(d / "takes.csv", "t2.bvh", "missing.bvh"), r"line 4: BVH file 'missing.bvh' not found"),
+        (lambda d: edit(d / "takes.csv", "t2.lab", "missing.lab"), r"line 4: label file 'missing.lab' not found"),
+        (lambda d: edit(d / "takes.csv", "take2", "take1"), r"line 4: take 'take1' appears twice"),
+        (lambda d: edit(d / "takes.csv", "take,bvh,labels", "name,file,labels"), r"line 1: the header must start with take,bvh,labels"),
+        (lambda d: edit(d / "takes.csv", "1.5,-1", "nan,-1"), r"factor fx = 'nan' is not finite"),
+        (lambda d: (d / "takes.csv").unlink(), r"takes.csv: missing"),
+        (lambda d: edit(d / "corpus.toml", "units", "units = = "), r"corpus.toml: not valid TOML"),
+    ],
+)
+def test_bad_corpus(tmp_path, rng, mutate, match):
+    d = make_corpus(tmp_path / "c", rng)
+    mutate(d)
+    with pytest.raises(CorpusError, match=match):
+        Corpus.load(d)
+
+
+def test_labels_not_matching_bvh(tmp_path, rng):
+    d = make_corpus(tmp_path / "c", rng)
+    u = round(1e7 / 30)
+    (d / "t1.lab").write_text(f"0 {4 * u} a\n{4 * u} {40 * u} b\n")
+    with pytest.raises(LabelError, match=r"t1.lab: label 2 .*past the motion's 12 frames"):
+        Corpus.load(d)
+
+
+def test_skeleton_mismatch(tmp_path, rng):
+    d = make_corpus(tmp_path / "c", rng)
+    edit(d / "t2.bvh", "JOINT J1", "JOINT Other")
+    with pytest.raises(CorpusError, match="t2.bvh: its skeleton"):
+        Corpus.load(d)
