@@ -77,12 +77,27 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _synth(args: argparse.Namespace) -> int:
+    from .synth import write_corpus
+
+    out = write_corpus(args.out_dir, args.takes, args.seed, args.fps)
+    print(describe_corpus(out))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mrhmm", description="Motion synthesis with multiple-regression HMMs.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("info", help="describe a BVH file, a corpus folder or a model file")
     p.add_argument("path", help="a .bvh file, a corpus folder or a model .npz")
     p.set_defaults(func=_info)
+
+    p = sub.add_parser("synth", help="write a simulated catch-and-throw corpus (the built-in default corpus)")
+    p.add_argument("out_dir", help="corpus folder to write (created; an existing corpus there is replaced take by take)")
+    p.add_argument("--takes", type=int, default=14, help="number of takes (default 14, as in the paper)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.set_defaults(func=_synth)
     return parser
 
 

@@ -64,6 +64,13 @@ class Skeleton:
         """The joint's rotation axes in channel order, e.g. 'ZXY' ('' if it has none)."""
         return "".join(c[0] for c in self.channels[j] if c in ROTATIONS)
 
+    def end_site(self, joint: str) -> int:
+        """Index of the first End Site below ``joint`` (for a hand: its hand point)."""
+        j = self.index(joint)
+        if j not in self.end_parents:
+            raise BvhError(f"joint {joint!r} has no End Site")
+        return self.end_parents.index(j)
+
     def children(self, j: int) -> list[int]:
         return [k for k, p in enumerate(self.parents) if p == j]
 

@@ -1,0 +1,11 @@
+"""The simulated capture session: a catch-and-throw performer, its ground truth, and the built-in corpus."""
+
+from .body import HAND_POINTS, performer_skeleton
+from .performer import BALL_RADIUS, GRAVITY, PRIMITIVES, SEQUENCE, Performance, Style, ballistic, perform, phase_frames
+from .session import FACTOR_NAMES, REGION, draw_ball, ground_truth, simulate_takes, write_corpus
+
+__all__ = [
+    "BALL_RADIUS", "FACTOR_NAMES", "GRAVITY", "HAND_POINTS", "PRIMITIVES", "REGION", "SEQUENCE", "Performance", "Style",
+    "ballistic", "draw_ball", "ground_truth", "perform", "performer_skeleton", "phase_frames", "simulate_takes",
+    "write_corpus",
+]

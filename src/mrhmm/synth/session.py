@@ -1,0 +1,114 @@
+"""A simulated capture session: factors drawn over a realistic catch region, one performance per take, written as a corpus."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..bvh import write_bvh
+from ..corpus import write_takes_csv
+from ..atomic import write_text_atomic
+from ..errors import MrhmmError
+from ..labels import write_lab
+from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
+
+FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
+#: The catch region (cm, in the performer's frame: X to their left, Y up, Z in front) and ball speeds (cm/s).
+REGION = {"catch_x": (-50.0, 50.0), "catch_y": (70.0, 180.0), "catch_z": (30.0, 65.0), "speed": (300.0, 1200.0)}
+#: Where the thrower releases the ball: lateral and height ranges (cm); the distance follows from the speed.
+THROWER = {"x": (-80.0, 80.0), "y": (130.0, 190.0)}
+
+
+def flight_time(speed: float, style: Style, fps: float) -> float:
+    """Seconds from the thrower's release to contact for a take of this style (the performer reacts after ``style.reaction``)."""
+    n = phase_frames(speed, style, fps)
+    t_r = n[0] / fps
+    return sum(n[:3]) / fps - t_r * style.wait / (style.wait + style.reaction)
+
+
+def draw_ball(rng: np.random.Generator, style: Style, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """A catch position and a velocity consistent with a throw from a plausible thrower position.
+
+    With flight time T, arrival velocity v = (p − q)/T + ½ g T for a thrower at q: q's lateral position
+    and height are drawn, and its distance is solved so that |v| is the drawn speed.
+    """
+    while True:
+        p = np.array([rng.uniform(*REGION[k]) for k in ("catch_x", "catch_y", "catch_z")])
+        speed = rng.uniform(*REGION["speed"])
+        t = flight_time(speed, style, fps)
+        q_x, q_y = rng.uniform(*THROWER["x"]), rng.uniform(*THROWER["y"])
+        v_xy = np.array([(p[0] - q_x) / t, (p[1] - q_y) / t + 0.5 * GRAVITY[1] * t])
+        rest = speed**2 - float(v_xy @ v_xy)
+        if rest > (0.5 * speed) ** 2:
+            return p, np.array([v_xy[0], v_xy[1], -np.sqrt(rest)])
+
+
+def simulate_takes(n_takes: int, seed: int, fps: float = 30.0) -> list[Performance]:
+    """``n_takes`` performances with random styles; balls the performer could not reach exactly are drawn again."""
+    if n_takes < 1:
+        raise MrhmmError(f"--takes must be at least 1, got {n_takes}")
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n_takes:
+        style = Style.random(rng)
+        p, v = draw_ball(rng, style, fps)
+        perf = perform(p, v, style, fps, source=f"take{len(out) + 1:02d}")
+        if perf.reached:
+            out.append(perf)
+    return out
+
+
+def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30.0) -> Performance:
+    """The mean performer's noise-free catch for factors [catch_x, catch_y, catch_z, vel_x, vel_y, vel_z]."""
+    f = np.asarray(factors, dtype=float)
+    if f.shape != (6,):
+        raise MrhmmError(f"ground truth needs the 6 factors {', '.join(FACTOR_NAMES)}; got {f.shape[0] if f.ndim == 1 else f.shape} values")
+    return perform(f[:3], f[3:], Style(), fps, frames)
+
+
+def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0) -> Path:
+    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``."""
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()) and not (out / "takes.csv").is_file():
+        raise MrhmmError(f"{out}: exists and is not a corpus folder; refusing to write into it")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    perfs = simulate_takes(n_takes, seed, fps)
+    for k, perf in enumerate(perfs, start=1):
+        name = f"take{k:02d}"
+        write_bvh(perf.motion, out / f"{name}.bvh")
+        write_lab(list(perf.segments), perf.motion.frame_time, out / f"{name}.lab")
+        ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
+                "positions": np.round(perf.ball, 3).tolist()}
+        write_text_atomic(out / f"{name}.ball.json", json.dumps(ball))
+        rows.append((name, f"{name}.bvh", f"{name}.lab", perf.factors.tolist()))
+    write_takes_csv(out / "takes.csv", rows, list(FACTOR_NAMES))
+    f = np.array([r[3] for r in rows])
+    ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
+    region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
+    frames = sum(p.motion.n_frames for p in perfs)
+    write_text_atomic(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
+generator = "mrhmm.synth"
+seed = {seed}
+takes = {n_takes}
+frames = {frames}
+fps = {fps:g}
+units = "cm"
+up_axis = "Y"
+forward_axis = "Z"
+ball_radius_cm = {BALL_RADIUS:g}
+factors = "catch position (ball centre at the contact frame, the first frame of keep) and ball velocity there (cm/s)"
+
+[region]
+{region}
+
+[factor_ranges]
+{ranges}
+
+[mean_style]
+{chr(10).join(f"{k} = {v!r}" for k, v in asdict(Style()).items())}
+''')
+    return out

@@ -1,0 +1,113 @@
+"""The simulated performer: contact, holding, anatomy, planted feet, smoothness, determinism, ground truth."""
+
+import filecmp
+
+import numpy as np
+import pytest
+
+from mrhmm import Corpus
+from mrhmm.cli import main
+from mrhmm.synth import BALL_RADIUS, GRAVITY, ground_truth, perform, simulate_takes
+from mrhmm.synth.body import J
+from mrhmm.synth.performer import Style
+
+
+@pytest.fixture(scope="module")
+def takes():
+    return simulate_takes(14, seed=0)
+
+
+def test_paper_scale(takes):
+    assert 1300 <= sum(p.motion.n_frames for p in takes) <= 1600
+    for p in takes:
+        assert [s.name for s in p.segments] == ["stay", "prep", "catch", "keep", "throw", "follow", "stay"]
+        assert p.segments[3].start == p.contact_frame
+
+
+def test_palms_meet_the_ball_at_contact(takes):
+    for p in takes:
+        assert p.contact_error < 1.0
+        np.testing.assert_allclose(p.ball[p.contact_frame], p.catch_position, atol=1e-9)
+
+
+def test_hands_hold_the_ball_through_keep(takes):
+    for p in takes:
+        keep = slice(p.segments[3].start, p.segments[3].end)
+        mid = p.hand_points[keep].mean(axis=1)
+        assert np.linalg.norm(mid - p.ball[keep], axis=1).max() < 1.0
+        gap = np.linalg.norm(p.hand_points[keep, 0] - p.hand_points[keep, 1], axis=1)
+        assert np.abs(gap - 2 * BALL_RADIUS).max() < 1.5
+
+
+def angles(p):
+    return p.motion.values[:, 3:].reshape(p.motion.n_frames, -1, 3)  # (F, J, [Z, X, Y])
+
+
+def test_elbows_and_knees_are_hinges_that_never_bend_backwards(takes):
+    for p in takes:
+        a = angles(p)
+        for name, axis, sign in (("LeftForeArm", 2, -1), ("RightForeArm", 2, 1), ("LeftLeg", 1, 1), ("RightLeg", 1, 1)):
+            other = [k for k in range(3) if k != axis]
+            assert np.abs(a[:, J[name], other]).max() < 1.0, name  # a pure hinge (noise only)
+            flex = sign * a[:, J[name], axis]
+            assert flex.min() > -1.0 and flex.max() < 150.0, name
+
+
+def test_feet_stay_planted_unless_stepping(takes):
+    for p in takes:
+        sk = p.motion.skeleton
+        toes = p.motion.end_site_positions()[:, [sk.end_site("LeftFoot"), sk.end_site("RightFoot")]]
+        moved = np.linalg.norm(toes - toes[:1], axis=2).max(axis=0)
+        if abs(p.catch_position[0]) <= 25.0:  # no side step for a ball in front
+            assert moved.max() < 1.5
+        else:  # only the foot on the ball's side steps; the other stays put
+            far = 1 if p.catch_position[0] > 0 else 0
+            assert moved[far] < 1.5
+            assert moved[1 - far] > 2.0
+
+
+def test_no_jumps_in_position_or_velocity(takes):
+    for p in takes:
+        pos = np.concatenate([p.motion.positions(), p.motion.end_site_positions()], axis=1)
+        assert np.linalg.norm(np.diff(pos, axis=0), axis=2).max() < 30.0  # cm per frame (9 m/s: the throwing hand)
+        assert np.linalg.norm(np.diff(pos, 2, axis=0), axis=2).max() < 25.0  # cm per frame²
+        assert np.abs(np.diff(angles(p), axis=0)).max() < 90.0
+
+
+def test_ball_is_ballistic_in_flight(takes):
+    p = takes[0]
+    ft = p.motion.frame_time
+    flying = p.ball[p.contact_frame - 4 : p.contact_frame + 1]
+    np.testing.assert_allclose(np.diff(flying, 2, axis=0), np.tile(GRAVITY * ft**2, (3, 1)), atol=1e-9)
+    after = p.ball[p.release_frame + 1 : p.release_frame + 5]
+    np.testing.assert_allclose(np.diff(after, 2, axis=0), np.tile(GRAVITY * ft**2, (2, 1)), atol=1e-9)
+
+
+def test_ground_truth_any_frame_count():
+    f = np.array([10.0, 120.0, 45.0, 0.0, -350.0, -800.0])
+    for n in (60, 100, 150):
+        gt = ground_truth(f, frames=n)
+        assert gt.motion.n_frames == n and gt.segments[-1].end == n
+        assert gt.contact_error < 1e-6
+    assert Style().noise_deg == 0
+    faster = perform(f[:3], f[3:] * 1.5)
+    slower = perform(f[:3], f[3:] * 0.5)
+    assert faster.segments[2].length < slower.segments[2].length  # a faster ball gives a shorter catch
+
+
+def test_synth_command_is_deterministic_and_loads(tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["synth", str(a), "--takes", "3", "--seed", "5"]) == 0
+    assert main(["synth", str(b), "--takes", "3", "--seed", "5"]) == 0
+    assert "takes        3" in capsys.readouterr().out
+    for name in ("takes.csv", "take01.bvh", "take02.lab", "corpus.toml"):
+        assert filecmp.cmp(a / name, b / name, shallow=False)
+    c = Corpus.load(a)
+    assert c.factor_names == ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
+    assert c.meta["units"] == "cm" and c.meta["seed"] == 5 and c.skeleton.n_joints == 19
+    # the corpus' factors are the performance's: the palms' midpoint at the contact frame is the catch position
+    take = c.takes[0]
+    sk = take.motion.skeleton
+    ends = take.motion.end_site_positions()[take.segments[3].start]
+    hands = ends[[sk.end_site("LeftHand"), sk.end_site("RightHand")]].mean(axis=0)
+    assert np.linalg.norm(hands - take.factors[:3]) < 1.0
