@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from .errors import MrhmmError
@@ -70,6 +70,10 @@ def _info(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if path.is_dir():
         print(describe_corpus(path))
+    elif path.suffix.lower() == ".npz":
+        from .model import Model
+
+        print(Model.load(path).describe())
     elif path.is_file():
         print(describe_bvh(path))
     else:
@@ -82,6 +86,89 @@ def _synth(args: argparse.Namespace) -> int:
 
     out = write_corpus(args.out_dir, args.takes, args.seed, args.fps)
     print(describe_corpus(out))
+    return 0
+
+
+def _progress_bar(total: int) -> Callable[[int, float], None]:
+    """A one-line progress bar on stderr (a line per iteration when stderr is not a terminal)."""
+    tty = sys.stderr.isatty()
+    last: list[float] = []
+
+    def show(it: int, ll: float) -> None:
+        gain = f" (+{ll - last[-1]:.1f})" if last else ""
+        last.append(ll)
+        bar = "#" * round(20 * it / total)
+        line = f"EM [{bar:<20}] {it}/{total}  log-likelihood {ll:.1f}{gain}"
+        print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+
+    return show
+
+
+def _train(args: argparse.Namespace) -> int:
+    from .corpus import Corpus
+    from .train import TrainConfig, train
+
+    corpus = Corpus.load(args.corpus)
+    corpus = _prepare_corpus(corpus, args)
+    cfg = TrainConfig(
+        n_states=args.states, iterations=args.iterations, tol=args.tol, ridge=args.ridge, var_floor=args.var_floor,
+        regression=not args.no_regression, update_variances=not args.no_variances, update_transitions=not args.no_transitions,
+        duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
+    )
+    model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
+    if not args.quiet and sys.stderr.isatty():
+        print(file=sys.stderr)
+    model.save(args.output)
+    print(model.describe())
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _prepare_corpus(corpus, args: argparse.Namespace):  # noqa: ANN001, ANN202 - Corpus -> Corpus
+    """Reduce every take to the joints of --joints ('moving' or a list)."""
+    joints = getattr(args, "joints", None)
+    if joints:
+        names = corpus.takes[0].motion.moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+        corpus = corpus.map_motions(lambda m: m.select_joints(names))
+    return corpus
+
+
+def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in args.factor or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise MrhmmError(f"--factor {item!r}: expected NAME=VALUE")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            raise MrhmmError(f"--factor {item!r}: {value!r} is not a number") from None
+    if args.position:
+        out.update(zip(("catch_x", "catch_y", "catch_z"), args.position))
+    if args.velocity:
+        out.update(zip(("vel_x", "vel_y", "vel_z"), args.velocity))
+    return out
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from .generate import synthesize, write_generation
+    from .model import Model
+
+    model = Model.load(args.model)
+    gen = synthesize(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation)
+    for w in gen.warnings:
+        print(f"mrhmm: warning: {w}", file=sys.stderr)
+    paths = write_generation(gen, args.output)
+    print(f"generated {gen.motion.n_frames} frames: " + " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in gen.segments))
+    print("factors   " + ", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()))
+    print("wrote     " + " ".join(str(p) for p in paths))
+    return 0
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    run_demo(Path(args.out_dir))
     return 0
 
 
@@ -98,6 +185,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
     p.set_defaults(func=_synth)
+
+    p = sub.add_parser("train", help="train a multiple-regression HMM on a labelled corpus")
+    p.add_argument("corpus", help="corpus folder (takes.csv, BVH, labels)")
+    p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
+    p.add_argument("--states", type=int, default=3, help="states per primitive (default 3, left-to-right, no skips)")
+    p.add_argument("--iterations", type=int, default=20, help="EM iterations at most (default 20)")
+    p.add_argument("--tol", type=float, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
+    p.add_argument("--ridge", type=float, default=1e-3, help="ridge on the regression's non-bias terms, relative to occupancy")
+    p.add_argument("--var-floor", type=float, default=0.01, help="variance floor as a fraction of the global variance")
+    p.add_argument("--no-regression", action="store_true", help="train the plain HMM (ξ = [1]) for comparison")
+    p.add_argument("--no-variances", action="store_true", help="keep the initial variances (the paper re-estimates means only)")
+    p.add_argument("--no-transitions", action="store_true", help="keep the initial transition probabilities")
+    p.add_argument("--no-duration-regression", action="store_true", help="duration means independent of the factors")
+    p.add_argument("--mode", choices=["isolated", "embedded"], default="isolated",
+                   help="isolated: each labelled instance alone; embedded: whole takes, boundaries can move")
+    p.add_argument("--representation", choices=["euler", "rotvec"], default="euler",
+                   help="rotations as the file's Euler angles (paper) or rotation vectors about each joint's mean")
+    p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("generate", help="generate a motion for given factors")
+    p.add_argument("model", help="model file (.npz)")
+    p.add_argument("-o", "--output", required=True, help="output BVH; OUT.lab and OUT.json are written beside it")
+    p.add_argument("--factor", action="append", metavar="NAME=VALUE", help="a factor value (repeatable); others take their training mean")
+    p.add_argument("--position", type=float, nargs=3, metavar=("X", "Y", "Z"), help="catch position (catch_x catch_y catch_z)")
+    p.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"), help="ball velocity at contact (vel_x vel_y vel_z)")
+    p.add_argument("--frames", type=int, help="total frames (durations scaled by the HTS rule)")
+    p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
+    p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
+    p.set_defaults(func=_generate)
+
+    p = sub.add_parser("demo", help="the reference job: simulate a corpus, train, generate an unseen catch, report")
+    p.add_argument("out_dir", nargs="?", default="out/demo", help="output folder (default out/demo)")
+    p.set_defaults(func=_demo)
     return parser
 
 

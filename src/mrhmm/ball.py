@@ -1,0 +1,64 @@
+"""The ball of a catch: ballistic in, held by the hands through ``keep`` and ``throw``, ballistic out.
+
+Used when a model's or corpus' factors are a catch position and velocity (FACTOR_NAMES). The contact
+frame is the first frame of ``keep``; the ball is released at the first frame after ``throw``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .bvh import Motion
+from .labels import Segment
+from .skeleton import forward_kinematics
+
+FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
+GRAVITY_CM = 981.0
+
+
+def has_ball(factor_names: tuple[str, ...] | list[str]) -> bool:
+    return all(n in factor_names for n in FACTOR_NAMES)
+
+
+def hand_points(motion: Motion) -> np.ndarray | None:
+    """(F, 2, 3) left and right hand points: the End Sites below LeftHand and RightHand (or the joints); None if absent."""
+    sk = motion.skeleton
+    if not {"LeftHand", "RightHand"} <= set(sk.names):
+        return None
+    joints, ends, _ = forward_kinematics(sk, motion.values)
+    out = []
+    for name in ("LeftHand", "RightHand"):
+        j = sk.index(name)
+        out.append(ends[:, sk.end_parents.index(j)] if j in sk.end_parents else joints[:, j])
+    return np.stack(out, axis=1)
+
+
+def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], catch: np.ndarray, velocity: np.ndarray,
+              unit_cm: float = 1.0, lead_time: float = 1.0) -> tuple[np.ndarray, int | None]:
+    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact), and the contact frame."""
+    n, ft = motion.n_frames, motion.frame_time
+    g = np.array([0.0, -GRAVITY_CM / unit_cm, 0.0])
+    out = np.full((n, 3), np.nan)
+    keep = next((s for s in segments if s.name == "keep"), None)
+    if keep is None:
+        return out, None
+    c = keep.start
+    dt = (np.arange(c) - c) * ft
+    show = dt >= -lead_time
+    out[:c][show] = catch + np.outer(dt[show], velocity) + 0.5 * np.outer(dt[show] ** 2, g)
+    hands = hand_points(motion)
+    throw = next((s for s in segments if s.name == "throw" and s.start >= keep.end), None)
+    release = throw.end if throw is not None else keep.end
+    if hands is None:
+        out[c:release] = catch
+        return out, c
+    mid = hands.mean(axis=1)
+    out[c : keep.end] = mid[c : keep.end]
+    offset = mid[keep.end - 1] - hands[keep.end - 1, 1]
+    out[keep.end : release] = hands[keep.end : release, 1] + offset
+    if release < n:
+        p0 = out[release - 1]
+        v0 = (out[release - 1] - out[release - 2]) / ft if release - 2 >= c else np.zeros(3)
+        dt = (np.arange(release, n) - (release - 1)) * ft
+        out[release:] = p0 + np.outer(dt, v0) + 0.5 * np.outer(dt**2, g)
+    return out, c

@@ -1,0 +1,65 @@
+"""The reference job behind `make demo`: simulate the capture session, train, generate an unseen catch, report."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .ball import FACTOR_NAMES, hand_points
+from .bvh import write_bvh
+from .corpus import Corpus
+from .generate import synthesize, write_generation
+from .labels import write_lab
+from .synth import Style, draw_ball, ground_truth, write_corpus
+from .train import train
+
+DEMO_SEED = 2026
+
+
+def unseen_ball(corpus: Corpus, seed: int = DEMO_SEED) -> np.ndarray:
+    """Factors of a ball in no training take but inside the training range of every factor."""
+    rng = np.random.default_rng(seed)
+    lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
+    while True:
+        p, v = draw_ball(rng, Style(), 1 / corpus.frame_time)
+        f = np.concatenate([p, v])
+        if np.all((f > lo) & (f < hi)):
+            return f
+
+
+def run_demo(out: Path) -> dict:
+    """Run the whole job into ``out``; prints what it did and where the results are."""
+    t0 = time.perf_counter()
+    corpus_dir = write_corpus(out / "corpus", n_takes=14, seed=0)
+    corpus = Corpus.load(corpus_dir)
+    print(f"1. simulated capture session: {len(corpus.takes)} takes, {corpus.n_frames} frames -> {corpus_dir}")
+    model = train(corpus, progress=lambda it, ll: print(f"   EM iteration {it:2d}  log-likelihood {ll:.1f}"))
+    model.save(out / "model.npz")
+    print(f"2. trained a {len(model.primitives)}-primitive MRHMM -> {out / 'model.npz'}")
+    f = unseen_ball(corpus)
+    gen = synthesize(model, dict(zip(FACTOR_NAMES, f)))
+    paths = write_generation(gen, out / "catch.bvh")
+    gt = ground_truth(f, frames=gen.motion.n_frames)
+    write_bvh(gt.motion, out / "ground_truth.bvh")
+    write_lab(list(gt.segments), gt.motion.frame_time, out / "ground_truth.lab")
+    hands = hand_points(gen.motion)
+    err = float(np.linalg.norm(hands[gen.contact_frame].mean(axis=0) - f[:3]))
+    closest = float(np.linalg.norm(hands.mean(axis=1) - f[:3], axis=1).min())
+    print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
+          f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
+    print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "
+          f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm)")
+    outputs = list(paths) + [out / "ground_truth.bvh"]
+    try:
+        from .render import render_files
+
+        outputs += render_files(out / "catch.bvh", out / "catch.json", out, compare=out / "ground_truth.bvh")
+    except ImportError:
+        print("   (rendering is not available in this installation)", file=sys.stderr)
+    print(f"done in {time.perf_counter() - t0:.1f} s. Results in {out}/:")
+    for p in outputs:
+        print(f"   {p}")
+    return {"contact_error_cm": err, "ground_truth_contact_error_cm": gt.contact_error, "factors": f.tolist()}

@@ -1,0 +1,164 @@
+"""Generation: factors -> state durations -> per-frame means and variances -> MLPG -> Motion (DESIGN.md §1)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_text_atomic
+from .ball import ball_path, has_ball
+from .bvh import Motion, write_bvh
+from .durations import state_durations
+from .errors import FactorError, MrhmmError
+from .labels import Segment, write_lab
+from .mlpg import mlpg
+from .model import Model
+
+
+@dataclass(frozen=True, eq=False)
+class Generation:
+    """A generated motion with its labels, state durations (frames), the factors used, warnings and ball path (F, 3)."""
+
+    motion: Motion
+    segments: tuple[Segment, ...]
+    durations: np.ndarray
+    factors: dict[str, float]
+    warnings: tuple[str, ...]
+    mahalanobis: float
+    ball: np.ndarray | None
+    contact_frame: int | None
+
+
+def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarray:
+    """The factor vector (m,) in the model's order; factors not given take their training mean."""
+    v = model.train_factors.mean(axis=0).copy() if len(model.train_factors) else np.zeros(len(model.factor_names))
+    for name, value in (given or {}).items():
+        if name not in model.factor_names:
+            raise FactorError(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names) or '(none)'}")
+        try:
+            val = float(value)
+        except (TypeError, ValueError):
+            raise FactorError(f"factor {name} = {value!r} is not a number") from None
+        if not np.isfinite(val):
+            raise FactorError(f"factor {name} = {value!r} is not finite")
+        v[model.factor_names.index(name)] = val
+    return v
+
+
+def mahalanobis(model: Model, v: np.ndarray) -> float:
+    """Distance of factors v from the training takes' mean, in units of their covariance (pseudo-inverse)."""
+    f = model.train_factors
+    if len(f) < 2 or f.shape[1] == 0:
+        return 0.0
+    cov = np.atleast_2d(np.cov(f, rowvar=False))
+    z = v - f.mean(axis=0)
+    return float(np.sqrt(max(z @ np.linalg.pinv(cov) @ z, 0.0)))
+
+
+def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) -> tuple[list[str], float]:
+    """Warnings for factors outside the training range; FactorError if far outside (unless allowed).
+
+    Far outside: a factor beyond its range by more than half the range's width, or a Mahalanobis
+    distance above 1.5× the largest of the training takes.
+    """
+    lo, hi = model.factor_min, model.factor_max
+    d = mahalanobis(model, v)
+    d_train = max((mahalanobis(model, f) for f in model.train_factors), default=0.0)
+    out, far = [], []
+    for k, name in enumerate(model.factor_names):
+        if v[k] < lo[k] or v[k] > hi[k]:
+            msg = f"{name} = {v[k]:.4g} is outside the training range {lo[k]:.4g} .. {hi[k]:.4g}"
+            out.append(msg)
+            width = max(hi[k] - lo[k], 1e-9)
+            if max(lo[k] - v[k], v[k] - hi[k]) > 0.5 * width:
+                far.append(msg)
+    if out:
+        out.append(f"Mahalanobis distance {d:.2f} from the training takes (largest in training {d_train:.2f}); "
+                   "linear regression extrapolates without bound")
+    if d > 1.5 * d_train and d_train > 0:
+        far.append(f"Mahalanobis distance {d:.2f} > 1.5 × the training takes' largest ({d_train:.2f})")
+    if far and not allow_extrapolation:
+        raise FactorError("factors far outside the training range: " + "; ".join(far) + " (use --allow-extrapolation to generate anyway)")
+    return out, d
+
+
+def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """The state ids of the sequence (K,) and their durations in frames (K,)."""
+    ids = np.array([model.state(p, k) for p in sequence for k in range(model.n_states)])
+    dur_mean = model.dur_H[ids] @ np.concatenate([xi, np.zeros(model.dur_H.shape[1] - len(xi))])
+    return ids, state_durations(dur_mean, model.dur_var[ids], frames)
+
+
+def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
+    seq = model.default_sequence if sequence is None else tuple(sequence.split() if isinstance(sequence, str) else sequence)
+    if not seq:
+        raise MrhmmError("the primitive sequence is empty")
+    for p in seq:
+        model.state(p, 0)
+    return seq
+
+
+def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndarray) -> np.ndarray:
+    """MLPG static trajectory (T, D) for states ``ids`` held for ``durations`` frames."""
+    means = np.einsum("sdk,k->sd", model.H[ids], xi)
+    frames = np.repeat(np.arange(len(ids)), durations)
+    return mlpg(means[frames], model.var[ids][frames])
+
+
+def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
+             sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> Motion:
+    """A motion for the given factors (the fast path: no labels, ball or warnings)."""
+    v = resolve_factors(model, factors)
+    check_range(model, v, allow_extrapolation)
+    xi = model.xi(v)
+    ids, dur = state_plan(model, xi, _sequence(model, sequence), frames)
+    return model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time)
+
+
+def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
+               sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> Generation:
+    """Generate a motion with its labels, durations, warnings and (for catch factors) the ball's path."""
+    v = resolve_factors(model, factors)
+    warn, d = check_range(model, v, allow_extrapolation)
+    xi = model.xi(v)
+    seq = _sequence(model, sequence)
+    ids, dur = state_plan(model, xi, seq, frames)
+    motion = model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time, "generated")
+    per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
+    ends = np.cumsum(per_prim)
+    segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
+    values = dict(zip(model.factor_names, map(float, v)))
+    ball, contact = (None, None)
+    if has_ball(model.factor_names):
+        ball, contact = ball_path(motion, segs, v[[model.factor_names.index(n) for n in ("catch_x", "catch_y", "catch_z")]],
+                                  v[[model.factor_names.index(n) for n in ("vel_x", "vel_y", "vel_z")]],
+                                  float(model.settings.get("unit_cm", 1.0)))
+    return Generation(motion, segs, dur, values, tuple(warn), d, ball, contact)
+
+
+def write_generation(gen: Generation, out: str | Path) -> list[Path]:
+    """Write OUT.bvh, OUT.lab and OUT.json (factors, durations, warnings, ball path) atomically; returns the paths."""
+    bvh = Path(out)
+    if bvh.suffix.lower() != ".bvh":
+        raise MrhmmError(f"{bvh}: the output must end in .bvh")
+    lab, js = bvh.with_suffix(".lab"), bvh.with_suffix(".json")
+    write_bvh(gen.motion, bvh)
+    write_lab(list(gen.segments), gen.motion.frame_time, lab)
+    info = {
+        "factors": gen.factors,
+        "frames": gen.motion.n_frames,
+        "fps": 1.0 / gen.motion.frame_time,
+        "primitives": [{"name": s.name, "start": s.start, "end": s.end} for s in gen.segments],
+        "state_durations": gen.durations.tolist(),
+        "warnings": list(gen.warnings),
+        "mahalanobis": gen.mahalanobis,
+    }
+    if gen.ball is not None:
+        info["ball"] = {"contact_frame": gen.contact_frame,
+                        "positions": [None if np.isnan(p[0]) else [round(float(x), 3) for x in p] for p in gen.ball]}
+    write_text_atomic(js, json.dumps(info, indent=1))
+    return [bvh, lab, js]

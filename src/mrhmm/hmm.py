@@ -1,0 +1,171 @@
+"""Log-space forward–backward and Viterbi for left-to-right chains without skips (numba kernels).
+
+A *chain* is a sequence of K states that a segment of frames passes through in order: a primitive's
+S states (isolated training), or the states of a whole take's primitive sequence (embedded training,
+forced alignment). State k either stays (log a_kk) or moves on to k+1 (log(1 − a_kk)). Each chain
+has a start distribution and end weights over its states (a labelled instance: start in the first,
+leave the last at the end).
+
+Emissions are diagonal Gaussians whose means depend on the segment's take (μ = H ξ):
+    log b_s(o) = −½ Σ_d [log 2π + log u_sd + (o_d − μ_nsd)² / u_sd].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+NEG_INF = -np.inf
+
+
+@njit(cache=True)
+def _logaddexp(a: float, b: float) -> float:
+    if a == NEG_INF:
+        return b
+    if b == NEG_INF:
+        return a
+    if a > b:
+        return a + np.log1p(np.exp(b - a))
+    return b + np.log1p(np.exp(a - b))
+
+
+@njit(cache=True)
+def chain_log_emissions(obs, mean, ivar, logconst, states):  # noqa: ANN001, ANN201
+    """logb (T, K) of frames obs (T, D) under chain states (K,), means (S, D), inverse variances (S, D), constants (S,)."""
+    T, D = obs.shape
+    K = states.shape[0]
+    out = np.empty((T, K))
+    for k in range(K):
+        s = states[k]
+        for t in range(T):
+            acc = 0.0
+            for d in range(D):
+                diff = obs[t, d] - mean[s, d]
+                acc += diff * diff * ivar[s, d]
+            out[t, k] = logconst[s] - 0.5 * acc
+    return out
+
+
+@njit(cache=True)
+def chain_forward_backward(logb, log_stay, log_leave, log_start, log_end):  # noqa: ANN001, ANN201
+    """State posteriors γ (T, K) and log P(O) of one chain; log P = −inf if no path fits (too few frames)."""
+    T, K = logb.shape
+    alpha = np.full((T, K), NEG_INF)
+    beta = np.full((T, K), NEG_INF)
+    for k in range(K):
+        alpha[0, k] = log_start[k] + logb[0, k]
+    for t in range(1, T):
+        for k in range(K):
+            a = alpha[t - 1, k] + log_stay[k]
+            if k > 0:
+                a = _logaddexp(a, alpha[t - 1, k - 1] + log_leave[k - 1])
+            alpha[t, k] = a + logb[t, k]
+    total = NEG_INF
+    for k in range(K):
+        total = _logaddexp(total, alpha[T - 1, k] + log_end[k])
+        beta[T - 1, k] = log_end[k]
+    gamma = np.zeros((T, K))
+    if total == NEG_INF:
+        return gamma, total
+    for t in range(T - 2, -1, -1):
+        for k in range(K):
+            b = log_stay[k] + logb[t + 1, k] + beta[t + 1, k]
+            if k + 1 < K:
+                b = _logaddexp(b, log_leave[k] + logb[t + 1, k + 1] + beta[t + 1, k + 1])
+            beta[t, k] = b
+    for t in range(T):
+        for k in range(K):
+            v = alpha[t, k] + beta[t, k] - total
+            gamma[t, k] = np.exp(v) if v > -700.0 else 0.0
+    return gamma, total
+
+
+@njit(cache=True)
+def chain_viterbi(logb, log_stay, log_leave, log_start, log_end):  # noqa: ANN001, ANN201
+    """The best chain position per frame (T,) and its log score (−inf if no path fits)."""
+    T, K = logb.shape
+    delta = np.full((T, K), NEG_INF)
+    back = np.zeros((T, K), dtype=np.int64)
+    for k in range(K):
+        delta[0, k] = log_start[k] + logb[0, k]
+    for t in range(1, T):
+        for k in range(K):
+            best = delta[t - 1, k] + log_stay[k]
+            arg = k
+            if k > 0:
+                alt = delta[t - 1, k - 1] + log_leave[k - 1]
+                if alt > best:
+                    best = alt
+                    arg = k - 1
+            delta[t, k] = best + logb[t, k]
+            back[t, k] = arg
+    path = np.zeros(T, dtype=np.int64)
+    best = NEG_INF
+    for k in range(K):
+        v = delta[T - 1, k] + log_end[k]
+        if v > best:
+            best = v
+            path[T - 1] = k
+    if best == NEG_INF:
+        return path, best
+    for t in range(T - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path, best
+
+
+@njit(cache=True)
+def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end, mean, ivar, logconst,  # noqa: ANN001, ANN201
+               log_stay, log_leave, want_sq):
+    """E-step over all segments: per (take, state) occupancies and first/second-order sums.
+
+    obs (N, D) all frames; segment g is obs[seg_bounds[g]:seg_bounds[g+1]], from take seg_take[g], through
+    the chain chain_states[chain_bounds[g]:chain_bounds[g+1]] (state ids); mean (n_takes, S, D).
+    Returns G (n_takes, S), S1 (n_takes, S, D), S2 (n_takes, S, D) (zeros unless want_sq), the expected
+    frames of every chain position (len(chain_states),) and the log-likelihood of every segment.
+    """
+    n_takes, S, D = mean.shape
+    G = np.zeros((n_takes, S))
+    S1 = np.zeros((n_takes, S, D))
+    S2 = np.zeros((n_takes, S, D))
+    occ = np.zeros(chain_states.shape[0])
+    ll = np.zeros(seg_bounds.shape[0] - 1)
+    for g in range(seg_bounds.shape[0] - 1):
+        o = obs[seg_bounds[g] : seg_bounds[g + 1]]
+        states = chain_states[chain_bounds[g] : chain_bounds[g + 1]]
+        n = seg_take[g]
+        K = states.shape[0]
+        logb = chain_log_emissions(o, mean[n], ivar, logconst, states)
+        ls = np.empty(K)
+        lv = np.empty(K)
+        start = np.full(K, NEG_INF)
+        end = np.full(K, NEG_INF)
+        for k in range(K):
+            ls[k] = log_stay[states[k]]
+            lv[k] = log_leave[states[k]]
+        start[0] = 0.0
+        if chain_free_end[g]:
+            end[:] = 0.0
+        else:
+            end[K - 1] = lv[K - 1]
+        gamma, total = chain_forward_backward(logb, ls, lv, start, end)
+        ll[g] = total
+        if total == NEG_INF:
+            continue
+        for k in range(K):
+            s = states[k]
+            for t in range(o.shape[0]):
+                w = gamma[t, k]
+                if w == 0.0:
+                    continue
+                G[n, s] += w
+                occ[chain_bounds[g] + k] += w
+                for d in range(D):
+                    S1[n, s, d] += w * o[t, d]
+                    if want_sq:
+                        S2[n, s, d] += w * o[t, d] * o[t, d]
+    return G, S1, S2, occ, ll
+
+
+def gaussian_constants(var: np.ndarray) -> np.ndarray:
+    """−½ (D log 2π + log|U|) per state for diagonal variances (S, D)."""
+    return -0.5 * (var.shape[1] * np.log(2 * np.pi) + np.log(var).sum(axis=1))

@@ -1,0 +1,177 @@
+"""MRHMM parameters and the model file (one ``.npz``, no pickle, JSON metadata, written atomically).
+
+State ``p*S + k`` is state k of primitive p. For factors v (m,), standardised as z = (v − mean)/scale,
+ξ = [1, zᵀ]ᵀ and every state's output mean is μ = H ξ (DESIGN.md §1); without regression ξ = [1].
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write
+from .errors import ModelError
+from .features import Representation
+from .skeleton import Skeleton
+
+FORMAT_VERSION = 1
+_ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A trained multiple-regression HMM.
+
+    H (P·S, 3D, m+1): regression matrices; var (P·S, 3D): diagonal variances; stay (P·S,): self-transition
+    probabilities; dur_H (P·S, m+1), dur_var (P·S,): state-duration Gaussians in frames (mean regressed on ξ);
+    factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors.
+    """
+
+    primitives: tuple[str, ...]
+    n_states: int
+    H: np.ndarray
+    var: np.ndarray
+    stay: np.ndarray
+    dur_H: np.ndarray
+    dur_var: np.ndarray
+    factor_names: tuple[str, ...]
+    factor_mean: np.ndarray
+    factor_scale: np.ndarray
+    train_factors: np.ndarray
+    representation: Representation
+    frame_time: float
+    sequences: dict[str, int]
+    settings: dict = field(default_factory=dict)
+    log_likelihood: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def regression(self) -> bool:
+        return self.H.shape[2] > 1
+
+    @property
+    def dim(self) -> int:
+        """Static dimension D (the observation has 3D)."""
+        return self.H.shape[1] // 3
+
+    @property
+    def factor_min(self) -> np.ndarray:
+        return self.train_factors.min(axis=0)
+
+    @property
+    def factor_max(self) -> np.ndarray:
+        return self.train_factors.max(axis=0)
+
+    @property
+    def default_sequence(self) -> tuple[str, ...]:
+        """The primitive sequence seen most often in training."""
+        return tuple(max(self.sequences.items(), key=lambda kv: kv[1])[0].split())
+
+    def state(self, primitive: str, k: int) -> int:
+        try:
+            return self.primitives.index(primitive) * self.n_states + k
+        except ValueError:
+            raise ModelError(f"unknown primitive {primitive!r}; the model has {', '.join(self.primitives)}") from None
+
+    def xi(self, factors: np.ndarray) -> np.ndarray:
+        """ξ = [1, standardised factors] for factors (..., m); [1] without regression."""
+        f = np.asarray(factors, dtype=float)
+        ones = np.ones(f.shape[:-1] + (1,))
+        if not self.regression:
+            return ones
+        return np.concatenate([ones, (f - self.factor_mean) / self.factor_scale], axis=-1)
+
+    def describe(self) -> str:
+        """A human summary of the model."""
+        lo, hi = self.factor_min, self.factor_max
+        lines = [
+            f"model        mrhmm format {FORMAT_VERSION}, {'multiple-regression' if self.regression else 'plain (no regression)'} HMM",
+            f"primitives   {len(self.primitives)} × {self.n_states} states: {' '.join(self.primitives)}",
+            f"features     {self.dim} static × 3 = {3 * self.dim} ({self.representation.kind}), {self.representation.skeleton.n_joints} joints, {1 / self.frame_time:.4g} fps",
+            f"trained on   {len(self.train_factors)} takes; mode {self.settings.get('mode')}, {len(self.log_likelihood)} EM iterations"
+            + (f", final log-likelihood {self.log_likelihood[-1]:.1f}" if len(self.log_likelihood) else ""),
+            f"sequence     {' '.join(self.default_sequence)} (default)",
+        ]
+        for k, name in enumerate(self.factor_names):
+            lines.append(f"factor       {name:<10} trained on {lo[k]:.4g} .. {hi[k]:.4g}")
+        dur = self.dur_H[:, 0].reshape(len(self.primitives), self.n_states).sum(axis=1)
+        lines.append("mean frames  " + ", ".join(f"{p} {d:.1f}" for p, d in zip(self.primitives, dur)))
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------------------------------- file
+
+    def save(self, path: str | Path) -> None:
+        """Write the model to one ``.npz`` atomically."""
+        rep = self.representation
+        sk = rep.skeleton
+        meta = {
+            "format": "mrhmm-model",
+            "format_version": FORMAT_VERSION,
+            "primitives": list(self.primitives),
+            "n_states": self.n_states,
+            "factor_names": list(self.factor_names),
+            "frame_time": self.frame_time,
+            "sequences": self.sequences,
+            "settings": self.settings,
+            "windows": [[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]],
+            "representation": rep.kind,
+            "channel_orders": [sk.rotation_order(j) for j in range(sk.n_joints)],
+            "training_range": {n: [float(a), float(b)] for n, a, b in zip(self.factor_names, self.factor_min, self.factor_max)},
+            "skeleton": {
+                "names": list(sk.names), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
+                "channels": [list(c) for c in sk.channels], "end_parents": list(sk.end_parents),
+                "end_offsets": sk.end_offsets.tolist(),
+            },
+        }
+        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays["reference"] = rep.reference if rep.reference is not None else np.zeros((0, 4))
+        arrays["meta"] = np.array(json.dumps(meta))
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        with atomic_write(path, "wb") as fh:
+            fh.write(buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> Model:
+        """Read a model file; a truncated, corrupted or newer-format file gives a ModelError naming it."""
+        p = Path(path)
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise ModelError(f"{p}: no such model file") from None
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+            raise ModelError(f"{p}: not a readable mrhmm model (truncated or corrupted?): {exc}") from None
+        try:
+            meta = json.loads(str(data["meta"]))
+        except (KeyError, json.JSONDecodeError):
+            raise ModelError(f"{p}: not an mrhmm model (no metadata entry)") from None
+        if meta.get("format") != "mrhmm-model":
+            raise ModelError(f"{p}: not an mrhmm model file")
+        version = meta.get("format_version")
+        if not isinstance(version, int) or version > FORMAT_VERSION:
+            raise ModelError(f"{p}: model format version {version} is newer than this mrhmm reads ({FORMAT_VERSION}); upgrade mrhmm")
+        missing = [k for k in _ARRAYS + ("reference",) if k not in data]
+        if missing:
+            raise ModelError(f"{p}: model file lacks {', '.join(missing)} (corrupted?)")
+        s = meta["skeleton"]
+        skel = Skeleton(
+            names=tuple(s["names"]), parents=tuple(s["parents"]), offsets=np.array(s["offsets"], dtype=float),
+            channels=tuple(tuple(c) for c in s["channels"]), end_parents=tuple(s["end_parents"]),
+            end_offsets=np.array(s["end_offsets"], dtype=float).reshape(-1, 3),
+        )
+        ref = data["reference"] if meta["representation"] == "rotvec" else None
+        model = cls(
+            primitives=tuple(meta["primitives"]), n_states=int(meta["n_states"]),
+            factor_names=tuple(meta["factor_names"]), representation=Representation(meta["representation"], skel, ref),
+            frame_time=float(meta["frame_time"]), sequences=dict(meta["sequences"]), settings=dict(meta["settings"]),
+            **{k: data[k] for k in _ARRAYS},
+        )
+        n = len(model.primitives) * model.n_states
+        if model.H.shape[0] != n or model.var.shape != model.H.shape[:2] or not np.all(np.isfinite(model.H)):
+            raise ModelError(f"{p}: inconsistent or non-finite model arrays (corrupted?)")
+        return model

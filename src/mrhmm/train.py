@@ -1,0 +1,217 @@
+"""Training: equal-split least-squares initialisation, then EM for the multiple-regression HMM (DESIGN.md §1).
+
+M-step for state i, with per-take sums G_n = Σ_t γ_t(i), S_n = Σ_t γ_t(i) o_t (ξ is constant in a take):
+    H_i = [Σ_n S_n ξ_nᵀ] [Σ_n G_n ξ_n ξ_nᵀ + λ (Σ_n G_n) I']⁻¹              (ridge λ on non-bias terms)
+    U_i = Σ_n Σ_t γ (o − H_i ξ_n)² / Σ_n G_n, floored at var_floor × the global variance
+    a_ii = Σ (occupancy − visits) / Σ occupancy    (each visit of a left-to-right state leaves it once)
+Durations: per state a Gaussian over the expected frames of each visit, mean regressed on ξ likewise.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+import numpy as np
+
+from .corpus import Corpus
+from .errors import ModelError
+from .features import deltas, fit_representation
+from .hmm import accumulate, gaussian_constants
+from .model import Model
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings; the defaults are the paper's model plus variances, transitions and durations."""
+
+    n_states: int = 3
+    iterations: int = 20
+    tol: float = 1e-4
+    ridge: float = 1e-3
+    var_floor: float = 0.01
+    regression: bool = True
+    update_variances: bool = True
+    update_transitions: bool = True
+    duration_regression: bool = True
+    mode: Literal["isolated", "embedded"] = "isolated"
+    representation: Literal["euler", "rotvec"] = "euler"
+
+
+@dataclass(frozen=True, eq=False)
+class Segments:
+    """Training segments over all frames obs (N, 3D): frames [bounds[g], bounds[g+1]) of take take[g] pass through
+    the chain states[chain[g]:chain[g+1]]; where[g] names the segment for error messages."""
+
+    obs: np.ndarray
+    bounds: np.ndarray
+    take: np.ndarray
+    chain: np.ndarray
+    states: np.ndarray
+    where: tuple[str, ...]
+
+
+def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], n_states: int, mode: str) -> Segments:
+    """Isolated: one segment per labelled instance through its primitive's states. Embedded: one per take."""
+    frames, bounds, take, chain, states, where = [], [0], [], [0], [], []
+    for n, t in enumerate(corpus.takes):
+        if not t.segments:
+            continue
+        pieces = [(s.start, s.end, [s.name]) for s in t.segments] if mode == "isolated" else [
+            (t.segments[0].start, t.segments[-1].end, [s.name for s in t.segments])]
+        for start, end, names in pieces:
+            frames.append(obs[n][start:end])
+            bounds.append(bounds[-1] + end - start)
+            take.append(n)
+            ids = [primitives.index(p) * n_states + k for p in names for k in range(n_states)]
+            states.extend(ids)
+            chain.append(len(states))
+            where.append(f"take {t.name!r}, frames {start}-{end - 1} ({' '.join(names) if len(names) < 4 else 'whole take'})")
+    return Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where))
+
+
+def equal_split(seg: Segments, n_takes: int, n_total: int, n_states: int, mode: str, corpus: Corpus) -> tuple:
+    """Hard statistics from splitting every labelled instance into n_states equal parts (the initialisation)."""
+    D3 = seg.obs.shape[1]
+    G = np.zeros((n_takes, n_total))
+    S1 = np.zeros((n_takes, n_total, D3))
+    S2 = np.zeros((n_takes, n_total, D3))
+    occ = np.zeros(len(seg.states))
+    for g in range(len(seg.take)):
+        o = seg.obs[seg.bounds[g] : seg.bounds[g + 1]]
+        ids = seg.states[seg.chain[g] : seg.chain[g + 1]]
+        n = seg.take[g]
+        if mode == "isolated":
+            instances = [(0, len(o))]
+        else:
+            first = corpus.takes[n].segments[0].start
+            instances = [(s.start - first, s.end - first) for s in corpus.takes[n].segments]
+        for i, (a, b) in enumerate(instances):
+            for k, part in enumerate(np.array_split(np.arange(a, b), n_states)):
+                pos = i * n_states + k
+                s = ids[pos]
+                G[n, s] += len(part)
+                S1[n, s] += o[part].sum(axis=0)
+                S2[n, s] += (o[part] ** 2).sum(axis=0)
+                occ[seg.chain[g] + pos] = len(part)
+    return G, S1, S2, occ
+
+
+def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, what: list[str]) -> np.ndarray:
+    """Solve X A_reg = B per state: A (S, k, k), B (S, d, k) -> X (S, d, k), A_reg = A + ridge·weight·I' (not the bias)."""
+    k = A.shape[1]
+    reg = A.copy()
+    idx = np.arange(1, k)
+    reg[:, idx, idx] += ridge * weight[:, None]
+    if k > 1:
+        cond = np.linalg.cond(reg)
+        bad = np.flatnonzero(~np.isfinite(cond) | (cond > 1e12))
+        if bad.size:
+            raise ModelError(
+                f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
+                f"{k - 1} factors (it needs at least {k}); use --ridge (e.g. 0.1) or --no-regression"
+            )
+    return np.linalg.solve(reg, np.swapaxes(B, 1, 2)).swapaxes(1, 2)
+
+
+def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
+    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step."""
+    cfg = config
+    if cfg.mode not in ("isolated", "embedded"):
+        raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
+    if cfg.n_states < 1:
+        raise ModelError(f"--states must be at least 1, got {cfg.n_states}")
+    labelled = [t for t in corpus.takes if t.segments]
+    if not labelled:
+        raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
+    primitives = corpus.primitives
+    S = cfg.n_states
+    n_total = len(primitives) * S
+    state_names = [f"state {k + 1} of {p!r}" for p in primitives for k in range(S)]
+    for t in labelled:
+        for s in t.segments:
+            if s.length < S:
+                raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
+                                 f"a {S}-state model needs at least {S} (fix the labels or use --states)")
+    rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
+    obs = [deltas(rep.encode(t.motion)) for t in corpus.takes]
+    f = corpus.factors
+    m = f.shape[1]
+    mean_f = f.mean(axis=0) if m else np.zeros(0)
+    scale_f = f.std(axis=0) if m else np.zeros(0)
+    scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
+    regress = cfg.regression and m > 0
+    xi = np.concatenate([np.ones((len(f), 1)), (f - mean_f) / scale_f], axis=1) if regress else np.ones((len(f), 1))
+    seg = build_segments(corpus, obs, primitives, S, cfg.mode)
+    all_obs = np.concatenate(obs)
+    floor = cfg.var_floor * all_obs.var(axis=0) + 1e-8
+    visits = np.bincount(seg.states, minlength=n_total).astype(float)
+    free_end = np.zeros(len(seg.take), dtype=np.bool_)
+    XX = np.einsum("nk,nl->nkl", xi, xi)
+
+    def m_step(G, S1, S2, occ, H_old, var_old, stay_old):  # noqa: ANN001, ANN202
+        g_state = G.sum(axis=0)
+        empty = np.flatnonzero(g_state < 1e-6)
+        if empty.size:
+            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
+        A = np.einsum("ns,nkl->skl", G, XX)
+        B = np.einsum("nsd,nk->sdk", S1, xi)
+        H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
+        var = var_old
+        if cfg.update_variances or var_old is None:
+            mu = np.einsum("nk,sdk->nsd", xi, H)
+            resid = (S2 - 2 * mu * S1 + G[:, :, None] * mu**2).sum(axis=0) / g_state[:, None]
+            var = np.maximum(resid, floor)
+        stay = stay_old
+        if cfg.update_transitions or stay_old is None:
+            occ_state = np.bincount(seg.states, weights=occ, minlength=n_total)
+            stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
+        return H, var, stay
+
+    G, S1, S2, occ = equal_split(seg, len(f), n_total, S, cfg.mode, corpus)
+    H, var, stay = m_step(G, S1, S2, occ, None, None, None)
+    history: list[float] = []
+    for it in range(cfg.iterations):
+        mean = np.einsum("nk,sdk->nsd", xi, H)
+        with np.errstate(divide="ignore"):
+            log_stay, log_leave = np.log(stay), np.log1p(-stay)
+        G, S1, S2, occ, ll = accumulate(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, free_end, mean, 1.0 / var,
+                                        gaussian_constants(var), log_stay, log_leave, cfg.update_variances)
+        bad = np.flatnonzero(~np.isfinite(ll))
+        if bad.size:
+            raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
+                             "model assigns them zero probability)")
+        total = float(ll.sum())
+        if history and total < history[-1] - 1e-6 * abs(history[-1]):
+            warnings.warn(f"EM iteration {it + 1}: log-likelihood decreased from {history[-1]:.3f} to {total:.3f}", stacklevel=2)
+        history.append(total)
+        if progress:
+            progress(it + 1, total)
+        if len(history) > 1 and total - history[-2] < cfg.tol * len(seg.obs):
+            break
+        H, var, stay = m_step(G, S1, S2, occ, H, var, stay)
+    # durations: one sample per visit (expected frames), regressed on ξ of its take
+    take_of_pos = np.repeat(seg.take, np.diff(seg.chain))
+    dur_H = np.zeros((n_total, xi.shape[1]))
+    dur_var = np.ones(n_total)
+    dxi = xi if cfg.duration_regression else xi[:, :1]
+    for s in range(n_total):
+        rows = np.flatnonzero(seg.states == s)
+        X = dxi[take_of_pos[rows]]
+        d = occ[rows]
+        A = X.T @ X
+        A[1:, 1:] += max(cfg.ridge, 1e-6) * len(rows) * np.eye(A.shape[0] - 1)
+        coef = np.linalg.lstsq(A, X.T @ d, rcond=None)[0]
+        dur_H[s, : len(coef)] = coef
+        dur_var[s] = max(float(np.mean((d - X @ coef) ** 2)), 0.25)
+    settings = asdict(cfg)
+    return Model(
+        primitives=primitives, n_states=S, H=H, var=var, stay=stay, dur_H=dur_H, dur_var=dur_var,
+        factor_names=corpus.factor_names, factor_mean=mean_f, factor_scale=scale_f, train_factors=f,
+        representation=rep, frame_time=corpus.frame_time,
+        sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
+        log_likelihood=np.array(history),
+    )
