@@ -169,3 +169,29 @@ def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free
 def gaussian_constants(var: np.ndarray) -> np.ndarray:
     """−½ (D log 2π + log|U|) per state for diagonal variances (S, D)."""
     return -0.5 * (var.shape[1] * np.log(2 * np.pi) + np.log(var).sum(axis=1))
+
+
+@njit(cache=True)
+def align(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, logconst, log_stay, log_leave):  # noqa: ANN001, ANN201
+    """Viterbi alignment of every segment (arguments as in ``accumulate``): the chain position of every frame (N,)
+    and every segment's best log score (−inf where no path fits)."""
+    pos = np.zeros(obs.shape[0], dtype=np.int64)
+    scores = np.zeros(seg_bounds.shape[0] - 1)
+    for g in range(seg_bounds.shape[0] - 1):
+        o = obs[seg_bounds[g] : seg_bounds[g + 1]]
+        states = chain_states[chain_bounds[g] : chain_bounds[g + 1]]
+        K = states.shape[0]
+        logb = chain_log_emissions(o, mean[seg_take[g]], ivar, logconst, states)
+        ls = np.empty(K)
+        lv = np.empty(K)
+        for k in range(K):
+            ls[k] = log_stay[states[k]]
+            lv[k] = log_leave[states[k]]
+        start = np.full(K, NEG_INF)
+        end = np.full(K, NEG_INF)
+        start[0] = 0.0
+        end[K - 1] = lv[K - 1]
+        path, best = chain_viterbi(logb, ls, lv, start, end)
+        pos[seg_bounds[g] : seg_bounds[g + 1]] = path
+        scores[g] = best
+    return pos, scores

@@ -20,13 +20,17 @@ import numpy as np
 from .corpus import Corpus
 from .errors import ModelError
 from .features import deltas, fit_representation
-from .hmm import accumulate, gaussian_constants
+from .hmm import accumulate, align, gaussian_constants
 from .model import Model
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training settings; the defaults are the paper's model plus variances, transitions and durations."""
+    """Training settings; the defaults are the paper's model plus variances, transitions and durations.
+
+    kmeans > 0 refines the equal-split initialisation by up to that many rounds of Viterbi segmental
+    k-means (as HTK's HInit) before EM; 0 is the paper's initialisation.
+    """
 
     n_states: int = 3
     iterations: int = 20
@@ -39,6 +43,7 @@ class TrainConfig:
     duration_regression: bool = True
     mode: Literal["isolated", "embedded"] = "isolated"
     representation: Literal["euler", "rotvec"] = "euler"
+    kmeans: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,30 +78,36 @@ def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str,
     return Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where))
 
 
-def equal_split(seg: Segments, n_takes: int, n_total: int, n_states: int, mode: str, corpus: Corpus) -> tuple:
-    """Hard statistics from splitting every labelled instance into n_states equal parts (the initialisation)."""
-    D3 = seg.obs.shape[1]
-    G = np.zeros((n_takes, n_total))
-    S1 = np.zeros((n_takes, n_total, D3))
-    S2 = np.zeros((n_takes, n_total, D3))
-    occ = np.zeros(len(seg.states))
+def equal_split(seg: Segments, n_states: int, mode: str, corpus: Corpus) -> np.ndarray:
+    """The chain position of every frame when each labelled instance is split into n_states equal parts."""
+    pos = np.zeros(len(seg.obs), dtype=np.int64)
     for g in range(len(seg.take)):
-        o = seg.obs[seg.bounds[g] : seg.bounds[g + 1]]
-        ids = seg.states[seg.chain[g] : seg.chain[g + 1]]
         n = seg.take[g]
+        length = seg.bounds[g + 1] - seg.bounds[g]
         if mode == "isolated":
-            instances = [(0, len(o))]
+            instances = [(0, length)]
         else:
             first = corpus.takes[n].segments[0].start
             instances = [(s.start - first, s.end - first) for s in corpus.takes[n].segments]
         for i, (a, b) in enumerate(instances):
             for k, part in enumerate(np.array_split(np.arange(a, b), n_states)):
-                pos = i * n_states + k
-                s = ids[pos]
-                G[n, s] += len(part)
-                S1[n, s] += o[part].sum(axis=0)
-                S2[n, s] += (o[part] ** 2).sum(axis=0)
-                occ[seg.chain[g] + pos] = len(part)
+                pos[seg.bounds[g] + part] = i * n_states + k
+    return pos
+
+
+def hard_statistics(seg: Segments, pos: np.ndarray, n_takes: int, n_total: int) -> tuple:
+    """G, S1, S2 per (take, state) and frames per chain position from a hard alignment ``pos`` (N,)."""
+    frame_seg = np.repeat(np.arange(len(seg.take)), np.diff(seg.bounds))
+    chain_pos = seg.chain[frame_seg] + pos
+    state = seg.states[chain_pos]
+    take = seg.take[frame_seg]
+    G = np.zeros((n_takes, n_total))
+    S1 = np.zeros((n_takes, n_total, seg.obs.shape[1]))
+    S2 = np.zeros_like(S1)
+    np.add.at(G, (take, state), 1.0)
+    np.add.at(S1, (take, state), seg.obs)
+    np.add.at(S2, (take, state), seg.obs**2)
+    occ = np.bincount(chain_pos, minlength=len(seg.states)).astype(float)
     return G, S1, S2, occ
 
 
@@ -115,6 +126,95 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, 
                 f"{k - 1} factors (it needs at least {k}); use --ridge (e.g. 0.1) or --no-regression"
             )
     return np.linalg.solve(reg, np.swapaxes(B, 1, 2)).swapaxes(1, 2)
+
+
+@dataclass(frozen=True, eq=False)
+class Fit:
+    """EM's result: H (S, 3D, k), var (S, 3D), stay (S,), expected frames per chain position occ, log-likelihoods."""
+
+    H: np.ndarray
+    var: np.ndarray
+    stay: np.ndarray
+    occ: np.ndarray
+    history: list[float]
+
+
+def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
+        state_names: list[str], progress: Callable[[int, float], None] | None = None) -> Fit:
+    """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring)."""
+    n_takes = len(xi)
+    visits = np.bincount(seg.states, minlength=n_total).astype(float)
+    free_end = np.zeros(len(seg.take), dtype=np.bool_)
+    XX = np.einsum("nk,nl->nkl", xi, xi)
+
+    def m_step(G, S1, S2, occ, var_old=None, stay_old=None):  # noqa: ANN001, ANN202
+        g_state = G.sum(axis=0)
+        empty = np.flatnonzero(g_state < 1e-6)
+        if empty.size:
+            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
+        H = ridge_solve(np.einsum("ns,nkl->skl", G, XX), np.einsum("nsd,nk->sdk", S1, xi), g_state, cfg.ridge, state_names)
+        var = var_old
+        if cfg.update_variances or var_old is None:
+            mu = np.einsum("nk,sdk->nsd", xi, H)
+            var = np.maximum((S2 - 2 * mu * S1 + G[:, :, None] * mu**2).sum(axis=0) / g_state[:, None], floor)
+        stay = stay_old
+        if cfg.update_transitions or stay_old is None:
+            occ_state = np.bincount(seg.states, weights=occ, minlength=n_total)
+            stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
+        return H, var, stay
+
+    def kernel_args(H, var, stay):  # noqa: ANN001, ANN202
+        with np.errstate(divide="ignore"):
+            return np.einsum("nk,sdk->nsd", xi, H), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
+
+    pos = init_pos
+    stats = hard_statistics(seg, pos, n_takes, n_total)
+    H, var, stay = m_step(*stats)
+    occ = stats[3]
+    for _ in range(cfg.kmeans):
+        new_pos, _scores = align(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, *kernel_args(H, var, stay))
+        if np.array_equal(new_pos, pos):
+            break
+        pos = new_pos
+        stats = hard_statistics(seg, pos, n_takes, n_total)
+        H, var, stay = m_step(*stats)
+        occ = stats[3]
+    history: list[float] = []
+    for it in range(cfg.iterations):
+        G, S1, S2, occ, ll = accumulate(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, free_end,
+                                        *kernel_args(H, var, stay), cfg.update_variances)
+        bad = np.flatnonzero(~np.isfinite(ll))
+        if bad.size:
+            raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
+                             "model assigns them zero probability)")
+        total = float(ll.sum())
+        if history and total < history[-1] - 1e-6 * abs(history[-1]):
+            warnings.warn(f"EM iteration {it + 1}: log-likelihood decreased from {history[-1]:.3f} to {total:.3f}", stacklevel=2)
+        history.append(total)
+        if progress:
+            progress(it + 1, total)
+        if len(history) > 1 and total - history[-2] < cfg.tol * len(seg.obs):
+            break
+        H, var, stay = m_step(G, S1, S2, occ, var, stay)
+    return Fit(H, var, stay, occ, history)
+
+
+def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1])."""
+    take_of_pos = np.repeat(seg.take, np.diff(seg.chain))
+    dur_H = np.zeros((n_total, xi.shape[1]))
+    dur_var = np.ones(n_total)
+    dxi = xi if cfg.duration_regression else xi[:, :1]
+    for s in range(n_total):
+        rows = np.flatnonzero(seg.states == s)
+        X = dxi[take_of_pos[rows]]
+        d = occ[rows]
+        A = X.T @ X
+        A[1:, 1:] += max(cfg.ridge, 1e-6) * len(rows) * np.eye(A.shape[0] - 1)
+        coef = np.linalg.lstsq(A, X.T @ d, rcond=None)[0]
+        dur_H[s, : len(coef)] = coef
+        dur_var[s] = max(float(np.mean((d - X @ coef) ** 2)), 0.25)
+    return dur_H, dur_var
 
 
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
@@ -146,72 +246,14 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     regress = cfg.regression and m > 0
     xi = np.concatenate([np.ones((len(f), 1)), (f - mean_f) / scale_f], axis=1) if regress else np.ones((len(f), 1))
     seg = build_segments(corpus, obs, primitives, S, cfg.mode)
-    all_obs = np.concatenate(obs)
-    floor = cfg.var_floor * all_obs.var(axis=0) + 1e-8
-    visits = np.bincount(seg.states, minlength=n_total).astype(float)
-    free_end = np.zeros(len(seg.take), dtype=np.bool_)
-    XX = np.einsum("nk,nl->nkl", xi, xi)
-
-    def m_step(G, S1, S2, occ, H_old, var_old, stay_old):  # noqa: ANN001, ANN202
-        g_state = G.sum(axis=0)
-        empty = np.flatnonzero(g_state < 1e-6)
-        if empty.size:
-            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
-        A = np.einsum("ns,nkl->skl", G, XX)
-        B = np.einsum("nsd,nk->sdk", S1, xi)
-        H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
-        var = var_old
-        if cfg.update_variances or var_old is None:
-            mu = np.einsum("nk,sdk->nsd", xi, H)
-            resid = (S2 - 2 * mu * S1 + G[:, :, None] * mu**2).sum(axis=0) / g_state[:, None]
-            var = np.maximum(resid, floor)
-        stay = stay_old
-        if cfg.update_transitions or stay_old is None:
-            occ_state = np.bincount(seg.states, weights=occ, minlength=n_total)
-            stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
-        return H, var, stay
-
-    G, S1, S2, occ = equal_split(seg, len(f), n_total, S, cfg.mode, corpus)
-    H, var, stay = m_step(G, S1, S2, occ, None, None, None)
-    history: list[float] = []
-    for it in range(cfg.iterations):
-        mean = np.einsum("nk,sdk->nsd", xi, H)
-        with np.errstate(divide="ignore"):
-            log_stay, log_leave = np.log(stay), np.log1p(-stay)
-        G, S1, S2, occ, ll = accumulate(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, free_end, mean, 1.0 / var,
-                                        gaussian_constants(var), log_stay, log_leave, cfg.update_variances)
-        bad = np.flatnonzero(~np.isfinite(ll))
-        if bad.size:
-            raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
-                             "model assigns them zero probability)")
-        total = float(ll.sum())
-        if history and total < history[-1] - 1e-6 * abs(history[-1]):
-            warnings.warn(f"EM iteration {it + 1}: log-likelihood decreased from {history[-1]:.3f} to {total:.3f}", stacklevel=2)
-        history.append(total)
-        if progress:
-            progress(it + 1, total)
-        if len(history) > 1 and total - history[-2] < cfg.tol * len(seg.obs):
-            break
-        H, var, stay = m_step(G, S1, S2, occ, H, var, stay)
-    # durations: one sample per visit (expected frames), regressed on ξ of its take
-    take_of_pos = np.repeat(seg.take, np.diff(seg.chain))
-    dur_H = np.zeros((n_total, xi.shape[1]))
-    dur_var = np.ones(n_total)
-    dxi = xi if cfg.duration_regression else xi[:, :1]
-    for s in range(n_total):
-        rows = np.flatnonzero(seg.states == s)
-        X = dxi[take_of_pos[rows]]
-        d = occ[rows]
-        A = X.T @ X
-        A[1:, 1:] += max(cfg.ridge, 1e-6) * len(rows) * np.eye(A.shape[0] - 1)
-        coef = np.linalg.lstsq(A, X.T @ d, rcond=None)[0]
-        dur_H[s, : len(coef)] = coef
-        dur_var[s] = max(float(np.mean((d - X @ coef) ** 2)), 0.25)
+    floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
+    result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
+    dur_H, dur_var = fit_durations(seg, result.occ, xi, n_total, cfg)
     settings = asdict(cfg)
     return Model(
-        primitives=primitives, n_states=S, H=H, var=var, stay=stay, dur_H=dur_H, dur_var=dur_var,
+        primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur_H, dur_var=dur_var,
         factor_names=corpus.factor_names, factor_mean=mean_f, factor_scale=scale_f, train_factors=f,
         representation=rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
-        log_likelihood=np.array(history),
+        log_likelihood=np.array(result.history),
     )

@@ -1,0 +1,65 @@
+"""MLPG against a dense solve, against nnmnkwii, and on exact dynamic features."""
+
+import numpy as np
+import pytest
+
+from mrhmm import deltas
+from mrhmm.features import WINDOWS
+from mrhmm.mlpg import mlpg
+
+
+def dense_mlpg(means, variances):
+    """The oracle: build W (3T × T) per dimension with the boundary rule and solve the normal equations densely."""
+    T, D3 = means.shape
+    D = D3 // 3
+    out = np.zeros((T, D))
+    for d in range(D):
+        rows, mu, prec = [], [], []
+        for w, coef in enumerate(WINDOWS):
+            for t in range(T):
+                row = np.zeros(T)
+                inside = True
+                for k, c in zip((-1, 0, 1), coef):
+                    if c == 0:
+                        continue
+                    if not 0 <= t + k < T:
+                        inside = False
+                        continue
+                    row[t + k] = c
+                rows.append(row)
+                mu.append(means[t, w * D + d])
+                prec.append(1 / variances[t, w * D + d] if inside else 0.0)
+        W, mu, P = np.array(rows), np.array(mu), np.diag(prec)
+        out[:, d] = np.linalg.solve(W.T @ P @ W, W.T @ P @ mu)
+    return out
+
+
+@pytest.mark.parametrize("T", [1, 2, 3, 17])
+def test_matches_dense_solve(rng, T):
+    D = 4
+    means = rng.normal(0, 10, (T, 3 * D))
+    var = rng.uniform(0.1, 5.0, (T, 3 * D))
+    np.testing.assert_allclose(mlpg(means, var), dense_mlpg(means, var), atol=1e-9)
+
+
+def test_exact_dynamic_features_return_the_input(rng):
+    c = np.cumsum(rng.normal(0, 1, (50, 5)), axis=0)
+    np.testing.assert_allclose(mlpg(deltas(c), np.ones((50, 15))), c, atol=1e-9)
+
+
+def test_matches_nnmnkwii(rng):
+    paramgen = pytest.importorskip("nnmnkwii.paramgen")
+    T, D = 30, 3
+    means = rng.normal(0, 3, (T, 3 * D))
+    var = rng.uniform(0.2, 3.0, (T, 3 * D))
+    windows = [(0, 0, np.array([1.0])), (1, 1, np.array([-0.5, 0.0, 0.5])), (1, 1, np.array([1.0, -2.0, 1.0]))]
+    np.testing.assert_allclose(mlpg(means, var), paramgen.mlpg(means, var, windows), atol=1e-8)
+
+
+def test_rejects_bad_shapes():
+    from mrhmm import MrhmmError
+
+    with pytest.raises(MrhmmError):
+        mlpg(np.zeros((5, 4)), np.ones((5, 4)))
+    with pytest.raises(MrhmmError):
+        mlpg(np.zeros((5, 6)), np.zeros((5, 6)))
