@@ -35,7 +35,11 @@ def hand_points(motion: Motion) -> np.ndarray | None:
 
 def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], catch: np.ndarray, velocity: np.ndarray,
               unit_cm: float = 1.0, lead_time: float = 1.0) -> tuple[np.ndarray, int | None]:
-    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact), and the contact frame."""
+    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact), and the contact frame.
+
+    At the contact frame the ball is at ``catch``; after it, between the hand points (so a generated
+    catch that misses shows as a jump), from the end of keep in the right hand, ballistic after throw.
+    """
     n, ft = motion.n_frames, motion.frame_time
     g = np.array([0.0, -GRAVITY_CM / unit_cm, 0.0])
     out = np.full((n, 3), np.nan)
@@ -53,7 +57,8 @@ def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], cat
         out[c:release] = catch
         return out, c
     mid = hands.mean(axis=1)
-    out[c : keep.end] = mid[c : keep.end]
+    out[c] = catch  # the ball arrives where it was asked to; from the next frame the hands hold it
+    out[c + 1 : keep.end] = mid[c + 1 : keep.end]
     offset = mid[keep.end - 1] - hands[keep.end - 1, 1]
     out[keep.end : release] = hands[keep.end : release, 1] + offset
     if release < n:

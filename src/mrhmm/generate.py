@@ -62,8 +62,9 @@ def mahalanobis(model: Model, v: np.ndarray) -> float:
 def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) -> tuple[list[str], float]:
     """Warnings for factors outside the training range; FactorError if far outside (unless allowed).
 
-    Far outside: a factor beyond its range by more than half the range's width, or a Mahalanobis
-    distance above 1.5× the largest of the training takes.
+    Warned: a factor outside its range, or a Mahalanobis distance above the largest of the training
+    takes. Far outside: a factor beyond its range by more than half the range's width, or a
+    Mahalanobis distance above 3× the training takes' largest.
     """
     lo, hi = model.factor_min, model.factor_max
     d = mahalanobis(model, v)
@@ -76,11 +77,11 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
             width = max(hi[k] - lo[k], 1e-9)
             if max(lo[k] - v[k], v[k] - hi[k]) > 0.5 * width:
                 far.append(msg)
-    if out:
+    if out or d > d_train:
         out.append(f"Mahalanobis distance {d:.2f} from the training takes (largest in training {d_train:.2f}); "
                    "linear regression extrapolates without bound")
-    if d > 1.5 * d_train and d_train > 0:
-        far.append(f"Mahalanobis distance {d:.2f} > 1.5 × the training takes' largest ({d_train:.2f})")
+    if d > 3 * d_train and d_train > 0:
+        far.append(f"Mahalanobis distance {d:.2f} > 3 × the training takes' largest ({d_train:.2f})")
     if far and not allow_extrapolation:
         raise FactorError("factors far outside the training range: " + "; ".join(far) + " (use --allow-extrapolation to generate anyway)")
     return out, d

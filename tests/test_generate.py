@@ -1,0 +1,100 @@
+"""Generation: durations (HTS rule), factor handling and range checks, outputs, and the train/generate commands."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mrhmm import Corpus, FactorError, MrhmmError, read_bvh, read_lab
+from mrhmm.cli import main
+from mrhmm.durations import round_to_total, state_durations
+from mrhmm.generate import generate, synthesize, write_generation
+from mrhmm.synth import write_corpus
+from mrhmm.train import TrainConfig, train
+
+
+@pytest.fixture(scope="module")
+def corpus_dir(tmp_path_factory):
+    return write_corpus(tmp_path_factory.mktemp("c") / "corpus", n_takes=14, seed=0)
+
+
+@pytest.fixture(scope="module")
+def model(corpus_dir):
+    return train(Corpus.load(corpus_dir))
+
+
+def test_hts_duration_rule():
+    m, v = np.array([5.0, 10.0, 20.0]), np.array([1.0, 4.0, 16.0])
+    np.testing.assert_array_equal(state_durations(m, v), [5, 10, 20])
+    d = state_durations(m, v, frames=56)  # ρ = (56 - 35) / 21 = 1: d = m + σ²
+    np.testing.assert_array_equal(d, [6, 14, 36])
+    for total in (3, 7, 100, 1000):
+        d = state_durations(m, v, frames=total)
+        assert d.sum() == total and d.min() >= 1
+    assert round_to_total(np.array([0.2, 0.2, 9.6]), 10).tolist() == [1, 1, 8]
+    with pytest.raises(MrhmmError, match="cannot hold 3 states"):
+        state_durations(m, v, frames=2)
+
+
+def test_generate_frames_and_sequence(model):
+    m = generate(model, frames=100)
+    assert m.n_frames == 100 and m.skeleton.n_joints == 19
+    gen = synthesize(model, frames=80, sequence="stay prep catch keep stay")
+    assert [s.name for s in gen.segments] == ["stay", "prep", "catch", "keep", "stay"]
+    assert gen.segments[-1].end == 80 and gen.durations.sum() == 80
+    with pytest.raises(MrhmmError, match="unknown primitive 'jump'"):
+        synthesize(model, sequence="stay jump")
+
+
+def test_factors_default_to_training_mean_and_regression_matters(model):
+    mean = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
+    np.testing.assert_allclose(generate(model).values, generate(model, mean).values)
+    low = generate(model, {"catch_y": model.factor_min[1]}, frames=100)
+    high = generate(model, {"catch_y": model.factor_max[1]}, frames=100)
+    assert np.abs(low.values - high.values).max() > 5.0
+
+
+def test_range_warnings_and_refusal(model):
+    lo, hi = model.factor_min, model.factor_max
+    gen = synthesize(model, {"catch_x": hi[0] + 0.1 * (hi[0] - lo[0])})
+    assert any("catch_x" in w and "outside the training range" in w for w in gen.warnings)
+    assert any("Mahalanobis" in w for w in gen.warnings)
+    with pytest.raises(FactorError, match="far outside.*catch_x.*--allow-extrapolation"):
+        synthesize(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
+    synthesize(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
+    with pytest.raises(FactorError, match="unknown factor 'speed'"):
+        synthesize(model, {"speed": 3})
+    with pytest.raises(FactorError, match="not a number"):
+        synthesize(model, {"catch_x": "left"})
+
+
+def test_outputs_and_ball(model, tmp_path):
+    gen = synthesize(model, frames=100)
+    paths = write_generation(gen, tmp_path / "out.bvh")
+    assert [p.name for p in paths] == ["out.bvh", "out.lab", "out.json"]
+    m = read_bvh(paths[0])
+    assert m.n_frames == 100
+    segs = read_lab(paths[1], m.frame_time, m.n_frames)
+    assert [s.name for s in segs] == list(model.default_sequence)
+    info = json.loads(paths[2].read_text())
+    contact = info["ball"]["contact_frame"]
+    assert contact == next(s.start for s in segs if s.name == "keep")
+    np.testing.assert_allclose(info["ball"]["positions"][contact], [info["factors"][k] for k in ("catch_x", "catch_y", "catch_z")], atol=1e-3)
+    assert info["frames"] == 100 and len(info["state_durations"]) == 21
+
+
+def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
+    model_path = tmp_path / "m.npz"
+    assert main(["train", str(corpus_dir), "-o", str(model_path), "--iterations", "5"]) == 0
+    captured = capsys.readouterr()
+    assert "EM [" in captured.err and "wrote" in captured.out
+    out = tmp_path / "g.bvh"
+    assert main(["generate", str(model_path), "-o", str(out), "--position", "10", "120", "45",
+                 "--velocity", "0", "-400", "-900", "--frames", "90"]) == 0
+    assert "generated 90 frames" in capsys.readouterr().out
+    assert read_bvh(out).n_frames == 90
+    assert main(["generate", str(model_path), "-o", str(out), "--position", "900", "120", "45"]) == 2
+    assert "--allow-extrapolation" in capsys.readouterr().err
+    assert main(["generate", str(model_path), "-o", str(out), "--factor", "catch_x"]) == 2
+    assert "NAME=VALUE" in capsys.readouterr().err
+    assert main(["train", str(corpus_dir), "-o", str(tmp_path / "p.npz"), "--no-regression", "--quiet", "--mode", "embedded"]) == 0
