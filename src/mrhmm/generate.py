@@ -49,16 +49,6 @@ def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarr
     return v
 
 
-def mahalanobis(model: Model, v: np.ndarray) -> float:
-    """Distance of factors v from the training takes' mean, in units of their covariance (pseudo-inverse)."""
-    f = model.train_factors
-    if len(f) < 2 or f.shape[1] == 0:
-        return 0.0
-    cov = np.atleast_2d(np.cov(f, rowvar=False))
-    z = v - f.mean(axis=0)
-    return float(np.sqrt(max(z @ np.linalg.pinv(cov) @ z, 0.0)))
-
-
 def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) -> tuple[list[str], float]:
     """Warnings for factors outside the training range; FactorError if far outside (unless allowed).
 
@@ -67,8 +57,8 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     Mahalanobis distance above 3× the training takes' largest.
     """
     lo, hi = model.factor_min, model.factor_max
-    d = mahalanobis(model, v)
-    d_train = max((mahalanobis(model, f) for f in model.train_factors), default=0.0)
+    d = float(model.mahalanobis(v))
+    d_train = model.train_mahalanobis_max
     out, far = [], []
     for k, name in enumerate(model.factor_names):
         if v[k] < lo[k] or v[k] > hi[k]:

@@ -10,6 +10,7 @@ import io
 import json
 import zipfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,24 @@ class Model:
     @property
     def factor_max(self) -> np.ndarray:
         return self.train_factors.max(axis=0)
+
+    @cached_property
+    def factor_precision(self) -> np.ndarray:
+        """Pseudo-inverse of the training factors' covariance (m, m), for Mahalanobis distances."""
+        f = self.train_factors
+        if len(f) < 2 or f.shape[1] == 0:
+            return np.zeros((f.shape[1], f.shape[1]))
+        return np.linalg.pinv(np.atleast_2d(np.cov(f, rowvar=False)))
+
+    def mahalanobis(self, factors: np.ndarray) -> np.ndarray:
+        """Distance of factors (..., m) from the training takes' mean, in units of their covariance."""
+        z = np.asarray(factors, dtype=float) - self.train_factors.mean(axis=0)
+        return np.sqrt(np.maximum(np.einsum("...i,ij,...j->...", z, self.factor_precision, z), 0.0))
+
+    @cached_property
+    def train_mahalanobis_max(self) -> float:
+        """The largest Mahalanobis distance of a training take."""
+        return float(self.mahalanobis(self.train_factors).max()) if len(self.train_factors) else 0.0
 
     @property
     def default_sequence(self) -> tuple[str, ...]:

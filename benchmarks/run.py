@@ -1,0 +1,146 @@
+"""Speed benchmarks: mrhmm against the reference libraries, measured in the same run (`make bench`).
+
+1. One EM iteration on the built-in 14-take corpus against hmmlearn's GaussianHMM (18 states,
+   left-to-right, diagonal) on the same 180-dim frames; target ≥ 10× faster.
+2. MLPG for 60 dimensions at T = 100 and T = 10,000 against nnmnkwii.paramgen.mlpg; target ≥ 10×.
+3. `generate` of a 100-frame catch end to end (factors -> Motion); target < 1 ms.
+4. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from mrhmm import Corpus
+from mrhmm.features import deltas
+from mrhmm.generate import generate
+from mrhmm.hmm import chain_forward_backward
+from mrhmm.mlpg import mlpg
+from mrhmm.synth import write_corpus
+from mrhmm.train import TrainConfig, train
+
+
+def best_time(fn, repeat: int = 5, number: int = 1) -> float:
+    """Seconds per call: the best of ``repeat`` runs of ``number`` calls."""
+    fn()
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn()
+        out.append((time.perf_counter() - t0) / number)
+    return min(out)
+
+
+def row(name: str, ours: float, ref: float | None, ref_name: str, target: str) -> None:
+    ratio = f"{ref / ours:7.1f}×" if ref else "    —   "
+    ref_txt = f"{ref * 1e3:9.3f} ms" if ref else "        —   "
+    print(f"{name:<44} {ours * 1e3:9.3f} ms  {ref_name:<22} {ref_txt}  {ratio}  {target}")
+
+
+def em_iteration(corpus: Corpus, mode: str) -> float:
+    """Seconds per EM iteration: (time of 11 iterations − time of 1) / 10, all else equal."""
+    cfg = dict(mode=mode, tol=-1e30)
+    t11 = best_time(lambda: train(corpus, TrainConfig(iterations=11, **cfg)), repeat=3)
+    t1 = best_time(lambda: train(corpus, TrainConfig(iterations=1, **cfg)), repeat=3)
+    return (t11 - t1) / 10
+
+
+def hmmlearn_iteration(corpus: Corpus) -> float | None:
+    try:
+        from hmmlearn.hmm import GaussianHMM
+    except ImportError:
+        return None
+    model = train(corpus, TrainConfig(iterations=0))
+    X = np.concatenate([deltas(model.representation.encode(t.motion)) for t in corpus.takes])
+    lengths = [t.motion.n_frames for t in corpus.takes]
+    K = 18
+    trans = np.zeros((K, K))
+    for k in range(K):
+        trans[k, k] = 0.8 if k + 1 < K else 1.0
+        if k + 1 < K:
+            trans[k, k + 1] = 0.2
+    start = np.zeros(K)
+    start[0] = 1.0
+    seq = np.linspace(0, K, len(X), endpoint=False).astype(int)
+    means = np.array([X[seq == k].mean(axis=0) for k in range(K)])
+    covars = np.array([X[seq == k].var(axis=0) + 1e-2 for k in range(K)])
+
+    def one() -> None:
+        h = GaussianHMM(n_components=K, covariance_type="diag", n_iter=1, init_params="", params="stmc", tol=-np.inf)
+        h.startprob_, h.transmat_, h.means_, h.covars_ = start, trans, means, covars
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            h.fit(X, lengths)
+
+    t_fit1 = best_time(one, repeat=5)
+
+    def three() -> None:
+        h = GaussianHMM(n_components=K, covariance_type="diag", n_iter=3, init_params="", params="stmc", tol=-np.inf)
+        h.startprob_, h.transmat_, h.means_, h.covars_ = start, trans, means, covars
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            h.fit(X, lengths)
+
+    return (best_time(three, repeat=5) - t_fit1) / 2
+
+
+def numpy_forward_backward(logb: np.ndarray, log_stay: np.ndarray, log_leave: np.ndarray) -> float:
+    """A vectorised numpy forward–backward over a left-to-right chain (loop over frames only)."""
+    T, K = logb.shape
+    alpha = np.full((T, K), -np.inf)
+    alpha[0, 0] = logb[0, 0]
+    for t in range(1, T):
+        moved = np.concatenate([[-np.inf], alpha[t - 1, :-1] + log_leave[:-1]])
+        alpha[t] = np.logaddexp(alpha[t - 1] + log_stay, moved) + logb[t]
+    beta = np.full((T, K), -np.inf)
+    beta[-1, -1] = log_leave[-1]
+    for t in range(T - 2, -1, -1):
+        nxt = logb[t + 1] + beta[t + 1]
+        beta[t] = np.logaddexp(log_stay + nxt, np.concatenate([log_leave[:-1] + nxt[1:], [-np.inf]]))
+    total = np.logaddexp.reduce(alpha[-1] + beta[-1])
+    np.exp(alpha + beta - total)
+    return float(total)
+
+
+def main() -> int:
+    print(f"mrhmm benchmarks (python {sys.version.split()[0]}, numpy {np.__version__}); times are the best of several runs\n")
+    print(f"{'what':<44} {'mrhmm':>12}  {'reference':<22} {'':>12}  {'ratio':>8}  target")
+    with tempfile.TemporaryDirectory() as tmp:
+        corpus = Corpus.load(write_corpus(Path(tmp) / "corpus", n_takes=14, seed=0))
+    ref = hmmlearn_iteration(corpus)
+    for mode in ("isolated", "embedded"):
+        row(f"EM iteration, 14 takes, {corpus.n_frames} frames, {mode}", em_iteration(corpus, mode), ref,
+            "hmmlearn GaussianHMM", "≥ 10×")
+    try:
+        from nnmnkwii.paramgen import mlpg as nn_mlpg
+    except ImportError:
+        nn_mlpg = None
+    windows = [(0, 0, np.array([1.0])), (1, 1, np.array([-0.5, 0.0, 0.5])), (1, 1, np.array([1.0, -2.0, 1.0]))]
+    rng = np.random.default_rng(0)
+    for T in (100, 10_000):
+        means, var = rng.normal(size=(T, 180)), rng.uniform(0.5, 2.0, (T, 180))
+        ours = best_time(lambda: mlpg(means, var), repeat=7, number=20 if T == 100 else 2)
+        theirs = best_time(lambda: nn_mlpg(means, var, windows), repeat=5, number=5 if T == 100 else 1) if nn_mlpg else None
+        row(f"MLPG, 60 dims, T = {T}", ours, theirs, "nnmnkwii mlpg", "≥ 10×")
+    model = train(corpus)
+    factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
+    row("generate, 100-frame catch (factors -> Motion)", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
+        None, "", "< 1 ms")
+    logb = rng.normal(-50, 10, (1500, 21))
+    stay = np.full(21, 0.8)
+    row("forward-backward, 1500 frames × 21 states", best_time(
+        lambda: chain_forward_backward(logb, np.log(stay), np.log1p(-stay), np.r_[0.0, np.full(20, -np.inf)],
+                                       np.r_[np.full(20, -np.inf), np.log(0.2)]), repeat=7, number=10),
+        best_time(lambda: numpy_forward_backward(logb, np.log(stay), np.log1p(-stay)), repeat=5), "numpy (vectorised)", "numba pays")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
