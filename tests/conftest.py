@@ -10,6 +10,8 @@ import pytest
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CMU = sorted((SHARED / "data" / "cmu").glob("*.bvh"))
+if not CMU:
+    raise RuntimeError(f"no CMU BVH files in {SHARED / 'data' / 'cmu'}: the tests expect the shared/ folder beside the repository")
 ORDERS = ["".join(p) for p in itertools.permutations("XYZ")]
 
 
