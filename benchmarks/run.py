@@ -4,7 +4,8 @@
    left-to-right, diagonal) on the same 180-dim frames; target ≥ 10× faster.
 2. MLPG for 60 dimensions at T = 100 and T = 10,000 against nnmnkwii.paramgen.mlpg; target ≥ 10×.
 3. `generate` of a 100-frame catch end to end (factors -> Motion); target < 1 ms.
-4. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
+4. Rendering 100 frames at 640×480; target well under 10 s.
+5. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
 """
 
 from __future__ import annotations
@@ -133,6 +134,11 @@ def main() -> int:
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
     row("generate, 100-frame catch (factors -> Motion)", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
         None, "", "< 1 ms")
+    from mrhmm.render import render_frames
+
+    motion = generate(model, factors, frames=100)
+    row("render 100 frames at 640×480 (ray-caster)", best_time(lambda: render_frames(motion, size=(640, 480)), repeat=2),
+        None, "", "well under 10 s")
     logb = rng.normal(-50, 10, (1500, 21))
     stay = np.full(21, 0.8)
     row("forward-backward, 1500 frames × 21 states", best_time(

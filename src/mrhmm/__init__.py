@@ -1,20 +1,27 @@
 """mrhmm: motion synthesis with multiple-regression hidden Markov models.
 
-Public API: BVH I/O and kinematics, labels, corpora and features (the pipeline's front end).
+The pipeline: BVH / labels / corpus in -> features -> train (EM) -> generate (durations, MLPG) -> BVH,
+video, evaluation. Everything a user needs is importable from here.
 """
 
 from .bvh import Motion, format_bvh, parse_bvh, read_bvh, write_bvh
 from .corpus import Corpus, Take
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .features import Representation, deltas, fit_representation, unwrap_degrees, wrap_degrees
+from .generate import Generation, generate, synthesize, write_generation
 from .labels import Segment, format_lab, read_lab, write_lab
+from .mlpg import mlpg
+from .model import Model
+from .render import load_scene, render, render_frames
 from .skeleton import Skeleton, euler_to_matrix, forward_kinematics
+from .train import TrainConfig, train
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "BvhError", "Corpus", "CorpusError", "FactorError", "LabelError", "ModelError", "Motion", "MrhmmError",
-    "Representation", "Segment", "Skeleton", "Take", "deltas", "euler_to_matrix", "fit_representation",
-    "format_bvh", "format_lab", "forward_kinematics", "parse_bvh", "read_bvh", "read_lab", "unwrap_degrees",
-    "wrap_degrees", "write_bvh", "write_lab",
+    "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
+    "MrhmmError", "Representation", "Segment", "Skeleton", "Take", "TrainConfig", "deltas", "euler_to_matrix",
+    "fit_representation", "format_bvh", "format_lab", "forward_kinematics", "generate", "load_scene", "mlpg",
+    "parse_bvh", "read_bvh", "read_lab", "render", "render_frames", "synthesize", "train", "unwrap_degrees",
+    "wrap_degrees", "write_bvh", "write_generation", "write_lab",
 ]

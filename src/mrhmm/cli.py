@@ -165,6 +165,30 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    from .bvh import read_bvh
+    from .render import load_scene, render
+
+    try:
+        w, h = (int(x) for x in args.size.lower().split("x"))
+    except ValueError:
+        raise MrhmmError(f"--size {args.size!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    if w < 16 or h < 16 or w > 4096 or h > 4096:
+        raise MrhmmError(f"--size {args.size!r}: width and height must be 16 to 4096 pixels")
+    view = None
+    if args.camera:
+        try:
+            az, el, dist, fov = (float(x) if x.strip() not in ("", "auto") else None for x in args.camera.split(","))
+        except ValueError:
+            raise MrhmmError(f"--camera {args.camera!r}: expected azimuth,elevation,distance,fov (distance may be 'auto')") from None
+        view = (az if az is not None else 35.0, el if el is not None else 12.0, dist, fov if fov is not None else 40.0)
+    scene = load_scene(args.motion, args.ball)
+    other = read_bvh(args.compare) if args.compare else None
+    out = render(scene, args.output, compare=other, size=(w, h), sheet=args.sheet, view=view, progress=True)
+    print(f"wrote {out}")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -216,6 +240,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
     p.set_defaults(func=_generate)
+
+    p = sub.add_parser("render", help="render a motion to MP4, GIF or a PNG contact sheet (headless)")
+    p.add_argument("motion", help="BVH file (its .lab and generation .json beside it are used when present)")
+    p.add_argument("-o", "--output", required=True, help="OUT.mp4, OUT.gif or OUT.png")
+    p.add_argument("--ball", help="JSON with the ball's positions (a generation's OUT.json or a corpus take's .ball.json)")
+    p.add_argument("--compare", help="a second BVH drawn as a translucent ghost (e.g. the ground truth)")
+    p.add_argument("--sheet", type=int, help="with .png: a contact sheet of N evenly spaced frames in a row")
+    p.add_argument("--size", default="640x480", help="WIDTHxHEIGHT in pixels (default 640x480; per tile for --sheet)")
+    p.add_argument("--camera", help="azimuth,elevation,distance,fov in degrees and scene units (distance 'auto' frames the motion)")
+    p.set_defaults(func=_render)
 
     p = sub.add_parser("demo", help="the reference job: simulate a corpus, train, generate an unseen catch, report")
     p.add_argument("out_dir", nargs="?", default="out/demo", help="output folder (default out/demo)")

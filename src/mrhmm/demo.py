@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from .bvh import write_bvh
 from .corpus import Corpus
 from .generate import synthesize, write_generation
 from .labels import write_lab
+from .render import render_files
 from .synth import Style, draw_ball, ground_truth, write_corpus
 from .train import train
 
@@ -53,12 +53,8 @@ def run_demo(out: Path) -> dict:
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "
           f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm)")
     outputs = list(paths) + [out / "ground_truth.bvh"]
-    try:
-        from .render import render_files
-
-        outputs += render_files(out / "catch.bvh", out / "catch.json", out, compare=out / "ground_truth.bvh")
-    except ImportError:
-        print("   (rendering is not available in this installation)", file=sys.stderr)
+    outputs += render_files(out / "catch.bvh", out / "catch.json", out, compare=out / "ground_truth.bvh")
+    print("4. rendered the catch (ground truth as a green ghost)")
     print(f"done in {time.perf_counter() - t0:.1f} s. Results in {out}/:")
     for p in outputs:
         print(f"   {p}")

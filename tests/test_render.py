@@ -1,0 +1,113 @@
+"""Rendering: the camera model, occlusion, a golden image, and video files that decode."""
+
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from mrhmm import parse_bvh
+from mrhmm.cli import main
+from mrhmm.render import Camera, Canvas, draw_sphere, render, render_frames, Scene
+
+GOLDEN = Path(__file__).parent / "golden" / "tiny.png"
+TINY = """HIERARCHY
+ROOT Hips
+{
+ OFFSET 0 0 0
+ CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+ JOINT LeftLeg
+ {
+  OFFSET 10 0 0
+  CHANNELS 3 Zrotation Xrotation Yrotation
+  End Site
+  {
+   OFFSET 0 -90 0
+  }
+ }
+ JOINT Spine
+ {
+  OFFSET 0 10 0
+  CHANNELS 3 Zrotation Xrotation Yrotation
+  JOINT RightArm
+  {
+   OFFSET -15 50 0
+   CHANNELS 3 Zrotation Xrotation Yrotation
+   End Site
+   {
+    OFFSET -50 0 0
+   }
+  }
+ }
+}
+MOTION
+Frames: 3
+Frame Time: 0.0333333
+0 90 0 0 0 0 0 0 0 0 0 0 -30 0 0
+0 92 0 0 10 0 5 0 0 0 0 0 -10 0 0
+0 94 0 0 20 0 10 0 0 0 0 0 10 0 0
+"""
+
+
+def blank(cam):
+    return Canvas(np.zeros((cam.height, cam.width, 3)), np.full((cam.height, cam.width), np.inf))
+
+
+def test_sphere_lands_where_the_camera_predicts():
+    cam = Camera(np.array([0.0, 0.0, 10.0]), np.zeros(3), fov=40.0, width=200, height=150)
+    centre = np.array([1.0, 0.5, 0.0])
+    (c, r), depth = cam.project(centre)
+    # pinhole: focal = (H/2)/tan(fov/2); the camera looks down −Z with +X to the right of the image
+    f = 75 / np.tan(np.radians(20))
+    assert np.isclose(depth, 10.0) and np.isclose(c, 100 + f * 0.1) and np.isclose(r, 75 - f * 0.05)
+    canvas = blank(cam)
+    draw_sphere(canvas, cam, cam.rays(), centre, 0.1, np.array([1.0, 0.0, 0.0]))
+    hit = np.argwhere(np.isfinite(canvas.depth))
+    np.testing.assert_allclose(hit.mean(axis=0), [r - 0.5, c - 0.5], atol=0.6)
+    assert np.isclose(canvas.depth[int(r), int(c)], np.linalg.norm(cam.eye - centre) - 0.1, atol=0.01)  # distance along the ray
+
+
+def test_nearer_sphere_hides_farther_one():
+    cam = Camera(np.array([0.0, 0.0, 10.0]), np.zeros(3), width=64, height=48)
+    rays = cam.rays()
+    for order in ((0, 1), (1, 0)):  # the drawing order must not matter
+        canvas = blank(cam)
+        spheres = [(np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])), (np.array([0.0, 0.0, 3.0]), np.array([0.0, 0.0, 1.0]))]
+        for k in order:
+            draw_sphere(canvas, cam, rays, spheres[k][0], 0.5, spheres[k][1])
+        centre = canvas.colour[24, 32]
+        assert centre[2] > 0.5 and centre[0] == 0.0  # blue (the nearer one) wins
+        assert np.isclose(canvas.depth[24, 32], 7.0 - 0.5, atol=0.02)
+
+
+def test_golden_image():
+    motion = parse_bvh(TINY)
+    img = render_frames(motion, size=(48, 36), frames=[1], captions=False)[0]
+    # the reference was written once by this renderer (iio.imwrite(GOLDEN, img)) and checked by eye
+    golden = iio.imread(GOLDEN)
+    diff = np.abs(img.astype(int) - golden.astype(int))
+    assert img.shape == golden.shape and (diff > 2).mean() < 0.01
+
+
+def test_mp4_gif_and_sheet_decode(tmp_path):
+    motion = parse_bvh(TINY)
+    ball = np.array([[0.0, 150.0, 60.0], [np.nan] * 3, [0.0, 140.0, 40.0]])
+    scene = Scene(motion, ["a", "b", "b"], ball, 8.0)
+    mp4 = render(scene, tmp_path / "m.mp4", size=(64, 48))
+    frames = np.stack(list(iio.imiter(mp4)))
+    assert frames.shape[:3] == (3, 48, 64)
+    gif = np.stack(list(iio.imiter(render(scene, tmp_path / "m.gif", size=(64, 48)))))
+    assert gif.shape[0] == 3 and gif.shape[1:3] == (48, 64)
+    sheet = iio.imread(render(scene, tmp_path / "s.png", size=(40, 50), sheet=3))
+    assert sheet.shape[:2] == (50, 3 * 40 + 2 * 4)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.gif", "m.mp4", "s.png"]  # no temp files left
+
+
+def test_render_command(tmp_path, capsys):
+    bvh = tmp_path / "t.bvh"
+    bvh.write_text(TINY)
+    assert main(["render", str(bvh), "-o", str(tmp_path / "t.png"), "--sheet", "2", "--size", "40x30"]) == 0
+    assert (tmp_path / "t.png").exists()
+    assert main(["render", str(bvh), "-o", str(tmp_path / "t.avi")]) == 2
+    assert main(["render", str(bvh), "-o", str(tmp_path / "t.png"), "--size", "big"]) == 2
+    assert "WIDTHxHEIGHT" in capsys.readouterr().err
