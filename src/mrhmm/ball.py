@@ -35,7 +35,8 @@ def hand_points(motion: Motion) -> np.ndarray | None:
 
 def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], catch: np.ndarray, velocity: np.ndarray,
               unit_cm: float = 1.0, lead_time: float = 1.0) -> tuple[np.ndarray, int | None]:
-    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact), and the contact frame.
+    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact, or below the
+    floor y = 0 on its way in), and the contact frame.
 
     At the contact frame the ball is at ``catch``; after it, between the hand points (so a generated
     catch that misses shows as a jump), from the end of keep in the right hand, ballistic after throw.
@@ -50,6 +51,7 @@ def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], cat
     dt = (np.arange(c) - c) * ft
     show = dt >= -lead_time
     out[:c][show] = catch + np.outer(dt[show], velocity) + 0.5 * np.outer(dt[show] ** 2, g)
+    out[:c][out[:c, 1] < 0] = np.nan  # not yet thrown: the arc would be below the floor
     hands = hand_points(motion)
     throw = next((s for s in segments if s.name == "throw" and s.start >= keep.end), None)
     release = throw.end if throw is not None else keep.end

@@ -189,6 +189,28 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from .corpus import Corpus
+    from .evaluate import evaluate, table, write_report
+    from .model import Model
+    from .train import TrainConfig
+
+    corpus = _prepare_corpus(Corpus.load(args.corpus), args)
+    cfg = TrainConfig()
+    if args.model:
+        settings = Model.load(args.model).settings
+        cfg = TrainConfig(**{k: v for k, v in settings.items() if k in TrainConfig.__dataclass_fields__})
+    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed)
+    path = write_report(report, corpus, args.output, cfg)
+    print("leave one take out:")
+    print(table(report["loto"]["mean"]))
+    if "unseen" in report:
+        print(f"\nunseen balls inside the training range ({len(report['unseen']['inside']['cases'])}):")
+        print(table(report["unseen"]["inside"]["mean"]))
+    print(f"\nwrote {path} and metrics.json, plots beside it")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -250,6 +272,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="640x480", help="WIDTHxHEIGHT in pixels (default 640x480; per tile for --sheet)")
     p.add_argument("--camera", help="azimuth,elevation,distance,fov in degrees and scene units (distance 'auto' frames the motion)")
     p.set_defaults(func=_render)
+
+    p = sub.add_parser("evaluate", help="held-out takes, unseen balls and baselines: a report with tables and plots")
+    p.add_argument("corpus", help="corpus folder with catch factors")
+    p.add_argument("-o", "--output", required=True, help="report folder (report.md, metrics.json, PNG plots)")
+    p.add_argument("--model", help="take the training settings from this model file")
+    p.add_argument("--balls", type=int, default=20, help="unseen balls inside the training range (simulated corpora)")
+    p.add_argument("--seed", type=int, default=0, help="seed for the unseen balls")
+    p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
+    p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("demo", help="the reference job: simulate a corpus, train, generate an unseen catch, report")
     p.add_argument("out_dir", nargs="?", default="out/demo", help="output folder (default out/demo)")

@@ -77,11 +77,23 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     return out, d
 
 
-def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: int | None) -> tuple[np.ndarray, np.ndarray]:
-    """The state ids of the sequence (K,) and their durations in frames (K,)."""
+def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: int | None,
+               primitive_frames: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The state ids of the sequence (K,) and their durations in frames (K,).
+
+    With ``primitive_frames`` (one count per primitive of the sequence) each primitive gets exactly that
+    many frames, shared among its states by the HTS rule; otherwise the whole sequence gets ``frames``.
+    """
     ids = np.array([model.state(p, k) for p in sequence for k in range(model.n_states)])
     dur_mean = model.dur_H[ids] @ np.concatenate([xi, np.zeros(model.dur_H.shape[1] - len(xi))])
-    return ids, state_durations(dur_mean, model.dur_var[ids], frames)
+    if primitive_frames is None:
+        return ids, state_durations(dur_mean, model.dur_var[ids], frames)
+    if len(primitive_frames) != len(sequence):
+        raise MrhmmError(f"{len(primitive_frames)} primitive lengths for a sequence of {len(sequence)} primitives")
+    S = model.n_states
+    dur = np.concatenate([state_durations(dur_mean[k * S : (k + 1) * S], model.dur_var[ids[k * S : (k + 1) * S]], int(n))
+                          for k, n in enumerate(primitive_frames)])
+    return ids, dur
 
 
 def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
@@ -111,13 +123,17 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
 
 
 def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
-               sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> Generation:
-    """Generate a motion with its labels, durations, warnings and (for catch factors) the ball's path."""
+               sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
+               primitive_frames: list[int] | None = None) -> Generation:
+    """Generate a motion with its labels, durations, warnings and (for catch factors) the ball's path.
+
+    ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does).
+    """
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
     xi = model.xi(v)
     seq = _sequence(model, sequence)
-    ids, dur = state_plan(model, xi, seq, frames)
+    ids, dur = state_plan(model, xi, seq, frames, primitive_frames)
     motion = model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time, "generated")
     per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
     ends = np.cumsum(per_prim)
