@@ -8,8 +8,8 @@ import pytest
 
 from mrhmm import Corpus
 from mrhmm.cli import main
-from mrhmm.evaluate import (angle_rmse, baseline, contact_distance, evaluate, mean_abs_jerk, position_rmse, resample,
-                            write_report)
+from mrhmm.evaluate import (angle_rmse, baseline, contact_distance, evaluate, mean_abs_jerk, pose_rmse, position_rmse,
+                            resample, write_report)
 from mrhmm.synth import perform, write_corpus
 from mrhmm.train import TrainConfig, train
 
@@ -30,6 +30,7 @@ def test_metrics_on_known_cases(perf):
     assert position_rmse(m, m) == 0 and angle_rmse(m, m) == 0
     assert np.isclose(position_rmse(m, shifted(m, 1.0)), 1.0)  # every joint 1 cm away
     assert np.isclose(position_rmse(m, shifted(m, 1.0), unit_cm=5.6444), 5.6444)
+    assert pose_rmse(m, shifted(m, 1.0)) < 1e-9 and pose_rmse(m, m) == 0  # where it stands is not the pose
     assert contact_distance(m, perf.contact_frame, perf.catch_position) < 1e-6
     assert np.isclose(contact_distance(shifted(m, 1.0), perf.contact_frame, perf.catch_position), 1.0)
     assert mean_abs_jerk(shifted(m, 5.0)) == pytest.approx(mean_abs_jerk(m))  # a constant offset has no jerk

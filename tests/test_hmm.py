@@ -110,3 +110,24 @@ def test_against_hmmlearn_left_to_right(rng):
     ref_score, ref_path = ref.decode(X, algorithm="viterbi")
     np.testing.assert_allclose(score, ref_score, rtol=1e-10)
     np.testing.assert_array_equal(path, ref_path)
+
+
+def test_hsmm_viterbi_against_enumeration(rng):
+    """Semi-Markov Viterbi: every split of T frames into K ordered non-empty runs, scored with Gaussian durations."""
+    from mrhmm.hmm import hsmm_viterbi
+
+    T, K = 9, 3
+    logb = rng.normal(-3, 2, (T, K))
+    mean, var = np.array([2.0, 4.0, 3.0]), np.array([1.0, 2.0, 0.5])
+    best, best_pos = -np.inf, None
+    for cuts in itertools.combinations(range(1, T), K - 1):
+        edges = (0,) + cuts + (T,)
+        pos = np.concatenate([[k] * (edges[k + 1] - edges[k]) for k in range(K)]).astype(int)
+        d = np.diff(edges)
+        s = logb[np.arange(T), pos].sum() - 0.5 * np.sum(np.log(2 * np.pi * var) + (d - mean) ** 2 / var)
+        if s > best:
+            best, best_pos = s, pos
+    pos, score = hsmm_viterbi(logb, mean, var)
+    np.testing.assert_allclose(score, best, rtol=1e-12)
+    np.testing.assert_array_equal(pos, best_pos)
+    assert hsmm_viterbi(logb[:2], mean, var)[1] == -np.inf  # fewer frames than states

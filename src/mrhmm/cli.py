@@ -211,6 +211,51 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _corpus_import(args: argparse.Namespace) -> int:
+    from .importer import import_corpus
+
+    out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm)
+    print(describe_corpus(out))
+    return 0
+
+
+def _corpus_factors(args: argparse.Namespace) -> int:
+    from .ball import FACTOR_NAMES
+    from .corpus import Corpus
+    from .importer import factors_from_hands, write_factors
+
+    if not args.from_hands:
+        raise MrhmmError("say where the factors come from: --from-hands")
+    corpus = Corpus.load(args.corpus)
+    f = factors_from_hands(corpus, args.window)
+    path = write_factors(corpus, f)
+    for t, row in zip(corpus.takes, f):
+        print(f"{t.name:<20} " + " ".join(f"{n}={v:.4g}" for n, v in zip(FACTOR_NAMES, row)))
+    print(f"wrote {path} (the old one is {path.name}.bak)")
+    return 0
+
+
+def _align(args: argparse.Namespace) -> int:
+    from .align import align_corpus
+    from .corpus import Corpus
+    from .model import Model
+
+    corpus = Corpus.load(args.corpus)
+    model = Model.load(args.model) if args.model else None
+    seq = tuple(args.sequence.split()) if args.sequence else None
+    out = Path(args.output) if args.output else Path(args.corpus) / "aligned"
+    results = align_corpus(corpus, model, seq, out)
+    errs = [r.boundary_error for r in results if r.boundary_error is not None]
+    mean_err = sum(errs) / len(errs) if errs else 0.0
+    for r in results:
+        err = "" if r.boundary_error is None else f"  boundary error {r.boundary_error:.2f} frames vs its labels"
+        print(f"{r.take:<20} " + " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in r.segments) + err)
+    if errs:
+        print(f"mean boundary error against the hand labels: {mean_err:.2f} frames over {len(errs)} takes")
+    print(f"wrote {len(results)} label files to {out}/")
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -281,6 +326,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed for the unseen balls")
     p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
     p.set_defaults(func=_evaluate)
+
+    p = sub.add_parser("corpus", help="build a corpus from your own BVH files, derive factors")
+    csub = p.add_subparsers(dest="corpus_command", required=True, metavar="ACTION")
+    q = csub.add_parser("import", help="build a corpus folder from BVH files (FILE or FILE:START-END)")
+    q.add_argument("files", nargs="+", help="BVH files; FILE:START-END imports frames START..END as its own take")
+    q.add_argument("-o", "--output", required=True, help="new corpus folder")
+    q.add_argument("--labels", nargs="+", help="one HTK .lab per BVH, in the same order")
+    q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
+    q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
+    q.add_argument("--unit-cm", type=float, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
+    q.set_defaults(func=_corpus_import)
+    q = csub.add_parser("factors", help="write catch factors into takes.csv (a backup is kept)")
+    q.add_argument("corpus", help="corpus folder")
+    q.add_argument("--from-hands", action="store_true", help="catch position and velocity from the hands at contact")
+    q.add_argument("--window", type=int, default=3, help="frames before contact for the velocity (default 3)")
+    q.set_defaults(func=_corpus_factors)
+
+    p = sub.add_parser("align", help="label takes by forced alignment (Viterbi through the primitive models)")
+    p.add_argument("corpus", help="corpus folder")
+    p.add_argument("--model", help="model to align with; without it, a flat start from the sequence")
+    p.add_argument("--sequence", help="primitive sequence of every take (default: its labels', or the model's)")
+    p.add_argument("-o", "--output", help="folder for the .lab files (default CORPUS/aligned)")
+    p.set_defaults(func=_align)
 
     p = sub.add_parser("demo", help="the reference job: simulate a corpus, train, generate an unseen catch, report")
     p.add_argument("out_dir", nargs="?", default="out/demo", help="output folder (default out/demo)")

@@ -67,7 +67,9 @@ class Corpus:
 
     @property
     def primitives(self) -> tuple[str, ...]:
-        """Primitive names in order of first appearance."""
+        """Primitive names: corpus.toml's ``primitives`` list if it has one, else in order of first appearance."""
+        if isinstance(self.meta.get("primitives"), list):
+            return tuple(str(p) for p in self.meta["primitives"])
         seen: dict[str, None] = {}
         for t in self.takes:
             for s in t.segments:
@@ -107,6 +109,11 @@ class Corpus:
                 meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
             except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
                 raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
+        listed = meta.get("primitives")
+        if listed is not None:
+            if not (isinstance(listed, list) and listed and all(isinstance(p, str) and p for p in listed)):
+                raise CorpusError(f"{toml_path}: 'primitives' must be a non-empty list of names")
+            primitives = set(listed) if primitives is None else primitives & set(listed)
         rows = _read_rows(csv_path)
         header, body = rows[0], rows[1:]
         factor_names = tuple(header[1][3:])

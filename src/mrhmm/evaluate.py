@@ -41,6 +41,12 @@ def position_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> float:
     return float(np.sqrt(np.mean(np.sum((a.positions() - b.positions()) ** 2, axis=-1)))) * unit_cm
 
 
+def pose_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> float:
+    """Position RMSE with each frame's root moved to the origin (the pose, without where it stands), in cm."""
+    pa, pb = a.positions(), b.positions()
+    return float(np.sqrt(np.mean(np.sum(((pa - pa[:, :1]) - (pb - pb[:, :1])) ** 2, axis=-1)))) * unit_cm
+
+
 def per_joint_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> np.ndarray:
     """Position RMSE of every joint (J,), in cm."""
     return np.sqrt(np.mean(np.sum((a.positions() - b.positions()) ** 2, axis=-1), axis=0)) * unit_cm
@@ -73,6 +79,7 @@ class Scores:
     """One method on one case: RMSEs (cm, degrees), contact distance (cm), jerk (m/s³) of generated and reference."""
 
     position_rmse: float
+    pose_rmse: float
     angle_rmse: float
     contact_cm: float
     jerk: float
@@ -80,7 +87,7 @@ class Scores:
 
 
 def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: float) -> Scores:
-    return Scores(position_rmse(gen, ref, unit_cm), angle_rmse(gen, ref), contact_distance(gen, contact, point, unit_cm),
+    return Scores(position_rmse(gen, ref, unit_cm), pose_rmse(gen, ref, unit_cm), angle_rmse(gen, ref), contact_distance(gen, contact, point, unit_cm),
                   mean_abs_jerk(gen, unit_cm), mean_abs_jerk(ref, unit_cm))
 
 
@@ -251,15 +258,15 @@ def evaluate(corpus: Corpus, config: TrainConfig = TrainConfig(), n_balls: int =
 
 def table(mean: dict) -> str:
     """A markdown table of the methods' mean metrics."""
-    lines = ["| method | joint position RMSE (cm) | joint angle RMSE (°) | hands to ball at contact (cm) | jerk (m/s³) | contact-time error (frames) |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| method | joint position RMSE (cm) | pose RMSE, root-relative (cm) | joint angle RMSE (°) | hands to ball at contact (cm) "
+             "| jerk (m/s³) | contact-time error (frames) |", "|---|---|---|---|---|---|---|"]
     ref_jerk = mean["MRHMM"]["jerk_reference"]
     for m in METHODS:
         s = mean[m]
         ct = s.get("contact_time_mae_frames")
-        lines.append(f"| {m} | {s['position_rmse']:.1f} | {s['angle_rmse']:.1f} | {s['contact_cm']:.1f} | {s['jerk']:.1f} | "
+        lines.append(f"| {m} | {s['position_rmse']:.1f} | {s['pose_rmse']:.1f} | {s['angle_rmse']:.1f} | {s['contact_cm']:.1f} | {s['jerk']:.1f} | "
                      f"{'' if ct is None else f'{ct:.1f}'} |")
-    lines.append(f"| *recorded / ground truth* | 0 | 0 | — | {ref_jerk:.1f} | 0 |")
+    lines.append(f"| *recorded / ground truth* | 0 | 0 | 0 | — | {ref_jerk:.1f} | 0 |")
     return "\n".join(lines)
 
 
@@ -290,7 +297,9 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, config: Trai
           table(report["loto"]["mean"]), ""]
     if n < 8:
         md += [f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
-               "the regression is held up by the ridge, and these numbers say little about unseen balls.", ""]
+               "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
+               "about unseen balls. Where takes stand at different places in the capture volume, the joint-position RMSE "
+               "is mostly that offset; the root-relative pose RMSE shows the pose alone.", ""]
     if "unseen" in report:
         ins, outs = report["unseen"]["inside"], report["unseen"]["outside"]
         md += ["## Unseen balls", "",

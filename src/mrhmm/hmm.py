@@ -195,3 +195,44 @@ def align(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, log
         pos[seg_bounds[g] : seg_bounds[g + 1]] = path
         scores[g] = best
     return pos, scores
+
+
+@njit(cache=True)
+def hsmm_viterbi(logb, dur_mean, dur_var):  # noqa: ANN001, ANN201
+    """Best segmentation of T frames into the K chain states in order, each state k lasting d frames with a
+    Gaussian duration log-density N(d; m_k, v_k) (a hidden semi-Markov model, as HTS aligns).
+
+    Returns the chain position of every frame (T,) and the best log score (−inf if T < K).
+    Durations are searched up to m_k + 5√v_k frames (at least 2 m_k).
+    """
+    T, K = logb.shape
+    cum = np.zeros((T + 1, K))
+    for k in range(K):
+        for t in range(T):
+            cum[t + 1, k] = cum[t, k] + logb[t, k]
+    best = np.full((T + 1, K), NEG_INF)
+    arg = np.zeros((T + 1, K), dtype=np.int64)
+    for k in range(K):
+        dmax = int(max(dur_mean[k] + 5.0 * np.sqrt(dur_var[k]), 2.0 * dur_mean[k], 2.0))
+        for t in range(k + 1, T - (K - 1 - k) + 1):
+            for d in range(1, min(dmax, t - k) + 1):
+                prev = 0.0 if k == 0 else best[t - d, k - 1]
+                if k == 0 and d != t:
+                    continue
+                if prev == NEG_INF:
+                    continue
+                diff = d - dur_mean[k]
+                s = prev - 0.5 * (np.log(2 * np.pi * dur_var[k]) + diff * diff / dur_var[k]) + cum[t, k] - cum[t - d, k]
+                if s > best[t, k]:
+                    best[t, k] = s
+                    arg[t, k] = d
+    pos = np.zeros(T, dtype=np.int64)
+    score = best[T, K - 1]
+    if score == NEG_INF:
+        return pos, score
+    t = T
+    for k in range(K - 1, -1, -1):
+        d = arg[t, k]
+        pos[t - d : t] = k
+        t -= d
+    return pos, score

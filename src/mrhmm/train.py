@@ -249,7 +249,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
     result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
     dur_H, dur_var = fit_durations(seg, result.occ, xi, n_total, cfg)
-    settings = asdict(cfg)
+    settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
     return Model(
         primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur_H, dur_var=dur_var,
         factor_names=corpus.factor_names, factor_mean=mean_f, factor_scale=scale_f, train_factors=f,

@@ -1,0 +1,89 @@
+"""Labelling help: forced alignment (Viterbi through the concatenated primitive models, with state durations) writes .lab files.
+
+With a model, every take is aligned to its primitive sequence (its own labels' sequence, or the one
+given, or the model's default). Without one (flat start), a model is first trained in embedded mode
+from takes split evenly into the sequence, as HTK does, and then used to align.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .corpus import Corpus, Take
+from .errors import ModelError
+from .features import deltas
+from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
+from .labels import Segment, write_lab
+from .model import Model
+from .train import TrainConfig, train
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """A take's aligned primitives, its log score, and the mean |boundary error| (frames) against its hand labels."""
+
+    take: str
+    segments: tuple[Segment, ...]
+    score: float
+    boundary_error: float | None
+
+
+def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: float = 0.3) -> Alignment:
+    """Segment the whole take into the states of ``sequence`` (first state at frame 0, last at the end).
+
+    Semi-Markov Viterbi with the model's state-duration Gaussians (their standard deviation at least
+    ``min_spread`` × the mean, so a model from one or two takes is not over-sure of its timing):
+    without durations, a broad state (a wind-up) can swallow its neighbours.
+    """
+    obs = deltas(model.representation.encode(take.motion))
+    S = model.n_states
+    states = np.array([model.state(p, k) for p in sequence for k in range(S)])
+    if len(obs) < len(states):
+        raise ModelError(f"take {take.name!r}: {len(obs)} frames cannot pass through the {len(states)} states of {' '.join(sequence)}")
+    xi = model.xi(take.factors if len(take.factors) else np.zeros(0))
+    mean = np.einsum("k,sdk->sd", xi, model.H)
+    logb = chain_log_emissions(obs, mean, 1.0 / model.var, gaussian_constants(model.var), states)
+    d_mean = np.maximum(model.dur_H[states] @ np.concatenate([xi, np.zeros(model.dur_H.shape[1] - len(xi))]), 1.0)
+    d_var = np.maximum(model.dur_var[states], (min_spread * d_mean) ** 2)
+    pos, score = hsmm_viterbi(logb, d_mean, d_var)
+    score = np.array([score])
+    prim = pos // S
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(prim)) + 1, [len(obs)]])
+    segs = tuple(Segment(int(a), int(b), sequence[int(prim[a])]) for a, b in zip(bounds[:-1], bounds[1:]))
+    err = None
+    if take.segments and tuple(s.name for s in take.segments) == sequence:
+        err = float(np.mean([abs(a.start - b.start) for a, b in zip(segs[1:], take.segments[1:])])) if len(segs) > 1 else 0.0
+    return Alignment(take.name, segs, float(score[0]), err)
+
+
+def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainConfig = TrainConfig()) -> Model:
+    """Train from takes split evenly into ``sequence`` (embedded mode: the boundaries move during EM)."""
+    takes = []
+    for t in corpus.takes:
+        edges = np.linspace(0, t.motion.n_frames, len(sequence) + 1).round().astype(int)
+        segs = tuple(Segment(int(a), int(b), p) for a, b, p in zip(edges[:-1], edges[1:], sequence))
+        takes.append(Take(t.name, t.motion, segs, t.factors, t.bvh_path, t.lab_path))
+    flat = Corpus(corpus.root, tuple(takes), corpus.factor_names, corpus.meta)
+    return train(flat, TrainConfig(**{**config.__dict__, "mode": "embedded", "kmeans": max(config.kmeans, 10)}))
+
+
+def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path) -> list[Alignment]:
+    """Align every take and write ``<take>.lab`` files into ``out_dir``."""
+    if model is None:
+        if sequence is None:
+            labelled = [t for t in corpus.takes if t.segments]
+            if not labelled:
+                raise ModelError("a flat start needs the primitive sequence (--sequence) or at least one labelled take")
+            sequence = labelled[0].sequence
+        model = flat_start_model(corpus, sequence)
+    out = Path(out_dir)
+    results = []
+    for t in corpus.takes:
+        seq = sequence or (t.sequence if t.segments else model.default_sequence)
+        res = align_take(model, t, tuple(seq))
+        write_lab(list(res.segments), t.motion.frame_time, out / f"{t.name}.lab")
+        results.append(res)
+    return results

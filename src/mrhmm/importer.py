@@ -1,0 +1,119 @@
+"""Bringing a user's own mocap in: build a corpus folder from BVH files, and derive catch factors from the hands."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_text_atomic
+from .ball import FACTOR_NAMES, hand_points
+from .bvh import read_bvh, write_bvh
+from .corpus import Corpus, write_takes_csv
+from .errors import CorpusError
+from .labels import read_lab, write_lab
+
+
+def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str | Path] | None = None,
+                  joints: str | None = None, drop_first: bool = False, unit_cm: float = 1.0) -> Path:
+    """Write a corpus folder from BVH files (reduced to ``joints``: 'moving' or 'A,B,…'), with optional labels.
+
+    A file may be given as ``FILE:START-END`` to import only frames START..END (inclusive) as a take of
+    its own (one capture holding several catches). ``drop_first`` drops frame 0 (the T-pose of CMU
+    conversions); given labels are for the imported frames. The BVHs are written in mrhmm's layout,
+    in their own channel orders.
+    """
+    out = Path(out_dir)
+    pieces = [parse_piece(str(f)) for f in files]
+    paths = [p for p, _ in pieces]
+    if not paths:
+        raise CorpusError("no BVH files to import")
+    if labels is not None and len(labels) != len(paths):
+        raise CorpusError(f"{len(labels)} label files for {len(paths)} BVH files; give one per BVH, in the same order")
+    if (out / "takes.csv").exists():
+        raise CorpusError(f"{out}: already holds a corpus (takes.csv); import into a new folder")
+    motions = []
+    for p, span in pieces:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            m = read_bvh(p)
+        if drop_first:
+            if m.n_frames < 2:
+                raise CorpusError(f"{p}: --drop-first needs at least 2 frames, the file has {m.n_frames}")
+            m = m.slice(1, m.n_frames)
+        if span is not None:
+            a, b = span
+            if b >= m.n_frames:
+                raise CorpusError(f"{p}: frames {a}-{b} asked for, but the file has {m.n_frames} frames (0-{m.n_frames - 1})")
+            m = m.slice(a, b + 1)
+        motions.append(m)
+    keep = None
+    if joints:
+        keep = motions[0].moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+    names = [p.stem + (f"_{span[0]}" if span else "") for p, span in pieces]
+    if len(set(names)) != len(names):
+        raise CorpusError("two BVH files share a name; take names come from the file names and must be unique")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for k, (p, m, name) in enumerate(zip(paths, motions, names)):
+        m = m.select_joints(keep) if keep else m.normalized()
+        write_bvh(m, out / f"{name}.bvh")
+        lab = ""
+        if labels is not None:
+            src = Path(labels[k])
+            write_lab(read_lab(src, m.frame_time, m.n_frames), m.frame_time, out / f"{name}.lab")
+            lab = f"{name}.lab"
+        rows.append((name, f"{name}.bvh", lab, []))
+    write_takes_csv(out / "takes.csv", rows, [])
+    write_text_atomic(out / "corpus.toml", "\n".join([
+        "# imported by `mrhmm corpus import`",
+        f"unit_cm = {unit_cm:g}",
+        f'joints = "{joints or "all"}"',
+        f"drop_first = {str(drop_first).lower()}",
+        "sources = [" + ", ".join(f'"{p}"' for p in paths) + "]",
+        "",
+    ]))
+    return out
+
+
+def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
+    """'FILE' or 'FILE:START-END' (frames, inclusive)."""
+    head, sep, tail = spec.rpartition(":")
+    if sep and tail and "-" in tail and tail.replace("-", "").isdigit():
+        a, b = (int(x) for x in tail.split("-", 1))
+        if b < a:
+            raise CorpusError(f"{spec}: the frame range must run forward (START-END)")
+        return Path(head), (a, b)
+    return Path(spec), None
+
+
+def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
+    """Per take (N, 6): the hand points' midpoint at the contact frame (the first of ``keep``) and its
+    velocity over the ``window`` frames before contact (units per second)."""
+    rows = []
+    for t in corpus.takes:
+        keep = next((s for s in t.segments if s.name == "keep"), None)
+        if keep is None:
+            raise CorpusError(f"take {t.name!r}: no 'keep' label, so no contact frame (label it or use `mrhmm align`)")
+        hands = hand_points(t.motion)
+        if hands is None:
+            raise CorpusError(f"{t.bvh_path}: no LeftHand and RightHand joints to take the catch from")
+        mid = hands.mean(axis=1)
+        c = keep.start
+        if c < 1:
+            raise CorpusError(f"take {t.name!r}: contact at frame 0 leaves no frames before it for the velocity")
+        w = min(window, c)
+        vel = (mid[c] - mid[c - w]) / (w * t.motion.frame_time)
+        rows.append(np.concatenate([mid[c], vel]))
+    return np.array(rows)
+
+
+def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...] = FACTOR_NAMES) -> Path:
+    """Rewrite takes.csv with these factor columns, keeping a backup of the old file as takes.csv.bak."""
+    path = corpus.root / "takes.csv"
+    shutil.copy2(path, corpus.root / "takes.csv.bak")
+    rows = [(t.name, t.bvh_path.name, t.lab_path.name if t.lab_path else "", f.tolist()) for t, f in zip(corpus.takes, factors)]
+    write_takes_csv(path, rows, list(names))
+    return path

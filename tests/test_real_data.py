@@ -1,0 +1,94 @@
+"""Real motion capture in: CMU files to a corpus, factors from the hands, training and generation, alignment."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mrhmm import Corpus, Model, read_bvh
+from mrhmm.align import align_corpus
+from mrhmm.cli import main
+from mrhmm.synth import write_corpus
+from mrhmm.train import TrainConfig, train
+
+from conftest import CMU
+
+LABELS = Path(__file__).resolve().parents[1] / "data" / "cmu"
+
+
+@pytest.fixture(scope="module")
+def cmu_corpus(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cmu") / "corpus"
+    src = next(p for p in CMU if p.name.startswith("143_20"))
+    other = next(p for p in CMU if p.name.startswith("141_28"))
+    assert main(["corpus", "import", f"{src}:0-69", f"{src}:70-162", str(other), "--labels",
+                 str(LABELS / "143_20_a.lab"), str(LABELS / "143_20_b.lab"), str(LABELS / "141_28.lab"),
+                 "--joints", "moving", "--unit-cm", "5.6444", "-o", str(out)]) == 0
+    assert main(["corpus", "factors", str(out), "--from-hands"]) == 0
+    return out
+
+
+def test_import_reduces_to_the_moving_joints(cmu_corpus):
+    c = Corpus.load(cmu_corpus)
+    assert [t.motion.n_frames for t in c.takes] == [70, 93, 89]
+    assert c.skeleton.n_joints == 19 and c.skeleton.n_channels == 60
+    assert {c.skeleton.rotation_order(j) for j in range(19)} == {"ZYX"}  # the file's own channel order, kept
+    assert c.factor_names == ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
+    assert (cmu_corpus / "takes.csv.bak").exists() and c.meta["unit_cm"] == 5.6444
+    # the imported piece is the original's frames, joints folded without moving anything
+    orig = read_bvh(next(p for p in CMU if p.name.startswith("143_20")))
+    idx = [orig.skeleton.index(n) for n in c.skeleton.names]
+    np.testing.assert_allclose(c.takes[1].motion.positions(), orig.positions()[70:163, idx], atol=1e-4)
+
+
+def test_factors_from_hands_are_the_hands_at_contact(cmu_corpus):
+    c = Corpus.load(cmu_corpus)
+    from mrhmm.ball import hand_points
+
+    t = c.takes[0]
+    contact = next(s.start for s in t.segments if s.name == "keep")
+    np.testing.assert_allclose(t.factors[:3], hand_points(t.motion)[contact].mean(axis=0), atol=1e-4)
+
+
+@pytest.mark.parametrize("representation", ["euler", "rotvec"])
+def test_cmu_corpus_trains_and_generates(cmu_corpus, tmp_path, representation):
+    model_path = tmp_path / "m.npz"
+    assert main(["train", str(cmu_corpus), "-o", str(model_path), "--representation", representation, "--quiet"]) == 0
+    model = Model.load(model_path)
+    assert model.representation.kind == representation and model.settings["unit_cm"] == 5.6444
+    out = tmp_path / "g.bvh"
+    assert main(["generate", str(model_path), "-o", str(out), "--frames", "80"]) == 0
+    m = read_bvh(out)
+    assert m.n_frames == 80 and {m.skeleton.rotation_order(j) for j in range(19)} == {"ZYX"}
+
+
+def test_rotvec_keeps_the_cmu_body_upright(cmu_corpus):
+    """Near the root's gimbal lock the Euler model can tip the body over; rotation vectors keep it standing."""
+    c = Corpus.load(cmu_corpus)
+    from mrhmm.generate import generate
+
+    m = generate(train(c, TrainConfig(representation="rotvec")), frames=80)
+    p = m.positions()
+    head, hips = p[:, m.skeleton.index("Head")], p[:, 0]
+    assert np.all(head[:, 1] - hips[:, 1] > 0.6 * np.linalg.norm(head - hips, axis=1))
+
+
+def test_drop_first(tmp_path):
+    src = CMU[0]
+    assert main(["corpus", "import", str(src), "--drop-first", "-o", str(tmp_path / "c")]) == 0
+    c = Corpus.load(tmp_path / "c")
+    assert c.takes[0].motion.n_frames == read_bvh(src).n_frames - 1 and c.factor_names == ()
+
+
+def test_align_relabels_the_simulated_corpus(tmp_path, capsys):
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=8, seed=4))
+    two = corpus.subset([0, 1])
+    model = train(two, TrainConfig(regression=False))  # two hand-labelled takes are too few for the regression
+    results = align_corpus(corpus, model, None, tmp_path / "aligned")
+    errs = [r.boundary_error for r in results[2:]]
+    assert np.mean(errs) < 4.5  # frames, on the six takes the model never saw (measured 3.5)
+    assert len(list((tmp_path / "aligned").glob("*.lab"))) == 8
+    assert main(["align", str(tmp_path / "c"), "--sequence", "stay prep catch keep throw follow stay",
+                 "-o", str(tmp_path / "flat")]) == 0
+    out = capsys.readouterr().out
+    assert "mean boundary error" in out and "wrote 8 label files" in out
