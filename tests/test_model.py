@@ -89,3 +89,14 @@ def test_info_on_a_model(tmp_path, model, capsys):
     (tmp_path / "bad.npz").write_bytes(b"xx")
     assert main(["info", str(tmp_path / "bad.npz")]) == 2
     assert "bad.npz" in capsys.readouterr().err
+
+
+def test_baseline_is_stored_alongside(tmp_path, model, corpus):
+    from dataclasses import replace
+
+    both = replace(model, baseline=train(corpus, TrainConfig(iterations=2, regression=False)))
+    both.save(tmp_path / "b.npz")
+    back = Model.load(tmp_path / "b.npz")
+    assert back.baseline is not None and not back.baseline.regression and back.regression
+    np.testing.assert_array_equal(back.baseline.H, both.baseline.H)
+    assert "plain HMM stored alongside" in back.describe()

@@ -118,6 +118,10 @@ def _train(args: argparse.Namespace) -> int:
     model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
     if not args.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
+    if cfg.regression and not args.no_baseline:
+        from dataclasses import replace
+
+        model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")
@@ -256,6 +260,13 @@ def _align(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from .server import serve
+
+    serve(args.model, args.host, args.port)
+    return 0
+
+
 def _demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -294,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--representation", choices=["euler", "rotvec"], default="euler",
                    help="rotations as the file's Euler angles (paper) or rotation vectors about each joint's mean")
     p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
+    p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.set_defaults(func=_train)
 
@@ -349,6 +361,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequence", help="primitive sequence of every take (default: its labels', or the model's)")
     p.add_argument("-o", "--output", help="folder for the .lab files (default CORPUS/aligned)")
     p.set_defaults(func=_align)
+
+    p = sub.add_parser("view", help="serve the interactive viewer: move the ball, watch the catch, in the browser")
+    p.add_argument("model", help="model file (.npz); one trained by `mrhmm train` keeps a plain-HMM ghost")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.set_defaults(func=_view)
 
     p = sub.add_parser("demo", help="the reference job: simulate a corpus, train, generate an unseen catch, report")
     p.add_argument("out_dir", nargs="?", default="out/demo", help="output folder (default out/demo)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from .generate import synthesize, write_generation
 from .labels import write_lab
 from .render import render_files
 from .synth import Style, draw_ball, ground_truth, write_corpus
-from .train import train
+from .train import TrainConfig, train
 
 DEMO_SEED = 2026
 
@@ -37,8 +38,9 @@ def run_demo(out: Path) -> dict:
     corpus = Corpus.load(corpus_dir)
     print(f"1. simulated capture session: {len(corpus.takes)} takes, {corpus.n_frames} frames -> {corpus_dir}")
     model = train(corpus, progress=lambda it, ll: print(f"   EM iteration {it:2d}  log-likelihood {ll:.1f}"))
+    model = replace(model, baseline=train(corpus, TrainConfig(regression=False)))
     model.save(out / "model.npz")
-    print(f"2. trained a {len(model.primitives)}-primitive MRHMM -> {out / 'model.npz'}")
+    print(f"2. trained a {len(model.primitives)}-primitive MRHMM (and the plain HMM as its baseline) -> {out / 'model.npz'}")
     f = unseen_ball(corpus)
     gen = synthesize(model, dict(zip(FACTOR_NAMES, f)))
     paths = write_generation(gen, out / "catch.bvh")

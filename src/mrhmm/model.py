@@ -30,7 +30,8 @@ class Model:
 
     H (P·S, 3D, m+1): regression matrices; var (P·S, 3D): diagonal variances; stay (P·S,): self-transition
     probabilities; dur_H (P·S, m+1), dur_var (P·S,): state-duration Gaussians in frames (mean regressed on ξ);
-    factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors.
+    factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors;
+    baseline: optionally the plain HMM trained on the same corpus (for comparison, e.g. in the viewer).
     """
 
     primitives: tuple[str, ...]
@@ -49,6 +50,7 @@ class Model:
     sequences: dict[str, int]
     settings: dict = field(default_factory=dict)
     log_likelihood: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    baseline: Model | None = None
 
     @property
     def regression(self) -> bool:
@@ -114,6 +116,7 @@ class Model:
             f"trained on   {len(self.train_factors)} takes; mode {self.settings.get('mode')}, {len(self.log_likelihood)} EM iterations"
             + (f", final log-likelihood {self.log_likelihood[-1]:.1f}" if len(self.log_likelihood) else ""),
             f"sequence     {' '.join(self.default_sequence)} (default)",
+            f"baseline     {'plain HMM stored alongside' if self.baseline is not None else 'none'}",
         ]
         for k, name in enumerate(self.factor_names):
             lines.append(f"factor       {name:<10} trained on {lo[k]:.4g} .. {hi[k]:.4g}")
@@ -123,8 +126,8 @@ class Model:
 
     # ------------------------------------------------------------------------------------------- file
 
-    def save(self, path: str | Path) -> None:
-        """Write the model to one ``.npz`` atomically."""
+    def to_arrays(self, prefix: str = "") -> dict[str, np.ndarray]:
+        """The model as named arrays plus a JSON ``meta`` entry (keys prefixed, for a baseline stored alongside)."""
         rep = self.representation
         sk = rep.skeleton
         meta = {
@@ -145,12 +148,19 @@ class Model:
                 "channels": [list(c) for c in sk.channels], "end_parents": list(sk.end_parents),
                 "end_offsets": sk.end_offsets.tolist(),
             },
+            "has_baseline": self.baseline is not None,
         }
-        arrays = {name: np.asarray(getattr(self, name)) for name in _ARRAYS}
-        arrays["reference"] = rep.reference if rep.reference is not None else np.zeros((0, 4))
-        arrays["meta"] = np.array(json.dumps(meta))
+        arrays = {prefix + name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays[prefix + "reference"] = rep.reference if rep.reference is not None else np.zeros((0, 4))
+        arrays[prefix + "meta"] = np.array(json.dumps(meta))
+        if self.baseline is not None:
+            arrays.update(self.baseline.to_arrays(prefix + "baseline."))
+        return arrays
+
+    def save(self, path: str | Path) -> None:
+        """Write the model (and its baseline, if any) to one ``.npz`` atomically."""
         buf = io.BytesIO()
-        np.savez_compressed(buf, **arrays)
+        np.savez_compressed(buf, **self.to_arrays())
         with atomic_write(path, "wb") as fh:
             fh.write(buf.getvalue())
 
@@ -165,32 +175,41 @@ class Model:
             raise ModelError(f"{p}: no such model file") from None
         except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
             raise ModelError(f"{p}: not a readable mrhmm model (truncated or corrupted?): {exc}") from None
+        return cls.from_arrays(data, str(p))
+
+    @classmethod
+    def from_arrays(cls, data: dict[str, np.ndarray], where: str, prefix: str = "") -> Model:
+        """The inverse of :meth:`to_arrays`; ``where`` names the file in errors."""
         try:
-            meta = json.loads(str(data["meta"]))
+            meta = json.loads(str(data[prefix + "meta"]))
         except (KeyError, json.JSONDecodeError):
-            raise ModelError(f"{p}: not an mrhmm model (no metadata entry)") from None
+            raise ModelError(f"{where}: not an mrhmm model (no metadata entry)") from None
         if meta.get("format") != "mrhmm-model":
-            raise ModelError(f"{p}: not an mrhmm model file")
+            raise ModelError(f"{where}: not an mrhmm model file")
         version = meta.get("format_version")
         if not isinstance(version, int) or version > FORMAT_VERSION:
-            raise ModelError(f"{p}: model format version {version} is newer than this mrhmm reads ({FORMAT_VERSION}); upgrade mrhmm")
-        missing = [k for k in _ARRAYS + ("reference",) if k not in data]
+            raise ModelError(f"{where}: model format version {version} is newer than this mrhmm reads ({FORMAT_VERSION}); upgrade mrhmm")
+        missing = [k for k in _ARRAYS + ("reference",) if prefix + k not in data]
         if missing:
-            raise ModelError(f"{p}: model file lacks {', '.join(missing)} (corrupted?)")
-        s = meta["skeleton"]
-        skel = Skeleton(
-            names=tuple(s["names"]), parents=tuple(s["parents"]), offsets=np.array(s["offsets"], dtype=float),
-            channels=tuple(tuple(c) for c in s["channels"]), end_parents=tuple(s["end_parents"]),
-            end_offsets=np.array(s["end_offsets"], dtype=float).reshape(-1, 3),
-        )
-        ref = data["reference"] if meta["representation"] == "rotvec" else None
-        model = cls(
-            primitives=tuple(meta["primitives"]), n_states=int(meta["n_states"]),
-            factor_names=tuple(meta["factor_names"]), representation=Representation(meta["representation"], skel, ref),
-            frame_time=float(meta["frame_time"]), sequences=dict(meta["sequences"]), settings=dict(meta["settings"]),
-            **{k: data[k] for k in _ARRAYS},
-        )
+            raise ModelError(f"{where}: model file lacks {', '.join(missing)} (corrupted?)")
+        try:
+            s = meta["skeleton"]
+            skel = Skeleton(
+                names=tuple(s["names"]), parents=tuple(s["parents"]), offsets=np.array(s["offsets"], dtype=float),
+                channels=tuple(tuple(c) for c in s["channels"]), end_parents=tuple(s["end_parents"]),
+                end_offsets=np.array(s["end_offsets"], dtype=float).reshape(-1, 3),
+            )
+            ref = data[prefix + "reference"] if meta["representation"] == "rotvec" else None
+            model = cls(
+                primitives=tuple(meta["primitives"]), n_states=int(meta["n_states"]),
+                factor_names=tuple(meta["factor_names"]), representation=Representation(meta["representation"], skel, ref),
+                frame_time=float(meta["frame_time"]), sequences=dict(meta["sequences"]), settings=dict(meta["settings"]),
+                baseline=cls.from_arrays(data, where, prefix + "baseline.") if meta.get("has_baseline") else None,
+                **{k: data[prefix + k] for k in _ARRAYS},
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{where}: malformed model metadata (corrupted?): {exc}") from None
         n = len(model.primitives) * model.n_states
         if model.H.shape[0] != n or model.var.shape != model.H.shape[:2] or not np.all(np.isfinite(model.H)):
-            raise ModelError(f"{p}: inconsistent or non-finite model arrays (corrupted?)")
+            raise ModelError(f"{where}: inconsistent or non-finite model arrays (corrupted?)")
         return model

@@ -1,0 +1,194 @@
+"""`mrhmm view`: serve the viewer page, the project's npm-installed three.js, and a JSON generation API.
+
+GET  /api/model      the model's factors (training ranges, means), primitives, skeleton points and bones
+POST /api/generate   {"factors": {name: number}, "frames": int | null, "sequence": str | [str] | null,
+                      "baseline": bool, "allow_extrapolation": bool} -> frames of joint positions and BVH
+                      channel values, labels, ball path, warnings (422 with a message for bad requests)
+POST /api/bvh        the same request -> the motion as a BVH file
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, Response
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+
+from ..ball import has_ball
+from ..bvh import format_bvh
+from ..errors import MrhmmError
+from ..generate import Generation, synthesize
+from ..model import Model
+from ..skeleton import forward_kinematics
+
+WEB = Path(__file__).resolve().parent.parent / "web"
+MAX_FRAMES = 3000
+
+
+def find_three() -> Path:
+    """The npm-installed three.js package folder: $MRHMM_THREE, or node_modules/three above the cwd or this package."""
+    env = os.environ.get("MRHMM_THREE")
+    candidates = [Path(env)] if env else []
+    for start in (Path.cwd(), Path(__file__).resolve()):
+        candidates += [p / "node_modules" / "three" for p in [start, *start.parents]]
+    for c in candidates:
+        if (c / "build" / "three.module.js").is_file():
+            return c
+    raise MrhmmError("three.js not found: run `npm install` in the mrhmm folder (make demo does), or set MRHMM_THREE")
+
+
+class BadRequest(Exception):
+    """A request the API refuses with 422 and this message."""
+
+
+def parse_request(model: Model, body: object) -> dict:
+    """Validate a generation request; BadRequest names what is wrong."""
+    if not isinstance(body, dict):
+        raise BadRequest("the request body must be a JSON object")
+    unknown = set(body) - {"factors", "frames", "sequence", "baseline", "allow_extrapolation"}
+    if unknown:
+        raise BadRequest(f"unknown fields: {', '.join(sorted(unknown))}")
+    factors = body.get("factors") or {}
+    if not isinstance(factors, dict):
+        raise BadRequest("'factors' must be an object of name: number")
+    for name, value in factors.items():
+        if name not in model.factor_names:
+            raise BadRequest(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise BadRequest(f"factor {name} must be a finite number, got {value!r}")
+    frames = body.get("frames")
+    if frames is not None:
+        if isinstance(frames, bool) or not isinstance(frames, int):
+            raise BadRequest(f"'frames' must be a whole number or null, got {frames!r}")
+        if not 1 <= frames <= MAX_FRAMES:
+            raise BadRequest(f"'frames' must be between 1 and {MAX_FRAMES}, got {frames}")
+    seq = body.get("sequence")
+    if seq is not None:
+        if isinstance(seq, str):
+            seq = seq.split()
+        if not isinstance(seq, list) or not seq or not all(isinstance(p, str) for p in seq):
+            raise BadRequest("'sequence' must be a string or a list of primitive names")
+        bad = [p for p in seq if p not in model.primitives]
+        if bad:
+            raise BadRequest(f"unknown primitive {bad[0]!r}; the model has {', '.join(model.primitives)}")
+        if frames is not None and frames < len(seq) * model.n_states:
+            raise BadRequest(f"{frames} frames cannot hold the {len(seq) * model.n_states} states of that sequence")
+    elif frames is not None and frames < len(model.default_sequence) * model.n_states:
+        raise BadRequest(f"{frames} frames cannot hold the {len(model.default_sequence) * model.n_states} states of the sequence")
+    for key in ("baseline", "allow_extrapolation"):
+        if not isinstance(body.get(key, False), bool):
+            raise BadRequest(f"'{key}' must be true or false")
+    return {"factors": {k: float(v) for k, v in factors.items()}, "frames": frames, "sequence": seq,
+            "baseline": body.get("baseline", False), "allow_extrapolation": body.get("allow_extrapolation", False)}
+
+
+def points(gen_motion) -> np.ndarray:  # noqa: ANN001
+    """Joint and End Site positions (F, J + E, 3)."""
+    joints, ends, _ = forward_kinematics(gen_motion.skeleton, gen_motion.values)
+    return np.concatenate([joints, ends], axis=1)
+
+
+def motion_json(gen: Generation) -> dict:
+    return {
+        "frames": gen.motion.n_frames,
+        "positions": np.round(points(gen.motion), 2).reshape(gen.motion.n_frames, -1).tolist(),
+        "channels": np.round(gen.motion.values, 3).tolist(),
+        "labels": [s.name for s in gen.segments for _ in range(s.length)],
+        "segments": [{"name": s.name, "start": s.start, "end": s.end} for s in gen.segments],
+    }
+
+
+def create_app(model: Model) -> Starlette:
+    """The viewer app for one model."""
+    three = find_three()
+    sk = model.representation.skeleton
+    n_joints = sk.n_joints
+    bones = [[p, j] for j, p in enumerate(sk.parents) if p >= 0] + [[p, n_joints + e] for e, p in enumerate(sk.end_parents)]
+    unit_cm = float(model.settings.get("unit_cm", 1.0))
+    info = {
+        "factors": [{"name": n, "min": float(lo), "max": float(hi), "mean": float(mu)}
+                    for n, lo, hi, mu in zip(model.factor_names, model.factor_min, model.factor_max, model.train_factors.mean(axis=0))],
+        "primitives": list(model.primitives),
+        "sequence": list(model.default_sequence),
+        "fps": 1.0 / model.frame_time,
+        "points": list(sk.names) + [f"{sk.names[p]} end" for p in sk.end_parents],
+        "bones": bones,
+        "has_baseline": model.baseline is not None,
+        "has_ball": has_ball(model.factor_names),
+        "ball_radius": 11.0 / unit_cm,
+        "unit_cm": unit_cm,
+    }
+
+    def run(req: dict) -> tuple[Generation, Generation | None]:
+        gen = synthesize(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"])
+        ghost = None
+        if req["baseline"] and model.baseline is not None:
+            ghost = synthesize(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True)
+        return gen, ghost
+
+    async def request_of(request: Request) -> dict:
+        try:
+            body = await request.json()
+        except ValueError:
+            raise BadRequest("the request body is not valid JSON") from None
+        return parse_request(model, body)
+
+    async def index(request: Request) -> Response:
+        return FileResponse(WEB / "index.html")
+
+    async def model_info(request: Request) -> Response:
+        return JSONResponse(info)
+
+    async def generate(request: Request) -> Response:
+        try:
+            req = await request_of(request)
+            gen, ghost = run(req)
+        except (BadRequest, MrhmmError) as exc:
+            return JSONResponse({"error": str(exc)}, status_code=422)
+        out = motion_json(gen)
+        out.update({
+            "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": list(gen.warnings),
+            "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame,
+            "ball": None if gen.ball is None else [None if np.isnan(p[0]) else [round(float(x), 2) for x in p] for p in gen.ball],
+        })
+        if ghost is not None:
+            out["baseline"] = {"positions": np.round(points(ghost.motion), 2).reshape(ghost.motion.n_frames, -1).tolist()}
+        return JSONResponse(out)
+
+    async def bvh(request: Request) -> Response:
+        try:
+            gen, _ = run(await request_of(request))
+        except (BadRequest, MrhmmError) as exc:
+            return JSONResponse({"error": str(exc)}, status_code=422)
+        return PlainTextResponse(format_bvh(gen.motion), headers={"Content-Disposition": 'attachment; filename="mrhmm_catch.bvh"'})
+
+    async def favicon(request: Request) -> Response:
+        return Response(status_code=204)
+
+    return Starlette(routes=[
+        Route("/", index),
+        Route("/favicon.ico", favicon),
+        Route("/api/model", model_info),
+        Route("/api/generate", generate, methods=["POST"]),
+        Route("/api/bvh", bvh, methods=["POST"]),
+        Mount("/static", StaticFiles(directory=WEB)),
+        Mount("/vendor/three/build", StaticFiles(directory=three / "build")),
+        Mount("/vendor/three/examples/jsm", StaticFiles(directory=three / "examples" / "jsm")),
+    ])
+
+
+def serve(model_path: str | Path, host: str = "127.0.0.1", port: int = 8000) -> None:
+    """Load the model and serve the viewer until interrupted."""
+    import uvicorn
+
+    app = create_app(Model.load(model_path))
+    print(f"mrhmm viewer for {model_path}: http://{host}:{port}/  (Ctrl-C to stop)", flush=True)
+    uvicorn.run(app, host=host, port=port, log_level="warning")
+
+

@@ -1,0 +1,174 @@
+"""The viewer: API validation (422, never 500), concurrent load on loopback, and the page in headless Chromium."""
+
+import json
+import os
+import shutil
+import socket
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+from starlette.testclient import TestClient
+
+from mrhmm import Corpus, parse_bvh
+from mrhmm.server import create_app
+from mrhmm.synth import write_corpus
+from mrhmm.train import TrainConfig, train
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    from dataclasses import replace
+
+    corpus = Corpus.load(write_corpus(tmp_path_factory.mktemp("c") / "corpus", n_takes=14, seed=0))
+    return replace(train(corpus), baseline=train(corpus, TrainConfig(regression=False)))
+
+
+@pytest.fixture(scope="module")
+def client(model):
+    return TestClient(create_app(model))
+
+
+def test_model_info(client, model):
+    info = client.get("/api/model").json()
+    assert [f["name"] for f in info["factors"]] == list(model.factor_names)
+    assert info["has_baseline"] and info["sequence"] == list(model.default_sequence)
+    assert len(info["points"]) == 24 and len(info["bones"]) == 23
+    assert client.get("/").status_code == 200 and "importmap" in client.get("/").text
+    assert client.get("/vendor/three/build/three.module.js").status_code == 200
+    assert client.get("/vendor/three/examples/jsm/controls/OrbitControls.js").status_code == 200
+
+
+def test_generate(client):
+    r = client.post("/api/generate", json={"factors": {"catch_x": 10, "catch_y": 120}, "frames": 90, "baseline": True})
+    assert r.status_code == 200
+    d = r.json()
+    assert d["frames"] == 90 and len(d["positions"]) == 90 and len(d["positions"][0]) == 24 * 3
+    assert len(d["channels"][0]) == 60 and len(d["labels"]) == 90 and len(d["ball"]) == 90
+    assert d["ball"][d["contact_frame"]] == pytest.approx([10, 120, d["factors"]["catch_z"]], abs=0.01)
+    assert len(d["baseline"]["positions"]) == 90 and d["warnings"] == []
+    out = client.post("/api/generate", json={"factors": {"catch_x": 60}, "allow_extrapolation": True}).json()
+    assert any("catch_x" in w for w in out["warnings"])
+    bvh = client.post("/api/bvh", json={"frames": 50})
+    assert bvh.status_code == 200 and parse_bvh(bvh.text).n_frames == 50
+
+
+@pytest.mark.parametrize(
+    "body, expect",
+    [
+        ({"factors": {"speed": 3}}, "unknown factor 'speed'"),
+        ({"factors": {"catch_x": "left"}}, "finite number"),
+        ({"factors": {"catch_x": True}}, "finite number"),
+        ({"factors": [1, 2]}, "'factors' must be an object"),
+        ({"frames": 0}, "between 1 and 3000"),
+        ({"frames": 10**7}, "between 1 and 3000"),
+        ({"frames": 2.5}, "whole number"),
+        ({"frames": 5}, "cannot hold"),
+        ({"sequence": "stay jump"}, "unknown primitive 'jump'"),
+        ({"sequence": 7}, "'sequence' must be"),
+        ({"factors": {"catch_x": 900}}, "far outside"),
+        ({"colour": "red"}, "unknown fields"),
+        ([1, 2, 3], "JSON object"),
+    ],
+)
+def test_invalid_requests_get_422(client, body, expect):
+    r = client.post("/api/generate", json=body)
+    assert r.status_code == 422 and expect in r.json()["error"]
+
+
+def test_non_json_body(client):
+    r = client.post("/api/generate", content=b"{not json", headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and "not valid JSON" in r.json()["error"]
+
+
+@pytest.fixture(scope="module")
+def live_server(model):
+    import uvicorn
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(model), host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    for _ in range(100):
+        try:
+            httpx.get(url + "/api/model", timeout=1.0)
+            break
+        except httpx.HTTPError:
+            time.sleep(0.05)
+    yield url
+    server.should_exit = True
+    thread.join(timeout=5)
+
+
+def test_concurrent_load_on_loopback(live_server):
+    """200 requests, valid and invalid mixed, from 16 threads: every answer 200 or 422, and the server stays up."""
+    rng = np.random.default_rng(0)
+
+    def one(k: int) -> int:
+        body = {"factors": {"catch_x": float(rng.uniform(-30, 45)), "catch_y": float(rng.uniform(80, 170))}, "frames": 100}
+        if k % 5 == 0:
+            body = {"factors": {"catch_x": "x"}}
+        return httpx.post(live_server + "/api/generate", json=body, timeout=30.0).status_code
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(16) as pool:
+        codes = list(pool.map(one, range(200)))
+    elapsed = time.perf_counter() - t0
+    assert codes.count(200) == 160 and codes.count(422) == 40
+    assert httpx.get(live_server + "/api/model", timeout=5.0).status_code == 200
+    assert elapsed < 60
+
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
+
+
+def test_page_in_headless_chromium(live_server, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    assert Path(CHROMIUM).exists(), "Debian's chromium is needed (make test installs it with apt-get)"
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(viewport={"width": 1100, "height": 650})
+        problems = []
+        page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+        page.on("pageerror", lambda e: problems.append(str(e)))
+        page.goto(live_server + "/")
+        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1", timeout=20000)
+        page.wait_for_timeout(500)
+        # the canvas draws something: its pixels are not all one colour
+        shot = tmp_path / "page.png"
+        page.locator("canvas").screenshot(path=str(shot))
+        import imageio.v3 as iio
+
+        pixels = iio.imread(shot)[..., :3].reshape(-1, 3)
+        assert pixels.std(axis=0).max() > 10 and len(np.unique(pixels, axis=0)) > 50
+        if os.environ.get("MRHMM_SCREENSHOT"):
+            page.screenshot(path=str(DOCS / "viewer.png"))
+        # pause on a frame, move a slider: a regeneration follows and the pose at that frame changes
+        page.click("#play")
+        page.evaluate("() => { const s = document.getElementById('scrub'); s.value = 35; s.dispatchEvent(new Event('input')); }")
+        before_key = page.evaluate("window.mrhmm.poseKey")
+        before = page.evaluate("window.mrhmm.responses")
+        page.evaluate("""() => { const s = document.getElementById('f_catch_y'); s.value = s.min;
+                                 s.dispatchEvent(new Event('input')); }""")
+        page.wait_for_function(f"window.mrhmm.responses > {before} && window.mrhmm.pending === 0", timeout=10000)
+        page.wait_for_timeout(100)
+        assert page.evaluate("window.mrhmm.poseKey") != before_key
+        # a value outside the training range shows the warning
+        assert page.is_visible("#warning") and "outside the training range" in page.inner_text("#warning")
+        page.evaluate("""() => { const s = document.getElementById('f_catch_y'); s.value = 120;
+                                 s.dispatchEvent(new Event('input')); }""")
+        page.wait_for_function("window.mrhmm.pending === 0 && document.getElementById('warning').hidden", timeout=10000)
+        browser.close()
+    assert problems == []
