@@ -73,23 +73,15 @@ def hmmlearn_iteration(corpus: Corpus) -> float | None:
     means = np.array([X[seq == k].mean(axis=0) for k in range(K)])
     covars = np.array([X[seq == k].var(axis=0) + 1e-2 for k in range(K)])
 
-    def one() -> None:
-        h = GaussianHMM(n_components=K, covariance_type="diag", n_iter=1, init_params="", params="stmc", tol=-np.inf)
+    def fit(n_iter: int) -> None:
+        h = GaussianHMM(n_components=K, covariance_type="diag", n_iter=n_iter, init_params="", params="stmc", tol=-np.inf)
         h.startprob_, h.transmat_, h.means_, h.covars_ = start, trans, means, covars
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             h.fit(X, lengths)
 
-    t_fit1 = best_time(one, repeat=5)
-
-    def three() -> None:
-        h = GaussianHMM(n_components=K, covariance_type="diag", n_iter=3, init_params="", params="stmc", tol=-np.inf)
-        h.startprob_, h.transmat_, h.means_, h.covars_ = start, trans, means, covars
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            h.fit(X, lengths)
-
-    return (best_time(three, repeat=5) - t_fit1) / 2
+    # per iteration: (3 iterations − 1) / 2, so set-up and the final scoring cancel
+    return (best_time(lambda: fit(3), repeat=5) - best_time(lambda: fit(1), repeat=5)) / 2
 
 
 def numpy_forward_backward(logb: np.ndarray, log_stay: np.ndarray, log_leave: np.ndarray) -> float:
