@@ -111,3 +111,16 @@ def test_render_command(tmp_path, capsys):
     assert main(["render", str(bvh), "-o", str(tmp_path / "t.avi")]) == 2
     assert main(["render", str(bvh), "-o", str(tmp_path / "t.png"), "--size", "big"]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_ball_of_a_corpus_take_from_its_factors(tmp_path):
+    from mrhmm.render import load_scene
+    from mrhmm.synth import write_corpus
+
+    d = write_corpus(tmp_path / "c", n_takes=1, seed=3)
+    (d / "take01.ball.json").unlink()  # only the factors in takes.csv are left
+    scene = load_scene(d / "take01.bvh")
+    keep = next(k for k, name in enumerate(scene.labels) if name == "keep")
+    from mrhmm import Corpus
+
+    np.testing.assert_allclose(scene.ball[keep], Corpus.load(d).takes[0].factors[:3], atol=1e-9)

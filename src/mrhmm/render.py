@@ -358,7 +358,8 @@ class Scene:
 
 
 def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
-    """A BVH with its .lab beside it (if any) and the ball from a generation or corpus JSON (if given or beside it)."""
+    """A BVH with its .lab beside it (if any) and the ball: from a generation or corpus JSON (given, or beside
+    it), else from the take's factors when the BVH is in a corpus folder."""
     bvh = Path(bvh)
     motion = read_bvh(bvh)
     lab = bvh.with_suffix(".lab")
@@ -380,7 +381,26 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
             break
         elif ball_json:
             raise MrhmmError(f"{js}: no such file")
+    if ball is None:
+        ball = corpus_ball(bvh, motion)
     return Scene(motion, labels, ball, radius)
+
+
+def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
+    """The ball of a corpus take, from its factors in the takes.csv beside it (None if there is none)."""
+    from .ball import ball_path, has_ball
+    from .corpus import Corpus
+
+    if not (bvh.parent / "takes.csv").is_file():
+        return None
+    corpus = Corpus.load(bvh.parent)
+    take = next((t for t in corpus.takes if t.bvh_path.resolve() == bvh.resolve()), None)
+    if take is None or not has_ball(corpus.factor_names) or not take.segments:
+        return None
+    f = dict(zip(corpus.factor_names, take.factors))
+    catch = np.array([f["catch_x"], f["catch_y"], f["catch_z"]])
+    vel = np.array([f["vel_x"], f["vel_y"], f["vel_z"]])
+    return ball_path(motion, take.segments, catch, vel, float(corpus.meta.get("unit_cm", 1.0)))[0]
 
 
 def _bar(what: str) -> Callable[[int, int], None]:
