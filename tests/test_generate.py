@@ -92,6 +92,10 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     assert main(["generate", str(model_path), "-o", str(out), "--position", "10", "120", "45",
                  "--velocity", "0", "-400", "-900", "--frames", "90"]) == 0
     assert "generated 90 frames" in capsys.readouterr().out
+    ik = tmp_path / "ik.bvh"
+    assert main(["generate", str(model_path), "-o", str(ik), "--position", "10", "120", "45", "--contact-ik"]) == 0
+    info = json.loads(ik.with_suffix(".json").read_text())
+    assert info["ball"]["contact_frame"] is not None
     assert read_bvh(out).n_frames == 90
     assert main(["generate", str(model_path), "-o", str(out), "--position", "900", "120", "45"]) == 2
     assert "--allow-extrapolation" in capsys.readouterr().err

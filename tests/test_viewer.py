@@ -55,6 +55,9 @@ def test_generate(client):
     assert len(d["baseline"]["positions"]) == 90 and d["warnings"] == []
     out = client.post("/api/generate", json={"factors": {"catch_x": 60}, "allow_extrapolation": True}).json()
     assert any("catch_x" in w for w in out["warnings"])
+    plain = client.post("/api/generate", json={"factors": {"catch_x": 20}}).json()
+    fixed = client.post("/api/generate", json={"factors": {"catch_x": 20}, "contact_ik": True}).json()
+    assert plain["contact_cm"] > 1.0 and fixed["contact_cm"] < 0.1
     bvh = client.post("/api/bvh", json={"frames": 50})
     assert bvh.status_code == 200 and parse_bvh(bvh.text).n_frames == 50
 

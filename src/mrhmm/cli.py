@@ -159,7 +159,7 @@ def _generate(args: argparse.Namespace) -> int:
     from .model import Model
 
     model = Model.load(args.model)
-    gen = synthesize(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation)
+    gen = synthesize(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation, contact_ik=args.contact_ik)
     for w in gen.warnings:
         print(f"mrhmm: warning: {w}", file=sys.stderr)
     paths = write_generation(gen, args.output)
@@ -318,6 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, help="total frames (durations scaled by the HTS rule)")
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
+    p.add_argument("--contact-ik", action="store_true",
+                   help="move the arms so that the hands meet the ball at contact (beyond the paper)")
     p.set_defaults(func=_generate)
 
     p = sub.add_parser("render", help="render a motion to MP4, GIF or a PNG contact sheet (headless)")

@@ -52,8 +52,11 @@ def run_demo(out: Path) -> dict:
     closest = float(np.linalg.norm(hands.mean(axis=1) - f[:3], axis=1).min())
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
           f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
+    fixed = synthesize(model, dict(zip(FACTOR_NAMES, f)), contact_ik=True)
+    err_ik = float(np.linalg.norm(hand_points(fixed.motion)[fixed.contact_frame].mean(axis=0) - f[:3]))
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "
-          f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm)")
+          f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm; "
+          f"with --contact-ik {err_ik:.2f} cm)")
     outputs = list(paths) + [out / "ground_truth.bvh"]
     outputs += render_files(out / "catch.bvh", out / "catch.json", out, compare=out / "ground_truth.bvh")
     print("4. rendered the catch (ground truth as a green ghost)")

@@ -2,6 +2,7 @@
 
 Methods compared on the same cases, with the same metrics:
 * MRHMM: the model under test (regression on the factors);
+* MRHMM + contact IK: the same, with the arms corrected so the hands meet the ball (mrhmm.contact);
 * plain HMM: the same training without regression (ξ = [1]);
 * nearest take: the training take with the closest standardised factors, time-warped primitive by
   primitive to the target's lengths;
@@ -30,7 +31,7 @@ from .generate import synthesize
 from .model import Model
 from .train import TrainConfig, train
 
-METHODS = ("MRHMM", "plain HMM", "nearest take", "k-NN blend")
+METHODS = ("MRHMM", "MRHMM + contact IK", "plain HMM", "nearest take", "k-NN blend")
 
 
 # ------------------------------------------------------------------------------------------- metrics
@@ -161,6 +162,10 @@ def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], un
     for name, model in (("MRHMM", mr), ("plain HMM", plain)):
         gen = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
         out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm)
+        if model is mr:
+            fixed = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True,
+                               contact_ik=True)
+            out["MRHMM + contact IK"] = score(fixed.motion, case.reference, case.contact, catch, unit_cm)
         free = synthesize(model, factors, sequence=case.sequence, allow_extrapolation=True)
         out[f"{name} contact-time error (frames)"] = float(free.contact_frame - case.contact) if free.contact_frame is not None else None
     for name, kk in (("nearest take", 1), ("k-NN blend", k)):
@@ -324,7 +329,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
     f = np.array([c["factors"] for c in cases])
     fig, axes = plt.subplots(2, 3, figsize=(11, 6))
     for k, ax in enumerate(axes.flat[: len(corpus.factor_names)]):
-        for m, mk in (("MRHMM", "o"), ("plain HMM", "x"), ("k-NN blend", "^")):
+        for m, mk in (("MRHMM", "o"), ("MRHMM + contact IK", "s"), ("plain HMM", "x"), ("k-NN blend", "^")):
             ax.scatter(f[:, k], [c[m].contact_cm for c in cases], marker=mk, label=m, s=18)
         ax.set_xlabel(corpus.factor_names[k])
         ax.set_ylabel("hands to ball (cm)")

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text_atomic
-from .ball import ball_path, has_ball
+from .ball import FACTOR_NAMES, ball_path, has_ball
+from .contact import correct_contact
 from .bvh import Motion, write_bvh
 from .durations import state_durations
 from .errors import FactorError, MrhmmError
@@ -124,10 +125,11 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
 
 def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-               primitive_frames: list[int] | None = None) -> Generation:
+               primitive_frames: list[int] | None = None, contact_ik: bool = False) -> Generation:
     """Generate a motion with its labels, durations, warnings and (for catch factors) the ball's path.
 
-    ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does).
+    ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does);
+    ``contact_ik`` moves the arms so that the hands meet the ball at contact (mrhmm.contact; beyond the paper).
     """
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
@@ -141,9 +143,13 @@ def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames:
     values = dict(zip(model.factor_names, map(float, v)))
     ball, contact = (None, None)
     if has_ball(model.factor_names):
-        ball, contact = ball_path(motion, segs, v[[model.factor_names.index(n) for n in ("catch_x", "catch_y", "catch_z")]],
-                                  v[[model.factor_names.index(n) for n in ("vel_x", "vel_y", "vel_z")]],
+        catch = v[[model.factor_names.index(n) for n in ("catch_x", "catch_y", "catch_z")]]
+        if contact_ik:
+            motion = correct_contact(motion, segs, catch)
+        ball, contact = ball_path(motion, segs, catch, v[[model.factor_names.index(n) for n in ("vel_x", "vel_y", "vel_z")]],
                                   float(model.settings.get("unit_cm", 1.0)))
+    elif contact_ik:
+        raise MrhmmError(f"--contact-ik needs the catch factors {', '.join(FACTOR_NAMES)}")
     return Generation(motion, segs, dur, values, tuple(warn), d, ball, contact)
 
 

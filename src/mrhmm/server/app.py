@@ -2,7 +2,7 @@
 
 GET  /api/model      the model's factors (training ranges, means), primitives, skeleton points and bones
 POST /api/generate   {"factors": {name: number}, "frames": int | null, "sequence": str | [str] | null,
-                      "baseline": bool, "allow_extrapolation": bool} -> frames of joint positions and BVH
+                      "baseline": bool, "allow_extrapolation": bool, "contact_ik": bool} -> joint positions, BVH
                       channel values, labels, ball path, warnings (422 with a message for bad requests)
 POST /api/bvh        the same request -> the motion as a BVH file
 """
@@ -20,7 +20,7 @@ from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, R
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from ..ball import has_ball
+from ..ball import hand_points, has_ball
 from ..bvh import format_bvh
 from ..errors import MrhmmError
 from ..generate import Generation, synthesize
@@ -51,7 +51,7 @@ def parse_request(model: Model, body: object) -> dict:
     """Validate a generation request; BadRequest names what is wrong."""
     if not isinstance(body, dict):
         raise BadRequest("the request body must be a JSON object")
-    unknown = set(body) - {"factors", "frames", "sequence", "baseline", "allow_extrapolation"}
+    unknown = set(body) - {"factors", "frames", "sequence", "baseline", "allow_extrapolation", "contact_ik"}
     if unknown:
         raise BadRequest(f"unknown fields: {', '.join(sorted(unknown))}")
     factors = body.get("factors") or {}
@@ -81,11 +81,12 @@ def parse_request(model: Model, body: object) -> dict:
             raise BadRequest(f"{frames} frames cannot hold the {len(seq) * model.n_states} states of that sequence")
     elif frames is not None and frames < len(model.default_sequence) * model.n_states:
         raise BadRequest(f"{frames} frames cannot hold the {len(model.default_sequence) * model.n_states} states of the sequence")
-    for key in ("baseline", "allow_extrapolation"):
+    for key in ("baseline", "allow_extrapolation", "contact_ik"):
         if not isinstance(body.get(key, False), bool):
             raise BadRequest(f"'{key}' must be true or false")
     return {"factors": {k: float(v) for k, v in factors.items()}, "frames": frames, "sequence": seq,
-            "baseline": body.get("baseline", False), "allow_extrapolation": body.get("allow_extrapolation", False)}
+            "baseline": body.get("baseline", False), "allow_extrapolation": body.get("allow_extrapolation", False),
+            "contact_ik": body.get("contact_ik", False)}
 
 
 def points(gen_motion) -> np.ndarray:  # noqa: ANN001
@@ -102,6 +103,14 @@ def motion_json(gen: Generation) -> dict:
         "labels": [s.name for s in gen.segments for _ in range(s.length)],
         "segments": [{"name": s.name, "start": s.start, "end": s.end} for s in gen.segments],
     }
+
+
+def contact_cm(gen: Generation) -> float | None:
+    """Distance between the hands' midpoint and the ball at the contact frame (model units), if there is a ball."""
+    if gen.ball is None or gen.contact_frame is None:
+        return None
+    hands = hand_points(gen.motion)
+    return None if hands is None else float(np.linalg.norm(hands[gen.contact_frame].mean(axis=0) - gen.ball[gen.contact_frame]))
 
 
 def create_app(model: Model) -> Starlette:
@@ -126,7 +135,8 @@ def create_app(model: Model) -> Starlette:
     }
 
     def run(req: dict) -> tuple[Generation, Generation | None]:
-        gen = synthesize(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"])
+        gen = synthesize(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"],
+                         contact_ik=req["contact_ik"] and has_ball(model.factor_names))
         ghost = None
         if req["baseline"] and model.baseline is not None:
             ghost = synthesize(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True)
@@ -154,7 +164,7 @@ def create_app(model: Model) -> Starlette:
         out = motion_json(gen)
         out.update({
             "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": list(gen.warnings),
-            "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame,
+            "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame, "contact_cm": contact_cm(gen),
             "ball": None if gen.ball is None else [None if np.isnan(p[0]) else [round(float(x), 2) for x in p] for p in gen.ball],
         })
         if ghost is not None:
