@@ -54,10 +54,12 @@ def _hands(motion: Motion, values: np.ndarray, rows: list[int]) -> np.ndarray:
 
 
 def correct_contact(motion: Motion, segments: tuple[Segment, ...] | list[Segment], catch: np.ndarray,
-                    spread: float = 4.0, iterations: int = 12, tolerance: float = 0.05) -> Motion:
+                    spread: float = 4.0, iterations: int = 12, tolerance: float = 0.05, max_change: float = 45.0) -> Motion:
     """The motion with its hand points' midpoint moved onto ``catch`` at the contact frame (see module doc).
 
-    spread: σ of the Gaussian window in frames; tolerance: in the motion's length units.
+    spread: σ of the Gaussian window in frames; tolerance: in the motion's length units; max_change: the
+    largest change of any one angle (degrees), so an unreachable catch point bends the arms toward it
+    rather than twisting them.
     """
     keep = next((s for s in segments if s.name == "keep"), None)
     if keep is None:
@@ -81,7 +83,7 @@ def correct_contact(motion: Motion, segments: tuple[Segment, ...] | list[Segment
             J[:, k] = ((_hands(m, probe, rows) - now) / step).ravel()
         damping = 1e-2 * np.trace(J @ J.T) / 6
         delta = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
-        theta[cols] += delta
+        theta[cols] = m.values[c, cols] + np.clip(theta[cols] + delta - m.values[c, cols], -max_change, max_change)
     change = theta[cols] - m.values[c, cols]
     w = np.exp(-0.5 * ((np.arange(m.n_frames) - c) / spread) ** 2)
     values = m.values.copy()
