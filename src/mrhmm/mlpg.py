@@ -9,6 +9,8 @@ Boundary rule (HTS_engine; nnmnkwii after its issue #95): where a Δ or Δ² win
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 from numba import njit
 
@@ -17,38 +19,47 @@ from .features import WINDOWS
 
 
 @njit(cache=True, fastmath=True)
-def _solve(means, prec, windows):  # noqa: ANN001, ANN202
+def _solve(means, variances, windows, x, inv0, l1, l2):  # noqa: ANN001, ANN202
     """Banded Cholesky of P = Wᵀ Σ⁻¹ W and the two substitutions, building each row of P as it goes.
 
-    means, prec: (T, 3D) (prec already 0 where the boundary rule applies); returns (T, D).
-    Row t of P needs the windows centred at t−1, t, t+1: P[i, j] = Σ_w Σ_τ p_w[τ] c_w(i−τ) c_w(j−τ).
-    Dimensions run in the innermost loops, so the recursion over time is vectorised across them.
+    means, variances: (T, 3D); the solution goes to x (T, D); inv0, l1, l2 (T, D) are work arrays for
+    1/L[t, t], L[t, t−1], L[t, t−2]. Returns False if a variance is not finite and positive.
+    Row t of P needs the windows centred at t−1, t, t+1: P[i, j] = Σ_w Σ_τ p_w[τ] c_w(i−τ) c_w(j−τ), with
+    p_w[τ] = 1/σ² (0 for a Δ or Δ² window at τ = 0 or T−1: the boundary rule), computed once per frame
+    into a 3-row ring. Dimensions run in the innermost loops, so the recursion over time is vectorised.
     """
     T, D3 = means.shape
     D = D3 // 3
-    x = np.empty((T, D))
-    inv0 = np.empty((T, D))  # 1 / L[t, t]
-    l1 = np.zeros((T, D))  # L[t, t−1]
-    l2 = np.zeros((T, D))  # L[t, t−2]
+    ring = np.zeros((3, D3))
     a = np.empty(D)
     b = np.empty(D)  # P[t−1, t]
     c = np.empty(D)  # P[t−2, t]
     r = np.empty(D)
     for t in range(T):
+        for tau in range(0 if t == 0 else t + 1, min(t + 2, T)):  # bring frames up to t+1 into the ring
+            row = ring[tau % 3]
+            for j in range(D3):
+                v = variances[tau, j]
+                if not (v > 0.0 and v < np.inf):
+                    return False
+                row[j] = 1.0 / v
+            if tau == 0 or tau == T - 1:
+                row[D:] = 0.0
         a[:] = 0.0
         b[:] = 0.0
         c[:] = 0.0
         r[:] = 0.0
         for w in range(3):
+            off = w * D
             for tau in range(max(t - 1, 0), min(t + 2, T)):
                 ct = windows[w, t - tau + 1]
                 if ct == 0.0:
                     continue
                 cb = windows[w, t - tau] if tau <= t else 0.0
                 cc = windows[w, 0] if tau == t - 1 else 0.0
-                off = w * D
+                prow = ring[tau % 3]
                 for d in range(D):
-                    p = prec[tau, off + d]
+                    p = prow[off + d]
                     a[d] += ct * ct * p
                     r[d] += ct * p * means[tau, off + d]
                     b[d] += cb * ct * p
@@ -84,19 +95,28 @@ def _solve(means, prec, windows):  # noqa: ANN001, ANN202
         else:
             for d in range(D):
                 x[t, d] = x[t, d] * inv0[t, d]
-    return x
+    return True
+
+
+_work = threading.local()
+
+
+def _work_arrays(T: int, D: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three (T, D) work arrays, kept per thread and grown as needed: fresh large arrays cost page faults."""
+    buf = getattr(_work, "buf", None)
+    if buf is None or buf.size < 3 * T * D:
+        buf = _work.buf = np.empty(3 * T * D)
+    return tuple(buf[k * T * D : (k + 1) * T * D].reshape(T, D) for k in range(3))
 
 
 def mlpg(means: np.ndarray, variances: np.ndarray) -> np.ndarray:
     """Static trajectory (T, D) from per-frame means and variances (T, 3D) in [static | Δ | Δ²] layout."""
     means = np.ascontiguousarray(means, dtype=float)
-    variances = np.asarray(variances, dtype=float)
+    variances = np.ascontiguousarray(variances, dtype=float)
     if means.ndim != 2 or means.shape != variances.shape or means.shape[1] % 3 or not len(means):
         raise MrhmmError(f"mlpg needs means and variances of one shape (T, 3D), T ≥ 1; got {means.shape} and {variances.shape}")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        prec = 1.0 / variances
-    if not np.isfinite(prec).all() or not (prec > 0).all():
+    T, D = means.shape[0], means.shape[1] // 3
+    x = np.empty((T, D))
+    if not _solve(means, variances, WINDOWS, x, *_work_arrays(T, D)):
         raise MrhmmError("mlpg needs finite, positive variances")
-    D = means.shape[1] // 3
-    prec[[0, -1], D:] = 0.0  # the boundary rule: Δ and Δ² windows reach outside [0, T) at both ends
-    return _solve(means, prec, WINDOWS)
+    return x
