@@ -92,3 +92,13 @@ def test_align_relabels_the_simulated_corpus(tmp_path, capsys):
                  "-o", str(tmp_path / "flat")]) == 0
     out = capsys.readouterr().out
     assert "mean boundary error" in out and "wrote 8 label files" in out
+
+
+def test_align_apply_labels_unlabelled_takes(tmp_path, capsys):
+    src = CMU[0]
+    assert main(["corpus", "import", str(src), f"{src}:0-59", "-o", str(tmp_path / "c")]) == 0
+    assert main(["align", str(tmp_path / "c"), "--sequence", "stay prep catch keep throw follow stay", "--apply"]) == 0
+    assert "labelled 2 unlabelled takes" in capsys.readouterr().out
+    c = Corpus.load(tmp_path / "c")
+    assert all(t.sequence == ("stay", "prep", "catch", "keep", "throw", "follow", "stay") for t in c.takes)
+    assert (tmp_path / "c" / "takes.csv.bak").exists()

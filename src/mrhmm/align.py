@@ -70,6 +70,27 @@ def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainCon
     return train(flat, TrainConfig(**{**config.__dict__, "mode": "embedded", "kmeans": max(config.kmeans, 10)}))
 
 
+def apply_alignment(corpus: Corpus, results: list[Alignment]) -> list[str]:
+    """Give the unlabelled takes their aligned labels: write <take>.lab (or <take>.aligned.lab where a file of that
+    name exists) in the corpus and point takes.csv at it, keeping a backup (takes.csv.bak). Returns the takes labelled."""
+    from .importer import write_takes_rows
+
+    labelled, rows = [], []
+    by_name = {r.take: r for r in results}
+    for t in corpus.takes:
+        lab = t.lab_path.name if t.lab_path else ""
+        if not t.segments and t.name in by_name:
+            path = corpus.root / f"{t.name}.lab"
+            if path.exists():
+                path = corpus.root / f"{t.name}.aligned.lab"
+            write_lab(list(by_name[t.name].segments), t.motion.frame_time, path)
+            lab = path.name
+            labelled.append(t.name)
+        rows.append((t.name, t.bvh_path.name, lab, t.factors.tolist()))
+    write_takes_rows(corpus, rows)
+    return labelled
+
+
 def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path) -> list[Alignment]:
     """Align every take and write ``<take>.lab`` files into ``out_dir``."""
     if model is None:

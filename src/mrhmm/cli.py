@@ -164,7 +164,7 @@ def _generate(args: argparse.Namespace) -> int:
         print(f"mrhmm: warning: {w}", file=sys.stderr)
     paths = write_generation(gen, args.output)
     print(f"generated {gen.motion.n_frames} frames: " + " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in gen.segments))
-    print("factors   " + ", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()))
+    print("factors   " + (", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()) or "(none: the model has no factors)"))
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 
@@ -257,6 +257,11 @@ def _align(args: argparse.Namespace) -> int:
     if errs:
         print(f"mean boundary error against the hand labels: {mean_err:.2f} frames over {len(errs)} takes")
     print(f"wrote {len(results)} label files to {out}/")
+    if args.apply:
+        from .align import apply_alignment
+
+        done = apply_alignment(corpus, results)
+        print(f"labelled {len(done)} unlabelled takes in {args.corpus} (takes.csv updated; the old one is takes.csv.bak)")
     return 0
 
 
@@ -362,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="model to align with; without it, a flat start from the sequence")
     p.add_argument("--sequence", help="primitive sequence of every take (default: its labels', or the model's)")
     p.add_argument("-o", "--output", help="folder for the .lab files (default CORPUS/aligned)")
+    p.add_argument("--apply", action="store_true", help="also give the unlabelled takes these labels in takes.csv (backup kept)")
     p.set_defaults(func=_align)
 
     p = sub.add_parser("view", help="serve the interactive viewer: move the ball, watch the catch, in the browser")
