@@ -10,7 +10,7 @@ from mrhmm.cli import main
 from mrhmm.durations import round_to_total, state_durations
 from mrhmm.generate import generate, synthesize, write_generation
 from mrhmm.synth import write_corpus
-from mrhmm.train import TrainConfig, train
+from mrhmm.train import train
 
 
 @pytest.fixture(scope="module")

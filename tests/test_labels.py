@@ -29,7 +29,7 @@ def test_round_trip():
         (f"0 {5 * U} a\n{6 * U} {9 * U} b\n", "gap"),
         (f"{5 * U} {9 * U} b\n0 {5 * U} a\n", "overlaps"),
         (f"0 {50 * U} a\n", "past the motion"),
-        (f"0 0 a\n", "covers no frame"),
+        ("0 0 a\n", "covers no frame"),
         ("0 x a\n", "whole numbers"),
         ("0 10\n", "expected 'start end name'"),
         ("\n\n", "no labels"),

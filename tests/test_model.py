@@ -1,7 +1,6 @@
 """The model file: round trip, atomic writes, and clear errors for truncated, corrupted or newer files."""
 
 import json
-import zipfile
 
 import numpy as np
 import pytest

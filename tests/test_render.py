@@ -4,7 +4,6 @@ from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
-import pytest
 
 from mrhmm import parse_bvh
 from mrhmm.cli import main

@@ -1,6 +1,5 @@
 """The viewer: API validation (422, never 500), concurrent load on loopback, and the page in headless Chromium."""
 
-import json
 import os
 import shutil
 import socket

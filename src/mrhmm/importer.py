@@ -57,7 +57,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise CorpusError("two BVH files share a name; take names come from the file names and must be unique")
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for k, (p, m, name) in enumerate(zip(paths, motions, names)):
+    for k, (m, name) in enumerate(zip(motions, names)):
         m = m.select_joints(keep) if keep else m.normalized()
         write_bvh(m, out / f"{name}.bvh")
         lab = ""

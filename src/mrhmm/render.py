@@ -219,6 +219,7 @@ class Figure:
 
 def draw_figure(canvas: Canvas, cam: Camera, rays: np.ndarray, fig: Figure, f: int, alpha: float = 1.0,
                 colour: np.ndarray | None = None) -> None:
+    """Frame f of a figure: a sphere per joint and End Site, a cylinder per bone (one colour and alpha for a ghost)."""
     pts = fig.points(f)
     n_joints = fig.joints.shape[1]
     for k, p in enumerate(pts):

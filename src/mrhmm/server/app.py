@@ -96,6 +96,7 @@ def points(gen_motion) -> np.ndarray:  # noqa: ANN001
 
 
 def motion_json(gen: Generation) -> dict:
+    """The motion part of an API answer: points per frame (flattened), BVH channel values, labels, segments."""
     return {
         "frames": gen.motion.n_frames,
         "positions": np.round(points(gen.motion), 2).reshape(gen.motion.n_frames, -1).tolist(),

@@ -61,22 +61,14 @@ def performer_skeleton() -> Skeleton:
     )
 
 
-def rot_x(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
 def rot_y(a: float) -> np.ndarray:
+    """Rotation about Y by a radians."""
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
-def rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 def unit(v: np.ndarray) -> np.ndarray:
+    """v scaled to length 1 (unchanged if it is zero)."""
     n = np.linalg.norm(v)
     return v / n if n > 1e-12 else v
 

@@ -33,7 +33,8 @@ def catmull_rom_velocities(times: np.ndarray, values: np.ndarray, scale: float =
 class Track:
     """A vector-valued curve through knots; velocities default to Catmull–Rom, and can be pinned per knot."""
 
-    def __init__(self, times: list[float], values: list, pinned: dict[int, np.ndarray] | None = None, scale: float = 0.8):
+    def __init__(self, times: list[float], values: list, pinned: dict[int, np.ndarray] | None = None,
+                 scale: float = 0.8) -> None:
         self.times = np.asarray(times, dtype=float)
         if np.any(np.diff(self.times) <= 0):
             raise ValueError(f"knot times must increase: {self.times}")
