@@ -102,3 +102,7 @@ def test_align_apply_labels_unlabelled_takes(tmp_path, capsys):
     c = Corpus.load(tmp_path / "c")
     assert all(t.sequence == ("stay", "prep", "catch", "keep", "throw", "follow", "stay") for t in c.takes)
     assert (tmp_path / "c" / "takes.csv.bak").exists()
+    original = (tmp_path / "c" / "takes.csv.bak").read_text()
+    assert main(["align", str(tmp_path / "c"), "--sequence", "stay prep catch keep throw follow stay", "--apply"]) == 0
+    assert (tmp_path / "c" / "takes.csv.bak").read_text() == original  # an earlier backup is never overwritten
+    assert (tmp_path / "c" / "takes.csv.bak.1").exists()
