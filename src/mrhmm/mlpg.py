@@ -19,12 +19,12 @@ from .errors import MrhmmError
 
 
 @njit(cache=True, fastmath=True)
-def _solve(means, variances, x, inv0, l1, l2, y):  # noqa: ANN001, ANN202
+def _solve(means, variances, y, inv0, l1, l2):  # noqa: ANN001, ANN202
     """Banded Cholesky of P = Wᵀ Σ⁻¹ W and the two substitutions, building each row of P as it goes.
 
-    means, variances: (T, 3D); the solution goes to x (T, D); inv0, l1, l2, y (T + 4, D) are zeroed work
-    arrays for 1/L[t, t], L[t, t−1], L[t, t−2] and the substitutions, frame t at row t + 2, so that
-    the rows around the motion read as zeros. Returns False if a variance is not finite and positive.
+    means, variances: (T, 3D); y, inv0, l1, l2 (T + 4, D) hold the solution and 1/L[t, t], L[t, t−1],
+    L[t, t−2], frame t at row t + 2, their first two and last two rows zero so that the rows around the
+    motion read as zeros. Returns False if a variance is not finite and positive.
     With precisions p0, p1, p2 (static, Δ, Δ²; p1 = p2 = 0 at frames 0 and T−1, the boundary rule) and
     the windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of Wᵀ Σ⁻¹ μ are
         P[t, t]   = p0[t] + ¼ (p1[t−1] + p1[t+1]) + p2[t−1] + 4 p2[t] + p2[t+1]
@@ -72,24 +72,26 @@ def _solve(means, variances, x, inv0, l1, l2, y):  # noqa: ANN001, ANN202
         k = t + 2
         for d in range(D):
             y[k, d] = (y[k, d] - l1[k + 1, d] * y[k + 1, d] - l2[k + 2, d] * y[k + 2, d]) * inv0[k, d]
-            x[t, d] = y[k, d]
     return True
 
 
 _work = threading.local()
 
 
+def _padded(a: np.ndarray, T: int) -> np.ndarray:
+    """Zero the two rows before and after the T rows of a (T + 4, D) array; the others are written before read."""
+    a[:2] = 0.0
+    a[T + 2 :] = 0.0
+    return a
+
+
 def _work_arrays(T: int, D: int) -> tuple[np.ndarray, ...]:
-    """Four zeroed (T + 4, D) work arrays, kept per thread and grown as needed: fresh large arrays cost page faults."""
+    """Three padded (T + 4, D) work arrays, kept per thread and grown as needed: fresh large arrays cost page faults."""
     n = (T + 4) * D
     buf = getattr(_work, "buf", None)
-    if buf is None or buf.size < 4 * n:
-        buf = _work.buf = np.empty(4 * n)
-    arrays = tuple(buf[k * n : (k + 1) * n].reshape(T + 4, D) for k in range(4))
-    for a in arrays:  # only the padding rows must start at zero; every other row is written before it is read
-        a[:2] = 0.0
-        a[T + 2 :] = 0.0
-    return arrays
+    if buf is None or buf.size < 3 * n:
+        buf = _work.buf = np.empty(3 * n)
+    return tuple(_padded(buf[k * n : (k + 1) * n].reshape(T + 4, D), T) for k in range(3))
 
 
 def mlpg(means: np.ndarray, variances: np.ndarray) -> np.ndarray:
@@ -99,7 +101,7 @@ def mlpg(means: np.ndarray, variances: np.ndarray) -> np.ndarray:
     if means.ndim != 2 or means.shape != variances.shape or means.shape[1] % 3 or not len(means):
         raise MrhmmError(f"mlpg needs means and variances of one shape (T, 3D), T ≥ 1; got {means.shape} and {variances.shape}")
     T, D = means.shape[0], means.shape[1] // 3
-    x = np.empty((T, D))
-    if not _solve(means, variances, x, *_work_arrays(T, D)):
+    y = _padded(np.empty((T + 4, D)), T)
+    if not _solve(means, variances, y, *_work_arrays(T, D)):
         raise MrhmmError("mlpg needs finite, positive variances")
-    return x
+    return y[2 : T + 2]
