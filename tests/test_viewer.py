@@ -172,5 +172,15 @@ def test_page_in_headless_chromium(live_server, tmp_path):
         page.evaluate("""() => { const s = document.getElementById('f_catch_y'); s.value = 120;
                                  s.dispatchEvent(new Event('input')); }""")
         page.wait_for_function("window.mrhmm.pending === 0 && document.getElementById('warning').hidden", timeout=10000)
+        # dragging the catch point moves the ball: the sliders follow and the catch is generated anew
+        x0, y0 = page.evaluate("window.mrhmm.markerScreen()")
+        before = page.evaluate("window.mrhmm.responses")
+        cx = page.evaluate("Number(document.getElementById('f_catch_x').value)")
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 - 30, y0 - 20, steps=5)
+        page.mouse.up()
+        page.wait_for_function(f"window.mrhmm.responses > {before} && window.mrhmm.pending === 0", timeout=10000)
+        assert page.evaluate("Number(document.getElementById('f_catch_x').value)") != cx
         browser.close()
     assert problems == []

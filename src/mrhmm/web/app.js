@@ -56,7 +56,7 @@ function pose(fig, flat) {
   });
 }
 
-let body = null, ghost = null, ball = null, floor = null;
+let body = null, ghost = null, ball = null, floor = null, marker = null;
 
 function frameCamera(flat) {
   const box = new THREE.Box3();
@@ -135,7 +135,13 @@ function show(data, ms) {
     ball = new THREE.Mesh(sphereGeo, new THREE.MeshStandardMaterial({ color: 0xf2c01a, roughness: 0.4 }));
     ball.scale.setScalar(m.ball_radius);
     scene.add(ball);
+    // the catch point: drag it to move the ball (it sets catch_x, catch_y, catch_z)
+    marker = new THREE.Mesh(sphereGeo, new THREE.MeshBasicMaterial({ color: 0xf2c01a, transparent: true, opacity: 0.3, depthTest: false }));
+    marker.scale.setScalar(1.15 * m.ball_radius);
+    marker.renderOrder = 1;
+    scene.add(marker);
   }
+  if (marker) marker.position.set(data.factors.catch_x, data.factors.catch_y, data.factors.catch_z);
   state.frame = Math.min(state.frame, data.frames - 1);
   $('scrub').max = data.frames - 1;
   const w = $('warning');
@@ -185,6 +191,41 @@ function loop(now) {
   renderer.render(scene, camera);
   requestAnimationFrame(loop);
 }
+
+// dragging the catch point: on a plane through it that faces the camera
+const pointer = new THREE.Vector2(), caster = new THREE.Raycaster(), dragPlane = new THREE.Plane(), hit = new THREE.Vector3();
+let dragging = false;
+function toPointer(ev) {
+  const r = renderer.domElement.getBoundingClientRect();
+  pointer.set(((ev.clientX - r.left) / r.width) * 2 - 1, -((ev.clientY - r.top) / r.height) * 2 + 1);
+  caster.setFromCamera(pointer, camera);
+}
+renderer.domElement.addEventListener('pointerdown', (ev) => {
+  if (!marker) return;
+  toPointer(ev);
+  if (caster.intersectObject(marker).length === 0) return;
+  dragging = true;
+  controls.enabled = false;
+  dragPlane.setFromNormalAndCoplanarPoint(camera.getWorldDirection(new THREE.Vector3()).negate(), marker.position);
+  renderer.domElement.setPointerCapture(ev.pointerId);
+});
+renderer.domElement.addEventListener('pointermove', (ev) => {
+  if (!dragging) return;
+  toPointer(ev);
+  if (!caster.ray.intersectPlane(dragPlane, hit)) return;
+  for (const [name, value] of [['catch_x', hit.x], ['catch_y', hit.y], ['catch_z', hit.z]]) {
+    const s = $(`f_${name}`);
+    if (!s) continue;
+    s.value = Math.min(Math.max(value, Number(s.min)), Number(s.max));
+    s.dispatchEvent(new Event('input'));
+  }
+  marker.position.copy(hit);
+});
+renderer.domElement.addEventListener('pointerup', () => { dragging = false; controls.enabled = true; });
+state.markerScreen = () => {  // for the browser tests: the catch point in page pixels
+  const v = marker.position.clone().project(camera), r = renderer.domElement.getBoundingClientRect();
+  return [r.left + (v.x + 1) / 2 * r.width, r.top + (1 - v.y) / 2 * r.height];
+};
 
 $('play').addEventListener('click', () => { state.playing = !state.playing; $('play').textContent = state.playing ? 'pause' : 'play'; });
 $('scrub').addEventListener('input', () => { state.playing = false; $('play').textContent = 'play'; state.frame = Number($('scrub').value); draw(); });
