@@ -184,3 +184,16 @@ def test_page_in_headless_chromium(live_server, tmp_path):
         assert page.evaluate("Number(document.getElementById('f_catch_x').value)") != cx
         browser.close()
     assert problems == []
+
+
+def test_view_reports_a_busy_port(tmp_path, model, capsys):
+    from mrhmm.cli import main
+
+    path = tmp_path / "m.npz"
+    model.save(path)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["view", str(path), "--port", str(port)]) == 2
+    assert f"cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err

@@ -118,7 +118,7 @@ def _train(args: argparse.Namespace) -> int:
     model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
     if not args.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
-    if cfg.regression and not args.no_baseline:
+    if model.regression and not args.no_baseline:
         from dataclasses import replace
 
         model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))

@@ -196,9 +196,16 @@ def create_app(model: Model) -> Starlette:
 
 def serve(model_path: str | Path, host: str = "127.0.0.1", port: int = 8000) -> None:
     """Load the model and serve the viewer until interrupted."""
+    import socket
+
     import uvicorn
 
     app = create_app(Model.load(model_path))
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise MrhmmError(f"cannot listen on {host}:{port}: {exc.strerror}; choose another with --port or --host") from None
     print(f"mrhmm viewer for {model_path}: http://{host}:{port}/  (Ctrl-C to stop)", flush=True)
     uvicorn.run(app, host=host, port=port, log_level="warning")
 
