@@ -281,6 +281,9 @@ def _demo(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mrhmm", description="Motion synthesis with multiple-regression HMMs.")
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"mrhmm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser("info", help="describe a BVH file, a corpus folder or a model file")
     p.add_argument("path", help="a .bvh file, a corpus folder or a model .npz")
