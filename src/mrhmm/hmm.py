@@ -29,7 +29,7 @@ def _logaddexp(a: float, b: float) -> float:
     return b + np.log1p(np.exp(a - b))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)  # finite inputs only; fastmath lets the sum over dimensions vectorise
 def chain_log_emissions(obs, mean, ivar, logconst, states):  # noqa: ANN001, ANN201
     """logb (T, K) of frames obs (T, D) under chain states (K,), means (S, D), inverse variances (S, D), constants (S,)."""
     T, D = obs.shape
