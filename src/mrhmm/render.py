@@ -417,7 +417,8 @@ def _bar(what: str) -> Callable[[int, int], None]:
 
 def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),
            sheet: int | None = None, view: tuple[float, float, float | None, float] | None = None, progress: bool = False) -> Path:
-    """Render a scene to ``out`` (.mp4, .gif, or .png: a contact sheet of ``sheet`` frames, or the middle frame)."""
+    """Render a scene to ``out`` (.mp4, .gif, or .png: a contact sheet of ``sheet`` evenly spaced frames, the
+    nearest one to the contact frame (the first of ``keep``) moved onto it; or the middle frame)."""
     out = Path(out)
     if out.suffix.lower() not in (".mp4", ".gif", ".png"):
         raise MrhmmError(f"{out}: unsupported output; use .mp4, .gif or .png")
@@ -425,6 +426,9 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
     if out.suffix.lower() == ".png":
         n = sheet or 1
         frames = [int(round(x)) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
+        if n > 1 and scene.labels and "keep" in scene.labels:  # show the moment of contact in its slot
+            contact = scene.labels.index("keep")
+            frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
         return write_images(contact_sheet(imgs)[None], out, m.fps)
     imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view,
