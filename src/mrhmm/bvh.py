@@ -124,11 +124,15 @@ class Motion:
         acc_r = np.empty_like(rot)
         acc_t = np.empty_like(trans)
         new_index: dict[int, int] = {}
-        names, parents, offsets, channels, cols = [], [], [], [], []
+        names: list[str] = []
+        parents: list[int] = []
+        offsets: list[np.ndarray] = []
+        channels: list[tuple[str, ...]] = []
+        cols: list[np.ndarray] = []
         end_parents: list[int] = []
         end_offsets: list[np.ndarray] = []
         starts = skel.channel_starts
-        kept_parent = {}
+        kept_parent: dict[int, int] = {}
         for j, p in enumerate(skel.parents):
             if p < 0 or skel.names[p] in keep_set:
                 base_r, base_t = np.broadcast_to(np.eye(3), rot[:, j].shape), np.zeros_like(trans[:, j])
@@ -167,14 +171,14 @@ class Motion:
                 if kp not in parents[1:] and kp not in end_parents:
                     end_parents.append(kp)
                     end_offsets.append(trans[0, j] if m.n_frames else skel.offsets[j])
-        order = np.argsort(end_parents, kind="stable")
+        by_parent = [int(i) for i in np.argsort(end_parents, kind="stable")]
         new_skel = Skeleton(
             names=tuple(names),
             parents=tuple(parents),
             offsets=np.array(offsets, dtype=float).reshape(-1, 3),
             channels=tuple(channels),
-            end_parents=tuple(int(end_parents[i]) for i in order),
-            end_offsets=np.array([end_offsets[i] for i in order], dtype=float).reshape(-1, 3),
+            end_parents=tuple(int(end_parents[i]) for i in by_parent),
+            end_offsets=np.array([end_offsets[i] for i in by_parent], dtype=float).reshape(-1, 3),
         )
         return replace(m, skeleton=new_skel, values=np.concatenate(cols, axis=1))
 

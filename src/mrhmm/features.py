@@ -90,6 +90,7 @@ class Representation:
         if self.kind == "euler":
             return np.concatenate([unwrap_degrees(ang), pos], axis=1)
         rel = []
+        assert self.reference is not None  # fit_representation sets it for 'rotvec'
         for j in range(self.skeleton.n_joints):
             r = Rotation.from_matrix(euler_to_matrix(ang[:, 3 * j : 3 * j + 3], self.skeleton.rotation_order(j)))
             rel.append(np.degrees((Rotation.from_quat(self.reference[j]).inv() * r).as_rotvec()))
@@ -103,6 +104,7 @@ class Representation:
         if self.kind == "euler":
             ang = wrap_degrees(rot)
         else:
+            assert self.reference is not None
             cols = []
             for j in range(self.skeleton.n_joints):
                 r = Rotation.from_quat(self.reference[j]) * Rotation.from_rotvec(np.radians(rot[:, 3 * j : 3 * j + 3]))
