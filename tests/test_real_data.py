@@ -51,9 +51,12 @@ def test_factors_from_hands_are_the_hands_at_contact(cmu_corpus):
 
 
 @pytest.mark.parametrize("representation", ["euler", "rotvec"])
-def test_cmu_corpus_trains_and_generates(cmu_corpus, tmp_path, representation):
+def test_cmu_corpus_trains_and_generates(cmu_corpus, tmp_path, representation, capsys):
     model_path = tmp_path / "m.npz"
     assert main(["train", str(cmu_corpus), "-o", str(model_path), "--representation", representation, "--quiet"]) == 0
+    err = capsys.readouterr().err
+    # the CMU root's Euler angles flip near gimbal lock: the Euler run says so and points to rotvec
+    assert ("Hips" in err and "--representation rotvec" in err) == (representation == "euler")
     model = Model.load(model_path)
     assert model.representation.kind == representation and model.settings["unit_cm"] == 5.6444
     out = tmp_path / "g.bvh"

@@ -115,7 +115,11 @@ def _train(args: argparse.Namespace) -> int:
         regression=not args.no_regression, update_variances=not args.no_variances, update_transitions=not args.no_transitions,
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
     )
-    model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
+    for w in caught:
+        print(f"mrhmm: warning: {w.message}", file=sys.stderr)
     if not args.quiet and sys.stderr.isatty():
         print(file=sys.stderr)
     if model.regression and not args.no_baseline:

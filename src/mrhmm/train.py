@@ -217,6 +217,16 @@ def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, 
     return dur_H, dur_var
 
 
+def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 60.0) -> None:
+    """Warn where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
+    for t, c in zip(corpus.takes, statics):
+        jumps = np.abs(np.diff(c[:, :-3], axis=0))
+        if jumps.size and jumps.max() > limit:
+            f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
+            warnings.warn(f"take {t.name!r}: {names[k]} jumps by {jumps[f, k]:.0f}° between frames {f} and {f + 1} "
+                          "(near gimbal lock?); --representation rotvec avoids this", stacklevel=3)
+
+
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
     """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step."""
     cfg = config
@@ -237,7 +247,10 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
                 raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
                                  f"a {S}-state model needs at least {S} (fix the labels or use --states)")
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
-    obs = [deltas(rep.encode(t.motion)) for t in corpus.takes]
+    statics = [rep.encode(t.motion) for t in corpus.takes]
+    if rep.kind == "euler":
+        warn_euler_jumps(corpus, statics, rep.column_names())
+    obs = [deltas(c) for c in statics]
     f = corpus.factors
     m = f.shape[1]
     mean_f = f.mean(axis=0) if m else np.zeros(0)
