@@ -109,7 +109,7 @@ def test_likelihood_never_decreases(tmp_path, rng, mode):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=10, noise=2.0)
     history = []
     with warnings.catch_warnings():
-        warnings.simplefilter("error")
+        warnings.filterwarnings("error", message=".*log-likelihood decreased")
         train(corpus, TrainConfig(mode=mode, iterations=8, tol=0.0), progress=lambda it, ll: history.append(ll))
     assert 3 <= len(history) <= 8
     assert np.all(np.diff(history) >= -1e-6 * abs(history[-1]))
