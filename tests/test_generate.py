@@ -102,3 +102,14 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     assert main(["generate", str(model_path), "-o", str(out), "--factor", "catch_x"]) == 2
     assert "NAME=VALUE" in capsys.readouterr().err
     assert main(["train", str(corpus_dir), "-o", str(tmp_path / "p.npz"), "--no-regression", "--quiet", "--mode", "embedded"]) == 0
+
+
+def test_opening_and_closing_stay_have_their_own_durations(model, corpus_dir):
+    """'stay' opens and closes every take; pooled, the opening one would take half the closing one's length."""
+    corpus = Corpus.load(corpus_dir)
+    assert model.dur_contexts == ("stay#0", "stay#1")
+    gen = synthesize(model)
+    first = np.mean([t.segments[0].length for t in corpus.takes])
+    last = np.mean([t.segments[-1].length for t in corpus.takes])
+    assert abs(gen.segments[0].length - first) <= 1.5 and abs(gen.segments[-1].length - last) <= 1.5
+    assert abs(gen.contact_frame - np.mean([t.segments[3].start for t in corpus.takes])) <= 2

@@ -40,14 +40,14 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     """
     obs = deltas(model.representation.encode(take.motion))
     S = model.n_states
-    states = np.array([model.state(p, k) for p in sequence for k in range(S)])
+    xi = model.xi(take.factors if len(take.factors) else np.zeros(0))
+    states, d_mean, d_var = model.durations_for(sequence, xi)
     if len(obs) < len(states):
         raise ModelError(f"take {take.name!r}: {len(obs)} frames cannot pass through the {len(states)} states of {' '.join(sequence)}")
-    xi = model.xi(take.factors if len(take.factors) else np.zeros(0))
     mean = np.einsum("k,sdk->sd", xi, model.H)
     logb = chain_log_emissions(obs, mean, 1.0 / model.var, gaussian_constants(model.var), states)
-    d_mean = np.maximum(model.dur_H[states] @ np.concatenate([xi, np.zeros(model.dur_H.shape[1] - len(xi))]), 1.0)
-    d_var = np.maximum(model.dur_var[states], (min_spread * d_mean) ** 2)
+    d_mean = np.maximum(d_mean, 1.0)
+    d_var = np.maximum(d_var, (min_spread * d_mean) ** 2)
     pos, score = hsmm_viterbi(logb, d_mean, d_var)
     score = np.array([score])
     prim = pos // S

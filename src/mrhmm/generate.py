@@ -85,14 +85,13 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
     With ``primitive_frames`` (one count per primitive of the sequence) each primitive gets exactly that
     many frames, shared among its states by the HTS rule; otherwise the whole sequence gets ``frames``.
     """
-    ids = np.array([model.state(p, k) for p in sequence for k in range(model.n_states)])
-    dur_mean = model.dur_H[ids] @ np.concatenate([xi, np.zeros(model.dur_H.shape[1] - len(xi))])
+    ids, dur_mean, dur_var = model.durations_for(sequence, xi)
     if primitive_frames is None:
-        return ids, state_durations(dur_mean, model.dur_var[ids], frames)
+        return ids, state_durations(dur_mean, dur_var, frames)
     if len(primitive_frames) != len(sequence):
         raise MrhmmError(f"{len(primitive_frames)} primitive lengths for a sequence of {len(sequence)} primitives")
     S = model.n_states
-    dur = np.concatenate([state_durations(dur_mean[k * S : (k + 1) * S], model.dur_var[ids[k * S : (k + 1) * S]], int(n))
+    dur = np.concatenate([state_durations(dur_mean[k * S : (k + 1) * S], dur_var[k * S : (k + 1) * S], int(n))
                           for k, n in enumerate(primitive_frames)])
     return ids, dur
 

@@ -22,6 +22,7 @@ from .skeleton import Skeleton
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
+_OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
 
 
 @dataclass(frozen=True, eq=False)
@@ -31,7 +32,9 @@ class Model:
     H (P·S, 3D, m+1): regression matrices; var (P·S, 3D): diagonal variances; stay (P·S,): self-transition
     probabilities; dur_H (P·S, m+1), dur_var (P·S,): state-duration Gaussians in frames (mean regressed on ξ);
     factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors;
-    baseline: optionally the plain HMM trained on the same corpus (for comparison, e.g. in the viewer).
+    baseline: optionally the plain HMM trained on the same corpus (for comparison, e.g. in the viewer);
+    dur_contexts ('stay#0', …), dur_ctx_H (C, S, m+1), dur_ctx_var (C, S): durations of a primitive by its
+    occurrence in a take, for primitives that occur more than once (see durations_for).
     """
 
     primitives: tuple[str, ...]
@@ -51,6 +54,9 @@ class Model:
     settings: dict = field(default_factory=dict)
     log_likelihood: np.ndarray = field(default_factory=lambda: np.zeros(0))
     baseline: Model | None = None
+    dur_contexts: tuple[str, ...] = ()
+    dur_ctx_H: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    dur_ctx_var: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def regression(self) -> bool:
@@ -97,6 +103,30 @@ class Model:
             return self.primitives.index(primitive) * self.n_states + k
         except ValueError:
             raise ModelError(f"unknown primitive {primitive!r}; the model has {', '.join(self.primitives)}") from None
+
+    def durations_for(self, sequence: tuple[str, ...], xi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """State ids (K,), duration means and variances (K,) in frames for a primitive sequence at ξ.
+
+        The j-th occurrence of a primitive uses its 'name#j' duration model when training had one.
+        """
+        S = self.n_states
+        xi_full = np.concatenate([xi, np.zeros(self.dur_H.shape[1] - len(xi))])
+        ids, mean, var = [], [], []
+        seen: dict[str, int] = {}
+        for p in sequence:
+            first = self.state(p, 0)
+            j = seen.get(p, 0)
+            seen[p] = j + 1
+            ctx = f"{p}#{j}"
+            if ctx in self.dur_contexts:
+                c = self.dur_contexts.index(ctx)
+                mean.append(self.dur_ctx_H[c] @ xi_full)
+                var.append(self.dur_ctx_var[c])
+            else:
+                mean.append(self.dur_H[first : first + S] @ xi_full)
+                var.append(self.dur_var[first : first + S])
+            ids.extend(range(first, first + S))
+        return np.array(ids), np.concatenate(mean), np.concatenate(var)
 
     def xi(self, factors: np.ndarray) -> np.ndarray:
         """ξ = [1, standardised factors] for factors (..., m); [1] without regression."""
@@ -149,8 +179,9 @@ class Model:
                 "end_offsets": sk.end_offsets.tolist(),
             },
             "has_baseline": self.baseline is not None,
+            "duration_contexts": list(self.dur_contexts),
         }
-        arrays = {prefix + name: np.asarray(getattr(self, name)) for name in _ARRAYS}
+        arrays = {prefix + name: np.asarray(getattr(self, name)) for name in _ARRAYS + tuple(_OPTIONAL)}
         arrays[prefix + "reference"] = rep.reference if rep.reference is not None else np.zeros((0, 4))
         arrays[prefix + "meta"] = np.array(json.dumps(meta))
         if self.baseline is not None:
@@ -205,7 +236,9 @@ class Model:
                 factor_names=tuple(meta["factor_names"]), representation=Representation(meta["representation"], skel, ref),
                 frame_time=float(meta["frame_time"]), sequences=dict(meta["sequences"]), settings=dict(meta["settings"]),
                 baseline=cls.from_arrays(data, where, prefix + "baseline.") if meta.get("has_baseline") else None,
+                dur_contexts=tuple(meta.get("duration_contexts", ())),
                 **{k: data[prefix + k] for k in _ARRAYS},
+                **{k: data.get(prefix + k, np.zeros(shape)) for k, shape in _OPTIONAL.items()},
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: malformed model metadata (corrupted?): {exc}") from None

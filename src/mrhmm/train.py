@@ -51,20 +51,28 @@ class Segments:
     """Training segments over all frames obs (N, 3D): frames [bounds[g], bounds[g+1]) of take take[g] pass through
     the chain states[chain[g]:chain[g+1]]; where[g] names the segment for error messages."""
 
+
     obs: np.ndarray
     bounds: np.ndarray
     take: np.ndarray
     chain: np.ndarray
     states: np.ndarray
     where: tuple[str, ...]
+    occurrence: np.ndarray | None = None  # per chain position: which occurrence of its primitive in the take (0, 1, …)
 
 
 def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], n_states: int, mode: str) -> Segments:
     """Isolated: one segment per labelled instance through its primitive's states. Embedded: one per take."""
-    frames, bounds, take, chain, states, where = [], [0], [], [0], [], []
+    frames, bounds, take, chain, states, where, occurrence = [], [0], [], [0], [], [], []
     for n, t in enumerate(corpus.takes):
         if not t.segments:
             continue
+        seen: dict[str, int] = {}
+        occ_of = []
+        for s in t.segments:
+            occ_of.append(seen.get(s.name, 0))
+            seen[s.name] = occ_of[-1] + 1
+        instance = iter(occ_of)
         pieces = [(s.start, s.end, [s.name]) for s in t.segments] if mode == "isolated" else [
             (t.segments[0].start, t.segments[-1].end, [s.name for s in t.segments])]
         for start, end, names in pieces:
@@ -73,9 +81,12 @@ def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str,
             take.append(n)
             ids = [primitives.index(p) * n_states + k for p in names for k in range(n_states)]
             states.extend(ids)
+            for _ in names:
+                occurrence.extend([next(instance)] * n_states)
             chain.append(len(states))
             where.append(f"take {t.name!r}, frames {start}-{end - 1} ({' '.join(names) if len(names) < 4 else 'whole take'})")
-    return Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where))
+    return Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where),
+                    np.array(occurrence))
 
 
 def equal_split(seg: Segments, n_states: int, mode: str, corpus: Corpus) -> np.ndarray:
@@ -199,22 +210,62 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
     return Fit(H, var, stay, occ, history)
 
 
-def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1])."""
+def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float) -> tuple[np.ndarray, float]:
+    """Duration-mean coefficients (k,) regressed on ξ rows X (n, k) with a ridge on the non-bias terms, and the variance."""
+    A = X.T @ X
+    A[1:, 1:] += max(ridge, 1e-6) * len(d) * np.eye(A.shape[0] - 1)
+    coef = np.linalg.lstsq(A, X.T @ d, rcond=None)[0]
+    return coef, max(float(np.mean((d - X @ coef) ** 2)), 0.25)
+
+
+@dataclass(frozen=True, eq=False)
+class Durations:
+    """State-duration Gaussians: pooled per state (H (S_total, k), var (S_total,)), and for primitives that occur more
+    than once in a take, per occurrence: contexts ('stay#0', 'stay#1', …), ctx_H (C, S, k), ctx_var (C, S)."""
+
+    H: np.ndarray
+    var: np.ndarray
+    contexts: tuple[str, ...]
+    ctx_H: np.ndarray
+    ctx_var: np.ndarray
+
+
+def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig,
+                  primitives: tuple[str, ...] = ()) -> Durations:
+    """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1]).
+
+    A primitive that appears twice in a take (``stay`` opens and closes a catch-and-throw) gets a model per
+    occurrence too: pooled, the opening stay would inherit half the closing one's length.
+    """
     take_of_pos = np.repeat(seg.take, np.diff(seg.chain))
-    dur_H = np.zeros((n_total, xi.shape[1]))
-    dur_var = np.ones(n_total)
+    k = xi.shape[1]
     dxi = xi if cfg.duration_regression else xi[:, :1]
+    H = np.zeros((n_total, k))
+    var = np.ones(n_total)
     for s in range(n_total):
         rows = np.flatnonzero(seg.states == s)
-        X = dxi[take_of_pos[rows]]
-        d = occ[rows]
-        A = X.T @ X
-        A[1:, 1:] += max(cfg.ridge, 1e-6) * len(rows) * np.eye(A.shape[0] - 1)
-        coef = np.linalg.lstsq(A, X.T @ d, rcond=None)[0]
-        dur_H[s, : len(coef)] = coef
-        dur_var[s] = max(float(np.mean((d - X @ coef) ** 2)), 0.25)
-    return dur_H, dur_var
+        coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge)
+        H[s, : len(coef)] = coef
+    S = cfg.n_states
+    contexts, ctx_H, ctx_var = [], [], []
+    occurrence = seg.occurrence if seg.occurrence is not None else np.zeros(len(seg.states), dtype=int)
+    for p, name in enumerate(primitives):
+        mine = (seg.states // S) == p
+        if not mine.any() or occurrence[mine].max() == 0:
+            continue
+        for j in range(int(occurrence[mine].max()) + 1):
+            h, v = np.zeros((S, k)), np.ones(S)
+            for kk in range(S):
+                rows = np.flatnonzero((seg.states == p * S + kk) & (occurrence == j))
+                if len(rows) < 3:
+                    break
+                coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge)
+                h[kk, : len(coef)] = coef
+            else:
+                contexts.append(f"{name}#{j}")
+                ctx_H.append(h)
+                ctx_var.append(v)
+    return Durations(H, var, tuple(contexts), np.array(ctx_H).reshape(-1, S, k), np.array(ctx_var).reshape(-1, S))
 
 
 def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 60.0) -> None:
@@ -261,10 +312,11 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     seg = build_segments(corpus, obs, primitives, S, cfg.mode)
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
     result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
-    dur_H, dur_var = fit_durations(seg, result.occ, xi, n_total, cfg)
+    dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives)
     settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
     return Model(
-        primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur_H, dur_var=dur_var,
+        primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur.H, dur_var=dur.var,
+        dur_contexts=dur.contexts, dur_ctx_H=dur.ctx_H, dur_ctx_var=dur.ctx_var,
         factor_names=corpus.factor_names, factor_mean=mean_f, factor_scale=scale_f, train_factors=f,
         representation=rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
