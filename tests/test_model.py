@@ -37,6 +37,7 @@ def test_round_trip(tmp_path, model):
         meta = json.loads(str(z["meta"]))
     assert meta["format_version"] == 1 and meta["channel_orders"][0] == "ZXY"
     assert set(meta["training_range"]) == set(model.factor_names)
+    assert meta["factor_normalisation"]["catch_y"]["mean"] == pytest.approx(model.factor_mean[1])
 
 
 def test_truncated_and_corrupted(tmp_path, model):

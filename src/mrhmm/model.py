@@ -173,6 +173,8 @@ class Model:
             "representation": rep.kind,
             "channel_orders": [sk.rotation_order(j) for j in range(sk.n_joints)],
             "training_range": {n: [float(a), float(b)] for n, a, b in zip(self.factor_names, self.factor_min, self.factor_max)},
+            "factor_normalisation": {n: {"mean": float(mu), "scale": float(sd)} for n, mu, sd in
+                                     zip(self.factor_names, self.factor_mean, self.factor_scale)} if self.regression else {},
             "skeleton": {
                 "names": list(sk.names), "parents": list(sk.parents), "offsets": sk.offsets.tolist(),
                 "channels": [list(c) for c in sk.channels], "end_parents": list(sk.end_parents),
