@@ -108,6 +108,10 @@ def test_render_command(tmp_path, capsys):
     assert main(["render", str(bvh), "-o", str(tmp_path / "t.png"), "--sheet", "2", "--size", "40x30"]) == 0
     assert (tmp_path / "t.png").exists()
     assert main(["render", str(bvh), "-o", str(tmp_path / "t.avi")]) == 2
+    empty = tmp_path / "empty.bvh"
+    empty.write_text(TINY.split("MOTION")[0] + "MOTION\nFrames: 0\nFrame Time: 0.04\n")
+    assert main(["render", str(empty), "-o", str(tmp_path / "e.png")]) == 2
+    assert "no frames to render" in capsys.readouterr().err
     assert main(["render", str(bvh), "-o", str(tmp_path / "t.png"), "--size", "big"]) == 2
     assert "WIDTHxHEIGHT" in capsys.readouterr().err
 

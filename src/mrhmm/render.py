@@ -423,6 +423,8 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
     if out.suffix.lower() not in (".mp4", ".gif", ".png"):
         raise MrhmmError(f"{out}: unsupported output; use .mp4, .gif or .png")
     m = scene.motion
+    if m.n_frames == 0:
+        raise MrhmmError(f"{m.source or 'motion'}: no frames to render")
     if out.suffix.lower() == ".png":
         n = sheet or 1
         frames = [int(round(x)) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
