@@ -225,6 +225,8 @@ def evaluate(corpus: Corpus, config: TrainConfig = TrainConfig(), n_balls: int =
     """Leave-one-take-out on the corpus, and (for a simulated corpus) unseen balls; all methods, all metrics."""
     if not has_ball(corpus.factor_names):
         raise MrhmmError(f"{corpus.root}: evaluation needs the catch factors {', '.join(FACTOR_NAMES)}")
+    if n_balls < 1 or k < 1:
+        raise MrhmmError(f"--balls and k must be at least 1, got {n_balls} and {k}")
     if len(corpus.takes) < 3:
         raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 3 takes, found {len(corpus.takes)}")
     unit = unit_cm if unit_cm is not None else float(corpus.meta.get("unit_cm", 1.0))

@@ -151,7 +151,11 @@ class Model:
         for k, name in enumerate(self.factor_names):
             lines.append(f"factor       {name:<10} trained on {lo[k]:.4g} .. {hi[k]:.4g}")
         dur = self.dur_H[:, 0].reshape(len(self.primitives), self.n_states).sum(axis=1)
-        lines.append("mean frames  " + ", ".join(f"{p} {d:.1f}" for p, d in zip(self.primitives, dur)))
+        by_occurrence = {c.split("#")[0]: [] for c in self.dur_contexts}
+        for c, h in zip(self.dur_contexts, self.dur_ctx_H):
+            by_occurrence[c.split("#")[0]].append(f"{h[:, 0].sum():.1f}")
+        lines.append("mean frames  " + ", ".join(f"{p} {' / '.join(by_occurrence[p])}" if p in by_occurrence else f"{p} {d:.1f}"
+                                                 for p, d in zip(self.primitives, dur)))
         return "\n".join(lines)
 
     # ------------------------------------------------------------------------------------------- file

@@ -285,6 +285,10 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
     if cfg.n_states < 1:
         raise ModelError(f"--states must be at least 1, got {cfg.n_states}")
+    if cfg.iterations < 0 or cfg.kmeans < 0:
+        raise ModelError(f"--iterations must be 0 or more, got {cfg.iterations}")
+    if cfg.ridge < 0 or not 0 <= cfg.var_floor < 1:
+        raise ModelError(f"--ridge must be ≥ 0 and --var-floor in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
     labelled = [t for t in corpus.takes if t.segments]
     if not labelled:
         raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
