@@ -16,6 +16,11 @@ FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
 GRAVITY_CM = 981.0
 
 
+def ballistic(p0: np.ndarray, v0: np.ndarray, dt: np.ndarray, gravity: np.ndarray) -> np.ndarray:
+    """Positions (len(dt), 3) of a ball at p0 with velocity v0 at dt = 0: p0 + v0 dt + ½ g dt²."""
+    return p0 + np.outer(dt, v0) + 0.5 * np.outer(dt**2, gravity)
+
+
 def has_ball(factor_names: tuple[str, ...] | list[str]) -> bool:
     return all(n in factor_names for n in FACTOR_NAMES)
 
@@ -50,7 +55,7 @@ def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], cat
     c = keep.start
     dt = (np.arange(c) - c) * ft
     show = dt >= -lead_time
-    out[:c][show] = catch + np.outer(dt[show], velocity) + 0.5 * np.outer(dt[show] ** 2, g)
+    out[:c][show] = ballistic(catch, velocity, dt[show], g)
     out[:c][out[:c, 1] < 0] = np.nan  # not yet thrown: the arc would be below the floor
     hands = hand_points(motion)
     throw = next((s for s in segments if s.name == "throw" and s.start >= keep.end), None)
@@ -67,5 +72,5 @@ def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], cat
         p0 = out[release - 1]
         v0 = (out[release - 1] - out[release - 2]) / ft if release - 2 >= c else np.zeros(3)
         dt = (np.arange(release, n) - (release - 1)) * ft
-        out[release:] = p0 + np.outer(dt, v0) + 0.5 * np.outer(dt**2, g)
+        out[release:] = ballistic(p0, v0, dt, g)
     return out, c

@@ -90,16 +90,15 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _progress_bar(total: int) -> Callable[[int, float], None]:
-    """A one-line progress bar on stderr (a line per iteration when stderr is not a terminal)."""
-    tty = sys.stderr.isatty()
+    """EM progress: iteration, log-likelihood and its gain."""
+    from .progress import show_progress
+
     last: list[float] = []
 
     def show(it: int, ll: float) -> None:
         gain = f" (+{ll - last[-1]:.1f})" if last else ""
         last.append(ll)
-        bar = "#" * round(20 * it / total)
-        line = f"EM [{bar:<20}] {it}/{total}  log-likelihood {ll:.1f}{gain}"
-        print(("\r" + line) if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+        show_progress("EM", it, total, f"  log-likelihood {ll:.1f}{gain}")
 
     return show
 
@@ -118,10 +117,10 @@ def _train(args: argparse.Namespace) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
+    if not args.quiet and sys.stderr.isatty() and len(model.log_likelihood) < args.iterations:
+        print(file=sys.stderr)  # converged early: end the bar's line
     for w in caught:
         print(f"mrhmm: warning: {w.message}", file=sys.stderr)
-    if not args.quiet and sys.stderr.isatty():
-        print(file=sys.stderr)
     if model.regression and not args.no_baseline:
         from dataclasses import replace
 

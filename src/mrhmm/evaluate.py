@@ -24,6 +24,7 @@ import numpy as np
 from .atomic import write_text_atomic
 from .ball import FACTOR_NAMES, hand_points, has_ball
 from .bvh import Motion
+from .contact import correct_contact
 from .corpus import Corpus, Take
 from .errors import MrhmmError
 from .features import wrap_degrees
@@ -163,9 +164,8 @@ def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], un
         gen = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
         out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm)
         if model is mr:
-            fixed = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True,
-                               contact_ik=True)
-            out["MRHMM + contact IK"] = score(fixed.motion, case.reference, case.contact, catch, unit_cm)
+            fixed = correct_contact(gen.motion, gen.segments, catch)
+            out["MRHMM + contact IK"] = score(fixed, case.reference, case.contact, catch, unit_cm)
         free = synthesize(model, factors, sequence=case.sequence, allow_extrapolation=True)
         out[f"{name} contact-time error (frames)"] = float(free.contact_frame - case.contact) if free.contact_frame is not None else None
     for name, kk in (("nearest take", 1), ("k-NN blend", k)):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ import numpy as np
 from .bvh import Motion, read_bvh
 from .errors import MrhmmError
 from .labels import frame_labels, read_lab
+from .progress import show_progress
 from .skeleton import forward_kinematics
 
 LIGHT = np.array([0.4, 0.85, 0.35]) / np.linalg.norm([0.4, 0.85, 0.35])
@@ -404,17 +404,6 @@ def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     return ball_path(motion, take.segments, catch, vel, float(corpus.meta.get("unit_cm", 1.0)))[0]
 
 
-def _bar(what: str) -> Callable[[int, int], None]:
-    tty = sys.stderr.isatty()
-
-    def show(k: int, n: int) -> None:
-        if tty or k == n:
-            bar = "#" * round(20 * k / n)
-            print(f"\r{what} [{bar:<20}] {k}/{n}", end="\n" if k == n else "", file=sys.stderr, flush=True)
-
-    return show
-
-
 def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),
            sheet: int | None = None, view: tuple[float, float, float | None, float] | None = None, progress: bool = False) -> Path:
     """Render a scene to ``out`` (.mp4, .gif, or .png: a contact sheet of ``sheet`` evenly spaced frames, the
@@ -434,7 +423,7 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
         return write_images(contact_sheet(imgs)[None], out, m.fps)
     imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view,
-                         progress=_bar(f"rendering {out.name}") if progress else None)
+                         progress=(lambda k, n: show_progress(f"rendering {out.name}", k, n, every_step=False)) if progress else None)
     return write_images(imgs, out, m.fps)
 
 

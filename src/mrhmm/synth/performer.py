@@ -18,13 +18,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..ball import GRAVITY_CM, ballistic
 from ..bvh import Motion
 from ..labels import Segment
 from ..skeleton import euler_to_matrix
 from .body import FOREARM, HAND, HAND_POINTS, J, NAMES, SHIN, THIGH, UPPER_ARM, performer_skeleton, rot_y, two_bone_ik, unit
 from .tracks import Track
 
-GRAVITY = np.array([0.0, -981.0, 0.0])  # cm/s²
+GRAVITY = np.array([0.0, -GRAVITY_CM, 0.0])  # cm/s²
 BALL_RADIUS = 11.0  # cm: a handball-sized ball
 STAND_HEIGHT = 92.5  # pelvis height standing (cm)
 TORSO = 48.0  # pelvis to shoulder line (cm)
@@ -139,11 +140,6 @@ def phase_frames(speed: float, style: Style, fps: float, frames: int | None = No
             n[k] -= 1
         return [int(x) for x in n]
     return [int(x) for x in np.maximum(np.round(target).astype(int), 3)]
-
-
-def ballistic(p0: np.ndarray, v0: np.ndarray, dt: np.ndarray) -> np.ndarray:
-    """Positions (len(dt), 3) of a ball at p0 with velocity v0 at dt = 0, under gravity: p0 + v0 dt + ½ g dt²."""
-    return p0 + np.outer(dt, v0) + 0.5 * np.outer(dt**2, GRAVITY)
 
 
 def palm_axis(velocity: np.ndarray) -> np.ndarray:
@@ -300,9 +296,9 @@ def perform(catch: np.ndarray, velocity: np.ndarray, style: Style = Style(), fps
     # through keep and throw, ballistic out from release
     t_throw = t_r * style.wait / (style.wait + style.reaction)
     ball = np.empty((n, 3))
-    ball[:fc] = ballistic(b, v, np.maximum(tt[:fc], t_throw) - t_c)
+    ball[:fc] = ballistic(b, v, np.maximum(tt[:fc], t_throw) - t_c, GRAVITY)
     ball[fc:frel] = hand_r[fc:frel] + r * a
-    ball[frel:] = ballistic(hand_r[frel - 1] + r * a, track_r.velocities[i_rel], tt[frel:] - tt[frel - 1])
+    ball[frel:] = ballistic(hand_r[frel - 1] + r * a, track_r.velocities[i_rel], tt[frel:] - tt[frel - 1], GRAVITY)
     gaze = np.where((np.arange(n) < frel)[:, None], ball, np.array([0.0, 150.0, 400.0]))
 
     local = np.zeros((n, len(NAMES), 3, 3))
