@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from .atomic import write_text_atomic
 from .errors import BvhError
-from .skeleton import AXIS, POSITIONS, ROTATIONS, Skeleton, euler_to_matrix, forward_kinematics, local_transforms
+from .skeleton import POSITIONS, ROTATIONS, Skeleton, forward_kinematics, local_transforms
 
 _CHANNEL_NAMES = {c.lower(): c for c in ROTATIONS + POSITIONS}
 _DIGIT_PARENT = re.compile(r"(hand|wrist|foot|ankle)$", re.IGNORECASE)
@@ -433,15 +433,3 @@ def format_bvh(motion: Motion, precision: int = 6) -> str:
 def write_bvh(motion: Motion, path: str | Path, precision: int = 6) -> None:
     """Write ``motion`` to ``path`` atomically in mrhmm's layout."""
     write_text_atomic(path, format_bvh(motion, precision))
-
-
-def matrices_to_values(skel: Skeleton, root_position: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-    """Channel values (F, C) of a normalized skeleton from root positions (F, 3) and local rotations (F, J, 3, 3)."""
-    cols = [root_position]
-    for j in range(skel.n_joints):
-        order = skel.rotation_order(j)
-        cols.append(Rotation.from_matrix(rotations[:, j]).as_euler(order, degrees=True))
-    return np.concatenate(cols, axis=1)
-
-
-__all__ = ["Motion", "read_bvh", "write_bvh", "parse_bvh", "format_bvh", "matrices_to_values", "euler_to_matrix", "AXIS"]
