@@ -102,6 +102,10 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     assert main(["generate", str(model_path), "-o", str(out), "--factor", "catch_x"]) == 2
     assert "NAME=VALUE" in capsys.readouterr().err
     assert main(["train", str(corpus_dir), "-o", str(tmp_path / "p.npz"), "--no-regression", "--quiet", "--mode", "embedded"]) == 0
+    assert main(["train", str(corpus_dir), "-o", str(tmp_path / "k.npz"), "--kmeans", "5", "--quiet"]) == 0
+    from mrhmm import Model
+
+    assert Model.load(tmp_path / "k.npz").settings["kmeans"] == 5
 
 
 def test_opening_and_closing_stay_have_their_own_durations(model, corpus_dir):

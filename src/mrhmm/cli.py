@@ -113,6 +113,7 @@ def _train(args: argparse.Namespace) -> int:
         n_states=args.states, iterations=args.iterations, tol=args.tol, ridge=args.ridge, var_floor=args.var_floor,
         regression=not args.no_regression, update_variances=not args.no_variances, update_transitions=not args.no_transitions,
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
+        kmeans=args.kmeans,
     )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -315,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="isolated: each labelled instance alone; embedded: whole takes, boundaries can move")
     p.add_argument("--representation", choices=["euler", "rotvec"], default="euler",
                    help="rotations as the file's Euler angles (paper) or rotation vectors about each joint's mean")
+    p.add_argument("--kmeans", type=int, default=0, metavar="N",
+                   help="refine the equal-split initialisation by up to N rounds of Viterbi segmental k-means (default 0: the paper's)")
     p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
     p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
