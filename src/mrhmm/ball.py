@@ -25,6 +25,18 @@ def has_ball(factor_names: tuple[str, ...] | list[str]) -> bool:
     return all(n in factor_names for n in FACTOR_NAMES)
 
 
+def catch_of(names: tuple[str, ...] | list[str], factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The catch position (3,) and velocity (3,) out of a factor vector named by ``names``."""
+    idx = [list(names).index(n) for n in FACTOR_NAMES]
+    f = np.asarray(factors, dtype=float)[idx]
+    return f[:3], f[3:]
+
+
+def path_json(ball: np.ndarray, decimals: int) -> list[list[float] | None]:
+    """A ball path (F, 3) as JSON-ready lists, None where the ball is hidden (NaN)."""
+    return [None if np.isnan(p[0]) else [round(float(x), decimals) for x in p] for p in ball]
+
+
 def hand_points(motion: Motion) -> np.ndarray | None:
     """(F, 2, 3) left and right hand points: the End Sites below LeftHand and RightHand (or the joints); None if absent."""
     sk = motion.skeleton

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text_atomic
-from .ball import FACTOR_NAMES, hand_points, has_ball
+from .ball import FACTOR_NAMES, catch_of, hand_points, has_ball
 from .bvh import Motion
 from .contact import correct_contact
 from .corpus import Corpus, Take
@@ -158,7 +158,7 @@ class Case:
 def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], unit_cm: float, k: int) -> dict:
     """Every method's Scores on one case, plus the contact-time error (frames) with model durations."""
     factors = dict(zip(mr.factor_names, case.factors))
-    catch = case.factors[[mr.factor_names.index(n) for n in FACTOR_NAMES[:3]]]
+    catch, _ = catch_of(mr.factor_names, case.factors)
     out: dict = {}
     for name, model in (("MRHMM", mr), ("plain HMM", plain)):
         gen = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text_atomic
-from .ball import FACTOR_NAMES, ball_path, has_ball
+from .ball import FACTOR_NAMES, ball_path, catch_of, has_ball, path_json
 from .contact import correct_contact
 from .bvh import Motion, write_bvh
 from .durations import state_durations
@@ -142,11 +142,10 @@ def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames:
     values = dict(zip(model.factor_names, map(float, v)))
     ball, contact = (None, None)
     if has_ball(model.factor_names):
-        catch = v[[model.factor_names.index(n) for n in ("catch_x", "catch_y", "catch_z")]]
+        catch, velocity = catch_of(model.factor_names, v)
         if contact_ik:
             motion = correct_contact(motion, segs, catch)
-        ball, contact = ball_path(motion, segs, catch, v[[model.factor_names.index(n) for n in ("vel_x", "vel_y", "vel_z")]],
-                                  float(model.settings.get("unit_cm", 1.0)))
+        ball, contact = ball_path(motion, segs, catch, velocity, float(model.settings.get("unit_cm", 1.0)))
     elif contact_ik:
         raise MrhmmError(f"--contact-ik needs the catch factors {', '.join(FACTOR_NAMES)}")
     return Generation(motion, segs, dur, values, tuple(warn), d, ball, contact)
@@ -171,6 +170,6 @@ def write_generation(gen: Generation, out: str | Path) -> list[Path]:
     }
     if gen.ball is not None:
         info["ball"] = {"contact_frame": gen.contact_frame,
-                        "positions": [None if np.isnan(p[0]) else [round(float(x), 3) for x in p] for p in gen.ball]}
+                        "positions": path_json(gen.ball, 3)}
     write_text_atomic(js, json.dumps(info, indent=1))
     return [bvh, lab, js]

@@ -389,7 +389,7 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
 
 def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     """The ball of a corpus take, from its factors in the takes.csv beside it (None if there is none)."""
-    from .ball import ball_path, has_ball
+    from .ball import ball_path, catch_of, has_ball
     from .corpus import Corpus
 
     if not (bvh.parent / "takes.csv").is_file():
@@ -398,10 +398,8 @@ def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     take = next((t for t in corpus.takes if t.bvh_path.resolve() == bvh.resolve()), None)
     if take is None or not has_ball(corpus.factor_names) or not take.segments:
         return None
-    f = dict(zip(corpus.factor_names, take.factors))
-    catch = np.array([f["catch_x"], f["catch_y"], f["catch_z"]])
-    vel = np.array([f["vel_x"], f["vel_y"], f["vel_z"]])
-    return ball_path(motion, take.segments, catch, vel, float(corpus.meta.get("unit_cm", 1.0)))[0]
+    catch, velocity = catch_of(corpus.factor_names, take.factors)
+    return ball_path(motion, take.segments, catch, velocity, float(corpus.meta.get("unit_cm", 1.0)))[0]
 
 
 def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),

@@ -20,7 +20,7 @@ from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, R
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from ..ball import hand_points, has_ball
+from ..ball import hand_points, has_ball, path_json
 from ..bvh import format_bvh
 from ..errors import MrhmmError
 from ..generate import Generation, synthesize
@@ -166,7 +166,7 @@ def create_app(model: Model) -> Starlette:
         out.update({
             "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": list(gen.warnings),
             "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame, "contact_cm": contact_cm(gen),
-            "ball": None if gen.ball is None else [None if np.isnan(p[0]) else [round(float(x), 2) for x in p] for p in gen.ball],
+            "ball": None if gen.ball is None else path_json(gen.ball, 2),
         })
         if ghost is not None:
             out["baseline"] = {"positions": np.round(points(ghost.motion), 2).reshape(ghost.motion.n_frames, -1).tolist()}
