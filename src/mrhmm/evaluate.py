@@ -38,20 +38,30 @@ METHODS = ("MRHMM", "MRHMM + contact IK", "plain HMM", "nearest take", "k-NN ble
 # ------------------------------------------------------------------------------------------- metrics
 
 
+def _rmse(pa: np.ndarray, pb: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """√(mean |p_a − p_b|²) over frames and joints (axis None) or over frames only (axis 0), positions (F, J, 3)."""
+    return np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=-1), axis=axis))
+
+
+def _jerk(p: np.ndarray, frame_time: float) -> float:
+    """Mean |d³p/dt³| (units/s³) of positions (F, J, 3), by third differences."""
+    return float(np.mean(np.linalg.norm(np.diff(p, 3, axis=0), axis=-1))) / frame_time**3 if len(p) >= 4 else 0.0
+
+
 def position_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> float:
     """√(mean over frames and joints of |p_a − p_b|²), in cm."""
-    return float(np.sqrt(np.mean(np.sum((a.positions() - b.positions()) ** 2, axis=-1)))) * unit_cm
+    return float(_rmse(a.positions(), b.positions())) * unit_cm
 
 
 def pose_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> float:
     """Position RMSE with each frame's root moved to the origin (the pose, without where it stands), in cm."""
     pa, pb = a.positions(), b.positions()
-    return float(np.sqrt(np.mean(np.sum(((pa - pa[:, :1]) - (pb - pb[:, :1])) ** 2, axis=-1)))) * unit_cm
+    return float(_rmse(pa - pa[:, :1], pb - pb[:, :1])) * unit_cm
 
 
 def per_joint_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> np.ndarray:
     """Position RMSE of every joint (J,), in cm."""
-    return np.sqrt(np.mean(np.sum((a.positions() - b.positions()) ** 2, axis=-1), axis=0)) * unit_cm
+    return _rmse(a.positions(), b.positions(), axis=0) * unit_cm
 
 
 def angle_rmse(a: Motion, b: Motion) -> float:
@@ -70,10 +80,7 @@ def contact_distance(motion: Motion, frame: int, point: np.ndarray, unit_cm: flo
 
 def mean_abs_jerk(motion: Motion, unit_cm: float = 1.0) -> float:
     """Mean |d³p/dt³| over joints and frames (m/s³), by third differences."""
-    p = motion.positions()
-    if len(p) < 4:
-        return 0.0
-    return float(np.mean(np.linalg.norm(np.diff(p, 3, axis=0), axis=-1))) / motion.frame_time**3 * unit_cm / 100.0
+    return _jerk(motion.positions(), motion.frame_time) * unit_cm / 100.0
 
 
 @dataclass(frozen=True)
@@ -89,8 +96,11 @@ class Scores:
 
 
 def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: float) -> Scores:
-    return Scores(position_rmse(gen, ref, unit_cm), pose_rmse(gen, ref, unit_cm), angle_rmse(gen, ref), contact_distance(gen, contact, point, unit_cm),
-                  mean_abs_jerk(gen, unit_cm), mean_abs_jerk(ref, unit_cm))
+    """All metrics of one generated motion against its reference (forward kinematics once for each)."""
+    pg, pr = gen.positions(), ref.positions()
+    return Scores(float(_rmse(pg, pr)) * unit_cm, float(_rmse(pg - pg[:, :1], pr - pr[:, :1])) * unit_cm, angle_rmse(gen, ref),
+                  contact_distance(gen, contact, point, unit_cm), _jerk(pg, gen.frame_time) * unit_cm / 100.0,
+                  _jerk(pr, ref.frame_time) * unit_cm / 100.0)
 
 
 # ----------------------------------------------------------------------------------------- baselines
@@ -155,23 +165,23 @@ class Case:
     inside: bool = True
 
 
-def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], unit_cm: float, k: int) -> dict:
-    """Every method's Scores on one case, plus the contact-time error (frames) with model durations."""
+def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], unit_cm: float, k: int) -> tuple[dict, Motion]:
+    """Every method's Scores on one case, plus the contact-time error (frames) with model durations; and the MRHMM's motion."""
     factors = dict(zip(mr.factor_names, case.factors))
     catch, _ = catch_of(mr.factor_names, case.factors)
     out: dict = {}
+    gens = {}
     for name, model in (("MRHMM", mr), ("plain HMM", plain)):
-        gen = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
+        gens[name] = gen = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
         out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm)
-        if model is mr:
-            fixed = correct_contact(gen.motion, gen.segments, catch)
-            out["MRHMM + contact IK"] = score(fixed, case.reference, case.contact, catch, unit_cm)
         free = synthesize(model, factors, sequence=case.sequence, allow_extrapolation=True)
         out[f"{name} contact-time error (frames)"] = float(free.contact_frame - case.contact) if free.contact_frame is not None else None
+    fixed = correct_contact(gens["MRHMM"].motion, gens["MRHMM"].segments, catch)
+    out["MRHMM + contact IK"] = score(fixed, case.reference, case.contact, catch, unit_cm)
     for name, kk in (("nearest take", 1), ("k-NN blend", k)):
         out[name] = score(baseline(mr, train_takes, case.factors, case.sequence, case.lengths, min(kk, len(train_takes))),
                           case.reference, case.contact, catch, unit_cm)
-    return out
+    return out, gens["MRHMM"].motion
 
 
 def take_case(take: Take) -> Case:
@@ -236,12 +246,10 @@ def evaluate(corpus: Corpus, config: TrainConfig = TrainConfig(), n_balls: int =
         rest = corpus.subset([i for i in range(len(corpus.takes)) if i != n])
         mr, plain = train(rest, config), train(rest, plain_cfg)
         case = take_case(take)
-        res = run_methods(case, mr, plain, list(rest.takes), unit, k)
+        res, motion = run_methods(case, mr, plain, list(rest.takes), unit, k)
         res["case"], res["factors"] = case.name, case.factors.tolist()
         loto.append(res)
-        gen = synthesize(mr, dict(zip(mr.factor_names, case.factors)), sequence=case.sequence, primitive_frames=case.lengths,
-                         allow_extrapolation=True)
-        loto_joint.append(per_joint_rmse(gen.motion, case.reference, unit))
+        loto_joint.append(per_joint_rmse(motion, case.reference, unit))
     report = {"corpus": str(corpus.root), "takes": len(corpus.takes), "frames": corpus.n_frames, "unit_cm": unit,
               "config": asdict(config), "k": k, "loto": {"cases": loto, "mean": summarise(loto)},
               "joints": list(corpus.takes[0].motion.normalized().skeleton.names),
@@ -250,7 +258,7 @@ def evaluate(corpus: Corpus, config: TrainConfig = TrainConfig(), n_balls: int =
         mr, plain = train(corpus, config), train(corpus, plain_cfg)
         unseen = []
         for case in unseen_cases(corpus, n_balls, seed):
-            res = run_methods(case, mr, plain, list(corpus.takes), unit, k)
+            res, _ = run_methods(case, mr, plain, list(corpus.takes), unit, k)
             res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
             unseen.append(res)
         report["unseen"] = {
