@@ -25,6 +25,13 @@ _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale"
 _OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
 
 
+def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regression: bool = True) -> np.ndarray:
+    """ξ = [1, (v − mean) / scale] for factors v (..., m); just [1] without regression."""
+    f = np.asarray(factors, dtype=float)
+    ones = np.ones(f.shape[:-1] + (1,))
+    return np.concatenate([ones, (f - mean) / scale], axis=-1) if regression else ones
+
+
 @dataclass(frozen=True, eq=False)
 class Model:
     """A trained multiple-regression HMM.
@@ -130,11 +137,7 @@ class Model:
 
     def xi(self, factors: np.ndarray) -> np.ndarray:
         """ξ = [1, standardised factors] for factors (..., m); [1] without regression."""
-        f = np.asarray(factors, dtype=float)
-        ones = np.ones(f.shape[:-1] + (1,))
-        if not self.regression:
-            return ones
-        return np.concatenate([ones, (f - self.factor_mean) / self.factor_scale], axis=-1)
+        return regressors(factors, self.factor_mean, self.factor_scale, self.regression)
 
     def describe(self) -> str:
         """A human summary of the model."""

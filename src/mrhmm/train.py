@@ -21,7 +21,7 @@ from .corpus import Corpus
 from .errors import ModelError
 from .features import deltas, fit_representation
 from .hmm import accumulate, align, gaussian_constants
-from .model import Model
+from .model import Model, regressors
 
 
 @dataclass(frozen=True)
@@ -49,8 +49,8 @@ class TrainConfig:
 @dataclass(frozen=True, eq=False)
 class Segments:
     """Training segments over all frames obs (N, 3D): frames [bounds[g], bounds[g+1]) of take take[g] pass through
-    the chain states[chain[g]:chain[g+1]]; where[g] names the segment for error messages."""
-
+    the chain states[chain[g]:chain[g+1]]; where[g] names the segment for error messages; occurrence, per chain
+    position, says which occurrence of its primitive in the take it belongs to (0, 1, …; None: all first)."""
 
     obs: np.ndarray
     bounds: np.ndarray
@@ -58,7 +58,7 @@ class Segments:
     chain: np.ndarray
     states: np.ndarray
     where: tuple[str, ...]
-    occurrence: np.ndarray | None = None  # per chain position: which occurrence of its primitive in the take (0, 1, …)
+    occurrence: np.ndarray | None = None
 
 
 def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], n_states: int, mode: str) -> Segments:
@@ -210,11 +210,10 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
     return Fit(H, var, stay, occ, history)
 
 
-def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float) -> tuple[np.ndarray, float]:
-    """Duration-mean coefficients (k,) regressed on ξ rows X (n, k) with a ridge on the non-bias terms, and the variance."""
-    A = X.T @ X
-    A[1:, 1:] += max(ridge, 1e-6) * len(d) * np.eye(A.shape[0] - 1)
-    coef = np.linalg.lstsq(A, X.T @ d, rcond=None)[0]
+def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float, what: str) -> tuple[np.ndarray, float]:
+    """Duration-mean coefficients (k,) regressed on ξ rows X (n, k) with a ridge on the non-bias terms (at least
+    1e-6, as there is one sample per visit), and the residual variance (at least ¼ frame²)."""
+    coef = ridge_solve((X.T @ X)[None], (X.T @ d)[None, None], np.array([float(len(d))]), max(ridge, 1e-6), [what])[0, 0]
     return coef, max(float(np.mean((d - X @ coef) ** 2)), 0.25)
 
 
@@ -244,7 +243,7 @@ def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, 
     var = np.ones(n_total)
     for s in range(n_total):
         rows = np.flatnonzero(seg.states == s)
-        coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge)
+        coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge, f"the duration of state {s}")
         H[s, : len(coef)] = coef
     S = cfg.n_states
     contexts, ctx_H, ctx_var = [], [], []
@@ -259,7 +258,7 @@ def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, 
                 rows = np.flatnonzero((seg.states == p * S + kk) & (occurrence == j))
                 if len(rows) < 3:
                     break
-                coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge)
+                coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge, f"the duration of {name}#{j}")
                 h[kk, : len(coef)] = coef
             else:
                 contexts.append(f"{name}#{j}")
@@ -285,8 +284,9 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
     if cfg.n_states < 1:
         raise ModelError(f"--states must be at least 1, got {cfg.n_states}")
-    if cfg.iterations < 0 or cfg.kmeans < 0:
-        raise ModelError(f"--iterations must be 0 or more, got {cfg.iterations}")
+    for name, value in (("--iterations", cfg.iterations), ("--kmeans", cfg.kmeans)):
+        if value < 0:
+            raise ModelError(f"{name} must be 0 or more, got {value}")
     if cfg.ridge < 0 or not 0 <= cfg.var_floor < 1:
         raise ModelError(f"--ridge must be ≥ 0 and --var-floor in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
     labelled = [t for t in corpus.takes if t.segments]
@@ -311,8 +311,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     mean_f = f.mean(axis=0) if m else np.zeros(0)
     scale_f = f.std(axis=0) if m else np.zeros(0)
     scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
-    regress = cfg.regression and m > 0
-    xi = np.concatenate([np.ones((len(f), 1)), (f - mean_f) / scale_f], axis=1) if regress else np.ones((len(f), 1))
+    xi = regressors(f, mean_f, scale_f, cfg.regression and m > 0)
     seg = build_segments(corpus, obs, primitives, S, cfg.mode)
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
     result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
