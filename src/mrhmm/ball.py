@@ -10,10 +10,11 @@ import numpy as np
 
 from .bvh import Motion
 from .labels import Segment
-from .skeleton import forward_kinematics
+from .skeleton import Skeleton, forward_kinematics
 
 FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
 GRAVITY_CM = 981.0
+BALL_RADIUS_CM = 11.0  # a handball-sized ball
 
 
 def ballistic(p0: np.ndarray, v0: np.ndarray, dt: np.ndarray, gravity: np.ndarray) -> np.ndarray:
@@ -37,17 +38,30 @@ def path_json(ball: np.ndarray, decimals: int) -> list[list[float] | None]:
     return [None if np.isnan(p[0]) else [round(float(x), decimals) for x in p] for p in ball]
 
 
-def hand_points(motion: Motion) -> np.ndarray | None:
-    """(F, 2, 3) left and right hand points: the End Sites below LeftHand and RightHand (or the joints); None if absent."""
-    sk = motion.skeleton
+def hand_point_rows(sk: Skeleton) -> list[int] | None:
+    """Rows of the left and right hand points in [joints | End Sites] positions: the End Site below LeftHand and
+    RightHand, or the joint itself if it has none; None if the skeleton has no such joints."""
     if not {"LeftHand", "RightHand"} <= set(sk.names):
         return None
-    joints, ends, _ = forward_kinematics(sk, motion.values)
-    out = []
+    rows = []
     for name in ("LeftHand", "RightHand"):
         j = sk.index(name)
-        out.append(ends[:, sk.end_parents.index(j)] if j in sk.end_parents else joints[:, j])
-    return np.stack(out, axis=1)
+        rows.append(sk.n_joints + sk.end_parents.index(j) if j in sk.end_parents else j)
+    return rows
+
+
+def hand_points(motion: Motion) -> np.ndarray | None:
+    """(F, 2, 3) left and right hand points (see hand_point_rows); None if the skeleton has no hands."""
+    rows = hand_point_rows(motion.skeleton)
+    if rows is None:
+        return None
+    joints, ends, _ = forward_kinematics(motion.skeleton, motion.values)
+    return np.concatenate([joints, ends], axis=1)[:, rows]
+
+
+def miss_distance(hands: np.ndarray, frame: int, point: np.ndarray) -> float:
+    """Distance between the midpoint of the hand points (F, 2, 3) at ``frame`` and ``point``."""
+    return float(np.linalg.norm(hands[frame].mean(axis=0) - point))
 
 
 def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], catch: np.ndarray, velocity: np.ndarray,

@@ -14,19 +14,18 @@ from dataclasses import replace
 
 import numpy as np
 
+from .ball import hand_point_rows
 from .bvh import Motion
 from .errors import MrhmmError
 from .labels import Segment
 from .skeleton import ROTATIONS, forward_kinematics
 
-HANDS = ("LeftHand", "RightHand")
-
-
 def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:
     """Rotation-channel columns of the joints between each hand and the hands' common ancestor, and the
-    hand-point rows (End Site indices, or joint indices offset by the number of End Sites if a hand has none)."""
+    hand-point rows in [joints | End Sites] (ball.hand_point_rows)."""
     sk = motion.skeleton
-    if not set(HANDS) <= set(sk.names):
+    rows = hand_point_rows(sk)
+    if rows is None:
         raise MrhmmError("contact correction needs LeftHand and RightHand joints")
 
     def chain(j: int) -> list[int]:
@@ -35,22 +34,17 @@ def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:
             out.append(sk.parents[out[-1]])
         return out
 
-    left, right = chain(sk.index(HANDS[0])), chain(sk.index(HANDS[1]))
+    left, right = chain(sk.index("LeftHand")), chain(sk.index("RightHand"))
     common = next(j for j in left if j in right)
     joints = left[: left.index(common)] + right[: right.index(common)]
     starts = sk.channel_starts
     cols = [starts[j] + k for j in sorted(joints) for k, c in enumerate(sk.channels[j]) if c in ROTATIONS]
-    points = []
-    for h in HANDS:
-        j = sk.index(h)
-        points.append(sk.end_parents.index(j) if j in sk.end_parents else len(sk.end_parents) + j)
-    return np.array(cols), points
+    return np.array(cols), rows
 
 
 def _hands(motion: Motion, values: np.ndarray, rows: list[int]) -> np.ndarray:
     joints, ends, _ = forward_kinematics(motion.skeleton, values[None])
-    pts = np.concatenate([ends[0], joints[0]])
-    return pts[rows]
+    return np.concatenate([joints[0], ends[0]])[rows]
 
 
 def correct_contact(motion: Motion, segments: tuple[Segment, ...] | list[Segment], catch: np.ndarray,

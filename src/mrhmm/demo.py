@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .ball import FACTOR_NAMES, hand_points
+from .ball import FACTOR_NAMES, hand_points, miss_distance
 from .bvh import write_bvh
 from .corpus import Corpus
 from .generate import synthesize, write_generation
@@ -48,12 +48,12 @@ def run_demo(out: Path) -> dict:
     write_bvh(gt.motion, out / "ground_truth.bvh")
     write_lab(list(gt.segments), gt.motion.frame_time, out / "ground_truth.lab")
     hands = hand_points(gen.motion)
-    err = float(np.linalg.norm(hands[gen.contact_frame].mean(axis=0) - f[:3]))
+    err = miss_distance(hands, gen.contact_frame, f[:3])
     closest = float(np.linalg.norm(hands.mean(axis=1) - f[:3], axis=1).min())
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
           f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
     fixed = synthesize(model, dict(zip(FACTOR_NAMES, f)), contact_ik=True)
-    err_ik = float(np.linalg.norm(hand_points(fixed.motion)[fixed.contact_frame].mean(axis=0) - f[:3]))
+    err_ik = miss_distance(hand_points(fixed.motion), fixed.contact_frame, f[:3])
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "
           f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm; "
           f"with --contact-ik {err_ik:.2f} cm)")

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import write_text_atomic
-from .ball import FACTOR_NAMES, catch_of, hand_points, has_ball
+from .ball import FACTOR_NAMES, catch_of, hand_points, has_ball, miss_distance
 from .bvh import Motion
 from .contact import correct_contact
 from .corpus import Corpus, Take
@@ -75,7 +75,7 @@ def contact_distance(motion: Motion, frame: int, point: np.ndarray, unit_cm: flo
     hands = hand_points(motion)
     if hands is None:
         raise MrhmmError("the skeleton has no LeftHand/RightHand joints to measure the catch with")
-    return float(np.linalg.norm(hands[frame].mean(axis=0) - point)) * unit_cm
+    return miss_distance(hands, frame, point) * unit_cm
 
 
 def mean_abs_jerk(motion: Motion, unit_cm: float = 1.0) -> float:

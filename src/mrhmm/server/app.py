@@ -20,7 +20,7 @@ from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, R
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from ..ball import hand_points, has_ball, path_json
+from ..ball import BALL_RADIUS_CM, hand_point_rows, has_ball, miss_distance, path_json
 from ..bvh import format_bvh
 from ..errors import MrhmmError
 from ..generate import Generation, synthesize
@@ -96,22 +96,21 @@ def points(gen_motion) -> np.ndarray:  # noqa: ANN001
 
 
 def motion_json(gen: Generation) -> dict:
-    """The motion part of an API answer: points per frame (flattened), BVH channel values, labels, segments."""
+    """The motion part of an API answer: points per frame (flattened), BVH channel values, labels, segments,
+    and the hands' distance from the ball at contact (model units; None without a ball)."""
+    pts = points(gen.motion)
+    rows = hand_point_rows(gen.motion.skeleton)
+    miss = None
+    if gen.ball is not None and gen.contact_frame is not None and rows is not None:
+        miss = miss_distance(pts[:, rows], gen.contact_frame, gen.ball[gen.contact_frame])
     return {
         "frames": gen.motion.n_frames,
-        "positions": np.round(points(gen.motion), 2).reshape(gen.motion.n_frames, -1).tolist(),
+        "positions": np.round(pts, 2).reshape(gen.motion.n_frames, -1).tolist(),
+        "contact_cm": miss,
         "channels": np.round(gen.motion.values, 3).tolist(),
         "labels": [s.name for s in gen.segments for _ in range(s.length)],
         "segments": [{"name": s.name, "start": s.start, "end": s.end} for s in gen.segments],
     }
-
-
-def contact_cm(gen: Generation) -> float | None:
-    """Distance between the hands' midpoint and the ball at the contact frame (model units), if there is a ball."""
-    if gen.ball is None or gen.contact_frame is None:
-        return None
-    hands = hand_points(gen.motion)
-    return None if hands is None else float(np.linalg.norm(hands[gen.contact_frame].mean(axis=0) - gen.ball[gen.contact_frame]))
 
 
 def create_app(model: Model) -> Starlette:
@@ -131,7 +130,7 @@ def create_app(model: Model) -> Starlette:
         "bones": bones,
         "has_baseline": model.baseline is not None,
         "has_ball": has_ball(model.factor_names),
-        "ball_radius": 11.0 / unit_cm,
+        "ball_radius": BALL_RADIUS_CM / unit_cm,
         "unit_cm": unit_cm,
     }
 
@@ -165,7 +164,7 @@ def create_app(model: Model) -> Starlette:
         out = motion_json(gen)
         out.update({
             "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": list(gen.warnings),
-            "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame, "contact_cm": contact_cm(gen),
+            "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame,
             "ball": None if gen.ball is None else path_json(gen.ball, 2),
         })
         if ghost is not None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..ball import GRAVITY_CM, ballistic
+from ..ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic, miss_distance
 from ..bvh import Motion
 from ..labels import Segment
 from ..skeleton import euler_to_matrix
@@ -26,7 +26,7 @@ from .body import FOREARM, HAND, HAND_POINTS, J, NAMES, SHIN, THIGH, UPPER_ARM, 
 from .tracks import Track
 
 GRAVITY = np.array([0.0, -GRAVITY_CM, 0.0])  # cm/s²
-BALL_RADIUS = 11.0  # cm: a handball-sized ball
+BALL_RADIUS = BALL_RADIUS_CM
 STAND_HEIGHT = 92.5  # pelvis height standing (cm)
 TORSO = 48.0  # pelvis to shoulder line (cm)
 PRIMITIVES = ("stay", "prep", "catch", "keep", "throw", "follow")
@@ -114,7 +114,7 @@ class Performance:
     @property
     def contact_error(self) -> float:
         """Distance (cm) between the hand points' midpoint and the ball centre at the contact frame."""
-        return float(np.linalg.norm(self.hand_points[self.contact_frame].mean(axis=0) - self.catch_position))
+        return miss_distance(self.hand_points, self.contact_frame, self.catch_position)
 
 
 def phase_frames(speed: float, style: Style, fps: float, frames: int | None = None) -> list[int]:
