@@ -7,7 +7,7 @@ from takes split evenly into the sequence, as HTK does, and then used to align.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -67,12 +67,12 @@ def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainCon
         segs = tuple(Segment(int(a), int(b), p) for a, b, p in zip(edges[:-1], edges[1:], sequence))
         takes.append(Take(t.name, t.motion, segs, t.factors, t.bvh_path, t.lab_path))
     flat = Corpus(corpus.root, tuple(takes), corpus.factor_names, corpus.meta)
-    return train(flat, TrainConfig(**{**config.__dict__, "mode": "embedded", "kmeans": max(config.kmeans, 10)}))
+    return train(flat, replace(config, mode="embedded", kmeans=max(config.kmeans, 10)))
 
 
-def apply_alignment(corpus: Corpus, results: list[Alignment]) -> list[str]:
+def apply_alignment(corpus: Corpus, results: list[Alignment]) -> tuple[list[str], Path]:
     """Give the unlabelled takes their aligned labels: write <take>.lab (or <take>.aligned.lab where a file of that
-    name exists) in the corpus and point takes.csv at it, keeping a backup (takes.csv.bak). Returns the takes labelled."""
+    name exists) in the corpus and point takes.csv at it, keeping a backup. Returns the takes labelled and the backup."""
     from .importer import write_takes_rows
 
     labelled, rows = [], []
@@ -87,8 +87,7 @@ def apply_alignment(corpus: Corpus, results: list[Alignment]) -> list[str]:
             lab = path.name
             labelled.append(t.name)
         rows.append((t.name, t.bvh_path.name, lab, t.factors.tolist()))
-    write_takes_rows(corpus, rows)
-    return labelled
+    return labelled, write_takes_rows(corpus, rows)
 
 
 def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path) -> list[Alignment]:

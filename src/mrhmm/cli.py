@@ -10,6 +10,12 @@ from pathlib import Path
 
 from .errors import MrhmmError
 
+
+def _segments_text(segments) -> str:  # noqa: ANN001 - Segments
+    """Primitives with their frame ranges, e.g. 'stay[0-13] prep[14-21]'."""
+    return " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in segments)
+
+
 def _fmt_range(lo: float, hi: float) -> str:
     return f"{lo:.4g} .. {hi:.4g}"
 
@@ -167,7 +173,7 @@ def _generate(args: argparse.Namespace) -> int:
     for w in gen.warnings:
         print(f"mrhmm: warning: {w}", file=sys.stderr)
     paths = write_generation(gen, args.output)
-    print(f"generated {gen.motion.n_frames} frames: " + " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in gen.segments))
+    print(f"generated {gen.motion.n_frames} frames: {_segments_text(gen.segments)}")
     print("factors   " + (", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()) or "(none: the model has no factors)"))
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
@@ -236,10 +242,10 @@ def _corpus_factors(args: argparse.Namespace) -> int:
         raise MrhmmError("say where the factors come from: --from-hands")
     corpus = Corpus.load(args.corpus)
     f = factors_from_hands(corpus, args.window)
-    path = write_factors(corpus, f)
+    backup = write_factors(corpus, f)
     for t, row in zip(corpus.takes, f):
         print(f"{t.name:<20} " + " ".join(f"{n}={v:.4g}" for n, v in zip(FACTOR_NAMES, row)))
-    print(f"wrote {path} (the old one is {path.name}.bak)")
+    print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name})")
     return 0
 
 
@@ -257,15 +263,15 @@ def _align(args: argparse.Namespace) -> int:
     mean_err = sum(errs) / len(errs) if errs else 0.0
     for r in results:
         err = "" if r.boundary_error is None else f"  boundary error {r.boundary_error:.2f} frames vs its labels"
-        print(f"{r.take:<20} " + " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in r.segments) + err)
+        print(f"{r.take:<20} {_segments_text(r.segments)}{err}")
     if errs:
         print(f"mean boundary error against the hand labels: {mean_err:.2f} frames over {len(errs)} takes")
     print(f"wrote {len(results)} label files to {out}/")
     if args.apply:
         from .align import apply_alignment
 
-        done = apply_alignment(corpus, results)
-        print(f"labelled {len(done)} unlabelled takes in {args.corpus} (takes.csv updated; the old one is takes.csv.bak)")
+        done, backup = apply_alignment(corpus, results)
+        print(f"labelled {len(done)} unlabelled takes in {args.corpus} (takes.csv updated; the old one is {backup.name})")
     return 0
 
 

@@ -112,7 +112,7 @@ def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
 
 def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None) -> Path:
     """Rewrite takes.csv with these rows (and factor columns), keeping the old file as takes.csv.bak
-    (takes.csv.bak.1, .2, … when earlier backups exist: none is ever overwritten)."""
+    (takes.csv.bak.1, .2, … when earlier backups exist: none is ever overwritten). Returns the backup's path."""
     path = corpus.root / "takes.csv"
     backup = corpus.root / "takes.csv.bak"
     n = 0
@@ -121,10 +121,10 @@ def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]
         backup = corpus.root / f"takes.csv.bak.{n}"
     shutil.copy2(path, backup)
     write_takes_csv(path, rows, list(corpus.factor_names if names is None else names))
-    return path
+    return backup
 
 
 def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...] = FACTOR_NAMES) -> Path:
-    """Rewrite takes.csv with these factor columns, keeping a backup of the old file (see write_takes_rows)."""
+    """Rewrite takes.csv with these factor columns, keeping a backup of the old file; returns the backup's path."""
     rows = [(t.name, t.bvh_path.name, t.lab_path.name if t.lab_path else "", f.tolist()) for t, f in zip(corpus.takes, factors)]
     return write_takes_rows(corpus, rows, names)
