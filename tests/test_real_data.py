@@ -109,3 +109,13 @@ def test_align_apply_labels_unlabelled_takes(tmp_path, capsys):
     assert main(["align", str(tmp_path / "c"), "--sequence", "stay prep catch keep throw follow stay", "--apply"]) == 0
     assert (tmp_path / "c" / "takes.csv.bak").read_text() == original  # an earlier backup is never overwritten
     assert (tmp_path / "c" / "takes.csv.bak.1").exists()
+
+
+def test_import_with_a_bad_label_file_writes_nothing(tmp_path, capsys):
+    bad = tmp_path / "bad.lab"
+    bad.write_text("0 999999999 stay\n")
+    out = tmp_path / "c"
+    assert main(["corpus", "import", str(CMU[0]), str(CMU[1]), "--labels", str(LABELS / "141_28.lab"), str(bad),
+                 "-o", str(out)]) == 2
+    assert "bad.lab" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())

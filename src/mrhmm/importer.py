@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import warnings
 from pathlib import Path
@@ -49,6 +50,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
                 raise CorpusError(f"{p}: frames {a}-{b} asked for, but the file has {m.n_frames} frames (0-{m.n_frames - 1})")
             m = m.slice(a, b + 1)
         motions.append(m)
+    # every label file is read and checked before anything is written, so a bad one leaves no half corpus
+    segments = [read_lab(Path(lab), m.frame_time, m.n_frames) for lab, m in zip(labels, motions)] if labels is not None else None
     keep = None
     if joints:
         keep = motions[0].moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
@@ -61,18 +64,17 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         m = m.select_joints(keep) if keep else m.normalized()
         write_bvh(m, out / f"{name}.bvh")
         lab = ""
-        if labels is not None:
-            src = Path(labels[k])
-            write_lab(read_lab(src, m.frame_time, m.n_frames), m.frame_time, out / f"{name}.lab")
+        if segments is not None:
+            write_lab(segments[k], m.frame_time, out / f"{name}.lab")
             lab = f"{name}.lab"
         rows.append((name, f"{name}.bvh", lab, []))
     write_takes_csv(out / "takes.csv", rows, [])
     write_text_atomic(out / "corpus.toml", "\n".join([
         "# imported by `mrhmm corpus import`",
         f"unit_cm = {unit_cm:g}",
-        f'joints = "{joints or "all"}"',
+        f"joints = {json.dumps(joints or 'all')}",
         f"drop_first = {str(drop_first).lower()}",
-        "sources = [" + ", ".join(f'"{p}"' for p in paths) + "]",
+        "sources = [" + ", ".join(json.dumps(str(p)) for p in paths) + "]",  # JSON strings are TOML basic strings
         "",
     ]))
     return out
