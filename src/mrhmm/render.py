@@ -8,6 +8,7 @@ imageio-ffmpeg's bundled ffmpeg.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Callable
@@ -249,16 +250,22 @@ def draw_shadows(canvas: Canvas, cam: Camera, floor_p: np.ndarray, floor_t: np.n
         canvas.colour[r0:r1, c0:c1][visible] *= dark[visible][:, None]
 
 
+@functools.lru_cache(maxsize=8)
+def _font(size: int):  # noqa: ANN202 - a PIL font
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow without FreeType
+        return ImageFont.load_default()
+
+
 def _caption(img: np.ndarray, text: str) -> np.ndarray:
-    from PIL import Image, ImageDraw, ImageFont
+    """The image with ``text`` written in its top-left corner."""
+    from PIL import Image, ImageDraw
 
     im = Image.fromarray(img)
-    draw = ImageDraw.Draw(im)
-    try:
-        font = ImageFont.load_default(size=max(12, img.shape[0] // 28))
-    except TypeError:  # Pillow without FreeType
-        font = ImageFont.load_default()
-    draw.text((10, 8), text, fill=(30, 30, 40), font=font)
+    ImageDraw.Draw(im).text((10, 8), text, fill=(30, 30, 40), font=_font(max(12, img.shape[0] // 28)))
     return np.asarray(im)
 
 
@@ -272,10 +279,8 @@ def render_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: f
     ghost = Figure.of(compare) if compare is not None else None
     n = motion.n_frames
     frames = list(range(n)) if frames is None else frames
-    pts = fig.joints.reshape(-1, 3)
     if camera is None:
-        allp = [pts, fig.ends.reshape(-1, 3)] + ([ghost.joints.reshape(-1, 3)] if ghost else [])
-        body = np.concatenate(allp)
+        body = np.concatenate([fig.joints.reshape(-1, 3), fig.ends.reshape(-1, 3)] + ([ghost.joints.reshape(-1, 3)] if ghost else []))
         if ball is not None:  # the ball where it is near the body (held, or about to be caught)
             near = ball[np.all(np.isfinite(ball), axis=1)]
             lo, hi = body.min(axis=0), body.max(axis=0)
@@ -291,10 +296,9 @@ def render_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: f
     for k, f in enumerate(frames):
         canvas = Canvas(floor_c.copy(), floor_t.copy())
         shadow_pts = fig.points(f)
-        if ball is not None and np.all(np.isfinite(ball[f])):
-            shadow_pts = np.concatenate([shadow_pts, ball[f][None]])
         draw_figure(canvas, camera, rays, fig, f)
         if ball is not None and np.all(np.isfinite(ball[f])):
+            shadow_pts = np.concatenate([shadow_pts, ball[f][None]])
             draw_sphere(canvas, camera, rays, ball[f], r_ball, BALL_COLOUR)
         draw_shadows(canvas, camera, floor_p, floor_t, shadow_pts, 1.2 * fig.radius, floor_y)
         if ghost is not None and f < ghost.joints.shape[0]:
