@@ -40,7 +40,7 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     """
     obs = deltas(model.representation.encode(take.motion))
     S = model.n_states
-    xi = model.xi(take.factors if len(take.factors) else np.zeros(0))
+    xi = model.xi(take.factors)
     states, d_mean, d_var = model.durations_for(sequence, xi)
     if len(obs) < len(states):
         raise ModelError(f"take {take.name!r}: {len(obs)} frames cannot pass through the {len(states)} states of {' '.join(sequence)}")
@@ -49,14 +49,13 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     d_mean = np.maximum(d_mean, 1.0)
     d_var = np.maximum(d_var, (min_spread * d_mean) ** 2)
     pos, score = hsmm_viterbi(logb, d_mean, d_var)
-    score = np.array([score])
-    prim = pos // S
+    prim = pos // S  # the sequence position of every frame's primitive
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(prim)) + 1, [len(obs)]])
     segs = tuple(Segment(int(a), int(b), sequence[int(prim[a])]) for a, b in zip(bounds[:-1], bounds[1:]))
     err = None
     if take.segments and tuple(s.name for s in take.segments) == sequence:
         err = float(np.mean([abs(a.start - b.start) for a, b in zip(segs[1:], take.segments[1:])])) if len(segs) > 1 else 0.0
-    return Alignment(take.name, segs, float(score[0]), err)
+    return Alignment(take.name, segs, float(score), err)
 
 
 def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainConfig = TrainConfig()) -> Model:
