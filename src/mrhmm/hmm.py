@@ -172,7 +172,7 @@ def gaussian_constants(var: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def align(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, logconst, log_stay, log_leave):  # noqa: ANN001, ANN201
+def viterbi_segments(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, logconst, log_stay, log_leave):  # noqa: ANN001, ANN201
     """Viterbi alignment of every segment (arguments as in ``accumulate``): the chain position of every frame (N,)
     and every segment's best log score (−inf where no path fits)."""
     pos = np.zeros(obs.shape[0], dtype=np.int64)

@@ -20,7 +20,7 @@ import numpy as np
 from .corpus import Corpus
 from .errors import ModelError
 from .features import deltas, fit_representation
-from .hmm import accumulate, align, gaussian_constants
+from .hmm import accumulate, gaussian_constants, viterbi_segments
 from .model import Model, regressors
 
 
@@ -183,7 +183,7 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
     H, var, stay = m_step(*stats)
     occ = stats[3]
     for _ in range(cfg.kmeans):
-        new_pos, _scores = align(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, *kernel_args(H, var, stay))
+        new_pos, _scores = viterbi_segments(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, *kernel_args(H, var, stay))
         if np.array_equal(new_pos, pos):
             break
         pos = new_pos
