@@ -114,6 +114,24 @@ def chain_viterbi(logb, log_stay, log_leave, log_start, log_end):  # noqa: ANN00
 
 
 @njit(cache=True)
+def chain_transitions(states, log_stay, log_leave, free_end):  # noqa: ANN001, ANN201
+    """log stay, log leave, start and end weights (K,) of a chain of states: it starts in its first state and, unless
+    ``free_end``, ends by leaving its last."""
+    K = states.shape[0]
+    ls = np.empty(K)
+    lv = np.empty(K)
+    for k in range(K):
+        ls[k] = log_stay[states[k]]
+        lv[k] = log_leave[states[k]]
+    start = np.full(K, NEG_INF)
+    start[0] = 0.0
+    end = np.zeros(K) if free_end else np.full(K, NEG_INF)
+    if not free_end:
+        end[K - 1] = lv[K - 1]
+    return ls, lv, start, end
+
+
+@njit(cache=True)
 def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end, mean, ivar, logconst,  # noqa: ANN001, ANN201
                log_stay, log_leave, want_sq):
     """E-step over all segments: per (take, state) occupancies and first/second-order sums.
@@ -135,19 +153,7 @@ def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free
         n = seg_take[g]
         K = states.shape[0]
         logb = chain_log_emissions(o, mean[n], ivar, logconst, states)
-        ls = np.empty(K)
-        lv = np.empty(K)
-        start = np.full(K, NEG_INF)
-        end = np.full(K, NEG_INF)
-        for k in range(K):
-            ls[k] = log_stay[states[k]]
-            lv[k] = log_leave[states[k]]
-        start[0] = 0.0
-        if chain_free_end[g]:
-            end[:] = 0.0
-        else:
-            end[K - 1] = lv[K - 1]
-        gamma, total = chain_forward_backward(logb, ls, lv, start, end)
+        gamma, total = chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, chain_free_end[g]))
         ll[g] = total
         if total == NEG_INF:
             continue
@@ -180,18 +186,8 @@ def viterbi_segments(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean
     for g in range(seg_bounds.shape[0] - 1):
         o = obs[seg_bounds[g] : seg_bounds[g + 1]]
         states = chain_states[chain_bounds[g] : chain_bounds[g + 1]]
-        K = states.shape[0]
         logb = chain_log_emissions(o, mean[seg_take[g]], ivar, logconst, states)
-        ls = np.empty(K)
-        lv = np.empty(K)
-        for k in range(K):
-            ls[k] = log_stay[states[k]]
-            lv[k] = log_leave[states[k]]
-        start = np.full(K, NEG_INF)
-        end = np.full(K, NEG_INF)
-        start[0] = 0.0
-        end[K - 1] = lv[K - 1]
-        path, best = chain_viterbi(logb, ls, lv, start, end)
+        path, best = chain_viterbi(logb, *chain_transitions(states, log_stay, log_leave, False))
         pos[seg_bounds[g] : seg_bounds[g + 1]] = path
         scores[g] = best
     return pos, scores
