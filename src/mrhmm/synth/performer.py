@@ -217,9 +217,8 @@ def perform(catch: np.ndarray, velocity: np.ndarray, style: Style = Style(), fps
     segs = tuple(Segment(int(bounds[k]), int(bounds[k + 1]), name) for k, name in enumerate(SEQUENCE))
     fc, frel = int(bounds[3]), int(bounds[5])
     tt = np.arange(n) / fps
-    t_r, t_p, t_c, t_k, t_rel, t_f, t_s = (bounds[1:] / fps).tolist()
-    t_c = fc / fps
-    t_s = (bounds[6] + 0.8 * n_phase[6]) / fps
+    t_r, t_p, t_c, t_k, t_rel, t_f = (bounds[1:7] / fps).tolist()  # ends of the phases; t_c is the contact frame's time
+    t_s = (bounds[6] + 0.8 * n_phase[6]) / fps  # settled, a little before the end
     t_end = (n - 1) / fps
     t_a = t_c + 0.4 * (t_k - t_c)
 
