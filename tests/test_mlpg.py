@@ -34,7 +34,7 @@ def dense_mlpg(means, variances):
     return out
 
 
-@pytest.mark.parametrize("T", [1, 2, 3, 17])
+@pytest.mark.parametrize("T", [1, 2, 3, 17, 64, 65, 66, 130])
 def test_matches_dense_solve(rng, T):
     D = 4
     means = rng.normal(0, 10, (T, 3 * D))
@@ -47,9 +47,9 @@ def test_exact_dynamic_features_return_the_input(rng):
     np.testing.assert_allclose(mlpg(deltas(c), np.ones((50, 15))), c, atol=1e-9)
 
 
-def test_matches_nnmnkwii(rng):
+@pytest.mark.parametrize(("T", "D"), [(30, 3), (1000, 60)])
+def test_matches_nnmnkwii(rng, T, D):
     paramgen = pytest.importorskip("nnmnkwii.paramgen")
-    T, D = 30, 3
     means = rng.normal(0, 3, (T, 3 * D))
     var = rng.uniform(0.2, 3.0, (T, 3 * D))
     windows = [(0, 0, np.array([1.0])), (1, 1, np.array([-0.5, 0.0, 0.5])), (1, 1, np.array([1.0, -2.0, 1.0]))]
@@ -61,5 +61,15 @@ def test_rejects_bad_shapes():
 
     with pytest.raises(MrhmmError):
         mlpg(np.zeros((5, 4)), np.ones((5, 4)))
-    with pytest.raises(MrhmmError):
-        mlpg(np.zeros((5, 6)), np.zeros((5, 6)))
+
+
+@pytest.mark.parametrize(("where", "value"), [("var", 0.0), ("var", -1.0), ("var", np.inf), ("var", np.nan),
+                                              ("mean", np.inf), ("mean", np.nan)])
+def test_rejects_unusable_values_and_says_where(where, value):
+    from mrhmm import MrhmmError
+
+    T = 200  # past the first block of frames the kernel computes precisions for
+    means, var = np.zeros((T, 6)), np.ones((T, 6))
+    (var if where == "var" else means)[150, 4] = value
+    with pytest.raises(MrhmmError, match="frame 150, column 4"):
+        mlpg(means, var)

@@ -2,8 +2,8 @@
 
 For every static dimension, (Wᵀ Σ⁻¹ W) c = Wᵀ Σ⁻¹ μ, with W stacking the static, Δ and Δ² windows of
 features.WINDOWS (written out in the kernel; the tests check it against a dense solve built from them).
-The matrix is symmetric positive-definite and pentadiagonal (half-bandwidth 2), so each dimension is
-an O(T) banded Cholesky solve; one compiled kernel builds and solves all dimensions.
+The matrix P = Wᵀ Σ⁻¹ W is symmetric positive-definite and pentadiagonal (half-bandwidth 2), so each
+dimension is an O(T) banded LDLᵀ solve; one compiled kernel builds and solves all dimensions at once.
 Boundary rule (HTS_engine; nnmnkwii after its issue #95): where a Δ or Δ² window reaches outside
 [0, T), that window's precision is 0.
 """
@@ -17,81 +17,114 @@ from numba import njit
 
 from .errors import MrhmmError
 
+# fastmath without 'nnan'/'ninf', so that the kernel's test for finite variances stays a real test
+_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+_BLOCK = 64  # frames whose precisions are computed together (two 66 × 3D buffers stay in L1/L2)
 
-@njit(cache=True, fastmath=True)
-def _solve(means, variances, y, inv0, l1, l2):  # noqa: ANN001, ANN202
-    """Banded Cholesky of P = Wᵀ Σ⁻¹ W and the two substitutions, building each row of P as it goes.
 
-    means, variances: (T, 3D); y, inv0, l1, l2 (T + 4, D) hold the solution and 1/L[t, t], L[t, t−1],
-    L[t, t−2], frame t at row t + 2, their first two and last two rows zero so that the rows around the
-    motion read as zeros. Returns False if a variance is not finite and positive.
-    With precisions p0, p1, p2 (static, Δ, Δ²; p1 = p2 = 0 at frames 0 and T−1, the boundary rule) and
-    the windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of Wᵀ Σ⁻¹ μ are
-        P[t, t]   = p0[t] + ¼ (p1[t−1] + p1[t+1]) + p2[t−1] + 4 p2[t] + p2[t+1]
-        P[t−1, t] = −2 (p2[t−1] + p2[t])
-        P[t−2, t] = p2[t−1] − ¼ p1[t−1]
-        r[t]      = p0 μ0[t] + ½ (p1 μ1[t−1] − p1 μ1[t+1]) + p2 μ2[t−1] − 2 p2 μ2[t] + p2 μ2[t+1].
-    Precisions and p·μ of frames t−1, t, t+1 live in 3-row rings; dimensions run innermost (vectorised).
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
+def _precisions(means, variances, first, last, p, pm, row):  # noqa: ANN001, ANN202
+    """Rows row, row+1, … of p and pm (n, 3D) get 1/σ² and μ/σ² of frames first … last−1, with the
+    Δ and Δ² precisions of frames 0 and T−1 set to 0 (the boundary rule). Returns how many (mean,
+    variance) pairs are unusable: a mean not finite or a variance not finite and positive."""
+    T, D3 = means.shape
+    D = D3 // 3
+    bad = 0
+    for t in range(first, last):
+        rp, rm = p[row + t - first], pm[row + t - first]
+        for j in range(D3):
+            v, m = variances[t, j], means[t, j]
+            bad += not ((v > 0.0) & (v < np.inf) & (abs(m) < np.inf))
+            rp[j] = 1.0 / v
+            rm[j] = rp[j] * m
+        if t == 0 or t == T - 1:
+            rp[D:] = 0.0
+            rm[D:] = 0.0
+    return bad
+
+
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
+def _solve(means, variances, x, l1, l2):  # noqa: ANN001, ANN202
+    """P = L Δ Lᵀ (L unit lower-triangular with sub-diagonals l1, l2), then L w = r, u = Δ⁻¹ w, Lᵀ c = u.
+
+    means, variances: (T, 3D); x, l1, l2: (T + 2, D), rows T and T+1 zero, x receiving c. Returns False
+    if a mean is not finite or a variance not finite and positive. With precisions p0, p1, p2 (static, Δ, Δ²) and the
+    windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of r = Wᵀ Σ⁻¹ μ are
+        a = P[t, t]   = p0[t] + ¼ (p1[t−1] + p1[t+1]) + p2[t−1] + 4 p2[t] + p2[t+1]
+        b = P[t, t−1] = −2 (p2[t−1] + p2[t])
+        c = P[t, t−2] = p2[t−1] − ¼ p1[t−1]
+        r[t]          = p0 μ0[t] + ½ (p1 μ1[t−1] − p1 μ1[t+1]) + p2 μ2[t−1] − 2 p2 μ2[t] + p2 μ2[t+1],
+    and the factorisation row by row is
+        l2[t] = c / δ[t−2],  g = b − c l1[t−1],  l1[t] = g / δ[t−1],  δ[t] = a − l1[t] g − l2[t] c,
+        w[t] = r[t] − l1[t] w[t−1] − l2[t] w[t−2],  and back: c[t] = w[t]/δ[t] − l1[t+1] c[t+1] − l2[t+2] c[t+2].
+    No square roots; 1/δ and w of the last two frames are carried in (D,) arrays. Precisions are
+    computed for a block of frames at a time; buffer row i holds frame t0 − 1 + i, zeros outside [0, T).
     """
     T, D3 = means.shape
     D = D3 // 3
-    ring_p = np.zeros((3, D3))  # frame τ at row τ % 3; a row of zeros stands for a frame outside [0, T)
-    ring_pm = np.zeros((3, D3))
-    for t in range(T):
-        for tau in range(0 if t == 0 else t + 1, min(t + 2, T)):  # bring frames up to t+1 into the rings
-            rp, rm = ring_p[tau % 3], ring_pm[tau % 3]
-            edge = tau == 0 or tau == T - 1
-            for j in range(D3):
-                v = variances[tau, j]
-                if not (v > 0.0 and v < np.inf):
-                    return False
-                p = 0.0 if edge and j >= D else 1.0 / v
-                rp[j] = p
-                rm[j] = p * means[tau, j]
-        if t == T - 1 and T >= 3:  # no frame T: clear the row that held frame T−3
-            ring_p[T % 3] = 0.0
-            ring_pm[T % 3] = 0.0
-        cur_p, cur_m = ring_p[t % 3], ring_pm[t % 3]
-        prev_p, prev_m = ring_p[(t - 1) % 3], ring_pm[(t - 1) % 3]
-        next_p, next_m = ring_p[(t + 1) % 3], ring_pm[(t + 1) % 3]
-        k = t + 2  # row of frame t in the padded work arrays (rows 0, 1 and T+2, T+3 are zeros)
-        for d in range(D):
-            a = cur_p[d] + 4.0 * cur_p[2 * D + d] + 0.25 * (prev_p[D + d] + next_p[D + d]) + prev_p[2 * D + d] + next_p[2 * D + d]
-            r = (cur_m[d] - 2.0 * cur_m[2 * D + d] + 0.5 * (prev_m[D + d] - next_m[D + d]) + prev_m[2 * D + d]
-                 + next_m[2 * D + d])
-            b = -2.0 * (prev_p[2 * D + d] + cur_p[2 * D + d])
-            c = prev_p[2 * D + d] - 0.25 * prev_p[D + d]
-            v2 = c * inv0[k - 2, d]
-            v1 = (b - v2 * l1[k - 1, d]) * inv0[k - 1, d]
-            l2[k, d] = v2
-            l1[k, d] = v1
-            inv = 1.0 / np.sqrt(a - v1 * v1 - v2 * v2)
-            inv0[k, d] = inv
-            y[k, d] = (r - v1 * y[k - 1, d] - v2 * y[k - 2, d]) * inv
+    p = np.zeros((_BLOCK + 2, D3))
+    pm = np.zeros((_BLOCK + 2, D3))
+    inv1, inv2, w1, w2, l1_prev = np.zeros(D), np.zeros(D), np.zeros(D), np.zeros(D), np.zeros(D)
+    bad = 0
+    for t0 in range(0, T, _BLOCK):
+        if t0 > 0:  # the block's frames t0 − 1 and t0 were the previous block's last two rows
+            p[:2] = p[_BLOCK:]
+            pm[:2] = pm[_BLOCK:]
+        first = t0 + 1 if t0 > 0 else 0
+        last = min(T, t0 + _BLOCK + 1)
+        bad += _precisions(means, variances, first, last, p, pm, first - t0 + 1)
+        if T - t0 <= _BLOCK:  # frame T is in this block's buffer: zeros
+            p[T - t0 + 1] = 0.0
+            pm[T - t0 + 1] = 0.0
+        for i in range(min(_BLOCK, T - t0)):
+            pp, pc, pn, qp, qc, qn = p[i], p[i + 1], p[i + 2], pm[i], pm[i + 1], pm[i + 2]
+            t = t0 + i
+            for d in range(D):
+                a = pc[d] + 4.0 * pc[2 * D + d] + 0.25 * (pp[D + d] + pn[D + d]) + pp[2 * D + d] + pn[2 * D + d]
+                r = qc[d] - 2.0 * qc[2 * D + d] + 0.5 * (qp[D + d] - qn[D + d]) + qp[2 * D + d] + qn[2 * D + d]
+                b = -2.0 * (pp[2 * D + d] + pc[2 * D + d])
+                c = pp[2 * D + d] - 0.25 * pp[D + d]
+                s2 = c * inv2[d]
+                g = b - c * l1_prev[d]
+                s1 = g * inv1[d]
+                inv = 1.0 / (a - s1 * g - s2 * c)
+                w = r - s1 * w1[d] - s2 * w2[d]
+                l1[t, d] = s1
+                l2[t, d] = s2
+                x[t, d] = w * inv
+                inv2[d], inv1[d], w2[d], w1[d], l1_prev[d] = inv1[d], inv, w1[d], w, s1
+    if bad:
+        return False
     for t in range(T - 1, -1, -1):
-        k = t + 2
         for d in range(D):
-            y[k, d] = (y[k, d] - l1[k + 1, d] * y[k + 1, d] - l2[k + 2, d] * y[k + 2, d]) * inv0[k, d]
+            x[t, d] -= l1[t + 1, d] * x[t + 1, d] + l2[t + 2, d] * x[t + 2, d]
     return True
 
 
 _work = threading.local()
 
 
-def _padded(a: np.ndarray, T: int) -> np.ndarray:
-    """Zero the two rows before and after the T rows of a (T + 4, D) array; the others are written before read."""
-    a[:2] = 0.0
-    a[T + 2 :] = 0.0
+def _padded(T: int, D: int, buf: np.ndarray | None = None) -> np.ndarray:
+    """A (T + 2, D) array, from buf if given, whose last two rows are zero; the others are written before read."""
+    a = np.empty((T + 2, D)) if buf is None else buf.reshape(T + 2, D)
+    a[T:] = 0.0
     return a
 
 
-def _work_arrays(T: int, D: int) -> tuple[np.ndarray, ...]:
-    """Three padded (T + 4, D) work arrays, kept per thread and grown as needed: fresh large arrays cost page faults."""
-    n = (T + 4) * D
+def _work_arrays(T: int, D: int) -> tuple[np.ndarray, np.ndarray]:
+    """l1 and l2, kept per thread and grown as needed: fresh large arrays cost page faults on every call."""
+    n = (T + 2) * D
     buf = getattr(_work, "buf", None)
-    if buf is None or buf.size < 3 * n:
-        buf = _work.buf = np.empty(3 * n)
-    return tuple(_padded(buf[k * n : (k + 1) * n].reshape(T + 4, D), T) for k in range(3))
+    if buf is None or buf.size < 2 * n:
+        buf = _work.buf = np.empty(2 * n)
+    return _padded(T, D, buf[:n]), _padded(T, D, buf[n : 2 * n])
+
+
+def _first_unusable(means: np.ndarray, variances: np.ndarray) -> str:
+    """Where the first non-finite mean or non-positive or non-finite variance is, for the error message."""
+    bad = ~((variances > 0) & (variances < np.inf) & np.isfinite(means))
+    t, j = np.argwhere(bad)[0]
+    return f"frame {t}, column {j} has mean {means[t, j]} and variance {variances[t, j]}"
 
 
 def mlpg(means: np.ndarray, variances: np.ndarray) -> np.ndarray:
@@ -101,7 +134,7 @@ def mlpg(means: np.ndarray, variances: np.ndarray) -> np.ndarray:
     if means.ndim != 2 or means.shape != variances.shape or means.shape[1] % 3 or not len(means):
         raise MrhmmError(f"mlpg needs means and variances of one shape (T, 3D), T ≥ 1; got {means.shape} and {variances.shape}")
     T, D = means.shape[0], means.shape[1] // 3
-    y = _padded(np.empty((T + 4, D)), T)
-    if not _solve(means, variances, y, *_work_arrays(T, D)):
-        raise MrhmmError("mlpg needs finite, positive variances")
-    return y[2 : T + 2]
+    x = _padded(T, D)
+    if not _solve(means, variances, x, *_work_arrays(T, D)):
+        raise MrhmmError(f"mlpg needs finite means and finite, positive variances; {_first_unusable(means, variances)}")
+    return x[:T]
