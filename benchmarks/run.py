@@ -119,8 +119,8 @@ def main() -> int:
     rng = np.random.default_rng(0)
     for T in (100, 10_000):
         means, var = rng.normal(size=(T, 180)), rng.uniform(0.5, 2.0, (T, 180))
-        ours = best_time(lambda: mlpg(means, var), repeat=7, number=20 if T == 100 else 2)
-        theirs = best_time(lambda: nn_mlpg(means, var, windows), repeat=5, number=5 if T == 100 else 1) if nn_mlpg else None
+        ours = best_time(lambda means=means, var=var: mlpg(means, var), repeat=7, number=20 if T == 100 else 2)
+        theirs = best_time(lambda means=means, var=var: nn_mlpg(means, var, windows), repeat=5, number=5 if T == 100 else 1) if nn_mlpg else None
         row(f"MLPG, 60 dims, T = {T}", ours, theirs, "nnmnkwii mlpg", "≥ 10×")
     model = train(corpus)
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))

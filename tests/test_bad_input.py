@@ -4,6 +4,7 @@ import string
 
 import numpy as np
 import pytest
+from conftest import make_corpus, random_bvh_text
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -11,8 +12,6 @@ from mrhmm import Corpus, MrhmmError, parse_bvh
 from mrhmm.cli import main
 from mrhmm.labels import parse_lab, to_segments
 from mrhmm.synth import write_corpus
-
-from conftest import make_corpus, random_bvh_text
 
 GOOD = random_bvh_text(np.random.default_rng(0), n_joints=3, n_frames=3)
 

@@ -5,10 +5,9 @@ import warnings
 import numpy as np
 import pybvh
 import pytest
+from conftest import CMU, ORDERS, random_bvh_text
 
 from mrhmm import BvhError, format_bvh, parse_bvh, read_bvh, write_bvh
-
-from conftest import CMU, ORDERS, random_bvh_text
 
 
 def pybvh_joint_positions(path):

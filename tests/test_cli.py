@@ -1,10 +1,9 @@
 """The command line: info on BVH files and corpora, one-line errors with exit status 2."""
 
 import pytest
+from conftest import CMU, make_corpus
 
 from mrhmm.cli import main
-
-from conftest import CMU, make_corpus
 
 
 def test_info_bvh(capsys):

@@ -27,7 +27,7 @@ def test_hands_meet_the_ball(model):
     after = np.linalg.norm(hand_points(fixed.motion)[c].mean(axis=0) - catch)
     assert before > 1.0 and after < 0.1
     # the hands keep their separation, far frames are untouched, and the motion stays as smooth
-    gap = lambda g: np.linalg.norm(np.diff(hand_points(g.motion)[c], axis=0))  # noqa: E731
+    gap = lambda g: np.linalg.norm(np.diff(hand_points(g.motion)[c], axis=0))
     assert abs(gap(fixed) - gap(plain)) < 0.5
     np.testing.assert_allclose(fixed.motion.values[: c - 25], plain.motion.values[: c - 25], atol=1e-3)
     assert mean_abs_jerk(fixed.motion) < 1.1 * mean_abs_jerk(plain.motion)

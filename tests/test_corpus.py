@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
+from conftest import make_corpus
 
 from mrhmm import Corpus, CorpusError, LabelError
-
-from conftest import make_corpus
 
 
 def test_load(tmp_path, rng):

@@ -8,8 +8,17 @@ import pytest
 
 from mrhmm import Corpus
 from mrhmm.cli import main
-from mrhmm.evaluate import (angle_rmse, baseline, contact_distance, evaluate, mean_abs_jerk, pose_rmse, position_rmse,
-                            resample, write_report)
+from mrhmm.evaluate import (
+    angle_rmse,
+    baseline,
+    contact_distance,
+    evaluate,
+    mean_abs_jerk,
+    pose_rmse,
+    position_rmse,
+    resample,
+    write_report,
+)
 from mrhmm.synth import perform, write_corpus
 from mrhmm.train import TrainConfig, train
 

@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
+from conftest import CMU, random_bvh_text
 
 from mrhmm import deltas, fit_representation, parse_bvh, read_bvh, unwrap_degrees, wrap_degrees
-
-from conftest import CMU, random_bvh_text
 
 
 def test_deltas_windows_and_edges(rng):

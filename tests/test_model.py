@@ -5,11 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from mrhmm import ModelError
+from mrhmm import Corpus, ModelError
 from mrhmm.cli import main
 from mrhmm.model import Model
 from mrhmm.synth import write_corpus
-from mrhmm import Corpus
 from mrhmm.train import TrainConfig, train
 
 

@@ -4,14 +4,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CMU
 
 from mrhmm import Corpus, Model, read_bvh
 from mrhmm.align import align_corpus
 from mrhmm.cli import main
 from mrhmm.synth import write_corpus
 from mrhmm.train import TrainConfig, train
-
-from conftest import CMU
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "cmu"
 

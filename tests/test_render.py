@@ -7,7 +7,7 @@ import numpy as np
 
 from mrhmm import parse_bvh
 from mrhmm.cli import main
-from mrhmm.render import Camera, Canvas, draw_sphere, render, render_frames, Scene
+from mrhmm.render import Camera, Canvas, Scene, draw_sphere, render, render_frames
 
 GOLDEN = Path(__file__).parent / "golden" / "tiny.png"
 TINY = """HIERARCHY

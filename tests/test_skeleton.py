@@ -1,12 +1,11 @@
 """Forward kinematics against scipy's rotations, composed independently joint by joint."""
 
 import numpy as np
+from conftest import ORDERS, random_bvh_text
 from scipy.spatial.transform import Rotation
 
 from mrhmm import euler_to_matrix, parse_bvh
 from mrhmm.skeleton import forward_kinematics
-
-from conftest import ORDERS, random_bvh_text
 
 
 def test_euler_to_matrix_matches_scipy_intrinsic(rng):

@@ -249,7 +249,7 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     end_offsets: list[list[float]] = []
 
     def joint(parent: int) -> None:
-        name, line = take()
+        name, _line = take()
         take("{")
         take("OFFSET")
         off = [number(), number(), number()]

@@ -11,7 +11,7 @@ from pathlib import Path
 from .errors import MrhmmError
 
 
-def _segments_text(segments) -> str:  # noqa: ANN001 - Segments
+def _segments_text(segments) -> str:
     """Primitives with their frame ranges, e.g. 'stay[0-13] prep[14-21]'."""
     return " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in segments)
 
@@ -138,7 +138,7 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _prepare_corpus(corpus, args: argparse.Namespace):  # noqa: ANN001, ANN202 - Corpus -> Corpus
+def _prepare_corpus(corpus, args: argparse.Namespace):
     """Reduce every take to the joints of --joints ('moving' or a list)."""
     joints = getattr(args, "joints", None)
     if joints:

@@ -20,6 +20,7 @@ from .errors import MrhmmError
 from .labels import Segment
 from .skeleton import ROTATIONS, forward_kinematics
 
+
 def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:
     """Rotation-channel columns of the joints between each hand and the hands' common ancestor, and the
     hand-point rows in [joints | End Sites] (ball.hand_point_rows)."""

@@ -46,7 +46,7 @@ class Corpus:
     meta: dict = field(default_factory=dict)
 
     @property
-    def skeleton(self):  # noqa: ANN201 - Skeleton; the first take's (all share names and channels)
+    def skeleton(self):
         return self.takes[0].motion.skeleton
 
     @property
@@ -83,7 +83,7 @@ class Corpus:
         """A corpus of the takes at the given indices."""
         return Corpus(self.root, tuple(self.takes[i] for i in keep), self.factor_names, self.meta)
 
-    def map_motions(self, fn) -> Corpus:  # noqa: ANN001 - Callable[[Motion], Motion]
+    def map_motions(self, fn) -> Corpus:
         """The same corpus with every take's motion transformed by ``fn`` (frame counts must not change)."""
         takes = []
         for t in self.takes:

@@ -285,7 +285,7 @@ def table(mean: dict) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(obj):  # noqa: ANN001, ANN202
+def _jsonable(obj):
     if isinstance(obj, Scores):
         return asdict(obj)
     if isinstance(obj, dict):
@@ -398,7 +398,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
     return paths
 
 
-def _save(fig, path: Path) -> Path:  # noqa: ANN001
+def _save(fig, path: Path) -> Path:
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=90)
     tmp.replace(path)

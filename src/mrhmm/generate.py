@@ -11,8 +11,8 @@ import numpy as np
 
 from .atomic import write_text_atomic
 from .ball import FACTOR_NAMES, ball_path, catch_of, has_ball, path_json
-from .contact import correct_contact
 from .bvh import Motion, write_bvh
+from .contact import correct_contact
 from .durations import state_durations
 from .errors import FactorError, MrhmmError
 from .labels import Segment, write_lab

@@ -30,7 +30,7 @@ def _logaddexp(a: float, b: float) -> float:
 
 
 @njit(cache=True, fastmath=True)  # finite inputs only; fastmath lets the sum over dimensions vectorise
-def chain_log_emissions(obs, mean, ivar, logconst, states):  # noqa: ANN001, ANN201
+def chain_log_emissions(obs, mean, ivar, logconst, states):
     """logb (T, K) of frames obs (T, D) under chain states (K,), means (S, D), inverse variances (S, D), constants (S,)."""
     T, D = obs.shape
     K = states.shape[0]
@@ -47,7 +47,7 @@ def chain_log_emissions(obs, mean, ivar, logconst, states):  # noqa: ANN001, ANN
 
 
 @njit(cache=True)
-def chain_forward_backward(logb, log_stay, log_leave, log_start, log_end):  # noqa: ANN001, ANN201
+def chain_forward_backward(logb, log_stay, log_leave, log_start, log_end):
     """State posteriors γ (T, K) and log P(O) of one chain; log P = −inf if no path fits (too few frames)."""
     T, K = logb.shape
     alpha = np.full((T, K), NEG_INF)
@@ -81,7 +81,7 @@ def chain_forward_backward(logb, log_stay, log_leave, log_start, log_end):  # no
 
 
 @njit(cache=True)
-def chain_viterbi(logb, log_stay, log_leave, log_start, log_end):  # noqa: ANN001, ANN201
+def chain_viterbi(logb, log_stay, log_leave, log_start, log_end):
     """The best chain position per frame (T,) and its log score (−inf if no path fits)."""
     T, K = logb.shape
     delta = np.full((T, K), NEG_INF)
@@ -114,7 +114,7 @@ def chain_viterbi(logb, log_stay, log_leave, log_start, log_end):  # noqa: ANN00
 
 
 @njit(cache=True)
-def chain_transitions(states, log_stay, log_leave, free_end):  # noqa: ANN001, ANN201
+def chain_transitions(states, log_stay, log_leave, free_end):
     """log stay, log leave, start and end weights (K,) of a chain of states: it starts in its first state and, unless
     ``free_end``, ends by leaving its last."""
     K = states.shape[0]
@@ -132,7 +132,7 @@ def chain_transitions(states, log_stay, log_leave, free_end):  # noqa: ANN001, A
 
 
 @njit(cache=True)
-def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end, mean, ivar, logconst,  # noqa: ANN001, ANN201
+def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end, mean, ivar, logconst,
                log_stay, log_leave, want_sq):
     """E-step over all segments: per (take, state) occupancies and first/second-order sums.
 
@@ -178,7 +178,7 @@ def gaussian_constants(var: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def viterbi_segments(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, logconst, log_stay, log_leave):  # noqa: ANN001, ANN201
+def viterbi_segments(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, logconst, log_stay, log_leave):
     """Viterbi alignment of every segment (arguments as in ``accumulate``): the chain position of every frame (N,)
     and every segment's best log score (−inf where no path fits)."""
     pos = np.zeros(obs.shape[0], dtype=np.int64)
@@ -194,7 +194,7 @@ def viterbi_segments(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean
 
 
 @njit(cache=True)
-def hsmm_viterbi(logb, dur_mean, dur_var):  # noqa: ANN001, ANN201
+def hsmm_viterbi(logb, dur_mean, dur_var):
     """Best segmentation of T frames into the K chain states in order, each state k lasting d frames with a
     Gaussian duration log-density N(d; m_k, v_k) (a hidden semi-Markov model, as HTS aligns).
 

@@ -23,7 +23,7 @@ _BLOCK = 64  # frames whose precisions are computed together (two 66 × 3D buffe
 
 
 @njit(cache=True, fastmath=_FAST, error_model="numpy")
-def _precisions(means, variances, first, last, p, pm, row):  # noqa: ANN001, ANN202
+def _precisions(means, variances, first, last, p, pm, row):
     """Rows row, row+1, … of p and pm (n, 3D) get 1/σ² and μ/σ² of frames first … last−1, with the
     Δ and Δ² precisions of frames 0 and T−1 set to 0 (the boundary rule). Returns how many (mean,
     variance) pairs are unusable: a mean not finite or a variance not finite and positive."""
@@ -44,7 +44,7 @@ def _precisions(means, variances, first, last, p, pm, row):  # noqa: ANN001, ANN
 
 
 @njit(cache=True, fastmath=_FAST, error_model="numpy")
-def _solve(means, variances, x, l1, l2):  # noqa: ANN001, ANN202
+def _solve(means, variances, x, l1, l2):
     """P = L Δ Lᵀ (L unit lower-triangular with sub-diagonals l1, l2), then L w = r, u = Δ⁻¹ w, Lᵀ c = u.
 
     means, variances: (T, 3D); x, l1, l2: (T + 2, D), rows T and T+1 zero, x receiving c. Returns False

@@ -251,7 +251,7 @@ def draw_shadows(canvas: Canvas, cam: Camera, floor_p: np.ndarray, floor_t: np.n
 
 
 @functools.lru_cache(maxsize=8)
-def _font(size: int):  # noqa: ANN202 - a PIL font
+def _font(size: int):
     from PIL import ImageFont
 
     try:
@@ -418,7 +418,7 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
         raise MrhmmError(f"{m.source or 'motion'}: no frames to render")
     if out.suffix.lower() == ".png":
         n = sheet or 1
-        frames = [int(round(x)) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
+        frames = [round(x) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
         if n > 1 and scene.labels and "keep" in scene.labels:  # show the moment of contact in its slot
             contact = scene.labels.index("keep")
             frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact

@@ -158,7 +158,7 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
     free_end = np.zeros(len(seg.take), dtype=np.bool_)
     XX = np.einsum("nk,nl->nkl", xi, xi)
 
-    def m_step(G, S1, S2, occ, var_old=None, stay_old=None):  # noqa: ANN001, ANN202
+    def m_step(G, S1, S2, occ, var_old=None, stay_old=None):
         g_state = G.sum(axis=0)
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
@@ -174,7 +174,7 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
             stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
         return H, var, stay
 
-    def kernel_args(H, var, stay):  # noqa: ANN001, ANN202
+    def kernel_args(H, var, stay):
         with np.errstate(divide="ignore"):
             return np.einsum("nk,sdk->nsd", xi, H), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
 

@@ -89,7 +89,7 @@ def parse_request(model: Model, body: object) -> dict:
             "contact_ik": body.get("contact_ik", False)}
 
 
-def points(gen_motion) -> np.ndarray:  # noqa: ANN001
+def points(gen_motion) -> np.ndarray:
     """Joint and End Site positions (F, J + E, 3)."""
     joints, ends, _ = forward_kinematics(gen_motion.skeleton, gen_motion.values)
     return np.concatenate([joints, ends], axis=1)

@@ -22,7 +22,7 @@ from ..ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic, miss_distance
 from ..bvh import Motion
 from ..labels import Segment
 from ..skeleton import euler_to_matrix
-from .body import FOREARM, HAND, HAND_POINTS, J, NAMES, SHIN, THIGH, UPPER_ARM, performer_skeleton, rot_y, two_bone_ik, unit
+from .body import FOREARM, HAND, HAND_POINTS, NAMES, SHIN, THIGH, UPPER_ARM, J, performer_skeleton, rot_y, two_bone_ik, unit
 from .tracks import Track
 
 GRAVITY = np.array([0.0, -GRAVITY_CM, 0.0])  # cm/s²

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import write_text_atomic
 from ..bvh import write_bvh
 from ..corpus import write_takes_csv
-from ..atomic import write_text_atomic
 from ..errors import MrhmmError
 from ..labels import write_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
