@@ -123,20 +123,22 @@ def hard_statistics(seg: Segments, pos: np.ndarray, n_takes: int, n_total: int) 
 
 
 def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, what: list[str]) -> np.ndarray:
-    """Solve X A_reg = B per state: A (S, k, k), B (S, d, k) -> X (S, d, k), A_reg = A + ridge·weight·I' (not the bias)."""
+    """Solve X A_reg = B per state: A (S, k, k) symmetric, B (S, d, k) -> X (S, d, k), A_reg = A + ridge·weight·I'
+    (not the bias). A_reg whose condition number exceeds 1e12 is refused with the name of its state."""
     k = A.shape[1]
     reg = A.copy()
     idx = np.arange(1, k)
     reg[:, idx, idx] += ridge * weight[:, None]
     if k > 1:
-        cond = np.linalg.cond(reg)
-        bad = np.flatnonzero(~np.isfinite(cond) | (cond > 1e12))
+        finite = np.isfinite(reg).all(axis=(1, 2))
+        eig = np.linalg.eigvalsh(np.where(finite[:, None, None], reg, 1.0))  # ascending, per state
+        bad = np.flatnonzero(~finite | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1])))
         if bad.size:
             raise ModelError(
                 f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
                 f"{k - 1} factors (it needs at least {k}); use --ridge (e.g. 0.1) or --no-regression"
             )
-    return np.linalg.solve(reg, np.swapaxes(B, 1, 2)).swapaxes(1, 2)
+    return B @ np.linalg.inv(reg)
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,7 +155,7 @@ class Fit:
 def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
         state_names: list[str], progress: Callable[[int, float], None] | None = None) -> Fit:
     """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring)."""
-    n_takes = len(xi)
+    n_takes, k = xi.shape
     visits = np.bincount(seg.states, minlength=n_total).astype(float)
     free_end = np.zeros(len(seg.take), dtype=np.bool_)
     XX = np.einsum("nk,nl->nkl", xi, xi)
@@ -163,11 +165,14 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
             raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
-        H = ridge_solve(np.einsum("ns,nkl->skl", G, XX), np.einsum("nsd,nk->sdk", S1, xi), g_state, cfg.ridge, state_names)
+        A = np.einsum("ns,nkl->skl", G, XX)  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
+        B = (xi.T @ S1.reshape(n_takes, -1)).reshape(k, n_total, -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
+        H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
         var = var_old
         if cfg.update_variances or var_old is None:
-            mu = np.einsum("nk,sdk->nsd", xi, H)
-            var = np.maximum((S2 - 2 * mu * S1 + G[:, :, None] * mu**2).sum(axis=0) / g_state[:, None], floor)
+            # Σ_n Σ_t γ (o − H ξ_n)² expanded: Σ S2 − 2 Σ_k H B + Σ_kl H A H, with no (n, S, 3D) temporaries
+            sq = S2.sum(axis=0) - 2.0 * np.einsum("sdk,sdk->sd", H, B) + np.einsum("sdk,sdk->sd", H @ A, H)
+            var = np.maximum(sq / g_state[:, None], floor)
         stay = stay_old
         if cfg.update_transitions or stay_old is None:
             occ_state = np.bincount(seg.states, weights=occ, minlength=n_total)
@@ -175,8 +180,9 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
         return H, var, stay
 
     def kernel_args(H, var, stay):
+        mean = (xi @ H.reshape(-1, k).T).reshape(n_takes, n_total, -1)  # μ_n = H ξ_n (n, S, 3D)
         with np.errstate(divide="ignore"):
-            return np.einsum("nk,sdk->nsd", xi, H), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
+            return mean, 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
 
     pos = init_pos
     stats = hard_statistics(seg, pos, n_takes, n_total)
