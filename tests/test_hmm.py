@@ -59,6 +59,34 @@ def test_against_brute_force(rng, T, K, forced_end):
     np.testing.assert_array_equal(path, best_path)
 
 
+@pytest.mark.parametrize("T", [1, 2, 5, 7, 8])
+def test_log_emissions_against_scipy(rng, T):
+    """Frames are scored four at a time; lengths that are not multiples of four must score every frame too."""
+    from scipy.stats import multivariate_normal
+
+    D, S = 6, 4
+    mean, var = rng.normal(0, 5, (S, D)), rng.uniform(0.1, 3.0, (S, D))
+    obs, states = rng.normal(0, 5, (T, D)), np.array([2, 0, 3, 0])
+    ref = np.stack([multivariate_normal(mean[s], np.diag(var[s])).logpdf(obs).reshape(T) for s in states], axis=1)
+    np.testing.assert_allclose(chain_log_emissions(obs, mean, 1 / var, gaussian_constants(var), states), ref, rtol=1e-12)
+
+
+def test_long_chain_with_strong_emission_contrasts(rng):
+    """300 frames through 21 states with log-emissions differing by hundreds of nats (embedded training's regime):
+    log P equals a plain numpy log-domain forward pass, and the posteriors sum to 1 in every frame."""
+    T, K = 300, 21
+    logb = rng.normal(0, 300.0, (T, K)) - 2000.0
+    stay = rng.uniform(0.5, 0.97, K)
+    ls, lv = np.log(stay), np.log1p(-stay)
+    start, end = np.r_[0.0, np.full(K - 1, -np.inf)], np.r_[np.full(K - 1, -np.inf), lv[-1]]
+    alpha = start + logb[0]
+    for t in range(1, T):
+        alpha = logb[t] + np.logaddexp(alpha + ls, np.r_[-np.inf, alpha[:-1] + lv[:-1]])
+    g, ll = chain_forward_backward(logb, ls, lv, start, end)
+    np.testing.assert_allclose(ll, logsumexp(alpha + end), rtol=1e-13)
+    np.testing.assert_allclose(g.sum(axis=1), 1.0, atol=1e-12)
+
+
 def test_too_few_frames_has_no_path():
     logb = np.zeros((2, 3))
     stay = np.full(3, 0.5)

@@ -20,29 +20,40 @@ NEG_INF = -np.inf
 
 @njit(cache=True)
 def _logaddexp(a: float, b: float) -> float:
-    if a == NEG_INF:
-        return b
-    if b == NEG_INF:
+    """log(eᵃ + eᵇ); when the smaller term is below e^−37 of the larger, log1p(e^d) < 1e-16 is dropped."""
+    if a < b:
+        a, b = b, a
+    d = b - a
+    if d < -37.0 or b == NEG_INF:
         return a
-    if a > b:
-        return a + np.log1p(np.exp(b - a))
-    return b + np.log1p(np.exp(a - b))
+    return a + np.log1p(np.exp(d))
 
 
 @njit(cache=True, fastmath=True)  # finite inputs only; fastmath lets the sum over dimensions vectorise
 def chain_log_emissions(obs, mean, ivar, logconst, states):
-    """logb (T, K) of frames obs (T, D) under chain states (K,), means (S, D), inverse variances (S, D), constants (S,)."""
+    """logb (T, K) of frames obs (T, D) under chain states (K,), means (S, D), inverse variances (S, D), constants (S,).
+
+    Four frames at a time share each load of a state's mean and inverse variance (the loop is load-bound); the
+    last group repeats frame T−1 where it runs past the end and stores only the frames that exist.
+    """
     T, D = obs.shape
     K = states.shape[0]
     out = np.empty((T, K))
     for k in range(K):
         s = states[k]
-        for t in range(T):
-            acc = 0.0
+        mu, iv = mean[s], ivar[s]
+        for t in range(0, T, 4):
+            o0, o1, o2, o3 = obs[t], obs[min(t + 1, T - 1)], obs[min(t + 2, T - 1)], obs[min(t + 3, T - 1)]
+            a0 = a1 = a2 = a3 = 0.0
             for d in range(D):
-                diff = obs[t, d] - mean[s, d]
-                acc += diff * diff * ivar[s, d]
-            out[t, k] = logconst[s] - 0.5 * acc
+                x0, x1, x2, x3 = o0[d] - mu[d], o1[d] - mu[d], o2[d] - mu[d], o3[d] - mu[d]
+                a0 += x0 * x0 * iv[d]
+                a1 += x1 * x1 * iv[d]
+                a2 += x2 * x2 * iv[d]
+                a3 += x3 * x3 * iv[d]
+            for j, acc in enumerate((a0, a1, a2, a3)):
+                if t + j < T:
+                    out[t + j, k] = logconst[s] - 0.5 * acc
     return out
 
 
