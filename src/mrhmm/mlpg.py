@@ -45,20 +45,21 @@ def _precisions(means, variances, first, last, p, pm, row):
 
 @njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _solve(means, variances, x, l1, l2):
-    """P = L Δ Lᵀ (L unit lower-triangular with sub-diagonals l1, l2), then L w = r, u = Δ⁻¹ w, Lᵀ c = u.
+    """P = L Δ Lᵀ (L unit lower-triangular with sub-diagonals l1, l2, Δ = diag δ), then L w = r and Lᵀ x = Δ⁻¹ w.
 
-    means, variances: (T, 3D); x, l1, l2: (T + 2, D), rows T and T+1 zero, x receiving c. Returns False
-    if a mean is not finite or a variance not finite and positive. With precisions p0, p1, p2 (static, Δ, Δ²) and the
-    windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of r = Wᵀ Σ⁻¹ μ are
+    means, variances: (T, 3D); x, l1, l2: (T + 2, D), rows T and T+1 zero; x receives the solution. Returns
+    False if a mean is not finite or a variance not finite and positive. With precisions p0, p1, p2 (static,
+    Δ, Δ²) and the windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of r = Wᵀ Σ⁻¹ μ are
         a = P[t, t]   = p0[t] + ¼ (p1[t−1] + p1[t+1]) + p2[t−1] + 4 p2[t] + p2[t+1]
         b = P[t, t−1] = −2 (p2[t−1] + p2[t])
         c = P[t, t−2] = p2[t−1] − ¼ p1[t−1]
         r[t]          = p0 μ0[t] + ½ (p1 μ1[t−1] − p1 μ1[t+1]) + p2 μ2[t−1] − 2 p2 μ2[t] + p2 μ2[t+1],
-    and the factorisation row by row is
+    and the factorisation and forward substitution, row by row, are
         l2[t] = c / δ[t−2],  g = b − c l1[t−1],  l1[t] = g / δ[t−1],  δ[t] = a − l1[t] g − l2[t] c,
-        w[t] = r[t] − l1[t] w[t−1] − l2[t] w[t−2],  and back: c[t] = w[t]/δ[t] − l1[t+1] c[t+1] − l2[t+2] c[t+2].
-    No square roots; 1/δ and w of the last two frames are carried in (D,) arrays. Precisions are
-    computed for a block of frames at a time; buffer row i holds frame t0 − 1 + i, zeros outside [0, T).
+        w[t] = r[t] − l1[t] w[t−1] − l2[t] w[t−2],  x[t] ← w[t] / δ[t];
+    then back substitution x[t] ← x[t] − l1[t+1] x[t+1] − l2[t+2] x[t+2]. No square roots; 1/δ, w and l1 of
+    the last two frames are carried in (D,) arrays. Precisions are computed for a block of frames at a time;
+    buffer row i holds frame t0 − 1 + i, zeros outside [0, T).
     """
     T, D3 = means.shape
     D = D3 // 3
