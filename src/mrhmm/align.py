@@ -17,7 +17,7 @@ from .errors import ModelError
 from .features import deltas
 from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
 from .labels import Segment, write_lab
-from .model import Model
+from .model import Model, state_means
 from .train import TrainConfig, train
 
 
@@ -44,8 +44,7 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     states, d_mean, d_var = model.durations_for(sequence, xi)
     if len(obs) < len(states):
         raise ModelError(f"take {take.name!r}: {len(obs)} frames cannot pass through the {len(states)} states of {' '.join(sequence)}")
-    mean = np.einsum("k,sdk->sd", xi, model.H)
-    logb = chain_log_emissions(obs, mean, 1.0 / model.var, gaussian_constants(model.var), states)
+    logb = chain_log_emissions(obs, state_means(model.H, xi), 1.0 / model.var, gaussian_constants(model.var), states)
     d_mean = np.maximum(d_mean, 1.0)
     d_var = np.maximum(d_var, (min_spread * d_mean) ** 2)
     pos, score = hsmm_viterbi(logb, d_mean, d_var)

@@ -17,7 +17,7 @@ from .durations import state_durations
 from .errors import FactorError, MrhmmError
 from .labels import Segment, write_lab
 from .mlpg import mlpg
-from .model import Model
+from .model import Model, state_means
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +107,7 @@ def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) 
 
 def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndarray) -> np.ndarray:
     """MLPG static trajectory (T, D) for states ``ids`` held for ``durations`` frames."""
-    means = np.einsum("sdk,k->sd", model.H[ids], xi)
+    means = state_means(model.H[ids], xi)
     frames = np.repeat(np.arange(len(ids)), durations)
     return mlpg(means[frames], model.var[ids][frames])
 

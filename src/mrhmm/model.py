@@ -32,6 +32,12 @@ def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regress
     return np.concatenate([ones, (f - mean) / scale], axis=-1) if regression else ones
 
 
+def state_means(H: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """μ = H ξ: state means (..., S, 3D) from regression matrices H (S, 3D, k) and regressors ξ (..., k), one matmul."""
+    S, D3, k = H.shape
+    return (xi @ H.reshape(S * D3, k).T).reshape(xi.shape[:-1] + (S, D3))
+
+
 @dataclass(frozen=True, eq=False)
 class Model:
     """A trained multiple-regression HMM.

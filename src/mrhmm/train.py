@@ -21,7 +21,7 @@ from .corpus import Corpus
 from .errors import ModelError
 from .features import deltas, fit_representation
 from .hmm import accumulate, gaussian_constants, viterbi_segments
-from .model import Model, regressors
+from .model import Model, regressors, state_means
 
 
 @dataclass(frozen=True)
@@ -180,9 +180,8 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
         return H, var, stay
 
     def kernel_args(H, var, stay):
-        mean = (xi @ H.reshape(-1, k).T).reshape(n_takes, n_total, -1)  # μ_n = H ξ_n (n, S, 3D)
         with np.errstate(divide="ignore"):
-            return mean, 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
+            return state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
 
     pos = init_pos
     stats = hard_statistics(seg, pos, n_takes, n_total)
