@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from mrhmm import Corpus
-from mrhmm.features import deltas
-from mrhmm.generate import generate
-from mrhmm.hmm import chain_forward_backward
-from mrhmm.mlpg import mlpg
-from mrhmm.synth import write_corpus
-from mrhmm.train import TrainConfig, train
+from mrhmm.motion.features import deltas
+from mrhmm.generation.generate import generate
+from mrhmm.model.hmm import chain_forward_backward
+from mrhmm.generation.mlpg import mlpg
+from mrhmm.sim import write_corpus
+from mrhmm.model.train import TrainConfig, train
 
 
 def best_time(fn, repeat: int = 5, number: int = 1) -> float:
@@ -126,7 +126,7 @@ def main() -> int:
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
     row("generate, 100-frame catch (factors -> Motion)", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
         None, "", "< 1 ms")
-    from mrhmm.render import render_frames
+    from mrhmm.viz.render import render_frames
 
     motion = generate(model, factors, frames=100)
     row("render 100 frames at 640×480 (ray-caster)", best_time(lambda: render_frames(motion, size=(640, 480)), repeat=2),

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from mrhmm import Corpus, MrhmmError, parse_bvh
 from mrhmm.cli import main
-from mrhmm.labels import parse_lab, to_segments
-from mrhmm.synth import write_corpus
+from mrhmm.io.labels import parse_lab, to_segments
+from mrhmm.sim import write_corpus
 
 GOOD = random_bvh_text(np.random.default_rng(0), n_joints=3, n_frames=3)
 

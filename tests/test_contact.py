@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from mrhmm import Corpus, MrhmmError
-from mrhmm.ball import hand_points
-from mrhmm.contact import correct_contact
-from mrhmm.evaluate import mean_abs_jerk
-from mrhmm.generate import synthesize
-from mrhmm.synth import write_corpus
-from mrhmm.train import train
+from mrhmm.catch.ball import hand_points
+from mrhmm.catch.contact import correct_contact
+from mrhmm.eval.experiment import mean_abs_jerk
+from mrhmm.generation.generate import synthesize
+from mrhmm.sim import write_corpus
+from mrhmm.model.train import train
 
 
 @pytest.fixture(scope="module")

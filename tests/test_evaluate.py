@@ -8,7 +8,7 @@ import pytest
 
 from mrhmm import Corpus
 from mrhmm.cli import main
-from mrhmm.evaluate import (
+from mrhmm.eval.experiment import (
     angle_rmse,
     baseline,
     contact_distance,
@@ -19,8 +19,8 @@ from mrhmm.evaluate import (
     resample,
     write_report,
 )
-from mrhmm.synth import perform, write_corpus
-from mrhmm.train import TrainConfig, train
+from mrhmm.sim import perform, write_corpus
+from mrhmm.model.train import TrainConfig, train
 
 
 @pytest.fixture(scope="module")

@@ -7,10 +7,10 @@ import pytest
 
 from mrhmm import Corpus, FactorError, MrhmmError, read_bvh, read_lab
 from mrhmm.cli import main
-from mrhmm.durations import round_to_total, state_durations
-from mrhmm.generate import generate, synthesize, write_generation
-from mrhmm.synth import write_corpus
-from mrhmm.train import train
+from mrhmm.generation.durations import round_to_total, state_durations
+from mrhmm.generation.generate import generate, synthesize, write_generation
+from mrhmm.sim import write_corpus
+from mrhmm.model.train import train
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from mrhmm.hmm import chain_forward_backward, chain_log_emissions, chain_viterbi, gaussian_constants
+from mrhmm.model.hmm import chain_forward_backward, chain_log_emissions, chain_viterbi, gaussian_constants
 
 
 def paths(T, K):
@@ -142,7 +142,7 @@ def test_against_hmmlearn_left_to_right(rng):
 
 def test_hsmm_viterbi_against_enumeration(rng):
     """Semi-Markov Viterbi: every split of T frames into K ordered non-empty runs, scored with Gaussian durations."""
-    from mrhmm.hmm import hsmm_viterbi
+    from mrhmm.model.hmm import hsmm_viterbi
 
     T, K = 9, 3
     logb = rng.normal(-3, 2, (T, K))

@@ -3,7 +3,7 @@
 import pytest
 
 from mrhmm import LabelError, Segment, format_lab, read_lab
-from mrhmm.labels import frame_labels, parse_lab, to_segments
+from mrhmm.io.labels import frame_labels, parse_lab, to_segments
 
 FT = 1 / 30
 U = round(FT * 1e7)  # 333333 units per frame

@@ -7,9 +7,9 @@ import pytest
 
 from mrhmm import Corpus, ModelError
 from mrhmm.cli import main
-from mrhmm.model import Model
-from mrhmm.synth import write_corpus
-from mrhmm.train import TrainConfig, train
+from mrhmm.model.model import Model
+from mrhmm.sim import write_corpus
+from mrhmm.model.train import TrainConfig, train
 
 
 @pytest.fixture(scope="module")

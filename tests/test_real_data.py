@@ -7,10 +7,10 @@ import pytest
 from conftest import CMU
 
 from mrhmm import Corpus, Model, read_bvh
-from mrhmm.align import align_corpus
+from mrhmm.model.align import align_corpus
 from mrhmm.cli import main
-from mrhmm.synth import write_corpus
-from mrhmm.train import TrainConfig, train
+from mrhmm.sim import write_corpus
+from mrhmm.model.train import TrainConfig, train
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "cmu"
 
@@ -42,7 +42,7 @@ def test_import_reduces_to_the_moving_joints(cmu_corpus):
 
 def test_factors_from_hands_are_the_hands_at_contact(cmu_corpus):
     c = Corpus.load(cmu_corpus)
-    from mrhmm.ball import hand_points
+    from mrhmm.catch.ball import hand_points
 
     t = c.takes[0]
     contact = next(s.start for s in t.segments if s.name == "keep")
@@ -67,7 +67,7 @@ def test_cmu_corpus_trains_and_generates(cmu_corpus, tmp_path, representation, c
 def test_rotvec_keeps_the_cmu_body_upright(cmu_corpus):
     """Near the root's gimbal lock the Euler model can tip the body over; rotation vectors keep it standing."""
     c = Corpus.load(cmu_corpus)
-    from mrhmm.generate import generate
+    from mrhmm.generation.generate import generate
 
     m = generate(train(c, TrainConfig(representation="rotvec")), frames=80)
     p = m.positions()

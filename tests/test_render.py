@@ -7,7 +7,7 @@ import numpy as np
 
 from mrhmm import parse_bvh
 from mrhmm.cli import main
-from mrhmm.render import Camera, Canvas, Scene, draw_sphere, render, render_frames
+from mrhmm.viz.render import Camera, Canvas, Scene, draw_sphere, render, render_frames
 
 GOLDEN = Path(__file__).parent / "golden" / "tiny.png"
 TINY = """HIERARCHY
@@ -117,8 +117,8 @@ def test_render_command(tmp_path, capsys):
 
 
 def test_ball_of_a_corpus_take_from_its_factors(tmp_path):
-    from mrhmm.render import load_scene
-    from mrhmm.synth import write_corpus
+    from mrhmm.viz.render import load_scene
+    from mrhmm.sim import write_corpus
 
     d = write_corpus(tmp_path / "c", n_takes=1, seed=3)
     (d / "take01.ball.json").unlink()  # only the factors in takes.csv are left

@@ -5,7 +5,7 @@ from conftest import ORDERS, random_bvh_text
 from scipy.spatial.transform import Rotation
 
 from mrhmm import euler_to_matrix, parse_bvh
-from mrhmm.skeleton import forward_kinematics
+from mrhmm.motion.skeleton import forward_kinematics
 
 
 def test_euler_to_matrix_matches_scipy_intrinsic(rng):

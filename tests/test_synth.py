@@ -7,9 +7,9 @@ import pytest
 
 from mrhmm import Corpus
 from mrhmm.cli import main
-from mrhmm.synth import BALL_RADIUS, GRAVITY, ground_truth, perform, simulate_takes
-from mrhmm.synth.body import J
-from mrhmm.synth.performer import Style
+from mrhmm.sim import BALL_RADIUS, GRAVITY, ground_truth, perform, simulate_takes
+from mrhmm.sim.body import J
+from mrhmm.sim.performer import Style
 
 
 @pytest.fixture(scope="module")

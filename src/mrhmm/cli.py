@@ -22,7 +22,7 @@ def _fmt_range(lo: float, hi: float) -> str:
 
 def describe_bvh(path: Path) -> str:
     """A human summary of a BVH file: joints, channel orders, frames, rate, duration."""
-    from .bvh import read_bvh
+    from .io.bvh import read_bvh
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -48,7 +48,7 @@ def describe_bvh(path: Path) -> str:
 
 def describe_corpus(path: Path) -> str:
     """A human summary of a corpus folder: takes, frames, primitives, factor ranges."""
-    from .corpus import Corpus
+    from .io.corpus import Corpus
 
     c = Corpus.load(path)
     counts = c.primitive_counts()
@@ -77,7 +77,7 @@ def _info(args: argparse.Namespace) -> int:
     if path.is_dir():
         print(describe_corpus(path))
     elif path.suffix.lower() == ".npz":
-        from .model import Model
+        from .model.model import Model
 
         print(Model.load(path).describe())
     elif path.is_file():
@@ -88,7 +88,7 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from .synth import write_corpus
+    from .sim import write_corpus
 
     out = write_corpus(args.out_dir, args.takes, args.seed, args.fps)
     print(describe_corpus(out))
@@ -97,7 +97,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 def _progress_bar(total: int) -> Callable[[int, float], None]:
     """EM progress: iteration, log-likelihood and its gain."""
-    from .progress import show_progress
+    from ._progress import show_progress
 
     last: list[float] = []
 
@@ -110,8 +110,8 @@ def _progress_bar(total: int) -> Callable[[int, float], None]:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from .corpus import Corpus
-    from .train import TrainConfig, train
+    from .io.corpus import Corpus
+    from .model.train import TrainConfig, train
 
     corpus = Corpus.load(args.corpus)
     corpus = _prepare_corpus(corpus, args)
@@ -165,8 +165,8 @@ def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from .generate import synthesize, write_generation
-    from .model import Model
+    from .generation.generate import synthesize, write_generation
+    from .model.model import Model
 
     model = Model.load(args.model)
     gen = synthesize(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation, contact_ik=args.contact_ik)
@@ -180,8 +180,8 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from .bvh import read_bvh
-    from .render import load_scene, render
+    from .io.bvh import read_bvh
+    from .viz.render import load_scene, render
 
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))
@@ -204,10 +204,10 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .corpus import Corpus
-    from .evaluate import evaluate, table, write_report
-    from .model import Model
-    from .train import TrainConfig
+    from .io.corpus import Corpus
+    from .eval.experiment import evaluate, table, write_report
+    from .model.model import Model
+    from .model.train import TrainConfig
 
     corpus = _prepare_corpus(Corpus.load(args.corpus), args)
     cfg = TrainConfig()
@@ -226,7 +226,7 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def _corpus_import(args: argparse.Namespace) -> int:
-    from .importer import import_corpus
+    from .io.importer import import_corpus
 
     out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm)
     print(describe_corpus(out))
@@ -234,9 +234,9 @@ def _corpus_import(args: argparse.Namespace) -> int:
 
 
 def _corpus_factors(args: argparse.Namespace) -> int:
-    from .ball import FACTOR_NAMES
-    from .corpus import Corpus
-    from .importer import factors_from_hands, write_factors
+    from .catch.ball import FACTOR_NAMES
+    from .io.corpus import Corpus
+    from .io.importer import factors_from_hands, write_factors
 
     if not args.from_hands:
         raise MrhmmError("say where the factors come from: --from-hands")
@@ -250,9 +250,9 @@ def _corpus_factors(args: argparse.Namespace) -> int:
 
 
 def _align(args: argparse.Namespace) -> int:
-    from .align import align_corpus
-    from .corpus import Corpus
-    from .model import Model
+    from .model.align import align_corpus
+    from .io.corpus import Corpus
+    from .model.model import Model
 
     corpus = Corpus.load(args.corpus)
     model = Model.load(args.model) if args.model else None
@@ -268,7 +268,7 @@ def _align(args: argparse.Namespace) -> int:
         print(f"mean boundary error against the hand labels: {mean_err:.2f} frames over {len(errs)} takes")
     print(f"wrote {len(results)} label files to {out}/")
     if args.apply:
-        from .align import apply_alignment
+        from .model.align import apply_alignment
 
         done, backup = apply_alignment(corpus, results)
         print(f"labelled {len(done)} unlabelled takes in {args.corpus} (takes.csv updated; the old one is {backup.name})")
@@ -276,7 +276,7 @@ def _align(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from .server import serve
+    from .viz.server import serve
 
     serve(args.model, args.host, args.port)
     return 0

@@ -8,14 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .ball import FACTOR_NAMES, hand_points, miss_distance
-from .bvh import write_bvh
-from .corpus import Corpus
-from .generate import synthesize, write_generation
-from .labels import write_lab
-from .render import render_files
-from .synth import Style, draw_ball, ground_truth, write_corpus
-from .train import TrainConfig, train
+from .catch.ball import FACTOR_NAMES, hand_points, miss_distance
+from .io.bvh import write_bvh
+from .io.corpus import Corpus
+from .generation.generate import synthesize, write_generation
+from .io.labels import write_lab
+from .viz.render import render_files
+from .sim import Style, draw_ball, ground_truth, write_corpus
+from .model.train import TrainConfig, train
 
 DEMO_SEED = 2026
 

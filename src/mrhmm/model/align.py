@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .corpus import Corpus, Take
-from .errors import ModelError
-from .features import deltas
+from ..io.corpus import Corpus, Take
+from ..errors import ModelError
+from ..motion.features import deltas
 from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
-from .labels import Segment, write_lab
+from ..io.labels import Segment, write_lab
 from .model import Model, state_means
 from .train import TrainConfig, train
 
@@ -71,7 +71,7 @@ def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainCon
 def apply_alignment(corpus: Corpus, results: list[Alignment]) -> tuple[list[str], Path]:
     """Give the unlabelled takes their aligned labels: write <take>.lab (or <take>.aligned.lab where a file of that
     name exists) in the corpus and point takes.csv at it, keeping a backup. Returns the takes labelled and the backup."""
-    from .importer import write_takes_rows
+    from ..io.importer import write_takes_rows
 
     labelled, rows = [], []
     by_name = {r.take: r for r in results}

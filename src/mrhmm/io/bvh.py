@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .atomic import write_text_atomic
-from .errors import BvhError
-from .skeleton import POSITIONS, ROTATIONS, Skeleton, forward_kinematics, local_transforms
+from .._atomic import write_text_atomic
+from ..errors import BvhError
+from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton, forward_kinematics, local_transforms
 
 _CHANNEL_NAMES = {c.lower(): c for c in ROTATIONS + POSITIONS}
 _DIGIT_PARENT = re.compile(r"(hand|wrist|foot|ankle)$", re.IGNORECASE)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bvh import Motion
-from .labels import Segment
-from .skeleton import Skeleton, forward_kinematics
+from ..io.bvh import Motion
+from ..io.labels import Segment
+from ..motion.skeleton import Skeleton, forward_kinematics
 
 FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
 GRAVITY_CM = 981.0

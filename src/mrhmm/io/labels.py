@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from .atomic import write_text_atomic
-from .errors import LabelError
+from .._atomic import write_text_atomic
+from ..errors import LabelError
 
 UNITS_PER_SECOND = 10_000_000
 

@@ -17,9 +17,9 @@ from typing import Literal
 
 import numpy as np
 
-from .corpus import Corpus
-from .errors import ModelError
-from .features import deltas, fit_representation
+from ..io.corpus import Corpus
+from ..errors import ModelError
+from ..motion.features import deltas, fit_representation
 from .hmm import accumulate, gaussian_constants, viterbi_segments
 from .model import Model, regressors, state_means
 

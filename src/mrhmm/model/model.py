@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write
-from .errors import ModelError
-from .features import Representation
-from .skeleton import Skeleton
+from .._atomic import atomic_write
+from ..errors import ModelError
+from ..motion.features import Representation
+from ..motion.skeleton import Skeleton
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .bvh import Motion, read_bvh
-from .errors import MrhmmError
-from .labels import frame_labels, read_lab
-from .progress import show_progress
-from .skeleton import forward_kinematics
+from ..io.bvh import Motion, read_bvh
+from ..errors import MrhmmError
+from ..io.labels import frame_labels, read_lab
+from .._progress import show_progress
+from ..motion.skeleton import forward_kinematics
 
 LIGHT = np.array([0.4, 0.85, 0.35]) / np.linalg.norm([0.4, 0.85, 0.35])
 BACKGROUND = np.array([0.93, 0.94, 0.96])
@@ -393,8 +393,8 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
 
 def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     """The ball of a corpus take, from its factors in the takes.csv beside it (None if there is none)."""
-    from .ball import ball_path, catch_of, has_ball
-    from .corpus import Corpus
+    from ..catch.ball import ball_path, catch_of, has_ball
+    from ..io.corpus import Corpus
 
     if not (bvh.parent / "takes.csv").is_file():
         return None

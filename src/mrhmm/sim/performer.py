@@ -18,10 +18,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic, miss_distance
-from ..bvh import Motion
-from ..labels import Segment
-from ..skeleton import euler_to_matrix
+from ..catch.ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic, miss_distance
+from ..io.bvh import Motion
+from ..io.labels import Segment
+from ..motion.skeleton import euler_to_matrix
 from .body import FOREARM, HAND, HAND_POINTS, NAMES, SHIN, THIGH, UPPER_ARM, J, performer_skeleton, rot_y, two_bone_ik, unit
 from .tracks import Track
 

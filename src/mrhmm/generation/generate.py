@@ -9,15 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text_atomic
-from .ball import FACTOR_NAMES, ball_path, catch_of, has_ball, path_json
-from .bvh import Motion, write_bvh
-from .contact import correct_contact
+from .._atomic import write_text_atomic
+from ..catch.ball import FACTOR_NAMES, ball_path, catch_of, has_ball, path_json
+from ..io.bvh import Motion, write_bvh
+from ..catch.contact import correct_contact
 from .durations import state_durations
-from .errors import FactorError, MrhmmError
-from .labels import Segment, write_lab
+from ..errors import FactorError, MrhmmError
+from ..io.labels import Segment, write_lab
 from .mlpg import mlpg
-from .model import Model, state_means
+from ..model.model import Model, state_means
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,6 +1,6 @@
 """The simulated capture session: a catch-and-throw performer, its ground truth, and the built-in corpus."""
 
-from ..ball import ballistic
+from ..catch.ball import ballistic
 from .body import HAND_POINTS, performer_skeleton
 from .performer import BALL_RADIUS, GRAVITY, PRIMITIVES, SEQUENCE, Performance, Style, perform, phase_frames
 from .session import FACTOR_NAMES, REGION, draw_ball, ground_truth, simulate_takes, write_corpus

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import MrhmmError
+from ..errors import MrhmmError
 
 
 def round_to_total(d: np.ndarray, total: int) -> np.ndarray:

@@ -15,10 +15,10 @@ from dataclasses import replace
 import numpy as np
 
 from .ball import hand_point_rows
-from .bvh import Motion
-from .errors import MrhmmError
-from .labels import Segment
-from .skeleton import ROTATIONS, forward_kinematics
+from ..io.bvh import Motion
+from ..errors import MrhmmError
+from ..io.labels import Segment
+from ..motion.skeleton import ROTATIONS, forward_kinematics
 
 
 def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:

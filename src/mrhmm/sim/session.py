@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_text_atomic
-from ..bvh import write_bvh
-from ..corpus import write_takes_csv
+from .._atomic import write_text_atomic
+from ..io.bvh import write_bvh
+from ..io.corpus import write_takes_csv
 from ..errors import MrhmmError
-from ..labels import write_lab
+from ..io.labels import write_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
 
 FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..skeleton import Skeleton
+from ..motion.skeleton import Skeleton
 
 ZXY = ("Zrotation", "Xrotation", "Yrotation")
 

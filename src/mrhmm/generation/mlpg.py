@@ -15,7 +15,7 @@ import threading
 import numpy as np
 from numba import njit
 
-from .errors import MrhmmError
+from ..errors import MrhmmError
 
 # fastmath without 'nnan'/'ninf', so that the kernel's test for finite variances stays a real test
 _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}

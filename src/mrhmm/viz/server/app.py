@@ -20,12 +20,12 @@ from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, R
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from ..ball import BALL_RADIUS_CM, hand_point_rows, has_ball, miss_distance, path_json
-from ..bvh import format_bvh
-from ..errors import MrhmmError
-from ..generate import Generation, synthesize
-from ..model import Model
-from ..skeleton import forward_kinematics
+from ...catch.ball import BALL_RADIUS_CM, hand_point_rows, has_ball, miss_distance, path_json
+from ...io.bvh import format_bvh
+from ...errors import MrhmmError
+from ...generation.generate import Generation, synthesize
+from ...model.model import Model
+from ...motion.skeleton import forward_kinematics
 
 WEB = Path(__file__).resolve().parent.parent / "web"
 MAX_FRAMES = 3000

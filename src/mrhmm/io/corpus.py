@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text_atomic
+from .._atomic import write_text_atomic
 from .bvh import Motion, read_bvh
-from .errors import CorpusError
+from ..errors import CorpusError
 from .labels import Segment, read_lab
 
 HEADER = ("take", "bvh", "labels")

@@ -21,16 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text_atomic
-from .ball import FACTOR_NAMES, catch_of, hand_points, has_ball, miss_distance
-from .bvh import Motion
-from .contact import correct_contact
-from .corpus import Corpus, Take
-from .errors import MrhmmError
-from .features import wrap_degrees
-from .generate import synthesize
-from .model import Model
-from .train import TrainConfig, train
+from .._atomic import write_text_atomic
+from ..catch.ball import FACTOR_NAMES, catch_of, hand_points, has_ball, miss_distance
+from ..io.bvh import Motion
+from ..catch.contact import correct_contact
+from ..io.corpus import Corpus, Take
+from ..errors import MrhmmError
+from ..motion.features import wrap_degrees
+from ..generation.generate import synthesize
+from ..model.model import Model
+from ..model.train import TrainConfig, train
 
 METHODS = ("MRHMM", "MRHMM + contact IK", "plain HMM", "nearest take", "k-NN blend")
 
@@ -193,7 +193,7 @@ def take_case(take: Take) -> Case:
 
 def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
     """Balls in no take (the simulated performer's ground truth): n_balls inside the training range, 3 outside."""
-    from .synth import Style, draw_ball, ground_truth
+    from ..sim import Style, draw_ball, ground_truth
 
     rng = np.random.default_rng(seed)
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
@@ -366,7 +366,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
         hands = hand_points(gen.motion).mean(axis=1)
         ax.plot(hands[:, 2], hands[:, 1], label="generated hands")
         if "unseen" in report:
-            from .synth import ground_truth
+            from ..sim import ground_truth
 
             truth = hand_points(ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time).motion).mean(axis=1)
             ax.plot(truth[:, 2], truth[:, 1], ":", label="performer's hands")
@@ -385,8 +385,8 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
     plt.close(fig)
 
     if "unseen" in report:
-        from .render import Scene, render
-        from .synth import ground_truth
+        from ..viz.render import Scene, render
+        from ..sim import ground_truth
 
         c = picks[0]
         gt = ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time)

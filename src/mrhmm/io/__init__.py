@@ -1,0 +1,1 @@
+"""Stage 1, files in: BVH motion, HTK labels, the corpus folder (takes.csv + corpus.toml), mocap import."""
