@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from mrhmm import Corpus
-from mrhmm.motion.features import deltas
 from mrhmm.generation.generate import generate
-from mrhmm.model.hmm import chain_forward_backward
 from mrhmm.generation.mlpg import mlpg
-from mrhmm.sim import write_corpus
+from mrhmm.model.hmm import chain_forward_backward
 from mrhmm.model.train import TrainConfig, train
+from mrhmm.motion.features import deltas
+from mrhmm.sim import write_corpus
 
 
 def best_time(fn, repeat: int = 5, number: int = 1) -> float:

@@ -8,8 +8,8 @@ from mrhmm.catch.ball import hand_points
 from mrhmm.catch.contact import correct_contact
 from mrhmm.eval.experiment import mean_abs_jerk
 from mrhmm.generation.generate import synthesize
-from mrhmm.sim import write_corpus
 from mrhmm.model.train import train
+from mrhmm.sim import write_corpus
 
 
 @pytest.fixture(scope="module")

@@ -19,8 +19,8 @@ from mrhmm.eval.experiment import (
     resample,
     write_report,
 )
-from mrhmm.sim import perform, write_corpus
 from mrhmm.model.train import TrainConfig, train
+from mrhmm.sim import perform, write_corpus
 
 
 @pytest.fixture(scope="module")

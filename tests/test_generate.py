@@ -9,8 +9,8 @@ from mrhmm import Corpus, FactorError, MrhmmError, read_bvh, read_lab
 from mrhmm.cli import main
 from mrhmm.generation.durations import round_to_total, state_durations
 from mrhmm.generation.generate import generate, synthesize, write_generation
-from mrhmm.sim import write_corpus
 from mrhmm.model.train import train
+from mrhmm.sim import write_corpus
 
 
 @pytest.fixture(scope="module")

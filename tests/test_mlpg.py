@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from mrhmm import deltas
-from mrhmm.motion.features import WINDOWS
 from mrhmm.generation.mlpg import mlpg
+from mrhmm.motion.features import WINDOWS
 
 
 def dense_mlpg(means, variances):

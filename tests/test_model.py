@@ -8,8 +8,8 @@ import pytest
 from mrhmm import Corpus, ModelError
 from mrhmm.cli import main
 from mrhmm.model.model import Model
-from mrhmm.sim import write_corpus
 from mrhmm.model.train import TrainConfig, train
+from mrhmm.sim import write_corpus
 
 
 @pytest.fixture(scope="module")

@@ -7,10 +7,10 @@ import pytest
 from conftest import CMU
 
 from mrhmm import Corpus, Model, read_bvh
-from mrhmm.model.align import align_corpus
 from mrhmm.cli import main
-from mrhmm.sim import write_corpus
+from mrhmm.model.align import align_corpus
 from mrhmm.model.train import TrainConfig, train
+from mrhmm.sim import write_corpus
 
 LABELS = Path(__file__).resolve().parents[1] / "data" / "cmu"
 

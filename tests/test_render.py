@@ -117,8 +117,8 @@ def test_render_command(tmp_path, capsys):
 
 
 def test_ball_of_a_corpus_take_from_its_factors(tmp_path):
-    from mrhmm.viz.render import load_scene
     from mrhmm.sim import write_corpus
+    from mrhmm.viz.render import load_scene
 
     d = write_corpus(tmp_path / "c", n_takes=1, seed=3)
     (d / "take01.ball.json").unlink()  # only the factors in takes.csv are left

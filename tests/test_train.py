@@ -5,12 +5,11 @@ import warnings
 import numpy as np
 import pytest
 
-from mrhmm import Corpus, ModelError, Segment, write_lab
-from mrhmm.io.bvh import Motion, write_bvh
+from mrhmm import Corpus, ModelError, Motion, Segment, write_bvh, write_lab
 from mrhmm.io.corpus import write_takes_csv
+from mrhmm.model.train import Segments, TrainConfig, equal_split, fit, train
 from mrhmm.motion.features import fit_representation
 from mrhmm.motion.skeleton import Skeleton
-from mrhmm.model.train import Segments, TrainConfig, equal_split, fit, train
 
 ROOT = Skeleton(("Root",), (-1,), np.zeros((1, 3)), (("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),),
                 (0,), np.array([[0.0, 10.0, 0.0]]))

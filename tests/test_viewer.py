@@ -14,9 +14,9 @@ import pytest
 from starlette.testclient import TestClient
 
 from mrhmm import Corpus, parse_bvh
-from mrhmm.viz.server import create_app
-from mrhmm.sim import write_corpus
 from mrhmm.model.train import TrainConfig, train
+from mrhmm.sim import write_corpus
+from mrhmm.viz.server import create_app
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 

@@ -4,17 +4,18 @@ The pipeline: BVH / labels / corpus in -> features -> train (EM) -> generate (du
 video, evaluation. Everything a user needs is importable from here.
 """
 
-from .io.bvh import Motion, format_bvh, parse_bvh, read_bvh, write_bvh
-from .io.corpus import Corpus, Take
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
-from .motion.features import Representation, deltas, fit_representation, unwrap_degrees, wrap_degrees
 from .generation.generate import Generation, generate, synthesize, write_generation
-from .io.labels import Segment, format_lab, read_lab, write_lab
 from .generation.mlpg import mlpg
+from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
+from .io.corpus import Corpus, Take
+from .io.labels import Segment, format_lab, read_lab, write_lab
 from .model.model import Model
-from .viz.render import load_scene, render, render_frames
-from .motion.skeleton import Skeleton, euler_to_matrix, forward_kinematics
 from .model.train import TrainConfig, train
+from .motion.features import Representation, deltas, fit_representation, unwrap_degrees, wrap_degrees
+from .motion.motion import Motion
+from .motion.skeleton import Skeleton, euler_to_matrix, forward_kinematics
+from .viz.render import load_scene, render, render_frames
 
 __version__ = "0.1.0"
 

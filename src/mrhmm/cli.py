@@ -204,8 +204,8 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .io.corpus import Corpus
     from .eval.experiment import evaluate, table, write_report
+    from .io.corpus import Corpus
     from .model.model import Model
     from .model.train import TrainConfig
 
@@ -250,8 +250,8 @@ def _corpus_factors(args: argparse.Namespace) -> int:
 
 
 def _align(args: argparse.Namespace) -> int:
-    from .model.align import align_corpus
     from .io.corpus import Corpus
+    from .model.align import align_corpus
     from .model.model import Model
 
     corpus = Corpus.load(args.corpus)

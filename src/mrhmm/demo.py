@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from .catch.ball import FACTOR_NAMES, hand_points, miss_distance
+from .generation.generate import synthesize, write_generation
 from .io.bvh import write_bvh
 from .io.corpus import Corpus
-from .generation.generate import synthesize, write_generation
 from .io.labels import write_lab
-from .viz.render import render_files
-from .sim import Style, draw_ball, ground_truth, write_corpus
 from .model.train import TrainConfig, train
+from .sim import Style, draw_ball, ground_truth, write_corpus
+from .viz.render import render_files
 
 DEMO_SEED = 2026
 

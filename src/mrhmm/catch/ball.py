@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..io.bvh import Motion
 from ..io.labels import Segment
+from ..motion.motion import Motion
 from ..motion.skeleton import Skeleton, forward_kinematics
 
 FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")

@@ -14,11 +14,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from .ball import hand_point_rows
-from ..io.bvh import Motion
 from ..errors import MrhmmError
 from ..io.labels import Segment
+from ..motion.motion import Motion
 from ..motion.skeleton import ROTATIONS, forward_kinematics
+from .ball import hand_point_rows
 
 
 def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:

@@ -23,14 +23,14 @@ import numpy as np
 
 from .._atomic import write_text_atomic
 from ..catch.ball import FACTOR_NAMES, catch_of, hand_points, has_ball, miss_distance
-from ..io.bvh import Motion
 from ..catch.contact import correct_contact
-from ..io.corpus import Corpus, Take
 from ..errors import MrhmmError
-from ..motion.features import wrap_degrees
 from ..generation.generate import synthesize
+from ..io.corpus import Corpus, Take
 from ..model.model import Model
 from ..model.train import TrainConfig, train
+from ..motion.features import wrap_degrees
+from ..motion.motion import Motion
 
 METHODS = ("MRHMM", "MRHMM + contact IK", "plain HMM", "nearest take", "k-NN blend")
 
@@ -385,8 +385,8 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
     plt.close(fig)
 
     if "unseen" in report:
-        from ..viz.render import Scene, render
         from ..sim import ground_truth
+        from ..viz.render import Scene, render
 
         c = picks[0]
         gt = ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time)

@@ -11,13 +11,14 @@ import numpy as np
 
 from .._atomic import write_text_atomic
 from ..catch.ball import FACTOR_NAMES, ball_path, catch_of, has_ball, path_json
-from ..io.bvh import Motion, write_bvh
 from ..catch.contact import correct_contact
-from .durations import state_durations
 from ..errors import FactorError, MrhmmError
+from ..io.bvh import write_bvh
 from ..io.labels import Segment, write_lab
-from .mlpg import mlpg
 from ..model.model import Model, state_means
+from ..motion.motion import Motion
+from .durations import state_durations
+from .mlpg import mlpg
 
 
 @dataclass(frozen=True, eq=False)

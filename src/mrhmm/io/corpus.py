@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
-from .bvh import Motion, read_bvh
 from ..errors import CorpusError
+from ..motion.motion import Motion
+from .bvh import read_bvh
 from .labels import Segment, read_lab
 
 HEADER = ("take", "bvh", "labels")

@@ -11,9 +11,9 @@ import numpy as np
 
 from .._atomic import write_text_atomic
 from ..catch.ball import FACTOR_NAMES, hand_points
+from ..errors import CorpusError
 from .bvh import read_bvh, write_bvh
 from .corpus import Corpus, write_takes_csv
-from ..errors import CorpusError
 from .labels import read_lab, write_lab
 
 

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.corpus import Corpus, Take
 from ..errors import ModelError
+from ..io.corpus import Corpus, Take
+from ..io.labels import Segment, write_lab
 from ..motion.features import deltas
 from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
-from ..io.labels import Segment, write_lab
 from .model import Model, state_means
 from .train import TrainConfig, train
 

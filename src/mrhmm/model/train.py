@@ -17,8 +17,8 @@ from typing import Literal
 
 import numpy as np
 
-from ..io.corpus import Corpus
 from ..errors import ModelError
+from ..io.corpus import Corpus
 from ..motion.features import deltas, fit_representation
 from .hmm import accumulate, gaussian_constants, viterbi_segments
 from .model import Model, regressors, state_means

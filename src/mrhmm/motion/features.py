@@ -21,8 +21,8 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..io.bvh import Motion
 from ..errors import MrhmmError
+from .motion import Motion
 from .skeleton import Skeleton, euler_to_matrix
 
 #: Windows of the static, Δ and Δ² features, as (offsets, coefficients) over frames t−1, t, t+1.

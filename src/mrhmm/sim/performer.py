@@ -19,8 +19,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..catch.ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic, miss_distance
-from ..io.bvh import Motion
 from ..io.labels import Segment
+from ..motion.motion import Motion
 from ..motion.skeleton import euler_to_matrix
 from .body import FOREARM, HAND, HAND_POINTS, NAMES, SHIN, THIGH, UPPER_ARM, J, performer_skeleton, rot_y, two_bone_ik, unit
 from .tracks import Track

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
+from ..errors import MrhmmError
 from ..io.bvh import write_bvh
 from ..io.corpus import write_takes_csv
-from ..errors import MrhmmError
 from ..io.labels import write_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
 

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.bvh import Motion, read_bvh
-from ..errors import MrhmmError
-from ..io.labels import frame_labels, read_lab
 from .._progress import show_progress
+from ..errors import MrhmmError
+from ..io.bvh import read_bvh
+from ..io.labels import frame_labels, read_lab
+from ..motion.motion import Motion
 from ..motion.skeleton import forward_kinematics
 
 LIGHT = np.array([0.4, 0.85, 0.35]) / np.linalg.norm([0.4, 0.85, 0.35])

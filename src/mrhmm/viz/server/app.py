@@ -21,9 +21,9 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from ...catch.ball import BALL_RADIUS_CM, hand_point_rows, has_ball, miss_distance, path_json
-from ...io.bvh import format_bvh
 from ...errors import MrhmmError
 from ...generation.generate import Generation, synthesize
+from ...io.bvh import format_bvh
 from ...model.model import Model
 from ...motion.skeleton import forward_kinematics
 

@@ -1,0 +1,115 @@
+"""Joint selection: fold fixed joints into their kept descendants, and find the joints that move."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..errors import BvhError
+from .motion import Motion
+from .skeleton import Skeleton, local_transforms
+
+_DIGIT_PARENT = re.compile(r"(hand|wrist|foot|ankle)$", re.IGNORECASE)
+
+
+def fold_joints(motion: Motion, keep: list[str]) -> Motion:
+    """Keep only the named joints (the root always), folding removed joints into their kept descendants.
+
+    A removed joint must not rotate over time (its constant rotation and offset are folded into its
+    children, so world positions of kept joints are unchanged). A kept joint that loses all its
+    children gets an End Site where its first removed child was, so its bone can still be drawn.
+    """
+
+    m = motion.normalized()
+    skel = m.skeleton
+    keep_set = set(keep) | {skel.names[0]}
+    unknown = sorted(keep_set - set(skel.names))
+    if unknown:
+        raise BvhError(f"{motion.source or 'motion'}: no joints named {', '.join(unknown)}")
+    rot, trans = local_transforms(skel, m.values)
+    # acc[j]: transform from the nearest kept ancestor's frame to joint j's frame (rotation, offset).
+    acc_r = np.empty_like(rot)
+    acc_t = np.empty_like(trans)
+    new_index: dict[int, int] = {}
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[np.ndarray] = []
+    channels: list[tuple[str, ...]] = []
+    cols: list[np.ndarray] = []
+    end_parents: list[int] = []
+    end_offsets: list[np.ndarray] = []
+    starts = skel.channel_starts
+    kept_parent: dict[int, int] = {}
+    for j, p in enumerate(skel.parents):
+        if p < 0 or skel.names[p] in keep_set:
+            base_r, base_t = np.broadcast_to(np.eye(3), rot[:, j].shape), np.zeros_like(trans[:, j])
+            anchor = p
+        else:
+            base_r, base_t, anchor = acc_r[:, p], acc_t[:, p], kept_parent[p]
+        acc_t[:, j] = base_t + np.einsum("fab,fb->fa", base_r, trans[:, j])
+        acc_r[:, j] = base_r @ rot[:, j]
+        kept_parent[j] = anchor
+        if skel.names[j] in keep_set:
+            r_pre = base_r
+            if not np.allclose(r_pre, np.eye(3), atol=1e-9):
+                if m.n_frames and not np.allclose(r_pre, r_pre[:1], atol=1e-6):
+                    raise BvhError(f"{motion.source or 'motion'}: cannot remove a rotating joint above {skel.names[j]!r}")
+            new_index[j] = len(names)
+            names.append(skel.names[j])
+            parents.append(-1 if anchor < 0 else new_index[anchor])
+            offsets.append(acc_t[0, j].copy() if m.n_frames else skel.offsets[j])
+            channels.append(skel.channels[j])
+            block = m.values[:, starts[j] : starts[j + 1]].copy()
+            if not np.allclose(r_pre, np.eye(3), atol=1e-9):
+                order = skel.rotation_order(j)
+                block[:, 3 * (j == 0) :] = Rotation.from_matrix(acc_r[:, j]).as_euler(order, degrees=True)
+            if j == 0:
+                offsets[-1] = skel.offsets[0]
+            cols.append(block)
+            acc_r[:, j] = np.eye(3)
+            acc_t[:, j] = 0.0
+    for e, p in enumerate(skel.end_parents):
+        if skel.names[p] in keep_set:
+            end_parents.append(new_index[p])
+            end_offsets.append(skel.end_offsets[e])
+    for j, p in enumerate(skel.parents):
+        if p >= 0 and skel.names[j] not in keep_set and skel.names[p] in keep_set:
+            kp = new_index[p]
+            if kp not in parents[1:] and kp not in end_parents:
+                end_parents.append(kp)
+                end_offsets.append(trans[0, j] if m.n_frames else skel.offsets[j])
+    by_parent = [int(i) for i in np.argsort(end_parents, kind="stable")]
+    new_skel = Skeleton(
+        names=tuple(names),
+        parents=tuple(parents),
+        offsets=np.array(offsets, dtype=float).reshape(-1, 3),
+        channels=tuple(channels),
+        end_parents=tuple(int(end_parents[i]) for i in by_parent),
+        end_offsets=np.array([end_offsets[i] for i in by_parent], dtype=float).reshape(-1, 3),
+    )
+    return replace(m, skeleton=new_skel, values=np.concatenate(cols, axis=1))
+
+
+def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
+    """Joints whose rotation changes over the motion, without the digits.
+
+    The digits are the descendants of joints named ...Hand/Wrist/Foot/Ankle (fingers, thumbs, toes),
+    whose captured angles are mostly noise in real mocap. The root is always included; fixed joints
+    in between are folded away by :func:`fold_joints`. For the CMU files this gives the 19 body joints.
+    """
+
+    m = motion.normalized()
+    skel = m.skeleton
+    starts = skel.channel_starts
+    digit = [False] * skel.n_joints
+    for j, p in enumerate(skel.parents):
+        digit[j] = p >= 0 and (digit[p] or bool(_DIGIT_PARENT.search(skel.names[p])))
+    keep = {0}
+    for j in range(1, skel.n_joints):
+        ang = m.values[:, starts[j] : starts[j + 1]]
+        if not digit[j] and ang.size and np.ptp(ang, axis=0).max() > tol_degrees:
+            keep.add(j)
+    return [skel.names[j] for j in range(skel.n_joints) if j in keep]
