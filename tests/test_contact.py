@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from mrhmm import Corpus, MrhmmError
-from mrhmm.catch.ball import hand_points
 from mrhmm.catch.contact import correct_contact
+from mrhmm.catch.generate import generate_catch
+from mrhmm.catch.hands import hand_points
 from mrhmm.eval.experiment import mean_abs_jerk
-from mrhmm.generation.generate import synthesize
 from mrhmm.model.train import train
 from mrhmm.sim import write_corpus
 
@@ -19,8 +19,8 @@ def model(tmp_path_factory):
 
 def test_hands_meet_the_ball(model):
     factors = {"catch_x": -20.0, "catch_y": 150.0, "catch_z": 50.0}
-    plain = synthesize(model, factors)
-    fixed = synthesize(model, factors, contact_ik=True)
+    plain = generate_catch(model, factors)
+    fixed = generate_catch(model, factors, contact_ik=True)
     catch = np.array([-20.0, 150.0, fixed.factors["catch_z"]])
     c = fixed.contact_frame
     before = np.linalg.norm(hand_points(plain.motion)[c].mean(axis=0) - catch)
@@ -35,6 +35,6 @@ def test_hands_meet_the_ball(model):
 
 
 def test_needs_hands_and_keep(model):
-    gen = synthesize(model, frames=100)
+    gen = generate_catch(model, frames=100)
     with pytest.raises(MrhmmError, match="keep"):
         correct_contact(gen.motion, [s for s in gen.segments if s.name != "keep"], np.zeros(3))

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from mrhmm import Corpus, FactorError, MrhmmError, read_bvh, read_lab
+from mrhmm.catch.generate import generate_catch
 from mrhmm.cli import main
 from mrhmm.generation.durations import round_to_total, state_durations
-from mrhmm.generation.generate import generate, synthesize, write_generation
+from mrhmm.generation.generate import generate, write_generation
 from mrhmm.model.train import train
 from mrhmm.sim import write_corpus
 
@@ -39,11 +40,11 @@ def test_hts_duration_rule():
 def test_generate_frames_and_sequence(model):
     m = generate(model, frames=100)
     assert m.n_frames == 100 and m.skeleton.n_joints == 19
-    gen = synthesize(model, frames=80, sequence="stay prep catch keep stay")
+    gen = generate_catch(model, frames=80, sequence="stay prep catch keep stay")
     assert [s.name for s in gen.segments] == ["stay", "prep", "catch", "keep", "stay"]
     assert gen.segments[-1].end == 80 and gen.durations.sum() == 80
     with pytest.raises(MrhmmError, match="unknown primitive 'jump'"):
-        synthesize(model, sequence="stay jump")
+        generate_catch(model, sequence="stay jump")
 
 
 def test_factors_default_to_training_mean_and_regression_matters(model):
@@ -56,20 +57,20 @@ def test_factors_default_to_training_mean_and_regression_matters(model):
 
 def test_range_warnings_and_refusal(model):
     lo, hi = model.factor_min, model.factor_max
-    gen = synthesize(model, {"catch_x": hi[0] + 0.1 * (hi[0] - lo[0])})
+    gen = generate_catch(model, {"catch_x": hi[0] + 0.1 * (hi[0] - lo[0])})
     assert any("catch_x" in w and "outside the training range" in w for w in gen.warnings)
     assert any("Mahalanobis" in w for w in gen.warnings)
     with pytest.raises(FactorError, match="far outside.*catch_x.*--allow-extrapolation"):
-        synthesize(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
-    synthesize(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
+        generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
+    generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
     with pytest.raises(FactorError, match="unknown factor 'speed'"):
-        synthesize(model, {"speed": 3})
+        generate_catch(model, {"speed": 3})
     with pytest.raises(FactorError, match="not a number"):
-        synthesize(model, {"catch_x": "left"})
+        generate_catch(model, {"catch_x": "left"})
 
 
 def test_outputs_and_ball(model, tmp_path):
-    gen = synthesize(model, frames=100)
+    gen = generate_catch(model, frames=100)
     paths = write_generation(gen, tmp_path / "out.bvh")
     assert [p.name for p in paths] == ["out.bvh", "out.lab", "out.json"]
     m = read_bvh(paths[0])
@@ -112,7 +113,7 @@ def test_opening_and_closing_stay_have_their_own_durations(model, corpus_dir):
     """'stay' opens and closes every take; pooled, the opening one would take half the closing one's length."""
     corpus = Corpus.load(corpus_dir)
     assert model.dur_contexts == ("stay#0", "stay#1")
-    gen = synthesize(model)
+    gen = generate_catch(model)
     first = np.mean([t.segments[0].length for t in corpus.takes])
     last = np.mean([t.segments[-1].length for t in corpus.takes])
     assert abs(gen.segments[0].length - first) <= 1.5 and abs(gen.segments[-1].length - last) <= 1.5

@@ -42,7 +42,7 @@ def test_import_reduces_to_the_moving_joints(cmu_corpus):
 
 def test_factors_from_hands_are_the_hands_at_contact(cmu_corpus):
     c = Corpus.load(cmu_corpus)
-    from mrhmm.catch.ball import hand_points
+    from mrhmm.catch.hands import hand_points
 
     t = c.takes[0]
     contact = next(s.start for s in t.segments if s.name == "keep")

@@ -5,7 +5,7 @@ video, evaluation. Everything a user needs is importable from here.
 """
 
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
-from .generation.generate import Generation, generate, synthesize, write_generation
+from .generation.generate import Generation, generate, generate_detailed, write_generation
 from .generation.mlpg import mlpg
 from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
 from .io.corpus import Corpus, Take
@@ -20,9 +20,40 @@ from .viz.render import load_scene, render, render_frames
 __version__ = "0.1.0"
 
 __all__ = [
-    "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
-    "MrhmmError", "Representation", "Segment", "Skeleton", "Take", "TrainConfig", "deltas", "euler_to_matrix",
-    "fit_representation", "format_bvh", "format_lab", "forward_kinematics", "generate", "load_scene", "mlpg",
-    "parse_bvh", "read_bvh", "read_lab", "render", "render_frames", "synthesize", "train", "unwrap_degrees",
-    "wrap_degrees", "write_bvh", "write_generation", "write_lab",
+    "BvhError",
+    "Corpus",
+    "CorpusError",
+    "FactorError",
+    "Generation",
+    "LabelError",
+    "Model",
+    "ModelError",
+    "Motion",
+    "MrhmmError",
+    "Representation",
+    "Segment",
+    "Skeleton",
+    "Take",
+    "TrainConfig",
+    "deltas",
+    "euler_to_matrix",
+    "fit_representation",
+    "format_bvh",
+    "format_lab",
+    "forward_kinematics",
+    "generate",
+    "generate_detailed",
+    "load_scene",
+    "mlpg",
+    "parse_bvh",
+    "read_bvh",
+    "read_lab",
+    "render",
+    "render_frames",
+    "train",
+    "unwrap_degrees",
+    "wrap_degrees",
+    "write_bvh",
+    "write_generation",
+    "write_lab",
 ]

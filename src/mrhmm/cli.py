@@ -157,19 +157,22 @@ def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
             out[name.strip()] = float(value)
         except ValueError:
             raise MrhmmError(f"--factor {item!r}: {value!r} is not a number") from None
+    from .catch.factors import FACTOR_NAMES
+
     if args.position:
-        out.update(zip(("catch_x", "catch_y", "catch_z"), args.position))
+        out.update(zip(FACTOR_NAMES[:3], args.position))
     if args.velocity:
-        out.update(zip(("vel_x", "vel_y", "vel_z"), args.velocity))
+        out.update(zip(FACTOR_NAMES[3:], args.velocity))
     return out
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from .generation.generate import synthesize, write_generation
+    from .catch.generate import generate_catch
+    from .generation.generate import write_generation
     from .model.model import Model
 
     model = Model.load(args.model)
-    gen = synthesize(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation, contact_ik=args.contact_ik)
+    gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation, contact_ik=args.contact_ik)
     for w in gen.warnings:
         print(f"mrhmm: warning: {w}", file=sys.stderr)
     paths = write_generation(gen, args.output)
@@ -234,15 +237,16 @@ def _corpus_import(args: argparse.Namespace) -> int:
 
 
 def _corpus_factors(args: argparse.Namespace) -> int:
-    from .catch.ball import FACTOR_NAMES
+    from .catch.factors import FACTOR_NAMES
+    from .catch.hands import factors_from_hands
     from .io.corpus import Corpus
-    from .io.importer import factors_from_hands, write_factors
+    from .io.importer import write_factors
 
     if not args.from_hands:
         raise MrhmmError("say where the factors come from: --from-hands")
     corpus = Corpus.load(args.corpus)
     f = factors_from_hands(corpus, args.window)
-    backup = write_factors(corpus, f)
+    backup = write_factors(corpus, f, FACTOR_NAMES)
     for t, row in zip(corpus.takes, f):
         print(f"{t.name:<20} " + " ".join(f"{n}={v:.4g}" for n, v in zip(FACTOR_NAMES, row)))
     print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name})")

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .catch.ball import FACTOR_NAMES, hand_points, miss_distance
-from .generation.generate import synthesize, write_generation
+from .catch.factors import FACTOR_NAMES
+from .catch.generate import generate_catch
+from .catch.hands import hand_points, miss_distance
+from .generation.generate import write_generation
 from .io.bvh import write_bvh
 from .io.corpus import Corpus
 from .io.labels import write_lab
@@ -42,7 +44,7 @@ def run_demo(out: Path) -> dict:
     model.save(out / "model.npz")
     print(f"2. trained a {len(model.primitives)}-primitive MRHMM (and the plain HMM as its baseline) -> {out / 'model.npz'}")
     f = unseen_ball(corpus)
-    gen = synthesize(model, dict(zip(FACTOR_NAMES, f)))
+    gen = generate_catch(model, dict(zip(FACTOR_NAMES, f)))
     paths = write_generation(gen, out / "catch.bvh")
     gt = ground_truth(f, frames=gen.motion.n_frames)
     write_bvh(gt.motion, out / "ground_truth.bvh")
@@ -52,7 +54,7 @@ def run_demo(out: Path) -> dict:
     closest = float(np.linalg.norm(hands.mean(axis=1) - f[:3], axis=1).min())
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
           f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
-    fixed = synthesize(model, dict(zip(FACTOR_NAMES, f)), contact_ik=True)
+    fixed = generate_catch(model, dict(zip(FACTOR_NAMES, f)), contact_ik=True)
     err_ik = miss_distance(hand_points(fixed.motion), fixed.contact_frame, f[:3])
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "
           f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm; "

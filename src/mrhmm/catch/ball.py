@@ -1,7 +1,8 @@
 """The ball of a catch: ballistic in, held by the hands through ``keep`` and ``throw``, ballistic out.
 
-Used when a model's or corpus' factors are a catch position and velocity (FACTOR_NAMES). The contact
-frame is the first frame of ``keep``; the ball is released at the first frame after ``throw``.
+Used when a model's or corpus' factors are a catch position and velocity (``factors.FACTOR_NAMES``). The
+contact frame is ``factors.contact_frame`` (the first frame of ``keep``); the ball is released at the first
+frame after ``throw``.
 """
 
 from __future__ import annotations
@@ -10,9 +11,9 @@ import numpy as np
 
 from ..io.labels import Segment
 from ..motion.motion import Motion
-from ..motion.skeleton import Skeleton, forward_kinematics
+from .factors import contact_segment
+from .hands import hand_points
 
-FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
 GRAVITY_CM = 981.0
 BALL_RADIUS_CM = 11.0  # a handball-sized ball
 
@@ -22,46 +23,9 @@ def ballistic(p0: np.ndarray, v0: np.ndarray, dt: np.ndarray, gravity: np.ndarra
     return p0 + np.outer(dt, v0) + 0.5 * np.outer(dt**2, gravity)
 
 
-def has_ball(factor_names: tuple[str, ...] | list[str]) -> bool:
-    return all(n in factor_names for n in FACTOR_NAMES)
-
-
-def catch_of(names: tuple[str, ...] | list[str], factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The catch position (3,) and velocity (3,) out of a factor vector named by ``names``."""
-    idx = [list(names).index(n) for n in FACTOR_NAMES]
-    f = np.asarray(factors, dtype=float)[idx]
-    return f[:3], f[3:]
-
-
 def path_json(ball: np.ndarray, decimals: int) -> list[list[float] | None]:
     """A ball path (F, 3) as JSON-ready lists, None where the ball is hidden (NaN)."""
     return [None if np.isnan(p[0]) else [round(float(x), decimals) for x in p] for p in ball]
-
-
-def hand_point_rows(sk: Skeleton) -> list[int] | None:
-    """Rows of the left and right hand points in [joints | End Sites] positions: the End Site below LeftHand and
-    RightHand, or the joint itself if it has none; None if the skeleton has no such joints."""
-    if not {"LeftHand", "RightHand"} <= set(sk.names):
-        return None
-    rows = []
-    for name in ("LeftHand", "RightHand"):
-        j = sk.index(name)
-        rows.append(sk.n_joints + sk.end_parents.index(j) if j in sk.end_parents else j)
-    return rows
-
-
-def hand_points(motion: Motion) -> np.ndarray | None:
-    """(F, 2, 3) left and right hand points (see hand_point_rows); None if the skeleton has no hands."""
-    rows = hand_point_rows(motion.skeleton)
-    if rows is None:
-        return None
-    joints, ends, _ = forward_kinematics(motion.skeleton, motion.values)
-    return np.concatenate([joints, ends], axis=1)[:, rows]
-
-
-def miss_distance(hands: np.ndarray, frame: int, point: np.ndarray) -> float:
-    """Distance between the midpoint of the hand points (F, 2, 3) at ``frame`` and ``point``."""
-    return float(np.linalg.norm(hands[frame].mean(axis=0) - point))
 
 
 def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], catch: np.ndarray, velocity: np.ndarray,
@@ -75,7 +39,7 @@ def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], cat
     n, ft = motion.n_frames, motion.frame_time
     g = np.array([0.0, -GRAVITY_CM / unit_cm, 0.0])
     out = np.full((n, 3), np.nan)
-    keep = next((s for s in segments if s.name == "keep"), None)
+    keep = contact_segment(segments)
     if keep is None:
         return out, None
     c = keep.start

@@ -18,7 +18,8 @@ from ..errors import MrhmmError
 from ..io.labels import Segment
 from ..motion.motion import Motion
 from ..motion.skeleton import ROTATIONS, forward_kinematics
-from .ball import hand_point_rows
+from .hands import hand_point_rows
+from .factors import CONTACT_PRIMITIVE, contact_frame
 
 
 def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:
@@ -56,12 +57,11 @@ def correct_contact(motion: Motion, segments: tuple[Segment, ...] | list[Segment
     largest change of any one angle (degrees), so an unreachable catch point bends the arms toward it
     rather than twisting them.
     """
-    keep = next((s for s in segments if s.name == "keep"), None)
-    if keep is None:
-        raise MrhmmError("contact correction needs a 'keep' primitive: the contact frame is its first frame")
+    c = contact_frame(segments)
+    if c is None:
+        raise MrhmmError(f"contact correction needs a '{CONTACT_PRIMITIVE}' primitive: the contact frame is its first frame")
     m = motion.normalized()
     cols, rows = arm_channels(m)
-    c = keep.start
     theta = m.values[c].copy()
     start = _hands(m, theta, rows)
     target = start + (np.asarray(catch, dtype=float) - start.mean(axis=0))

@@ -22,10 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
-from ..catch.ball import FACTOR_NAMES, catch_of, hand_points, has_ball, miss_distance
 from ..catch.contact import correct_contact
+from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball
+from ..catch.generate import generate_catch
+from ..catch.hands import hand_points, miss_distance
 from ..errors import MrhmmError
-from ..generation.generate import synthesize
 from ..io.corpus import Corpus, Take
 from ..model.model import Model
 from ..model.train import TrainConfig, train
@@ -172,9 +173,9 @@ def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], un
     out: dict = {}
     gens = {}
     for name, model in (("MRHMM", mr), ("plain HMM", plain)):
-        gens[name] = gen = synthesize(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
+        gens[name] = gen = generate_catch(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
         out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm)
-        free = synthesize(model, factors, sequence=case.sequence, allow_extrapolation=True)
+        free = generate_catch(model, factors, sequence=case.sequence, allow_extrapolation=True)
         out[f"{name} contact-time error (frames)"] = float(free.contact_frame - case.contact) if free.contact_frame is not None else None
     fixed = correct_contact(gens["MRHMM"].motion, gens["MRHMM"].segments, catch)
     out["MRHMM + contact IK"] = score(fixed, case.reference, case.contact, catch, unit_cm)
@@ -185,10 +186,10 @@ def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], un
 
 
 def take_case(take: Take) -> Case:
-    keep = next((s for s in take.segments if s.name == "keep"), None)
-    if keep is None:
-        raise MrhmmError(f"take {take.name!r} has no 'keep' primitive: the contact frame is the first frame of keep")
-    return Case(take.name, take.motion.normalized(), take.factors, take.sequence, [s.length for s in take.segments], keep.start)
+    c = contact_frame(take.segments)
+    if c is None:
+        raise MrhmmError(f"take {take.name!r} has no '{CONTACT_PRIMITIVE}' primitive: the contact frame is its first frame")
+    return Case(take.name, take.motion.normalized(), take.factors, take.sequence, [s.length for s in take.segments], c)
 
 
 def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
@@ -362,7 +363,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
     picks = cases[:3]
     fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.8), squeeze=False)
     for ax, c in zip(axes[0], picks):
-        gen = synthesize(model, dict(zip(model.factor_names, c["factors"])), allow_extrapolation=True)
+        gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), allow_extrapolation=True)
         hands = hand_points(gen.motion).mean(axis=1)
         ax.plot(hands[:, 2], hands[:, 1], label="generated hands")
         if "unseen" in report:
@@ -390,7 +391,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
 
         c = picks[0]
         gt = ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time)
-        gen = synthesize(model, dict(zip(model.factor_names, c["factors"])), sequence=tuple(s.name for s in gt.segments),
+        gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), sequence=tuple(s.name for s in gt.segments),
                          primitive_frames=[s.length for s in gt.segments], allow_extrapolation=True)
         labels = [s.name for s in gen.segments for _ in range(s.length)]
         paths.append(render(Scene(gen.motion, labels, gen.ball, None), out / "sheet_generated_vs_truth.png", compare=gt.motion,

@@ -10,8 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
-from ..catch.ball import FACTOR_NAMES, ball_path, catch_of, has_ball, path_json
-from ..catch.contact import correct_contact
 from ..errors import FactorError, MrhmmError
 from ..io.bvh import write_bvh
 from ..io.labels import Segment, write_lab
@@ -23,7 +21,13 @@ from .mlpg import mlpg
 
 @dataclass(frozen=True, eq=False)
 class Generation:
-    """A generated motion with its labels, state durations (frames), the factors used, warnings and ball path (F, 3)."""
+    """A generated motion and how it was made.
+
+    motion: the generated Motion (F frames); segments: its primitives with their frame ranges;
+    durations: (K,) frames per state of the sequence; factors: the factor values used, by name;
+    warnings: range warnings; mahalanobis: the factors' distance from the training takes.
+    A task layer may subclass it to carry more (``mrhmm.catch.CatchGeneration`` adds the ball).
+    """
 
     motion: Motion
     segments: tuple[Segment, ...]
@@ -31,8 +35,18 @@ class Generation:
     factors: dict[str, float]
     warnings: tuple[str, ...]
     mahalanobis: float
-    ball: np.ndarray | None
-    contact_frame: int | None
+
+    def info(self) -> dict:
+        """What OUT.json holds: factors, frames, fps, primitives, state durations, warnings, Mahalanobis distance."""
+        return {
+            "factors": self.factors,
+            "frames": self.motion.n_frames,
+            "fps": 1.0 / self.motion.frame_time,
+            "primitives": [{"name": s.name, "start": s.start, "end": s.end} for s in self.segments],
+            "state_durations": self.durations.tolist(),
+            "warnings": list(self.warnings),
+            "mahalanobis": self.mahalanobis,
+        }
 
 
 def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarray:
@@ -123,13 +137,13 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     return model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time)
 
 
-def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
-               sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-               primitive_frames: list[int] | None = None, contact_ik: bool = False) -> Generation:
-    """Generate a motion with its labels, durations, warnings and (for catch factors) the ball's path.
+def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
+                      sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
+                      primitive_frames: list[int] | None = None) -> Generation:
+    """Generate a motion with its labels, state durations and range warnings.
 
-    ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does);
-    ``contact_ik`` moves the arms so that the hands meet the ball at contact (mrhmm.contact; beyond the paper).
+    ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does).
+    The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and contact correction.
     """
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
@@ -140,16 +154,7 @@ def synthesize(model: Model, factors: Mapping[str, float] | None = None, frames:
     per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
-    values = dict(zip(model.factor_names, map(float, v)))
-    ball, contact = (None, None)
-    if has_ball(model.factor_names):
-        catch, velocity = catch_of(model.factor_names, v)
-        if contact_ik:
-            motion = correct_contact(motion, segs, catch)
-        ball, contact = ball_path(motion, segs, catch, velocity, float(model.settings.get("unit_cm", 1.0)))
-    elif contact_ik:
-        raise MrhmmError(f"--contact-ik needs the catch factors {', '.join(FACTOR_NAMES)}")
-    return Generation(motion, segs, dur, values, tuple(warn), d, ball, contact)
+    return Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
 
 
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:
@@ -160,17 +165,5 @@ def write_generation(gen: Generation, out: str | Path) -> list[Path]:
     lab, js = bvh.with_suffix(".lab"), bvh.with_suffix(".json")
     write_bvh(gen.motion, bvh)
     write_lab(list(gen.segments), gen.motion.frame_time, lab)
-    info = {
-        "factors": gen.factors,
-        "frames": gen.motion.n_frames,
-        "fps": 1.0 / gen.motion.frame_time,
-        "primitives": [{"name": s.name, "start": s.start, "end": s.end} for s in gen.segments],
-        "state_durations": gen.durations.tolist(),
-        "warnings": list(gen.warnings),
-        "mahalanobis": gen.mahalanobis,
-    }
-    if gen.ball is not None:
-        info["ball"] = {"contact_frame": gen.contact_frame,
-                        "positions": path_json(gen.ball, 3)}
-    write_text_atomic(js, json.dumps(info, indent=1))
+    write_text_atomic(js, json.dumps(gen.info(), indent=1))
     return [bvh, lab, js]

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
-from ..catch.ball import FACTOR_NAMES, hand_points
 from ..errors import CorpusError
 from .bvh import read_bvh, write_bvh
 from .corpus import Corpus, write_takes_csv
@@ -91,27 +90,6 @@ def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
     return Path(spec), None
 
 
-def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
-    """Per take (N, 6): the hand points' midpoint at the contact frame (the first of ``keep``) and its
-    velocity over the ``window`` frames before contact (units per second)."""
-    rows = []
-    for t in corpus.takes:
-        keep = next((s for s in t.segments if s.name == "keep"), None)
-        if keep is None:
-            raise CorpusError(f"take {t.name!r}: no 'keep' label, so no contact frame (label it or use `mrhmm align`)")
-        hands = hand_points(t.motion)
-        if hands is None:
-            raise CorpusError(f"{t.bvh_path}: no LeftHand and RightHand joints to take the catch from")
-        mid = hands.mean(axis=1)
-        c = keep.start
-        if c < 1:
-            raise CorpusError(f"take {t.name!r}: contact at frame 0 leaves no frames before it for the velocity")
-        w = min(window, c)
-        vel = (mid[c] - mid[c - w]) / (w * t.motion.frame_time)
-        rows.append(np.concatenate([mid[c], vel]))
-    return np.array(rows)
-
-
 def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None) -> Path:
     """Rewrite takes.csv with these rows (and factor columns), keeping the old file as takes.csv.bak
     (takes.csv.bak.1, .2, … when earlier backups exist: none is ever overwritten). Returns the backup's path."""
@@ -126,7 +104,7 @@ def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]
     return backup
 
 
-def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...] = FACTOR_NAMES) -> Path:
+def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...]) -> Path:
     """Rewrite takes.csv with these factor columns, keeping a backup of the old file; returns the backup's path."""
     rows = [(t.name, t.bvh_path.name, t.lab_path.name if t.lab_path else "", f.tolist()) for t, f in zip(corpus.takes, factors)]
     return write_takes_rows(corpus, rows, names)

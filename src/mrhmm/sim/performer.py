@@ -18,7 +18,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..catch.ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic, miss_distance
+from ..catch.ball import BALL_RADIUS_CM, GRAVITY_CM, ballistic
+from ..catch.hands import miss_distance
 from ..io.labels import Segment
 from ..motion.motion import Motion
 from ..motion.skeleton import euler_to_matrix

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
+from ..catch.factors import FACTOR_NAMES
 from ..errors import MrhmmError
 from ..io.bvh import write_bvh
 from ..io.corpus import write_takes_csv
 from ..io.labels import write_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
 
-FACTOR_NAMES = ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
 #: The catch region (cm, in the performer's frame: X to their left, Y up, Z in front) and ball speeds (cm/s).
 REGION = {"catch_x": (-50.0, 50.0), "catch_y": (70.0, 180.0), "catch_z": (30.0, 65.0), "speed": (300.0, 1200.0)}
 #: Where the thrower releases the ball: lateral and height ranges (cm); the distance follows from the speed.

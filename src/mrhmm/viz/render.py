@@ -394,7 +394,8 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
 
 def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     """The ball of a corpus take, from its factors in the takes.csv beside it (None if there is none)."""
-    from ..catch.ball import ball_path, catch_of, has_ball
+    from ..catch.ball import ball_path
+    from ..catch.factors import catch_of, has_ball
     from ..io.corpus import Corpus
 
     if not (bvh.parent / "takes.csv").is_file():

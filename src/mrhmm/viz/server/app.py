@@ -20,9 +20,11 @@ from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, R
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from ...catch.ball import BALL_RADIUS_CM, hand_point_rows, has_ball, miss_distance, path_json
+from ...catch.ball import BALL_RADIUS_CM, path_json
+from ...catch.factors import has_ball
+from ...catch.generate import CatchGeneration, generate_catch
+from ...catch.hands import hand_point_rows, miss_distance
 from ...errors import MrhmmError
-from ...generation.generate import Generation, synthesize
 from ...io.bvh import format_bvh
 from ...model.model import Model
 from ...motion.skeleton import forward_kinematics
@@ -95,7 +97,7 @@ def points(gen_motion) -> np.ndarray:
     return np.concatenate([joints, ends], axis=1)
 
 
-def motion_json(gen: Generation) -> dict:
+def motion_json(gen: CatchGeneration) -> dict:
     """The motion part of an API answer: points per frame (flattened), BVH channel values, labels, segments,
     and the hands' distance from the ball at contact (model units; None without a ball)."""
     pts = points(gen.motion)
@@ -134,12 +136,12 @@ def create_app(model: Model) -> Starlette:
         "unit_cm": unit_cm,
     }
 
-    def run(req: dict) -> tuple[Generation, Generation | None]:
-        gen = synthesize(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"],
+    def run(req: dict) -> tuple[CatchGeneration, CatchGeneration | None]:
+        gen = generate_catch(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"],
                          contact_ik=req["contact_ik"] and has_ball(model.factor_names))
         ghost = None
         if req["baseline"] and model.baseline is not None:
-            ghost = synthesize(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True)
+            ghost = generate_catch(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True)
         return gen, ghost
 
     async def request_of(request: Request) -> dict:

@@ -1,0 +1,58 @@
+"""The hand points of a catch: where the palms are, how far their midpoint is from the ball, and catch factors
+read off the hands of a recorded take."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import CorpusError
+from ..io.corpus import Corpus
+from ..motion.motion import Motion
+from ..motion.skeleton import Skeleton, forward_kinematics
+from .factors import CONTACT_PRIMITIVE, contact_frame
+
+
+def hand_point_rows(sk: Skeleton) -> list[int] | None:
+    """Rows of the left and right hand points in [joints | End Sites] positions: the End Site below LeftHand and
+    RightHand, or the joint itself if it has none; None if the skeleton has no such joints."""
+    if not {"LeftHand", "RightHand"} <= set(sk.names):
+        return None
+    rows = []
+    for name in ("LeftHand", "RightHand"):
+        j = sk.index(name)
+        rows.append(sk.n_joints + sk.end_parents.index(j) if j in sk.end_parents else j)
+    return rows
+
+
+def hand_points(motion: Motion) -> np.ndarray | None:
+    """(F, 2, 3) left and right hand points (see hand_point_rows); None if the skeleton has no hands."""
+    rows = hand_point_rows(motion.skeleton)
+    if rows is None:
+        return None
+    joints, ends, _ = forward_kinematics(motion.skeleton, motion.values)
+    return np.concatenate([joints, ends], axis=1)[:, rows]
+
+
+def miss_distance(hands: np.ndarray, frame: int, point: np.ndarray) -> float:
+    """Distance between the midpoint of the hand points (F, 2, 3) at ``frame`` and ``point``."""
+    return float(np.linalg.norm(hands[frame].mean(axis=0) - point))
+
+
+def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
+    """Per take (N, 6): the hand points' midpoint at the contact frame and its velocity over the ``window``
+    frames before contact (units per second), in FACTOR_NAMES order."""
+    rows = []
+    for t in corpus.takes:
+        c = contact_frame(t.segments)
+        if c is None:
+            raise CorpusError(f"take {t.name!r}: no '{CONTACT_PRIMITIVE}' label, so no contact frame (label it or use `mrhmm align`)")
+        hands = hand_points(t.motion)
+        if hands is None:
+            raise CorpusError(f"{t.bvh_path}: no LeftHand and RightHand joints to take the catch from")
+        mid = hands.mean(axis=1)
+        if c < 1:
+            raise CorpusError(f"take {t.name!r}: contact at frame 0 leaves no frames before it for the velocity")
+        w = min(window, c)
+        vel = (mid[c] - mid[c - w]) / (w * t.motion.frame_time)
+        rows.append(np.concatenate([mid[c], vel]))
+    return np.array(rows)
