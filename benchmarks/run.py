@@ -126,7 +126,7 @@ def main() -> int:
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
     row("generate, 100-frame catch (factors -> Motion)", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
         None, "", "< 1 ms")
-    from mrhmm.viz.render import render_frames
+    from mrhmm.viz.raycast import render_frames
 
     motion = generate(model, factors, frames=100)
     row("render 100 frames at 640×480 (ray-caster)", best_time(lambda: render_frames(motion, size=(640, 480)), repeat=2),

@@ -7,7 +7,9 @@ import numpy as np
 
 from mrhmm import parse_bvh
 from mrhmm.cli import main
-from mrhmm.viz.render import Camera, Canvas, Scene, draw_sphere, render, render_frames
+from mrhmm.viz.raycast import Camera, Canvas, draw_sphere, render_frames
+from mrhmm.viz.scene import Scene
+from mrhmm.viz.video import render
 
 GOLDEN = Path(__file__).parent / "golden" / "tiny.png"
 TINY = """HIERARCHY
@@ -118,7 +120,7 @@ def test_render_command(tmp_path, capsys):
 
 def test_ball_of_a_corpus_take_from_its_factors(tmp_path):
     from mrhmm.sim import write_corpus
-    from mrhmm.viz.render import load_scene
+    from mrhmm.viz.scene import load_scene
 
     d = write_corpus(tmp_path / "c", n_takes=1, seed=3)
     (d / "take01.ball.json").unlink()  # only the factors in takes.csv are left

@@ -15,7 +15,9 @@ from .model.train import TrainConfig, train
 from .motion.features import Representation, deltas, fit_representation, unwrap_degrees, wrap_degrees
 from .motion.motion import Motion
 from .motion.skeleton import Skeleton, euler_to_matrix, forward_kinematics
-from .viz.render import load_scene, render, render_frames
+from .viz.raycast import render_frames
+from .viz.scene import load_scene
+from .viz.video import render
 
 __version__ = "0.1.0"
 

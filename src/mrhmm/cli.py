@@ -184,7 +184,8 @@ def _generate(args: argparse.Namespace) -> int:
 
 def _render(args: argparse.Namespace) -> int:
     from .io.bvh import read_bvh
-    from .viz.render import load_scene, render
+    from .viz.scene import load_scene
+    from .viz.video import render
 
     try:
         w, h = (int(x) for x in args.size.lower().split("x"))

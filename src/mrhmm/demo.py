@@ -12,12 +12,13 @@ from .catch.factors import FACTOR_NAMES
 from .catch.generate import generate_catch
 from .catch.hands import hand_points, miss_distance
 from .generation.generate import write_generation
-from .io.bvh import write_bvh
+from .io.bvh import read_bvh, write_bvh
 from .io.corpus import Corpus
 from .io.labels import write_lab
 from .model.train import TrainConfig, train
 from .sim import Style, draw_ball, ground_truth, write_corpus
-from .viz.render import render_files
+from .viz.scene import load_scene
+from .viz.video import render
 
 DEMO_SEED = 2026
 
@@ -66,3 +67,12 @@ def run_demo(out: Path) -> dict:
     for p in outputs:
         print(f"   {p}")
     return {"contact_error_cm": err, "ground_truth_contact_error_cm": gt.contact_error, "factors": f.tolist()}
+
+
+def render_files(bvh: Path, ball_json: Path | None, out_dir: Path, compare: Path | None = None, sheet: int = 8) -> list[Path]:
+    """The demo's renders: an MP4 of the motion (with a ghost of ``compare``) and a contact sheet PNG."""
+    scene = load_scene(bvh, ball_json)
+    other = read_bvh(compare) if compare else None
+    video = render(scene, out_dir / f"{bvh.stem}.mp4", compare=other, progress=True)
+    png = render(scene, out_dir / f"{bvh.stem}_sheet.png", size=(240, 320), sheet=sheet, view=(25.0, 8.0, None, 40.0))
+    return [video, png]

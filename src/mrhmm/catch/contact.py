@@ -18,8 +18,8 @@ from ..errors import MrhmmError
 from ..io.labels import Segment
 from ..motion.motion import Motion
 from ..motion.skeleton import ROTATIONS, forward_kinematics
-from .hands import hand_point_rows
 from .factors import CONTACT_PRIMITIVE, contact_frame
+from .hands import hand_point_rows
 
 
 def arm_channels(motion: Motion) -> tuple[np.ndarray, list[int]]:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .._atomic import atomic_path, write_text_atomic
 from ..catch.contact import correct_contact
 from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball
 from ..catch.generate import generate_catch
@@ -387,7 +387,8 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
 
     if "unseen" in report:
         from ..sim import ground_truth
-        from ..viz.render import Scene, render
+        from ..viz.scene import Scene
+        from ..viz.video import render
 
         c = picks[0]
         gt = ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time)
@@ -400,7 +401,6 @@ def make_plots(report: dict, corpus: Corpus, out: Path, config: TrainConfig) -> 
 
 
 def _save(fig, path: Path) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
     return path

@@ -1,26 +1,18 @@
-"""Headless rendering: a NumPy ray-caster of spheres (joints, ball) and cylinders (bones) over a floor.
+"""Headless ray-casting: spheres (joints, ball) and cylinders (bones) over a floor, seen by a pinhole camera.
 
 Perspective pinhole camera, z-buffer, Lambert shading, a gridded floor with soft blob shadows. Every
 primitive is ray-tested only inside its screen-space bounding box, so a 640×480 frame costs a few
-milliseconds. Output: PNG (one frame or a contact sheet), GIF, or MP4 (h264, yuv420p) through
-imageio-ffmpeg's bundled ffmpeg.
+milliseconds. ``render_frames`` turns a motion into images (N, H, W, 3); ``viz.video`` writes them.
 """
 
 from __future__ import annotations
 
 import functools
-import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from .._progress import show_progress
-from ..errors import MrhmmError
-from ..io.bvh import read_bvh
-from ..io.labels import frame_labels, read_lab
 from ..motion.motion import Motion
 from ..motion.skeleton import forward_kinematics
 
@@ -321,122 +313,3 @@ def contact_sheet(images: np.ndarray, gap: int = 4) -> np.ndarray:
     for k, img in enumerate(images):
         sheet[:, k * (w + gap) : k * (w + gap) + w] = img
     return sheet
-
-
-def _tmp_path(path: Path) -> Path:
-    return path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-
-
-def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
-    """PNG (first image), GIF or MP4 (h264, yuv420p) at ``fps``, written atomically."""
-    import imageio.v2 as imageio
-
-    path = Path(path)
-    tmp = _tmp_path(path)
-    ext = path.suffix.lower()
-    try:
-        if ext == ".png":
-            imageio.imwrite(tmp, images[0])
-        elif ext == ".gif":
-            imageio.mimsave(tmp, list(images), duration=1000.0 / fps, loop=0)
-        elif ext == ".mp4":
-            with imageio.get_writer(tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
-                                    ffmpeg_log_level="error") as w:
-                for img in images:
-                    w.append_data(img)
-        else:
-            raise MrhmmError(f"{path}: unsupported output; use .mp4, .gif or .png")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
-
-
-@dataclass(frozen=True, eq=False)
-class Scene:
-    """A motion with what is drawn beside it: its labels, the ball (F, 3) and its radius."""
-
-    motion: Motion
-    labels: list[str | None] | None
-    ball: np.ndarray | None
-    ball_radius: float | None
-
-
-def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
-    """A BVH with its .lab beside it (if any) and the ball: from a generation or corpus JSON (given, or beside
-    it), else from the take's factors when the BVH is in a corpus folder."""
-    bvh = Path(bvh)
-    motion = read_bvh(bvh)
-    lab = bvh.with_suffix(".lab")
-    labels = frame_labels(read_lab(lab, motion.frame_time, motion.n_frames), motion.n_frames) if lab.is_file() else None
-    ball = radius = None
-    candidates = [Path(ball_json)] if ball_json else [bvh.with_suffix(".json"), bvh.with_suffix(".ball.json")]
-    for js in candidates:
-        if js.is_file():
-            try:
-                info = json.loads(js.read_text())
-            except json.JSONDecodeError as exc:
-                raise MrhmmError(f"{js}: not valid JSON: {exc}") from None
-            positions = info.get("ball", info).get("positions") if isinstance(info, dict) else None
-            if positions is not None:
-                ball = np.array([[np.nan] * 3 if p is None else p for p in positions], dtype=float)
-                if len(ball) != motion.n_frames:
-                    raise MrhmmError(f"{js}: the ball has {len(ball)} positions but {bvh} has {motion.n_frames} frames")
-                radius = info.get("ball", info).get("radius")
-            break
-        elif ball_json:
-            raise MrhmmError(f"{js}: no such file")
-    if ball is None:
-        ball = corpus_ball(bvh, motion)
-    return Scene(motion, labels, ball, radius)
-
-
-def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
-    """The ball of a corpus take, from its factors in the takes.csv beside it (None if there is none)."""
-    from ..catch.ball import ball_path
-    from ..catch.factors import catch_of, has_ball
-    from ..io.corpus import Corpus
-
-    if not (bvh.parent / "takes.csv").is_file():
-        return None
-    corpus = Corpus.load(bvh.parent)
-    take = next((t for t in corpus.takes if t.bvh_path.resolve() == bvh.resolve()), None)
-    if take is None or not has_ball(corpus.factor_names) or not take.segments:
-        return None
-    catch, velocity = catch_of(corpus.factor_names, take.factors)
-    return ball_path(motion, take.segments, catch, velocity, float(corpus.meta.get("unit_cm", 1.0)))[0]
-
-
-def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),
-           sheet: int | None = None, view: tuple[float, float, float | None, float] | None = None, progress: bool = False) -> Path:
-    """Render a scene to ``out`` (.mp4, .gif, or .png: a contact sheet of ``sheet`` evenly spaced frames, the
-    nearest one to the contact frame (the first of ``keep``) moved onto it; or the middle frame)."""
-    out = Path(out)
-    if out.suffix.lower() not in (".mp4", ".gif", ".png"):
-        raise MrhmmError(f"{out}: unsupported output; use .mp4, .gif or .png")
-    m = scene.motion
-    if m.n_frames == 0:
-        raise MrhmmError(f"{m.source or 'motion'}: no frames to render")
-    if out.suffix.lower() == ".png":
-        n = sheet or 1
-        frames = [round(x) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
-        if n > 1 and scene.labels and "keep" in scene.labels:  # show the moment of contact in its slot
-            contact = scene.labels.index("keep")
-            frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
-        imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
-        return write_images(contact_sheet(imgs)[None], out, m.fps)
-    imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view,
-                         progress=(lambda k, n: show_progress(f"rendering {out.name}", k, n, every_step=False)) if progress else None)
-    return write_images(imgs, out, m.fps)
-
-
-def render_files(bvh: Path, ball_json: Path | None, out_dir: Path, compare: Path | None = None, sheet: int = 8) -> list[Path]:
-    """The demo's renders: an MP4 of the motion (with a ghost of ``compare``) and a contact sheet PNG."""
-    scene = load_scene(bvh, ball_json)
-    other = read_bvh(compare) if compare else None
-    video = render(scene, out_dir / f"{bvh.stem}.mp4", compare=other, progress=True)
-    png = render(scene, out_dir / f"{bvh.stem}_sheet.png", size=(240, 320), sheet=sheet, view=(25.0, 8.0, None, 40.0))
-    return [video, png]
-
-

@@ -1,0 +1,59 @@
+"""Scenes to files: PNG (one frame or a contact sheet), GIF, or MP4 (h264, yuv420p) through imageio-ffmpeg's ffmpeg."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_path
+from .._progress import show_progress
+from ..catch.factors import CONTACT_PRIMITIVE
+from ..errors import MrhmmError
+from ..motion.motion import Motion
+from .raycast import contact_sheet, render_frames
+from .scene import Scene
+
+
+def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
+    """PNG (first image), GIF or MP4 (h264, yuv420p) at ``fps``, written atomically."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in (".png", ".gif", ".mp4"):
+        raise MrhmmError(f"{path}: unsupported output; use .mp4, .gif or .png")
+    with atomic_path(path) as tmp:
+        if ext == ".png":
+            imageio.imwrite(tmp, images[0])
+        elif ext == ".gif":
+            imageio.mimsave(tmp, list(images), duration=1000.0 / fps, loop=0)
+        else:
+            with imageio.get_writer(tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
+                                    ffmpeg_log_level="error") as w:
+                for img in images:
+                    w.append_data(img)
+    return path
+
+
+def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),
+           sheet: int | None = None, view: tuple[float, float, float | None, float] | None = None, progress: bool = False) -> Path:
+    """Render a scene to ``out`` (.mp4, .gif, or .png: a contact sheet of ``sheet`` evenly spaced frames, the
+    nearest one to the contact frame (the first of ``keep``) moved onto it; or the middle frame)."""
+    out = Path(out)
+    if out.suffix.lower() not in (".mp4", ".gif", ".png"):
+        raise MrhmmError(f"{out}: unsupported output; use .mp4, .gif or .png")
+    m = scene.motion
+    if m.n_frames == 0:
+        raise MrhmmError(f"{m.source or 'motion'}: no frames to render")
+    if out.suffix.lower() == ".png":
+        n = sheet or 1
+        frames = [round(x) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
+        if n > 1 and scene.labels and CONTACT_PRIMITIVE in scene.labels:  # show the moment of contact in its slot
+            contact = scene.labels.index(CONTACT_PRIMITIVE)
+            frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
+        imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
+        return write_images(contact_sheet(imgs)[None], out, m.fps)
+    imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view,
+                         progress=(lambda k, n: show_progress(f"rendering {out.name}", k, n, every_step=False)) if progress else None)
+    return write_images(imgs, out, m.fps)
