@@ -7,7 +7,7 @@ from mrhmm import Corpus, MrhmmError
 from mrhmm.catch.contact import correct_contact
 from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
-from mrhmm.eval.experiment import mean_abs_jerk
+from mrhmm.eval.metrics import mean_abs_jerk
 from mrhmm.model.train import train
 from mrhmm.sim import write_corpus
 

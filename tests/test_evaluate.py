@@ -8,17 +8,10 @@ import pytest
 
 from mrhmm import Corpus
 from mrhmm.cli import main
-from mrhmm.eval.experiment import (
-    angle_rmse,
-    baseline,
-    contact_distance,
-    evaluate,
-    mean_abs_jerk,
-    pose_rmse,
-    position_rmse,
-    resample,
-    write_report,
-)
+from mrhmm.eval.baselines import knn_blend, resample
+from mrhmm.eval.experiment import evaluate
+from mrhmm.eval.metrics import angle_rmse, contact_distance, mean_abs_jerk, pose_rmse, position_rmse
+from mrhmm.eval.report import write_report
 from mrhmm.model.train import TrainConfig, train
 from mrhmm.sim import perform, write_corpus
 
@@ -59,18 +52,21 @@ def test_nearest_take_baseline_reproduces_a_training_take(tmp_path):
     model = train(corpus, TrainConfig(iterations=1))
     take = corpus.takes[2]
     lengths = [s.length for s in take.segments]
-    got = baseline(model, list(corpus.takes), take.factors, take.sequence, lengths, k=1)
+    got = knn_blend(model, list(corpus.takes), take.factors, take.sequence, lengths, k=1)
     assert position_rmse(got, take.motion.normalized()) < 1e-6
 
 
 def test_evaluate_tiny_corpus(tmp_path, capsys):
     corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=5, seed=2))
-    report = evaluate(corpus, TrainConfig(iterations=3), n_balls=2, seed=1)
+    cfg = TrainConfig(iterations=3)
+    full = train(corpus, cfg)
+    report = evaluate(corpus, cfg, n_balls=2, seed=1, model=full)
+    assert report == evaluate(corpus, cfg, n_balls=2, seed=1)  # the same model trained inside
     assert len(report["loto"]["cases"]) == 5 and len(report["unseen"]["inside"]["cases"]) == 2
     assert len(report["unseen"]["outside"]["cases"]) == 3
     for m in ("MRHMM", "plain HMM", "nearest take", "k-NN blend"):
         assert np.isfinite(report["loto"]["mean"][m]["contact_cm"])
-    path = write_report(report, corpus, tmp_path / "r", TrainConfig(iterations=3))
+    path = write_report(report, corpus, tmp_path / "r", full)
     text = path.read_text()
     assert "Leave one take out" in text and "Caveat" in text and "Unseen balls" in text
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())

@@ -208,18 +208,20 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .eval.experiment import evaluate, table, write_report
+    from .eval.experiment import evaluate
+    from .eval.report import table, write_report
     from .io.corpus import Corpus
     from .model.model import Model
-    from .model.train import TrainConfig
+    from .model.train import TrainConfig, train
 
     corpus = _prepare_corpus(Corpus.load(args.corpus), args)
     cfg = TrainConfig()
     if args.model:
         settings = Model.load(args.model).settings
         cfg = TrainConfig(**{k: v for k, v in settings.items() if k in TrainConfig.__dataclass_fields__})
-    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed)
-    path = write_report(report, corpus, args.output, cfg)
+    full = train(corpus, cfg)
+    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full)
+    path = write_report(report, corpus, args.output, full)
     print("leave one take out:")
     print(table(report["loto"]["mean"]))
     if "unseen" in report:

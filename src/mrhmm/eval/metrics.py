@@ -1,0 +1,80 @@
+"""Evaluation metrics: joint-position, pose and joint-angle RMSE, hands-to-ball distance at contact, jerk.
+
+Positions come from forward kinematics; lengths are converted to cm with the corpus' ``unit_cm``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..catch.hands import hand_points, miss_distance
+from ..errors import MrhmmError
+from ..motion.features import wrap_degrees
+from ..motion.motion import Motion
+
+
+def _rmse(pa: np.ndarray, pb: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """√(mean |p_a − p_b|²) over frames and joints (axis None) or over frames only (axis 0), positions (F, J, 3)."""
+    return np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=-1), axis=axis))
+
+
+def _jerk(p: np.ndarray, frame_time: float) -> float:
+    """Mean |d³p/dt³| (units/s³) of positions (F, J, 3), by third differences."""
+    return float(np.mean(np.linalg.norm(np.diff(p, 3, axis=0), axis=-1))) / frame_time**3 if len(p) >= 4 else 0.0
+
+
+def position_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> float:
+    """√(mean over frames and joints of |p_a − p_b|²), in cm."""
+    return float(_rmse(a.positions(), b.positions())) * unit_cm
+
+
+def pose_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> float:
+    """Position RMSE with each frame's root moved to the origin (the pose, without where it stands), in cm."""
+    pa, pb = a.positions(), b.positions()
+    return float(_rmse(pa - pa[:, :1], pb - pb[:, :1])) * unit_cm
+
+
+def per_joint_rmse(a: Motion, b: Motion, unit_cm: float = 1.0) -> np.ndarray:
+    """Position RMSE of every joint (J,), in cm."""
+    return _rmse(a.positions(), b.positions(), axis=0) * unit_cm
+
+
+def angle_rmse(a: Motion, b: Motion) -> float:
+    """RMSE of all rotation channels (degrees), differences wrapped into (−180, 180]."""
+    va, vb = a.normalized().values[:, 3:], b.normalized().values[:, 3:]
+    return float(np.sqrt(np.mean(wrap_degrees(va - vb) ** 2)))
+
+
+def contact_distance(motion: Motion, frame: int, point: np.ndarray, unit_cm: float = 1.0) -> float:
+    """Distance (cm) between the midpoint of the hand points and ``point`` at ``frame``."""
+    hands = hand_points(motion)
+    if hands is None:
+        raise MrhmmError("the skeleton has no LeftHand/RightHand joints to measure the catch with")
+    return miss_distance(hands, frame, point) * unit_cm
+
+
+def mean_abs_jerk(motion: Motion, unit_cm: float = 1.0) -> float:
+    """Mean |d³p/dt³| over joints and frames (m/s³), by third differences."""
+    return _jerk(motion.positions(), motion.frame_time) * unit_cm / 100.0
+
+
+@dataclass(frozen=True)
+class Scores:
+    """One method on one case: RMSEs (cm, degrees), contact distance (cm), jerk (m/s³) of generated and reference."""
+
+    position_rmse: float
+    pose_rmse: float
+    angle_rmse: float
+    contact_cm: float
+    jerk: float
+    jerk_reference: float
+
+
+def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: float) -> Scores:
+    """All metrics of one generated motion against its reference (forward kinematics once for each)."""
+    pg, pr = gen.positions(), ref.positions()
+    return Scores(float(_rmse(pg, pr)) * unit_cm, float(_rmse(pg - pg[:, :1], pr - pr[:, :1])) * unit_cm, angle_rmse(gen, ref),
+                  contact_distance(gen, contact, point, unit_cm), _jerk(pg, gen.frame_time) * unit_cm / 100.0,
+                  _jerk(pr, ref.frame_time) * unit_cm / 100.0)

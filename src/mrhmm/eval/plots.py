@@ -1,0 +1,93 @@
+"""The evaluation's plots: error against each factor, per-joint error, hand paths, a generated-vs-truth sheet."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_path
+from ..catch.generate import generate_catch
+from ..catch.hands import hand_points
+from ..io.corpus import Corpus
+from ..model.model import Model
+
+
+def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Path]:
+    """Error against each factor, per-joint error, hand paths against ball paths, a contact sheet.
+
+    ``model`` is trained on all takes: the hand paths and the sheet are its generations.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    cases = report["unseen"]["inside"]["cases"] if "unseen" in report else report["loto"]["cases"]
+    f = np.array([c["factors"] for c in cases])
+    fig, axes = plt.subplots(2, 3, figsize=(11, 6))
+    for k, ax in enumerate(axes.flat[: len(corpus.factor_names)]):
+        for m, mk in (("MRHMM", "o"), ("MRHMM + contact IK", "s"), ("plain HMM", "x"), ("k-NN blend", "^")):
+            ax.scatter(f[:, k], [c[m].contact_cm for c in cases], marker=mk, label=m, s=18)
+        ax.set_xlabel(corpus.factor_names[k])
+        ax.set_ylabel("hands to ball (cm)")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("contact distance against each factor")
+    fig.tight_layout()
+    paths.append(_save(fig, out / "error_by_factor.png"))
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    ax.bar(report["joints"], report["per_joint_rmse_cm"])
+    ax.set_ylabel("position RMSE (cm)")
+    ax.set_title("MRHMM per-joint error, leave one take out")
+    ax.tick_params(axis="x", rotation=60, labelsize=7)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "per_joint_error.png"))
+    plt.close(fig)
+
+    picks = cases[:3]
+    fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.8), squeeze=False)
+    for ax, c in zip(axes[0], picks):
+        gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), allow_extrapolation=True)
+        hands = hand_points(gen.motion).mean(axis=1)
+        ax.plot(hands[:, 2], hands[:, 1], label="generated hands")
+        if "unseen" in report:
+            from ..sim import ground_truth
+
+            truth = hand_points(ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time).motion).mean(axis=1)
+            ax.plot(truth[:, 2], truth[:, 1], ":", label="performer's hands")
+        if gen.ball is not None:
+            ax.plot(gen.ball[: gen.contact_frame + 1, 2], gen.ball[: gen.contact_frame + 1, 1], "--", label="ball (in)")
+        ax.plot(c["factors"][2], c["factors"][1], "k*", ms=10, label="catch point")
+        ax.set_xlabel("Z (forward)")
+        ax.set_ylabel("Y (up)")
+        ax.set_title(c["case"], fontsize=9)
+        ax.set_xlim(-40, 160)
+        ax.set_ylim(40, 220)
+        ax.set_aspect("equal")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(_save(fig, out / "hand_paths.png"))
+    plt.close(fig)
+
+    if "unseen" in report:
+        from ..sim import ground_truth
+        from ..viz.scene import Scene
+        from ..viz.video import render
+
+        c = picks[0]
+        gt = ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time)
+        gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), sequence=tuple(s.name for s in gt.segments),
+                         primitive_frames=[s.length for s in gt.segments], allow_extrapolation=True)
+        labels = [s.name for s in gen.segments for _ in range(s.length)]
+        paths.append(render(Scene(gen.motion, labels, gen.ball, None), out / "sheet_generated_vs_truth.png", compare=gt.motion,
+                            size=(200, 280), sheet=8, view=(25.0, 8.0, None, 40.0)))
+    return paths
+
+
+def _save(fig, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
+    return path

@@ -1,0 +1,72 @@
+"""The evaluation report: markdown tables, metrics.json and the plots (eval.plots), written atomically."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import write_text_atomic
+from ..io.corpus import Corpus
+from ..model.model import Model
+from .experiment import METHODS
+from .metrics import Scores
+from .plots import make_plots
+
+
+def table(mean: dict) -> str:
+    """A markdown table of the methods' mean metrics."""
+    lines = ["| method | joint position RMSE (cm) | pose RMSE, root-relative (cm) | joint angle RMSE (°) | hands to ball at contact (cm) "
+             "| jerk (m/s³) | contact-time error (frames) |", "|---|---|---|---|---|---|---|"]
+    ref_jerk = mean["MRHMM"]["jerk_reference"]
+    for m in METHODS:
+        s = mean[m]
+        ct = s.get("contact_time_mae_frames")
+        lines.append(f"| {m} | {s['position_rmse']:.1f} | {s['pose_rmse']:.1f} | {s['angle_rmse']:.1f} | {s['contact_cm']:.1f} | {s['jerk']:.1f} | "
+                     f"{'' if ct is None else f'{ct:.1f}'} |")
+    lines.append(f"| *recorded / ground truth* | 0 | 0 | 0 | — | {ref_jerk:.1f} | 0 |")
+    return "\n".join(lines)
+
+
+def _jsonable(obj):
+    if isinstance(obj, Scores):
+        return asdict(obj)
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    return obj
+
+
+def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model) -> Path:
+    """report.md, metrics.json and the plots into ``out_dir``; ``model`` is the one trained on all takes (for the plots)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plots = make_plots(report, corpus, out, model)
+    n = report["takes"]
+    md = [f"# mrhmm evaluation: {report['corpus']}", "",
+          f"{n} takes, {report['frames']} frames. Methods: MRHMM (the paper's model with mrhmm's defaults), the plain HMM "
+          "without regression, the nearest take time-warped primitive by primitive, and the inverse-distance blend of the "
+          f"{report['k']} nearest takes. Durations are the reference's own (so frames align); the contact-time error is "
+          "measured separately with the model's durations.", "",
+          "## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.", "",
+          table(report["loto"]["mean"]), ""]
+    if n < 8:
+        md += [f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
+               "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
+               "about unseen balls. Where takes stand at different places in the capture volume, the joint-position RMSE "
+               "is mostly that offset; the root-relative pose RMSE shows the pose alone.", ""]
+    if "unseen" in report:
+        ins, outs = report["unseen"]["inside"], report["unseen"]["outside"]
+        md += ["## Unseen balls", "",
+               f"{len(ins['cases'])} balls inside the training range, drawn like the session's; the reference is the simulated "
+               "performer's noise-free catch of the same ball. Models trained on all takes.", "", table(ins["mean"]), "",
+               f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), ""]
+    md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
+    write_text_atomic(out / "report.md", "\n".join(md))
+    write_text_atomic(out / "metrics.json", json.dumps(_jsonable(report), indent=1))
+    return out / "report.md"
