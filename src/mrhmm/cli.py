@@ -16,72 +16,25 @@ def _segments_text(segments) -> str:
     return " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in segments)
 
 
-def _fmt_range(lo: float, hi: float) -> str:
-    return f"{lo:.4g} .. {hi:.4g}"
-
-
-def describe_bvh(path: Path) -> str:
-    """A human summary of a BVH file: joints, channel orders, frames, rate, duration."""
-    from .io.bvh import read_bvh
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        m = read_bvh(path)
-    skel = m.skeleton
-    orders: dict[str, list[str]] = {}
-    for j in range(skel.n_joints):
-        orders.setdefault(skel.rotation_order(j) or "-", []).append(skel.names[j])
-    root_pos = "".join(c[0] for c in skel.channels[0] if c.endswith("position"))
-    moving = m.moving_joints()
-    lines = [
-        f"BVH file     {path}",
-        f"joints       {skel.n_joints} ({len(skel.end_parents)} End Sites), {skel.n_channels} channels per frame",
-        f"root         {skel.names[0]}, channels {' '.join(skel.channels[0])}" + (f" (positions {root_pos})" if root_pos else " (no position channels)"),
-        "rotation orders " + "; ".join(f"{o}: {len(n)} joint(s)" for o, n in orders.items()),
-        f"frames       {m.n_frames} at {m.fps:.4g} fps (Frame Time {m.frame_time_text}), {m.duration:.3f} s",
-        f"moving       {len(moving)} joints ({3 * len(moving) + 3} static values): {' '.join(moving)}",
-        "joint list   " + " ".join(skel.names),
-    ]
-    lines += [f"warning      {w.message}" for w in caught]
-    return "\n".join(lines)
-
-
-def describe_corpus(path: Path) -> str:
-    """A human summary of a corpus folder: takes, frames, primitives, factor ranges."""
-    from .io.corpus import Corpus
-
-    c = Corpus.load(path)
-    counts = c.primitive_counts()
-    lines = [
-        f"corpus       {path}",
-        f"takes        {len(c.takes)}, {c.n_frames} frames at {1 / c.frame_time:.4g} fps ({c.n_frames * c.frame_time:.1f} s)",
-        f"skeleton     {c.skeleton.n_joints} joints from {c.takes[0].bvh_path.name}",
-        "primitives   " + (", ".join(f"{p} ×{counts[p]}" for p in c.primitives) or "(no labels)"),
-    ]
-    if any(t.segments for t in c.takes):
-        lines.append("sequence     " + " ".join(c.most_common_sequence()) + " (most common)")
-    f = c.factors
-    for k, name in enumerate(c.factor_names):
-        lines.append(f"factor       {name:<10} {_fmt_range(f[:, k].min(), f[:, k].max())}  (mean {f[:, k].mean():.4g})")
-    unlabelled = [t.name for t in c.takes if not t.segments]
-    if unlabelled:
-        lines.append(f"unlabelled   {', '.join(unlabelled)}")
-    for key, val in c.meta.items():
-        if not isinstance(val, dict):
-            lines.append(f"meta         {key} = {val}")
-    return "\n".join(lines)
-
-
 def _info(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if path.is_dir():
-        print(describe_corpus(path))
+        from .io.corpus import Corpus
+
+        print(Corpus.load(path).describe())
     elif path.suffix.lower() == ".npz":
         from .model.model import Model
 
         print(Model.load(path).describe())
     elif path.is_file():
-        print(describe_bvh(path))
+        from .io.bvh import read_bvh
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            motion = read_bvh(path)
+        print(motion.describe())
+        for w in caught:
+            print(f"warning      {w.message}")
     else:
         raise MrhmmError(f"{path}: no such file or folder")
     return 0
@@ -91,7 +44,9 @@ def _synth(args: argparse.Namespace) -> int:
     from .sim import write_corpus
 
     out = write_corpus(args.out_dir, args.takes, args.seed, args.fps)
-    print(describe_corpus(out))
+    from .io.corpus import Corpus
+
+    print(Corpus.load(out).describe())
     return 0
 
 
@@ -235,7 +190,9 @@ def _corpus_import(args: argparse.Namespace) -> int:
     from .io.importer import import_corpus
 
     out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm)
-    print(describe_corpus(out))
+    from .io.corpus import Corpus
+
+    print(Corpus.load(out).describe())
     return 0
 
 

@@ -190,8 +190,13 @@ def _channel_label(skel: Skeleton, c: int) -> str:
     return f"{skel.names[j]} {skel.channels[j][c - skel.channel_starts[j]]}"
 
 
-def read_bvh(path: str | Path) -> Motion:
-    """Read a BVH file. Warns on a non-zero root OFFSET and on position channels below the root."""
+def read_bvh(path: str | Path, warn: bool = True) -> Motion:
+    """Read a BVH file.
+
+    With ``warn``, a non-zero root OFFSET and position channels below the root are reported as warnings
+    (both are read as Blender does: the position channels replace the OFFSET); corpus loading, which
+    normalises every take anyway, reads with ``warn=False``.
+    """
     p = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8", errors="replace")
@@ -199,6 +204,8 @@ def read_bvh(path: str | Path) -> Motion:
         raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
     motion = parse_bvh(text, p)
     skel = motion.skeleton
+    if not warn:
+        return motion
     if np.any(skel.offsets[0] != 0):
         warnings.warn(f"{p}: ROOT OFFSET {skel.offsets[0].tolist()} is not zero; its position channels replace it", stacklevel=2)
     below = [skel.names[j] for j in range(1, skel.n_joints) if any(c in POSITIONS for c in skel.channels[j])]

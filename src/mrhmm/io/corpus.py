@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import tomllib
-import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -94,6 +93,26 @@ class Corpus:
             takes.append(Take(t.name, m, t.segments, t.factors, t.bvh_path, t.lab_path))
         return Corpus(self.root, tuple(takes), self.factor_names, self.meta)
 
+    def describe(self) -> str:
+        """A human summary: takes, frames, primitives, the most common sequence, factor ranges, metadata."""
+        counts = self.primitive_counts()
+        lines = [
+            f"corpus       {self.root}",
+            f"takes        {len(self.takes)}, {self.n_frames} frames at {1 / self.frame_time:.4g} fps ({self.n_frames * self.frame_time:.1f} s)",
+            f"skeleton     {self.skeleton.n_joints} joints from {self.takes[0].bvh_path.name}",
+            "primitives   " + (", ".join(f"{p} ×{counts[p]}" for p in self.primitives) or "(no labels)"),
+        ]
+        if any(t.segments for t in self.takes):
+            lines.append("sequence     " + " ".join(self.most_common_sequence()) + " (most common)")
+        f = self.factors
+        for k, name in enumerate(self.factor_names):
+            lines.append(f"factor       {name:<10} {f[:, k].min():.4g} .. {f[:, k].max():.4g}  (mean {f[:, k].mean():.4g})")
+        unlabelled = [t.name for t in self.takes if not t.segments]
+        if unlabelled:
+            lines.append(f"unlabelled   {', '.join(unlabelled)}")
+        lines += [f"meta         {key} = {val}" for key, val in self.meta.items() if not isinstance(val, dict)]
+        return "\n".join(lines)
+
     @classmethod
     def load(cls, folder: str | Path, primitives: set[str] | None = None) -> Corpus:
         """Read and validate a corpus folder; every error names the file and line."""
@@ -170,9 +189,7 @@ class Corpus:
 
 
 def _read_motion(path: Path) -> Motion:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return read_bvh(path)
+    return read_bvh(path, warn=False)
 
 
 def _read_rows(csv_path: Path) -> list[tuple[int, list[str]]]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -36,9 +35,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise CorpusError(f"{out}: already holds a corpus (takes.csv); import into a new folder")
     motions = []
     for p, span in pieces:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            m = read_bvh(p)
+        m = read_bvh(p, warn=False)
         if drop_first:
             if m.n_frames < 2:
                 raise CorpusError(f"{p}: --drop-first needs at least 2 frames, the file has {m.n_frames}")

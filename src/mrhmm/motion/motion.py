@@ -108,3 +108,22 @@ class Motion:
         from .joints import moving_joints
 
         return moving_joints(self, tol_degrees)
+
+    def describe(self) -> str:
+        """A human summary: joints, channel orders, frames, rate, duration, the joints that move."""
+        skel = self.skeleton
+        orders: dict[str, list[str]] = {}
+        for j in range(skel.n_joints):
+            orders.setdefault(skel.rotation_order(j) or "-", []).append(skel.names[j])
+        root_pos = "".join(c[0] for c in skel.channels[0] if c.endswith("position"))
+        moving = self.moving_joints()
+        return "\n".join([
+            f"BVH file     {self.source}",
+            f"joints       {skel.n_joints} ({len(skel.end_parents)} End Sites), {skel.n_channels} channels per frame",
+            f"root         {skel.names[0]}, channels {' '.join(skel.channels[0])}"
+            + (f" (positions {root_pos})" if root_pos else " (no position channels)"),
+            "rotation orders " + "; ".join(f"{o}: {len(n)} joint(s)" for o, n in orders.items()),
+            f"frames       {self.n_frames} at {self.fps:.4g} fps (Frame Time {self.frame_time_text}), {self.duration:.3f} s",
+            f"moving       {len(moving)} joints ({3 * len(moving) + 3} static values): {' '.join(moving)}",
+            "joint list   " + " ".join(skel.names),
+        ])

@@ -45,6 +45,28 @@ def find_three() -> Path:
     raise MrhmmError("three.js not found: run `npm install` in the mrhmm folder (make demo does), or set MRHMM_THREE")
 
 
+class ThreeFiles:
+    """ASGI app serving three.js's ``build/`` and ``examples/jsm/``, looked up at the first request.
+
+    Lazy so that the page and the JSON API work (and are tested) where three.js is not installed;
+    ``serve`` checks for it before it starts listening.
+    """
+
+    def __init__(self) -> None:
+        self._app: Starlette | None = None
+
+    async def __call__(self, scope, receive, send) -> None:
+        if self._app is None:
+            try:
+                root = find_three()
+            except MrhmmError as exc:
+                await PlainTextResponse(str(exc), status_code=404)(scope, receive, send)
+                return
+            self._app = Starlette(routes=[Mount("/build", StaticFiles(directory=root / "build")),
+                                          Mount("/examples/jsm", StaticFiles(directory=root / "examples" / "jsm"))])
+        await self._app(scope, receive, send)
+
+
 class BadRequest(Exception):
     """A request the API refuses with 422 and this message."""
 
@@ -117,7 +139,6 @@ def motion_json(gen: CatchGeneration) -> dict:
 
 def create_app(model: Model) -> Starlette:
     """The viewer app for one model."""
-    three = find_three()
     sk = model.representation.skeleton
     n_joints = sk.n_joints
     bones = [[p, j] for j, p in enumerate(sk.parents) if p >= 0] + [[p, n_joints + e] for e, p in enumerate(sk.end_parents)]
@@ -190,8 +211,7 @@ def create_app(model: Model) -> Starlette:
         Route("/api/generate", generate, methods=["POST"]),
         Route("/api/bvh", bvh, methods=["POST"]),
         Mount("/static", StaticFiles(directory=WEB)),
-        Mount("/vendor/three/build", StaticFiles(directory=three / "build")),
-        Mount("/vendor/three/examples/jsm", StaticFiles(directory=three / "examples" / "jsm")),
+        Mount("/vendor/three", app=ThreeFiles()),
     ])
 
 
@@ -201,6 +221,7 @@ def serve(model_path: str | Path, host: str = "127.0.0.1", port: int = 8000) -> 
 
     import uvicorn
 
+    find_three()  # fail before listening, not at the page's first request
     app = create_app(Model.load(model_path))
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
         try:
