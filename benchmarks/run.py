@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mrhmm import Corpus
+from mrhmm import Corpus, _reference
 from mrhmm.generation.generate import generate
 from mrhmm.generation.mlpg import mlpg
 from mrhmm.model.hmm import chain_forward_backward
@@ -84,24 +84,6 @@ def hmmlearn_iteration(corpus: Corpus) -> float | None:
     return (best_time(lambda: fit(3), repeat=5) - best_time(lambda: fit(1), repeat=5)) / 2
 
 
-def numpy_forward_backward(logb: np.ndarray, log_stay: np.ndarray, log_leave: np.ndarray) -> float:
-    """A vectorised numpy forward–backward over a left-to-right chain (loop over frames only)."""
-    T, K = logb.shape
-    alpha = np.full((T, K), -np.inf)
-    alpha[0, 0] = logb[0, 0]
-    for t in range(1, T):
-        moved = np.concatenate([[-np.inf], alpha[t - 1, :-1] + log_leave[:-1]])
-        alpha[t] = np.logaddexp(alpha[t - 1] + log_stay, moved) + logb[t]
-    beta = np.full((T, K), -np.inf)
-    beta[-1, -1] = log_leave[-1]
-    for t in range(T - 2, -1, -1):
-        nxt = logb[t + 1] + beta[t + 1]
-        beta[t] = np.logaddexp(log_stay + nxt, np.concatenate([log_leave[:-1] + nxt[1:], [-np.inf]]))
-    total = np.logaddexp.reduce(alpha[-1] + beta[-1])
-    np.exp(alpha + beta - total)
-    return float(total)
-
-
 def main() -> int:
     print(f"mrhmm benchmarks (python {sys.version.split()[0]}, numpy {np.__version__}); times are the best of several runs\n")
     print(f"{'what':<44} {'mrhmm':>12}  {'reference':<22} {'':>12}  {'ratio':>8}  target")
@@ -133,10 +115,9 @@ def main() -> int:
         None, "", "well under 10 s")
     logb = rng.normal(-50, 10, (1500, 21))
     stay = np.full(21, 0.8)
-    row("forward-backward, 1500 frames × 21 states", best_time(
-        lambda: chain_forward_backward(logb, np.log(stay), np.log1p(-stay), np.r_[0.0, np.full(20, -np.inf)],
-                                       np.r_[np.full(20, -np.inf), np.log(0.2)]), repeat=7, number=10),
-        best_time(lambda: numpy_forward_backward(logb, np.log(stay), np.log1p(-stay)), repeat=5), "numpy (vectorised)", "numba pays")
+    chain = (np.log(stay), np.log1p(-stay), np.r_[0.0, np.full(20, -np.inf)], np.r_[np.full(20, -np.inf), np.log(0.2)])
+    row("forward-backward, 1500 frames × 21 states", best_time(lambda: chain_forward_backward(logb, *chain), repeat=7, number=10),
+        best_time(lambda: _reference.forward_backward(logb, *chain), repeat=5), "mrhmm._reference (numpy)", "numba pays")
     return 0
 
 

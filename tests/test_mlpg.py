@@ -8,14 +8,14 @@ from mrhmm.generation.mlpg import mlpg
 from mrhmm.motion.features import WINDOWS
 
 
-def dense_mlpg(means, variances):
+def dense_mlpg(means, variances, windows=WINDOWS):
     """The oracle: build W (3T × T) per dimension with the boundary rule and solve the normal equations densely."""
     T, D3 = means.shape
     D = D3 // 3
     out = np.zeros((T, D))
     for d in range(D):
         rows, mu, prec = [], [], []
-        for w, coef in enumerate(WINDOWS):
+        for w, coef in enumerate(windows):
             for t in range(T):
                 row = np.zeros(T)
                 inside = True
@@ -40,6 +40,14 @@ def test_matches_dense_solve(rng, T):
     means = rng.normal(0, 10, (T, 3 * D))
     var = rng.uniform(0.1, 5.0, (T, 3 * D))
     np.testing.assert_allclose(mlpg(means, var), dense_mlpg(means, var), atol=1e-9)
+
+
+def test_other_windows_take_the_banded_reference(rng):
+    windows = np.array([[0.0, 1.0, 0.0], [-1.0, 1.0, 0.0], [1.0, -2.0, 1.0]])  # a backward-difference Δ
+    means = rng.normal(0, 10, (40, 6))
+    var = rng.uniform(0.1, 5.0, (40, 6))
+    np.testing.assert_allclose(mlpg(means, var, windows), dense_mlpg(means, var, windows), atol=1e-9)
+    assert not np.allclose(mlpg(means, var, windows), mlpg(means, var))
 
 
 def test_exact_dynamic_features_return_the_input(rng):

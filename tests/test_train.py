@@ -7,7 +7,7 @@ import pytest
 
 from mrhmm import Corpus, ModelError, Motion, Segment, write_bvh, write_lab
 from mrhmm.io.corpus import write_takes_csv
-from mrhmm.model.train import Segments, TrainConfig, equal_split, fit, train
+from mrhmm.model.train import TrainConfig, TrainingChains, equal_split, fit, train
 from mrhmm.motion.features import fit_representation
 from mrhmm.motion.skeleton import Skeleton
 
@@ -67,7 +67,7 @@ def sample_segments(rng, H, var, stay, n_takes=120):
             take.append(n)
             states += ids
             chain.append(len(states))
-    seg = Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
+    seg = TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
                    tuple(f"segment {g}" for g in range(len(take))))
     return seg, xi
 

@@ -1,7 +1,8 @@
 """Maximum-likelihood parameter generation with dynamic features (MLPG).
 
 For every static dimension, (Wᵀ Σ⁻¹ W) c = Wᵀ Σ⁻¹ μ, with W stacking the static, Δ and Δ² windows of
-features.WINDOWS (written out in the kernel; the tests check it against a dense solve built from them).
+motion.features.WINDOWS (written out in the kernel, which serves exactly those windows; other windows go to
+the banded reference ``mrhmm._reference.mlpg``; the tests check both against a dense solve built from them).
 The matrix P = Wᵀ Σ⁻¹ W is symmetric positive-definite and pentadiagonal (half-bandwidth 2), so each
 dimension is an O(T) banded LDLᵀ solve; one compiled kernel builds and solves all dimensions at once.
 Boundary rule (HTS_engine; nnmnkwii after its issue #95): where a Δ or Δ² window reaches outside
@@ -16,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import MrhmmError
+from ..motion.features import WINDOWS
 
 # fastmath without 'nnan'/'ninf', so that the kernel's test for finite variances stays a real test
 _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
@@ -128,13 +130,32 @@ def _first_unusable(means: np.ndarray, variances: np.ndarray) -> str:
     return f"frame {t}, column {j} has mean {means[t, j]} and variance {variances[t, j]}"
 
 
-def mlpg(means: np.ndarray, variances: np.ndarray) -> np.ndarray:
-    """Static trajectory (T, D) from per-frame means and variances (T, 3D) in [static | Δ | Δ²] layout."""
+def mlpg(means: np.ndarray, variances: np.ndarray, windows: np.ndarray | None = None) -> np.ndarray:
+    """Static trajectory (T, D) from per-frame means and variances (T, 3D) in [static | Δ | Δ²] layout.
+
+    Parameters
+    ----------
+    means, variances : (T, 3D) arrays
+        Per-frame Gaussian means and variances of the static, Δ and Δ² features.
+    windows : (3, 3) array, optional
+        Window coefficients over frames t−1, t, t+1; default (and the fast kernel's) ``WINDOWS``.
+
+    Returns
+    -------
+    (T, D) array
+        c solving (Wᵀ Σ⁻¹ W) c = Wᵀ Σ⁻¹ μ, with the HTS boundary rule.
+    """
     means = np.ascontiguousarray(means, dtype=float)
     variances = np.ascontiguousarray(variances, dtype=float)
     if means.ndim != 2 or means.shape != variances.shape or means.shape[1] % 3 or not len(means):
         raise MrhmmError(f"mlpg needs means and variances of one shape (T, 3D), T ≥ 1; got {means.shape} and {variances.shape}")
     T, D = means.shape[0], means.shape[1] // 3
+    if windows is not None and not np.array_equal(windows, WINDOWS):
+        if not (np.all(variances > 0) and np.all(np.isfinite(variances)) and np.all(np.isfinite(means))):
+            raise MrhmmError(f"mlpg needs finite means and finite, positive variances; {_first_unusable(means, variances)}")
+        from .._reference import mlpg as banded_mlpg
+
+        return banded_mlpg(means, variances, np.asarray(windows, dtype=float))
     x = _padded(T, D)
     if not _solve(means, variances, x, *_work_arrays(T, D)):
         raise MrhmmError(f"mlpg needs finite means and finite, positive variances; {_first_unusable(means, variances)}")

@@ -8,14 +8,52 @@ leave the last at the end).
 
 Emissions are diagonal Gaussians whose means depend on the segment's take (μ = H ξ):
     log b_s(o) = −½ Σ_d [log 2π + log u_sd + (o_d − μ_nsd)² / u_sd].
+
+The batch kernels (``e_step``, ``viterbi_segments``) take every segment of a corpus at once in a CSR-like
+layout (``ChainBatch``): all frames stacked in ``obs``; segment g is ``obs[seg_bounds[g]:seg_bounds[g+1]]``,
+from take ``seg_take[g]``, and passes through the chain ``chain_states[chain_bounds[g]:chain_bounds[g+1]]``:
+
+    obs          | seg 0 frames | seg 1 frames | seg 2 frames |        seg_bounds = [0, T0, T0+T1, T0+T1+T2]
+    chain_states | s s s        | s s s        | s s s s s s  |        chain_bounds = [0, 3, 6, 12]
+
+The state parameters travel together in ``StateParams``. The plain-numpy references of these kernels are in
+``mrhmm._reference``, and the tests hold the two equal.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 NEG_INF = -np.inf
+
+
+class ChainBatch(NamedTuple):
+    """Segments of frames through left-to-right chains of states (module docstring: the CSR layout).
+
+    obs (N, D) float64; seg_bounds (G+1,) int64; seg_take (G,) int64; chain_bounds (G+1,) int64;
+    chain_states (C,) int64 state ids; chain_free_end (G,) bool: the segment may end in any state.
+    """
+
+    obs: np.ndarray
+    seg_bounds: np.ndarray
+    seg_take: np.ndarray
+    chain_bounds: np.ndarray
+    chain_states: np.ndarray
+    chain_free_end: np.ndarray
+
+
+class StateParams(NamedTuple):
+    """State parameters as the kernels use them: means (n_takes, S, D) (μ = H ξ of each take), inverse variances
+    (S, D), Gaussian constants (S,) (``gaussian_constants``), log a_ii (S,) and log(1 − a_ii) (S,)."""
+
+    mean: np.ndarray
+    ivar: np.ndarray
+    logconst: np.ndarray
+    log_stay: np.ndarray
+    log_leave: np.ndarray
 
 
 @njit(cache=True)
@@ -143,15 +181,15 @@ def chain_transitions(states, log_stay, log_leave, free_end):
 
 
 @njit(cache=True)
-def accumulate(obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end, mean, ivar, logconst,
-               log_stay, log_leave, want_sq):
-    """E-step over all segments: per (take, state) occupancies and first/second-order sums.
+def e_step(batch, params, want_sq):
+    """E-step over all segments of a ChainBatch with StateParams: per (take, state) occupancies and sums.
 
-    obs (N, D) all frames; segment g is obs[seg_bounds[g]:seg_bounds[g+1]], from take seg_take[g], through
-    the chain chain_states[chain_bounds[g]:chain_bounds[g+1]] (state ids); mean (n_takes, S, D).
+    G_n(s) = Σ_t γ_t(s), S1_n(s) = Σ_t γ_t(s) o_t, S2_n(s) = Σ_t γ_t(s) o_t² over the frames of take n.
     Returns G (n_takes, S), S1 (n_takes, S, D), S2 (n_takes, S, D) (zeros unless want_sq), the expected
-    frames of every chain position (len(chain_states),) and the log-likelihood of every segment.
+    frames of every chain position (C,) and the log-likelihood of every segment (G,).
     """
+    obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end = batch
+    mean, ivar, logconst, log_stay, log_leave = params
     n_takes, S, D = mean.shape
     G = np.zeros((n_takes, S))
     S1 = np.zeros((n_takes, S, D))
@@ -189,9 +227,11 @@ def gaussian_constants(var: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def viterbi_segments(obs, seg_bounds, seg_take, chain_bounds, chain_states, mean, ivar, logconst, log_stay, log_leave):
-    """Viterbi alignment of every segment (arguments as in ``accumulate``): the chain position of every frame (N,)
-    and every segment's best log score (−inf where no path fits)."""
+def viterbi_segments(batch, params):
+    """Viterbi alignment of every segment of a ChainBatch with StateParams (each chain must end by leaving its last
+    state): the chain position of every frame (N,) and every segment's best log score (−inf where no path fits)."""
+    obs, seg_bounds, seg_take, chain_bounds, chain_states, _ = batch
+    mean, ivar, logconst, log_stay, log_leave = params
     pos = np.zeros(obs.shape[0], dtype=np.int64)
     scores = np.zeros(seg_bounds.shape[0] - 1)
     for g in range(seg_bounds.shape[0] - 1):

@@ -17,7 +17,7 @@ import numpy as np
 
 from .._atomic import atomic_write
 from ..errors import ModelError
-from ..motion.features import Representation
+from ..motion.features import WINDOWS, Representation
 from ..motion.skeleton import Skeleton
 
 FORMAT_VERSION = 1
@@ -182,7 +182,7 @@ class Model:
             "frame_time": self.frame_time,
             "sequences": self.sequences,
             "settings": self.settings,
-            "windows": [[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]],
+            "windows": WINDOWS.tolist(),
             "representation": rep.kind,
             "channel_orders": [sk.rotation_order(j) for j in range(sk.n_joints)],
             "training_range": {n: [float(a), float(b)] for n, a, b in zip(self.factor_names, self.factor_min, self.factor_max)},
@@ -235,6 +235,8 @@ class Model:
         version = meta.get("format_version")
         if not isinstance(version, int) or version > FORMAT_VERSION:
             raise ModelError(f"{where}: model format version {version} is newer than this mrhmm reads ({FORMAT_VERSION}); upgrade mrhmm")
+        if "windows" in meta and meta["windows"] != WINDOWS.tolist():
+            raise ModelError(f"{where}: the model was trained with windows {meta['windows']}; this mrhmm uses {WINDOWS.tolist()}")
         missing = [k for k in _ARRAYS + ("reference",) if prefix + k not in data]
         if missing:
             raise ModelError(f"{where}: model file lacks {', '.join(missing)} (corrupted?)")

@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import ModelError
 from ..io.corpus import Corpus
 from ..motion.features import deltas, fit_representation
-from .hmm import accumulate, gaussian_constants, viterbi_segments
+from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
 from .model import Model, regressors, state_means
 
 
@@ -47,7 +47,7 @@ class TrainConfig:
 
 
 @dataclass(frozen=True, eq=False)
-class Segments:
+class TrainingChains:
     """Training segments over all frames obs (N, 3D): frames [bounds[g], bounds[g+1]) of take take[g] pass through
     the chain states[chain[g]:chain[g+1]]; where[g] names the segment for error messages; occurrence, per chain
     position, says which occurrence of its primitive in the take it belongs to (0, 1, …; None: all first)."""
@@ -60,8 +60,12 @@ class Segments:
     where: tuple[str, ...]
     occurrence: np.ndarray | None = None
 
+    def batch(self) -> ChainBatch:
+        """The segments as the kernels take them (hmm.ChainBatch); every chain ends by leaving its last state."""
+        return ChainBatch(self.obs, self.bounds, self.take, self.chain, self.states, np.zeros(len(self.take), dtype=np.bool_))
 
-def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], n_states: int, mode: str) -> Segments:
+
+def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], n_states: int, mode: str) -> TrainingChains:
     """Isolated: one segment per labelled instance through its primitive's states. Embedded: one per take."""
     frames, bounds, take, chain, states, where, occurrence = [], [0], [], [0], [], [], []
     for n, t in enumerate(corpus.takes):
@@ -85,11 +89,11 @@ def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str,
                 occurrence.extend([next(instance)] * n_states)
             chain.append(len(states))
             where.append(f"take {t.name!r}, frames {start}-{end - 1} ({' '.join(names) if len(names) < 4 else 'whole take'})")
-    return Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where),
+    return TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where),
                     np.array(occurrence))
 
 
-def equal_split(seg: Segments, n_states: int, mode: str, corpus: Corpus) -> np.ndarray:
+def equal_split(seg: TrainingChains, n_states: int, mode: str, corpus: Corpus) -> np.ndarray:
     """The chain position of every frame when each labelled instance is split into n_states equal parts."""
     pos = np.zeros(len(seg.obs), dtype=np.int64)
     for g in range(len(seg.take)):
@@ -106,7 +110,7 @@ def equal_split(seg: Segments, n_states: int, mode: str, corpus: Corpus) -> np.n
     return pos
 
 
-def hard_statistics(seg: Segments, pos: np.ndarray, n_takes: int, n_total: int) -> tuple:
+def hard_statistics(seg: TrainingChains, pos: np.ndarray, n_takes: int, n_total: int) -> tuple:
     """G, S1, S2 per (take, state) and frames per chain position from a hard alignment ``pos`` (N,)."""
     frame_seg = np.repeat(np.arange(len(seg.take)), np.diff(seg.bounds))
     chain_pos = seg.chain[frame_seg] + pos
@@ -152,12 +156,12 @@ class Fit:
     history: list[float]
 
 
-def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
+def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
         state_names: list[str], progress: Callable[[int, float], None] | None = None) -> Fit:
     """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring)."""
     n_takes, k = xi.shape
     visits = np.bincount(seg.states, minlength=n_total).astype(float)
-    free_end = np.zeros(len(seg.take), dtype=np.bool_)
+    batch = seg.batch()
     XX = np.einsum("nk,nl->nkl", xi, xi)
 
     def m_step(G, S1, S2, occ, var_old=None, stay_old=None):
@@ -179,16 +183,16 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
             stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
         return H, var, stay
 
-    def kernel_args(H, var, stay):
-        with np.errstate(divide="ignore"):
-            return state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay)
+    def params(H, var, stay) -> StateParams:
+        with np.errstate(divide="ignore"):  # a_ii = 0 gives log a_ii = −inf: that state is left at once
+            return StateParams(state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay))
 
     pos = init_pos
     stats = hard_statistics(seg, pos, n_takes, n_total)
     H, var, stay = m_step(*stats)
     occ = stats[3]
     for _ in range(cfg.kmeans):
-        new_pos, _scores = viterbi_segments(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, *kernel_args(H, var, stay))
+        new_pos, _scores = viterbi_segments(batch, params(H, var, stay))
         if np.array_equal(new_pos, pos):
             break
         pos = new_pos
@@ -197,8 +201,7 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
         occ = stats[3]
     history: list[float] = []
     for it in range(cfg.iterations):
-        G, S1, S2, occ, ll = accumulate(seg.obs, seg.bounds, seg.take, seg.chain, seg.states, free_end,
-                                        *kernel_args(H, var, stay), cfg.update_variances)
+        G, S1, S2, occ, ll = e_step(batch, params(H, var, stay), cfg.update_variances)
         bad = np.flatnonzero(~np.isfinite(ll))
         if bad.size:
             raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
@@ -234,7 +237,7 @@ class Durations:
     ctx_var: np.ndarray
 
 
-def fit_durations(seg: Segments, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig,
+def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig,
                   primitives: tuple[str, ...] = ()) -> Durations:
     """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1]).
 

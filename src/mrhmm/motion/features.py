@@ -25,17 +25,27 @@ from ..errors import MrhmmError
 from .motion import Motion
 from .skeleton import Skeleton, euler_to_matrix
 
-#: Windows of the static, Δ and Δ² features, as (offsets, coefficients) over frames t−1, t, t+1.
+#: Windows of the static, Δ and Δ² features: coefficients over frames t−1, t, t+1 (the one definition: features,
+#: MLPG and the model file all use it; a model written with other windows is refused at load).
 WINDOWS = np.array([[0.0, 1.0, 0.0], [-0.5, 0.0, 0.5], [1.0, -2.0, 1.0]])
+WINDOWS.flags.writeable = False
 
 Kind = Literal["euler", "rotvec"]
 
 
 def deltas(static: np.ndarray) -> np.ndarray:
-    """(T, D) statics -> (T, 3D) observations [c | Δc | Δ²c], edge replication at both ends."""
+    """(T, D) statics -> (T, 3D) observations [c | Δc | Δ²c], edge replication at both ends (c₋₁ = c₀, c_T = c_{T−1}).
+
+    Feature w at frame t is Σ_k WINDOWS[w, k] c_{t+k−1}; the taps are summed from t+1 down to t−1, so that
+    Δ²c = (c_{t+1} − 2c_t) + c_{t−1} rounds as it always has.
+    """
     padded = np.concatenate([static[:1], static, static[-1:]], axis=0)
-    prev, cur, nxt = padded[:-2], padded[1:-1], padded[2:]
-    return np.concatenate([cur, 0.5 * (nxt - prev), nxt - 2.0 * cur + prev], axis=1)
+    taps = (padded[:-2], padded[1:-1], padded[2:])  # c_{t−1}, c_t, c_{t+1}
+    features = []
+    for coef in WINDOWS:
+        terms = [c * x if c != 1.0 else x for c, x in zip(coef[::-1], taps[::-1]) if c != 0.0]
+        features.append(sum(terms[1:], terms[0]))
+    return np.concatenate(features, axis=1)
 
 
 def unwrap_degrees(angles: np.ndarray) -> np.ndarray:
