@@ -4,7 +4,7 @@ import string
 
 import numpy as np
 import pytest
-from conftest import make_corpus, random_bvh_text
+from _helpers import make_corpus, random_bvh_text
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pybvh
 import pytest
-from conftest import CMU, ORDERS, random_bvh_text
+from _helpers import CMU_CASES, ORDERS, cmu, random_bvh_text
 
 from mrhmm import BvhError, format_bvh, parse_bvh, read_bvh, write_bvh
 
@@ -17,7 +17,7 @@ def pybvh_joint_positions(path):
     return b.node_positions()[:, joints], [names[k] for k in joints]
 
 
-@pytest.mark.parametrize("path", CMU, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", CMU_CASES, ids=lambda p: p.name)
 def test_cmu_fk_matches_pybvh(path):
     m = read_bvh(path)
     ref, names = pybvh_joint_positions(path)
@@ -26,7 +26,7 @@ def test_cmu_fk_matches_pybvh(path):
 
 
 def test_cmu_file_description():
-    m = read_bvh(next(p for p in CMU if p.name.startswith("143_20")))
+    m = read_bvh(cmu("143_20"))
     assert m.n_frames == 163 and m.skeleton.n_joints == 31
     assert m.frame_time_text == ".0333333"
     assert {m.skeleton.rotation_order(j) for j in range(31)} == {"ZYX"}
@@ -62,7 +62,7 @@ def test_round_trip_reproduces_channels_and_frame_time(tmp_path, rng):
     assert format_bvh(m2) == out.read_text()
 
 
-@pytest.mark.parametrize("path", CMU, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", CMU_CASES, ids=lambda p: p.name)
 def test_cmu_round_trip_exact(path):
     m = read_bvh(path)
     m2 = parse_bvh(format_bvh(m, precision=4))
@@ -85,7 +85,7 @@ def test_mixed_orders_within_one_file(rng):
     assert sorted(m.skeleton.rotation_order(j) for j in range(6)) == sorted(ORDERS)
 
 
-@pytest.mark.parametrize("path", CMU, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", CMU_CASES, ids=lambda p: p.name)
 def test_select_moving_joints_keeps_positions(path):
     m = read_bvh(path)
     moving = m.moving_joints()

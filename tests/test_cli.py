@@ -1,13 +1,13 @@
 """The command line: info on BVH files and corpora, one-line errors with exit status 2."""
 
 import pytest
-from conftest import CMU, make_corpus
+from _helpers import cmu, make_corpus
 
 from mrhmm.cli import main
 
 
 def test_info_bvh(capsys):
-    path = next(p for p in CMU if p.name.startswith("143_20"))
+    path = cmu("143_20")
     assert main(["info", str(path)]) == 0
     out = capsys.readouterr().out
     assert "31 (7 End Sites)" in out and "163 at 30 fps" in out and "5.433 s" in out

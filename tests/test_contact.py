@@ -3,18 +3,16 @@
 import numpy as np
 import pytest
 
-from mrhmm import Corpus, MrhmmError
+from mrhmm import MrhmmError
 from mrhmm.catch.contact import correct_contact
 from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
 from mrhmm.eval.metrics import mean_abs_jerk
-from mrhmm.model.train import train
-from mrhmm.sim import write_corpus
 
 
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    return train(Corpus.load(write_corpus(tmp_path_factory.mktemp("c") / "corpus", n_takes=14, seed=0)))
+@pytest.fixture
+def model(builtin_model):
+    return builtin_model
 
 
 def test_hands_meet_the_ball(model):

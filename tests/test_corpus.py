@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import make_corpus
+from _helpers import make_corpus
 
 from mrhmm import Corpus, CorpusError, LabelError
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import CMU, random_bvh_text
+from _helpers import cmu, random_bvh_text
 
 from mrhmm import deltas, fit_representation, parse_bvh, read_bvh, unwrap_degrees, wrap_degrees
 
@@ -43,7 +43,7 @@ def test_encode_decode_preserves_positions(kind, rng):
 
 
 def test_rotvec_is_smooth_at_cmu_gimbal_lock():
-    m = read_bvh(next(p for p in CMU if p.name.startswith("143_20")))
+    m = read_bvh(cmu("143_20"))
     m = m.select_joints(m.moving_joints())
     euler = fit_representation("euler", [m]).encode(m)
     rv = fit_representation("rotvec", [m]).encode(m)

@@ -10,18 +10,16 @@ from mrhmm.catch.generate import generate_catch
 from mrhmm.cli import main
 from mrhmm.generation.durations import round_to_total, state_durations
 from mrhmm.generation.generate import generate, write_generation
-from mrhmm.model.train import train
-from mrhmm.sim import write_corpus
 
 
-@pytest.fixture(scope="module")
-def corpus_dir(tmp_path_factory):
-    return write_corpus(tmp_path_factory.mktemp("c") / "corpus", n_takes=14, seed=0)
+@pytest.fixture
+def corpus_dir(builtin_corpus_dir):
+    return builtin_corpus_dir
 
 
-@pytest.fixture(scope="module")
-def model(corpus_dir):
-    return train(Corpus.load(corpus_dir))
+@pytest.fixture
+def model(builtin_model):
+    return builtin_model
 
 
 def test_hts_duration_rule():

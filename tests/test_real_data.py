@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CMU
+from _helpers import CMU, cmu, needs_shared
 
 from mrhmm import Corpus, Model, read_bvh
 from mrhmm.cli import main
@@ -18,8 +18,8 @@ LABELS = Path(__file__).resolve().parents[1] / "data" / "cmu"
 @pytest.fixture(scope="module")
 def cmu_corpus(tmp_path_factory):
     out = tmp_path_factory.mktemp("cmu") / "corpus"
-    src = next(p for p in CMU if p.name.startswith("143_20"))
-    other = next(p for p in CMU if p.name.startswith("141_28"))
+    src = cmu("143_20")
+    other = cmu("141_28")
     assert main(["corpus", "import", f"{src}:0-69", f"{src}:70-162", str(other), "--labels",
                  str(LABELS / "143_20_a.lab"), str(LABELS / "143_20_b.lab"), str(LABELS / "141_28.lab"),
                  "--joints", "moving", "--unit-cm", "5.6444", "-o", str(out)]) == 0
@@ -35,7 +35,7 @@ def test_import_reduces_to_the_moving_joints(cmu_corpus):
     assert c.factor_names == ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
     assert (cmu_corpus / "takes.csv.bak").exists() and c.meta["unit_cm"] == 5.6444
     # the imported piece is the original's frames, joints folded without moving anything
-    orig = read_bvh(next(p for p in CMU if p.name.startswith("143_20")))
+    orig = read_bvh(cmu("143_20"))
     idx = [orig.skeleton.index(n) for n in c.skeleton.names]
     np.testing.assert_allclose(c.takes[1].motion.positions(), orig.positions()[70:163, idx], atol=1e-4)
 
@@ -75,6 +75,7 @@ def test_rotvec_keeps_the_cmu_body_upright(cmu_corpus):
     assert np.all(head[:, 1] - hips[:, 1] > 0.6 * np.linalg.norm(head - hips, axis=1))
 
 
+@needs_shared
 def test_drop_first(tmp_path):
     src = CMU[0]
     assert main(["corpus", "import", str(src), "--drop-first", "-o", str(tmp_path / "c")]) == 0
@@ -96,6 +97,7 @@ def test_align_relabels_the_simulated_corpus(tmp_path, capsys):
     assert "mean boundary error" in out and "wrote 8 label files" in out
 
 
+@needs_shared
 def test_align_apply_labels_unlabelled_takes(tmp_path, capsys):
     src = CMU[0]
     assert main(["corpus", "import", str(src), f"{src}:0-59", "-o", str(tmp_path / "c")]) == 0
@@ -110,6 +112,7 @@ def test_align_apply_labels_unlabelled_takes(tmp_path, capsys):
     assert (tmp_path / "c" / "takes.csv.bak.1").exists()
 
 
+@needs_shared
 def test_import_with_a_bad_label_file_writes_nothing(tmp_path, capsys):
     bad = tmp_path / "bad.lab"
     bad.write_text("0 999999999 stay\n")

@@ -1,7 +1,7 @@
 """Forward kinematics against scipy's rotations, composed independently joint by joint."""
 
 import numpy as np
-from conftest import ORDERS, random_bvh_text
+from _helpers import ORDERS, random_bvh_text
 from scipy.spatial.transform import Rotation
 
 from mrhmm import euler_to_matrix, parse_bvh

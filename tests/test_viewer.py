@@ -11,22 +11,18 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from _helpers import needs_three
 from starlette.testclient import TestClient
 
-from mrhmm import Corpus, parse_bvh
-from mrhmm.model.train import TrainConfig, train
-from mrhmm.sim import write_corpus
+from mrhmm import parse_bvh
 from mrhmm.viz.server import create_app
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 
 @pytest.fixture(scope="module")
-def model(tmp_path_factory):
-    from dataclasses import replace
-
-    corpus = Corpus.load(write_corpus(tmp_path_factory.mktemp("c") / "corpus", n_takes=14, seed=0))
-    return replace(train(corpus), baseline=train(corpus, TrainConfig(regression=False)))
+def model(builtin_model):
+    return builtin_model
 
 
 @pytest.fixture(scope="module")
@@ -135,6 +131,7 @@ ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 
 
+@needs_three
 def test_page_in_headless_chromium(live_server, tmp_path):
     from playwright.sync_api import sync_playwright
 
@@ -186,6 +183,7 @@ def test_page_in_headless_chromium(live_server, tmp_path):
     assert problems == []
 
 
+@needs_three
 def test_view_reports_a_busy_port(tmp_path, model, capsys):
     from mrhmm.cli import main
 
