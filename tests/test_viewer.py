@@ -36,6 +36,10 @@ def test_model_info(client, model):
     assert info["has_baseline"] and info["sequence"] == list(model.default_sequence)
     assert len(info["points"]) == 24 and len(info["bones"]) == 23
     assert client.get("/").status_code == 200 and "importmap" in client.get("/").text
+
+
+@needs_three
+def test_three_is_served(client):
     assert client.get("/vendor/three/build/three.module.js").status_code == 200
     assert client.get("/vendor/three/examples/jsm/controls/OrbitControls.js").status_code == 200
 
