@@ -10,7 +10,7 @@ from mrhmm import Corpus
 from mrhmm.cli import main
 from mrhmm.eval.baselines import knn_blend, resample
 from mrhmm.eval.experiment import evaluate
-from mrhmm.eval.metrics import angle_rmse, contact_distance, mean_abs_jerk, pose_rmse, position_rmse
+from mrhmm.eval.metrics import angle_rmse, contact_distance, foot_skating, mean_abs_jerk, pose_rmse, position_rmse
 from mrhmm.eval.report import write_report
 from mrhmm.model.train import TrainConfig, train
 from mrhmm.sim import perform, write_corpus
@@ -75,3 +75,15 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
         assert (tmp_path / "r" / png).stat().st_size > 1000
     assert main(["evaluate", str(tmp_path / "c"), "-o", str(tmp_path / "r2"), "--balls", "1"]) == 0
     assert "| MRHMM |" in capsys.readouterr().out
+
+
+def test_foot_skating_counts_planted_sliding_only(perf):
+    m = perf.motion.normalized()
+    assert foot_skating(m) < 0.05  # the performer plants its feet
+    slide = m.values.copy()
+    slide[:, 0] += 0.5 * np.arange(m.n_frames)  # the whole body glides 0.5 cm per frame along X
+    assert foot_skating(replace(m, values=slide)) == pytest.approx(0.5, abs=0.05)
+    lifted = m.values.copy()
+    lifted[:, 1] += 10.0 * (np.arange(m.n_frames) % 2)  # every other frame 10 cm up: never two planted frames in a row
+    lifted[:, 0] += 3.0 * np.arange(m.n_frames)
+    assert foot_skating(replace(m, values=lifted)) == 0.0

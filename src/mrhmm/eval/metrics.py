@@ -55,6 +55,27 @@ def contact_distance(motion: Motion, frame: int, point: np.ndarray, unit_cm: flo
     return miss_distance(hands, frame, point) * unit_cm
 
 
+FEET = ("LeftFoot", "RightFoot")
+
+
+def foot_skating(motion: Motion, unit_cm: float = 1.0, threshold_cm: float = 2.0, feet: tuple[str, ...] = FEET) -> float:
+    """Foot skating (cm per frame): the mean horizontal speed of a foot while it is planted.
+
+    A foot (the joint named in ``feet``) is planted at frame t when its height is within ``threshold_cm`` of its
+    lowest height in the motion; for every pair of consecutive planted frames t−1, t the horizontal (X, Z)
+    distance it moved counts. The mean is over those pairs of both feet together (0 if there are none).
+    """
+    sk = motion.skeleton
+    missing = [f for f in feet if f not in sk.names]
+    if missing:
+        raise MrhmmError(f"the skeleton has no {', '.join(missing)} joints to measure foot skating with")
+    p = motion.positions()[:, [sk.index(f) for f in feet]] * unit_cm  # (F, n_feet, 3) in cm
+    planted = p[:, :, 1] <= p[:, :, 1].min(axis=0) + threshold_cm
+    both = planted[1:] & planted[:-1]
+    step = np.linalg.norm(np.diff(p[:, :, [0, 2]], axis=0), axis=-1)
+    return float(step[both].mean()) if both.any() else 0.0
+
+
 def mean_abs_jerk(motion: Motion, unit_cm: float = 1.0) -> float:
     """Mean |d³p/dt³| over joints and frames (m/s³), by third differences."""
     return _jerk(motion.positions(), motion.frame_time) * unit_cm / 100.0
