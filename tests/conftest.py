@@ -27,4 +27,5 @@ def builtin_model(builtin_corpus_dir):
     from mrhmm import Corpus, TrainConfig, train
 
     corpus = Corpus.load(builtin_corpus_dir)
-    return replace(train(corpus), baseline=train(corpus, TrainConfig(regression=False)))
+    model = train(corpus)
+    return replace(model, baseline=train(corpus, TrainConfig(regression=False, n_states=model.counts)))

@@ -79,7 +79,7 @@ def test_outputs_and_ball(model, tmp_path):
     contact = info["ball"]["contact_frame"]
     assert contact == next(s.start for s in segs if s.name == "keep")
     np.testing.assert_allclose(info["ball"]["positions"][contact], [info["factors"][k] for k in ("catch_x", "catch_y", "catch_z")], atol=1e-3)
-    assert info["frames"] == 100 and len(info["state_durations"]) == 21
+    assert info["frames"] == 100 and len(info["state_durations"]) == model.states_in(model.default_sequence)
 
 
 def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):

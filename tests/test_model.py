@@ -84,7 +84,13 @@ def test_info_on_a_model(tmp_path, model, capsys):
     model.save(tmp_path / "m.npz")
     assert main(["info", str(tmp_path / "m.npz")]) == 0
     out = capsys.readouterr().out
-    assert "6 × 3 states" in out and "catch_x" in out and "180 (euler)" in out
+    assert "catch_x" in out and "180 (euler)" in out
+    back = Model.load(tmp_path / "m.npz")
+    # the chosen basis, ridges and states, and the cross-validation table that chose them
+    assert f"basis        {model.basis.kind}" in out and "ridge        linear terms" in out
+    assert "LOTO RMSE (cm)" in out and out.count("*") >= 1 and len(model.selection["table"]) > 3
+    assert back.basis.kind == model.basis.kind and back.counts == model.counts and back.selection == model.selection
+    np.testing.assert_array_equal(back.xi(model.train_factors), model.xi(model.train_factors))
     (tmp_path / "bad.npz").write_bytes(b"xx")
     assert main(["info", str(tmp_path / "bad.npz")]) == 2
     assert "bad.npz" in capsys.readouterr().err

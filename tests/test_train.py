@@ -11,6 +11,7 @@ from mrhmm.model.train import TrainConfig, TrainingChains, equal_split, fit, tra
 from mrhmm.motion.features import fit_representation
 from mrhmm.motion.skeleton import Skeleton
 
+PAPER = {"basis": "linear", "n_states": 3, "ridge": 1e-3}  # the paper's model, as mrhmm trained it before issue #14
 ROOT = Skeleton(("Root",), (-1,), np.zeros((1, 3)), (("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),),
                 (0,), np.array([[0.0, 10.0, 0.0]]))
 
@@ -82,7 +83,7 @@ def test_em_recovers_a_known_model(rng):
     stay = rng.uniform(0.6, 0.85, n_states)
     seg, xi = sample_segments(rng, H, var, stay)
     history = []
-    cfg = TrainConfig(ridge=1e-8, iterations=60, tol=1e-7)
+    cfg = TrainConfig(basis="linear", n_states=3, ridge=1e-8, iterations=60, tol=1e-7)
     result = fit(seg, xi, equal_split(seg, 3, "isolated", None), n_states, cfg, np.full(D, 1e-6),
                  [f"s{k}" for k in range(n_states)], progress=lambda it, ll: history.append(ll))
     assert np.all(np.diff(history) >= -1e-9 * abs(history[-1]))
@@ -95,7 +96,7 @@ def test_corpus_training_end_to_end(tmp_path, rng):
     """From BVH files and labels: predicted static state means match the ones the takes were made from."""
     H = known_model(rng)
     corpus, mean, scale = sample_corpus(tmp_path / "c", rng, H, durations=(5, 8))
-    model = train(corpus, TrainConfig(ridge=1e-6, kmeans=10))
+    model = train(corpus, TrainConfig(basis="linear", n_states=3, ridge=1e-6, kmeans=10))
     xi = model.xi(corpus.factors)
     learned = np.einsum("nk,sdk->nsd", xi, model.H[:, :6])
     true = np.einsum("nk,sdk->nsd", np.concatenate([np.ones((len(xi), 1)), (corpus.factors - mean) / scale], axis=1), H)
@@ -109,17 +110,17 @@ def test_likelihood_never_decreases(tmp_path, rng, mode):
     history = []
     with warnings.catch_warnings():
         warnings.filterwarnings("error", message=".*log-likelihood decreased")
-        train(corpus, TrainConfig(mode=mode, iterations=8, tol=0.0), progress=lambda it, ll: history.append(ll))
+        train(corpus, TrainConfig(**PAPER, mode=mode, iterations=8, tol=0.0), progress=lambda it, ll: history.append(ll))
     assert 3 <= len(history) <= 8
     assert np.all(np.diff(history) >= -1e-6 * abs(history[-1]))
 
 
 def test_plain_hmm_and_switches(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=8)
-    plain = train(corpus, TrainConfig(regression=False, iterations=3))
+    plain = train(corpus, TrainConfig(**PAPER, regression=False, iterations=3))
     assert plain.H.shape == (6, 18, 1) and not plain.regression
-    fixed = train(corpus, TrainConfig(update_variances=False, update_transitions=False, iterations=3))
-    init = train(corpus, TrainConfig(iterations=0))
+    fixed = train(corpus, TrainConfig(**PAPER, update_variances=False, update_transitions=False, iterations=3))
+    init = train(corpus, TrainConfig(**PAPER, iterations=0))
     np.testing.assert_allclose(fixed.var, init.var)
     np.testing.assert_allclose(fixed.stay, init.stay)
     assert fixed.regression and fixed.H.shape == (6, 18, 3)
@@ -128,18 +129,18 @@ def test_plain_hmm_and_switches(tmp_path, rng):
 def test_too_few_takes_for_the_regression_is_reported(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=2)
     with pytest.raises(ModelError, match="singular.*--ridge.*--no-regression"):
-        train(corpus, TrainConfig(ridge=0.0, iterations=1))
-    train(corpus, TrainConfig(ridge=0.1, iterations=1))  # the suggested remedy works
+        train(corpus, TrainConfig(basis="linear", n_states=3, ridge=0.0, iterations=1))
+    train(corpus, TrainConfig(basis="linear", n_states=3, ridge=0.1, iterations=1))  # the suggested remedy works
 
 
 def test_instance_shorter_than_its_states(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=3)
     with pytest.raises(ModelError, match=r"take 't0': primitive 'a' .* needs at least 20"):
-        train(corpus, TrainConfig(n_states=20))
+        train(corpus, TrainConfig(n_states=20, basis="linear"))
 
 
 def test_rotvec_representation_is_recorded(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=4)
-    model = train(corpus, TrainConfig(representation="rotvec", iterations=2))
+    model = train(corpus, TrainConfig(**PAPER, representation="rotvec", iterations=2))
     assert model.representation.kind == "rotvec" and model.representation.reference.shape == (1, 4)
     assert fit_representation("euler", [corpus.takes[0].motion]).kind == "euler"

@@ -74,11 +74,12 @@ def _train(args: argparse.Namespace) -> int:
         n_states=args.states, iterations=args.iterations, tol=args.tol, ridge=args.ridge, var_floor=args.var_floor,
         regression=not args.no_regression, update_variances=not args.no_variances, update_transitions=not args.no_transitions,
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
-        kmeans=args.kmeans,
+        kmeans=args.kmeans, basis=args.basis, ridge_nonlinear=args.ridge_nonlinear, rbf_width=args.rbf_width,
     )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
+        model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations),
+                      report=None if args.quiet else lambda text: print(text, file=sys.stderr))
     if not args.quiet and sys.stderr.isatty() and len(model.log_likelihood) < args.iterations:
         print(file=sys.stderr)  # converged early: end the bar's line
     for w in caught:
@@ -86,7 +87,7 @@ def _train(args: argparse.Namespace) -> int:
     if model.regression and not args.no_baseline:
         from dataclasses import replace
 
-        model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
+        model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts)))
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")
@@ -273,10 +274,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a multiple-regression HMM on a labelled corpus")
     p.add_argument("corpus", help="corpus folder (takes.csv, BVH, labels)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
-    p.add_argument("--states", type=int, default=3, help="states per primitive (default 3, left-to-right, no skips)")
+    p.add_argument("--states", type=int, default=None,
+                   help="states on every primitive (left-to-right, no skips; the paper: 3); default: per primitive, "
+                        "chosen by leave-one-take-out among 3 each and one per 2 or 3 frames of its typical length")
+    p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="auto",
+                   help="regression basis ξ(v): linear (the paper), quadratic, rbf (radial, centred on the takes), or auto "
+                        "(default: basis, ridges and width chosen by leave-one-take-out, the table printed and stored)")
     p.add_argument("--iterations", type=int, default=20, help="EM iterations at most (default 20)")
     p.add_argument("--tol", type=float, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
-    p.add_argument("--ridge", type=float, default=1e-3, help="ridge on the regression's non-bias terms, relative to occupancy")
+    p.add_argument("--ridge", type=float, default=None,
+                   help="ridge on the linear terms, relative to occupancy (default: chosen under --basis auto, else 1e-3)")
+    p.add_argument("--ridge-nonlinear", type=float, default=None,
+                   help="ridge on the quadratic or radial terms (default: chosen under --basis auto, else 0.1)")
+    p.add_argument("--rbf-width", type=float, default=None,
+                   help="radial width as a multiple of the takes' median factor distance (default: chosen, else 1)")
     p.add_argument("--var-floor", type=float, default=0.01, help="variance floor as a fraction of the global variance")
     p.add_argument("--no-regression", action="store_true", help="train the plain HMM (ξ = [1]) for comparison")
     p.add_argument("--no-variances", action="store_true", help="keep the initial variances (the paper re-estimates means only)")

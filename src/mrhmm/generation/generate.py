@@ -101,13 +101,18 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
     many frames, shared among its states by the HTS rule; otherwise the whole sequence gets ``frames``.
     """
     ids, dur_mean, dur_var = model.durations_for(sequence, xi)
+    edges = np.concatenate([[0], np.cumsum([model.count(p) for p in sequence])])
+    if primitive_frames is None and frames is None and max(model.counts) > 3:
+        # many short states: rounding each mean alone drifts the primitive's length by up to half a frame per state;
+        # a primitive gets its rounded total mean instead, shared by the same rule
+        means = np.maximum(dur_mean, 1.0)
+        primitive_frames = [max(int(np.round(means[a:b].sum())), int(b - a)) for a, b in zip(edges[:-1], edges[1:])]
     if primitive_frames is None:
         return ids, state_durations(dur_mean, dur_var, frames)
     if len(primitive_frames) != len(sequence):
         raise MrhmmError(f"{len(primitive_frames)} primitive lengths for a sequence of {len(sequence)} primitives")
-    S = model.n_states
-    dur = np.concatenate([state_durations(dur_mean[k * S : (k + 1) * S], dur_var[k * S : (k + 1) * S], int(n))
-                          for k, n in enumerate(primitive_frames)])
+    dur = np.concatenate([state_durations(dur_mean[a:b], dur_var[a:b], int(n))
+                          for a, b, n in zip(edges[:-1], edges[1:], primitive_frames)])
     return ids, dur
 
 
@@ -151,7 +156,7 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     seq = _sequence(model, sequence)
     ids, dur = state_plan(model, xi, seq, frames, primitive_frames)
     motion = model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time, "generated")
-    per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
+    per_prim = np.add.reduceat(dur, np.concatenate([[0], np.cumsum([model.count(p) for p in seq])[:-1]]))
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
     return Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)

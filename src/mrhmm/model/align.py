@@ -39,7 +39,6 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     without durations, a broad state (a wind-up) can swallow its neighbours.
     """
     obs = deltas(model.representation.encode(take.motion))
-    S = model.n_states
     xi = model.xi(take.factors)
     states, d_mean, d_var = model.durations_for(sequence, xi)
     if len(obs) < len(states):
@@ -48,7 +47,7 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     d_mean = np.maximum(d_mean, 1.0)
     d_var = np.maximum(d_var, (min_spread * d_mean) ** 2)
     pos, score = hsmm_viterbi(logb, d_mean, d_var)
-    prim = pos // S  # the sequence position of every frame's primitive
+    prim = np.repeat(np.arange(len(sequence)), [model.count(p) for p in sequence])[pos]  # every frame's primitive
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(prim)) + 1, [len(obs)]])
     segs = tuple(Segment(int(a), int(b), sequence[int(prim[a])]) for a, b in zip(bounds[:-1], bounds[1:]))
     err = None

@@ -1,7 +1,8 @@
 """MRHMM parameters and the model file (one ``.npz``, no pickle, JSON metadata, written atomically).
 
-State ``p*S + k`` is state k of primitive p. For factors v (m,), standardised as z = (v − mean)/scale,
-ξ = [1, zᵀ]ᵀ and every state's output mean is μ = H ξ (DESIGN.md §1); without regression ξ = [1].
+Primitive p has ``counts[p]`` states (the same S for all in the paper's model); state ``offsets[p] + k`` is state k of
+primitive p. For factors v (m,), standardised as z = (v − mean)/scale, ξ = basis(z) — [1, zᵀ]ᵀ for the paper's
+linear basis (model.basis) — and every state's output mean is μ = H ξ (DESIGN.md §1); without regression ξ = [1].
 """
 
 from __future__ import annotations
@@ -19,17 +20,37 @@ from .._atomic import atomic_write
 from ..errors import ModelError
 from ..motion.features import WINDOWS, Representation
 from ..motion.skeleton import Skeleton
+from .basis import Basis
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
 _OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
 
 
-def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regression: bool = True) -> np.ndarray:
-    """ξ = [1, (v − mean) / scale] for factors v (..., m); just [1] without regression."""
+def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regression: bool = True,
+               basis: Basis | None = None) -> np.ndarray:
+    """ξ = basis((v − mean) / scale) for factors v (..., m) — [1, z] for the linear basis (the default); [1] without
+    regression."""
     f = np.asarray(factors, dtype=float)
     ones = np.ones(f.shape[:-1] + (1,))
-    return np.concatenate([ones, (f - mean) / scale], axis=-1) if regression else ones
+    if not regression:
+        return ones
+    z = (f - mean) / scale
+    return np.concatenate([ones, z], axis=-1) if basis is None or basis.kind == "linear" else basis.features(z)
+
+
+def format_selection(selection: dict) -> str:
+    """The leave-one-take-out table of ``model.select`` as text (one candidate a line, the chosen one marked)."""
+    rows = selection.get("table", [])
+    lines = [f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes "
+             f"({selection.get('seconds', 0):.1f} s); * = chosen",
+             "             states        basis      ridge    ridge(nl)  width   LOTO RMSE (cm)"]
+    for r in rows:
+        nl = "" if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"
+        width = "" if r.get("width_factor") is None else f"{r['width_factor']:.3g}"
+        lines.append(f"           {'*' if r.get('chosen') else ' '} {r['states']:<13} {r['basis']:<10} {r['ridge']:<8.3g} "
+                     f"{nl:<10} {width:<7} {r['loto_rmse_cm']:.3f}")
+    return "\n".join(lines)
 
 
 def state_means(H: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -47,7 +68,10 @@ class Model:
     factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors;
     baseline: optionally the plain HMM trained on the same corpus (for comparison, e.g. in the viewer);
     dur_contexts ('stay#0', …), dur_ctx_H (C, S, m+1), dur_ctx_var (C, S): durations of a primitive by its
-    occurrence in a take, for primitives that occur more than once (see durations_for).
+    occurrence in a take, for primitives that occur more than once (see durations_for; padded to the largest count).
+    n_states: the states of every primitive when they all have the same count, else 0 (then state_counts has one per
+    primitive); basis: the regression basis ξ(v); selection: how basis, ridge and state counts were chosen (the
+    leave-one-take-out table of ``model.select``), empty when they were given.
     """
 
     primitives: tuple[str, ...]
@@ -70,10 +94,32 @@ class Model:
     dur_contexts: tuple[str, ...] = ()
     dur_ctx_H: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
     dur_ctx_var: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    state_counts: tuple[int, ...] = ()
+    basis: Basis = field(default_factory=Basis)
+    selection: dict = field(default_factory=dict)
 
     @property
     def regression(self) -> bool:
         return self.H.shape[2] > 1
+
+    @cached_property
+    def counts(self) -> tuple[int, ...]:
+        """States per primitive (P,)."""
+        return tuple(self.state_counts) if self.state_counts else (self.n_states,) * len(self.primitives)
+
+    @cached_property
+    def offsets(self) -> np.ndarray:
+        """The first state of every primitive (P + 1,), the last entry the total."""
+        return np.concatenate([[0], np.cumsum(self.counts)]).astype(int)
+
+    def count(self, primitive: str) -> int:
+        """The number of states of ``primitive``."""
+        self.state(primitive, 0)  # a ModelError naming the primitive if the model has none of that name
+        return self.counts[self.primitives.index(primitive)]
+
+    def states_in(self, sequence: tuple[str, ...] | list[str]) -> int:
+        """How many states a primitive sequence passes through (each needs at least one frame)."""
+        return sum(self.count(p) for p in sequence)
 
     @property
     def dim(self) -> int:
@@ -113,7 +159,7 @@ class Model:
 
     def state(self, primitive: str, k: int) -> int:
         try:
-            return self.primitives.index(primitive) * self.n_states + k
+            return int(self.offsets[self.primitives.index(primitive)]) + k
         except ValueError:
             raise ModelError(f"unknown primitive {primitive!r}; the model has {', '.join(self.primitives)}") from None
 
@@ -122,19 +168,19 @@ class Model:
 
         The j-th occurrence of a primitive uses its 'name#j' duration model when training had one.
         """
-        S = self.n_states
         xi_full = np.concatenate([xi, np.zeros(self.dur_H.shape[1] - len(xi))])
         ids, mean, var = [], [], []
         seen: dict[str, int] = {}
         for p in sequence:
             first = self.state(p, 0)
+            S = self.count(p)
             j = seen.get(p, 0)
             seen[p] = j + 1
             ctx = f"{p}#{j}"
             if ctx in self.dur_contexts:
                 c = self.dur_contexts.index(ctx)
-                mean.append(self.dur_ctx_H[c] @ xi_full)
-                var.append(self.dur_ctx_var[c])
+                mean.append(self.dur_ctx_H[c, :S] @ xi_full)
+                var.append(self.dur_ctx_var[c, :S])
             else:
                 mean.append(self.dur_H[first : first + S] @ xi_full)
                 var.append(self.dur_var[first : first + S])
@@ -142,15 +188,17 @@ class Model:
         return np.array(ids), np.concatenate(mean), np.concatenate(var)
 
     def xi(self, factors: np.ndarray) -> np.ndarray:
-        """ξ = [1, standardised factors] for factors (..., m); [1] without regression."""
-        return regressors(factors, self.factor_mean, self.factor_scale, self.regression)
+        """ξ = basis(standardised factors) for factors (..., m); [1] without regression."""
+        return regressors(factors, self.factor_mean, self.factor_scale, self.regression, self.basis)
 
     def describe(self) -> str:
         """A human summary of the model."""
         lo, hi = self.factor_min, self.factor_max
         lines = [
             f"model        mrhmm format {FORMAT_VERSION}, {'multiple-regression' if self.regression else 'plain (no regression)'} HMM",
-            f"primitives   {len(self.primitives)} × {self.n_states} states: {' '.join(self.primitives)}",
+            f"primitives   {len(self.primitives)} × {self.n_states} states: {' '.join(self.primitives)}" if self.n_states else
+            f"primitives   {len(self.primitives)}, {self.offsets[-1]} states: "
+            + " ".join(f"{p} ({c})" for p, c in zip(self.primitives, self.counts)),
             f"features     {self.dim} static × 3 = {3 * self.dim} ({self.representation.kind}), {self.representation.skeleton.n_joints} joints, {1 / self.frame_time:.4g} fps",
             f"trained on   {len(self.train_factors)} takes; mode {self.settings.get('mode')}, {len(self.log_likelihood)} EM iterations"
             + (f", final log-likelihood {self.log_likelihood[-1]:.1f}" if len(self.log_likelihood) else ""),
@@ -159,12 +207,21 @@ class Model:
         ]
         for k, name in enumerate(self.factor_names):
             lines.append(f"factor       {name:<10} trained on {lo[k]:.4g} .. {hi[k]:.4g}")
-        dur = self.dur_H[:, 0].reshape(len(self.primitives), self.n_states).sum(axis=1)
+        dur = np.add.reduceat(self.dur_H[:, 0], self.offsets[:-1])
         by_occurrence = {c.split("#")[0]: [] for c in self.dur_contexts}
         for c, h in zip(self.dur_contexts, self.dur_ctx_H):
-            by_occurrence[c.split("#")[0]].append(f"{h[:, 0].sum():.1f}")
+            by_occurrence[c.split("#")[0]].append(f"{h[: self.count(c.split('#')[0]), 0].sum():.1f}")
         lines.append("mean frames  " + ", ".join(f"{p} {' / '.join(by_occurrence[p])}" if p in by_occurrence else f"{p} {d:.1f}"
                                                  for p, d in zip(self.primitives, dur)))
+        if self.regression:
+            st = self.settings
+            nl = f", nonlinear terms {st.get('ridge_nonlinear_used'):.3g}" if self.basis.kind in ("quadratic", "rbf") else ""
+            width = f", width {self.basis.width:.3g} (standardised units), {len(self.basis.centres)} centres" \
+                if self.basis.kind == "rbf" else ""
+            lines.append(f"basis        {self.basis.kind} ({self.H.shape[2]} regressors{width})")
+            lines.append(f"ridge        linear terms {st.get('ridge_used', st.get('ridge')):.3g}{nl}")
+        if self.selection:
+            lines.append(format_selection(self.selection))
         return "\n".join(lines)
 
     # ------------------------------------------------------------------------------------------- file
@@ -195,6 +252,9 @@ class Model:
             },
             "has_baseline": self.baseline is not None,
             "duration_contexts": list(self.dur_contexts),
+            "state_counts": list(self.counts),
+            "basis": self.basis.to_meta(),
+            "selection": self.selection,
         }
         arrays = {prefix + name: np.asarray(getattr(self, name)) for name in _ARRAYS + tuple(_OPTIONAL)}
         arrays[prefix + "reference"] = rep.reference if rep.reference is not None else np.zeros((0, 4))
@@ -254,12 +314,15 @@ class Model:
                 frame_time=float(meta["frame_time"]), sequences=dict(meta["sequences"]), settings=dict(meta["settings"]),
                 baseline=cls.from_arrays(data, where, prefix + "baseline.") if meta.get("has_baseline") else None,
                 dur_contexts=tuple(meta.get("duration_contexts", ())),
+                state_counts=tuple(int(c) for c in meta.get("state_counts", ())) if int(meta["n_states"]) == 0 else (),
+                basis=Basis.from_meta(meta.get("basis"), data[prefix + "H"].shape[-1] > 1),
+                selection=dict(meta.get("selection", {})),
                 **{k: data[prefix + k] for k in _ARRAYS},
                 **{k: data.get(prefix + k, np.zeros(shape)) for k, shape in _OPTIONAL.items()},
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelError(f"{where}: malformed model metadata (corrupted?): {exc}") from None
-        n = len(model.primitives) * model.n_states
+        n = int(model.offsets[-1])
         if model.H.shape[0] != n or model.var.shape != model.H.shape[:2] or not np.all(np.isfinite(model.H)):
             raise ModelError(f"{where}: inconsistent or non-finite model arrays (corrupted?)")
         return model

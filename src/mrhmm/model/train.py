@@ -1,7 +1,8 @@
 """Training: equal-split least-squares initialisation, then EM for the multiple-regression HMM (DESIGN.md §1).
 
 M-step for state i, with per-take sums G_n = Σ_t γ_t(i), S_n = Σ_t γ_t(i) o_t (ξ is constant in a take):
-    H_i = [Σ_n S_n ξ_nᵀ] [Σ_n G_n ξ_n ξ_nᵀ + λ (Σ_n G_n) I']⁻¹              (ridge λ on non-bias terms)
+    H_i = [Σ_n S_n ξ_nᵀ] [Σ_n G_n ξ_n ξ_nᵀ + (Σ_n G_n) P]⁻¹                (P = λ I' for the paper's linear basis:
+                                                                           ridge λ on non-bias terms; basis.Basis.penalty)
     U_i = Σ_n Σ_t γ (o − H_i ξ_n)² / Σ_n G_n, floored at var_floor × the global variance
     a_ii = Σ (occupancy − visits) / Σ occupancy    (each visit of a left-to-right state leaves it once)
 Durations: per state a Gaussian over the expected frames of each visit, mean regressed on ξ likewise.
@@ -20,22 +21,30 @@ import numpy as np
 from ..errors import ModelError
 from ..io.corpus import Corpus
 from ..motion.features import deltas, fit_representation
+from .basis import KINDS, Basis
 from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
-from .model import Model, regressors, state_means
+from .model import Model, state_means
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training settings; the defaults are the paper's model plus variances, transitions and durations.
+    """Training settings: the paper's model plus variances, transitions and durations, with the regression basis,
+    its ridges and the states per primitive chosen by leave-one-take-out error (model.select) unless given.
 
+    n_states: an int forces that many states on every primitive (3 is the paper's); a tuple gives one count per
+    primitive (in the corpus' primitive order); None chooses per-primitive counts from the primitives' typical
+    lengths by leave-one-take-out. basis: 'linear' (the paper's ξ = [1, z]), 'quadratic', 'rbf' or 'auto' (chosen with
+    its ridges). ridge: on the linear terms (relative to occupancy); ridge_nonlinear: on the quadratic or radial terms;
+    None: chosen with the basis under 'auto', else 1e-3 and 0.1. rbf_width: the radial width as a multiple of the
+    training takes' median distance (standardised units); None: chosen under 'auto', else 1.
     kmeans > 0 refines the equal-split initialisation by up to that many rounds of Viterbi segmental
     k-means (as HTK's HInit) before EM; 0 is the paper's initialisation.
     """
 
-    n_states: int = 3
+    n_states: int | tuple[int, ...] | None = None
     iterations: int = 20
     tol: float = 1e-4
-    ridge: float = 1e-3
+    ridge: float | None = None
     var_floor: float = 0.01
     regression: bool = True
     update_variances: bool = True
@@ -44,6 +53,15 @@ class TrainConfig:
     mode: Literal["isolated", "embedded"] = "isolated"
     representation: Literal["euler", "rotvec"] = "euler"
     kmeans: int = 0
+    basis: str = "auto"
+    ridge_nonlinear: float | None = None
+    rbf_width: float | None = None
+
+    def paper(self) -> TrainConfig:
+        """The paper's model as mrhmm ≤ 0.1 trained it: linear basis, 3 states per primitive, ridge 1e-3."""
+        from dataclasses import replace
+
+        return replace(self, n_states=3, basis="linear", ridge=1e-3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,8 +83,12 @@ class TrainingChains:
         return ChainBatch(self.obs, self.bounds, self.take, self.chain, self.states, np.zeros(len(self.take), dtype=np.bool_))
 
 
-def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], n_states: int, mode: str) -> TrainingChains:
-    """Isolated: one segment per labelled instance through its primitive's states. Embedded: one per take."""
+def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str, ...], counts: tuple[int, ...],
+                   mode: str) -> TrainingChains:
+    """Isolated: one segment per labelled instance through its primitive's states. Embedded: one per take.
+    Primitive p has counts[p] states, numbered from sum(counts[:p])."""
+    first = np.concatenate([[0], np.cumsum(counts)]).astype(int)
+    count = dict(zip(primitives, counts))
     frames, bounds, take, chain, states, where, occurrence = [], [0], [], [0], [], [], []
     for n, t in enumerate(corpus.takes):
         if not t.segments:
@@ -83,30 +105,35 @@ def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str,
             frames.append(obs[n][start:end])
             bounds.append(bounds[-1] + end - start)
             take.append(n)
-            ids = [primitives.index(p) * n_states + k for p in names for k in range(n_states)]
+            ids = [int(first[primitives.index(p)]) + k for p in names for k in range(count[p])]
             states.extend(ids)
-            for _ in names:
-                occurrence.extend([next(instance)] * n_states)
+            for p in names:
+                occurrence.extend([next(instance)] * count[p])
             chain.append(len(states))
             where.append(f"take {t.name!r}, frames {start}-{end - 1} ({' '.join(names) if len(names) < 4 else 'whole take'})")
     return TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where),
                     np.array(occurrence))
 
 
-def equal_split(seg: TrainingChains, n_states: int, mode: str, corpus: Corpus) -> np.ndarray:
-    """The chain position of every frame when each labelled instance is split into n_states equal parts."""
+def equal_split(seg: TrainingChains, counts: int | tuple[int, ...], mode: str, corpus: Corpus | None) -> np.ndarray:
+    """The chain position of every frame when each labelled instance is split into equal parts, one per state of its
+    primitive: isolated, a segment into its chain's states; embedded, each labelled instance of the take (the corpus
+    gives them; ``counts`` per primitive in its primitive order, or one int for all)."""
     pos = np.zeros(len(seg.obs), dtype=np.int64)
-    for g in range(len(seg.take)):
-        n = seg.take[g]
-        length = seg.bounds[g + 1] - seg.bounds[g]
-        if mode == "isolated":
-            instances = [(0, length)]
-        else:
-            first = corpus.takes[n].segments[0].start
-            instances = [(s.start - first, s.end - first) for s in corpus.takes[n].segments]
-        for i, (a, b) in enumerate(instances):
-            for k, part in enumerate(np.array_split(np.arange(a, b), n_states)):
-                pos[seg.bounds[g] + part] = i * n_states + k
+    if mode == "isolated":
+        for g in range(len(seg.take)):
+            parts = np.array_split(np.arange(seg.bounds[g + 1] - seg.bounds[g]), seg.chain[g + 1] - seg.chain[g])
+            for k, part in enumerate(parts):
+                pos[seg.bounds[g] + part] = k
+        return pos
+    assert corpus is not None, "embedded mode needs the corpus' labels"
+    count = dict(zip(corpus.primitives, [counts] * len(corpus.primitives) if isinstance(counts, int) else counts))
+    for g, t in enumerate([t for t in corpus.takes if t.segments]):
+        first, at = t.segments[0].start, 0
+        for s in t.segments:
+            for k, part in enumerate(np.array_split(np.arange(s.start - first, s.end - first), count[s.name])):
+                pos[seg.bounds[g] + part] = at + k
+            at += count[s.name]
     return pos
 
 
@@ -126,13 +153,17 @@ def hard_statistics(seg: TrainingChains, pos: np.ndarray, n_takes: int, n_total:
     return G, S1, S2, occ
 
 
-def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, what: list[str]) -> np.ndarray:
+def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, what: list[str]) -> np.ndarray:
     """Solve X A_reg = B per state: A (S, k, k) symmetric, B (S, d, k) -> X (S, d, k), A_reg = A + ridge·weight·I'
-    (not the bias). A_reg whose condition number exceeds 1e12 is refused with the name of its state."""
+    (not the bias) for a scalar ridge, A + weight·P for a penalty matrix P (k, k) (basis.Basis.penalty). A_reg whose
+    condition number exceeds 1e12 is refused with the name of its state."""
     k = A.shape[1]
     reg = A.copy()
-    idx = np.arange(1, k)
-    reg[:, idx, idx] += ridge * weight[:, None]
+    if np.ndim(ridge) == 2:
+        reg += weight[:, None, None] * ridge
+    else:
+        idx = np.arange(1, k)
+        reg[:, idx, idx] += ridge * weight[:, None]
     if k > 1:
         finite = np.isfinite(reg).all(axis=(1, 2))
         eig = np.linalg.eigvalsh(np.where(finite[:, None, None], reg, 1.0))  # ascending, per state
@@ -154,11 +185,17 @@ class Fit:
     stay: np.ndarray
     occ: np.ndarray
     history: list[float]
+    stats: tuple | None = None
 
 
 def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
-        state_names: list[str], progress: Callable[[int, float], None] | None = None) -> Fit:
-    """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring)."""
+        state_names: list[str], progress: Callable[[int, float], None] | None = None,
+        penalty: float | np.ndarray | None = None) -> Fit:
+    """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring).
+
+    ``penalty``: the ridge λ or the basis' penalty matrix P (k, k) (default ``cfg.ridge``). ``Fit.stats`` holds the
+    last E-step's sufficient statistics (G, S1, S2, occ) for model.select's leave-one-take-out."""
+    penalty = cfg.ridge if penalty is None else penalty
     n_takes, k = xi.shape
     visits = np.bincount(seg.states, minlength=n_total).astype(float)
     batch = seg.batch()
@@ -171,7 +208,7 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
             raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
         A = np.einsum("ns,nkl->skl", G, XX)  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
         B = (xi.T @ S1.reshape(n_takes, -1)).reshape(k, n_total, -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
-        H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
+        H = ridge_solve(A, B, g_state, penalty, state_names)
         var = var_old
         if cfg.update_variances or var_old is None:
             # Σ_n Σ_t γ (o − H ξ_n)² expanded: Σ S2 − 2 Σ_k H B + Σ_kl H A H, with no (n, S, 3D) temporaries
@@ -200,8 +237,10 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
         H, var, stay = m_step(*stats)
         occ = stats[3]
     history: list[float] = []
+    last = None
     for it in range(cfg.iterations):
         G, S1, S2, occ, ll = e_step(batch, params(H, var, stay), cfg.update_variances)
+        last = (G, S1, S2, occ)
         bad = np.flatnonzero(~np.isfinite(ll))
         if bad.size:
             raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
@@ -215,20 +254,28 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
         if len(history) > 1 and total - history[-2] < cfg.tol * len(seg.obs):
             break
         H, var, stay = m_step(G, S1, S2, occ, var, stay)
-    return Fit(H, var, stay, occ, history)
+    return Fit(H, var, stay, occ, history, last if last is not None else stats)
 
 
-def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float, what: str) -> tuple[np.ndarray, float]:
+def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float | np.ndarray, what: str) -> tuple[np.ndarray, float]:
     """Duration-mean coefficients (k,) regressed on ξ rows X (n, k) with a ridge on the non-bias terms (at least
-    1e-6, as there is one sample per visit), and the residual variance (at least ¼ frame²)."""
-    coef = ridge_solve((X.T @ X)[None], (X.T @ d)[None, None], np.array([float(len(d))]), max(ridge, 1e-6), [what])[0, 0]
+    1e-6, as there is one sample per visit; or the basis' penalty matrix P (k, k), its diagonal beyond the bias at
+    least 1e-6), and the residual variance (at least ¼ frame²)."""
+    if np.ndim(ridge) == 2:
+        idx = np.arange(1, len(ridge))
+        ridge = ridge[: X.shape[1], : X.shape[1]].copy()
+        ridge[idx, idx] = np.maximum(ridge[idx, idx], 1e-6)
+    else:
+        ridge = max(ridge, 1e-6)
+    coef = ridge_solve((X.T @ X)[None], (X.T @ d)[None, None], np.array([float(len(d))]), ridge, [what])[0, 0]
     return coef, max(float(np.mean((d - X @ coef) ** 2)), 0.25)
 
 
 @dataclass(frozen=True, eq=False)
 class Durations:
     """State-duration Gaussians: pooled per state (H (S_total, k), var (S_total,)), and for primitives that occur more
-    than once in a take, per occurrence: contexts ('stay#0', 'stay#1', …), ctx_H (C, S, k), ctx_var (C, S)."""
+    than once in a take, per occurrence: contexts ('stay#0', 'stay#1', …), ctx_H (C, S, k), ctx_var (C, S) with S the
+    largest state count (a primitive with fewer states uses the first of them)."""
 
     H: np.ndarray
     var: np.ndarray
@@ -238,12 +285,17 @@ class Durations:
 
 
 def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig,
-                  primitives: tuple[str, ...] = ()) -> Durations:
+                  primitives: tuple[str, ...] = (), counts: tuple[int, ...] | None = None,
+                  penalty: float | np.ndarray | None = None) -> Durations:
     """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1]).
 
     A primitive that appears twice in a take (``stay`` opens and closes a catch-and-throw) gets a model per
     occurrence too: pooled, the opening stay would inherit half the closing one's length.
     """
+    penalty = cfg.ridge if penalty is None else penalty
+    if counts is None:
+        counts = (cfg.n_states,) * len(primitives)
+    first = np.concatenate([[0], np.cumsum(counts)]).astype(int)
     take_of_pos = np.repeat(seg.take, np.diff(seg.chain))
     k = xi.shape[1]
     dxi = xi if cfg.duration_regression else xi[:, :1]
@@ -251,22 +303,22 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     var = np.ones(n_total)
     for s in range(n_total):
         rows = np.flatnonzero(seg.states == s)
-        coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge, f"the duration of state {s}")
+        coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], penalty, f"the duration of state {s}")
         H[s, : len(coef)] = coef
-    S = cfg.n_states
+    S = max(counts) if len(counts) else 0
     contexts, ctx_H, ctx_var = [], [], []
     occurrence = seg.occurrence if seg.occurrence is not None else np.zeros(len(seg.states), dtype=int)
     for p, name in enumerate(primitives):
-        mine = (seg.states // S) == p
+        mine = (seg.states >= first[p]) & (seg.states < first[p + 1])
         if not mine.any() or occurrence[mine].max() == 0:
             continue
         for j in range(int(occurrence[mine].max()) + 1):
             h, v = np.zeros((S, k)), np.ones(S)
-            for kk in range(S):
-                rows = np.flatnonzero((seg.states == p * S + kk) & (occurrence == j))
+            for kk in range(counts[p]):
+                rows = np.flatnonzero((seg.states == first[p] + kk) & (occurrence == j))
                 if len(rows) < 3:
                     break
-                coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], cfg.ridge, f"the duration of {name}#{j}")
+                coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], penalty, f"the duration of {name}#{j}")
                 h[kk, : len(coef)] = coef
             else:
                 contexts.append(f"{name}#{j}")
@@ -285,30 +337,23 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
                           "(near gimbal lock?); --representation rotvec avoids this", stacklevel=3)
 
 
-def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
-    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step."""
-    cfg = config
-    if cfg.mode not in ("isolated", "embedded"):
-        raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
-    if cfg.n_states < 1:
-        raise ModelError(f"--states must be at least 1, got {cfg.n_states}")
-    for name, value in (("--iterations", cfg.iterations), ("--kmeans", cfg.kmeans)):
-        if value < 0:
-            raise ModelError(f"{name} must be 0 or more, got {value}")
-    if cfg.ridge < 0 or not 0 <= cfg.var_floor < 1:
-        raise ModelError(f"--ridge must be ≥ 0 and --var-floor in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
-    labelled = [t for t in corpus.takes if t.segments]
-    if not labelled:
-        raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
-    primitives = corpus.primitives
-    S = cfg.n_states
-    n_total = len(primitives) * S
-    state_names = [f"state {k + 1} of {p!r}" for p in primitives for k in range(S)]
-    for t in labelled:
-        for s in t.segments:
-            if s.length < S:
-                raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
-                                 f"a {S}-state model needs at least {S} (fix the labels or use --states)")
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """What every candidate fit of one corpus shares: the representation, observations (per take, (T, 3D)), the
+    factor standardisation and standardised factors z (N, m), the variance floor (3D,)."""
+
+    corpus: Corpus
+    rep: object
+    obs: list[np.ndarray]
+    mean_f: np.ndarray
+    scale_f: np.ndarray
+    z: np.ndarray
+    floor: np.ndarray
+    regression: bool
+
+
+def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
+    """Encode the takes, standardise the factors and set the variance floor (once for all candidates)."""
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
     statics = [rep.encode(t.motion) for t in corpus.takes]
     if rep.kind == "euler":
@@ -319,17 +364,109 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     mean_f = f.mean(axis=0) if m else np.zeros(0)
     scale_f = f.std(axis=0) if m else np.zeros(0)
     scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
-    xi = regressors(f, mean_f, scale_f, cfg.regression and m > 0)
-    seg = build_segments(corpus, obs, primitives, S, cfg.mode)
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
-    result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
-    dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives)
+    return Prepared(corpus, rep, obs, mean_f, scale_f, (f - mean_f) / scale_f if m else f, floor, cfg.regression and m > 0)
+
+
+def penalty_of(basis: Basis, m: int, ridge: float, ridge_nonlinear: float | None) -> float | np.ndarray:
+    """The M-step's ridge: the scalar λ for the paper's linear basis (the exact arithmetic of mrhmm ≤ 0.1), else the
+    basis' penalty matrix."""
+    return ridge if basis.kind in ("linear", "none") else basis.penalty(m, ridge, ridge_nonlinear)
+
+
+def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float,
+              ridge_nonlinear: float | None, progress: Callable[[int, float], None] | None = None) -> tuple[Model, Fit]:
+    """EM for one choice of state counts, basis and ridges, the duration models, and the Model; with the Fit (its
+    sufficient statistics feed model.select)."""
+    corpus = prep.corpus
+    primitives = corpus.primitives
+    n_total = int(sum(counts))
+    state_names = [f"state {k + 1} of {p!r}" for p, c in zip(primitives, counts) for k in range(c)]
+    basis = basis if prep.regression else Basis("none")
+    xi = basis.features(prep.z) if prep.regression else np.ones((len(corpus.takes), 1))
+    penalty = penalty_of(basis, prep.z.shape[1], ridge, ridge_nonlinear)
+    seg = build_segments(corpus, prep.obs, primitives, counts, cfg.mode)
+    result = fit(seg, xi, equal_split(seg, counts, cfg.mode, corpus), n_total, cfg, prep.floor, state_names, progress, penalty)
+    dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives, counts, penalty)
+    uniform = len(set(counts)) == 1
     settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
-    return Model(
-        primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur.H, dur_var=dur.var,
-        dur_contexts=dur.contexts, dur_ctx_H=dur.ctx_H, dur_ctx_var=dur.ctx_var,
-        factor_names=corpus.factor_names, factor_mean=mean_f, factor_scale=scale_f, train_factors=f,
-        representation=rep, frame_time=corpus.frame_time,
+    if cfg.basis != "linear" or cfg.ridge is None or cfg.n_states is None or not isinstance(cfg.n_states, int):
+        settings.update(ridge_used=ridge, ridge_nonlinear_used=ridge_nonlinear, basis_used=basis.kind,
+                        state_counts_used=list(counts))
+    labelled = [t for t in corpus.takes if t.segments]
+    model = Model(
+        primitives=primitives, n_states=counts[0] if uniform else 0, H=result.H, var=result.var, stay=result.stay,
+        dur_H=dur.H, dur_var=dur.var, dur_contexts=dur.contexts, dur_ctx_H=dur.ctx_H, dur_ctx_var=dur.ctx_var,
+        factor_names=corpus.factor_names, factor_mean=prep.mean_f, factor_scale=prep.scale_f, train_factors=corpus.factors,
+        representation=prep.rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
-        log_likelihood=np.array(result.history),
+        log_likelihood=np.array(result.history), state_counts=() if uniform else tuple(counts), basis=basis,
     )
+    return model, result
+
+
+def _check(corpus: Corpus, cfg: TrainConfig) -> None:
+    """Refuse settings and corpora that cannot be trained, naming the parameter, take and frames."""
+    if cfg.mode not in ("isolated", "embedded"):
+        raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
+    if cfg.basis not in KINDS + ("auto",):
+        raise ModelError(f"unknown basis {cfg.basis!r}; expected auto, {', '.join(KINDS)}")
+    n = cfg.n_states
+    if n is not None and (min(n) if isinstance(n, (tuple, list)) else n) < 1:
+        raise ModelError(f"--states must be at least 1, got {n}")
+    if isinstance(n, (tuple, list)) and len(n) != len(corpus.primitives):
+        raise ModelError(f"n_states gives {len(n)} counts for the corpus' {len(corpus.primitives)} primitives "
+                         f"({' '.join(corpus.primitives)})")
+    for name, value in (("--iterations", cfg.iterations), ("--kmeans", cfg.kmeans)):
+        if value < 0:
+            raise ModelError(f"{name} must be 0 or more, got {value}")
+    for name, value in (("--ridge", cfg.ridge), ("--ridge-nonlinear", cfg.ridge_nonlinear)):
+        if value is not None and not value >= 0:
+            raise ModelError(f"{name} must be ≥ 0, got {value}")
+    if cfg.rbf_width is not None and not cfg.rbf_width > 0:
+        raise ModelError(f"--rbf-width must be > 0, got {cfg.rbf_width}")
+    if not 0 <= cfg.var_floor < 1:
+        raise ModelError(f"--var-floor must be in [0, 1); got {cfg.var_floor}")
+    labelled = [t for t in corpus.takes if t.segments]
+    if not labelled:
+        raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
+    if n is not None:
+        count = dict(zip(corpus.primitives, n if isinstance(n, (tuple, list)) else [n] * len(corpus.primitives)))
+        for t in labelled:
+            for s in t.segments:
+                S = count[s.name]
+                if s.length < S:
+                    raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} "
+                                     f"frames; a {S}-state model needs at least {S} (fix the labels or use --states)")
+
+
+def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None,
+          report: Callable[[str], None] | None = None) -> Model:
+    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step of
+    the final fit, ``report(line)`` with the selection's table when basis, ridges or state counts are chosen.
+
+    What the config leaves open (n_states None, basis 'auto' with its ridges and width) is chosen by
+    leave-one-take-out joint-position error on the corpus (model.select); the model file keeps that table.
+    """
+    from .select import candidates, choose
+
+    cfg = config
+    _check(corpus, cfg)
+    prep = prepare(corpus, cfg)
+    cands = candidates(corpus, cfg, prep.regression)
+    selection: dict = {}
+    if len(cands) > 1:
+        best, selection = choose(prep, cfg, cands, fit_model)
+        if report:
+            from .model import format_selection
+
+            report(format_selection(selection))
+    else:
+        best = cands[0]
+    basis = Basis.fit(best.basis, prep.z, best.width_factor or 1.0) if prep.regression else Basis("none")
+    model, _ = fit_model(prep, cfg, best.counts, basis, best.ridge, best.ridge_nonlinear, progress)
+    if selection:
+        from dataclasses import replace
+
+        model = replace(model, selection=selection)
+    return model

@@ -101,10 +101,10 @@ def parse_request(model: Model, body: object) -> dict:
         bad = [p for p in seq if p not in model.primitives]
         if bad:
             raise BadRequest(f"unknown primitive {bad[0]!r}; the model has {', '.join(model.primitives)}")
-        if frames is not None and frames < len(seq) * model.n_states:
-            raise BadRequest(f"{frames} frames cannot hold the {len(seq) * model.n_states} states of that sequence")
-    elif frames is not None and frames < len(model.default_sequence) * model.n_states:
-        raise BadRequest(f"{frames} frames cannot hold the {len(model.default_sequence) * model.n_states} states of the sequence")
+        if frames is not None and frames < model.states_in(seq):
+            raise BadRequest(f"{frames} frames cannot hold the {model.states_in(seq)} states of that sequence")
+    elif frames is not None and frames < model.states_in(model.default_sequence):
+        raise BadRequest(f"{frames} frames cannot hold the {model.states_in(model.default_sequence)} states of the sequence")
     for key in ("baseline", "allow_extrapolation", "contact_ik"):
         if not isinstance(body.get(key, False), bool):
             raise BadRequest(f"'{key}' must be true or false")
