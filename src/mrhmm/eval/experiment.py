@@ -1,21 +1,25 @@
 """Evaluation: does the generated person catch the ball? Held-out takes, unseen balls, baselines, a report.
 
-Methods compared on the same cases, with the same metrics:
-* MRHMM: the model under test (regression on the factors);
+Methods compared on the same cases, with the same metrics (the registry METHODS; one entry a method):
+* MRHMM: the model under test (regression on the factors; basis, ridges and states as trained);
 * MRHMM + contact IK: the same, with the arms corrected so the hands meet the ball (mrhmm.contact);
-* plain HMM: the same training without regression (ξ = [1]);
+* plain HMM: the same training without regression (ξ = [1]), with the MRHMM's state counts;
 * nearest take: the training take with the closest standardised factors, time-warped primitive by
   primitive to the target's lengths;
 * k-NN blend: the k nearest takes, time-normalised primitive by primitive and blended with
-  inverse-distance weights.
-Metrics: joint-position RMSE (cm, forward kinematics), joint-angle RMSE (degrees, wrapped),
-hand-point-to-ball distance at the contact frame (the first frame of ``keep``), mean absolute jerk,
-and contact-time error when the durations come from the model.
+  inverse-distance weights;
+* RBF interpolation, contextual ProMP, GP regression: the practitioners' methods over time-normalised takes
+  (eval.baselines), each with its one setting chosen by leave-one-take-out on the training takes only.
+Every method is given the reference's primitive lengths. Metrics: joint-position RMSE (cm, forward kinematics),
+joint-angle RMSE (degrees, wrapped), hand-point-to-ball distance at the contact frame (the first frame of ``keep``),
+mean absolute jerk, foot skating (metrics.foot_skating), and contact-time error when the durations come from the
+model. Per case the MRHMM is paired with every other method: on how many cases its error is lower.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -27,10 +31,8 @@ from ..io.corpus import Corpus, Take
 from ..model.model import Model
 from ..model.train import TrainConfig, train
 from ..motion.motion import Motion
-from .baselines import knn_blend
+from .baselines import REGRESSORS, FittedRegressor, fit_regressor, knn_blend
 from .metrics import per_joint_rmse, score
-
-METHODS = ("MRHMM", "MRHMM + contact IK", "plain HMM", "nearest take", "k-NN blend")
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,23 +48,77 @@ class Case:
     inside: bool = True
 
 
-def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], unit_cm: float, k: int) -> tuple[dict, Motion]:
-    """Every method's Scores on one case, plus the contact-time error (frames) with model durations; and the MRHMM's motion."""
-    factors = dict(zip(mr.factor_names, case.factors))
-    catch, _ = catch_of(mr.factor_names, case.factors)
+@dataclass(frozen=True, eq=False)
+class Trained:
+    """Everything the methods are built from for one training set: the MRHMM, the plain HMM, the training takes, k of
+    the k-NN blend, and the practitioners' methods fitted on those takes (by name)."""
+
+    mr: Model
+    plain: Model
+    takes: list[Take]
+    k: int
+    regressors: dict[str, FittedRegressor] = field(default_factory=dict)
+
+    @classmethod
+    def on(cls, corpus: Corpus, config: TrainConfig, k: int, unit_cm: float, model: Model | None = None) -> Trained:
+        """Train every method on ``corpus`` (``model``: the MRHMM, if already trained with ``config``)."""
+        mr = model if model is not None else train(corpus, config)
+        plain = train(corpus, replace(config, regression=False, n_states=mr.counts))
+        takes = list(corpus.takes)
+        seq = mr.default_sequence
+        regs = {name: fit_regressor(name, mr, [t for t in takes if t.sequence == seq], seq, unit_cm) for name in REGRESSORS}
+        return cls(mr, plain, takes, k, regs)
+
+
+def _generated(model: Model, case: Case):
+    return generate_catch(model, dict(zip(model.factor_names, case.factors)), sequence=case.sequence,
+                          primitive_frames=case.lengths, allow_extrapolation=True)
+
+
+def _contact_ik(tr: Trained, case: Case) -> Motion:
+    gen = _generated(tr.mr, case)
+    return correct_contact(gen.motion, gen.segments, catch_of(tr.mr.factor_names, case.factors)[0])
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the evaluation: ``motion(trained, case)`` generates the case at its primitive lengths; ``timing``
+    gives the model whose own durations are checked against the reference's contact frame (None: not a duration model)."""
+
+    name: str
+    motion: Callable[[Trained, Case], Motion]
+    timing: Callable[[Trained], Model] | None = None
+
+
+#: the methods compared, in table order; REFERENCE is paired against every other one
+METHODS: list[Method] = [
+    Method("MRHMM", lambda tr, c: _generated(tr.mr, c).motion, lambda tr: tr.mr),
+    Method("MRHMM + contact IK", _contact_ik),
+    Method("plain HMM", lambda tr, c: _generated(tr.plain, c).motion, lambda tr: tr.plain),
+    Method("nearest take", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, 1)),
+    Method("k-NN blend", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, min(tr.k, len(tr.takes)))),
+    *[Method(name, lambda tr, c, name=name: tr.regressors[name].motion(c.factors, c.lengths)) for name in REGRESSORS],
+]
+REFERENCE = "MRHMM"
+
+
+def method_names() -> list[str]:
+    return [m.name for m in METHODS]
+
+
+def run_methods(case: Case, trained: Trained, unit_cm: float) -> dict:
+    """Every method's Scores on one case, and the contact-time error (frames) of each duration model's own timing."""
+    catch, _ = catch_of(trained.mr.factor_names, case.factors)
     out: dict = {}
-    gens = {}
-    for name, model in (("MRHMM", mr), ("plain HMM", plain)):
-        gens[name] = gen = generate_catch(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
-        out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm)
-        free = generate_catch(model, factors, sequence=case.sequence, allow_extrapolation=True)
-        out[f"{name} contact-time error (frames)"] = float(free.contact_frame - case.contact) if free.contact_frame is not None else None
-    fixed = correct_contact(gens["MRHMM"].motion, gens["MRHMM"].segments, catch)
-    out["MRHMM + contact IK"] = score(fixed, case.reference, case.contact, catch, unit_cm)
-    for name, kk in (("nearest take", 1), ("k-NN blend", k)):
-        out[name] = score(knn_blend(mr, train_takes, case.factors, case.sequence, case.lengths, min(kk, len(train_takes))),
-                          case.reference, case.contact, catch, unit_cm)
-    return out, gens["MRHMM"].motion
+    for method in METHODS:
+        out[method.name] = score(method.motion(trained, case), case.reference, case.contact, catch, unit_cm)
+        if method.timing is not None:
+            model = method.timing(trained)
+            free = generate_catch(model, dict(zip(model.factor_names, case.factors)), sequence=case.sequence,
+                                  allow_extrapolation=True)
+            out[f"{method.name} contact-time error (frames)"] = (float(free.contact_frame - case.contact)
+                                                                 if free.contact_frame is not None else None)
+    return out
 
 
 def take_case(take: Take) -> Case:
@@ -99,16 +155,48 @@ def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
     return cases
 
 
+def paired(results: list[dict], metric: str) -> dict[str, dict]:
+    """Per method other than REFERENCE: on how many cases REFERENCE's ``metric`` is lower (ties count for neither),
+    and the two-sided Wilcoxon signed-rank p-value of the paired differences (None for fewer than 6 cases)."""
+    from scipy.stats import wilcoxon
+
+    out = {}
+    ref = np.array([getattr(r[REFERENCE], metric) for r in results])
+    for name in method_names():
+        if name == REFERENCE:
+            continue
+        other = np.array([getattr(r[name], metric) for r in results])
+        diff = ref - other
+        p = None
+        if len(diff) >= 6 and np.any(diff != 0):
+            p = float(wilcoxon(ref, other).pvalue)
+        out[name] = {"better": int(np.sum(diff < 0)), "worse": int(np.sum(diff > 0)), "cases": len(diff), "wilcoxon_p": p}
+    return out
+
+
 def summarise(results: list[dict]) -> dict:
-    """Mean of every metric per method over the cases."""
+    """Mean of every metric per method over the cases (and the median hands-to-ball distance), the contact-time error
+    of the duration models, and the paired comparison of REFERENCE with every other method."""
     out = {}
     for m in METHODS:
-        rows = [r[m] for r in results]
-        out[m] = {key: float(np.mean([getattr(s, key) for s in rows])) for key in asdict(rows[0])}
-    for m in ("MRHMM", "plain HMM"):
-        errs = [r[f"{m} contact-time error (frames)"] for r in results if r[f"{m} contact-time error (frames)"] is not None]
-        out[m]["contact_time_mae_frames"] = float(np.mean(np.abs(errs))) if errs else None
+        rows = [r[m.name] for r in results]
+        out[m.name] = {key: float(np.mean([getattr(s, key) for s in rows])) for key in asdict(rows[0])}
+        out[m.name]["contact_cm_median"] = float(np.median([s.contact_cm for s in rows]))
+        if m.timing is not None:
+            key = f"{m.name} contact-time error (frames)"
+            errs = [r[key] for r in results if r[key] is not None]
+            out[m.name]["contact_time_mae_frames"] = float(np.mean(np.abs(errs))) if errs else None
+    out["paired"] = {"position_rmse": paired(results, "position_rmse"), "contact_cm": paired(results, "contact_cm")}
     return out
+
+
+def _settings(trained: Trained) -> dict:
+    """The settings each method's leave-one-take-out chose (for the report)."""
+    mr = trained.mr
+    return {"MRHMM": {"basis": mr.basis.kind, "states": list(mr.counts), "ridge": mr.settings.get("ridge_used", mr.settings.get("ridge")),
+                      "ridge_nonlinear": mr.settings.get("ridge_nonlinear_used"),
+                      "rbf_width": mr.basis.width if mr.basis.kind == "rbf" else None},
+            **{name: {"setting": r.setting, "loto_cm": r.loto_cm} for name, r in trained.regressors.items()}}
 
 
 def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 20, seed: int = 0, k: int = 3,
@@ -122,32 +210,34 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
         raise MrhmmError(f"{corpus.root}: evaluation needs the catch factors {', '.join(FACTOR_NAMES)}")
     if n_balls < 1 or k < 1:
         raise MrhmmError(f"--balls and k must be at least 1, got {n_balls} and {k}")
-    if len(corpus.takes) < 3:
-        raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 3 takes, found {len(corpus.takes)}")
+    if len(corpus.takes) < 4:
+        raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 4 takes (each baseline chooses its setting "
+                         f"by leave-one-take-out inside every fold), found {len(corpus.takes)}")
     unit = unit_cm if unit_cm is not None else float(corpus.meta.get("unit_cm", 1.0))
-    plain_cfg = replace(config, regression=False)
-    loto, loto_joint = [], []
+    loto, loto_joint, loto_settings = [], [], []
     for n, take in enumerate(corpus.takes):
         rest = corpus.subset([i for i in range(len(corpus.takes)) if i != n])
-        mr, plain = train(rest, config), train(rest, plain_cfg)
+        trained = Trained.on(rest, config, k, unit)
         case = take_case(take)
-        res, motion = run_methods(case, mr, plain, list(rest.takes), unit, k)
+        res = run_methods(case, trained, unit)
         res["case"], res["factors"] = case.name, case.factors.tolist()
         loto.append(res)
-        loto_joint.append(per_joint_rmse(motion, case.reference, unit))
+        loto_settings.append(_settings(trained))
+        loto_joint.append(per_joint_rmse(_generated(trained.mr, case).motion, case.reference, unit))
     report = {"corpus": str(corpus.root), "takes": len(corpus.takes), "frames": corpus.n_frames, "unit_cm": unit,
-              "config": asdict(config), "k": k, "loto": {"cases": loto, "mean": summarise(loto)},
+              "config": asdict(config), "k": k, "methods": method_names(),
+              "loto": {"cases": loto, "mean": summarise(loto), "settings": loto_settings},
               "joints": list(corpus.takes[0].motion.normalized().skeleton.names),
               "per_joint_rmse_cm": np.mean(loto_joint, axis=0).tolist()}
     if corpus.meta.get("generator") == "mrhmm.synth":
-        mr = model if model is not None else train(corpus, config)
-        plain = train(corpus, plain_cfg)
+        trained = Trained.on(corpus, config, k, unit, model)
         unseen = []
         for case in unseen_cases(corpus, n_balls, seed):
-            res, _ = run_methods(case, mr, plain, list(corpus.takes), unit, k)
+            res = run_methods(case, trained, unit)
             res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
             unseen.append(res)
         report["unseen"] = {
+            "settings": _settings(trained),
             "inside": {"cases": [r for r in unseen if r["inside"]], "mean": summarise([r for r in unseen if r["inside"]])},
             "outside": {"cases": [r for r in unseen if not r["inside"]], "mean": summarise([r for r in unseen if not r["inside"]])},
         }

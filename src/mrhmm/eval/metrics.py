@@ -83,7 +83,8 @@ def mean_abs_jerk(motion: Motion, unit_cm: float = 1.0) -> float:
 
 @dataclass(frozen=True)
 class Scores:
-    """One method on one case: RMSEs (cm, degrees), contact distance (cm), jerk (m/s³) of generated and reference."""
+    """One method on one case: RMSEs (cm, degrees), contact distance (cm), jerk (m/s³) and foot skating (cm/frame) of
+    generated and reference."""
 
     position_rmse: float
     pose_rmse: float
@@ -91,6 +92,8 @@ class Scores:
     contact_cm: float
     jerk: float
     jerk_reference: float
+    foot_skating: float = 0.0
+    foot_skating_reference: float = 0.0
 
 
 def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: float) -> Scores:
@@ -98,4 +101,11 @@ def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: fl
     pg, pr = gen.positions(), ref.positions()
     return Scores(float(_rmse(pg, pr)) * unit_cm, float(_rmse(pg - pg[:, :1], pr - pr[:, :1])) * unit_cm, angle_rmse(gen, ref),
                   contact_distance(gen, contact, point, unit_cm), _jerk(pg, gen.frame_time) * unit_cm / 100.0,
-                  _jerk(pr, ref.frame_time) * unit_cm / 100.0)
+                  _jerk(pr, ref.frame_time) * unit_cm / 100.0, *_skating(gen, ref, unit_cm))
+
+
+def _skating(gen: Motion, ref: Motion, unit_cm: float) -> tuple[float, float]:
+    """Foot skating of the generated motion and of the reference (NaN where the skeleton has no feet)."""
+    if not all(f in gen.skeleton.names for f in FEET):
+        return float("nan"), float("nan")
+    return foot_skating(gen, unit_cm), foot_skating(ref, unit_cm)

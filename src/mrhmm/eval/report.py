@@ -11,23 +11,46 @@ import numpy as np
 from .._atomic import write_text_atomic
 from ..io.corpus import Corpus
 from ..model.model import Model
-from .experiment import METHODS
+from .experiment import REFERENCE, method_names
 from .metrics import Scores
 from .plots import make_plots
 
 
 def table(mean: dict) -> str:
-    """A markdown table of the methods' mean metrics."""
-    lines = ["| method | joint position RMSE (cm) | pose RMSE, root-relative (cm) | joint angle RMSE (°) | hands to ball at contact (cm) "
-             "| jerk (m/s³) | contact-time error (frames) |", "|---|---|---|---|---|---|---|"]
-    ref_jerk = mean["MRHMM"]["jerk_reference"]
-    for m in METHODS:
+    """A markdown table of the methods' mean metrics, with the paired comparison against REFERENCE per case."""
+    lines = ["| method | joint position RMSE (cm) | pose RMSE, root-relative (cm) | joint angle RMSE (°) "
+             "| hands to ball at contact, mean / median (cm) | jerk (m/s³) | foot skating (cm/frame) "
+             f"| contact-time error (frames) | {REFERENCE} lower joint RMSE / hands to ball (cases) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    ref = mean[REFERENCE]
+    pairs = mean.get("paired", {})
+    for m in method_names():
         s = mean[m]
         ct = s.get("contact_time_mae_frames")
-        lines.append(f"| {m} | {s['position_rmse']:.1f} | {s['pose_rmse']:.1f} | {s['angle_rmse']:.1f} | {s['contact_cm']:.1f} | {s['jerk']:.1f} | "
-                     f"{'' if ct is None else f'{ct:.1f}'} |")
-    lines.append(f"| *recorded / ground truth* | 0 | 0 | 0 | — | {ref_jerk:.1f} | 0 |")
+        vs = ""
+        if m != REFERENCE and pairs:
+            j, h = pairs["position_rmse"][m], pairs["contact_cm"][m]
+            p = f" (p = {j['wilcoxon_p']:.1g})" if j["wilcoxon_p"] is not None else ""
+            vs = f"{j['better']} / {h['better']} of {j['cases']}{p}"
+        lines.append(f"| {m} | {s['position_rmse']:.2f} | {s['pose_rmse']:.2f} | {s['angle_rmse']:.1f} | "
+                     f"{s['contact_cm']:.1f} / {s['contact_cm_median']:.1f} | {s['jerk']:.1f} | {s['foot_skating']:.3f} | "
+                     f"{'' if ct is None else f'{ct:.1f}'} | {vs} |")
+    lines.append(f"| *recorded / ground truth* | 0 | 0 | 0 | — | {ref['jerk_reference']:.1f} | {ref['foot_skating_reference']:.3f} "
+                 "| 0 | |")
     return "\n".join(lines)
+
+
+def settings_text(settings: dict) -> str:
+    """One line per method: the setting its leave-one-take-out chose, and the errors of those it tried."""
+    mr = settings["MRHMM"]
+    out = [f"* MRHMM: basis {mr['basis']}, states {' '.join(map(str, mr['states']))}, ridge {mr['ridge']:.3g}"
+           + (f", nonlinear ridge {mr['ridge_nonlinear']:.3g}" if mr.get("ridge_nonlinear") is not None else "")
+           + (f", radial width {mr['rbf_width']:.3g}" if mr.get("rbf_width") is not None else "")]
+    for name, r in settings.items():
+        if name != "MRHMM":
+            tried = ", ".join(f"{k} {v:.2f}" for k, v in r["loto_cm"].items())
+            out.append(f"* {name}: {r['setting']} (leave-one-take-out joint RMSE, cm: {tried})")
+    return "\n".join(out)
 
 
 def _jsonable(obj):
@@ -49,12 +72,20 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
     plots = make_plots(report, corpus, out, model)
     n = report["takes"]
     md = [f"# mrhmm evaluation: {report['corpus']}", "",
-          f"{n} takes, {report['frames']} frames. Methods: MRHMM (the paper's model with mrhmm's defaults), the plain HMM "
-          "without regression, the nearest take time-warped primitive by primitive, and the inverse-distance blend of the "
-          f"{report['k']} nearest takes. Durations are the reference's own (so frames align); the contact-time error is "
-          "measured separately with the model's durations.", "",
+          f"{n} takes, {report['frames']} frames. Methods: MRHMM (mrhmm's defaults: basis, ridges and states per primitive "
+          "chosen by leave-one-take-out on the training takes), the plain HMM without regression, the nearest take "
+          f"time-warped primitive by primitive, the inverse-distance blend of the {report['k']} nearest takes, and the "
+          "practitioners' methods over takes time-normalised at their label boundaries: RBF interpolation (scipy, "
+          "degree-1 polynomial), contextual ProMP (movement_primitives weights conditioned on the factors by their joint "
+          "Gaussian) and GP regression (scikit-learn). Each baseline's one setting (RBF kernel, ProMP weights per channel, "
+          "GP kernel) is chosen by leave-one-take-out on the training takes only, never on the test cases. Every method "
+          "is given the reference's primitive lengths (so frames align); the contact-time error is measured separately "
+          "with the model's own durations. The last column: on how many cases the MRHMM's joint RMSE / hands-to-ball "
+          "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE).", "",
           "## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.", "",
           table(report["loto"]["mean"]), ""]
+    if "unseen" in report:
+        md += ["Settings chosen on all takes (for the unseen balls):", "", settings_text(report["unseen"]["settings"]), ""]
     if n < 8:
         md += [f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
                "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
