@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mrhmm.motion.skeleton import Skeleton
+
 SHARED = Path(__file__).resolve().parents[2] / "shared"  # the project's shared/ folder, beside the repository
 CMU = sorted((SHARED / "data" / "cmu").glob("*.bvh"))  # empty where shared/ is absent: those tests skip
 NO_SHARED = f"needs the CMU files of {SHARED / 'data' / 'cmu'} (the shared/ folder beside the repository)"
@@ -95,3 +97,45 @@ def three_missing() -> str | None:
 
 
 needs_three = pytest.mark.skipif(three_missing() is not None, reason=f"{three_missing()}")
+
+
+ROOT = Skeleton(("Root",), (-1,), np.zeros((1, 3)), (("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),),
+                (0,), np.array([[0.0, 10.0, 0.0]]))
+
+
+def known_model(rng, n_prims=2, S=3, D=6, m=2, k=None):
+    """True regression matrices H (P·S, D, k) for the static features, well-separated state means (k = m + 1: linear)."""
+    k = m + 1 if k is None else k
+    H = np.zeros((n_prims * S, D, k))
+    H[:, :, 0] = rng.uniform(-40, 40, (n_prims * S, D))
+    H[:, :, 1:] = rng.uniform(-8, 8, (n_prims * S, D, k - 1))
+    return H
+
+
+def sample_corpus(folder, rng, H, n_takes=24, S=3, noise=0.3, durations=(5, 8), basis=None):
+    """Takes of primitives a, b whose static vectors are H_s ξ + noise, state durations drawn from ``durations``;
+    ξ = [1, z] of the standardised factors z, or ``basis.features(z)`` (a mrhmm.model.basis.Basis)."""
+    from mrhmm import Corpus, Motion, Segment, write_bvh, write_lab
+    from mrhmm.io.corpus import write_takes_csv
+
+    folder.mkdir(parents=True, exist_ok=True)
+    factors = rng.normal(0, 1, (n_takes, 2)) * [20.0, 5.0] + [100.0, -3.0]
+    mean, scale = factors.mean(axis=0), factors.std(axis=0)
+    rows = []
+    for n, v in enumerate(factors):
+        z = (v - mean) / scale
+        xi = np.concatenate([[1.0], z]) if basis is None else basis.features(z)
+        statics, segs = [], []
+        for p, name in enumerate(("a", "b")):
+            start = sum(len(s) for s in statics)
+            for k in range(S):
+                d = int(rng.integers(durations[0], durations[1]))
+                statics.append(np.tile(H[p * S + k] @ xi, (d, 1)) + rng.normal(0, noise, (d, H.shape[1])))
+            segs.append(Segment(start, sum(len(s) for s in statics), name))
+        c = np.concatenate(statics)
+        values = np.concatenate([c[:, 3:], c[:, :3]], axis=1)  # static layout is [angles | root position]
+        write_bvh(Motion(ROOT, values, 1 / 30, "0.0333333"), folder / f"t{n}.bvh")
+        write_lab(segs, 1 / 30, folder / f"t{n}.lab")
+        rows.append((f"t{n}", f"t{n}.bvh", f"t{n}.lab", v.tolist()))
+    write_takes_csv(folder / "takes.csv", rows, ["f1", "f2"])
+    return Corpus.load(folder), mean, scale

@@ -5,47 +5,13 @@ import warnings
 import numpy as np
 import pytest
 
-from mrhmm import Corpus, ModelError, Motion, Segment, write_bvh, write_lab
-from mrhmm.io.corpus import write_takes_csv
+from _helpers import known_model, sample_corpus
+
+from mrhmm import ModelError
 from mrhmm.model.train import TrainConfig, TrainingChains, equal_split, fit, train
 from mrhmm.motion.features import fit_representation
-from mrhmm.motion.skeleton import Skeleton
 
 PAPER = {"basis": "linear", "n_states": 3, "ridge": 1e-3}  # the paper's model, as mrhmm trained it before issue #14
-ROOT = Skeleton(("Root",), (-1,), np.zeros((1, 3)), (("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),),
-                (0,), np.array([[0.0, 10.0, 0.0]]))
-
-
-def known_model(rng, n_prims=2, S=3, D=6, m=2):
-    """True regression matrices H (P·S, D, m+1) for the static features, well-separated state means."""
-    H = np.zeros((n_prims * S, D, m + 1))
-    H[:, :, 0] = rng.uniform(-40, 40, (n_prims * S, D))
-    H[:, :, 1:] = rng.uniform(-8, 8, (n_prims * S, D, m))
-    return H
-
-
-def sample_corpus(folder, rng, H, n_takes=24, S=3, noise=0.3, durations=(5, 8)):
-    """Takes of primitives a, b whose static vectors are H_s ξ + noise, state durations drawn from ``durations``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    factors = rng.normal(0, 1, (n_takes, H.shape[2] - 1)) * [20.0, 5.0] + [100.0, -3.0]
-    mean, scale = factors.mean(axis=0), factors.std(axis=0)
-    rows = []
-    for n, v in enumerate(factors):
-        xi = np.concatenate([[1.0], (v - mean) / scale])
-        statics, segs = [], []
-        for p, name in enumerate(("a", "b")):
-            start = sum(len(s) for s in statics)
-            for k in range(S):
-                d = int(rng.integers(durations[0], durations[1]))
-                statics.append(np.tile(H[p * S + k] @ xi, (d, 1)) + rng.normal(0, noise, (d, H.shape[1])))
-            segs.append(Segment(start, sum(len(s) for s in statics), name))
-        c = np.concatenate(statics)
-        values = np.concatenate([c[:, 3:], c[:, :3]], axis=1)  # static layout is [angles | root position]
-        write_bvh(Motion(ROOT, values, 1 / 30, "0.0333333"), folder / f"t{n}.bvh")
-        write_lab(segs, 1 / 30, folder / f"t{n}.lab")
-        rows.append((f"t{n}", f"t{n}.bvh", f"t{n}.lab", v.tolist()))
-    write_takes_csv(folder / "takes.csv", rows, ["f1", "f2"])
-    return Corpus.load(folder), mean, scale
 
 
 def sample_segments(rng, H, var, stay, n_takes=120):

@@ -8,10 +8,12 @@ With z = (v − mean) / scale the standardised factors (m,):
 * ``none``      ξ = [1] (the plain HMM).
 
 The M-step minimises Σ_t γ_t |o_t − H ξ|²_U⁻¹ + G · tr(H P Hᵀ) with the penalty P of :meth:`Basis.penalty`: λ on the
-linear terms, λ_nl on the quadratic terms, and for ``rbf`` λ_nl·K on the radial block (K_jl = φ(c_j, c_l)). That
-makes the radial part a kernel ridge regression: for one frame per take its minimiser is exactly the posterior mean of
-a Gaussian process with kernel φ and a linear mean function (weights w = (K + λ_nl/G·…)⁻¹ residuals), evaluated
-through the same sufficient statistics the paper's M-step uses.
+linear terms, λ_nl on the quadratic terms, and for ``rbf`` λ_nl·K on the radial block (K_jl = φ(c_j, c_l)). That makes
+the radial part a kernel ridge regression — the RKHS norm wᵀKw of f = Σ_j w_j φ(·, c_j) — and kernel ridge regression
+is the posterior mean of a Gaussian process: with one frame per take, λ = 0 on the linear terms and centres on the
+takes, μ(v) is exactly the GP mean with kernel φ, noise variance λ_nl and a linear mean function with a flat prior
+(tests/test_regression.py checks this against the GP formula). λ on the linear terms shrinks that mean function less
+than λ_nl shrinks the radial part, which is what the leave-one-take-out search usually prefers.
 """
 
 from __future__ import annotations
@@ -67,9 +69,10 @@ class Basis:
             parts.append(np.exp(-0.5 * d2 / self.width**2))
         return np.concatenate(parts, axis=-1)
 
-    def penalty(self, m: int, ridge: float, ridge_nonlinear: float | None = None) -> np.ndarray:
+    def penalty(self, m: int, ridge: float, ridge_nonlinear: float | None = None, jitter: float = 1e-4) -> np.ndarray:
         """The penalty P (k, k): 0 on the bias, ``ridge`` on z, ``ridge_nonlinear`` (default ``ridge``) on the rest
-        (times K, the centres' kernel matrix, for 'rbf')."""
+        (times K + jitter·I, the centres' kernel matrix, for 'rbf': K of a wide kernel is nearly singular, and the
+        small ridge on the radial weights keeps the solve well conditioned)."""
         nl = ridge if ridge_nonlinear is None else ridge_nonlinear
         lin = self.n_linear(m)
         k = lin + (m * (m + 1) // 2 if self.kind == "quadratic" else len(self.centres) if self.kind == "rbf" else 0)
@@ -80,12 +83,12 @@ class Basis:
             idx = np.arange(lin, k)
             P[idx, idx] = nl
         elif self.kind == "rbf":
-            P[lin:, lin:] = nl * self.kernel_matrix()
+            P[lin:, lin:] = nl * self.kernel_matrix(jitter)
         return P
 
-    def kernel_matrix(self) -> np.ndarray:
-        """K (M, M) = φ(c_j, c_l) with a 1e-8 jitter on the diagonal (K of near-coincident centres is singular)."""
-        return self.features(self.centres)[:, -len(self.centres):] + 1e-8 * np.eye(len(self.centres))
+    def kernel_matrix(self, jitter: float = 0.0) -> np.ndarray:
+        """K (M, M) = φ(c_j, c_l), plus ``jitter`` on the diagonal."""
+        return self.features(self.centres)[:, -len(self.centres):] + jitter * np.eye(len(self.centres))
 
     def to_meta(self) -> dict:
         return {"kind": self.kind, "width": self.width, "centres": self.centres.tolist()}

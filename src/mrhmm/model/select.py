@@ -5,8 +5,8 @@ the sufficient statistics G_n(i) = Σ_t γ_t(i) and S_n(i) = Σ_t γ_t(i) o_t. L
 least squares is re-solved in closed form from the other takes' statistics, for every ridge pair at once:
     H_i^(−h) = [Σ_{n≠h} S_n ξ_nᵀ] [Σ_{n≠h} G_n ξ_n ξ_nᵀ + (Σ_{n≠h} G_n) P]⁻¹,
 with the radial centres (and width) of the basis refitted without take h. Take h is then regenerated from its own
-factors with its labelled primitive lengths (state durations from the all-takes duration model, MLPG with the
-all-takes variances) and scored by joint-position RMSE (cm, forward kinematics) against its recording; the
+factors with its labelled primitive lengths (state durations regressed without take h, MLPG with the all-takes
+variances) and scored by joint-position RMSE (cm, forward kinematics) against its recording; the
 candidate's score is the mean over takes. The state alignment γ of take h comes from the all-takes fit: the
 regression is cross-validated, the segmentation is not (a full refit per fold costs 14× more and moved the
 choice in none of our corpora).
@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -98,14 +98,15 @@ def candidates(corpus: Corpus, cfg, regression: bool) -> list[Candidate]:
     return out
 
 
-def _loto_scores(prep, model, stats, width_factor, pairs, refs, penalty_of) -> list[float]:
+def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs) -> list[float]:
     """Mean over labelled takes of the held-out joint-position RMSE (cm) for every (ridge, nonlinear ridge) pair."""
+    from .train import fit_durations, penalty_of
+
     corpus = prep.corpus
-    G, S1 = stats[0], stats[1]
+    G, S1, occ = result.stats[0], result.stats[1], result.stats[3]
     z = prep.z
     m = z.shape[1]
     N, S = G.shape
-    xi_full = model.xi(corpus.factors)
     rep, unit = model.representation, float(corpus.meta.get("unit_cm", 1.0))
     names = [f"state {i}" for i in range(S)]
     errs = np.zeros((len(pairs), len(refs)))
@@ -118,7 +119,12 @@ def _loto_scores(prep, model, stats, width_factor, pairs, refs, penalty_of) -> l
         A = np.einsum("ns,nk,nl->skl", G[keep], Xk, Xk)
         B = np.einsum("nsd,nk->sdk", S1[keep], Xk)
         w = G[keep].sum(axis=0)
-        ids, dur = state_plan(model, xi_full[h], take.sequence, None, [s.length for s in take.segments])
+        # durations refitted without take h (on the fold's basis, at the EM's ridges): a basis centred on take h
+        # would otherwise recall its own state durations
+        d = fit_durations(result.seg, occ, xi, S, cfg, corpus.primitives, model.counts,
+                          penalty_of(basis, m, mid.ridge, mid.ridge_nonlinear), keep)
+        fold = replace(model, dur_H=d.H, dur_var=d.var, dur_contexts=d.contexts, dur_ctx_H=d.ctx_H, dur_ctx_var=d.ctx_var)
+        ids, dur = state_plan(fold, xi[h], take.sequence, None, [s.length for s in take.segments])
         frames = np.repeat(np.arange(len(ids)), dur)
         var = model.var[ids][frames]
         for q, (lam, nl) in enumerate(pairs):
@@ -141,8 +147,6 @@ def _solve(A, B, w, penalty, names):
 
 def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Candidate, dict]:
     """The candidate with the lowest leave-one-take-out RMSE, and the table of all (JSON-ready, for the model file)."""
-    from .train import penalty_of
-
     t0 = time.perf_counter()
     corpus = prep.corpus
     labelled = [n for n, t in enumerate(corpus.takes) if t.segments]
@@ -166,9 +170,9 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
             scored.extend((c, float("inf")) for c in group)
             continue
         if not prep.regression:
-            scores = _loto_scores(prep, model, result.stats, wf, [(mid.ridge, None)], refs, penalty_of) * len(group)
+            scores = _loto_scores(prep, cfg, model, result, wf, [(mid.ridge, None)], mid, refs) * len(group)
         else:
-            scores = _loto_scores(prep, model, result.stats, wf, [(c.ridge, c.ridge_nonlinear) for c in group], refs, penalty_of)
+            scores = _loto_scores(prep, cfg, model, result, wf, [(c.ridge, c.ridge_nonlinear) for c in group], mid, refs)
         scored.extend(zip(group, scores))
     best = min(scored, key=lambda cs: cs[1])[0]
     table = [{"states": " ".join(map(str, c.counts)), "states_rule": c.states, "basis": c.basis, "ridge": c.ridge,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import warnings
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -186,6 +186,7 @@ class Fit:
     occ: np.ndarray
     history: list[float]
     stats: tuple | None = None
+    seg: TrainingChains | None = None
 
 
 def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
@@ -286,8 +287,9 @@ class Durations:
 
 def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total: int, cfg: TrainConfig,
                   primitives: tuple[str, ...] = (), counts: tuple[int, ...] | None = None,
-                  penalty: float | np.ndarray | None = None) -> Durations:
-    """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1]).
+                  penalty: float | np.ndarray | None = None, keep: np.ndarray | None = None) -> Durations:
+    """Per state a duration Gaussian over its visits' expected frames, mean regressed on ξ (or on [1]); ``keep``
+    (takes,) bool: the visits of these takes only (model.select's leave-one-take-out).
 
     A primitive that appears twice in a take (``stay`` opens and closes a catch-and-throw) gets a model per
     occurrence too: pooled, the opening stay would inherit half the closing one's length.
@@ -297,25 +299,26 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
         counts = (cfg.n_states,) * len(primitives)
     first = np.concatenate([[0], np.cumsum(counts)]).astype(int)
     take_of_pos = np.repeat(seg.take, np.diff(seg.chain))
+    used = np.ones(len(seg.states), dtype=bool) if keep is None else keep[take_of_pos]
     k = xi.shape[1]
     dxi = xi if cfg.duration_regression else xi[:, :1]
     H = np.zeros((n_total, k))
     var = np.ones(n_total)
     for s in range(n_total):
-        rows = np.flatnonzero(seg.states == s)
+        rows = np.flatnonzero((seg.states == s) & used)
         coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], penalty, f"the duration of state {s}")
         H[s, : len(coef)] = coef
     S = max(counts) if len(counts) else 0
     contexts, ctx_H, ctx_var = [], [], []
     occurrence = seg.occurrence if seg.occurrence is not None else np.zeros(len(seg.states), dtype=int)
     for p, name in enumerate(primitives):
-        mine = (seg.states >= first[p]) & (seg.states < first[p + 1])
+        mine = (seg.states >= first[p]) & (seg.states < first[p + 1]) & used
         if not mine.any() or occurrence[mine].max() == 0:
             continue
         for j in range(int(occurrence[mine].max()) + 1):
             h, v = np.zeros((S, k)), np.ones(S)
             for kk in range(counts[p]):
-                rows = np.flatnonzero((seg.states == first[p] + kk) & (occurrence == j))
+                rows = np.flatnonzero((seg.states == first[p] + kk) & (occurrence == j) & used)
                 if len(rows) < 3:
                     break
                 coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], penalty, f"the duration of {name}#{j}")
@@ -402,7 +405,7 @@ def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: 
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
         log_likelihood=np.array(result.history), state_counts=() if uniform else tuple(counts), basis=basis,
     )
-    return model, result
+    return model, replace(result, seg=seg)
 
 
 def _check(corpus: Corpus, cfg: TrainConfig) -> None:
@@ -466,7 +469,5 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     basis = Basis.fit(best.basis, prep.z, best.width_factor or 1.0) if prep.regression else Basis("none")
     model, _ = fit_model(prep, cfg, best.counts, basis, best.ridge, best.ridge_nonlinear, progress)
     if selection:
-        from dataclasses import replace
-
         model = replace(model, selection=selection)
     return model
