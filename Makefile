@@ -16,7 +16,7 @@ $(VENV)/.base: pyproject.toml package.json package-lock.json
 
 # The browser tests drive Debian's Chromium (installed with apt as root; never a downloaded browser).
 $(VENV)/.test: $(VENV)/.base
-	$(PIP) -e '.[test]'
+	$(PIP) -e '.[test,eval]'
 	command -v chromium >/dev/null || (apt-get update -qq && apt-get install -y -qq chromium)
 	touch $@
 

@@ -116,6 +116,16 @@ class Normalised:
         return self.model.representation.decode(static, self.model.frame_time, "baseline")
 
 
+def require_eval_extra() -> None:
+    """A clear error where the evaluation extra (movement_primitives, scikit-learn) is not installed."""
+    import importlib.util
+
+    missing = [pkg for mod, pkg in (("movement_primitives", "movement-primitives"), ("sklearn", "scikit-learn"))
+               if importlib.util.find_spec(mod) is None]
+    if missing:
+        raise MrhmmError(f"the baselines need {' and '.join(missing)}: pip install 'mrhmm[eval]'")
+
+
 @dataclass(frozen=True)
 class Regressor:
     """One practitioners' method: the settings tried; ``features(Y (N, L, D), setting)`` -> F (N, q), per take and so
@@ -240,6 +250,7 @@ def loto_rmse(norm: Normalised, method: Regressor, setting, unit_cm: float) -> f
 def fit_regressor(name: str, model: Model, takes: list[Take], sequence: tuple[str, ...], unit_cm: float) -> FittedRegressor:
     """Fit one of REGRESSORS on ``takes``, its setting chosen by leave-one-take-out on those takes only."""
     method = REGRESSORS[name]
+    require_eval_extra()
     if len(takes) < 3:
         raise MrhmmError(f"{name} needs at least 3 training takes to choose its setting, got {len(takes)}")
     norm = Normalised.of(model, takes, sequence)

@@ -31,13 +31,14 @@ from .model import state_means
 #: the grid 'auto' searches: per basis, (width factors, linear ridges, nonlinear ridges)
 GRID = {
     "linear": ((None,), (1e-3, 1e-2, 0.1, 1.0), (None,)),
-    "quadratic": ((None,), (1e-2, 0.1), (0.1, 1.0, 10.0)),
-    "rbf": ((1.0, 2.0), (1e-2, 0.1), (1e-3, 1e-2, 0.1)),
+    "quadratic": ((None,), (1e-2, 0.1), (0.1, 1.0)),
+    "rbf": ((1.0, 2.0), (1e-2, 0.1), (1e-3, 1e-2)),
 }
 #: explicit basis without a ridge: the paper's 1e-3 on the linear terms, 0.1 on the rest
 DEFAULT_RIDGE, DEFAULT_RIDGE_NONLINEAR = 1e-3, 0.1
-#: frames per state tried for per-primitive counts (besides the paper's 3 states on every primitive)
-FRAMES_PER_STATE = (3.0, 2.0)
+#: frames per state tried for per-primitive counts (besides the paper's 3 states on every primitive); one per 2 frames
+#: lost to one per 3 on every corpus we tried (more states than 14 takes can fit) and cost a third of the search
+FRAMES_PER_STATE = (3.0,)
 
 
 @dataclass(frozen=True)
