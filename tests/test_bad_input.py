@@ -132,10 +132,10 @@ def test_bad_model_files_and_far_factors(small_corpus, tmp_path, capsys):
     for bad in ("trunc.npz", "junk.npz"):
         assert_one_line(*run(["generate", str(tmp_path / bad), "-o", str(tmp_path / "g.bvh")], capsys), bad, "truncated or corrupted")
     out = tmp_path / "g.bvh"
-    out.write_text("keep me")
+    out.write_text("HIERARCHY keep me")
     assert_one_line(*run(["generate", str(good), "-o", str(out), "--position", "1000", "100", "40"], capsys),
                     "catch_x = 1000", "--allow-extrapolation")
-    assert out.read_text() == "keep me"
+    assert out.read_text() == "HIERARCHY keep me"
 
 
 # ---------------------------------------------------------------- property-based fuzzing of the readers

@@ -60,7 +60,7 @@ def test_range_warnings_and_refusal(model):
     gen = generate_catch(model, {"catch_x": hi[0] + 0.1 * (hi[0] - lo[0])})
     assert any("catch_x" in w and "outside the training range" in w for w in gen.warnings)
     assert any("Mahalanobis" in w for w in gen.warnings)
-    with pytest.raises(FactorError, match="far outside.*catch_x.*--allow-extrapolation"):
+    with pytest.raises(FactorError, match="far outside.*catch_x.*`allow_extrapolation`"):
         generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
     generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
     with pytest.raises(FactorError, match="unknown factor 'speed'"):

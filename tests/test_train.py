@@ -127,7 +127,7 @@ def test_plain_hmm_and_switches(tmp_path, rng):
 
 def test_too_few_takes_for_the_regression_is_reported(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=2)
-    with pytest.raises(ModelError, match="singular.*--ridge.*--no-regression"):
+    with pytest.raises(ModelError, match="singular.*`ridge`.*`no_regression`"):
         train(corpus, TrainConfig(ridge=0.0, iterations=1))
     train(corpus, TrainConfig(ridge=0.1, iterations=1))  # the suggested remedy works
 

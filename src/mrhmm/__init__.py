@@ -4,6 +4,8 @@ The pipeline: BVH / labels / corpus in -> features -> train (EM) -> generate (du
 video, evaluation. Everything a user needs is importable from here.
 """
 
+from . import _numba_cache  # noqa: F401  (before the kernels: a read-only install must start)
+from ._outputs import writing
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .generation.generate import Generation, generate, generate_detailed, write_generation
 from .generation.mlpg import mlpg
@@ -58,4 +60,5 @@ __all__ = [
     "write_bvh",
     "write_generation",
     "write_lab",
+    "writing",
 ]

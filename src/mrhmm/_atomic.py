@@ -1,36 +1,258 @@
-"""Atomic file writes: a temp file beside the target, fsync, then rename. A crash never leaves half a file.
+"""All-or-nothing file writes, the one writer of the package; every write first passes ``_outputs.check``.
 
-The one writer of the package: ``atomic_path`` for libraries that write to a file name (imageio,
-matplotlib), ``atomic_write`` for a file object, ``write_text_atomic`` for text.
+A set of outputs (one file, or BVH + labels + JSON, or a whole corpus) is written to temporaries beside
+their targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``), synced, then renamed over the targets, ``corpus.toml``
+and ``takes.csv`` last. For more than one file a journal (``.mrhmm-commit-PID-XXXXXXXX.json``, listing the
+renames) is written first, so that a run killed in the middle of its renames is finished by the next
+mrhmm that looks at the folder (``recover``): a reader sees the old set or the new one, never a mix.
+Temporaries left by a killed run are removed by that same look. New files get the umask's mode, a
+replaced file keeps its own; a backup (``NAME.bak``, ``.bak.1``, …, never overwritten) is kept where the
+rule asks for one.
+
+``write_files`` for contents in memory, ``staged`` / ``atomic_path`` for writers that want a file name
+(imageio, matplotlib), ``atomic_write`` for a file object, ``write_text_atomic`` for text.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
-import tempfile
-from collections.abc import Iterator
+import re
+import secrets
+import shutil
+import signal
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO
+
+from . import _outputs
+from .errors import MrhmmError
+
+_TMP = re.compile(r"\.mrhmm-(\d+)-[0-9a-f]{8}\.tmp")
+_JOURNAL = re.compile(r"^\.mrhmm-commit-(\d+)-[0-9a-f]{8}\.json$")
+_LAST = {"corpus.toml": 1, "takes.csv": 2}  # renamed last: a corpus exists once takes.csv does
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+_steps = 0
+
+
+def _step() -> None:
+    """Test hook for the kill -9 tests: MRHMM_TEST_KILL_AT=N kills this process at the N-th commit step
+    (each temporary written, the journal, each rename)."""
+    global _steps
+    at = os.environ.get("MRHMM_TEST_KILL_AT")
+    if at:
+        _steps += 1
+        if _steps == int(at):
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _write_error(target: Path, exc: OSError) -> MrhmmError:
+    return MrhmmError(f"{target}: cannot write: {exc.strerror or exc}")
+
+
+def _fsync_dir(folder: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def recover(folder: str | os.PathLike[str]) -> None:
+    """Finish the commits that a killed mrhmm left in ``folder`` and remove its orphan temporaries.
+
+    Quiet where the folder cannot be read or written (nothing to do there, or nothing we may do).
+    """
+    folder = Path(folder)
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    for name in names:
+        m = _JOURNAL.match(name)
+        if m and not _alive(int(m.group(1))):
+            journal = folder / name
+            with contextlib.suppress(OSError, ValueError, TypeError):
+                for tmp, target in json.loads(journal.read_text(encoding="utf-8")):
+                    if os.path.lexists(tmp):
+                        os.replace(tmp, target)
+                _fsync_dir(folder)
+                journal.unlink()
+    for name in names:
+        m = _TMP.search(name)
+        if name.startswith(".") and m and not _alive(int(m.group(1))):
+            with contextlib.suppress(OSError):
+                os.unlink(folder / name)
+
+
+def backup_path(path: Path) -> Path:
+    """The first free name of NAME.bak, NAME.bak.1, NAME.bak.2, …"""
+    backup = path.with_name(path.name + ".bak")
+    n = 0
+    while os.path.lexists(backup):
+        n += 1
+        backup = path.with_name(f"{path.name}.bak.{n}")
+    return backup
+
+
+def keep_backup(path: Path) -> Path:
+    """Keep the current ``path`` as its first free NAME.bak[.N] (a hard link where possible, so that the old
+    file itself is kept; created exclusively, so two runs never share a backup). Returns the backup."""
+    while True:
+        backup = backup_path(path)
+        try:
+            os.link(path, backup, follow_symlinks=True)
+            return backup
+        except FileExistsError:
+            continue
+        except OSError:
+            pass
+        try:
+            with open(path, "rb") as src, open(backup, "xb") as dst:
+                shutil.copyfileobj(src, dst)
+            shutil.copystat(path, backup)
+            return backup
+        except FileExistsError:
+            continue
+
+
+_last_backups: list[Path] = []
+
+
+def last_backups() -> list[Path]:
+    """The backups kept by the last ``write_files`` / ``staged`` commit of this process."""
+    return list(_last_backups)
+
+
+@contextlib.contextmanager
+def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None] | None = None) -> Iterator[list[Path]]:
+    """Temporaries for ``targets``: write them in the block; on leaving it they all replace their targets
+    (or, on an error, none does and the temporaries are removed). The output rule is applied first
+    (``_outputs.check``) and again, by content, once the temporaries are written."""
+    targets = [Path(t) for t in targets]
+    for folder in {t.parent for t in targets}:
+        recover(folder)
+    backups = _outputs.check(targets, kinds)
+    tmps: list[Path] = []
+    journal: Path | None = None
+    renamed = 0
+    try:
+        for t in targets:
+            try:
+                t.parent.mkdir(parents=True, exist_ok=True)
+                tmp = t.with_name(f".{t.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp{t.suffix}")
+                os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
+            except OSError as exc:
+                raise _write_error(t, exc) from None
+            tmps.append(tmp)
+        try:
+            yield list(tmps)
+        except OSError as exc:
+            where = next((t for t, tmp in zip(targets, tmps) if exc.filename and str(tmp) in str(exc.filename)), targets[0])
+            raise _write_error(where, exc) from None
+        for t, tmp in zip(targets, tmps):
+            if os.path.lexists(t) and t not in backups:  # the rule by content: a file of another kind
+                reason, _ = _outputs.protection(t, _outputs.kind_of_file(tmp))
+                if reason is not None:
+                    if not _outputs.policy().force:
+                        raise _outputs.OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")
+                    backups.append(t)
+            try:
+                with open(tmp, "rb+") as fh:  # the writer may have closed the file without syncing it
+                    os.fsync(fh.fileno())
+                if os.path.exists(t):
+                    os.chmod(tmp, os.stat(t).st_mode & 0o7777)
+            except OSError as exc:
+                raise _write_error(t, exc) from None
+            _step()
+        order = sorted(range(len(targets)), key=lambda i: _LAST.get(targets[i].name, 0))
+        _last_backups.clear()
+        for t in backups:
+            try:
+                _last_backups.append(keep_backup(t))
+            except OSError as exc:
+                raise MrhmmError(f"{t}: cannot keep a backup: {exc.strerror or exc}") from None
+        if len(targets) > 1:
+            last = targets[order[-1]].parent
+            journal = last / f".mrhmm-commit-{os.getpid()}-{secrets.token_hex(4)}.json"
+            pairs = [[os.path.abspath(tmps[i]), os.path.abspath(targets[i])] for i in order]
+            jtmp = journal.with_name(f".{journal.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp")
+            try:
+                with open(jtmp, "w", encoding="utf-8") as fh:
+                    json.dump(pairs, fh)
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                os.replace(jtmp, journal)
+                _fsync_dir(last)
+            except OSError as exc:
+                with contextlib.suppress(OSError):
+                    os.unlink(jtmp)
+                journal = None
+                raise _write_error(targets[order[-1]], exc) from None
+            _step()
+        for i in order:
+            try:
+                os.replace(tmps[i], targets[i])
+            except OSError as exc:
+                raise _write_error(targets[i], exc) from None
+            renamed += 1
+            _step()
+        for folder in {t.parent for t in targets}:
+            _fsync_dir(folder)
+        if journal is not None:
+            with contextlib.suppress(OSError):
+                journal.unlink()
+    except BaseException:
+        if journal is None or renamed == 0:
+            for tmp in tmps:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+            if journal is not None:
+                with contextlib.suppress(OSError):
+                    journal.unlink()
+        raise
+
+
+Content = str | bytes | Callable[[Path], None]
+
+
+def write_files(files: Mapping[str | os.PathLike[str], Content]) -> list[Path]:
+    """Write every file (text as UTF-8 with '\\n' line ends, bytes as they are, or a callable that writes the
+    temporary path it is given) all-or-nothing; returns the targets."""
+    targets = [Path(p) for p in files]
+    with staged(targets) as tmps:
+        for tmp, content in zip(tmps, files.values()):
+            if callable(content):
+                content(tmp)
+            elif isinstance(content, bytes):
+                tmp.write_bytes(content)
+            else:
+                with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+                    fh.write(content)
+    return targets
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """A temporary path beside ``path`` with the same suffix; on success it is synced and replaces ``path``,
-    on error it is removed. The suffix is kept because writers such as imageio choose the format by it."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp" + target.suffix, dir=target.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        with open(tmp, "rb+") as fh:  # the writer may have closed the file without syncing it
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+    """A temporary path beside ``path`` with the same suffix; on success it replaces ``path``, on error it is
+    removed. The suffix is kept because writers such as imageio choose the format by it."""
+    with staged([path]) as (tmp,):
+        yield tmp
 
 
 @contextlib.contextmanager
@@ -42,5 +264,4 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "w", **kwargs: object
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` to ``path`` atomically (UTF-8)."""
-    with atomic_write(path, "w", encoding="utf-8", newline="\n") as fh:
-        fh.write(text)
+    write_files({path: text})

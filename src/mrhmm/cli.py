@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import re
 import sys
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from ._atomic import recover, write_files
+from ._outputs import check as check_outputs
+from ._outputs import check_folder, writing
 from .errors import MrhmmError
 
 
@@ -68,6 +74,7 @@ def _train(args: argparse.Namespace) -> int:
     from .io.corpus import Corpus
     from .model.train import TrainConfig, train
 
+    check_outputs([args.output], ["model"])
     corpus = Corpus.load(args.corpus)
     corpus = _prepare_corpus(corpus, args)
     cfg = TrainConfig(
@@ -82,7 +89,7 @@ def _train(args: argparse.Namespace) -> int:
     if not args.quiet and sys.stderr.isatty() and len(model.log_likelihood) < args.iterations:
         print(file=sys.stderr)  # converged early: end the bar's line
     for w in caught:
-        print(f"mrhmm: warning: {w.message}", file=sys.stderr)
+        print(f"mrhmm: warning: {flag_text(str(w.message))}", file=sys.stderr)
     if model.regression and not args.no_baseline:
         from dataclasses import replace
 
@@ -126,10 +133,13 @@ def _generate(args: argparse.Namespace) -> int:
     from .generation.generate import write_generation
     from .model.model import Model
 
+    bvh = Path(args.output)
+    if bvh.suffix.lower() == ".bvh":
+        check_outputs([bvh, bvh.with_suffix(".lab"), bvh.with_suffix(".json")])
     model = Model.load(args.model)
     gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation, contact_ik=args.contact_ik)
     for w in gen.warnings:
-        print(f"mrhmm: warning: {w}", file=sys.stderr)
+        print(f"mrhmm: warning: {flag_text(w)}", file=sys.stderr)
     paths = write_generation(gen, args.output)
     print(f"generated {gen.motion.n_frames} frames: {_segments_text(gen.segments)}")
     print("factors   " + (", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()) or "(none: the model has no factors)"))
@@ -148,18 +158,49 @@ def _render(args: argparse.Namespace) -> int:
         raise MrhmmError(f"--size {args.size!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
     if w < 16 or h < 16 or w > 4096 or h > 4096:
         raise MrhmmError(f"--size {args.size!r}: width and height must be 16 to 4096 pixels")
-    view = None
-    if args.camera:
-        try:
-            az, el, dist, fov = (float(x) if x.strip() not in ("", "auto") else None for x in args.camera.split(","))
-        except ValueError:
-            raise MrhmmError(f"--camera {args.camera!r}: expected azimuth,elevation,distance,fov (distance may be 'auto')") from None
-        view = (az if az is not None else 35.0, el if el is not None else 12.0, dist, fov if fov is not None else 40.0)
+    if args.sheet is not None and not 1 <= args.sheet <= MAX_SHEET:
+        raise MrhmmError(f"--sheet must be from 1 to {MAX_SHEET} frames, got {args.sheet}")
+    if args.sheet is not None and args.sheet * w > MAX_SHEET_WIDTH:
+        raise MrhmmError(f"--sheet {args.sheet} tiles of {w} pixels make a {args.sheet * w}-pixel-wide sheet; "
+                         f"at most {MAX_SHEET_WIDTH} (use fewer tiles or a smaller --size)")
+    if args.sheet is not None and Path(args.output).suffix.lower() != ".png":
+        raise MrhmmError("--sheet makes a PNG contact sheet; give an output ending in .png")
+    view = _camera(args.camera) if args.camera else None
+    check_outputs([args.output])
     scene = load_scene(args.motion, args.ball)
     other = read_bvh(args.compare) if args.compare else None
     out = render(scene, args.output, compare=other, size=(w, h), sheet=args.sheet, view=view, progress=True)
     print(f"wrote {out}")
     return 0
+
+
+MAX_SHEET = 64
+MAX_SHEET_WIDTH = 16384
+
+
+def _camera(text: str) -> tuple[float, float, float | None, float]:
+    """--camera azimuth,elevation,distance,fov: finite degrees, elevation within ±90, a positive distance or
+    'auto', a field of view between 1 and 170 degrees."""
+    usage = f"--camera {text!r}: expected azimuth,elevation,distance,fov (distance may be 'auto')"
+    parts = [x.strip() for x in text.split(",")]
+    if len(parts) != 4:
+        raise MrhmmError(usage)
+    try:
+        az, el, dist, fov = (float(x) if x not in ("", "auto") else None for x in parts)
+    except ValueError:
+        raise MrhmmError(usage) from None
+    az = 35.0 if az is None else az
+    el = 12.0 if el is None else el
+    fov = 40.0 if fov is None else fov
+    if not all(math.isfinite(v) for v in (az, el, fov) + (() if dist is None else (dist,))):
+        raise MrhmmError(f"--camera {text!r}: every value must be a finite number")
+    if not -90 <= el <= 90:
+        raise MrhmmError(f"--camera {text!r}: elevation must be from -90 to 90 degrees, got {el:g}")
+    if dist is not None and not 0 < dist <= 1e6:
+        raise MrhmmError(f"--camera {text!r}: distance must be positive (up to 1e6 scene units) or 'auto', got {dist:g}")
+    if not 1 <= fov <= 170:
+        raise MrhmmError(f"--camera {text!r}: the field of view must be from 1 to 170 degrees, got {fov:g}")
+    return az, el, dist, fov
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -169,6 +210,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     from .model.model import Model
     from .model.train import TrainConfig, train
 
+    check_folder(args.output)
+    check_outputs([Path(args.output) / "report.md", Path(args.output) / "metrics.json"])
     corpus = _prepare_corpus(Corpus.load(args.corpus), args)
     cfg = TrainConfig()
     if args.model:
@@ -206,7 +249,7 @@ def _corpus_factors(args: argparse.Namespace) -> int:
         raise MrhmmError("say where the factors come from: --from-hands")
     corpus = Corpus.load(args.corpus)
     f = factors_from_hands(corpus, args.window)
-    backup = write_factors(corpus, f, FACTOR_NAMES)
+    backup = write_factors(corpus, f, FACTOR_NAMES)  # the job of this command: takes.csv is updated, with a backup
     for t, row in zip(corpus.takes, f):
         print(f"{t.name:<20} " + " ".join(f"{n}={v:.4g}" for n, v in zip(FACTOR_NAMES, row)))
     print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name})")
@@ -215,14 +258,21 @@ def _corpus_factors(args: argparse.Namespace) -> int:
 
 def _align(args: argparse.Namespace) -> int:
     from .io.corpus import Corpus
-    from .model.align import align_corpus
+    from .model.align import align_corpus, alignment_files, apply_alignment
     from .model.model import Model
 
     corpus = Corpus.load(args.corpus)
     model = Model.load(args.model) if args.model else None
     seq = tuple(args.sequence.split()) if args.sequence else None
     out = Path(args.output) if args.output else Path(args.corpus) / "aligned"
-    results = align_corpus(corpus, model, seq, out)
+    check_folder(out)
+    check_outputs([out / f"{t.name}.lab" for t in corpus.takes])
+    results = align_corpus(corpus, model, seq, None)
+    files = alignment_files(corpus, results, out)
+    if args.apply:  # the aligned folder, the new labels and takes.csv, all or nothing
+        done, backup = apply_alignment(corpus, results, extra=files)
+    else:
+        write_files(files)
     errs = [r.boundary_error for r in results if r.boundary_error is not None]
     mean_err = sum(errs) / len(errs) if errs else 0.0
     for r in results:
@@ -232,9 +282,6 @@ def _align(args: argparse.Namespace) -> int:
         print(f"mean boundary error against the hand labels: {mean_err:.2f} frames over {len(errs)} takes")
     print(f"wrote {len(results)} label files to {out}/")
     if args.apply:
-        from .model.align import apply_alignment
-
-        done, backup = apply_alignment(corpus, results)
         print(f"labelled {len(done)} unlabelled takes in {args.corpus} (takes.csv updated; the old one is {backup.name})")
     return 0
 
@@ -242,6 +289,8 @@ def _align(args: argparse.Namespace) -> int:
 def _view(args: argparse.Namespace) -> int:
     from .viz.server import serve
 
+    if not 1 <= args.port <= 65535:
+        raise MrhmmError(f"--port must be from 1 to 65535, got {args.port}")
     serve(args.model, args.host, args.port)
     return 0
 
@@ -251,6 +300,12 @@ def _demo(args: argparse.Namespace) -> int:
 
     run_demo(Path(args.out_dir))
     return 0
+
+
+def _force_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="replace outputs that are this command's inputs, a corpus's files or files of another kind "
+                        "(a backup NAME.bak is kept)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -268,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--takes", type=int, default=14, help="number of takes (default 14, as in the paper)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    _force_option(p)
     p.set_defaults(func=_synth)
 
     p = sub.add_parser("train", help="train a multiple-regression HMM on a labelled corpus")
@@ -291,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
     p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    _force_option(p)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("generate", help="generate a motion for given factors")
@@ -304,6 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
     p.add_argument("--contact-ik", action="store_true",
                    help="move the arms so that the hands meet the ball at contact (beyond the paper)")
+    _force_option(p)
     p.set_defaults(func=_generate)
 
     p = sub.add_parser("render", help="render a motion to MP4, GIF or a PNG contact sheet (headless)")
@@ -314,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sheet", type=int, help="with .png: a contact sheet of N evenly spaced frames in a row")
     p.add_argument("--size", default="640x480", help="WIDTHxHEIGHT in pixels (default 640x480; per tile for --sheet)")
     p.add_argument("--camera", help="azimuth,elevation,distance,fov in degrees and scene units (distance 'auto' frames the motion)")
+    _force_option(p)
     p.set_defaults(func=_render)
 
     p = sub.add_parser("evaluate", help="held-out takes, unseen balls and baselines: a report with tables and plots")
@@ -323,6 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--balls", type=int, default=20, help="unseen balls inside the training range (simulated corpora)")
     p.add_argument("--seed", type=int, default=0, help="seed for the unseen balls")
     p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
+    _force_option(p)
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("corpus", help="build a corpus from your own BVH files, derive factors")
@@ -334,6 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
     q.add_argument("--unit-cm", type=float, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
+    _force_option(q)
     q.set_defaults(func=_corpus_import)
     q = csub.add_parser("factors", help="write catch factors into takes.csv (a backup is kept)")
     q.add_argument("corpus", help="corpus folder")
@@ -347,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequence", help="primitive sequence of every take (default: its labels', or the model's)")
     p.add_argument("-o", "--output", help="folder for the .lab files (default CORPUS/aligned)")
     p.add_argument("--apply", action="store_true", help="also give the unlabelled takes these labels in takes.csv (backup kept)")
+    _force_option(p)
     p.set_defaults(func=_align)
 
     p = sub.add_parser("view", help="serve the interactive viewer: move the ball, watch the catch, in the browser")
@@ -357,25 +419,77 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the reference job: simulate a corpus, train, generate an unseen catch, report")
     p.add_argument("out_dir", nargs="?", default="out/demo", help="output folder (default out/demo)")
+    _force_option(p)
     p.set_defaults(func=_demo)
     return parser
 
 
+#: Library parameter names (written `name` in messages) whose flag is not --name-with-dashes.
+FLAGS = {"n_states": "--states", "window": "--window", "takes": "--takes", "unit_cm": "--unit-cm",
+         "var_floor": "--var-floor", "max_frames": "--frames"}
+#: The arguments of each command that name its inputs (files, or corpus folders).
+INPUTS = ("path", "corpus", "model", "motion", "ball", "compare", "files", "labels")
+
+
+def flag_text(message: str) -> str:
+    """A library message with its `parameter` names turned into the command line's flags."""
+    return re.sub(r"`([a-z][a-z_]*)`", lambda m: FLAGS.get(m.group(1), "--" + m.group(1).replace("_", "-")), message)
+
+
+def _inputs(args: argparse.Namespace) -> list[Path]:
+    out = []
+    for name in INPUTS:
+        value = getattr(args, name, None)
+        for v in value if isinstance(value, list) else [value]:
+            if isinstance(v, str) and v:
+                from .io.importer import parse_piece
+
+                out.append(parse_piece(v)[0] if name == "files" else Path(v))
+    return out
+
+
+def _one_line_warnings() -> None:
+    """Warnings (ours and numpy's) as one line each, without the source line."""
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        text = str(message).splitlines()[0] if str(message) else category.__name__
+        print(f"mrhmm: warning: {flag_text(text)}", file=sys.stderr)
+
+    warnings.showwarning = show
+
+
+def _error(text: str) -> int:
+    print(f"mrhmm: error: {flag_text(' '.join(text.split()))}", file=sys.stderr)
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the console script."""
+    """Entry point of the console script: one line and exit status 2 for every error a user can cause."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    _one_line_warnings()
     try:
-        return int(args.func(args) or 0)
+        inputs = _inputs(args)
+        for p in inputs + ([Path(args.output)] if getattr(args, "output", None) else []):
+            recover(p if p.is_dir() else p.parent)  # finish or undo what a killed mrhmm left
+        with writing(inputs, force=getattr(args, "force", False)):
+            return int(args.func(args) or 0)
     except MrhmmError as exc:
-        print(f"mrhmm: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(str(exc))
     except OSError as exc:
-        print(f"mrhmm: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return _error(f"{exc.filename or ''}: {exc.strerror or exc}")
+    except MemoryError:
+        return _error("out of memory: the request is too large for this machine")
+    except RecursionError:
+        return _error("the input is nested too deeply")
     except KeyboardInterrupt:
         print("mrhmm: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug: still one line; MRHMM_TRACEBACK=1 shows where
+        if os.environ.get("MRHMM_TRACEBACK"):
+            raise
+        print(f"mrhmm: internal error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]} "
+              "(please report it; MRHMM_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

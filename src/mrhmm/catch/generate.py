@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import MrhmmError
-from ..generation.generate import Generation, generate_detailed
+from ..generation.generate import MAX_FRAMES, Generation, check_finite, generate_detailed
 from ..model.model import Model
 from .ball import ball_path, path_json
 from .contact import correct_contact
@@ -32,13 +32,14 @@ class CatchGeneration(Generation):
 
 def generate_catch(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                    sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-                   primitive_frames: list[int] | None = None, contact_ik: bool = False) -> CatchGeneration:
+                   primitive_frames: list[int] | None = None, contact_ik: bool = False,
+                   max_frames: int = MAX_FRAMES) -> CatchGeneration:
     """``generate_detailed`` and, for a model whose factors are the catch factors, the ball's path.
 
     ``contact_ik`` moves the arms so that the hands meet the ball at contact (catch.contact; beyond the paper).
     A model without catch factors gives a CatchGeneration without a ball.
     """
-    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames)
+    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames)
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
     if not has_ball(model.factor_names):
         if contact_ik:
@@ -47,4 +48,6 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     catch, velocity = catch_of(model.factor_names, np.array(list(gen.factors.values())))
     motion = correct_contact(gen.motion, gen.segments, catch) if contact_ik else gen.motion
     ball, contact = ball_path(motion, gen.segments, catch, velocity, float(model.settings.get("unit_cm", 1.0)))
-    return replace(out, motion=motion, ball=ball, contact_frame=contact)
+    if not np.all(np.isfinite(ball) | np.isnan(ball)):  # NaN marks a hidden ball; ±inf is an overflow
+        raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")
+    return replace(out, motion=check_finite(motion), ball=ball, contact_frame=contact)

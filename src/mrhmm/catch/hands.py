@@ -41,6 +41,8 @@ def miss_distance(hands: np.ndarray, frame: int, point: np.ndarray) -> float:
 def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
     """Per take (N, 6): the hand points' midpoint at the contact frame and its velocity over the ``window``
     frames before contact (units per second), in FACTOR_NAMES order."""
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or not 1 <= window <= 1000:
+        raise CorpusError(f"`window` must be a whole number of frames from 1 to 1000, got {window}")
     rows = []
     for t in corpus.takes:
         c = contact_frame(t.segments)

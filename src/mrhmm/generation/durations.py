@@ -32,7 +32,7 @@ def state_durations(mean: np.ndarray, var: np.ndarray, frames: int | None = None
     if frames is None:
         return np.maximum(np.round(mean).astype(int), 1)
     if frames < 1:
-        raise MrhmmError(f"--frames must be positive, got {frames}")
+        raise MrhmmError(f"`frames` must be positive, got {frames}")
     var = np.asarray(var, dtype=float)
     rho = (frames - mean.sum()) / var.sum()
     return round_to_total(mean + rho * var, int(frames))

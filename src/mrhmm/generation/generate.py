@@ -9,14 +9,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .._atomic import write_files
 from ..errors import FactorError, MrhmmError
-from ..io.bvh import write_bvh
-from ..io.labels import Segment, write_lab
+from ..io.bvh import format_bvh
+from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
 from .durations import state_durations
 from .mlpg import mlpg
+
+#: The longest motion generated unless asked otherwise (an hour at 30 fps; 100,000 frames take ~7 s and 0.7 GB).
+MAX_FRAMES = 108_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,22 +92,34 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     if d > 3 * d_train and d_train > 0:
         far.append(f"Mahalanobis distance {d:.2f} > 3 × the training takes' largest ({d_train:.2f})")
     if far and not allow_extrapolation:
-        raise FactorError("factors far outside the training range: " + "; ".join(far) + " (use --allow-extrapolation to generate anyway)")
+        raise FactorError("factors far outside the training range: " + "; ".join(far) + " (use `allow_extrapolation` to generate anyway)")
     return out, d
 
 
 def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: int | None,
-               primitive_frames: list[int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+               primitive_frames: list[int] | None = None, max_frames: int = MAX_FRAMES) -> tuple[np.ndarray, np.ndarray]:
     """The state ids of the sequence (K,) and their durations in frames (K,).
 
     With ``primitive_frames`` (one count per primitive of the sequence) each primitive gets exactly that
     many frames, shared among its states by the HTS rule; otherwise the whole sequence gets ``frames``.
+    More than ``max_frames`` in all (asked for, or implied by extrapolated durations) is refused before
+    any work.
     """
     ids, dur_mean, dur_var = model.durations_for(sequence, xi)
+    if not (np.all(np.isfinite(dur_mean)) and np.all(np.isfinite(dur_var))):
+        raise FactorError("the state durations at these factors are not finite (factors too far outside the training range)")
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, (int, np.integer))):
+        raise MrhmmError(f"`frames` must be a whole number, got {frames!r}")
+    if primitive_frames is not None and len(primitive_frames) != len(sequence):
+        raise MrhmmError(f"{len(primitive_frames)} primitive lengths for a sequence of {len(sequence)} primitives")
+    total = (float(frames) if frames is not None else float(sum(primitive_frames)) if primitive_frames is not None
+             else float(np.maximum(np.round(dur_mean), 1.0).sum()))
+    if total > max_frames:
+        what = "asked for" if frames is not None or primitive_frames is not None else "implied by the factors' durations"
+        raise MrhmmError(f"{total:.4g} frames {what}: more than the {max_frames} allowed; "
+                         "ask for fewer `frames`, a shorter `sequence`, or factors nearer the training range")
     if primitive_frames is None:
         return ids, state_durations(dur_mean, dur_var, frames)
-    if len(primitive_frames) != len(sequence):
-        raise MrhmmError(f"{len(primitive_frames)} primitive lengths for a sequence of {len(sequence)} primitives")
     S = model.n_states
     dur = np.concatenate([state_durations(dur_mean[k * S : (k + 1) * S], dur_var[k * S : (k + 1) * S], int(n))
                           for k, n in enumerate(primitive_frames)])
@@ -115,6 +130,8 @@ def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) 
     seq = model.default_sequence if sequence is None else tuple(sequence.split() if isinstance(sequence, str) else sequence)
     if not seq:
         raise MrhmmError("the primitive sequence is empty")
+    if len(seq) > MAX_FRAMES // model.n_states:
+        raise MrhmmError(f"the primitive sequence has {len(seq)} primitives; at most {MAX_FRAMES // model.n_states} fit any motion")
     for p in seq:
         model.state(p, 0)
     return seq
@@ -134,12 +151,22 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     check_range(model, v, allow_extrapolation)
     xi = model.xi(v)
     ids, dur = state_plan(model, xi, _sequence(model, sequence), frames)
-    return model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time)
+    return check_finite(model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time))
+
+
+def check_finite(motion: Motion) -> Motion:
+    """FactorError unless every generated value is finite (and within what a BVH can sensibly hold)."""
+    ok = np.isfinite(motion.values) & (np.abs(motion.values) < 1e12)
+    if not ok.all():
+        f, c = map(int, np.argwhere(~ok)[0])
+        raise FactorError(f"the factors give a value of {motion.values[f, c]:.3g} at frame {f}, channel {c}: "
+                          "too far outside the training range to generate")
+    return motion
 
 
 def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                       sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-                      primitive_frames: list[int] | None = None) -> Generation:
+                      primitive_frames: list[int] | None = None, max_frames: int = MAX_FRAMES) -> Generation:
     """Generate a motion with its labels, state durations and range warnings.
 
     ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does).
@@ -149,8 +176,9 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     warn, d = check_range(model, v, allow_extrapolation)
     xi = model.xi(v)
     seq = _sequence(model, sequence)
-    ids, dur = state_plan(model, xi, seq, frames, primitive_frames)
+    ids, dur = state_plan(model, xi, seq, frames, primitive_frames, max_frames)
     motion = model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time, "generated")
+    check_finite(motion)
     per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
@@ -163,7 +191,8 @@ def write_generation(gen: Generation, out: str | Path) -> list[Path]:
     if bvh.suffix.lower() != ".bvh":
         raise MrhmmError(f"{bvh}: the output must end in .bvh")
     lab, js = bvh.with_suffix(".lab"), bvh.with_suffix(".json")
-    write_bvh(gen.motion, bvh)
-    write_lab(list(gen.segments), gen.motion.frame_time, lab)
-    write_text_atomic(js, json.dumps(gen.info(), indent=1))
-    return [bvh, lab, js]
+    try:
+        info = json.dumps(gen.info(), indent=1, allow_nan=False)
+    except ValueError:
+        raise MrhmmError(f"{js}: the generation holds non-finite numbers; nothing written") from None
+    return write_files({bvh: format_bvh(gen.motion), lab: format_lab(list(gen.segments), gen.motion.frame_time), js: info})

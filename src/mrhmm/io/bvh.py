@@ -14,6 +14,7 @@ from ..motion.motion import Motion
 from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
 
 _CHANNEL_NAMES = {c.lower(): c for c in ROTATIONS + POSITIONS}
+MAX_DEPTH = 200  # joints nested deeper than any skeleton (and than Python's recursion allows)
 
 
 # --------------------------------------------------------------------------------------------- reading
@@ -61,8 +62,10 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     end_parents: list[int] = []
     end_offsets: list[list[float]] = []
 
-    def joint(parent: int) -> None:
-        name, _line = take()
+    def joint(parent: int, depth: int = 0) -> None:
+        name, name_line = take()
+        if depth > MAX_DEPTH:
+            raise BvhError(f"{path}: line {name_line}: joints nested more than {MAX_DEPTH} deep")
         take("{")
         take("OFFSET")
         off = [number(), number(), number()]
@@ -74,8 +77,8 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
         if pos < len(toks) and toks[pos][0].upper() == "CHANNELS":
             take()
             n_tok, n_line = take()
-            if not n_tok.isdigit():
-                raise BvhError(f"{path}: line {n_line}: expected a channel count, found {n_tok!r}")
+            if not (n_tok.isascii() and n_tok.isdigit() and int(n_tok) <= 6):
+                raise BvhError(f"{path}: line {n_line}: expected a channel count (0 to 6), found {n_tok!r}")
             got = []
             for _ in range(int(n_tok)):
                 c, c_line = take()
@@ -95,7 +98,7 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
                 return
             key = tok.upper()
             if key == "JOINT":
-                joint(me)
+                joint(me, depth + 1)
             elif key == "END":
                 take("Site")
                 take("{")
@@ -122,6 +125,16 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     )
 
 
+def _skeleton(toks: list[tuple[str, int]], path: str) -> Skeleton:
+    """The hierarchy, with a skeleton's own errors (a repeated joint name…) naming the file."""
+    try:
+        return _parse_hierarchy(toks, path)
+    except BvhError as exc:
+        if str(exc).startswith(path):
+            raise
+        raise BvhError(f"{path}: {exc}") from None
+
+
 def _header_value(line: str, key: str, path: str, line_no: int) -> str:
     head, sep, rest = line.partition(":")
     if not sep or " ".join(head.split()).lower() != key.lower() or not rest.strip():
@@ -133,12 +146,12 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
     """Parse BVH text into a Motion; errors name ``path`` and the line."""
     lines = text.splitlines()
     toks, m_idx = _tokens(lines, path)
-    skel = _parse_hierarchy(toks, path)
+    skel = _skeleton(toks, path)
     rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
     if len(rest) < 2:
         raise BvhError(f"{path}: line {m_idx + 1}: MOTION must be followed by 'Frames:' and 'Frame Time:' lines")
     n_text = _header_value(rest[0][1], "Frames", path, rest[0][0])
-    if not n_text.isdigit():
+    if not (n_text.isascii() and n_text.isdigit()):
         raise BvhError(f"{path}: line {rest[0][0]}: expected a whole number of frames, found {n_text!r}")
     n_frames = int(n_text)
     ft_text = _header_value(rest[1][1], "Frame Time", path, rest[1][0])

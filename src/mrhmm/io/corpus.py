@@ -11,13 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .._atomic import recover, write_text_atomic
 from ..errors import CorpusError
 from ..motion.motion import Motion
 from .bvh import read_bvh
 from .labels import Segment, read_lab
 
 HEADER = ("take", "bvh", "labels")
+MAX_FACTOR = 1e9  # |factor| larger than this overflows the regression's moments
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +123,7 @@ class Corpus:
             raise CorpusError(f"{root}: not a folder (a corpus is a folder with takes.csv)")
         if not csv_path.is_file():
             raise CorpusError(f"{csv_path}: missing (a corpus folder needs takes.csv with columns take,bvh,labels,<factors…>)")
+        recover(root)  # finish (or undo) a write that a killed mrhmm left here
         meta: dict = {}
         toml_path = root / "corpus.toml"
         if toml_path.is_file():
@@ -129,6 +131,7 @@ class Corpus:
                 meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
             except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
                 raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
+        check_meta(meta, toml_path)
         listed = meta.get("primitives")
         if listed is not None:
             if not (isinstance(listed, list) and listed and all(isinstance(p, str) and p for p in listed)):
@@ -148,8 +151,7 @@ class Corpus:
             if len(row) != len(header[1]):
                 raise CorpusError(f"{where}: {len(row)} columns, expected {len(header[1])} ({','.join(header[1])})")
             name, bvh_rel, lab_rel = (c.strip() for c in row[:3])
-            if not name:
-                raise CorpusError(f"{where}: empty take name")
+            check_take_name(name, where)
             if name in names:
                 raise CorpusError(f"{where}: take {name!r} appears twice")
             names.add(name)
@@ -161,15 +163,18 @@ class Corpus:
                     raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
                 if not np.isfinite(val):
                     raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not finite")
+                if abs(val) > MAX_FACTOR:
+                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is beyond ±{MAX_FACTOR:g}")
                 factors.append(val)
-            bvh_path = root / bvh_rel
+            outside = meta.get("allow_outside", False) is True
+            bvh_path = _inside(root, bvh_rel, where, "BVH file", outside)
             if not bvh_rel or not bvh_path.is_file():
                 raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
             motion = _read_motion(bvh_path)
             segs: list[Segment] = []
             lab_path = None
             if lab_rel:
-                lab_path = root / lab_rel
+                lab_path = _inside(root, lab_rel, where, "label file", outside)
                 if not lab_path.is_file():
                     raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
                 segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
@@ -186,6 +191,39 @@ class Corpus:
                     f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
                 )
         return cls(root, tuple(takes), factor_names, meta)
+
+
+def check_take_name(name: str, where: str) -> None:
+    """A take name is a name: it becomes a file name (``<take>.lab``), so no separators, no '..', no control
+    characters, no leading dot."""
+    if not name:
+        raise CorpusError(f"{where}: empty take name")
+    if ("/" in name or "\\" in name or name in (".", "..") or name.startswith(".") or len(name) > 200
+            or any(ord(c) < 32 or ord(c) == 127 for c in name)):
+        raise CorpusError(f"{where}: take name {name!r} is not a plain name (no '/', '\\', leading '.', "
+                          "control characters, at most 200 characters)")
+
+
+def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool) -> Path:
+    """``root / rel``, refused unless it resolves (symlinks followed) inside the corpus folder."""
+    path = root / rel
+    if allow_outside or not rel:
+        return path
+    real, base = path.resolve(), root.resolve()
+    if real != base and base not in real.parents:
+        raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
+                          "(set allow_outside = true in corpus.toml to allow it)")
+    return path
+
+
+def check_meta(meta: dict, toml_path: Path) -> None:
+    """The corpus.toml settings mrhmm uses have the right types and ranges."""
+    if "unit_cm" in meta:
+        u = meta["unit_cm"]
+        if isinstance(u, bool) or not isinstance(u, (int, float)) or not (np.isfinite(u) and 1e-6 <= u <= 1e6):
+            raise CorpusError(f"{toml_path}: unit_cm must be a positive number of centimetres per unit (1e-6 to 1e6), got {u!r}")
+    if "allow_outside" in meta and not isinstance(meta["allow_outside"], bool):
+        raise CorpusError(f"{toml_path}: allow_outside must be true or false, got {meta['allow_outside']!r}")
 
 
 def _read_motion(path: Path) -> Motion:
@@ -215,13 +253,21 @@ def _read_rows(csv_path: Path) -> list[tuple[int, list[str]]]:
     return rows
 
 
-def write_takes_csv(path: Path, rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> None:
-    """Write ``takes.csv`` atomically."""
+def format_takes_csv(rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> str:
+    """The text of a ``takes.csv``; factors must be finite (mrhmm would refuse to read anything else)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(list(HEADER) + list(factor_names))
     for take, bvh, lab, factors in rows:
+        bad = [f"{n} = {v}" for n, v in zip(factor_names, factors) if not np.isfinite(v)]
+        if bad:
+            raise CorpusError(f"take {take!r}: factor {bad[0]} is not finite; takes.csv not written")
         w.writerow([take, bvh, lab] + [f"{v:.6g}" for v in factors])
-    write_text_atomic(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def write_takes_csv(path: Path, rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> None:
+    """Write ``takes.csv`` atomically."""
+    write_text_atomic(path, format_takes_csv(rows, factor_names))
 
 

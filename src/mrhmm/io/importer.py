@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .. import _outputs
+from .._atomic import last_backups, write_files
 from ..errors import CorpusError
-from .bvh import read_bvh, write_bvh
-from .corpus import Corpus, write_takes_csv
-from .labels import read_lab, write_lab
+from .bvh import format_bvh, read_bvh
+from .corpus import Corpus, check_take_name, format_takes_csv
+from .labels import format_lab, read_lab
 
 
 def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str | Path] | None = None,
@@ -33,6 +33,9 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise CorpusError(f"{len(labels)} label files for {len(paths)} BVH files; give one per BVH, in the same order")
     if (out / "takes.csv").exists():
         raise CorpusError(f"{out}: already holds a corpus (takes.csv); import into a new folder")
+    _outputs.check_folder(out)
+    if not (isinstance(unit_cm, (int, float)) and np.isfinite(unit_cm) and 1e-6 <= unit_cm <= 1e6):
+        raise CorpusError(f"`unit_cm` must be a positive number of centimetres per BVH unit (1e-6 to 1e6), got {unit_cm}")
     motions = []
     for p, span in pieces:
         m = read_bvh(p, warn=False)
@@ -45,6 +48,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
             if b >= m.n_frames:
                 raise CorpusError(f"{p}: frames {a}-{b} asked for, but the file has {m.n_frames} frames (0-{m.n_frames - 1})")
             m = m.slice(a, b + 1)
+        if m.n_frames == 0:
+            raise CorpusError(f"{p}: no frames to import")
         motions.append(m)
     # every label file is read and checked before anything is written, so a bad one leaves no half corpus
     segments = [read_lab(Path(lab), m.frame_time, m.n_frames) for lab, m in zip(labels, motions)] if labels is not None else None
@@ -54,25 +59,28 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     names = [p.stem + (f"_{span[0]}" if span else "") for p, span in pieces]
     if len(set(names)) != len(names):
         raise CorpusError("two BVH files share a name; take names come from the file names and must be unique")
-    out.mkdir(parents=True, exist_ok=True)
+    for p, name in zip(paths, names):
+        check_take_name(name, str(p))
+    files: dict[Path, str] = {}
     rows = []
     for k, (m, name) in enumerate(zip(motions, names)):
         m = m.select_joints(keep) if keep else m.normalized()
-        write_bvh(m, out / f"{name}.bvh")
+        files[out / f"{name}.bvh"] = format_bvh(m)
         lab = ""
         if segments is not None:
-            write_lab(segments[k], m.frame_time, out / f"{name}.lab")
+            files[out / f"{name}.lab"] = format_lab(segments[k], m.frame_time)
             lab = f"{name}.lab"
         rows.append((name, f"{name}.bvh", lab, []))
-    write_takes_csv(out / "takes.csv", rows, [])
-    write_text_atomic(out / "corpus.toml", "\n".join([
+    files[out / "takes.csv"] = format_takes_csv(rows, [])
+    files[out / "corpus.toml"] = "\n".join([
         "# imported by `mrhmm corpus import`",
         f"unit_cm = {unit_cm:g}",
         f"joints = {json.dumps(joints or 'all')}",
         f"drop_first = {str(drop_first).lower()}",
         "sources = [" + ", ".join(json.dumps(str(p)) for p in paths) + "]",  # JSON strings are TOML basic strings
         "",
-    ]))
+    ])
+    write_files(files)  # all or nothing; takes.csv last
     return out
 
 
@@ -87,21 +95,30 @@ def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
     return Path(spec), None
 
 
-def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None) -> Path:
-    """Rewrite takes.csv with these rows (and factor columns), keeping the old file as takes.csv.bak
-    (takes.csv.bak.1, .2, … when earlier backups exist: none is ever overwritten). Returns the backup's path."""
+def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None,
+                     extra: dict[Path, str] | None = None) -> Path:
+    """Rewrite takes.csv with these rows (and factor columns), together with ``extra`` files (all or nothing),
+    keeping the old takes.csv as takes.csv.bak (takes.csv.bak.1, .2, … when earlier backups exist: none is
+    ever overwritten). Returns the backup's path."""
     path = corpus.root / "takes.csv"
-    backup = corpus.root / "takes.csv.bak"
-    n = 0
-    while backup.exists():
-        n += 1
-        backup = corpus.root / f"takes.csv.bak.{n}"
-    shutil.copy2(path, backup)
-    write_takes_csv(path, rows, list(corpus.factor_names if names is None else names))
-    return backup
+    files = dict(extra or {})
+    _outputs.check(list(files))  # only takes.csv is this update's to replace
+    files[path] = format_takes_csv(rows, list(corpus.factor_names if names is None else names))
+    with _outputs.updating(corpus.root):
+        write_files(files)
+    return next(b for b in last_backups() if b.name.startswith("takes.csv.bak"))
 
 
 def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...]) -> Path:
     """Rewrite takes.csv with these factor columns, keeping a backup of the old file; returns the backup's path."""
-    rows = [(t.name, t.bvh_path.name, t.lab_path.name if t.lab_path else "", f.tolist()) for t, f in zip(corpus.takes, factors)]
+    rows = [(t.name, _rel(corpus, t.bvh_path), _rel(corpus, t.lab_path) if t.lab_path else "", f.tolist())
+            for t, f in zip(corpus.takes, factors)]
     return write_takes_rows(corpus, rows, names)
+
+
+def _rel(corpus: Corpus, path: Path) -> str:
+    """A take file's name as takes.csv gives it (relative to the corpus folder where it is inside it)."""
+    try:
+        return str(path.relative_to(corpus.root))
+    except ValueError:
+        return str(path)

@@ -33,10 +33,10 @@ def parse_lab(text: str, path: str = "<string>") -> list[tuple[int, int, str]]:
             continue
         if len(words) < 3:
             raise LabelError(f"{path}: line {i}: expected 'start end name', found {line.strip()!r}")
-        try:
-            start, end = int(words[0]), int(words[1])
-        except ValueError:
-            raise LabelError(f"{path}: line {i}: start and end must be whole numbers of 100 ns, found {line.strip()!r}") from None
+        if not all(w.lstrip("-").isascii() and w.lstrip("-").isdigit() and len(w) <= 18 for w in words[:2]):
+            raise LabelError(f"{path}: line {i}: start and end must be whole numbers of 100 ns "
+                             f"(at most 17 digits), found {line.strip()[:80]!r}")
+        start, end = int(words[0]), int(words[1])
         out.append((start, end, words[2]))
     if not out:
         raise LabelError(f"{path}: no labels (expected lines 'start end name')")

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import write_files
 from ..errors import ModelError
 from ..io.corpus import Corpus, Take
-from ..io.labels import Segment, write_lab
+from ..io.labels import Segment, format_lab
 from ..motion.features import deltas
 from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
 from .model import Model, state_means
@@ -68,40 +69,48 @@ def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainCon
     return train(flat, replace(config, mode="embedded", kmeans=max(config.kmeans, 10)))
 
 
-def apply_alignment(corpus: Corpus, results: list[Alignment]) -> tuple[list[str], Path]:
+def apply_alignment(corpus: Corpus, results: list[Alignment], extra: dict[Path, str] | None = None) -> tuple[list[str], Path]:
     """Give the unlabelled takes their aligned labels: write <take>.lab (or <take>.aligned.lab where a file of that
-    name exists) in the corpus and point takes.csv at it, keeping a backup. Returns the takes labelled and the backup."""
-    from ..io.importer import write_takes_rows
+    name exists) in the corpus and point takes.csv at it, keeping a backup; the labels, takes.csv and ``extra``
+    files are written all or nothing. Returns the takes labelled and the backup."""
+    from ..io.importer import _rel, write_takes_rows
 
     labelled, rows = [], []
+    files = dict(extra or {})
     by_name = {r.take: r for r in results}
     for t in corpus.takes:
-        lab = t.lab_path.name if t.lab_path else ""
+        lab = _rel(corpus, t.lab_path) if t.lab_path else ""
         if not t.segments and t.name in by_name:
             path = corpus.root / f"{t.name}.lab"
             if path.exists():
                 path = corpus.root / f"{t.name}.aligned.lab"
-            write_lab(list(by_name[t.name].segments), t.motion.frame_time, path)
+            files[path] = format_lab(list(by_name[t.name].segments), t.motion.frame_time)
             lab = path.name
             labelled.append(t.name)
-        rows.append((t.name, t.bvh_path.name, lab, t.factors.tolist()))
-    return labelled, write_takes_rows(corpus, rows)
+        rows.append((t.name, _rel(corpus, t.bvh_path), lab, t.factors.tolist()))
+    return labelled, write_takes_rows(corpus, rows, extra=files)
 
 
-def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path) -> list[Alignment]:
-    """Align every take and write ``<take>.lab`` files into ``out_dir``."""
+def alignment_files(corpus: Corpus, results: list[Alignment], out_dir: str | Path) -> dict[Path, str]:
+    """The ``<take>.lab`` files of the alignments, in ``out_dir``."""
+    out = Path(out_dir)
+    by_name = {t.name: t for t in corpus.takes}
+    return {out / f"{r.take}.lab": format_lab(list(r.segments), by_name[r.take].motion.frame_time) for r in results}
+
+
+def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path | None) -> list[Alignment]:
+    """Align every take and write ``<take>.lab`` files into ``out_dir`` (all or nothing; None: write nothing)."""
     if model is None:
         if sequence is None:
             labelled = [t for t in corpus.takes if t.segments]
             if not labelled:
-                raise ModelError("a flat start needs the primitive sequence (--sequence) or at least one labelled take")
+                raise ModelError("a flat start needs the primitive sequence (`sequence`) or at least one labelled take")
             sequence = labelled[0].sequence
         model = flat_start_model(corpus, sequence)
-    out = Path(out_dir)
     results = []
     for t in corpus.takes:
         seq = sequence or (t.sequence if t.segments else model.default_sequence)
-        res = align_take(model, t, tuple(seq))
-        write_lab(list(res.segments), t.motion.frame_time, out / f"{t.name}.lab")
-        results.append(res)
+        results.append(align_take(model, t, tuple(seq)))
+    if out_dir is not None:
+        write_files(alignment_files(corpus, results, out_dir))
     return results

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import zipfile
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -16,13 +18,44 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_write
-from ..errors import ModelError
+from ..errors import ModelError, MrhmmError
 from ..motion.features import Representation
 from ..motion.skeleton import Skeleton
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
 _OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
+_MAX_MEMBER_BYTES = 1 << 30  # no model array comes near this
+
+
+class _Members(Mapping):
+    """The arrays of an .npz, read on first access only (allow_pickle=False), each after its header's shape and
+    dtype are checked; unknown members are never decompressed."""
+
+    def __init__(self, zf: zipfile.ZipFile, where: str) -> None:
+        self._zf, self._where = zf, where
+        self._names = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+        self._cache: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key not in self._names:
+            raise KeyError(key)
+        if key not in self._cache:
+            with self._zf.open(key + ".npy") as fh:
+                version = np.lib.format.read_magic(fh)
+                read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+                shape, _, dtype = read(fh)
+            if dtype.hasobject or math.prod(shape) * dtype.itemsize > _MAX_MEMBER_BYTES:
+                raise ModelError(f"{self._where}: member {key!r} ({dtype}, shape {shape}) is not a model array (corrupted?)")
+            with self._zf.open(key + ".npy") as fh:
+                self._cache[key] = np.lib.format.read_array(fh, allow_pickle=False)
+        return self._cache[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
 
 
 def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regression: bool = True) -> np.ndarray:
@@ -204,7 +237,9 @@ class Model:
         return arrays
 
     def save(self, path: str | Path) -> None:
-        """Write the model (and its baseline, if any) to one ``.npz`` atomically."""
+        """Write the model (and its baseline, if any) to one ``.npz`` atomically; a model that ``load`` would
+        refuse (non-finite arrays, say) is refused here, before anything is written."""
+        self.validate(str(path))
         buf = io.BytesIO()
         np.savez_compressed(buf, **self.to_arrays())
         with atomic_write(path, "wb") as fh:
@@ -212,16 +247,23 @@ class Model:
 
     @classmethod
     def load(cls, path: str | Path) -> Model:
-        """Read a model file; a truncated, corrupted or newer-format file gives a ModelError naming it."""
+        """Read a model file; a truncated, corrupted, inconsistent or newer-format file gives a ModelError naming it.
+
+        Only the members a model has are read (a large unknown member costs nothing), each after its
+        header's shape and type are checked.
+        """
         p = Path(path)
         try:
-            with np.load(p, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
+            with zipfile.ZipFile(p) as zf:
+                return cls.from_arrays(_Members(zf, str(p)), str(p))
         except FileNotFoundError:
             raise ModelError(f"{p}: no such model file") from None
-        except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        except IsADirectoryError:
+            raise ModelError(f"{p}: is a folder, not a model file") from None
+        except zipfile.BadZipFile:
+            raise ModelError(f"{p}: not a readable mrhmm model (truncated or corrupted? it is not an .npz archive)") from None
+        except (ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile, NotImplementedError) as exc:
             raise ModelError(f"{p}: not a readable mrhmm model (truncated or corrupted?): {exc}") from None
-        return cls.from_arrays(data, str(p))
 
     @classmethod
     def from_arrays(cls, data: dict[str, np.ndarray], where: str, prefix: str = "") -> Model:
@@ -233,7 +275,11 @@ class Model:
         if meta.get("format") != "mrhmm-model":
             raise ModelError(f"{where}: not an mrhmm model file")
         version = meta.get("format_version")
-        if not isinstance(version, int) or version > FORMAT_VERSION:
+        if isinstance(version, bool) or not isinstance(version, int):
+            raise ModelError(f"{where}: model format version {version!r} is not a whole number (corrupted?)")
+        if version < 1:
+            raise ModelError(f"{where}: model format version {version} was never written by mrhmm (corrupted?)")
+        if version > FORMAT_VERSION:
             raise ModelError(f"{where}: model format version {version} is newer than this mrhmm reads ({FORMAT_VERSION}); upgrade mrhmm")
         missing = [k for k in _ARRAYS + ("reference",) if prefix + k not in data]
         if missing:
@@ -255,9 +301,83 @@ class Model:
                 **{k: data[prefix + k] for k in _ARRAYS},
                 **{k: data.get(prefix + k, np.zeros(shape)) for k, shape in _OPTIONAL.items()},
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise ModelError(f"{where}: malformed model metadata (corrupted?): {exc}") from None
-        n = len(model.primitives) * model.n_states
-        if model.H.shape[0] != n or model.var.shape != model.H.shape[:2] or not np.all(np.isfinite(model.H)):
-            raise ModelError(f"{where}: inconsistent or non-finite model arrays (corrupted?)")
+        except ModelError:
+            raise
+        except MrhmmError as exc:
+            raise ModelError(f"{where}: malformed model skeleton (corrupted?): {exc}") from None
+        model.validate(where)
         return model
+
+    def validate(self, where: str) -> None:
+        """Check the whole model: types, shapes against each other, finiteness and ranges of every array;
+        ModelError naming ``where`` and the first problem."""
+
+        def bad(what: str) -> ModelError:
+            return ModelError(f"{where}: {what} (corrupted?)")
+
+        P, S = len(self.primitives), self.n_states
+        if not P or not all(isinstance(p, str) and p and not any(c.isspace() for c in p) for p in self.primitives):
+            raise bad("primitives must be a non-empty list of names without spaces")
+        if len(set(self.primitives)) != P:
+            raise bad("primitive names repeat")
+        if isinstance(S, bool) or not isinstance(S, int) or not 1 <= S <= 1000:
+            raise bad(f"n_states = {S!r} is not a whole number from 1 to 1000")
+        if self.representation.kind not in ("euler", "rotvec"):
+            raise bad(f"unknown rotation representation {self.representation.kind!r}; expected 'euler' or 'rotvec'")
+        if not (isinstance(self.frame_time, float) and math.isfinite(self.frame_time) and 1e-4 <= self.frame_time <= 10):
+            raise bad(f"frame time {self.frame_time!r} s is not between 0.0001 and 10")
+        m = len(self.factor_names)
+        if not all(isinstance(f, str) and f for f in self.factor_names) or len(set(self.factor_names)) != m:
+            raise bad("factor names must be distinct non-empty names")
+        n, D3, k = P * S, 3 * self.representation.dim, 1 + m if self.regression else 1
+        shapes = {
+            "H": (n, D3, k), "var": (n, D3), "stay": (n,), "dur_var": (n,), "factor_mean": (m,), "factor_scale": (m,),
+            "dur_ctx_var": (len(self.dur_contexts), S) if self.dur_contexts else None,
+            "dur_ctx_H": (len(self.dur_contexts), S, self.dur_H.shape[-1]) if self.dur_contexts else None,
+        }
+        for name, arr in (("H", self.H), ("var", self.var)):
+            if arr.ndim != len(shapes[name]):
+                raise bad(f"{name} has {arr.ndim} dimensions, expected {len(shapes[name])}")
+        if self.H.shape[2] != k and not (self.H.shape[2] == 1 and not self.regression):
+            raise bad(f"H has {self.H.shape[2]} regression columns for {m} factors")
+        for name, shape in shapes.items():
+            arr = getattr(self, name)
+            if shape is not None and arr.shape != shape:
+                raise bad(f"{name} has shape {arr.shape}, expected {shape}")
+        if self.dur_H.ndim != 2 or self.dur_H.shape[0] != n or self.dur_H.shape[1] < self.H.shape[2]:
+            raise bad(f"dur_H has shape {self.dur_H.shape}, expected ({n}, {self.H.shape[2]})")
+        if self.train_factors.ndim != 2 or self.train_factors.shape[1] != m or len(self.train_factors) < 1:
+            raise bad(f"train_factors has shape {self.train_factors.shape}, expected (takes ≥ 1, {m})")
+        for name in _ARRAYS + tuple(_OPTIONAL):
+            arr = getattr(self, name)
+            if arr.dtype.kind not in "fiu":
+                raise bad(f"{name} holds {arr.dtype} values, not numbers")
+            if not np.all(np.isfinite(arr)):
+                raise bad(f"{name} holds non-finite values")
+        if np.any(self.var <= 0) or np.any(self.dur_var < 0) or np.any(self.factor_scale <= 0):
+            raise bad("variances and factor scales must be positive")
+        if np.any((self.stay < 0) | (self.stay > 1)):
+            raise bad("self-transition probabilities must be within [0, 1]")
+        if np.any(np.abs(self.dur_H) > 1e6) or np.any(self.dur_var > 1e12) or np.any(np.abs(self.train_factors) > 1e9):
+            raise bad("state durations or training factors beyond any recording (|dur_H| > 1e6 frames, |factor| > 1e9)")
+        if self.representation.kind == "rotvec":
+            ref = self.representation.reference
+            if ref is None or ref.shape != (self.representation.skeleton.n_joints, 4) or not np.all(np.isfinite(ref)):
+                raise bad("the rotvec reference rotations do not match the skeleton")
+        for c in self.dur_contexts:
+            if not (isinstance(c, str) and c.partition("#")[0] in self.primitives and c.partition("#")[2].isdigit()):
+                raise bad(f"duration context {c!r} is not 'primitive#occurrence'")
+        if not self.sequences:
+            raise bad("no training sequences")
+        for seq, count in self.sequences.items():
+            if not isinstance(seq, str) or not seq.split() or any(p not in self.primitives for p in seq.split()):
+                raise bad(f"training sequence {seq!r} names unknown primitives")
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise bad(f"training sequence {seq!r} has count {count!r}")
+        unit = self.settings.get("unit_cm", 1.0)
+        if isinstance(unit, bool) or not isinstance(unit, (int, float)) or not (math.isfinite(unit) and 1e-6 <= unit <= 1e6):
+            raise bad(f"unit_cm = {unit!r} is not a positive number of centimetres per unit")
+        if self.baseline is not None:
+            self.baseline.validate(where + " (baseline)")

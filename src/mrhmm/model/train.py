@@ -9,6 +9,7 @@ Durations: per state a Gaussian over the expected frames of each visit, mean reg
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections import Counter
 from collections.abc import Callable
@@ -136,7 +137,7 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, 
         if bad.size:
             raise ModelError(
                 f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
-                f"{k - 1} factors (it needs at least {k}); use --ridge (e.g. 0.1) or --no-regression"
+                f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
             )
     return B @ np.linalg.inv(reg)
 
@@ -164,7 +165,7 @@ def fit(seg: Segments, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: 
         g_state = G.sum(axis=0)
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
-            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
+            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer `n_states`")
         A = np.einsum("ns,nkl->skl", G, XX)  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
         B = (xi.T @ S1.reshape(n_takes, -1)).reshape(k, n_total, -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
         H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
@@ -279,7 +280,7 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
         if jumps.size and jumps.max() > limit:
             f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
             warnings.warn(f"take {t.name!r}: {names[k]} jumps by {jumps[f, k]:.0f}° between frames {f} and {f + 1} "
-                          "(near gimbal lock?); --representation rotvec avoids this", stacklevel=3)
+                          "(near gimbal lock?); `representation` rotvec avoids this", stacklevel=3)
 
 
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
@@ -288,12 +289,14 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     if cfg.mode not in ("isolated", "embedded"):
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
     if cfg.n_states < 1:
-        raise ModelError(f"--states must be at least 1, got {cfg.n_states}")
-    for name, value in (("--iterations", cfg.iterations), ("--kmeans", cfg.kmeans)):
+        raise ModelError(f"`n_states` must be at least 1, got {cfg.n_states}")
+    for name, value in (("`iterations`", cfg.iterations), ("`kmeans`", cfg.kmeans)):
         if value < 0:
             raise ModelError(f"{name} must be 0 or more, got {value}")
-    if cfg.ridge < 0 or not 0 <= cfg.var_floor < 1:
-        raise ModelError(f"--ridge must be ≥ 0 and --var-floor in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
+    if not (math.isfinite(cfg.ridge) and cfg.ridge >= 0 and 0 <= cfg.var_floor < 1):
+        raise ModelError(f"`ridge` must be a finite number ≥ 0 and `var_floor` in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
+    if math.isnan(cfg.tol):
+        raise ModelError("`tol` must be a number (negative: run every iteration), got nan")
     labelled = [t for t in corpus.takes if t.segments]
     if not labelled:
         raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
@@ -305,7 +308,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         for s in t.segments:
             if s.length < S:
                 raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
-                                 f"a {S}-state model needs at least {S} (fix the labels or use --states)")
+                                 f"a {S}-state model needs at least {S} (fix the labels or use fewer `n_states`)")
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
     statics = [rep.encode(t.motion) for t in corpus.takes]
     if rep.kind == "euler":

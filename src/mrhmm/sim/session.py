@@ -2,22 +2,26 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .. import _outputs
+from .._atomic import write_files
 from ..catch.factors import FACTOR_NAMES
 from ..errors import MrhmmError
-from ..io.bvh import write_bvh
-from ..io.corpus import write_takes_csv
-from ..io.labels import write_lab
+from ..io.bvh import format_bvh
+from ..io.corpus import format_takes_csv
+from ..io.labels import format_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
 
 #: The catch region (cm, in the performer's frame: X to their left, Y up, Z in front) and ball speeds (cm/s).
 REGION = {"catch_x": (-50.0, 50.0), "catch_y": (70.0, 180.0), "catch_z": (30.0, 65.0), "speed": (300.0, 1200.0)}
+#: Frame rates the simulated session supports (below 5 fps the phases no longer fit whole frames).
+MIN_FPS, MAX_FPS = 5.0, 240.0
 #: Where the thrower releases the ball: lateral and height ranges (cm); the distance follows from the speed.
 THROWER = {"x": (-80.0, 80.0), "y": (130.0, 190.0)}
 
@@ -48,8 +52,12 @@ def draw_ball(rng: np.random.Generator, style: Style, fps: float) -> tuple[np.nd
 
 def simulate_takes(n_takes: int, seed: int, fps: float = 30.0) -> list[Performance]:
     """``n_takes`` performances with random styles; balls the performer could not reach exactly are drawn again."""
-    if n_takes < 1:
-        raise MrhmmError(f"--takes must be at least 1, got {n_takes}")
+    if isinstance(n_takes, bool) or not isinstance(n_takes, (int, np.integer)) or not 1 <= n_takes <= 1000:
+        raise MrhmmError(f"`takes` must be a whole number from 1 to 1000, got {n_takes}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise MrhmmError(f"`seed` must be a whole number ≥ 0, got {seed}")
+    if not (isinstance(fps, (int, float)) and np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise MrhmmError(f"`fps` must be from {MIN_FPS:g} to {MAX_FPS:g} frames per second, got {fps}")
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < n_takes:
@@ -70,27 +78,31 @@ def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30
 
 
 def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0) -> Path:
-    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``."""
+    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``, all or nothing.
+
+    A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output; any other corpus there is
+    protected by the output rule (``mrhmm._outputs``).
+    """
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not (out / "takes.csv").is_file():
         raise MrhmmError(f"{out}: exists and is not a corpus folder; refusing to write into it")
-    out.mkdir(parents=True, exist_ok=True)
     rows = []
+    files: dict[Path, str] = {}
     perfs = simulate_takes(n_takes, seed, fps)
     for k, perf in enumerate(perfs, start=1):
         name = f"take{k:02d}"
-        write_bvh(perf.motion, out / f"{name}.bvh")
-        write_lab(list(perf.segments), perf.motion.frame_time, out / f"{name}.lab")
+        files[out / f"{name}.bvh"] = format_bvh(perf.motion)
+        files[out / f"{name}.lab"] = format_lab(list(perf.segments), perf.motion.frame_time)
         ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
                 "positions": np.round(perf.ball, 3).tolist()}
-        write_text_atomic(out / f"{name}.ball.json", json.dumps(ball))
+        files[out / f"{name}.ball.json"] = json.dumps(ball)
         rows.append((name, f"{name}.bvh", f"{name}.lab", perf.factors.tolist()))
-    write_takes_csv(out / "takes.csv", rows, list(FACTOR_NAMES))
+    files[out / "takes.csv"] = format_takes_csv(rows, list(FACTOR_NAMES))
     f = np.array([r[3] for r in rows])
     ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
     region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
     frames = sum(p.motion.n_frames for p in perfs)
-    write_text_atomic(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
+    files[out / "corpus.toml"] = f'''# A simulated capture session written by `mrhmm synth`.
 generator = "mrhmm.synth"
 seed = {seed}
 takes = {n_takes}
@@ -110,5 +122,18 @@ factors = "catch position (ball centre at the contact frame, the first frame of 
 
 [mean_style]
 {chr(10).join(f"{k} = {v!r}" for k, v in asdict(Style()).items())}
-''')
+'''
+    ours = _synthetic(out)
+    with _outputs.updating(out, backup=False) if ours else contextlib.nullcontext():
+        write_files(files)
     return out
+
+
+def _synthetic(folder: Path) -> bool:
+    """Whether ``folder`` holds a corpus that ``mrhmm synth`` wrote (its corpus.toml says so)."""
+    import tomllib
+
+    try:
+        return tomllib.loads((folder / "corpus.toml").read_text(encoding="utf-8")).get("generator") == "mrhmm.synth"
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False

@@ -1,0 +1,231 @@
+"""The one rule for every file mrhmm writes (issue #13); ``_atomic`` applies it to every write.
+
+An output never silently replaces
+
+* an input of the same run (the command's model, corpus, BVH, labels, ball JSON),
+* a file that belongs to a corpus (``takes.csv``, ``corpus.toml``, a take's BVH, labels or ball JSON),
+  unless the run's job is to update that corpus (``corpus factors``, ``align --apply``),
+* a file of another kind (a model written over a BVH, a BVH over a model, anything over a text file),
+* a folder.
+
+Such a write is refused with one line naming the file, unless ``force`` is set (``--force`` on the
+command line; ``with mrhmm.writing(force=True)`` in Python), and then a backup ``NAME.bak`` (``.bak.1``, …)
+is kept. Replacing an earlier output of the same kind (a generated BVH by a new one, a model by a
+model) needs nothing. The rule is held in a context variable, so the CLI declares a command's inputs
+once and every writer below it sees them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import csv
+import io
+import os
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from .errors import MrhmmError
+
+
+class OutputError(MrhmmError):
+    """An output that would replace a file the rule protects; ``force`` overrides it."""
+
+    param = "force"
+
+
+@dataclass(frozen=True)
+class Policy:
+    """What the current run may replace: its inputs (absolute paths), ``force``, the corpora it updates
+    (roots, resolved) and whether those updates keep backups."""
+
+    inputs: frozenset[str] = frozenset()
+    force: bool = False
+    updates: frozenset[str] = frozenset()
+    backup_updates: bool = True
+
+
+_POLICY: contextvars.ContextVar[Policy] = contextvars.ContextVar("mrhmm_output_policy", default=Policy())  # noqa: B039 (frozen)
+
+
+def policy() -> Policy:
+    return _POLICY.get()
+
+
+def _key(path: str | os.PathLike[str]) -> str:
+    """A path's identity for comparisons: absolute with symlinks resolved."""
+    return os.path.realpath(path)
+
+
+@contextlib.contextmanager
+def writing(inputs: Iterable[str | os.PathLike[str]] = (), force: bool = False) -> Iterator[Policy]:
+    """Writes inside this block treat ``inputs`` (files, or corpus folders: all their files) as inputs of
+    the run, and replace protected files (keeping a backup) when ``force`` is set."""
+    keys: set[str] = set()
+    for p in inputs:
+        p = Path(p)
+        if p.is_dir():
+            keys |= corpus_files(p)
+        elif p.exists():
+            keys.add(_key(p))
+    old = _POLICY.get()
+    token = _POLICY.set(replace(old, inputs=old.inputs | keys, force=force or old.force))
+    try:
+        yield _POLICY.get()
+    finally:
+        _POLICY.reset(token)
+
+
+@contextlib.contextmanager
+def updating(corpus_root: str | os.PathLike[str], backup: bool = True) -> Iterator[None]:
+    """Writes inside this block may replace the files of the corpus at ``corpus_root`` (the run's job is to
+    update it); a backup of each replaced file is kept unless ``backup`` is False (a corpus mrhmm generated)."""
+    old = _POLICY.get()
+    token = _POLICY.set(replace(old, updates=old.updates | {_key(corpus_root)}, backup_updates=backup))
+    try:
+        yield
+    finally:
+        _POLICY.reset(token)
+
+
+# --------------------------------------------------------------------------------------------- corpora
+
+_MAX_INDEX_BYTES = 16 << 20
+
+
+def corpus_files(root: str | os.PathLike[str]) -> set[str]:
+    """takes.csv, corpus.toml and every file takes.csv names (resolved paths); empty if ``root`` holds no corpus.
+
+    Read leniently (this is a guard, not the loader): a malformed row names nothing.
+    """
+    root = Path(root)
+    index = root / "takes.csv"
+    if not index.is_file():
+        return set()
+    out = {_key(index), _key(root / "corpus.toml")}
+    try:
+        if index.stat().st_size > _MAX_INDEX_BYTES:
+            return out
+        rows = list(csv.reader(io.StringIO(index.read_text(encoding="utf-8-sig", errors="replace"))))
+    except (OSError, csv.Error):
+        return out
+    for row in rows[1:]:
+        cells = [c.strip() for c in row[:3]]
+        if len(cells) < 2:
+            continue
+        for rel in cells[1:3]:
+            if rel:
+                out.add(_key(root / rel))
+        if cells[1]:
+            bvh = root / cells[1]
+            out.add(_key(bvh.with_suffix(".ball.json")))
+    return out
+
+
+def corpus_of(path: str | os.PathLike[str], levels: int = 3) -> Path | None:
+    """The corpus folder (``path``'s folder or up to ``levels`` above) that counts ``path`` among its files."""
+    key = _key(path)
+    for parent in list(Path(key).parents)[:levels]:
+        if key in corpus_files(parent):
+            return parent
+    return None
+
+
+# --------------------------------------------------------------------------------------------- kinds
+
+_SUFFIX_KIND = {".npz": "model", ".bvh": "BVH", ".lab": "label", ".json": "JSON", ".csv": "CSV", ".toml": "TOML",
+                ".md": "markdown", ".png": "PNG", ".gif": "GIF", ".mp4": "MP4"}
+
+
+def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
+    """What a file holds, from its first bytes (binary formats, BVH) or else its name; None for an empty file."""
+    if not head:
+        return None
+    if head.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+        return "model"
+    if head.startswith(b"\x89PNG"):
+        return "PNG"
+    if head.startswith(b"GIF8"):
+        return "GIF"
+    if head[4:8] == b"ftyp":
+        return "MP4"
+    if head.lstrip(b"\xef\xbb\xbf \t\r\n")[:9].upper() == b"HIERARCHY":
+        return "BVH"
+    suffix = Path(name).suffix.lower()
+    if suffix == ".bvh":
+        return "text"  # a .bvh that is not BVH text: not ours to replace
+    return _SUFFIX_KIND.get(suffix, "text")
+
+
+def kind_of_file(path: str | os.PathLike[str]) -> str | None:
+    try:
+        with open(path, "rb") as fh:
+            return kind_of(fh.read(64), path)
+    except OSError:
+        return None
+
+
+def expected_kind(path: str | os.PathLike[str]) -> str | None:
+    """The kind an output named ``path`` will have (None: known only once written)."""
+    return _SUFFIX_KIND.get(Path(path).suffix.lower())
+
+
+# --------------------------------------------------------------------------------------------- the check
+
+
+def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> tuple[str | None, bool]:
+    """Why ``target`` may not be replaced under the current policy (None if it may) and whether replacing it
+    must keep a backup."""
+    p = _POLICY.get()
+    key = _key(target)
+    root = corpus_of(target)
+    if root is not None and _key(root) in p.updates:
+        return None, p.backup_updates
+    if key in p.inputs:
+        return "is an input of this command", True
+    if root is not None:
+        what = "its index" if Path(key).name == "takes.csv" else "its settings" if Path(key).name == "corpus.toml" else "a take's file"
+        return f"belongs to the corpus in {root} ({what})", True
+    old = kind_of_file(target)
+    if new_kind is not None and old is not None and old != new_kind:
+        return f"holds {_a(old)} file, not {_a(new_kind)}", True
+    return None, False
+
+
+def _a(kind: str) -> str:
+    return ("an " if kind == "MP4" else "a ") + kind
+
+
+def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None] | None = None) -> list[Path]:
+    """Apply the rule to the outputs ``targets`` before anything is written (kinds default to the suffix's).
+
+    Raises OutputError for the first protected file unless ``force`` is set; returns the existing targets
+    whose replacement keeps a backup.
+    """
+    backups: list[Path] = []
+    seen: set[str] = set()
+    for k, t in enumerate(targets):
+        t = Path(t)
+        key = _key(t)
+        if key in seen:
+            raise OutputError(f"{t}: named twice among the outputs of this command")
+        seen.add(key)
+        if t.is_dir():
+            raise OutputError(f"{t}: is a folder; give a file name")
+        if not os.path.lexists(t):
+            continue
+        kind = kinds[k] if kinds is not None else expected_kind(t)
+        reason, backup = protection(t, kind)
+        if reason is not None and not _POLICY.get().force:
+            raise OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")
+        if backup:
+            backups.append(t)
+    return backups
+
+
+def check_folder(folder: str | os.PathLike[str]) -> None:
+    """An output folder must not be an existing file."""
+    f = Path(folder)
+    if f.exists() and not f.is_dir():
+        raise OutputError(f"{f}: is a file, not a folder; give a folder name")
