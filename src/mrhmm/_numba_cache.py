@@ -18,16 +18,16 @@ _KERNEL_DIRS = ("generation", "model")
 
 def _writable(folder: Path) -> bool:
     """Whether ``folder`` (or, if it does not exist, its nearest existing parent) accepts a new file."""
-    while not folder.exists():
-        if folder.parent == folder:
-            return False
-        folder = folder.parent
-    if not folder.is_dir():
-        return False
     try:
+        while not folder.exists():
+            if folder.parent == folder:
+                return False
+            folder = folder.parent
+        if not folder.is_dir():
+            return False
         with tempfile.TemporaryFile(dir=folder):
             return True
-    except OSError:
+    except OSError:  # not even allowed to look
         return False
 
 

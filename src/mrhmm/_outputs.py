@@ -136,6 +136,7 @@ def corpus_of(path: str | os.PathLike[str], levels: int = 3) -> Path | None:
 
 _SUFFIX_KIND = {".npz": "model", ".bvh": "BVH", ".lab": "label", ".json": "JSON", ".csv": "CSV", ".toml": "TOML",
                 ".md": "markdown", ".png": "PNG", ".gif": "GIF", ".mp4": "MP4"}
+_TEXT_KINDS = {"label", "JSON", "CSV", "TOML", "markdown"}  # known by their names only
 
 
 def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
@@ -152,10 +153,9 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
         return "MP4"
     if head.lstrip(b"\xef\xbb\xbf \t\r\n")[:9].upper() == b"HIERARCHY":
         return "BVH"
-    suffix = Path(name).suffix.lower()
-    if suffix == ".bvh":
-        return "text"  # a .bvh that is not BVH text: not ours to replace
-    return _SUFFIX_KIND.get(suffix, "text")
+    kind = _SUFFIX_KIND.get(Path(name).suffix.lower(), "text")
+    # a .bvh, .npz, .png… without its signature is something else (a text file named so): not ours to replace
+    return kind if kind in _TEXT_KINDS else "text"
 
 
 def kind_of_file(path: str | os.PathLike[str]) -> str | None:

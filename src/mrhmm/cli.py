@@ -11,6 +11,8 @@ import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from ._atomic import recover, write_files
 from ._outputs import check as check_outputs
 from ._outputs import check_folder, writing
@@ -471,7 +473,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         inputs = _inputs(args)
         for p in inputs + ([Path(args.output)] if getattr(args, "output", None) else []):
             recover(p if p.is_dir() else p.parent)  # finish or undo what a killed mrhmm left
-        with writing(inputs, force=getattr(args, "force", False)):
+        with writing(inputs, force=getattr(args, "force", False)), np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # numpy's overflow chatter: results are checked, not warned about
             return int(args.func(args) or 0)
     except MrhmmError as exc:
         return _error(str(exc))
@@ -487,7 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a bug: still one line; MRHMM_TRACEBACK=1 shows where
         if os.environ.get("MRHMM_TRACEBACK"):
             raise
-        print(f"mrhmm: internal error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]} "
+        print(f"mrhmm: error: internal error ({type(exc).__name__}): {' '.join(str(exc).split())[:300]} "
               "(please report it; MRHMM_TRACEBACK=1 shows the traceback)", file=sys.stderr)
         return 1
 

@@ -36,21 +36,41 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
     for js in candidates:
         if js.is_file():
             try:
-                info = json.loads(js.read_text())
-            except json.JSONDecodeError as exc:
-                raise MrhmmError(f"{js}: not valid JSON: {exc}") from None
-            positions = info.get("ball", info).get("positions") if isinstance(info, dict) else None
+                info = json.loads(js.read_text(encoding="utf-8"))
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+                raise MrhmmError(f"{js}: not valid JSON: {str(exc)[:100] or 'nested too deeply'}") from None
+            holder = info.get("ball", info) if isinstance(info, dict) else None
+            positions = holder.get("positions") if isinstance(holder, dict) else None
             if positions is not None:
-                ball = np.array([[np.nan] * 3 if p is None else p for p in positions], dtype=float)
+                ball = _positions(positions, js)
                 if len(ball) != motion.n_frames:
                     raise MrhmmError(f"{js}: the ball has {len(ball)} positions but {bvh} has {motion.n_frames} frames")
-                radius = info.get("ball", info).get("radius")
+                radius = holder.get("radius")
+                if radius is not None and (isinstance(radius, bool) or not isinstance(radius, (int, float))
+                                           or not (np.isfinite(radius) and radius > 0)):
+                    raise MrhmmError(f"{js}: the ball radius must be a positive number, got {radius!r}")
             break
         elif ball_json:
             raise MrhmmError(f"{js}: no such file")
     if ball is None:
         ball = corpus_ball(bvh, motion)
     return Scene(motion, labels, ball, radius)
+
+
+def _positions(positions: object, js: Path) -> np.ndarray:
+    """(F, 3) ball centres from a JSON list of [x, y, z] or null (hidden); MrhmmError naming the file otherwise."""
+    if not isinstance(positions, list):
+        raise MrhmmError(f"{js}: the ball's positions must be a list of [x, y, z] (or null), got {type(positions).__name__}")
+    rows = []
+    for k, p in enumerate(positions):
+        if p is None:
+            rows.append([np.nan] * 3)
+        elif (isinstance(p, list) and len(p) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+              and all(np.isfinite(float(v)) for v in p)):
+            rows.append([float(v) for v in p])
+        else:
+            raise MrhmmError(f"{js}: ball position {k} must be [x, y, z] (finite numbers) or null, got {str(p)[:40]}")
+    return np.array(rows, dtype=float).reshape(-1, 3)
 
 
 def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:

@@ -9,12 +9,19 @@ POST /api/bvh        the same request -> the motion as a BVH file
 
 from __future__ import annotations
 
+import ipaddress
+import json
 import math
 import os
+import re
+from collections.abc import Callable
 from pathlib import Path
 
+import anyio
+import anyio.to_thread
 import numpy as np
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from starlette.routing import Mount, Route
@@ -30,7 +37,11 @@ from ...model.model import Model
 from ...motion.skeleton import forward_kinematics
 
 WEB = Path(__file__).resolve().parent.parent / "web"
-MAX_FRAMES = 3000
+MAX_FRAMES = 3000  # per request, asked for or implied by the sequence and the factors' durations
+MAX_SEQUENCE = 64  # primitives per request
+MAX_BODY = 64 * 1024  # bytes of request body
+WORKERS = 2  # generations at once (off the event loop); more requests wait their turn
+TEST_HOST = "testserver"  # the Host of Starlette's TestClient, accepted only by create_app's default
 
 
 def find_three() -> Path:
@@ -71,6 +82,14 @@ class BadRequest(Exception):
     """A request the API refuses with 422 and this message."""
 
 
+class Refused(Exception):
+    """A request refused before it is read: 413 (too large) or 415 (not JSON)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
 def parse_request(model: Model, body: object) -> dict:
     """Validate a generation request; BadRequest names what is wrong."""
     if not isinstance(body, dict):
@@ -84,12 +103,12 @@ def parse_request(model: Model, body: object) -> dict:
     for name, value in factors.items():
         if name not in model.factor_names:
             raise BadRequest(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise BadRequest(f"factor {name} must be a finite number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+            raise BadRequest(f"factor {name} must be a finite number, got {_short(value)}")
     frames = body.get("frames")
     if frames is not None:
         if isinstance(frames, bool) or not isinstance(frames, int):
-            raise BadRequest(f"'frames' must be a whole number or null, got {frames!r}")
+            raise BadRequest(f"'frames' must be a whole number or null, got {_short(frames)}")
         if not 1 <= frames <= MAX_FRAMES:
             raise BadRequest(f"'frames' must be between 1 and {MAX_FRAMES}, got {frames}")
     seq = body.get("sequence")
@@ -98,6 +117,8 @@ def parse_request(model: Model, body: object) -> dict:
             seq = seq.split()
         if not isinstance(seq, list) or not seq or not all(isinstance(p, str) for p in seq):
             raise BadRequest("'sequence' must be a string or a list of primitive names")
+        if len(seq) > MAX_SEQUENCE:
+            raise BadRequest(f"'sequence' has {len(seq)} primitives; at most {MAX_SEQUENCE} per request")
         bad = [p for p in seq if p not in model.primitives]
         if bad:
             raise BadRequest(f"unknown primitive {bad[0]!r}; the model has {', '.join(model.primitives)}")
@@ -111,6 +132,44 @@ def parse_request(model: Model, body: object) -> dict:
     return {"factors": {k: float(v) for k, v in factors.items()}, "frames": frames, "sequence": seq,
             "baseline": body.get("baseline", False), "allow_extrapolation": body.get("allow_extrapolation", False),
             "contact_ik": body.get("contact_ik", False)}
+
+
+def _finite(value: float) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _param_names(message: str) -> str:
+    """Library messages name parameters as `name`: the API's request fields are the same names, quoted."""
+    return re.sub(r"`([a-z][a-z_]*)`", r"'\1'", message)
+
+
+def host_checker(allowed: set[str]) -> Callable[[str], bool]:
+    """Whether a Host header names this server: one of ``allowed`` (lower-case names) or an IP literal.
+    A page whose own name was re-pointed at this address (DNS rebinding) sends its name and is refused."""
+
+    def ok(header: str) -> bool:
+        host = header.strip().lower()
+        if host.startswith("["):
+            host = host[1:].partition("]")[0]
+        elif host.count(":") == 1:
+            host = host.partition(":")[0]
+        if host in allowed:
+            return True
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            return False
+        return True
+
+    return ok
 
 
 def points(gen_motion) -> np.ndarray:
@@ -137,8 +196,17 @@ def motion_json(gen: CatchGeneration) -> dict:
     }
 
 
-def create_app(model: Model) -> Starlette:
-    """The viewer app for one model."""
+def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette:
+    """The viewer app for one model.
+
+    Requests must name this server in their Host header (``allowed_hosts``, 'localhost' or an IP literal;
+    by default also Starlette's test client); POSTs must be JSON (``Content-Type: application/json``, at
+    most MAX_BODY bytes), so that another web page cannot make the viewer work blind; each generation
+    is bounded (MAX_FRAMES, MAX_SEQUENCE) and runs in a worker thread, so the others are not stalled.
+    No CORS headers are sent: other origins cannot read the answers.
+    """
+    host_ok = host_checker({"localhost", *(h.lower() for h in (allowed_hosts if allowed_hosts is not None else {TEST_HOST}))})
+    limiter: list[anyio.CapacityLimiter] = []
     sk = model.representation.skeleton
     n_joints = sk.n_joints
     bones = [[p, j] for j, p in enumerate(sk.parents) if p >= 0] + [[p, n_joints + e] for e, p in enumerate(sk.end_parents)]
@@ -159,18 +227,39 @@ def create_app(model: Model) -> Starlette:
 
     def run(req: dict) -> tuple[CatchGeneration, CatchGeneration | None]:
         gen = generate_catch(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"],
-                         contact_ik=req["contact_ik"] and has_ball(model.factor_names))
+                             contact_ik=req["contact_ik"] and has_ball(model.factor_names), max_frames=MAX_FRAMES)
         ghost = None
         if req["baseline"] and model.baseline is not None:
-            ghost = generate_catch(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True)
+            ghost = generate_catch(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True,
+                                   max_frames=MAX_FRAMES)
         return gen, ghost
 
     async def request_of(request: Request) -> dict:
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        if ctype != "application/json":
+            raise Refused(415, "the request body must be JSON (Content-Type: application/json)")
+        length = request.headers.get("content-length", "")
+        if length.isdigit() and int(length) > MAX_BODY:
+            raise Refused(413, f"the request body is larger than {MAX_BODY} bytes")
+        body = bytearray()
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > MAX_BODY:
+                raise Refused(413, f"the request body is larger than {MAX_BODY} bytes")
         try:
-            body = await request.json()
-        except ValueError:
-            raise BadRequest("the request body is not valid JSON") from None
-        return parse_request(model, body)
+            data = json.loads(body)
+        except (ValueError, RecursionError):
+            raise BadRequest("the request body is not valid JSON (or nested too deeply)") from None
+        return parse_request(model, data)
+
+    async def in_worker(fn: Callable[[], Response]) -> Response:
+        if not limiter:
+            limiter.append(anyio.CapacityLimiter(WORKERS))
+        return await anyio.to_thread.run_sync(fn, limiter=limiter[0])
+
+    def refusal(exc: Exception) -> Response:
+        status = exc.status if isinstance(exc, Refused) else 422
+        return JSONResponse({"error": _param_names(str(exc))}, status_code=status)
 
     async def index(request: Request) -> Response:
         return FileResponse(WEB / "index.html")
@@ -178,33 +267,58 @@ def create_app(model: Model) -> Starlette:
     async def model_info(request: Request) -> Response:
         return JSONResponse(info)
 
-    async def generate(request: Request) -> Response:
-        try:
-            req = await request_of(request)
-            gen, ghost = run(req)
-        except (BadRequest, MrhmmError) as exc:
-            return JSONResponse({"error": str(exc)}, status_code=422)
+    def answer(req: dict) -> Response:
+        gen, ghost = run(req)
         out = motion_json(gen)
         out.update({
-            "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": list(gen.warnings),
+            "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": [_param_names(w) for w in gen.warnings],
             "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame,
             "ball": None if gen.ball is None else path_json(gen.ball, 2),
         })
         if ghost is not None:
             out["baseline"] = {"positions": np.round(points(ghost.motion), 2).reshape(ghost.motion.n_frames, -1).tolist()}
-        return JSONResponse(out)
+        try:
+            return JSONResponse(out)
+        except ValueError:
+            raise BadRequest("the generated motion holds non-finite numbers (factors too far outside the training range)") from None
+
+    async def generate(request: Request) -> Response:
+        try:
+            req = await request_of(request)
+            return await in_worker(lambda: answer(req))
+        except (BadRequest, Refused, MrhmmError) as exc:
+            return refusal(exc)
+
+    def bvh_answer(req: dict) -> Response:
+        gen, _ = run(req)
+        return PlainTextResponse(format_bvh(gen.motion), headers={"Content-Disposition": 'attachment; filename="mrhmm_catch.bvh"'})
 
     async def bvh(request: Request) -> Response:
         try:
-            gen, _ = run(await request_of(request))
-        except (BadRequest, MrhmmError) as exc:
-            return JSONResponse({"error": str(exc)}, status_code=422)
-        return PlainTextResponse(format_bvh(gen.motion), headers={"Content-Disposition": 'attachment; filename="mrhmm_catch.bvh"'})
+            req = await request_of(request)
+            return await in_worker(lambda: bvh_answer(req))
+        except (BadRequest, Refused, MrhmmError) as exc:
+            return refusal(exc)
 
     async def favicon(request: Request) -> Response:
         return Response(status_code=204)
 
-    return Starlette(routes=[
+    class HostCheck:
+        """Refuse (403) any request whose Host header does not name this server."""
+
+        def __init__(self, app) -> None:
+            self.app = app
+
+        async def __call__(self, scope, receive, send) -> None:
+            if scope["type"] == "http":
+                host = dict(scope.get("headers") or []).get(b"host", b"").decode("latin-1")
+                if not host_ok(host):
+                    await JSONResponse({"error": f"this viewer does not answer for host {host[:80]!r}"},
+                                       status_code=403)(scope, receive, send)
+                    return
+            await self.app(scope, receive, send)
+
+    return Starlette(middleware=[Middleware(HostCheck)], routes=[
         Route("/", index),
         Route("/favicon.ico", favicon),
         Route("/api/model", model_info),
@@ -222,7 +336,7 @@ def serve(model_path: str | Path, host: str = "127.0.0.1", port: int = 8000) -> 
     import uvicorn
 
     find_three()  # fail before listening, not at the page's first request
-    app = create_app(Model.load(model_path))
+    app = create_app(Model.load(model_path), allowed_hosts={host, socket.gethostname(), socket.getfqdn()})
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as probe:
         try:
             probe.bind((host, port))

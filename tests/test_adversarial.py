@@ -1,0 +1,626 @@
+"""Adversarial cases behind issue #13, one group per defect class of shared/reviews/adversarial-2026-12-15.md.
+
+Every CLI case asserts the exit status, a one-line message (no traceback) and that every file that
+existed before is byte-identical afterwards. The kill -9 cases kill ``corpus import``, ``align --apply``
+and ``generate`` at every commit step (MRHMM_TEST_KILL_AT, see mrhmm._atomic) and check that what mrhmm
+then sees is the old state or the new one.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CMU
+from starlette.testclient import TestClient
+
+from mrhmm import Corpus, Model
+from mrhmm.cli import main
+from mrhmm.sim import write_corpus
+from mrhmm.viz.server import create_app
+
+MRHMM = [sys.executable, "-m", "mrhmm.cli"]
+
+
+# --------------------------------------------------------------------------------------------- helpers
+
+
+def snapshot(root: Path) -> dict[str, bytes]:
+    """Every file under ``root`` (relative path -> bytes)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file() and not p.is_symlink()}
+
+
+def refused(root: Path, args: list[str], capsys, *expect: str, code: int = 2) -> str:
+    """Run the CLI in ``root``; assert exit ``code``, one line naming ``expect``, and nothing there changed."""
+    before = snapshot(root)
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        rc = main([str(a) for a in args])
+    finally:
+        os.chdir(cwd)
+    err = capsys.readouterr().err
+    assert rc == code, err
+    assert err.startswith("mrhmm: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    for e in expect:
+        assert e in err, err
+    after = snapshot(root)
+    assert {k: v for k, v in after.items() if k in before} == before, "a pre-existing file changed"
+    return err
+
+
+def ok(root: Path, args: list[str], capsys) -> str:
+    cwd = os.getcwd()
+    os.chdir(root)
+    try:
+        rc = main([str(a) for a in args])
+    finally:
+        os.chdir(cwd)
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    return out.out
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """A synthetic corpus and a model trained on it (read-only: copied by ``work``)."""
+    root = tmp_path_factory.mktemp("adv")
+    write_corpus(root / "c", n_takes=8, seed=3)
+    assert main(["train", str(root / "c"), "-o", str(root / "m.npz"), "--quiet", "--iterations", "3"]) == 0
+    assert main(["generate", str(root / "m.npz"), "-o", str(root / "g.bvh")]) == 0
+    return root
+
+
+@pytest.fixture
+def work(base, tmp_path, capsys):
+    for name in ("c",):
+        shutil.copytree(base / name, tmp_path / name)
+    for name in ("m.npz", "g.bvh", "g.lab", "g.json"):
+        shutil.copy2(base / name, tmp_path / name)
+    capsys.readouterr()
+    return tmp_path
+
+
+def edit_model(src: Path, dst: Path, meta: dict | None = None, arrays: dict | None = None, extra: dict | None = None) -> Path:
+    """A copy of a model file with metadata keys and arrays replaced (or extra members added)."""
+    with np.load(src) as z:
+        data = {k: z[k] for k in z.files}
+    m = json.loads(str(data["meta"]))
+    m.update(meta or {})
+    data["meta"] = np.array(json.dumps(m))
+    data.update(arrays or {})
+    data.update(extra or {})
+    np.savez_compressed(dst, **data)
+    return dst
+
+
+# --------------------------------------------------------------------------------------------- D1, D2: outputs never replace inputs
+
+
+def test_import_into_the_source_folder_keeps_the_source(work, capsys):
+    src = work / "cap"
+    src.mkdir()
+    shutil.copy(CMU[0], src / CMU[0].name)
+    refused(work, ["corpus", "import", src / CMU[0].name, "--joints", "moving", "-o", src], capsys, CMU[0].name, "input", "--force")
+    assert not (src / "takes.csv").exists()
+
+
+def test_import_into_the_source_folder_with_force_keeps_a_backup(work, capsys):
+    src = work / "cap"
+    src.mkdir()
+    shutil.copy(CMU[0], src / CMU[0].name)
+    original = (src / CMU[0].name).read_bytes()
+    ok(work, ["corpus", "import", src / CMU[0].name, "--joints", "moving", "-o", src, "--force"], capsys)
+    assert (src / (CMU[0].name + ".bak")).read_bytes() == original
+    assert Corpus.load(src).takes[0].motion.skeleton.n_joints < 30
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["generate", "m.npz", "-o", "c/take01.bvh"], "belongs to the corpus"),
+    (["train", "c", "-o", "c/takes.csv", "--quiet"], "input"),
+    (["train", "c", "-o", "c/corpus.toml", "--quiet"], "input"),
+    (["align", "c", "--model", "m.npz", "-o", "c"], "take01.lab"),
+    (["generate", "m.npz", "-o", "m.npz"], "end in .bvh"),
+    (["train", "c", "-o", "g.bvh", "--quiet"], "holds a BVH file, not a model"),
+    (["generate", "m.npz", "-o", "c/aligned/../take02.bvh"], "belongs to the corpus"),
+    (["render", "g.bvh", "-o", "g.bvh"], "g.bvh: is an input"),
+    (["train", "c", "-o", "c", "--quiet"], "is a folder"),
+    (["evaluate", "c", "-o", "g.json", "--balls", "1"], "is a file, not a folder"),
+])
+def test_outputs_never_replace_inputs_or_corpus_files(work, capsys, args, expect):
+    refused(work, args, capsys, expect)
+
+
+def test_generate_over_its_own_model_named_bvh(work, capsys):
+    shutil.copy(work / "m.npz", work / "model.bvh")
+    refused(work, ["generate", "model.bvh", "-o", "model.bvh"], capsys, "model.bvh", "input")
+
+
+def test_a_bvh_is_not_replaced_by_a_text_file_nor_a_model_by_a_bvh(work, capsys):
+    shutil.copy(work / "m.npz", work / "x.bvh")
+    refused(work, ["generate", "m.npz", "-o", "x.bvh"], capsys, "holds a model file, not a BVH")
+    (work / "notes.png").write_text("my notes")
+    refused(work, ["render", "g.bvh", "-o", "notes.png"], capsys, "holds a text file")
+
+
+def test_synth_over_an_imported_corpus_keeps_its_settings(work, capsys):
+    imp = work / "imp"
+    ok(work, ["corpus", "import", CMU[0], "--joints", "moving", "--unit-cm", "5.6444", "-o", imp], capsys)
+    refused(work, ["synth", imp, "--takes", "2"], capsys, "belongs to the corpus")
+    assert Corpus.load(imp).meta["unit_cm"] == pytest.approx(5.6444)
+
+
+def test_earlier_outputs_of_the_same_kind_are_replaced_as_before(work, capsys):
+    ok(work, ["generate", "m.npz", "-o", "g.bvh", "--frames", "80"], capsys)
+    assert "Frames: 80" in (work / "g.bvh").read_text() and not (work / "g.bvh.bak").exists()
+    ok(work, ["train", "c", "-o", "m.npz", "--quiet", "--iterations", "1", "--no-baseline"], capsys)
+    ok(work, ["synth", "c", "--takes", "2", "--seed", "1"], capsys)  # a corpus synth wrote: replaced
+    assert len(Corpus.load(work / "c").takes) == 2
+
+
+def test_force_replaces_a_corpus_take_and_keeps_backups(work, capsys):
+    old = snapshot(work / "c")
+    ok(work, ["generate", "m.npz", "-o", "c/take01.bvh", "--force"], capsys)
+    assert (work / "c/take01.bvh.bak").read_bytes() == old["take01.bvh"]
+    assert (work / "c/take01.lab.bak").read_bytes() == old["take01.lab"]
+
+
+# --------------------------------------------------------------------------------------------- D3: corpus paths confined
+
+
+def _rewrite(corpus: Path, take: str, column: int, value: str) -> None:
+    lines = (corpus / "takes.csv").read_text().splitlines()
+    for k, line in enumerate(lines):
+        cells = line.split(",")
+        if cells[0] == take:
+            cells[column] = value
+            lines[k] = ",".join(cells)
+    (corpus / "takes.csv").write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize("column, value, expect", [
+    (0, "../../VICTIM", "not a plain name"),
+    (0, "/abs/VICTIM", "not a plain name"),
+    (0, ".hidden", "not a plain name"),
+    (1, "../../../../../../etc/passwd", "outside the corpus"),
+    (2, "../../../../../../etc/passwd", "outside the corpus"),
+    (2, "/etc/passwd", "outside the corpus"),
+])
+def test_take_names_and_file_columns_stay_inside_the_corpus(work, capsys, column, value, expect):
+    _rewrite(work / "c", "take01", column, value)
+    (work / "VICTIM.lab").write_text("victim labels\n")
+    for args in (["info", "c"], ["align", "c", "--model", "m.npz", "--apply"], ["train", "c", "-o", "t.npz", "--quiet"]):
+        err = refused(work, args, capsys, "takes.csv: line", expect)
+        assert "root:" not in err
+    assert (work / "VICTIM.lab").read_text() == "victim labels\n"
+
+
+def test_a_symlink_out_of_the_corpus_is_refused_unless_allowed(work, capsys):
+    outside = work / "elsewhere"
+    outside.mkdir()
+    shutil.move(work / "c/take02.bvh", outside / "take02.bvh")
+    (work / "c/take02.bvh").symlink_to(outside / "take02.bvh")
+    refused(work, ["info", "c"], capsys, "outside the corpus", "allow_outside")
+    with open(work / "c/corpus.toml", "a") as fh:
+        fh.write("\nallow_outside = true\n")
+    # corpus.toml's tables come last; a key after them belongs to the last table, so put it first
+    text = (work / "c/corpus.toml").read_text().replace("\nallow_outside = true\n", "")
+    (work / "c/corpus.toml").write_text("allow_outside = true\n" + text)
+    assert "takes        8," in ok(work, ["info", "c"], capsys)
+
+
+# --------------------------------------------------------------------------------------------- D5, D6: nothing exits 0 with output mrhmm refuses
+
+
+@pytest.mark.parametrize("window", ["0", "-1", "100000"])
+def test_factor_window_is_bounded(work, capsys, window):
+    refused(work, ["corpus", "factors", "c", "--from-hands", f"--window={window}"], capsys, "--window")
+
+
+def test_corpus_factors_keeps_the_file_mode_and_a_backup(work, capsys):
+    os.chmod(work / "c/takes.csv", 0o664)
+    old = (work / "c/takes.csv").read_bytes()
+    ok(work, ["corpus", "factors", "c", "--from-hands"], capsys)
+    assert (work / "c/takes.csv").stat().st_mode & 0o777 == 0o664
+    assert (work / "c/takes.csv.bak").read_bytes() == old
+
+
+def test_new_outputs_follow_the_umask(work, capsys):
+    old = os.umask(0o002)
+    try:
+        ok(work, ["generate", "m.npz", "-o", "new.bvh"], capsys)
+    finally:
+        os.umask(old)
+    for suffix in (".bvh", ".lab", ".json"):
+        assert (work / f"new{suffix}").stat().st_mode & 0o777 == 0o664
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["--factor", "catch_x=1e308", "--allow-extrapolation"], "frames implied"),
+    (["--position", "1e30", "0", "0", "--allow-extrapolation"], "frames implied"),
+    (["--position", "1e30", "0", "0", "--allow-extrapolation", "--contact-ik"], "frames implied"),
+    (["--frames", "1000000000"], "frames asked for"),
+    (["--frames", "0"], "--frames must be positive"),
+    (["--factor", "catch_x=1e308", "--allow-extrapolation", "--frames", "100"], "finite"),
+    (["--factor", "catch_x=nan"], "not finite"),
+    (["--sequence", " ".join(["stay"] * 60000)], "primitives"),
+])
+def test_generation_is_bounded_and_finite(work, capsys, args, expect):
+    refused(work, ["generate", "m.npz", "-o", "out.bvh", *args], capsys, expect)
+    assert not (work / "out.bvh").exists()
+
+
+@pytest.mark.parametrize("meta, arrays, expect", [
+    ({"representation": "quaternion"}, None, "representation"),
+    ({"sequences": {}}, None, "no training sequences"),
+    ({"frame_time": 0}, None, "frame time"),
+    ({"format_version": "1"}, None, "not a whole number"),
+    ({"format_version": 0}, None, "never written"),
+    ({"format_version": -7}, None, "never written"),
+    ({"format_version": 99}, None, "newer"),
+    ({"factor_names": ["a"]}, None, "factor"),
+    ({"settings": {"unit_cm": 0}}, None, "unit_cm"),
+    ({"primitives": ["stay"]}, None, "shape"),
+    (None, {"train_factors": np.zeros((0, 6))}, "train_factors"),
+    (None, {"dur_H": np.ones((5, 7))}, "dur_H"),
+    (None, {"dur_H": np.full((18, 7), 1e12)}, "durations"),
+    (None, {"dur_H": np.full((18, 7), np.nan)}, "non-finite"),
+    (None, {"stay": np.full(18, np.nan)}, "non-finite"),
+    (None, {"var": np.zeros((18, 180))}, "positive"),
+])
+def test_models_are_validated_whole_at_load(work, capsys, meta, arrays, expect):
+    bad = edit_model(work / "m.npz", work / "bad.npz", meta, arrays)
+    for args in (["info", bad], ["generate", bad, "-o", "x.bvh"], ["view", bad, "--port", "18777"]):
+        refused(work, args, capsys, "bad.npz", expect)
+
+
+def test_a_huge_unknown_member_is_never_read(work, capsys):
+    """A member that is not a valid array at all: a model load that read it would fail."""
+    bomb = work / "bomb.npz"
+    shutil.copy(work / "m.npz", bomb)
+    with zipfile.ZipFile(bomb, "a", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("junk.npy", b"\x93NUMPY garbage" + bytes(1 << 20))
+    assert "multiple-regression" in ok(work, ["info", bomb], capsys)
+    big = work / "big.npz"  # a known member whose header claims 8 TB: refused before it is read
+    shutil.copy(work / "m.npz", big)
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (10**6, 10**6)})
+    with zipfile.ZipFile(work / "m.npz") as src, zipfile.ZipFile(big, "w") as dst:
+        for item in src.infolist():
+            dst.writestr(item, header.getvalue() if item.filename == "var.npy" else src.read(item.filename))
+    refused(work, ["info", big], capsys, "big.npz", "var")
+
+
+@pytest.mark.parametrize("toml, expect", [
+    ('unit_cm = "abc"\n', "unit_cm"),
+    ("unit_cm = 0\n", "unit_cm"),
+    ("unit_cm = nan\n", "unit_cm"),
+    ("unit_cm = -5\n", "unit_cm"),
+    ('allow_outside = "yes"\n', "allow_outside"),
+])
+def test_corpus_settings_are_checked(work, capsys, toml, expect):
+    (work / "c/corpus.toml").write_text(toml)
+    refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "corpus.toml", expect)
+
+
+@pytest.mark.parametrize("unit", ["0", "nan", "-5", "inf"])
+def test_import_unit_is_bounded(work, capsys, unit):
+    refused(work, ["corpus", "import", "c/take01.bvh", "-o", "imp", f"--unit-cm={unit}"], capsys, "--unit-cm")
+    assert not (work / "imp").exists()
+
+
+def test_a_huge_factor_in_takes_csv(work, capsys):
+    _rewrite(work / "c", "take01", 3, "1e308")
+    refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "takes.csv: line 2", "1e308")
+
+
+# --------------------------------------------------------------------------------------------- D8, D9: sizes bounded, no tracebacks
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["synth", "s", "--takes", "2", "--fps", "0"], "--fps"),
+    (["synth", "s", "--takes", "2", "--fps", "1"], "--fps"),
+    (["synth", "s", "--takes", "2", "--fps", "nan"], "--fps"),
+    (["synth", "s", "--takes", "2", "--fps=-30"], "--fps"),
+    (["synth", "s", "--takes", "2", "--fps", "100000"], "--fps"),
+    (["synth", "s", "--takes", "1", "--seed=-1"], "--seed"),
+    (["render", "g.bvh", "-o", "r.png", "--sheet", "100000", "--size", "16x16"], "--sheet"),
+    (["render", "g.bvh", "-o", "r.png", "--sheet", "1000", "--size", "640x480"], "--sheet"),
+    (["render", "g.bvh", "-o", "r.png", "--sheet", "0"], "--sheet"),
+    (["render", "g.bvh", "-o", "r.png", "--sheet=-3"], "--sheet"),
+    (["render", "g.bvh", "-o", "r.mp4", "--sheet", "4"], "--sheet"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "nan,nan,nan,nan"], "--camera"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "inf,0,auto,40"], "--camera"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "0,0,auto,0"], "field of view"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "0,0,auto,180"], "field of view"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "0,0,0,40"], "distance"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "0,0,-500,40"], "distance"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "0,100,auto,40"], "elevation"),
+    (["render", "g.bvh", "-o", "r.png", "--camera", "0,0,auto"], "--camera"),
+    (["view", "m.npz", "--port", "70000"], "--port"),
+    (["view", "m.npz", "--port=-1"], "--port"),
+    (["train", "c", "-o", "t.npz", "--quiet", "--ridge", "nan"], "--ridge"),
+    (["train", "c", "-o", "t.npz", "--quiet", "--ridge", "inf"], "--ridge"),
+    (["train", "c", "-o", "t.npz", "--quiet", "--tol", "nan"], "--tol"),
+    (["train", "c", "-o", "t.npz", "--quiet", "--states", "0"], "--states"),
+])
+def test_values_are_bounded_before_work(work, capsys, args, expect):
+    refused(work, args, capsys, expect)
+
+
+def _deep_bvh(depth: int) -> str:
+    lines = ["HIERARCHY", "ROOT J0", "{", "OFFSET 0 0 0", "CHANNELS 3 Xposition Yposition Zposition"]
+    for k in range(1, depth):
+        lines += [f"JOINT J{k}", "{", "OFFSET 0 1 0", "CHANNELS 0"]
+    lines += ["}"] * depth
+    return "\n".join(lines + ["MOTION", "Frames: 1", "Frame Time: 0.0333333", "0 0 0", ""])
+
+
+@pytest.mark.parametrize("text, expect", [
+    (_deep_bvh(3000), "nested more than"),
+    (_deep_bvh(5).replace("Frames: 1", "Frames: ²"), "whole number of frames"),
+    (_deep_bvh(5).replace("CHANNELS 0", "CHANNELS ³", 1), "channel count"),
+    (_deep_bvh(3).replace("JOINT J2", "JOINT J1"), "repeated: J1"),
+])
+def test_bvh_files_that_once_raised(work, capsys, text, expect):
+    (work / "bad.bvh").write_text(text)
+    refused(work, ["info", "bad.bvh"], capsys, "bad.bvh", expect)
+
+
+def test_label_times_are_bounded(work, capsys):
+    (work / "c/take01.lab").write_text("9" * 400 + " " + "9" * 401 + " stay\n")
+    refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "take01.lab: line 1", "17 digits")
+
+
+@pytest.mark.parametrize("ball, expect", [
+    ({"ball": {"positions": "oops"}}, "list"),
+    ({"ball": {"positions": [[1, 2]]}}, "[x, y, z]"),
+    ({"ball": {"positions": [[1, 2, "x"]]}}, "[x, y, z]"),
+])
+def test_render_ball_files_are_checked(work, capsys, ball, expect):
+    (work / "ball.json").write_text(json.dumps(ball))
+    refused(work, ["render", "g.bvh", "-o", "r.png", "--ball", "ball.json"], capsys, "ball.json", expect)
+
+
+def test_an_internal_error_is_still_one_line(work, capsys, monkeypatch):
+    import mrhmm.cli as cli
+
+    def boom(args):
+        return 1 / 0
+
+    parser = cli.build_parser
+
+    def patched():
+        p = parser()
+        p._subparsers._group_actions[0].choices["info"].set_defaults(func=boom)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", patched)
+    refused(work, ["info", "c"], capsys, "internal error (ZeroDivisionError)", "MRHMM_TRACEBACK", code=1)
+
+
+# --------------------------------------------------------------------------------------------- D7: all or nothing; messages name the file
+
+
+@pytest.mark.parametrize("fail_at", [2, 3])
+def test_a_failed_rename_leaves_the_old_set_or_the_new_and_names_the_file(work, capsys, monkeypatch, fail_at):
+    """os.replace fails (disk full) at the first target's rename (the first call renames the journal) or the
+    second's: the message names the target; the set is then the old one, or the next mrhmm finishes it."""
+    real = os.replace
+    calls = []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == fail_at:
+            raise OSError(28, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    before = snapshot(work)
+    rc = main(["generate", str(work / "m.npz"), "-o", str(work / "g.bvh"), "--frames", "70"])
+    err = capsys.readouterr().err
+    monkeypatch.setattr(os, "replace", real)
+    assert rc == 2 and err.count("\n") == 1 and "No space left on device" in err and str(work / "g.") in err, err
+    import mrhmm._atomic
+
+    monkeypatch.setattr(mrhmm._atomic, "_alive", lambda pid: False)  # as the next mrhmm sees this one: gone
+    mrhmm._atomic.recover(work)
+    after = snapshot(work)
+    names = ("g.bvh", "g.lab", "g.json")
+    assert not [n for n in after if ".mrhmm-" in n]
+    if fail_at == 2:
+        assert all(after[n] == before[n] for n in names)
+    else:
+        assert json.loads(after["g.json"])["frames"] == 70 and "Frames: 70" in after["g.bvh"].decode()
+
+
+def test_a_failed_temporary_write_names_the_target(work, capsys):
+    (work / "file").write_text("not a folder")
+    refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "cannot write")
+
+
+def _state(folder: Path) -> dict[str, bytes]:
+    """What mrhmm sees in ``folder`` after a run was killed: recover first, as every mrhmm command does."""
+    from mrhmm._atomic import recover
+
+    recover(folder)
+    return snapshot(folder) if folder.exists() else {}
+
+
+def _killed_runs(args: list[str], cwd: Path, folder: Path, max_steps: int = 80):
+    """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … until it finishes; yield the state after every kill."""
+    clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
+    for step in range(1, max_steps):
+        r = subprocess.run(MRHMM + args, cwd=cwd, env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, capture_output=True, text=True)
+        if r.returncode == 0:
+            return
+        assert r.returncode == -signal.SIGKILL, r.stderr
+        yield step, _state(folder)
+    raise AssertionError("the run never finished")
+
+
+def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
+    old = _state(work)
+    new_frames = 95
+    kills = 0
+    for step, state in _killed_runs(["generate", "m.npz", "-o", "g.bvh", "--frames", str(new_frames)], work, work):
+        kills += 1
+        got = {k: state[k] for k in ("g.bvh", "g.lab", "g.json")}
+        if got != {k: old[k] for k in got}:
+            assert json.loads(got["g.json"])["frames"] == new_frames, f"mixed set after a kill at step {step}"
+            assert f"Frames: {new_frames}" in got["g.bvh"].decode()
+        assert not [n for n in state if ".mrhmm-" in n], f"temporaries left after step {step}"
+        for k in got:  # back to the old set for the next kill
+            (work / k).write_bytes(old[k])
+    assert kills >= 4
+
+
+def test_kill_9_corpus_import_leaves_no_corpus_or_the_whole_one(tmp_path):
+    out = tmp_path / "imp"
+    args = ["corpus", "import", f"{CMU[0]}:0-39", f"{CMU[0]}:40-80", "--joints", "moving", "--unit-cm", "5.6444", "-o", str(out)]
+    kills = 0
+    for step, state in _killed_runs(args, tmp_path, out):
+        kills += 1
+        if "takes.csv" in state:
+            assert Corpus.load(out).meta["unit_cm"] == pytest.approx(5.6444), f"corpus without its settings at step {step}"
+        else:
+            assert not state, f"a half corpus after a kill at step {step}: {sorted(state)}"
+        shutil.rmtree(out, ignore_errors=True)
+    assert kills >= 6
+    assert Corpus.load(out).meta["unit_cm"] == pytest.approx(5.6444)
+
+
+def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
+    c = work / "c"
+    for take in ("take02", "take05"):  # two unlabelled takes
+        _rewrite(c, take, 2, "")
+        (c / f"{take}.lab").unlink()
+    old = _state(c)
+    kills = 0
+    for step, state in _killed_runs(["align", "c", "--model", "m.npz", "--apply"], work, c):
+        kills += 1
+        corpus = Corpus.load(c)
+        labelled = [t.name for t in corpus.takes if t.segments]
+        if state["takes.csv"] == old["takes.csv"]:
+            assert {k for k in state if not k.startswith("aligned/")} == set(old), f"stray files after step {step}"
+        else:
+            assert len(labelled) == 8 and "takes.csv.bak" in state, f"half-applied alignment at step {step}"
+        shutil.rmtree(c)
+        c.mkdir()
+        for k, v in old.items():
+            (c / k).parent.mkdir(parents=True, exist_ok=True)
+            (c / k).write_bytes(v)
+    assert kills >= 4
+    assert len([t for t in Corpus.load(c).takes if t.segments]) == 8
+    assert not (c / "take02.aligned.lab").exists()
+
+
+# --------------------------------------------------------------------------------------------- D12: numba cache on a read-only install
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("setpriv"), reason="needs root and setpriv to run as another user")
+def test_read_only_install_with_unwritable_home_starts(tmp_path):
+    env = {"HOME": "/root", "PATH": os.environ["PATH"]}
+    r = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *MRHMM, "--version"],
+                       env=env, capture_output=True, text=True, cwd="/")
+    assert r.returncode == 0 and r.stdout.startswith("mrhmm "), r.stderr
+
+
+# --------------------------------------------------------------------------------------------- D4, D10: the viewer
+
+
+@pytest.fixture(scope="module")
+def viewer(base):
+    return TestClient(create_app(Model.load(base / "m.npz")))
+
+
+@pytest.mark.parametrize("headers, body, status", [
+    ({"Content-Type": "text/plain"}, '{"frames": 100}', 415),
+    ({"Content-Type": "application/x-www-form-urlencoded"}, "frames=100", 415),
+    ({"Content-Type": "multipart/form-data; boundary=x"}, "--x--", 415),
+    ({}, '{"frames": 100}', 415),
+    ({"Content-Type": "application/json"}, " " * (100 * 1024), 413),
+    ({"Content-Type": "application/json"}, "[" * 60000 + "]" * 60000, 413),
+    ({"Content-Type": "application/json"}, "[" * 30000 + "]" * 30000, 422),
+    ({"Content-Type": "application/json"}, '{"factors": {"catch_x": 1' + "0" * 400 + "}}", 422),
+    ({"Content-Type": "application/json"}, '{"factors": {"catch_x": 1e308}, "allow_extrapolation": true}', 422),
+    ({"Content-Type": "application/json"}, '{"factors": {"catch_x": 1e6}, "allow_extrapolation": true}', 422),
+    ({"Content-Type": "application/json"}, json.dumps({"sequence": ["stay"] * 20000}), 413),
+    ({"Content-Type": "application/json"}, json.dumps({"sequence": ["stay"] * 100}), 422),
+    ({"Content-Type": "application/json"}, json.dumps({"factors": {"catch_x": 1e5}, "allow_extrapolation": True}), 422),
+])
+def test_viewer_refuses_before_work(viewer, headers, body, status):
+    for route in ("/api/generate", "/api/bvh"):
+        r = viewer.post(route, content=body.encode(), headers=headers)
+        assert r.status_code == status, r.text
+        assert "error" in r.json() and "access-control-allow-origin" not in r.headers
+
+
+def test_viewer_checks_the_host_header(base):
+    app = create_app(Model.load(base / "m.npz"), allowed_hosts={"127.0.0.1"})
+    good = TestClient(app, base_url="http://127.0.0.1:8000")
+    assert good.get("/api/model").status_code == 200
+    assert TestClient(app, base_url="http://localhost:8000").get("/api/model").status_code == 200
+    assert TestClient(app, base_url="http://[::1]:8000").get("/api/model").status_code == 200
+    evil = TestClient(app, base_url="http://evil.example:8000")
+    for r in (evil.get("/api/model"), evil.get("/"), evil.post("/api/generate", json={})):
+        assert r.status_code == 403
+    assert good.get("/api/model", headers={"Host": "attacker.example"}).status_code == 403
+    assert good.options("/api/generate", headers={"Origin": "http://evil.example",
+                                                  "Access-Control-Request-Method": "POST"}).status_code in (403, 405)
+
+
+def test_viewer_messages_name_request_fields_not_flags(viewer):
+    r = viewer.post("/api/generate", json={"factors": {"catch_x": 900}})
+    assert r.status_code == 422 and "'allow_extrapolation'" in r.json()["error"] and "--" not in r.json()["error"]
+
+
+def test_viewer_generation_does_not_stall_other_requests(base):
+    """A long generation runs in a worker thread: a GET sent while it runs is answered before it ends."""
+    import socket
+
+    import httpx
+    import uvicorn
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(Model.load(base / "m.npz"), allowed_hosts={"127.0.0.1"}),
+                                           host="127.0.0.1", port=port, log_level="error"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(100):
+            if server.started:
+                break
+            time.sleep(0.05)
+        done: dict[str, float] = {}
+
+        def slow() -> None:
+            for _ in range(3):
+                httpx.post(url + "/api/generate", json={"frames": 3000, "baseline": True}, timeout=60)
+            done["post"] = time.monotonic()
+
+        t = threading.Thread(target=slow)
+        t.start()
+        time.sleep(0.3)
+        assert httpx.get(url + "/api/model", timeout=60).status_code == 200
+        done["get"] = time.monotonic()
+        t.join()
+        assert done["get"] < done["post"]
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
