@@ -395,7 +395,7 @@ def test_render_ball_files_are_checked(work, capsys, ball, expect):
 
 
 def test_an_internal_error_is_still_one_line(work, capsys, monkeypatch):
-    import mrhmm.cli as cli
+    from mrhmm import cli
 
     def boom(args):
         return 1 / 0
@@ -463,7 +463,8 @@ def _killed_runs(args: list[str], cwd: Path, folder: Path, max_steps: int = 80):
     """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … until it finishes; yield the state after every kill."""
     clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
     for step in range(1, max_steps):
-        r = subprocess.run(MRHMM + args, cwd=cwd, env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, capture_output=True, text=True)
+        r = subprocess.run(MRHMM + args, cwd=cwd, env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, capture_output=True, text=True,
+                           check=False)
         if r.returncode == 0:
             return
         assert r.returncode == -signal.SIGKILL, r.stderr
@@ -530,12 +531,34 @@ def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
 # --------------------------------------------------------------------------------------------- D12: numba cache on a read-only install
 
 
-@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("setpriv"), reason="needs root and setpriv to run as another user")
-def test_read_only_install_with_unwritable_home_starts(tmp_path):
+def _as_nobody(*args: str) -> list[str]:
+    return ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *args]
+
+
+def _nobody_can_run_python() -> bool:
+    if os.geteuid() != 0 or not shutil.which("setpriv"):
+        return False
+    return subprocess.run(_as_nobody(sys.executable, "-c", "import numba"), capture_output=True, cwd="/", check=False).returncode == 0
+
+
+@pytest.mark.skipif(not _nobody_can_run_python(), reason="needs root, setpriv and a Python that another user may run")
+def test_read_only_install_with_unwritable_home_starts():
     env = {"HOME": "/root", "PATH": os.environ["PATH"]}
-    r = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", *MRHMM, "--version"],
-                       env=env, capture_output=True, text=True, cwd="/")
+    r = subprocess.run(_as_nobody(*MRHMM, "--version"), env=env, capture_output=True, text=True, cwd="/", check=False)
     assert r.returncode == 0 and r.stdout.startswith("mrhmm "), r.stderr
+
+
+def test_numba_cache_falls_back_to_a_private_temporary_folder(monkeypatch, tmp_path):
+    from mrhmm import _numba_cache
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(_numba_cache.tempfile, "gettempdir", lambda: str(tmp_path))
+    real = _numba_cache._writable
+    monkeypatch.setattr(_numba_cache, "_writable", lambda f: str(f).startswith(str(tmp_path)) and real(f))
+    assert not _numba_cache.cache_usable()
+    _numba_cache.configure()
+    folder = Path(os.environ["NUMBA_CACHE_DIR"])
+    assert folder.parent == tmp_path and folder.stat().st_mode & 0o777 == 0o700
 
 
 # --------------------------------------------------------------------------------------------- D4, D10: the viewer

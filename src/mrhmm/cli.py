@@ -107,6 +107,8 @@ def _prepare_corpus(corpus, args: argparse.Namespace):
     joints = getattr(args, "joints", None)
     if joints:
         names = corpus.takes[0].motion.moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+        if not names:
+            raise MrhmmError(f"--joints {joints!r} names no joints; give 'moving' or a comma-separated list")
         corpus = corpus.map_motions(lambda m: m.select_joints(names))
     return corpus
 

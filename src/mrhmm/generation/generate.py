@@ -80,7 +80,8 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     d_train = model.train_mahalanobis_max
     out, far = [], []
     for k, name in enumerate(model.factor_names):
-        if v[k] < lo[k] or v[k] > hi[k]:
+        slack = 1e-9 * (abs(lo[k]) + abs(hi[k]) + 1.0)  # the training mean of equal values may differ from them by rounding
+        if v[k] < lo[k] - slack or v[k] > hi[k] + slack:
             msg = f"{name} = {v[k]:.4g} is outside the training range {lo[k]:.4g} .. {hi[k]:.4g}"
             out.append(msg)
             width = max(hi[k] - lo[k], 1e-9)

@@ -56,6 +56,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     keep = None
     if joints:
         keep = motions[0].moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+        if not keep:
+            raise CorpusError(f"`joints` {joints!r} names no joints; give 'moving' or a comma-separated list")
     names = [p.stem + (f"_{span[0]}" if span else "") for p, span in pieces]
     if len(set(names)) != len(names):
         raise CorpusError("two BVH files share a name; take names come from the file names and must be unique")
