@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from _helpers import cmu, random_bvh_text
 
-from mrhmm import deltas, fit_representation, parse_bvh, read_bvh, unwrap_degrees, wrap_degrees
+from mrhmm import parse_bvh, read_bvh
+from mrhmm.motion.features import deltas, fit_representation, unwrap_degrees, wrap_degrees
 
 
 def test_deltas_windows_and_edges(rng):

@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from mrhmm import deltas
 from mrhmm.generation.mlpg import mlpg
-from mrhmm.motion.features import WINDOWS
+from mrhmm.motion.features import WINDOWS, deltas
 
 
 def dense_mlpg(means, variances, windows=WINDOWS):

@@ -4,8 +4,8 @@ import numpy as np
 from _helpers import ORDERS, random_bvh_text
 from scipy.spatial.transform import Rotation
 
-from mrhmm import euler_to_matrix, parse_bvh
-from mrhmm.motion.skeleton import forward_kinematics
+from mrhmm import parse_bvh
+from mrhmm.motion.skeleton import euler_to_matrix, forward_kinematics
 
 
 def test_euler_to_matrix_matches_scipy_intrinsic(rng):

@@ -1,61 +1,32 @@
 """mrhmm: motion synthesis with multiple-regression hidden Markov models.
 
-The pipeline: BVH / labels / corpus in -> features -> train (EM) -> generate (durations, MLPG) -> BVH,
-video, evaluation. Everything a user needs is importable from here.
+The public API is the pipeline, stage by stage (each stage is a subpackage; see the README's layout):
+
+* files in (``mrhmm.io``): :func:`read_bvh`, :func:`parse_bvh`, :func:`write_bvh`, :func:`format_bvh`,
+  :func:`read_lab`, :func:`write_lab`, :func:`format_lab`, :class:`Segment`, :class:`Corpus`, :class:`Take`
+* the body (``mrhmm.motion``): :class:`Motion`
+* the model (``mrhmm.model``): :class:`TrainConfig`, :func:`train`, :class:`Model`
+* generation (``mrhmm.generation``): :func:`generate`, :func:`generate_detailed`, :class:`Generation`, :func:`mlpg`
+* errors: :class:`MrhmmError` and its kinds
+
+The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: a generation with the ball's
+path); evaluation is ``mrhmm.eval``, rendering and the viewer ``mrhmm.viz``, the simulated performer ``mrhmm.sim``.
 """
 
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
-from .generation.generate import Generation, generate, generate_detailed, write_generation
+from .generation.generate import Generation, generate, generate_detailed
 from .generation.mlpg import mlpg
 from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
 from .io.corpus import Corpus, Take
 from .io.labels import Segment, format_lab, read_lab, write_lab
 from .model.model import Model
 from .model.train import TrainConfig, train
-from .motion.features import Representation, deltas, fit_representation, unwrap_degrees, wrap_degrees
 from .motion.motion import Motion
-from .motion.skeleton import Skeleton, euler_to_matrix, forward_kinematics
-from .viz.raycast import render_frames
-from .viz.scene import load_scene
-from .viz.video import render
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "BvhError",
-    "Corpus",
-    "CorpusError",
-    "FactorError",
-    "Generation",
-    "LabelError",
-    "Model",
-    "ModelError",
-    "Motion",
-    "MrhmmError",
-    "Representation",
-    "Segment",
-    "Skeleton",
-    "Take",
-    "TrainConfig",
-    "deltas",
-    "euler_to_matrix",
-    "fit_representation",
-    "format_bvh",
-    "format_lab",
-    "forward_kinematics",
-    "generate",
-    "generate_detailed",
-    "load_scene",
-    "mlpg",
-    "parse_bvh",
-    "read_bvh",
-    "read_lab",
-    "render",
-    "render_frames",
-    "train",
-    "unwrap_degrees",
-    "wrap_degrees",
-    "write_bvh",
-    "write_generation",
-    "write_lab",
+    "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
+    "MrhmmError", "Segment", "Take", "TrainConfig", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
+    "parse_bvh", "read_bvh", "read_lab", "train", "write_bvh", "write_lab",
 ]

@@ -129,7 +129,25 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
 
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
              sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> Motion:
-    """A motion for the given factors (the fast path: no labels, ball or warnings)."""
+    """A motion for the given factors: durations (HTS rule), μ = Hξ per state, then MLPG (the fast path).
+
+    Parameters
+    ----------
+    model : Model
+    factors : mapping of str to float, optional
+        Factor values by name; factors not given take their training mean.
+    frames : int, optional
+        Total frames (state durations scaled by the HTS rule); default the model's mean durations.
+    sequence : str or tuple of str, optional
+        Primitive sequence (default the model's most common one).
+    allow_extrapolation : bool
+        Generate even far outside the training range (otherwise FactorError).
+
+    Returns
+    -------
+    Motion
+        F frames in the model's skeleton. :func:`generate_detailed` also gives labels, durations and warnings.
+    """
     v = resolve_factors(model, factors)
     check_range(model, v, allow_extrapolation)
     xi = model.xi(v)
@@ -140,10 +158,18 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
 def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                       sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
                       primitive_frames: list[int] | None = None) -> Generation:
-    """Generate a motion with its labels, state durations and range warnings.
+    """Generate a motion with its labels, state durations and range warnings (parameters as :func:`generate`).
 
-    ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does).
-    The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and contact correction.
+    Parameters
+    ----------
+    primitive_frames : list of int, optional
+        Each primitive's length in frames (to align with a recording, as evaluation does).
+
+    Returns
+    -------
+    Generation
+        The motion, its segments, durations (K,) per state, the factors used, warnings, Mahalanobis distance.
+        The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path.
     """
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)

@@ -130,7 +130,25 @@ def _header_value(line: str, key: str, path: str, line_no: int) -> str:
 
 
 def parse_bvh(text: str, path: str = "<string>") -> Motion:
-    """Parse BVH text into a Motion; errors name ``path`` and the line."""
+    """Parse BVH text into a Motion.
+
+    Parameters
+    ----------
+    text : str
+        The whole file: HIERARCHY (any channel order per joint, any whitespace) and MOTION.
+    path : str
+        Named in error messages with the line number.
+
+    Returns
+    -------
+    Motion
+        The skeleton as written and ``values`` (F, C): every frame's channel values in file order.
+
+    Raises
+    ------
+    BvhError
+        One line naming ``path``, the line and what was expected.
+    """
     lines = text.splitlines()
     toks, m_idx = _tokens(lines, path)
     skel = _parse_hierarchy(toks, path)
@@ -191,11 +209,20 @@ def _channel_label(skel: Skeleton, c: int) -> str:
 
 
 def read_bvh(path: str | Path, warn: bool = True) -> Motion:
-    """Read a BVH file.
+    """Read a BVH file (see :func:`parse_bvh`).
 
-    With ``warn``, a non-zero root OFFSET and position channels below the root are reported as warnings
-    (both are read as Blender does: the position channels replace the OFFSET); corpus loading, which
-    normalises every take anyway, reads with ``warn=False``.
+    Parameters
+    ----------
+    path : str or Path
+    warn : bool
+        Report a non-zero root OFFSET and position channels below the root as warnings (both are read as
+        Blender does: the position channels replace the OFFSET). Corpus loading, which normalises every
+        take anyway, reads with ``warn=False``.
+
+    Returns
+    -------
+    Motion
+        ``values`` (F, C) in the file's channel order and units, angles in degrees.
     """
     p = str(path)
     try:
@@ -218,7 +245,8 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
 
 
 def format_bvh(motion: Motion, precision: int = 6) -> str:
-    """BVH text in mrhmm's layout (DESIGN.md §3), values with ``precision`` decimals."""
+    """BVH text in mrhmm's layout (DESIGN.md §3: root OFFSET 0, positions on the root only, three rotation
+    channels per joint in its own order), values with ``precision`` decimals."""
     m = motion.normalized()
     skel = m.skeleton
     out = io.StringIO()
@@ -251,5 +279,5 @@ def format_bvh(motion: Motion, precision: int = 6) -> str:
 
 
 def write_bvh(motion: Motion, path: str | Path, precision: int = 6) -> None:
-    """Write ``motion`` to ``path`` atomically in mrhmm's layout."""
+    """Write ``motion`` to ``path`` atomically in mrhmm's layout (:func:`format_bvh`)."""
     write_text_atomic(path, format_bvh(motion, precision))

@@ -115,77 +115,110 @@ class Corpus:
 
     @classmethod
     def load(cls, folder: str | Path, primitives: set[str] | None = None) -> Corpus:
-        """Read and validate a corpus folder; every error names the file and line."""
+        """Read and validate a corpus folder.
+
+        Parameters
+        ----------
+        folder : str or Path
+            A folder with takes.csv (``take,bvh,labels,<factor columns…>``), the BVH and label files it names,
+            and optionally corpus.toml (units, notes, ``primitives``).
+        primitives : set of str, optional
+            The primitive names allowed in the labels (intersected with corpus.toml's list, if any).
+
+        Returns
+        -------
+        Corpus
+            Takes in file order, their factors (N, m) as ``Corpus.factors``, the factor names, corpus.toml's contents.
+
+        Raises
+        ------
+        CorpusError, BvhError, LabelError
+            One line naming the file and the line (or frame) and what was expected.
+        """
         root = Path(folder)
         csv_path = root / "takes.csv"
         if not root.is_dir():
             raise CorpusError(f"{root}: not a folder (a corpus is a folder with takes.csv)")
         if not csv_path.is_file():
             raise CorpusError(f"{csv_path}: missing (a corpus folder needs takes.csv with columns take,bvh,labels,<factors…>)")
-        meta: dict = {}
-        toml_path = root / "corpus.toml"
-        if toml_path.is_file():
-            try:
-                meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-                raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
-        listed = meta.get("primitives")
-        if listed is not None:
-            if not (isinstance(listed, list) and listed and all(isinstance(p, str) and p for p in listed)):
-                raise CorpusError(f"{toml_path}: 'primitives' must be a non-empty list of names")
-            primitives = set(listed) if primitives is None else primitives & set(listed)
+        meta = _read_meta(root / "corpus.toml")
+        if "primitives" in meta:
+            listed = set(meta["primitives"])
+            primitives = listed if primitives is None else primitives & listed
         rows = _read_rows(csv_path)
-        header, body = rows[0], rows[1:]
-        factor_names = tuple(header[1][3:])
+        header, body = rows[0][1], rows[1:]
+        factor_names = tuple(header[3:])
         if len(set(factor_names)) != len(factor_names):
             raise CorpusError(f"{csv_path}: line 1: factor columns must have distinct names")
         if not body:
             raise CorpusError(f"{csv_path}: no takes (only a header line)")
         takes: list[Take] = []
-        names: set[str] = set()
         for line_no, row in body:
-            where = f"{csv_path}: line {line_no}"
-            if len(row) != len(header[1]):
-                raise CorpusError(f"{where}: {len(row)} columns, expected {len(header[1])} ({','.join(header[1])})")
-            name, bvh_rel, lab_rel = (c.strip() for c in row[:3])
-            if not name:
-                raise CorpusError(f"{where}: empty take name")
-            if name in names:
-                raise CorpusError(f"{where}: take {name!r} appears twice")
-            names.add(name)
-            factors = []
-            for fname, cell in zip(factor_names, row[3:]):
-                try:
-                    val = float(cell)
-                except ValueError:
-                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
-                if not np.isfinite(val):
-                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not finite")
-                factors.append(val)
-            bvh_path = root / bvh_rel
-            if not bvh_rel or not bvh_path.is_file():
-                raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
-            motion = _read_motion(bvh_path)
-            segs: list[Segment] = []
-            lab_path = None
-            if lab_rel:
-                lab_path = root / lab_rel
-                if not lab_path.is_file():
-                    raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
-                segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
-            takes.append(Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path))
-        first = takes[0]
-        for t in takes[1:]:
-            if not t.motion.skeleton.same_layout(first.motion.skeleton):
-                raise CorpusError(
-                    f"{t.bvh_path}: its skeleton (joints, hierarchy, channel orders) differs from {first.bvh_path}'s; "
-                    "a corpus needs one skeleton layout"
-                )
-            if not np.isclose(t.motion.frame_time, first.motion.frame_time, rtol=1e-4):
-                raise CorpusError(
-                    f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
-                )
+            name = row[0].strip()
+            if name and any(t.name == name for t in takes):
+                raise CorpusError(f"{csv_path}: line {line_no}: take {name!r} appears twice")
+            takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives))
+        _check_one_layout(takes)
         return cls(root, tuple(takes), factor_names, meta)
+
+
+def _read_meta(toml_path: Path) -> dict:
+    """corpus.toml's contents ({} if there is none); a ``primitives`` entry must be a non-empty list of names."""
+    if not toml_path.is_file():
+        return {}
+    try:
+        meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
+    listed = meta.get("primitives")
+    if listed is not None and not (isinstance(listed, list) and listed and all(isinstance(p, str) and p for p in listed)):
+        raise CorpusError(f"{toml_path}: 'primitives' must be a non-empty list of names")
+    return meta
+
+
+def _read_take(root: Path, where: str, header: list[str], row: list[str], primitives: set[str] | None) -> Take:
+    """One row of takes.csv (``where`` names its file and line): the take's factors, its BVH and its labels."""
+    if len(row) != len(header):
+        raise CorpusError(f"{where}: {len(row)} columns, expected {len(header)} ({','.join(header)})")
+    name, bvh_rel, lab_rel = (c.strip() for c in row[:3])
+    if not name:
+        raise CorpusError(f"{where}: empty take name")
+    factors = []
+    for fname, cell in zip(header[3:], row[3:]):
+        try:
+            val = float(cell)
+        except ValueError:
+            raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
+        if not np.isfinite(val):
+            raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not finite")
+        factors.append(val)
+    bvh_path = root / bvh_rel
+    if not bvh_rel or not bvh_path.is_file():
+        raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
+    motion = _read_motion(bvh_path)
+    segs: list[Segment] = []
+    lab_path = None
+    if lab_rel:
+        lab_path = root / lab_rel
+        if not lab_path.is_file():
+            raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
+        segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
+    return Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path)
+
+
+def _check_one_layout(takes: list[Take]) -> None:
+    """Every take has the first take's skeleton layout and frame time."""
+    first = takes[0]
+    for t in takes[1:]:
+        if not t.motion.skeleton.same_layout(first.motion.skeleton):
+            raise CorpusError(
+                f"{t.bvh_path}: its skeleton (joints, hierarchy, channel orders) differs from {first.bvh_path}'s; "
+                "a corpus needs one skeleton layout"
+            )
+        if not np.isclose(t.motion.frame_time, first.motion.frame_time, rtol=1e-4):
+            raise CorpusError(
+                f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
+            )
 
 
 def _read_motion(path: Path) -> Motion:

@@ -73,7 +73,28 @@ def to_segments(
 
 
 def read_lab(path: str | Path, frame_time: float, n_frames: int, primitives: set[str] | None = None) -> list[Segment]:
-    """Read and validate an HTK label file against a motion of ``n_frames`` frames."""
+    """Read and validate an HTK label file (``start end name`` per line, 100 ns units).
+
+    Parameters
+    ----------
+    path : str or Path
+    frame_time : float
+        Seconds per frame of the motion the labels belong to.
+    n_frames : int
+        The motion's frame count: the labels must cover [0, n_frames) in order, without gaps or overlaps.
+    primitives : set of str, optional
+        The names allowed.
+
+    Returns
+    -------
+    list of Segment
+        Frame ranges [start, end) with their primitive names.
+
+    Raises
+    ------
+    LabelError
+        One line naming the file, the label, the frame and the rule broken.
+    """
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
@@ -84,13 +105,13 @@ def read_lab(path: str | Path, frame_time: float, n_frames: int, primitives: set
 
 
 def format_lab(segments: list[Segment], frame_time: float) -> str:
-    """HTK label text for frame segments."""
+    """HTK label text (``start end name`` in 100 ns units) for frame segments at ``frame_time`` seconds per frame."""
     unit = frame_time * UNITS_PER_SECOND
     return "".join(f"{round(s.start * unit)} {round(s.end * unit)} {s.name}\n" for s in segments)
 
 
 def write_lab(segments: list[Segment], frame_time: float, path: str | Path) -> None:
-    """Write an HTK label file atomically."""
+    """Write an HTK label file atomically (:func:`format_lab`)."""
     write_text_atomic(path, format_lab(segments, frame_time))
 
 

@@ -286,7 +286,22 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
 
 
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
-    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step."""
+    """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
+
+    Parameters
+    ----------
+    corpus : Corpus
+        Labelled takes; every column of takes.csv after ``labels`` is a factor.
+    config : TrainConfig
+        States per primitive, EM iterations, ridge, variance floor, mode, representation, …
+    progress : callable, optional
+        ``progress(iteration, log_likelihood)`` after every E-step.
+
+    Returns
+    -------
+    Model
+        H (S, 3D, m+1), variances (S, 3D), transitions and duration models; S = primitives × states.
+    """
     cfg = config
     if cfg.mode not in ("isolated", "embedded"):
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
