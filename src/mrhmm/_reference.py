@@ -133,16 +133,14 @@ def hsmm_viterbi(logb: np.ndarray, dur_mean: np.ndarray, dur_var: np.ndarray) ->
             if len(s) and np.max(s) > -np.inf:
                 i = int(np.argmax(s))
                 best[t, k], arg[t, k] = s[i], d[i]
-    pos = np.zeros(T, dtype=np.int64)
     score = float(best[T, K - 1])
     if score == -np.inf:
-        return pos, score
-    t = T
+        return np.zeros(T, dtype=np.int64), score
+    durations, t = [], T  # read the best durations back from the last state to the first
     for k in range(K - 1, -1, -1):
-        d = arg[t, k]
-        pos[t - d : t] = k
-        t -= d
-    return pos, score
+        durations.append(int(arg[t, k]))
+        t -= durations[-1]
+    return np.repeat(np.arange(K), durations[::-1]), score
 
 
 def mlpg(means: np.ndarray, variances: np.ndarray, windows: np.ndarray = WINDOWS) -> np.ndarray:
