@@ -13,6 +13,7 @@ The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: 
 path); evaluation is ``mrhmm.eval``, rendering and the viewer ``mrhmm.viz``, the simulated performer ``mrhmm.sim``.
 """
 
+from . import catch  # the task layer, as mrhmm.catch (it builds on the stages below, which never import it)
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .generation.generate import Generation, generate, generate_detailed
 from .generation.mlpg import mlpg
@@ -28,5 +29,5 @@ __version__ = "0.1.0"
 __all__ = [
     "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
     "MrhmmError", "Segment", "Take", "TrainConfig", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
-    "parse_bvh", "read_bvh", "read_lab", "train", "write_bvh", "write_lab",
+    "parse_bvh", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "catch",
 ]
