@@ -28,6 +28,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
-    "MrhmmError", "Segment", "Take", "TrainConfig", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
-    "parse_bvh", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "catch",
+    "MrhmmError", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
+    "parse_bvh", "read_bvh", "read_lab", "train", "write_bvh", "write_lab",
 ]
