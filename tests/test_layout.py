@@ -5,9 +5,7 @@ from pathlib import Path
 
 import pytest
 
-import mrhmm
-
-SRC = Path(mrhmm.__file__).parent
+SRC = Path(__file__).resolve().parents[1] / "src" / "mrhmm"  # read as text: a bad import cannot stop the check
 BASE = {"errors", "_atomic", "_progress"}
 # what each folder may import from the package, besides BASE: the stages before it
 ALLOWED = {
