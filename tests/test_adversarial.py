@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CMU
+from _helpers import cmu
 from starlette.testclient import TestClient
 
 from mrhmm import Corpus, Model
@@ -112,18 +112,18 @@ def edit_model(src: Path, dst: Path, meta: dict | None = None, arrays: dict | No
 def test_import_into_the_source_folder_keeps_the_source(work, capsys):
     src = work / "cap"
     src.mkdir()
-    shutil.copy(CMU[0], src / CMU[0].name)
-    refused(work, ["corpus", "import", src / CMU[0].name, "--joints", "moving", "-o", src], capsys, CMU[0].name, "input", "--force")
+    shutil.copy(cmu("141_28"), src / cmu("141_28").name)
+    refused(work, ["corpus", "import", src / cmu("141_28").name, "--joints", "moving", "-o", src], capsys, cmu("141_28").name, "input", "--force")
     assert not (src / "takes.csv").exists()
 
 
 def test_import_into_the_source_folder_with_force_keeps_a_backup(work, capsys):
     src = work / "cap"
     src.mkdir()
-    shutil.copy(CMU[0], src / CMU[0].name)
-    original = (src / CMU[0].name).read_bytes()
-    ok(work, ["corpus", "import", src / CMU[0].name, "--joints", "moving", "-o", src, "--force"], capsys)
-    assert (src / (CMU[0].name + ".bak")).read_bytes() == original
+    shutil.copy(cmu("141_28"), src / cmu("141_28").name)
+    original = (src / cmu("141_28").name).read_bytes()
+    ok(work, ["corpus", "import", src / cmu("141_28").name, "--joints", "moving", "-o", src, "--force"], capsys)
+    assert (src / (cmu("141_28").name + ".bak")).read_bytes() == original
     assert Corpus.load(src).takes[0].motion.skeleton.n_joints < 30
 
 
@@ -157,7 +157,7 @@ def test_a_bvh_is_not_replaced_by_a_text_file_nor_a_model_by_a_bvh(work, capsys)
 
 def test_synth_over_an_imported_corpus_keeps_its_settings(work, capsys):
     imp = work / "imp"
-    ok(work, ["corpus", "import", CMU[0], "--joints", "moving", "--unit-cm", "5.6444", "-o", imp], capsys)
+    ok(work, ["corpus", "import", cmu("141_28"), "--joints", "moving", "--unit-cm", "5.6444", "-o", imp], capsys)
     refused(work, ["synth", imp, "--takes", "2"], capsys, "belongs to the corpus")
     assert Corpus.load(imp).meta["unit_cm"] == pytest.approx(5.6444)
 
@@ -490,7 +490,7 @@ def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
 
 def test_kill_9_corpus_import_leaves_no_corpus_or_the_whole_one(tmp_path):
     out = tmp_path / "imp"
-    args = ["corpus", "import", f"{CMU[0]}:0-39", f"{CMU[0]}:40-80", "--joints", "moving", "--unit-cm", "5.6444", "-o", str(out)]
+    args = ["corpus", "import", f"{cmu('141_28')}:0-39", f"{cmu('141_28')}:40-80", "--joints", "moving", "--unit-cm", "5.6444", "-o", str(out)]
     kills = 0
     for step, state in _killed_runs(args, tmp_path, out):
         kills += 1
