@@ -13,8 +13,10 @@ The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: 
 path); evaluation is ``mrhmm.eval``, rendering and the viewer ``mrhmm.viz``, the simulated performer ``mrhmm.sim``.
 """
 
-from . import _numba_cache  # noqa: F401  (before the kernels: a read-only install must start)
-from . import catch  # the task layer, as mrhmm.catch (it builds on the stages below, which never import it)
+from . import (
+    _numba_cache,  # noqa: F401  (before the kernels: a read-only install must start)
+    catch,  # the task layer, as mrhmm.catch (it builds on the stages below, which never import it)
+)
 from ._outputs import writing
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .generation.generate import Generation, generate, generate_detailed
