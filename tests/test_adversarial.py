@@ -41,16 +41,22 @@ def snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file() and not p.is_symlink()}
 
 
-def refused(root: Path, args: list[str], capsys, *expect: str, code: int = 2) -> str:
-    """Run the CLI in ``root``; assert exit ``code``, one line naming ``expect``, and nothing there changed."""
-    before = snapshot(root)
+def _main_in(root: Path, args: list[str], capsys):
+    """The CLI run in folder ``root``: its exit status and captured output."""
     cwd = os.getcwd()
     os.chdir(root)
     try:
         rc = main([str(a) for a in args])
     finally:
         os.chdir(cwd)
-    err = capsys.readouterr().err
+    return rc, capsys.readouterr()
+
+
+def refused(root: Path, args: list[str], capsys, *expect: str, code: int = 2) -> str:
+    """Run the CLI in ``root``; assert exit ``code``, one line naming ``expect``, and nothing there changed."""
+    before = snapshot(root)
+    rc, out = _main_in(root, args, capsys)
+    err = out.err
     assert rc == code, err
     assert err.startswith("mrhmm: error: ") and err.count("\n") == 1, err
     assert "Traceback" not in err
@@ -62,13 +68,7 @@ def refused(root: Path, args: list[str], capsys, *expect: str, code: int = 2) ->
 
 
 def ok(root: Path, args: list[str], capsys) -> str:
-    cwd = os.getcwd()
-    os.chdir(root)
-    try:
-        rc = main([str(a) for a in args])
-    finally:
-        os.chdir(cwd)
-    out = capsys.readouterr()
+    rc, out = _main_in(root, args, capsys)
     assert rc == 0, out.err
     return out.out
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .._atomic import write_files
 from ..io.corpus import Corpus
 from ..model.model import Model
 from .experiment import METHODS
@@ -67,6 +67,5 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
                "performer's noise-free catch of the same ball. Models trained on all takes.", "", table(ins["mean"]), "",
                f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
-    write_text_atomic(out / "report.md", "\n".join(md))
-    write_text_atomic(out / "metrics.json", json.dumps(_jsonable(report), indent=1))
+    write_files({out / "metrics.json": json.dumps(_jsonable(report), indent=1), out / "report.md": "\n".join(md)})  # together
     return out / "report.md"

@@ -293,9 +293,9 @@ def format_takes_csv(rows: list[tuple[str, str, str, list[float]]], factor_names
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(list(HEADER) + list(factor_names))
     for take, bvh, lab, factors in rows:
-        bad = [f"{n} = {v}" for n, v in zip(factor_names, factors) if not np.isfinite(v)]
+        bad = [f"{n} = {v}" for n, v in zip(factor_names, factors) if not (np.isfinite(v) and abs(v) <= MAX_FACTOR)]
         if bad:
-            raise CorpusError(f"take {take!r}: factor {bad[0]} is not finite; takes.csv not written")
+            raise CorpusError(f"take {take!r}: factor {bad[0]} is not finite or beyond ±{MAX_FACTOR:g}; takes.csv not written")
         w.writerow([take, bvh, lab] + [f"{v:.6g}" for v in factors])
     return buf.getvalue()
 
