@@ -104,10 +104,10 @@ def small_corpus(tmp_path_factory):
 
 def test_too_few_takes_for_the_regression(small_corpus, tmp_path, capsys):
     model = tmp_path / "m.npz"
-    model.write_bytes(b"the user's old model")
+    model.write_bytes(b"PK\x03\x04 the user's old model")
     code, err = run(["train", str(small_corpus), "-o", str(model), "--ridge", "0", "--quiet"], capsys)
     assert_one_line(code, err, "singular", "--ridge", "--no-regression")
-    assert model.read_bytes() == b"the user's old model"  # nothing overwritten
+    assert model.read_bytes() == b"PK\x03\x04 the user's old model"  # nothing overwritten
 
 
 def test_a_state_that_receives_no_frames(small_corpus, tmp_path, capsys):
@@ -132,10 +132,10 @@ def test_bad_model_files_and_far_factors(small_corpus, tmp_path, capsys):
     for bad in ("trunc.npz", "junk.npz"):
         assert_one_line(*run(["generate", str(tmp_path / bad), "-o", str(tmp_path / "g.bvh")], capsys), bad, "truncated or corrupted")
     out = tmp_path / "g.bvh"
-    out.write_text("keep me")
+    out.write_text("HIERARCHY keep me")
     assert_one_line(*run(["generate", str(good), "-o", str(out), "--position", "1000", "100", "40"], capsys),
                     "catch_x = 1000", "--allow-extrapolation")
-    assert out.read_text() == "keep me"
+    assert out.read_text() == "HIERARCHY keep me"
 
 
 # ---------------------------------------------------------------- property-based fuzzing of the readers

@@ -33,10 +33,10 @@ def parse_lab(text: str, path: str = "<string>") -> list[tuple[int, int, str]]:
             continue
         if len(words) < 3:
             raise LabelError(f"{path}: line {i}: expected 'start end name', found {line.strip()!r}")
-        try:
-            start, end = int(words[0]), int(words[1])
-        except ValueError:
-            raise LabelError(f"{path}: line {i}: start and end must be whole numbers of 100 ns, found {line.strip()!r}") from None
+        if not all(w.lstrip("-").isascii() and w.lstrip("-").isdigit() and len(w) <= 18 for w in words[:2]):
+            raise LabelError(f"{path}: line {i}: start and end must be whole numbers of 100 ns "
+                             f"(at most 17 digits), found {line.strip()[:80]!r}")
+        start, end = int(words[0]), int(words[1])
         out.append((start, end, words[2]))
     if not out:
         raise LabelError(f"{path}: no labels (expected lines 'start end name')")
@@ -73,7 +73,28 @@ def to_segments(
 
 
 def read_lab(path: str | Path, frame_time: float, n_frames: int, primitives: set[str] | None = None) -> list[Segment]:
-    """Read and validate an HTK label file against a motion of ``n_frames`` frames."""
+    """Read and validate an HTK label file (``start end name`` per line, 100 ns units).
+
+    Parameters
+    ----------
+    path : str or Path
+    frame_time : float
+        Seconds per frame of the motion the labels belong to.
+    n_frames : int
+        The motion's frame count: the labels must cover [0, n_frames) in order, without gaps or overlaps.
+    primitives : set of str, optional
+        The names allowed.
+
+    Returns
+    -------
+    list of Segment
+        Frame ranges [start, end) with their primitive names.
+
+    Raises
+    ------
+    LabelError
+        One line naming the file, the label, the frame and the rule broken.
+    """
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
@@ -84,13 +105,13 @@ def read_lab(path: str | Path, frame_time: float, n_frames: int, primitives: set
 
 
 def format_lab(segments: list[Segment], frame_time: float) -> str:
-    """HTK label text for frame segments."""
+    """HTK label text (``start end name`` in 100 ns units) for frame segments at ``frame_time`` seconds per frame."""
     unit = frame_time * UNITS_PER_SECOND
     return "".join(f"{round(s.start * unit)} {round(s.end * unit)} {s.name}\n" for s in segments)
 
 
 def write_lab(segments: list[Segment], frame_time: float, path: str | Path) -> None:
-    """Write an HTK label file atomically."""
+    """Write an HTK label file atomically (:func:`format_lab`)."""
     write_text_atomic(path, format_lab(segments, frame_time))
 
 

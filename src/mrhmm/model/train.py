@@ -10,6 +10,7 @@ Durations: per state a Gaussian over the expected frames of each visit, mean reg
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections import Counter
 from collections.abc import Callable
@@ -171,7 +172,7 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
         if bad.size:
             raise ModelError(
                 f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
-                f"{k - 1} factors (it needs at least {k}); use --ridge (e.g. 0.1) or --no-regression"
+                f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
             )
     return B @ np.linalg.inv(reg)
 
@@ -206,7 +207,7 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
         g_state = G.sum(axis=0)
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
-            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
+            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer `n_states`")
         A = np.einsum("ns,nkl->skl", G, XX)  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
         B = (xi.T @ S1.reshape(n_takes, -1)).reshape(k, n_total, -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
         H = ridge_solve(A, B, g_state, penalty, state_names)
@@ -247,7 +248,8 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
             raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
                              "model assigns them zero probability)")
         total = float(ll.sum())
-        if history and total < history[-1] - 1e-6 * abs(history[-1]):
+        # a penalty matrix (a nonlinear basis) makes EM ascend the penalised likelihood: the plain one may dip a little
+        if history and total < history[-1] - 1e-6 * abs(history[-1]) and np.ndim(penalty) == 0:
             warnings.warn(f"EM iteration {it + 1}: log-likelihood decreased from {history[-1]:.3f} to {total:.3f}", stacklevel=2)
         history.append(total)
         if progress:
@@ -337,7 +339,7 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
         if jumps.size and jumps.max() > limit:
             f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
             warnings.warn(f"take {t.name!r}: {names[k]} jumps by {jumps[f, k]:.0f}° between frames {f} and {f + 1} "
-                          "(near gimbal lock?); --representation rotvec avoids this", stacklevel=3)
+                          "(near gimbal lock?); `representation` rotvec avoids this", stacklevel=3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -413,23 +415,26 @@ def _check(corpus: Corpus, cfg: TrainConfig) -> None:
     if cfg.mode not in ("isolated", "embedded"):
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
     if cfg.basis not in KINDS + ("auto",):
-        raise ModelError(f"unknown basis {cfg.basis!r}; expected auto, {', '.join(KINDS)}")
+        raise ModelError(f"unknown `basis` {cfg.basis!r}; expected auto, {', '.join(KINDS)}")
     n = cfg.n_states
-    if n is not None and (min(n) if isinstance(n, (tuple, list)) else n) < 1:
-        raise ModelError(f"--states must be at least 1, got {n}")
+    counts = list(n) if isinstance(n, (tuple, list)) else None if n is None else [n]
+    if counts is not None and not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1 for c in counts):
+        raise ModelError(f"`n_states` must be at least 1, got {n}")
     if isinstance(n, (tuple, list)) and len(n) != len(corpus.primitives):
-        raise ModelError(f"n_states gives {len(n)} counts for the corpus' {len(corpus.primitives)} primitives "
+        raise ModelError(f"`n_states` gives {len(n)} counts for the corpus' {len(corpus.primitives)} primitives "
                          f"({' '.join(corpus.primitives)})")
-    for name, value in (("--iterations", cfg.iterations), ("--kmeans", cfg.kmeans)):
+    for name, value in (("`iterations`", cfg.iterations), ("`kmeans`", cfg.kmeans)):
         if value < 0:
             raise ModelError(f"{name} must be 0 or more, got {value}")
-    for name, value in (("--ridge", cfg.ridge), ("--ridge-nonlinear", cfg.ridge_nonlinear)):
-        if value is not None and not value >= 0:
-            raise ModelError(f"{name} must be ≥ 0, got {value}")
-    if cfg.rbf_width is not None and not cfg.rbf_width > 0:
-        raise ModelError(f"--rbf-width must be > 0, got {cfg.rbf_width}")
+    for name, value in (("`ridge`", cfg.ridge), ("`ridge_nonlinear`", cfg.ridge_nonlinear)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise ModelError(f"{name} must be a finite number ≥ 0, got {value}")
+    if cfg.rbf_width is not None and not (math.isfinite(cfg.rbf_width) and cfg.rbf_width > 0):
+        raise ModelError(f"`rbf_width` must be a finite number > 0, got {cfg.rbf_width}")
     if not 0 <= cfg.var_floor < 1:
-        raise ModelError(f"--var-floor must be in [0, 1); got {cfg.var_floor}")
+        raise ModelError(f"`var_floor` must be in [0, 1); got {cfg.var_floor}")
+    if math.isnan(cfg.tol):
+        raise ModelError("`tol` must be a number (negative: run every iteration), got nan")
     labelled = [t for t in corpus.takes if t.segments]
     if not labelled:
         raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
@@ -440,16 +445,31 @@ def _check(corpus: Corpus, cfg: TrainConfig) -> None:
                 S = count[s.name]
                 if s.length < S:
                     raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} "
-                                     f"frames; a {S}-state model needs at least {S} (fix the labels or use --states)")
+                                     f"frames; a {S}-state model needs at least {S} (fix the labels or use fewer `n_states`)")
 
 
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None,
           report: Callable[[str], None] | None = None) -> Model:
-    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step of
-    the final fit, ``report(line)`` with the selection's table when basis, ridges or state counts are chosen.
+    """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
     What the config leaves open (n_states None, basis 'auto' with its ridges and width) is chosen by
     leave-one-take-out joint-position error on the corpus (model.select); the model file keeps that table.
+
+    Parameters
+    ----------
+    corpus : Corpus
+        Labelled takes; every column of takes.csv after ``labels`` is a factor.
+    config : TrainConfig
+        States per primitive, basis and ridges, EM iterations, variance floor, mode, representation, …
+    progress : callable, optional
+        ``progress(iteration, log_likelihood)`` after every E-step of the final fit.
+    report : callable, optional
+        ``report(text)`` with the selection's table when basis, ridges or state counts were chosen.
+
+    Returns
+    -------
+    Model
+        H (S, 3D, k), variances (S, 3D), transitions and duration models; S = Σ states per primitive, k = ξ's length.
     """
     from .select import candidates, choose
 
