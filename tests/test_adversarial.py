@@ -78,7 +78,9 @@ def base(tmp_path_factory):
     """A synthetic corpus and a model trained on it (read-only: copied by ``work``)."""
     root = tmp_path_factory.mktemp("adv")
     write_corpus(root / "c", n_takes=8, seed=3)
-    assert main(["train", str(root / "c"), "-o", str(root / "m.npz"), "--quiet", "--iterations", "3"]) == 0
+    # the paper's model (6 primitives × 3 states, ξ = [1, v]): the shapes below are written for it
+    assert main(["train", str(root / "c"), "-o", str(root / "m.npz"), "--quiet", "--iterations", "3",
+                 "--basis", "linear", "--states", "3"]) == 0
     assert main(["generate", str(root / "m.npz"), "-o", str(root / "g.bvh")]) == 0
     return root
 

@@ -8,7 +8,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import pytest
 from _helpers import known_model, sample_corpus
 
 from mrhmm.cli import main

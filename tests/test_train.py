@@ -4,7 +4,6 @@ import warnings
 
 import numpy as np
 import pytest
-
 from _helpers import known_model, sample_corpus
 
 from mrhmm import ModelError

@@ -19,6 +19,7 @@ from . import (
 )
 from ._outputs import writing
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
+from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
 from .generation.generate import Generation, generate, generate_detailed
 from .generation.mlpg import mlpg
 from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh

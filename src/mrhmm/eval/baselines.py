@@ -95,7 +95,7 @@ class Normalised:
             if t.sequence != sequence:
                 raise MrhmmError(f"take {t.name!r} has the sequence {' '.join(t.sequence)}, not {' '.join(sequence)}")
             lengths.append([s.length for s in t.segments])
-        samples = [max(2, int(round(x))) for x in np.median(lengths, axis=0)]
+        samples = [max(2, round(float(x))) for x in np.median(lengths, axis=0)]
         Y = np.stack([warped_take(model, t, sequence, samples) for t in takes])
         f = np.array([t.factors for t in takes])
         mean, scale = f.mean(axis=0), np.where(f.std(axis=0) > 1e-12, f.std(axis=0), 1.0)
@@ -126,6 +126,14 @@ def require_eval_extra() -> None:
         raise MrhmmError(f"the baselines need {' and '.join(missing)}: pip install 'mrhmm[eval]'")
 
 
+def _flat(Y: np.ndarray, setting) -> np.ndarray:
+    return Y.reshape(len(Y), -1)
+
+
+def _unflat(f: np.ndarray, setting, L: int, D: int) -> np.ndarray:
+    return f.reshape(L, D)
+
+
 @dataclass(frozen=True)
 class Regressor:
     """One practitioners' method: the settings tried; ``features(Y (N, L, D), setting)`` -> F (N, q), per take and so
@@ -134,8 +142,8 @@ class Regressor:
 
     settings: tuple
     fit: Callable
-    features: Callable = staticmethod(lambda Y, setting: Y.reshape(len(Y), -1))
-    trajectory: Callable = staticmethod(lambda f, setting, L, D: f.reshape(L, D))
+    features: Callable = _flat
+    trajectory: Callable = _unflat
 
 
 def _rbf_fit(z: np.ndarray, F: np.ndarray, kernel: str) -> Callable[[np.ndarray], np.ndarray]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -124,7 +125,7 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
         # many short states: rounding each mean alone drifts the primitive's length by up to half a frame per state;
         # a primitive gets its rounded total mean instead, shared by the same rule
         means = np.maximum(dur_mean, 1.0)
-        primitive_frames = [max(int(np.round(means[a:b].sum())), int(b - a)) for a, b in zip(edges[:-1], edges[1:])]
+        primitive_frames = [max(int(np.round(means[a:b].sum())), int(b - a)) for a, b in pairwise(edges)]
     if primitive_frames is None:
         return ids, state_durations(dur_mean, dur_var, frames)
     dur = np.concatenate([state_durations(dur_mean[a:b], dur_var[a:b], int(n))

@@ -73,10 +73,10 @@ def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regress
 
 
 def format_selection(selection: dict) -> str:
-    """The leave-one-take-out table of ``model.select`` as text (one candidate a line, the chosen one marked)."""
+    """The leave-one-take-out table of ``generation.crossval`` as text (one candidate a line, the chosen one marked)."""
     rows = selection.get("table", [])
-    lines = [f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes "
-             f"({selection.get('seconds', 0):.1f} s); * = chosen",
+    lines = [(f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes "
+              f"({selection.get('seconds', 0):.1f} s); * = chosen"),
              "             states        basis      ridge    ridge(nl)  width   LOTO RMSE (cm)"]
     for r in rows:
         nl = "" if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"

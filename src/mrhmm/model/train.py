@@ -342,6 +342,17 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
                           "(near gimbal lock?); `representation` rotvec avoids this", stacklevel=3)
 
 
+#: the leave-one-take-out chooser of open settings: generation.crossval.choose registers itself on import (it
+#: generates held-out takes, a later stage than training; ``import mrhmm`` always brings it)
+_CHOOSERS: list[Callable] = []
+
+
+def register_chooser(choose: Callable) -> None:
+    """Install ``choose(prepared, config, candidates, fit_model) -> (candidate, selection table)``."""
+    if choose not in _CHOOSERS:
+        _CHOOSERS.append(choose)
+
+
 @dataclass(frozen=True, eq=False)
 class Prepared:
     """What every candidate fit of one corpus shares: the representation, observations (per take, (T, 3D)), the
@@ -471,7 +482,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     Model
         H (S, 3D, k), variances (S, 3D), transitions and duration models; S = Σ states per primitive, k = ξ's length.
     """
-    from .select import candidates, choose
+    from .select import candidates
 
     cfg = config
     _check(corpus, cfg)
@@ -479,7 +490,10 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     cands = candidates(corpus, cfg, prep.regression)
     selection: dict = {}
     if len(cands) > 1:
-        best, selection = choose(prep, cfg, cands, fit_model)
+        if not _CHOOSERS:
+            raise ModelError("choosing the basis, ridges or states needs mrhmm.generation.crossval (import mrhmm); "
+                             "or give `basis`, `ridge` and `n_states`")
+        best, selection = _CHOOSERS[-1](prep, cfg, cands, fit_model)
         if report:
             from .model import format_selection
 
