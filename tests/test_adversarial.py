@@ -177,6 +177,34 @@ def test_force_replaces_a_corpus_take_and_keeps_backups(work, capsys):
     assert (work / "c/take01.lab.bak").read_bytes() == old["take01.lab"]
 
 
+def test_outputs_that_are_not_regular_files_or_link_into_a_corpus(work, capsys):
+    os.mkfifo(work / "pipe.npz")
+    refused(work, ["train", "c", "-o", "pipe.npz", "--quiet"], capsys, "pipe.npz", "not a regular file")
+    (work / "link.bvh").symlink_to(work / "c/take03.bvh")
+    refused(work, ["generate", "m.npz", "-o", "link.bvh"], capsys, "link.bvh", "belongs to the corpus")
+    (work / "cl").symlink_to(work / "c")
+    refused(work, ["generate", "m.npz", "-o", "cl/take04.bvh"], capsys, "belongs to the corpus")
+
+
+def test_backups_are_never_overwritten(work, capsys):
+    first = (work / "c/takes.csv").read_bytes()
+    ok(work, ["corpus", "factors", "c", "--from-hands"], capsys)
+    second = (work / "c/takes.csv").read_bytes()
+    ok(work, ["corpus", "factors", "c", "--from-hands", "--window", "2"], capsys)
+    assert (work / "c/takes.csv.bak").read_bytes() == first and (work / "c/takes.csv.bak.1").read_bytes() == second
+
+
+def test_a_planted_journal_moves_nothing_out_of_its_folder(work, capsys):
+    """A corpus from elsewhere carrying a journal that names files outside it: the next look ignores them."""
+    victim = work / "victim.txt"
+    victim.write_text("mine")
+    evil = work / "c" / ".evil.mrhmm-1-deadbeef.tmp"
+    evil.write_text("theirs")
+    (work / "c" / ".mrhmm-commit-999999-deadbeef.json").write_text(json.dumps([[str(evil), str(victim)]]))
+    ok(work, ["info", "c"], capsys)
+    assert victim.read_text() == "mine"
+
+
 # --------------------------------------------------------------------------------------------- D3: corpus paths confined
 
 
@@ -589,6 +617,15 @@ def test_viewer_refuses_before_work(viewer, headers, body, status):
         r = viewer.post(route, content=body.encode(), headers=headers)
         assert r.status_code == status, r.text
         assert "error" in r.json() and "access-control-allow-origin" not in r.headers
+
+
+def test_viewer_refuses_a_chunked_body_past_the_limit(viewer):
+    def chunks():
+        for _ in range(100):
+            yield b" " * 1024
+
+    r = viewer.post("/api/generate", content=chunks(), headers={"Content-Type": "application/json"})
+    assert r.status_code == 413
 
 
 def test_viewer_checks_the_host_header(base):

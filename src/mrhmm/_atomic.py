@@ -89,7 +89,7 @@ def recover(folder: str | os.PathLike[str]) -> None:
             journal = folder / name
             with contextlib.suppress(OSError, ValueError, TypeError):
                 for tmp, target in json.loads(journal.read_text(encoding="utf-8")):
-                    if os.path.lexists(tmp):
+                    if _ours(Path(tmp), Path(target), m.group(1)) and os.path.isfile(tmp) and not os.path.islink(tmp):
                         os.replace(tmp, target)
                 _fsync_dir(folder)
                 journal.unlink()
@@ -98,6 +98,13 @@ def recover(folder: str | os.PathLike[str]) -> None:
         if name.startswith(".") and m and not _alive(int(m.group(1))):
             with contextlib.suppress(OSError):
                 os.unlink(folder / name)
+
+
+def _ours(tmp: Path, target: Path, pid: str) -> bool:
+    """Whether a journal entry is one mrhmm writes: the temporary beside its target, named after it by the same
+    process. A journal planted in a folder (say, a downloaded corpus) cannot move anything anywhere else."""
+    return (tmp.parent == target.parent and tmp.name.startswith(f".{target.name}.mrhmm-{pid}-")
+            and _TMP.search(tmp.name) is not None and not os.path.isdir(target))
 
 
 def backup_path(path: Path) -> Path:

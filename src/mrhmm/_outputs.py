@@ -215,6 +215,8 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
             raise OutputError(f"{t}: is a folder; give a file name")
         if not os.path.lexists(t):
             continue
+        if not t.is_file() and not (t.is_symlink() and not t.exists()):
+            raise OutputError(f"{t}: is not a regular file (a device, pipe or socket); not replaced")
         kind = kinds[k] if kinds is not None else expected_kind(t)
         reason, backup = protection(t, kind)
         if reason is not None and not _POLICY.get().force:
