@@ -429,8 +429,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Library parameter names (written `name` in messages) whose flag is not --name-with-dashes.
-FLAGS = {"n_states": "--states", "window": "--window", "takes": "--takes", "unit_cm": "--unit-cm",
-         "var_floor": "--var-floor", "max_frames": "--frames"}
+FLAGS = {"n_states": "--states", "unit_cm": "--unit-cm", "var_floor": "--var-floor", "n_balls": "--balls",
+         "k": "k", "no_regression": "--no-regression"}
 #: The arguments of each command that name its inputs (files, or corpus folders).
 INPUTS = ("path", "corpus", "model", "motion", "ball", "compare", "files", "labels")
 

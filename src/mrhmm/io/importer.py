@@ -41,7 +41,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         m = read_bvh(p, warn=False)
         if drop_first:
             if m.n_frames < 2:
-                raise CorpusError(f"{p}: --drop-first needs at least 2 frames, the file has {m.n_frames}")
+                raise CorpusError(f"{p}: `drop_first` needs at least 2 frames, the file has {m.n_frames}")
             m = m.slice(1, m.n_frames)
         if span is not None:
             a, b = span

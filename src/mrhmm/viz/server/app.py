@@ -341,7 +341,7 @@ def serve(model_path: str | Path, host: str = "127.0.0.1", port: int = 8000) -> 
         try:
             probe.bind((host, port))
         except OSError as exc:
-            raise MrhmmError(f"cannot listen on {host}:{port}: {exc.strerror}; choose another with --port or --host") from None
+            raise MrhmmError(f"cannot listen on {host}:{port}: {exc.strerror}; choose another `port` or `host`") from None
     print(f"mrhmm viewer for {model_path}: http://{host}:{port}/  (Ctrl-C to stop)", flush=True)
     uvicorn.run(app, host=host, port=port, log_level="warning")
 
