@@ -667,20 +667,22 @@ def test_viewer_generation_does_not_stall_other_requests(base):
             if server.started:
                 break
             time.sleep(0.05)
-        done: dict[str, float] = {}
+        times: dict[str, float] = {}
 
         def slow() -> None:
-            for _ in range(3):
-                httpx.post(url + "/api/generate", json={"frames": 3000, "baseline": True}, timeout=60)
-            done["post"] = time.monotonic()
+            t0 = time.monotonic()
+            assert httpx.post(url + "/api/generate", json={"frames": 3000, "baseline": True}, timeout=60).status_code == 200
+            times["post"] = time.monotonic() - t0
 
         t = threading.Thread(target=slow)
         t.start()
-        time.sleep(0.3)
+        time.sleep(0.1)
+        t0 = time.monotonic()
         assert httpx.get(url + "/api/model", timeout=60).status_code == 200
-        done["get"] = time.monotonic()
+        times["get"] = time.monotonic() - t0
         t.join()
-        assert done["get"] < done["post"]
+        # on the event loop, the GET would wait for the rest of the generation (most of the POST's time)
+        assert times["get"] < 0.3 * times["post"], times
     finally:
         server.should_exit = True
         thread.join(timeout=10)
