@@ -476,7 +476,7 @@ def test_a_failed_rename_leaves_the_old_set_or_the_new_and_names_the_file(work, 
 
 def test_a_failed_temporary_write_names_the_target(work, capsys):
     (work / "file").write_text("not a folder")
-    refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "cannot write")
+    refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "file is a file, not a folder")
 
 
 def _state(folder: Path) -> dict[str, bytes]:

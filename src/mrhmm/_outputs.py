@@ -213,6 +213,11 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
         seen.add(key)
         if t.is_dir():
             raise OutputError(f"{t}: is a folder; give a file name")
+        parent = t.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise OutputError(f"{t}: cannot write: {parent} is a file, not a folder")
         if not os.path.lexists(t):
             continue
         if not t.is_file() and not (t.is_symlink() and not t.exists()):
