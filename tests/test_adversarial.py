@@ -516,6 +516,18 @@ def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
     assert kills >= 4
 
 
+def test_two_runs_writing_the_same_outputs_do_not_mix_their_sets(work):
+    """Two generate runs into one OUT at once: the set on disk is one run's whole (renames are serialised per folder)."""
+    for _ in range(3):
+        runs = [subprocess.Popen(MRHMM + ["generate", "m.npz", "-o", "same.bvh", "--frames", str(n)], cwd=work,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for n in (60, 90)]
+        assert [r.wait() for r in runs] == [0, 0]
+        frames = json.loads((work / "same.json").read_text())["frames"]
+        assert f"Frames: {frames}\n" in (work / "same.bvh").read_text()
+        end = int((work / "same.lab").read_text().splitlines()[-1].split()[1])
+        assert round(end / 333333) == frames  # the frame time of the synthetic corpus, 0.0333333 s
+
+
 def test_kill_9_corpus_import_leaves_no_corpus_or_the_whole_one(tmp_path):
     out = tmp_path / "imp"
     args = ["corpus", "import", f"{cmu('141_28')}:0-39", f"{cmu('141_28')}:40-80", "--joints", "moving", "--unit-cm", "5.6444", "-o", str(out)]

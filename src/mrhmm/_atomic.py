@@ -107,6 +107,28 @@ def _ours(tmp: Path, target: Path, pid: str) -> bool:
             and _TMP.search(tmp.name) is not None and not os.path.isdir(target))
 
 
+@contextlib.contextmanager
+def _folder_lock(folder: str) -> Iterator[None]:
+    """An exclusive lock on a folder (flock on the folder itself, no lock file) while a commit renames into it,
+    so that two runs writing the same outputs at once do not interleave their renames into a mixed set."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock
+        yield
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        yield
+        return
+    try:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
 def backup_path(path: Path) -> Path:
     """The first free name of NAME.bak, NAME.bak.1, NAME.bak.2, …"""
     backup = path.with_name(path.name + ".bak")
@@ -188,42 +210,45 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                 raise _write_error(t, exc) from None
             _step()
         order = sorted(range(len(targets)), key=lambda i: _LAST.get(targets[i].name, 0))
-        _last_backups.clear()
-        for t in backups:
-            try:
-                _last_backups.append(keep_backup(t))
-            except OSError as exc:
-                raise MrhmmError(f"{t}: cannot keep a backup: {exc.strerror or exc}") from None
-        if len(targets) > 1:
-            last = targets[order[-1]].parent
-            journal = last / f".mrhmm-commit-{os.getpid()}-{secrets.token_hex(4)}.json"
-            pairs = [[os.path.abspath(tmps[i]), os.path.abspath(targets[i])] for i in order]
-            jtmp = journal.with_name(f".{journal.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp")
-            try:
-                with open(jtmp, "w", encoding="utf-8") as fh:
-                    json.dump(pairs, fh)
-                    fh.flush()
-                    os.fsync(fh.fileno())
-                os.replace(jtmp, journal)
-                _fsync_dir(last)
-            except OSError as exc:
+        with contextlib.ExitStack() as commit:  # one commit per folder at a time
+            for folder in sorted({os.path.abspath(t.parent) for t in targets}):
+                commit.enter_context(_folder_lock(folder))
+            _last_backups.clear()
+            for t in backups:
+                try:
+                    _last_backups.append(keep_backup(t))
+                except OSError as exc:
+                    raise MrhmmError(f"{t}: cannot keep a backup: {exc.strerror or exc}") from None
+            if len(targets) > 1:
+                last = targets[order[-1]].parent
+                journal = last / f".mrhmm-commit-{os.getpid()}-{secrets.token_hex(4)}.json"
+                pairs = [[os.path.abspath(tmps[i]), os.path.abspath(targets[i])] for i in order]
+                jtmp = journal.with_name(f".{journal.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp")
+                try:
+                    with open(jtmp, "w", encoding="utf-8") as fh:
+                        json.dump(pairs, fh)
+                        fh.flush()
+                        os.fsync(fh.fileno())
+                    os.replace(jtmp, journal)
+                    _fsync_dir(last)
+                except OSError as exc:
+                    with contextlib.suppress(OSError):
+                        os.unlink(jtmp)
+                    journal = None
+                    raise _write_error(targets[order[-1]], exc) from None
+                _step()
+            for i in order:
+                try:
+                    os.replace(tmps[i], targets[i])
+                except OSError as exc:
+                    raise _write_error(targets[i], exc) from None
+                renamed += 1
+                _step()
+            for folder in {t.parent for t in targets}:
+                _fsync_dir(folder)
+            if journal is not None:
                 with contextlib.suppress(OSError):
-                    os.unlink(jtmp)
-                journal = None
-                raise _write_error(targets[order[-1]], exc) from None
-            _step()
-        for i in order:
-            try:
-                os.replace(tmps[i], targets[i])
-            except OSError as exc:
-                raise _write_error(targets[i], exc) from None
-            renamed += 1
-            _step()
-        for folder in {t.parent for t in targets}:
-            _fsync_dir(folder)
-        if journal is not None:
-            with contextlib.suppress(OSError):
-                journal.unlink()
+                    journal.unlink()
     except BaseException:
         if journal is None or renamed == 0:
             for tmp in tmps:
