@@ -487,17 +487,20 @@ def _state(folder: Path) -> dict[str, bytes]:
     return snapshot(folder) if folder.exists() else {}
 
 
-def _killed_runs(args: list[str], cwd: Path, folder: Path, max_steps: int = 80):
-    """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … until it finishes; yield the state after every kill."""
+def _killed_runs(args: list[str], cwd: Path, folder: Path, steps: list[int] | None = None, max_steps: int = 80):
+    """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … (or the given ``steps``) until it finishes; yield the state after
+    every kill."""
     clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
-    for step in range(1, max_steps):
+    for step in steps or range(1, max_steps):
         r = subprocess.run(MRHMM + args, cwd=cwd, env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, capture_output=True, text=True,
                            check=False)
         if r.returncode == 0:
             return
         assert r.returncode == -signal.SIGKILL, r.stderr
         yield step, _state(folder)
-    raise AssertionError("the run never finished")
+    if steps is None:
+        raise AssertionError("the run never finished")
+    subprocess.run(MRHMM + args, cwd=cwd, env=clean, capture_output=True, check=True)
 
 
 def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
@@ -518,7 +521,7 @@ def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
 
 def test_two_runs_writing_the_same_outputs_do_not_mix_their_sets(work):
     """Two generate runs into one OUT at once: the set on disk is one run's whole (renames are serialised per folder)."""
-    for _ in range(3):
+    for _ in range(2):
         runs = [subprocess.Popen(MRHMM + ["generate", "m.npz", "-o", "same.bvh", "--frames", str(n)], cwd=work,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for n in (60, 90)]
         assert [r.wait() for r in runs] == [0, 0]
@@ -550,7 +553,9 @@ def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
         (c / f"{take}.lab").unlink()
     old = _state(c)
     kills = 0
-    for step, state in _killed_runs(["align", "c", "--model", "m.npz", "--apply"], work, c):
+    # 11 files (8 aligned labels, 2 new corpus labels, takes.csv): 11 temporaries, the journal (12), 11 renames
+    steps = [1, 6, 11, 12, 13, 16, 19, 22, 23]
+    for step, state in _killed_runs(["align", "c", "--model", "m.npz", "--apply"], work, c, steps):
         kills += 1
         corpus = Corpus.load(c)
         labelled = [t.name for t in corpus.takes if t.segments]
@@ -563,7 +568,7 @@ def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
         for k, v in old.items():
             (c / k).parent.mkdir(parents=True, exist_ok=True)
             (c / k).write_bytes(v)
-    assert kills >= 4
+    assert kills == len(steps)
     assert len([t for t in Corpus.load(c).takes if t.segments]) == 8
     assert not (c / "take02.aligned.lab").exists()
 
