@@ -155,6 +155,12 @@ def test_a_bvh_is_not_replaced_by_a_text_file_nor_a_model_by_a_bvh(work, capsys)
     refused(work, ["render", "g.bvh", "-o", "notes.png"], capsys, "holds a text file")
 
 
+def test_a_json_of_yours_beside_a_generated_bvh_is_kept(work, capsys):
+    (work / "package.json").write_text('{"name": "my-package"}')
+    refused(work, ["generate", "m.npz", "-o", "package.bvh"], capsys, "package.json", "JSON that mrhmm did not write")
+    assert not (work / "package.bvh").exists()
+
+
 def test_synth_over_an_imported_corpus_keeps_its_settings(work, capsys):
     imp = work / "imp"
     ok(work, ["corpus", "import", cmu("141_28"), "--joints", "moving", "--unit-cm", "5.6444", "-o", imp], capsys)

@@ -158,17 +158,34 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
     return kind if kind in _TEXT_KINDS else "text"
 
 
+#: Keys by which a JSON file is one mrhmm writes: a generation's OUT.json, a take's ball, an evaluation's metrics.
+_OUR_JSON = ({"factors", "frames", "state_durations"}, {"positions", "contact_frame"}, {"loto", "corpus"})
+_MAX_JSON_SNIFF = 64 << 20
+
+
 def kind_of_file(path: str | os.PathLike[str]) -> str | None:
+    """kind_of for a file; a JSON file is 'mrhmm JSON' only if it has the keys of one mrhmm writes."""
     try:
         with open(path, "rb") as fh:
-            return kind_of(fh.read(64), path)
-    except OSError:
-        return None
+            kind = kind_of(fh.read(64), path)
+            if kind == "JSON":
+                fh.seek(0)
+                if os.fstat(fh.fileno()).st_size > _MAX_JSON_SNIFF:
+                    return "JSON"
+                import json
+
+                data = json.loads(fh.read().decode("utf-8"))
+                ours = isinstance(data, dict) and any(keys <= data.keys() for keys in _OUR_JSON)
+                return "mrhmm JSON" if ours else "JSON"
+            return kind
+    except (OSError, ValueError, RecursionError):
+        return "JSON" if Path(path).suffix.lower() == ".json" else None
 
 
 def expected_kind(path: str | os.PathLike[str]) -> str | None:
     """The kind an output named ``path`` will have (None: known only once written)."""
-    return _SUFFIX_KIND.get(Path(path).suffix.lower())
+    kind = _SUFFIX_KIND.get(Path(path).suffix.lower())
+    return "mrhmm JSON" if kind == "JSON" else kind
 
 
 # --------------------------------------------------------------------------------------------- the check
@@ -189,6 +206,8 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         return f"belongs to the corpus in {root} ({what})", True
     old = kind_of_file(target)
     if new_kind is not None and old is not None and old != new_kind:
+        if new_kind == "mrhmm JSON" and old == "JSON":
+            return "holds JSON that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
     return None, False
 
