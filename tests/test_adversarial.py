@@ -413,6 +413,21 @@ def test_bvh_files_that_once_raised(work, capsys, text, expect):
     refused(work, ["info", "bad.bvh"], capsys, "bad.bvh", expect)
 
 
+def test_a_huge_bvh_value_is_named_when_training(work, capsys):
+    lines = (work / "c/take02.bvh").read_text().split("\n")
+    k = next(i for i, line in enumerate(lines) if line.startswith("Frame Time")) + 5
+    lines[k] = " ".join(["1e308"] + lines[k].split()[1:])
+    (work / "c/take02.bvh").write_text("\n".join(lines))
+    refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "take02.bvh: frame 4", "too large to train on")
+
+
+def test_a_primitive_labelled_once_is_warned_of(work, capsys):
+    lab = work / "c/take03.lab"
+    lab.write_text(lab.read_text().replace(" catch\n", " cathc\n"))
+    rc, out = _main_in(work, ["train", "c", "-o", "t.npz", "--quiet", "--iterations", "1"], capsys)
+    assert rc == 0 and out.err.count("'cathc' is labelled in take 'take03' only") == 1, out.err
+
+
 def test_label_times_are_bounded(work, capsys):
     (work / "c/take01.lab").write_text("9" * 400 + " " + "9" * 401 + " stay\n")
     refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "take01.lab: line 1", "17 digits")

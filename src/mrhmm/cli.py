@@ -95,7 +95,9 @@ def _train(args: argparse.Namespace) -> int:
     if model.regression and not args.no_baseline:
         from dataclasses import replace
 
-        model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the same corpus: its warnings were shown once already
+            model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")

@@ -286,6 +286,31 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
                           "(near gimbal lock?); `representation` rotvec avoids this", stacklevel=3)
 
 
+def check_magnitudes(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 1e9) -> None:
+    """ModelError naming the take, frame and column of a feature value too large to train on (|x| > ``limit``:
+    its square overflows the moments)."""
+    for t, c in zip(corpus.takes, statics):
+        big = ~(np.abs(c) <= limit)
+        if big.any():
+            f, k = map(int, np.argwhere(big)[0])
+            raise ModelError(f"{t.bvh_path}: frame {f}: {names[k]} = {c[f, k]:.3g} is too large to train on (|value| > {limit:g})")
+
+
+def warn_rare_primitives(corpus: Corpus, labelled: list) -> None:
+    """Without a ``primitives`` list in corpus.toml, warn of a primitive labelled in one take only while others
+    are in three or more: most often a typo in that take's labels, which would train a primitive of its own."""
+    if "primitives" in corpus.meta or len(labelled) < 3:
+        return
+    counts = Counter(p for t in labelled for p in set(t.sequence))
+    if max(counts.values()) < 3:
+        return
+    for p, n in counts.items():
+        if n == 1:
+            take = next(t for t in labelled if p in t.sequence)
+            warnings.warn(f"primitive {p!r} is labelled in take {take.name!r} only, of {len(labelled)} labelled takes "
+                          f"({take.lab_path}: a typo?); list the primitives in corpus.toml to make this an error", stacklevel=3)
+
+
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
     """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
@@ -329,6 +354,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
                                  f"a {S}-state model needs at least {S} (fix the labels or use fewer `n_states`)")
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
     statics = [rep.encode(t.motion) for t in corpus.takes]
+    check_magnitudes(corpus, statics, rep.column_names())
+    warn_rare_primitives(corpus, labelled)
     if rep.kind == "euler":
         warn_euler_jumps(corpus, statics, rep.column_names())
     obs = [deltas(c) for c in statics]
