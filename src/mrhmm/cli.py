@@ -96,7 +96,13 @@ def _train(args: argparse.Namespace) -> int:
     if model.regression and not args.no_baseline:
         from dataclasses import replace
 
+<<<<<<< HEAD
         model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts)))
+=======
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the same corpus: its warnings were shown once already
+            model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
+>>>>>>> main
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")
@@ -440,8 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Library parameter names (written `name` in messages) whose flag is not --name-with-dashes.
-FLAGS = {"n_states": "--states", "window": "--window", "takes": "--takes", "unit_cm": "--unit-cm",
-         "var_floor": "--var-floor", "max_frames": "--frames"}
+FLAGS = {"n_states": "--states", "unit_cm": "--unit-cm", "var_floor": "--var-floor", "n_balls": "--balls",
+         "k": "k", "no_regression": "--no-regression"}
 #: The arguments of each command that name its inputs (files, or corpus folders).
 INPUTS = ("path", "corpus", "model", "motion", "ball", "compare", "files", "labels")
 
