@@ -96,13 +96,9 @@ def _train(args: argparse.Namespace) -> int:
     if model.regression and not args.no_baseline:
         from dataclasses import replace
 
-<<<<<<< HEAD
-        model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts)))
-=======
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the same corpus: its warnings were shown once already
-            model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
->>>>>>> main
+            model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts)))
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")

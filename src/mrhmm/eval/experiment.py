@@ -209,16 +209,10 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
     if not has_ball(corpus.factor_names):
         raise MrhmmError(f"{corpus.root}: evaluation needs the catch factors {', '.join(FACTOR_NAMES)}")
     if n_balls < 1 or k < 1:
-<<<<<<< HEAD
-        raise MrhmmError(f"--balls and k must be at least 1, got {n_balls} and {k}")
+        raise MrhmmError(f"`n_balls` and `k` must be at least 1, got {n_balls} and {k}")
     if len(corpus.takes) < 4:
         raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 4 takes (each baseline chooses its setting "
                          f"by leave-one-take-out inside every fold), found {len(corpus.takes)}")
-=======
-        raise MrhmmError(f"`n_balls` and `k` must be at least 1, got {n_balls} and {k}")
-    if len(corpus.takes) < 3:
-        raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 3 takes, found {len(corpus.takes)}")
->>>>>>> main
     unit = unit_cm if unit_cm is not None else float(corpus.meta.get("unit_cm", 1.0))
     loto, loto_joint, loto_settings = [], [], []
     for n, take in enumerate(corpus.takes):

@@ -65,6 +65,9 @@ def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainCon
         segs = tuple(Segment(int(a), int(b), p) for a, b, p in zip(edges[:-1], edges[1:], sequence))
         takes.append(Take(t.name, t.motion, segs, t.factors, t.bvh_path, t.lab_path))
     flat = Corpus(corpus.root, tuple(takes), corpus.factor_names, corpus.meta)
+    # equal splits are no labels to cross-validate on: what the config leaves open takes the paper's setting
+    config = replace(config, basis="linear" if config.basis == "auto" else config.basis,
+                     n_states=3 if config.n_states is None else config.n_states)
     return train(flat, replace(config, mode="embedded", kmeans=max(config.kmeans, 10)))
 
 

@@ -342,11 +342,6 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
                           "(near gimbal lock?); `representation` rotvec avoids this", stacklevel=3)
 
 
-<<<<<<< HEAD
-#: the leave-one-take-out chooser of open settings: generation.crossval.choose registers itself on import (it
-#: generates held-out takes, a later stage than training; ``import mrhmm`` always brings it)
-_CHOOSERS: list[Callable] = []
-=======
 def check_magnitudes(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 1e9) -> None:
     """ModelError naming the take, frame and column of a feature value too large to train on (|x| > ``limit``:
     its square overflows the moments)."""
@@ -372,9 +367,9 @@ def warn_rare_primitives(corpus: Corpus, labelled: list) -> None:
                           f"({take.lab_path}: a typo?); list the primitives in corpus.toml to make this an error", stacklevel=3)
 
 
-def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
-    """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
->>>>>>> main
+#: the leave-one-take-out chooser of open settings: generation.crossval.choose registers itself on import (it
+#: generates held-out takes, a later stage than training; ``import mrhmm`` always brings it)
+_CHOOSERS: list[Callable] = []
 
 
 def register_chooser(choose: Callable) -> None:
@@ -403,7 +398,7 @@ def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
     statics = [rep.encode(t.motion) for t in corpus.takes]
     check_magnitudes(corpus, statics, rep.column_names())
-    warn_rare_primitives(corpus, labelled)
+    warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
     if rep.kind == "euler":
         warn_euler_jumps(corpus, statics, rep.column_names())
     obs = [deltas(c) for c in statics]
