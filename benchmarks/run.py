@@ -3,7 +3,8 @@
 1. One EM iteration on the built-in 14-take corpus against hmmlearn's GaussianHMM (18 states,
    left-to-right, diagonal) on the same 180-dim frames; target ≥ 10× faster.
 2. MLPG for 60 dimensions at T = 100 and T = 10,000 against nnmnkwii.paramgen.mlpg; target ≥ 10×.
-3. `generate` of a 100-frame catch end to end (factors -> Motion); target < 1 ms.
+3. `generate` of a 100-frame catch end to end (factors -> Motion) with the default (auto) model; target < 1 ms.
+   `train` on the built-in corpus with the default search of basis, ridges and states; target < 10 s.
 4. Rendering 100 frames at 640×480; target well under 10 s.
 5. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
 """
@@ -47,7 +48,7 @@ def row(name: str, ours: float, ref: float | None, ref_name: str, target: str) -
 
 def em_iteration(corpus: Corpus, mode: str) -> float:
     """Seconds per EM iteration: (time of 11 iterations − time of 1) / 10, all else equal."""
-    cfg = dict(mode=mode, tol=-1e30)
+    cfg = dict(mode=mode, tol=-1e30, basis="linear", n_states=3, ridge=1e-3)  # the paper's model, 18 states
     t11 = best_time(lambda: train(corpus, TrainConfig(iterations=11, **cfg)), repeat=3)
     t1 = best_time(lambda: train(corpus, TrainConfig(iterations=1, **cfg)), repeat=3)
     return (t11 - t1) / 10
@@ -58,7 +59,7 @@ def hmmlearn_iteration(corpus: Corpus) -> float | None:
         from hmmlearn.hmm import GaussianHMM
     except ImportError:
         return None
-    model = train(corpus, TrainConfig(iterations=0))
+    model = train(corpus, TrainConfig(iterations=0).paper())
     X = np.concatenate([deltas(model.representation.encode(t.motion)) for t in corpus.takes])
     lengths = [t.motion.n_frames for t in corpus.takes]
     K = 18
@@ -104,9 +105,10 @@ def main() -> int:
         ours = best_time(lambda means=means, var=var: mlpg(means, var), repeat=7, number=20 if T == 100 else 2)
         theirs = best_time(lambda means=means, var=var: nn_mlpg(means, var, windows), repeat=5, number=5 if T == 100 else 1) if nn_mlpg else None
         row(f"MLPG, 60 dims, T = {T}", ours, theirs, "nnmnkwii mlpg", "≥ 10×")
+    row("train, 14 takes, default: LOTO search + final EM", best_time(lambda: train(corpus), repeat=2), None, "", "< 10 s")
     model = train(corpus)
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
-    row("generate, 100-frame catch (factors -> Motion)", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
+    row(f"generate, 100-frame catch, {model.basis.kind} basis, {model.offsets[-1]} states", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
         None, "", "< 1 ms")
     from mrhmm.viz.raycast import render_frames
 

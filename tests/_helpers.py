@@ -139,3 +139,32 @@ def sample_corpus(folder, rng, H, n_takes=24, S=3, noise=0.3, durations=(5, 8), 
         rows.append((f"t{n}", f"t{n}.bvh", f"t{n}.lab", v.tolist()))
     write_takes_csv(folder / "takes.csv", rows, ["f1", "f2"])
     return Corpus.load(folder), mean, scale
+
+
+def sample_segments(rng, H, var, stay, n_takes=120, xi=None):
+    """Observations sampled from a known MR-HMM: per take ξ_n (given, or [1, z] with z ~ N(0, I)), primitives a and b
+    as isolated segments; each a left-to-right path (stay with a_ii, else move on; leave the last state at the end)
+    with o_t ~ N(H_s ξ_n, U_s). Returns the TrainingChains and ξ."""
+    from mrhmm.model.train import TrainingChains
+
+    S, m = 3, H.shape[2] - 1
+    if xi is None:
+        xi = np.concatenate([np.ones((n_takes, 1)), rng.normal(0, 1, (n_takes, m))], axis=1)
+    frames, bounds, take, chain, states = [], [0], [], [0], []
+    for n in range(len(xi)):
+        for p in range(H.shape[0] // S):
+            ids = [p * S + k for k in range(S)]
+            path = []
+            for s in ids:
+                path.append(s)
+                while rng.random() < stay[s]:
+                    path.append(s)
+            path = np.array(path)
+            frames.append(np.einsum("tdk,k->td", H[path], xi[n]) + rng.normal(0, 1, (len(path), H.shape[1])) * np.sqrt(var[path]))
+            bounds.append(bounds[-1] + len(path))
+            take.append(n)
+            states += ids
+            chain.append(len(states))
+    seg = TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
+                         tuple(f"segment {g}" for g in range(len(take))))
+    return seg, xi

@@ -8,8 +8,8 @@ import pytest
 
 from mrhmm import Corpus
 from mrhmm.cli import main
-from mrhmm.eval.baselines import knn_blend, resample
-from mrhmm.eval.experiment import evaluate
+from mrhmm.eval.baselines import REGRESSORS, fit_regressor, knn_blend, resample
+from mrhmm.eval.experiment import evaluate, method_names
 from mrhmm.eval.metrics import angle_rmse, contact_distance, foot_skating, mean_abs_jerk, pose_rmse, position_rmse
 from mrhmm.eval.report import write_report
 from mrhmm.model.train import TrainConfig, train
@@ -49,7 +49,7 @@ def test_resample_keeps_ends_and_lines():
 
 def test_nearest_take_baseline_reproduces_a_training_take(tmp_path):
     corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=1))
-    model = train(corpus, TrainConfig(iterations=1))
+    model = train(corpus, TrainConfig(iterations=1).paper())
     take = corpus.takes[2]
     lengths = [s.length for s in take.segments]
     got = knn_blend(model, list(corpus.takes), take.factors, take.sequence, lengths, k=1)
@@ -64,8 +64,17 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     assert report == evaluate(corpus, cfg, n_balls=2, seed=1)  # the same model trained inside
     assert len(report["loto"]["cases"]) == 5 and len(report["unseen"]["inside"]["cases"]) == 2
     assert len(report["unseen"]["outside"]["cases"]) == 3
-    for m in ("MRHMM", "plain HMM", "nearest take", "k-NN blend"):
-        assert np.isfinite(report["loto"]["mean"][m]["contact_cm"])
+    for m in method_names():  # every baseline in both tables
+        for table in (report["loto"]["mean"], report["unseen"]["inside"]["mean"], report["unseen"]["outside"]["mean"]):
+            assert np.isfinite(table[m]["contact_cm"]) and np.isfinite(table[m]["foot_skating"])
+    # the paired counts are the per-case metrics compared
+    for part in (report["loto"], report["unseen"]["inside"]):
+        for metric in ("position_rmse", "contact_cm"):
+            for m, pair in part["mean"]["paired"][metric].items():
+                ours = [getattr(c["MRHMM"], metric) for c in part["cases"]]
+                theirs = [getattr(c[m], metric) for c in part["cases"]]
+                assert pair["better"] == sum(a < b for a, b in zip(ours, theirs))
+                assert pair["worse"] == sum(a > b for a, b in zip(ours, theirs)) and pair["cases"] == len(ours)
     path = write_report(report, corpus, tmp_path / "r", full)
     text = path.read_text()
     assert "Leave one take out" in text and "Caveat" in text and "Unseen balls" in text
@@ -74,7 +83,9 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     for png in ("error_by_factor.png", "per_joint_error.png", "hand_paths.png", "sheet_generated_vs_truth.png"):
         assert (tmp_path / "r" / png).stat().st_size > 1000
     assert main(["evaluate", str(tmp_path / "c"), "-o", str(tmp_path / "r2"), "--balls", "1"]) == 0
-    assert "| MRHMM |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| MRHMM |" in out and "| RBF interpolation |" in out and "| contextual ProMP |" in out and "| GP regression |" in out
+    assert "chosen by leave-one-take-out on the training takes only" in text
 
 
 def test_foot_skating_counts_planted_sliding_only(perf):
@@ -87,3 +98,33 @@ def test_foot_skating_counts_planted_sliding_only(perf):
     lifted[:, 1] += 10.0 * (np.arange(m.n_frames) % 2)  # every other frame 10 cm up: never two planted frames in a row
     lifted[:, 0] += 3.0 * np.arange(m.n_frames)
     assert foot_skating(replace(m, values=lifted)) == 0.0
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    corpus = Corpus.load(write_corpus(tmp_path_factory.mktemp("b") / "c", n_takes=9, seed=4))
+    return corpus, train(corpus, TrainConfig(iterations=1).paper())
+
+
+@pytest.mark.parametrize("name", list(REGRESSORS))
+def test_practitioners_baselines(small, name):
+    """Finite, right-shaped motions for any factors (inside, outside, at a take); RBF interpolation passes through
+    every training take (its normalised trajectory exactly, and the take itself at the normalised lengths)."""
+    corpus, model = small
+    takes = list(corpus.takes)
+    fitted = fit_regressor(name, model, takes, takes[0].sequence, 1.0)
+    assert set(fitted.loto_cm) == {str(s) for s in REGRESSORS[name].settings}
+    assert fitted.setting in REGRESSORS[name].settings
+    assert str(fitted.setting) == min(fitted.loto_cm, key=fitted.loto_cm.get)
+    lengths = [s.length for s in takes[1].segments]
+    far = takes[1].factors + 3 * (corpus.factors.max(axis=0) - corpus.factors.min(axis=0))
+    for f in (takes[1].factors, corpus.factors.mean(axis=0), far):
+        m = fitted.motion(f, lengths)
+        assert m.n_frames == sum(lengths) and m.skeleton.same_layout(takes[1].motion.normalized().skeleton)
+        assert np.all(np.isfinite(m.values))
+    if name == "RBF interpolation":
+        for n in (0, 4, 8):
+            np.testing.assert_allclose(fitted.trajectory(takes[n].factors), fitted.norm.Y[n], atol=1e-8)
+            got = fitted.motion(takes[n].factors, fitted.norm.samples)
+            want = model.representation.decode(fitted.norm.Y[n], model.frame_time)
+            assert position_rmse(got, want) < 1e-6

@@ -8,12 +8,12 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _helpers import known_model, sample_corpus
+from _helpers import known_model, sample_corpus, sample_segments
 
 from mrhmm.cli import main
 from mrhmm.model.basis import Basis
 from mrhmm.model.model import Model
-from mrhmm.model.train import TrainConfig, TrainingChains, equal_split, fit, train
+from mrhmm.model.train import TrainConfig, equal_split, fit, train
 
 DATA = Path(__file__).parent / "data"
 
@@ -50,28 +50,6 @@ def test_old_model_files_load_as_linear_and_uniform(tmp_path, builtin_corpus_dir
     np.testing.assert_array_equal(old.xi(model.train_factors), np.concatenate([np.ones((len(z), 1)), z], axis=1))
 
 
-def sample_chains(rng, H, var, stay, xi):
-    """Isolated left-to-right chains of 2 primitives × 3 states sampled from a known model at regressors xi (N, k)."""
-    S = 3
-    frames, bounds, take, chain, states = [], [0], [], [0], []
-    for n in range(len(xi)):
-        for p in range(H.shape[0] // S):
-            ids = [p * S + k for k in range(S)]
-            path = []
-            for s in ids:
-                path.append(s)
-                while rng.random() < stay[s]:
-                    path.append(s)
-            path = np.array(path)
-            frames.append(np.einsum("tdk,k->td", H[path], xi[n]) + rng.normal(0, 1, (len(path), H.shape[1])) * np.sqrt(var[path]))
-            bounds.append(bounds[-1] + len(path))
-            take.append(n)
-            states += ids
-            chain.append(len(states))
-    return TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
-                          tuple(f"segment {g}" for g in range(len(take))))
-
-
 def test_em_recovers_a_quadratic_model(rng):
     """Data sampled from a model quadratic in the factors: EM with the quadratic basis recovers H, variances, stays."""
     n_states, D, m = 6, 4, 2
@@ -84,7 +62,7 @@ def test_em_recovers_a_quadratic_model(rng):
     H[:, :, 1:] = rng.uniform(-2, 2, (n_states, D, k - 1))
     var = rng.uniform(0.2, 1.0, (n_states, D))
     stay = rng.uniform(0.6, 0.85, n_states)
-    seg = sample_chains(rng, H, var, stay, xi)
+    seg, _ = sample_segments(rng, H, var, stay, xi=xi)
     cfg = TrainConfig(iterations=60, tol=1e-7)
     result = fit(seg, xi, equal_split(seg, 3, "isolated", None), n_states, cfg, np.full(D, 1e-6),
                  [f"s{i}" for i in range(n_states)], penalty=basis.penalty(m, 1e-8, 1e-8))

@@ -4,38 +4,13 @@ import warnings
 
 import numpy as np
 import pytest
-from _helpers import known_model, sample_corpus
+from _helpers import known_model, sample_corpus, sample_segments
 
 from mrhmm import ModelError
-from mrhmm.model.train import TrainConfig, TrainingChains, equal_split, fit, train
+from mrhmm.model.train import TrainConfig, equal_split, fit, train
 from mrhmm.motion.features import fit_representation
 
 PAPER = {"basis": "linear", "n_states": 3, "ridge": 1e-3}  # the paper's model, as mrhmm trained it before issue #14
-
-
-def sample_segments(rng, H, var, stay, n_takes=120):
-    """Observations sampled from a known MR-HMM: per take ξ_n, primitives a and b as isolated segments; each a
-    left-to-right path (stay with a_ii, else move on; leave the last state at the end) with o_t ~ N(H_s ξ_n, U_s)."""
-    S, m = 3, H.shape[2] - 1
-    xi = np.concatenate([np.ones((n_takes, 1)), rng.normal(0, 1, (n_takes, m))], axis=1)
-    frames, bounds, take, chain, states = [], [0], [], [0], []
-    for n in range(n_takes):
-        for p in range(H.shape[0] // S):
-            ids = [p * S + k for k in range(S)]
-            path = []
-            for s in ids:
-                path.append(s)
-                while rng.random() < stay[s]:
-                    path.append(s)
-            path = np.array(path)
-            frames.append(np.einsum("tdk,k->td", H[path], xi[n]) + rng.normal(0, 1, (len(path), H.shape[1])) * np.sqrt(var[path]))
-            bounds.append(bounds[-1] + len(path))
-            take.append(n)
-            states += ids
-            chain.append(len(states))
-    seg = TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
-                   tuple(f"segment {g}" for g in range(len(take))))
-    return seg, xi
 
 
 def test_em_recovers_a_known_model(rng):
