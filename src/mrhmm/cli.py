@@ -225,10 +225,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         settings = Model.load(args.model).settings
         cfg = TrainConfig(**{k: v for k, v in settings.items() if k in TrainConfig.__dataclass_fields__})
     full = train(corpus, cfg)
-    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full)
+    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full, loto=not args.unseen_only)
     path = write_report(report, corpus, args.output, full)
-    print("leave one take out:")
-    print(table(report["loto"]["mean"]))
+    if "loto" in report:
+        print("leave one take out:")
+        print(table(report["loto"]["mean"]))
     if "unseen" in report:
         print(f"\nunseen balls inside the training range ({len(report['unseen']['inside']['cases'])}):")
         print(table(report["unseen"]["inside"]["mean"]))
@@ -398,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", help="take the training settings from this model file")
     p.add_argument("--balls", type=int, default=20, help="unseen balls inside the training range (simulated corpora)")
     p.add_argument("--seed", type=int, default=0, help="seed for the unseen balls")
+    p.add_argument("--unseen-only", action="store_true",
+                   help="skip the leave-one-take-out (which retrains every method per take): unseen balls only (simulated corpora)")
     p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
     _force_option(p)
     p.set_defaults(func=_evaluate)

@@ -38,14 +38,15 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
     paths.append(_save(fig, out / "error_by_factor.png"))
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(10, 3.5))
-    ax.bar(report["joints"], report["per_joint_rmse_cm"])
-    ax.set_ylabel("position RMSE (cm)")
-    ax.set_title("MRHMM per-joint error, leave one take out")
-    ax.tick_params(axis="x", rotation=60, labelsize=7)
-    fig.tight_layout()
-    paths.append(_save(fig, out / "per_joint_error.png"))
-    plt.close(fig)
+    if "per_joint_rmse_cm" in report:  # from the leave-one-take-out
+        fig, ax = plt.subplots(figsize=(10, 3.5))
+        ax.bar(report["joints"], report["per_joint_rmse_cm"])
+        ax.set_ylabel("position RMSE (cm)")
+        ax.set_title("MRHMM per-joint error, leave one take out")
+        ax.tick_params(axis="x", rotation=60, labelsize=7)
+        fig.tight_layout()
+        paths.append(_save(fig, out / "per_joint_error.png"))
+        plt.close(fig)
 
     picks = cases[:3]
     fig, axes = plt.subplots(1, len(picks), figsize=(4 * len(picks), 3.8), squeeze=False)

@@ -81,12 +81,13 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
           "GP kernel) is chosen by leave-one-take-out on the training takes only, never on the test cases. Every method "
           "is given the reference's primitive lengths (so frames align); the contact-time error is measured separately "
           "with the model's own durations. The last column: on how many cases the MRHMM's joint RMSE / hands-to-ball "
-          "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE).", "",
-          "## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.", "",
-          table(report["loto"]["mean"]), ""]
+          "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE).", ""]
+    if "loto" in report:
+        md += ["## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.",
+               "", table(report["loto"]["mean"]), ""]
     if "unseen" in report:
         md += ["Settings chosen on all takes (for the unseen balls):", "", settings_text(report["unseen"]["settings"]), ""]
-    if n < 8:
+    if n < 8 and "loto" in report:
         md += [f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
                "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
                "about unseen balls. Where takes stand at different places in the capture volume, the joint-position RMSE "
