@@ -256,12 +256,13 @@ def loto_rmse(norm: Normalised, method: Regressor, setting, unit_cm: float) -> f
 
 
 def fit_regressor(name: str, model: Model, takes: list[Take], sequence: tuple[str, ...], unit_cm: float) -> FittedRegressor:
-    """Fit one of REGRESSORS on ``takes``, its setting chosen by leave-one-take-out on those takes only."""
+    """Fit one of REGRESSORS on ``takes``, its setting chosen by leave-one-take-out on those takes only (with fewer
+    than 3 takes there is nothing to leave out: the first setting, and an empty table)."""
     method = REGRESSORS[name]
     require_eval_extra()
-    if len(takes) < 3:
-        raise MrhmmError(f"{name} needs at least 3 training takes to choose its setting, got {len(takes)}")
+    if len(takes) < 2:
+        raise MrhmmError(f"{name} needs at least 2 training takes, got {len(takes)}")
     norm = Normalised.of(model, takes, sequence)
-    table = {str(s): loto_rmse(norm, method, s, unit_cm) for s in method.settings}
-    best = min(method.settings, key=lambda s: table[str(s)])
+    table = {str(s): loto_rmse(norm, method, s, unit_cm) for s in method.settings} if len(takes) >= 3 else {}
+    best = min(method.settings, key=lambda s: table[str(s)]) if table else method.settings[0]
     return FittedRegressor(name, best, table, norm, method.fit(norm.z, method.features(norm.Y, best), best))

@@ -211,9 +211,8 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
         raise MrhmmError(f"{corpus.root}: evaluation needs the catch factors {', '.join(FACTOR_NAMES)}")
     if n_balls < 1 or k < 1:
         raise MrhmmError(f"`n_balls` and `k` must be at least 1, got {n_balls} and {k}")
-    if len(corpus.takes) < 4:
-        raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 4 takes (each baseline chooses its setting "
-                         f"by leave-one-take-out inside every fold), found {len(corpus.takes)}")
+    if len(corpus.takes) < 3:
+        raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 3 takes, found {len(corpus.takes)}")
     simulated = corpus.meta.get("generator") == "mrhmm.synth"
     if not loto and not simulated:
         raise MrhmmError(f"{corpus.root}: without leave-one-take-out there is nothing to evaluate: unseen balls need a "

@@ -49,7 +49,8 @@ def settings_text(settings: dict) -> str:
     for name, r in settings.items():
         if name != "MRHMM":
             tried = ", ".join(f"{k} {v:.2f}" for k, v in r["loto_cm"].items())
-            out.append(f"* {name}: {r['setting']} (leave-one-take-out joint RMSE, cm: {tried})")
+            out.append(f"* {name}: {r['setting']} (" + (f"leave-one-take-out joint RMSE, cm: {tried})" if tried else
+                                                        "too few takes to choose: the first setting)"))
     return "\n".join(out)
 
 

@@ -77,9 +77,9 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     t0 = time.perf_counter()
     corpus = prep.corpus
     labelled = [n for n, t in enumerate(corpus.takes) if t.segments]
-    if len(labelled) < 3:
-        raise ModelError(f"{corpus.root}: choosing the basis, ridge or states by leave-one-take-out needs at least 3 "
-                         f"labelled takes, found {len(labelled)}; give basis, ridge and n_states")
+    if len(labelled) < 3:  # nothing to leave out: the first candidate (3 states each, the linear basis: the paper's)
+        return cands[0], {"takes": len(labelled), "seconds": 0.0, "table": [],
+                          "method": f"not cross-validated: {len(labelled)} labelled takes are too few; the paper's setting"}
     refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
     groups: dict = {}
     for c in cands:

@@ -75,6 +75,8 @@ def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regress
 def format_selection(selection: dict) -> str:
     """The leave-one-take-out table of ``generation.crossval`` as text (one candidate a line, the chosen one marked)."""
     rows = selection.get("table", [])
+    if not rows:
+        return f"selection    {selection.get('method', 'none')}"
     lines = [(f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes "
               f"({selection.get('seconds', 0):.1f} s); * = chosen"),
              "             states        basis      ridge    ridge(nl)  width   LOTO RMSE (cm)"]
