@@ -176,6 +176,16 @@ def test_earlier_outputs_of_the_same_kind_are_replaced_as_before(work, capsys):
     assert len(Corpus.load(work / "c").takes) == 2
 
 
+def test_a_capture_of_yours_replaced_by_a_generation_keeps_a_backup(work, capsys):
+    capture = (work / "c/take02.bvh").read_bytes()
+    (work / "walk.bvh").write_bytes(capture)  # a BVH mrhmm did not generate: no generation walk.json beside it
+    (work / "walk.lab").write_text("hand labels\n")
+    ok(work, ["generate", "m.npz", "-o", "walk.bvh"], capsys)
+    assert (work / "walk.bvh.bak").read_bytes() == capture and (work / "walk.lab.bak").read_text() == "hand labels\n"
+    ok(work, ["generate", "m.npz", "-o", "walk.bvh", "--frames", "90"], capsys)  # now an earlier output: no new backup
+    assert not (work / "walk.bvh.bak.1").exists() and (work / "walk.bvh.bak").read_bytes() == capture
+
+
 def test_force_replaces_a_corpus_take_and_keeps_backups(work, capsys):
     old = snapshot(work / "c")
     ok(work, ["generate", "m.npz", "-o", "c/take01.bvh", "--force"], capsys)

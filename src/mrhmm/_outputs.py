@@ -209,7 +209,17 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         if new_kind == "mrhmm JSON" and old == "JSON":
             return "holds JSON that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
-    return None, False
+    return None, old in ("BVH", "label") and not generated_here(target)
+
+
+def generated_here(path: str | os.PathLike[str]) -> bool:
+    """Whether a BVH or label file is an earlier ``mrhmm generate`` output: its OUT.json beside it is a generation's.
+
+    Anything else of the same kind (a capture of yours, hand labels) is replaced without a word only by a new
+    output of that kind, and then keeps a backup.
+    """
+    js = Path(path).with_suffix(".json")
+    return js.is_file() and kind_of_file(js) == "mrhmm JSON"
 
 
 def _a(kind: str) -> str:
