@@ -18,6 +18,7 @@ choice in none of our corpora).
 from __future__ import annotations
 
 import time
+from collections import Counter
 import warnings
 from collections.abc import Callable
 from dataclasses import replace
@@ -76,7 +77,9 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     """The candidate with the lowest leave-one-take-out RMSE, and the table of all (JSON-ready, for the model file)."""
     t0 = time.perf_counter()
     corpus = prep.corpus
-    labelled = [n for n, t in enumerate(corpus.takes) if t.segments]
+    # a take can be left out only if every primitive it has is in another take too (a typo'd label is not)
+    seen = Counter(p for t in corpus.takes if t.segments for p in set(t.sequence))
+    labelled = [n for n, t in enumerate(corpus.takes) if t.segments and all(seen[p] > 1 for p in t.sequence)]
     if len(labelled) < 3:  # nothing to leave out: the first candidate (3 states each, the linear basis: the paper's)
         return cands[0], {"takes": len(labelled), "seconds": 0.0, "table": [],
                           "method": f"not cross-validated: {len(labelled)} labelled takes are too few; the paper's setting"}

@@ -265,9 +265,9 @@ def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float | np.ndarray, w
     1e-6, as there is one sample per visit; or the basis' penalty matrix P (k, k), its diagonal beyond the bias at
     least 1e-6), and the residual variance (at least ¼ frame²)."""
     if np.ndim(ridge) == 2:
-        idx = np.arange(1, len(ridge))
         ridge = ridge[: X.shape[1], : X.shape[1]].copy()
-        ridge[idx, idx] = np.maximum(ridge[idx, idx], 1e-6)
+        idx = np.arange(1, len(ridge))
+        ridge[idx, idx] += 1e-6  # one sample per visit: a radial block penalised by a near-singular K needs the floor too
     else:
         ridge = max(ridge, 1e-6)
     coef = ridge_solve((X.T @ X)[None], (X.T @ d)[None, None], np.array([float(len(d))]), ridge, [what])[0, 0]
