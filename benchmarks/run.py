@@ -48,7 +48,7 @@ def row(name: str, ours: float, ref: float | None, ref_name: str, target: str) -
 
 def em_iteration(corpus: Corpus, mode: str) -> float:
     """Seconds per EM iteration: (time of 11 iterations − time of 1) / 10, all else equal."""
-    cfg = dict(mode=mode, tol=-1e30, basis="linear", n_states=3, ridge=1e-3)  # the paper's model, 18 states
+    cfg = {"mode": mode, "tol": -1e30, "basis": "linear", "n_states": 3, "ridge": 1e-3}  # the paper's model, 18 states
     t11 = best_time(lambda: train(corpus, TrainConfig(iterations=11, **cfg)), repeat=3)
     t1 = best_time(lambda: train(corpus, TrainConfig(iterations=1, **cfg)), repeat=3)
     return (t11 - t1) / 10

@@ -18,8 +18,8 @@ choice in none of our corpora).
 from __future__ import annotations
 
 import time
-from collections import Counter
 import warnings
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 
