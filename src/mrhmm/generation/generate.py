@@ -147,7 +147,7 @@ def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) 
 
 def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndarray) -> np.ndarray:
     """MLPG static trajectory (T, D) for states ``ids`` held for ``durations`` frames."""
-    means = state_means(model.H[ids], xi)
+    means = state_means(model.H, xi)[ids]  # every state once (no copy of H[ids]: a primitive may recur)
     frames = np.repeat(np.arange(len(ids)), durations)
     return mlpg(means[frames], model.var[ids][frames])
 
