@@ -4,8 +4,10 @@ The pipeline: BVH / labels / corpus in -> features -> train (EM) -> generate (du
 video, evaluation. Everything a user needs is importable from here.
 """
 
+from .catch.generate import generate, generate_catch
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
-from .generation.generate import Generation, generate, generate_detailed, write_generation
+from .generation.constrained import PointConstraint, midpoint, offset, pin, solve_constrained
+from .generation.generate import Generation, generate_detailed, write_generation
 from .generation.mlpg import mlpg
 from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
 from .io.corpus import Corpus, Take
@@ -31,6 +33,7 @@ __all__ = [
     "Model",
     "ModelError",
     "Motion",
+    "PointConstraint",
     "MrhmmError",
     "Representation",
     "Segment",
@@ -44,14 +47,19 @@ __all__ = [
     "format_lab",
     "forward_kinematics",
     "generate",
+    "generate_catch",
     "generate_detailed",
     "load_scene",
+    "midpoint",
     "mlpg",
+    "offset",
     "parse_bvh",
+    "pin",
     "read_bvh",
     "read_lab",
     "render",
     "render_frames",
+    "solve_constrained",
     "train",
     "unwrap_degrees",
     "wrap_degrees",

@@ -11,6 +11,8 @@ its performance tricks. None of this is used on a hot path.
 * ``viterbi_segments`` ↔ ``model.hmm.viterbi_segments``
 * ``hsmm_viterbi``     ↔ ``model.hmm.hsmm_viterbi``
 * ``mlpg``             ↔ ``generation.mlpg.mlpg`` (any 3-tap windows, through scipy's banded solver)
+* ``inverse_columns``  ↔ ``generation.mlpg.Factored.inverse_columns``
+* ``schur``            ↔ ``generation.constrained._schur``
 """
 
 from __future__ import annotations
@@ -145,17 +147,14 @@ def hsmm_viterbi(logb: np.ndarray, dur_mean: np.ndarray, dur_var: np.ndarray) ->
     return pos, score
 
 
-def mlpg(means: np.ndarray, variances: np.ndarray, windows: np.ndarray = WINDOWS) -> np.ndarray:
-    """Static trajectory (T, D) solving (Wᵀ Σ⁻¹ W) c = Wᵀ Σ⁻¹ μ per dimension with scipy's banded Cholesky.
-
-    ``windows`` (3, 3): coefficients over frames t−1, t, t+1 of the static, Δ and Δ² features; a window that
-    reaches outside [0, T) at frame t gets precision 0 there (the HTS boundary rule).
-    """
+def banded_system(means: np.ndarray, variances: np.ndarray, windows: np.ndarray = WINDOWS) -> tuple[np.ndarray, np.ndarray]:
+    """P = Wᵀ Σ⁻¹ W per dimension in scipy's upper banded form (D, 3, T), P[d, 2 − j, t] = P_d[t − j, t], and
+    r = Wᵀ Σ⁻¹ μ (T, D). ``windows`` (3, 3): coefficients over frames t−1, t, t+1 of the static, Δ and Δ² features;
+    a window that reaches outside [0, T) at frame t gets precision 0 there (the HTS boundary rule)."""
     T, D = means.shape[0], means.shape[1] // 3
-    out = np.empty((T, D))
+    P = np.zeros((D, 3, T))
+    r = np.zeros((T, D))
     for d in range(D):
-        P = np.zeros((3, T))  # upper banded form: P[2 - j, t] = A[t - j, t]
-        r = np.zeros(T)
         for w, coef in enumerate(np.asarray(windows, dtype=float)):
             taps = [(k, c) for k, c in zip((-1, 0, 1), coef) if c != 0.0]
             for t in range(T):
@@ -163,9 +162,28 @@ def mlpg(means: np.ndarray, variances: np.ndarray, windows: np.ndarray = WINDOWS
                     continue  # the boundary rule
                 prec = 1.0 / variances[t, w * D + d]
                 for k1, c1 in taps:
-                    r[t + k1] += c1 * prec * means[t, w * D + d]
+                    r[t + k1, d] += c1 * prec * means[t, w * D + d]
                     for k2, c2 in taps:
                         if k2 >= k1:
-                            P[2 - (k2 - k1), t + k2] += c1 * c2 * prec
-        out[:, d] = solveh_banded(P, r)
-    return out
+                            P[d, 2 - (k2 - k1), t + k2] += c1 * c2 * prec
+    return P, r
+
+
+def mlpg(means: np.ndarray, variances: np.ndarray, windows: np.ndarray = WINDOWS) -> np.ndarray:
+    """Static trajectory (T, D) solving (Wᵀ Σ⁻¹ W) c = Wᵀ Σ⁻¹ μ per dimension with scipy's banded Cholesky."""
+    P, r = banded_system(means, variances, windows)
+    return np.stack([solveh_banded(P[d], r[:, d]) for d in range(r.shape[1])], axis=1)
+
+
+def inverse_columns(means: np.ndarray, variances: np.ndarray, frames: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """(T, len(frames), len(dims)): entry [t, a, k] is (P_d⁻¹)[t, frames[a]] for d = dims[k], by scipy's banded solver."""
+    P, _ = banded_system(means, variances)
+    T = means.shape[0]
+    eye = np.eye(T)[:, list(frames)]
+    return np.stack([solveh_banded(P[d], eye) for d in dims], axis=2)
+
+
+def schur(J: np.ndarray, row_col: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """S = J P⁻¹ Jᵀ (m, m) for constraint rows J (m, A) that each live at one frame: S_ij = Σ_k J_ik J_jk G[f_j, a_i, k],
+    with a_i = row_col[i] the row's column in G (T, u, A) (``inverse_columns``) and f_j its frame (``frames[a_j]``)."""
+    raise NotImplementedError

@@ -121,18 +121,62 @@ def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
     return out
 
 
+def _parse_pins(items: list[str] | None, model) -> list:
+    """--pin JOINT@FRAME=X,Y,Z (JOINT may be 'LeftHand:end', the End Site below it) as PointConstraints."""
+    from .errors import BvhError
+    from .generation.constrained import pin, point_row
+
+    out = []
+    for item in items or []:
+        point, at, rest = item.partition("@")
+        frame, eq, xyz = rest.partition("=")
+        try:
+            f = int(frame)
+            target = [float(v) for v in xyz.split(",")]
+        except ValueError:
+            f, target = -1, []
+        if not at or not eq or f < 0 or len(target) != 3:
+            raise MrhmmError(f"--pin {item!r}: expected JOINT@FRAME=X,Y,Z (FRAME a frame number from 0, X,Y,Z in the model's length unit)")
+        try:
+            point_row(model.representation.skeleton, point.strip())
+        except BvhError as exc:
+            raise MrhmmError(f"--pin {item!r}: {exc}") from None
+        out.append(pin(point.strip(), f, target))
+    return out
+
+
 def _generate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .catch.factors import catch_of, has_ball
     from .catch.generate import generate_catch
+    from .catch.hands import hand_points, miss_distance
     from .generation.generate import write_generation
     from .model.model import Model
 
     model = Model.load(args.model)
-    gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation, contact_ik=args.contact_ik)
+    if args.contact_ik:
+        print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
+              "(constrained generation; --no-constraints turns it off)", file=sys.stderr)
+    pins = _parse_pins(args.pin, model)
+    gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation,
+                         constraints=not args.no_constraints, pins=pins)
     for w in gen.warnings:
         print(f"mrhmm: warning: {w}", file=sys.stderr)
     paths = write_generation(gen, args.output)
     print(f"generated {gen.motion.n_frames} frames: {_segments_text(gen.segments)}")
     print("factors   " + (", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()) or "(none: the model has no factors)"))
+    hands = hand_points(gen.motion)
+    if has_ball(model.factor_names) and gen.contact_frame is not None and hands is not None:
+        catch, _ = catch_of(model.factor_names, np.array(list(gen.factors.values())))
+        unit = float(model.settings.get("unit_cm", 1.0))
+        line = f"contact   hands {miss_distance(hands, gen.contact_frame, catch) * unit:.2f} cm from the ball at frame {gen.contact_frame}"
+        if gen.unconstrained is not None:
+            free = hand_points(gen.unconstrained)
+            line += f" (unconstrained MLPG: {miss_distance(free, gen.contact_frame, catch) * unit:.2f} cm)"
+        print(line)
+    if gen.constraints:
+        print(f"constraints {len(gen.constraints)} met to {float(gen.remaining.max()):.2g} (length unit)")
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 
@@ -302,8 +346,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, help="total frames (durations scaled by the HTS rule)")
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
-    p.add_argument("--contact-ik", action="store_true",
-                   help="move the arms so that the hands meet the ball at contact (beyond the paper)")
+    p.add_argument("--no-constraints", action="store_true",
+                   help="the paper's plain MLPG: no contact, holding or planted-feet constraints (on by default for catch models)")
+    p.add_argument("--pin", action="append", metavar="JOINT@FRAME=X,Y,Z",
+                   help="a joint (or JOINT:end, its End Site) at a point at a frame (repeatable; applied with or without --no-constraints)")
+    p.add_argument("--contact-ik", action="store_true", help=argparse.SUPPRESS)  # deprecated: the default does it
     p.set_defaults(func=_generate)
 
     p = sub.add_parser("render", help="render a motion to MP4, GIF or a PNG contact sheet (headless)")

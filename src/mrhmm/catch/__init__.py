@@ -1,12 +1,12 @@
-"""The catch-and-throw task: factor names, the contact-frame rule, the hand points, the ball's path, contact correction.
+"""The catch-and-throw task: factor names, the contact-frame rule, the hand points, the ball's path, the constraints.
 
 The only layer that knows about balls; the generic stages (io, motion, model, generation) never import it.
 
 * ``factors``  — FACTOR_NAMES (catch position and velocity) and the contact rule (first frame of ``keep``)
 * ``hands``    — the hand points, the miss distance, catch factors read off a recorded take's hands
 * ``ball``     — the ball's path: ballistic in, held through ``keep``/``throw``, ballistic out
-* ``contact``  — contact correction of a generated motion (beyond the paper)
-* ``generate`` — ``generate_catch``: generic generation plus the ball
+* ``constraints`` — the catch's kinematic constraints: contact, holding, planted feet
+* ``generate`` — ``generate_catch``: generic generation under those constraints, plus the ball
 """
 
 from .factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball

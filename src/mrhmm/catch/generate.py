@@ -1,18 +1,21 @@
-"""Catch generation: the generic generation plus the ball's path and, on request, contact correction."""
+"""Catch generation: the generic generation under the catch's constraints (contact, holding, planted feet), plus the ball."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..errors import MrhmmError
+from ..generation.constrained import PointConstraint
 from ..generation.generate import Generation, generate_detailed
+from ..generation.generate import generate as plain_generate
 from ..model.model import Model
+from ..motion.motion import Motion
 from .ball import ball_path, path_json
-from .contact import correct_contact
-from .factors import FACTOR_NAMES, catch_of, has_ball
+from .constraints import catch_constraints
+from .factors import catch_of, has_ball
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,19 +35,57 @@ class CatchGeneration(Generation):
 
 def generate_catch(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                    sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-                   primitive_frames: list[int] | None = None, contact_ik: bool = False) -> CatchGeneration:
-    """``generate_detailed`` and, for a model whose factors are the catch factors, the ball's path.
+                   primitive_frames: list[int] | None = None, constraints: bool = True,
+                   pins: Sequence[PointConstraint] = (), contact_ik: bool | None = None) -> CatchGeneration:
+    """``generate_detailed`` under the catch's constraints, and, for a model whose factors are the catch factors, the ball.
 
-    ``contact_ik`` moves the arms so that the hands meet the ball at contact (catch.contact; beyond the paper).
-    A model without catch factors gives a CatchGeneration without a ball.
+    constraints: for a catch model, generate under contact (hands on the ball at the first frame of ``keep``),
+    holding (through ``keep``) and planted feet (catch.constraints) — the default; False gives the paper's plain
+    MLPG. pins: further constraints of the user's (applied either way). contact_ik: deprecated alias of
+    ``constraints`` (the post-hoc contact correction it named is gone). A model without catch factors gives a
+    CatchGeneration without a ball (and only the pins).
     """
-    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames)
+    if contact_ik is not None:
+        warnings.warn("contact_ik is deprecated: constrained generation is the default (constraints=False turns it off)",
+                      DeprecationWarning, stacklevel=2)
+        constraints = constraints or contact_ik
+    pins = tuple(pins)
+    ball = has_ball(model.factor_names)
+    unit = float(model.settings.get("unit_cm", 1.0))
+
+    def build(gen: Generation) -> list[PointConstraint]:
+        task = []
+        if constraints and ball:
+            catch, _ = catch_of(model.factor_names, np.array(list(gen.factors.values())))
+            task = catch_constraints(gen.motion, gen.segments, catch, unit)
+        return task + list(pins)
+
+    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames,
+                            constraints=build if (constraints and ball) or pins else None)
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
-    if not has_ball(model.factor_names):
-        if contact_ik:
-            raise MrhmmError(f"contact_ik needs the catch factors {', '.join(FACTOR_NAMES)}")
+    if not ball:
         return out
     catch, velocity = catch_of(model.factor_names, np.array(list(gen.factors.values())))
-    motion = correct_contact(gen.motion, gen.segments, catch) if contact_ik else gen.motion
-    ball, contact = ball_path(motion, gen.segments, catch, velocity, float(model.settings.get("unit_cm", 1.0)))
-    return replace(out, motion=motion, ball=ball, contact_frame=contact)
+    path, contact = ball_path(gen.motion, gen.segments, catch, velocity, unit)
+    return replace(out, ball=path, contact_frame=contact)
+
+
+def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
+             sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
+             constraints: Sequence[PointConstraint] | bool = True) -> Motion:
+    """``mrhmm.generate``: a motion for the given factors; for a catch model, under the catch's constraints.
+
+    constraints: True (default) — a catch model's contact, holding and planted feet; False — plain MLPG (the
+    paper's); a list of PointConstraints (``mrhmm.pin``, …) — those, added to the catch's. A constraint that cannot
+    be met gives a UserWarning with the remaining distance, and the nearest motion found.
+    """
+    if constraints is False or (constraints is True and not has_ball(model.factor_names)):
+        return plain_generate(model, factors, frames, sequence, allow_extrapolation)
+    pins = () if isinstance(constraints, bool) else tuple(constraints)
+    gen = generate_catch(model, factors, frames, sequence, allow_extrapolation, constraints=constraints is not False, pins=pins)
+    for w in gen.warnings:
+        if w.startswith("constraint "):
+            warnings.warn(w, stacklevel=2)
+    return gen.motion
+
+

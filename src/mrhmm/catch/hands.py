@@ -56,3 +56,11 @@ def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
         vel = (mid[c] - mid[c - w]) / (w * t.motion.frame_time)
         rows.append(np.concatenate([mid[c], vel]))
     return np.array(rows)
+
+
+def hand_point_names(sk: Skeleton) -> tuple[str, str] | None:
+    """The left and right hand points as constraint point names ("LeftHand:end" for the End Site; see hand_point_rows)."""
+    rows = hand_point_rows(sk)
+    if rows is None:
+        return None
+    return tuple(f"{n}:end" if r >= sk.n_joints else n for n, r in zip(("LeftHand", "RightHand"), rows))  # type: ignore[return-value]

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
-from dataclasses import dataclass
+import warnings as _warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +16,13 @@ from ..io.bvh import write_bvh
 from ..io.labels import Segment, write_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
+from .constrained import PointConstraint, solve_constrained
 from .durations import state_durations
 from .mlpg import mlpg
+
+#: What ``generate``/``generate_detailed`` take as constraints: PointConstraints, or a function that builds them from the
+#: unconstrained Generation (its motion and segments; a task layer uses this, e.g. mrhmm.catch's contact and feet).
+Constraints = Sequence[PointConstraint] | Callable[["Generation"], Sequence[PointConstraint]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -25,7 +31,10 @@ class Generation:
 
     motion: the generated Motion (F frames); segments: its primitives with their frame ranges;
     durations: (K,) frames per state of the sequence; factors: the factor values used, by name;
-    warnings: range warnings; mahalanobis: the factors' distance from the training takes.
+    warnings: range warnings (and constraints that could not be met); mahalanobis: the factors' distance from the
+    training takes; constraints: the kinematic constraints the motion was generated under (empty: plain MLPG);
+    remaining: (n,) each constraint's remaining distance in the motion's length unit; unconstrained: the plain MLPG
+    motion when constraints were applied.
     A task layer may subclass it to carry more (``mrhmm.catch.CatchGeneration`` adds the ball).
     """
 
@@ -35,6 +44,9 @@ class Generation:
     factors: dict[str, float]
     warnings: tuple[str, ...]
     mahalanobis: float
+    constraints: tuple[PointConstraint, ...] = ()
+    remaining: np.ndarray | None = None
+    unconstrained: Motion | None = None
 
     def info(self) -> dict:
         """What OUT.json holds: factors, frames, fps, primitives, state durations, warnings, Mahalanobis distance."""
@@ -46,6 +58,8 @@ class Generation:
             "state_durations": self.durations.tolist(),
             "warnings": list(self.warnings),
             "mahalanobis": self.mahalanobis,
+            "constraints": {"count": len(self.constraints),
+                            "max_remaining": float(self.remaining.max()) if self.remaining is not None and len(self.remaining) else 0.0},
         }
 
 
@@ -127,23 +141,52 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
     return mlpg(means[frames], model.var[ids][frames])
 
 
+def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, dur: np.ndarray,
+               constraints: Constraints | None, bounded: bool = True) -> Generation:
+    """``gen`` regenerated under the constraints (generation.constrained), with the training range as joint bounds."""
+    cons = tuple(constraints(gen) if callable(constraints) else (constraints or ()))
+    if not cons:
+        return gen
+    means = state_means(model.H[ids], xi)
+    frames = np.repeat(np.arange(len(ids)), dur)
+    lo, hi = model.static_bounds() if bounded else (None, None)
+    res = solve_constrained(means[frames], model.var[ids][frames], model.representation, cons, lo, hi,
+                            tolerance=1e-6, warn_distance=1e-2)
+    motion = model.representation.decode(res.x, model.frame_time, "generated")
+    return replace(gen, motion=motion, warnings=gen.warnings + res.warnings, constraints=cons, remaining=res.remaining,
+                   unconstrained=gen.motion)
+
+
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
-             sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> Motion:
-    """A motion for the given factors (the fast path: no labels, ball or warnings)."""
-    v = resolve_factors(model, factors)
-    check_range(model, v, allow_extrapolation)
-    xi = model.xi(v)
-    ids, dur = state_plan(model, xi, _sequence(model, sequence), frames)
-    return model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time)
+             sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
+             constraints: Constraints | None = None) -> Motion:
+    """A motion for the given factors (the fast path: no labels, ball or range warnings).
+
+    ``constraints``: kinematic constraints (``mrhmm.pin``, ``PointConstraint``, …) the motion must meet; a
+    constraint that cannot be met is warned about (``UserWarning``) and the nearest motion found is returned.
+    """
+    if constraints is None or (not callable(constraints) and not constraints):
+        v = resolve_factors(model, factors)
+        check_range(model, v, allow_extrapolation)
+        xi = model.xi(v)
+        ids, dur = state_plan(model, xi, _sequence(model, sequence), frames)
+        return model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time)
+    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, constraints=constraints)
+    for w in gen.warnings:
+        if w.startswith("constraint "):  # solve_constrained's: a constraint that could not be met
+            _warnings.warn(w, stacklevel=2)
+    return gen.motion
 
 
 def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                       sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-                      primitive_frames: list[int] | None = None) -> Generation:
+                      primitive_frames: list[int] | None = None, constraints: Constraints | None = None) -> Generation:
     """Generate a motion with its labels, state durations and range warnings.
 
     ``primitive_frames`` fixes each primitive's length (to align with a recording, as evaluation does).
-    The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and contact correction.
+    ``constraints``: PointConstraints, or a function of the unconstrained Generation that returns them; the motion
+    is then the most likely one that meets them (generation.constrained), the unconstrained one kept beside it.
+    The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and its constraints.
     """
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
@@ -154,7 +197,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
-    return Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
+    gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
+    return _constrain(model, gen, xi, ids, dur, constraints) if constraints is not None else gen
 
 
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:

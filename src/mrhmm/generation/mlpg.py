@@ -12,6 +12,7 @@ Boundary rule (HTS_engine; nnmnkwii after its issue #95): where a Δ or Δ² win
 from __future__ import annotations
 
 import threading
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -46,10 +47,11 @@ def _precisions(means, variances, first, last, p, pm, row):
 
 
 @njit(cache=True, fastmath=_FAST, error_model="numpy")
-def _solve(means, variances, x, l1, l2):
+def _solve(means, variances, x, l1, l2, dinv):
     """P = L Δ Lᵀ (L unit lower-triangular with sub-diagonals l1, l2, Δ = diag δ), then L w = r and Lᵀ x = Δ⁻¹ w.
 
-    means, variances: (T, 3D); x, l1, l2: (T + 2, D), rows T and T+1 zero; x receives the solution. Returns
+    means, variances: (T, 3D); x, l1, l2, dinv: (T + 2, D), rows T and T+1 zero; x receives the solution,
+    l1, l2 and dinv = 1/δ the factors (``solve_factored`` and ``inverse_columns`` reuse them). Returns
     False if a mean is not finite or a variance not finite and positive. With precisions p0, p1, p2 (static,
     Δ, Δ²) and the windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of r = Wᵀ Σ⁻¹ μ are
         a = P[t, t]   = p0[t] + ¼ (p1[t−1] + p1[t+1]) + p2[t−1] + 4 p2[t] + p2[t+1]
@@ -94,6 +96,7 @@ def _solve(means, variances, x, l1, l2):
                 w = r - s1 * w1[d] - s2 * w2[d]
                 l1[t, d] = s1
                 l2[t, d] = s2
+                dinv[t, d] = inv
                 x[t, d] = w * inv
                 inv2[d], inv1[d], w2[d], w1[d], l1_prev[d] = inv1[d], inv, w1[d], w, s1
     if bad:
@@ -102,6 +105,62 @@ def _solve(means, variances, x, l1, l2):
         for d in range(D):
             x[t, d] -= l1[t + 1, d] * x[t + 1, d] + l2[t + 2, d] * x[t + 2, d]
     return True
+
+
+@njit(cache=True, fastmath=_FAST, error_model="numpy")
+def _inverse_columns(l1, l2, dinv, frames, dims, out):
+    """out[t, a, k] = (P_d⁻¹)[t, f] for f = frames[a], d = dims[k]: P_d y = e_f solved with the factors of ``_solve``.
+
+    L w = e_f is zero before f and w[t] = −l1[t] w[t−1] − l2[t] w[t−2] after it; then y = Δ⁻¹ w and the back
+    substitution y[t] ← y[t] − l1[t+1] y[t+1] − l2[t+2] y[t+2]. l1, l2, dinv: (T + 2, D), rows T, T+1 zero.
+    """
+    T = out.shape[0]
+    y = np.zeros(T + 2)
+    for a in range(len(frames)):
+        f = frames[a]
+        for k in range(len(dims)):
+            d = dims[k]
+            y[:] = 0.0
+            y[f] = 1.0
+            for t in range(f + 1, T):
+                y[t] = -l1[t, d] * y[t - 1] - l2[t, d] * y[t - 2]
+            for t in range(f, T):
+                y[t] *= dinv[t, d]
+            for t in range(T - 1, -1, -1):
+                y[t] -= l1[t + 1, d] * y[t + 1] + l2[t + 2, d] * y[t + 2]
+                out[t, a, k] = y[t]
+
+
+class Factored(NamedTuple):
+    """MLPG's solution and its factorisation, per static dimension P_d = L_d Δ_d L_dᵀ.
+
+    x: (T, D) the solution P x = r; l1, l2: (T + 2, D) the sub-diagonals of L (rows T, T+1 zero); dinv: (T + 2, D) 1/δ.
+    """
+
+    x: np.ndarray
+    l1: np.ndarray
+    l2: np.ndarray
+    dinv: np.ndarray
+
+    def inverse_columns(self, frames: np.ndarray, dims: np.ndarray) -> np.ndarray:
+        """(T, len(frames), len(dims)) columns of P⁻¹: entry [t, a, k] is (P_d⁻¹)[t, frames[a]] for d = dims[k]."""
+        T = self.x.shape[0]
+        out = np.empty((T, len(frames), len(dims)))
+        _inverse_columns(self.l1, self.l2, self.dinv, np.asarray(frames, dtype=np.int64), np.asarray(dims, dtype=np.int64), out)
+        return out
+
+
+def mlpg_factored(means: np.ndarray, variances: np.ndarray) -> Factored:
+    """``mlpg`` (default windows only) that also returns the banded factors, for solves with other right-hand sides."""
+    means = np.ascontiguousarray(means, dtype=float)
+    variances = np.ascontiguousarray(variances, dtype=float)
+    if means.ndim != 2 or means.shape != variances.shape or means.shape[1] % 3 or not len(means):
+        raise MrhmmError(f"mlpg needs means and variances of one shape (T, 3D), T ≥ 1; got {means.shape} and {variances.shape}")
+    T, D = means.shape[0], means.shape[1] // 3
+    x, l1, l2, dinv = (_padded(T, D) for _ in range(4))
+    if not _solve(means, variances, x, l1, l2, dinv):
+        raise MrhmmError(f"mlpg needs finite means and finite, positive variances; {_first_unusable(means, variances)}")
+    return Factored(x[:T], l1, l2, dinv)
 
 
 _work = threading.local()
@@ -114,13 +173,13 @@ def _padded(T: int, D: int, buf: np.ndarray | None = None) -> np.ndarray:
     return a
 
 
-def _work_arrays(T: int, D: int) -> tuple[np.ndarray, np.ndarray]:
-    """l1 and l2, kept per thread and grown as needed: fresh large arrays cost page faults on every call."""
+def _work_arrays(T: int, D: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """l1, l2 and 1/δ, kept per thread and grown as needed: fresh large arrays cost page faults on every call."""
     n = (T + 2) * D
     buf = getattr(_work, "buf", None)
-    if buf is None or buf.size < 2 * n:
-        buf = _work.buf = np.empty(2 * n)
-    return _padded(T, D, buf[:n]), _padded(T, D, buf[n : 2 * n])
+    if buf is None or buf.size < 3 * n:
+        buf = _work.buf = np.empty(3 * n)
+    return _padded(T, D, buf[:n]), _padded(T, D, buf[n : 2 * n]), _padded(T, D, buf[2 * n : 3 * n])
 
 
 def _first_unusable(means: np.ndarray, variances: np.ndarray) -> str:

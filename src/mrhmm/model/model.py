@@ -22,7 +22,8 @@ from ..motion.skeleton import Skeleton
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
-_OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
+_OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0),  # absent in files without occurrence durations
+             "static_range": (0, 0)}  # absent in files written before constrained generation
 
 
 def regressors(factors: np.ndarray, mean: np.ndarray, scale: np.ndarray, regression: bool = True) -> np.ndarray:
@@ -47,7 +48,9 @@ class Model:
     factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors;
     baseline: optionally the plain HMM trained on the same corpus (for comparison, e.g. in the viewer);
     dur_contexts ('stay#0', …), dur_ctx_H (C, S, m+1), dur_ctx_var (C, S): durations of a primitive by its
-    occurrence in a take, for primitives that occur more than once (see durations_for).
+    occurrence in a take, for primitives that occur more than once (see durations_for);
+    static_range (2, D): the smallest and largest value of every static dimension in the training data (joint-angle
+    bounds for constrained generation; (0, 0) if the file predates it, see ``static_bounds``).
     """
 
     primitives: tuple[str, ...]
@@ -70,6 +73,16 @@ class Model:
     dur_contexts: tuple[str, ...] = ()
     dur_ctx_H: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))
     dur_ctx_var: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    static_range: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def static_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(D,) lower and upper bounds of the static values: the training data's range, or for a model file without it
+        the range of the state means over the training takes' factors widened by two standard deviations."""
+        if self.static_range.shape == (2, self.dim):
+            return self.static_range[0], self.static_range[1]
+        mu = state_means(self.H, self.xi(self.train_factors))[..., : self.dim] if len(self.train_factors) else self.H[None, :, : self.dim, 0]
+        sd = 2.0 * np.sqrt(self.var[:, : self.dim])
+        return (mu - sd).min(axis=(0, 1)), (mu + sd).max(axis=(0, 1))
 
     @property
     def regression(self) -> bool:

@@ -332,4 +332,5 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         representation=rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
         log_likelihood=np.array(result.history),
+        static_range=np.stack([np.concatenate(statics).min(axis=0), np.concatenate(statics).max(axis=0)]),
     )

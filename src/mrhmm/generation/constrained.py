@@ -1,0 +1,395 @@
+"""Constrained parameter generation: the most likely trajectory whose body points meet kinematic constraints.
+
+MLPG maximises log N(W x; μ, Σ) over the static trajectory x (T, D), i.e. minimises ½ xᵀ P x − rᵀ x with
+P = Wᵀ Σ⁻¹ W (banded, one block per static dimension) and r = Wᵀ Σ⁻¹ μ; its solution is x_u = P⁻¹ r.
+Here x must also satisfy g(x) = 0, where each row of g is a coordinate of a weighted sum of body points
+(joints or End Sites, by forward kinematics) at one frame minus its target (``PointConstraint``). Gauss–Newton /
+SQP: at the current trajectory x_k the constraints are linearised, g(x_k) + J (x − x_k) = 0, and the linearised
+problem is solved exactly with Lagrange multipliers,
+
+    x_{k+1} = x_u + P⁻¹ Jᵀ (J P⁻¹ Jᵀ)⁻¹ (J x_k − g(x_k) − J x_u),
+
+so that every correction is spread over all joints and frames as the model's precisions dictate. P⁻¹ is
+applied through MLPG's banded LDLᵀ factors (``mlpg.Factored``): only the columns of P⁻¹ at the constrained
+frames are needed, and J P⁻¹ Jᵀ is small and dense (one row per constrained coordinate). A few iterations meet
+reachable constraints to ``tolerance``.
+
+Safeguards: a step is taken only as far as it reduces ‖g‖ (halving), so an unreachable or contradictory
+constraint ends at the nearest motion the iteration finds, with a warning giving the remaining distance, never
+NaN; J P⁻¹ Jᵀ gets a tiny ridge so that dependent rows (the same point pinned twice) are solved in the
+least-squares sense. Optional bounds on the static values (the training data's joint-angle range) are kept by
+an active set: a value pushed past its bound is pinned there and the problem solved again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+from scipy.linalg import cho_factor, cho_solve
+from scipy.spatial.transform import Rotation
+
+from ..errors import MrhmmError
+from ..motion.features import Representation
+from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
+from .mlpg import Factored, mlpg_factored
+
+END = ":end"  # "LeftHand:end" is the End Site below LeftHand
+
+
+@dataclass(frozen=True, eq=False)
+class PointConstraint:
+    """Σ_k weights[k] · p_k(frame) = target, coordinates ``axes`` only, for body points p_k.
+
+    points: joint names, or ``"JOINT:end"`` for the End Site below a joint; weights: one per point;
+    frame: the frame (0 ≤ frame < T); target: (3,) in the motion's length unit, world coordinates;
+    axes: the coordinates constrained (0, 1, 2 = X, Y, Z); name: what warnings call it.
+    """
+
+    points: tuple[str, ...]
+    weights: tuple[float, ...]
+    frame: int
+    target: np.ndarray
+    axes: tuple[int, ...] = (0, 1, 2)
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "target", np.asarray(self.target, dtype=float).reshape(3))
+        if len(self.points) != len(self.weights) or not self.points:
+            raise MrhmmError(f"constraint {self.label}: needs one weight per point, got {len(self.points)} points, {len(self.weights)} weights")
+        if not np.all(np.isfinite(self.target)):
+            raise MrhmmError(f"constraint {self.label}: target {self.target.tolist()} is not finite")
+        if not self.axes or any(a not in (0, 1, 2) for a in self.axes):
+            raise MrhmmError(f"constraint {self.label}: axes must be among 0, 1, 2, got {self.axes}")
+
+    @property
+    def label(self) -> str:
+        return self.name or f"{'+'.join(self.points)}@{self.frame}"
+
+
+def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] = (0, 1, 2), name: str = "") -> PointConstraint:
+    """A joint or End Site (``"JOINT:end"``) at ``target`` (3,) at ``frame``."""
+    return PointConstraint((point,), (1.0,), int(frame), np.asarray(target, dtype=float), axes, name or f"{point}@{frame}")
+
+
+def midpoint(a: str, b: str, frame: int, target: Sequence[float], name: str = "") -> PointConstraint:
+    """The midpoint of two body points at ``target`` at ``frame``."""
+    return PointConstraint((a, b), (0.5, 0.5), int(frame), np.asarray(target, dtype=float), (0, 1, 2), name or f"mid({a},{b})@{frame}")
+
+
+def offset(a: str, b: str, frame: int, vector: Sequence[float], name: str = "") -> PointConstraint:
+    """p_a − p_b = ``vector`` at ``frame``: one body point held at an offset from another."""
+    return PointConstraint((a, b), (1.0, -1.0), int(frame), np.asarray(vector, dtype=float), (0, 1, 2), name or f"{a}-{b}@{frame}")
+
+
+def point_row(skel: Skeleton, point: str) -> int:
+    """Row of a body point in [joints | End Sites] positions (forward_kinematics' joints then ends)."""
+    if point.endswith(END):
+        return skel.n_joints + skel.end_site(point[: -len(END)])
+    return skel.index(point)
+
+
+# ----------------------------------------------------------------------------------------- kinematics
+
+
+def _skew_vectors_euler(angles: np.ndarray, order: str) -> np.ndarray:
+    """(n, 3 params, 3): for intrinsic Euler angles (degrees) R = E0 E1 E2, the vectors v_k with
+    ∂R/∂θ_k = [v_k]× R (in the parent's frame), per degree: v_0 = e_0, v_1 = E0 e_1, v_2 = E0 E1 e_2."""
+    n = angles.shape[0]
+    out = np.empty((n, 3, 3))
+    acc = np.broadcast_to(np.eye(3), (n, 3, 3))
+    for k, ax in enumerate(order):
+        out[:, k] = acc[:, :, AXIS[ax]]
+        acc = acc @ elemental(AXIS[ax], angles[:, k])
+    return out * (np.pi / 180.0)
+
+
+def _skew_vectors_rotvec(rotvec_deg: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) as _skew_vectors_euler for R = R_ref Exp(φ) (φ in degrees): v_k = R J_r(φ) e_k, with the right
+    Jacobian J_r(φ) = I − (1 − cos θ)/θ² [φ]× + (θ − sin θ)/θ³ [φ]×², θ = |φ| (radians)."""
+    phi = np.radians(rotvec_deg)
+    th = np.linalg.norm(phi, axis=1)
+    K = np.zeros((len(phi), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
+    small = th < 1e-6
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 0.5 - th**2 / 24, (1 - np.cos(ts)) / ts**2)
+    b = np.where(small, 1 / 6 - th**2 / 120, (ts - np.sin(ts)) / ts**3)
+    Jr = np.eye(3) - a[:, None, None] * K + b[:, None, None] * (K @ K)
+    R = (Rotation.from_quat(reference) * Rotation.from_rotvec(phi)).as_matrix()
+    return np.transpose(R @ Jr, (0, 2, 1)) * (np.pi / 180.0)  # row k = column k of R J_r
+
+
+@dataclass(frozen=True, eq=False)
+class Kinematics:
+    """Positions of body points and their Jacobian with respect to the static vector, for one representation.
+
+    rows: (P,) the points' rows in [joints | End Sites]; ancestors: (P, J) whether joint j's rotation moves point p.
+    """
+
+    representation: Representation
+    points: tuple[str, ...]
+    rows: np.ndarray = field(init=False)
+    ancestors: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        sk = self.representation.skeleton
+        rows = np.array([point_row(sk, p) for p in self.points], dtype=int)
+        anc = np.zeros((len(rows), sk.n_joints), dtype=bool)
+        for i, r in enumerate(rows):
+            j = sk.end_parents[r - sk.n_joints] if r >= sk.n_joints else sk.parents[r]  # a joint's own rotation does not move it
+            while j >= 0:
+                anc[i, j] = True
+                j = sk.parents[j]
+        object.__setattr__(self, "rows", rows)
+        object.__setattr__(self, "ancestors", anc)
+
+    def positions(self, static: np.ndarray) -> np.ndarray:
+        """(n, P, 3) positions of the points for static vectors (n, D)."""
+        m = self.representation.decode(static, 1.0)
+        joints, ends, _ = forward_kinematics(m.skeleton, m.values)
+        return np.concatenate([joints, ends], axis=1)[:, self.rows]
+
+    def jacobian(self, static: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, P, 3) and the analytic Jacobian (n, P, 3, D) ∂p/∂c at static vectors c (n, D).
+
+        A rotation parameter θ of joint j turns every point below j about the world axis ω = R_parent(j) v
+        (``_skew_vectors_*``): ∂p/∂θ = ω × (p − p_j); the root position moves every point one to one.
+        """
+        rep = self.representation
+        sk = rep.skeleton
+        n, D = static.shape
+        m = rep.decode(static, 1.0)
+        joints, ends, world_r = forward_kinematics(sk, m.values)
+        p = np.concatenate([joints, ends], axis=1)[:, self.rows]
+        omega = np.empty((n, sk.n_joints, 3, 3))  # (frame, joint, parameter, world vector)
+        ang = m.values[:, 3:]
+        for j in range(sk.n_joints):
+            if rep.kind == "euler":
+                v = _skew_vectors_euler(ang[:, 3 * j : 3 * j + 3], sk.rotation_order(j))
+            else:
+                v = _skew_vectors_rotvec(static[:, 3 * j : 3 * j + 3], np.asarray(rep.reference)[j])
+            parent = sk.parents[j]
+            omega[:, j] = v if parent < 0 else np.einsum("nab,nkb->nka", world_r[:, parent], v)
+        jac = np.zeros((n, len(self.rows), 3, D))
+        for i in range(len(self.rows)):
+            js = np.flatnonzero(self.ancestors[i])
+            arm = p[:, i, None, :] - joints[:, js]  # (n, a, 3)
+            cr = np.cross(omega[:, js], arm[:, :, None, :])  # (n, a, 3 params, 3)
+            cols = (3 * js[:, None] + np.arange(3)).ravel()
+            jac[:, i, :, cols] = np.transpose(cr.reshape(n, -1, 3), (1, 0, 2))
+            jac[:, i, :, D - 3 :] = np.eye(3)
+        return p, jac
+
+
+# ----------------------------------------------------------------------------------------- the solver
+
+
+@njit(cache=True)
+def _schur(J, col, frames, G, S):
+    """S_ij = Σ_k J_ik J_jk (P_k⁻¹)[f_i, f_j] = Σ_k J_ik J_jk G[frames[col[j]], col[i], k] for J (m, A); S (m, m).
+
+    Only the nonzero entries of row i are visited (a foot's row touches the root and one leg)."""
+    m, A = J.shape
+    nz = np.empty(A, dtype=np.int64)
+    for i in range(m):
+        n = 0
+        for k in range(A):
+            if J[i, k] != 0.0:
+                nz[n] = k
+                n += 1
+        for j in range(i, m):
+            g = G[frames[col[j]], col[i]]
+            s = 0.0
+            for q in range(n):
+                k = nz[q]
+                s += J[i, k] * J[j, k] * g[k]
+            S[i, j] = s
+            S[j, i] = s
+
+
+@dataclass(frozen=True, eq=False)
+class ConstrainedResult:
+    """x: (T, D) the constrained trajectory; unconstrained: (T, D) MLPG's; remaining: (n,) each constraint's
+    remaining distance (length unit); iterations: Gauss–Newton iterations taken; bounded: how many (frame,
+    dimension) values the bounds pinned; warnings: one per constraint left further than ``warn_distance``."""
+
+    x: np.ndarray
+    unconstrained: np.ndarray
+    remaining: np.ndarray
+    iterations: int
+    bounded: int
+    warnings: tuple[str, ...]
+
+
+class _Problem:
+    """The constraint rows g(x) and J for point constraints plus bound pins, for ``solve_constrained``."""
+
+    def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], T: int) -> None:
+        for c in constraints:
+            if not 0 <= c.frame < T:
+                raise MrhmmError(f"constraint {c.label}: frame {c.frame} is outside the motion's 0 .. {T - 1}")
+        self.constraints = list(constraints)
+        names = sorted({p for c in constraints for p in c.points})
+        self.kin = Kinematics(representation, tuple(names))
+        self.frames = np.array(sorted({c.frame for c in constraints}), dtype=int)
+        fidx = {f: i for i, f in enumerate(self.frames)}
+        pidx = {p: i for i, p in enumerate(names)}
+        rows = []  # (frame index, point indices, weights, axis, target)
+        for c in constraints:
+            for ax in c.axes:
+                rows.append((fidx[c.frame], [pidx[p] for p in c.points], list(c.weights), ax, c.target[ax]))
+        self.row_frame = np.array([self.frames[r[0]] for r in rows], dtype=int)
+        self.n = len(rows)
+        # g = A · positions(frames, points, axes) − target, A sparse: (row, flat index, weight)
+        P = len(names)
+        self.A = np.zeros((self.n, len(self.frames) * P * 3))
+        for i, (fi, ps, ws, ax, _) in enumerate(rows):
+            for p, w in zip(ps, ws):
+                self.A[i, (fi * P + p) * 3 + ax] += w
+        self.target = np.array([r[4] for r in rows])
+        self.bounds_t = np.zeros(0, dtype=int)
+        self.bounds_d = np.zeros(0, dtype=int)
+        self.bounds_v = np.zeros(0)
+
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        g = self.A @ self.kin.positions(x[self.frames]).ravel() - self.target if self.n else np.zeros(0)
+        return np.concatenate([g, x[self.bounds_t, self.bounds_d] - self.bounds_v])
+
+    def linearise(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """g (m,), J (m, D) and each row's frame (m,)."""
+        D = x.shape[1]
+        if self.n:
+            p, jac = self.kin.jacobian(x[self.frames])
+            g = self.A @ p.ravel() - self.target
+            J = self.A @ jac.reshape(-1, D)
+        else:
+            g, J = np.zeros(0), np.zeros((0, D))
+        nb = len(self.bounds_t)
+        Jb = np.zeros((nb, D))
+        Jb[np.arange(nb), self.bounds_d] = 1.0
+        return (np.concatenate([g, x[self.bounds_t, self.bounds_d] - self.bounds_v]), np.concatenate([J, Jb]),
+                np.concatenate([self.row_frame, self.bounds_t]))
+
+    def remaining(self, x: np.ndarray) -> np.ndarray:
+        """Each point constraint's remaining distance |Σ w p − target| over its axes."""
+        g = self.residual(x)[: self.n]
+        out, i = [], 0
+        for c in self.constraints:
+            out.append(float(np.linalg.norm(g[i : i + len(c.axes)])))
+            i += len(c.axes)
+        return np.array(out)
+
+
+class _Linearised:
+    """One linearisation of the constraints at x_k: rows J (m, A) on the active dimensions ``dims``, their frames'
+    columns of P⁻¹ and the Cholesky factor of J P⁻¹ Jᵀ; ``solve`` gives the linearised problem's solution
+    x_u + P⁻¹ Jᵀ (J P⁻¹ Jᵀ + εI)⁻¹ (J x_k − g − J x_u) for any (x_k, g), so that later iterations can reuse it."""
+
+    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict) -> None:
+        self.F = F
+        m = len(J)
+        self.dims = np.flatnonzero(np.any(J != 0, axis=0))
+        uniq, col = np.unique(frames, return_inverse=True)
+        key = (uniq.tobytes(), self.dims.tobytes())
+        if cache.get("key") != key:
+            cache["key"], cache["G"] = key, F.inverse_columns(uniq, self.dims)
+        self.G, self.col, self.frames = cache["G"], col.astype(np.int64), frames
+        self.J = np.ascontiguousarray(J[:, self.dims])
+        S = np.empty((m, m))
+        _schur(self.J, self.col, uniq.astype(np.int64), self.G, S)
+        ridge = 1e-10 * max(float(np.trace(S)) / max(m, 1), 1e-300)
+        S[np.diag_indices(m)] += ridge
+        self.cho = cho_factor(S, check_finite=False)
+        self.n_frames = len(uniq)
+
+    def solve(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        xu, f, dims = self.F.x, self.frames, self.dims
+        rhs = np.einsum("ik,ik->i", self.J, x[f][:, dims] - xu[f][:, dims]) - g
+        lam = cho_solve(self.cho, rhs, check_finite=False)
+        q = np.zeros((self.n_frames, len(dims)))
+        np.add.at(q, self.col, self.J * lam[:, None])
+        out = xu.copy()
+        out[:, dims] += np.einsum("tak,ak->tk", self.G, q)
+        return out
+
+
+def _limit(step: np.ndarray, rot: np.ndarray, max_turn: float) -> np.ndarray:
+    """The step scaled so that no rotation value changes by more than ``max_turn``."""
+    big = float(np.abs(step[:, rot]).max()) if rot.any() else 0.0
+    return step * (max_turn / big) if big > max_turn else step
+
+
+def _error(g: np.ndarray) -> float:
+    return float(np.abs(g).max()) if g.size and np.all(np.isfinite(g)) else (0.0 if not g.size else np.inf)
+
+
+def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
+                      constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                      iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
+                      max_turn: float = 30.0) -> ConstrainedResult:
+    """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
+
+    Parameters
+    ----------
+    means, variances : (T, 3D) arrays
+        MLPG's per-frame Gaussians ([static | Δ | Δ²]).
+    representation : Representation
+        How a static vector becomes a pose (forward kinematics of the constrained points).
+    constraints : sequence of PointConstraint
+        Empty: the result is ``mlpg(means, variances)`` exactly.
+    lower, upper : (D,) arrays, optional
+        Bounds on the static values (the training range); a value MLPG itself puts outside stays where MLPG put it.
+    iterations, tolerance : Gauss–Newton iterations at most, and the largest |g| (length unit) at which it stops.
+    warn_distance : a constraint left further than this (length unit) gets a warning.
+    max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
+    """
+    F = mlpg_factored(means, variances)
+    xu = F.x
+    if not constraints:
+        return ConstrainedResult(xu.copy(), xu, np.zeros(0), 0, 0, ())
+    T, D = xu.shape
+    prob = _Problem(representation, constraints, T)
+    lo = None if lower is None else np.minimum(np.asarray(lower, dtype=float)[None], xu)
+    hi = None if upper is None else np.maximum(np.asarray(upper, dtype=float)[None], xu)
+    rot = np.arange(D) < D - 3
+    x = xu.copy()
+    cache: dict = {}
+    total = 0
+    for _ in range(4):  # active-set rounds for the bounds
+        g = prob.residual(x)
+        lin = None
+        for _ in range(iterations):
+            merit = float(np.abs(g).max())
+            if merit <= tolerance:
+                break
+            total += 1
+            found = None
+            if lin is not None:  # a chord step: the last linearisation, while it converges fast
+                cand = x + _limit(lin.solve(x, g) - x, rot, max_turn)
+                gc = prob.residual(cand)
+                if _error(gc) < 0.25 * merit:
+                    found = cand, gc
+            if found is None:
+                _, J, frames = prob.linearise(x)
+                lin = _Linearised(F, J, frames, cache)
+                step = _limit(lin.solve(x, g) - x, rot, max_turn)
+                for _ in range(8):  # halve the step until it reduces the constraint error
+                    gc = prob.residual(x + step)
+                    if _error(gc) < merit:
+                        found = x + step, gc
+                        break
+                    step = 0.5 * step
+            if found is None:
+                break  # no step reduces the constraint error: the nearest the iteration gets
+            x, g = found
+    remaining = prob.remaining(x)
+    warnings = tuple(f"constraint {c.label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
+                     for c, r in zip(prob.constraints, remaining) if r > warn_distance)
+    return ConstrainedResult(x, xu, remaining, total, len(prob.bounds_t), warnings)
+
+
+ConstraintSource = Sequence[PointConstraint] | Callable[..., Sequence[PointConstraint]]
