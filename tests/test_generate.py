@@ -91,10 +91,20 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     assert main(["generate", str(model_path), "-o", str(out), "--position", "10", "120", "45",
                  "--velocity", "0", "-400", "-900", "--frames", "90"]) == 0
     assert "generated 90 frames" in capsys.readouterr().out
-    ik = tmp_path / "ik.bvh"
-    assert main(["generate", str(model_path), "-o", str(ik), "--position", "10", "120", "45", "--contact-ik"]) == 0
-    info = json.loads(ik.with_suffix(".json").read_text())
-    assert info["ball"]["contact_frame"] is not None
+    plain = tmp_path / "plain.bvh"
+    assert main(["generate", str(model_path), "-o", str(plain), "--position", "10", "120", "45", "--no-constraints",
+                 "--pin", "LeftFoot@3=12,7,1"]) == 0
+    out_text = capsys.readouterr().out
+    info = json.loads(plain.with_suffix(".json").read_text())
+    assert info["ball"]["contact_frame"] is not None and info["constraints"]["count"] == 1 and "constraints 1 met" in out_text
+    np.testing.assert_allclose(read_bvh(plain).positions()[3, read_bvh(plain).skeleton.index("LeftFoot")], [12, 7, 1], atol=1e-4)
+    assert main(["generate", str(model_path), "-o", str(plain), "--pin", "LeftFoot@3=12,7"]) == 2
+    assert "--pin 'LeftFoot@3=12,7': expected JOINT@FRAME=X,Y,Z" in capsys.readouterr().err
+    assert main(["generate", str(model_path), "-o", str(plain), "--pin", "Tail@3=1,2,3"]) == 2
+    assert "--pin 'Tail@3=1,2,3': no joint named 'Tail'" in capsys.readouterr().err
+    assert main(["generate", str(model_path), "-o", str(plain), "--position", "10", "120", "45", "--contact-ik"]) == 0
+    captured = capsys.readouterr()
+    assert "--contact-ik is deprecated" in captured.err and "hands 0.00 cm from the ball" in captured.out
     assert read_bvh(out).n_frames == 90
     assert main(["generate", str(model_path), "-o", str(out), "--position", "900", "120", "45"]) == 2
     assert "--allow-extrapolation" in capsys.readouterr().err

@@ -54,9 +54,12 @@ def test_generate(client):
     assert len(d["baseline"]["positions"]) == 90 and d["warnings"] == []
     out = client.post("/api/generate", json={"factors": {"catch_x": 60}, "allow_extrapolation": True}).json()
     assert any("catch_x" in w for w in out["warnings"])
-    plain = client.post("/api/generate", json={"factors": {"catch_x": 20}}).json()
-    fixed = client.post("/api/generate", json={"factors": {"catch_x": 20}, "contact_ik": True}).json()
-    assert plain["contact_cm"] > 1.0 and fixed["contact_cm"] < 0.1
+    fixed = client.post("/api/generate", json={"factors": {"catch_x": 20}}).json()  # constrained by default
+    plain = client.post("/api/generate", json={"factors": {"catch_x": 20}, "constraints": False}).json()
+    alias = client.post("/api/generate", json={"factors": {"catch_x": 20}, "constraints": False, "contact_ik": True}).json()
+    assert plain["contact_cm"] > 1.0 and fixed["contact_cm"] < 0.01 and alias["contact_cm"] < 0.01
+    assert fixed["constrained"] and not plain["constrained"] and plain["contact_unconstrained"] is None
+    assert fixed["contact_unconstrained"] == pytest.approx(plain["contact_cm"], abs=1e-6)
     bvh = client.post("/api/bvh", json={"frames": 50})
     assert bvh.status_code == 200 and parse_bvh(bvh.text).n_frames == 50
 

@@ -183,7 +183,8 @@ def inverse_columns(means: np.ndarray, variances: np.ndarray, frames: np.ndarray
     return np.stack([solveh_banded(P[d], eye) for d in dims], axis=2)
 
 
-def schur(J: np.ndarray, row_col: np.ndarray, G: np.ndarray) -> np.ndarray:
+def schur(J: np.ndarray, col: np.ndarray, frames: np.ndarray, G: np.ndarray) -> np.ndarray:
     """S = J P⁻¹ Jᵀ (m, m) for constraint rows J (m, A) that each live at one frame: S_ij = Σ_k J_ik J_jk G[f_j, a_i, k],
-    with a_i = row_col[i] the row's column in G (T, u, A) (``inverse_columns``) and f_j its frame (``frames[a_j]``)."""
-    raise NotImplementedError
+    with a_i = col[i] the row's column in G (T, u, A) (``inverse_columns`` at ``frames``) and f_j = frames[col[j]]."""
+    sub = G[np.asarray(frames)[col]][:, col]  # [j, i, k] = (P_k⁻¹)[f_j, f_i]
+    return np.einsum("ik,jk,jik->ij", J, J, sub)

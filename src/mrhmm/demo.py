@@ -11,6 +11,7 @@ import numpy as np
 from .catch.factors import FACTOR_NAMES
 from .catch.generate import generate_catch
 from .catch.hands import hand_points, miss_distance
+from .eval.metrics import foot_skating
 from .generation.generate import write_generation
 from .io.bvh import read_bvh, write_bvh
 from .io.corpus import Corpus
@@ -52,21 +53,21 @@ def run_demo(out: Path) -> dict:
     write_lab(list(gt.segments), gt.motion.frame_time, out / "ground_truth.lab")
     hands = hand_points(gen.motion)
     err = miss_distance(hands, gen.contact_frame, f[:3])
-    closest = float(np.linalg.norm(hands.mean(axis=1) - f[:3], axis=1).min())
+    free = gen.unconstrained if gen.unconstrained is not None else gen.motion
+    err_free = miss_distance(hand_points(free), gen.contact_frame, f[:3])
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
           f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
-    fixed = generate_catch(model, dict(zip(FACTOR_NAMES, f)), contact_ik=True)
-    err_ik = miss_distance(hand_points(fixed.motion), fixed.contact_frame, f[:3])
-    print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "
-          f"performer's ground truth {gt.contact_error:.2f} cm (closest approach of the generated hands {closest:.1f} cm; "
-          f"with --contact-ik {err_ik:.2f} cm)")
+    print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): constrained (the default) {err:.2f} cm, "
+          f"unconstrained MLPG (--no-constraints, the paper's) {err_free:.1f} cm, performer's ground truth {gt.contact_error:.2f} cm")
+    print(f"   foot skating: constrained {foot_skating(gen.motion):.3f} cm/frame, unconstrained {foot_skating(free):.3f}, "
+          f"performer {foot_skating(gt.motion):.3f}")
     outputs = list(paths) + [out / "ground_truth.bvh"]
     outputs += render_files(out / "catch.bvh", out / "catch.json", out, compare=out / "ground_truth.bvh")
     print("4. rendered the catch (ground truth as a green ghost)")
     print(f"done in {time.perf_counter() - t0:.1f} s. Results in {out}/:")
     for p in outputs:
         print(f"   {p}")
-    return {"contact_error_cm": err, "ground_truth_contact_error_cm": gt.contact_error, "factors": f.tolist()}
+    return {"contact_error_cm": err, "unconstrained_contact_error_cm": err_free, "ground_truth_contact_error_cm": gt.contact_error, "factors": f.tolist()}
 
 
 def render_files(bvh: Path, ball_json: Path | None, out_dir: Path, compare: Path | None = None, sheet: int = 8) -> list[Path]:

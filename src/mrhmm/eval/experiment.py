@@ -1,16 +1,18 @@
 """Evaluation: does the generated person catch the ball? Held-out takes, unseen balls, baselines, a report.
 
 Methods compared on the same cases, with the same metrics:
-* MRHMM: the model under test (regression on the factors);
-* MRHMM + contact IK: the same, with the arms corrected so the hands meet the ball (mrhmm.contact);
+* MRHMM: the model under test (regression on the factors), generated as by default: under the catch's
+  constraints (contact, holding, planted feet; generation.constrained);
+* MRHMM unconstrained: the same model with the paper's plain MLPG (``--no-constraints``);
 * plain HMM: the same training without regression (ξ = [1]);
 * nearest take: the training take with the closest standardised factors, time-warped primitive by
   primitive to the target's lengths;
 * k-NN blend: the k nearest takes, time-normalised primitive by primitive and blended with
   inverse-distance weights.
 Metrics: joint-position RMSE (cm, forward kinematics), joint-angle RMSE (degrees, wrapped),
-hand-point-to-ball distance at the contact frame (the first frame of ``keep``), mean absolute jerk,
-and contact-time error when the durations come from the model.
+hand-point-to-ball distance at the contact frame (the first frame of ``keep``), the palms' gap from the held
+ball through ``keep``, foot skating, mean absolute jerk, and contact-time error when the durations come from
+the model.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from ..catch.contact import correct_contact
 from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball
 from ..catch.generate import generate_catch
 from ..errors import MrhmmError
@@ -30,7 +31,7 @@ from ..motion.motion import Motion
 from .baselines import knn_blend
 from .metrics import per_joint_rmse, score
 
-METHODS = ("MRHMM", "MRHMM + contact IK", "plain HMM", "nearest take", "k-NN blend")
+METHODS = ("MRHMM", "MRHMM unconstrained", "plain HMM", "nearest take", "k-NN blend")
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,16 +53,17 @@ def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], un
     catch, _ = catch_of(mr.factor_names, case.factors)
     out: dict = {}
     gens = {}
+    keep = (case.contact, case.contact + case.lengths[case.sequence.index("keep")]) if "keep" in case.sequence else None
+    for name, model, constrained in (("MRHMM", mr, True), ("MRHMM unconstrained", mr, False), ("plain HMM", plain, False)):
+        gens[name] = gen = generate_catch(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True,
+                                          constraints=constrained)
+        out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm, keep)
     for name, model in (("MRHMM", mr), ("plain HMM", plain)):
-        gens[name] = gen = generate_catch(model, factors, sequence=case.sequence, primitive_frames=case.lengths, allow_extrapolation=True)
-        out[name] = score(gen.motion, case.reference, case.contact, catch, unit_cm)
-        free = generate_catch(model, factors, sequence=case.sequence, allow_extrapolation=True)
+        free = generate_catch(model, factors, sequence=case.sequence, allow_extrapolation=True, constraints=False)
         out[f"{name} contact-time error (frames)"] = float(free.contact_frame - case.contact) if free.contact_frame is not None else None
-    fixed = correct_contact(gens["MRHMM"].motion, gens["MRHMM"].segments, catch)
-    out["MRHMM + contact IK"] = score(fixed, case.reference, case.contact, catch, unit_cm)
     for name, kk in (("nearest take", 1), ("k-NN blend", k)):
         out[name] = score(knn_blend(mr, train_takes, case.factors, case.sequence, case.lengths, min(kk, len(train_takes))),
-                          case.reference, case.contact, catch, unit_cm)
+                          case.reference, case.contact, catch, unit_cm, keep)
     return out, gens["MRHMM"].motion
 
 

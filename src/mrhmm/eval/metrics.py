@@ -1,4 +1,5 @@
-"""Evaluation metrics: joint-position, pose and joint-angle RMSE, hands-to-ball distance at contact, jerk.
+"""Evaluation metrics: joint-position, pose and joint-angle RMSE, hands-to-ball distance at contact, the held ball's
+gap from the palms, foot skating, jerk.
 
 Positions come from forward kinematics; lengths are converted to cm with the corpus' ``unit_cm``.
 """
@@ -9,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..catch.ball import BALL_RADIUS_CM
 from ..catch.hands import hand_points, miss_distance
 from ..errors import MrhmmError
 from ..motion.features import wrap_degrees
@@ -55,6 +57,23 @@ def contact_distance(motion: Motion, frame: int, point: np.ndarray, unit_cm: flo
     return miss_distance(hands, frame, point) * unit_cm
 
 
+def hold_gap(motion: Motion, keep: tuple[int, int], point: np.ndarray, unit_cm: float = 1.0, radius_cm: float = BALL_RADIUS_CM) -> float:
+    """The largest distance (cm) of a palm from the surface of the held ball over the frames [start, end) of ``keep``.
+
+    The ball is caught at ``point`` at frame ``start`` and from then moves with the hands: its centre keeps its offset
+    from the hand points' midpoint, b_t = m_t + (point − m_start). The gap at frame t is max over the two hand points h
+    of | |h_t − b_t| − radius |: 0 when both palms stay on the ball, the miss at contact plus any squeeze or drift.
+    """
+    hands = hand_points(motion)
+    if hands is None:
+        raise MrhmmError("the skeleton has no LeftHand/RightHand joints to measure the held ball with")
+    a, b = keep
+    mid = hands[a:b].mean(axis=1)
+    ball = mid + (np.asarray(point, dtype=float) - mid[0])
+    gap = np.abs(np.linalg.norm(hands[a:b] - ball[:, None], axis=-1) * unit_cm - radius_cm)
+    return float(gap.max()) if gap.size else 0.0
+
+
 FEET = ("LeftFoot", "RightFoot")
 
 
@@ -83,7 +102,8 @@ def mean_abs_jerk(motion: Motion, unit_cm: float = 1.0) -> float:
 
 @dataclass(frozen=True)
 class Scores:
-    """One method on one case: RMSEs (cm, degrees), contact distance (cm), jerk (m/s³) of generated and reference."""
+    """One method on one case: RMSEs (cm, degrees), contact distance (cm), jerk (m/s³) of generated and reference,
+    the held ball's gap (cm, ``hold_gap``; 0 without a keep range) and foot skating (cm/frame) of generated and reference."""
 
     position_rmse: float
     pose_rmse: float
@@ -91,11 +111,17 @@ class Scores:
     contact_cm: float
     jerk: float
     jerk_reference: float
+    hold_gap_cm: float = 0.0
+    foot_skating: float = 0.0
+    foot_skating_reference: float = 0.0
 
 
-def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: float) -> Scores:
-    """All metrics of one generated motion against its reference (forward kinematics once for each)."""
+def score(gen: Motion, ref: Motion, contact: int, point: np.ndarray, unit_cm: float, keep: tuple[int, int] | None = None) -> Scores:
+    """All metrics of one generated motion against its reference (forward kinematics once for each); ``keep``: the
+    frames [start, end) the ball is held, for ``hold_gap``."""
     pg, pr = gen.positions(), ref.positions()
+    feet = all(f in gen.skeleton.names for f in FEET)
     return Scores(float(_rmse(pg, pr)) * unit_cm, float(_rmse(pg - pg[:, :1], pr - pr[:, :1])) * unit_cm, angle_rmse(gen, ref),
                   contact_distance(gen, contact, point, unit_cm), _jerk(pg, gen.frame_time) * unit_cm / 100.0,
-                  _jerk(pr, ref.frame_time) * unit_cm / 100.0)
+                  _jerk(pr, ref.frame_time) * unit_cm / 100.0, hold_gap(gen, keep, point, unit_cm) if keep else 0.0,
+                  foot_skating(gen, unit_cm) if feet else 0.0, foot_skating(ref, unit_cm) if feet else 0.0)

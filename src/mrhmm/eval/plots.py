@@ -28,7 +28,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
     f = np.array([c["factors"] for c in cases])
     fig, axes = plt.subplots(2, 3, figsize=(11, 6))
     for k, ax in enumerate(axes.flat[: len(corpus.factor_names)]):
-        for m, mk in (("MRHMM", "o"), ("MRHMM + contact IK", "s"), ("plain HMM", "x"), ("k-NN blend", "^")):
+        for m, mk in (("MRHMM", "o"), ("MRHMM unconstrained", "s"), ("plain HMM", "x"), ("k-NN blend", "^")):
             ax.scatter(f[:, k], [c[m].contact_cm for c in cases], marker=mk, label=m, s=18)
         ax.set_xlabel(corpus.factor_names[k])
         ax.set_ylabel("hands to ball (cm)")

@@ -16,9 +16,10 @@ reachable constraints to ``tolerance``.
 
 Safeguards: a step is taken only as far as it reduces ‖g‖ (halving), so an unreachable or contradictory
 constraint ends at the nearest motion the iteration finds, with a warning giving the remaining distance, never
-NaN; J P⁻¹ Jᵀ gets a tiny ridge so that dependent rows (the same point pinned twice) are solved in the
+NaN; J P⁻¹ Jᵀ gets a tiny ridge (10⁻¹⁰ of its diagonal) so that dependent rows (the same point pinned twice) are solved in the
 least-squares sense. Optional bounds on the static values (the training data's joint-angle range) are kept by
-an active set: a value pushed past its bound is pinned there and the problem solved again.
+an active set: a value pushed past its bound is pinned there and the problem solved again (what is left
+outside after three rounds, which happens only where the constraints cannot all be met, is clipped).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
 from .mlpg import Factored, mlpg_factored
 
 END = ":end"  # "LeftHand:end" is the End Site below LeftHand
+BOUND_WEIGHT = 1000.0  # a bound's row counts this much more than a constraint's where they cannot all be met
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,7 +259,7 @@ class _Problem:
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         g = self.A @ self.kin.positions(x[self.frames]).ravel() - self.target if self.n else np.zeros(0)
-        return np.concatenate([g, x[self.bounds_t, self.bounds_d] - self.bounds_v])
+        return np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)])
 
     def linearise(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """g (m,), J (m, D) and each row's frame (m,)."""
@@ -270,8 +272,8 @@ class _Problem:
             g, J = np.zeros(0), np.zeros((0, D))
         nb = len(self.bounds_t)
         Jb = np.zeros((nb, D))
-        Jb[np.arange(nb), self.bounds_d] = 1.0
-        return (np.concatenate([g, x[self.bounds_t, self.bounds_d] - self.bounds_v]), np.concatenate([J, Jb]),
+        Jb[np.arange(nb), self.bounds_d] = BOUND_WEIGHT
+        return (np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)]), np.concatenate([J, Jb]),
                 np.concatenate([self.row_frame, self.bounds_t]))
 
     def remaining(self, x: np.ndarray) -> np.ndarray:
@@ -301,8 +303,8 @@ class _Linearised:
         self.J = np.ascontiguousarray(J[:, self.dims])
         S = np.empty((m, m))
         _schur(self.J, self.col, uniq.astype(np.int64), self.G, S)
-        ridge = 1e-10 * max(float(np.trace(S)) / max(m, 1), 1e-300)
-        S[np.diag_indices(m)] += ridge
+        S[np.diag_indices(m)] *= 1.0 + 1e-10  # a ridge relative to each row's own scale, for dependent rows
+        S[np.diag_indices(m)] += 1e-300
         self.cho = cho_factor(S, check_finite=False)
         self.n_frames = len(uniq)
 
@@ -321,6 +323,10 @@ def _limit(step: np.ndarray, rot: np.ndarray, max_turn: float) -> np.ndarray:
     """The step scaled so that no rotation value changes by more than ``max_turn``."""
     big = float(np.abs(step[:, rot]).max()) if rot.any() else 0.0
     return step * (max_turn / big) if big > max_turn else step
+
+
+def _norm(g: np.ndarray) -> float:
+    return float(np.linalg.norm(g)) if np.all(np.isfinite(g)) else np.inf
 
 
 def _error(g: np.ndarray) -> float:
@@ -342,7 +348,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     constraints : sequence of PointConstraint
         Empty: the result is ``mlpg(means, variances)`` exactly.
     lower, upper : (D,) arrays, optional
-        Bounds on the static values (the training range); a value MLPG itself puts outside stays where MLPG put it.
+        Bounds on the static values (the training range: joint angles and the root's position); a value MLPG itself
+        puts outside may stay where MLPG put it. Kept by an active set: a value pushed past its bound is pinned there
+        (a constraint row weighted ``BOUND_WEIGHT``) and the problem solved again, for up to three rounds; values
+        still outside after that (only where the constraints cannot all be met) are clipped to the bounds.
     iterations, tolerance : Gauss–Newton iterations at most, and the largest |g| (length unit) at which it stops.
     warn_distance : a constraint left further than this (length unit) gets a warning.
     max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
@@ -359,19 +368,19 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     x = xu.copy()
     cache: dict = {}
     total = 0
-    for _ in range(4):  # active-set rounds for the bounds
+    for _ in range(3):  # active-set rounds for the bounds
         g = prob.residual(x)
         lin = None
         for _ in range(iterations):
-            merit = float(np.abs(g).max())
-            if merit <= tolerance:
+            if _error(g) <= tolerance:
                 break
+            size = float(np.linalg.norm(g))
             total += 1
             found = None
             if lin is not None:  # a chord step: the last linearisation, while it converges fast
                 cand = x + _limit(lin.solve(x, g) - x, rot, max_turn)
                 gc = prob.residual(cand)
-                if _error(gc) < 0.25 * merit:
+                if _norm(gc) < 0.5 * size:
                     found = cand, gc
             if found is None:
                 _, J, frames = prob.linearise(x)
@@ -379,16 +388,32 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
                 step = _limit(lin.solve(x, g) - x, rot, max_turn)
                 for _ in range(8):  # halve the step until it reduces the constraint error
                     gc = prob.residual(x + step)
-                    if _error(gc) < merit:
+                    if _norm(gc) < (1 - 1e-6) * size:
                         found = x + step, gc
                         break
                     step = 0.5 * step
             if found is None:
                 break  # no step reduces the constraint error: the nearest the iteration gets
             x, g = found
+        if lo is None and hi is None:
+            break
+        below = (x < lo - 1e-6) if lo is not None else np.zeros_like(x, dtype=bool)
+        above = (x > hi + 1e-6) if hi is not None else np.zeros_like(x, dtype=bool)
+        if not (below.any() or above.any()):
+            break
+        t, d = np.nonzero(below | above)
+        value = np.where(below[t, d], lo[t, d] if lo is not None else 0.0, hi[t, d] if hi is not None else 0.0)
+        prob.bounds_t = np.concatenate([prob.bounds_t, t])
+        prob.bounds_d = np.concatenate([prob.bounds_d, d])
+        prob.bounds_v = np.concatenate([prob.bounds_v, value])
+    if lo is not None or hi is not None:  # what the rounds left outside (only where constraints conflict): clipped
+        x = np.clip(x, lo if lo is not None else -np.inf, hi if hi is not None else np.inf)
     remaining = prob.remaining(x)
-    warnings = tuple(f"constraint {c.label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
-                     for c, r in zip(prob.constraints, remaining) if r > warn_distance)
+    unmet = sorted(((r, c.label) for c, r in zip(prob.constraints, remaining) if r > warn_distance), reverse=True)
+    warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
+                     for r, label in unmet[:3])
+    if len(unmet) > 3:
+        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} length units remain)",)
     return ConstrainedResult(x, xu, remaining, total, len(prob.bounds_t), warnings)
 
 

@@ -2,8 +2,9 @@
 
 GET  /api/model      the model's factors (training ranges, means), primitives, skeleton points and bones
 POST /api/generate   {"factors": {name: number}, "frames": int | null, "sequence": str | [str] | null,
-                      "baseline": bool, "allow_extrapolation": bool, "contact_ik": bool} -> joint positions, BVH
-                      channel values, labels, ball path, warnings (422 with a message for bad requests)
+                      "baseline": bool, "allow_extrapolation": bool, "constraints": bool (default true: contact,
+                      holding, planted feet; "contact_ik" is a deprecated alias)} -> joint positions, BVH channel values,
+                      labels, ball path, warnings, the hands' remaining distance from the ball (422 for bad requests)
 POST /api/bvh        the same request -> the motion as a BVH file
 """
 
@@ -75,7 +76,7 @@ def parse_request(model: Model, body: object) -> dict:
     """Validate a generation request; BadRequest names what is wrong."""
     if not isinstance(body, dict):
         raise BadRequest("the request body must be a JSON object")
-    unknown = set(body) - {"factors", "frames", "sequence", "baseline", "allow_extrapolation", "contact_ik"}
+    unknown = set(body) - {"factors", "frames", "sequence", "baseline", "allow_extrapolation", "constraints", "contact_ik"}
     if unknown:
         raise BadRequest(f"unknown fields: {', '.join(sorted(unknown))}")
     factors = body.get("factors") or {}
@@ -105,12 +106,12 @@ def parse_request(model: Model, body: object) -> dict:
             raise BadRequest(f"{frames} frames cannot hold the {len(seq) * model.n_states} states of that sequence")
     elif frames is not None and frames < len(model.default_sequence) * model.n_states:
         raise BadRequest(f"{frames} frames cannot hold the {len(model.default_sequence) * model.n_states} states of the sequence")
-    for key in ("baseline", "allow_extrapolation", "contact_ik"):
+    for key in ("baseline", "allow_extrapolation", "constraints", "contact_ik"):
         if not isinstance(body.get(key, False), bool):
             raise BadRequest(f"'{key}' must be true or false")
     return {"factors": {k: float(v) for k, v in factors.items()}, "frames": frames, "sequence": seq,
             "baseline": body.get("baseline", False), "allow_extrapolation": body.get("allow_extrapolation", False),
-            "contact_ik": body.get("contact_ik", False)}
+            "constraints": body.get("constraints", True) or body.get("contact_ik", False)}
 
 
 def points(gen_motion) -> np.ndarray:
@@ -121,16 +122,21 @@ def points(gen_motion) -> np.ndarray:
 
 def motion_json(gen: CatchGeneration) -> dict:
     """The motion part of an API answer: points per frame (flattened), BVH channel values, labels, segments,
-    and the hands' distance from the ball at contact (model units; None without a ball)."""
+    the hands' remaining distance from the ball at contact (model units; None without a ball) and, when the motion was
+    generated under constraints, the unconstrained MLPG's distance."""
     pts = points(gen.motion)
     rows = hand_point_rows(gen.motion.skeleton)
-    miss = None
+    miss = free = None
     if gen.ball is not None and gen.contact_frame is not None and rows is not None:
         miss = miss_distance(pts[:, rows], gen.contact_frame, gen.ball[gen.contact_frame])
+        if gen.unconstrained is not None:
+            free = miss_distance(points(gen.unconstrained)[:, rows], gen.contact_frame, gen.ball[gen.contact_frame])
     return {
         "frames": gen.motion.n_frames,
         "positions": np.round(pts, 2).reshape(gen.motion.n_frames, -1).tolist(),
         "contact_cm": miss,
+        "contact_unconstrained": free,
+        "constrained": bool(gen.constraints),
         "channels": np.round(gen.motion.values, 3).tolist(),
         "labels": [s.name for s in gen.segments for _ in range(s.length)],
         "segments": [{"name": s.name, "start": s.start, "end": s.end} for s in gen.segments],
@@ -159,10 +165,11 @@ def create_app(model: Model) -> Starlette:
 
     def run(req: dict) -> tuple[CatchGeneration, CatchGeneration | None]:
         gen = generate_catch(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"],
-                         contact_ik=req["contact_ik"] and has_ball(model.factor_names))
+                             constraints=req["constraints"])
         ghost = None
         if req["baseline"] and model.baseline is not None:
-            ghost = generate_catch(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True)
+            ghost = generate_catch(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True,
+                                   constraints=False)
         return gen, ghost
 
     async def request_of(request: Request) -> dict:

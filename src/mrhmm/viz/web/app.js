@@ -98,7 +98,7 @@ function request() {
   const factors = {};
   for (const f of state.model.factors) factors[f.name] = Number($(`f_${f.name}`).value);
   const frames = $('frames').value ? Number($('frames').value) : null;
-  return { factors, frames, baseline: $('baseline').checked, contact_ik: $('contactik').checked, allow_extrapolation: true };
+  return { factors, frames, baseline: $('baseline').checked, constraints: $('constraints').checked, allow_extrapolation: true };
 }
 
 let timer = null;
@@ -148,7 +148,8 @@ function show(data, ms) {
   w.hidden = data.warnings.length === 0;
   w.textContent = data.warnings.join(' · ');
   $('status').textContent = `${data.frames} frames, contact at frame ${data.contact_frame}` +
-    (data.contact_cm == null ? '' : `, hands ${(data.contact_cm * state.model.unit_cm).toFixed(1)} cm from the ball`) + `; generated in ${ms.toFixed(0)} ms`;
+    (data.contact_cm == null ? '' : `, hands ${(data.contact_cm * state.model.unit_cm).toFixed(1)} cm from the ball`
+      + (data.contact_unconstrained == null ? ' (unconstrained)' : ` (unconstrained: ${(data.contact_unconstrained * state.model.unit_cm).toFixed(1)} cm)`)) + `; generated in ${ms.toFixed(0)} ms`;
   draw();
 }
 
@@ -231,7 +232,7 @@ $('play').addEventListener('click', () => { state.playing = !state.playing; $('p
 $('scrub').addEventListener('input', () => { state.playing = false; $('play').textContent = 'play'; state.frame = Number($('scrub').value); draw(); });
 $('frames').addEventListener('change', schedule);
 $('baseline').addEventListener('change', schedule);
-$('contactik').addEventListener('change', schedule);
+$('constraints').addEventListener('change', schedule);
 $('download').addEventListener('click', async () => {
   const res = await fetch('/api/bvh', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()) });
   const url = URL.createObjectURL(await res.blob());

@@ -1,0 +1,194 @@
+"""Constrained parameter generation: the linearised solve against a dense KKT solve, the analytic Jacobian against
+finite differences, the kernels against their references, and the catch's constraints on the built-in model."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import mrhmm
+from mrhmm import _reference as ref
+from mrhmm.catch.constraints import planted_runs
+from mrhmm.catch.factors import catch_of
+from mrhmm.catch.generate import generate_catch
+from mrhmm.catch.hands import hand_points
+from mrhmm.errors import MrhmmError
+from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
+from mrhmm.generation.constrained import Kinematics, PointConstraint, _Linearised, _Problem, _schur, midpoint, pin, solve_constrained
+from mrhmm.generation.generate import generate as plain_generate
+from mrhmm.generation.mlpg import mlpg, mlpg_factored
+from mrhmm.motion.features import Representation
+from mrhmm.motion.skeleton import Skeleton
+
+
+def tiny_skeleton() -> Skeleton:
+    """A root with three rotating joints in a chain and an End Site: 4 joints, D = 15."""
+    return Skeleton(names=("Root", "A", "B", "C"), parents=(-1, 0, 1, 2),
+                    offsets=np.array([[0, 0, 0], [0, 10, 0], [0, 8, 2], [0, 6, 0.0]]),
+                    channels=(("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
+                              ("Zrotation", "Xrotation", "Yrotation"), ("Xrotation", "Yrotation", "Zrotation"),
+                              ("Yrotation", "Zrotation", "Xrotation")),
+                    end_parents=(3,), end_offsets=np.array([[1.0, 4.0, 0.5]]))
+
+
+def tiny_problem(rng, T=14):
+    sk = tiny_skeleton()
+    D = 3 * sk.n_joints + 3
+    static = np.cumsum(rng.normal(0, 3, (T, D)), axis=0) + rng.normal(0, 20, D)
+    means = mrhmm.deltas(static) + rng.normal(0, 1, (T, 3 * D))
+    var = rng.uniform(0.5, 4.0, (T, 3 * D))
+    return Representation("euler", sk), means, var
+
+
+def dense_kkt(means, var, J, frames, b):
+    """The oracle: min ½ xᵀPx − rᵀx s.t. J x = b with P, r built densely, by one solve of the full KKT system."""
+    P_band, r = ref.banded_system(means, var)
+    D, _, T = P_band.shape
+    P = np.zeros((T * D, T * D))  # x flattened frame-major: index t·D + d
+    for d in range(D):
+        for j in range(3):
+            for t in range(j, T):
+                P[t * D + d, (t - j) * D + d] = P[(t - j) * D + d, t * D + d] = P_band[d, 2 - j, t]
+    m = len(J)
+    Jd = np.zeros((m, T * D))
+    for i in range(m):
+        Jd[i, frames[i] * D : (frames[i] + 1) * D] = J[i]
+    K = np.block([[P, Jd.T], [Jd, np.zeros((m, m))]])
+    sol = np.linalg.solve(K, np.concatenate([r.ravel(), b]))
+    return sol[: T * D].reshape(T, D)
+
+
+@pytest.mark.parametrize("kind", ["euler", "rotvec"])
+def test_jacobian_matches_finite_differences(rng, kind):
+    rep, means, _ = tiny_problem(rng)
+    if kind == "rotvec":
+        rep = Representation("rotvec", rep.skeleton, Rotation.random(4, random_state=3).as_quat())
+    kin = Kinematics(rep, ("C:end", "B", "A", "Root"))
+    x = means[:3, : rep.dim] * 0.5
+    p, J = kin.jacobian(x)
+    np.testing.assert_allclose(p, kin.positions(x), atol=1e-12)
+    h = 1e-6
+    fd = np.stack([(kin.positions(x + h * e) - kin.positions(x - h * e)) / (2 * h) for e in np.eye(rep.dim)], axis=-1)
+    np.testing.assert_allclose(J, fd, atol=1e-6)
+    assert np.all(J[:, 3, :, :-3] == 0)  # the root's own rotation does not move the root
+
+
+def test_linearised_solve_equals_dense_kkt(rng):
+    rep, means, var = tiny_problem(rng)
+    cons = [pin("C:end", 5, [3.0, 20.0, 4.0]), midpoint("B", "C:end", 9, [-2.0, 18.0, 1.0]),
+            PointConstraint(("A",), (1.0,), 0, np.array([1.0, 2.0, 3.0]), axes=(0, 2))]
+    prob = _Problem(rep, cons, len(means))
+    F = mlpg_factored(means, var)
+    x0 = F.x + rng.normal(0, 2, F.x.shape)  # linearise somewhere other than the unconstrained optimum
+    g, J, frames = prob.linearise(x0)
+    got = _Linearised(F, J, frames, {}).solve(x0, g)
+    b = np.einsum("id,id->i", J, x0[frames]) - g
+    np.testing.assert_allclose(got, dense_kkt(means, var, J, frames, b), rtol=1e-7, atol=1e-7)
+
+
+def test_kernels_match_references(rng):
+    _, means, var = tiny_problem(rng, T=40)
+    F = mlpg_factored(means, var)
+    np.testing.assert_array_equal(F.x, mlpg(means, var))
+    frames, dims = np.array([0, 3, 17, 39]), np.array([1, 4, 14])
+    G = F.inverse_columns(frames, dims)
+    np.testing.assert_allclose(G, ref.inverse_columns(means, var, frames, dims), rtol=1e-9, atol=1e-12)
+    J = rng.normal(0, 1, (7, 3)) * (rng.random((7, 3)) > 0.3)
+    col = rng.integers(0, 4, 7)
+    S = np.empty((7, 7))
+    _schur(J, col, frames, G, S)
+    np.testing.assert_allclose(S, ref.schur(J, col, frames, G), rtol=1e-12, atol=1e-12)
+
+
+def test_constraints_are_met_when_reachable(rng):
+    rep, means, var = tiny_problem(rng)
+    free = Kinematics(rep, ("C:end",)).positions(mlpg(means, var)[[6]])[0, 0]
+    target = free + [2.0, -1.5, 1.0]  # a few cm from where MLPG puts it: within reach
+    res = solve_constrained(means, var, rep, [pin("C:end", 6, target)])
+    np.testing.assert_allclose(Kinematics(rep, ("C:end",)).positions(res.x[[6]])[0, 0], target, atol=1e-6)
+    assert res.warnings == () and res.remaining.max() < 1e-6
+
+
+def test_no_constraints_is_plain_mlpg(rng, builtin_model):
+    rep, means, var = tiny_problem(rng)
+    np.testing.assert_array_equal(solve_constrained(means, var, rep, []).x, mlpg(means, var))
+    f = {"catch_x": 10.0, "catch_y": 120.0}
+    np.testing.assert_array_equal(mrhmm.generate(builtin_model, f, frames=90, constraints=False).values,
+                                  plain_generate(builtin_model, f, frames=90).values)
+    gen = generate_catch(builtin_model, f, frames=90, constraints=False)
+    assert gen.constraints == () and gen.unconstrained is None
+
+
+def test_bad_constraints_are_refused(rng):
+    rep, means, var = tiny_problem(rng)
+    with pytest.raises(MrhmmError, match="frame 99 is outside"):
+        solve_constrained(means, var, rep, [pin("C:end", 99, [0, 0, 0])])
+    with pytest.raises(MrhmmError, match="not finite"):
+        pin("C", 1, [0, np.nan, 0])
+    with pytest.raises(MrhmmError, match="no joint named 'Tail'"):
+        solve_constrained(means, var, rep, [pin("Tail", 1, [0, 0, 0])])
+
+
+def test_catch_is_constrained_by_default(builtin_model):
+    f = {"catch_x": -20.0, "catch_y": 150.0, "catch_z": 50.0}
+    gen = generate_catch(builtin_model, f, frames=100)
+    catch, _ = catch_of(builtin_model.factor_names, np.array(list(gen.factors.values())))
+    c = gen.contact_frame
+    keep = next(s for s in gen.segments if s.name == "keep")
+    assert contact_distance(gen.unconstrained, c, catch) > 1.0  # the paper's MLPG misses ...
+    assert contact_distance(gen.motion, c, catch) < 1e-5  # ... the constrained motion does not
+    assert gen.remaining.max() < 1e-5 and not [w for w in gen.warnings if w.startswith("constraint")]
+    assert hold_gap(gen.motion, (keep.start, keep.end), catch) < 1e-4 < hold_gap(gen.unconstrained, (keep.start, keep.end), catch)
+    hands = hand_points(gen.motion)
+    np.testing.assert_allclose(np.linalg.norm(hands[c, 0] - hands[c, 1]), 22.0, atol=1e-5)  # a ball's diameter apart
+    np.testing.assert_allclose(gen.ball[c], catch, atol=1e-9)
+    assert np.abs(np.diff(gen.ball[c : keep.end], axis=0)).max() < 5.0  # no jump: the ball moves with the hands
+    assert foot_skating(gen.motion) < foot_skating(gen.unconstrained)
+    np.testing.assert_array_equal(mrhmm.generate(builtin_model, f, frames=100).values, gen.motion.values)
+
+
+def test_planted_feet_do_not_move(builtin_model):
+    gen = generate_catch(builtin_model, {"catch_x": 30.0, "catch_y": 100.0}, frames=110)
+    sk = gen.motion.skeleton
+    for foot in ("LeftFoot", "RightFoot"):
+        free = gen.unconstrained.positions()[:, sk.index(foot)]
+        now = gen.motion.positions()[:, sk.index(foot)]
+        runs = planted_runs(free[:, 1], 2.0)
+        assert runs
+        for a, b in runs:
+            np.testing.assert_allclose(now[a:b, [0, 2]], np.broadcast_to(now[a, [0, 2]], (b - a, 2)), atol=1e-5)
+    # a user's pins: the left foot held at one point over frames 20-40
+    target = gen.motion.positions()[20, sk.index("LeftFoot")] + [3.0, 0.0, -2.0]
+    motion = generate_catch(builtin_model, {"catch_x": 30.0}, frames=110, constraints=False,
+                            pins=[pin("LeftFoot", t, target) for t in range(20, 41)]).motion
+    np.testing.assert_allclose(motion.positions()[20:41, sk.index("LeftFoot")], np.broadcast_to(target, (21, 3)), atol=1e-5)
+
+
+def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
+    gen = generate_catch(builtin_model, frames=100, constraints=False)
+    c = gen.contact_frame
+    with pytest.warns(UserWarning, match=r"cannot be met: \d+(\.\d+)? length units remain"):
+        motion = mrhmm.generate(builtin_model, frames=100, constraints=[pin("RightHand:end", c, [0.0, 400.0, 40.0])])
+    assert np.all(np.isfinite(motion.values))
+    # contradictory pins: the same point at two places at once
+    two = generate_catch(builtin_model, frames=100, constraints=False,
+                         pins=[pin("LeftHand:end", c, [20, 120, 40]), pin("LeftHand:end", c, [30, 120, 40])])
+    assert np.all(np.isfinite(two.motion.values)) and sum("cannot be met" in w for w in two.warnings) == 2
+    p = hand_points(two.motion)[c, 0]
+    np.testing.assert_allclose(p, [25, 120, 40], atol=0.05)  # the least-squares compromise
+
+
+def test_joint_angles_stay_in_the_training_range(builtin_model):
+    rep = builtin_model.representation
+    lo, hi = builtin_model.static_bounds()
+    gen = generate_catch(builtin_model, frames=100, constraints=False)
+    c = gen.contact_frame
+    free = rep.encode(gen.motion)
+    with pytest.warns(UserWarning):  # far out of reach: the arms straighten as far as the data has them, no further
+        motion = mrhmm.generate(builtin_model, frames=100, constraints=[pin("RightHand:end", c, [-60.0, 260.0, 120.0]),
+                                                                        pin("LeftHand:end", c, [60.0, 260.0, 120.0])])
+    x = rep.encode(motion)
+    names = rep.column_names()
+    for joint in ("LeftForeArm", "RightForeArm", "LeftLeg", "RightLeg", "Hips"):
+        cols = [k for k, n in enumerate(names) if n.startswith(joint + ".")]
+        assert np.all(x[:, cols] >= np.minimum(lo[cols], free[:, cols]) - 1e-6), joint
+        assert np.all(x[:, cols] <= np.maximum(hi[cols], free[:, cols]) + 1e-6), joint
