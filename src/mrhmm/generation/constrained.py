@@ -125,6 +125,85 @@ def _skew_vectors_rotvec(rotvec_deg: np.ndarray, reference: np.ndarray) -> np.nd
     return np.transpose(R @ Jr, (0, 2, 1)) * (np.pi / 180.0)  # row k = column k of R J_r
 
 
+@njit(cache=True)
+def _euler_points(static, parents, offsets, axes, anchor, point_offset, chain, want_jac, pos, jac):
+    """Forward kinematics of P points and (``want_jac``) their Jacobian for Euler-angle static vectors, compiled.
+
+    static (n, D): rotations in degrees, three per joint in channel order (axes (J, 3): 0, 1, 2 = X, Y, Z), then the
+    root position. A point is ``point_offset`` (P, 3) in the frame of joint ``anchor`` (P,) (−1: the root position);
+    chain (P, J) marks the joints whose rotation moves it. pos (n, P, 3) and jac (n, P, 3, D) receive the results,
+    as ``Kinematics._jacobian_numpy`` computes them: R_j = R_parent E0 E1 E2, p_j = p_parent + R_parent t_j,
+    ∂p/∂θ_jk = ω_jk × (p − p_j) with ω_jk = R_parent E0 … E_{k−1} e_k (per degree).
+    """
+    n, D = static.shape
+    J = len(parents)
+    P = len(anchor)
+    rw = np.zeros((J, 3, 3))
+    pw = np.zeros((J, 3))
+    om = np.zeros((J, 3, 3))
+    loc = np.zeros((3, 3))
+    deg = np.pi / 180.0
+    for f in range(n):
+        for j in range(J):
+            for r in range(3):
+                for q in range(3):
+                    loc[r, q] = 1.0 if r == q else 0.0
+            par = parents[j]
+            for k in range(3):
+                a = axes[j, k]
+                for r in range(3):  # ω before the rotation about axis a: the parent's frame times loc's column a
+                    s = 0.0
+                    for q in range(3):
+                        s += (rw[par, r, q] if par >= 0 else (1.0 if r == q else 0.0)) * loc[q, a]
+                    om[j, k, r] = s * deg
+                th = static[f, 3 * j + k] * deg
+                c, sn = np.cos(th), np.sin(th)
+                i1, i2 = (a + 1) % 3, (a + 2) % 3
+                for r in range(3):  # loc ← loc · E_a(θ)
+                    x1, x2 = loc[r, i1], loc[r, i2]
+                    loc[r, i1] = c * x1 + sn * x2
+                    loc[r, i2] = -sn * x1 + c * x2
+            if par < 0:
+                for r in range(3):
+                    pw[j, r] = static[f, D - 3 + r]
+                    for q in range(3):
+                        rw[j, r, q] = loc[r, q]
+            else:
+                for r in range(3):
+                    pw[j, r] = pw[par, r]
+                    for q in range(3):
+                        pw[j, r] += rw[par, r, q] * offsets[j, q]
+                        s = 0.0
+                        for u in range(3):
+                            s += rw[par, r, u] * loc[u, q]
+                        rw[j, r, q] = s
+        for i in range(P):
+            a = anchor[i]
+            for r in range(3):
+                if a < 0:
+                    pos[f, i, r] = static[f, D - 3 + r]
+                else:
+                    s = pw[a, r]
+                    for q in range(3):
+                        s += rw[a, r, q] * point_offset[i, q]
+                    pos[f, i, r] = s
+            if not want_jac:
+                continue
+            for r in range(3):
+                for d in range(D):
+                    jac[f, i, r, d] = 0.0
+                jac[f, i, r, D - 3 + r] = 1.0
+            for j in range(J):
+                if not chain[i, j]:
+                    continue
+                ax, ay, az = pos[f, i, 0] - pw[j, 0], pos[f, i, 1] - pw[j, 1], pos[f, i, 2] - pw[j, 2]
+                for k in range(3):
+                    wx, wy, wz = om[j, k, 0], om[j, k, 1], om[j, k, 2]
+                    jac[f, i, 0, 3 * j + k] = wy * az - wz * ay
+                    jac[f, i, 1, 3 * j + k] = wz * ax - wx * az
+                    jac[f, i, 2, 3 * j + k] = wx * ay - wy * ax
+
+
 @dataclass(frozen=True, eq=False)
 class Kinematics:
     """Positions of body points and their Jacobian with respect to the static vector, for one representation.
@@ -149,14 +228,38 @@ class Kinematics:
         object.__setattr__(self, "rows", rows)
         object.__setattr__(self, "ancestors", anc)
 
+    def _compiled(self, static: np.ndarray, want_jac: bool) -> tuple[np.ndarray, np.ndarray]:
+        sk = self.representation.skeleton
+        if not hasattr(self, "_args"):
+            anchor = np.array([sk.end_parents[r - sk.n_joints] if r >= sk.n_joints else sk.parents[r] for r in self.rows], dtype=np.int64)
+            off = np.array([sk.end_offsets[r - sk.n_joints] if r >= sk.n_joints else sk.offsets[r] for r in self.rows]).reshape(-1, 3)
+            axes = np.array([[AXIS[a] for a in sk.rotation_order(j)] for j in range(sk.n_joints)], dtype=np.int64)
+            object.__setattr__(self, "_args", (np.array(sk.parents, dtype=np.int64), np.ascontiguousarray(sk.offsets, dtype=float),
+                                               axes, anchor, off, self.ancestors))
+        static = np.ascontiguousarray(static, dtype=float)
+        n, D = static.shape
+        pos = np.empty((n, len(self.rows), 3))
+        jac = np.empty((n, len(self.rows), 3, D)) if want_jac else np.empty((0, 0, 0, 0))
+        _euler_points(static, *self._args, want_jac, pos, jac)
+        return pos, jac
+
     def positions(self, static: np.ndarray) -> np.ndarray:
         """(n, P, 3) positions of the points for static vectors (n, D)."""
+        if self.representation.kind == "euler":
+            return self._compiled(static, False)[0]
         m = self.representation.decode(static, 1.0)
         joints, ends, _ = forward_kinematics(m.skeleton, m.values)
         return np.concatenate([joints, ends], axis=1)[:, self.rows]
 
     def jacobian(self, static: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, P, 3) and the analytic Jacobian (n, P, 3, D) ∂p/∂c at static vectors c (n, D).
+        """Positions (n, P, 3) and the analytic Jacobian (n, P, 3, D) ∂p/∂c at static vectors c (n, D): compiled for
+        Euler angles (``_euler_points``), else ``_jacobian_numpy``."""
+        if self.representation.kind == "euler":
+            return self._compiled(static, True)
+        return self._jacobian_numpy(static)
+
+    def _jacobian_numpy(self, static: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, P, 3) and the analytic Jacobian (n, P, 3, D) ∂p/∂c at static vectors c (n, D), in numpy.
 
         A rotation parameter θ of joint j turns every point below j about the world axis ω = R_parent(j) v
         (``_skew_vectors_*``): ∂p/∂θ = ω × (p − p_j); the root position moves every point one to one.
@@ -246,19 +349,21 @@ class _Problem:
                 rows.append((fidx[c.frame], [pidx[p] for p in c.points], list(c.weights), ax, c.target[ax]))
         self.row_frame = np.array([self.frames[r[0]] for r in rows], dtype=int)
         self.n = len(rows)
-        # g = A · positions(frames, points, axes) − target, A sparse: (row, flat index, weight)
+        # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
         P = len(names)
-        self.A = np.zeros((self.n, len(self.frames) * P * 3))
+        width = max((len(r[1]) for r in rows), default=1)
+        self.idx = np.zeros((self.n, width), dtype=int)
+        self.w = np.zeros((self.n, width))
         for i, (fi, ps, ws, ax, _) in enumerate(rows):
-            for p, w in zip(ps, ws):
-                self.A[i, (fi * P + p) * 3 + ax] += w
+            self.idx[i, : len(ps)] = [(fi * P + p) * 3 + ax for p in ps]
+            self.w[i, : len(ps)] = ws
         self.target = np.array([r[4] for r in rows])
         self.bounds_t = np.zeros(0, dtype=int)
         self.bounds_d = np.zeros(0, dtype=int)
         self.bounds_v = np.zeros(0)
 
     def residual(self, x: np.ndarray) -> np.ndarray:
-        g = self.A @ self.kin.positions(x[self.frames]).ravel() - self.target if self.n else np.zeros(0)
+        g = np.einsum("ik,ik->i", self.kin.positions(x[self.frames]).ravel()[self.idx], self.w) - self.target if self.n else np.zeros(0)
         return np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)])
 
     def linearise(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -266,8 +371,8 @@ class _Problem:
         D = x.shape[1]
         if self.n:
             p, jac = self.kin.jacobian(x[self.frames])
-            g = self.A @ p.ravel() - self.target
-            J = self.A @ jac.reshape(-1, D)
+            g = np.einsum("ik,ik->i", p.ravel()[self.idx], self.w) - self.target
+            J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w)
         else:
             g, J = np.zeros(0), np.zeros((0, D))
         nb = len(self.bounds_t)
@@ -284,6 +389,19 @@ class _Problem:
             out.append(float(np.linalg.norm(g[i : i + len(c.axes)])))
             i += len(c.axes)
         return np.array(out)
+
+
+_BLAS = None
+
+
+def _one_blas_thread():
+    """A context in which BLAS/LAPACK use one thread (threadpoolctl; the controller is made once)."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")
 
 
 class _Linearised:
@@ -305,7 +423,8 @@ class _Linearised:
         _schur(self.J, self.col, uniq.astype(np.int64), self.G, S)
         S[np.diag_indices(m)] *= 1.0 + 1e-10  # a ridge relative to each row's own scale, for dependent rows
         S[np.diag_indices(m)] += 1e-300
-        self.cho = cho_factor(S, check_finite=False)
+        with _one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
+            self.cho = cho_factor(S, check_finite=False)
         self.n_frames = len(uniq)
 
     def solve(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
