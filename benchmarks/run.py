@@ -3,7 +3,9 @@
 1. One EM iteration on the built-in 14-take corpus against hmmlearn's GaussianHMM (18 states,
    left-to-right, diagonal) on the same 180-dim frames; target ≥ 10× faster.
 2. MLPG for 60 dimensions at T = 100 and T = 10,000 against nnmnkwii.paramgen.mlpg; target ≥ 10×.
-3. `generate` of a 100-frame catch end to end (factors -> Motion); target < 1 ms.
+3. `generate` of a 100-frame catch end to end (factors -> Motion), the paper's plain MLPG; target < 1 ms; and
+   ``mrhmm.generate``'s default for a catch model, under contact, holding and planted-feet constraints (and
+   under contact and holding only); target < 2 ms.
 4. Rendering 100 frames at 640×480; target well under 10 s.
 5. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
 """
@@ -108,6 +110,17 @@ def main() -> int:
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
     row("generate, 100-frame catch (factors -> Motion)", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
         None, "", "< 1 ms")
+    import mrhmm
+    from mrhmm.catch.constraints import catch_constraints
+    from mrhmm.catch.factors import catch_of
+    from mrhmm.generation.generate import generate_detailed
+
+    row("generate, 100 frames, constrained (default)", best_time(lambda: mrhmm.generate(model, factors, frames=100), repeat=7, number=5),
+        None, "", "< 2 ms")
+    catch, _ = catch_of(model.factor_names, model.train_factors.mean(axis=0))
+    hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, feet=False)  # noqa: E731
+    row("  … contact and holding only, no feet", best_time(lambda: generate_detailed(model, factors, frames=100, constraints=hands_only),
+                                                       repeat=7, number=5), None, "", "< 2 ms")
     from mrhmm.viz.raycast import render_frames
 
     motion = generate(model, factors, frames=100)

@@ -72,6 +72,27 @@ def test_jacobian_matches_finite_differences(rng, kind):
     assert np.all(J[:, 3, :, :-3] == 0)  # the root's own rotation does not move the root
 
 
+def test_compiled_kinematics_match_numpy(builtin_model, builtin_corpus_dir):
+    rep = builtin_model.representation
+    x = rep.encode(mrhmm.Corpus.load(builtin_corpus_dir).takes[0].motion)[:40]
+    kin = Kinematics(rep, ("LeftHand:end", "RightHand:end", "LeftFoot", "RightFoot", "Hips", "Head"))
+    p, J = kin.jacobian(x)
+    p_ref, J_ref = kin._jacobian_numpy(x)
+    np.testing.assert_allclose(p, p_ref, atol=1e-10)
+    np.testing.assert_allclose(J, J_ref, atol=1e-12)
+    m = rep.decode(x, 1.0)
+    joints, ends, _ = mrhmm.forward_kinematics(m.skeleton, m.values)
+    np.testing.assert_allclose(kin.positions(x), np.concatenate([joints, ends], axis=1)[:, kin.rows], atol=1e-10)
+
+
+def test_hold_gap_measures_the_palms_on_the_ball(builtin_corpus_dir):
+    take = mrhmm.Corpus.load(builtin_corpus_dir).takes[0]
+    keep = next(s for s in take.segments if s.name == "keep")
+    catch, _ = catch_of(mrhmm.Corpus.load(builtin_corpus_dir).factor_names, take.factors)
+    assert hold_gap(take.motion, (keep.start, keep.end), catch) < 1.0  # the performer's palms stay on the ball
+    assert hold_gap(take.motion, (keep.start, keep.end), catch + [0, 5.0, 0]) > 4.0  # a ball 5 cm off is not held
+
+
 def test_linearised_solve_equals_dense_kkt(rng):
     rep, means, var = tiny_problem(rng)
     cons = [pin("C:end", 5, [3.0, 20.0, 4.0]), midpoint("B", "C:end", 9, [-2.0, 18.0, 1.0]),
@@ -189,6 +210,7 @@ def test_joint_angles_stay_in_the_training_range(builtin_model):
     x = rep.encode(motion)
     names = rep.column_names()
     for joint in ("LeftForeArm", "RightForeArm", "LeftLeg", "RightLeg", "Hips"):
-        cols = [k for k, n in enumerate(names) if n.startswith(joint + ".")]
+        cols = [k for k, n in enumerate(names) if n.startswith(joint + ".") and "rotation" in n]
         assert np.all(x[:, cols] >= np.minimum(lo[cols], free[:, cols]) - 1e-6), joint
         assert np.all(x[:, cols] <= np.maximum(hi[cols], free[:, cols]) + 1e-6), joint
+    assert np.all(np.isfinite(motion.values))

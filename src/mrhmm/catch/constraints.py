@@ -6,7 +6,8 @@
 * holding: through ``keep`` the hands keep that offset from each other, so the ball between them stays in the
   palms while it moves with them (the ball's path follows the hands' midpoint, catch.ball);
 * feet: where the model's own (unconstrained) motion has a foot planted — within 2 cm of its lowest height, the
-  definition eval.metrics.foot_skating measures by — the foot stays at one point for the whole stretch.
+  definition eval.metrics.foot_skating measures by — the foot stays at one point for the whole stretch (the root's
+  position is free, so pinning the height too keeps the body from rising off the floor to reach).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from .hands import hand_point_names
 
 FEET = ("LeftFoot", "RightFoot")
 PLANTED_CM = 2.0  # a foot within this of its lowest height is planted (as eval.metrics.foot_skating)
+FEET_PRIORITY = 100.0  # where a catch point is out of reach, the feet stay on the floor and the arms reach as far as they can
 
 
 def planted_runs(heights: np.ndarray, threshold: float, min_length: int = 2) -> list[tuple[int, int]]:
@@ -57,9 +59,9 @@ def contact_constraints(motion: Motion, segments: Sequence[Segment], catch: np.n
     return out
 
 
-def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, stride: int = 1) -> list[PointConstraint]:
-    """Each planted stretch of each foot (planted_runs) pinned at its mean horizontal position (X, Z; the height stays
-    free), every ``stride``-th frame and its last."""
+def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, height_stride: int = 5) -> list[PointConstraint]:
+    """Each planted stretch of each foot (planted_runs) pinned at its mean position: horizontally (X, Z) at every frame,
+    the height at every ``height_stride``-th frame and the last (enough to keep the body from rising off the floor)."""
     sk = motion.skeleton
     present = [f for f in feet if f in sk.names]
     if not present:
@@ -69,13 +71,14 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     for k, foot in enumerate(present):
         for a, b in planted_runs(pos[:, k, 1], PLANTED_CM / unit_cm):
             target = pos[a:b, k].mean(axis=0)
-            frames = sorted(set(range(a, b, stride)) | {b - 1})
-            out += [pin(foot, t, target, axes=(0, 2), name=f"{foot} planted at frame {t}") for t in frames]
+            tall = set(range(a, b, height_stride)) | {b - 1}
+            out += [pin(foot, t, target, axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}", priority=FEET_PRIORITY)
+                    for t in range(a, b)]
     return out
 
 
 def catch_constraints(motion: Motion, segments: Sequence[Segment], catch: np.ndarray, unit_cm: float = 1.0, feet: bool = True,
-                      holding: bool = True, stride: int = 1) -> list[PointConstraint]:
+                      holding: bool = True) -> list[PointConstraint]:
     """Contact, holding and planted feet for a catch generated as ``motion`` (the unconstrained MLPG motion)."""
     out = contact_constraints(motion, segments, catch, unit_cm, holding)
-    return out + (feet_constraints(motion, unit_cm, stride=stride) if feet else [])
+    return out + (feet_constraints(motion, unit_cm) if feet else [])

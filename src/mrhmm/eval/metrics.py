@@ -58,20 +58,21 @@ def contact_distance(motion: Motion, frame: int, point: np.ndarray, unit_cm: flo
 
 
 def hold_gap(motion: Motion, keep: tuple[int, int], point: np.ndarray, unit_cm: float = 1.0, radius_cm: float = BALL_RADIUS_CM) -> float:
-    """The largest distance (cm) of a palm from the surface of the held ball over the frames [start, end) of ``keep``.
+    """How far (cm) the held ball is from where the palms hold it, at worst over the frames [start, end) of ``keep``.
 
-    The ball is caught at ``point`` at frame ``start`` and from then moves with the hands: its centre keeps its offset
-    from the hand points' midpoint, b_t = m_t + (point − m_start). The gap at frame t is max over the two hand points h
-    of | |h_t − b_t| − radius |: 0 when both palms stay on the ball, the miss at contact plus any squeeze or drift.
+    The ball is caught at ``point`` at frame ``start`` and then moves with the hands, keeping its offset from the hand
+    points' midpoint m: b_t = m_t + (point − m_start). Held, its centre is between the palms and they are on its
+    surface: the gap at frame t is max(|b_t − m_t|, | |h_L − h_R| / 2 − radius |); 0 when both palms stay on the
+    ball, the miss at contact plus any squeeze or spread of the hands otherwise.
     """
     hands = hand_points(motion)
     if hands is None:
         raise MrhmmError("the skeleton has no LeftHand/RightHand joints to measure the held ball with")
     a, b = keep
     mid = hands[a:b].mean(axis=1)
-    ball = mid + (np.asarray(point, dtype=float) - mid[0])
-    gap = np.abs(np.linalg.norm(hands[a:b] - ball[:, None], axis=-1) * unit_cm - radius_cm)
-    return float(gap.max()) if gap.size else 0.0
+    off = np.linalg.norm(np.asarray(point, dtype=float) - mid[0]) * unit_cm if b > a else 0.0
+    squeeze = np.abs(0.5 * np.linalg.norm(hands[a:b, 0] - hands[a:b, 1], axis=-1) * unit_cm - radius_cm)
+    return float(max(off, squeeze.max())) if b > a else 0.0
 
 
 FEET = ("LeftFoot", "RightFoot")

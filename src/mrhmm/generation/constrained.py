@@ -47,7 +47,8 @@ class PointConstraint:
 
     points: joint names, or ``"JOINT:end"`` for the End Site below a joint; weights: one per point;
     frame: the frame (0 ≤ frame < T); target: (3,) in the motion's length unit, world coordinates;
-    axes: the coordinates constrained (0, 1, 2 = X, Y, Z); name: what warnings call it.
+    axes: the coordinates constrained (0, 1, 2 = X, Y, Z); name: what warnings call it; priority: how much the
+    constraint counts where constraints cannot all be met (its rows are scaled by it; irrelevant when they can).
     """
 
     points: tuple[str, ...]
@@ -56,6 +57,7 @@ class PointConstraint:
     target: np.ndarray
     axes: tuple[int, ...] = (0, 1, 2)
     name: str = ""
+    priority: float = 1.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "target", np.asarray(self.target, dtype=float).reshape(3))
@@ -65,15 +67,18 @@ class PointConstraint:
             raise MrhmmError(f"constraint {self.label}: target {self.target.tolist()} is not finite")
         if not self.axes or any(a not in (0, 1, 2) for a in self.axes):
             raise MrhmmError(f"constraint {self.label}: axes must be among 0, 1, 2, got {self.axes}")
+        if not (np.isfinite(self.priority) and self.priority > 0):
+            raise MrhmmError(f"constraint {self.label}: priority must be a positive number, got {self.priority}")
 
     @property
     def label(self) -> str:
         return self.name or f"{'+'.join(self.points)}@{self.frame}"
 
 
-def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] = (0, 1, 2), name: str = "") -> PointConstraint:
+def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] = (0, 1, 2), name: str = "",
+        priority: float = 1.0) -> PointConstraint:
     """A joint or End Site (``"JOINT:end"``) at ``target`` (3,) at ``frame``."""
-    return PointConstraint((point,), (1.0,), int(frame), np.asarray(target, dtype=float), axes, name or f"{point}@{frame}")
+    return PointConstraint((point,), (1.0,), int(frame), np.asarray(target, dtype=float), axes, name or f"{point}@{frame}", priority)
 
 
 def midpoint(a: str, b: str, frame: int, target: Sequence[float], name: str = "") -> PointConstraint:
@@ -346,7 +351,7 @@ class _Problem:
         rows = []  # (frame index, point indices, weights, axis, target)
         for c in constraints:
             for ax in c.axes:
-                rows.append((fidx[c.frame], [pidx[p] for p in c.points], list(c.weights), ax, c.target[ax]))
+                rows.append((fidx[c.frame], [pidx[p] for p in c.points], [c.priority * w for w in c.weights], ax, c.priority * c.target[ax]))
         self.row_frame = np.array([self.frames[r[0]] for r in rows], dtype=int)
         self.n = len(rows)
         # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
@@ -386,7 +391,7 @@ class _Problem:
         g = self.residual(x)[: self.n]
         out, i = [], 0
         for c in self.constraints:
-            out.append(float(np.linalg.norm(g[i : i + len(c.axes)])))
+            out.append(float(np.linalg.norm(g[i : i + len(c.axes)])) / c.priority)
             i += len(c.axes)
         return np.array(out)
 
@@ -467,7 +472,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     constraints : sequence of PointConstraint
         Empty: the result is ``mlpg(means, variances)`` exactly.
     lower, upper : (D,) arrays, optional
-        Bounds on the static values (the training range: joint angles and the root's position); a value MLPG itself
+        Bounds on the static values (the training range; the rotations only, not the root's position); a value MLPG itself
         puts outside may stay where MLPG put it. Kept by an active set: a value pushed past its bound is pinned there
         (a constraint row weighted ``BOUND_WEIGHT``) and the problem solved again, for up to three rounds; values
         still outside after that (only where the constraints cannot all be met) are clipped to the bounds.
@@ -518,6 +523,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             break
         below = (x < lo - 1e-6) if lo is not None else np.zeros_like(x, dtype=bool)
         above = (x > hi + 1e-6) if hi is not None else np.zeros_like(x, dtype=bool)
+        below[:, ~rot] = above[:, ~rot] = False  # the root's position is not bounded (a task pins the feet instead)
         if not (below.any() or above.any()):
             break
         t, d = np.nonzero(below | above)
@@ -526,7 +532,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         prob.bounds_d = np.concatenate([prob.bounds_d, d])
         prob.bounds_v = np.concatenate([prob.bounds_v, value])
     if lo is not None or hi is not None:  # what the rounds left outside (only where constraints conflict): clipped
-        x = np.clip(x, lo if lo is not None else -np.inf, hi if hi is not None else np.inf)
+        x[:, rot] = np.clip(x, lo if lo is not None else -np.inf, hi if hi is not None else np.inf)[:, rot]
     remaining = prob.remaining(x)
     unmet = sorted(((r, c.label) for c, r in zip(prob.constraints, remaining) if r > warn_distance), reverse=True)
     warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
