@@ -16,8 +16,8 @@ from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
 from mrhmm.generation.constrained import Kinematics, PointConstraint, _Linearised, _Problem, _schur, midpoint, pin, solve_constrained
 from mrhmm.generation.generate import generate as plain_generate
 from mrhmm.generation.mlpg import mlpg, mlpg_factored
-from mrhmm.motion.features import Representation
-from mrhmm.motion.skeleton import Skeleton
+from mrhmm.motion.features import Representation, deltas
+from mrhmm.motion.skeleton import Skeleton, forward_kinematics
 
 
 def tiny_skeleton() -> Skeleton:
@@ -34,7 +34,7 @@ def tiny_problem(rng, T=14):
     sk = tiny_skeleton()
     D = 3 * sk.n_joints + 3
     static = np.cumsum(rng.normal(0, 3, (T, D)), axis=0) + rng.normal(0, 20, D)
-    means = mrhmm.deltas(static) + rng.normal(0, 1, (T, 3 * D))
+    means = deltas(static) + rng.normal(0, 1, (T, 3 * D))
     var = rng.uniform(0.5, 4.0, (T, 3 * D))
     return Representation("euler", sk), means, var
 
@@ -81,7 +81,7 @@ def test_compiled_kinematics_match_numpy(builtin_model, builtin_corpus_dir):
     np.testing.assert_allclose(p, p_ref, atol=1e-10)
     np.testing.assert_allclose(J, J_ref, atol=1e-12)
     m = rep.decode(x, 1.0)
-    joints, ends, _ = mrhmm.forward_kinematics(m.skeleton, m.values)
+    joints, ends, _ = forward_kinematics(m.skeleton, m.values)
     np.testing.assert_allclose(kin.positions(x), np.concatenate([joints, ends], axis=1)[:, kin.rows], atol=1e-10)
 
 

@@ -58,7 +58,7 @@ def test_range_warnings_and_refusal(model):
     gen = generate_catch(model, {"catch_x": hi[0] + 0.1 * (hi[0] - lo[0])})
     assert any("catch_x" in w and "outside the training range" in w for w in gen.warnings)
     assert any("Mahalanobis" in w for w in gen.warnings)
-    with pytest.raises(FactorError, match="far outside.*catch_x.*--allow-extrapolation"):
+    with pytest.raises(FactorError, match="far outside.*catch_x.*`allow_extrapolation`"):
         generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
     generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
     with pytest.raises(FactorError, match="unknown factor 'speed'"):
@@ -96,7 +96,7 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
                  "--pin", "LeftFoot@3=12,7,1"]) == 0
     out_text = capsys.readouterr().out
     info = json.loads(plain.with_suffix(".json").read_text())
-    assert info["ball"]["contact_frame"] is not None and info["constraints"]["count"] == 1 and "constraints 1 met" in out_text
+    assert info["ball"]["contact_frame"] is not None and info["constraints"]["count"] == 1 and "constraints 1, largest remaining" in out_text
     np.testing.assert_allclose(read_bvh(plain).positions()[3, read_bvh(plain).skeleton.index("LeftFoot")], [12, 7, 1], atol=1e-4)
     assert main(["generate", str(model_path), "-o", str(plain), "--pin", "LeftFoot@3=12,7"]) == 2
     assert "--pin 'LeftFoot@3=12,7': expected JOINT@FRAME=X,Y,Z" in capsys.readouterr().err

@@ -8,8 +8,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..errors import MrhmmError
 from ..generation.constrained import PointConstraint
-from ..generation.generate import Generation, generate_detailed
+from ..generation.generate import MAX_FRAMES, Generation, check_finite, generate_detailed
 from ..generation.generate import generate as plain_generate
 from ..model.model import Model
 from ..motion.motion import Motion
@@ -36,7 +37,8 @@ class CatchGeneration(Generation):
 def generate_catch(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                    sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
                    primitive_frames: list[int] | None = None, constraints: bool = True,
-                   pins: Sequence[PointConstraint] = (), contact_ik: bool | None = None) -> CatchGeneration:
+                   pins: Sequence[PointConstraint] = (), contact_ik: bool | None = None,
+                   max_frames: int = MAX_FRAMES) -> CatchGeneration:
     """``generate_detailed`` under the catch's constraints, and, for a model whose factors are the catch factors, the ball.
 
     constraints: for a catch model, generate under contact (hands on the ball at the first frame of ``keep``),
@@ -60,14 +62,16 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             task = catch_constraints(gen.motion, gen.segments, catch, unit)
         return task + list(pins)
 
-    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames,
+    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
                             constraints=build if (constraints and ball) or pins else None)
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
     if not ball:
         return out
     catch, velocity = catch_of(model.factor_names, np.array(list(gen.factors.values())))
     path, contact = ball_path(gen.motion, gen.segments, catch, velocity, unit)
-    return replace(out, ball=path, contact_frame=contact)
+    if not np.all(np.isfinite(path) | np.isnan(path)):  # NaN marks a hidden ball; ±inf is an overflow
+        raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")
+    return replace(out, motion=check_finite(gen.motion), ball=path, contact_frame=contact)
 
 
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
