@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 import mrhmm
 from mrhmm import _reference as ref
-from mrhmm.catch.constraints import planted_runs
+from mrhmm.catch.constraints import PLANTED_CM, planted_runs
 from mrhmm.catch.factors import catch_of
 from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
@@ -173,7 +173,7 @@ def test_planted_feet_do_not_move(builtin_model):
     for foot in ("LeftFoot", "RightFoot"):
         free = gen.unconstrained.positions()[:, sk.index(foot)]
         now = gen.motion.positions()[:, sk.index(foot)]
-        runs = planted_runs(free[:, 1], 2.0)
+        runs = planted_runs(free[:, 1], PLANTED_CM)
         assert runs
         for a, b in runs:
             np.testing.assert_allclose(now[a:b, [0, 2]], np.broadcast_to(now[a, [0, 2]], (b - a, 2)), atol=1e-5)

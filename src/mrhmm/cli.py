@@ -169,12 +169,12 @@ def _generate(args: argparse.Namespace) -> int:
     if bvh.suffix.lower() == ".bvh":
         check_outputs([bvh, bvh.with_suffix(".lab"), bvh.with_suffix(".json")])
     model = Model.load(args.model)
-    if args.contact_ik:
-        print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
-              "(constrained generation; --no-constraints turns it off)", file=sys.stderr)
     pins = _parse_pins(args.pin, model)
     gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation,
                          constraints=not args.no_constraints, pins=pins)
+    if args.contact_ik:
+        print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
+              "(constrained generation; --no-constraints turns it off)", file=sys.stderr)
     for w in gen.warnings:
         print(f"mrhmm: warning: {flag_text(w)}", file=sys.stderr)
     paths = write_generation(gen, args.output)

@@ -88,7 +88,7 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     pins = () if isinstance(constraints, bool) else tuple(constraints)
     gen = generate_catch(model, factors, frames, sequence, allow_extrapolation, constraints=constraints is not False, pins=pins)
     for w in gen.warnings:
-        if w.startswith("constraint "):
+        if w.startswith("constraint"):  # one that could not be met, or a motion too long for them
             warnings.warn(w, stacklevel=2)
     return gen.motion
 

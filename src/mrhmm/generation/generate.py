@@ -26,6 +26,8 @@ Constraints = Sequence[PointConstraint] | Callable[["Generation"], Sequence[Poin
 
 #: The longest motion generated unless asked otherwise (an hour at 30 fps; 100,000 frames take ~7 s and 0.7 GB).
 MAX_FRAMES = 108_000
+#: The longest motion generated under constraints (their solve holds P⁻¹ at every constrained frame: T × frames × dims).
+MAX_CONSTRAINED_FRAMES = 1000
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,6 +164,10 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
 def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, dur: np.ndarray,
                constraints: Constraints | None, bounded: bool = True) -> Generation:
     """``gen`` regenerated under the constraints (generation.constrained), with the training range as joint bounds."""
+    if gen.motion.n_frames > MAX_CONSTRAINED_FRAMES:
+        note = (f"constraints are applied to motions of at most {MAX_CONSTRAINED_FRAMES} frames; "
+                f"these {gen.motion.n_frames} frames are the plain MLPG motion")
+        return replace(gen, warnings=gen.warnings + (note,))
     cons = tuple(constraints(gen) if callable(constraints) else (constraints or ()))
     if not cons:
         return gen
