@@ -30,6 +30,20 @@ def table(mean: dict) -> str:
     return "\n".join(lines)
 
 
+def catch_table(cases: list[dict]) -> str:
+    """The catch's own measures per method over ``cases``: hands to ball at contact (median, 95th percentile), the held
+    ball's worst gap through keep (metrics.hold_gap) and foot skating (mean and worst case, cm/frame)."""
+    lines = ["| method | hands to ball at contact, median / p95 (cm) | held ball gap, worst frame of keep, worst case (cm) "
+             "| foot skating, mean / worst case (cm/frame) |", "|---|---|---|---|"]
+    for m in METHODS:
+        c = [r[m].contact_cm for r in cases]
+        lines.append(f"| {m} | {np.median(c):.2f} / {np.percentile(c, 95):.2f} | {max(r[m].hold_gap_cm for r in cases):.2f} | "
+                     f"{np.mean([r[m].foot_skating for r in cases]):.3f} / {max(r[m].foot_skating for r in cases):.3f} |")
+    sk = [r["MRHMM"].foot_skating_reference for r in cases]
+    lines.append(f"| *recorded / ground truth* | 0 | 0 | {np.mean(sk):.3f} / {max(sk):.3f} |")
+    return "\n".join(lines)
+
+
 def _jsonable(obj):
     if isinstance(obj, Scores):
         return asdict(obj)
@@ -49,12 +63,13 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
     plots = make_plots(report, corpus, out, model)
     n = report["takes"]
     md = [f"# mrhmm evaluation: {report['corpus']}", "",
-          f"{n} takes, {report['frames']} frames. Methods: MRHMM (the paper's model with mrhmm's defaults), the plain HMM "
+          f"{n} takes, {report['frames']} frames. Methods: MRHMM (the paper's model with mrhmm's defaults: generated under the "
+          "catch's contact, holding and planted-feet constraints), MRHMM unconstrained (the paper's plain MLPG), the plain HMM "
           "without regression, the nearest take time-warped primitive by primitive, and the inverse-distance blend of the "
           f"{report['k']} nearest takes. Durations are the reference's own (so frames align); the contact-time error is "
           "measured separately with the model's durations.", "",
           "## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.", "",
-          table(report["loto"]["mean"]), ""]
+          table(report["loto"]["mean"]), "", catch_table(report["loto"]["cases"]), ""]
     if n < 8:
         md += [f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
                "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
@@ -65,7 +80,9 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
         md += ["## Unseen balls", "",
                f"{len(ins['cases'])} balls inside the training range, drawn like the session's; the reference is the simulated "
                "performer's noise-free catch of the same ball. Models trained on all takes.", "", table(ins["mean"]), "",
-               f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), ""]
+               catch_table(ins["cases"]), "",
+               f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), "",
+               catch_table(outs["cases"]), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
     write_files({out / "metrics.json": json.dumps(_jsonable(report), indent=1), out / "report.md": "\n".join(md)})  # together
     return out / "report.md"
