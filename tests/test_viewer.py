@@ -119,7 +119,8 @@ def test_concurrent_load_on_loopback(live_server):
     rng = np.random.default_rng(0)
 
     def one(k: int) -> int:
-        body = {"factors": {"catch_x": float(rng.uniform(-30, 45)), "catch_y": float(rng.uniform(80, 170))}, "frames": 100}
+        body = {"factors": {"catch_x": float(rng.uniform(-30, 45)), "catch_y": float(rng.uniform(80, 170))}, "frames": 100,
+                "constraints": k % 4 == 1}  # a constrained catch costs ~10× a plain one: a quarter of them, so load stays load
         if k % 5 == 0:
             body = {"factors": {"catch_x": "x"}}
         return httpx.post(live_server + "/api/generate", json=body, timeout=30.0).status_code
