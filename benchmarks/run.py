@@ -118,7 +118,7 @@ def main() -> int:
     row("generate, 100 frames, constrained (default)", best_time(lambda: mrhmm.generate(model, factors, frames=100), repeat=7, number=5),
         None, "", "< 2 ms")
     catch, _ = catch_of(model.factor_names, model.train_factors.mean(axis=0))
-    hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, feet=False)  # noqa: E731
+    hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, feet=False)
     row("  … contact and holding only, no feet", best_time(lambda: generate_detailed(model, factors, frames=100, constraints=hands_only),
                                                        repeat=7, number=5), None, "", "< 2 ms")
     from mrhmm.viz.raycast import render_frames

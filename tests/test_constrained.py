@@ -13,7 +13,16 @@ from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
 from mrhmm.errors import MrhmmError
 from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
-from mrhmm.generation.constrained import Kinematics, PointConstraint, _Linearised, _Problem, _schur, midpoint, pin, solve_constrained
+from mrhmm.generation.constrained import (
+    Kinematics,
+    PointConstraint,
+    _Linearised,
+    _Problem,
+    _schur,
+    midpoint,
+    pin,
+    solve_constrained,
+)
 from mrhmm.generation.generate import generate as plain_generate
 from mrhmm.generation.mlpg import mlpg, mlpg_factored
 from mrhmm.motion.features import Representation, deltas
