@@ -50,8 +50,9 @@ def _precisions(means, variances, first, last, p, pm, row):
 def _solve(means, variances, x, l1, l2, dinv):
     """P = L Δ Lᵀ (L unit lower-triangular with sub-diagonals l1, l2, Δ = diag δ), then L w = r and Lᵀ x = Δ⁻¹ w.
 
-    means, variances: (T, 3D); x, l1, l2, dinv: (T + 2, D), rows T and T+1 zero; x receives the solution,
-    l1, l2 and dinv = 1/δ the factors (``solve_factored`` and ``inverse_columns`` reuse them). Returns
+    means, variances: (T, 3D); x, l1, l2: (T + 2, D), rows T and T+1 zero; x receives the solution, l1 and l2 the
+    factor's sub-diagonals; dinv: (T + 2, D) receives 1/δ (``mlpg_factored``, whose ``inverse_columns`` reuses the
+    factors), or (0, D) for MLPG alone, which then does not store it. Returns
     False if a mean is not finite or a variance not finite and positive. With precisions p0, p1, p2 (static,
     Δ, Δ²) and the windows (0, 1, 0), (−½, 0, ½), (1, −2, 1), row t of P and of r = Wᵀ Σ⁻¹ μ are
         a = P[t, t]   = p0[t] + ¼ (p1[t−1] + p1[t+1]) + p2[t−1] + 4 p2[t] + p2[t+1]
@@ -67,6 +68,7 @@ def _solve(means, variances, x, l1, l2, dinv):
     """
     T, D3 = means.shape
     D = D3 // 3
+    store = dinv.shape[0] > 0
     p = np.zeros((_BLOCK + 2, D3))
     pm = np.zeros((_BLOCK + 2, D3))
     inv1, inv2, w1, w2, l1_prev = np.zeros(D), np.zeros(D), np.zeros(D), np.zeros(D), np.zeros(D)
@@ -96,7 +98,8 @@ def _solve(means, variances, x, l1, l2, dinv):
                 w = r - s1 * w1[d] - s2 * w2[d]
                 l1[t, d] = s1
                 l2[t, d] = s2
-                dinv[t, d] = inv
+                if store:
+                    dinv[t, d] = inv
                 x[t, d] = w * inv
                 inv2[d], inv1[d], w2[d], w1[d], l1_prev[d] = inv1[d], inv, w1[d], w, s1
     if bad:
@@ -174,12 +177,13 @@ def _padded(T: int, D: int, buf: np.ndarray | None = None) -> np.ndarray:
 
 
 def _work_arrays(T: int, D: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """l1, l2 and 1/δ, kept per thread and grown as needed: fresh large arrays cost page faults on every call."""
+    """l1 and l2, kept per thread and grown as needed (fresh large arrays cost page faults on every call), and an
+    empty 1/δ: MLPG alone does not keep it."""
     n = (T + 2) * D
     buf = getattr(_work, "buf", None)
-    if buf is None or buf.size < 3 * n:
-        buf = _work.buf = np.empty(3 * n)
-    return _padded(T, D, buf[:n]), _padded(T, D, buf[n : 2 * n]), _padded(T, D, buf[2 * n : 3 * n])
+    if buf is None or buf.size < 2 * n:
+        buf = _work.buf = np.empty(2 * n)
+    return _padded(T, D, buf[:n]), _padded(T, D, buf[n : 2 * n]), np.empty((0, D))
 
 
 def _first_unusable(means: np.ndarray, variances: np.ndarray) -> str:
