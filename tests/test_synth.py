@@ -111,3 +111,18 @@ def test_synth_command_is_deterministic_and_loads(tmp_path, capsys):
     ends = take.motion.end_site_positions()[take.segments[3].start]
     hands = ends[[sk.end_site("LeftHand"), sk.end_site("RightHand")]].mean(axis=0)
     assert np.linalg.norm(hands - take.factors[:3]) < 1.0
+
+
+def test_no_joint_turns_more_than_20_degrees_between_frames():
+    """#16: the built-in corpus must not trip training's gimbal-lock warning; no joint turns > 20° per frame (a few hundred takes)."""
+    from mrhmm.motion.features import unwrap_degrees
+    from mrhmm.motion.skeleton import euler_to_matrix
+
+    for p in simulate_takes(200, seed=1):
+        raw = p.motion.values[:, 3:]
+        jumps = np.abs(np.diff(unwrap_degrees(raw), axis=0))  # what warn_euler_jumps sees (its limit: 60°)
+        assert jumps.max() < 30.0, p.motion.source
+        r = euler_to_matrix(raw.reshape(-1, 3), "ZXY").reshape(len(raw), -1, 3, 3)
+        cos = (np.einsum("fjab,fjab->fj", r[:-1], r[1:]) - 1) / 2  # trace(R_f^T R_f+1) = Σ elementwise products
+        turn = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        assert turn.max() <= 20.0, (p.motion.source, J and max(J, key=lambda n: turn[:, J[n]].max()), turn.max())

@@ -67,42 +67,61 @@ def rot_y(a: float) -> np.ndarray:
     return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis of (..., 3) arrays (np.cross without its overhead)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
 def unit(v: np.ndarray) -> np.ndarray:
-    """v scaled to length 1 (unchanged if it is zero)."""
-    n = np.linalg.norm(v)
-    return v / n if n > 1e-12 else v
+    """v (..., 3) scaled to length 1 along the last axis (zero vectors unchanged)."""
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(n > 1e-12, v / np.where(n > 1e-12, n, 1.0), v)
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a · b over the last axis, keeping it: (..., 1)."""
+    return np.sum(np.asarray(a) * np.asarray(b), axis=-1, keepdims=True)
 
 
 def frame_from(axis_a: np.ndarray, axis_b: np.ndarray, local_a: np.ndarray, local_b: np.ndarray) -> np.ndarray:
-    """The rotation mapping orthonormal local axes (local_a, local_b) onto world axes (axis_a, axis_b)."""
-    world = np.column_stack([axis_a, axis_b, np.cross(axis_a, axis_b)])
-    local = np.column_stack([local_a, local_b, np.cross(local_a, local_b)])
-    return world @ local.T
+    """The rotations (..., 3, 3) mapping orthonormal local axes (local_a, local_b) onto world axes (axis_a, axis_b) (..., 3)."""
+    world = np.stack([axis_a, axis_b, cross(axis_a, axis_b)], axis=-1)
+    local = np.stack([local_a, local_b, cross(local_a, local_b)], axis=-1)
+    return world @ np.swapaxes(local, -1, -2)
 
 
 def two_bone_ik(
-    root: np.ndarray, target: np.ndarray, l1: float, l2: float, pole: np.ndarray, rest_dir: np.ndarray, hinge: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, bool]:
-    """World rotations of the upper and lower bone so that the chain's tip reaches ``target``.
+    root: np.ndarray, target: np.ndarray, l1: float, l2: float, pole: np.ndarray, rest_dir: np.ndarray, hinge: np.ndarray,
+    soft: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World rotations of the upper and lower bone so that the chain's tip reaches ``target``, frame by frame.
 
-    The middle joint (elbow, knee) bends toward ``pole`` and is a pure hinge about the bone's local
-    ``hinge`` axis (flexion positive). ``rest_dir`` is the bones' direction in their local frames.
-    Returns (R_upper, R_lower, reached): an unreachable target is approached as closely as possible.
+    root, target, pole: (F, 3). The middle joint (elbow, knee) bends toward ``pole`` and is a pure hinge
+    about the bone's local ``hinge`` axis (flexion positive). ``rest_dir`` is the bones' direction in their
+    local frames. Returns (R_upper (F, 3, 3), R_lower (F, 3, 3), reached (F,)): an unreachable target is
+    approached as closely as possible. The upper bone leaves the root at angle α from the target direction,
+    cos α = (l1² + d² − l2²) / (2 l1 d), in the plane of the target and the pole.
+
+    ``soft`` > 0 (cm) is 'soft IK': within ``soft`` of full reach L the tip stops at
+    d' = L − s·exp(−(d − (L − s))/s) instead of d (C¹ at d = L − s, d' → L), so a target sweeping out
+    of reach does not snap the joint straight; only targets nearer than L − s count as reached.
     """
     d_vec = target - root
-    dist = float(np.linalg.norm(d_vec))
-    u = d_vec / dist
+    dist = np.linalg.norm(d_vec, axis=-1)
+    u = d_vec / dist[..., None]
     reach = l1 + l2
-    reached = abs(l1 - l2) + 1e-6 <= dist <= reach - 1e-6
-    d = float(np.clip(dist, abs(l1 - l2) + 1e-3, reach - 1e-3))
-    w = pole - np.dot(pole, u) * u
-    if np.linalg.norm(w) < 1e-6:
-        w = np.cross(u, [0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.cross(u, [1.0, 0.0, 0.0])
-    w = unit(w)
-    cos_a = (l1 * l1 + d * d - l2 * l2) / (2 * l1 * d)
-    alpha = np.arccos(np.clip(cos_a, -1.0, 1.0))
+    reached = (abs(l1 - l2) + 1e-6 <= dist) & (dist <= reach - max(soft, 1e-6))
+    if soft > 0:
+        dist = np.where(dist > reach - soft, reach - soft * np.exp(-(dist - (reach - soft)) / soft), dist)
+    d = np.clip(dist, abs(l1 - l2) + 1e-3, reach - 1e-3)[..., None]
+    w = pole - dot(pole, u) * u
+    fallback = np.where(np.abs(u[..., 2:3]) < 0.9, cross(u, [0.0, 0.0, 1.0]), cross(u, [1.0, 0.0, 0.0]))
+    w = unit(np.where(np.linalg.norm(w, axis=-1, keepdims=True) < 1e-6, fallback, w))
+    alpha = np.arccos(np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0))
     b = np.cos(alpha) * u + np.sin(alpha) * w
-    elbow = root + l1 * b
-    f = unit(root + d * u - elbow)
-    n = unit(np.cross(w, u))
+    f = unit(d * u - l1 * b)
+    n = unit(cross(w, u))
     return frame_from(b, n, rest_dir, hinge), frame_from(f, n, rest_dir, hinge), reached

@@ -8,6 +8,11 @@ at the contact frame the palms meet the ball exactly. Phases and labels:
     | keep (absorb along the ball's velocity, bring it to the chest) | throw (wind-up, overhand)
     | follow (follow-through) | stay (settle)
 
+The palms move on arcs about their shoulders (``PalmPath``) except while both hold the ball, the elbow
+directions are interpolated between the keys, the arms' IK is soft near full reach and the throw keeps
+its elbow forward: so no joint turns more than 20° between frames at 30 fps (tested on 200 takes,
+measured on 1,400), and the built-in corpus does not trip training's gimbal-lock warning.
+
 The contact frame is the first frame of ``keep``. Units: cm, seconds; Y up; the performer faces +Z.
 """
 
@@ -23,18 +28,39 @@ from ..catch.hands import miss_distance
 from ..io.labels import Segment
 from ..motion.motion import Motion
 from ..motion.skeleton import euler_to_matrix
-from .body import FOREARM, HAND, HAND_POINTS, NAMES, SHIN, THIGH, UPPER_ARM, J, performer_skeleton, rot_y, two_bone_ik, unit
+from .body import (
+    FOREARM,
+    HAND,
+    HAND_POINTS,
+    NAMES,
+    SHIN,
+    THIGH,
+    UPPER_ARM,
+    J,
+    cross,
+    performer_skeleton,
+    rot_y,
+    two_bone_ik,
+    unit,
+)
 from .tracks import Track
 
 GRAVITY = np.array([0.0, -GRAVITY_CM, 0.0])  # cm/s²
 BALL_RADIUS = BALL_RADIUS_CM
+ARM_SOFT_REACH = 8.0  # cm: the arms' soft IK range short of full reach (see two_bone_ik)
 STAND_HEIGHT = 92.5  # pelvis height standing (cm)
 TORSO = 48.0  # pelvis to shoulder line (cm)
 PRIMITIVES = ("stay", "prep", "catch", "keep", "throw", "follow")
 SEQUENCE = ("stay", "prep", "catch", "keep", "throw", "follow", "stay")
-#: The throwing (right) arm: palm target at the top of the wind-up, elbow directions at wind-up, release, follow.
-WINDUP_HAND = (-24.0, 176.0, -28.0)
-RELEASE_HAND = (-12.0, 158.0, 38.0)
+#: The throw (an overhand throw with the elbow forward, so the throwing arm never meets its Euler gimbal lock), at its
+#: keys lift, wind-up, release, through and follow: the right palm relative to the right shoulder (cm, world axes; the
+#: lift is then moved onto the arc from the chest to the wind-up), the right elbow's swivel (degrees) and the left palm
+#: relative to the left shoulder in the chest's frame (the guiding arm turns with the torso).
+THROW_REACH = ((0.0, 0.0, 38.0), (-4.0, 40.0, -2.0), (-4.0, 45.0, 12.0), (0.0, 10.0, 46.0), (21.6, -33.8, 11.0))
+THROW_SWIVEL = (70.0, 45.0, 80.0, 70.0, 40.0)
+LEFT_THROW = ((0.0, -14.0, 38.0), (8.0, -8.0, 38.0), (-4.0, -20.0, 30.0), (-4.0, -28.0, 22.0), (-1.0, -38.0, 12.0))
+#: When the throw's keys are: lift and wind-up as shares of the throw, 'through' as a share of the follow-through.
+LIFT, WOUND, THROUGH = 0.25, 0.65, 0.45
 
 
 @dataclass(frozen=True)
@@ -44,16 +70,16 @@ class Style:
     wait: float = 0.25
     reaction: float = 0.22
     reach_time: float = 1.0
-    keep: float = 0.60
+    keep: float = 0.80
     throw: float = 0.70
-    follow: float = 0.50
-    settle: float = 0.75
+    follow: float = 0.55
+    settle: float = 0.60
     stance: float = 11.0
     hand_x: float = 21.0
     hand_y: float = 84.0
     hand_z: float = 8.0
     absorb: float = 1.0
-    throw_speed: float = 450.0
+    throw_speed: float = 330.0
     windup_height: float = 0.0
     lean: float = 0.04
     sway_amp: float = 0.6
@@ -122,7 +148,7 @@ def phase_frames(speed: float, style: Style, fps: float, frames: int | None = No
     With ``frames`` the phases are scaled to exactly that total (largest remainder, at least 3 each).
     """
     mps = speed / 100.0
-    reach = float(np.clip(0.95 - 0.045 * mps, 0.38, 0.85)) * style.reach_time
+    reach = float(np.clip(1.05 - 0.04 * mps, 0.6, 0.85)) * style.reach_time
     catch = float(np.clip(0.34 - 0.012 * mps, 0.16, 0.30)) * style.reach_time
     keep = style.keep * (0.9 + 0.02 * mps)
     secs = np.array([style.wait + style.reaction, reach - catch, catch, keep, style.throw, style.follow, style.settle])
@@ -143,7 +169,7 @@ def phase_frames(speed: float, style: Style, fps: float, frames: int | None = No
 
 def palm_axis(velocity: np.ndarray) -> np.ndarray:
     """The direction from the right palm to the left palm at contact: horizontal, across the ball's path."""
-    a = np.cross(velocity, [0.0, 1.0, 0.0])
+    a = cross(velocity, [0.0, 1.0, 0.0])
     a[1] = 0.0
     a = unit(a) if np.linalg.norm(a) > 1e-6 else np.array([1.0, 0.0, 0.0])
     return a if a[0] >= 0 else -a
@@ -174,13 +200,19 @@ def catch_posture(ball: np.ndarray, step_x: float, lean: float) -> np.ndarray:
 def elbow_direction(reach: np.ndarray, side: float, swivel: float) -> np.ndarray:
     """The elbow's direction for an arm reaching along ``reach``: swivel 0 points it outward (±X), 90° 'down'.
 
-    e1 = outward ⟂ reach, e2 = side·(e1 × û); the direction is cos φ e1 + sin φ e2. It is continuous as
-    long as the arm does not point straight sideways.
+    e1 = the outward axis made ⟂ û, e2 = side·(e1 × û); the direction is cos φ e1 + sin φ e2. For an arm
+    pointing (nearly) sideways 'outward' is ill-defined, so as |out·û| goes from 0.5 to 0.9 e1 turns
+    smoothly to the backward axis made ⟂ û for a reach outward, to the forward axis for a reach across the
+    body (each agrees with 'outward' for reaches in front).
     """
     u = unit(reach)
     out = np.array([side, 0.0, 0.0])
-    e1 = unit(out - np.dot(out, u) * u)
-    e2 = side * unit(np.cross(e1, u))
+    along = float(np.dot(out, u))
+    fallback = np.array([0.0, 0.0, -1.0 if along > 0 else 1.0])
+    s = float(np.clip((abs(along) - 0.5) / 0.4, 0.0, 1.0))
+    blend = s * s * (3 - 2 * s)
+    e1 = unit((1 - blend) * (out - along * u) + blend * (fallback - np.dot(fallback, u) * u))
+    e2 = side * unit(cross(e1, u))
     return np.cos(swivel) * e1 + np.sin(swivel) * e2
 
 
@@ -267,7 +299,9 @@ class Key:
     """One row of the keyframe table: a time (s), the torso posture [Px, Py, Pz, pitch, roll, yaw] (cm, rad),
     the right and left palm targets (cm) and the elbow swivels (degrees, see ``elbow_direction``): 0° points the
     elbow outward, 90° 'down' when reaching forward (back when the arm hangs, forward-up when it is raised
-    behind the head)."""
+    behind the head). The swivels say where the elbows point at the keys; between keys the elbow
+    directions themselves are interpolated (``elbow_poles``), since a swivel angle is undefined for an arm
+    pointing sideways and turns fast near it."""
 
     time: float
     posture: np.ndarray
@@ -277,15 +311,16 @@ class Key:
     right_swivel: float
 
 
-#: Indices in the keyframe table of the contact and the release keys (their palm velocities are pinned).
-CONTACT_KEY, RELEASE_KEY = 3, 8
+#: Indices in the keyframe table of the contact, keep-end and release keys.
+CONTACT_KEY, KEPT_KEY, RELEASE_KEY = 3, 5, 8
 
 
 def keyframes(catch: np.ndarray, velocity: np.ndarray, step: float, style: Style, times: PhaseTimes) -> list[Key]:
-    """The keyframe table of one take: rest, ready, contact, absorb, keep, lift, wind-up, release, follow, settle.
+    """The keyframe table of one take: rest, ready, contact, absorb, keep, lift, wind-up, release, through, follow, settle.
 
     At contact the palms are either side of the ball (±r along the palm axis); while absorbing they move
-    along the ball's velocity by 4–24 cm (more for a faster ball), then bring it to the chest.
+    along the ball's velocity by 4–24 cm (more for a faster ball), then bring it to the chest. In the
+    throw the right palm is placed relative to the right shoulder (``THROW_REACH``).
     """
     a = palm_axis(velocity)
     r = BALL_RADIUS
@@ -293,30 +328,72 @@ def keyframes(catch: np.ndarray, velocity: np.ndarray, step: float, style: Style
     rest_r = rest_l * [-1, 1, 1]
     rest = np.array([0.0, STAND_HEIGHT, 0.0, style.lean, 0.0, 0.0])
     contact = catch_posture(catch, step, style.lean)
-    ready = np.array([0.0, 125.0, 15.0]) + 0.7 * (catch - np.array([0.0, 125.0, 15.0]))
-    absorbed = absorb_point(catch, velocity, style)
-    kept = np.array([-6.0, 118.0, 30.0])
-    lift = times.kept + 0.25 * (times.released - times.kept)
-    wound = times.kept + 0.6 * (times.released - times.kept)
+    # at the end of prep each palm is as far along its arc to the catch as prep is of the reach in time
+    ready_share = (times.prepared - times.reacted) / (times.contact - times.reacted)
+    prepared = rest + 0.55 * (contact - rest)
+    absorbing = rest + 0.85 * (contact - rest)
+    absorbed = within_reach(absorb_point(catch, velocity, style), r * a, absorbing)
+    kept = np.array([-6.0, 114.0, 36.0])
+    lift = times.kept + LIFT * (times.released - times.kept)
+    wound = times.kept + WOUND * (times.released - times.kept)
+    through = times.released + THROUGH * (times.followed - times.released)
     windup = np.array([-3.0, STAND_HEIGHT - 2.0, -4.0, -0.08 + style.lean, 0.05, -0.45])
+    released = np.array([3.0, STAND_HEIGHT - 3.0, 4.0, 0.25 + style.lean, -0.03, 0.30])
+    followed = np.array([2.0, STAND_HEIGHT - 4.0, 3.0, 0.35 + style.lean, 0.0, 0.25])
+    throw = [(lift, 0.5 * (rest + windup), 60), (wound, windup, 60), (times.released, released, 75),
+             (through, 0.5 * (released + followed), 78), (times.followed, followed, 80)]
     keys = [
         Key(0.0, rest, rest_r, rest_l, 80, 80),
         Key(times.reacted, rest, rest_r, rest_l, 80, 80),
-        Key(times.prepared, rest + 0.55 * (contact - rest), ready - (r + 14.0) * a, ready + (r + 14.0) * a + [0, -4, 0], 45, 45),
+        Key(times.prepared, prepared, *(arc_point(rest, rest_palm, contact, catch + side * r * a, prepared, side, ready_share)
+                                        for side, rest_palm in ((-1.0, rest_r), (1.0, rest_l))), 45, 45),
         Key(times.contact, contact, catch - r * a, catch + r * a, 45, 45),
-        Key(times.absorbed, rest + 0.85 * (contact - rest), absorbed - r * a, absorbed + r * a, 50, 50),
+        Key(times.absorbed, absorbing, absorbed - r * a, absorbed + r * a, 50, 50),
         Key(times.kept, rest + 0.3 * (contact - rest) * [1, 1, 1, 1, 1, 0], kept - r * a, kept + r * a, 60, 60),
-        Key(lift, 0.5 * (rest + windup), np.array([-40.0, 140.0, 18.0]), np.array([22.0, 125.0, 30.0]), 60, 50),
-        Key(wound, windup, np.array(WINDUP_HAND) + [0.0, style.windup_height, 0.0], np.array([22.0, 135.0, 30.0]), 60, 75),
-        Key(times.released, np.array([3.0, STAND_HEIGHT - 3.0, 4.0, 0.25 + style.lean, -0.03, 0.30]), np.array(RELEASE_HAND),
-            np.array([18.0, 105.0, 15.0]), 75, 85),
-        Key(times.followed, np.array([2.0, STAND_HEIGHT - 4.0, 3.0, 0.35 + style.lean, 0.0, 0.25]), np.array([8.0, 100.0, 30.0]),
-            np.array([20.0, 95.0, 5.0]), 80, 80),
-        Key(times.settled, rest, rest_r, rest_l, 80, 80),
     ]
+    for (time, posture, left_swivel), reach, swivel, left_reach in zip(throw, THROW_REACH, THROW_SWIVEL, LEFT_THROW, strict=True):
+        palm = posture_shoulder(posture, -1.0) + reach
+        r_chest, p_chest = chest_frame_of(posture)
+        left = shoulder_position(r_chest, p_chest, 1.0) + r_chest @ left_reach
+        if time == wound:
+            palm = palm + [0.0, style.windup_height, 0.0]
+        keys.append(Key(time, posture, palm, left, left_swivel, swivel))
+    # the lift is on the throwing palm's arc from the chest to the wind-up
+    kept_key, lift_key, wound_key = keys[KEPT_KEY], keys[KEPT_KEY + 1], keys[KEPT_KEY + 2]
+    keys[KEPT_KEY + 1] = replace(lift_key, right_palm=arc_point(kept_key.posture, kept_key.right_palm, wound_key.posture,
+                                                                wound_key.right_palm, lift_key.posture, -1.0,
+                                                                (lift - times.kept) / (wound - times.kept)))
+    keys.append(Key(times.settled, rest, rest_r, rest_l, 80, 80))
     if times.end > times.settled:
         keys.append(replace(keys[-1], time=times.end))
     return keys
+
+
+def arc_point(posture_a: np.ndarray, palm_a: np.ndarray, posture_b: np.ndarray, palm_b: np.ndarray, posture: np.ndarray,
+              side: float, share: float) -> np.ndarray:
+    """A palm (3,) a ``share`` of the way along the arc about its shoulder from palm_a (in posture_a) to palm_b (in posture_b):
+    the direction from the shoulder slerped, the distance interpolated, about the shoulder of ``posture``."""
+    rel_a = palm_a - posture_shoulder(posture_a, side)
+    rel_b = palm_b - posture_shoulder(posture_b, side)
+    d_a, d_b = np.linalg.norm(rel_a), np.linalg.norm(rel_b)
+    u_a, u_b = rel_a / d_a, rel_b / d_b
+    omega = float(np.arccos(np.clip(np.dot(u_a, u_b), -1.0, 1.0)))
+    u = u_a if omega < 1e-9 else (np.sin((1 - share) * omega) * u_a + np.sin(share * omega) * u_b) / np.sin(omega)
+    return posture_shoulder(posture, side) + ((1 - share) * d_a + share * d_b) * u
+
+
+def within_reach(ball: np.ndarray, half_gap: np.ndarray, posture: np.ndarray, margin: float = 2.0) -> np.ndarray:
+    """The ball centre (3,), moved toward the shoulders' midpoint until both palms (ball ∓ half_gap) are within the arms'
+    exact reach (full reach − ARM_SOFT_REACH − margin) of their shoulders in ``posture``."""
+    limit = UPPER_ARM + FOREARM + HAND - ARM_SOFT_REACH - margin
+    right, left = posture_shoulder(posture, -1.0), posture_shoulder(posture, 1.0)
+    centre = 0.5 * (right + left)
+    for _ in range(20):
+        over = max(np.linalg.norm(ball - half_gap - right), np.linalg.norm(ball + half_gap - left)) - limit
+        if over <= 0:
+            break
+        ball = ball + min(over + 0.1, np.linalg.norm(centre - ball)) * unit(centre - ball)
+    return ball
 
 
 def absorb_point(catch: np.ndarray, velocity: np.ndarray, style: Style) -> np.ndarray:
@@ -335,24 +412,87 @@ def body_posture(keys: list[Key], style: Style, t: np.ndarray) -> np.ndarray:
     return posture
 
 
-def palm_tracks(keys: list[Key], catch: np.ndarray, velocity: np.ndarray, style: Style) -> tuple[Track, Track]:
-    """The right and left palm tracks; both palms stay on the ball from contact to the end of keep.
+#: The chest's forward axis: palm directions about a shoulder are stored as rotation vectors that turn it onto them.
+FORWARD = np.array([0.0, 0.0, 1.0])
 
-    At contact both move at half the mean absorbing velocity, and through absorb and keep the left palm
-    takes the right one's knot velocities; at release the right palm moves at (0, 80, throw_speed) cm/s.
+
+def direction_rotvec(u: np.ndarray) -> np.ndarray:
+    """The rotation vector (3,) of the shortest rotation taking FORWARD onto the unit vector u (undefined only straight back)."""
+    axis = cross(FORWARD, u)
+    s = float(np.linalg.norm(axis))
+    return axis / s * np.arctan2(s, float(np.dot(FORWARD, u))) if s > 1e-12 else np.zeros(3)
+
+
+def smooth_window(t: np.ndarray, rise: tuple[float, float], fall: tuple[float, float]) -> np.ndarray:
+    """(F,) weights: 0 before rise[0], smoothstep up to 1 at rise[1], 1 until fall[0], smoothstep down to 0 at fall[1]."""
+    def step(x: np.ndarray) -> np.ndarray:
+        x = np.clip(x, 0.0, 1.0)
+        return x * x * (3 - 2 * x)
+    return step((t - rise[0]) / (rise[1] - rise[0])) * (1 - step((t - fall[0]) / (fall[1] - fall[0])))
+
+
+class PalmPath:
+    """One palm's path (F, 3) through its keys, as an arm moves: an arc about the shoulder.
+
+    About the shoulder, in the chest's frame, the palm is at distance d(t) in direction
+    exp(ρ(t)) · forward, with d and the rotation vector ρ keyframe tracks through the keys (the chest
+    frame includes the sway, so the keys are met exactly). The shoulder turns the arm and the elbow
+    only bends as fast as d changes, so no joint spins when a palm passes near its shoulder. While both
+    palms hold the ball (contact to the end of keep) the palm follows its straight keyframe track
+    instead, blended in over the catch phase and out by the lift (smoothstep weights).
+    ``release=(key, speed)`` pins the direction's angular speed there to speed/d (the throw).
+    """
+
+    def __init__(self, keys: list[Key], side: float, style: Style, held: Track, release: tuple[int, float] | None = None) -> None:
+        self.keys, self.side, self.style, self.held = keys, side, style, held
+        knots = np.array([k.time for k in keys])
+        rel = []
+        for k, posture in zip(keys, body_posture(keys, style, knots)):
+            r_chest, p_chest = chest_frame_of(posture)
+            palm = k.left_palm if side > 0 else k.right_palm
+            rel.append(r_chest.T @ (palm - shoulder_position(r_chest, p_chest, side)))
+        rel = np.array(rel)
+        dist = np.linalg.norm(rel, axis=1)
+        self.distance = Track(knots, dist[:, None])
+        self.direction = Track(knots, [direction_rotvec(u) for u in rel / dist[:, None]])
+        if release is not None:
+            i, speed = release
+            self.direction.velocities[i] = unit(self.direction.velocities[i]) * speed / dist[i]
+            self.distance.velocities[i] = 0.0
+        self.window = ((keys[CONTACT_KEY - 1].time, keys[CONTACT_KEY].time), (keys[KEPT_KEY].time, keys[KEPT_KEY + 1].time))
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        rel = self.distance(t) * Rotation.from_rotvec(self.direction(t)).apply(FORWARD)
+        r_chest, p_chest = chest_frame_of(body_posture(self.keys, self.style, t))
+        about = shoulder_position(r_chest, p_chest, self.side) + rotate(r_chest, rel)
+        w = smooth_window(t, *self.window)[:, None]
+        return w * self.held(t) + (1 - w) * about
+
+    def velocity(self, t: float, h: float = 1e-4) -> np.ndarray:
+        """The palm's velocity (3,) at time t (central difference)."""
+        p = self(np.array([t - h, t + h]))
+        return (p[1] - p[0]) / (2 * h)
+
+
+def palm_tracks(keys: list[Key], catch: np.ndarray, velocity: np.ndarray, style: Style) -> tuple[PalmPath, PalmPath]:
+    """The right (throwing) and left palm paths; both palms stay on the ball from contact to the end of keep.
+
+    Holding the ball, both move at half the mean absorbing velocity at contact, the left palm takes the
+    right one's knot velocity at the absorb key, and both come to rest at the chest at the end of keep.
     """
     knots = [k.time for k in keys]
     contact, absorbed = keys[CONTACT_KEY], keys[CONTACT_KEY + 1]
-    v_contact = 0.5 * (absorb_point(catch, velocity, style) - catch) / (absorbed.time - contact.time)
-    right = Track(knots, [k.right_palm for k in keys],
-                  pinned={CONTACT_KEY: v_contact, RELEASE_KEY: np.array([0.0, 80.0, style.throw_speed])})
-    left = Track(knots, [k.left_palm for k in keys], pinned={CONTACT_KEY: v_contact})
+    v_contact = 0.5 * (0.5 * (absorbed.right_palm + absorbed.left_palm) - catch) / (absorbed.time - contact.time)
+    pinned = {CONTACT_KEY: v_contact, KEPT_KEY: np.zeros(3)}  # the ball gathered at the chest before the throw
+    right = Track(knots, [k.right_palm for k in keys], pinned=pinned)
+    left = Track(knots, [k.left_palm for k in keys], pinned=pinned)
     for k in (CONTACT_KEY + 1, CONTACT_KEY + 2):
         left.velocities[k] = right.velocities[k]
-    return right, left
+    return PalmPath(keys, -1.0, style, right, (RELEASE_KEY, style.throw_speed)), PalmPath(keys, 1.0, style, left)
 
 
-def ball_path(catch: np.ndarray, velocity: np.ndarray, right_palm: Track, t: np.ndarray, contact_frame: int,
+def ball_path(catch: np.ndarray, velocity: np.ndarray, right_palm: PalmPath, t: np.ndarray, contact_frame: int,
               release_frame: int, times: PhaseTimes, style: Style) -> np.ndarray:
     """The ball's centre (F, 3) at times t (F,).
 
@@ -366,73 +506,139 @@ def ball_path(catch: np.ndarray, velocity: np.ndarray, right_palm: Track, t: np.
     ball = np.empty((len(t), 3))
     ball[:contact_frame] = ballistic(catch, velocity, np.maximum(t[:contact_frame], thrown) - times.contact, GRAVITY)
     ball[contact_frame:release_frame] = hand[contact_frame:release_frame] + offset
-    ball[release_frame:] = ballistic(hand[release_frame - 1] + offset, right_palm.velocities[RELEASE_KEY],
+    ball[release_frame:] = ballistic(hand[release_frame - 1] + offset, right_palm.velocity(times.released),
                                      t[release_frame:] - t[release_frame - 1], GRAVITY)
     return ball
 
 
+def chest_frame(root: np.ndarray, pitch: np.ndarray, roll: np.ndarray, yaw: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(R_hips, R_spine, R_chest (..., 3, 3), p_chest (..., 3)) for root positions (..., 3) and angles (...,) in rad.
+
+    The hips take a quarter of the roll, 0.3 of the pitch and 0.4 of the yaw, each of the three spine joints
+    (LowerBack, Spine, Spine1) a third of the rest; p_chest is Spine1's end.
+    """
+    r_hips = euler_to_matrix(np.stack([0.25 * roll, 0.3 * pitch, 0.4 * yaw], axis=-1) * 180 / np.pi, "ZXY")
+    spine = euler_to_matrix(np.stack([0.75 * roll / 3, 0.7 * pitch / 3, 0.2 * yaw], axis=-1) * 180 / np.pi, "ZXY")
+    r_chest, p_chest = r_hips, np.asarray(root, dtype=float)
+    for off in (10.0, 14.0, 14.0):
+        p_chest = p_chest + off * r_chest[..., :, 1]
+        r_chest = r_chest @ spine
+    return r_hips, spine, r_chest, p_chest
+
+
+def rotate(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R v for rotations (..., 3, 3) and vectors (..., 3) or (3,)."""
+    return np.einsum("...ij,...j->...i", r, v)
+
+
+def shoulder_position(r_chest: np.ndarray, p_chest: np.ndarray, side: float) -> np.ndarray:
+    """The shoulder joint (..., 3) of the left (side 1) or right (side −1) arm."""
+    return p_chest + rotate(r_chest, np.array([17.0 * side, 10.0, 0.0]))
+
+
+def chest_frame_of(posture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_chest, p_chest) of torso postures (..., 6) [Px, Py, Pz, pitch, roll, yaw] (the pelvis not lowered)."""
+    _, _, r_chest, p_chest = chest_frame(posture[..., :3], posture[..., 3], posture[..., 4], posture[..., 5])
+    return r_chest, p_chest
+
+
+def posture_shoulder(posture: np.ndarray, side: float) -> np.ndarray:
+    """The shoulder (..., 3) of the left (1) or right (−1) arm in torso postures (..., 6)."""
+    return shoulder_position(*chest_frame_of(posture), side)
+
+
+def elbow_poles(keys: list[Key], side: float) -> np.ndarray:
+    """Elbow directions (K, 3) at the keys in the chest's frame, from the keys' swivels, palms and torso postures."""
+    poles = []
+    for k in keys:
+        r_chest, p_chest = chest_frame_of(k.posture)
+        palm, swivel = (k.left_palm, k.left_swivel) if side > 0 else (k.right_palm, k.right_swivel)
+        poles.append(r_chest.T @ elbow_direction(palm - shoulder_position(r_chest, p_chest, side), side, np.radians(swivel)))
+    return np.array(poles)
+
+
+#: Where the performer looks once the ball is caught: the thrower, ahead (cm).
+THROW_TARGET = (0.0, 150.0, 400.0)
+
+
+def gaze_points(ball: np.ndarray, times: PhaseTimes, t: np.ndarray) -> np.ndarray:
+    """The point looked at (F, 3): the ball until the end of keep, then, turning smoothly (smoothstep over the
+    first half of the throw), the thrower."""
+    s = np.clip((t - times.kept) / (0.5 * (times.released - times.kept)), 0.0, 1.0)[:, None]
+    w = s * s * (3 - 2 * s)
+    return (1 - w) * ball + w * np.array(THROW_TARGET)
+
+
 @dataclass(frozen=True)
 class FrameTargets:
-    """What the body must do in one frame: torso posture (6,), ankle, palm targets (3,) each, elbow swivels (rad), gaze point."""
+    """What the body must do, frame by frame: torso postures (F, 6), ankle and palm targets (F, 3), elbow directions
+    (F, 3) in the chest's frame, gaze points (F, 3)."""
 
     posture: np.ndarray
     left_ankle: np.ndarray
     right_ankle: np.ndarray
     left_palm: np.ndarray
     right_palm: np.ndarray
-    left_swivel: float
-    right_swivel: float
+    left_elbow: np.ndarray
+    right_elbow: np.ndarray
     gaze: np.ndarray
 
 
-def solve_pose(target: FrameTargets) -> tuple[np.ndarray, np.ndarray, bool]:
-    """The local joint rotations (J, 3, 3) and root position (3,) that meet one frame's targets; and whether both palms reach.
+def transpose(r: np.ndarray) -> np.ndarray:
+    """Rᵀ of rotations (..., 3, 3)."""
+    return np.swapaxes(r, -1, -2)
 
-    The hips take a quarter of the roll, 0.3 of the pitch and 0.4 of the yaw, the three spine joints
-    share the rest; the pelvis is lowered if a leg could not reach its ankle. Neck1 and Head share 60 %
-    of the turn toward the gaze point; arms and legs are two-bone IK (elbows by swivel, knees forward).
+
+def solve_poses(target: FrameTargets) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local joint rotations (F, J, 3, 3) and root positions (F, 3) that meet the targets, and whether both palms reach (F,).
+
+    The torso bends as ``chest_frame`` says; the pelvis is lowered (twice, by the larger excess) if a leg
+    could not reach its ankle. Neck1 and Head each take half of 60 % of the shortest turn of the chest's
+    forward axis toward the gaze point; arms and legs are two-bone IK (elbows toward their directions,
+    knees forward).
     """
-    local = np.zeros((len(NAMES), 3, 3))
-    px, py, pz, pitch, roll, yaw = target.posture
-    r_hips = euler_to_matrix(np.array([0.25 * roll, 0.3 * pitch, 0.4 * yaw]) * 180 / np.pi, "ZXY")
-    ankles = ((1, target.left_ankle), (-1, target.right_ankle))
+    n = len(target.posture)
+    local = np.zeros((n, len(NAMES), 3, 3))
+    px, py, pz, pitch, roll, yaw = target.posture.T
+    r_hips = euler_to_matrix(np.stack([0.25 * roll, 0.3 * pitch, 0.4 * yaw], axis=-1) * 180 / np.pi, "ZXY")
+    legs = ((1.0, target.left_ankle), (-1.0, target.right_ankle))
     for _ in range(2):  # keep both legs within reach by lowering the pelvis if needed
-        pelvis = np.array([px, py, pz])
-        excess = max(np.linalg.norm(pelvis + r_hips @ [9 * s, -3, 0] - ankle) - (THIGH + SHIN - 0.6) for s, ankle in ankles)
-        if excess > 0:
-            py -= excess
-    root = np.array([px, py, pz])
-    local[J["Hips"]] = r_hips
-    spine = euler_to_matrix(np.array([0.75 * roll / 3, 0.7 * pitch / 3, 0.2 * yaw]) * 180 / np.pi, "ZXY")
-    r_chest, p_chest = r_hips, root.copy()
-    for name, off in (("LowerBack", 10.0), ("Spine", 14.0), ("Spine1", 14.0)):
-        p_chest = p_chest + r_chest @ [0.0, off, 0.0]
-        r_chest = r_chest @ spine
-        local[J[name]] = spine
-    p_neck = p_chest + r_chest @ [0.0, 20.0, 0.0]
-    look = r_chest.T @ unit(target.gaze - p_neck)
-    turn = Rotation.align_vectors([look], [[0.0, 0.0, 1.0]])[0].as_rotvec() * 0.6
+        pelvis = np.stack([px, py, pz], axis=-1)
+        excess = np.max([np.linalg.norm(pelvis + rotate(r_hips, np.array([9.0 * s, -3.0, 0.0])) - ankle, axis=-1)
+                         for s, ankle in legs], axis=0) - (THIGH + SHIN - 0.6)
+        py = py - np.maximum(excess, 0.0)
+    root = np.stack([px, py, pz], axis=-1)
+    r_hips, spine, r_chest, p_chest = chest_frame(root, pitch, roll, yaw)
+    local[:, J["Hips"]] = r_hips
+    for name in ("LowerBack", "Spine", "Spine1"):
+        local[:, J[name]] = spine
+    p_neck = p_chest + 20.0 * r_chest[..., :, 1]
+    look = rotate(transpose(r_chest), unit(target.gaze - p_neck))
+    axis = cross(FORWARD, look)
+    sin = np.linalg.norm(axis, axis=-1, keepdims=True)
+    turn = np.where(sin > 1e-12, axis / np.where(sin > 1e-12, sin, 1.0), 0.0) * np.arctan2(sin, look[:, 2:3]) * 0.6
     half = Rotation.from_rotvec(turn / 2).as_matrix()
-    local[J["Neck"]] = np.eye(3)
-    local[J["Neck1"]] = half
-    local[J["Head"]] = half
-    reached = True
-    for side, palm, swivel, name in ((1, target.left_palm, target.left_swivel, "Left"),
-                                     (-1, target.right_palm, target.right_swivel, "Right")):
-        shoulder = p_chest + r_chest @ [17.0 * side, 10.0, 0.0]
-        up, lo, ok = two_bone_ik(shoulder, palm, UPPER_ARM, FOREARM + HAND, elbow_direction(palm - shoulder, side, swivel),
-                                 np.array([side, 0.0, 0.0]), np.array([0.0, -side, 0.0]))
-        reached = reached and ok
-        local[J[f"{name}Arm"]] = r_chest.T @ up
-        local[J[f"{name}ForeArm"]] = up.T @ lo
-        local[J[f"{name}Hand"]] = np.eye(3)
+    local[:, J["Neck"]] = np.eye(3)
+    local[:, J["Neck1"]] = half
+    local[:, J["Head"]] = half
+    reached = np.ones(n, dtype=bool)
+    for side, palm, elbow, name in ((1, target.left_palm, target.left_elbow, "Left"),
+                                    (-1, target.right_palm, target.right_elbow, "Right")):
+        up, lo, ok = two_bone_ik(shoulder_position(r_chest, p_chest, side), palm, UPPER_ARM, FOREARM + HAND,
+                                 rotate(r_chest, elbow), np.array([side, 0.0, 0.0]), np.array([0.0, -side, 0.0]),
+                                 soft=ARM_SOFT_REACH)
+        reached &= ok
+        local[:, J[f"{name}Arm"]] = transpose(r_chest) @ up
+        local[:, J[f"{name}ForeArm"]] = transpose(up) @ lo
+        local[:, J[f"{name}Hand"]] = np.eye(3)
     for side, ankle, name in ((1, target.left_ankle, "Left"), (-1, target.right_ankle, "Right")):
-        hip = root + r_hips @ [9.0 * side, -3.0, 0.0]
-        knee_pole = r_hips @ [0.1 * side, 0.0, 1.0]
+        hip = root + rotate(r_hips, np.array([9.0 * side, -3.0, 0.0]))
+        knee_pole = rotate(r_hips, np.array([0.1 * side, 0.0, 1.0]))
         up, lo, _ = two_bone_ik(hip, ankle, THIGH, SHIN, knee_pole, np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]))
-        local[J[f"{name}UpLeg"]] = r_hips.T @ up
-        local[J[f"{name}Leg"]] = up.T @ lo
-        local[J[f"{name}Foot"]] = lo.T @ rot_y(0.12 * side)
+        local[:, J[f"{name}UpLeg"]] = transpose(r_hips) @ up
+        local[:, J[f"{name}Leg"]] = transpose(up) @ lo
+        local[:, J[f"{name}Foot"]] = transpose(lo) @ rot_y(0.12 * side)
     return local, root, reached
 
 
@@ -440,8 +646,8 @@ def perform(catch: np.ndarray, velocity: np.ndarray, style: Style = Style(), fps
             source: str | None = None) -> Performance:
     """Perform one catch-and-throw of a ball arriving at ``catch`` (cm) with ``velocity`` (cm/s).
 
-    Phases → phase times → feet and keyframe table → posture, palm and swivel tracks → ball (and gaze)
-    → per-frame IK → continuous ZXY Euler angles, plus capture noise.
+    Phases → phase times → feet and keyframe table → posture, palm and elbow tracks → ball (and gaze)
+    → IK (all frames at once) → continuous ZXY Euler angles, plus capture noise.
     """
     catch = np.asarray(catch, dtype=float)
     velocity = np.asarray(velocity, dtype=float)
@@ -460,19 +666,12 @@ def perform(catch: np.ndarray, velocity: np.ndarray, style: Style = Style(), fps
     right_track, left_track = palm_tracks(keys, catch, velocity, style)
     right_palm, left_palm = right_track(t), left_track(t)
     knots = [k.time for k in keys]
-    left_swivel = np.radians(Track(knots, [k.left_swivel for k in keys])(t)[:, 0])
-    right_swivel = np.radians(Track(knots, [k.right_swivel for k in keys])(t)[:, 0])
+    left_elbow, right_elbow = (Track(knots, elbow_poles(keys, side))(t) for side in (1.0, -1.0))
     ball = ball_path(catch, velocity, right_track, t, contact_frame, release_frame, times, style)
-    gaze = np.where((np.arange(n) < release_frame)[:, None], ball, np.array([0.0, 150.0, 400.0]))
+    gaze = gaze_points(ball, times, t)
 
-    local = np.zeros((n, len(NAMES), 3, 3))
-    root_pos = np.empty((n, 3))
-    reached_contact = True
-    for f in range(n):
-        local[f], root_pos[f], reached = solve_pose(FrameTargets(posture[f], left_ankle[f], right_ankle[f], left_palm[f],
-                                                                 right_palm[f], left_swivel[f], right_swivel[f], gaze[f]))
-        if f == contact_frame:
-            reached_contact = reached
+    local, root_pos, reached = solve_poses(FrameTargets(posture, left_ankle, right_ankle, left_palm, right_palm, left_elbow,
+                                                        right_elbow, gaze))
 
     angles = np.concatenate([euler_continuous(local[:, j], "ZXY") for j in range(len(NAMES))], axis=1)
     if style.noise_deg or style.noise_cm:
@@ -482,4 +681,5 @@ def perform(catch: np.ndarray, velocity: np.ndarray, style: Style = Style(), fps
     skel = performer_skeleton()
     motion = Motion(skel, np.concatenate([root_pos, angles], axis=1), 1.0 / fps, f"{1.0 / fps:.7f}", source)
     hand_points = motion.end_site_positions()[:, [skel.end_site(h) for h in HAND_POINTS]]
-    return Performance(motion, segments, contact_frame, release_frame, ball, hand_points, catch, velocity, reached_contact)
+    return Performance(motion, segments, contact_frame, release_frame, ball, hand_points, catch, velocity,
+                       bool(reached[contact_frame]))
