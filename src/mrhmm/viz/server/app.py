@@ -1,4 +1,4 @@
-"""`mrhmm view`: serve the viewer page, the project's npm-installed three.js, and a JSON generation API.
+"""`mrhmm view`: serve the viewer page, three.js (the wheel's copy, or a checkout's npm-installed one), and a JSON API.
 
 GET  /api/model      the model's factors (training ranges, means), primitives, skeleton points and bones
 POST /api/generate   {"factors": {name: number}, "frames": int | null, "sequence": str | [str] | null,
@@ -33,16 +33,20 @@ WEB = Path(__file__).resolve().parent.parent / "web"
 MAX_FRAMES = 3000
 
 
+PACKAGE_THREE = Path(__file__).resolve().parent.parent / "three"  # the copy a wheel carries (setup.py puts it there)
+
+
 def find_three() -> Path:
-    """The npm-installed three.js package folder: $MRHMM_THREE, or node_modules/three above the cwd or this package."""
+    """The three.js files the viewer serves: the package's own copy (a wheel's), else $MRHMM_THREE, else
+    node_modules/three above the package's source (a checkout after `npm ci`). Never looked up from the current folder."""
     env = os.environ.get("MRHMM_THREE")
-    candidates = [Path(env)] if env else []
-    for start in (Path.cwd(), Path(__file__).resolve()):
-        candidates += [p / "node_modules" / "three" for p in [start, *start.parents]]
+    candidates = [PACKAGE_THREE] + ([Path(env)] if env else [])
+    candidates += [p / "node_modules" / "three" for p in Path(__file__).resolve().parents]
     for c in candidates:
         if (c / "build" / "three.module.js").is_file():
             return c
-    raise MrhmmError("three.js not found: run `npm install` in the mrhmm folder (make demo does), or set MRHMM_THREE")
+    raise MrhmmError("three.js not found: this mrhmm was installed without its viewer files; install the wheel "
+                     "(pip install mrhmm-*.whl), or in a source checkout run `npm ci` (make demo does), or set MRHMM_THREE")
 
 
 class ThreeFiles:
