@@ -7,7 +7,7 @@ import pytest
 
 from mrhmm import Corpus, ModelError, Motion, Segment, write_bvh, write_lab
 from mrhmm.io.corpus import write_takes_csv
-from mrhmm.model.train import Segments, TrainConfig, equal_split, fit, train
+from mrhmm.model.train import TrainConfig, TrainingChains, equal_split, fit, train
 from mrhmm.motion.features import fit_representation
 from mrhmm.motion.skeleton import Skeleton
 
@@ -67,7 +67,7 @@ def sample_segments(rng, H, var, stay, n_takes=120):
             take.append(n)
             states += ids
             chain.append(len(states))
-    seg = Segments(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
+    seg = TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states),
                    tuple(f"segment {g}" for g in range(len(take))))
     return seg, xi
 
@@ -127,7 +127,7 @@ def test_plain_hmm_and_switches(tmp_path, rng):
 
 def test_too_few_takes_for_the_regression_is_reported(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=2)
-    with pytest.raises(ModelError, match="singular.*--ridge.*--no-regression"):
+    with pytest.raises(ModelError, match="singular.*`ridge`.*`no_regression`"):
         train(corpus, TrainConfig(ridge=0.0, iterations=1))
     train(corpus, TrainConfig(ridge=0.1, iterations=1))  # the suggested remedy works
 
