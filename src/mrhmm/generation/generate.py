@@ -178,7 +178,8 @@ def check_finite(motion: Motion) -> Motion:
     ok = np.isfinite(motion.values) & (np.abs(motion.values) < 1e12)
     if not ok.all():
         f, c = map(int, np.argwhere(~ok)[0])
-        raise FactorError(f"the factors give a value of {motion.values[f, c]:.3g} at frame {f}, channel {c}: "
+        what = "not finite" if not np.isfinite(motion.values[f, c]) else "beyond 1e12"
+        raise FactorError(f"the factors give a value of {motion.values[f, c]:.3g} ({what}) at frame {f}, channel {c}: "
                           "too far outside the training range to generate")
     return motion
 
