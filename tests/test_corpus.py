@@ -1,5 +1,9 @@
 """Corpus folders: loading, validation errors that name the file and line."""
 
+import hashlib
+import tomllib
+from pathlib import Path
+
 import numpy as np
 import pytest
 from _helpers import make_corpus
@@ -54,3 +58,34 @@ def test_skeleton_mismatch(tmp_path, rng):
     edit(d / "t2.bvh", "JOINT J1", "JOINT Other")
     with pytest.raises(CorpusError, match="t2.bvh: its skeleton"):
         Corpus.load(d)
+
+
+def test_corpus_moved_to_another_folder_trains_the_same_model(tmp_path):
+    """#16: corpus.toml records no absolute source paths, and a moved corpus trains the same model."""
+    import shutil
+
+    from mrhmm.io.importer import import_corpus
+    from mrhmm.model.train import TrainConfig, train
+    from mrhmm.sim import write_corpus
+
+    sim = write_corpus(tmp_path / "capture" / "sim", n_takes=4, seed=3)
+    bvhs = sorted(sim.glob("take*.bvh"))
+    imported = import_corpus([*bvhs[:1], f"{bvhs[1]}:5-60"], tmp_path / "here" / "mine", labels=None)
+    meta = tomllib.loads((imported / "corpus.toml").read_text())
+    assert str(tmp_path) not in (imported / "corpus.toml").read_text()
+    for src, piece in zip(meta["sources"], bvhs[:2]):
+        assert (imported / src["path"]).resolve() == piece.resolve() and src["name"] == piece.name
+        assert src["sha256"] == hashlib.sha256(piece.read_bytes()).hexdigest()
+    assert meta["sources"][1]["frames"] == "5-60"
+
+    cfg = TrainConfig(iterations=3)
+    before = tmp_path / "before.npz"
+    train(Corpus.load(sim), cfg).save(before)
+    (tmp_path / "elsewhere" / "deeper").mkdir(parents=True)
+    moved = Path(shutil.move(sim, tmp_path / "elsewhere" / "deeper" / "sim"))
+    after = tmp_path / "after.npz"
+    train(Corpus.load(moved), cfg).save(after)
+    with np.load(before) as a, np.load(after) as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -79,11 +81,26 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         f"unit_cm = {unit_cm:g}",
         f"joints = {json.dumps(joints or 'all')}",
         f"drop_first = {str(drop_first).lower()}",
-        "sources = [" + ", ".join(json.dumps(str(p)) for p in paths) + "]",  # JSON strings are TOML basic strings
         "",
+        *source_tables(pieces, out),
     ])
     write_files(files)  # all or nothing; takes.csv last
     return out
+
+
+def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path) -> list[str]:
+    """corpus.toml's ``[[sources]]``: each imported file by its path relative to the corpus folder (never the absolute
+    path of the machine it ran on), its name, SHA-256 and the frames taken, so a copied corpus still says where it came from.
+    """
+    lines = []
+    for p, span in pieces:
+        rel = Path(os.path.relpath(p.resolve(), out.resolve())).as_posix()
+        lines += ["[[sources]]  # relative to this folder", f"path = {json.dumps(rel)}", f"name = {json.dumps(p.name)}",
+                  f'sha256 = "{hashlib.sha256(p.read_bytes()).hexdigest()}"']  # JSON strings are TOML basic strings
+        if span is not None:
+            lines.append(f'frames = "{span[0]}-{span[1]}"')
+        lines.append("")
+    return lines
 
 
 def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
