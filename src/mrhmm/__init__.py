@@ -6,7 +6,10 @@ The public API is the pipeline, stage by stage (each stage is a subpackage; see 
   :func:`read_lab`, :func:`write_lab`, :func:`format_lab`, :class:`Segment`, :class:`Corpus`, :class:`Take`
 * the body (``mrhmm.motion``): :class:`Motion`
 * the model (``mrhmm.model``): :class:`TrainConfig`, :func:`train`, :class:`Model`
-* generation (``mrhmm.generation``): :func:`generate`, :func:`generate_detailed`, :class:`Generation`, :func:`mlpg`
+* generation (``mrhmm.generation``): :func:`generate`, :func:`generate_detailed`, :class:`Generation`, :func:`mlpg`,
+  and kinematic constraints for them: :func:`pin`, :class:`PointConstraint` (``mrhmm.generation.constrained``).
+  ``mrhmm.generate`` is the catch layer's: for a model whose factors are a catch, it generates under the catch's
+  contact, holding and planted-feet constraints unless ``constraints=False``.
 * errors: :class:`MrhmmError` and its kinds
 
 The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: a generation with the ball's
@@ -18,9 +21,11 @@ from . import (
     catch,  # the task layer, as mrhmm.catch (it builds on the stages below, which never import it)
 )
 from ._outputs import writing
+from .catch.generate import generate
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
-from .generation.generate import Generation, generate, generate_detailed
+from .generation.constrained import PointConstraint, pin
+from .generation.generate import Generation, generate_detailed
 from .generation.mlpg import mlpg
 from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
 from .io.corpus import Corpus, Take
@@ -33,6 +38,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
-    "MrhmmError", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
-    "parse_bvh", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "writing",
+    "MrhmmError", "PointConstraint", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
+    "parse_bvh", "pin", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "writing",
 ]

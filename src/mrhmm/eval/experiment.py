@@ -1,8 +1,10 @@
 """Evaluation: does the generated person catch the ball? Held-out takes, unseen balls, baselines, a report.
 
 Methods compared on the same cases, with the same metrics (the registry METHODS; one entry a method):
-* MRHMM: the model under test (regression on the factors; basis, ridges and states as trained);
-* MRHMM + contact IK: the same, with the arms corrected so the hands meet the ball (mrhmm.contact);
+* MRHMM: the model under test (regression on the factors; basis, ridges and states as trained), generated as by
+  default: under the catch's constraints (contact, holding, planted feet; generation.constrained);
+* MRHMM unconstrained: the same model with the paper's plain MLPG (``--no-constraints``): the model's own accuracy,
+  which REFERENCE pairs with every other method;
 * plain HMM: the same training without regression (ξ = [1]), with the MRHMM's state counts;
 * nearest take: the training take with the closest standardised factors, time-warped primitive by
   primitive to the target's lengths;
@@ -11,8 +13,8 @@ Methods compared on the same cases, with the same metrics (the registry METHODS;
 * RBF interpolation, contextual ProMP, GP regression: the practitioners' methods over time-normalised takes
   (eval.baselines), each with its one setting chosen by leave-one-take-out on the training takes only.
 Every method is given the reference's primitive lengths. Metrics: joint-position RMSE (cm, forward kinematics),
-joint-angle RMSE (degrees, wrapped), hand-point-to-ball distance at the contact frame (the first frame of ``keep``),
-mean absolute jerk, foot skating (metrics.foot_skating), and contact-time error when the durations come from the
+joint-angle RMSE (degrees, wrapped), hand-point-to-ball distance at the contact frame (the first frame of ``keep``), the palms' gap from the held
+ball through ``keep``, mean absolute jerk, foot skating (metrics.foot_skating), and contact-time error when the durations come from the
 model. Per case the MRHMM is paired with every other method: on how many cases its error is lower.
 """
 
@@ -23,7 +25,6 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from ..catch.contact import correct_contact
 from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball
 from ..catch.generate import generate_catch
 from ..errors import MrhmmError
@@ -70,14 +71,9 @@ class Trained:
         return cls(mr, plain, takes, k, regs)
 
 
-def _generated(model: Model, case: Case):
+def _generated(model: Model, case: Case, constraints: bool = False):
     return generate_catch(model, dict(zip(model.factor_names, case.factors)), sequence=case.sequence,
-                          primitive_frames=case.lengths, allow_extrapolation=True)
-
-
-def _contact_ik(tr: Trained, case: Case) -> Motion:
-    gen = _generated(tr.mr, case)
-    return correct_contact(gen.motion, gen.segments, catch_of(tr.mr.factor_names, case.factors)[0])
+                          primitive_frames=case.lengths, allow_extrapolation=True, constraints=constraints)
 
 
 @dataclass(frozen=True)
@@ -92,14 +88,14 @@ class Method:
 
 #: the methods compared, in table order; REFERENCE is paired against every other one
 METHODS: list[Method] = [
-    Method("MRHMM", lambda tr, c: _generated(tr.mr, c).motion, lambda tr: tr.mr),
-    Method("MRHMM + contact IK", _contact_ik),
+    Method("MRHMM", lambda tr, c: _generated(tr.mr, c, constraints=True).motion, lambda tr: tr.mr),
+    Method("MRHMM unconstrained", lambda tr, c: _generated(tr.mr, c).motion),
     Method("plain HMM", lambda tr, c: _generated(tr.plain, c).motion, lambda tr: tr.plain),
     Method("nearest take", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, 1)),
     Method("k-NN blend", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, min(tr.k, len(tr.takes)))),
     *[Method(name, lambda tr, c, name=name: tr.regressors[name].motion(c.factors, c.lengths)) for name in REGRESSORS],
 ]
-REFERENCE = "MRHMM"
+REFERENCE = "MRHMM unconstrained"  # the model itself, without contact or foot corrections (the issue #14 comparison)
 
 
 def method_names() -> list[str]:
@@ -110,12 +106,13 @@ def run_methods(case: Case, trained: Trained, unit_cm: float) -> dict:
     """Every method's Scores on one case, and the contact-time error (frames) of each duration model's own timing."""
     catch, _ = catch_of(trained.mr.factor_names, case.factors)
     out: dict = {}
+    keep = (case.contact, case.contact + case.lengths[case.sequence.index("keep")]) if "keep" in case.sequence else None
     for method in METHODS:
-        out[method.name] = score(method.motion(trained, case), case.reference, case.contact, catch, unit_cm)
+        out[method.name] = score(method.motion(trained, case), case.reference, case.contact, catch, unit_cm, keep)
         if method.timing is not None:
             model = method.timing(trained)
             free = generate_catch(model, dict(zip(model.factor_names, case.factors)), sequence=case.sequence,
-                                  allow_extrapolation=True)
+                                  allow_extrapolation=True, constraints=False)
             out[f"{method.name} contact-time error (frames)"] = (float(free.contact_frame - case.contact)
                                                                  if free.contact_frame is not None else None)
     return out
@@ -248,7 +245,7 @@ def _leave_one_take_out(corpus: Corpus, config: TrainConfig, k: int, unit: float
         res["case"], res["factors"] = case.name, case.factors.tolist()
         loto.append(res)
         loto_settings.append(_settings(trained))
-        loto_joint.append(per_joint_rmse(_generated(trained.mr, case).motion, case.reference, unit))
+        loto_joint.append(per_joint_rmse(_generated(trained.mr, case, constraints=True).motion, case.reference, unit))
     return {"loto": {"cases": loto, "mean": summarise(loto), "settings": loto_settings},
             "joints": list(corpus.takes[0].motion.normalized().skeleton.names),
             "per_joint_rmse_cm": np.mean(loto_joint, axis=0).tolist()}

@@ -52,6 +52,18 @@ def settings_text(settings: dict) -> str:
             out.append(f"* {name}: {r['setting']} (" + (f"leave-one-take-out joint RMSE, cm: {tried})" if tried else
                                                         "too few takes to choose: the first setting)"))
     return "\n".join(out)
+def catch_table(cases: list[dict]) -> str:
+    """The catch's own measures per method over ``cases``: hands to ball at contact (median, 95th percentile), the held
+    ball's worst gap through keep (metrics.hold_gap) and foot skating (mean and worst case, cm/frame)."""
+    lines = ["| method | hands to ball at contact, median / p95 (cm) | held ball gap, worst frame of keep, worst case (cm) "
+             "| foot skating, mean / worst case (cm/frame) |", "|---|---|---|---|"]
+    for m in method_names():
+        c = [r[m].contact_cm for r in cases]
+        lines.append(f"| {m} | {np.median(c):.2f} / {np.percentile(c, 95):.2f} | {max(r[m].hold_gap_cm for r in cases):.2f} | "
+                     f"{np.mean([r[m].foot_skating for r in cases]):.3f} / {max(r[m].foot_skating for r in cases):.3f} |")
+    sk = [r["MRHMM"].foot_skating_reference for r in cases]
+    lines.append(f"| *recorded / ground truth* | 0 | 0 | {np.mean(sk):.3f} / {max(sk):.3f} |")
+    return "\n".join(lines)
 
 
 def _jsonable(obj):
@@ -74,18 +86,19 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
     n = report["takes"]
     md = [f"# mrhmm evaluation: {report['corpus']}", "",
           f"{n} takes, {report['frames']} frames. Methods: MRHMM (mrhmm's defaults: basis, ridges and states per primitive "
-          "chosen by leave-one-take-out on the training takes), the plain HMM without regression, the nearest take "
+          "chosen by leave-one-take-out on the training takes; generated under the catch's contact, holding and planted-feet "
+          "constraints), MRHMM unconstrained (the paper's plain MLPG from the same model), the plain HMM without regression, the nearest take "
           f"time-warped primitive by primitive, the inverse-distance blend of the {report['k']} nearest takes, and the "
           "practitioners' methods over takes time-normalised at their label boundaries: RBF interpolation (scipy, "
           "degree-1 polynomial), contextual ProMP (movement_primitives weights conditioned on the factors by their joint "
           "Gaussian) and GP regression (scikit-learn). Each baseline's one setting (RBF kernel, ProMP weights per channel, "
           "GP kernel) is chosen by leave-one-take-out on the training takes only, never on the test cases. Every method "
           "is given the reference's primitive lengths (so frames align); the contact-time error is measured separately "
-          "with the model's own durations. The last column: on how many cases the MRHMM's joint RMSE / hands-to-ball "
+          "with the model's own durations. The last column: on how many cases the unconstrained MRHMM's joint RMSE / hands-to-ball "
           "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE).", ""]
     if "loto" in report:
         md += ["## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.",
-               "", table(report["loto"]["mean"]), ""]
+               "", table(report["loto"]["mean"]), "", catch_table(report["loto"]["cases"]), ""]
     if "unseen" in report:
         md += ["Settings chosen on all takes (for the unseen balls):", "", settings_text(report["unseen"]["settings"]), ""]
     if n < 8 and "loto" in report:
@@ -98,7 +111,9 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
         md += ["## Unseen balls", "",
                f"{len(ins['cases'])} balls inside the training range, drawn like the session's; the reference is the simulated "
                "performer's noise-free catch of the same ball. Models trained on all takes.", "", table(ins["mean"]), "",
-               f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), ""]
+               catch_table(ins["cases"]), "",
+               f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), "",
+               catch_table(outs["cases"]), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
     write_files({out / "metrics.json": json.dumps(_jsonable(report), indent=1), out / "report.md": "\n".join(md)})  # together
     return out / "report.md"

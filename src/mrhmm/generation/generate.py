@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
-from dataclasses import dataclass
+import warnings as _warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from itertools import pairwise
 from pathlib import Path
 
@@ -16,11 +17,18 @@ from ..io.bvh import format_bvh
 from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
+from .constrained import PointConstraint, solve_constrained
 from .durations import state_durations
 from .mlpg import mlpg
 
+#: What ``generate``/``generate_detailed`` take as constraints: PointConstraints, or a function that builds them from the
+#: unconstrained Generation (its motion and segments; a task layer uses this, e.g. mrhmm.catch's contact and feet).
+Constraints = Sequence[PointConstraint] | Callable[["Generation"], Sequence[PointConstraint]]
+
 #: The longest motion generated unless asked otherwise (an hour at 30 fps; 100,000 frames take ~7 s and 0.7 GB).
 MAX_FRAMES = 108_000
+#: The longest motion generated under constraints (their solve holds P⁻¹ at every constrained frame: T × frames × dims).
+MAX_CONSTRAINED_FRAMES = 1000
 
 
 @dataclass(frozen=True, eq=False)
@@ -29,7 +37,10 @@ class Generation:
 
     motion: the generated Motion (F frames); segments: its primitives with their frame ranges;
     durations: (K,) frames per state of the sequence; factors: the factor values used, by name;
-    warnings: range warnings; mahalanobis: the factors' distance from the training takes.
+    warnings: range warnings (and constraints that could not be met); mahalanobis: the factors' distance from the
+    training takes; constraints: the kinematic constraints the motion was generated under (empty: plain MLPG);
+    remaining: (n,) each constraint's remaining distance in the motion's length unit; unconstrained: the plain MLPG
+    motion when constraints were applied.
     A task layer may subclass it to carry more (``mrhmm.catch.CatchGeneration`` adds the ball).
     """
 
@@ -39,6 +50,9 @@ class Generation:
     factors: dict[str, float]
     warnings: tuple[str, ...]
     mahalanobis: float
+    constraints: tuple[PointConstraint, ...] = ()
+    remaining: np.ndarray | None = None
+    unconstrained: Motion | None = None
 
     def info(self) -> dict:
         """What OUT.json holds: factors, frames, fps, primitives, state durations, warnings, Mahalanobis distance."""
@@ -50,6 +64,8 @@ class Generation:
             "state_durations": self.durations.tolist(),
             "warnings": list(self.warnings),
             "mahalanobis": self.mahalanobis,
+            "constraints": {"count": len(self.constraints),
+                            "max_remaining": float(self.remaining.max()) if self.remaining is not None and len(self.remaining) else 0.0},
         }
 
 
@@ -152,8 +168,29 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
     return mlpg(means[frames], model.var[ids][frames])
 
 
+def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, dur: np.ndarray,
+               constraints: Constraints | None, bounded: bool = True) -> Generation:
+    """``gen`` regenerated under the constraints (generation.constrained), with the training range as joint bounds."""
+    if gen.motion.n_frames > MAX_CONSTRAINED_FRAMES:
+        note = (f"constraints are applied to motions of at most {MAX_CONSTRAINED_FRAMES} frames; "
+                f"these {gen.motion.n_frames} frames are the plain MLPG motion")
+        return replace(gen, warnings=gen.warnings + (note,))
+    cons = tuple(constraints(gen) if callable(constraints) else (constraints or ()))
+    if not cons:
+        return gen
+    means = state_means(model.H[ids], xi)
+    frames = np.repeat(np.arange(len(ids)), dur)
+    lo, hi = model.static_bounds() if bounded else (None, None)
+    res = solve_constrained(means[frames], model.var[ids][frames], model.representation, cons, lo, hi,
+                            tolerance=1e-6, warn_distance=1e-2)
+    motion = model.representation.decode(res.x, model.frame_time, "generated")
+    return replace(gen, motion=motion, warnings=gen.warnings + res.warnings, constraints=cons, remaining=res.remaining,
+                   unconstrained=gen.motion)
+
+
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
-             sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> Motion:
+             sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
+             constraints: Constraints | None = None) -> Motion:
     """A motion for the given factors: durations (HTS rule), μ = Hξ per state, then MLPG (the fast path).
 
     Parameters
@@ -167,12 +204,21 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
         Primitive sequence (default the model's most common one).
     allow_extrapolation : bool
         Generate even far outside the training range (otherwise FactorError).
+    constraints : PointConstraints or a function of the unconstrained Generation returning them, optional
+        Kinematic constraints (``mrhmm.pin``, …) the motion must meet (``generate_detailed``); one that cannot be
+        met is warned about (``UserWarning``, with the remaining distance) and the nearest motion found returned.
 
     Returns
     -------
     Motion
         F frames in the model's skeleton. :func:`generate_detailed` also gives labels, durations and warnings.
     """
+    if constraints is not None and (callable(constraints) or constraints):
+        gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, constraints=constraints)
+        for w in gen.warnings:
+            if w.startswith("constraint"):  # solve_constrained's: a constraint that could not be met
+                _warnings.warn(w, stacklevel=2)
+        return gen.motion
     v = resolve_factors(model, factors)
     check_range(model, v, allow_extrapolation)
     xi = model.xi(v)
@@ -193,7 +239,8 @@ def check_finite(motion: Motion) -> Motion:
 
 def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                       sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-                      primitive_frames: list[int] | None = None, max_frames: int = MAX_FRAMES) -> Generation:
+                      primitive_frames: list[int] | None = None, max_frames: int = MAX_FRAMES,
+                      constraints: Constraints | None = None) -> Generation:
     """Generate a motion with its labels, state durations and range warnings (parameters as :func:`generate`).
 
     Parameters
@@ -202,12 +249,15 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
         Each primitive's length in frames (to align with a recording, as evaluation does).
     max_frames : int
         More frames in all (asked for, or implied by extrapolated durations) are refused before any work.
+    constraints : sequence of PointConstraint, or a function of the unconstrained Generation returning them
+        The motion is then the most likely one that meets them (generation.constrained), with the training data's
+        joint-angle range as bounds; the unconstrained one is kept beside it (``Generation.unconstrained``).
 
     Returns
     -------
     Generation
         The motion, its segments, durations (K,) per state, the factors used, warnings, Mahalanobis distance.
-        The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path.
+        The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and its constraints.
     """
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
@@ -219,7 +269,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     per_prim = np.add.reduceat(dur, np.concatenate([[0], np.cumsum([model.count(p) for p in seq])[:-1]]))
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
-    return Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
+    gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
+    return _constrain(model, gen, xi, ids, dur, constraints) if constraints is not None else gen
 
 
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:

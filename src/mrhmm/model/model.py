@@ -26,7 +26,8 @@ from .basis import Basis
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
-_OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
+_OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0),  # absent in files without occurrence durations
+             "static_range": (0, 0)}  # absent in files written before constrained generation
 _MAX_MEMBER_BYTES = 1 << 30  # no model array comes near this
 
 
@@ -103,10 +104,13 @@ class Model:
     factor_mean / factor_scale (m,): standardisation; train_factors (N, m): the training takes' factors;
     baseline: optionally the plain HMM trained on the same corpus (for comparison, e.g. in the viewer);
     dur_contexts ('stay#0', …), dur_ctx_H (C, S, m+1), dur_ctx_var (C, S): durations of a primitive by its
-    occurrence in a take, for primitives that occur more than once (see durations_for; padded to the largest count).
+    occurrence in a take, for primitives that occur more than once (see durations_for; padded to the largest count);
+    static_range (2, D): the smallest and largest value of every static dimension in the training data (joint-angle
+    bounds for constrained generation; (0, 0) if the file predates it, see ``static_bounds``).
+
     n_states: the states of every primitive when they all have the same count, else 0 (then state_counts has one per
     primitive); basis: the regression basis ξ(v); selection: how basis, ridge and state counts were chosen (the
-    leave-one-take-out table of ``model.select``), empty when they were given.
+    leave-one-take-out table of ``generation.crossval``), empty when they were given.
     """
 
     primitives: tuple[str, ...]
@@ -132,6 +136,16 @@ class Model:
     state_counts: tuple[int, ...] = ()
     basis: Basis = field(default_factory=Basis)
     selection: dict = field(default_factory=dict)
+    static_range: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def static_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(D,) lower and upper bounds of the static values: the training data's range, or for a model file without it
+        the range of the state means over the training takes' factors widened by two standard deviations."""
+        if self.static_range.shape == (2, self.dim):
+            return self.static_range[0], self.static_range[1]
+        mu = state_means(self.H, self.xi(self.train_factors))[..., : self.dim] if len(self.train_factors) else self.H[None, :, : self.dim, 0]
+        sd = 2.0 * np.sqrt(self.var[:, : self.dim])
+        return (mu - sd).min(axis=(0, 1)), (mu + sd).max(axis=(0, 1))
 
     @property
     def regression(self) -> bool:
@@ -433,6 +447,8 @@ class Model:
                 raise bad(f"{name} holds {arr.dtype} values, not numbers")
             if not np.all(np.isfinite(arr)):
                 raise bad(f"{name} holds non-finite values")
+        if self.static_range.shape not in ((0, 0), (2, self.dim)):
+            raise bad(f"static_range has shape {self.static_range.shape}, expected (2, {self.dim})")
         if np.any(self.var <= 0) or np.any(self.dur_var < 0) or np.any(self.factor_scale <= 0):
             raise bad("variances and factor scales must be positive")
         if np.any((self.stay < 0) | (self.stay > 1)):

@@ -391,6 +391,7 @@ class Prepared:
     z: np.ndarray
     floor: np.ndarray
     regression: bool
+    static_range: np.ndarray  # (2, D) smallest and largest static value in the training data
 
 
 def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
@@ -408,7 +409,9 @@ def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
     scale_f = f.std(axis=0) if m else np.zeros(0)
     scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
-    return Prepared(corpus, rep, obs, mean_f, scale_f, (f - mean_f) / scale_f if m else f, floor, cfg.regression and m > 0)
+    every = np.concatenate(statics)
+    return Prepared(corpus, rep, obs, mean_f, scale_f, (f - mean_f) / scale_f if m else f, floor, cfg.regression and m > 0,
+                    np.stack([every.min(axis=0), every.max(axis=0)]))
 
 
 def penalty_of(basis: Basis, m: int, ridge: float, ridge_nonlinear: float | None) -> float | np.ndarray:
@@ -444,6 +447,7 @@ def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: 
         representation=prep.rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
         log_likelihood=np.array(result.history), state_counts=() if uniform else tuple(counts), basis=basis,
+        static_range=prep.static_range,
     )
     return model, replace(result, seg=seg)
 
