@@ -9,7 +9,7 @@ import pytest
 from mrhmm import Corpus
 from mrhmm.cli import main
 from mrhmm.eval.baselines import REGRESSORS, fit_regressor, knn_blend, resample
-from mrhmm.eval.experiment import evaluate, method_names
+from mrhmm.eval.experiment import REFERENCE, evaluate, method_names
 from mrhmm.eval.metrics import angle_rmse, contact_distance, foot_skating, mean_abs_jerk, pose_rmse, position_rmse
 from mrhmm.eval.report import write_report
 from mrhmm.model.train import TrainConfig, train
@@ -71,7 +71,7 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     for part in (report["loto"], report["unseen"]["inside"]):
         for metric in ("position_rmse", "contact_cm"):
             for m, pair in part["mean"]["paired"][metric].items():
-                ours = [getattr(c["MRHMM"], metric) for c in part["cases"]]
+                ours = [getattr(c[REFERENCE], metric) for c in part["cases"]]
                 theirs = [getattr(c[m], metric) for c in part["cases"]]
                 assert pair["better"] == sum(a < b for a, b in zip(ours, theirs))
                 assert pair["worse"] == sum(a > b for a, b in zip(ours, theirs)) and pair["cases"] == len(ours)

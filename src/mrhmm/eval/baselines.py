@@ -152,7 +152,10 @@ def _rbf_fit(z: np.ndarray, F: np.ndarray, kernel: str) -> Callable[[np.ndarray]
     passes through every training take."""
     from scipy.interpolate import RBFInterpolator
 
-    f = RBFInterpolator(z, F, kernel=kernel, degree=1 if len(z) >= z.shape[1] + 2 else 0)
+    degree = 1 if len(z) >= z.shape[1] + 2 else 0
+    if degree == 0 and kernel != "linear":
+        raise ValueError(f"the {kernel} kernel needs a degree-1 polynomial: at least {z.shape[1] + 2} takes")
+    f = RBFInterpolator(z, F, kernel=kernel, degree=degree)
     return lambda q: f(np.atleast_2d(q))[0]
 
 
