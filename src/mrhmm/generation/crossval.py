@@ -17,7 +17,6 @@ choice in none of our corpora).
 
 from __future__ import annotations
 
-import time
 import warnings
 from collections import Counter
 from collections.abc import Callable
@@ -75,13 +74,12 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs) -> li
 
 def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Candidate, dict]:
     """The candidate with the lowest leave-one-take-out RMSE, and the table of all (JSON-ready, for the model file)."""
-    t0 = time.perf_counter()
     corpus = prep.corpus
     # a take can be left out only if every primitive it has is in another take too (a typo'd label is not)
     seen = Counter(p for t in corpus.takes if t.segments for p in set(t.sequence))
     labelled = [n for n, t in enumerate(corpus.takes) if t.segments and all(seen[p] > 1 for p in t.sequence)]
     if len(labelled) < 3:  # nothing to leave out: the first candidate (3 states each, the linear basis: the paper's)
-        return cands[0], {"takes": len(labelled), "seconds": 0.0, "table": [],
+        return cands[0], {"takes": len(labelled), "table": [],
                           "method": f"not cross-validated: {len(labelled)} labelled takes are too few; the paper's setting"}
     refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
     groups: dict = {}
@@ -108,7 +106,7 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     table = [{"states": " ".join(map(str, c.counts)), "states_rule": c.states, "basis": c.basis, "ridge": c.ridge,
               "ridge_nonlinear": c.ridge_nonlinear, "width_factor": c.width_factor, "loto_rmse_cm": e, "chosen": c is best}
              for c, e in scored]
-    return best, {"takes": len(labelled), "seconds": time.perf_counter() - t0, "table": table,
+    return best, {"takes": len(labelled), "table": table,  # no timing: the same corpus gives the same model file
                   "method": "leave-one-take-out joint position RMSE (cm), closed-form refit of the regression per fold"}
 
 

@@ -78,8 +78,7 @@ def format_selection(selection: dict) -> str:
     rows = selection.get("table", [])
     if not rows:
         return f"selection    {selection.get('method', 'none')}"
-    lines = [(f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes "
-              f"({selection.get('seconds', 0):.1f} s); * = chosen"),
+    lines = [f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes; * = chosen",
              "             states        basis      ridge    ridge(nl)  width   LOTO RMSE (cm)"]
     for r in rows:
         nl = "" if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"
