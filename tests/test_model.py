@@ -19,7 +19,7 @@ def corpus(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model(corpus):
-    return train(corpus, TrainConfig(iterations=3))
+    return train(corpus, TrainConfig(iterations=3, basis="auto", n_states=None))  # the search, so its table is stored
 
 
 def test_round_trip(tmp_path, model):

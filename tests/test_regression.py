@@ -114,7 +114,7 @@ def _corpus(tmp_path, rng, quadratic: bool):
 def test_cross_validation_picks_linear_on_linear_data(tmp_path, rng):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = train(_corpus(tmp_path, rng, quadratic=False), TrainConfig(n_states=3, iterations=6))
+        model = train(_corpus(tmp_path, rng, quadratic=False), TrainConfig(n_states=3, iterations=6, basis="auto"))
     assert model.basis.kind == "linear"
     chosen = [r for r in model.selection["table"] if r["chosen"]]
     assert len(chosen) == 1 and chosen[0]["loto_rmse_cm"] == min(r["loto_rmse_cm"] for r in model.selection["table"])
@@ -124,7 +124,7 @@ def test_cross_validation_picks_linear_on_linear_data(tmp_path, rng):
 def test_cross_validation_rejects_linear_on_quadratic_data(tmp_path, rng):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = train(_corpus(tmp_path, rng, quadratic=True), TrainConfig(n_states=3, iterations=6))
+        model = train(_corpus(tmp_path, rng, quadratic=True), TrainConfig(n_states=3, iterations=6, basis="auto"))
     assert model.basis.kind in ("quadratic", "rbf")
     best_linear = min(r["loto_rmse_cm"] for r in model.selection["table"] if r["basis"] == "linear")
     assert min(r["loto_rmse_cm"] for r in model.selection["table"]) < 0.7 * best_linear

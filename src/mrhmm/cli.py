@@ -72,6 +72,16 @@ def _progress_bar(total: int) -> Callable[[int, float], None]:
     return show
 
 
+def _states(text: str) -> int | None:
+    """--states: a whole number, or 'auto' (None: chosen per primitive by leave-one-take-out)."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number or 'auto', got {text!r}") from None
+
+
 def _train(args: argparse.Namespace) -> int:
     from .io.corpus import Corpus
     from .model.train import TrainConfig, train
@@ -381,12 +391,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a multiple-regression HMM on a labelled corpus")
     p.add_argument("corpus", help="corpus folder (takes.csv, BVH, labels)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
-    p.add_argument("--states", type=int, default=None,
-                   help="states on every primitive (left-to-right, no skips; the paper: 3); default: per primitive, "
-                        "chosen by leave-one-take-out among 3 each and one per 2 or 3 frames of its typical length")
-    p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="auto",
-                   help="regression basis ξ(v): linear (the paper), quadratic, rbf (radial, centred on the takes), or auto "
-                        "(default: basis, ridges and width chosen by leave-one-take-out, the table printed and stored)")
+    p.add_argument("--states", type=_states, default=3, metavar="N|auto",
+                   help="states on every primitive (left-to-right, no skips; default 3, the paper's), or auto: per "
+                        "primitive, chosen by leave-one-take-out among 3 each and one per 2 or 3 frames of its typical length")
+    p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="linear",
+                   help="regression basis ξ(v): linear (default, the paper's), quadratic, rbf (radial, centred on the takes), "
+                        "or auto (basis, ridges and width chosen by leave-one-take-out, the table printed and stored)")
     p.add_argument("--iterations", type=int, default=20, help="EM iterations at most (default 20)")
     p.add_argument("--tol", type=float, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
     p.add_argument("--ridge", type=float, default=None,
