@@ -129,9 +129,8 @@ def _header_value(line: str, key: str, path: str, line_no: int) -> str:
     return rest.strip()
 
 
-def parse_bvh(text: str, path: str = "<string>") -> Motion:
-    """Parse BVH text into a Motion; errors name ``path`` and the line."""
-    lines = text.splitlines()
+def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
+    """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time."""
     toks, m_idx = _tokens(lines, path)
     skel = _parse_hierarchy(toks, path)
     rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
@@ -148,8 +147,13 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
         raise BvhError(f"{path}: line {rest[1][0]}: expected a frame time in seconds, found {ft_text!r}") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise BvhError(f"{path}: line {rest[1][0]}: the frame time must be positive, found {ft_text!r}")
+    return skel, n_frames, frame_time, ft_text, rest[2:]
+
+
+def parse_bvh(text: str, path: str = "<string>") -> Motion:
+    """Parse BVH text into a Motion; errors name ``path`` and the line."""
+    skel, n_frames, frame_time, ft_text, data = _parse_header(text.splitlines(), path)
     n_ch = skel.n_channels
-    data = rest[2:]
     words = [ln.split() for _, ln in data]
     counts = np.array([len(w) for w in words], dtype=int)
     if len(data) != n_frames or np.any(counts != n_ch):
@@ -212,6 +216,31 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
     if below:
         warnings.warn(f"{p}: position channels below the root ({', '.join(below)}) replace those joints' OFFSETs", stacklevel=2)
     return motion
+
+
+def read_bvh_header(path: str | Path) -> Motion:
+    """The skeleton, frame count and frame time of a BVH file without reading its frames.
+
+    Returns a Motion whose ``values`` have no columns, shape (F, 0) (``Motion.has_values`` is False): enough for
+    labels, layout checks and frame counts; :func:`read_bvh` reads the frames (and checks them) when they are needed.
+    """
+    p = str(path)
+    lines: list[str] = []
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            after = None  # lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
+            for line in fh:
+                lines.append(line.rstrip("\r\n"))
+                if after is None and line.split()[:1] and line.split()[0].upper() == "MOTION":
+                    after = 2
+                elif after is not None and line.strip():
+                    after -= 1
+                    if after == 0:
+                        break
+    except OSError as exc:
+        raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    skel, n_frames, frame_time, ft_text, _ = _parse_header(lines, p)
+    return Motion(skel, np.zeros((n_frames, 0)), frame_time, ft_text, p)
 
 
 # --------------------------------------------------------------------------------------------- writing

@@ -14,7 +14,7 @@ import numpy as np
 from .._atomic import write_text_atomic
 from ..errors import CorpusError
 from ..motion.motion import Motion
-from .bvh import read_bvh
+from .bvh import read_bvh, read_bvh_header
 from .labels import Segment, read_lab
 
 HEADER = ("take", "bvh", "labels")
@@ -34,6 +34,11 @@ class Take:
     @property
     def sequence(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.segments)
+
+    def load_motion(self) -> Motion:
+        """The take's motion with its frames: ``motion`` itself, or read from ``bvh_path`` if the corpus was loaded
+        with ``motions=False`` (then ``motion`` is header-only: its values have shape (F, 0))."""
+        return self.motion if self.motion.has_values else read_bvh(self.bvh_path, warn=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -87,7 +92,7 @@ class Corpus:
         """The same corpus with every take's motion transformed by ``fn`` (frame counts must not change)."""
         takes = []
         for t in self.takes:
-            m = fn(t.motion)
+            m = fn(t.load_motion())
             if m.n_frames != t.motion.n_frames:
                 raise CorpusError(f"{t.bvh_path}: a motion transform changed the frame count")
             takes.append(Take(t.name, m, t.segments, t.factors, t.bvh_path, t.lab_path))
@@ -114,8 +119,13 @@ class Corpus:
         return "\n".join(lines)
 
     @classmethod
-    def load(cls, folder: str | Path, primitives: set[str] | None = None) -> Corpus:
-        """Read and validate a corpus folder; every error names the file and line."""
+    def load(cls, folder: str | Path, primitives: set[str] | None = None, motions: bool = True) -> Corpus:
+        """Read and validate a corpus folder; every error names the file and line.
+
+        With ``motions=False`` only each BVH file's header is read (skeleton, frame count, frame time): the takes'
+        motions are header-only and ``Take.load_motion`` reads the frames when needed, so that a large corpus is never
+        held in memory at once (training reads its features through the feature store, ``mrhmm.motion.store``).
+        """
         root = Path(folder)
         csv_path = root / "takes.csv"
         if not root.is_dir():
@@ -165,7 +175,7 @@ class Corpus:
             bvh_path = root / bvh_rel
             if not bvh_rel or not bvh_path.is_file():
                 raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
-            motion = _read_motion(bvh_path)
+            motion = _read_motion(bvh_path) if motions else read_bvh_header(bvh_path)
             segs: list[Segment] = []
             lab_path = None
             if lab_rel:

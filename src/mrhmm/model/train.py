@@ -9,17 +9,21 @@ Durations: per state a Gaussian over the expected frames of each visit, mean reg
 
 from __future__ import annotations
 
+import hashlib
 import warnings
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
-from typing import Literal
+from pathlib import Path
+from typing import Literal, NamedTuple
 
 import numpy as np
 
 from ..errors import ModelError
 from ..io.corpus import Corpus
-from ..motion.features import deltas, fit_representation
+from ..io.labels import Segment
+from ..motion.features import Representation, deltas, fit_representation
+from ..motion.store import FeatureStore, mean_rotations, prepare, rotation_moments
 from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
 from .model import Model, regressors, state_means
 
@@ -145,6 +149,89 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, 
     return B @ np.linalg.inv(reg)
 
 
+class Stats(NamedTuple):
+    """Sufficient statistics of a set of takes, summed over them (the M-step needs nothing else):
+
+    g (S,) = Σ_n G_n;  A (S, k, k) = Σ_n G_n ξ_n ξ_nᵀ;  B (S, 3D, k) = Σ_n S_n ξ_nᵀ;  Q (S, 3D) = Σ_n Σ_t γ o²;
+    occ, ll: (offset, values) pieces of the expected frames per chain position and of the log-likelihood per
+    segment, at their offsets in the corpus-wide layout; align: (offset, digest) of hard alignments (k-means).
+    Sizes are O(model) plus the per-segment pieces, whatever the number of frames.
+    """
+
+    g: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    occ: tuple[tuple[int, np.ndarray], ...]
+    ll: tuple[tuple[int, np.ndarray], ...]
+    align: tuple[tuple[int, str], ...] = ()
+
+
+def take_statistics(G: np.ndarray, S1: np.ndarray, S2: np.ndarray, xi: np.ndarray, occ: np.ndarray, ll: np.ndarray,
+                    chain0: int = 0, seg0: int = 0, align: tuple[tuple[int, str], ...] = ()) -> Stats:
+    """Stats from per-take sums G (n, S), S1 and S2 (n, S, 3D) of takes with regressors xi (n, k)."""
+    n, k = xi.shape
+    A = np.einsum("ns,nkl->skl", G, np.einsum("nk,nl->nkl", xi, xi))  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
+    B = (xi.T @ S1.reshape(n, -1)).reshape(k, G.shape[1], -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
+    return Stats(G.sum(axis=0), A, B, S2.sum(axis=0), ((chain0, occ),), ((seg0, ll),), align)
+
+
+def add_stats(a: Stats, b: Stats) -> Stats:
+    """The statistics of two disjoint sets of takes together."""
+    return Stats(a.g + b.g, a.A + b.A, a.B + b.B, a.Q + b.Q, a.occ + b.occ, a.ll + b.ll, a.align + b.align)
+
+
+def tree_sum(parts: Iterable[Stats]) -> Stats:
+    """Pairwise sum in a fixed tree ((0+1)+(2+3))+…, streaming (one partial sum per level is kept); Dask's
+    reduction (``model.distributed.tree_reduce``) builds the same tree, so the two differ only where the chunks'
+    own arithmetic rounds differently in another process (BLAS threads): ~1e-12 relative in the models."""
+    stack: list[tuple[int, Stats]] = []  # (level, partial sum of 2^level parts)
+    for p in parts:
+        level = 0
+        while stack and stack[-1][0] == level:
+            p = add_stats(stack.pop()[1], p)
+            level += 1
+        stack.append((level, p))
+    if not stack:
+        raise ModelError("no takes to train on")
+    total = stack.pop()[1]
+    while stack:
+        total = add_stats(stack.pop()[1], total)
+    return total
+
+
+def pieces(parts: tuple[tuple[int, np.ndarray], ...]) -> np.ndarray:
+    """The pieces of Stats.occ or Stats.ll in layout order, as one array."""
+    return np.concatenate([v for _, v in sorted(parts, key=lambda p: p[0])])
+
+
+def alignment_digest(pos: np.ndarray) -> str:
+    return hashlib.blake2b(np.ascontiguousarray(pos, dtype=np.int64).tobytes(), digest_size=16).hexdigest()
+
+
+def state_params(H: np.ndarray, var: np.ndarray, stay: np.ndarray, xi: np.ndarray) -> StateParams:
+    """The kernels' StateParams of a model (H, var, stay) for takes with regressors xi."""
+    with np.errstate(divide="ignore"):  # a_ii = 0 gives log a_ii = −inf: that state is left at once
+        return StateParams(state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay))
+
+
+def chains_statistics(seg: TrainingChains, xi: np.ndarray, n_total: int, step: str, model: tuple | None, want_sq: bool,
+                      init_pos: np.ndarray | None = None, chain0: int = 0, seg0: int = 0) -> Stats:
+    """One pass over some takes' chains: ``step`` 'hard' (statistics of the alignment ``init_pos``), 'viterbi'
+    (realign with ``model`` = (H, var, stay), then hard statistics) or 'em' (the E-step, soft statistics)."""
+    n = xi.shape[0]
+    if step == "em":
+        G, S1, S2, occ, ll = e_step(seg.batch(), state_params(*model, xi), want_sq)
+        return take_statistics(G, S1, S2, xi, occ, ll, chain0, seg0)
+    pos = init_pos if step == "hard" else viterbi_segments(seg.batch(), state_params(*model, xi))[0]
+    G, S1, S2, occ = hard_statistics(seg, pos, n, n_total)
+    return take_statistics(G, S1, S2, xi, occ, np.zeros(len(seg.take)), chain0, seg0, ((seg0, alignment_digest(pos)),))
+
+
+#: A pass over the corpus: step, model (H, var, stay) or None, want_sq -> the summed Stats.
+Pass = Callable[[str, "tuple | None", bool], Stats]
+
+
 @dataclass(frozen=True, eq=False)
 class Fit:
     """EM's result: H (S, 3D, k), var (S, 3D), stay (S,), expected frames per chain position occ, log-likelihoods."""
@@ -158,53 +245,58 @@ class Fit:
 
 def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
         state_names: list[str], progress: Callable[[int, float], None] | None = None) -> Fit:
-    """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring)."""
-    n_takes, k = xi.shape
-    visits = np.bincount(seg.states, minlength=n_total).astype(float)
-    batch = seg.batch()
-    XX = np.einsum("nk,nl->nkl", xi, xi)
+    """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring),
+    all takes in memory at once (``train`` streams them in chunks through ``run_em``)."""
 
-    def m_step(G, S1, S2, occ, var_old=None, stay_old=None):
-        g_state = G.sum(axis=0)
+    def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
+        return chains_statistics(seg, xi, n_total, step, model, want_sq, init_pos)
+
+    return run_em(one_pass, seg.states, seg.where, int(seg.bounds[-1]), n_total, cfg, floor, state_names, progress)
+
+
+def run_em(one_pass: Pass, chain_states: np.ndarray, where: tuple[str, ...], n_frames: int, n_total: int, cfg: TrainConfig,
+           floor: np.ndarray, state_names: list[str], progress: Callable[[int, float], None] | None = None) -> Fit:
+    """Hard-alignment initialisation, optional segmental k-means, then EM, with every pass over the takes done by
+    ``one_pass`` (in memory, streamed in chunks, or on a Dask cluster: the M-step here sees only the Stats sums).
+
+    chain_states (C,): the state of every chain position of the corpus-wide layout; where (G,) names the segments.
+    """
+    visits = np.bincount(chain_states, minlength=n_total).astype(float)
+
+    def m_step(st: Stats, var_old=None, stay_old=None):
+        g_state, A, B = st.g, st.A, st.B
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
             raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
-        A = np.einsum("ns,nkl->skl", G, XX)  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
-        B = (xi.T @ S1.reshape(n_takes, -1)).reshape(k, n_total, -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
         H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
         var = var_old
         if cfg.update_variances or var_old is None:
             # Σ_n Σ_t γ (o − H ξ_n)² expanded: Σ S2 − 2 Σ_k H B + Σ_kl H A H, with no (n, S, 3D) temporaries
-            sq = S2.sum(axis=0) - 2.0 * np.einsum("sdk,sdk->sd", H, B) + np.einsum("sdk,sdk->sd", H @ A, H)
+            sq = st.Q - 2.0 * np.einsum("sdk,sdk->sd", H, B) + np.einsum("sdk,sdk->sd", H @ A, H)
             var = np.maximum(sq / g_state[:, None], floor)
         stay = stay_old
         if cfg.update_transitions or stay_old is None:
-            occ_state = np.bincount(seg.states, weights=occ, minlength=n_total)
+            occ_state = np.bincount(chain_states, weights=pieces(st.occ), minlength=n_total)
             stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
         return H, var, stay
 
-    def params(H, var, stay) -> StateParams:
-        with np.errstate(divide="ignore"):  # a_ii = 0 gives log a_ii = −inf: that state is left at once
-            return StateParams(state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay))
-
-    pos = init_pos
-    stats = hard_statistics(seg, pos, n_takes, n_total)
-    H, var, stay = m_step(*stats)
-    occ = stats[3]
+    stats = one_pass("hard", None, True)
+    H, var, stay = m_step(stats)
+    occ = pieces(stats.occ)
     for _ in range(cfg.kmeans):
-        new_pos, _scores = viterbi_segments(batch, params(H, var, stay))
-        if np.array_equal(new_pos, pos):
+        new = one_pass("viterbi", (H, var, stay), True)
+        if sorted(new.align) == sorted(stats.align):
             break
-        pos = new_pos
-        stats = hard_statistics(seg, pos, n_takes, n_total)
-        H, var, stay = m_step(*stats)
-        occ = stats[3]
+        stats = new
+        H, var, stay = m_step(stats)
+        occ = pieces(stats.occ)
     history: list[float] = []
     for it in range(cfg.iterations):
-        G, S1, S2, occ, ll = e_step(batch, params(H, var, stay), cfg.update_variances)
+        stats = one_pass("em", (H, var, stay), cfg.update_variances)
+        ll, occ = pieces(stats.ll), pieces(stats.occ)
         bad = np.flatnonzero(~np.isfinite(ll))
         if bad.size:
-            raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
+            raise ModelError(f"{where[bad[0]]}: no state path fits the frames (too short for its states, or the "
                              "model assigns them zero probability)")
         total = float(ll.sum())
         if history and total < history[-1] - 1e-6 * abs(history[-1]):
@@ -212,10 +304,130 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
         history.append(total)
         if progress:
             progress(it + 1, total)
-        if len(history) > 1 and total - history[-2] < cfg.tol * len(seg.obs):
+        if len(history) > 1 and total - history[-2] < cfg.tol * n_frames:
             break
-        H, var, stay = m_step(G, S1, S2, occ, var, stay)
+        H, var, stay = m_step(stats, var, stay)
     return Fit(H, var, stay, occ, history)
+
+
+#: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
+CHUNK_FRAMES = 1 << 16
+
+
+class _TakeLabels(NamedTuple):
+    name: str
+    segments: tuple[Segment, ...]
+
+
+class _Labels(NamedTuple):
+    """What ``build_segments`` and ``equal_split`` read of a corpus: every take's name and labelled segments."""
+
+    takes: tuple[_TakeLabels, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class TakeChunk:
+    """Takes [start, stop) of a corpus as one unit of E-step work that a worker process can do on its own.
+
+    features: per take its static features (T, D), or the path of its feature-store entry (read memory-mapped);
+    labels: per take its name and segments; xi (n, k): the takes' regressors; chain0, seg0: the chunk's first chain
+    position and first segment in the corpus-wide layout; primitives, n_states, mode: how its chains are built.
+    """
+
+    start: int
+    stop: int
+    features: tuple
+    labels: _Labels
+    xi: np.ndarray
+    chain0: int
+    seg0: int
+    primitives: tuple[str, ...]
+    n_states: int
+    mode: str
+
+    def chains(self) -> TrainingChains:
+        """The chunk's segments with their observations [c | Δc | Δ²c] (local take indices 0..n−1)."""
+        obs = [deltas(np.load(f, mmap_mode="r") if isinstance(f, str) else f) for f in self.features]
+        return build_segments(self.labels, obs, self.primitives, self.n_states, self.mode)
+
+
+def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:
+    """``chains_statistics`` of one chunk; for 'hard', of the equal-split alignment. Runs in-process or on a worker."""
+    seg = chunk.chains()
+    n_total = len(chunk.primitives) * chunk.n_states
+    pos = equal_split(seg, chunk.n_states, chunk.mode, chunk.labels) if step == "hard" else None
+    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0)
+
+
+def make_chunks(corpus: Corpus, features: list, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig,
+                chunk_frames: int) -> list[TakeChunk]:
+    """Consecutive takes grouped into chunks of at least ``chunk_frames`` frames (the last may be smaller)."""
+    labels = [_TakeLabels(t.name, t.segments) for t in corpus.takes]
+    chunks, start, frames = [], 0, 0
+    for n, t in enumerate(corpus.takes):
+        frames += t.motion.n_frames
+        if frames >= chunk_frames or n == len(corpus.takes) - 1:
+            seg0 = int(np.searchsorted(layout.take, start))
+            chunks.append(TakeChunk(start, n + 1, tuple(features[start : n + 1]), _Labels(tuple(labels[start : n + 1])),
+                                    xi[start : n + 1], int(layout.chain[seg0]), seg0, corpus.primitives, cfg.n_states, cfg.mode))
+            start, frames = n + 1, 0
+    return chunks
+
+
+class FeatureSummary(NamedTuple):
+    """What training needs of a take's features besides the features: frame count n, the mean (3D,) and the sum of
+    squared deviations m2 (3D,) of its observations (for the global variance), and its largest frame-to-frame
+    Euler jump as (degrees, frame, column) (-1 where there are no frames)."""
+
+    n: int
+    mean: np.ndarray
+    m2: np.ndarray
+    jump: tuple[float, int, int]
+
+
+def summarise(static: np.ndarray) -> FeatureSummary:
+    """The FeatureSummary of one take's static features (T, D)."""
+    obs = deltas(np.asarray(static))
+    mean = obs.mean(axis=0)
+    jumps = np.abs(np.diff(static[:, :-3], axis=0))
+    jump = (-1.0, -1, -1)
+    if jumps.size:
+        f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
+        jump = (float(jumps[f, k]), int(f), int(k))
+    return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump)
+
+
+def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
+    """The variance of all frames of all takes (3D,), merged pairwise from per-take summaries (Chan et al.):
+    n = n_a + n_b, δ = m_b − m_a, mean = m_a + δ n_b / n, M2 = M2_a + M2_b + δ² n_a n_b / n."""
+    n, mean, m2 = 0, np.zeros_like(parts[0].mean), np.zeros_like(parts[0].m2)
+    for p in parts:
+        if p.n == 0:
+            continue
+        tot = n + p.n
+        delta = p.mean - mean
+        mean = mean + delta * (p.n / tot)
+        m2 = m2 + p.m2 + delta**2 * (n * p.n / tot)
+        n = tot
+    return m2 / max(n, 1)
+
+
+def prepare_takes(takes: list[tuple[str, str, int]], store_root: str, rep: Representation,
+                  joints: tuple[str, ...] | None) -> list[tuple[str, FeatureSummary, bool]]:
+    """For takes given as (name, BVH path, frames): the path of each one's feature-store entry (computed if missing,
+    stale or corrupt), its summary and whether it was computed now. Runs in-process or on a worker."""
+    store = FeatureStore(Path(store_root))
+    out = []
+    for name, bvh, n_frames in takes:
+        static, path, computed = store.statics(bvh, n_frames, rep, joints, name)
+        out.append((str(path), summarise(static), computed))
+    return out
+
+
+def take_moments(takes: list[tuple[str, str, int]], store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
+    """Σ over the takes of their rotation moments (J, 4, 4) (``motion.store``), through the store."""
+    store = FeatureStore(Path(store_root))
+    return sum(store.moments(bvh, n_joints, joints, name) for name, bvh, _ in takes)
 
 
 def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float, what: str) -> tuple[np.ndarray, float]:
@@ -275,18 +487,95 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     return Durations(H, var, tuple(contexts), np.array(ctx_H).reshape(-1, S, k), np.array(ctx_var).reshape(-1, S))
 
 
+def euler_jump_warnings(corpus: Corpus, summaries: list[FeatureSummary], names: list[str], limit: float = 60.0) -> list[str]:
+    """Where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
+    out = []
+    for t, s in zip(corpus.takes, summaries):
+        value, f, k = s.jump
+        if value > limit:
+            out.append(f"take {t.name!r}: {names[k]} jumps by {value:.0f}° between frames {f} and {f + 1} "
+                       "(near gimbal lock?); --representation rotvec avoids this")
+    return out
+
+
 def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 60.0) -> None:
     """Warn where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
-    for t, c in zip(corpus.takes, statics):
-        jumps = np.abs(np.diff(c[:, :-3], axis=0))
-        if jumps.size and jumps.max() > limit:
-            f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
-            warnings.warn(f"take {t.name!r}: {names[k]} jumps by {jumps[f, k]:.0f}° between frames {f} and {f + 1} "
-                          "(near gimbal lock?); --representation rotvec avoids this", stacklevel=3)
+    for text in euler_jump_warnings(corpus, [summarise(c) for c in statics], names, limit):
+        warnings.warn(text, stacklevel=3)
 
 
-def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None) -> Model:
-    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step."""
+def _store_of(corpus: Corpus, feature_store) -> FeatureStore | None:
+    if feature_store is None:
+        in_memory = all(t.motion.has_values for t in corpus.takes)
+        return None if in_memory else FeatureStore.beside(corpus.root)
+    return feature_store if isinstance(feature_store, FeatureStore) else FeatureStore(Path(feature_store))
+
+
+def _groups(items: list, n: int) -> list[list]:
+    size = max(1, -(-len(items) // max(n, 1)))
+    return [items[i : i + size] for i in range(0, len(items), size)]
+
+
+def training_features(corpus: Corpus, kind: str, joints: tuple[str, ...] | None, store: FeatureStore | None,
+                      client=None, feature_progress: Callable[[int, int], None] | None = None
+                      ) -> tuple[Representation, list, list[FeatureSummary]]:
+    """The representation, every take's static features (arrays in memory, or paths of feature-store entries) and
+    their summaries. With a store, takes are read and encoded only where their entry is missing, stale or corrupt,
+    on the Dask ``client``'s workers if one is given (they read the BVH files and the store by path)."""
+    first = prepare(corpus.takes[0].load_motion(), joints)
+    rep = fit_representation(kind, [first]) if kind == "euler" else None
+    jobs = [(t.name, str(t.bvh_path), t.motion.n_frames) for t in corpus.takes]
+    n = len(jobs)
+    if store is None:
+        motions = [prepare(t.load_motion(), joints) for t in corpus.takes]
+        if rep is None:
+            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(rotation_moments(m) for m in motions)))
+        statics = []
+        for k, m in enumerate(motions):
+            statics.append(rep.encode(m))
+            if feature_progress:
+                feature_progress(k + 1, n)
+        return rep, statics, [summarise(c) for c in statics]
+    if client is None:
+        if rep is None:
+            rep = Representation("rotvec", first.skeleton, mean_rotations(take_moments(jobs, str(store.root), first.skeleton.n_joints, joints)))
+        done = []
+        for k, job in enumerate(jobs):
+            done += prepare_takes([job], str(store.root), rep, joints)
+            if feature_progress:
+                feature_progress(k + 1, n)
+    else:
+        from .distributed import map_in_order
+
+        groups = _groups(jobs, 4 * max(1, len(client.scheduler_info().get("workers", {}))) * 4)
+        if rep is None:
+            parts = map_in_order(client, take_moments, groups, str(store.root), first.skeleton.n_joints, joints)
+            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(parts)))
+        count = [0]
+
+        def tick(group_result):
+            count[0] += len(group_result)
+            if feature_progress:
+                feature_progress(count[0], n)
+
+        done = [x for part in map_in_order(client, prepare_takes, groups, str(store.root), rep, joints, on_result=tick) for x in part]
+    return rep, [d[0] for d in done], [d[1] for d in done]
+
+
+def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None, *,
+          client=None, feature_store: FeatureStore | str | Path | None = None, joints: tuple[str, ...] | None = None,
+          chunk_frames: int = CHUNK_FRAMES, feature_progress: Callable[[int, int], None] | None = None) -> Model:
+    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step.
+
+    The E-step streams over chunks of about ``chunk_frames`` frames of consecutive takes and sums their sufficient
+    statistics (``Stats``), so memory is O(chunk + model); the result does not depend on the chunking beyond rounding.
+    client: a ``dask.distributed.Client``: the chunks' E-steps (and the features) are computed on its workers and
+    the statistics tree-reduced there; the model is the same as in-process (``tree_sum``).
+    feature_store: where each take's features are cached (``motion.store``); default: none for a corpus held in
+    memory, ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``.
+    joints: train on these joints only (the others folded in, ``Motion.select_joints``).
+    feature_progress(done, total) is called as the takes' features are ready.
+    """
     cfg = config
     if cfg.mode not in ("isolated", "embedded"):
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
@@ -297,6 +586,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             raise ModelError(f"{name} must be 0 or more, got {value}")
     if cfg.ridge < 0 or not 0 <= cfg.var_floor < 1:
         raise ModelError(f"--ridge must be ≥ 0 and --var-floor in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
+    if chunk_frames < 1:
+        raise ModelError(f"chunk_frames must be at least 1, got {chunk_frames}")
     labelled = [t for t in corpus.takes if t.segments]
     if not labelled:
         raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
@@ -309,21 +600,29 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             if s.length < S:
                 raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
                                  f"a {S}-state model needs at least {S} (fix the labels or use --states)")
-    rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
-    statics = [rep.encode(t.motion) for t in corpus.takes]
+    store = _store_of(corpus, feature_store)
+    rep, features, summaries = training_features(corpus, cfg.representation, joints, store, client, feature_progress)
     if rep.kind == "euler":
-        warn_euler_jumps(corpus, statics, rep.column_names())
-    obs = [deltas(c) for c in statics]
+        for text in euler_jump_warnings(corpus, summaries, rep.column_names()):
+            warnings.warn(text, stacklevel=2)
     f = corpus.factors
     m = f.shape[1]
     mean_f = f.mean(axis=0) if m else np.zeros(0)
     scale_f = f.std(axis=0) if m else np.zeros(0)
     scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
     xi = regressors(f, mean_f, scale_f, cfg.regression and m > 0)
-    seg = build_segments(corpus, obs, primitives, S, cfg.mode)
-    floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
-    result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
-    dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives)
+    layout = build_segments(corpus, [np.zeros((t.motion.n_frames, 0)) for t in corpus.takes], primitives, S, cfg.mode)
+    floor = cfg.var_floor * pooled_variance(summaries) + 1e-8
+    chunks = make_chunks(corpus, features, layout, xi, cfg, chunk_frames)
+    if client is None:
+        def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
+            return tree_sum(chunk_statistics(c, step, model, want_sq) for c in chunks)
+    else:
+        from .distributed import ChunkPass
+
+        one_pass = ChunkPass(client, chunks)
+    result = run_em(one_pass, layout.states, layout.where, int(layout.bounds[-1]), n_total, cfg, floor, state_names, progress)
+    dur = fit_durations(layout, result.occ, xi, n_total, cfg, primitives)
     settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
     return Model(
         primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur.H, dur_var=dur.var,
