@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from .errors import MrhmmError
@@ -41,52 +43,99 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from ._progress import counter, progress_bar
     from .sim import write_corpus
 
-    out = write_corpus(args.out_dir, args.takes, args.seed, args.fps)
+    if args.workers is not None and args.workers < 1:
+        raise MrhmmError(f"--workers must be at least 1, got {args.workers}")
+    with progress_bar(args.takes, "synth", "take") as bar:
+        out = write_corpus(args.out_dir, args.takes, args.seed, args.fps, workers=args.workers or 1, progress=counter(bar))
     from .io.corpus import Corpus
 
-    print(Corpus.load(out).describe())
+    print(Corpus.load(out, motions=False).describe())
     return 0
 
 
-def _progress_bar(total: int) -> Callable[[int, float], None]:
-    """EM progress: iteration, log-likelihood and its gain."""
-    from ._progress import show_progress
+class _EmBar:
+    """EM progress on a tqdm bar: iteration, log-likelihood and its gain."""
 
-    last: list[float] = []
+    def __init__(self, total: int, desc: str, enabled: bool):
+        from ._progress import progress_bar
 
-    def show(it: int, ll: float) -> None:
-        gain = f" (+{ll - last[-1]:.1f})" if last else ""
-        last.append(ll)
-        show_progress("EM", it, total, f"  log-likelihood {ll:.1f}{gain}")
+        self.bar = progress_bar(total, desc, "iter", enabled)
+        self.last: float | None = None
 
-    return show
+    def __call__(self, it: int, ll: float) -> None:
+        gain = f" ({ll - self.last:+.1f})" if self.last is not None else ""
+        self.last = ll
+        self.bar.set_postfix_str(f"log-likelihood {ll:.1f}{gain}", refresh=False)
+        self.bar.update(it - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+@contextlib.contextmanager
+def _client(args: argparse.Namespace):
+    """The Dask client of --workers N / --scheduler ADDRESS (or $DASK_SCHEDULER_ADDRESS), else None (in-process)."""
+    workers, scheduler = getattr(args, "workers", None), getattr(args, "scheduler", None)
+    if workers is not None and workers < 1:
+        raise MrhmmError(f"--workers must be at least 1, got {workers}")
+    if workers and scheduler:
+        raise MrhmmError("give --workers N (a local cluster) or --scheduler ADDRESS (an existing one), not both")
+    if not (workers or scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")):
+        yield None
+        return
+    from .model.distributed import cluster
+
+    with cluster(workers, scheduler) as client:
+        yield client
+
+
+def _joint_names(corpus, joints: str | None) -> tuple[str, ...] | None:
+    """--joints: 'moving' (the joints that move in the first take) or a comma-separated list."""
+    if not joints:
+        return None
+    if joints == "moving":
+        return tuple(corpus.takes[0].load_motion().moving_joints())
+    return tuple(j.strip() for j in joints.split(",") if j.strip())
 
 
 def _train(args: argparse.Namespace) -> int:
+    from ._progress import counter, progress_bar
     from .io.corpus import Corpus
     from .model.train import TrainConfig, train
 
-    corpus = Corpus.load(args.corpus)
-    corpus = _prepare_corpus(corpus, args)
+    if args.chunk_frames < 1:
+        raise MrhmmError(f"--chunk-frames must be at least 1, got {args.chunk_frames}")
+    corpus = Corpus.load(args.corpus, motions=False)
     cfg = TrainConfig(
         n_states=args.states, iterations=args.iterations, tol=args.tol, ridge=args.ridge, var_floor=args.var_floor,
         regression=not args.no_regression, update_variances=not args.no_variances, update_transitions=not args.no_transitions,
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
         kmeans=args.kmeans,
     )
-    with warnings.catch_warnings(record=True) as caught:
+    joints = _joint_names(corpus, args.joints)
+    opts = {"feature_store": args.feature_store, "joints": joints, "chunk_frames": args.chunk_frames}
+    show = not args.quiet
+    with _client(args) as client, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations))
-    if not args.quiet and sys.stderr.isatty() and len(model.log_likelihood) < args.iterations:
-        print(file=sys.stderr)  # converged early: end the bar's line
-    for w in caught:
-        print(f"mrhmm: warning: {w.message}", file=sys.stderr)
-    if model.regression and not args.no_baseline:
-        from dataclasses import replace
+        with progress_bar(len(corpus.takes), "features", "take", show) as bar:
+            em = _EmBar(args.iterations, "EM", show)
+            try:
+                model = train(corpus, cfg, progress=em, client=client, feature_progress=counter(bar), **opts)
+            finally:
+                em.close()
+        if model.regression and not args.no_baseline:
+            from dataclasses import replace
 
-        model = replace(model, baseline=train(corpus, replace(cfg, regression=False)))
+            em = _EmBar(args.iterations, "EM (plain-HMM baseline)", show)
+            try:
+                model = replace(model, baseline=train(corpus, replace(cfg, regression=False), progress=em, client=client, **opts))
+            finally:
+                em.close()
+    for text in dict.fromkeys(str(w.message) for w in caught):  # the baseline repeats the model's warnings
+        print(f"mrhmm: warning: {text}", file=sys.stderr)
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")
@@ -163,6 +212,7 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from ._progress import counter, progress_bar
     from .eval.experiment import evaluate
     from .eval.report import table, write_report
     from .io.corpus import Corpus
@@ -174,8 +224,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.model:
         settings = Model.load(args.model).settings
         cfg = TrainConfig(**{k: v for k, v in settings.items() if k in TrainConfig.__dataclass_fields__})
-    full = train(corpus, cfg)
-    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full)
+    with _client(args) as client:
+        full = train(corpus, cfg, client=client)
+        with progress_bar(len(corpus.takes), "folds", "fold") as bar:
+            report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full, client=client, progress=counter(bar))
     path = write_report(report, corpus, args.output, full)
     print("leave one take out:")
     print(table(report["loto"]["mean"]))
@@ -253,6 +305,16 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The streamed E-step's default chunk size (mrhmm.model.train.CHUNK_FRAMES, kept here so --help imports nothing).
+CHUNK_FRAMES = 1 << 16
+
+
+def _cluster_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes (mrhmm[dask])")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="join the Dask cluster at ADDRESS (default $DASK_SCHEDULER_ADDRESS); its workers read the corpus by path")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mrhmm", description="Motion synthesis with multiple-regression HMMs.")
     from . import __version__
@@ -268,6 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--takes", type=int, default=14, help="number of takes (default 14, as in the paper)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.add_argument("--workers", type=int, help="perform the takes in N processes (the corpus is the same)")
     p.set_defaults(func=_synth)
 
     p = sub.add_parser("train", help="train a multiple-regression HMM on a labelled corpus")
@@ -291,6 +354,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
     p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--feature-store", metavar="DIR",
+                   help="where each take's features are cached (default CORPUS/.mrhmm/features)")
+    p.add_argument("--chunk-frames", type=int, default=CHUNK_FRAMES, metavar="N",
+                   help=f"frames per chunk of takes in the streamed E-step (default {CHUNK_FRAMES}; memory grows with it)")
+    _cluster_arguments(p)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("generate", help="generate a motion for given factors")
@@ -323,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--balls", type=int, default=20, help="unseen balls inside the training range (simulated corpora)")
     p.add_argument("--seed", type=int, default=0, help="seed for the unseen balls")
     p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
+    _cluster_arguments(p)
     p.set_defaults(func=_evaluate)
 
     p = sub.add_parser("corpus", help="build a corpus from your own BVH files, derive factors")

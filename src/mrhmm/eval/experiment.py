@@ -15,6 +15,7 @@ and contact-time error when the durations come from the model.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -65,6 +66,10 @@ def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], un
     return out, gens["MRHMM"].motion
 
 
+def _fold_task(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int) -> tuple[dict, np.ndarray]:
+    return loto_fold(corpus, n, config, unit, k)
+
+
 def take_case(take: Take) -> Case:
     c = contact_frame(take.segments)
     if c is None:
@@ -111,11 +116,33 @@ def summarise(results: list[dict]) -> dict:
     return out
 
 
+def loto_fold(corpus: Corpus, n: int, config: TrainConfig, unit: float, k: int) -> tuple[dict, np.ndarray]:
+    """Leave take ``n`` out: train the MRHMM and the plain HMM on the rest, score every method on take n.
+    Returns its results and the MRHMM's per-joint RMSE (J,). Runs in-process or on a Dask worker."""
+    take = corpus.takes[n]
+    rest = corpus.subset([i for i in range(len(corpus.takes)) if i != n])
+    mr, plain = train(rest, config), train(rest, replace(config, regression=False))
+    case = take_case(take)
+    res, motion = run_methods(case, mr, plain, list(rest.takes), unit, k)
+    res["case"], res["factors"] = case.name, case.factors.tolist()
+    return res, per_joint_rmse(motion, case.reference, unit)
+
+
+def unseen_case(case: Case, mr: Model, plain: Model, train_takes: list[Take], unit: float, k: int) -> dict:
+    """Every method's results on one unseen ball."""
+    res, _ = run_methods(case, mr, plain, train_takes, unit, k)
+    res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
+    return res
+
+
 def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 20, seed: int = 0, k: int = 3,
-             unit_cm: float | None = None, model: Model | None = None) -> dict:
+             unit_cm: float | None = None, model: Model | None = None, client=None,
+             progress: Callable[[int, int], None] | None = None) -> dict:
     """Leave-one-take-out on the corpus, and (for a simulated corpus) unseen balls; all methods, all metrics.
 
     ``model``: the model trained on all takes with ``config``, if the caller has it already (else trained here).
+    ``client``: a ``dask.distributed.Client``; the folds and the unseen balls then run on its workers (the results
+    are the same). ``progress(done, total)`` is called as folds finish.
     """
     config = TrainConfig() if config is None else config
     if not has_ball(corpus.factor_names):
@@ -126,27 +153,39 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
         raise MrhmmError(f"{corpus.root}: leave-one-take-out needs at least 3 takes, found {len(corpus.takes)}")
     unit = unit_cm if unit_cm is not None else float(corpus.meta.get("unit_cm", 1.0))
     plain_cfg = replace(config, regression=False)
-    loto, loto_joint = [], []
-    for n, take in enumerate(corpus.takes):
-        rest = corpus.subset([i for i in range(len(corpus.takes)) if i != n])
-        mr, plain = train(rest, config), train(rest, plain_cfg)
-        case = take_case(take)
-        res, motion = run_methods(case, mr, plain, list(rest.takes), unit, k)
-        res["case"], res["factors"] = case.name, case.factors.tolist()
-        loto.append(res)
-        loto_joint.append(per_joint_rmse(motion, case.reference, unit))
+    folds = list(range(len(corpus.takes)))
+    done = [0]
+
+    def tick(_result) -> None:
+        done[0] += 1
+        if progress:
+            progress(done[0], len(folds))
+
+    if client is None:
+        results = []
+        for n in folds:
+            results.append(loto_fold(corpus, n, config, unit, k))
+            tick(None)
+    else:
+        from ..model.distributed import map_in_order
+
+        results = map_in_order(client, _fold_task, folds, corpus, config, unit, k, on_result=tick)
+    loto = [r for r, _ in results]
+    loto_joint = [j for _, j in results]
     report = {"corpus": str(corpus.root), "takes": len(corpus.takes), "frames": corpus.n_frames, "unit_cm": unit,
               "config": asdict(config), "k": k, "loto": {"cases": loto, "mean": summarise(loto)},
               "joints": list(corpus.takes[0].motion.normalized().skeleton.names),
               "per_joint_rmse_cm": np.mean(loto_joint, axis=0).tolist()}
     if corpus.meta.get("generator") == "mrhmm.synth":
-        mr = model if model is not None else train(corpus, config)
-        plain = train(corpus, plain_cfg)
-        unseen = []
-        for case in unseen_cases(corpus, n_balls, seed):
-            res, _ = run_methods(case, mr, plain, list(corpus.takes), unit, k)
-            res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
-            unseen.append(res)
+        mr = model if model is not None else train(corpus, config, client=client)
+        plain = train(corpus, plain_cfg, client=client)
+        cases = unseen_cases(corpus, n_balls, seed)
+        if client is None:
+            unseen = [unseen_case(case, mr, plain, list(corpus.takes), unit, k) for case in cases]
+        else:
+            from ..model.distributed import map_in_order
+
+            unseen = map_in_order(client, unseen_case, cases, mr, plain, list(corpus.takes), unit, k)
         report["unseen"] = {
             "inside": {"cases": [r for r in unseen if r["inside"]], "mean": summarise([r for r in unseen if r["inside"]])},
             "outside": {"cases": [r for r in unseen if not r["inside"]], "mean": summarise([r for r in unseen if not r["inside"]])},

@@ -1,7 +1,7 @@
 """EM on a Dask cluster (``pip install 'mrhmm[dask]'``): the E-step of every chunk of takes on the workers.
 
-Per pass over the corpus (``train.run_em``): the model (H, var, stay) is scattered to the workers once, every
-``TakeChunk`` (scattered once per training, small: feature-store paths or the features themselves, labels and
+Per pass over the corpus (``train.run_em``): the model (H, var, stay) is sent to the cluster once (``put``), every
+``TakeChunk`` (sent once per training, small: feature-store paths or the features themselves, labels and
 regressors) is turned into its ``Stats`` on a worker, and the Stats are summed pairwise on the workers in the tree
 of ``train.tree_sum``, so the client receives one Stats of O(model) size and the model equals the in-process one
 to rounding (~1e-12 relative; tests hold it to 1e-10). The M-step runs on the client. A worker lost mid-pass takes its tasks with it; the scheduler runs
@@ -49,16 +49,26 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         return
     if not workers or workers < 1:
         raise MrhmmError(f"workers must be at least 1, got {workers}")
-    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=40) as lc, distributed.Client(lc) as client:
         yield client
+
+
+def _value(x):
+    return x
+
+
+def put(client, value):
+    """``value`` on the cluster as a task's result rather than scattered data: sent once, fetched by the workers that
+    need it, and recomputed from the task if the worker holding it is lost (scattered data would be gone)."""
+    return client.submit(_value, value, pure=False, retries=RETRIES)
 
 
 def map_in_order(client, fn: Callable, items: list, *args, on_result: Callable | None = None) -> list:
     """``[fn(item, *args) for item in items]`` on the workers (retried if a worker is lost), results in item order;
     ``on_result(result)`` is called as each finishes."""
     distributed = _require()
-    shared = [client.scatter(a, broadcast=True) if not isinstance(a, (str, int, float, tuple, type(None))) else a for a in args]
+    shared = [put(client, a) if not isinstance(a, (str, int, float, tuple, type(None))) else a for a in args]
     futures = client.map(fn, items, *[[a] * len(items) for a in shared], pure=False, retries=RETRIES)
     index = {f.key: k for k, f in enumerate(futures)}
     out: list = [None] * len(items)
@@ -83,14 +93,14 @@ def tree_reduce(client, futures: list):
 
 
 class ChunkPass:
-    """``train.Pass`` on a Dask cluster: the chunks scattered once, the model once per pass (module docstring)."""
+    """``train.Pass`` on a Dask cluster: the chunks sent once, the model once per pass (module docstring)."""
 
     def __init__(self, client, chunks: list[TakeChunk]):
         self.client = client
-        self.chunks = client.scatter(chunks)
+        self.chunks = [put(client, c) for c in chunks]
 
     def __call__(self, step: str, model: tuple | None, want_sq: bool) -> Stats:
-        m = self.client.scatter(model, broadcast=True) if model is not None else None
+        m = put(self.client, model) if model is not None else None
         parts = self.client.map(chunk_statistics, self.chunks, [step] * len(self.chunks), [m] * len(self.chunks),
                                 [want_sq] * len(self.chunks), pure=False, retries=RETRIES)
         return tree_reduce(self.client, parts).result()

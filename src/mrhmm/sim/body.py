@@ -6,6 +6,8 @@ Each hand has an End Site at the palm centre: the *hand point*.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..motion.skeleton import Skeleton
@@ -69,15 +71,24 @@ def rot_y(a: float) -> np.ndarray:
 
 def unit(v: np.ndarray) -> np.ndarray:
     """v scaled to length 1 (unchanged if it is zero)."""
-    n = np.linalg.norm(v)
+    v = np.asarray(v, dtype=float)
+    n = math.sqrt(float(v.dot(v)))  # what np.linalg.norm computes for a vector, without its dispatch
     return v / n if n > 1e-12 else v
+
+
+def cross3(a, b) -> np.ndarray:
+    """a × b of two 3-vectors: the same products and differences as np.cross, without its per-call array set-up
+    (the performer calls it several times per frame)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
 def frame_from(axis_a: np.ndarray, axis_b: np.ndarray, local_a: np.ndarray, local_b: np.ndarray) -> np.ndarray:
     """The rotation mapping orthonormal local axes (local_a, local_b) onto world axes (axis_a, axis_b)."""
-    world = np.column_stack([axis_a, axis_b, np.cross(axis_a, axis_b)])
-    local = np.column_stack([local_a, local_b, np.cross(local_a, local_b)])
-    return world @ local.T
+    world = np.array([axis_a, axis_b, cross3(axis_a, axis_b)]).T
+    local = np.array([local_a, local_b, cross3(local_a, local_b)])
+    return world @ local
 
 
 def two_bone_ik(
@@ -90,19 +101,19 @@ def two_bone_ik(
     Returns (R_upper, R_lower, reached): an unreachable target is approached as closely as possible.
     """
     d_vec = target - root
-    dist = float(np.linalg.norm(d_vec))
+    dist = math.sqrt(float(d_vec.dot(d_vec)))
     u = d_vec / dist
     reach = l1 + l2
     reached = abs(l1 - l2) + 1e-6 <= dist <= reach - 1e-6
     d = float(np.clip(dist, abs(l1 - l2) + 1e-3, reach - 1e-3))
     w = pole - np.dot(pole, u) * u
-    if np.linalg.norm(w) < 1e-6:
-        w = np.cross(u, [0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.cross(u, [1.0, 0.0, 0.0])
+    if math.sqrt(float(w.dot(w))) < 1e-6:
+        w = cross3(u, [0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else cross3(u, [1.0, 0.0, 0.0])
     w = unit(w)
     cos_a = (l1 * l1 + d * d - l2 * l2) / (2 * l1 * d)
     alpha = np.arccos(np.clip(cos_a, -1.0, 1.0))
     b = np.cos(alpha) * u + np.sin(alpha) * w
     elbow = root + l1 * b
     f = unit(root + d * u - elbow)
-    n = unit(np.cross(w, u))
+    n = unit(cross3(w, u))
     return frame_from(b, n, rest_dir, hinge), frame_from(f, n, rest_dir, hinge), reached

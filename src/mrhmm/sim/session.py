@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+import multiprocessing
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,19 +49,51 @@ def draw_ball(rng: np.random.Generator, style: Style, fps: float) -> tuple[np.nd
             return p, np.array([v_xy[0], v_xy[1], -np.sqrt(rest)])
 
 
-def simulate_takes(n_takes: int, seed: int, fps: float = 30.0) -> list[Performance]:
-    """``n_takes`` performances with random styles; balls the performer could not reach exactly are drawn again."""
-    if n_takes < 1:
-        raise MrhmmError(f"--takes must be at least 1, got {n_takes}")
-    rng = np.random.default_rng(seed)
+def _candidates(rng: np.random.Generator, count: int, fps: float) -> list[tuple[np.ndarray, np.ndarray, Style]]:
+    """The next ``count`` (catch, velocity, style) draws from ``rng``, in the order ``simulate_takes`` makes them."""
     out = []
-    while len(out) < n_takes:
+    for _ in range(count):
         style = Style.random(rng)
         p, v = draw_ball(rng, style, fps)
-        perf = perform(p, v, style, fps, source=f"take{len(out) + 1:02d}")
-        if perf.reached:
-            out.append(perf)
+        out.append((p, v, style))
     return out
+
+
+def _perform(args: tuple[np.ndarray, np.ndarray, Style, float]) -> Performance:
+    p, v, style, fps = args
+    return perform(p, v, style, fps)
+
+
+def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -> Iterator[Performance]:
+    """``simulate_takes`` one performance at a time (each take's source is its name), in order; with ``workers`` > 1
+    the takes are performed in that many processes. Candidates are drawn from one generator in order and the first
+    ``n_takes`` reached are kept, so the takes are the same whatever ``workers`` is."""
+    if n_takes < 1:
+        raise MrhmmError(f"--takes must be at least 1, got {n_takes}")
+    if workers < 1:
+        raise MrhmmError(f"--workers must be at least 1, got {workers}")
+    rng = np.random.default_rng(seed)
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
+    done = 0
+    try:
+        while done < n_takes:
+            need = n_takes - done
+            batch = _candidates(rng, need + need // 20 + 2 if pool else 1, fps)  # a few spare for balls not reached
+            jobs = [(p, v, style, fps) for p, v, style in batch]
+            results = pool.map(_perform, jobs, chunksize=max(1, len(jobs) // (8 * workers))) if pool else map(_perform, jobs)
+            for perf in results:
+                if perf.reached and done < n_takes:
+                    done += 1
+                    yield replace(perf, motion=replace(perf.motion, source=f"take{done:02d}"))
+            # spare candidates performed beyond n_takes are discarded: the generator has moved on, as it would have
+    finally:
+        if pool:
+            pool.shutdown(cancel_futures=True)
+
+
+def simulate_takes(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -> list[Performance]:
+    """``n_takes`` performances with random styles; balls the performer could not reach exactly are drawn again."""
+    return list(performances(n_takes, seed, fps, workers))
 
 
 def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30.0) -> Performance:
@@ -69,15 +104,20 @@ def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30
     return perform(f[:3], f[3:], Style(), fps, frames)
 
 
-def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0) -> Path:
-    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``."""
+def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0, workers: int = 1,
+                 progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``.
+
+    workers > 1 performs the takes in that many processes (the corpus is the same); ``progress(done, n_takes)`` is
+    called after every take written. Only the takes' factors are kept in memory, so any number of takes fits.
+    """
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not (out / "takes.csv").is_file():
         raise MrhmmError(f"{out}: exists and is not a corpus folder; refusing to write into it")
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    perfs = simulate_takes(n_takes, seed, fps)
-    for k, perf in enumerate(perfs, start=1):
+    frames = 0
+    for k, perf in enumerate(performances(n_takes, seed, fps, workers), start=1):
         name = f"take{k:02d}"
         write_bvh(perf.motion, out / f"{name}.bvh")
         write_lab(list(perf.segments), perf.motion.frame_time, out / f"{name}.lab")
@@ -85,11 +125,13 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
                 "positions": np.round(perf.ball, 3).tolist()}
         write_text_atomic(out / f"{name}.ball.json", json.dumps(ball))
         rows.append((name, f"{name}.bvh", f"{name}.lab", perf.factors.tolist()))
+        frames += perf.motion.n_frames
+        if progress:
+            progress(k, n_takes)
     write_takes_csv(out / "takes.csv", rows, list(FACTOR_NAMES))
     f = np.array([r[3] for r in rows])
     ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
     region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
-    frames = sum(p.motion.n_frames for p in perfs)
     write_text_atomic(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
 generator = "mrhmm.synth"
 seed = {seed}
