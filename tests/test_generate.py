@@ -58,7 +58,7 @@ def test_range_warnings_and_refusal(model):
     gen = generate_catch(model, {"catch_x": hi[0] + 0.1 * (hi[0] - lo[0])})
     assert any("catch_x" in w and "outside the training range" in w for w in gen.warnings)
     assert any("Mahalanobis" in w for w in gen.warnings)
-    with pytest.raises(FactorError, match="far outside.*catch_x.*--allow-extrapolation"):
+    with pytest.raises(FactorError, match="far outside.*catch_x.*`allow_extrapolation`"):
         generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
     generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
     with pytest.raises(FactorError, match="unknown factor 'speed'"):
@@ -86,7 +86,7 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     model_path = tmp_path / "m.npz"
     assert main(["train", str(corpus_dir), "-o", str(model_path), "--iterations", "5"]) == 0
     captured = capsys.readouterr()
-    assert "EM [" in captured.err and "wrote" in captured.out
+    assert "wrote" in captured.out and "EM" not in captured.err  # progress is drawn on a terminal only
     out = tmp_path / "g.bvh"
     assert main(["generate", str(model_path), "-o", str(out), "--position", "10", "120", "45",
                  "--velocity", "0", "-400", "-900", "--frames", "90"]) == 0

@@ -22,8 +22,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mrhmm import Corpus, TrainConfig, train
-from mrhmm.io.bvh import read_bvh, write_bvh
-from mrhmm.motion.store import FeatureStore, content_hash, mean_rotations, prepare, rotation_moments
+from mrhmm.io.bvh import format_bvh, read_bvh
+from mrhmm.model.store import FeatureStore, content_hash, mean_rotations, prepare, rotation_moments
 
 FIELDS = ("H", "var", "stay", "dur_H", "dur_var", "dur_ctx_H", "dur_ctx_var", "log_likelihood")
 WHOLE = 1 << 40  # chunk_frames: every take in one chunk
@@ -118,7 +118,7 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
     # stale: take 1's BVH changes; its entry is recomputed from the new file, the others are untouched
     take = lazy.takes[1]
     m = read_bvh(take.bvh_path)
-    write_bvh(replace(m, values=m.values + np.r_[1.5, np.zeros(m.values.shape[1] - 1)]), take.bvh_path)
+    take.bvh_path.write_text(format_bvh(replace(m, values=m.values + np.r_[1.5, np.zeros(m.values.shape[1] - 1)])))  # edited elsewhere
     old_entry = store.entry(content_hash(corpus_dir / take.bvh_path.name), entries[0].parent.name)
     assert old_entry.is_file()
     with warnings.catch_warnings():
@@ -194,7 +194,7 @@ def test_dask_survives_a_lost_worker(corpus_dir, client, tmp_path):
         warnings.simplefilter("ignore")
         reference = train(corpus, cfg)
     pids = client.run(os.getpid)
-    victim = sorted(pids.values())[0]
+    victim = min(pids.values())
     killed = []
 
     def kill(it, ll):
@@ -216,13 +216,14 @@ def test_dask_survives_a_lost_worker(corpus_dir, client, tmp_path):
 
 
 def run_cli(args, **kw):
-    return subprocess.run([sys.executable, "-m", "mrhmm.cli", *args], capture_output=True, text=True, **kw)
+    return subprocess.run([sys.executable, "-m", "mrhmm.cli", *args], capture_output=True, text=True, check=False, **kw)
 
 
 def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path):
     folder = copy_corpus(corpus_dir, tmp_path / "c")
     model = tmp_path / "model.npz"
-    model.write_bytes(b"the old model")
+    assert run_cli(["train", str(folder), "-o", str(model), "--iterations", "1", "--no-baseline"]).returncode == 0
+    old = model.read_bytes()
     proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), "--workers", "2",
                              "--iterations", "100000", "--tol=-1e30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     store = folder / ".mrhmm" / "features"
@@ -232,10 +233,10 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     time.sleep(2.0)  # well into EM
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "interrupted" in err
-    assert model.read_bytes() == b"the old model"
+    assert model.read_bytes() == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "model.npz"]  # no temporary file left
 
 
@@ -278,7 +279,7 @@ def test_parallel_synth_writes_the_same_corpus(tmp_path):
     two = write_corpus(tmp_path / "two", n_takes=6, seed=5, workers=2, progress=lambda k, n: seen.append((k, n)))
     names = sorted(p.name for p in one.iterdir())
     assert names == sorted(p.name for p in two.iterdir())
-    match, mismatch, errors = filecmp.cmpfiles(one, two, names, shallow=False)
+    _, mismatch, errors = filecmp.cmpfiles(one, two, names, shallow=False)
     assert not mismatch and not errors
     assert seen == [(k, 6) for k in range(1, 7)]
 

@@ -14,6 +14,7 @@ from ..motion.motion import Motion
 from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
 
 _CHANNEL_NAMES = {c.lower(): c for c in ROTATIONS + POSITIONS}
+MAX_DEPTH = 200  # joints nested deeper than any skeleton (and than Python's recursion allows)
 
 
 # --------------------------------------------------------------------------------------------- reading
@@ -61,8 +62,10 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     end_parents: list[int] = []
     end_offsets: list[list[float]] = []
 
-    def joint(parent: int) -> None:
-        name, _line = take()
+    def joint(parent: int, depth: int = 0) -> None:
+        name, name_line = take()
+        if depth > MAX_DEPTH:
+            raise BvhError(f"{path}: line {name_line}: joints nested more than {MAX_DEPTH} deep")
         take("{")
         take("OFFSET")
         off = [number(), number(), number()]
@@ -74,8 +77,8 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
         if pos < len(toks) and toks[pos][0].upper() == "CHANNELS":
             take()
             n_tok, n_line = take()
-            if not n_tok.isdigit():
-                raise BvhError(f"{path}: line {n_line}: expected a channel count, found {n_tok!r}")
+            if not (n_tok.isascii() and n_tok.isdigit() and int(n_tok) <= 6):
+                raise BvhError(f"{path}: line {n_line}: expected a channel count (0 to 6), found {n_tok!r}")
             got = []
             for _ in range(int(n_tok)):
                 c, c_line = take()
@@ -95,7 +98,7 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
                 return
             key = tok.upper()
             if key == "JOINT":
-                joint(me)
+                joint(me, depth + 1)
             elif key == "END":
                 take("Site")
                 take("{")
@@ -122,6 +125,16 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     )
 
 
+def _skeleton(toks: list[tuple[str, int]], path: str) -> Skeleton:
+    """The hierarchy, with a skeleton's own errors (a repeated joint name…) naming the file."""
+    try:
+        return _parse_hierarchy(toks, path)
+    except BvhError as exc:
+        if str(exc).startswith(path):
+            raise
+        raise BvhError(f"{path}: {exc}") from None
+
+
 def _header_value(line: str, key: str, path: str, line_no: int) -> str:
     head, sep, rest = line.partition(":")
     if not sep or " ".join(head.split()).lower() != key.lower() or not rest.strip():
@@ -132,12 +145,12 @@ def _header_value(line: str, key: str, path: str, line_no: int) -> str:
 def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
     """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time."""
     toks, m_idx = _tokens(lines, path)
-    skel = _parse_hierarchy(toks, path)
+    skel = _skeleton(toks, path)
     rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
     if len(rest) < 2:
         raise BvhError(f"{path}: line {m_idx + 1}: MOTION must be followed by 'Frames:' and 'Frame Time:' lines")
     n_text = _header_value(rest[0][1], "Frames", path, rest[0][0])
-    if not n_text.isdigit():
+    if not (n_text.isascii() and n_text.isdigit()):
         raise BvhError(f"{path}: line {rest[0][0]}: expected a whole number of frames, found {n_text!r}")
     n_frames = int(n_text)
     ft_text = _header_value(rest[1][1], "Frame Time", path, rest[1][0])
@@ -151,7 +164,25 @@ def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, st
 
 
 def parse_bvh(text: str, path: str = "<string>") -> Motion:
-    """Parse BVH text into a Motion; errors name ``path`` and the line."""
+    """Parse BVH text into a Motion.
+
+    Parameters
+    ----------
+    text : str
+        The whole file: HIERARCHY (any channel order per joint, any whitespace) and MOTION.
+    path : str
+        Named in error messages with the line number.
+
+    Returns
+    -------
+    Motion
+        The skeleton as written and ``values`` (F, C): every frame's channel values in file order.
+
+    Raises
+    ------
+    BvhError
+        One line naming ``path``, the line and what was expected.
+    """
     skel, n_frames, frame_time, ft_text, data = _parse_header(text.splitlines(), path)
     n_ch = skel.n_channels
     words = [ln.split() for _, ln in data]
@@ -195,11 +226,20 @@ def _channel_label(skel: Skeleton, c: int) -> str:
 
 
 def read_bvh(path: str | Path, warn: bool = True) -> Motion:
-    """Read a BVH file.
+    """Read a BVH file (see :func:`parse_bvh`).
 
-    With ``warn``, a non-zero root OFFSET and position channels below the root are reported as warnings
-    (both are read as Blender does: the position channels replace the OFFSET); corpus loading, which
-    normalises every take anyway, reads with ``warn=False``.
+    Parameters
+    ----------
+    path : str or Path
+    warn : bool
+        Report a non-zero root OFFSET and position channels below the root as warnings (both are read as
+        Blender does: the position channels replace the OFFSET). Corpus loading, which normalises every
+        take anyway, reads with ``warn=False``.
+
+    Returns
+    -------
+    Motion
+        ``values`` (F, C) in the file's channel order and units, angles in degrees.
     """
     p = str(path)
     try:
@@ -221,19 +261,23 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
 def read_bvh_header(path: str | Path) -> Motion:
     """The skeleton, frame count and frame time of a BVH file without reading its frames.
 
-    Returns a Motion whose ``values`` have no columns, shape (F, 0) (``Motion.has_values`` is False): enough for
-    labels, layout checks and frame counts; :func:`read_bvh` reads the frames (and checks them) when they are needed.
+    Returns
+    -------
+    Motion
+        Header-only: ``values`` has shape (F, 0) (``Motion.has_values`` is False). Enough for labels, layout checks
+        and frame counts; :func:`read_bvh` reads (and checks) the frames when they are needed.
     """
     p = str(path)
     lines: list[str] = []
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
-            after = None  # lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
+            after = None  # non-blank lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
             for line in fh:
                 lines.append(line.rstrip("\r\n"))
-                if after is None and line.split()[:1] and line.split()[0].upper() == "MOTION":
+                words = line.split()
+                if after is None and words and words[0].upper() == "MOTION":
                     after = 2
-                elif after is not None and line.strip():
+                elif after is not None and words:
                     after -= 1
                     if after == 0:
                         break
@@ -247,7 +291,8 @@ def read_bvh_header(path: str | Path) -> Motion:
 
 
 def format_bvh(motion: Motion, precision: int = 6) -> str:
-    """BVH text in mrhmm's layout (DESIGN.md §3), values with ``precision`` decimals."""
+    """BVH text in mrhmm's layout (DESIGN.md §3: root OFFSET 0, positions on the root only, three rotation
+    channels per joint in its own order), values with ``precision`` decimals."""
     m = motion.normalized()
     skel = m.skeleton
     out = io.StringIO()
@@ -280,5 +325,5 @@ def format_bvh(motion: Motion, precision: int = 6) -> str:
 
 
 def write_bvh(motion: Motion, path: str | Path, precision: int = 6) -> None:
-    """Write ``motion`` to ``path`` atomically in mrhmm's layout."""
+    """Write ``motion`` to ``path`` atomically in mrhmm's layout (:func:`format_bvh`)."""
     write_text_atomic(path, format_bvh(motion, precision))

@@ -11,13 +11,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .._atomic import recover, write_text_atomic
 from ..errors import CorpusError
 from ..motion.motion import Motion
 from .bvh import read_bvh, read_bvh_header
 from .labels import Segment, read_lab
 
 HEADER = ("take", "bvh", "labels")
+MAX_FACTOR = 1e9  # |factor| larger than this overflows the regression's moments
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,11 +121,29 @@ class Corpus:
 
     @classmethod
     def load(cls, folder: str | Path, primitives: set[str] | None = None, motions: bool = True) -> Corpus:
-        """Read and validate a corpus folder; every error names the file and line.
+        """Read and validate a corpus folder.
 
-        With ``motions=False`` only each BVH file's header is read (skeleton, frame count, frame time): the takes'
-        motions are header-only and ``Take.load_motion`` reads the frames when needed, so that a large corpus is never
-        held in memory at once (training reads its features through the feature store, ``mrhmm.motion.store``).
+        Parameters
+        ----------
+        folder : str or Path
+            A folder with takes.csv (``take,bvh,labels,<factor columns…>``), the BVH and label files it names,
+            and optionally corpus.toml (units, notes, ``primitives``).
+        primitives : set of str, optional
+            The primitive names allowed in the labels (intersected with corpus.toml's list, if any).
+        motions : bool
+            False: read only each BVH file's header (skeleton, frame count, frame time); the takes' motions are
+            header-only and ``Take.load_motion`` reads the frames when needed, so a large corpus is never in memory
+            at once (training reads its features through the feature store, ``mrhmm.model.store``).
+
+        Returns
+        -------
+        Corpus
+            Takes in file order, their factors (N, m) as ``Corpus.factors``, the factor names, corpus.toml's contents.
+
+        Raises
+        ------
+        CorpusError, BvhError, LabelError
+            One line naming the file and the line (or frame) and what was expected.
         """
         root = Path(folder)
         csv_path = root / "takes.csv"
@@ -132,70 +151,123 @@ class Corpus:
             raise CorpusError(f"{root}: not a folder (a corpus is a folder with takes.csv)")
         if not csv_path.is_file():
             raise CorpusError(f"{csv_path}: missing (a corpus folder needs takes.csv with columns take,bvh,labels,<factors…>)")
-        meta: dict = {}
-        toml_path = root / "corpus.toml"
-        if toml_path.is_file():
-            try:
-                meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
-            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-                raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
-        listed = meta.get("primitives")
-        if listed is not None:
-            if not (isinstance(listed, list) and listed and all(isinstance(p, str) and p for p in listed)):
-                raise CorpusError(f"{toml_path}: 'primitives' must be a non-empty list of names")
-            primitives = set(listed) if primitives is None else primitives & set(listed)
+        recover(root)  # finish (or undo) a write that a killed mrhmm left here
+        meta = _read_meta(root / "corpus.toml")
+        if "primitives" in meta:
+            listed = set(meta["primitives"])
+            primitives = listed if primitives is None else primitives & listed
         rows = _read_rows(csv_path)
-        header, body = rows[0], rows[1:]
-        factor_names = tuple(header[1][3:])
+        header, body = rows[0][1], rows[1:]
+        factor_names = tuple(header[3:])
         if len(set(factor_names)) != len(factor_names):
             raise CorpusError(f"{csv_path}: line 1: factor columns must have distinct names")
         if not body:
             raise CorpusError(f"{csv_path}: no takes (only a header line)")
         takes: list[Take] = []
-        names: set[str] = set()
         for line_no, row in body:
-            where = f"{csv_path}: line {line_no}"
-            if len(row) != len(header[1]):
-                raise CorpusError(f"{where}: {len(row)} columns, expected {len(header[1])} ({','.join(header[1])})")
-            name, bvh_rel, lab_rel = (c.strip() for c in row[:3])
-            if not name:
-                raise CorpusError(f"{where}: empty take name")
-            if name in names:
-                raise CorpusError(f"{where}: take {name!r} appears twice")
-            names.add(name)
-            factors = []
-            for fname, cell in zip(factor_names, row[3:]):
-                try:
-                    val = float(cell)
-                except ValueError:
-                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
-                if not np.isfinite(val):
-                    raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not finite")
-                factors.append(val)
-            bvh_path = root / bvh_rel
-            if not bvh_rel or not bvh_path.is_file():
-                raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
-            motion = _read_motion(bvh_path) if motions else read_bvh_header(bvh_path)
-            segs: list[Segment] = []
-            lab_path = None
-            if lab_rel:
-                lab_path = root / lab_rel
-                if not lab_path.is_file():
-                    raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
-                segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
-            takes.append(Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path))
-        first = takes[0]
-        for t in takes[1:]:
-            if not t.motion.skeleton.same_layout(first.motion.skeleton):
-                raise CorpusError(
-                    f"{t.bvh_path}: its skeleton (joints, hierarchy, channel orders) differs from {first.bvh_path}'s; "
-                    "a corpus needs one skeleton layout"
-                )
-            if not np.isclose(t.motion.frame_time, first.motion.frame_time, rtol=1e-4):
-                raise CorpusError(
-                    f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
-                )
+            name = row[0].strip()
+            if name and any(t.name == name for t in takes):
+                raise CorpusError(f"{csv_path}: line {line_no}: take {name!r} appears twice")
+            takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
+                                    motions))
+        _check_one_layout(takes)
         return cls(root, tuple(takes), factor_names, meta)
+
+
+def _read_meta(toml_path: Path) -> dict:
+    """corpus.toml's contents ({} if there is none); a ``primitives`` entry must be a non-empty list of names."""
+    if not toml_path.is_file():
+        return {}
+    try:
+        meta = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise CorpusError(f"{toml_path}: not valid TOML: {exc}") from None
+    listed = meta.get("primitives")
+    if listed is not None and not (isinstance(listed, list) and listed and all(isinstance(p, str) and p for p in listed)):
+        raise CorpusError(f"{toml_path}: 'primitives' must be a non-empty list of names")
+    check_meta(meta, toml_path)
+    return meta
+
+
+def check_meta(meta: dict, toml_path: Path) -> None:
+    """The corpus.toml settings mrhmm uses have the right types and ranges."""
+    if "unit_cm" in meta:
+        u = meta["unit_cm"]
+        if isinstance(u, bool) or not isinstance(u, (int, float)) or not (np.isfinite(u) and 1e-6 <= u <= 1e6):
+            raise CorpusError(f"{toml_path}: unit_cm must be a positive number of centimetres per unit (1e-6 to 1e6), got {u!r}")
+    if "allow_outside" in meta and not isinstance(meta["allow_outside"], bool):
+        raise CorpusError(f"{toml_path}: allow_outside must be true or false, got {meta['allow_outside']!r}")
+
+
+def check_take_name(name: str, where: str) -> None:
+    """A take name is a name: it becomes a file name (``<take>.lab``), so no separators, no '..', no control
+    characters, no leading dot."""
+    if not name:
+        raise CorpusError(f"{where}: empty take name")
+    if ("/" in name or "\\" in name or name in (".", "..") or name.startswith(".") or len(name) > 200
+            or any(ord(c) < 32 or ord(c) == 127 for c in name)):
+        raise CorpusError(f"{where}: take name {name!r} is not a plain name (no '/', '\\', leading '.', "
+                          "control characters, at most 200 characters)")
+
+
+def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool) -> Path:
+    """``root / rel``, refused unless it resolves (symlinks followed) inside the corpus folder."""
+    path = root / rel
+    if allow_outside or not rel:
+        return path
+    real, base = path.resolve(), root.resolve()
+    if real != base and base not in real.parents:
+        raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
+                          "(set allow_outside = true in corpus.toml to allow it)")
+    return path
+
+
+def _read_take(root: Path, where: str, header: list[str], row: list[str], primitives: set[str] | None,
+               allow_outside: bool = False, motions: bool = True) -> Take:
+    """One row of takes.csv (``where`` names its file and line): the take's factors, its BVH and its labels, which
+    must lie inside the corpus folder unless ``allow_outside``."""
+    if len(row) != len(header):
+        raise CorpusError(f"{where}: {len(row)} columns, expected {len(header)} ({','.join(header)})")
+    name, bvh_rel, lab_rel = (c.strip() for c in row[:3])
+    check_take_name(name, where)
+    factors = []
+    for fname, cell in zip(header[3:], row[3:]):
+        try:
+            val = float(cell)
+        except ValueError:
+            raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
+        if not np.isfinite(val):
+            raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not finite")
+        if abs(val) > MAX_FACTOR:
+            raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is beyond ±{MAX_FACTOR:g}")
+        factors.append(val)
+    bvh_path = _inside(root, bvh_rel, where, "BVH file", allow_outside)
+    if not bvh_rel or not bvh_path.is_file():
+        raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
+    motion = _read_motion(bvh_path) if motions else read_bvh_header(bvh_path)
+    segs: list[Segment] = []
+    lab_path = None
+    if lab_rel:
+        lab_path = _inside(root, lab_rel, where, "label file", allow_outside)
+        if not lab_path.is_file():
+            raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
+        segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
+    return Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path)
+
+
+def _check_one_layout(takes: list[Take]) -> None:
+    """Every take has the first take's skeleton layout and frame time."""
+    first = takes[0]
+    for t in takes[1:]:
+        if not t.motion.skeleton.same_layout(first.motion.skeleton):
+            raise CorpusError(
+                f"{t.bvh_path}: its skeleton (joints, hierarchy, channel orders) differs from {first.bvh_path}'s; "
+                "a corpus needs one skeleton layout"
+            )
+        if not np.isclose(t.motion.frame_time, first.motion.frame_time, rtol=1e-4):
+            raise CorpusError(
+                f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
+            )
 
 
 def _read_motion(path: Path) -> Motion:
@@ -225,13 +297,19 @@ def _read_rows(csv_path: Path) -> list[tuple[int, list[str]]]:
     return rows
 
 
-def write_takes_csv(path: Path, rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> None:
-    """Write ``takes.csv`` atomically."""
+def format_takes_csv(rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> str:
+    """The text of a ``takes.csv``; factors must be finite (mrhmm would refuse to read anything else)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(list(HEADER) + list(factor_names))
     for take, bvh, lab, factors in rows:
+        bad = [f"{n} = {v}" for n, v in zip(factor_names, factors) if not (np.isfinite(v) and abs(v) <= MAX_FACTOR)]
+        if bad:
+            raise CorpusError(f"take {take!r}: factor {bad[0]} is not finite or beyond ±{MAX_FACTOR:g}; takes.csv not written")
         w.writerow([take, bvh, lab] + [f"{v:.6g}" for v in factors])
-    write_text_atomic(path, buf.getvalue())
+    return buf.getvalue()
 
 
+def write_takes_csv(path: Path, rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> None:
+    """Write ``takes.csv`` atomically."""
+    write_text_atomic(path, format_takes_csv(rows, factor_names))

@@ -48,7 +48,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
             yield client
         return
     if not workers or workers < 1:
-        raise MrhmmError(f"workers must be at least 1, got {workers}")
+        raise MrhmmError(f"`workers` must be at least 1, got {workers}")
     with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=40) as lc, distributed.Client(lc) as client:
         yield client

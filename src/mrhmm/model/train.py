@@ -10,6 +10,7 @@ Durations: per state a Gaussian over the expected frames of each visit, mean reg
 from __future__ import annotations
 
 import hashlib
+import math
 import warnings
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -23,9 +24,9 @@ from ..errors import ModelError
 from ..io.corpus import Corpus
 from ..io.labels import Segment
 from ..motion.features import Representation, deltas, fit_representation
-from ..motion.store import FeatureStore, mean_rotations, prepare, rotation_moments
 from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
 from .model import Model, regressors, state_means
+from .store import FeatureStore, mean_rotations, prepare, rotation_moments
 
 
 @dataclass(frozen=True)
@@ -144,7 +145,7 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float, 
         if bad.size:
             raise ModelError(
                 f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
-                f"{k - 1} factors (it needs at least {k}); use --ridge (e.g. 0.1) or --no-regression"
+                f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
             )
     return B @ np.linalg.inv(reg)
 
@@ -267,7 +268,7 @@ def run_em(one_pass: Pass, chain_states: np.ndarray, where: tuple[str, ...], n_f
         g_state, A, B = st.g, st.A, st.B
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
-            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer --states")
+            raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer `n_states`")
         H = ridge_solve(A, B, g_state, cfg.ridge, state_names)
         var = var_old
         if cfg.update_variances or var_old is None:
@@ -425,7 +426,7 @@ def prepare_takes(takes: list[tuple[str, str, int]], store_root: str, rep: Repre
 
 
 def take_moments(takes: list[tuple[str, str, int]], store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
-    """Σ over the takes of their rotation moments (J, 4, 4) (``motion.store``), through the store."""
+    """Σ over the takes of their rotation moments (J, 4, 4) (``model.store``), through the store."""
     store = FeatureStore(Path(store_root))
     return sum(store.moments(bvh, n_joints, joints, name) for name, bvh, _ in takes)
 
@@ -494,7 +495,7 @@ def euler_jump_warnings(corpus: Corpus, summaries: list[FeatureSummary], names: 
         value, f, k = s.jump
         if value > limit:
             out.append(f"take {t.name!r}: {names[k]} jumps by {value:.0f}° between frames {f} and {f + 1} "
-                       "(near gimbal lock?); --representation rotvec avoids this")
+                       "(near gimbal lock?); `representation` rotvec avoids this")
     return out
 
 
@@ -565,13 +566,40 @@ def training_features(corpus: Corpus, kind: str, joints: tuple[str, ...] | None,
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None, *,
           client=None, feature_store: FeatureStore | str | Path | None = None, joints: tuple[str, ...] | None = None,
           chunk_frames: int = CHUNK_FRAMES, feature_progress: Callable[[int, int], None] | None = None) -> Model:
-    """Train an MRHMM on a labelled corpus; ``progress(iteration, log_likelihood)`` is called after every E-step.
+    """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
+    Parameters
+    ----------
+    corpus : Corpus
+        Labelled takes; every column of takes.csv after ``labels`` is a factor. Loaded with ``motions=False``, its
+        takes are read one at a time through the feature store.
+    config : TrainConfig
+        States per primitive, EM iterations, ridge, variance floor, mode, representation, …
+    progress : callable, optional
+        ``progress(iteration, log_likelihood)`` after every E-step.
+    client : dask.distributed.Client, optional
+        Run the E-steps (and the features) on its workers.
+    feature_store : FeatureStore or path, optional
+        Where each take's features are cached.
+    joints : tuple of str, optional
+        Train on these joints only.
+    chunk_frames : int
+        Frames per chunk of takes in the streamed E-step.
+    feature_progress : callable, optional
+        ``feature_progress(done, total)`` as the takes' features are ready.
+
+    Returns
+    -------
+    Model
+        H (S, 3D, m+1), variances (S, 3D), transitions and duration models; S = primitives × states.
+
+    Notes
+    -----
     The E-step streams over chunks of about ``chunk_frames`` frames of consecutive takes and sums their sufficient
     statistics (``Stats``), so memory is O(chunk + model); the result does not depend on the chunking beyond rounding.
     client: a ``dask.distributed.Client``: the chunks' E-steps (and the features) are computed on its workers and
     the statistics tree-reduced there; the model is the same as in-process (``tree_sum``).
-    feature_store: where each take's features are cached (``motion.store``); default: none for a corpus held in
+    feature_store: where each take's features are cached (``model.store``); default: none for a corpus held in
     memory, ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``.
     joints: train on these joints only (the others folded in, ``Motion.select_joints``).
     feature_progress(done, total) is called as the takes' features are ready.
@@ -580,14 +608,16 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     if cfg.mode not in ("isolated", "embedded"):
         raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
     if cfg.n_states < 1:
-        raise ModelError(f"--states must be at least 1, got {cfg.n_states}")
-    for name, value in (("--iterations", cfg.iterations), ("--kmeans", cfg.kmeans)):
+        raise ModelError(f"`n_states` must be at least 1, got {cfg.n_states}")
+    for name, value in (("`iterations`", cfg.iterations), ("`kmeans`", cfg.kmeans)):
         if value < 0:
             raise ModelError(f"{name} must be 0 or more, got {value}")
-    if cfg.ridge < 0 or not 0 <= cfg.var_floor < 1:
-        raise ModelError(f"--ridge must be ≥ 0 and --var-floor in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
+    if not (math.isfinite(cfg.ridge) and cfg.ridge >= 0 and 0 <= cfg.var_floor < 1):
+        raise ModelError(f"`ridge` must be a finite number ≥ 0 and `var_floor` in [0, 1); got {cfg.ridge} and {cfg.var_floor}")
+    if math.isnan(cfg.tol):
+        raise ModelError("`tol` must be a number (negative: run every iteration), got nan")
     if chunk_frames < 1:
-        raise ModelError(f"chunk_frames must be at least 1, got {chunk_frames}")
+        raise ModelError(f"`chunk_frames` must be at least 1, got {chunk_frames}")
     labelled = [t for t in corpus.takes if t.segments]
     if not labelled:
         raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
@@ -599,7 +629,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         for s in t.segments:
             if s.length < S:
                 raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
-                                 f"a {S}-state model needs at least {S} (fix the labels or use --states)")
+                                 f"a {S}-state model needs at least {S} (fix the labels or use fewer `n_states`)")
     store = _store_of(corpus, feature_store)
     rep, features, summaries = training_features(corpus, cfg.representation, joints, store, client, feature_progress)
     if rep.kind == "euler":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 from collections.abc import Callable, Iterator
@@ -11,16 +12,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_text_atomic
+from .. import _outputs
+from .._atomic import staged
 from ..catch.factors import FACTOR_NAMES
 from ..errors import MrhmmError
-from ..io.bvh import write_bvh
-from ..io.corpus import write_takes_csv
-from ..io.labels import write_lab
+from ..io.bvh import format_bvh
+from ..io.corpus import format_takes_csv
+from ..io.labels import format_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
 
 #: The catch region (cm, in the performer's frame: X to their left, Y up, Z in front) and ball speeds (cm/s).
 REGION = {"catch_x": (-50.0, 50.0), "catch_y": (70.0, 180.0), "catch_z": (30.0, 65.0), "speed": (300.0, 1200.0)}
+#: Frame rates the simulated session supports (below 5 fps the phases no longer fit whole frames).
+MIN_FPS, MAX_FPS = 5.0, 240.0
 #: Where the thrower releases the ball: lateral and height ranges (cm); the distance follows from the speed.
 THROWER = {"x": (-80.0, 80.0), "y": (130.0, 190.0)}
 
@@ -49,8 +53,23 @@ def draw_ball(rng: np.random.Generator, style: Style, fps: float) -> tuple[np.nd
             return p, np.array([v_xy[0], v_xy[1], -np.sqrt(rest)])
 
 
+#: The most takes one session simulates (a 10⁶-frame corpus is about 9,200 takes at 30 fps).
+MAX_TAKES = 100_000
+
+
+def _check(n_takes: int, seed: int, fps: float, workers: int = 1) -> None:
+    if isinstance(n_takes, bool) or not isinstance(n_takes, (int, np.integer)) or not 1 <= n_takes <= MAX_TAKES:
+        raise MrhmmError(f"`takes` must be a whole number from 1 to {MAX_TAKES}, got {n_takes}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise MrhmmError(f"`seed` must be a whole number ≥ 0, got {seed}")
+    if not (isinstance(fps, (int, float)) and np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise MrhmmError(f"`fps` must be from {MIN_FPS:g} to {MAX_FPS:g} frames per second, got {fps}")
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise MrhmmError(f"`workers` must be a whole number ≥ 1, got {workers}")
+
+
 def _candidates(rng: np.random.Generator, count: int, fps: float) -> list[tuple[np.ndarray, np.ndarray, Style]]:
-    """The next ``count`` (catch, velocity, style) draws from ``rng``, in the order ``simulate_takes`` makes them."""
+    """The next ``count`` (catch, velocity, style) draws from ``rng``, in the order the session makes them."""
     out = []
     for _ in range(count):
         style = Style.random(rng)
@@ -65,13 +84,10 @@ def _perform(args: tuple[np.ndarray, np.ndarray, Style, float]) -> Performance:
 
 
 def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -> Iterator[Performance]:
-    """``simulate_takes`` one performance at a time (each take's source is its name), in order; with ``workers`` > 1
-    the takes are performed in that many processes. Candidates are drawn from one generator in order and the first
-    ``n_takes`` reached are kept, so the takes are the same whatever ``workers`` is."""
-    if n_takes < 1:
-        raise MrhmmError(f"--takes must be at least 1, got {n_takes}")
-    if workers < 1:
-        raise MrhmmError(f"--workers must be at least 1, got {workers}")
+    """The session's performances one at a time, in order, each take's source its name; with ``workers`` > 1 the
+    takes are performed in that many processes. Candidates are drawn from one generator in order and the first
+    ``n_takes`` the performer reached are kept, so the takes are the same whatever ``workers`` is."""
+    _check(n_takes, seed, fps, workers)
     rng = np.random.default_rng(seed)
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
     done = 0
@@ -85,7 +101,6 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
                 if perf.reached and done < n_takes:
                     done += 1
                     yield replace(perf, motion=replace(perf.motion, source=f"take{done:02d}"))
-            # spare candidates performed beyond n_takes are discarded: the generator has moved on, as it would have
     finally:
         if pool:
             pool.shutdown(cancel_futures=True)
@@ -106,33 +121,45 @@ def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30
 
 def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0, workers: int = 1,
                  progress: Callable[[int, int], None] | None = None) -> Path:
-    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``.
+    """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``, all or nothing.
 
-    workers > 1 performs the takes in that many processes (the corpus is the same); ``progress(done, n_takes)`` is
-    called after every take written. Only the takes' factors are kept in memory, so any number of takes fits.
+    A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output; any other corpus there is
+    protected by the output rule (``mrhmm._outputs``). ``workers`` > 1 performs the takes in that many processes
+    (the corpus is the same); ``progress(done, n_takes)`` is called after every take. Each take is written to its
+    temporary files as it is performed, so memory does not grow with the number of takes.
     """
+    _check(n_takes, seed, fps, workers)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not (out / "takes.csv").is_file():
         raise MrhmmError(f"{out}: exists and is not a corpus folder; refusing to write into it")
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    frames = 0
-    for k, perf in enumerate(performances(n_takes, seed, fps, workers), start=1):
-        name = f"take{k:02d}"
-        write_bvh(perf.motion, out / f"{name}.bvh")
-        write_lab(list(perf.segments), perf.motion.frame_time, out / f"{name}.lab")
-        ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
-                "positions": np.round(perf.ball, 3).tolist()}
-        write_text_atomic(out / f"{name}.ball.json", json.dumps(ball))
-        rows.append((name, f"{name}.bvh", f"{name}.lab", perf.factors.tolist()))
-        frames += perf.motion.n_frames
-        if progress:
-            progress(k, n_takes)
-    write_takes_csv(out / "takes.csv", rows, list(FACTOR_NAMES))
-    f = np.array([r[3] for r in rows])
-    ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
-    region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
-    write_text_atomic(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
+    names = [f"take{k:02d}" for k in range(1, n_takes + 1)]
+    targets = [out / f"{n}{ext}" for n in names for ext in (".bvh", ".lab", ".ball.json")] + [out / "takes.csv", out / "corpus.toml"]
+    ours = _synthetic(out)
+    with _outputs.updating(out, backup=False) if ours else contextlib.nullcontext(), staged(targets) as tmps:
+        tmp = dict(zip(targets, tmps))
+
+        def put(path: Path, text: str) -> None:
+            with open(tmp[path], "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+
+        rows = []
+        frames = 0
+        for k, perf in enumerate(performances(n_takes, seed, fps, workers), start=1):
+            name = names[k - 1]
+            put(out / f"{name}.bvh", format_bvh(perf.motion))
+            put(out / f"{name}.lab", format_lab(list(perf.segments), perf.motion.frame_time))
+            ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
+                    "positions": np.round(perf.ball, 3).tolist()}
+            put(out / f"{name}.ball.json", json.dumps(ball))
+            rows.append((name, f"{name}.bvh", f"{name}.lab", perf.factors.tolist()))
+            frames += perf.motion.n_frames
+            if progress:
+                progress(k, n_takes)
+        put(out / "takes.csv", format_takes_csv(rows, list(FACTOR_NAMES)))
+        f = np.array([r[3] for r in rows])
+        ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
+        region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
+        put(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
 generator = "mrhmm.synth"
 seed = {seed}
 takes = {n_takes}
@@ -154,3 +181,13 @@ factors = "catch position (ball centre at the contact frame, the first frame of 
 {chr(10).join(f"{k} = {v!r}" for k, v in asdict(Style()).items())}
 ''')
     return out
+
+
+def _synthetic(folder: Path) -> bool:
+    """Whether ``folder`` holds a corpus that ``mrhmm synth`` wrote (its corpus.toml says so)."""
+    import tomllib
+
+    try:
+        return tomllib.loads((folder / "corpus.toml").read_text(encoding="utf-8")).get("generator") == "mrhmm.synth"
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False

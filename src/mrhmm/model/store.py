@@ -1,6 +1,6 @@
 """The feature store: each take's static features computed once, kept beside the corpus, memory-mapped when read.
 
-An entry is one ``.npy`` file of a take's static vectors c (T, D) float64 (``features`` module), at
+An entry is one ``.npy`` file of a take's static vectors c (T, D) float64 (``motion.features``), at
 
     ROOT/<key>/<content hash>.npy
 
@@ -8,8 +8,9 @@ where the content hash is BLAKE2b-128 of the BVH file's bytes and ``key`` (``fea
 the features depend on: the store format, the representation (kind, skeleton layout, and for 'rotvec' the
 reference rotations) and the joint selection. A BVH file that changed has another content hash, so its old entry
 is never read again (stale entries are recomputed); an entry that cannot be read, or whose shape or type is not
-that of the take, is recomputed with a warning. Entries are written atomically (``_atomic``), so a crash never leaves
-half an entry, and several processes may fill one store at once: each writes whole files and the last rename wins.
+that of the take, is recomputed with a warning. Entries are written to a temporary file and renamed (``_atomic``,
+without fsync: an entry a crash left unwritten fails that check), and several processes may fill one store at once:
+each writes whole files and the last rename wins.
 
 For 'rotvec' the reference rotations are the chordal mean of every joint's rotation over the corpus:
     q̄_j = the unit eigenvector of the largest eigenvalue of K_j = Σ_takes Σ_t q_tj q_tjᵀ   (4×4)
@@ -29,9 +30,10 @@ from scipy.spatial.transform import Rotation
 
 from .._atomic import atomic_write
 from ..errors import MrhmmError
-from .features import Representation
-from .motion import Motion
-from .skeleton import euler_to_matrix
+from ..io.bvh import read_bvh
+from ..motion.features import Representation
+from ..motion.motion import Motion
+from ..motion.skeleton import euler_to_matrix
 
 #: Bump when the encoding changes, so that old entries are not read as new ones.
 FORMAT = 1
@@ -113,7 +115,7 @@ class FeatureStore:
 
     def _write(self, path: Path, arr: np.ndarray) -> None:
         try:
-            with atomic_write(path, "wb") as fh:
+            with atomic_write(path, "wb", sync=False) as fh:  # a cache: entries are checked when read
                 np.save(fh, np.ascontiguousarray(arr, dtype=np.float64), allow_pickle=False)
         except OSError as exc:
             raise MrhmmError(f"{self.root}: cannot write the feature store ({exc.strerror or exc}); "
@@ -128,8 +130,6 @@ class FeatureStore:
         got = self._read(path, (n_frames, rep.dim), take)
         if got is not None:
             return got, path, False
-        from ..io.bvh import read_bvh
-
         c = rep.encode(prepare(read_bvh(bvh_path, warn=False), joints))
         if c.shape[0] != n_frames:
             raise MrhmmError(f"{bvh_path}: {c.shape[0]} frames, but the corpus was loaded with {n_frames}; it changed while training")
@@ -144,8 +144,6 @@ class FeatureStore:
         got = self._read(path, (n_joints, 4, 4), take)
         if got is not None:
             return np.array(got)
-        from ..io.bvh import read_bvh
-
         K = rotation_moments(prepare(read_bvh(bvh_path, warn=False), joints))
         self._write(path, K)
         return K
