@@ -185,6 +185,9 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
     """
     skel, n_frames, frame_time, ft_text, data = _parse_header(text.splitlines(), path)
     n_ch = skel.n_channels
+    fast = _frames_fast(data, n_frames, n_ch)
+    if fast is not None:
+        return Motion(skel, fast, frame_time, ft_text, path)
     words = [ln.split() for _, ln in data]
     counts = np.array([len(w) for w in words], dtype=int)
     if len(data) != n_frames or np.any(counts != n_ch):
@@ -210,6 +213,22 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
         f, c = map(int, np.argwhere(bad)[0])
         raise BvhError(f"{path}: frame {f}, channel {c} ({_channel_label(skel, c)}): value {values[f, c]} is not finite")
     return Motion(skel, values, frame_time, ft_text, path)
+
+
+def _frames_fast(data: list[tuple[int, str]], n_frames: int, n_ch: int) -> np.ndarray | None:
+    """The frame values (F, C) parsed in C by numpy, or None where anything is off (a line of another length, a
+    word that is not a number, a non-finite value): the careful parse then finds and names it."""
+    if len(data) != n_frames or n_ch == 0 or n_frames == 0:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            values = np.loadtxt(io.StringIO("\n".join(ln for _, ln in data)), dtype=float, comments=None, ndmin=2)
+    except ValueError:
+        return None
+    if values.shape != (n_frames, n_ch) or not np.isfinite(values).all():
+        return None
+    return values
 
 
 def _is_float(word: str) -> bool:
