@@ -121,7 +121,7 @@ import mrhmm.cli as cli
 stamps = []
 orig = cli._EmBar.__call__
 def call(self, it, ll):
-    stamps.append((self.bar.desc, it, time.perf_counter()))
+    stamps.append((self.desc, it, time.perf_counter()))
     orig(self, it, ll)
 cli._EmBar.__call__ = call
 t0 = time.perf_counter()

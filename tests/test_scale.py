@@ -226,18 +226,19 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     old = model.read_bytes()
     proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), "--workers", "2",
                              "--iterations", "100000", "--tol=-1e30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    store = folder / ".mrhmm" / "features"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(store.rglob("*.npy"))) < 12 and proc.poll() is None:
-        time.sleep(0.2)
-    time.sleep(2.0)  # well into EM
+    runs = folder / ".mrhmm" / "features" / "runs"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not list(runs.glob("*/chunk-*.npy")) and proc.poll() is None:
+        time.sleep(0.1)  # the chunks are packed: EM starts
+    time.sleep(1.0)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "interrupted" in err
     assert model.read_bytes() == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "model.npz"]  # no temporary file left
+    assert not list(runs.iterdir())  # nor the training's scratch
 
 
 def test_cli_train_workers_and_progress_quiet_off_a_terminal(corpus_dir, tmp_path):

@@ -68,6 +68,7 @@ class _EmBar:
         from ._progress import progress_bar
 
         self.bar = progress_bar(total, desc, "iter", enabled)
+        self.desc = desc
         self.last: float | None = None
 
     def __call__(self, it: int, ll: float) -> None:

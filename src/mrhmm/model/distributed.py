@@ -19,7 +19,8 @@ import os
 from collections.abc import Callable, Iterator
 
 from ..errors import MrhmmError
-from .train import Stats, TakeChunk, add_stats, chunk_statistics
+from .stream import TakeChunk, chunk_statistics
+from .train import Stats, add_stats
 
 #: How often a task is retried when it raised (e.g. its worker was killed while running it).
 RETRIES = 3

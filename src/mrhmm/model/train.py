@@ -22,8 +22,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..io.corpus import Corpus
-from ..io.labels import Segment
-from ..motion.features import Representation, deltas, fit_representation
+from ..motion.features import Representation, fit_representation
 from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
 from .model import Model, regressors, state_means
 from .store import FeatureStore, mean_rotations, prepare, rotation_moments
@@ -311,126 +310,6 @@ def run_em(one_pass: Pass, chain_states: np.ndarray, where: tuple[str, ...], n_f
     return Fit(H, var, stay, occ, history)
 
 
-#: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
-CHUNK_FRAMES = 1 << 16
-
-
-class _TakeLabels(NamedTuple):
-    name: str
-    segments: tuple[Segment, ...]
-
-
-class _Labels(NamedTuple):
-    """What ``build_segments`` and ``equal_split`` read of a corpus: every take's name and labelled segments."""
-
-    takes: tuple[_TakeLabels, ...]
-
-
-@dataclass(frozen=True, eq=False)
-class TakeChunk:
-    """Takes [start, stop) of a corpus as one unit of E-step work that a worker process can do on its own.
-
-    features: per take its static features (T, D), or the path of its feature-store entry (read memory-mapped);
-    labels: per take its name and segments; xi (n, k): the takes' regressors; chain0, seg0: the chunk's first chain
-    position and first segment in the corpus-wide layout; primitives, n_states, mode: how its chains are built.
-    """
-
-    start: int
-    stop: int
-    features: tuple
-    labels: _Labels
-    xi: np.ndarray
-    chain0: int
-    seg0: int
-    primitives: tuple[str, ...]
-    n_states: int
-    mode: str
-
-    def chains(self) -> TrainingChains:
-        """The chunk's segments with their observations [c | Δc | Δ²c] (local take indices 0..n−1)."""
-        obs = [deltas(np.load(f, mmap_mode="r") if isinstance(f, str) else f) for f in self.features]
-        return build_segments(self.labels, obs, self.primitives, self.n_states, self.mode)
-
-
-def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:
-    """``chains_statistics`` of one chunk; for 'hard', of the equal-split alignment. Runs in-process or on a worker."""
-    seg = chunk.chains()
-    n_total = len(chunk.primitives) * chunk.n_states
-    pos = equal_split(seg, chunk.n_states, chunk.mode, chunk.labels) if step == "hard" else None
-    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0)
-
-
-def make_chunks(corpus: Corpus, features: list, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig,
-                chunk_frames: int) -> list[TakeChunk]:
-    """Consecutive takes grouped into chunks of at least ``chunk_frames`` frames (the last may be smaller)."""
-    labels = [_TakeLabels(t.name, t.segments) for t in corpus.takes]
-    chunks, start, frames = [], 0, 0
-    for n, t in enumerate(corpus.takes):
-        frames += t.motion.n_frames
-        if frames >= chunk_frames or n == len(corpus.takes) - 1:
-            seg0 = int(np.searchsorted(layout.take, start))
-            chunks.append(TakeChunk(start, n + 1, tuple(features[start : n + 1]), _Labels(tuple(labels[start : n + 1])),
-                                    xi[start : n + 1], int(layout.chain[seg0]), seg0, corpus.primitives, cfg.n_states, cfg.mode))
-            start, frames = n + 1, 0
-    return chunks
-
-
-class FeatureSummary(NamedTuple):
-    """What training needs of a take's features besides the features: frame count n, the mean (3D,) and the sum of
-    squared deviations m2 (3D,) of its observations (for the global variance), and its largest frame-to-frame
-    Euler jump as (degrees, frame, column) (-1 where there are no frames)."""
-
-    n: int
-    mean: np.ndarray
-    m2: np.ndarray
-    jump: tuple[float, int, int]
-
-
-def summarise(static: np.ndarray) -> FeatureSummary:
-    """The FeatureSummary of one take's static features (T, D)."""
-    obs = deltas(np.asarray(static))
-    mean = obs.mean(axis=0)
-    jumps = np.abs(np.diff(static[:, :-3], axis=0))
-    jump = (-1.0, -1, -1)
-    if jumps.size:
-        f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
-        jump = (float(jumps[f, k]), int(f), int(k))
-    return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump)
-
-
-def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
-    """The variance of all frames of all takes (3D,), merged pairwise from per-take summaries (Chan et al.):
-    n = n_a + n_b, δ = m_b − m_a, mean = m_a + δ n_b / n, M2 = M2_a + M2_b + δ² n_a n_b / n."""
-    n, mean, m2 = 0, np.zeros_like(parts[0].mean), np.zeros_like(parts[0].m2)
-    for p in parts:
-        if p.n == 0:
-            continue
-        tot = n + p.n
-        delta = p.mean - mean
-        mean = mean + delta * (p.n / tot)
-        m2 = m2 + p.m2 + delta**2 * (n * p.n / tot)
-        n = tot
-    return m2 / max(n, 1)
-
-
-def prepare_takes(takes: list[tuple[str, str, int]], store_root: str, rep: Representation,
-                  joints: tuple[str, ...] | None) -> list[tuple[str, FeatureSummary, bool]]:
-    """For takes given as (name, BVH path, frames): the path of each one's feature-store entry (computed if missing,
-    stale or corrupt), its summary and whether it was computed now. Runs in-process or on a worker."""
-    store = FeatureStore(Path(store_root))
-    out = []
-    for name, bvh, n_frames in takes:
-        static, path, computed = store.statics(bvh, n_frames, rep, joints, name)
-        out.append((str(path), summarise(static), computed))
-    return out
-
-
-def take_moments(takes: list[tuple[str, str, int]], store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
-    """Σ over the takes of their rotation moments (J, 4, 4) (``model.store``), through the store."""
-    store = FeatureStore(Path(store_root))
-    return sum(store.moments(bvh, n_joints, joints, name) for name, bvh, _ in takes)
-
-
 def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float, what: str) -> tuple[np.ndarray, float]:
     """Duration-mean coefficients (k,) regressed on ξ rows X (n, k) with a ridge on the non-bias terms (at least
     1e-6, as there is one sample per visit), and the residual variance (at least ¼ frame²)."""
@@ -488,8 +367,9 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     return Durations(H, var, tuple(contexts), np.array(ctx_H).reshape(-1, S, k), np.array(ctx_var).reshape(-1, S))
 
 
-def euler_jump_warnings(corpus: Corpus, summaries: list[FeatureSummary], names: list[str], limit: float = 60.0) -> list[str]:
-    """Where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
+def euler_jump_warnings(corpus: Corpus, summaries: list, names: list[str], limit: float = 60.0) -> list[str]:
+    """Where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock), from
+    the takes' ``stream.FeatureSummary``."""
     out = []
     for t, s in zip(corpus.takes, summaries):
         value, f, k = s.jump
@@ -501,71 +381,15 @@ def euler_jump_warnings(corpus: Corpus, summaries: list[FeatureSummary], names: 
 
 def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 60.0) -> None:
     """Warn where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
+    from .stream import summarise
+
     for text in euler_jump_warnings(corpus, [summarise(c) for c in statics], names, limit):
         warnings.warn(text, stacklevel=3)
 
 
-def _store_of(corpus: Corpus, feature_store) -> FeatureStore | None:
-    if feature_store is None:
-        in_memory = all(t.motion.has_values for t in corpus.takes)
-        return None if in_memory else FeatureStore.beside(corpus.root)
-    return feature_store if isinstance(feature_store, FeatureStore) else FeatureStore(Path(feature_store))
-
-
-def _groups(items: list, n: int) -> list[list]:
-    size = max(1, -(-len(items) // max(n, 1)))
-    return [items[i : i + size] for i in range(0, len(items), size)]
-
-
-def training_features(corpus: Corpus, kind: str, joints: tuple[str, ...] | None, store: FeatureStore | None,
-                      client=None, feature_progress: Callable[[int, int], None] | None = None
-                      ) -> tuple[Representation, list, list[FeatureSummary]]:
-    """The representation, every take's static features (arrays in memory, or paths of feature-store entries) and
-    their summaries. With a store, takes are read and encoded only where their entry is missing, stale or corrupt,
-    on the Dask ``client``'s workers if one is given (they read the BVH files and the store by path)."""
-    first = prepare(corpus.takes[0].load_motion(), joints)
-    rep = fit_representation(kind, [first]) if kind == "euler" else None
-    jobs = [(t.name, str(t.bvh_path), t.motion.n_frames) for t in corpus.takes]
-    n = len(jobs)
-    if store is None:
-        motions = [prepare(t.load_motion(), joints) for t in corpus.takes]
-        if rep is None:
-            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(rotation_moments(m) for m in motions)))
-        statics = []
-        for k, m in enumerate(motions):
-            statics.append(rep.encode(m))
-            if feature_progress:
-                feature_progress(k + 1, n)
-        return rep, statics, [summarise(c) for c in statics]
-    if client is None:
-        if rep is None:
-            rep = Representation("rotvec", first.skeleton, mean_rotations(take_moments(jobs, str(store.root), first.skeleton.n_joints, joints)))
-        done = []
-        for k, job in enumerate(jobs):
-            done += prepare_takes([job], str(store.root), rep, joints)
-            if feature_progress:
-                feature_progress(k + 1, n)
-    else:
-        from .distributed import map_in_order
-
-        groups = _groups(jobs, 4 * max(1, len(client.scheduler_info().get("workers", {}))) * 4)
-        if rep is None:
-            parts = map_in_order(client, take_moments, groups, str(store.root), first.skeleton.n_joints, joints)
-            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(parts)))
-        count = [0]
-
-        def tick(group_result):
-            count[0] += len(group_result)
-            if feature_progress:
-                feature_progress(count[0], n)
-
-        done = [x for part in map_in_order(client, prepare_takes, groups, str(store.root), rep, joints, on_result=tick) for x in part]
-    return rep, [d[0] for d in done], [d[1] for d in done]
-
-
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None, *,
           client=None, feature_store: FeatureStore | str | Path | None = None, joints: tuple[str, ...] | None = None,
-          chunk_frames: int = CHUNK_FRAMES, feature_progress: Callable[[int, int], None] | None = None) -> Model:
+          chunk_frames: int = 1 << 16, feature_progress: Callable[[int, int], None] | None = None) -> Model:
     """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
     Parameters
@@ -630,11 +454,11 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             if s.length < S:
                 raise ModelError(f"take {t.name!r}: primitive {s.name!r} at frames {s.start}-{s.end - 1} has {s.length} frames; "
                                  f"a {S}-state model needs at least {S} (fix the labels or use fewer `n_states`)")
-    store = _store_of(corpus, feature_store)
-    rep, features, summaries = training_features(corpus, cfg.representation, joints, store, client, feature_progress)
-    if rep.kind == "euler":
-        for text in euler_jump_warnings(corpus, summaries, rep.column_names()):
-            warnings.warn(text, stacklevel=2)
+    from . import stream
+
+    store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
+        feature_store if isinstance(feature_store, FeatureStore) else
+        FeatureStore(Path(feature_store)) if feature_store is not None else FeatureStore.beside(corpus.root))
     f = corpus.factors
     m = f.shape[1]
     mean_f = f.mean(axis=0) if m else np.zeros(0)
@@ -642,16 +466,29 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
     xi = regressors(f, mean_f, scale_f, cfg.regression and m > 0)
     layout = build_segments(corpus, [np.zeros((t.motion.n_frames, 0)) for t in corpus.takes], primitives, S, cfg.mode)
-    floor = cfg.var_floor * pooled_variance(summaries) + 1e-8
-    chunks = make_chunks(corpus, features, layout, xi, cfg, chunk_frames)
-    if client is None:
-        def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
-            return tree_sum(chunk_statistics(c, step, model, want_sq) for c in chunks)
-    else:
-        from .distributed import ChunkPass
+    first = prepare(corpus.takes[0].load_motion(), joints)
+    rep, statics = None, None
+    if store is None:  # the corpus is in memory: so are its features
+        motions = [prepare(t.load_motion(), joints) for t in corpus.takes]
+        rep = fit_representation(cfg.representation, [first]) if cfg.representation == "euler" else Representation(
+            "rotvec", first.skeleton, mean_rotations(sum(rotation_moments(mo) for mo in motions)))
+        statics = [rep.encode(mo) for mo in motions]
+    chunks = stream.make_chunks(corpus, layout, xi, cfg, chunk_frames, statics)
+    with stream.scratch_run(store) as scratch:
+        rep, chunks, summaries = stream.prepared_chunks(len(corpus.takes), chunks, rep, cfg.representation, first, joints, store,
+                                                        scratch, client, feature_progress)
+        if rep.kind == "euler":
+            for text in euler_jump_warnings(corpus, summaries, rep.column_names()):
+                warnings.warn(text, stacklevel=2)
+        floor = cfg.var_floor * stream.pooled_variance(summaries) + 1e-8
+        if client is None:
+            def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
+                return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
+        else:
+            from .distributed import ChunkPass
 
-        one_pass = ChunkPass(client, chunks)
-    result = run_em(one_pass, layout.states, layout.where, int(layout.bounds[-1]), n_total, cfg, floor, state_names, progress)
+            one_pass = ChunkPass(client, chunks)
+        result = run_em(one_pass, layout.states, layout.where, int(layout.bounds[-1]), n_total, cfg, floor, state_names, progress)
     dur = fit_durations(layout, result.occ, xi, n_total, cfg, primitives)
     settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
     return Model(

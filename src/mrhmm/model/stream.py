@@ -1,0 +1,267 @@
+"""Streaming training data: the corpus in chunks of consecutive takes, each a unit of work for one process.
+
+Preparation (once per training, ``prepare_chunk``): every take's static features come from the feature store (or
+from memory), their summaries are taken (frame counts, the observations' mean and squared deviations, the largest
+Euler jump) and the chunk's observations [c | Δc | Δ²c] of all its labelled segments are packed into one scratch
+``.npy`` (or kept in memory when there is no store). EM (``chunk_statistics``): each pass over the corpus memory-maps
+a chunk's packed observations, runs the kernels and returns the chunk's ``train.Stats``; the pages are released when
+the chunk is done, so a process holds one chunk at a time: memory is O(chunk + model), whatever the corpus size.
+
+The scratch files live in ``STORE/runs/<run>/`` beside the feature store (on a cluster, a filesystem every worker
+sees at the same path) and are removed when training ends; runs left by a killed process are removed a day later.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import mmap
+import os
+import secrets
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from ..io.labels import Segment
+from ..motion.features import Representation, deltas
+from .store import FeatureStore, mean_rotations
+from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, equal_split
+
+#: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
+CHUNK_FRAMES = 1 << 16
+#: Scratch runs older than this (seconds) are someone's crash: removed when the next training starts.
+STALE_RUN = 24 * 3600
+
+
+class _TakeLabels(NamedTuple):
+    name: str
+    segments: tuple[Segment, ...]
+
+
+class _Labels(NamedTuple):
+    """What ``build_segments`` and ``equal_split`` read of a corpus: every take's name and labelled segments."""
+
+    takes: tuple[_TakeLabels, ...]
+
+
+class FeatureSummary(NamedTuple):
+    """What training needs of a take's features besides the features: frame count n, the mean (3D,) and the sum of
+    squared deviations m2 (3D,) of its observations (for the global variance), and its largest frame-to-frame
+    Euler jump as (degrees, frame, column) ((-1, -1, -1) where there are no frames)."""
+
+    n: int
+    mean: np.ndarray
+    m2: np.ndarray
+    jump: tuple[float, int, int]
+
+
+def summarise(static: np.ndarray, obs: np.ndarray | None = None) -> FeatureSummary:
+    """The FeatureSummary of one take's static features (T, D) (and its observations, if already computed)."""
+    obs = deltas(np.asarray(static)) if obs is None else obs
+    mean = obs.mean(axis=0)
+    jumps = np.abs(np.diff(static[:, :-3], axis=0))
+    jump = (-1.0, -1, -1)
+    if jumps.size:
+        f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
+        jump = (float(jumps[f, k]), int(f), int(k))
+    return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump)
+
+
+def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
+    """The variance of all frames of all takes (3D,), merged from per-take summaries (Chan et al.):
+    n = n_a + n_b, δ = m_b − m_a, mean = m_a + δ n_b / n, M2 = M2_a + M2_b + δ² n_a n_b / n."""
+    n, mean, m2 = 0, np.zeros_like(parts[0].mean), np.zeros_like(parts[0].m2)
+    for p in parts:
+        if p.n == 0:
+            continue
+        tot = n + p.n
+        delta = p.mean - mean
+        mean = mean + delta * (p.n / tot)
+        m2 = m2 + p.m2 + delta**2 * (n * p.n / tot)
+        n = tot
+    return m2 / max(n, 1)
+
+
+@dataclass(frozen=True, eq=False)
+class TakeChunk:
+    """Takes [start, stop) of a corpus as one unit of work that a process can do on its own.
+
+    takes: per take (name, BVH path, frames, or its static features (T, D) when the corpus is in memory);
+    labels: per take its name and segments; xi (n, k): the takes' regressors; chain0, seg0: the chunk's first chain
+    position and first segment in the corpus-wide layout; obs: the packed observations of its segments once
+    prepared (the path of a scratch .npy, or the array itself).
+    """
+
+    start: int
+    stop: int
+    takes: tuple
+    labels: _Labels
+    xi: np.ndarray
+    chain0: int
+    seg0: int
+    primitives: tuple[str, ...]
+    n_states: int
+    mode: str
+    obs: str | np.ndarray | None = None
+    obs_dim: int = 0  # D of the static features: the packed observations are (N, 3D)
+
+    def layout(self) -> TrainingChains:
+        """The chunk's segments without observations (obs (N, 0)), local take indices 0..n−1."""
+        empty = [np.zeros((t[2], 0)) for t in self.takes]
+        return build_segments(self.labels, empty, self.primitives, self.n_states, self.mode)
+
+    def chains(self) -> TrainingChains:
+        """The chunk's segments with their observations (memory-mapped from the packed scratch file)."""
+        seg = self.layout()
+        obs = read_npy(self.obs, (int(seg.bounds[-1]), 3 * self.obs_dim)) if isinstance(self.obs, str) else self.obs
+        return replace(seg, obs=obs)
+
+
+def make_chunks(corpus, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig, chunk_frames: int,
+                statics: list[np.ndarray] | None = None) -> list[TakeChunk]:
+    """Consecutive takes grouped into chunks of at least ``chunk_frames`` frames (the last may be smaller)."""
+    labels = [_TakeLabels(t.name, t.segments) for t in corpus.takes]
+    takes = [(t.name, str(t.bvh_path), t.motion.n_frames, None if statics is None else statics[n]) for n, t in enumerate(corpus.takes)]
+    chunks, start, frames = [], 0, 0
+    for n, t in enumerate(corpus.takes):
+        frames += t.motion.n_frames
+        if frames >= chunk_frames or n == len(corpus.takes) - 1:
+            seg0 = int(np.searchsorted(layout.take, start))
+            chunks.append(TakeChunk(start, n + 1, tuple(takes[start : n + 1]), _Labels(tuple(labels[start : n + 1])),
+                                    xi[start : n + 1], int(layout.chain[seg0]) if seg0 < len(layout.take) else len(layout.states),
+                                    seg0, corpus.primitives, cfg.n_states, cfg.mode))
+            start, frames = n + 1, 0
+    return chunks
+
+
+def _npy_header(shape: tuple[int, ...]) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": shape})
+    return buf.getvalue()
+
+
+def read_npy(path: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A float64 C-order .npy of ``shape`` as ``write_npy`` wrote it, memory-mapped: one open and one mmap (numpy's
+    loader opens the file three times and parses its header with ``ast``); any other file is refused."""
+    header = _npy_header(shape)
+    with open(path, "rb") as fh:
+        if fh.read(len(header)) != header:
+            raise OSError(f"{path}: not the scratch file of this training (its header differs)")
+        n = int(np.prod(shape))
+        if n == 0:
+            return np.zeros(shape)
+        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    return np.frombuffer(mm, dtype="<f8", count=n, offset=len(header)).reshape(shape)
+
+
+def write_npy(path: Path, arr: np.ndarray) -> None:
+    with open(path, "wb") as fh:
+        np.save(fh, np.ascontiguousarray(arr, dtype="<f8"), allow_pickle=False)
+
+
+def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation, joints: tuple[str, ...] | None,
+                  scratch: str | None, index: int) -> tuple[TakeChunk, list[FeatureSummary], int]:
+    """The chunk with its observations packed (scratch/chunk-<index>.npy, or in memory without a store), its takes'
+    summaries, and how many takes' features were computed now. Runs in-process or on a worker."""
+    store = FeatureStore(Path(store_root)) if store_root else None
+    obs, summaries, computed = [], [], 0
+    for name, bvh, n_frames, static in chunk.takes:
+        if static is None:
+            static, _, new = store.statics(bvh, n_frames, rep, joints, name)
+            computed += new
+        o = deltas(np.asarray(static))
+        summaries.append(summarise(static, o))
+        obs.append(o)
+    packed = build_segments(chunk.labels, obs, chunk.primitives, chunk.n_states, chunk.mode).obs
+    slim = tuple((name, bvh, n_frames, None) for name, bvh, n_frames, _ in chunk.takes)
+    if scratch is None:
+        return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), summaries, computed
+    path = Path(scratch) / f"chunk-{index:06d}.npy"
+    write_npy(path, packed)
+    return replace(chunk, takes=slim, obs=str(path), obs_dim=rep.dim), summaries, computed
+
+
+def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
+    """Σ over the chunk's takes of their rotation moments (J, 4, 4) (``model.store``), through the store."""
+    store = FeatureStore(Path(store_root))
+    total = np.zeros((n_joints, 4, 4))
+    for name, bvh, _, _ in chunk.takes:
+        total += store.moments(bvh, n_joints, joints, name)
+    return total
+
+
+@contextlib.contextmanager
+def scratch_run(store: FeatureStore | None):
+    """A fresh scratch folder for one training's packed chunks (None without a store), removed at the end."""
+    if store is None:
+        yield None
+        return
+    runs = store.root / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    now = time.time()
+    for old in runs.iterdir():
+        with contextlib.suppress(OSError):
+            if now - old.stat().st_mtime > STALE_RUN:
+                shutil.rmtree(old, ignore_errors=True)
+    run = runs / f"{os.getpid()}-{secrets.token_hex(4)}"
+    run.mkdir()
+    try:
+        yield str(run)
+    finally:
+        shutil.rmtree(run, ignore_errors=True)
+
+
+def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation | None, kind: str, first, joints,
+                    store: FeatureStore | None, scratch: str | None, client=None, feature_progress=None
+                    ) -> tuple[Representation, list[TakeChunk], list[FeatureSummary]]:
+    """The representation (``rep``, or fitted here through the store), the chunks prepared (``prepare_chunk``) and
+    every take's summary, on the Dask ``client``'s workers if given (they read the BVH files, the store and the
+    scratch folder by path). ``first``: the first take's motion, prepared."""
+    from ..motion.features import fit_representation
+
+    root = str(store.root) if store else None
+    n = n_takes
+    if rep is None and kind == "euler":
+        rep = fit_representation(kind, [first])
+    if client is None:
+        if rep is None:
+            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(take_moments(c, root, first.skeleton.n_joints, joints) for c in chunks)))
+        done, count = [], 0
+        for i, c in enumerate(chunks):
+            done.append(prepare_chunk(c, root, rep, joints, scratch, i))
+            count += c.stop - c.start
+            if feature_progress:
+                feature_progress(count, n)
+    else:
+        from .distributed import map_in_order
+
+        if rep is None:
+            parts = map_in_order(client, take_moments, chunks, root, first.skeleton.n_joints, joints)
+            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(parts)))
+        count = [0]
+
+        def tick(result):
+            count[0] += result[0].stop - result[0].start
+            if feature_progress:
+                feature_progress(count[0], n)
+
+        done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, scratch, on_result=tick)
+    return rep, [d[0] for d in done], [s for d in done for s in d[1]]
+
+
+def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints, scratch):
+    index, chunk = item
+    return prepare_chunk(chunk, root, rep, joints, scratch, index)
+
+
+def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:
+    """``train.chains_statistics`` of one prepared chunk; for 'hard', of the equal-split alignment."""
+    seg = chunk.chains()
+    n_total = len(chunk.primitives) * chunk.n_states
+    pos = equal_split(seg, chunk.n_states, chunk.mode, chunk.labels) if step == "hard" else None
+    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0)
