@@ -287,3 +287,22 @@ def test_parallel_synth_writes_the_same_corpus(tmp_path):
 
 def sel_dim(model) -> int:
     return model.representation.dim
+
+
+def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client):
+    from mrhmm.eval.experiment import evaluate
+
+    corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
+    cfg = TrainConfig(iterations=2)
+    seen = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        here = evaluate(corpus, cfg, n_balls=1)
+        there = evaluate(corpus, cfg, n_balls=1, client=client, progress=lambda k, n: seen.append(k))
+    assert seen == [1, 2, 3, 4]
+    assert [c["case"] for c in there["loto"]["cases"]] == [c["case"] for c in here["loto"]["cases"]]
+    for method, row in here["loto"]["mean"].items():
+        for key, value in row.items():
+            if isinstance(value, float):
+                assert there["loto"]["mean"][method][key] == pytest.approx(value, rel=1e-9, abs=1e-9), (method, key)
+    assert there["unseen"]["inside"]["mean"]["MRHMM"] == pytest.approx(here["unseen"]["inside"]["mean"]["MRHMM"], rel=1e-9)
