@@ -171,6 +171,8 @@ class Corpus:
             takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
                                     motions))
         _check_one_layout(takes)
+        if not motions:
+            takes = _share_skeletons(takes)
         return cls(root, tuple(takes), factor_names, meta)
 
 
@@ -253,6 +255,22 @@ def _read_take(root: Path, where: str, header: list[str], row: list[str], primit
             raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
         segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
     return Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path)
+
+
+def _share_skeletons(takes: list[Take]) -> list[Take]:
+    """Header-only takes whose skeleton equals the first one's (offsets too) share that Skeleton object, so that a
+    large corpus costs a few hundred bytes a take."""
+    from dataclasses import replace
+
+    first = takes[0].motion.skeleton
+    out = []
+    for t in takes:
+        s = t.motion.skeleton
+        if s is not first and np.array_equal(s.offsets, first.offsets) and np.array_equal(s.end_offsets, first.end_offsets) \
+                and s.end_parents == first.end_parents:
+            t = replace(t, motion=replace(t.motion, skeleton=first))
+        out.append(t)
+    return out
 
 
 def _check_one_layout(takes: list[Take]) -> None:

@@ -70,9 +70,9 @@ def summarise(static: np.ndarray, obs: np.ndarray | None = None) -> FeatureSumma
     return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump)
 
 
-def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
-    """The variance of all frames of all takes (3D,), merged from per-take summaries (Chan et al.):
-    n = n_a + n_b, δ = m_b − m_a, mean = m_a + δ n_b / n, M2 = M2_a + M2_b + δ² n_a n_b / n."""
+def merge_summaries(parts: list[FeatureSummary]) -> FeatureSummary:
+    """The summary of all frames of several takes, merged pairwise in order (Chan et al.):
+    n = n_a + n_b, δ = m_b − m_a, mean = m_a + δ n_b / n, M2 = M2_a + M2_b + δ² n_a n_b / n; jump: the largest."""
     n, mean, m2 = 0, np.zeros_like(parts[0].mean), np.zeros_like(parts[0].m2)
     for p in parts:
         if p.n == 0:
@@ -82,7 +82,13 @@ def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
         mean = mean + delta * (p.n / tot)
         m2 = m2 + p.m2 + delta**2 * (n * p.n / tot)
         n = tot
-    return m2 / max(n, 1)
+    return FeatureSummary(n, mean, m2, max((p.jump for p in parts), default=(-1.0, -1, -1)))
+
+
+def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
+    """The variance (3D,) of all frames of the takes (or chunks) summarised by ``parts``."""
+    total = merge_summaries(parts)
+    return total.m2 / max(total.n, 1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,9 +171,10 @@ def write_npy(path: Path, arr: np.ndarray) -> None:
 
 
 def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation, joints: tuple[str, ...] | None,
-                  scratch: str | None, index: int) -> tuple[TakeChunk, list[FeatureSummary], int]:
-    """The chunk with its observations packed (scratch/chunk-<index>.npy, or in memory without a store), its takes'
-    summaries, and how many takes' features were computed now. Runs in-process or on a worker."""
+                  scratch: str | None, index: int) -> tuple[TakeChunk, FeatureSummary, list[tuple[float, int, int]], int]:
+    """The chunk with its observations packed (scratch/chunk-<index>.npy, or in memory without a store), the summary
+    of all its frames, each take's largest Euler jump, and how many takes' features were computed now. Runs
+    in-process or on a worker."""
     store = FeatureStore(Path(store_root)) if store_root else None
     obs, summaries, computed = [], [], 0
     for name, bvh, n_frames, static in chunk.takes:
@@ -179,11 +186,12 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
         obs.append(o)
     packed = build_segments(chunk.labels, obs, chunk.primitives, chunk.n_states, chunk.mode).obs
     slim = tuple((name, bvh, n_frames, None) for name, bvh, n_frames, _ in chunk.takes)
+    merged, jumps = merge_summaries(summaries), [x.jump for x in summaries]
     if scratch is None:
-        return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), summaries, computed
+        return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), merged, jumps, computed
     path = Path(scratch) / f"chunk-{index:06d}.npy"
     write_npy(path, packed)
-    return replace(chunk, takes=slim, obs=str(path), obs_dim=rep.dim), summaries, computed
+    return replace(chunk, takes=slim, obs=str(path), obs_dim=rep.dim), merged, jumps, computed
 
 
 def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
@@ -218,9 +226,9 @@ def scratch_run(store: FeatureStore | None):
 
 def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation | None, kind: str, first, joints,
                     store: FeatureStore | None, scratch: str | None, client=None, feature_progress=None
-                    ) -> tuple[Representation, list[TakeChunk], list[FeatureSummary]]:
-    """The representation (``rep``, or fitted here through the store), the chunks prepared (``prepare_chunk``) and
-    every take's summary, on the Dask ``client``'s workers if given (they read the BVH files, the store and the
+                    ) -> tuple[Representation, list[TakeChunk], list[FeatureSummary], list[tuple[float, int, int]]]:
+    """The representation (``rep``, or fitted here through the store), the chunks prepared (``prepare_chunk``), each
+    chunk's summary and every take's largest Euler jump, on the Dask ``client``'s workers if given (they read the BVH files, the store and the
     scratch folder by path). ``first``: the first take's motion, prepared."""
     from ..motion.features import fit_representation
 
@@ -251,7 +259,7 @@ def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation |
                 feature_progress(count[0], n)
 
         done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, scratch, on_result=tick)
-    return rep, [d[0] for d in done], [s for d in done for s in d[1]]
+    return rep, [d[0] for d in done], [d[1] for d in done], [j for d in done for j in d[2]]
 
 
 def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints, scratch):

@@ -367,12 +367,11 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     return Durations(H, var, tuple(contexts), np.array(ctx_H).reshape(-1, S, k), np.array(ctx_var).reshape(-1, S))
 
 
-def euler_jump_warnings(corpus: Corpus, summaries: list, names: list[str], limit: float = 60.0) -> list[str]:
+def euler_jump_warnings(corpus: Corpus, jumps: list[tuple[float, int, int]], names: list[str], limit: float = 60.0) -> list[str]:
     """Where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock), from
-    the takes' ``stream.FeatureSummary``."""
+    each take's largest jump (degrees, frame, column)."""
     out = []
-    for t, s in zip(corpus.takes, summaries):
-        value, f, k = s.jump
+    for t, (value, f, k) in zip(corpus.takes, jumps):
         if value > limit:
             out.append(f"take {t.name!r}: {names[k]} jumps by {value:.0f}° between frames {f} and {f + 1} "
                        "(near gimbal lock?); `representation` rotvec avoids this")
@@ -383,7 +382,7 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
     """Warn where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
     from .stream import summarise
 
-    for text in euler_jump_warnings(corpus, [summarise(c) for c in statics], names, limit):
+    for text in euler_jump_warnings(corpus, [summarise(c).jump for c in statics], names, limit):
         warnings.warn(text, stacklevel=3)
 
 
@@ -475,10 +474,10 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         statics = [rep.encode(mo) for mo in motions]
     chunks = stream.make_chunks(corpus, layout, xi, cfg, chunk_frames, statics)
     with stream.scratch_run(store) as scratch:
-        rep, chunks, summaries = stream.prepared_chunks(len(corpus.takes), chunks, rep, cfg.representation, first, joints, store,
+        rep, chunks, summaries, jumps = stream.prepared_chunks(len(corpus.takes), chunks, rep, cfg.representation, first, joints, store,
                                                         scratch, client, feature_progress)
         if rep.kind == "euler":
-            for text in euler_jump_warnings(corpus, summaries, rep.column_names()):
+            for text in euler_jump_warnings(corpus, jumps, rep.column_names()):
                 warnings.warn(text, stacklevel=2)
         floor = cfg.var_floor * stream.pooled_variance(summaries) + 1e-8
         if client is None:
