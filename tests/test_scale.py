@@ -9,6 +9,7 @@ from __future__ import annotations
 import filecmp
 import io
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -103,19 +104,19 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
         cold = run()
     assert_same_model(cold, reference)
     store = FeatureStore.beside(folder)
-    entries = sorted(store.root.rglob("*.npy"))
-    assert len(entries) == len(lazy.takes)
-    mtimes = {p: p.stat().st_mtime_ns for p in entries}
+    entries = sorted(store.root.glob("*/*[0-9a-f].npy"))  # one per take
+    chunk_entries = sorted(store.root.glob("*/chunks/*.npy"))  # packed chunks and their summaries
+    assert len(entries) == len(lazy.takes) and chunk_entries
+    mtimes = {p: p.stat().st_mtime_ns for p in entries + chunk_entries}
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a warm store recomputes nothing and warns of nothing but gimbal lock
         warnings.filterwarnings("ignore", ".*gimbal lock")
         warm = run()
     assert_same_model(warm, reference)
-    assert {p: p.stat().st_mtime_ns for p in entries} == mtimes
-    arr = np.load(entries[0], mmap_mode="r")
-    assert isinstance(arr, np.memmap)
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    assert isinstance(np.load(entries[0], mmap_mode="r"), np.memmap)
 
-    # stale: take 1's BVH changes; its entry is recomputed from the new file, the others are untouched
+    # stale: take 1's BVH changes; its entry (and its chunk's) is recomputed from the new file, the others are not
     take = lazy.takes[1]
     m = read_bvh(take.bvh_path)
     take.bvh_path.write_text(format_bvh(replace(m, values=m.values + np.r_[1.5, np.zeros(m.values.shape[1] - 1)])))  # edited elsewhere
@@ -123,22 +124,32 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
     assert old_entry.is_file()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        moved = train(Corpus.load(folder, motions=False), cfg)
+        moved = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
         expected = train(Corpus.load(folder), cfg, chunk_frames=WHOLE)
     assert_same_model(moved, expected)
     assert not np.allclose(moved.H, reference.H)
     new_entry = store.entry(content_hash(take.bvh_path), entries[0].parent.name)
     assert new_entry.is_file() and new_entry != old_entry
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes  # nothing rewritten: take 1 and its chunk got new entries
+    assert len(list(store.root.glob("*/*[0-9a-f].npy"))) == len(entries) + 1
 
-    # corrupt: a truncated entry and one of another shape are recomputed, with a warning naming them
-    victim, other = sorted(p for p in store.root.rglob("*.npy") if p.stat().st_mtime_ns == mtimes.get(p))[:2]
+    # corrupt: a truncated chunk entry, then truncated take entries (their chunks gone), are recomputed with a warning
+    chunk = min(store.root.glob("*/chunks/*[0-9a-f].npy"))
+    chunk.write_bytes(chunk.read_bytes()[:200])
+    with pytest.warns(UserWarning, match="corrupt feature-store chunk entry") as record:
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    assert any(str(chunk) in str(w.message) for w in record)
+    assert_same_model(again, expected)
+    victim, other = entries[2], entries[3]
     victim.write_bytes(victim.read_bytes()[:100])
     np.save(other, np.zeros((3, 3)))
+    for p in store.root.glob("*/chunks/*"):
+        p.unlink()
     with pytest.warns(UserWarning, match="corrupt feature-store entry") as record:
-        again = train(Corpus.load(folder, motions=False), cfg)
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert {str(victim), str(other)} <= {str(w.message).split(":")[0] for w in record}
     assert_same_model(again, expected)
-    assert np.load(victim).shape[1] == np.load(other).shape[1] == sel_dim(again) and np.load(other).shape[0] > 3
+    assert np.load(victim).shape[1] == np.load(other).shape[1] == again.representation.dim and np.load(other).shape[0] > 3
 
 
 def test_feature_store_keys_joints_and_representation(corpus_dir, tmp_path):
@@ -224,11 +235,12 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     model = tmp_path / "model.npz"
     assert run_cli(["train", str(folder), "-o", str(model), "--iterations", "1", "--no-baseline"]).returncode == 0
     old = model.read_bytes()
+    shutil.rmtree(folder / ".mrhmm")  # the interrupted run starts cold: its chunk entries say when EM begins
     proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), "--workers", "2",
                              "--iterations", "100000", "--tol=-1e30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    runs = folder / ".mrhmm" / "features" / "runs"
+    store = folder / ".mrhmm" / "features"
     deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and not list(runs.glob("*/chunk-*.npy")) and proc.poll() is None:
+    while time.monotonic() < deadline and not list(store.glob("*/chunks/*.summary.npy")) and proc.poll() is None:
         time.sleep(0.1)  # the chunks are packed: EM starts
     time.sleep(1.0)
     assert proc.poll() is None, proc.communicate()
@@ -238,7 +250,6 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     assert "interrupted" in err
     assert model.read_bytes() == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "model.npz"]  # no temporary file left
-    assert not list(runs.iterdir())  # nor the training's scratch
 
 
 def test_cli_train_workers_and_progress_quiet_off_a_terminal(corpus_dir, tmp_path):
@@ -283,10 +294,6 @@ def test_parallel_synth_writes_the_same_corpus(tmp_path):
     _, mismatch, errors = filecmp.cmpfiles(one, two, names, shallow=False)
     assert not mismatch and not errors
     assert seen == [(k, 6) for k in range(1, 7)]
-
-
-def sel_dim(model) -> int:
-    return model.representation.dim
 
 
 def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client):

@@ -113,7 +113,8 @@ class FeatureStore:
             path.unlink(missing_ok=True)
             return None
 
-    def _write(self, path: Path, arr: np.ndarray) -> None:
+    def write(self, path: Path, arr: np.ndarray) -> None:
+        """Write a float64 entry (temporary file and rename, no fsync: entries are checked when read)."""
         try:
             with atomic_write(path, "wb", sync=False) as fh:  # a cache: entries are checked when read
                 np.save(fh, np.ascontiguousarray(arr, dtype=np.float64), allow_pickle=False)
@@ -133,7 +134,7 @@ class FeatureStore:
         c = rep.encode(prepare(read_bvh(bvh_path, warn=False), joints))
         if c.shape[0] != n_frames:
             raise MrhmmError(f"{bvh_path}: {c.shape[0]} frames, but the corpus was loaded with {n_frames}; it changed while training")
-        self._write(path, c)
+        self.write(path, c)
         return np.load(path, mmap_mode="r"), path, True
 
     def moments(self, bvh_path: str | Path, n_joints: int, joints: tuple[str, ...] | None, take: str = "",
@@ -145,5 +146,5 @@ class FeatureStore:
         if got is not None:
             return np.array(got)
         K = rotation_moments(prepare(read_bvh(bvh_path, warn=False), joints))
-        self._write(path, K)
+        self.write(path, K)
         return K

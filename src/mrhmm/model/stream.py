@@ -2,23 +2,18 @@
 
 Preparation (once per training, ``prepare_chunk``): every take's static features come from the feature store (or
 from memory), their summaries are taken (frame counts, the observations' mean and squared deviations, the largest
-Euler jump) and the chunk's observations [c | Δc | Δ²c] of all its labelled segments are packed into one scratch
-``.npy`` (or kept in memory when there is no store). EM (``chunk_statistics``): each pass over the corpus memory-maps
-a chunk's packed observations, runs the kernels and returns the chunk's ``train.Stats``; the pages are released when
-the chunk is done, so a process holds one chunk at a time: memory is O(chunk + model), whatever the corpus size.
-
-The scratch files live in ``STORE/runs/<run>/`` beside the feature store (on a cluster, a filesystem every worker
-sees at the same path) and are removed when training ends; runs left by a killed process are removed a day later.
+Euler jump) and the chunk's observations [c | Δc | Δ²c] of all its labelled segments are packed into one ``.npy``
+in the store (keyed by the chunk's takes, labels and layout: a warm run only hashes the BVH files), or kept in
+memory when there is no store. EM (``chunk_statistics``): each pass over the corpus memory-maps a chunk's packed
+observations, runs the kernels and returns the chunk's ``train.Stats``; the pages are released when the chunk is
+done, so a process holds one chunk at a time: memory is O(chunk + model), whatever the corpus size.
 """
 
 from __future__ import annotations
 
-import contextlib
+import hashlib
 import mmap
-import os
-import secrets
-import shutil
-import time
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
@@ -27,13 +22,11 @@ import numpy as np
 
 from ..io.labels import Segment
 from ..motion.features import Representation, deltas
-from .store import FeatureStore, mean_rotations
+from .store import FORMAT, FeatureStore, content_hash, feature_key, mean_rotations
 from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, equal_split
 
 #: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
 CHUNK_FRAMES = 1 << 16
-#: Scratch runs older than this (seconds) are someone's crash: removed when the next training starts.
-STALE_RUN = 24 * 3600
 
 
 class _TakeLabels(NamedTuple):
@@ -98,7 +91,7 @@ class TakeChunk:
     takes: per take (name, BVH path, frames, or its static features (T, D) when the corpus is in memory);
     labels: per take its name and segments; xi (n, k): the takes' regressors; chain0, seg0: the chunk's first chain
     position and first segment in the corpus-wide layout; obs: the packed observations of its segments once
-    prepared (the path of a scratch .npy, or the array itself).
+    prepared (the path of its packed .npy in the store, or the array itself).
     """
 
     start: int
@@ -120,7 +113,7 @@ class TakeChunk:
         return build_segments(self.labels, empty, self.primitives, self.n_states, self.mode)
 
     def chains(self) -> TrainingChains:
-        """The chunk's segments with their observations (memory-mapped from the packed scratch file)."""
+        """The chunk's segments with their observations (memory-mapped from the packed file)."""
         seg = self.layout()
         obs = read_npy(self.obs, (int(seg.bounds[-1]), 3 * self.obs_dim)) if isinstance(self.obs, str) else self.obs
         return replace(seg, obs=obs)
@@ -157,7 +150,7 @@ def read_npy(path: str, shape: tuple[int, ...]) -> np.ndarray:
     header = _npy_header(shape)
     with open(path, "rb") as fh:
         if fh.read(len(header)) != header:
-            raise OSError(f"{path}: not the scratch file of this training (its header differs)")
+            raise OSError(f"{path}: its header is not that of float64 {shape}")
         n = int(np.prod(shape))
         if n == 0:
             return np.zeros(shape)
@@ -165,33 +158,72 @@ def read_npy(path: str, shape: tuple[int, ...]) -> np.ndarray:
     return np.frombuffer(mm, dtype="<f8", count=n, offset=len(header)).reshape(shape)
 
 
-def write_npy(path: Path, arr: np.ndarray) -> None:
-    with open(path, "wb") as fh:
-        np.save(fh, np.ascontiguousarray(arr, dtype="<f8"), allow_pickle=False)
+def chunk_key(chunk: TakeChunk, feature_key: str, hashes: list[str]) -> str:
+    """What a chunk's packed observations depend on: its takes' BVH content hashes, their labels, the chain layout
+    (primitives, states, mode) and the features' key."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((FORMAT, feature_key, hashes, [[(s.start, s.end, s.name) for s in t.segments] for t in chunk.labels.takes],
+                   chunk.primitives, chunk.n_states, chunk.mode)).encode())
+    return h.hexdigest()
 
 
 def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation, joints: tuple[str, ...] | None,
-                  scratch: str | None, index: int) -> tuple[TakeChunk, FeatureSummary, list[tuple[float, int, int]], int]:
-    """The chunk with its observations packed (scratch/chunk-<index>.npy, or in memory without a store), the summary
-    of all its frames, each take's largest Euler jump, and how many takes' features were computed now. Runs
-    in-process or on a worker."""
+                  index: int = 0) -> tuple[TakeChunk, FeatureSummary, list[tuple[float, int, int]], int]:
+    """The chunk with its observations packed, the summary of all its frames, each take's largest Euler jump, and
+    how many takes' features were computed now. Runs in-process or on a worker.
+
+    With a store the packed observations and the summary are kept in it too (``STORE/<key>/chunks/``, keyed by
+    ``chunk_key``), so a warm run reads neither the takes' BVH frames nor their entries, only hashes the files;
+    without one they stay in memory.
+    """
     store = FeatureStore(Path(store_root)) if store_root else None
+    slim = tuple((name, bvh, n_frames, None) for name, bvh, n_frames, _ in chunk.takes)
+    hashes = [content_hash(bvh) for _, bvh, _, static in chunk.takes] if store else []
+    if store:
+        fkey = feature_key(rep, joints)
+        folder = store.root / fkey / "chunks"
+        key = chunk_key(chunk, fkey, hashes)
+        obs_path, sum_path = folder / f"{key}.npy", folder / f"{key}.summary.npy"
+        cached = _read_chunk(obs_path, sum_path, chunk, rep.dim)
+        if cached is not None:
+            return replace(chunk, takes=slim, obs=str(obs_path), obs_dim=rep.dim), cached[0], cached[1], 0
     obs, summaries, computed = [], [], 0
-    for name, bvh, n_frames, static in chunk.takes:
+    for (name, bvh, n_frames, static), h in zip(chunk.takes, hashes or [None] * len(chunk.takes)):
         if static is None:
-            static, _, new = store.statics(bvh, n_frames, rep, joints, name)
+            static, _, new = store.statics(bvh, n_frames, rep, joints, name, h)
             computed += new
         o = deltas(np.asarray(static))
         summaries.append(summarise(static, o))
         obs.append(o)
     packed = build_segments(chunk.labels, obs, chunk.primitives, chunk.n_states, chunk.mode).obs
-    slim = tuple((name, bvh, n_frames, None) for name, bvh, n_frames, _ in chunk.takes)
     merged, jumps = merge_summaries(summaries), [x.jump for x in summaries]
-    if scratch is None:
+    if store is None:
         return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), merged, jumps, computed
-    path = Path(scratch) / f"chunk-{index:06d}.npy"
-    write_npy(path, packed)
-    return replace(chunk, takes=slim, obs=str(path), obs_dim=rep.dim), merged, jumps, computed
+    folder.mkdir(parents=True, exist_ok=True)
+    store.write(obs_path, packed)
+    store.write(sum_path, np.concatenate([[merged.n], merged.mean, merged.m2, np.array(jumps, dtype=float).ravel()]))
+    return replace(chunk, takes=slim, obs=str(obs_path), obs_dim=rep.dim), merged, jumps, computed
+
+
+def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
+    """A chunk's cached (summary, jumps), or None if missing; a corrupt entry is reported and removed."""
+    if not (obs_path.is_file() and sum_path.is_file()):
+        return None
+    n_obs = int(chunk.layout().bounds[-1])
+    n_takes = len(chunk.takes)
+    try:
+        read_npy(str(obs_path), (n_obs, 3 * dim))
+        v = np.load(sum_path, allow_pickle=False)
+        if v.dtype != np.float64 or v.shape != (1 + 6 * dim + 3 * n_takes,):
+            raise ValueError(f"holds {v.dtype} {v.shape}")
+    except (ValueError, OSError, EOFError) as exc:
+        warnings.warn(f"{obs_path}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
+        obs_path.unlink(missing_ok=True)
+        sum_path.unlink(missing_ok=True)
+        return None
+    d3 = 3 * dim
+    jumps = [(float(a), int(b), int(c)) for a, b, c in v[1 + 2 * d3 :].reshape(n_takes, 3)]
+    return FeatureSummary(int(v[0]), v[1 : 1 + d3], v[1 + d3 : 1 + 2 * d3], max(jumps, default=(-1.0, -1, -1))), jumps
 
 
 def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
@@ -203,33 +235,11 @@ def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple
     return total
 
 
-@contextlib.contextmanager
-def scratch_run(store: FeatureStore | None):
-    """A fresh scratch folder for one training's packed chunks (None without a store), removed at the end."""
-    if store is None:
-        yield None
-        return
-    runs = store.root / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
-    now = time.time()
-    for old in runs.iterdir():
-        with contextlib.suppress(OSError):
-            if now - old.stat().st_mtime > STALE_RUN:
-                shutil.rmtree(old, ignore_errors=True)
-    run = runs / f"{os.getpid()}-{secrets.token_hex(4)}"
-    run.mkdir()
-    try:
-        yield str(run)
-    finally:
-        shutil.rmtree(run, ignore_errors=True)
-
-
 def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation | None, kind: str, first, joints,
-                    store: FeatureStore | None, scratch: str | None, client=None, feature_progress=None
+                    store: FeatureStore | None, client=None, feature_progress=None
                     ) -> tuple[Representation, list[TakeChunk], list[FeatureSummary], list[tuple[float, int, int]]]:
     """The representation (``rep``, or fitted here through the store), the chunks prepared (``prepare_chunk``), each
-    chunk's summary and every take's largest Euler jump, on the Dask ``client``'s workers if given (they read the BVH files, the store and the
-    scratch folder by path). ``first``: the first take's motion, prepared."""
+    chunk's summary and every take's largest Euler jump, on the Dask ``client``'s workers if given (they read the BVH files and the store by path). ``first``: the first take's motion, prepared."""
     from ..motion.features import fit_representation
 
     root = str(store.root) if store else None
@@ -241,7 +251,7 @@ def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation |
             rep = Representation("rotvec", first.skeleton, mean_rotations(sum(take_moments(c, root, first.skeleton.n_joints, joints) for c in chunks)))
         done, count = [], 0
         for i, c in enumerate(chunks):
-            done.append(prepare_chunk(c, root, rep, joints, scratch, i))
+            done.append(prepare_chunk(c, root, rep, joints, i))
             count += c.stop - c.start
             if feature_progress:
                 feature_progress(count, n)
@@ -258,13 +268,13 @@ def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation |
             if feature_progress:
                 feature_progress(count[0], n)
 
-        done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, scratch, on_result=tick)
+        done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, on_result=tick)
     return rep, [d[0] for d in done], [d[1] for d in done], [j for d in done for j in d[2]]
 
 
-def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints, scratch):
+def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
     index, chunk = item
-    return prepare_chunk(chunk, root, rep, joints, scratch, index)
+    return prepare_chunk(chunk, root, rep, joints, index)
 
 
 def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:

@@ -473,21 +473,20 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             "rotvec", first.skeleton, mean_rotations(sum(rotation_moments(mo) for mo in motions)))
         statics = [rep.encode(mo) for mo in motions]
     chunks = stream.make_chunks(corpus, layout, xi, cfg, chunk_frames, statics)
-    with stream.scratch_run(store) as scratch:
-        rep, chunks, summaries, jumps = stream.prepared_chunks(len(corpus.takes), chunks, rep, cfg.representation, first, joints, store,
-                                                        scratch, client, feature_progress)
-        if rep.kind == "euler":
-            for text in euler_jump_warnings(corpus, jumps, rep.column_names()):
-                warnings.warn(text, stacklevel=2)
-        floor = cfg.var_floor * stream.pooled_variance(summaries) + 1e-8
-        if client is None:
-            def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
-                return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
-        else:
-            from .distributed import ChunkPass
+    rep, chunks, summaries, jumps = stream.prepared_chunks(len(corpus.takes), chunks, rep, cfg.representation, first, joints, store,
+                                                           client, feature_progress)
+    if rep.kind == "euler":
+        for text in euler_jump_warnings(corpus, jumps, rep.column_names()):
+            warnings.warn(text, stacklevel=2)
+    floor = cfg.var_floor * stream.pooled_variance(summaries) + 1e-8
+    if client is None:
+        def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
+            return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
+    else:
+        from .distributed import ChunkPass
 
-            one_pass = ChunkPass(client, chunks)
-        result = run_em(one_pass, layout.states, layout.where, int(layout.bounds[-1]), n_total, cfg, floor, state_names, progress)
+        one_pass = ChunkPass(client, chunks)
+    result = run_em(one_pass, layout.states, layout.where, int(layout.bounds[-1]), n_total, cfg, floor, state_names, progress)
     dur = fit_durations(layout, result.occ, xi, n_total, cfg, primitives)
     settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
     return Model(
