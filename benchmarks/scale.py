@@ -214,6 +214,12 @@ def main() -> int:
     print(f"10⁶ frames: cold {pick('in-process', 'cold')['wall']:.0f} s (≤ 90), warm {pick('in-process', 'warm')['wall']:.0f} s (≤ 45), "
           f"peak {max(r['peak_bytes'] for r in big if r['mode'] == 'in-process') / 2**30:.2f} GiB (≤ 2); "
           f"--workers 2 EM iteration {ratio:.2f}× in-process (≥ 1.6)")
+    print("\n| frames | takes | mode | feature store | wall (s) | µs/frame | one EM iteration (s) | peak memory (MiB) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in results:
+        em = f"{r['em_iteration']:.2f}" if r["em_iteration"] else "—"
+        print(f"| {r['frames']:,} | {r['takes']:,} | {r['mode']} | {r['phase']} | {r['wall']:.1f} | "
+              f"{1e6 * r['wall'] / r['frames']:.0f} | {em} | {r['peak_bytes'] / 2**20:.0f} |")
     out = ROOT / "docs" / "scale.png"
     plot(results, out)
     print(f"plot: {out}")

@@ -64,21 +64,28 @@ def _synth(args: argparse.Namespace) -> int:
 class _EmBar:
     """EM progress on a tqdm bar: iteration, log-likelihood and its gain."""
 
-    def __init__(self, total: int, desc: str, enabled: bool):
+    def __init__(self, total: int, desc: str, enabled: bool, after=None):
         from ._progress import progress_bar
 
-        self.bar = progress_bar(total, desc, "iter", enabled)
+        self.total, self.enabled, self.after = total, enabled, after
+        self.bar = None if after is not None else progress_bar(total, desc, "iter", enabled)
         self.desc = desc
         self.last: float | None = None
 
     def __call__(self, it: int, ll: float) -> None:
+        if self.bar is None:  # the bar before this one (the features) is done: close it, then draw this one
+            from ._progress import progress_bar
+
+            self.after.close()
+            self.bar = progress_bar(self.total, self.desc, "iter", self.enabled)
         gain = f" ({ll - self.last:+.1f})" if self.last is not None else ""
         self.last = ll
         self.bar.set_postfix_str(f"log-likelihood {ll:.1f}{gain}", refresh=False)
         self.bar.update(it - self.bar.n)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 @contextlib.contextmanager
@@ -126,7 +133,7 @@ def _train(args: argparse.Namespace) -> int:
     with _client(args) as client, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with progress_bar(len(corpus.takes), "features", "take", show) as bar:
-            em = _EmBar(args.iterations, "EM", show)
+            em = _EmBar(args.iterations, "EM", show, after=bar)
             try:
                 model = train(corpus, cfg, progress=em, client=client, feature_progress=counter(bar), **opts)
             finally:
