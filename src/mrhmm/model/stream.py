@@ -15,6 +15,7 @@ import hashlib
 import mmap
 import warnings
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import NamedTuple
 
@@ -107,14 +108,16 @@ class TakeChunk:
     obs: str | np.ndarray | None = None
     obs_dim: int = 0  # D of the static features: the packed observations are (N, 3D)
 
+    @cached_property
     def layout(self) -> TrainingChains:
-        """The chunk's segments without observations (obs (N, 0)), local take indices 0..n−1."""
+        """The chunk's segments without observations (obs (N, 0)), local take indices 0..n−1; built once per process
+        (a Python loop over the takes' labels costs more than the E-step of their frames)."""
         empty = [np.zeros((t[2], 0)) for t in self.takes]
         return build_segments(self.labels, empty, self.primitives, self.n_states, self.mode)
 
     def chains(self) -> TrainingChains:
         """The chunk's segments with their observations (memory-mapped from the packed file)."""
-        seg = self.layout()
+        seg = self.layout
         obs = read_npy(self.obs, (int(seg.bounds[-1]), 3 * self.obs_dim)) if isinstance(self.obs, str) else self.obs
         return replace(seg, obs=obs)
 
@@ -209,7 +212,7 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
     """A chunk's cached (summary, jumps), or None if missing; a corrupt entry is reported and removed."""
     if not (obs_path.is_file() and sum_path.is_file()):
         return None
-    n_obs = int(chunk.layout().bounds[-1])
+    n_obs = int(chunk.layout.bounds[-1])
     n_takes = len(chunk.takes)
     try:
         read_npy(str(obs_path), (n_obs, 3 * dim))
