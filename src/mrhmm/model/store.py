@@ -8,9 +8,9 @@ where the content hash is BLAKE2b-128 of the BVH file's bytes and ``key`` (``fea
 the features depend on: the store format, the representation (kind, skeleton layout, and for 'rotvec' the
 reference rotations) and the joint selection. A BVH file that changed has another content hash, so its old entry
 is never read again (stale entries are recomputed); an entry that cannot be read, or whose shape or type is not
-that of the take, is recomputed with a warning. Entries are written to a temporary file and renamed (``_atomic``,
-without fsync: an entry a crash left unwritten fails that check), and several processes may fill one store at once:
-each writes whole files and the last rename wins.
+that of the take, is recomputed with a warning. Entries are written to a temporary file and renamed (without
+fsync: an entry a crash left unwritten fails that check), and several processes may fill one store at once: each
+writes whole files and the last rename wins.
 
 For 'rotvec' the reference rotations are the chordal mean of every joint's rotation over the corpus:
     q̄_j = the unit eigenvector of the largest eigenvalue of K_j = Σ_takes Σ_t q_tj q_tjᵀ   (4×4)
@@ -20,7 +20,10 @@ For 'rotvec' the reference rotations are the chordal mean of every joint's rotat
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
+import secrets
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +31,6 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._atomic import atomic_write
 from ..errors import MrhmmError
 from ..io.bvh import read_bvh
 from ..motion.features import Representation
@@ -114,11 +116,20 @@ class FeatureStore:
             return None
 
     def write(self, path: Path, arr: np.ndarray) -> None:
-        """Write a float64 entry (temporary file and rename, no fsync: entries are checked when read)."""
+        """Write a float64 entry: a temporary file beside it, renamed over it; no fsync, as entries are checked
+        when read. Not through ``_atomic.staged``: its output rule and crash recovery scan the folder on every
+        write (quadratic in a store of 10,000 entries), and this cache is mrhmm's own, never a user's file."""
+        tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
         try:
-            with atomic_write(path, "wb", sync=False) as fh:  # a cache: entries are checked when read
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as fh:
                 np.save(fh, np.ascontiguousarray(arr, dtype=np.float64), allow_pickle=False)
-        except OSError as exc:
+            os.replace(tmp, path)
+        except BaseException as exc:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            if not isinstance(exc, OSError):
+                raise
             raise MrhmmError(f"{self.root}: cannot write the feature store ({exc.strerror or exc}); "
                              "choose another place for it (feature_store=, --feature-store)") from None
 
@@ -135,7 +146,7 @@ class FeatureStore:
         if c.shape[0] != n_frames:
             raise MrhmmError(f"{bvh_path}: {c.shape[0]} frames, but the corpus was loaded with {n_frames}; it changed while training")
         self.write(path, c)
-        return np.load(path, mmap_mode="r"), path, True
+        return c, path, True
 
     def moments(self, bvh_path: str | Path, n_joints: int, joints: tuple[str, ...] | None, take: str = "",
                 bvh_hash: str | None = None) -> np.ndarray:

@@ -157,7 +157,8 @@ def read_npy(path: str, shape: tuple[int, ...]) -> np.ndarray:
         n = int(np.prod(shape))
         if n == 0:
             return np.zeros(shape)
-        mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+        # MAP_POPULATE (Linux) maps the pages in one go instead of one page fault per 4 KiB as the E-step reads them
+        mm = mmap.mmap(fh.fileno(), 0, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), prot=mmap.PROT_READ)
     return np.frombuffer(mm, dtype="<f8", count=n, offset=len(header)).reshape(shape)
 
 
