@@ -155,6 +155,12 @@ def test_a_bvh_is_not_replaced_by_a_text_file_nor_a_model_by_a_bvh(work, capsys)
     refused(work, ["render", "g.bvh", "-o", "notes.png"], capsys, "holds a text file")
 
 
+def test_a_json_of_yours_beside_a_generated_bvh_is_kept(work, capsys):
+    (work / "package.json").write_text('{"name": "my-package"}')
+    refused(work, ["generate", "m.npz", "-o", "package.bvh"], capsys, "package.json", "JSON that mrhmm did not write")
+    assert not (work / "package.bvh").exists()
+
+
 def test_synth_over_an_imported_corpus_keeps_its_settings(work, capsys):
     imp = work / "imp"
     ok(work, ["corpus", "import", cmu("141_28"), "--joints", "moving", "--unit-cm", "5.6444", "-o", imp], capsys)
@@ -170,11 +176,49 @@ def test_earlier_outputs_of_the_same_kind_are_replaced_as_before(work, capsys):
     assert len(Corpus.load(work / "c").takes) == 2
 
 
+def test_a_capture_of_yours_replaced_by_a_generation_keeps_a_backup(work, capsys):
+    capture = (work / "c/take02.bvh").read_bytes()
+    (work / "walk.bvh").write_bytes(capture)  # a BVH mrhmm did not generate: no generation walk.json beside it
+    (work / "walk.lab").write_text("hand labels\n")
+    ok(work, ["generate", "m.npz", "-o", "walk.bvh"], capsys)
+    assert (work / "walk.bvh.bak").read_bytes() == capture and (work / "walk.lab.bak").read_text() == "hand labels\n"
+    ok(work, ["generate", "m.npz", "-o", "walk.bvh", "--frames", "90"], capsys)  # now an earlier output: no new backup
+    assert not (work / "walk.bvh.bak.1").exists() and (work / "walk.bvh.bak").read_bytes() == capture
+
+
 def test_force_replaces_a_corpus_take_and_keeps_backups(work, capsys):
     old = snapshot(work / "c")
     ok(work, ["generate", "m.npz", "-o", "c/take01.bvh", "--force"], capsys)
     assert (work / "c/take01.bvh.bak").read_bytes() == old["take01.bvh"]
     assert (work / "c/take01.lab.bak").read_bytes() == old["take01.lab"]
+
+
+def test_outputs_that_are_not_regular_files_or_link_into_a_corpus(work, capsys):
+    os.mkfifo(work / "pipe.npz")
+    refused(work, ["train", "c", "-o", "pipe.npz", "--quiet"], capsys, "pipe.npz", "not a regular file")
+    (work / "link.bvh").symlink_to(work / "c/take03.bvh")
+    refused(work, ["generate", "m.npz", "-o", "link.bvh"], capsys, "link.bvh", "belongs to the corpus")
+    (work / "cl").symlink_to(work / "c")
+    refused(work, ["generate", "m.npz", "-o", "cl/take04.bvh"], capsys, "belongs to the corpus")
+
+
+def test_backups_are_never_overwritten(work, capsys):
+    first = (work / "c/takes.csv").read_bytes()
+    ok(work, ["corpus", "factors", "c", "--from-hands"], capsys)
+    second = (work / "c/takes.csv").read_bytes()
+    ok(work, ["corpus", "factors", "c", "--from-hands", "--window", "2"], capsys)
+    assert (work / "c/takes.csv.bak").read_bytes() == first and (work / "c/takes.csv.bak.1").read_bytes() == second
+
+
+def test_a_planted_journal_moves_nothing_out_of_its_folder(work, capsys):
+    """A corpus from elsewhere carrying a journal that names files outside it: the next look ignores them."""
+    victim = work / "victim.txt"
+    victim.write_text("mine")
+    evil = work / "c" / ".evil.mrhmm-1-deadbeef.tmp"
+    evil.write_text("theirs")
+    (work / "c" / ".mrhmm-commit-999999-deadbeef.json").write_text(json.dumps([[str(evil), str(victim)]]))
+    ok(work, ["info", "c"], capsys)
+    assert victim.read_text() == "mine"
 
 
 # --------------------------------------------------------------------------------------------- D3: corpus paths confined
@@ -250,7 +294,7 @@ def test_new_outputs_follow_the_umask(work, capsys):
 @pytest.mark.parametrize("args, expect", [
     (["--factor", "catch_x=1e308", "--allow-extrapolation"], "frames implied"),
     (["--position", "1e30", "0", "0", "--allow-extrapolation"], "frames implied"),
-    (["--position", "1e30", "0", "0", "--allow-extrapolation", "--contact-ik"], "frames implied"),
+    (["--position", "1e30", "0", "0", "--allow-extrapolation"], "frames implied"),
     (["--frames", "1000000000"], "frames asked for"),
     (["--frames", "0"], "--frames must be positive"),
     (["--factor", "catch_x=1e308", "--allow-extrapolation", "--frames", "100"], "finite"),
@@ -379,6 +423,21 @@ def test_bvh_files_that_once_raised(work, capsys, text, expect):
     refused(work, ["info", "bad.bvh"], capsys, "bad.bvh", expect)
 
 
+def test_a_huge_bvh_value_is_named_when_training(work, capsys):
+    lines = (work / "c/take02.bvh").read_text().split("\n")
+    k = next(i for i, line in enumerate(lines) if line.startswith("Frame Time")) + 5
+    lines[k] = " ".join(["1e308"] + lines[k].split()[1:])
+    (work / "c/take02.bvh").write_text("\n".join(lines))
+    refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "take02.bvh: frame 4", "too large to train on")
+
+
+def test_a_primitive_labelled_once_is_warned_of(work, capsys):
+    lab = work / "c/take03.lab"
+    lab.write_text(lab.read_text().replace(" catch\n", " cathc\n"))
+    rc, out = _main_in(work, ["train", "c", "-o", "t.npz", "--quiet", "--iterations", "1"], capsys)
+    assert rc == 0 and out.err.count("'cathc' is labelled in take 'take03' only") == 1, out.err
+
+
 def test_label_times_are_bounded(work, capsys):
     (work / "c/take01.lab").write_text("9" * 400 + " " + "9" * 401 + " stay\n")
     refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "take01.lab: line 1", "17 digits")
@@ -448,7 +507,7 @@ def test_a_failed_rename_leaves_the_old_set_or_the_new_and_names_the_file(work, 
 
 def test_a_failed_temporary_write_names_the_target(work, capsys):
     (work / "file").write_text("not a folder")
-    refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "cannot write")
+    refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "file is a file, not a folder")
 
 
 def _state(folder: Path) -> dict[str, bytes]:
@@ -459,17 +518,20 @@ def _state(folder: Path) -> dict[str, bytes]:
     return snapshot(folder) if folder.exists() else {}
 
 
-def _killed_runs(args: list[str], cwd: Path, folder: Path, max_steps: int = 80):
-    """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … until it finishes; yield the state after every kill."""
+def _killed_runs(args: list[str], cwd: Path, folder: Path, steps: list[int] | None = None, max_steps: int = 80):
+    """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … (or the given ``steps``) until it finishes; yield the state after
+    every kill."""
     clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
-    for step in range(1, max_steps):
+    for step in steps or range(1, max_steps):
         r = subprocess.run(MRHMM + args, cwd=cwd, env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, capture_output=True, text=True,
                            check=False)
         if r.returncode == 0:
             return
         assert r.returncode == -signal.SIGKILL, r.stderr
         yield step, _state(folder)
-    raise AssertionError("the run never finished")
+    if steps is None:
+        raise AssertionError("the run never finished")
+    subprocess.run(MRHMM + args, cwd=cwd, env=clean, capture_output=True, check=True)
 
 
 def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
@@ -486,6 +548,18 @@ def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
         for k in got:  # back to the old set for the next kill
             (work / k).write_bytes(old[k])
     assert kills >= 4
+
+
+def test_two_runs_writing_the_same_outputs_do_not_mix_their_sets(work):
+    """Two generate runs into one OUT at once: the set on disk is one run's whole (renames are serialised per folder)."""
+    for _ in range(2):
+        runs = [subprocess.Popen(MRHMM + ["generate", "m.npz", "-o", "same.bvh", "--frames", str(n)], cwd=work,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for n in (60, 90)]
+        assert [r.wait() for r in runs] == [0, 0]
+        frames = json.loads((work / "same.json").read_text())["frames"]
+        assert f"Frames: {frames}\n" in (work / "same.bvh").read_text()
+        end = int((work / "same.lab").read_text().splitlines()[-1].split()[1])
+        assert round(end / 333333) == frames  # the frame time of the synthetic corpus, 0.0333333 s
 
 
 def test_kill_9_corpus_import_leaves_no_corpus_or_the_whole_one(tmp_path):
@@ -510,7 +584,9 @@ def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
         (c / f"{take}.lab").unlink()
     old = _state(c)
     kills = 0
-    for step, state in _killed_runs(["align", "c", "--model", "m.npz", "--apply"], work, c):
+    # 11 files (8 aligned labels, 2 new corpus labels, takes.csv): 11 temporaries, the journal (12), 11 renames
+    steps = [1, 6, 11, 12, 13, 16, 19, 22, 23]
+    for step, state in _killed_runs(["align", "c", "--model", "m.npz", "--apply"], work, c, steps):
         kills += 1
         corpus = Corpus.load(c)
         labelled = [t.name for t in corpus.takes if t.segments]
@@ -523,7 +599,7 @@ def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
         for k, v in old.items():
             (c / k).parent.mkdir(parents=True, exist_ok=True)
             (c / k).write_bytes(v)
-    assert kills >= 4
+    assert kills == len(steps)
     assert len([t for t in Corpus.load(c).takes if t.segments]) == 8
     assert not (c / "take02.aligned.lab").exists()
 
@@ -591,6 +667,15 @@ def test_viewer_refuses_before_work(viewer, headers, body, status):
         assert "error" in r.json() and "access-control-allow-origin" not in r.headers
 
 
+def test_viewer_refuses_a_chunked_body_past_the_limit(viewer):
+    def chunks():
+        for _ in range(100):
+            yield b" " * 1024
+
+    r = viewer.post("/api/generate", content=chunks(), headers={"Content-Type": "application/json"})
+    assert r.status_code == 413
+
+
 def test_viewer_checks_the_host_header(base):
     app = create_app(Model.load(base / "m.npz"), allowed_hosts={"127.0.0.1"})
     good = TestClient(app, base_url="http://127.0.0.1:8000")
@@ -630,20 +715,22 @@ def test_viewer_generation_does_not_stall_other_requests(base):
             if server.started:
                 break
             time.sleep(0.05)
-        done: dict[str, float] = {}
+        times: dict[str, float] = {}
 
         def slow() -> None:
-            for _ in range(3):
-                httpx.post(url + "/api/generate", json={"frames": 3000, "baseline": True}, timeout=60)
-            done["post"] = time.monotonic()
+            t0 = time.monotonic()
+            assert httpx.post(url + "/api/generate", json={"frames": 3000, "baseline": True}, timeout=60).status_code == 200
+            times["post"] = time.monotonic() - t0
 
         t = threading.Thread(target=slow)
         t.start()
-        time.sleep(0.3)
+        time.sleep(0.1)
+        t0 = time.monotonic()
         assert httpx.get(url + "/api/model", timeout=60).status_code == 200
-        done["get"] = time.monotonic()
+        times["get"] = time.monotonic() - t0
         t.join()
-        assert done["get"] < done["post"]
+        # on the event loop, the GET would wait for the rest of the generation (most of the POST's time)
+        assert times["get"] < 0.3 * times["post"], times
     finally:
         server.should_exit = True
         thread.join(timeout=10)

@@ -158,17 +158,34 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
     return kind if kind in _TEXT_KINDS else "text"
 
 
+#: Keys by which a JSON file is one mrhmm writes: a generation's OUT.json, a take's ball, an evaluation's metrics.
+_OUR_JSON = ({"factors", "frames", "state_durations"}, {"positions", "contact_frame"}, {"loto", "corpus"})
+_MAX_JSON_SNIFF = 64 << 20
+
+
 def kind_of_file(path: str | os.PathLike[str]) -> str | None:
+    """kind_of for a file; a JSON file is 'mrhmm JSON' only if it has the keys of one mrhmm writes."""
     try:
         with open(path, "rb") as fh:
-            return kind_of(fh.read(64), path)
-    except OSError:
-        return None
+            kind = kind_of(fh.read(64), path)
+            if kind == "JSON":
+                fh.seek(0)
+                if os.fstat(fh.fileno()).st_size > _MAX_JSON_SNIFF:
+                    return "JSON"
+                import json
+
+                data = json.loads(fh.read().decode("utf-8"))
+                ours = isinstance(data, dict) and any(keys <= data.keys() for keys in _OUR_JSON)
+                return "mrhmm JSON" if ours else "JSON"
+            return kind
+    except (OSError, ValueError, RecursionError):
+        return "JSON" if Path(path).suffix.lower() == ".json" else None
 
 
 def expected_kind(path: str | os.PathLike[str]) -> str | None:
     """The kind an output named ``path`` will have (None: known only once written)."""
-    return _SUFFIX_KIND.get(Path(path).suffix.lower())
+    kind = _SUFFIX_KIND.get(Path(path).suffix.lower())
+    return "mrhmm JSON" if kind == "JSON" else kind
 
 
 # --------------------------------------------------------------------------------------------- the check
@@ -189,8 +206,20 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         return f"belongs to the corpus in {root} ({what})", True
     old = kind_of_file(target)
     if new_kind is not None and old is not None and old != new_kind:
+        if new_kind == "mrhmm JSON" and old == "JSON":
+            return "holds JSON that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
-    return None, False
+    return None, old in ("BVH", "label") and not generated_here(target)
+
+
+def generated_here(path: str | os.PathLike[str]) -> bool:
+    """Whether a BVH or label file is an earlier ``mrhmm generate`` output: its OUT.json beside it is a generation's.
+
+    Anything else of the same kind (a capture of yours, hand labels) is replaced without a word only by a new
+    output of that kind, and then keeps a backup.
+    """
+    js = Path(path).with_suffix(".json")
+    return js.is_file() and kind_of_file(js) == "mrhmm JSON"
 
 
 def _a(kind: str) -> str:
@@ -213,8 +242,15 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
         seen.add(key)
         if t.is_dir():
             raise OutputError(f"{t}: is a folder; give a file name")
+        parent = t.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise OutputError(f"{t}: cannot write: {parent} is a file, not a folder")
         if not os.path.lexists(t):
             continue
+        if not t.is_file() and not (t.is_symlink() and not t.exists()):
+            raise OutputError(f"{t}: is not a regular file (a device, pipe or socket); not replaced")
         kind = kinds[k] if kinds is not None else expected_kind(t)
         reason, backup = protection(t, kind)
         if reason is not None and not _POLICY.get().force:

@@ -24,7 +24,7 @@ import numpy as np
 from ..io.labels import Segment
 from ..motion.features import Representation, deltas
 from .store import FORMAT, FeatureStore, content_hash, feature_key, mean_rotations
-from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, equal_split
+from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, check_magnitudes, equal_split
 
 #: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
 CHUNK_FRAMES = 1 << 16
@@ -33,6 +33,16 @@ CHUNK_FRAMES = 1 << 16
 class _TakeLabels(NamedTuple):
     name: str
     segments: tuple[Segment, ...]
+
+
+class _Path(NamedTuple):
+    bvh_path: Path
+
+
+class _Paths(NamedTuple):
+    """What ``train.check_magnitudes`` reads of a corpus: every take's BVH path."""
+
+    takes: tuple[_Path, ...]
 
 
 class _Labels(NamedTuple):
@@ -196,6 +206,7 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
         if static is None:
             static, _, new = store.statics(bvh, n_frames, rep, joints, name, h)
             computed += new
+        check_magnitudes(_Paths((_Path(Path(bvh)),)), [static], rep.column_names())
         o = deltas(np.asarray(static))
         summaries.append(summarise(static, o))
         obs.append(o)
