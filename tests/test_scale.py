@@ -26,7 +26,7 @@ from mrhmm import Corpus, TrainConfig, train
 from mrhmm.io.bvh import format_bvh, read_bvh
 from mrhmm.model.store import FeatureStore, content_hash, mean_rotations, prepare, rotation_moments
 
-FIELDS = ("H", "var", "stay", "dur_H", "dur_var", "dur_ctx_H", "dur_ctx_var", "log_likelihood")
+FIELDS = ("H", "var", "stay", "dur_H", "dur_var", "dur_ctx_H", "dur_ctx_var", "log_likelihood", "static_range")
 WHOLE = 1 << 40  # chunk_frames: every take in one chunk
 
 

@@ -38,7 +38,7 @@ from ..motion.motion import Motion
 from ..motion.skeleton import euler_to_matrix
 
 #: Bump when the encoding changes, so that old entries are not read as new ones.
-FORMAT = 1
+FORMAT = 2
 #: The store's folder inside a corpus folder.
 DEFAULT_DIR = ".mrhmm/features"
 

@@ -60,6 +60,8 @@ class FeatureSummary(NamedTuple):
     mean: np.ndarray
     m2: np.ndarray
     jump: tuple[float, int, int]
+    lo: np.ndarray  # (D,) the smallest and largest static values (Model.static_range)
+    hi: np.ndarray
 
 
 def summarise(static: np.ndarray, obs: np.ndarray | None = None) -> FeatureSummary:
@@ -71,7 +73,9 @@ def summarise(static: np.ndarray, obs: np.ndarray | None = None) -> FeatureSumma
     if jumps.size:
         f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
         jump = (float(jumps[f, k]), int(f), int(k))
-    return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump)
+    st = np.asarray(static)
+    lo, hi = (st.min(axis=0), st.max(axis=0)) if len(st) else (np.full(st.shape[1], np.inf), np.full(st.shape[1], -np.inf))
+    return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump, lo, hi)
 
 
 def merge_summaries(parts: list[FeatureSummary]) -> FeatureSummary:
@@ -86,7 +90,8 @@ def merge_summaries(parts: list[FeatureSummary]) -> FeatureSummary:
         mean = mean + delta * (p.n / tot)
         m2 = m2 + p.m2 + delta**2 * (n * p.n / tot)
         n = tot
-    return FeatureSummary(n, mean, m2, max((p.jump for p in parts), default=(-1.0, -1, -1)))
+    return FeatureSummary(n, mean, m2, max((p.jump for p in parts), default=(-1.0, -1, -1)),
+                          np.min([p.lo for p in parts], axis=0), np.max([p.hi for p in parts], axis=0))
 
 
 def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
@@ -216,7 +221,7 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
         return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), merged, jumps, computed
     folder.mkdir(parents=True, exist_ok=True)
     store.write(obs_path, packed)
-    store.write(sum_path, np.concatenate([[merged.n], merged.mean, merged.m2, np.array(jumps, dtype=float).ravel()]))
+    store.write(sum_path, np.concatenate([[merged.n], merged.mean, merged.m2, merged.lo, merged.hi, np.array(jumps, dtype=float).ravel()]))
     return replace(chunk, takes=slim, obs=str(obs_path), obs_dim=rep.dim), merged, jumps, computed
 
 
@@ -229,16 +234,17 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
     try:
         read_npy(str(obs_path), (n_obs, 3 * dim))
         v = np.load(sum_path, allow_pickle=False)
-        if v.dtype != np.float64 or v.shape != (1 + 6 * dim + 3 * n_takes,):
+        if v.dtype != np.float64 or v.shape != (1 + 8 * dim + 3 * n_takes,):
             raise ValueError(f"holds {v.dtype} {v.shape}")
     except (ValueError, OSError, EOFError) as exc:
         warnings.warn(f"{obs_path}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
         obs_path.unlink(missing_ok=True)
         sum_path.unlink(missing_ok=True)
         return None
-    d3 = 3 * dim
-    jumps = [(float(a), int(b), int(c)) for a, b, c in v[1 + 2 * d3 :].reshape(n_takes, 3)]
-    return FeatureSummary(int(v[0]), v[1 : 1 + d3], v[1 + d3 : 1 + 2 * d3], max(jumps, default=(-1.0, -1, -1))), jumps
+    d3, e = 3 * dim, 1 + 6 * dim
+    jumps = [(float(a), int(b), int(c)) for a, b, c in v[e + 2 * dim :].reshape(n_takes, 3)]
+    return FeatureSummary(int(v[0]), v[1 : 1 + d3], v[1 + d3 : e], max(jumps, default=(-1.0, -1, -1)),
+                          v[e : e + dim], v[e + dim : e + 2 * dim]), jumps
 
 
 def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:

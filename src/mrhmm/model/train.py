@@ -504,7 +504,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     if rep.kind == "euler":
         for text in euler_jump_warnings(corpus, jumps, rep.column_names()):
             warnings.warn(text, stacklevel=2)
-    floor = cfg.var_floor * stream.pooled_variance(summaries) + 1e-8
+    whole = stream.merge_summaries(summaries)
+    floor = cfg.var_floor * whole.m2 / max(whole.n, 1) + 1e-8
     if client is None:
         def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
             return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
@@ -522,5 +523,5 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         representation=rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
         log_likelihood=np.array(result.history),
-        static_range=np.stack([np.concatenate(statics).min(axis=0), np.concatenate(statics).max(axis=0)]),
+        static_range=np.stack([whole.lo, whole.hi]),
     )
