@@ -108,7 +108,10 @@ def main() -> int:
         ours = best_time(lambda means=means, var=var: mlpg(means, var), repeat=7, number=20 if T == 100 else 2)
         theirs = best_time(lambda means=means, var=var: nn_mlpg(means, var, windows), repeat=5, number=5 if T == 100 else 1) if nn_mlpg else None
         row(f"MLPG, 60 dims, T = {T}", ours, theirs, "nnmnkwii mlpg", "≥ 10×")
-    row("train, 14 takes, default: LOTO search + final EM", best_time(lambda: train(corpus), repeat=2), None, "", "< 10 s")
+    row("train, 14 takes, default (paper's configuration)", best_time(lambda: train(corpus), repeat=2), None, "", "")
+    search = TrainConfig(basis="auto", n_states=None)
+    row("train, 14 takes, --basis auto --states auto (LOTO search)", best_time(lambda: train(corpus, search), repeat=2), None, "",
+        "< 10 s")
     model = train(corpus)
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
     row(f"generate, 100-frame catch, {model.basis.kind} basis, {model.offsets[-1]} states", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
