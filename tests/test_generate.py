@@ -89,7 +89,7 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     assert "EM [" in captured.err and "wrote" in captured.out
     out = tmp_path / "g.bvh"
     assert main(["generate", str(model_path), "-o", str(out), "--position", "10", "120", "45",
-                 "--velocity", "0", "-400", "-900", "--frames", "90"]) == 0
+                 "--velocity", "0", "-4", "-9", "--frames", "90"]) == 0
     assert "generated 90 frames" in capsys.readouterr().out
     ik = tmp_path / "ik.bvh"
     assert main(["generate", str(model_path), "-o", str(ik), "--position", "10", "120", "45", "--contact-ik"]) == 0

@@ -46,7 +46,12 @@ def test_factors_from_hands_are_the_hands_at_contact(cmu_corpus):
 
     t = c.takes[0]
     contact = next(s.start for s in t.segments if s.name == "keep")
-    np.testing.assert_allclose(t.factors[:3], hand_points(t.motion)[contact].mean(axis=0), atol=1e-4)
+    # declared in cm and m/s (#16), from the motion's CMU units of 5.6444 cm
+    assert c.factor_units == ("cm", "cm", "cm", "m/s", "m/s", "m/s")
+    mid = hand_points(t.motion).mean(axis=1)
+    np.testing.assert_allclose(t.factors[:3], mid[contact] * 5.6444, atol=1e-3)
+    vel = (mid[contact] - mid[contact - 3]) / (3 * t.motion.frame_time)
+    np.testing.assert_allclose(t.factors[3:], vel * 5.6444 / 100, atol=1e-4)
 
 
 @pytest.mark.parametrize("representation", ["euler", "rotvec"])

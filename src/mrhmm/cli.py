@@ -17,6 +17,7 @@ from ._atomic import recover, write_files
 from ._outputs import check as check_outputs
 from ._outputs import check_folder, writing
 from .errors import MrhmmError
+from .units import cm_per, with_unit
 
 
 def _segments_text(segments) -> str:
@@ -148,7 +149,8 @@ def _generate(args: argparse.Namespace) -> int:
         print(f"mrhmm: warning: {flag_text(w)}", file=sys.stderr)
     paths = write_generation(gen, args.output)
     print(f"generated {gen.motion.n_frames} frames: {_segments_text(gen.segments)}")
-    print("factors   " + (", ".join(f"{k}={v:.4g}" for k, v in gen.factors.items()) or "(none: the model has no factors)"))
+    print("factors   " + (", ".join(f"{k}={with_unit(f'{v:.4g}', gen.factor_units.get(k, ''))}" for k, v in gen.factors.items())
+                            or "(none: the model has no factors)"))
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 
@@ -246,7 +248,7 @@ def _corpus_import(args: argparse.Namespace) -> int:
 
 
 def _corpus_factors(args: argparse.Namespace) -> int:
-    from .catch.factors import FACTOR_NAMES
+    from .catch.factors import FACTOR_NAMES, FACTOR_UNITS
     from .catch.hands import factors_from_hands
     from .io.corpus import Corpus
     from .io.importer import write_factors
@@ -254,11 +256,13 @@ def _corpus_factors(args: argparse.Namespace) -> int:
     if not args.from_hands:
         raise MrhmmError("say where the factors come from: --from-hands")
     corpus = Corpus.load(args.corpus)
-    f = factors_from_hands(corpus, args.window)
-    backup = write_factors(corpus, f, FACTOR_NAMES)  # the job of this command: takes.csv is updated, with a backup
+    # from the motion's units (corpus.toml's unit_cm cm each) to the declared FACTOR_UNITS: cm and m/s
+    unit_cm = float(corpus.meta.get("unit_cm", 1.0))
+    f = factors_from_hands(corpus, args.window) * np.array([unit_cm / (cm_per(u) or 1.0) for u in FACTOR_UNITS])
+    backup = write_factors(corpus, f, FACTOR_NAMES, FACTOR_UNITS)  # the job of this command: takes.csv is updated, with a backup
     for t, row in zip(corpus.takes, f):
-        print(f"{t.name:<20} " + " ".join(f"{n}={v:.4g}" for n, v in zip(FACTOR_NAMES, row)))
-    print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name})")
+        print(f"{t.name:<20} " + " ".join(f"{n}={with_unit(f'{v:.4g}', u)}" for n, v, u in zip(FACTOR_NAMES, row, FACTOR_UNITS)))
+    print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name}) and corpus.toml's [factor_units]")
     return 0
 
 
@@ -360,8 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="model file (.npz)")
     p.add_argument("-o", "--output", required=True, help="output BVH; OUT.lab and OUT.json are written beside it")
     p.add_argument("--factor", action="append", metavar="NAME=VALUE", help="a factor value (repeatable); others take their training mean")
-    p.add_argument("--position", type=float, nargs=3, metavar=("X", "Y", "Z"), help="catch position (catch_x catch_y catch_z)")
-    p.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"), help="ball velocity at contact (vel_x vel_y vel_z)")
+    p.add_argument("--position", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                   help="catch position (catch_x catch_y catch_z) in the model's units: `mrhmm info MODEL` (built-in corpus: cm)")
+    p.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
+                   help="ball velocity at contact (vel_x vel_y vel_z) in the model's units (built-in corpus: m/s)")
     p.add_argument("--frames", type=int, help="total frames (durations scaled by the HTS rule)")
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")

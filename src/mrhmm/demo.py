@@ -16,7 +16,7 @@ from .io.bvh import read_bvh, write_bvh
 from .io.corpus import Corpus
 from .io.labels import write_lab
 from .model.train import TrainConfig, train
-from .sim import Style, draw_ball, ground_truth, write_corpus
+from .sim import Style, corpus_factors, draw_ball, ground_truth, write_corpus
 from .viz.scene import load_scene
 from .viz.video import render
 
@@ -29,7 +29,7 @@ def unseen_ball(corpus: Corpus, seed: int = DEMO_SEED) -> np.ndarray:
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
     while True:
         p, v = draw_ball(rng, Style(), 1 / corpus.frame_time)
-        f = np.concatenate([p, v])
+        f = corpus_factors(p, v)  # cm, m/s
         if np.all((f > lo) & (f < hi)):
             return f
 
@@ -54,7 +54,7 @@ def run_demo(out: Path) -> dict:
     err = miss_distance(hands, gen.contact_frame, f[:3])
     closest = float(np.linalg.norm(hands.mean(axis=1) - f[:3], axis=1).min())
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
-          f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
+          f"velocity {np.round(f[3:], 2).tolist()} m/s ({np.linalg.norm(f[3:]):.1f} m/s)")
     fixed = generate_catch(model, dict(zip(FACTOR_NAMES, f)), contact_ik=True)
     err_ik = miss_distance(hand_points(fixed.motion), fixed.contact_frame, f[:3])
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): generated {err:.1f} cm, "

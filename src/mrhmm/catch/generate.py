@@ -12,7 +12,7 @@ from ..generation.generate import MAX_FRAMES, Generation, check_finite, generate
 from ..model.model import Model
 from .ball import ball_path, path_json
 from .contact import correct_contact
-from .factors import FACTOR_NAMES, catch_of, has_ball
+from .factors import FACTOR_NAMES, catch_in_motion_units, has_ball
 
 
 @dataclass(frozen=True, eq=False)
@@ -45,9 +45,10 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
         if contact_ik:
             raise MrhmmError(f"contact_ik needs the catch factors {', '.join(FACTOR_NAMES)}")
         return out
-    catch, velocity = catch_of(model.factor_names, np.array(list(gen.factors.values())))
+    unit_cm = float(model.settings.get("unit_cm", 1.0))
+    catch, velocity = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit_cm)
     motion = correct_contact(gen.motion, gen.segments, catch) if contact_ik else gen.motion
-    ball, contact = ball_path(motion, gen.segments, catch, velocity, float(model.settings.get("unit_cm", 1.0)))
+    ball, contact = ball_path(motion, gen.segments, catch, velocity, unit_cm)
     if not np.all(np.isfinite(ball) | np.isnan(ball)):  # NaN marks a hidden ball; ±inf is an overflow
         raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")
     return replace(out, motion=check_finite(motion), ball=ball, contact_frame=contact)

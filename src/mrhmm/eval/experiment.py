@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ..catch.contact import correct_contact
-from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball
+from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_in_motion_units, contact_frame, has_ball
 from ..catch.generate import generate_catch
 from ..errors import MrhmmError
 from ..io.corpus import Corpus, Take
@@ -49,7 +49,7 @@ class Case:
 def run_methods(case: Case, mr: Model, plain: Model, train_takes: list[Take], unit_cm: float, k: int) -> tuple[dict, Motion]:
     """Every method's Scores on one case, plus the contact-time error (frames) with model durations; and the MRHMM's motion."""
     factors = dict(zip(mr.factor_names, case.factors))
-    catch, _ = catch_of(mr.factor_names, case.factors)
+    catch, _ = catch_in_motion_units(mr.factor_names, case.factors, mr.factor_units, float(mr.settings.get("unit_cm", 1.0)))
     out: dict = {}
     gens = {}
     for name, model in (("MRHMM", mr), ("plain HMM", plain)):
@@ -74,7 +74,7 @@ def take_case(take: Take) -> Case:
 
 def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
     """Balls in no take (the simulated performer's ground truth): n_balls inside the training range, 3 outside."""
-    from ..sim import Style, draw_ball, ground_truth
+    from ..sim import Style, corpus_factors, draw_ball, ground_truth
 
     rng = np.random.default_rng(seed)
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
@@ -82,7 +82,7 @@ def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
     inside: list[np.ndarray] = []
     while len(inside) < n_balls:
         p, v = draw_ball(rng, Style(), fps)
-        f = np.concatenate([p, v])
+        f = corpus_factors(p, v)  # in the simulated corpus's units (cm, m/s)
         if np.all((f >= lo) & (f <= hi)):
             inside.append(f)
     centre = (lo + hi) / 2

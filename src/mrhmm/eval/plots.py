@@ -11,6 +11,7 @@ from ..catch.generate import generate_catch
 from ..catch.hands import hand_points
 from ..io.corpus import Corpus
 from ..model.model import Model
+from ..units import labelled
 
 
 def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Path]:
@@ -30,7 +31,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
     for k, ax in enumerate(axes.flat[: len(corpus.factor_names)]):
         for m, mk in (("MRHMM", "o"), ("MRHMM + contact IK", "s"), ("plain HMM", "x"), ("k-NN blend", "^")):
             ax.scatter(f[:, k], [c[m].contact_cm for c in cases], marker=mk, label=m, s=18)
-        ax.set_xlabel(corpus.factor_names[k])
+        ax.set_xlabel(labelled(corpus.factor_names, corpus.factor_units)[k])
         ax.set_ylabel("hands to ball (cm)")
     axes.flat[0].legend(fontsize=7)
     fig.suptitle("contact distance against each factor")

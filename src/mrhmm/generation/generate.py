@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,7 @@ from ..io.bvh import format_bvh
 from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
+from ..units import with_unit
 from .durations import state_durations
 from .mlpg import mlpg
 
@@ -27,7 +28,7 @@ class Generation:
     """A generated motion and how it was made.
 
     motion: the generated Motion (F frames); segments: its primitives with their frame ranges;
-    durations: (K,) frames per state of the sequence; factors: the factor values used, by name;
+    durations: (K,) frames per state of the sequence; factors: the factor values used, by name (factor_units: their units);
     warnings: range warnings; mahalanobis: the factors' distance from the training takes.
     A task layer may subclass it to carry more (``mrhmm.catch.CatchGeneration`` adds the ball).
     """
@@ -38,11 +39,13 @@ class Generation:
     factors: dict[str, float]
     warnings: tuple[str, ...]
     mahalanobis: float
+    factor_units: dict[str, str] = field(default_factory=dict)
 
     def info(self) -> dict:
         """What OUT.json holds: factors, frames, fps, primitives, state durations, warnings, Mahalanobis distance."""
         return {
             "factors": self.factors,
+            "factor_units": self.factor_units,
             "frames": self.motion.n_frames,
             "fps": 1.0 / self.motion.frame_time,
             "primitives": [{"name": s.name, "start": s.start, "end": s.end} for s in self.segments],
@@ -79,10 +82,11 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     d = float(model.mahalanobis(v))
     d_train = model.train_mahalanobis_max
     out, far = [], []
-    for k, name in enumerate(model.factor_names):
+    for k, (name, unit) in enumerate(zip(model.factor_names, model.factor_units)):
         slack = 1e-9 * (abs(lo[k]) + abs(hi[k]) + 1.0)  # the training mean of equal values may differ from them by rounding
         if v[k] < lo[k] - slack or v[k] > hi[k] + slack:
-            msg = f"{name} = {v[k]:.4g} is outside the training range {lo[k]:.4g} .. {hi[k]:.4g}"
+            msg = (f"{name} = {with_unit(f'{v[k]:.4g}', unit)} is outside the training range "
+                   f"{with_unit(f'{lo[k]:.4g} .. {hi[k]:.4g}', unit)}")
             out.append(msg)
             width = max(hi[k] - lo[k], 1e-9)
             if max(lo[k] - v[k], v[k] - hi[k]) > 0.5 * width:
@@ -212,7 +216,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     per_prim = dur.reshape(len(seq), model.n_states).sum(axis=1)
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
-    return Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
+    return Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d,
+                      dict(zip(model.factor_names, model.factor_units)))
 
 
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:

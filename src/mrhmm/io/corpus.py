@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import recover, write_text_atomic
-from ..errors import CorpusError
+from ..errors import CorpusError, MrhmmError
 from ..motion.motion import Motion
+from ..units import check_unit, with_unit
 from .bvh import read_bvh
 from .labels import Segment, read_lab
 
@@ -94,8 +95,14 @@ class Corpus:
             takes.append(Take(t.name, m, t.segments, t.factors, t.bvh_path, t.lab_path))
         return Corpus(self.root, tuple(takes), self.factor_names, self.meta)
 
+    @property
+    def factor_units(self) -> tuple[str, ...]:
+        """Each factor's declared unit (corpus.toml's ``[factor_units]``; '' where none is declared)."""
+        units = self.meta.get("factor_units", {})
+        return tuple(units.get(n, "") for n in self.factor_names)
+
     def describe(self) -> str:
-        """A human summary: takes, frames, primitives, the most common sequence, factor ranges, metadata."""
+        """A human summary: takes, frames, primitives, the most common sequence, factor ranges (with units), metadata."""
         counts = self.primitive_counts()
         lines = [
             f"corpus       {self.root}",
@@ -106,8 +113,9 @@ class Corpus:
         if any(t.segments for t in self.takes):
             lines.append("sequence     " + " ".join(self.most_common_sequence()) + " (most common)")
         f = self.factors
-        for k, name in enumerate(self.factor_names):
-            lines.append(f"factor       {name:<10} {f[:, k].min():.4g} .. {f[:, k].max():.4g}  (mean {f[:, k].mean():.4g})")
+        for k, (name, unit) in enumerate(zip(self.factor_names, self.factor_units)):
+            lines.append(f"factor       {name:<10} {with_unit(f'{f[:, k].min():.4g} .. {f[:, k].max():.4g}', unit)}"
+                         f"  (mean {f[:, k].mean():.4g})")
         unlabelled = [t.name for t in self.takes if not t.segments]
         if unlabelled:
             lines.append(f"unlabelled   {', '.join(unlabelled)}")
@@ -187,6 +195,15 @@ def check_meta(meta: dict, toml_path: Path) -> None:
             raise CorpusError(f"{toml_path}: unit_cm must be a positive number of centimetres per unit (1e-6 to 1e6), got {u!r}")
     if "allow_outside" in meta and not isinstance(meta["allow_outside"], bool):
         raise CorpusError(f"{toml_path}: allow_outside must be true or false, got {meta['allow_outside']!r}")
+    if "factor_units" in meta:
+        units = meta["factor_units"]
+        if not isinstance(units, dict):
+            raise CorpusError(f"{toml_path}: [factor_units] must be a table of factor = \"unit\"")
+        for name, unit in units.items():
+            try:
+                check_unit(unit, f"{toml_path}: [factor_units] {name}")
+            except MrhmmError as exc:
+                raise CorpusError(str(exc)) from None
 
 
 def check_take_name(name: str, where: str) -> None:

@@ -115,24 +115,42 @@ def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
 
 
 def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None,
-                     extra: dict[Path, str] | None = None) -> Path:
+                     extra: dict[Path, str] | None = None, meta: dict[Path, str] | None = None) -> Path:
     """Rewrite takes.csv with these rows (and factor columns), together with ``extra`` files (all or nothing),
     keeping the old takes.csv as takes.csv.bak (takes.csv.bak.1, .2, … when earlier backups exist: none is
     ever overwritten). Returns the backup's path."""
     path = corpus.root / "takes.csv"
     files = dict(extra or {})
     _outputs.check(list(files))  # only takes.csv is this update's to replace
+    files.update(meta or {})  # corpus.toml, updated as this corpus's own file (like takes.csv)
     files[path] = format_takes_csv(rows, list(corpus.factor_names if names is None else names))
     with _outputs.updating(corpus.root):
         write_files(files)
     return next(b for b in last_backups() if b.name.startswith("takes.csv.bak"))
 
 
-def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...]) -> Path:
-    """Rewrite takes.csv with these factor columns, keeping a backup of the old file; returns the backup's path."""
+def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...], units: tuple[str, ...] | None = None) -> Path:
+    """Rewrite takes.csv with these factor columns (and, with ``units``, corpus.toml's ``[factor_units]``), keeping a
+    backup of the old files; returns takes.csv's backup's path."""
     rows = [(t.name, _rel(corpus, t.bvh_path), _rel(corpus, t.lab_path) if t.lab_path else "", f.tolist())
             for t, f in zip(corpus.takes, factors)]
-    return write_takes_rows(corpus, rows, names)
+    toml = corpus.root / "corpus.toml"
+    meta = {toml: with_factor_units(toml.read_text(encoding="utf-8") if toml.is_file() else "", names, units)} if units else None
+    return write_takes_rows(corpus, rows, names, meta=meta)
+
+
+def with_factor_units(toml_text: str, names: tuple[str, ...], units: tuple[str, ...]) -> str:
+    """corpus.toml's text with its ``[factor_units]`` table (replaced if there was one) declaring these units."""
+    lines, skip = [], False
+    for line in toml_text.splitlines():
+        header = line.strip().startswith("[")
+        if header:
+            skip = line.strip() == "[factor_units]"
+        if not skip:
+            lines.append(line)
+    body = "\n".join(lines).rstrip("\n")
+    table = "\n".join(["[factor_units]"] + [f"{n} = {json.dumps(u)}" for n, u in zip(names, units)])
+    return (body + "\n\n" if body else "") + table + "\n"
 
 
 def _rel(corpus: Corpus, path: Path) -> str:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import warnings
 import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -21,11 +22,20 @@ from .._atomic import atomic_write
 from ..errors import ModelError, MrhmmError
 from ..motion.features import WINDOWS, Representation
 from ..motion.skeleton import Skeleton
+from ..units import with_unit
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
 _OPTIONAL = {"dur_ctx_H": (0, 0, 0), "dur_ctx_var": (0, 0)}  # absent in files without occurrence durations
 _MAX_MEMBER_BYTES = 1 << 30  # no model array comes near this
+
+
+def legacy_units(names: tuple[str, ...], unit_cm: float) -> tuple[str, ...]:
+    """The units a model written before units were declared meant (backward compatibility only): the built-in
+    corpus's catch factors were cm and cm/s; anything else was in the motion's own units ('')."""
+    if unit_cm != 1.0:
+        return ("",) * len(names)
+    return tuple("cm" if n.startswith("catch_") else "cm/s" if n.startswith("vel_") else "" for n in names)
 
 
 class _Members(Mapping):
@@ -178,6 +188,12 @@ class Model:
         """ξ = [1, standardised factors] for factors (..., m); [1] without regression."""
         return regressors(factors, self.factor_mean, self.factor_scale, self.regression)
 
+    @property
+    def factor_units(self) -> tuple[str, ...]:
+        """Each factor's unit, as its training corpus declared it ('' for a plain number)."""
+        units = self.settings.get("factor_units") or [""] * len(self.factor_names)
+        return tuple(str(u) for u in units)
+
     def describe(self) -> str:
         """A human summary of the model."""
         lo, hi = self.factor_min, self.factor_max
@@ -190,8 +206,8 @@ class Model:
             f"sequence     {' '.join(self.default_sequence)} (default)",
             f"baseline     {'plain HMM stored alongside' if self.baseline is not None else 'none'}",
         ]
-        for k, name in enumerate(self.factor_names):
-            lines.append(f"factor       {name:<10} trained on {lo[k]:.4g} .. {hi[k]:.4g}")
+        for k, (name, unit) in enumerate(zip(self.factor_names, self.factor_units)):
+            lines.append(f"factor       {name:<10} trained on {with_unit(f'{lo[k]:.4g} .. {hi[k]:.4g}', unit)}")
         dur = self.dur_H[:, 0].reshape(len(self.primitives), self.n_states).sum(axis=1)
         by_occurrence = {c.split("#")[0]: [] for c in self.dur_contexts}
         for c, h in zip(self.dur_contexts, self.dur_ctx_H):
@@ -310,6 +326,11 @@ class Model:
         except MrhmmError as exc:
             raise ModelError(f"{where}: malformed model skeleton (corrupted?): {exc}") from None
         model.validate(where)
+        if "factor_units" not in model.settings and model.factor_names and not prefix:
+            units = legacy_units(model.factor_names, float(model.settings.get("unit_cm", 1.0)))
+            warnings.warn(f"{where}: written before factors had declared units; reading them in the old convention: "
+                          + ", ".join(f"{n} {u or '(motion units)'}" for n, u in zip(model.factor_names, units)), stacklevel=3)
+            model.settings["factor_units"] = list(units)
         return model
 
     def validate(self, where: str) -> None:

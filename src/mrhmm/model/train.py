@@ -369,7 +369,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
     result = fit(seg, xi, equal_split(seg, S, cfg.mode, corpus), n_total, cfg, floor, state_names, progress)
     dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives)
-    settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
+    settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0)), "factor_units": list(corpus.factor_units)}
     return Model(
         primitives=primitives, n_states=S, H=result.H, var=result.var, stay=result.stay, dur_H=dur.H, dur_var=dur.var,
         dur_contexts=dur.contexts, dur_ctx_H=dur.ctx_H, dur_ctx_var=dur.ctx_var,

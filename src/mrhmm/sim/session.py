@@ -11,14 +11,15 @@ import numpy as np
 
 from .. import _outputs
 from .._atomic import write_files
-from ..catch.factors import FACTOR_NAMES
+from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
 from ..errors import MrhmmError
 from ..io.bvh import format_bvh
 from ..io.corpus import format_takes_csv
 from ..io.labels import format_lab
 from .performer import BALL_RADIUS, GRAVITY, Performance, Style, perform, phase_frames
 
-#: The catch region (cm, in the performer's frame: X to their left, Y up, Z in front) and ball speeds (cm/s).
+#: The catch region (cm, in the performer's frame: X to their left, Y up, Z in front) and ball speeds (cm/s, as the
+#: performer takes them; the corpus's factors give the velocity in m/s).
 REGION = {"catch_x": (-50.0, 50.0), "catch_y": (70.0, 180.0), "catch_z": (30.0, 65.0), "speed": (300.0, 1200.0)}
 #: Frame rates the simulated session supports (below 5 fps the phases no longer fit whole frames).
 MIN_FPS, MAX_FPS = 5.0, 240.0
@@ -69,12 +70,17 @@ def simulate_takes(n_takes: int, seed: int, fps: float = 30.0) -> list[Performan
     return out
 
 
+def corpus_factors(position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """The simulated corpus's factors (6,) in its declared units FACTOR_UNITS (cm, m/s) from a ball in cm and cm/s."""
+    return np.concatenate([np.asarray(position, dtype=float), np.asarray(velocity, dtype=float) / 100.0])
+
+
 def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30.0) -> Performance:
-    """The mean performer's noise-free catch for factors [catch_x, catch_y, catch_z, vel_x, vel_y, vel_z]."""
+    """The mean performer's noise-free catch for factors [catch_x, catch_y, catch_z (cm), vel_x, vel_y, vel_z (m/s)]."""
     f = np.asarray(factors, dtype=float)
     if f.shape != (6,):
         raise MrhmmError(f"ground truth needs the 6 factors {', '.join(FACTOR_NAMES)}; got {f.shape[0] if f.ndim == 1 else f.shape} values")
-    return perform(f[:3], f[3:], Style(), fps, frames)
+    return perform(f[:3], f[3:] * 100.0, Style(), fps, frames)
 
 
 def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0) -> Path:
@@ -96,11 +102,12 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
         ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
                 "positions": np.round(perf.ball, 3).tolist()}
         files[out / f"{name}.ball.json"] = json.dumps(ball)
-        rows.append((name, f"{name}.bvh", f"{name}.lab", perf.factors.tolist()))
+        rows.append((name, f"{name}.bvh", f"{name}.lab", corpus_factors(perf.catch_position, perf.catch_velocity).tolist()))
     files[out / "takes.csv"] = format_takes_csv(rows, list(FACTOR_NAMES))
     f = np.array([r[3] for r in rows])
     ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
     region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
+    units = "\n".join(f'{n} = "{u}"' for n, u in zip(FACTOR_NAMES, FACTOR_UNITS))
     frames = sum(p.motion.n_frames for p in perfs)
     files[out / "corpus.toml"] = f'''# A simulated capture session written by `mrhmm synth`.
 generator = "mrhmm.synth"
@@ -112,7 +119,10 @@ units = "cm"
 up_axis = "Y"
 forward_axis = "Z"
 ball_radius_cm = {BALL_RADIUS:g}
-factors = "catch position (ball centre at the contact frame, the first frame of keep) and ball velocity there (cm/s)"
+factors = "catch position (ball centre at the contact frame, the first frame of keep) and ball velocity there"
+
+[factor_units]
+{units}
 
 [region]
 {region}

@@ -76,7 +76,7 @@ def _positions(positions: object, js: Path) -> np.ndarray:
 def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     """The ball of a corpus take, from its factors in the takes.csv beside it (None if there is none)."""
     from ..catch.ball import ball_path
-    from ..catch.factors import catch_of, has_ball
+    from ..catch.factors import catch_in_motion_units, has_ball
     from ..io.corpus import Corpus
 
     if not (bvh.parent / "takes.csv").is_file():
@@ -85,5 +85,6 @@ def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
     take = next((t for t in corpus.takes if t.bvh_path.resolve() == bvh.resolve()), None)
     if take is None or not has_ball(corpus.factor_names) or not take.segments:
         return None
-    catch, velocity = catch_of(corpus.factor_names, take.factors)
-    return ball_path(motion, take.segments, catch, velocity, float(corpus.meta.get("unit_cm", 1.0)))[0]
+    unit_cm = float(corpus.meta.get("unit_cm", 1.0))
+    catch, velocity = catch_in_motion_units(corpus.factor_names, take.factors, corpus.factor_units, unit_cm)
+    return ball_path(motion, take.segments, catch, velocity, unit_cm)[0]

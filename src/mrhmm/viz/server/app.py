@@ -35,6 +35,7 @@ from ...errors import MrhmmError
 from ...io.bvh import format_bvh
 from ...model.model import Model
 from ...motion.skeleton import forward_kinematics
+from ...units import cm_per
 
 WEB = Path(__file__).resolve().parent.parent / "web"
 MAX_FRAMES = 3000  # per request, asked for or implied by the sequence and the factors' durations
@@ -216,8 +217,11 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
     bones = [[p, j] for j, p in enumerate(sk.parents) if p >= 0] + [[p, n_joints + e] for e, p in enumerate(sk.end_parents)]
     unit_cm = float(model.settings.get("unit_cm", 1.0))
     info = {
-        "factors": [{"name": n, "min": float(lo), "max": float(hi), "mean": float(mu)}
-                    for n, lo, hi, mu in zip(model.factor_names, model.factor_min, model.factor_max, model.train_factors.mean(axis=0))],
+        # unit: as declared; to_motion: motion units (per second) in one unit of the factor (1 for a plain number)
+        "factors": [{"name": n, "min": float(lo), "max": float(hi), "mean": float(mu), "unit": u,
+                     "to_motion": (cm_per(u) or unit_cm) / unit_cm}
+                    for n, lo, hi, mu, u in zip(model.factor_names, model.factor_min, model.factor_max,
+                                                model.train_factors.mean(axis=0), model.factor_units)],
         "primitives": list(model.primitives),
         "sequence": list(model.default_sequence),
         "fps": 1.0 / model.frame_time,
@@ -275,7 +279,8 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
         gen, ghost = run(req)
         out = motion_json(gen)
         out.update({
-            "fps": 1.0 / model.frame_time, "factors": gen.factors, "warnings": [_param_names(w) for w in gen.warnings],
+            "fps": 1.0 / model.frame_time, "factors": gen.factors, "factor_units": dict(zip(model.factor_names, model.factor_units)),
+            "warnings": [_param_names(w) for w in gen.warnings],
             "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame,
             "ball": None if gen.ball is None else path_json(gen.ball, 2),
         })

@@ -72,13 +72,19 @@ function frameCamera(flat) {
   floor = grid;
 }
 
+// motion units in one unit of a factor (the scene is in motion units; the factors in their declared units)
+function toMotion(name) {
+  const f = state.model.factors.find((g) => g.name === name);
+  return f ? f.to_motion : 1;
+}
+
 function buildFactors(model) {
   const box = $('factors');
   for (const f of model.factors) {
     const w = Math.max(f.max - f.min, 1e-6), lo = f.min - 0.25 * w, hi = f.max + 0.25 * w;
     const div = document.createElement('div');
     div.className = 'factor';
-    div.innerHTML = `<label><span>${f.name}</span><span id="v_${f.name}"></span></label>
+    div.innerHTML = `<label><span>${f.name}${f.unit ? ` (${f.unit})` : ''}</span><span id="v_${f.name}"></span></label>
       <input type="range" id="f_${f.name}" min="${lo}" max="${hi}" step="${w / 200}" value="${f.mean}">
       <div class="track"><div class="inside" style="left:${100 * (f.min - lo) / (hi - lo)}%;width:${100 * w / (hi - lo)}%"></div></div>`;
     box.appendChild(div);
@@ -86,7 +92,7 @@ function buildFactors(model) {
     const show = () => {
       const v = Number(input.value);
       const label = $(`v_${f.name}`);
-      label.textContent = v.toFixed(1);
+      label.textContent = v.toFixed(w < 30 ? 2 : 1);  // m/s needs the second decimal
       label.className = v < f.min || v > f.max ? 'out' : '';
     };
     input.addEventListener('input', () => { show(); schedule(); });
@@ -141,7 +147,7 @@ function show(data, ms) {
     marker.renderOrder = 1;
     scene.add(marker);
   }
-  if (marker) marker.position.set(data.factors.catch_x, data.factors.catch_y, data.factors.catch_z);
+  if (marker) marker.position.set(...['catch_x', 'catch_y', 'catch_z'].map((n) => data.factors[n] * toMotion(n)));
   state.frame = Math.min(state.frame, data.frames - 1);
   $('scrub').max = data.frames - 1;
   const w = $('warning');
@@ -216,7 +222,7 @@ renderer.domElement.addEventListener('pointermove', (ev) => {
   for (const [name, value] of [['catch_x', hit.x], ['catch_y', hit.y], ['catch_z', hit.z]]) {
     const s = $(`f_${name}`);
     if (!s) continue;
-    s.value = Math.min(Math.max(value, Number(s.min)), Number(s.max));
+    s.value = Math.min(Math.max(value / toMotion(name), Number(s.min)), Number(s.max));
     s.dispatchEvent(new Event('input'));
   }
   marker.position.copy(hit);
