@@ -17,7 +17,7 @@ from .io.bvh import read_bvh, write_bvh
 from .io.corpus import Corpus
 from .io.labels import write_lab
 from .model.train import TrainConfig, train
-from .sim import Style, draw_ball, ground_truth, write_corpus
+from .sim import Style, corpus_factors, draw_ball, ground_truth, write_corpus
 from .viz.scene import load_scene
 from .viz.video import render
 
@@ -30,7 +30,7 @@ def unseen_ball(corpus: Corpus, seed: int = DEMO_SEED) -> np.ndarray:
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
     while True:
         p, v = draw_ball(rng, Style(), 1 / corpus.frame_time)
-        f = np.concatenate([p, v])
+        f = corpus_factors(p, v)  # cm, m/s
         if np.all((f > lo) & (f < hi)):
             return f
 
@@ -56,7 +56,7 @@ def run_demo(out: Path) -> dict:
     free = gen.unconstrained if gen.unconstrained is not None else gen.motion
     err_free = miss_distance(hand_points(free), gen.contact_frame, f[:3])
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
-          f"velocity {np.round(f[3:], 0).tolist()} cm/s ({np.linalg.norm(f[3:]) / 100:.1f} m/s)")
+          f"velocity {np.round(f[3:], 2).tolist()} m/s ({np.linalg.norm(f[3:]):.1f} m/s)")
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): constrained (the default) {err:.2f} cm, "
           f"unconstrained MLPG (--no-constraints, the paper's) {err_free:.1f} cm, performer's ground truth {gt.contact_error:.2f} cm")
     print(f"   foot skating: constrained {foot_skating(gen.motion):.3f} cm/frame, unconstrained {foot_skating(free):.3f}, "

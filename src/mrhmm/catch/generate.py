@@ -16,7 +16,7 @@ from ..model.model import Model
 from ..motion.motion import Motion
 from .ball import ball_path, path_json
 from .constraints import catch_constraints
-from .factors import catch_of, has_ball
+from .factors import catch_in_motion_units, has_ball
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,7 +58,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     def build(gen: Generation) -> list[PointConstraint]:
         task = []
         if constraints and ball:
-            catch, _ = catch_of(model.factor_names, np.array(list(gen.factors.values())))
+            catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
             task = catch_constraints(gen.motion, gen.segments, catch, unit)
         return task + list(pins)
 
@@ -67,7 +67,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
     if not ball:
         return out
-    catch, velocity = catch_of(model.factor_names, np.array(list(gen.factors.values())))
+    catch, velocity = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
     path, contact = ball_path(gen.motion, gen.segments, catch, velocity, unit)
     if not np.all(np.isfinite(path) | np.isnan(path)):  # NaN marks a hidden ball; ±inf is an overflow
         raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")

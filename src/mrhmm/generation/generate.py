@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import warnings as _warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from itertools import pairwise
 from pathlib import Path
 
@@ -18,6 +18,7 @@ from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
 from .constrained import PointConstraint, solve_constrained
+from ..units import with_unit
 from .durations import state_durations
 from .mlpg import mlpg
 
@@ -36,9 +37,9 @@ class Generation:
     """A generated motion and how it was made.
 
     motion: the generated Motion (F frames); segments: its primitives with their frame ranges;
-    durations: (K,) frames per state of the sequence; factors: the factor values used, by name;
-    warnings: range warnings (and constraints that could not be met); mahalanobis: the factors' distance from the
-    training takes; constraints: the kinematic constraints the motion was generated under (empty: plain MLPG);
+    durations: (K,) frames per state of the sequence; factors: the factor values used, by name (factor_units: their
+    units); warnings: range warnings (and constraints that could not be met); mahalanobis: the factors' distance from
+    the training takes; constraints: the kinematic constraints the motion was generated under (empty: plain MLPG);
     remaining: (n,) each constraint's remaining distance in the motion's length unit; unconstrained: the plain MLPG
     motion when constraints were applied.
     A task layer may subclass it to carry more (``mrhmm.catch.CatchGeneration`` adds the ball).
@@ -53,11 +54,13 @@ class Generation:
     constraints: tuple[PointConstraint, ...] = ()
     remaining: np.ndarray | None = None
     unconstrained: Motion | None = None
+    factor_units: dict[str, str] = field(default_factory=dict)
 
     def info(self) -> dict:
         """What OUT.json holds: factors, frames, fps, primitives, state durations, warnings, Mahalanobis distance."""
         return {
             "factors": self.factors,
+            "factor_units": self.factor_units,
             "frames": self.motion.n_frames,
             "fps": 1.0 / self.motion.frame_time,
             "primitives": [{"name": s.name, "start": s.start, "end": s.end} for s in self.segments],
@@ -96,10 +99,11 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     d = float(model.mahalanobis(v))
     d_train = model.train_mahalanobis_max
     out, far = [], []
-    for k, name in enumerate(model.factor_names):
+    for k, (name, unit) in enumerate(zip(model.factor_names, model.factor_units)):
         slack = 1e-9 * (abs(lo[k]) + abs(hi[k]) + 1.0)  # the training mean of equal values may differ from them by rounding
         if v[k] < lo[k] - slack or v[k] > hi[k] + slack:
-            msg = f"{name} = {v[k]:.4g} is outside the training range {lo[k]:.4g} .. {hi[k]:.4g}"
+            msg = (f"{name} = {with_unit(f'{v[k]:.4g}', unit)} is outside the training range "
+                   f"{with_unit(f'{lo[k]:.4g} .. {hi[k]:.4g}', unit)}")
             out.append(msg)
             width = max(hi[k] - lo[k], 1e-9)
             if max(lo[k] - v[k], v[k] - hi[k]) > 0.5 * width:
@@ -269,7 +273,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     per_prim = np.add.reduceat(dur, np.concatenate([[0], np.cumsum([model.count(p) for p in seq])[:-1]]))
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
-    gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d)
+    gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d,
+                     factor_units=dict(zip(model.factor_names, model.factor_units)))
     return _constrain(model, gen, xi, ids, dur, constraints) if constraints is not None else gen
 
 

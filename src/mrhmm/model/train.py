@@ -441,7 +441,7 @@ def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: 
     result = fit(seg, xi, equal_split(seg, counts, cfg.mode, corpus), n_total, cfg, prep.floor, state_names, progress, penalty)
     dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives, counts, penalty)
     uniform = len(set(counts)) == 1
-    settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0))}
+    settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0)), "factor_units": list(corpus.factor_units)}
     if cfg.basis != "linear" or cfg.ridge is None or cfg.n_states is None or not isinstance(cfg.n_states, int):
         settings.update(ridge_used=ridge, ridge_nonlinear_used=ridge_nonlinear, basis_used=basis.kind,
                         state_counts_used=list(counts))
