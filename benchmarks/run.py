@@ -118,13 +118,14 @@ def main() -> int:
         None, "", "< 1 ms")
     import mrhmm
     from mrhmm.catch.constraints import catch_constraints
-    from mrhmm.catch.factors import catch_of
+    from mrhmm.catch.factors import catch_in_motion_units
     from mrhmm.generation.generate import generate_detailed
 
     row("generate, 100 frames, constrained (default)", best_time(lambda: mrhmm.generate(model, factors, frames=100), repeat=7, number=5),
         None, "", "< 2 ms")
-    catch, _ = catch_of(model.factor_names, model.train_factors.mean(axis=0))
-    hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, feet=False)
+    unit = float(model.settings.get("unit_cm", 1.0))
+    catch, _ = catch_in_motion_units(model.factor_names, model.train_factors.mean(axis=0), model.factor_units, unit)
+    hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, unit, feet=False)
     row("  … contact and holding only, no feet", best_time(lambda: generate_detailed(model, factors, frames=100, constraints=hands_only),
                                                        repeat=7, number=5), None, "", "< 2 ms")
     from mrhmm.viz.raycast import render_frames

@@ -297,23 +297,23 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
         except ValueError:
             raise BadRequest("the generated motion holds non-finite numbers (factors too far outside the training range)") from None
 
-    async def generate(request: Request) -> Response:
-        try:
-            req = await request_of(request)
-            return await in_worker(lambda: answer(req))
-        except (BadRequest, Refused, MrhmmError) as exc:
-            return refusal(exc)
-
     def bvh_answer(req: dict) -> Response:
         gen, _ = run(req)
         return PlainTextResponse(format_bvh(gen.motion), headers={"Content-Disposition": 'attachment; filename="mrhmm_catch.bvh"'})
 
-    async def bvh(request: Request) -> Response:
-        try:
-            req = await request_of(request)
-            return await in_worker(lambda: bvh_answer(req))
-        except (BadRequest, Refused, MrhmmError) as exc:
-            return refusal(exc)
+    def endpoint(work: Callable[[dict], Response]):
+        """A POST handler: the request validated, ``work`` run in a worker thread, refusals as 4xx answers."""
+
+        async def handle(request: Request) -> Response:
+            try:
+                req = await request_of(request)
+                return await in_worker(lambda: work(req))
+            except (BadRequest, Refused, MrhmmError) as exc:
+                return refusal(exc)
+
+        return handle
+
+    generate, bvh = endpoint(answer), endpoint(bvh_answer)
 
     async def favicon(request: Request) -> Response:
         return Response(status_code=204)
