@@ -10,6 +10,9 @@
    `train` on the built-in corpus with the default search of basis, ridges and states; target < 10 s.
 4. Rendering 100 frames at 640×480; target well under 10 s.
 5. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
+6. Scale (benchmarks/scale.py): synth, train time and peak memory from 10⁴ to 10⁶ frames, in-process and on Dask.
+
+`python benchmarks/run.py [speed] [scale]` runs the sections named (default both).
 """
 
 from __future__ import annotations
@@ -89,6 +92,17 @@ def hmmlearn_iteration(corpus: Corpus) -> float | None:
 
 
 def main() -> int:
+    sections = sys.argv[1:] or ["speed", "scale"]
+    if "speed" in sections:
+        speed()
+    if "scale" in sections:
+        import scale
+
+        scale.main()
+    return 0
+
+
+def speed() -> None:
     print(f"mrhmm benchmarks (python {sys.version.split()[0]}, numpy {np.__version__}); times are the best of several runs\n")
     print(f"{'what':<44} {'mrhmm':>12}  {'reference':<22} {'':>12}  {'ratio':>8}  target")
     with tempfile.TemporaryDirectory() as tmp:
@@ -138,7 +152,6 @@ def main() -> int:
     chain = (np.log(stay), np.log1p(-stay), np.r_[0.0, np.full(20, -np.inf)], np.r_[np.full(20, -np.inf), np.log(0.2)])
     row("forward-backward, 1500 frames × 21 states", best_time(lambda: chain_forward_backward(logb, *chain), repeat=7, number=10),
         best_time(lambda: _reference.forward_backward(logb, *chain), repeat=5), "mrhmm._reference (numpy)", "numba pays")
-    return 0
 
 
 if __name__ == "__main__":

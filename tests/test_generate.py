@@ -86,7 +86,7 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     model_path = tmp_path / "m.npz"
     assert main(["train", str(corpus_dir), "-o", str(model_path), "--iterations", "5"]) == 0
     captured = capsys.readouterr()
-    assert "EM [" in captured.err and "wrote" in captured.out
+    assert "wrote" in captured.out and "EM" not in captured.err  # progress is drawn on a terminal only
     out = tmp_path / "g.bvh"
     assert main(["generate", str(model_path), "-o", str(out), "--position", "10", "120", "45",
                  "--velocity", "0", "-4", "-9", "--frames", "90"]) == 0

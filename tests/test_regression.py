@@ -18,9 +18,10 @@ from mrhmm.model.train import TrainConfig, equal_split, fit, train
 DATA = Path(__file__).parent / "data"
 
 
-def test_paper_model_is_bit_identical(tmp_path):
-    """`mrhmm train --basis linear --states 3` gives exactly the arrays mrhmm trained before issue #14 (stored in
-    tests/data/paper_model.npz, made by that code on this corpus)."""
+def test_paper_model_is_the_old_model(tmp_path):
+    """`mrhmm train --basis linear --states 3` gives the arrays mrhmm trained before issue #14 (stored in
+    tests/data/paper_model.npz, made by that code on this corpus): bit for bit until streaming EM (issue #17), whose
+    chunked sums and merged variance round differently; since then to 1e-10 of each array's largest value."""
     rng = np.random.default_rng(20261215)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -30,7 +31,9 @@ def test_paper_model_is_bit_identical(tmp_path):
     model = Model.load(tmp_path / "m.npz")
     want = np.load(DATA / "paper_model.npz")
     for name in want.files:
-        np.testing.assert_array_equal(getattr(model, name), want[name], err_msg=name)
+        got, ref = np.asarray(getattr(model, name)), want[name]
+        assert got.shape == ref.shape, name
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10 * max(float(np.max(np.abs(ref), initial=0)), 1e-300), err_msg=name)
     assert model.basis.kind == "linear" and model.n_states == 3 and not model.selection
 
 

@@ -168,11 +168,18 @@ def last_backups() -> list[Path]:
     return list(_last_backups)
 
 
+#: Above this many files, ``staged`` syncs them with one os.sync() instead of an fsync each.
+SYNC_ALL = 64
+
+
 @contextlib.contextmanager
 def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None] | None = None) -> Iterator[list[Path]]:
     """Temporaries for ``targets``: write them in the block; on leaving it they all replace their targets
     (or, on an error, none does and the temporaries are removed). The output rule is applied first
-    (``_outputs.check``) and again, by content, once the temporaries are written."""
+    (``_outputs.check``) and again, by content, once the temporaries are written.
+
+    The temporaries reach the disk before any is renamed: one fsync each, or for more than ``SYNC_ALL`` files one
+    ``os.sync()`` (an fsync costs ~6 ms here: the 30,000 files of a 10,000-take ``mrhmm synth`` took minutes)."""
     targets = [Path(t) for t in targets]
     for folder in {t.parent for t in targets}:
         recover(folder)
@@ -202,13 +209,16 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                         raise _outputs.OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")
                     backups.append(t)
             try:
-                with open(tmp, "rb+") as fh:  # the writer may have closed the file without syncing it
-                    os.fsync(fh.fileno())
+                if len(targets) <= SYNC_ALL:
+                    with open(tmp, "rb+") as fh:  # the writer may have closed the file without syncing it
+                        os.fsync(fh.fileno())
                 if os.path.exists(t):
                     os.chmod(tmp, os.stat(t).st_mode & 0o7777)
             except OSError as exc:
                 raise _write_error(t, exc) from None
             _step()
+        if len(targets) > SYNC_ALL:
+            os.sync()
         order = sorted(range(len(targets)), key=lambda i: _LAST.get(targets[i].name, 0))
         with contextlib.ExitStack() as commit:  # one commit per folder at a time
             for folder in sorted({os.path.abspath(t.parent) for t in targets}):

@@ -1,18 +1,25 @@
-"""A one-line progress bar on stderr: redrawn in place on a terminal, a line per step elsewhere (logs, CI)."""
+"""Progress bars for long-running commands: tqdm on stderr, drawn only when stderr is a terminal (quiet in logs/CI)."""
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+
+from tqdm import tqdm
 
 
-def show_progress(what: str, k: int, n: int, extra: str = "", every_step: bool = True) -> None:
-    """Draw step k of n. Off a terminal, print every step (or only the last, with ``every_step=False``)."""
-    tty = sys.stderr.isatty()
-    if not tty and not every_step and k < n:
-        return
-    bar = "#" * round(20 * k / max(n, 1))
-    line = f"{what} [{bar:<20}] {k}/{n}{extra}"
-    if tty:
-        print("\r" + line, end="\n" if k == n else "", file=sys.stderr, flush=True)
-    else:
-        print(line, file=sys.stderr, flush=True)
+def progress_bar(total: int, desc: str, unit: str = "it", enabled: bool = True) -> tqdm:
+    """A tqdm bar on stderr; disabled when ``enabled`` is False or stderr is not a terminal (tqdm's disable=None)."""
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=None if enabled else True, dynamic_ncols=True,
+                leave=True, mininterval=0.2)
+
+
+def counter(bar: tqdm) -> Callable[[int, int], None]:
+    """A ``progress(done, total)`` callback that moves ``bar`` to ``done``."""
+
+    def update(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.total = total
+        bar.update(done - bar.n)
+
+    return update

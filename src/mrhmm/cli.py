@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import re
 import sys
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -50,27 +51,69 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from ._progress import counter, progress_bar
     from .sim import write_corpus
 
-    out = write_corpus(args.out_dir, args.takes, args.seed, args.fps)
+    with progress_bar(args.takes, "synth", "take") as bar:
+        out = write_corpus(args.out_dir, args.takes, args.seed, args.fps, workers=args.workers, progress=counter(bar))
     from .io.corpus import Corpus
 
-    print(Corpus.load(out).describe())
+    print(Corpus.load(out, motions=False).describe())
     return 0
 
 
-def _progress_bar(total: int) -> Callable[[int, float], None]:
-    """EM progress: iteration, log-likelihood and its gain."""
-    from ._progress import show_progress
+class _EmBar:
+    """EM progress on a tqdm bar: iteration, log-likelihood and its gain."""
 
-    last: list[float] = []
+    def __init__(self, total: int, desc: str, enabled: bool, after=None):
+        from ._progress import progress_bar
 
-    def show(it: int, ll: float) -> None:
-        gain = f" (+{ll - last[-1]:.1f})" if last else ""
-        last.append(ll)
-        show_progress("EM", it, total, f"  log-likelihood {ll:.1f}{gain}")
+        self.total, self.enabled, self.after = total, enabled, after
+        self.bar = None if after is not None else progress_bar(total, desc, "iter", enabled)
+        self.desc = desc
+        self.last: float | None = None
 
-    return show
+    def __call__(self, it: int, ll: float) -> None:
+        if self.bar is None:  # the bar before this one (the features) is done: close it, then draw this one
+            from ._progress import progress_bar
+
+            self.after.close()
+            self.bar = progress_bar(self.total, self.desc, "iter", self.enabled)
+        gain = f" ({ll - self.last:+.1f})" if self.last is not None else ""
+        self.last = ll
+        self.bar.set_postfix_str(f"log-likelihood {ll:.1f}{gain}", refresh=False)
+        self.bar.update(it - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@contextlib.contextmanager
+def _client(args: argparse.Namespace):
+    """The Dask client of --workers N / --scheduler ADDRESS (or $DASK_SCHEDULER_ADDRESS), else None (in-process)."""
+    workers, scheduler = getattr(args, "workers", None), getattr(args, "scheduler", None)
+    if workers is not None and workers < 1:
+        raise MrhmmError(f"--workers must be at least 1, got {workers}")
+    if workers and scheduler:
+        raise MrhmmError("give --workers N (a local cluster) or --scheduler ADDRESS (an existing one), not both")
+    if not (workers or scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")):
+        yield None
+        return
+    from .model.distributed import cluster
+
+    with cluster(workers, scheduler) as client:
+        yield client
+
+
+def _joint_names(corpus, joints: str | None) -> tuple[str, ...] | None:
+    """--joints: 'moving' (the joints that move in the first take) or a comma-separated list."""
+    if not joints:
+        return None
+    names = corpus.takes[0].load_motion().moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+    if not names:
+        raise MrhmmError(f"--joints {joints!r} names no joints; give 'moving' or a comma-separated list")
+    return tuple(names)
 
 
 def _states(text: str) -> int | None:
@@ -84,32 +127,39 @@ def _states(text: str) -> int | None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from ._progress import counter, progress_bar
     from .io.corpus import Corpus
     from .model.train import TrainConfig, train
 
     check_outputs([args.output], ["model"])
-    corpus = Corpus.load(args.corpus)
-    corpus = _prepare_corpus(corpus, args)
+    corpus = Corpus.load(args.corpus, motions=False)
     cfg = TrainConfig(
         n_states=args.states, iterations=args.iterations, tol=args.tol, ridge=args.ridge, var_floor=args.var_floor,
         regression=not args.no_regression, update_variances=not args.no_variances, update_transitions=not args.no_transitions,
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
         kmeans=args.kmeans, basis=args.basis, ridge_nonlinear=args.ridge_nonlinear, rbf_width=args.rbf_width,
     )
-    with warnings.catch_warnings(record=True) as caught:
+    opts = {"feature_store": args.feature_store, "joints": _joint_names(corpus, args.joints), "chunk_frames": args.chunk_frames}
+    show = not args.quiet
+    with _client(args) as client, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = train(corpus, cfg, progress=None if args.quiet else _progress_bar(args.iterations),
-                      report=None if args.quiet else lambda text: print(text, file=sys.stderr))
-    if not args.quiet and sys.stderr.isatty() and len(model.log_likelihood) < args.iterations:
-        print(file=sys.stderr)  # converged early: end the bar's line
-    for w in caught:
-        print(f"mrhmm: warning: {flag_text(str(w.message))}", file=sys.stderr)
-    if model.regression and not args.no_baseline:
-        from dataclasses import replace
+        with progress_bar(len(corpus.takes), "features", "take", show) as bar:
+            em = _EmBar(args.iterations, "EM", show, after=bar)
+            try:
+                model = train(corpus, cfg, progress=em, client=client, feature_progress=counter(bar),
+                              report=None if args.quiet else lambda text: print(text, file=sys.stderr), **opts)
+            finally:
+                em.close()
+        if model.regression and not args.no_baseline:
+            from dataclasses import replace
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the same corpus: its warnings were shown once already
-            model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts)))
+            em = _EmBar(args.iterations, "EM (plain-HMM baseline)", show)
+            try:
+                model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts), progress=em, client=client, **opts))
+            finally:
+                em.close()
+    for text in dict.fromkeys(str(w.message) for w in caught):  # the baseline repeats the model's warnings
+        print(f"mrhmm: warning: {flag_text(text)}", file=sys.stderr)
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")
@@ -267,6 +317,7 @@ def _camera(text: str) -> tuple[float, float, float | None, float]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from ._progress import counter, progress_bar
     from .eval.experiment import evaluate
     from .eval.report import table, write_report
     from .io.corpus import Corpus
@@ -280,8 +331,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.model:
         settings = Model.load(args.model).settings
         cfg = TrainConfig(**{k: v for k, v in settings.items() if k in TrainConfig.__dataclass_fields__})
-    full = train(corpus, cfg)
-    report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full, loto=not args.unseen_only)
+    with _client(args) as client:
+        full = train(corpus, cfg, client=client)
+        with progress_bar(len(corpus.takes), "folds", "fold") as bar:
+            report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full, loto=not args.unseen_only,
+                              client=client, progress=counter(bar))
     path = write_report(report, corpus, args.output, full)
     if "loto" in report:
         print("leave one take out:")
@@ -368,6 +422,16 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The streamed E-step's default chunk size (mrhmm.model.train.CHUNK_FRAMES, kept here so --help imports nothing).
+CHUNK_FRAMES = 1 << 16
+
+
+def _cluster_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes (mrhmm[dask])")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="join the Dask cluster at ADDRESS (default $DASK_SCHEDULER_ADDRESS); its workers read the corpus by path")
+
+
 def _force_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace outputs that are this command's inputs, a corpus's files or files of another kind "
@@ -389,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--takes", type=int, default=14, help="number of takes (default 14, as in the paper)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="perform the takes in N processes (the corpus is the same)")
     _force_option(p)
     p.set_defaults(func=_synth)
 
@@ -423,6 +488,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
     p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--feature-store", metavar="DIR",
+                   help="where each take's features are cached (default CORPUS/.mrhmm/features)")
+    p.add_argument("--chunk-frames", type=int, default=CHUNK_FRAMES, metavar="N",
+                   help=f"frames per chunk of takes in the streamed E-step (default {CHUNK_FRAMES}; memory grows with it)")
+    _cluster_arguments(p)
     _force_option(p)
     p.set_defaults(func=_train)
 
@@ -465,6 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--unseen-only", action="store_true",
                    help="skip the leave-one-take-out (which retrains every method per take): unseen balls only (simulated corpora)")
     p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
+    _cluster_arguments(p)
     _force_option(p)
     p.set_defaults(func=_evaluate)
 

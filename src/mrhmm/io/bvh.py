@@ -142,6 +142,27 @@ def _header_value(line: str, key: str, path: str, line_no: int) -> str:
     return rest.strip()
 
 
+def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
+    """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time."""
+    toks, m_idx = _tokens(lines, path)
+    skel = _skeleton(toks, path)
+    rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
+    if len(rest) < 2:
+        raise BvhError(f"{path}: line {m_idx + 1}: MOTION must be followed by 'Frames:' and 'Frame Time:' lines")
+    n_text = _header_value(rest[0][1], "Frames", path, rest[0][0])
+    if not (n_text.isascii() and n_text.isdigit()):
+        raise BvhError(f"{path}: line {rest[0][0]}: expected a whole number of frames, found {n_text!r}")
+    n_frames = int(n_text)
+    ft_text = _header_value(rest[1][1], "Frame Time", path, rest[1][0])
+    try:
+        frame_time = float(ft_text)
+    except ValueError:
+        raise BvhError(f"{path}: line {rest[1][0]}: expected a frame time in seconds, found {ft_text!r}") from None
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise BvhError(f"{path}: line {rest[1][0]}: the frame time must be positive, found {ft_text!r}")
+    return skel, n_frames, frame_time, ft_text, rest[2:]
+
+
 def parse_bvh(text: str, path: str = "<string>") -> Motion:
     """Parse BVH text into a Motion.
 
@@ -162,25 +183,11 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
     BvhError
         One line naming ``path``, the line and what was expected.
     """
-    lines = text.splitlines()
-    toks, m_idx = _tokens(lines, path)
-    skel = _skeleton(toks, path)
-    rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
-    if len(rest) < 2:
-        raise BvhError(f"{path}: line {m_idx + 1}: MOTION must be followed by 'Frames:' and 'Frame Time:' lines")
-    n_text = _header_value(rest[0][1], "Frames", path, rest[0][0])
-    if not (n_text.isascii() and n_text.isdigit()):
-        raise BvhError(f"{path}: line {rest[0][0]}: expected a whole number of frames, found {n_text!r}")
-    n_frames = int(n_text)
-    ft_text = _header_value(rest[1][1], "Frame Time", path, rest[1][0])
-    try:
-        frame_time = float(ft_text)
-    except ValueError:
-        raise BvhError(f"{path}: line {rest[1][0]}: expected a frame time in seconds, found {ft_text!r}") from None
-    if not (np.isfinite(frame_time) and frame_time > 0):
-        raise BvhError(f"{path}: line {rest[1][0]}: the frame time must be positive, found {ft_text!r}")
+    skel, n_frames, frame_time, ft_text, data = _parse_header(text.splitlines(), path)
     n_ch = skel.n_channels
-    data = rest[2:]
+    fast = _frames_fast(data, n_frames, n_ch)
+    if fast is not None:
+        return Motion(skel, fast, frame_time, ft_text, path)
     words = [ln.split() for _, ln in data]
     counts = np.array([len(w) for w in words], dtype=int)
     if len(data) != n_frames or np.any(counts != n_ch):
@@ -206,6 +213,22 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
         f, c = map(int, np.argwhere(bad)[0])
         raise BvhError(f"{path}: frame {f}, channel {c} ({_channel_label(skel, c)}): value {values[f, c]} is not finite")
     return Motion(skel, values, frame_time, ft_text, path)
+
+
+def _frames_fast(data: list[tuple[int, str]], n_frames: int, n_ch: int) -> np.ndarray | None:
+    """The frame values (F, C) parsed in C by numpy, or None where anything is off (a line of another length, a
+    word that is not a number, a non-finite value): the careful parse then finds and names it."""
+    if len(data) != n_frames or n_ch == 0 or n_frames == 0:
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            values = np.loadtxt(io.StringIO("\n".join(ln for _, ln in data)), dtype=float, comments=None, ndmin=2)
+    except ValueError:
+        return None
+    if values.shape != (n_frames, n_ch) or not np.isfinite(values).all():
+        return None
+    return values
 
 
 def _is_float(word: str) -> bool:
@@ -252,6 +275,35 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
     if below:
         warnings.warn(f"{p}: position channels below the root ({', '.join(below)}) replace those joints' OFFSETs", stacklevel=2)
     return motion
+
+
+def read_bvh_header(path: str | Path) -> Motion:
+    """The skeleton, frame count and frame time of a BVH file without reading its frames.
+
+    Returns
+    -------
+    Motion
+        Header-only: ``values`` has shape (F, 0) (``Motion.has_values`` is False). Enough for labels, layout checks
+        and frame counts; :func:`read_bvh` reads (and checks) the frames when they are needed.
+    """
+    p = str(path)
+    lines: list[str] = []
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            after = None  # non-blank lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
+            for line in fh:
+                lines.append(line.rstrip("\r\n"))
+                words = line.split()
+                if after is None and words and words[0].upper() == "MOTION":
+                    after = 2
+                elif after is not None and words:
+                    after -= 1
+                    if after == 0:
+                        break
+    except OSError as exc:
+        raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    skel, n_frames, frame_time, ft_text, _ = _parse_header(lines, p)
+    return Motion(skel, np.zeros((n_frames, 0)), frame_time, ft_text, p)
 
 
 # --------------------------------------------------------------------------------------------- writing

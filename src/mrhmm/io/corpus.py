@@ -15,7 +15,7 @@ from .._atomic import recover, write_text_atomic
 from ..errors import CorpusError, MrhmmError
 from ..motion.motion import Motion
 from ..units import check_unit, with_unit
-from .bvh import read_bvh
+from .bvh import read_bvh, read_bvh_header
 from .labels import Segment, read_lab
 
 HEADER = ("take", "bvh", "labels")
@@ -36,6 +36,11 @@ class Take:
     @property
     def sequence(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.segments)
+
+    def load_motion(self) -> Motion:
+        """The take's motion with its frames: ``motion`` itself, or read from ``bvh_path`` if the corpus was loaded
+        with ``motions=False`` (then ``motion`` is header-only: its values have shape (F, 0))."""
+        return self.motion if self.motion.has_values else read_bvh(self.bvh_path, warn=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +94,7 @@ class Corpus:
         """The same corpus with every take's motion transformed by ``fn`` (frame counts must not change)."""
         takes = []
         for t in self.takes:
-            m = fn(t.motion)
+            m = fn(t.load_motion())
             if m.n_frames != t.motion.n_frames:
                 raise CorpusError(f"{t.bvh_path}: a motion transform changed the frame count")
             takes.append(Take(t.name, m, t.segments, t.factors, t.bvh_path, t.lab_path))
@@ -123,7 +128,7 @@ class Corpus:
         return "\n".join(lines)
 
     @classmethod
-    def load(cls, folder: str | Path, primitives: set[str] | None = None) -> Corpus:
+    def load(cls, folder: str | Path, primitives: set[str] | None = None, motions: bool = True) -> Corpus:
         """Read and validate a corpus folder.
 
         Parameters
@@ -133,6 +138,10 @@ class Corpus:
             and optionally corpus.toml (units, notes, ``primitives``).
         primitives : set of str, optional
             The primitive names allowed in the labels (intersected with corpus.toml's list, if any).
+        motions : bool
+            False: read only each BVH file's header (skeleton, frame count, frame time); the takes' motions are
+            header-only and ``Take.load_motion`` reads the frames when needed, so a large corpus is never in memory
+            at once (training reads its features through the feature store, ``mrhmm.model.store``).
 
         Returns
         -------
@@ -167,8 +176,11 @@ class Corpus:
             name = row[0].strip()
             if name and any(t.name == name for t in takes):
                 raise CorpusError(f"{csv_path}: line {line_no}: take {name!r} appears twice")
-            takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True))
+            takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
+                                    motions))
         _check_one_layout(takes)
+        if not motions:
+            takes = _share_skeletons(takes)
         return cls(root, tuple(takes), factor_names, meta)
 
 
@@ -230,7 +242,7 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool) ->
 
 
 def _read_take(root: Path, where: str, header: list[str], row: list[str], primitives: set[str] | None,
-               allow_outside: bool = False) -> Take:
+               allow_outside: bool = False, motions: bool = True) -> Take:
     """One row of takes.csv (``where`` names its file and line): the take's factors, its BVH and its labels, which
     must lie inside the corpus folder unless ``allow_outside``."""
     if len(row) != len(header):
@@ -251,7 +263,7 @@ def _read_take(root: Path, where: str, header: list[str], row: list[str], primit
     bvh_path = _inside(root, bvh_rel, where, "BVH file", allow_outside)
     if not bvh_rel or not bvh_path.is_file():
         raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
-    motion = _read_motion(bvh_path)
+    motion = _read_motion(bvh_path) if motions else read_bvh_header(bvh_path)
     segs: list[Segment] = []
     lab_path = None
     if lab_rel:
@@ -260,6 +272,22 @@ def _read_take(root: Path, where: str, header: list[str], row: list[str], primit
             raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
         segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
     return Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path)
+
+
+def _share_skeletons(takes: list[Take]) -> list[Take]:
+    """Header-only takes whose skeleton equals the first one's (offsets too) share that Skeleton object, so that a
+    large corpus costs a few hundred bytes a take."""
+    from dataclasses import replace
+
+    first = takes[0].motion.skeleton
+    out = []
+    for t in takes:
+        s = t.motion.skeleton
+        if s is not first and np.array_equal(s.offsets, first.offsets) and np.array_equal(s.end_offsets, first.end_offsets) \
+                and s.end_parents == first.end_parents:
+            t = replace(t, motion=replace(t.motion, skeleton=first))
+        out.append(t)
+    return out
 
 
 def _check_one_layout(takes: list[Take]) -> None:

@@ -10,21 +10,24 @@ Durations: per state a Gaussian over the expected frames of each visit, mean reg
 
 from __future__ import annotations
 
+import hashlib
 import math
 import warnings
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, replace
-from typing import Literal
+from pathlib import Path
+from typing import Literal, NamedTuple
 
 import numpy as np
 
 from ..errors import ModelError
 from ..io.corpus import Corpus
-from ..motion.features import deltas, fit_representation
+from ..motion.features import Representation, deltas, fit_representation
 from .basis import KINDS, Basis
 from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
 from .model import Model, state_means
+from .store import FeatureStore, mean_rotations, prepare_motion, rotation_moments
 
 
 @dataclass(frozen=True)
@@ -183,9 +186,99 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
     return B @ np.linalg.inv(reg)
 
 
+class Stats(NamedTuple):
+    """Sufficient statistics of a set of takes, summed over them (the M-step needs nothing else):
+
+    g (S,) = Σ_n G_n;  A (S, k, k) = Σ_n G_n ξ_n ξ_nᵀ;  B (S, 3D, k) = Σ_n S_n ξ_nᵀ;  Q (S, 3D) = Σ_n Σ_t γ o²;
+    occ, ll: (offset, values) pieces of the expected frames per chain position and of the log-likelihood per
+    segment, at their offsets in the corpus-wide layout; align: (offset, digest) of hard alignments (k-means).
+    Sizes are O(model) plus the per-segment pieces, whatever the number of frames.
+    """
+
+    g: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    occ: tuple[tuple[int, np.ndarray], ...]
+    ll: tuple[tuple[int, np.ndarray], ...]
+    align: tuple[tuple[int, str], ...] = ()
+
+
+def take_statistics(G: np.ndarray, S1: np.ndarray, S2: np.ndarray, xi: np.ndarray, occ: np.ndarray, ll: np.ndarray,
+                    chain0: int = 0, seg0: int = 0, align: tuple[tuple[int, str], ...] = ()) -> Stats:
+    """Stats from per-take sums G (n, S), S1 and S2 (n, S, 3D) of takes with regressors xi (n, k)."""
+    n, k = xi.shape
+    A = np.einsum("ns,nkl->skl", G, np.einsum("nk,nl->nkl", xi, xi))  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
+    B = (xi.T @ S1.reshape(n, -1)).reshape(k, G.shape[1], -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
+    return Stats(G.sum(axis=0), A, B, S2.sum(axis=0), ((chain0, occ),), ((seg0, ll),), align)
+
+
+def add_stats(a: Stats, b: Stats) -> Stats:
+    """The statistics of two disjoint sets of takes together."""
+    return Stats(a.g + b.g, a.A + b.A, a.B + b.B, a.Q + b.Q, a.occ + b.occ, a.ll + b.ll, a.align + b.align)
+
+
+def tree_sum(parts: Iterable[Stats]) -> Stats:
+    """Pairwise sum in a fixed tree ((0+1)+(2+3))+…, streaming (one partial sum per level is kept); Dask's
+    reduction (``model.distributed.tree_reduce``) builds the same tree, so the two differ only where the chunks'
+    own arithmetic rounds differently in another process (BLAS threads): ~1e-12 relative in the models."""
+    stack: list[tuple[int, Stats]] = []  # (level, partial sum of 2^level parts)
+    for p in parts:
+        level = 0
+        while stack and stack[-1][0] == level:
+            p = add_stats(stack.pop()[1], p)
+            level += 1
+        stack.append((level, p))
+    if not stack:
+        raise ModelError("no takes to train on")
+    total = stack.pop()[1]
+    while stack:
+        total = add_stats(stack.pop()[1], total)
+    return total
+
+
+def pieces(parts: tuple[tuple[int, np.ndarray], ...]) -> np.ndarray:
+    """The pieces of Stats.occ or Stats.ll in layout order, as one array."""
+    return np.concatenate([v for _, v in sorted(parts, key=lambda p: p[0])])
+
+
+def alignment_digest(pos: np.ndarray) -> str:
+    return hashlib.blake2b(np.ascontiguousarray(pos, dtype=np.int64).tobytes(), digest_size=16).hexdigest()
+
+
+def state_params(H: np.ndarray, var: np.ndarray, stay: np.ndarray, xi: np.ndarray) -> StateParams:
+    """The kernels' StateParams of a model (H, var, stay) for takes with regressors xi."""
+    with np.errstate(divide="ignore"):  # a_ii = 0 gives log a_ii = −inf: that state is left at once
+        return StateParams(state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay))
+
+
+def chains_statistics(seg: TrainingChains, xi: np.ndarray, n_total: int, step: str, model: tuple | None, want_sq: bool,
+                      init_pos: np.ndarray | None = None, chain0: int = 0, seg0: int = 0,
+                      keep: Callable[[tuple], None] | None = None) -> Stats:
+    """One pass over some takes' chains: ``step`` 'hard' (statistics of the alignment ``init_pos``), 'viterbi'
+    (realign with ``model`` = (H, var, stay), then hard statistics) or 'em' (the E-step, soft statistics).
+    ``keep((G, S1, S2, occ))`` receives the per-take sums before they are summed (the leave-one-take-out needs them)."""
+    n = xi.shape[0]
+    if step == "em":
+        G, S1, S2, occ, ll = e_step(seg.batch(), state_params(*model, xi), want_sq)
+        if keep:
+            keep((G, S1, S2, occ))
+        return take_statistics(G, S1, S2, xi, occ, ll, chain0, seg0)
+    pos = init_pos if step == "hard" else viterbi_segments(seg.batch(), state_params(*model, xi))[0]
+    G, S1, S2, occ = hard_statistics(seg, pos, n, n_total)
+    if keep:
+        keep((G, S1, S2, occ))
+    return take_statistics(G, S1, S2, xi, occ, np.zeros(len(seg.take)), chain0, seg0, ((seg0, alignment_digest(pos)),))
+
+
+#: A pass over the corpus: step, model (H, var, stay) or None, want_sq -> the summed Stats.
+Pass = Callable[[str, "tuple | None", bool], Stats]
+
+
 @dataclass(frozen=True, eq=False)
 class Fit:
-    """EM's result: H (S, 3D, k), var (S, 3D), stay (S,), expected frames per chain position occ, log-likelihoods."""
+    """EM's result: H (S, 3D, k), var (S, 3D), stay (S,), expected frames per chain position occ, log-likelihoods;
+    for an in-memory fit, the last pass's per-take sums (G, S1, S2, occ) and the chains (for the cross-validation)."""
 
     H: np.ndarray
     var: np.ndarray
@@ -199,59 +292,68 @@ class Fit:
 def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int, cfg: TrainConfig, floor: np.ndarray,
         state_names: list[str], progress: Callable[[int, float], None] | None = None,
         penalty: float | np.ndarray | None = None) -> Fit:
-    """Initialise from the hard alignment ``init_pos`` (then optional segmental k-means), then EM (module docstring).
+    """``run_em`` with all takes in memory at once (``train`` streams them in chunks instead).
 
     ``penalty``: the ridge λ or the basis' penalty matrix P (k, k) (default ``cfg.ridge``). ``Fit.stats`` holds the
-    last E-step's sufficient statistics (G, S1, S2, occ) for model.select's leave-one-take-out."""
-    penalty = cfg.ridge if penalty is None else penalty
-    n_takes, k = xi.shape
-    visits = np.bincount(seg.states, minlength=n_total).astype(float)
-    batch = seg.batch()
-    XX = np.einsum("nk,nl->nkl", xi, xi)
+    last pass's per-take sufficient statistics (G, S1, S2, occ) for generation.crossval's leave-one-take-out."""
+    last: list[tuple] = []
 
-    def m_step(G, S1, S2, occ, var_old=None, stay_old=None):
-        g_state = G.sum(axis=0)
+    def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
+        last[:] = []
+        return chains_statistics(seg, xi, n_total, step, model, want_sq, init_pos, keep=last.append)
+
+    result = run_em(one_pass, seg.states, seg.where, int(seg.bounds[-1]), n_total, cfg, floor, state_names, progress,
+                    cfg.ridge if penalty is None else penalty)
+    return replace(result, stats=last[0], seg=seg)
+
+
+def run_em(one_pass: Pass, chain_states: np.ndarray, where: tuple[str, ...], n_frames: int, n_total: int, cfg: TrainConfig,
+           floor: np.ndarray, state_names: list[str], progress: Callable[[int, float], None] | None = None,
+           penalty: float | np.ndarray | None = None) -> Fit:
+    """Hard-alignment initialisation, optional segmental k-means, then EM (module docstring), with every pass over
+    the takes done by ``one_pass`` (in memory, streamed in chunks, or on a Dask cluster: the M-step here sees only
+    the Stats sums).
+
+    chain_states (C,): the state of every chain position of the corpus-wide layout; where (G,) names the segments;
+    penalty: the ridge λ or the basis' penalty matrix P (k, k) (default ``cfg.ridge``).
+    """
+    penalty = cfg.ridge if penalty is None else penalty
+    visits = np.bincount(chain_states, minlength=n_total).astype(float)
+
+    def m_step(st: Stats, var_old=None, stay_old=None):
+        g_state, A, B = st.g, st.A, st.B
         empty = np.flatnonzero(g_state < 1e-6)
         if empty.size:
             raise ModelError(f"{state_names[empty[0]]} receives no frames; check its labels or use fewer `n_states`")
-        A = np.einsum("ns,nkl->skl", G, XX)  # Σ_n G_n ξ_n ξ_nᵀ (S, k, k)
-        B = (xi.T @ S1.reshape(n_takes, -1)).reshape(k, n_total, -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
         H = ridge_solve(A, B, g_state, penalty, state_names)
         var = var_old
         if cfg.update_variances or var_old is None:
             # Σ_n Σ_t γ (o − H ξ_n)² expanded: Σ S2 − 2 Σ_k H B + Σ_kl H A H, with no (n, S, 3D) temporaries
-            sq = S2.sum(axis=0) - 2.0 * np.einsum("sdk,sdk->sd", H, B) + np.einsum("sdk,sdk->sd", H @ A, H)
+            sq = st.Q - 2.0 * np.einsum("sdk,sdk->sd", H, B) + np.einsum("sdk,sdk->sd", H @ A, H)
             var = np.maximum(sq / g_state[:, None], floor)
         stay = stay_old
         if cfg.update_transitions or stay_old is None:
-            occ_state = np.bincount(seg.states, weights=occ, minlength=n_total)
+            occ_state = np.bincount(chain_states, weights=pieces(st.occ), minlength=n_total)
             stay = np.clip((occ_state - visits) / np.maximum(occ_state, 1e-12), 0.0, 0.999)
         return H, var, stay
 
-    def params(H, var, stay) -> StateParams:
-        with np.errstate(divide="ignore"):  # a_ii = 0 gives log a_ii = −inf: that state is left at once
-            return StateParams(state_means(H, xi), 1.0 / var, gaussian_constants(var), np.log(stay), np.log1p(-stay))
-
-    pos = init_pos
-    stats = hard_statistics(seg, pos, n_takes, n_total)
-    H, var, stay = m_step(*stats)
-    occ = stats[3]
+    stats = one_pass("hard", None, True)
+    H, var, stay = m_step(stats)
+    occ = pieces(stats.occ)
     for _ in range(cfg.kmeans):
-        new_pos, _scores = viterbi_segments(batch, params(H, var, stay))
-        if np.array_equal(new_pos, pos):
+        new = one_pass("viterbi", (H, var, stay), True)
+        if sorted(new.align) == sorted(stats.align):
             break
-        pos = new_pos
-        stats = hard_statistics(seg, pos, n_takes, n_total)
-        H, var, stay = m_step(*stats)
-        occ = stats[3]
+        stats = new
+        H, var, stay = m_step(stats)
+        occ = pieces(stats.occ)
     history: list[float] = []
-    last = None
     for it in range(cfg.iterations):
-        G, S1, S2, occ, ll = e_step(batch, params(H, var, stay), cfg.update_variances)
-        last = (G, S1, S2, occ)
+        stats = one_pass("em", (H, var, stay), cfg.update_variances)
+        ll, occ = pieces(stats.ll), pieces(stats.occ)
         bad = np.flatnonzero(~np.isfinite(ll))
         if bad.size:
-            raise ModelError(f"{seg.where[bad[0]]}: no state path fits the frames (too short for its states, or the "
+            raise ModelError(f"{where[bad[0]]}: no state path fits the frames (too short for its states, or the "
                              "model assigns them zero probability)")
         total = float(ll.sum())
         # a penalty matrix (a nonlinear basis) makes EM ascend the penalised likelihood: the plain one may dip a little
@@ -260,10 +362,10 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
         history.append(total)
         if progress:
             progress(it + 1, total)
-        if len(history) > 1 and total - history[-2] < cfg.tol * len(seg.obs):
+        if len(history) > 1 and total - history[-2] < cfg.tol * n_frames:
             break
-        H, var, stay = m_step(G, S1, S2, occ, var, stay)
-    return Fit(H, var, stay, occ, history, last if last is not None else stats)
+        H, var, stay = m_step(stats, var, stay)
+    return Fit(H, var, stay, occ, history)
 
 
 def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float | np.ndarray, what: str) -> tuple[np.ndarray, float]:
@@ -338,14 +440,23 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     return Durations(H, var, tuple(contexts), np.array(ctx_H).reshape(-1, S, k), np.array(ctx_var).reshape(-1, S))
 
 
+def euler_jump_warnings(corpus: Corpus, jumps: list[tuple[float, int, int]], names: list[str], limit: float = 60.0) -> list[str]:
+    """Where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock), from
+    each take's largest jump (degrees, frame, column)."""
+    out = []
+    for t, (value, f, k) in zip(corpus.takes, jumps):
+        if value > limit:
+            out.append(f"take {t.name!r}: {names[k]} jumps by {value:.0f}° between frames {f} and {f + 1} "
+                       "(near gimbal lock?); `representation` rotvec avoids this")
+    return out
+
+
 def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 60.0) -> None:
     """Warn where an unwrapped Euler angle still jumps by more than ``limit`` degrees between frames (gimbal lock)."""
-    for t, c in zip(corpus.takes, statics):
-        jumps = np.abs(np.diff(c[:, :-3], axis=0))
-        if jumps.size and jumps.max() > limit:
-            f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
-            warnings.warn(f"take {t.name!r}: {names[k]} jumps by {jumps[f, k]:.0f}° between frames {f} and {f + 1} "
-                          "(near gimbal lock?); `representation` rotvec avoids this", stacklevel=3)
+    from .stream import summarise
+
+    for text in euler_jump_warnings(corpus, [summarise(c).jump for c in statics], names, limit):
+        warnings.warn(text, stacklevel=3)
 
 
 def check_magnitudes(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 1e9) -> None:
@@ -400,8 +511,20 @@ class Prepared:
     static_range: np.ndarray  # (2, D) smallest and largest static value in the training data
 
 
+def factor_scaling(corpus: Corpus) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The factors' mean (m,) and standard deviation (m,) (1 where a factor is constant), and the standardised
+    factors z (N, m) = (f − mean) / scale."""
+    f = corpus.factors
+    m = f.shape[1]
+    mean_f = f.mean(axis=0) if m else np.zeros(0)
+    scale_f = f.std(axis=0) if m else np.zeros(0)
+    scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
+    return mean_f, scale_f, (f - mean_f) / scale_f if m else f
+
+
 def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
-    """Encode the takes, standardise the factors and set the variance floor (once for all candidates)."""
+    """Encode the takes, standardise the factors and set the variance floor (once for all candidates), every take
+    in memory (the cross-validation's fits; ``train``'s final fit streams through ``fit_streamed``)."""
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
     statics = [rep.encode(t.motion) for t in corpus.takes]
     check_magnitudes(corpus, statics, rep.column_names())
@@ -409,14 +532,10 @@ def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
     if rep.kind == "euler":
         warn_euler_jumps(corpus, statics, rep.column_names())
     obs = [deltas(c) for c in statics]
-    f = corpus.factors
-    m = f.shape[1]
-    mean_f = f.mean(axis=0) if m else np.zeros(0)
-    scale_f = f.std(axis=0) if m else np.zeros(0)
-    scale_f = np.where(scale_f > 1e-12, scale_f, 1.0)
+    mean_f, scale_f, z = factor_scaling(corpus)
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
     every = np.concatenate(statics)
-    return Prepared(corpus, rep, obs, mean_f, scale_f, (f - mean_f) / scale_f if m else f, floor, cfg.regression and m > 0,
+    return Prepared(corpus, rep, obs, mean_f, scale_f, z, floor, cfg.regression and corpus.factors.shape[1] > 0,
                     np.stack([every.min(axis=0), every.max(axis=0)]))
 
 
@@ -426,36 +545,90 @@ def penalty_of(basis: Basis, m: int, ridge: float, ridge_nonlinear: float | None
     return ridge if basis.kind in ("linear", "none") else basis.penalty(m, ridge, ridge_nonlinear)
 
 
-def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float,
-              ridge_nonlinear: float | None, progress: Callable[[int, float], None] | None = None) -> tuple[Model, Fit]:
-    """EM for one choice of state counts, basis and ridges, the duration models, and the Model; with the Fit (its
-    sufficient statistics feed model.select)."""
-    corpus = prep.corpus
-    primitives = corpus.primitives
-    n_total = int(sum(counts))
-    state_names = [f"state {k + 1} of {p!r}" for p, c in zip(primitives, counts) for k in range(c)]
-    basis = basis if prep.regression else Basis("none")
-    xi = basis.features(prep.z) if prep.regression else np.ones((len(corpus.takes), 1))
-    penalty = penalty_of(basis, prep.z.shape[1], ridge, ridge_nonlinear)
-    seg = build_segments(corpus, prep.obs, primitives, counts, cfg.mode)
-    result = fit(seg, xi, equal_split(seg, counts, cfg.mode, corpus), n_total, cfg, prep.floor, state_names, progress, penalty)
-    dur = fit_durations(seg, result.occ, xi, n_total, cfg, primitives, counts, penalty)
+def _model(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float, ridge_nonlinear: float | None,
+           result: Fit, dur: Durations, rep: Representation, static_range: np.ndarray) -> Model:
+    """The Model of one fit: parameters, durations, the factor scaling and the settings that made it."""
+    mean_f, scale_f, _ = factor_scaling(corpus)
     uniform = len(set(counts)) == 1
     settings = {**asdict(cfg), "unit_cm": float(corpus.meta.get("unit_cm", 1.0)), "factor_units": list(corpus.factor_units)}
     if cfg.basis != "linear" or cfg.ridge is None or cfg.n_states is None or not isinstance(cfg.n_states, int):
         settings.update(ridge_used=ridge, ridge_nonlinear_used=ridge_nonlinear, basis_used=basis.kind,
                         state_counts_used=list(counts))
     labelled = [t for t in corpus.takes if t.segments]
-    model = Model(
-        primitives=primitives, n_states=counts[0] if uniform else 0, H=result.H, var=result.var, stay=result.stay,
+    return Model(
+        primitives=corpus.primitives, n_states=counts[0] if uniform else 0, H=result.H, var=result.var, stay=result.stay,
         dur_H=dur.H, dur_var=dur.var, dur_contexts=dur.contexts, dur_ctx_H=dur.ctx_H, dur_ctx_var=dur.ctx_var,
-        factor_names=corpus.factor_names, factor_mean=prep.mean_f, factor_scale=prep.scale_f, train_factors=corpus.factors,
-        representation=prep.rep, frame_time=corpus.frame_time,
+        factor_names=corpus.factor_names, factor_mean=mean_f, factor_scale=scale_f, train_factors=corpus.factors,
+        representation=rep, frame_time=corpus.frame_time,
         sequences=dict(Counter(" ".join(t.sequence) for t in labelled)), settings=settings,
         log_likelihood=np.array(result.history), state_counts=() if uniform else tuple(counts), basis=basis,
-        static_range=prep.static_range,
+        static_range=static_range,
     )
-    return model, replace(result, seg=seg)
+
+
+def _state_names(primitives: tuple[str, ...], counts: tuple[int, ...]) -> list[str]:
+    return [f"state {k + 1} of {p!r}" for p, c in zip(primitives, counts) for k in range(c)]
+
+
+def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float,
+              ridge_nonlinear: float | None, progress: Callable[[int, float], None] | None = None) -> tuple[Model, Fit]:
+    """EM with every take in memory for one choice of state counts, basis and ridges, the duration models, and the
+    Model; with the Fit (its per-take sufficient statistics feed generation.crossval)."""
+    corpus = prep.corpus
+    n_total = int(sum(counts))
+    basis = basis if prep.regression else Basis("none")
+    xi = basis.features(prep.z) if prep.regression else np.ones((len(corpus.takes), 1))
+    penalty = penalty_of(basis, prep.z.shape[1], ridge, ridge_nonlinear)
+    seg = build_segments(corpus, prep.obs, corpus.primitives, counts, cfg.mode)
+    result = fit(seg, xi, equal_split(seg, counts, cfg.mode, corpus), n_total, cfg, prep.floor,
+                 _state_names(corpus.primitives, counts), progress, penalty)
+    dur = fit_durations(seg, result.occ, xi, n_total, cfg, corpus.primitives, counts, penalty)
+    return _model(corpus, cfg, counts, basis, ridge, ridge_nonlinear, result, dur, prep.rep, prep.static_range), result
+
+
+def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float,
+                 ridge_nonlinear: float | None, progress: Callable[[int, float], None] | None = None, *, client=None,
+                 store: FeatureStore | None = None, joints: tuple[str, ...] | None = None, chunk_frames: int = 1 << 16,
+                 feature_progress: Callable[[int, int], None] | None = None) -> Model:
+    """``fit_model`` with the takes streamed in chunks of about ``chunk_frames`` frames (model.stream): the
+    features through the feature store ``store`` (or in memory when it is None and the corpus holds its motions),
+    each EM pass the tree sum of the chunks' Stats, on the Dask ``client``'s workers if given. Memory is
+    O(chunk + model); the model equals the in-memory one to rounding."""
+    from . import stream
+
+    regression = cfg.regression and corpus.factors.shape[1] > 0
+    _, _, z = factor_scaling(corpus)
+    basis = basis if regression else Basis("none")
+    xi = basis.features(z) if regression else np.ones((len(corpus.takes), 1))
+    penalty = penalty_of(basis, z.shape[1], ridge, ridge_nonlinear)
+    n_total = int(sum(counts))
+    layout = build_segments(corpus, [np.zeros((t.motion.n_frames, 0)) for t in corpus.takes], corpus.primitives, counts, cfg.mode)
+    first = prepare_motion(corpus.takes[0].load_motion(), joints)
+    rep, statics = None, None
+    if store is None:  # the corpus is in memory: so are its features
+        motions = [prepare_motion(t.load_motion(), joints) for t in corpus.takes]
+        rep = fit_representation(cfg.representation, [first]) if cfg.representation == "euler" else Representation(
+            "rotvec", first.skeleton, mean_rotations(sum(rotation_moments(mo) for mo in motions)))
+        statics = [rep.encode(mo) for mo in motions]
+    chunks = stream.make_chunks(corpus, layout, xi, cfg, counts, chunk_frames, statics)
+    rep, chunks, summaries, jumps = stream.prepared_chunks(len(corpus.takes), chunks, rep, cfg.representation, first, joints,
+                                                           store, client, feature_progress)
+    if rep.kind == "euler":
+        for text in euler_jump_warnings(corpus, jumps, rep.column_names()):
+            warnings.warn(text, stacklevel=3)
+    whole = stream.merge_summaries(summaries)
+    floor = cfg.var_floor * whole.m2 / max(whole.n, 1) + 1e-8
+    if client is None:
+        def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
+            return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
+    else:
+        from .distributed import ChunkPass
+
+        one_pass = ChunkPass(client, chunks)
+    result = run_em(one_pass, layout.states, layout.where, int(layout.bounds[-1]), n_total, cfg, floor,
+                    _state_names(corpus.primitives, counts), progress, penalty)
+    dur = fit_durations(layout, result.occ, xi, n_total, cfg, corpus.primitives, counts, penalty)
+    return _model(corpus, cfg, counts, basis, ridge, ridge_nonlinear, result, dur, rep, np.stack([whole.lo, whole.hi]))
 
 
 def _check(corpus: Corpus, cfg: TrainConfig) -> None:
@@ -497,22 +670,38 @@ def _check(corpus: Corpus, cfg: TrainConfig) -> None:
 
 
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None,
-          report: Callable[[str], None] | None = None) -> Model:
+          report: Callable[[str], None] | None = None, *, client=None, feature_store: FeatureStore | str | Path | None = None,
+          joints: tuple[str, ...] | None = None, chunk_frames: int = 1 << 16,
+          feature_progress: Callable[[int, int], None] | None = None) -> Model:
     """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
     What the config leaves open (n_states None, basis 'auto' with its ridges and width) is chosen by
-    leave-one-take-out joint-position error on the corpus (model.select); the model file keeps that table.
+    leave-one-take-out joint-position error on the corpus (generation.crossval, every take in memory); the model
+    file keeps that table. The final fit streams the takes in chunks (``fit_streamed``).
 
     Parameters
     ----------
     corpus : Corpus
-        Labelled takes; every column of takes.csv after ``labels`` is a factor.
+        Labelled takes; every column of takes.csv after ``labels`` is a factor. Loaded with ``motions=False``, its
+        takes are read one at a time through the feature store.
     config : TrainConfig
         States per primitive, basis and ridges, EM iterations, variance floor, mode, representation, …
     progress : callable, optional
         ``progress(iteration, log_likelihood)`` after every E-step of the final fit.
     report : callable, optional
         ``report(text)`` with the selection's table when basis, ridges or state counts were chosen.
+    client : dask.distributed.Client, optional
+        Run the E-steps (and the features) on its workers; the model is the same as in-process (``tree_sum``).
+    feature_store : FeatureStore or path, optional
+        Where each take's features are cached (``model.store``); default: none for a corpus held in memory,
+        ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``.
+    joints : tuple of str, optional
+        Train on these joints only (the others folded in, ``Motion.select_joints``).
+    chunk_frames : int
+        Frames per chunk of takes in the streamed E-step: memory is O(chunk + model), and the result does not
+        depend on the chunking beyond rounding.
+    feature_progress : callable, optional
+        ``feature_progress(done, total)`` as the takes' features are ready.
 
     Returns
     -------
@@ -523,13 +712,21 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
 
     cfg = config
     _check(corpus, cfg)
-    prep = prepare(corpus, cfg)
-    cands = candidates(corpus, cfg, prep.regression)
+    if isinstance(chunk_frames, bool) or not isinstance(chunk_frames, (int, np.integer)) or chunk_frames < 1:
+        raise ModelError(f"`chunk_frames` must be a whole number of at least 1, got {chunk_frames}")
+    warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
+    regression = cfg.regression and corpus.factors.shape[1] > 0
+    cands = candidates(corpus, cfg, regression)
     selection: dict = {}
     if len(cands) > 1:
         if not _CHOOSERS:
             raise ModelError("choosing the basis, ridges or states needs mrhmm.generation.crossval (import mrhmm); "
                              "or give `basis`, `ridge` and `n_states`")
+        mem = corpus if joints is None and all(t.motion.has_values for t in corpus.takes) else \
+            corpus.map_motions(lambda mo: prepare_motion(mo, joints))
+        with warnings.catch_warnings():  # the final fit warns of the same takes
+            warnings.simplefilter("ignore")
+            prep = prepare(mem, cfg)
         best, selection = _CHOOSERS[-1](prep, cfg, cands, fit_model)
         if report:
             from .model import format_selection
@@ -537,8 +734,12 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             report(format_selection(selection))
     else:
         best = cands[0]
-    basis = Basis.fit(best.basis, prep.z, best.width_factor or 1.0) if prep.regression else Basis("none")
-    model, _ = fit_model(prep, cfg, best.counts, basis, best.ridge, best.ridge_nonlinear, progress)
+    store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
+        feature_store if isinstance(feature_store, FeatureStore) else
+        FeatureStore(Path(feature_store)) if feature_store is not None else FeatureStore.beside(corpus.root))
+    basis = Basis.fit(best.basis, factor_scaling(corpus)[2], best.width_factor or 1.0) if regression else Basis("none")
+    model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, best.ridge_nonlinear, progress, client=client,
+                         store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress)
     if selection:
         model = replace(model, selection=selection)
     return model

@@ -7,7 +7,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import BvhError
-from .skeleton import POSITIONS, ROTATIONS, Skeleton, forward_kinematics, local_transforms
+from .skeleton import AXIS, POSITIONS, ROTATIONS, Skeleton, forward_kinematics
 
 
 @dataclass(frozen=True, eq=False)
@@ -27,6 +27,11 @@ class Motion:
     @property
     def n_frames(self) -> int:
         return int(self.values.shape[0])
+
+    @property
+    def has_values(self) -> bool:
+        """False for a header-only motion (``io.bvh.read_bvh_header``: values of shape (F, 0))."""
+        return self.values.shape[1] == self.skeleton.n_channels
 
     @property
     def fps(self) -> float:
@@ -62,40 +67,49 @@ class Motion:
         ROOT OFFSET 0 0 0 with X/Y/Z position channels first, then three rotation channels on every
         joint in its own order (missing axes appended with zero angle). Non-root position channels
         must be constant; they are folded into the OFFSET.
+
+        One gather builds the new columns for all frames: column c of the result is ``values[:, src[c]]``
+        where the channel exists, else the joint's OFFSET (positions) or 0 (a missing rotation axis).
         """
         skel = self.skeleton
         starts = skel.channel_starts
-        cols: list[np.ndarray] = []
+        n_new = 3 + 3 * skel.n_joints
+        src = np.full(n_new, -1, dtype=np.int64)  # source column of each new column, −1: the constant fill
+        fill = np.zeros(n_new)
+        fill[:3] = skel.offsets[0]  # a root without position channels keeps its OFFSET as the position
         channels: list[tuple[str, ...]] = []
         offsets = skel.offsets.copy()
-        _, trans = local_transforms(skel, self.values)
+        offsets[0] = 0.0
         for j, chans in enumerate(skel.channels):
-            block = self.values[:, starts[j] : starts[j + 1]]
             order = skel.rotation_order(j)
             order += "".join(a for a in "ZXY" if a not in order)
-            angles = np.zeros((self.n_frames, 3))
+            base = 3 + 3 * j
             for k, c in enumerate(chans):
                 if c in ROTATIONS:
-                    angles[:, order.index(c[0])] = block[:, k]
+                    src[base + order.index(c[0])] = starts[j] + k
             rot_names = tuple(f"{a}rotation" for a in order)
+            pos_cols = {AXIS[c[0]]: starts[j] + k for k, c in enumerate(chans) if c in POSITIONS}
             if j == 0:
-                cols.append(trans[:, 0])
+                for a, col in pos_cols.items():
+                    src[a] = col
                 channels.append(POSITIONS + rot_names)
-                offsets[0] = 0.0
-            else:
-                if any(c in POSITIONS for c in chans):
-                    spread = np.ptp(trans[:, j], axis=0) if self.n_frames else np.zeros(3)
-                    if np.any(spread > 1e-9):
-                        raise BvhError(
-                            f"{self.source or 'motion'}: joint {skel.names[j]!r} has position channels that change "
-                            "over time; mrhmm's layout keeps translations on the root only"
-                        )
-                    if self.n_frames:
-                        offsets[j] = trans[0, j]
-                channels.append(rot_names)
-            cols.append(angles)
+                continue
+            if pos_cols:
+                cols = list(pos_cols.values())
+                block = self.values[:, cols]
+                if self.n_frames and np.any(np.ptp(block, axis=0) > 1e-9):
+                    raise BvhError(
+                        f"{self.source or 'motion'}: joint {skel.names[j]!r} has position channels that change "
+                        "over time; mrhmm's layout keeps translations on the root only"
+                    )
+                if self.n_frames:
+                    for a, col in pos_cols.items():
+                        offsets[j, a] = self.values[0, col]
+            channels.append(rot_names)
+        values = np.where(src >= 0, self.values[:, np.maximum(src, 0)], fill) if self.values.shape[1] else np.broadcast_to(
+            fill, (self.n_frames, n_new)).copy()
         new_skel = replace(skel, offsets=offsets, channels=tuple(channels))
-        return replace(self, skeleton=new_skel, values=np.concatenate(cols, axis=1))
+        return replace(self, skeleton=new_skel, values=values)
 
     def select_joints(self, keep: list[str]) -> Motion:
         """Keep only the named joints (the root always), folding removed ones into their kept descendants (:func:`mrhmm.motion.joints.fold_joints`)."""

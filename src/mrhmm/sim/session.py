@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import json
-from dataclasses import asdict
+import multiprocessing
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 
 from .. import _outputs
-from .._atomic import write_files
+from .._atomic import staged
 from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
 from ..errors import MrhmmError
 from ..io.bvh import format_bvh
@@ -51,28 +54,67 @@ def draw_ball(rng: np.random.Generator, style: Style, fps: float) -> tuple[np.nd
             return p, np.array([v_xy[0], v_xy[1], -np.sqrt(rest)])
 
 
-def simulate_takes(n_takes: int, seed: int, fps: float = 30.0) -> list[Performance]:
-    """``n_takes`` performances with random styles; balls the performer could not reach exactly are drawn again."""
-    if isinstance(n_takes, bool) or not isinstance(n_takes, (int, np.integer)) or not 1 <= n_takes <= 1000:
-        raise MrhmmError(f"`takes` must be a whole number from 1 to 1000, got {n_takes}")
+#: The most takes one session simulates (a 10⁶-frame corpus is about 9,200 takes at 30 fps).
+MAX_TAKES = 100_000
+
+
+def _check(n_takes: int, seed: int, fps: float, workers: int = 1) -> None:
+    if isinstance(n_takes, bool) or not isinstance(n_takes, (int, np.integer)) or not 1 <= n_takes <= MAX_TAKES:
+        raise MrhmmError(f"`takes` must be a whole number from 1 to {MAX_TAKES}, got {n_takes}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise MrhmmError(f"`seed` must be a whole number ≥ 0, got {seed}")
     if not (isinstance(fps, (int, float)) and np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
         raise MrhmmError(f"`fps` must be from {MIN_FPS:g} to {MAX_FPS:g} frames per second, got {fps}")
-    rng = np.random.default_rng(seed)
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise MrhmmError(f"`workers` must be a whole number ≥ 1, got {workers}")
+
+
+def _candidates(rng: np.random.Generator, count: int, fps: float) -> list[tuple[np.ndarray, np.ndarray, Style]]:
+    """The next ``count`` (catch, velocity, style) draws from ``rng``, in the order the session makes them."""
     out = []
-    while len(out) < n_takes:
+    for _ in range(count):
         style = Style.random(rng)
         p, v = draw_ball(rng, style, fps)
-        perf = perform(p, v, style, fps, source=f"take{len(out) + 1:02d}")
-        if perf.reached:
-            out.append(perf)
+        out.append((p, v, style))
     return out
 
 
 def corpus_factors(position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """The simulated corpus's factors (6,) in its declared units FACTOR_UNITS (cm, m/s) from a ball in cm and cm/s."""
     return np.concatenate([np.asarray(position, dtype=float), np.asarray(velocity, dtype=float) / 100.0])
+
+
+def _perform(args: tuple[np.ndarray, np.ndarray, Style, float]) -> Performance:
+    p, v, style, fps = args
+    return perform(p, v, style, fps)
+
+
+def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -> Iterator[Performance]:
+    """The session's performances one at a time, in order, each take's source its name; with ``workers`` > 1 the
+    takes are performed in that many processes. Candidates are drawn from one generator in order and the first
+    ``n_takes`` the performer reached are kept, so the takes are the same whatever ``workers`` is."""
+    _check(n_takes, seed, fps, workers)
+    rng = np.random.default_rng(seed)
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
+    done = 0
+    try:
+        while done < n_takes:
+            need = n_takes - done
+            batch = _candidates(rng, need + need // 20 + 2 if pool else 1, fps)  # a few spare for balls not reached
+            jobs = [(p, v, style, fps) for p, v, style in batch]
+            results = pool.map(_perform, jobs, chunksize=max(1, len(jobs) // (8 * workers))) if pool else map(_perform, jobs)
+            for perf in results:
+                if perf.reached and done < n_takes:
+                    done += 1
+                    yield replace(perf, motion=replace(perf.motion, source=f"take{done:02d}"))
+    finally:
+        if pool:
+            pool.shutdown(cancel_futures=True)
+
+
+def simulate_takes(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -> list[Performance]:
+    """``n_takes`` performances with random styles; balls the performer could not reach exactly are drawn again."""
+    return list(performances(n_takes, seed, fps, workers))
 
 
 def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30.0) -> Performance:
@@ -83,33 +125,48 @@ def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30
     return perform(f[:3], f[3:] * 100.0, Style(), fps, frames)
 
 
-def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0) -> Path:
+def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0, workers: int = 1,
+                 progress: Callable[[int, int], None] | None = None) -> Path:
     """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``, all or nothing.
 
     A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output; any other corpus there is
-    protected by the output rule (``mrhmm._outputs``).
+    protected by the output rule (``mrhmm._outputs``). ``workers`` > 1 performs the takes in that many processes
+    (the corpus is the same); ``progress(done, n_takes)`` is called after every take. Each take is written to its
+    temporary files as it is performed, so memory does not grow with the number of takes.
     """
+    _check(n_takes, seed, fps, workers)
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not (out / "takes.csv").is_file():
         raise MrhmmError(f"{out}: exists and is not a corpus folder; refusing to write into it")
-    rows = []
-    files: dict[Path, str] = {}
-    perfs = simulate_takes(n_takes, seed, fps)
-    for k, perf in enumerate(perfs, start=1):
-        name = f"take{k:02d}"
-        files[out / f"{name}.bvh"] = format_bvh(perf.motion)
-        files[out / f"{name}.lab"] = format_lab(list(perf.segments), perf.motion.frame_time)
-        ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
-                "positions": np.round(perf.ball, 3).tolist()}
-        files[out / f"{name}.ball.json"] = json.dumps(ball)
-        rows.append((name, f"{name}.bvh", f"{name}.lab", corpus_factors(perf.catch_position, perf.catch_velocity).tolist()))
-    files[out / "takes.csv"] = format_takes_csv(rows, list(FACTOR_NAMES))
-    f = np.array([r[3] for r in rows])
-    ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
-    region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
-    units = "\n".join(f'{n} = "{u}"' for n, u in zip(FACTOR_NAMES, FACTOR_UNITS))
-    frames = sum(p.motion.n_frames for p in perfs)
-    files[out / "corpus.toml"] = f'''# A simulated capture session written by `mrhmm synth`.
+    names = [f"take{k:02d}" for k in range(1, n_takes + 1)]
+    targets = [out / f"{n}{ext}" for n in names for ext in (".bvh", ".lab", ".ball.json")] + [out / "takes.csv", out / "corpus.toml"]
+    ours = _synthetic(out)
+    with _outputs.updating(out, backup=False) if ours else contextlib.nullcontext(), staged(targets) as tmps:
+        tmp = dict(zip(targets, tmps))
+
+        def put(path: Path, text: str) -> None:
+            with open(tmp[path], "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+
+        rows = []
+        frames = 0
+        for k, perf in enumerate(performances(n_takes, seed, fps, workers), start=1):
+            name = names[k - 1]
+            put(out / f"{name}.bvh", format_bvh(perf.motion))
+            put(out / f"{name}.lab", format_lab(list(perf.segments), perf.motion.frame_time))
+            ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
+                    "positions": np.round(perf.ball, 3).tolist()}
+            put(out / f"{name}.ball.json", json.dumps(ball))
+            rows.append((name, f"{name}.bvh", f"{name}.lab", corpus_factors(perf.catch_position, perf.catch_velocity).tolist()))
+            frames += perf.motion.n_frames
+            if progress:
+                progress(k, n_takes)
+        put(out / "takes.csv", format_takes_csv(rows, list(FACTOR_NAMES)))
+        f = np.array([r[3] for r in rows])
+        ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
+        units = "\n".join(f'{n} = "{u}"' for n, u in zip(FACTOR_NAMES, FACTOR_UNITS))
+        region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
+        put(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
 generator = "mrhmm.synth"
 seed = {seed}
 takes = {n_takes}
@@ -132,10 +189,7 @@ factors = "catch position (ball centre at the contact frame, the first frame of 
 
 [mean_style]
 {chr(10).join(f"{k} = {v!r}" for k, v in asdict(Style()).items())}
-'''
-    ours = _synthetic(out)
-    with _outputs.updating(out, backup=False) if ours else contextlib.nullcontext():
-        write_files(files)
+''')
     return out
 
 

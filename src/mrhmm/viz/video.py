@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_path
-from .._progress import show_progress
+from .._progress import counter, progress_bar
 from ..catch.factors import CONTACT_PRIMITIVE
 from ..errors import MrhmmError
 from ..motion.motion import Motion
@@ -54,6 +54,6 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
             frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
         return write_images(contact_sheet(imgs)[None], out, m.fps)
-    imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view,
-                         progress=(lambda k, n: show_progress(f"rendering {out.name}", k, n, every_step=False)) if progress else None)
+    with progress_bar(m.n_frames, f"rendering {out.name}", "frame", progress) as bar:
+        imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view, progress=counter(bar))
     return write_images(imgs, out, m.fps)

@@ -1,0 +1,107 @@
+"""EM on a Dask cluster (``pip install 'mrhmm[dask]'``): the E-step of every chunk of takes on the workers.
+
+Per pass over the corpus (``train.run_em``): the model (H, var, stay) is sent to the cluster once (``put``), every
+``TakeChunk`` (sent once per training, small: feature-store paths or the features themselves, labels and
+regressors) is turned into its ``Stats`` on a worker, and the Stats are summed pairwise on the workers in the tree
+of ``train.tree_sum``, so the client receives one Stats of O(model) size and the model equals the in-process one
+to rounding (~1e-12 relative; tests hold it to 1e-10). The M-step runs on the client. A worker lost mid-pass takes its tasks with it; the scheduler runs
+them again on another worker (``retries`` covers tasks that raised because their worker died under them), and
+since every task is a pure function of its inputs the result is the same.
+
+Workers read the corpus and the feature store by path, so on a cluster of several machines both must be on a shared
+filesystem at the same path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable, Iterator
+
+from ..errors import MrhmmError
+from .stream import TakeChunk, chunk_statistics
+from .train import Stats, add_stats
+
+#: How often a task is retried when it raised (e.g. its worker was killed while running it).
+RETRIES = 3
+
+
+def _require():
+    try:
+        import distributed
+    except ImportError:
+        raise MrhmmError("distributed training needs Dask: pip install 'mrhmm[dask]'") from None
+    return distributed
+
+
+@contextlib.contextmanager
+def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterator:
+    """A ``dask.distributed.Client``: joined to the scheduler at ``scheduler`` (or $DASK_SCHEDULER_ADDRESS), else on a
+    LocalCluster of ``workers`` single-threaded worker processes; closed (and the LocalCluster stopped) on exit."""
+    distributed = _require()
+    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    if address:
+        try:
+            client = distributed.Client(address, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            raise MrhmmError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+        with client:
+            yield client
+        return
+    if not workers or workers < 1:
+        raise MrhmmError(f"`workers` must be at least 1, got {workers}")
+    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=40) as lc, distributed.Client(lc) as client:
+        yield client
+
+
+def _value(x):
+    return x
+
+
+def put(client, value):
+    """``value`` on the cluster as a task's result rather than scattered data: sent once, fetched by the workers that
+    need it, and recomputed from the task if the worker holding it is lost (scattered data would be gone)."""
+    return client.submit(_value, value, pure=False, retries=RETRIES)
+
+
+def map_in_order(client, fn: Callable, items: list, *args, on_result: Callable | None = None) -> list:
+    """``[fn(item, *args) for item in items]`` on the workers (retried if a worker is lost), results in item order;
+    ``on_result(result)`` is called as each finishes."""
+    distributed = _require()
+    shared = [put(client, a) if not isinstance(a, (str, int, float, tuple, type(None))) else a for a in args]
+    futures = client.map(fn, items, *[[a] * len(items) for a in shared], pure=False, retries=RETRIES)
+    index = {f.key: k for k, f in enumerate(futures)}
+    out: list = [None] * len(items)
+    for fut, result in distributed.as_completed(futures, with_results=True):
+        out[index[fut.key]] = result
+        if on_result:
+            on_result(result)
+    return out
+
+
+def tree_reduce(client, futures: list):
+    """The pairwise sum of Stats futures in ``train.tree_sum``'s tree, computed on the workers; one future."""
+    if not futures:
+        raise MrhmmError("no takes to train on")
+    level: list = list(futures)
+    while len(level) > 1:
+        nxt = [client.submit(add_stats, level[i], level[i + 1], pure=False, retries=RETRIES) for i in range(0, len(level) - 1, 2)]
+        if len(level) % 2:
+            nxt.append(level[-1])
+        level = nxt
+    return level[0]
+
+
+class ChunkPass:
+    """``train.Pass`` on a Dask cluster: the chunks sent once, the model once per pass (module docstring)."""
+
+    def __init__(self, client, chunks: list[TakeChunk]):
+        self.client = client
+        self.chunks = [put(client, c) for c in chunks]
+
+    def __call__(self, step: str, model: tuple | None, want_sq: bool) -> Stats:
+        m = put(self.client, model) if model is not None else None
+        parts = self.client.map(chunk_statistics, self.chunks, [step] * len(self.chunks), [m] * len(self.chunks),
+                                [want_sq] * len(self.chunks), pure=False, retries=RETRIES)
+        return tree_reduce(self.client, parts).result()

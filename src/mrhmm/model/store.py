@@ -1,0 +1,161 @@
+"""The feature store: each take's static features computed once, kept beside the corpus, memory-mapped when read.
+
+An entry is one ``.npy`` file of a take's static vectors c (T, D) float64 (``motion.features``), at
+
+    ROOT/<key>/<content hash>.npy
+
+where the content hash is BLAKE2b-128 of the BVH file's bytes and ``key`` (``feature_key``) hashes everything else
+the features depend on: the store format, the representation (kind, skeleton layout, and for 'rotvec' the
+reference rotations) and the joint selection. A BVH file that changed has another content hash, so its old entry
+is never read again (stale entries are recomputed); an entry that cannot be read, or whose shape or type is not
+that of the take, is recomputed with a warning. Entries are written to a temporary file and renamed (without
+fsync: an entry a crash left unwritten fails that check), and several processes may fill one store at once: each
+writes whole files and the last rename wins.
+
+For 'rotvec' the reference rotations are the chordal mean of every joint's rotation over the corpus:
+    q̄_j = the unit eigenvector of the largest eigenvalue of K_j = Σ_takes Σ_t q_tj q_tjᵀ   (4×4)
+(what ``scipy.spatial.transform.Rotation.mean`` computes), so each take's K (J, 4, 4) is stored too
+(``<hash>.moments.npy``, keyed by the joint selection only) and the mean is a sum over takes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import secrets
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..errors import MrhmmError
+from ..io.bvh import read_bvh
+from ..motion.features import Representation
+from ..motion.motion import Motion
+from ..motion.skeleton import euler_to_matrix
+
+#: Bump when the encoding changes, so that old entries are not read as new ones.
+FORMAT = 2
+#: The store's folder inside a corpus folder.
+DEFAULT_DIR = ".mrhmm/features"
+
+
+def content_hash(path: str | Path) -> str:
+    """BLAKE2b-128 of a file's bytes, as 32 hex digits."""
+    h = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _digest(*parts: object) -> str:
+    h = hashlib.blake2b(digest_size=8)
+    for p in parts:
+        h.update(p.tobytes() if isinstance(p, np.ndarray) else repr(p).encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def feature_key(rep: Representation, joints: tuple[str, ...] | None) -> str:
+    """16 hex digits naming what the features depend on besides the BVH file (module docstring)."""
+    skel = rep.skeleton
+    ref = rep.reference if rep.reference is not None else np.zeros(0)
+    return _digest(FORMAT, rep.kind, skel.names, skel.parents, skel.channels, np.ascontiguousarray(ref, dtype=float), joints)
+
+
+def prepare_motion(motion: Motion, joints: tuple[str, ...] | None) -> Motion:
+    """A motion in mrhmm's layout reduced to ``joints`` (all joints if None)."""
+    return motion.select_joints(list(joints)) if joints else motion.normalized()
+
+
+def rotation_moments(motion: Motion) -> np.ndarray:
+    """K_j = Σ_t q_tj q_tjᵀ (J, 4, 4) of a motion in mrhmm's layout, q in scipy's (x, y, z, w) order."""
+    skel = motion.skeleton
+    ang = motion.values[:, 3:]
+    out = np.empty((skel.n_joints, 4, 4))
+    for j in range(skel.n_joints):
+        q = Rotation.from_matrix(euler_to_matrix(ang[:, 3 * j : 3 * j + 3], skel.rotation_order(j))).as_quat()
+        out[j] = q.T @ q
+    return out
+
+
+def mean_rotations(moments: np.ndarray) -> np.ndarray:
+    """The chordal mean quaternion of every joint (J, 4) from summed moments (J, 4, 4)."""
+    return np.array([np.linalg.eigh(K)[1][:, -1] for K in moments])
+
+
+@dataclass(frozen=True)
+class FeatureStore:
+    """A folder of feature entries (module docstring); ``beside(corpus_root)`` is the default place."""
+
+    root: Path
+
+    @classmethod
+    def beside(cls, corpus_root: str | Path) -> FeatureStore:
+        return cls(Path(corpus_root) / DEFAULT_DIR)
+
+    def entry(self, bvh_hash: str, key: str, what: str = "") -> Path:
+        return self.root / key / f"{bvh_hash}{what}.npy"
+
+    def _read(self, path: Path, shape: tuple[int, ...], take: str) -> np.ndarray | None:
+        """The memory-mapped entry, None if it is missing; a corrupt one is reported and removed."""
+        if not path.is_file():
+            return None
+        try:
+            arr = np.load(path, mmap_mode="r", allow_pickle=False)
+            if arr.dtype != np.float64 or arr.shape != shape:
+                raise ValueError(f"holds {arr.dtype} {arr.shape}, expected float64 {shape}")
+            return arr
+        except (ValueError, OSError, EOFError) as exc:
+            warnings.warn(f"{path}: corrupt feature-store entry for take {take!r} ({exc}); recomputing it", stacklevel=3)
+            path.unlink(missing_ok=True)
+            return None
+
+    def write(self, path: Path, arr: np.ndarray) -> None:
+        """Write a float64 entry: a temporary file beside it, renamed over it; no fsync, as entries are checked
+        when read. Not through ``_atomic.staged``: its output rule and crash recovery scan the folder on every
+        write (quadratic in a store of 10,000 entries), and this cache is mrhmm's own, never a user's file."""
+        tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as fh:
+                np.save(fh, np.ascontiguousarray(arr, dtype=np.float64), allow_pickle=False)
+            os.replace(tmp, path)
+        except BaseException as exc:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            if not isinstance(exc, OSError):
+                raise
+            raise MrhmmError(f"{self.root}: cannot write the feature store ({exc.strerror or exc}); "
+                             "choose another place for it (feature_store=, --feature-store)") from None
+
+    def statics(self, bvh_path: str | Path, n_frames: int, rep: Representation, joints: tuple[str, ...] | None,
+                take: str = "", bvh_hash: str | None = None) -> tuple[np.ndarray, Path, bool]:
+        """A take's static features (T, D) memory-mapped from the store, the entry's path, and whether they were
+        computed now (the entry was missing, stale or corrupt)."""
+        h = bvh_hash or content_hash(bvh_path)
+        path = self.entry(h, feature_key(rep, joints))
+        got = self._read(path, (n_frames, rep.dim), take)
+        if got is not None:
+            return got, path, False
+        c = rep.encode(prepare_motion(read_bvh(bvh_path, warn=False), joints))
+        if c.shape[0] != n_frames:
+            raise MrhmmError(f"{bvh_path}: {c.shape[0]} frames, but the corpus was loaded with {n_frames}; it changed while training")
+        self.write(path, c)
+        return c, path, True
+
+    def moments(self, bvh_path: str | Path, n_joints: int, joints: tuple[str, ...] | None, take: str = "",
+                bvh_hash: str | None = None) -> np.ndarray:
+        """A take's rotation moments (J, 4, 4) (module docstring), from the store or computed and stored now."""
+        h = bvh_hash or content_hash(bvh_path)
+        path = self.entry(h, _digest(FORMAT, "moments", joints), ".moments")
+        got = self._read(path, (n_joints, 4, 4), take)
+        if got is not None:
+            return np.array(got)
+        K = rotation_moments(prepare_motion(read_bvh(bvh_path, warn=False), joints))
+        self.write(path, K)
+        return K

@@ -1,0 +1,308 @@
+"""Streaming training data: the corpus in chunks of consecutive takes, each a unit of work for one process.
+
+Preparation (once per training, ``prepare_chunk``): every take's static features come from the feature store (or
+from memory), their summaries are taken (frame counts, the observations' mean and squared deviations, the largest
+Euler jump) and the chunk's observations [c | Δc | Δ²c] of all its labelled segments are packed into one ``.npy``
+in the store (keyed by the chunk's takes, labels and layout: a warm run only hashes the BVH files), or kept in
+memory when there is no store. EM (``chunk_statistics``): each pass over the corpus memory-maps a chunk's packed
+observations, runs the kernels and returns the chunk's ``train.Stats``; the pages are released when the chunk is
+done, so a process holds one chunk at a time: memory is O(chunk + model), whatever the corpus size.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import mmap
+import warnings
+from dataclasses import dataclass, replace
+from functools import cached_property
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from ..io.labels import Segment
+from ..motion.features import Representation, deltas
+from .store import FORMAT, FeatureStore, content_hash, feature_key, mean_rotations
+from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, check_magnitudes, equal_split
+
+#: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
+CHUNK_FRAMES = 1 << 16
+
+
+class _TakeLabels(NamedTuple):
+    name: str
+    segments: tuple[Segment, ...]
+
+
+class _Path(NamedTuple):
+    bvh_path: Path
+
+
+class _Paths(NamedTuple):
+    """What ``train.check_magnitudes`` reads of a corpus: every take's BVH path."""
+
+    takes: tuple[_Path, ...]
+
+
+class _Labels(NamedTuple):
+    """What ``build_segments`` and ``equal_split`` read of a corpus: every take's name and labelled segments, and
+    the corpus' primitives."""
+
+    takes: tuple[_TakeLabels, ...]
+    primitives: tuple[str, ...]
+
+
+class FeatureSummary(NamedTuple):
+    """What training needs of a take's features besides the features: frame count n, the mean (3D,) and the sum of
+    squared deviations m2 (3D,) of its observations (for the global variance), and its largest frame-to-frame
+    Euler jump as (degrees, frame, column) ((-1, -1, -1) where there are no frames)."""
+
+    n: int
+    mean: np.ndarray
+    m2: np.ndarray
+    jump: tuple[float, int, int]
+    lo: np.ndarray  # (D,) the smallest and largest static values (Model.static_range)
+    hi: np.ndarray
+
+
+def summarise(static: np.ndarray, obs: np.ndarray | None = None) -> FeatureSummary:
+    """The FeatureSummary of one take's static features (T, D) (and its observations, if already computed)."""
+    obs = deltas(np.asarray(static)) if obs is None else obs
+    mean = obs.mean(axis=0)
+    jumps = np.abs(np.diff(static[:, :-3], axis=0))
+    jump = (-1.0, -1, -1)
+    if jumps.size:
+        f, k = np.unravel_index(int(np.argmax(jumps)), jumps.shape)
+        jump = (float(jumps[f, k]), int(f), int(k))
+    st = np.asarray(static)
+    lo, hi = (st.min(axis=0), st.max(axis=0)) if len(st) else (np.full(st.shape[1], np.inf), np.full(st.shape[1], -np.inf))
+    return FeatureSummary(len(obs), mean, ((obs - mean) ** 2).sum(axis=0), jump, lo, hi)
+
+
+def merge_summaries(parts: list[FeatureSummary]) -> FeatureSummary:
+    """The summary of all frames of several takes, merged pairwise in order (Chan et al.):
+    n = n_a + n_b, δ = m_b − m_a, mean = m_a + δ n_b / n, M2 = M2_a + M2_b + δ² n_a n_b / n; jump: the largest."""
+    n, mean, m2 = 0, np.zeros_like(parts[0].mean), np.zeros_like(parts[0].m2)
+    for p in parts:
+        if p.n == 0:
+            continue
+        tot = n + p.n
+        delta = p.mean - mean
+        mean = mean + delta * (p.n / tot)
+        m2 = m2 + p.m2 + delta**2 * (n * p.n / tot)
+        n = tot
+    return FeatureSummary(n, mean, m2, max((p.jump for p in parts), default=(-1.0, -1, -1)),
+                          np.min([p.lo for p in parts], axis=0), np.max([p.hi for p in parts], axis=0))
+
+
+def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
+    """The variance (3D,) of all frames of the takes (or chunks) summarised by ``parts``."""
+    total = merge_summaries(parts)
+    return total.m2 / max(total.n, 1)
+
+
+@dataclass(frozen=True, eq=False)
+class TakeChunk:
+    """Takes [start, stop) of a corpus as one unit of work that a process can do on its own.
+
+    takes: per take (name, BVH path, frames, or its static features (T, D) when the corpus is in memory);
+    labels: per take its name and segments; xi (n, k): the takes' regressors; chain0, seg0: the chunk's first chain
+    position and first segment in the corpus-wide layout; obs: the packed observations of its segments once
+    prepared (the path of its packed .npy in the store, or the array itself).
+    """
+
+    start: int
+    stop: int
+    takes: tuple
+    labels: _Labels
+    xi: np.ndarray
+    chain0: int
+    seg0: int
+    primitives: tuple[str, ...]
+    counts: tuple[int, ...]  # states per primitive
+    mode: str
+    obs: str | np.ndarray | None = None
+    obs_dim: int = 0  # D of the static features: the packed observations are (N, 3D)
+
+    @cached_property
+    def layout(self) -> TrainingChains:
+        """The chunk's segments without observations (obs (N, 0)), local take indices 0..n−1; built once per process
+        (a Python loop over the takes' labels costs more than the E-step of their frames)."""
+        empty = [np.zeros((t[2], 0)) for t in self.takes]
+        return build_segments(self.labels, empty, self.primitives, self.counts, self.mode)
+
+    def chains(self) -> TrainingChains:
+        """The chunk's segments with their observations (memory-mapped from the packed file)."""
+        seg = self.layout
+        obs = read_npy(self.obs, (int(seg.bounds[-1]), 3 * self.obs_dim)) if isinstance(self.obs, str) else self.obs
+        return replace(seg, obs=obs)
+
+
+def make_chunks(corpus, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig, counts: tuple[int, ...], chunk_frames: int,
+                statics: list[np.ndarray] | None = None) -> list[TakeChunk]:
+    """Consecutive takes grouped into chunks of at least ``chunk_frames`` frames (the last may be smaller)."""
+    labels = [_TakeLabels(t.name, t.segments) for t in corpus.takes]
+    takes = [(t.name, str(t.bvh_path), t.motion.n_frames, None if statics is None else statics[n]) for n, t in enumerate(corpus.takes)]
+    chunks, start, frames = [], 0, 0
+    for n, t in enumerate(corpus.takes):
+        frames += t.motion.n_frames
+        if frames >= chunk_frames or n == len(corpus.takes) - 1:
+            seg0 = int(np.searchsorted(layout.take, start))
+            chunks.append(TakeChunk(start, n + 1, tuple(takes[start : n + 1]), _Labels(tuple(labels[start : n + 1]), corpus.primitives),
+                                    xi[start : n + 1], int(layout.chain[seg0]) if seg0 < len(layout.take) else len(layout.states),
+                                    seg0, corpus.primitives, tuple(counts), cfg.mode))
+            start, frames = n + 1, 0
+    return chunks
+
+
+def _npy_header(shape: tuple[int, ...]) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f8", "fortran_order": False, "shape": shape})
+    return buf.getvalue()
+
+
+def read_npy(path: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A float64 C-order .npy of ``shape`` as ``write_npy`` wrote it, memory-mapped: one open and one mmap (numpy's
+    loader opens the file three times and parses its header with ``ast``); any other file is refused."""
+    header = _npy_header(shape)
+    with open(path, "rb") as fh:
+        if fh.read(len(header)) != header:
+            raise OSError(f"{path}: its header is not that of float64 {shape}")
+        n = int(np.prod(shape))
+        if n == 0:
+            return np.zeros(shape)
+        # MAP_POPULATE (Linux) maps the pages in one go instead of one page fault per 4 KiB as the E-step reads them
+        mm = mmap.mmap(fh.fileno(), 0, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), prot=mmap.PROT_READ)
+    return np.frombuffer(mm, dtype="<f8", count=n, offset=len(header)).reshape(shape)
+
+
+def chunk_key(chunk: TakeChunk, feature_key: str, hashes: list[str]) -> str:
+    """What a chunk's packed observations depend on: its takes' BVH content hashes, their labels, the chain layout
+    (primitives, states, mode) and the features' key."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(repr((FORMAT, feature_key, hashes, [[(s.start, s.end, s.name) for s in t.segments] for t in chunk.labels.takes],
+                   chunk.primitives, chunk.counts, chunk.mode)).encode())
+    return h.hexdigest()
+
+
+def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation, joints: tuple[str, ...] | None,
+                  index: int = 0) -> tuple[TakeChunk, FeatureSummary, list[tuple[float, int, int]], int]:
+    """The chunk with its observations packed, the summary of all its frames, each take's largest Euler jump, and
+    how many takes' features were computed now. Runs in-process or on a worker.
+
+    With a store the packed observations and the summary are kept in it too (``STORE/<key>/chunks/``, keyed by
+    ``chunk_key``), so a warm run reads neither the takes' BVH frames nor their entries, only hashes the files;
+    without one they stay in memory.
+    """
+    store = FeatureStore(Path(store_root)) if store_root else None
+    slim = tuple((name, bvh, n_frames, None) for name, bvh, n_frames, _ in chunk.takes)
+    hashes = [content_hash(bvh) for _, bvh, _, static in chunk.takes] if store else []
+    if store:
+        fkey = feature_key(rep, joints)
+        folder = store.root / fkey / "chunks"
+        key = chunk_key(chunk, fkey, hashes)
+        obs_path, sum_path = folder / f"{key}.npy", folder / f"{key}.summary.npy"
+        cached = _read_chunk(obs_path, sum_path, chunk, rep.dim)
+        if cached is not None:
+            return replace(chunk, takes=slim, obs=str(obs_path), obs_dim=rep.dim), cached[0], cached[1], 0
+    obs, summaries, computed = [], [], 0
+    for (name, bvh, n_frames, static), h in zip(chunk.takes, hashes or [None] * len(chunk.takes)):
+        if static is None:
+            static, _, new = store.statics(bvh, n_frames, rep, joints, name, h)
+            computed += new
+        check_magnitudes(_Paths((_Path(Path(bvh)),)), [static], rep.column_names())
+        o = deltas(np.asarray(static))
+        summaries.append(summarise(static, o))
+        obs.append(o)
+    packed = build_segments(chunk.labels, obs, chunk.primitives, chunk.counts, chunk.mode).obs
+    merged, jumps = merge_summaries(summaries), [x.jump for x in summaries]
+    if store is None:
+        return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), merged, jumps, computed
+    folder.mkdir(parents=True, exist_ok=True)
+    store.write(obs_path, packed)
+    store.write(sum_path, np.concatenate([[merged.n], merged.mean, merged.m2, merged.lo, merged.hi, np.array(jumps, dtype=float).ravel()]))
+    return replace(chunk, takes=slim, obs=str(obs_path), obs_dim=rep.dim), merged, jumps, computed
+
+
+def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
+    """A chunk's cached (summary, jumps), or None if missing; a corrupt entry is reported and removed."""
+    if not (obs_path.is_file() and sum_path.is_file()):
+        return None
+    n_obs = int(chunk.layout.bounds[-1])
+    n_takes = len(chunk.takes)
+    try:
+        read_npy(str(obs_path), (n_obs, 3 * dim))
+        v = np.load(sum_path, allow_pickle=False)
+        if v.dtype != np.float64 or v.shape != (1 + 8 * dim + 3 * n_takes,):
+            raise ValueError(f"holds {v.dtype} {v.shape}")
+    except (ValueError, OSError, EOFError) as exc:
+        warnings.warn(f"{obs_path}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
+        obs_path.unlink(missing_ok=True)
+        sum_path.unlink(missing_ok=True)
+        return None
+    d3, e = 3 * dim, 1 + 6 * dim
+    jumps = [(float(a), int(b), int(c)) for a, b, c in v[e + 2 * dim :].reshape(n_takes, 3)]
+    return FeatureSummary(int(v[0]), v[1 : 1 + d3], v[1 + d3 : e], max(jumps, default=(-1.0, -1, -1)),
+                          v[e : e + dim], v[e + dim : e + 2 * dim]), jumps
+
+
+def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
+    """Σ over the chunk's takes of their rotation moments (J, 4, 4) (``model.store``), through the store."""
+    store = FeatureStore(Path(store_root))
+    total = np.zeros((n_joints, 4, 4))
+    for name, bvh, _, _ in chunk.takes:
+        total += store.moments(bvh, n_joints, joints, name)
+    return total
+
+
+def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation | None, kind: str, first, joints,
+                    store: FeatureStore | None, client=None, feature_progress=None
+                    ) -> tuple[Representation, list[TakeChunk], list[FeatureSummary], list[tuple[float, int, int]]]:
+    """The representation (``rep``, or fitted here through the store), the chunks prepared (``prepare_chunk``), each
+    chunk's summary and every take's largest Euler jump, on the Dask ``client``'s workers if given (they read the BVH files and the store by path). ``first``: the first take's motion, prepared."""
+    from ..motion.features import fit_representation
+
+    root = str(store.root) if store else None
+    n = n_takes
+    if rep is None and kind == "euler":
+        rep = fit_representation(kind, [first])
+    if client is None:
+        if rep is None:
+            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(take_moments(c, root, first.skeleton.n_joints, joints) for c in chunks)))
+        done, count = [], 0
+        for i, c in enumerate(chunks):
+            done.append(prepare_chunk(c, root, rep, joints, i))
+            count += c.stop - c.start
+            if feature_progress:
+                feature_progress(count, n)
+    else:
+        from .distributed import map_in_order
+
+        if rep is None:
+            parts = map_in_order(client, take_moments, chunks, root, first.skeleton.n_joints, joints)
+            rep = Representation("rotvec", first.skeleton, mean_rotations(sum(parts)))
+        count = [0]
+
+        def tick(result):
+            count[0] += result[0].stop - result[0].start
+            if feature_progress:
+                feature_progress(count[0], n)
+
+        done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, on_result=tick)
+    return rep, [d[0] for d in done], [d[1] for d in done], [j for d in done for j in d[2]]
+
+
+def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
+    index, chunk = item
+    return prepare_chunk(chunk, root, rep, joints, index)
+
+
+def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:
+    """``train.chains_statistics`` of one prepared chunk; for 'hard', of the equal-split alignment."""
+    seg = chunk.chains()
+    n_total = int(sum(chunk.counts))
+    pos = equal_split(seg, chunk.counts, chunk.mode, chunk.labels) if step == "hard" else None
+    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0)

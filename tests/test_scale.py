@@ -1,0 +1,315 @@
+"""Scale: streaming EM, the feature store, Dask, parallel synth, progress off a terminal, interrupted training.
+
+The oracle for streaming and distribution is the whole-corpus EM (one chunk: every take in one E-step, as mrhmm
+trained before streaming): every path must give the same model to 1e-10.
+"""
+
+from __future__ import annotations
+
+import filecmp
+import io
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mrhmm import Corpus, TrainConfig, train
+from mrhmm.io.bvh import format_bvh, read_bvh
+from mrhmm.model.store import FeatureStore, content_hash, mean_rotations, prepare_motion, rotation_moments
+
+FIELDS = ("H", "var", "stay", "dur_H", "dur_var", "dur_ctx_H", "dur_ctx_var", "log_likelihood", "static_range")
+WHOLE = 1 << 40  # chunk_frames: every take in one chunk
+
+
+def assert_same_model(a, b, rtol=1e-10):
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        scale = max(float(np.max(np.abs(y))), 1e-300) if y.size else 1.0
+        assert float(np.max(np.abs(x - y), initial=0.0)) <= rtol * scale, name
+
+
+@pytest.fixture(scope="module")
+def corpus_dir(tmp_path_factory):
+    from mrhmm.sim import write_corpus
+
+    return write_corpus(tmp_path_factory.mktemp("scale") / "corpus", n_takes=12, seed=3)
+
+
+CONFIGS = [TrainConfig(iterations=6), TrainConfig(mode="embedded", iterations=4), TrainConfig(kmeans=2, iterations=3),
+           TrainConfig(representation="rotvec", iterations=3), TrainConfig(regression=False, iterations=3)]
+
+
+@pytest.mark.parametrize("cfg", CONFIGS, ids=["isolated", "embedded", "kmeans", "rotvec", "plain"])
+def test_streaming_equals_whole_corpus_em(corpus_dir, cfg):
+    corpus = Corpus.load(corpus_dir)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        whole = train(corpus, cfg, chunk_frames=WHOLE)
+        one_take_chunks = train(corpus, cfg, chunk_frames=1)
+        few = train(corpus, cfg, chunk_frames=300)
+    assert len(whole.log_likelihood) == len(one_take_chunks.log_likelihood)
+    assert_same_model(one_take_chunks, whole)
+    assert_same_model(few, whole)
+
+
+def test_rotvec_reference_is_scipys_mean(corpus_dir):
+    corpus = Corpus.load(corpus_dir)
+    motions = [prepare_motion(t.motion, None) for t in corpus.takes]
+    ours = mean_rotations(sum(rotation_moments(m) for m in motions))
+    skel = motions[0].skeleton
+    from mrhmm.motion.skeleton import euler_to_matrix
+
+    ang = np.concatenate([m.values[:, 3:] for m in motions])
+    for j in range(skel.n_joints):
+        ref = Rotation.from_matrix(euler_to_matrix(ang[:, 3 * j : 3 * j + 3], skel.rotation_order(j))).mean()
+        assert (Rotation.from_quat(ours[j]).inv() * ref).magnitude() < 1e-9
+
+
+def copy_corpus(src: Path, dst: Path) -> Path:
+    dst.mkdir()
+    for f in src.iterdir():
+        if f.is_file():
+            (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    cfg = TrainConfig(iterations=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = train(Corpus.load(folder), cfg, chunk_frames=WHOLE)
+    lazy = Corpus.load(folder, motions=False)
+    assert not lazy.takes[0].motion.has_values and lazy.n_frames == Corpus.load(folder).n_frames
+    counts = []
+
+    def run():
+        seen = []
+        model = train(Corpus.load(folder, motions=False), cfg, feature_progress=lambda k, n: seen.append(k), chunk_frames=500)
+        counts.append(len(seen))
+        return model
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cold = run()
+    assert_same_model(cold, reference)
+    store = FeatureStore.beside(folder)
+    entries = sorted(store.root.glob("*/*[0-9a-f].npy"))  # one per take
+    chunk_entries = sorted(store.root.glob("*/chunks/*.npy"))  # packed chunks and their summaries
+    assert len(entries) == len(lazy.takes) and chunk_entries
+    mtimes = {p: p.stat().st_mtime_ns for p in entries + chunk_entries}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warm store recomputes nothing and warns of nothing but gimbal lock
+        warnings.filterwarnings("ignore", ".*gimbal lock")
+        warm = run()
+    assert_same_model(warm, reference)
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    assert isinstance(np.load(entries[0], mmap_mode="r"), np.memmap)
+
+    # stale: take 1's BVH changes; its entry (and its chunk's) is recomputed from the new file, the others are not
+    take = lazy.takes[1]
+    m = read_bvh(take.bvh_path)
+    take.bvh_path.write_text(format_bvh(replace(m, values=m.values + np.r_[1.5, np.zeros(m.values.shape[1] - 1)])))  # edited elsewhere
+    old_entry = store.entry(content_hash(corpus_dir / take.bvh_path.name), entries[0].parent.name)
+    assert old_entry.is_file()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        moved = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+        expected = train(Corpus.load(folder), cfg, chunk_frames=WHOLE)
+    assert_same_model(moved, expected)
+    assert not np.allclose(moved.H, reference.H)
+    new_entry = store.entry(content_hash(take.bvh_path), entries[0].parent.name)
+    assert new_entry.is_file() and new_entry != old_entry
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes  # nothing rewritten: take 1 and its chunk got new entries
+    assert len(list(store.root.glob("*/*[0-9a-f].npy"))) == len(entries) + 1
+
+    # corrupt: a truncated chunk entry, then truncated take entries (their chunks gone), are recomputed with a warning
+    chunk = min(store.root.glob("*/chunks/*[0-9a-f].npy"))
+    chunk.write_bytes(chunk.read_bytes()[:200])
+    with pytest.warns(UserWarning, match="corrupt feature-store chunk entry") as record:
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    assert any(str(chunk) in str(w.message) for w in record)
+    assert_same_model(again, expected)
+    victim, other = entries[2], entries[3]
+    victim.write_bytes(victim.read_bytes()[:100])
+    np.save(other, np.zeros((3, 3)))
+    for p in store.root.glob("*/chunks/*"):
+        p.unlink()
+    with pytest.warns(UserWarning, match="corrupt feature-store entry") as record:
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    assert {str(victim), str(other)} <= {str(w.message).split(":")[0] for w in record}
+    assert_same_model(again, expected)
+    assert np.load(victim).shape[1] == np.load(other).shape[1] == again.representation.dim and np.load(other).shape[0] > 3
+
+
+def test_feature_store_keys_joints_and_representation(corpus_dir, tmp_path):
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    store = tmp_path / "store"
+    corpus = Corpus.load(folder, motions=False)
+    from mrhmm.sim.body import NAMES
+
+    joints = tuple(n for n in NAMES if n not in ("LeftHand", "RightHand", "LeftFoot", "RightFoot", "Head"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sel = train(corpus, TrainConfig(iterations=3), feature_store=store, joints=joints)
+        full = train(corpus, TrainConfig(iterations=3), feature_store=store)
+        rv = train(corpus, TrainConfig(iterations=3, representation="rotvec"), feature_store=store)
+        in_memory = train(Corpus.load(folder).map_motions(lambda m: m.select_joints(list(joints))), TrainConfig(iterations=3))
+    assert sel.representation.skeleton.n_joints == len(joints) < full.representation.skeleton.n_joints
+    assert_same_model(sel, in_memory)
+    assert rv.representation.kind == "rotvec"
+    assert len([p for p in store.iterdir() if any(p.glob("*[0-9a-f].npy"))]) == 3  # one key per (representation, joints)
+    assert not (folder / ".mrhmm").exists()
+
+
+dask = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def client():
+    from mrhmm.model.distributed import cluster
+
+    with cluster(workers=2) as c:
+        yield c
+
+
+def test_dask_equals_in_process(corpus_dir, client, tmp_path):
+    corpus = Corpus.load(corpus_dir, motions=False)
+    store = tmp_path / "store"
+    for cfg in (TrainConfig(iterations=4), TrainConfig(kmeans=2, iterations=2, mode="embedded")):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            reference = train(Corpus.load(corpus_dir), cfg, chunk_frames=WHOLE)
+            remote = train(corpus, cfg, client=client, feature_store=store, chunk_frames=400)
+        assert_same_model(remote, reference)
+    assert len(client.scheduler_info()["workers"]) == 2
+
+
+def test_dask_survives_a_lost_worker(corpus_dir, client, tmp_path):
+    """A worker killed while the E-step runs: its tasks run again elsewhere and the model is the same."""
+    import threading
+
+    corpus = Corpus.load(corpus_dir)
+    cfg = TrainConfig(iterations=8, tol=-1e30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = train(corpus, cfg)
+    pids = client.run(os.getpid)
+    victim = min(pids.values())
+    killed = []
+
+    def kill(it, ll):
+        if it == 2 and not killed:
+            os.kill(victim, signal.SIGKILL)
+            killed.append(it)
+
+    def watchdog():  # the nanny restarts the worker; wait for two again so later tests have their cluster
+        client.wait_for_workers(2, timeout=60)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        remote = train(corpus, cfg, client=client, chunk_frames=200, progress=kill)
+    assert killed
+    assert_same_model(remote, reference)
+    t = threading.Thread(target=watchdog)
+    t.start()
+    t.join(70)
+
+
+def run_cli(args, **kw):
+    return subprocess.run([sys.executable, "-m", "mrhmm.cli", *args], capture_output=True, text=True, check=False, **kw)
+
+
+def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path):
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    model = tmp_path / "model.npz"
+    assert run_cli(["train", str(folder), "-o", str(model), "--iterations", "1", "--no-baseline"]).returncode == 0
+    old = model.read_bytes()
+    shutil.rmtree(folder / ".mrhmm")  # the interrupted run starts cold: its chunk entries say when EM begins
+    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), "--workers", "2",
+                             "--iterations", "100000", "--tol=-1e30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    store = folder / ".mrhmm" / "features"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and not list(store.glob("*/chunks/*.summary.npy")) and proc.poll() is None:
+        time.sleep(0.1)  # the chunks are packed: EM starts
+    time.sleep(1.0)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    assert model.read_bytes() == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "model.npz"]  # no temporary file left
+
+
+def test_cli_train_workers_and_progress_quiet_off_a_terminal(corpus_dir, tmp_path):
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    r1 = run_cli(["train", str(folder), "-o", str(a), "--iterations", "3", "--no-baseline"])
+    r2 = run_cli(["train", str(folder), "-o", str(b), "--iterations", "3", "--no-baseline", "--workers", "2"])
+    assert r1.returncode == 0 and r2.returncode == 0, r1.stderr + r2.stderr
+    for r in (r1, r2):  # off a terminal: no progress bars, only the warnings (each once)
+        lines = [ln for ln in r.stderr.splitlines() if ln]
+        assert all(ln.startswith("mrhmm: warning:") for ln in lines), "STDERR<<" + r.stderr + ">>"
+        assert len(set(lines)) == len(lines)
+    from mrhmm import Model
+
+    assert_same_model(Model.load(b), Model.load(a))
+
+
+def test_progress_bar_draws_on_a_terminal_only(monkeypatch):
+    from mrhmm._progress import counter, progress_bar
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    for stream, drawn in ((io.StringIO(), False), (Tty(), True)):
+        monkeypatch.setattr(sys, "stderr", stream)
+        with progress_bar(5, "work", "take") as bar:
+            tick = counter(bar)
+            for k in range(1, 6):
+                tick(k, 5)
+        assert ("5/5" in stream.getvalue()) is drawn
+
+
+def test_parallel_synth_writes_the_same_corpus(tmp_path):
+    from mrhmm.sim import write_corpus
+
+    one = write_corpus(tmp_path / "one", n_takes=6, seed=5)
+    seen = []
+    two = write_corpus(tmp_path / "two", n_takes=6, seed=5, workers=2, progress=lambda k, n: seen.append((k, n)))
+    names = sorted(p.name for p in one.iterdir())
+    assert names == sorted(p.name for p in two.iterdir())
+    _, mismatch, errors = filecmp.cmpfiles(one, two, names, shallow=False)
+    assert not mismatch and not errors
+    assert seen == [(k, 6) for k in range(1, 7)]
+
+
+def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client):
+    from mrhmm.eval.experiment import evaluate
+
+    corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
+    cfg = TrainConfig(iterations=2)
+    seen = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        here = evaluate(corpus, cfg, n_balls=1)
+        there = evaluate(corpus, cfg, n_balls=1, client=client, progress=lambda k, n: seen.append(k))
+    assert seen == [1, 2, 3, 4]
+    assert [c["case"] for c in there["loto"]["cases"]] == [c["case"] for c in here["loto"]["cases"]]
+    for method, row in here["loto"]["mean"].items():
+        for key, value in row.items():
+            if isinstance(value, float):
+                assert there["loto"]["mean"][method][key] == pytest.approx(value, rel=1e-9, abs=1e-9), (method, key)
+    assert there["unseen"]["inside"]["mean"]["MRHMM"] == pytest.approx(here["unseen"]["inside"]["mean"]["MRHMM"], rel=1e-9)
