@@ -224,16 +224,18 @@ def euler_continuous(mats: np.ndarray, order: str) -> np.ndarray:
     """
     e = Rotation.from_matrix(mats).as_euler(order, degrees=True)
     alt = np.stack([e[:, 0] + 180.0, 180.0 - e[:, 1], e[:, 2] + 180.0], axis=1)
-    out = np.empty_like(e)
-    prev = np.zeros(3)
-    for f in range(len(e)):
-        best = None
-        for cand in (e[f], alt[f]):
-            c = cand - 360.0 * np.round((cand - prev) / 360.0)
-            if best is None or np.abs(c - prev).sum() < np.abs(best - prev).sum():
-                best = c
-        out[f] = prev = best
-    return out
+    # the choice at each frame depends on the previous one, so this loop is sequential; on Python floats (3 values a
+    # frame) it costs a tenth of the same arithmetic on small numpy arrays (it was 2/3 of the performer's time)
+    out = []
+    p0 = p1 = p2 = 0.0
+    for (a0, a1, a2), (b0, b1, b2) in zip(e.tolist(), alt.tolist()):
+        a0, a1, a2 = a0 - 360.0 * round((a0 - p0) / 360.0), a1 - 360.0 * round((a1 - p1) / 360.0), a2 - 360.0 * round((a2 - p2) / 360.0)
+        b0, b1, b2 = b0 - 360.0 * round((b0 - p0) / 360.0), b1 - 360.0 * round((b1 - p1) / 360.0), b2 - 360.0 * round((b2 - p2) / 360.0)
+        if abs(b0 - p0) + abs(b1 - p1) + abs(b2 - p2) < abs(a0 - p0) + abs(a1 - p1) + abs(a2 - p2):
+            a0, a1, a2 = b0, b1, b2
+        out.append((a0, a1, a2))
+        p0, p1, p2 = a0, a1, a2
+    return np.array(out, dtype=float).reshape(len(e), 3)
 
 
 @dataclass(frozen=True)
