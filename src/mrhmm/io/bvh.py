@@ -20,11 +20,20 @@ MAX_DEPTH = 200  # joints nested deeper than any skeleton (and than Python's rec
 # --------------------------------------------------------------------------------------------- reading
 
 
+def _words(line: str) -> list[str]:
+    return line.replace("{", " { ").replace("}", " } ").split()
+
+
+def _is_motion(line: str) -> bool:
+    words = _words(line)
+    return bool(words) and words[0].upper() == "MOTION"
+
+
 def _tokens(lines: list[str], path: str) -> tuple[list[tuple[str, int]], int]:
     """Hierarchy tokens with 1-based line numbers, and the index of the MOTION line."""
     toks: list[tuple[str, int]] = []
     for i, line in enumerate(lines):
-        words = line.replace("{", " { ").replace("}", " } ").split()
+        words = _words(line)
         if words and words[0].upper() == "MOTION":
             return toks, i
         toks.extend((w, i + 1) for w in words)
@@ -142,10 +151,21 @@ def _header_value(line: str, key: str, path: str, line_no: int) -> str:
     return rest.strip()
 
 
+#: skeletons already parsed, by their HIERARCHY text: the takes of a corpus share one header, and parsing it cost
+#: 1.5 ms a file (13 s of reading a 9,000-take corpus's headers); a few distinct skeletons at most are kept
+_SKELETONS: dict[str, Skeleton] = {}
+
+
 def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
     """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time."""
-    toks, m_idx = _tokens(lines, path)
-    skel = _skeleton(toks, path)
+    m_idx = next((i for i, ln in enumerate(lines) if _is_motion(ln)), None)
+    skel = _SKELETONS.get("\n".join(lines[:m_idx])) if m_idx is not None else None
+    if skel is None:
+        toks, m_idx = _tokens(lines, path)
+        skel = _skeleton(toks, path)
+        if len(_SKELETONS) > 16:
+            _SKELETONS.clear()
+        _SKELETONS["\n".join(lines[:m_idx])] = skel
     rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
     if len(rest) < 2:
         raise BvhError(f"{path}: line {m_idx + 1}: MOTION must be followed by 'Frames:' and 'Frame Time:' lines")

@@ -300,9 +300,10 @@ def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
     return prepare_chunk(chunk, root, rep, joints, index)
 
 
-def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:
-    """``train.chains_statistics`` of one prepared chunk; for 'hard', of the equal-split alignment."""
+def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool, parallel: bool = False) -> Stats:
+    """``train.chains_statistics`` of one prepared chunk; for 'hard', of the equal-split alignment; ``parallel``: the
+    E-step on all of numba's threads (in-process; on a Dask worker the workers are the parallelism)."""
     seg = chunk.chains()
     n_total = int(sum(chunk.counts))
     pos = equal_split(seg, chunk.counts, chunk.mode, chunk.labels) if step == "hard" else None
-    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0)
+    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0, parallel=parallel)
