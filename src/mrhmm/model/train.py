@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from ..errors import ModelError
 from ..io.corpus import Corpus
@@ -132,11 +133,15 @@ def equal_split(seg: TrainingChains, counts: int | tuple[int, ...], mode: str, c
     gives them; ``counts`` per primitive in its primitive order, or one int for all)."""
     pos = np.zeros(len(seg.obs), dtype=np.int64)
     if mode == "isolated":
-        for g in range(len(seg.take)):
-            parts = np.array_split(np.arange(seg.bounds[g + 1] - seg.bounds[g]), seg.chain[g + 1] - seg.chain[g])
-            for k, part in enumerate(parts):
-                pos[seg.bounds[g] + part] = k
-        return pos
+        # np.array_split(range(L), K) per segment, for all frames at once: with q, r = divmod(L, K) the first r
+        # parts have q + 1 frames and the others q, so local frame i is in part i // (q + 1) below r (q + 1), else
+        # in r + (i − r (q + 1)) // q
+        L, K = np.diff(seg.bounds), np.diff(seg.chain)
+        frame_seg = np.repeat(np.arange(len(L)), L)
+        i = np.arange(len(frame_seg)) - seg.bounds[:-1][frame_seg]
+        q, r = (L // K)[frame_seg], (L % K)[frame_seg]
+        big = r * (q + 1)
+        return np.where(i < big, i // (q + 1), r + (i - big) // np.maximum(q, 1)).astype(np.int64)
     assert corpus is not None, "embedded mode needs the corpus' labels"
     count = dict(zip(corpus.primitives, [counts] * len(corpus.primitives) if isinstance(counts, int) else counts))
     for g, t in enumerate([t for t in corpus.takes if t.segments]):
@@ -153,13 +158,14 @@ def hard_statistics(seg: TrainingChains, pos: np.ndarray, n_takes: int, n_total:
     frame_seg = np.repeat(np.arange(len(seg.take)), np.diff(seg.bounds))
     chain_pos = seg.chain[frame_seg] + pos
     state = seg.states[chain_pos]
-    take = seg.take[frame_seg]
-    G = np.zeros((n_takes, n_total))
-    S1 = np.zeros((n_takes, n_total, seg.obs.shape[1]))
-    S2 = np.zeros_like(S1)
-    np.add.at(G, (take, state), 1.0)
-    np.add.at(S1, (take, state), seg.obs)
-    np.add.at(S2, (take, state), seg.obs**2)
+    cell = seg.take[frame_seg] * n_total + state  # (take, state) as one index
+    # the frames summed per cell by a 0/1 matrix (N frames -> cells) in frame order, as np.add.at would (the same
+    # bits) at a tenth of its cost
+    M = csr_matrix((np.ones(len(cell)), (cell, np.arange(len(cell)))), shape=(n_takes * n_total, len(cell)))
+    D = seg.obs.shape[1]
+    G = np.bincount(cell, minlength=n_takes * n_total).astype(float).reshape(n_takes, n_total)
+    S1 = np.asarray(M @ seg.obs).reshape(n_takes, n_total, D)
+    S2 = np.asarray(M @ seg.obs**2).reshape(n_takes, n_total, D)
     occ = np.bincount(chain_pos, minlength=len(seg.states)).astype(float)
     return G, S1, S2, occ
 
