@@ -58,12 +58,8 @@ def test_forward_backward_and_viterbi(rng, T, K, free_end):
 def test_e_step(rng, free_end, want_sq):
     p = random_params(rng, 3, 12, 5)
     batch = random_batch(rng, 3, 12, 5, free_end)
-    serial = hmm.e_step(batch, p, want_sq)
-    for got, want in zip(serial, ref.e_step(batch, p, want_sq)):
+    for got, want in zip(hmm.e_step(batch, p, want_sq), ref.e_step(batch, p, want_sq)):
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
-    # the takes spread over threads (the batch interleaves them: segment g is from take g % 3): the same bits
-    for got, want in zip(hmm.e_step_parallel(batch, p, want_sq), serial):
-        np.testing.assert_array_equal(got, want)
 
 
 def test_viterbi_segments(rng):

@@ -25,7 +25,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 NEG_INF = -np.inf
 
@@ -180,15 +180,13 @@ def chain_transitions(states, log_stay, log_leave, free_end):
     return ls, lv, start, end
 
 
-def _e_step(batch, params, want_sq):
+@njit(cache=True)
+def e_step(batch, params, want_sq):
     """E-step over all segments of a ChainBatch with StateParams: per (take, state) occupancies and sums.
 
     G_n(s) = Σ_t γ_t(s), S1_n(s) = Σ_t γ_t(s) o_t, S2_n(s) = Σ_t γ_t(s) o_t² over the frames of take n.
     Returns G (n_takes, S), S1 (n_takes, S, D), S2 (n_takes, S, D) (zeros unless want_sq), the expected
     frames of every chain position (C,) and the log-likelihood of every segment (G,).
-
-    The takes are the outer loop and each take's segments are summed in their batch order, whichever thread takes
-    it, so ``e_step_parallel`` (takes spread over numba's threads) returns exactly what ``e_step`` does.
     """
     obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end = batch
     mean, ivar, logconst, log_stay, log_leave = params
@@ -198,38 +196,29 @@ def _e_step(batch, params, want_sq):
     S2 = np.zeros((n_takes, S, D))
     occ = np.zeros(chain_states.shape[0])
     ll = np.zeros(seg_bounds.shape[0] - 1)
-    order = np.argsort(seg_take, kind="mergesort")  # stable: a take's segments keep their order
-    first = np.searchsorted(seg_take[order], np.arange(n_takes + 1))
-    for n in prange(n_takes):
-        for j in range(first[n], first[n + 1]):
-            g = order[j]
-            o = obs[seg_bounds[g] : seg_bounds[g + 1]]
-            states = chain_states[chain_bounds[g] : chain_bounds[g + 1]]
-            K = states.shape[0]
-            logb = chain_log_emissions(o, mean[n], ivar, logconst, states)
-            gamma, total = chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, chain_free_end[g]))
-            ll[g] = total
-            if total == NEG_INF:
-                continue
-            for k in range(K):
-                s = states[k]
-                for t in range(o.shape[0]):
-                    w = gamma[t, k]
-                    if w == 0.0:
-                        continue
-                    G[n, s] += w
-                    occ[chain_bounds[g] + k] += w
-                    for d in range(D):
-                        S1[n, s, d] += w * o[t, d]
-                        if want_sq:
-                            S2[n, s, d] += w * o[t, d] * o[t, d]
+    for g in range(seg_bounds.shape[0] - 1):
+        o = obs[seg_bounds[g] : seg_bounds[g + 1]]
+        states = chain_states[chain_bounds[g] : chain_bounds[g + 1]]
+        n = seg_take[g]
+        K = states.shape[0]
+        logb = chain_log_emissions(o, mean[n], ivar, logconst, states)
+        gamma, total = chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, chain_free_end[g]))
+        ll[g] = total
+        if total == NEG_INF:
+            continue
+        for k in range(K):
+            s = states[k]
+            for t in range(o.shape[0]):
+                w = gamma[t, k]
+                if w == 0.0:
+                    continue
+                G[n, s] += w
+                occ[chain_bounds[g] + k] += w
+                for d in range(D):
+                    S1[n, s, d] += w * o[t, d]
+                    if want_sq:
+                        S2[n, s, d] += w * o[t, d] * o[t, d]
     return G, S1, S2, occ, ll
-
-
-#: the E-step on one thread (Dask workers, which are the parallelism there, and nested callers)
-e_step = njit(cache=True)(_e_step)
-#: the same E-step with the takes spread over numba's threads (in-process training; identical results)
-e_step_parallel = njit(cache=True, parallel=True)(_e_step)
 
 
 def gaussian_constants(var: np.ndarray) -> np.ndarray:

@@ -300,10 +300,9 @@ def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
     return prepare_chunk(chunk, root, rep, joints, index)
 
 
-def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool, parallel: bool = False) -> Stats:
-    """``train.chains_statistics`` of one prepared chunk; for 'hard', of the equal-split alignment; ``parallel``: the
-    E-step on all of numba's threads (in-process; on a Dask worker the workers are the parallelism)."""
+def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:
+    """``train.chains_statistics`` of one prepared chunk; for 'hard', of the equal-split alignment."""
     seg = chunk.chains()
     n_total = int(sum(chunk.counts))
     pos = equal_split(seg, chunk.counts, chunk.mode, chunk.labels) if step == "hard" else None
-    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0, parallel=parallel)
+    return chains_statistics(seg, chunk.xi, n_total, step, model, want_sq, pos, chunk.chain0, chunk.seg0)

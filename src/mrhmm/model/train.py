@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import sys
 import warnings
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -27,7 +26,7 @@ from ..errors import ModelError
 from ..io.corpus import Corpus
 from ..motion.features import Representation, deltas, fit_representation
 from .basis import KINDS, Basis
-from .hmm import ChainBatch, StateParams, e_step, e_step_parallel, gaussian_constants, viterbi_segments
+from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
 from .model import Model, state_means
 from .store import FeatureStore, mean_rotations, prepare_motion, rotation_moments
 
@@ -261,14 +260,13 @@ def state_params(H: np.ndarray, var: np.ndarray, stay: np.ndarray, xi: np.ndarra
 
 def chains_statistics(seg: TrainingChains, xi: np.ndarray, n_total: int, step: str, model: tuple | None, want_sq: bool,
                       init_pos: np.ndarray | None = None, chain0: int = 0, seg0: int = 0,
-                      keep: Callable[[tuple], None] | None = None, parallel: bool = False) -> Stats:
+                      keep: Callable[[tuple], None] | None = None) -> Stats:
     """One pass over some takes' chains: ``step`` 'hard' (statistics of the alignment ``init_pos``), 'viterbi'
     (realign with ``model`` = (H, var, stay), then hard statistics) or 'em' (the E-step, soft statistics).
-    ``keep((G, S1, S2, occ))`` receives the per-take sums before they are summed (the leave-one-take-out needs them);
-    ``parallel``: the E-step on all of numba's threads (the same result)."""
+    ``keep((G, S1, S2, occ))`` receives the per-take sums before they are summed (the leave-one-take-out needs them);"""
     n = xi.shape[0]
     if step == "em":
-        G, S1, S2, occ, ll = (e_step_parallel if parallel else e_step)(seg.batch(), state_params(*model, xi), want_sq)
+        G, S1, S2, occ, ll = e_step(seg.batch(), state_params(*model, xi), want_sq)
         if keep:
             keep((G, S1, S2, occ))
         return take_statistics(G, S1, S2, xi, occ, ll, chain0, seg0)
@@ -277,19 +275,6 @@ def chains_statistics(seg: TrainingChains, xi: np.ndarray, n_total: int, step: s
     if keep:
         keep((G, S1, S2, occ))
     return take_statistics(G, S1, S2, xi, occ, np.zeros(len(seg.take)), chain0, seg0, ((seg0, alignment_digest(pos)),))
-
-
-def in_dask_worker() -> bool:
-    """Whether this runs inside a Dask worker, where the workers are the parallelism and the E-step takes one thread
-    (numba's threads on top of them would oversubscribe the cores). Not in a worker unless distributed is loaded."""
-    distributed = sys.modules.get("distributed")
-    if distributed is None:
-        return False
-    try:
-        distributed.get_worker()
-    except ValueError:
-        return False
-    return True
 
 
 #: A pass over the corpus: step, model (H, var, stay) or None, want_sq -> the summed Stats.
@@ -321,7 +306,7 @@ def fit(seg: TrainingChains, xi: np.ndarray, init_pos: np.ndarray, n_total: int,
 
     def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
         last[:] = []
-        return chains_statistics(seg, xi, n_total, step, model, want_sq, init_pos, keep=last.append, parallel=not in_dask_worker())
+        return chains_statistics(seg, xi, n_total, step, model, want_sq, init_pos, keep=last.append)
 
     result = run_em(one_pass, seg.states, seg.where, int(seg.bounds[-1]), n_total, cfg, floor, state_names, progress,
                     cfg.ridge if penalty is None else penalty)
@@ -640,10 +625,8 @@ def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basi
     whole = stream.merge_summaries(summaries)
     floor = cfg.var_floor * whole.m2 / max(whole.n, 1) + 1e-8
     if client is None:
-        parallel = not in_dask_worker()
-
         def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
-            return tree_sum(stream.chunk_statistics(c, step, model, want_sq, parallel) for c in chunks)
+            return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
     else:
         from .distributed import ChunkPass
 
