@@ -18,9 +18,11 @@ import contextlib
 import os
 from collections.abc import Callable, Iterator
 
+import numpy as np
+
 from ..errors import MrhmmError
 from .stream import TakeChunk, chunk_statistics
-from .train import Stats, add_stats
+from .train import Stats, add_stats, tree_sum
 
 #: How often a task is retried when it raised (e.g. its worker was killed while running it).
 RETRIES = 3
@@ -50,8 +52,14 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         return
     if not workers or workers < 1:
         raise MrhmmError(f"`workers` must be at least 1, got {workers}")
-    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                  silence_logs=40) as lc, distributed.Client(lc) as client:
+    import dask
+
+    # Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also turns off glibc's adaptive mmap threshold:
+    # every per-take sum array of a chunk's E-step (tens of MB) is then a fresh mmap whose pages fault in again, and
+    # one EM iteration at 10⁶ frames took 0.79-0.89 s instead of 0.45 s (measured in one process with and without it)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}), \
+            distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                     silence_logs=40) as lc, distributed.Client(lc) as client:
         yield client
 
 
@@ -59,10 +67,12 @@ def _value(x):
     return x
 
 
-def put(client, value):
+def put(client, value, worker: str | None = None):
     """``value`` on the cluster as a task's result rather than scattered data: sent once, fetched by the workers that
-    need it, and recomputed from the task if the worker holding it is lost (scattered data would be gone)."""
-    return client.submit(_value, value, pure=False, retries=RETRIES)
+    need it, and recomputed from the task if the worker holding it is lost (scattered data would be gone).
+    ``worker``: the worker to hold it (any other may, if that one is gone)."""
+    where = {"workers": [worker], "allow_other_workers": True} if worker else {}
+    return client.submit(_value, value, pure=False, retries=RETRIES, **where)
 
 
 def map_in_order(client, fn: Callable, items: list, *args, on_result: Callable | None = None) -> list:
@@ -93,15 +103,29 @@ def tree_reduce(client, futures: list):
     return level[0]
 
 
+def group_statistics(chunks: list[TakeChunk], step: str, model: tuple | None, want_sq: bool) -> Stats:
+    """The Stats of several chunks held by one worker, summed there in ``train.tree_sum``'s tree."""
+    return tree_sum(chunk_statistics(c, step, model, want_sq) for c in chunks)
+
+
 class ChunkPass:
-    """``train.Pass`` on a Dask cluster: the chunks sent once, the model once per pass (module docstring)."""
+    """``train.Pass`` on a Dask cluster: the chunks sent once, the model once per pass (module docstring).
+
+    The chunks are dealt in consecutive blocks, one block a worker, and each pass is one task a worker (its block's
+    E-steps summed where the chunks are) plus the tree of sums across workers: a task per chunk cost more in
+    scheduling and transfers than the E-step of a 65,536-frame chunk takes (measured: 0.50 s an EM iteration at
+    10⁶ frames on two workers, where the E-steps alone were 0.22 s a worker); left to the scheduler, the chunks
+    were also dealt unevenly (one worker held twice the other's). A lost worker's block is recomputed elsewhere."""
 
     def __init__(self, client, chunks: list[TakeChunk]):
         self.client = client
-        self.chunks = [put(client, c) for c in chunks]
+        workers = sorted(client.scheduler_info().get("workers", {})) or [None]
+        bounds = np.linspace(0, len(chunks), len(workers) + 1).round().astype(int)
+        self.blocks = [(w, [put(client, c, w) for c in chunks[a:b]]) for w, a, b in zip(workers, bounds[:-1], bounds[1:]) if b > a]
 
     def __call__(self, step: str, model: tuple | None, want_sq: bool) -> Stats:
         m = put(self.client, model) if model is not None else None
-        parts = self.client.map(chunk_statistics, self.chunks, [step] * len(self.chunks), [m] * len(self.chunks),
-                                [want_sq] * len(self.chunks), pure=False, retries=RETRIES)
+        parts = [self.client.submit(group_statistics, block, step, m, want_sq, pure=False, retries=RETRIES,
+                                    **({"workers": [w], "allow_other_workers": True} if w else {}))
+                 for w, block in self.blocks]
         return tree_reduce(self.client, parts).result()
