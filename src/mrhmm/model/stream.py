@@ -217,7 +217,9 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
         o = deltas(np.asarray(static))
         summaries.append(summarise(static, o))
         obs.append(o)
-    packed = build_segments(chunk.labels, obs, chunk.primitives, chunk.counts, chunk.mode).obs
+    # C order: the encoders give Fortran-ordered features, and the E-step kernel compiled for F-ordered frames ran 3×
+    # slower (rows are read frame by frame)
+    packed = np.ascontiguousarray(build_segments(chunk.labels, obs, chunk.primitives, chunk.counts, chunk.mode).obs)
     merged, jumps = merge_summaries(summaries), [x.jump for x in summaries]
     if store is None:
         return replace(chunk, takes=slim, obs=packed, obs_dim=rep.dim), merged, jumps, computed
