@@ -296,7 +296,7 @@ def test_new_outputs_follow_the_umask(work, capsys):
 @pytest.mark.parametrize("args, expect", [
     (["--factor", "catch_x=1e308", "--allow-extrapolation"], "frames implied"),
     (["--position", "1e30", "0", "0", "--allow-extrapolation"], "frames implied"),
-    (["--position", "1e30", "0", "0", "--allow-extrapolation"], "frames implied"),
+    (["--velocity", "1e30", "0", "0", "--allow-extrapolation"], "frames implied"),
     (["--frames", "1000000000"], "frames asked for"),
     (["--frames", "0"], "--frames must be positive"),
     (["--factor", "catch_x=1e308", "--allow-extrapolation", "--frames", "100"], "finite"),

@@ -17,8 +17,8 @@ from ..io.bvh import format_bvh
 from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
-from .constrained import PointConstraint, solve_constrained
 from ..units import with_unit
+from .constrained import PointConstraint, solve_constrained
 from .durations import state_durations
 from .mlpg import mlpg
 

@@ -23,8 +23,8 @@ from .._atomic import atomic_write
 from ..errors import ModelError, MrhmmError
 from ..motion.features import WINDOWS, Representation
 from ..motion.skeleton import Skeleton
-from .basis import Basis
 from ..units import with_unit
+from .basis import Basis
 
 FORMAT_VERSION = 1
 _ARRAYS = ("H", "var", "stay", "dur_H", "dur_var", "factor_mean", "factor_scale", "train_factors", "log_likelihood")
