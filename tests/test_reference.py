@@ -62,6 +62,19 @@ def test_e_step(rng, free_end, want_sq):
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("want_sq", [True, False])
+def test_e_step_sums(rng, want_sq):
+    """The kernel's sums over takes (means formed per segment from H and ξ) against the per-take reference, summed."""
+    n_takes, S, D, k = 3, 12, 5, 4
+    H, xi = rng.normal(0, 1, (S, D, k)), rng.normal(0, 1, (n_takes, k))
+    p = random_params(rng, n_takes, S, D)
+    p = p._replace(mean=np.einsum("sdk,nk->nsd", H, xi))
+    batch = random_batch(rng, n_takes, S, D)
+    got = hmm.e_step_sums(batch, H, xi, p.ivar, p.logconst, p.log_stay, p.log_leave, want_sq)
+    for a, b in zip(got, ref.e_step_sums(batch, H, xi, p, want_sq)):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10)
+
+
 def test_viterbi_segments(rng):
     p = random_params(rng, 3, 12, 5)
     batch = random_batch(rng, 3, 12, 5)

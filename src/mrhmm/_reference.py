@@ -8,6 +8,7 @@ its performance tricks. None of this is used on a hot path.
 * ``forward_backward`` ↔ ``model.hmm.chain_forward_backward``
 * ``viterbi``          ↔ ``model.hmm.chain_viterbi``
 * ``e_step``           ↔ ``model.hmm.e_step``
+* ``e_step_sums``      ↔ ``model.hmm.e_step_sums``
 * ``viterbi_segments`` ↔ ``model.hmm.viterbi_segments``
 * ``hsmm_viterbi``     ↔ ``model.hmm.hsmm_viterbi``
 * ``mlpg``             ↔ ``generation.mlpg.mlpg`` (any 3-tap windows, through scipy's banded solver)
@@ -104,6 +105,13 @@ def e_step(batch: ChainBatch, params: StateParams, want_sq: bool):
         if want_sq:
             np.add.at(S2[n], states, gamma.T @ o**2)
     return G, S1, S2, occ, ll
+
+
+def e_step_sums(batch: ChainBatch, H: np.ndarray, xi: np.ndarray, params: StateParams, want_sq: bool):
+    """g = Σ_n G_n, A = Σ_n G_n ξ_n ξ_nᵀ, B = Σ_n S1_n ξ_nᵀ, Q = Σ_n S2_n, occupancies and log-likelihoods from
+    ``e_step``'s per-take sums (see ``model.hmm.e_step_sums``); params.mean must be H ξ_n per take."""
+    G, S1, S2, occ, ll = e_step(batch, params, want_sq)
+    return (G.sum(axis=0), np.einsum("ns,nk,nl->skl", G, xi, xi), np.einsum("nsd,nk->sdk", S1, xi), S2.sum(axis=0), occ, ll)
 
 
 def viterbi_segments(batch: ChainBatch, params: StateParams) -> tuple[np.ndarray, np.ndarray]:

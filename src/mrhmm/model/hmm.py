@@ -9,7 +9,7 @@ leave the last at the end).
 Emissions are diagonal Gaussians whose means depend on the segment's take (μ = H ξ):
     log b_s(o) = −½ Σ_d [log 2π + log u_sd + (o_d − μ_nsd)² / u_sd].
 
-The batch kernels (``e_step``, ``viterbi_segments``) take every segment of a corpus at once in a CSR-like
+The batch kernels (``e_step``, ``e_step_sums``, ``viterbi_segments``) take every segment of a corpus at once in a CSR-like
 layout (``ChainBatch``): all frames stacked in ``obs``; segment g is ``obs[seg_bounds[g]:seg_bounds[g+1]]``,
 from take ``seg_take[g]``, and passes through the chain ``chain_states[chain_bounds[g]:chain_bounds[g+1]]``:
 
@@ -219,6 +219,72 @@ def e_step(batch, params, want_sq):
                     if want_sq:
                         S2[n, s, d] += w * o[t, d] * o[t, d]
     return G, S1, S2, occ, ll
+
+
+@njit(cache=True)
+def e_step_sums(batch, H, xi, ivar, logconst, log_stay, log_leave, want_sq):
+    """``e_step`` summed over the batch's takes as the M-step needs them, without per-take arrays:
+
+        g(s) = Σ_n G_n(s),  A(s) = Σ_n G_n(s) ξ_n ξ_nᵀ,  B(s) = Σ_n S1_n(s) ξ_nᵀ,  Q(s) = Σ_n S2_n(s)
+
+    with H (S, D, k) the regression matrices and xi (n_takes, k) the takes' regressors; a segment's state means
+    μ_s = H_s ξ_n are formed when it is reached. Returns g (S,), A (S, k, k), B (S, D, k), Q (S, D) (zeros unless
+    want_sq), the expected frames of every chain position (C,) and every segment's log-likelihood (G,). The
+    per-take (n_takes, S, D) sums and means that ``e_step`` materialises (tens of MB for a chunk of 65,536 frames)
+    cost as much memory traffic as the recursions; here the working set is O(model).
+    """
+    obs, seg_bounds, seg_take, chain_bounds, chain_states, chain_free_end = batch
+    S, D, k = H.shape
+    g = np.zeros(S)
+    A = np.zeros((S, k, k))
+    B = np.zeros((S, D, k))
+    Q = np.zeros((S, D))
+    occ = np.zeros(chain_states.shape[0])
+    ll = np.zeros(seg_bounds.shape[0] - 1)
+    mean = np.zeros((S, D))  # the rows of the segment's states, refilled for each segment
+    s1 = np.zeros(D)
+    s2 = np.zeros(D)
+    for j in range(seg_bounds.shape[0] - 1):
+        o = obs[seg_bounds[j] : seg_bounds[j + 1]]
+        states = chain_states[chain_bounds[j] : chain_bounds[j + 1]]
+        x = xi[seg_take[j]]
+        K = states.shape[0]
+        for kk in range(K):
+            s = states[kk]
+            for d in range(D):
+                acc = 0.0
+                for q in range(k):
+                    acc += H[s, d, q] * x[q]
+                mean[s, d] = acc
+        logb = chain_log_emissions(o, mean, ivar, logconst, states)
+        gamma, total = chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, chain_free_end[j]))
+        ll[j] = total
+        if total == NEG_INF:
+            continue
+        for kk in range(K):
+            s = states[kk]
+            gk = 0.0
+            s1[:] = 0.0
+            s2[:] = 0.0
+            for t in range(o.shape[0]):
+                w = gamma[t, kk]
+                if w == 0.0:
+                    continue
+                gk += w
+                for d in range(D):
+                    s1[d] += w * o[t, d]
+                    if want_sq:
+                        s2[d] += w * o[t, d] * o[t, d]
+            occ[chain_bounds[j] + kk] += gk
+            g[s] += gk
+            for a in range(k):
+                for c in range(k):
+                    A[s, a, c] += gk * x[a] * x[c]
+            for d in range(D):
+                Q[s, d] += s2[d]
+                for q in range(k):
+                    B[s, d, q] += s1[d] * x[q]
+    return g, A, B, Q, occ, ll
 
 
 def gaussian_constants(var: np.ndarray) -> np.ndarray:

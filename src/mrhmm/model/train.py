@@ -26,7 +26,7 @@ from ..errors import ModelError
 from ..io.corpus import Corpus
 from ..motion.features import Representation, deltas, fit_representation
 from .basis import KINDS, Basis
-from .hmm import ChainBatch, StateParams, e_step, gaussian_constants, viterbi_segments
+from .hmm import ChainBatch, StateParams, e_step, e_step_sums, gaussian_constants, viterbi_segments
 from .model import Model, state_means
 from .store import FeatureStore, mean_rotations, prepare_motion, rotation_moments
 
@@ -265,6 +265,12 @@ def chains_statistics(seg: TrainingChains, xi: np.ndarray, n_total: int, step: s
     (realign with ``model`` = (H, var, stay), then hard statistics) or 'em' (the E-step, soft statistics).
     ``keep((G, S1, S2, occ))`` receives the per-take sums before they are summed (the leave-one-take-out needs them);"""
     n = xi.shape[0]
+    if step == "em" and keep is None:  # the sums straight from the kernel: no per-take arrays (hmm.e_step_sums)
+        H, var, stay = model
+        with np.errstate(divide="ignore"):  # a_ii = 0 gives log a_ii = −inf: that state is left at once
+            g, A, B, Q, occ, ll = e_step_sums(seg.batch(), np.ascontiguousarray(H), np.ascontiguousarray(xi), 1.0 / var,
+                                              gaussian_constants(var), np.log(stay), np.log1p(-stay), want_sq)
+        return Stats(g, A, B, Q, ((chain0, occ),), ((seg0, ll),))
     if step == "em":
         G, S1, S2, occ, ll = e_step(seg.batch(), state_params(*model, xi), want_sq)
         if keep:
