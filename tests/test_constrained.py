@@ -1,6 +1,8 @@
 """Constrained parameter generation: the linearised solve against a dense KKT solve, the analytic Jacobian against
 finite differences, the kernels against their references, and the catch's constraints on the built-in model."""
 
+import re
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -196,8 +198,10 @@ def test_planted_feet_do_not_move(builtin_model):
 def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
     gen = generate_catch(builtin_model, frames=100, constraints=False)
     c = gen.contact_frame
-    with pytest.warns(UserWarning, match=r"cannot be met: \d+(\.\d+)? length units remain"):
+    with pytest.warns(UserWarning) as caught:  # the pin, and the catch's own constraints it drags out of reach
         motion = mrhmm.generate(builtin_model, frames=100, constraints=[pin("RightHand:end", c, [0.0, 400.0, 40.0])])
+    texts = [str(w.message) for w in caught]
+    assert any(re.search(r"cannot be met: \d+(\.\d+)? length units remain", t) for t in texts), texts
     assert np.all(np.isfinite(motion.values))
     # contradictory pins: the same point at two places at once
     two = generate_catch(builtin_model, frames=100, constraints=False,
