@@ -1,12 +1,13 @@
 """EM on a Dask cluster (``pip install 'mrhmm[dask]'``): the E-step of every chunk of takes on the workers.
 
-Per pass over the corpus (``train.run_em``): the model (H, var, stay) is sent to the cluster once (``put``), every
-``TakeChunk`` (sent once per training, small: feature-store paths or the features themselves, labels and
-regressors) is turned into its ``Stats`` on a worker, and the Stats are summed pairwise on the workers in the tree
-of ``train.tree_sum``, so the client receives one Stats of O(model) size and the model equals the in-process one
-to rounding (~1e-12 relative; tests hold it to 1e-10). The M-step runs on the client. A worker lost mid-pass takes its tasks with it; the scheduler runs
-them again on another worker (``retries`` covers tasks that raised because their worker died under them), and
-since every task is a pure function of its inputs the result is the same.
+Per pass over the corpus (``train.run_em``): the model (H, var, stay) is sent to the cluster once (``put``); the
+``TakeChunk``s (sent once per training, small: feature-store paths or the features themselves, labels and
+regressors) are dealt in consecutive blocks, one block a worker, and each worker turns its block into one ``Stats``
+(``group_statistics``: the chunks' E-steps summed in ``train.tree_sum``'s tree); the workers' Stats are summed
+pairwise on the workers, so the client receives one Stats of O(model) size and the model equals the in-process one
+to rounding (~1e-12 relative; tests hold it to 1e-10). The M-step runs on the client. A worker lost mid-pass takes
+its tasks with it; the scheduler runs them again on another worker (``retries`` covers tasks that raised because
+their worker died under them), and since every task is a pure function of its inputs the result is the same.
 
 Workers read the corpus and the feature store by path, so on a cluster of several machines both must be on a shared
 filesystem at the same path.
