@@ -170,3 +170,30 @@ Frame Time: 0.04
     n = m.normalized()
     np.testing.assert_allclose(n.positions(), m.positions())
     assert n.skeleton.channels[1] == ("Zrotation", "Xrotation", "Yrotation")
+
+
+def test_files_with_one_header_do_not_share_a_skeleton(tmp_path):
+    """The parser reuses a parsed HIERARCHY for files with the same header text, but each motion gets arrays of its
+    own: changing one file's offsets in place changes no other file's, nor a later read of the same file."""
+    from mrhmm.io.bvh import read_bvh_header
+
+    text = random_bvh_text(np.random.default_rng(7), n_joints=4, n_frames=3)
+    for name in ("a.bvh", "b.bvh"):
+        (tmp_path / name).write_text(text)
+    a, b = read_bvh(tmp_path / "a.bvh"), read_bvh(tmp_path / "b.bvh")
+    want = b.skeleton.offsets.copy()
+    a.skeleton.offsets[1] *= 2.0
+    np.testing.assert_array_equal(b.skeleton.offsets, want)
+    np.testing.assert_array_equal(read_bvh(tmp_path / "a.bvh").skeleton.offsets, want)
+    np.testing.assert_array_equal(read_bvh_header(tmp_path / "b.bvh").skeleton.offsets, want)
+
+
+def test_normalized_is_c_ordered_and_a_header_stays_a_header(tmp_path):
+    from mrhmm.io.bvh import read_bvh_header
+
+    text = random_bvh_text(np.random.default_rng(8), n_joints=4, n_frames=5)
+    (tmp_path / "m.bvh").write_text(text)
+    n = read_bvh(tmp_path / "m.bvh").normalized()
+    assert n.values.flags.c_contiguous and n.has_values
+    header = read_bvh_header(tmp_path / "m.bvh").normalized()
+    assert not header.has_values and header.n_frames == 5 and header.skeleton.n_channels == n.skeleton.n_channels

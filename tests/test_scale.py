@@ -313,3 +313,39 @@ def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client):
             if isinstance(value, float):
                 assert there["loto"]["mean"][method][key] == pytest.approx(value, rel=1e-9, abs=1e-9), (method, key)
     assert there["unseen"]["inside"]["mean"]["MRHMM"] == pytest.approx(here["unseen"]["inside"]["mean"]["MRHMM"], rel=1e-9)
+
+
+def test_a_chunk_of_unlabelled_takes_is_skipped(corpus_dir, tmp_path):
+    """Takes without labels train no state (their frames still count in the factor scaling and the variance floor);
+    a chunk made only of them (here the last two takes, one chunk a take) has no segments and adds nothing: the
+    model is the whole-corpus one."""
+    import csv
+
+    c = copy_corpus(corpus_dir, tmp_path / "c")
+    rows = list(csv.reader((c / "takes.csv").read_text().splitlines()))
+    for r in rows[-2:]:
+        r[2] = ""
+    with open(c / "takes.csv", "w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(rows)
+    corpus = Corpus.load(c)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        one_take_chunks = train(corpus, TrainConfig(iterations=3), chunk_frames=1)
+        whole = train(corpus, TrainConfig(iterations=3), chunk_frames=WHOLE)
+    assert_same_model(one_take_chunks, whole)
+
+
+def test_a_corrupt_entry_found_on_a_worker_is_reported_to_the_client(corpus_dir, client, tmp_path):
+    """The workers prepare the chunks; a corrupt store entry one of them finds is warned of in the client's process
+    (not only in the worker's log), and the model is still the in-process one."""
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    cfg = TrainConfig(iterations=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        expected = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    chunk = min(FeatureStore.beside(folder).root.glob("*/chunks/*[0-9a-f].npy"))
+    chunk.write_bytes(chunk.read_bytes()[:200])
+    with pytest.warns(UserWarning, match="corrupt feature-store chunk entry") as record:
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500, client=client)
+    assert any(str(chunk) in str(w.message) for w in record)
+    assert_same_model(again, expected)

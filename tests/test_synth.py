@@ -126,3 +126,39 @@ def test_no_joint_turns_more_than_20_degrees_between_frames():
         cos = (np.einsum("fjab,fjab->fj", r[:-1], r[1:]) - 1) / 2  # trace(R_f^T R_f+1) = Σ elementwise products
         turn = np.degrees(np.arccos(np.clip(cos, -1, 1)))
         assert turn.max() <= 20.0, (p.motion.source, J and max(J, key=lambda n: turn[:, J[n]].max()), turn.max())
+
+
+def _euler_continuous_numpy(mats, order):
+    """The frame loop as it was written on numpy arrays (the oracle for the float version)."""
+    from scipy.spatial.transform import Rotation
+
+    e = Rotation.from_matrix(mats).as_euler(order, degrees=True)
+    alt = np.stack([e[:, 0] + 180.0, 180.0 - e[:, 1], e[:, 2] + 180.0], axis=1)
+    out = np.empty_like(e)
+    prev = np.zeros(3)
+    for f in range(len(e)):
+        best = None
+        for cand in (e[f], alt[f]):
+            c = cand - 360.0 * np.round((cand - prev) / 360.0)
+            if best is None or np.abs(c - prev).sum() < np.abs(best - prev).sum():
+                best = c
+        out[f] = prev = best
+    return out
+
+
+@pytest.mark.filterwarnings("ignore:Gimbal lock detected")  # scipy's, on the 90° turns: part of the test
+@pytest.mark.parametrize("order", ["ZXY", "XYZ", "YZX"])
+def test_euler_continuous_matches_the_numpy_loop_bit_for_bit(order):
+    """Random rotation walks (some through gimbal lock), identity frames and 180° turns: the same bits, signed zeros
+    included (np.round(−0.2) is −0.0)."""
+    from scipy.spatial.transform import Rotation
+
+    from mrhmm.sim.performer import euler_continuous
+
+    rng = np.random.default_rng(11)
+    walks = [Rotation.from_rotvec(np.cumsum(rng.normal(0, s, (120, 3)), axis=0)).as_matrix() for s in (0.02, 0.3, 1.5)]
+    walks.append(np.repeat(np.eye(3)[None], 5, axis=0))
+    walks.append(Rotation.from_euler("y", np.array([0, 90, 179.9, 180, -180, -90, -0.0])[:, None], degrees=True).as_matrix())
+    for mats in walks:
+        got, want = euler_continuous(mats, order), _euler_continuous_numpy(mats, order)
+        assert got.tobytes() == want.tobytes()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -166,6 +167,9 @@ def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, st
         if len(_SKELETONS) > 16:
             _SKELETONS.clear()
         _SKELETONS["\n".join(lines[:m_idx])] = skel
+    # each file its own arrays (the cached skeleton is never handed out): changing one motion's offsets in place
+    # changes no other file's
+    skel = replace(skel, offsets=skel.offsets.copy(), end_offsets=skel.end_offsets.copy())
     rest = [(i, ln) for i, ln in enumerate(lines[m_idx + 1 :], start=m_idx + 2) if ln.strip()]
     if len(rest) < 2:
         raise BvhError(f"{path}: line {m_idx + 1}: MOTION must be followed by 'Frames:' and 'Frame Time:' lines")

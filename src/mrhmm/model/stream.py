@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import mmap
+import os
 import warnings
 from dataclasses import dataclass, replace
 from functools import cached_property
@@ -143,7 +144,9 @@ def make_chunks(corpus, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig
                 statics: list[np.ndarray] | None = None) -> list[TakeChunk]:
     """Consecutive takes grouped into chunks of at least ``chunk_frames`` frames (the last may be smaller)."""
     labels = [_TakeLabels(t.name, t.segments) for t in corpus.takes]
-    takes = [(t.name, str(t.bvh_path), t.motion.n_frames, None if statics is None else statics[n]) for n, t in enumerate(corpus.takes)]
+    # absolute paths: a Dask worker may run in another working directory (os.path.abspath is lexical, no system call)
+    takes = [(t.name, os.path.abspath(t.bvh_path), t.motion.n_frames, None if statics is None else statics[n])
+             for n, t in enumerate(corpus.takes)]
     chunks, start, frames = [], 0, 0
     for n, t in enumerate(corpus.takes):
         frames += t.motion.n_frames
@@ -294,12 +297,18 @@ def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation |
                 feature_progress(count[0], n)
 
         done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, on_result=tick)
+        for text in dict.fromkeys(w for d in done for w in d[4]):  # the workers' warnings (a corrupt store entry…)
+            warnings.warn(text, stacklevel=3)
     return rep, [d[0] for d in done], [d[1] for d in done], [j for d in done for j in d[2]]
 
 
 def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
+    """``prepare_chunk`` on a worker, with the warnings it raised (they would stay in the worker's log) appended."""
     index, chunk = item
-    return prepare_chunk(chunk, root, rep, joints, index)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = prepare_chunk(chunk, root, rep, joints, index)
+    return (*out, [str(w.message) for w in caught])
 
 
 def chunk_statistics(chunk: TakeChunk, step: str, model: tuple | None, want_sq: bool) -> Stats:

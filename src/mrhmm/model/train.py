@@ -122,6 +122,10 @@ def build_segments(corpus: Corpus, obs: list[np.ndarray], primitives: tuple[str,
                 occurrence.extend([next(instance)] * count[p])
             chain.append(len(states))
             where.append(f"take {t.name!r}, frames {start}-{end - 1} ({' '.join(names) if len(names) < 4 else 'whole take'})")
+    if not frames:  # no labelled take (a chunk of unlabelled takes): no segments, no chain positions
+        dim = obs[0].shape[1] if obs else 0
+        return TrainingChains(np.zeros((0, dim)), np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                              np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), (), np.zeros(0, dtype=np.int64))
     return TrainingChains(np.concatenate(frames), np.array(bounds), np.array(take), np.array(chain), np.array(states), tuple(where),
                     np.array(occurrence))
 
@@ -748,7 +752,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         best = cands[0]
     store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
         feature_store if isinstance(feature_store, FeatureStore) else
-        FeatureStore(Path(feature_store)) if feature_store is not None else FeatureStore.beside(corpus.root))
+        FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.beside(Path(corpus.root).absolute()))
     basis = Basis.fit(best.basis, factor_scaling(corpus)[2], best.width_factor or 1.0) if regression else Basis("none")
     model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, best.ridge_nonlinear, progress, client=client,
                          store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress)

@@ -106,8 +106,12 @@ class Motion:
                     for a, col in pos_cols.items():
                         offsets[j, a] = self.values[0, col]
             channels.append(rot_names)
-        values = np.where(src >= 0, self.values[:, np.maximum(src, 0)], fill) if self.values.shape[1] else np.broadcast_to(
-            fill, (self.n_frames, n_new)).copy()
+        if not self.has_values:  # a header-only motion (io.bvh.read_bvh_header) stays header-only
+            values = np.zeros((self.n_frames, 0))
+        elif self.values.shape[1]:  # C order, as the kernels read frame by frame (the gather alone gives Fortran order)
+            values = np.ascontiguousarray(np.where(src >= 0, self.values[:, np.maximum(src, 0)], fill))
+        else:  # a skeleton without channels: its rest pose
+            values = np.broadcast_to(fill, (self.n_frames, n_new)).copy()
         new_skel = replace(skel, offsets=offsets, channels=tuple(channels))
         return replace(self, skeleton=new_skel, values=values)
 

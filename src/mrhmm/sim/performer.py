@@ -18,6 +18,7 @@ The contact frame is the first frame of ``keep``. Units: cm, seconds; Y up; the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -216,6 +217,14 @@ def elbow_direction(reach: np.ndarray, side: float, swivel: float) -> np.ndarray
     return np.cos(swivel) * e1 + np.sin(swivel) * e2
 
 
+def _wrap(a: float, prev: float) -> float:
+    """a − 360 · round((a − prev) / 360), with np.round's signed zero (round(−0.2) is −0.0, so that −0.0 − 360 · −0.0
+    is +0.0 as the numpy version of this loop gave)."""
+    v = (a - prev) / 360.0
+    r = round(v)
+    return a - 360.0 * (r if r else math.copysign(0.0, v))
+
+
 def euler_continuous(mats: np.ndarray, order: str) -> np.ndarray:
     """Intrinsic Euler angles (F, 3) in degrees of rotations (F, 3, 3), continuous along time.
 
@@ -229,8 +238,8 @@ def euler_continuous(mats: np.ndarray, order: str) -> np.ndarray:
     out = []
     p0 = p1 = p2 = 0.0
     for (a0, a1, a2), (b0, b1, b2) in zip(e.tolist(), alt.tolist()):
-        a0, a1, a2 = a0 - 360.0 * round((a0 - p0) / 360.0), a1 - 360.0 * round((a1 - p1) / 360.0), a2 - 360.0 * round((a2 - p2) / 360.0)
-        b0, b1, b2 = b0 - 360.0 * round((b0 - p0) / 360.0), b1 - 360.0 * round((b1 - p1) / 360.0), b2 - 360.0 * round((b2 - p2) / 360.0)
+        a0, a1, a2 = _wrap(a0, p0), _wrap(a1, p1), _wrap(a2, p2)
+        b0, b1, b2 = _wrap(b0, p0), _wrap(b1, p1), _wrap(b2, p2)
         if abs(b0 - p0) + abs(b1 - p1) + abs(b2 - p2) < abs(a0 - p0) + abs(a1 - p1) + abs(a2 - p2):
             a0, a1, a2 = b0, b1, b2
         out.append((a0, a1, a2))
