@@ -710,7 +710,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         Run the E-steps (and the features) on its workers; the model is the same as in-process (``tree_sum``).
     feature_store : FeatureStore or path, optional
         Where each take's features are cached (``model.store``); default: none for a corpus held in memory,
-        ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``.
+        ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``. With a store the
+        features come from the BVH files (keyed by their content), not from motions changed in memory.
     joints : tuple of str, optional
         Train on these joints only (the others folded in, ``Motion.select_joints``).
     chunk_frames : int
