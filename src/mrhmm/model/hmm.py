@@ -181,6 +181,14 @@ def chain_transitions(states, log_stay, log_leave, free_end):
 
 
 @njit(cache=True)
+def segment_posteriors(o, mean, ivar, logconst, states, log_stay, log_leave, free_end):
+    """State posteriors γ (T, K) and log P of one segment o (T, D) through its chain ``states`` (K,): the emissions
+    under means (S, D), then forward–backward (it starts in the first state and, unless ``free_end``, leaves the last)."""
+    logb = chain_log_emissions(o, mean, ivar, logconst, states)
+    return chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, free_end))
+
+
+@njit(cache=True)
 def e_step(batch, params, want_sq):
     """E-step over all segments of a ChainBatch with StateParams: per (take, state) occupancies and sums.
 
@@ -201,8 +209,7 @@ def e_step(batch, params, want_sq):
         states = chain_states[chain_bounds[g] : chain_bounds[g + 1]]
         n = seg_take[g]
         K = states.shape[0]
-        logb = chain_log_emissions(o, mean[n], ivar, logconst, states)
-        gamma, total = chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, chain_free_end[g]))
+        gamma, total = segment_posteriors(o, mean[n], ivar, logconst, states, log_stay, log_leave, chain_free_end[g])
         ll[g] = total
         if total == NEG_INF:
             continue
@@ -256,8 +263,7 @@ def e_step_sums(batch, H, xi, ivar, logconst, log_stay, log_leave, want_sq):
                 for q in range(k):
                     acc += H[s, d, q] * x[q]
                 mean[s, d] = acc
-        logb = chain_log_emissions(o, mean, ivar, logconst, states)
-        gamma, total = chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, chain_free_end[j]))
+        gamma, total = segment_posteriors(o, mean, ivar, logconst, states, log_stay, log_leave, chain_free_end[j])
         ll[j] = total
         if total == NEG_INF:
             continue
