@@ -172,10 +172,12 @@ class Corpus:
         if not body:
             raise CorpusError(f"{csv_path}: no takes (only a header line)")
         takes: list[Take] = []
+        names: set[str] = set()  # a scan of the takes so far was quadratic: seconds for 10,000 takes
         for line_no, row in body:
             name = row[0].strip()
-            if name and any(t.name == name for t in takes):
+            if name and name in names:
                 raise CorpusError(f"{csv_path}: line {line_no}: take {name!r} appears twice")
+            names.add(name)
             takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
                                     motions))
         _check_one_layout(takes)
