@@ -349,3 +349,10 @@ def test_a_corrupt_entry_found_on_a_worker_is_reported_to_the_client(corpus_dir,
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500, client=client)
     assert any(str(chunk) in str(w.message) for w in record)
     assert_same_model(again, expected)
+
+
+def test_the_cli_default_chunk_size_is_trainings():
+    from mrhmm import cli
+    from mrhmm.model import train as training
+
+    assert cli.CHUNK_FRAMES == training.CHUNK_FRAMES

@@ -168,13 +168,8 @@ def _train(args: argparse.Namespace) -> int:
 
 def _prepare_corpus(corpus, args: argparse.Namespace):
     """Reduce every take to the joints of --joints ('moving' or a list)."""
-    joints = getattr(args, "joints", None)
-    if joints:
-        names = corpus.takes[0].motion.moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
-        if not names:
-            raise MrhmmError(f"--joints {joints!r} names no joints; give 'moving' or a comma-separated list")
-        corpus = corpus.map_motions(lambda m: m.select_joints(names))
-    return corpus
+    names = _joint_names(corpus, getattr(args, "joints", None))
+    return corpus.map_motions(lambda m: m.select_joints(list(names))) if names else corpus
 
 
 def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
@@ -422,7 +417,7 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-#: The streamed E-step's default chunk size (mrhmm.model.train.CHUNK_FRAMES, kept here so --help imports nothing).
+#: The streamed E-step's default chunk size (mrhmm.model.train.CHUNK_FRAMES, kept here so --help imports nothing; a test holds them equal).
 CHUNK_FRAMES = 1 << 16
 
 

@@ -27,9 +27,6 @@ from ..motion.features import Representation, deltas
 from .store import FORMAT, FeatureStore, content_hash, feature_key, mean_rotations
 from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, check_magnitudes, equal_split
 
-#: Frames per chunk of takes in streaming EM: a chunk's frames, posteriors and per-take sums are in memory at once.
-CHUNK_FRAMES = 1 << 16
-
 
 class _TakeLabels(NamedTuple):
     name: str

@@ -287,6 +287,9 @@ def chains_statistics(seg: TrainingChains, xi: np.ndarray, n_total: int, step: s
     return take_statistics(G, S1, S2, xi, occ, np.zeros(len(seg.take)), chain0, seg0, ((seg0, alignment_digest(pos)),))
 
 
+#: Frames per chunk of takes in streaming EM: a chunk's frames and posteriors are in memory at once.
+CHUNK_FRAMES = 1 << 16
+
 #: A pass over the corpus: step, model (H, var, stay) or None, want_sq -> the summed Stats.
 Pass = Callable[[str, "tuple | None", bool], Stats]
 
@@ -604,7 +607,7 @@ def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: 
 
 def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float,
                  ridge_nonlinear: float | None, progress: Callable[[int, float], None] | None = None, *, client=None,
-                 store: FeatureStore | None = None, joints: tuple[str, ...] | None = None, chunk_frames: int = 1 << 16,
+                 store: FeatureStore | None = None, joints: tuple[str, ...] | None = None, chunk_frames: int = CHUNK_FRAMES,
                  feature_progress: Callable[[int, int], None] | None = None) -> Model:
     """``fit_model`` with the takes streamed in chunks of about ``chunk_frames`` frames (model.stream): the
     features through the feature store ``store`` (or in memory when it is None and the corpus holds its motions),
@@ -687,7 +690,7 @@ def _check(corpus: Corpus, cfg: TrainConfig) -> None:
 
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None,
           report: Callable[[str], None] | None = None, *, client=None, feature_store: FeatureStore | str | Path | None = None,
-          joints: tuple[str, ...] | None = None, chunk_frames: int = 1 << 16,
+          joints: tuple[str, ...] | None = None, chunk_frames: int = CHUNK_FRAMES,
           feature_progress: Callable[[int, int], None] | None = None) -> Model:
     """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
