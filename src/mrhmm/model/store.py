@@ -43,13 +43,25 @@ FORMAT = 2
 DEFAULT_DIR = ".mrhmm/features"
 
 
+#: hashes already computed in this process, by (path, size, modification time in ns): `mrhmm train` trains the
+#: model and then its plain-HMM baseline on the same files, and hashed every BVH file twice (1 GB at 10⁶ frames)
+_HASHES: dict[tuple[str, int, int], str] = {}
+
+
 def content_hash(path: str | Path) -> str:
-    """BLAKE2b-128 of a file's bytes, as 32 hex digits."""
-    h = hashlib.blake2b(digest_size=16)
+    """BLAKE2b-128 of a file's bytes, as 32 hex digits (remembered while the file's size and mtime stay the same)."""
     with open(path, "rb") as fh:
+        st = os.fstat(fh.fileno())
+        key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
+        if key in _HASHES:
+            return _HASHES[key]
+        h = hashlib.blake2b(digest_size=16)
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
-    return h.hexdigest()
+    if len(_HASHES) > 100_000:
+        _HASHES.clear()
+    _HASHES[key] = h.hexdigest()
+    return _HASHES[key]
 
 
 def _digest(*parts: object) -> str:
