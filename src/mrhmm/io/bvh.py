@@ -160,13 +160,14 @@ _SKELETONS: dict[str, Skeleton] = {}
 def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
     """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time."""
     m_idx = next((i for i, ln in enumerate(lines) if _is_motion(ln)), None)
-    skel = _SKELETONS.get("\n".join(lines[:m_idx])) if m_idx is not None else None
+    key = "\n".join(lines[:m_idx]) if m_idx is not None else None
+    skel = _SKELETONS.get(key)
     if skel is None:
-        toks, m_idx = _tokens(lines, path)
+        toks, m_idx = _tokens(lines, path)  # the same MOTION rule; without one it raises, naming the file
         skel = _skeleton(toks, path)
         if len(_SKELETONS) > 16:
             _SKELETONS.clear()
-        _SKELETONS["\n".join(lines[:m_idx])] = skel
+        _SKELETONS[key] = skel
     # each file its own arrays (the cached skeleton is never handed out): changing one motion's offsets in place
     # changes no other file's
     skel = replace(skel, offsets=skel.offsets.copy(), end_offsets=skel.end_offsets.copy())
@@ -317,10 +318,9 @@ def read_bvh_header(path: str | Path) -> Motion:
             after = None  # non-blank lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
             for line in fh:
                 lines.append(line.rstrip("\r\n"))
-                words = line.split()
-                if after is None and words and words[0].upper() == "MOTION":
+                if after is None and _is_motion(line):
                     after = 2
-                elif after is not None and words:
+                elif after is not None and line.strip():
                     after -= 1
                     if after == 0:
                         break
