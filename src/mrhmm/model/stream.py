@@ -33,16 +33,6 @@ class _TakeLabels(NamedTuple):
     segments: tuple[Segment, ...]
 
 
-class _Path(NamedTuple):
-    bvh_path: Path
-
-
-class _Paths(NamedTuple):
-    """What ``train.check_magnitudes`` reads of a corpus: every take's BVH path."""
-
-    takes: tuple[_Path, ...]
-
-
 class _Labels(NamedTuple):
     """What ``build_segments`` and ``equal_split`` read of a corpus: every take's name and labelled segments, and
     the corpus' primitives."""
@@ -92,12 +82,6 @@ def merge_summaries(parts: list[FeatureSummary]) -> FeatureSummary:
         n = tot
     return FeatureSummary(n, mean, m2, max((p.jump for p in parts), default=(-1.0, -1, -1)),
                           np.min([p.lo for p in parts], axis=0), np.max([p.hi for p in parts], axis=0))
-
-
-def pooled_variance(parts: list[FeatureSummary]) -> np.ndarray:
-    """The variance (3D,) of all frames of the takes (or chunks) summarised by ``parts``."""
-    total = merge_summaries(parts)
-    return total.m2 / max(total.n, 1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,7 +197,7 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
         if static is None:
             static, _, new = store.statics(bvh, n_frames, rep, joints, name, h)
             computed += new
-        check_magnitudes(_Paths((_Path(Path(bvh)),)), [static], rep.column_names())
+        check_magnitudes([bvh], [static], rep.column_names())
         o = deltas(np.asarray(static))
         summaries.append(summarise(static, o))
         obs.append(o)

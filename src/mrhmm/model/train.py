@@ -478,14 +478,14 @@ def warn_euler_jumps(corpus: Corpus, statics: list[np.ndarray], names: list[str]
         warnings.warn(text, stacklevel=3)
 
 
-def check_magnitudes(corpus: Corpus, statics: list[np.ndarray], names: list[str], limit: float = 1e9) -> None:
-    """ModelError naming the take, frame and column of a feature value too large to train on (|x| > ``limit``:
-    its square overflows the moments)."""
-    for t, c in zip(corpus.takes, statics):
+def check_magnitudes(paths: list, statics: list[np.ndarray], names: list[str], limit: float = 1e9) -> None:
+    """ModelError naming the take's BVH file (``paths``, one a take), frame and column of a feature value too large
+    to train on (|x| > ``limit``: its square overflows the moments)."""
+    for path, c in zip(paths, statics):
         big = ~(np.abs(c) <= limit)
         if big.any():
             f, k = map(int, np.argwhere(big)[0])
-            raise ModelError(f"{t.bvh_path}: frame {f}: {names[k]} = {c[f, k]:.3g} is too large to train on (|value| > {limit:g})")
+            raise ModelError(f"{path}: frame {f}: {names[k]} = {c[f, k]:.3g} is too large to train on (|value| > {limit:g})")
 
 
 def warn_rare_primitives(corpus: Corpus, labelled: list) -> None:
@@ -546,7 +546,7 @@ def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
     in memory (the cross-validation's fits; ``train``'s final fit streams through ``fit_streamed``)."""
     rep = fit_representation(cfg.representation, [t.motion for t in corpus.takes])
     statics = [rep.encode(t.motion) for t in corpus.takes]
-    check_magnitudes(corpus, statics, rep.column_names())
+    check_magnitudes([t.bvh_path for t in corpus.takes], statics, rep.column_names())
     warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
     if rep.kind == "euler":
         warn_euler_jumps(corpus, statics, rep.column_names())
