@@ -18,9 +18,13 @@ from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
 from mrhmm.generation.constrained import (
     Kinematics,
     PointConstraint,
+    _Eliminated,
     _Linearised,
     _Problem,
     _schur,
+    _split,
+    constraint_groups,
+    joint_dims,
     midpoint,
     pin,
     solve_constrained,
@@ -115,6 +119,72 @@ def test_linearised_solve_equals_dense_kkt(rng):
     got = _Linearised(F, J, frames, {}).solve(x0, g)
     b = np.einsum("id,id->i", J, x0[frames]) - g
     np.testing.assert_allclose(got, dense_kkt(means, var, J, frames, b), rtol=1e-7, atol=1e-7)
+
+
+def test_eliminated_solve_equals_dense_kkt(rng):
+    """The frame-by-frame elimination solves the same linearised problem, all rows eliminated or some (the others by
+    multipliers on top): rows at several frames, four at frame 5 (a point's three coordinates and another's height), a
+    frame with two, and frames 0 and T − 1."""
+    rep, means, var = tiny_problem(rng)
+    T = len(means)
+    cons = [pin("C:end", 5, [3.0, 20.0, 4.0]), pin("B", 5, [0.0, 9.0, 1.0], axes=(1,)), midpoint("B", "C:end", 9, [-2.0, 18.0, 1.0]),
+            PointConstraint(("A",), (1.0,), 0, np.array([1.0, 2.0, 3.0]), axes=(0, 2)), pin("C:end", T - 1, [1.0, 21.0, 0.0])]
+    prob = _Problem(rep, cons, T)
+    F = mlpg_factored(means, var)
+    x0 = F.x + rng.normal(0, 2, F.x.shape)
+    g, J, frames = prob.linearise(x0)
+    b = np.einsum("id,id->i", J, x0[frames]) - g
+    want = dense_kkt(means, var, J, frames, b)
+    every = np.ones(len(J), dtype=bool)
+    np.testing.assert_allclose(_Eliminated(F, J, frames, F.x, every, {}).solve(x0, g), want, rtol=1e-7, atol=1e-7)
+    some = np.isin(np.arange(len(J)), [0, 1, 2, 5, 6])  # frame 5's rows and the first frame's; the others by multipliers
+    np.testing.assert_allclose(_Eliminated(F, J, frames, F.x, some, {}).solve(x0, g), want, rtol=1e-7, atol=1e-7)
+
+
+def test_split_eliminates_feet_like_rows(rng):
+    """Many rows of one kind on few dimensions are eliminated; a few rows on many dimensions are left to multipliers."""
+    T, D = 100, 45
+    J = np.zeros((400 + 48, D))
+    J[:400, :18] = rng.normal(size=(400, 18))  # two feet: four rows a frame on the root's and the legs' 18 dimensions
+    J[400:, 12:] = rng.normal(size=(48, 33))  # the hands: 48 rows on 33, the root's among them
+    kinds = np.r_[np.zeros(400, dtype=int), np.ones(48, dtype=int)]
+    np.testing.assert_array_equal(_split(J, kinds, T), kinds == 0)
+    assert not _split(J[400:], kinds[400:], T).any()
+
+
+def test_nullspace_solve_meets_repeated_rows_in_the_least_squares_sense(rng):
+    """The same point pinned twice at one frame to two targets: met at their mean, as the Lagrange solve (with its ridge) does."""
+    rep, means, var = tiny_problem(rng)
+    cons = [pin("C:end", 6, [3.0, 20.0, 4.0]), pin("C:end", 6, [5.0, 20.0, 4.0])]
+    a = solve_constrained(means, var, rep, cons, method="nullspace")
+    b = solve_constrained(means, var, rep, cons, method="lagrange")
+    p = Kinematics(rep, ("C:end",)).positions(a.x[6:7])[0, 0]
+    np.testing.assert_allclose(p, [4.0, 20.0, 4.0], atol=1e-3)  # Gauss–Newton stops where no step lowers |g| further
+    np.testing.assert_allclose(Kinematics(rep, ("C:end",)).positions(b.x[6:7])[0, 0], p, atol=1e-3)
+    assert np.all(np.isfinite(a.x)) and a.warnings
+
+
+def test_groups_split_disjoint_parts_and_order_them(rng):
+    """A constraint moving only the last joint is solved after one moving the root and the first joint, as its point
+    depends on those; each is met, and the values a group does not move are held at what the earlier group left."""
+    rep, means, var = tiny_problem(rng)
+    sk = rep.skeleton
+    first = pin("B", 4, [0.5, 10.0, 0.5], moves=("Root", "A"))
+    x = solve_constrained(means, var, rep, [first]).x[4:5].copy()
+    x[0, 9:12] += [20.0, -15.0, 10.0]  # where joint C alone, turned, puts its End Site: reachable by C
+    last = pin("C:end", 4, Kinematics(rep, ("C:end",)).positions(x)[0, 0], moves=("C",))
+    groups = constraint_groups(sk, [last, first])
+    assert [g[0] for g in groups] == [[1], [0]]
+    np.testing.assert_array_equal(groups[1][1], joint_dims(sk, [3]))
+    res = solve_constrained(means, var, rep, [last, first])
+    kin = Kinematics(rep, ("B", "C:end"))
+    p = kin.positions(res.x[4:5])[0]
+    np.testing.assert_allclose(p[0], first.target, atol=1e-6)
+    np.testing.assert_allclose(p[1], last.target, atol=1e-6)
+    np.testing.assert_array_equal(res.x[:, 6:9], res.unconstrained[:, 6:9])  # joint B: moved by neither
+    assert len(constraint_groups(sk, [pin("C:end", 4, [0, 0, 0]), last])) == 1  # overlapping movables: one problem
+    cyc = [pin("B", 2, [0, 0, 0], moves=("C",)), pin("C:end", 2, [0, 0, 0], moves=("A",))]
+    assert len(constraint_groups(sk, cyc)) == 1  # each moves what the other depends on: merged
 
 
 def test_kernels_match_references(rng):

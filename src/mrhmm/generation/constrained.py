@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
 from ..errors import MrhmmError
@@ -48,7 +48,10 @@ class PointConstraint:
     points: joint names, or ``"JOINT:end"`` for the End Site below a joint; weights: one per point;
     frame: the frame (0 ≤ frame < T); target: (3,) in the motion's length unit, world coordinates;
     axes: the coordinates constrained (0, 1, 2 = X, Y, Z); name: what warnings call it; priority: how much the
-    constraint counts where constraints cannot all be met (its rows are scaled by it; irrelevant when they can).
+    constraint counts where constraints cannot all be met (its rows are scaled by it; irrelevant when they can);
+    moves: the joints whose rotations (for the root, also its position) may change to meet it — () means every
+    joint above its points and the root's position. Constraints whose ``moves`` do not overlap are solved as
+    separate problems, one after another (see ``solve_constrained``).
     """
 
     points: tuple[str, ...]
@@ -58,6 +61,7 @@ class PointConstraint:
     axes: tuple[int, ...] = (0, 1, 2)
     name: str = ""
     priority: float = 1.0
+    moves: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "target", np.asarray(self.target, dtype=float).reshape(3))
@@ -76,19 +80,22 @@ class PointConstraint:
 
 
 def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] = (0, 1, 2), name: str = "",
-        priority: float = 1.0) -> PointConstraint:
+        priority: float = 1.0, moves: tuple[str, ...] = ()) -> PointConstraint:
     """A joint or End Site (``"JOINT:end"``) at ``target`` (3,) at ``frame``."""
-    return PointConstraint((point,), (1.0,), int(frame), np.asarray(target, dtype=float), axes, name or f"{point}@{frame}", priority)
+    return PointConstraint((point,), (1.0,), int(frame), np.asarray(target, dtype=float), axes, name or f"{point}@{frame}", priority,
+                           tuple(moves))
 
 
-def midpoint(a: str, b: str, frame: int, target: Sequence[float], name: str = "") -> PointConstraint:
+def midpoint(a: str, b: str, frame: int, target: Sequence[float], name: str = "", moves: tuple[str, ...] = ()) -> PointConstraint:
     """The midpoint of two body points at ``target`` at ``frame``."""
-    return PointConstraint((a, b), (0.5, 0.5), int(frame), np.asarray(target, dtype=float), (0, 1, 2), name or f"mid({a},{b})@{frame}")
+    return PointConstraint((a, b), (0.5, 0.5), int(frame), np.asarray(target, dtype=float), (0, 1, 2), name or f"mid({a},{b})@{frame}",
+                           1.0, tuple(moves))
 
 
-def offset(a: str, b: str, frame: int, vector: Sequence[float], name: str = "") -> PointConstraint:
+def offset(a: str, b: str, frame: int, vector: Sequence[float], name: str = "", moves: tuple[str, ...] = ()) -> PointConstraint:
     """p_a − p_b = ``vector`` at ``frame``: one body point held at an offset from another."""
-    return PointConstraint((a, b), (1.0, -1.0), int(frame), np.asarray(vector, dtype=float), (0, 1, 2), name or f"{a}-{b}@{frame}")
+    return PointConstraint((a, b), (1.0, -1.0), int(frame), np.asarray(vector, dtype=float), (0, 1, 2), name or f"{a}-{b}@{frame}",
+                           1.0, tuple(moves))
 
 
 def point_row(skel: Skeleton, point: str) -> int:
@@ -96,6 +103,29 @@ def point_row(skel: Skeleton, point: str) -> int:
     if point.endswith(END):
         return skel.n_joints + skel.end_site(point[: -len(END)])
     return skel.index(point)
+
+
+def point_ancestors(skel: Skeleton, point: str) -> list[int]:
+    """The joints whose rotation moves a body point: the chain above it (a joint's own rotation does not move it)."""
+    r = point_row(skel, point)
+    j = skel.end_parents[r - skel.n_joints] if r >= skel.n_joints else skel.parents[r]
+    out = []
+    while j >= 0:
+        out.append(j)
+        j = skel.parents[j]
+    return out
+
+
+def joint_dims(skel: Skeleton, joints: Sequence[int]) -> np.ndarray:
+    """(D,) mask of the static values of ``joints``: three rotation values each, and for the root its position too
+    (the static vector is [3 rotation values per joint | root position])."""
+    D = 3 * skel.n_joints + 3
+    mask = np.zeros(D, dtype=bool)
+    for j in joints:
+        mask[3 * j : 3 * j + 3] = True
+        if skel.parents[j] < 0:
+            mask[D - 3 :] = True
+    return mask
 
 
 # ----------------------------------------------------------------------------------------- kinematics
@@ -225,11 +255,8 @@ class Kinematics:
         sk = self.representation.skeleton
         rows = np.array([point_row(sk, p) for p in self.points], dtype=int)
         anc = np.zeros((len(rows), sk.n_joints), dtype=bool)
-        for i, r in enumerate(rows):
-            j = sk.end_parents[r - sk.n_joints] if r >= sk.n_joints else sk.parents[r]  # a joint's own rotation does not move it
-            while j >= 0:
-                anc[i, j] = True
-                j = sk.parents[j]
+        for i, p in enumerate(self.points):
+            anc[i, point_ancestors(sk, p)] = True
         object.__setattr__(self, "rows", rows)
         object.__setattr__(self, "ancestors", anc)
 
@@ -336,22 +363,30 @@ class ConstrainedResult:
 
 
 class _Problem:
-    """The constraint rows g(x) and J for point constraints plus bound pins, for ``solve_constrained``."""
+    """The constraint rows g(x) and J for point constraints plus bound pins, for ``solve_constrained``; J's columns are
+    those of the ``movable`` static values only (the others are held)."""
 
-    def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], T: int) -> None:
+    def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], T: int,
+                 movable: np.ndarray | None = None) -> None:
         for c in constraints:
             if not 0 <= c.frame < T:
                 raise MrhmmError(f"constraint {c.label}: frame {c.frame} is outside the motion's 0 .. {T - 1}")
         self.constraints = list(constraints)
+        self.movable = np.ones(representation.dim, dtype=bool) if movable is None else movable  # (D,) what the solve may change
         names = sorted({p for c in constraints for p in c.points})
         self.kin = Kinematics(representation, tuple(names))
         self.frames = np.array(sorted({c.frame for c in constraints}), dtype=int)
         fidx = {f: i for i, f in enumerate(self.frames)}
         pidx = {p: i for i, p in enumerate(names)}
         rows = []  # (frame index, point indices, weights, axis, target)
+        kinds: dict = {}
+        row_kind = []  # each row's kind of constraint: the same points, weights and moves (``_split`` eliminates by kind)
         for c in constraints:
+            kind = kinds.setdefault((c.points, c.weights, c.moves), len(kinds))
             for ax in c.axes:
                 rows.append((fidx[c.frame], [pidx[p] for p in c.points], [c.priority * w for w in c.weights], ax, c.priority * c.target[ax]))
+                row_kind.append(kind)
+        self.row_kind = np.array(row_kind, dtype=int)
         self.row_frame = np.array([self.frames[r[0]] for r in rows], dtype=int)
         self.n = len(rows)
         # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
@@ -377,7 +412,7 @@ class _Problem:
         if self.n:
             p, jac = self.kin.jacobian(x[self.frames])
             g = np.einsum("ik,ik->i", p.ravel()[self.idx], self.w) - self.target
-            J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w)
+            J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w) * self.movable
         else:
             g, J = np.zeros(0), np.zeros((0, D))
         nb = len(self.bounds_t)
@@ -385,6 +420,10 @@ class _Problem:
         Jb[np.arange(nb), self.bounds_d] = BOUND_WEIGHT
         return (np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)]), np.concatenate([J, Jb]),
                 np.concatenate([self.row_frame, self.bounds_t]))
+
+    def kinds(self) -> np.ndarray:
+        """(m,) the kind of each of ``linearise``'s rows; −1 for a bound's."""
+        return np.concatenate([self.row_kind, np.full(len(self.bounds_t), -1)])
 
     def remaining(self, x: np.ndarray) -> np.ndarray:
         """Each point constraint's remaining distance |Σ w p − target| over its axes."""
@@ -412,10 +451,11 @@ def _one_blas_thread():
 class _Linearised:
     """One linearisation of the constraints at x_k: rows J (m, A) on the active dimensions ``dims``, their frames'
     columns of P⁻¹ and the Cholesky factor of J P⁻¹ Jᵀ; ``solve`` gives the linearised problem's solution
-    x_u + P⁻¹ Jᵀ (J P⁻¹ Jᵀ + εI)⁻¹ (J x_k − g − J x_u) for any (x_k, g), so that later iterations can reuse it."""
+    x_u + P⁻¹ Jᵀ (J P⁻¹ Jᵀ + εI)⁻¹ (J x_k − g − J x_u) for any (x_k, g), so that later iterations can reuse it. x_u is
+    ``base`` (MLPG's solution by default; in a later group's solve, an earlier group's values where this one holds them)."""
 
-    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict) -> None:
-        self.F = F
+    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict, base: np.ndarray | None = None) -> None:
+        self.F, self.base = F, F.x if base is None else base
         m = len(J)
         self.dims = np.flatnonzero(np.any(J != 0, axis=0))
         uniq, col = np.unique(frames, return_inverse=True)
@@ -424,23 +464,31 @@ class _Linearised:
             cache["key"], cache["G"] = key, F.inverse_columns(uniq, self.dims)
         self.G, self.col, self.frames = cache["G"], col.astype(np.int64), frames
         self.J = np.ascontiguousarray(J[:, self.dims])
-        S = np.empty((m, m))
-        _schur(self.J, self.col, uniq.astype(np.int64), self.G, S)
-        S[np.diag_indices(m)] *= 1.0 + 1e-10  # a ridge relative to each row's own scale, for dependent rows
-        S[np.diag_indices(m)] += 1e-300
-        with _one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
-            self.cho = cho_factor(S, check_finite=False)
+        self.S = np.empty((m, m))  # J P⁻¹ Jᵀ
+        _schur(self.J, self.col, uniq.astype(np.int64), self.G, self.S)
         self.n_frames = len(uniq)
+        self.cho = _cholesky(self.S)
+
+    def correct(self, out: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """out + P⁻¹ Jᵀ λ (on ``dims``), in place."""
+        q = np.zeros((self.n_frames, len(self.dims)))
+        np.add.at(q, self.col, self.J * lam[:, None])
+        out[:, self.dims] += np.einsum("tak,ak->tk", self.G, q)
+        return out
 
     def solve(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
-        xu, f, dims = self.F.x, self.frames, self.dims
+        xu, f, dims = self.base, self.frames, self.dims
         rhs = np.einsum("ik,ik->i", self.J, x[f][:, dims] - xu[f][:, dims]) - g
-        lam = cho_solve(self.cho, rhs, check_finite=False)
-        q = np.zeros((self.n_frames, len(dims)))
-        np.add.at(q, self.col, self.J * lam[:, None])
-        out = xu.copy()
-        out[:, dims] += np.einsum("tak,ak->tk", self.G, q)
-        return out
+        return self.correct(xu.copy(), cho_solve(self.cho, rhs, check_finite=False))
+
+
+def _cholesky(S: np.ndarray):
+    """cho_factor of S (m, m) with a ridge of 10⁻¹⁰ of each diagonal entry (its row's own scale), for dependent rows."""
+    S = S.copy()
+    S[np.diag_indices(len(S))] *= 1.0 + 1e-10
+    S[np.diag_indices(len(S))] += 1e-300
+    with _one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
+        return cho_factor(S, check_finite=False)
 
 
 def _limit(step: np.ndarray, rot: np.ndarray, max_turn: float) -> np.ndarray:
@@ -457,10 +505,248 @@ def _error(g: np.ndarray) -> float:
     return float(np.abs(g).max()) if g.size and np.all(np.isfinite(g)) else (0.0 if not g.size else np.inf)
 
 
+@njit(cache=True)
+def _reduced_banded(Z, k, off, p0, p1, p2, ab):
+    """Zᵀ P Z in LAPACK's lower banded form: ab[r − c, c] = H[r, c] for r ≥ c, where frame t's unknowns are off[t] …
+    off[t] + k[t] − 1 and the block (t, t − o) is Σ_d Z[t, d, i] P_d[t, t − o] Z[t − o, d, j] (o = 0, 1, 2; P's bands
+    p0 = P[t, t], p1 = P[t, t − 1], p2 = P[t, t − 2], each (T, n)). Z: (T, n, n), columns beyond k[t] unused."""
+    T, n = p0.shape
+    for t in range(T):
+        for o in range(3):
+            s = t - o
+            if s < 0:
+                break
+            band = p0 if o == 0 else (p1 if o == 1 else p2)
+            for i in range(k[t]):
+                r = off[t] + i
+                for jj in range(k[s] if o else i + 1):
+                    acc = 0.0
+                    for d in range(n):
+                        acc += Z[t, d, i] * band[t, d] * Z[s, d, jj]
+                    ab[r - off[s] - jj, off[s] + jj] = acc
+
+
+@njit(cache=True)
+def _forward_banded(cb, W, start):
+    """L W = R in place (W holds R on entry) for L lower triangular in LAPACK's banded form (cb[r − c, c] = L[r, c]),
+    column by column of L; W's columns sorted by ``start``, the first row at which each is nonzero, so that rows before
+    a column's start are skipped (a hand's row at frame t has no reduced unknowns before frame t)."""
+    u1, N = cb.shape
+    m = W.shape[1]
+    a = 0
+    for c in range(N):
+        while a < m and start[a] <= c:
+            a += 1
+        piv = cb[0, c]
+        for j in range(a):
+            W[c, j] /= piv
+        for q in range(1, min(u1 - 1, N - 1 - c) + 1):
+            lq = cb[q, c]
+            if lq != 0.0:
+                for j in range(a):
+                    W[c + q, j] -= lq * W[c, j]
+
+
+class _Eliminated:
+    """One linearisation solved with some of its rows (``elim``) eliminated frame by frame — the null-space method, for
+    many rows on few dimensions, such as planted feet (two or three rows at every frame, on the root and the legs) —
+    and the others (the hands') by Lagrange multipliers on top. Exact: the same solution as ``_Linearised``'s.
+
+    In y = x − x_u the linearised problem is: minimise ½ yᵀ P y subject to A y = a (the eliminated rows, on the n
+    dimensions ``dims``) and C y = c (the others). Each row lives at one frame. Per frame A_t = U S Vᵀ (an SVD; singular
+    values below 10⁻¹⁰ of the largest count as zero, so repeated or contradictory rows are met in the least-squares
+    sense): the y_t meeting it are y_t = A_t⁺ a_t + Z_t z_t, A_t⁺ = V_r S_r⁻¹ U_rᵀ and Z_t the other n − r_t columns of
+    V (Z_t = I at frames without such rows). With H = Zᵀ P Z — positive definite and block-pentadiagonal, since P
+    couples frame t with t ± 1 and t ± 2 one dimension at a time: a banded Cholesky factorisation, O(T n³) where
+    J P⁻¹ Jᵀ over all m rows costs O(m³) — and M = Z H⁻¹ Zᵀ on ``dims`` (P⁻¹ on the others):
+        y_A = y⁰ − M P y⁰,  y⁰_t = A_t⁺ a_t     (the most likely y meeting A y = a),
+        y   = y_A + M Cᵀ λ,  (C M Cᵀ) λ = c − C y_A.
+    P's bands come from MLPG's factors P_d = L Δ Lᵀ: P[t, t] = δ_t + l1_t² δ_{t−1} + l2_t² δ_{t−2},
+    P[t, t−1] = l1_t δ_{t−1} + l2_t l1_{t−1} δ_{t−2}, P[t, t−2] = l2_t δ_{t−2}. ``solve`` has ``_Linearised.solve``'s meaning."""
+
+    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, base: np.ndarray, elim: np.ndarray, cache: dict) -> None:
+        T = F.x.shape[0]
+        self.base, self.frames, self.elim = base, frames, elim
+        A, fa = J[elim], frames[elim]
+        self.dims = dims = np.flatnonzero(np.any(A != 0, axis=0))
+        n = len(dims)
+        self.A = np.ascontiguousarray(A[:, dims])
+        order = np.argsort(fa, kind="stable")
+        uniq, first, counts = np.unique(fa[order], return_index=True, return_counts=True)
+        self.order, self.uniq = order, uniq
+        self.cidx, self.slot = np.repeat(np.arange(len(uniq)), counts), np.arange(len(order)) - np.repeat(first, counts)
+        At = np.zeros((len(uniq), counts.max(), n))
+        At[self.cidx, self.slot] = self.A[order]
+        U, sv, Vt = np.linalg.svd(At)
+        q = sv.shape[1]
+        used = sv > 1e-10 * sv[:, :1]
+        inv = np.where(used, 1.0 / np.where(used, sv, 1.0), 0.0)
+        self.pinv = np.einsum("ckn,ck,cmk->cnm", Vt[:, :q], inv, U[:, :, :q])  # (frames, n, rows) V_r S_r⁻¹ U_rᵀ
+        rank = used.sum(axis=1)
+        k = np.full(T, n, dtype=np.int64)
+        k[uniq] = n - rank
+        Z = np.zeros((T, n, n))
+        Z[:] = np.eye(n)
+        V = np.transpose(Vt, (0, 2, 1))
+        for c, t in enumerate(uniq):  # Z_t: the null space's columns of V first
+            Z[t, :, : k[t]] = V[c, :, rank[c]:]
+            Z[t, :, k[t]:] = 0.0
+        self.Z, self.k = Z, k
+        self.off = off = np.concatenate([[0], np.cumsum(k)[:-1]]).astype(np.int64)
+        self.used = (np.arange(n)[None, :] < k[:, None]).ravel()  # (T·n,) the reduced unknowns among n a frame
+        dl = 1.0 / F.dinv[:T, dims]
+        l1, l2 = F.l1[:T, dims], F.l2[:T, dims]
+        d1, d2, l1p = np.zeros_like(dl), np.zeros_like(dl), np.zeros_like(dl)
+        d1[1:], d2[2:], l1p[1:] = dl[:-1], dl[:-2], l1[:-1]
+        self.bands = (dl + l1**2 * d1 + l2**2 * d2, l1 * d1 + l2 * l1p * d2, l2 * d2)  # P[t, t], P[t, t−1], P[t, t−2]
+        kk = np.concatenate([[0, 0], k])
+        u = int((kk[2:] + kk[1:-1] + kk[:-2]).max()) - 1
+        ab = np.zeros((u + 1, int(k.sum())))
+        _reduced_banded(Z, k, off, *self.bands, ab)
+        with _one_blas_thread():
+            self.chol = cholesky_banded(ab, lower=True, check_finite=False)
+        self.lagrange = None
+        if np.all(elim):
+            return
+        C, fc = J[~elim], frames[~elim]
+        CE = C[:, dims]
+        other = np.ones(J.shape[1], dtype=bool)
+        other[dims] = False
+        CO = np.where(other, C, 0.0)
+        lag = _Linearised(F, CO, fc, cache, base) if np.any(CO != 0) else None
+        S = np.zeros((len(C), len(C))) if lag is None else lag.S
+        R = np.zeros((T * n, len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
+        R[(fc * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE, Z[fc])
+        R = R[self.used]
+        start = off[fc]
+        order = np.argsort(start, kind="stable")
+        W = np.ascontiguousarray(R[:, order])
+        _forward_banded(self.chol, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
+        with _one_blas_thread():
+            SE = np.empty_like(S)
+            SE[np.ix_(order, order)] = W.T @ W
+        self.lagrange = (C, CE, fc, lag, _cholesky(S + SE))
+
+    def _zt(self, v: np.ndarray) -> np.ndarray:
+        """Zᵀ v per frame for v (…, T, n): the reduced unknowns (N, …)."""
+        zt = np.einsum("tdi,...td->ti...", self.Z, v)
+        return zt.reshape((-1,) + zt.shape[2:])[self.used]
+
+    def _m(self, v: np.ndarray) -> np.ndarray:
+        """M v = Z H⁻¹ Zᵀ v for v (T, n)."""
+        z = np.zeros(self.used.shape)
+        z[self.used] = cho_solve_banded((self.chol, True), self._zt(v), check_finite=False)
+        return np.einsum("tdi,ti->td", self.Z, z.reshape(len(self.Z), -1))
+
+    def solve(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        T, n = len(self.Z), len(self.dims)
+        base, f, dims = self.base, self.frames, self.dims
+        fa = f[self.elim]
+        a = np.einsum("ik,ik->i", self.A, x[fa][:, dims] - base[fa][:, dims]) - g[self.elim]
+        af = np.zeros(self.pinv.shape[::2])
+        af[self.cidx, self.slot] = a[self.order]
+        y0 = np.zeros((T, n))
+        y0[self.uniq] = np.einsum("cnm,cm->cn", self.pinv, af)
+        p0, p1, p2 = self.bands
+        py = p0 * y0
+        py[1:] += p1[1:] * y0[:-1]
+        py[:-1] += p1[1:] * y0[1:]
+        py[2:] += p2[2:] * y0[:-2]
+        py[:-2] += p2[2:] * y0[2:]
+        y = y0 - self._m(py)
+        out = base.copy()
+        if self.lagrange is not None:
+            C, CE, fc, lag, cho = self.lagrange
+            c = np.einsum("id,id->i", C, x[fc] - base[fc]) - g[~self.elim]
+            lam = cho_solve(cho, c - np.einsum("id,id->i", CE, y[fc]), check_finite=False)
+            v = np.zeros((T, n))
+            np.add.at(v, fc, CE * lam[:, None])
+            y += self._m(v)
+            if lag is not None:
+                out = lag.correct(out, lam)
+        out[:, dims] += y
+        return out
+
+
+def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
+    """Which rows ``_Eliminated`` eliminates frame by frame: the kinds of constraint (kinds (m,), −1 for a bound's row)
+    whose elimination the cost model says is cheapest — about 9 T n³ for the n dimensions eliminated, m_L³/3 + 12 m_L²
+    for the m_L rows left to Lagrange multipliers, and 12 T n² m_L for their columns of M. A bound's row goes with the
+    eliminated rows if its dimension is among theirs. No row eliminated: ``_Linearised`` alone."""
+    m = len(J)
+    nz = J != 0
+    ids = [int(q) for q in np.unique(kinds[kinds >= 0])]
+    dims = {q: np.any(nz[kinds == q], axis=0) for q in ids}
+    bdim = np.argmax(nz, axis=1)
+    if len(ids) <= 10:
+        subsets = [[q for b, q in enumerate(ids) if mask >> b & 1] for mask in range(1 << len(ids))]
+    else:  # many kinds: the kinds with the most rows, as many as pay
+        by = sorted(ids, key=lambda q: -int(np.sum(kinds == q)))
+        subsets = [by[:i] for i in range(len(by) + 1)]
+    best, choice = np.inf, np.zeros(m, dtype=bool)
+    for sub in subsets:
+        dE = np.any([dims[q] for q in sub], axis=0) if sub else np.zeros(J.shape[1], dtype=bool)
+        elim = np.isin(kinds, sub) | ((kinds < 0) & dE[bdim]) if sub else np.zeros(m, dtype=bool)
+        n, mL = int(dE.sum()), int(m - elim.sum())
+        cost = 9.0 * T * n**3 + mL**3 / 3 + 12.0 * mL**2 + 12.0 * T * n * n * mL * (n > 0)
+        if cost < best:
+            best, choice = cost, elim
+    return choice
+
+
+def _linearisation(F: Factored, J: np.ndarray, frames: np.ndarray, kinds: np.ndarray, base: np.ndarray, cache: dict, method: str):
+    """The linearisation's exact solver: rows eliminated frame by frame where the cost model (``_split``) says it pays,
+    the others by Lagrange multipliers; ``method`` "lagrange" eliminates none, "nullspace" all."""
+    if method == "auto":
+        elim = _split(J, kinds, len(F.x))
+    elif method in ("lagrange", "nullspace"):
+        elim = np.full(len(J), method == "nullspace")
+    else:
+        raise MrhmmError(f"method must be 'auto', 'lagrange' or 'nullspace', got {method!r}")
+    if not elim.any():
+        return _Linearised(F, J, frames, cache, base)
+    return _Eliminated(F, J, frames, base, elim, cache)
+
+
+def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) -> list[tuple[list[int], np.ndarray]]:
+    """The constraints split into problems that can be solved one after another: (indices, movable mask (D,)) each.
+
+    A constraint may move the static values of its ``moves`` (``joint_dims``; by default every joint above its points and
+    the root's position) and depends on those of every joint above its points and the root's position. Constraints
+    whose movable values overlap are one problem; a problem comes after every problem whose movable values it depends
+    on (then no later solve disturbs an earlier one's constraints), and problems that depend on each other are merged.
+    Constraints on disjoint parts of the body are thus solved separately, each its own exact problem."""
+    kinds: dict = {}  # (points, moves) → constraint indices: a task has few kinds and many frames of each
+    for i, c in enumerate(constraints):
+        kinds.setdefault((c.points, c.moves), []).append(i)
+    groups = []  # [indices, movable, depends]
+    for (points, moves), idx in kinds.items():
+        anc = sorted({j for p in points for j in point_ancestors(skel, p)})
+        dep = joint_dims(skel, anc)
+        dep[-3:] = True
+        mov = joint_dims(skel, [skel.index(j) for j in moves]) if moves else dep
+        hit = [g for g in groups if (g[1] & mov).any()]
+        for g in hit:
+            idx, mov, dep = idx + g[0], mov | g[1], dep | g[2]
+        groups = [g for g in groups if not any(g is h for h in hit)] + [[idx, mov, dep]]
+    while True:  # order: a group after those whose movable values it depends on; a cycle is merged into one group
+        done: list = []
+        rest = list(groups)
+        while rest:
+            free = [g for g in rest if not any((g[2] & h[1]).any() for h in rest if h is not g)]
+            if not free:
+                break
+            done += free
+            rest = [g for g in rest if not any(g is f for f in free)]
+        if not rest:
+            return [(sorted(g[0]), g[1]) for g in done]
+        groups = done + [[[k for g in rest for k in g[0]], np.any([g[1] for g in rest], axis=0), np.any([g[2] for g in rest], axis=0)]]
+
+
 def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
                       constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                       iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
-                      max_turn: float = 30.0) -> ConstrainedResult:
+                      max_turn: float = 30.0, method: str = "auto") -> ConstrainedResult:
     """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
 
     Parameters
@@ -470,7 +756,8 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     representation : Representation
         How a static vector becomes a pose (forward kinematics of the constrained points).
     constraints : sequence of PointConstraint
-        Empty: the result is ``mlpg(means, variances)`` exactly.
+        Empty: the result is ``mlpg(means, variances)`` exactly. Split by ``constraint_groups`` into problems on
+        disjoint static values, solved in turn (the catch's feet by the root and legs, then its hands by the upper body).
     lower, upper : (D,) arrays, optional
         Bounds on the static values (the training range; the rotations only, not the root's position); a value MLPG itself
         puts outside may stay where MLPG put it. Kept by an active set: a value pushed past its bound is pinned there
@@ -479,17 +766,49 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     iterations, tolerance : Gauss–Newton iterations at most, and the largest |g| (length unit) at which it stops.
     warn_distance : a constraint left further than this (length unit) gets a warning.
     max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
+    method : how each linearisation is solved: "auto" (the cheaper), "lagrange" (J P⁻¹ Jᵀ) or "nullspace" (``_NullSpace``).
     """
     F = mlpg_factored(means, variances)
     xu = F.x
     if not constraints:
         return ConstrainedResult(xu.copy(), xu, np.zeros(0), 0, 0, ())
     T, D = xu.shape
-    prob = _Problem(representation, constraints, T)
+    for c in constraints:
+        if not 0 <= c.frame < T:
+            raise MrhmmError(f"constraint {c.label}: frame {c.frame} is outside the motion's 0 .. {T - 1}")
     lo = None if lower is None else np.minimum(np.asarray(lower, dtype=float)[None], xu)
     hi = None if upper is None else np.maximum(np.asarray(upper, dtype=float)[None], xu)
-    rot = np.arange(D) < D - 3
     x = xu.copy()
+    remaining = np.zeros(len(constraints))
+    total = bounded = 0
+    problems = []
+    for idx, movable in constraint_groups(representation.skeleton, constraints):
+        prob = _Problem(representation, [constraints[i] for i in idx], T, movable)
+        x, steps = _solve_group(F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
+        total += steps
+        bounded += len(prob.bounds_t)
+        problems.append((idx, prob))
+    if lo is not None or hi is not None:  # what the rounds left outside (only where constraints conflict): clipped
+        rot = np.arange(D) < D - 3
+        x[:, rot] = np.clip(x, lo if lo is not None else -np.inf, hi if hi is not None else np.inf)[:, rot]
+    for idx, prob in problems:
+        remaining[idx] = prob.remaining(x)
+    unmet = sorted(((r, c.label) for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
+    warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
+                     for r, label in unmet[:3])
+    if len(unmet) > 3:
+        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} length units remain)",)
+    return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
+
+
+def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None, iterations: int,
+                 tolerance: float, max_turn: float, method: str) -> tuple[np.ndarray, int]:
+    """Gauss–Newton with step control and the bounds' active set for one group of constraints (``prob``), from x,
+    changing only ``prob.movable``; returns the trajectory and the iterations taken."""
+    D = x.shape[1]
+    rot = np.arange(D) < D - 3
+    base = x.copy()
+    base[:, prob.movable] = F.x[:, prob.movable]  # the linearised solves' x_u: MLPG's on the movable values, x's elsewhere
     cache: dict = {}
     total = 0
     for _ in range(3):  # active-set rounds for the bounds
@@ -508,7 +827,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
                     found = cand, gc
             if found is None:
                 _, J, frames = prob.linearise(x)
-                lin = _Linearised(F, J, frames, cache)
+                lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method)
                 step = _limit(lin.solve(x, g) - x, rot, max_turn)
                 for _ in range(8):  # halve the step until it reduces the constraint error
                     gc = prob.residual(x + step)
@@ -521,9 +840,9 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             x, g = found
         if lo is None and hi is None:
             break
-        below = (x < lo - 1e-6) if lo is not None else np.zeros_like(x, dtype=bool)
-        above = (x > hi + 1e-6) if hi is not None else np.zeros_like(x, dtype=bool)
-        below[:, ~rot] = above[:, ~rot] = False  # the root's position is not bounded (a task pins the feet instead)
+        free = prob.movable & rot  # the root's position is not bounded (a task pins the feet instead)
+        below = (x < lo - 1e-6) & free if lo is not None else np.zeros_like(x, dtype=bool)
+        above = (x > hi + 1e-6) & free if hi is not None else np.zeros_like(x, dtype=bool)
         if not (below.any() or above.any()):
             break
         t, d = np.nonzero(below | above)
@@ -531,15 +850,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         prob.bounds_t = np.concatenate([prob.bounds_t, t])
         prob.bounds_d = np.concatenate([prob.bounds_d, d])
         prob.bounds_v = np.concatenate([prob.bounds_v, value])
-    if lo is not None or hi is not None:  # what the rounds left outside (only where constraints conflict): clipped
-        x[:, rot] = np.clip(x, lo if lo is not None else -np.inf, hi if hi is not None else np.inf)[:, rot]
-    remaining = prob.remaining(x)
-    unmet = sorted(((r, c.label) for c, r in zip(prob.constraints, remaining) if r > warn_distance), reverse=True)
-    warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
-                     for r, label in unmet[:3])
-    if len(unmet) > 3:
-        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} length units remain)",)
-    return ConstrainedResult(x, xu, remaining, total, len(prob.bounds_t), warnings)
+    return x, total
 
 
 ConstraintSource = Sequence[PointConstraint] | Callable[..., Sequence[PointConstraint]]
