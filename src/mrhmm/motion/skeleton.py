@@ -102,19 +102,39 @@ def euler_to_matrix(angles: np.ndarray, order: str) -> np.ndarray:
 
 
 def local_transforms(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-joint local rotations (F, J, 3, 3) and translations (F, J, 3) from channel values (F, C)."""
+    """Per-joint local rotations (F, J, 3, 3) and translations (F, J, 3) from channel values (F, C); the joints that
+    share a rotation order are turned into matrices together (one ``euler_to_matrix`` call per order)."""
     n_frames = values.shape[0]
-    starts = skel.channel_starts
     rot = np.empty((n_frames, skel.n_joints, 3, 3))
     trans = np.broadcast_to(skel.offsets, (n_frames, skel.n_joints, 3)).copy()
-    for j, chans in enumerate(skel.channels):
-        block = values[:, starts[j] : starts[j + 1]]
-        r_idx = [k for k, c in enumerate(chans) if c in ROTATIONS]
-        rot[:, j] = euler_to_matrix(block[:, r_idx], skel.rotation_order(j))
-        for k, c in enumerate(chans):
-            if c in POSITIONS:
-                trans[:, j, AXIS[c[0]]] = block[:, k]
+    rotations, positions = _channel_layout(skel)
+    for order, (joints, cols) in rotations.items():
+        rot[:, joints] = euler_to_matrix(values[:, cols], order)
+    for j, axis, col in positions:
+        trans[:, j, axis] = values[:, col]
     return rot, trans
+
+
+_LAYOUTS: dict = {}
+
+
+def _channel_layout(skel: Skeleton) -> tuple[dict, list]:
+    """{rotation order: (joints (n,), their rotation channels' columns (n, len(order)))} and [(joint, axis, column)]
+    of the position channels; cached by the channels' layout."""
+    key = skel.channels
+    if key not in _LAYOUTS:
+        starts = skel.channel_starts
+        rotations: dict = {}
+        positions = []
+        for j, chans in enumerate(skel.channels):
+            cols = [starts[j] + k for k, c in enumerate(chans) if c in ROTATIONS]
+            rotations.setdefault(skel.rotation_order(j), ([], []))
+            rotations[skel.rotation_order(j)][0].append(j)
+            rotations[skel.rotation_order(j)][1].append(cols)
+            positions += [(j, AXIS[c[0]], starts[j] + k) for k, c in enumerate(chans) if c in POSITIONS]
+        _LAYOUTS[key] = ({o: (np.array(js), np.array(cs, dtype=int).reshape(len(js), len(o))) for o, (js, cs) in rotations.items()},
+                         positions)
+    return _LAYOUTS[key]
 
 
 def forward_kinematics(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
