@@ -24,6 +24,7 @@ outside after three rounds, which happens only where the constraints cannot all 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -35,7 +36,7 @@ from scipy.spatial.transform import Rotation
 from ..errors import MrhmmError
 from ..motion.features import Representation
 from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
-from .mlpg import Factored, mlpg_factored
+from .mlpg import _FAST, Factored, mlpg_factored
 
 END = ":end"  # "LeftHand:end" is the End Site below LeftHand
 BOUND_WEIGHT = 1000.0  # a bound's row counts this much more than a constraint's where they cannot all be met
@@ -67,11 +68,11 @@ class PointConstraint:
         object.__setattr__(self, "target", np.asarray(self.target, dtype=float).reshape(3))
         if len(self.points) != len(self.weights) or not self.points:
             raise MrhmmError(f"constraint {self.label}: needs one weight per point, got {len(self.points)} points, {len(self.weights)} weights")
-        if not np.all(np.isfinite(self.target)):
+        if not all(map(math.isfinite, self.target.tolist())):  # math, not numpy: a task builds hundreds of these
             raise MrhmmError(f"constraint {self.label}: target {self.target.tolist()} is not finite")
         if not self.axes or any(a not in (0, 1, 2) for a in self.axes):
             raise MrhmmError(f"constraint {self.label}: axes must be among 0, 1, 2, got {self.axes}")
-        if not (np.isfinite(self.priority) and self.priority > 0):
+        if not (math.isfinite(self.priority) and self.priority > 0):
             raise MrhmmError(f"constraint {self.label}: priority must be a positive number, got {self.priority}")
 
     @property
@@ -387,6 +388,7 @@ class _Problem:
                 rows.append((fidx[c.frame], [pidx[p] for p in c.points], [c.priority * w for w in c.weights], ax, c.priority * c.target[ax]))
                 row_kind.append(kind)
         self.row_kind = np.array(row_kind, dtype=int)
+        self.row_scale = np.array([c.priority for c in constraints for _ in c.axes])
         self.row_frame = np.array([self.frames[r[0]] for r in rows], dtype=int)
         self.n = len(rows)
         # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
@@ -420,6 +422,10 @@ class _Problem:
         Jb[np.arange(nb), self.bounds_d] = BOUND_WEIGHT
         return (np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)]), np.concatenate([J, Jb]),
                 np.concatenate([self.row_frame, self.bounds_t]))
+
+    def scales(self) -> np.ndarray:
+        """(m,) what each of ``residual``'s rows is scaled by: its constraint's priority, or a bound's weight."""
+        return np.concatenate([self.row_scale, np.full(len(self.bounds_t), BOUND_WEIGHT)])
 
     def kinds(self) -> np.ndarray:
         """(m,) the kind of each of ``linearise``'s rows; −1 for a bound's."""
@@ -455,7 +461,7 @@ class _Linearised:
     ``base`` (MLPG's solution by default; in a later group's solve, an earlier group's values where this one holds them)."""
 
     def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict, base: np.ndarray | None = None) -> None:
-        self.F, self.base = F, F.x if base is None else base
+        self.F, self.base, self.J_all, self.cache = F, F.x if base is None else base, J, cache
         m = len(J)
         self.dims = np.flatnonzero(np.any(J != 0, axis=0))
         uniq, col = np.unique(frames, return_inverse=True)
@@ -468,6 +474,10 @@ class _Linearised:
         _schur(self.J, self.col, uniq.astype(np.int64), self.G, self.S)
         self.n_frames = len(uniq)
         self.cho = _cholesky(self.S)
+
+    def extended(self, rows: np.ndarray, frames: np.ndarray) -> _Linearised:
+        """This linearisation with further rows (m', D) at ``frames`` (m',): the bounds an active-set round adds."""
+        return _Linearised(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.cache, self.base)
 
     def correct(self, out: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """out + P⁻¹ Jᵀ λ (on ``dims``), in place."""
@@ -506,11 +516,38 @@ def _error(g: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def _reduced_banded(Z, k, off, p0, p1, p2, ab):
+def _frame_nullspaces(At, counts, frames, pinv, Zt, k):
+    """Per frame c with rows A = At[c, :counts[c]] (m, n): A = U S Vᵀ (an SVD; singular values below 10⁻¹⁰ of the
+    largest count as zero, rank r); pinv[c, :, :m] = V_r S_r⁻¹ U_rᵀ, and for t = frames[c] the null space's basis
+    vectors Zt[t, i] = V[:, r + i] (i < n − r; later rows zero) and k[t] = n − r. Other frames keep Zt and k as given."""
+    n = At.shape[2]
+    for c in range(len(frames)):
+        m = counts[c]
+        U, sv, Vt = np.linalg.svd(np.ascontiguousarray(At[c, :m]))
+        r = 0
+        while r < len(sv) and sv[r] > 1e-10 * sv[0]:
+            r += 1
+        for a in range(n):
+            for b in range(m):
+                acc = 0.0
+                for q in range(r):
+                    acc += Vt[q, a] * U[b, q] / sv[q]
+                pinv[c, a, b] = acc
+        t = frames[c]
+        k[t] = n - r
+        for i in range(n):
+            for d in range(n):
+                Zt[t, i, d] = Vt[r + i, d] if i < n - r else 0.0
+
+
+@njit(cache=True, fastmath=_FAST)
+def _reduced_banded(Zt, k, off, p0, p1, p2, ab):
     """Zᵀ P Z in LAPACK's lower banded form: ab[r − c, c] = H[r, c] for r ≥ c, where frame t's unknowns are off[t] …
-    off[t] + k[t] − 1 and the block (t, t − o) is Σ_d Z[t, d, i] P_d[t, t − o] Z[t − o, d, j] (o = 0, 1, 2; P's bands
-    p0 = P[t, t], p1 = P[t, t − 1], p2 = P[t, t − 2], each (T, n)). Z: (T, n, n), columns beyond k[t] unused."""
+    off[t] + k[t] − 1 and the block (t, t − o) is Σ_d Zt[t, i, d] P_d[t, t − o] Zt[t − o, j, d] (o = 0, 1, 2; P's bands
+    p0 = P[t, t], p1 = P[t, t − 1], p2 = P[t, t − 2], each (T, n)). Zt: (T, n, n), frame t's basis vectors in its
+    first k[t] rows."""
     T, n = p0.shape
+    zb = np.empty(n)
     for t in range(T):
         for o in range(3):
             s = t - o
@@ -519,10 +556,12 @@ def _reduced_banded(Z, k, off, p0, p1, p2, ab):
             band = p0 if o == 0 else (p1 if o == 1 else p2)
             for i in range(k[t]):
                 r = off[t] + i
+                for d in range(n):
+                    zb[d] = Zt[t, i, d] * band[t, d]
                 for jj in range(k[s] if o else i + 1):
                     acc = 0.0
                     for d in range(n):
-                        acc += Z[t, d, i] * band[t, d] * Z[s, d, jj]
+                        acc += zb[d] * Zt[s, jj, d]
                     ab[r - off[s] - jj, off[s] + jj] = acc
 
 
@@ -564,10 +603,41 @@ class _Eliminated:
     P's bands come from MLPG's factors P_d = L Δ Lᵀ: P[t, t] = δ_t + l1_t² δ_{t−1} + l2_t² δ_{t−2},
     P[t, t−1] = l1_t δ_{t−1} + l2_t l1_{t−1} δ_{t−2}, P[t, t−2] = l2_t δ_{t−2}. ``solve`` has ``_Linearised.solve``'s meaning."""
 
-    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, base: np.ndarray, elim: np.ndarray, cache: dict) -> None:
+    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, base: np.ndarray, elim: np.ndarray, cache: dict,
+                 reuse: _Eliminated | None = None) -> None:
         T = F.x.shape[0]
-        self.base, self.frames, self.elim = base, frames, elim
-        A, fa = J[elim], frames[elim]
+        self.F, self.J_all, self.base, self.frames, self.elim, self.cache = F, J, base, frames, elim, cache
+        if reuse is not None:  # the same eliminated rows: their factorisation is reused
+            for name in ("A", "dims", "order", "uniq", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol"):
+                setattr(self, name, getattr(reuse, name))
+        else:
+            self._eliminate(F, J[elim], frames[elim])
+        self.lagrange = None
+        if np.all(elim):
+            return
+        dims, n, off = self.dims, len(self.dims), self.off
+        C, fc = J[~elim], frames[~elim]
+        CE = C[:, dims]
+        other = np.ones(J.shape[1], dtype=bool)
+        other[dims] = False
+        CO = np.where(other, C, 0.0)
+        lag = _Linearised(F, CO, fc, cache, base) if np.any(CO != 0) else None
+        S = np.zeros((len(C), len(C))) if lag is None else lag.S
+        R = np.zeros((T * n, len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
+        R[(fc * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE, self.Z[fc])
+        R = R[self.used]
+        start = off[fc]
+        order = np.argsort(start, kind="stable")
+        W = np.ascontiguousarray(R[:, order])
+        _forward_banded(self.chol, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
+        with _one_blas_thread():
+            SE = np.empty_like(S)
+            SE[np.ix_(order, order)] = W.T @ W
+        self.lagrange = (C, CE, fc, lag, _cholesky(S + SE))
+
+    def _eliminate(self, F: Factored, A: np.ndarray, fa: np.ndarray) -> None:
+        """The eliminated rows' part: per-frame null spaces, P's bands, H = Zᵀ P Z and its banded Cholesky factor."""
+        T = F.x.shape[0]
         self.dims = dims = np.flatnonzero(np.any(A != 0, axis=0))
         n = len(dims)
         self.A = np.ascontiguousarray(A[:, dims])
@@ -577,21 +647,12 @@ class _Eliminated:
         self.cidx, self.slot = np.repeat(np.arange(len(uniq)), counts), np.arange(len(order)) - np.repeat(first, counts)
         At = np.zeros((len(uniq), counts.max(), n))
         At[self.cidx, self.slot] = self.A[order]
-        U, sv, Vt = np.linalg.svd(At)
-        q = sv.shape[1]
-        used = sv > 1e-10 * sv[:, :1]
-        inv = np.where(used, 1.0 / np.where(used, sv, 1.0), 0.0)
-        self.pinv = np.einsum("ckn,ck,cmk->cnm", Vt[:, :q], inv, U[:, :, :q])  # (frames, n, rows) V_r S_r⁻¹ U_rᵀ
-        rank = used.sum(axis=1)
+        self.pinv = np.zeros((len(uniq), n, At.shape[1]))  # (frames, n, rows) A_t⁺ = V_r S_r⁻¹ U_rᵀ
+        Zt = np.zeros((T, n, n))
+        Zt[:] = np.eye(n)
         k = np.full(T, n, dtype=np.int64)
-        k[uniq] = n - rank
-        Z = np.zeros((T, n, n))
-        Z[:] = np.eye(n)
-        V = np.transpose(Vt, (0, 2, 1))
-        for c, t in enumerate(uniq):  # Z_t: the null space's columns of V first
-            Z[t, :, : k[t]] = V[c, :, rank[c]:]
-            Z[t, :, k[t]:] = 0.0
-        self.Z, self.k = Z, k
+        _frame_nullspaces(At, counts.astype(np.int64), uniq.astype(np.int64), self.pinv, Zt, k)
+        self.Z, self.k = np.ascontiguousarray(np.transpose(Zt, (0, 2, 1))), k  # Z[t] (n, n): the basis in its first k[t] columns
         self.off = off = np.concatenate([[0], np.cumsum(k)[:-1]]).astype(np.int64)
         self.used = (np.arange(n)[None, :] < k[:, None]).ravel()  # (T·n,) the reduced unknowns among n a frame
         dl = 1.0 / F.dinv[:T, dims]
@@ -602,30 +663,15 @@ class _Eliminated:
         kk = np.concatenate([[0, 0], k])
         u = int((kk[2:] + kk[1:-1] + kk[:-2]).max()) - 1
         ab = np.zeros((u + 1, int(k.sum())))
-        _reduced_banded(Z, k, off, *self.bands, ab)
+        _reduced_banded(Zt, k, off, *self.bands, ab)
         with _one_blas_thread():
             self.chol = cholesky_banded(ab, lower=True, check_finite=False)
-        self.lagrange = None
-        if np.all(elim):
-            return
-        C, fc = J[~elim], frames[~elim]
-        CE = C[:, dims]
-        other = np.ones(J.shape[1], dtype=bool)
-        other[dims] = False
-        CO = np.where(other, C, 0.0)
-        lag = _Linearised(F, CO, fc, cache, base) if np.any(CO != 0) else None
-        S = np.zeros((len(C), len(C))) if lag is None else lag.S
-        R = np.zeros((T * n, len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
-        R[(fc * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE, Z[fc])
-        R = R[self.used]
-        start = off[fc]
-        order = np.argsort(start, kind="stable")
-        W = np.ascontiguousarray(R[:, order])
-        _forward_banded(self.chol, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
-        with _one_blas_thread():
-            SE = np.empty_like(S)
-            SE[np.ix_(order, order)] = W.T @ W
-        self.lagrange = (C, CE, fc, lag, _cholesky(S + SE))
+
+    def extended(self, rows: np.ndarray, frames: np.ndarray) -> _Eliminated:
+        """This linearisation with further rows (m', D) at ``frames`` (m',) — the bounds an active-set round adds —
+        taken by multipliers, so that the eliminated rows' factorisation is reused."""
+        return _Eliminated(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.base,
+                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self)
 
     def _zt(self, v: np.ndarray) -> np.ndarray:
         """Zᵀ v per frame for v (…, T, n): the reduced unknowns (N, …)."""
@@ -694,7 +740,8 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
     return choice
 
 
-def _linearisation(F: Factored, J: np.ndarray, frames: np.ndarray, kinds: np.ndarray, base: np.ndarray, cache: dict, method: str):
+def _linearisation(F: Factored, J: np.ndarray, frames: np.ndarray, kinds: np.ndarray, base: np.ndarray, cache: dict,
+                   method: str) -> _Linearised | _Eliminated:
     """The linearisation's exact solver: rows eliminated frame by frame where the cost model (``_split``) says it pays,
     the others by Lagrange multipliers; ``method`` "lagrange" eliminates none, "nullspace" all."""
     if method == "auto":
@@ -811,11 +858,12 @@ def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | No
     base[:, prob.movable] = F.x[:, prob.movable]  # the linearised solves' x_u: MLPG's on the movable values, x's elsewhere
     cache: dict = {}
     total = 0
+    lin = None
     for _ in range(3):  # active-set rounds for the bounds
         g = prob.residual(x)
-        lin = None
+        scale = prob.scales()
         for _ in range(iterations):
-            if _error(g) <= tolerance:
+            if _error(g / scale) <= tolerance:
                 break
             size = float(np.linalg.norm(g))
             total += 1
@@ -850,6 +898,10 @@ def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | No
         prob.bounds_t = np.concatenate([prob.bounds_t, t])
         prob.bounds_d = np.concatenate([prob.bounds_d, d])
         prob.bounds_v = np.concatenate([prob.bounds_v, value])
+        if lin is not None:  # the next round's first steps: the last linearisation with the new bounds' rows added
+            rows = np.zeros((len(t), D))
+            rows[np.arange(len(t)), d] = BOUND_WEIGHT
+            lin = lin.extended(rows, t)
     return x, total
 
 
