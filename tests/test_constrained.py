@@ -136,9 +136,13 @@ def test_eliminated_solve_equals_dense_kkt(rng):
     b = np.einsum("id,id->i", J, x0[frames]) - g
     want = dense_kkt(means, var, J, frames, b)
     every = np.ones(len(J), dtype=bool)
-    np.testing.assert_allclose(_Eliminated(F, J, frames, F.x, every, {}).solve(x0, g), want, rtol=1e-7, atol=1e-7)
     some = np.isin(np.arange(len(J)), [0, 1, 2, 5, 6])  # frame 5's rows and the first frame's; the others by multipliers
-    np.testing.assert_allclose(_Eliminated(F, J, frames, F.x, some, {}).solve(x0, g), want, rtol=1e-7, atol=1e-7)
+    root_only = np.isin(np.arange(len(J)), [7, 8])  # A's rows move only the root: the others' other values by P⁻¹ columns
+    for elim in (every, some, root_only):
+        e = _Eliminated(F, J, frames, F.x, elim, {})
+        tol = 1e-7 if elim is every else 1e-5  # the multipliers' ridge (10⁻¹⁰ of S's diagonal) moves frame 5's four rows ~1e-6
+        np.testing.assert_allclose(e.solve(x0, g), want, rtol=tol, atol=tol)
+        np.testing.assert_allclose(e.solve(x0, g), e.solve_numpy(x0, g), rtol=1e-10, atol=1e-10)  # the kernel and numpy
 
 
 def test_split_eliminates_feet_like_rows(rng):

@@ -379,27 +379,30 @@ class _Problem:
         self.frames = np.array(sorted({c.frame for c in constraints}), dtype=int)
         fidx = {f: i for i, f in enumerate(self.frames)}
         pidx = {p: i for i, p in enumerate(names)}
-        rows = []  # (frame index, point indices, weights, axis, target)
-        kinds: dict = {}
-        row_kind = []  # each row's kind of constraint: the same points, weights and moves (``_split`` eliminates by kind)
-        for c in constraints:
-            kind = kinds.setdefault((c.points, c.weights, c.moves), len(kinds))
-            for ax in c.axes:
-                rows.append((fidx[c.frame], [pidx[p] for p in c.points], [c.priority * w for w in c.weights], ax, c.priority * c.target[ax]))
-                row_kind.append(kind)
-        self.row_kind = np.array(row_kind, dtype=int)
-        self.row_scale = np.array([c.priority for c in constraints for _ in c.axes])
-        self.row_frame = np.array([self.frames[r[0]] for r in rows], dtype=int)
-        self.n = len(rows)
-        # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
         P = len(names)
-        width = max((len(r[1]) for r in rows), default=1)
-        self.idx = np.zeros((self.n, width), dtype=int)
-        self.w = np.zeros((self.n, width))
-        for i, (fi, ps, ws, ax, _) in enumerate(rows):
-            self.idx[i, : len(ps)] = [(fi * P + p) * 3 + ax for p in ps]
-            self.w[i, : len(ps)] = ws
-        self.target = np.array([r[4] for r in rows])
+        width = max(len(c.points) for c in constraints) if constraints else 1
+        kinds: dict = {}
+        axes, per = [], []  # per constraint: (frame index, kind, priority), its points' indices and weights (padded)
+        pts = np.zeros((len(constraints), width), dtype=int)
+        wts = np.zeros((len(constraints), width))
+        for i, c in enumerate(constraints):
+            per.append((fidx[c.frame], kinds.setdefault((c.points, c.weights, c.moves), len(kinds)), c.priority))
+            axes.append(c.axes)
+            pts[i, : len(c.points)] = [pidx[p] for p in c.points]
+            wts[i, : len(c.points)] = c.weights
+        self.n_axes = np.array([len(a) for a in axes], dtype=int)  # rows per constraint
+        con = np.repeat(np.arange(len(constraints)), self.n_axes)  # each row's constraint
+        ax = np.array([a for al in axes for a in al], dtype=int)
+        fi, kind, prio = (np.array([q[j] for q in per]) for j in range(3)) if per else (np.zeros(0, int),) * 3
+        self.n = len(con)
+        self.row_kind = kind[con].astype(int)  # the same points, weights and moves: ``_split`` eliminates by kind
+        self.row_scale = prio[con].astype(float)
+        self.row_frame = self.frames[fi[con].astype(int)] if self.n else np.zeros(0, dtype=int)
+        # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
+        self.idx = (fi[con, None].astype(int) * P + pts[con]) * 3 + ax[:, None]
+        self.w = self.row_scale[:, None] * wts[con]
+        targets = np.array([c.target for c in constraints]).reshape(-1, 3)
+        self.target = self.row_scale * targets[con, ax] if self.n else np.zeros(0)
         self.bounds_t = np.zeros(0, dtype=int)
         self.bounds_d = np.zeros(0, dtype=int)
         self.bounds_v = np.zeros(0)
@@ -433,12 +436,10 @@ class _Problem:
 
     def remaining(self, x: np.ndarray) -> np.ndarray:
         """Each point constraint's remaining distance |Σ w p − target| over its axes."""
-        g = self.residual(x)[: self.n]
-        out, i = [], 0
-        for c in self.constraints:
-            out.append(float(np.linalg.norm(g[i : i + len(c.axes)])) / c.priority)
-            i += len(c.axes)
-        return np.array(out)
+        g = self.residual(x)[: self.n] / self.row_scale if self.n else np.zeros(0)
+        if not len(self.constraints):
+            return np.zeros(0)
+        return np.sqrt(np.add.reduceat(g * g, np.concatenate([[0], np.cumsum(self.n_axes)[:-1]])))
 
 
 _BLAS = None
@@ -492,13 +493,18 @@ class _Linearised:
         return self.correct(xu.copy(), cho_solve(self.cho, rhs, check_finite=False))
 
 
-def _cholesky(S: np.ndarray):
-    """cho_factor of S (m, m) with a ridge of 10⁻¹⁰ of each diagonal entry (its row's own scale), for dependent rows."""
+def _ridged(S: np.ndarray) -> np.ndarray:
+    """S (m, m) with a ridge of 10⁻¹⁰ of each diagonal entry (its row's own scale), for dependent rows."""
     S = S.copy()
     S[np.diag_indices(len(S))] *= 1.0 + 1e-10
     S[np.diag_indices(len(S))] += 1e-300
+    return S
+
+
+def _cholesky(S: np.ndarray):
+    """cho_factor of ``_ridged(S)``."""
     with _one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
-        return cho_factor(S, check_finite=False)
+        return cho_factor(_ridged(S), check_finite=False)
 
 
 def _limit(step: np.ndarray, rot: np.ndarray, max_turn: float) -> np.ndarray:
@@ -586,6 +592,126 @@ def _forward_banded(cb, W, start):
                     W[c + q, j] -= lq * W[c, j]
 
 
+@njit(cache=True)
+def _m_apply(Z, k, off, cb, v, out):
+    """out = M v = Z H⁻¹ Zᵀ v for v (T, n), with H = L Lᵀ in LAPACK's lower banded form (cb[r − c, c] = L[r, c])."""
+    T, n = v.shape
+    u1, N = cb.shape
+    z = np.empty(N)
+    for t in range(T):
+        for i in range(k[t]):
+            acc = 0.0
+            for d in range(n):
+                acc += Z[t, d, i] * v[t, d]
+            z[off[t] + i] = acc
+    for c in range(N):  # L w = Zᵀ v
+        z[c] /= cb[0, c]
+        for q in range(1, min(u1 - 1, N - 1 - c) + 1):
+            z[c + q] -= cb[q, c] * z[c]
+    for c in range(N - 1, -1, -1):  # Lᵀ z = w
+        acc = z[c]
+        for q in range(1, min(u1 - 1, N - 1 - c) + 1):
+            acc -= cb[q, c] * z[c + q]
+        z[c] = acc / cb[0, c]
+    for t in range(T):
+        for d in range(n):
+            acc = 0.0
+            for i in range(k[t]):
+                acc += Z[t, d, i] * z[off[t] + i]
+            out[t, d] = acc
+
+
+@njit(cache=True)
+def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, cidx, slot, uniq, pinv, p0, p1, p2, Z, k, off, cb,
+                      rows_c, fc, C, CE, Lc, col, JO, dims_o, G, out):
+    """``_Eliminated.solve`` compiled (the numpy version, ``_Eliminated.solve_numpy``, is its reference): out (T, D) =
+    base + y with y_A = y⁰ − M P y⁰ and, for the rows by multipliers (none when rows_c is empty), λ from
+    L_c L_cᵀ λ = c − C y_A and y = y_A + M C_Eᵀ λ (+ P⁻¹ C_Oᵀ λ through the columns G on the other values)."""
+    T, n = p0.shape
+    y0 = np.zeros((T, n))
+    af = np.zeros(pinv.shape[2])
+    for c in range(len(uniq)):  # y⁰_t = A_t⁺ a_t, a = A (x − base) − g on the eliminated rows
+        af[:] = 0.0
+        for r in range(len(order)):
+            if cidx[r] == c:
+                i = order[r]
+                acc = -g[rows_e[i]]
+                for q in range(n):
+                    acc += A[i, q] * (x[fa[i], dims[q]] - base[fa[i], dims[q]])
+                af[slot[r]] = acc
+        t = uniq[c]
+        for a in range(n):
+            acc = 0.0
+            for b in range(pinv.shape[2]):
+                acc += pinv[c, a, b] * af[b]
+            y0[t, a] = acc
+    py = np.empty((T, n))
+    for t in range(T):
+        for d in range(n):
+            acc = p0[t, d] * y0[t, d]
+            if t >= 1:
+                acc += p1[t, d] * y0[t - 1, d]
+            if t + 1 < T:
+                acc += p1[t + 1, d] * y0[t + 1, d]
+            if t >= 2:
+                acc += p2[t, d] * y0[t - 2, d]
+            if t + 2 < T:
+                acc += p2[t + 2, d] * y0[t + 2, d]
+            py[t, d] = -acc
+    y = np.empty((T, n))
+    _m_apply(Z, k, off, cb, py, y)
+    for t in range(T):
+        for d in range(n):
+            y[t, d] += y0[t, d]
+    out[:, :] = base
+    mc = len(rows_c)
+    if mc:
+        lam = np.empty(mc)
+        D = x.shape[1]
+        for i in range(mc):
+            acc = -g[rows_c[i]]
+            for d in range(D):
+                if C[i, d] != 0.0:
+                    acc += C[i, d] * (x[fc[i], d] - base[fc[i], d])
+            for q in range(n):
+                acc -= CE[i, q] * y[fc[i], q]
+            lam[i] = acc
+        for i in range(mc):  # L_c L_cᵀ λ = rhs
+            acc = lam[i]
+            for j in range(i):
+                acc -= Lc[i, j] * lam[j]
+            lam[i] = acc / Lc[i, i]
+        for i in range(mc - 1, -1, -1):
+            acc = lam[i]
+            for j in range(i + 1, mc):
+                acc -= Lc[j, i] * lam[j]
+            lam[i] = acc / Lc[i, i]
+        v = np.zeros((T, n))
+        for i in range(mc):
+            for q in range(n):
+                v[fc[i], q] += CE[i, q] * lam[i]
+        w = np.empty((T, n))
+        _m_apply(Z, k, off, cb, v, w)
+        for t in range(T):
+            for d in range(n):
+                y[t, d] += w[t, d]
+        no = len(dims_o)
+        if no:
+            q = np.zeros((G.shape[1], no))
+            for i in range(mc):
+                for j in range(no):
+                    q[col[i], j] += JO[i, j] * lam[i]
+            for t in range(T):
+                for j in range(no):
+                    acc = 0.0
+                    for a in range(G.shape[1]):
+                        acc += G[t, a, j] * q[a, j]
+                    out[t, dims_o[j]] += acc
+    for t in range(T):
+        for q in range(n):
+            out[t, dims[q]] += y[t, q]
+
+
 class _Eliminated:
     """One linearisation solved with some of its rows (``elim``) eliminated frame by frame — the null-space method, for
     many rows on few dimensions, such as planted feet (two or three rows at every frame, on the root and the legs) —
@@ -634,6 +760,8 @@ class _Eliminated:
             SE = np.empty_like(S)
             SE[np.ix_(order, order)] = W.T @ W
         self.lagrange = (C, CE, fc, lag, _cholesky(S + SE))
+        with _one_blas_thread():
+            self._Lc = np.linalg.cholesky(_ridged(S + SE))  # the compiled solve's factor of C M Cᵀ
 
     def _eliminate(self, F: Factored, A: np.ndarray, fa: np.ndarray) -> None:
         """The eliminated rows' part: per-frame null spaces, P's bands, H = Zᵀ P Z and its banded Cholesky factor."""
@@ -685,6 +813,31 @@ class _Eliminated:
         return np.einsum("tdi,ti->td", self.Z, z.reshape(len(self.Z), -1))
 
     def solve(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The linearised problem's solution for (x_k, g), compiled (``_eliminated_solve``)."""
+        if not hasattr(self, "_args"):
+            T, D = x.shape
+            e = np.flatnonzero(self.elim).astype(np.int64)
+            c = np.flatnonzero(~self.elim).astype(np.int64)
+            none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
+            if self.lagrange is None:
+                lag_args = (c, np.zeros(0, np.int64), np.zeros((0, D)), np.zeros((0, len(self.dims))), none2,
+                            np.zeros(0, np.int64), none2, np.zeros(0, np.int64), none3)
+            else:
+                C, CE, fc, lag, _ = self.lagrange
+                if lag is None:
+                    lo = (np.zeros(len(c), np.int64), np.zeros((len(c), 0)), np.zeros(0, np.int64), np.zeros((T, 1, 0)))
+                else:
+                    lo = (lag.col, lag.J, lag.dims.astype(np.int64), lag.G)
+                lag_args = (c, fc.astype(np.int64), np.ascontiguousarray(C), np.ascontiguousarray(CE), self._Lc, *lo)
+            self._args = (self.dims.astype(np.int64), e, self.frames[self.elim].astype(np.int64), self.A, self.order.astype(np.int64),
+                          self.cidx.astype(np.int64), self.slot.astype(np.int64), self.uniq.astype(np.int64), self.pinv, *self.bands,
+                          self.Z, self.k, self.off, self.chol, *lag_args)
+        out = np.empty_like(x)
+        _eliminated_solve(np.ascontiguousarray(x), g, self.base, *self._args, out)
+        return out
+
+    def solve_numpy(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """``solve`` in numpy: the reference the compiled kernel is tested against."""
         T, n = len(self.Z), len(self.dims)
         base, f, dims = self.base, self.frames, self.dims
         fa = f[self.elim]
