@@ -189,6 +189,8 @@ def test_groups_split_disjoint_parts_and_order_them(rng):
     assert len(constraint_groups(sk, [pin("C:end", 4, [0, 0, 0]), last])) == 1  # overlapping movables: one problem
     cyc = [pin("B", 2, [0, 0, 0], moves=("C",)), pin("C:end", 2, [0, 0, 0], moves=("A",))]
     assert len(constraint_groups(sk, cyc)) == 1  # each moves what the other depends on: merged
+    with pytest.raises(MrhmmError, match=r"constraint B@2: moves names 'Elbow', not a joint"):
+        solve_constrained(means, var, rep, [pin("B", 2, [0, 0, 0], moves=("Elbow",))])
 
 
 def test_kernels_match_references(rng):

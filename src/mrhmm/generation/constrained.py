@@ -924,6 +924,10 @@ def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) ->
         anc = sorted({j for p in points for j in point_ancestors(skel, p)})
         dep = joint_dims(skel, anc)
         dep[-3:] = True
+        unknown = [j for j in moves if j not in skel.names]
+        if unknown:
+            c = constraints[idx[0]]
+            raise MrhmmError(f"constraint {c.label}: moves names {unknown[0]!r}, not a joint of the skeleton; joints: {', '.join(skel.names)}")
         mov = joint_dims(skel, [skel.index(j) for j in moves]) if moves else dep
         hit = [g for g in groups if (g[1] & mov).any()]
         for g in hit:
