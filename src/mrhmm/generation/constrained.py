@@ -179,19 +179,26 @@ def _euler_points(static, parents, offsets, axes, anchor, point_offset, chain, w
     om = np.zeros((J, 3, 3))
     loc = np.zeros((3, 3))
     deg = np.pi / 180.0
+    need = np.zeros(J, dtype=np.bool_)  # the joints above some point: the others' transforms are never read
+    for i in range(P):
+        for j in range(J):
+            need[j] = need[j] or chain[i, j]
     for f in range(n):
         for j in range(J):
+            if not need[j]:
+                continue
             for r in range(3):
                 for q in range(3):
                     loc[r, q] = 1.0 if r == q else 0.0
             par = parents[j]
             for k in range(3):
                 a = axes[j, k]
-                for r in range(3):  # ω before the rotation about axis a: the parent's frame times loc's column a
-                    s = 0.0
-                    for q in range(3):
-                        s += (rw[par, r, q] if par >= 0 else (1.0 if r == q else 0.0)) * loc[q, a]
-                    om[j, k, r] = s * deg
+                if want_jac:
+                    for r in range(3):  # ω before the rotation about axis a: the parent's frame times loc's column a
+                        s = 0.0
+                        for q in range(3):
+                            s += (rw[par, r, q] if par >= 0 else (1.0 if r == q else 0.0)) * loc[q, a]
+                        om[j, k, r] = s * deg
                 th = static[f, 3 * j + k] * deg
                 c, sn = np.cos(th), np.sin(th)
                 i1, i2 = (a + 1) % 3, (a + 2) % 3
@@ -571,7 +578,7 @@ def _reduced_banded(Zt, k, off, p0, p1, p2, ab):
                     ab[r - off[s] - jj, off[s] + jj] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
 def _forward_banded(cb, W, start):
     """L W = R in place (W holds R on entry) for L lower triangular in LAPACK's banded form (cb[r − c, c] = L[r, c]),
     column by column of L; W's columns sorted by ``start``, the first row at which each is nonzero, so that rows before
@@ -579,17 +586,20 @@ def _forward_banded(cb, W, start):
     u1, N = cb.shape
     m = W.shape[1]
     a = 0
+    row = np.empty(m)  # row c, apart from W, so that the updates below vectorise
     for c in range(N):
         while a < m and start[a] <= c:
             a += 1
-        piv = cb[0, c]
+        piv = 1.0 / cb[0, c]
         for j in range(a):
-            W[c, j] /= piv
+            row[j] = W[c, j] * piv
+            W[c, j] = row[j]
         for q in range(1, min(u1 - 1, N - 1 - c) + 1):
             lq = cb[q, c]
             if lq != 0.0:
+                target = W[c + q]
                 for j in range(a):
-                    W[c + q, j] -= lq * W[c, j]
+                    target[j] -= lq * row[j]
 
 
 @njit(cache=True)
