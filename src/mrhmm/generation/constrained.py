@@ -602,7 +602,7 @@ def _forward_banded(cb, W, start):
                     target[j] -= lq * row[j]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_FAST)
 def _m_apply(Z, k, off, cb, v, out):
     """out = M v = Z H⁻¹ Zᵀ v for v (T, n), with H = L Lᵀ in LAPACK's lower banded form (cb[r − c, c] = L[r, c])."""
     T, n = v.shape
@@ -615,9 +615,10 @@ def _m_apply(Z, k, off, cb, v, out):
                 acc += Z[t, d, i] * v[t, d]
             z[off[t] + i] = acc
     for c in range(N):  # L w = Zᵀ v
-        z[c] /= cb[0, c]
+        zc = z[c] / cb[0, c]
+        z[c] = zc
         for q in range(1, min(u1 - 1, N - 1 - c) + 1):
-            z[c + q] -= cb[q, c] * z[c]
+            z[c + q] -= cb[q, c] * zc
     for c in range(N - 1, -1, -1):  # Lᵀ z = w
         acc = z[c]
         for q in range(1, min(u1 - 1, N - 1 - c) + 1):
@@ -631,8 +632,8 @@ def _m_apply(Z, k, off, cb, v, out):
             out[t, d] = acc
 
 
-@njit(cache=True)
-def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, cidx, slot, uniq, pinv, p0, p1, p2, Z, k, off, cb,
+@njit(cache=True, fastmath=_FAST)
+def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, first, slot, uniq, pinv, p0, p1, p2, Z, k, off, cb,
                       rows_c, fc, C, CE, Lc, col, JO, dims_o, G, out):
     """``_Eliminated.solve`` compiled (the numpy version, ``_Eliminated.solve_numpy``, is its reference): out (T, D) =
     base + y with y_A = y⁰ − M P y⁰ and, for the rows by multipliers (none when rows_c is empty), λ from
@@ -640,15 +641,14 @@ def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, cidx, slot, uniq, 
     T, n = p0.shape
     y0 = np.zeros((T, n))
     af = np.zeros(pinv.shape[2])
-    for c in range(len(uniq)):  # y⁰_t = A_t⁺ a_t, a = A (x − base) − g on the eliminated rows
+    for c in range(len(uniq)):  # y⁰_t = A_t⁺ a_t, a = A (x − base) − g on the eliminated rows (frame c's: first[c] …)
         af[:] = 0.0
-        for r in range(len(order)):
-            if cidx[r] == c:
-                i = order[r]
-                acc = -g[rows_e[i]]
-                for q in range(n):
-                    acc += A[i, q] * (x[fa[i], dims[q]] - base[fa[i], dims[q]])
-                af[slot[r]] = acc
+        for r in range(first[c], first[c + 1]):
+            i = order[r]
+            acc = -g[rows_e[i]]
+            for q in range(n):
+                acc += A[i, q] * (x[fa[i], dims[q]] - base[fa[i], dims[q]])
+            af[slot[r]] = acc
         t = uniq[c]
         for a in range(n):
             acc = 0.0
@@ -840,7 +840,8 @@ class _Eliminated:
                     lo = (lag.col, lag.J, lag.dims.astype(np.int64), lag.G)
                 lag_args = (c, fc.astype(np.int64), np.ascontiguousarray(C), np.ascontiguousarray(CE), self._Lc, *lo)
             self._args = (self.dims.astype(np.int64), e, self.frames[self.elim].astype(np.int64), self.A, self.order.astype(np.int64),
-                          self.cidx.astype(np.int64), self.slot.astype(np.int64), self.uniq.astype(np.int64), self.pinv, *self.bands,
+                          np.searchsorted(self.cidx, np.arange(len(self.uniq) + 1)).astype(np.int64), self.slot.astype(np.int64),
+                          self.uniq.astype(np.int64), self.pinv, *self.bands,
                           self.Z, self.k, self.off, self.chol, *lag_args)
         out = np.empty_like(x)
         _eliminated_solve(np.ascontiguousarray(x), g, self.base, *self._args, out)
