@@ -52,7 +52,8 @@ class PointConstraint:
     constraint counts where constraints cannot all be met (its rows are scaled by it; irrelevant when they can);
     moves: the joints whose rotations (for the root, also its position) may change to meet it — () means every
     joint above its points and the root's position. Constraints whose ``moves`` do not overlap are solved as
-    separate problems, one after another (see ``solve_constrained``).
+    separate problems, one after another (``constraint_groups``); constraints whose ``moves`` overlap are one
+    problem, in which each may move the union of theirs.
     """
 
     points: tuple[str, ...]
