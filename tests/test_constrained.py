@@ -26,6 +26,7 @@ from mrhmm.generation.constrained import (
     constraint_groups,
     joint_dims,
     midpoint,
+    offset,
     pin,
     solve_constrained,
 )
@@ -187,10 +188,29 @@ def test_groups_split_disjoint_parts_and_order_them(rng):
     np.testing.assert_allclose(p[1], last.target, atol=1e-6)
     np.testing.assert_array_equal(res.x[:, 6:9], res.unconstrained[:, 6:9])  # joint B: moved by neither
     assert len(constraint_groups(sk, [pin("C:end", 4, [0, 0, 0]), last])) == 1  # overlapping movables: one problem
-    cyc = [pin("B", 2, [0, 0, 0], moves=("C",)), pin("C:end", 2, [0, 0, 0], moves=("A",))]
+    cyc = [pin("B", 2, [0, 0, 0], moves=("Root",)), pin("C:end", 2, [0, 0, 0], moves=("A",))]
     assert len(constraint_groups(sk, cyc)) == 1  # each moves what the other depends on: merged
     with pytest.raises(MrhmmError, match=r"constraint B@2: moves names 'Elbow', not a joint"):
         solve_constrained(means, var, rep, [pin("B", 2, [0, 0, 0], moves=("Elbow",))])
+    with pytest.raises(MrhmmError, match=r"constraint B@2: none of its moves \['B'\] moves its points"):
+        solve_constrained(means, var, rep, [pin("B", 2, [0, 0, 0], moves=("B",))])  # a joint's own rotation
+
+
+def test_groups_merge_only_a_cycle(builtin_model):
+    """A left hand moving the hips and a head moving the spine each move what the other's point hangs from: one
+    problem. A right hand moving its forearm hangs from both but neither from it: a problem of its own, after them."""
+    sk = builtin_model.representation.skeleton
+    cons = [pin("RightHand:end", 3, [0, 0, 0], moves=("RightForeArm",)), pin("LeftHand:end", 2, [0, 0, 0], moves=("Hips",)),
+            pin("Head", 2, [0, 0, 0], moves=("Spine",))]
+    assert [g[0] for g in constraint_groups(sk, cons)] == [[1, 2], [0]]
+
+
+def test_rows_on_no_value_warn_instead_of_failing(rng):
+    """A constraint whose rows move with nothing (a point's offset from itself) is left to the multipliers, which
+    report it cannot be met; the cost model never eliminates it."""
+    rep, means, var = tiny_problem(rng)
+    res = solve_constrained(means, var, rep, [offset("C", "C", 3, [1.0, 0.0, 0.0]), pin("C:end", 5, [3.0, 20.0, 4.0])])
+    assert np.all(np.isfinite(res.x)) and any("C-C@3" in w for w in res.warnings) and res.remaining[1] < 1e-3
 
 
 def test_kernels_match_references(rng):

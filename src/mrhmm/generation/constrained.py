@@ -889,7 +889,7 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
     ids = [int(q) for q in np.unique(kinds[kinds >= 0])]
     dims = {q: np.any(nz[kinds == q], axis=0) for q in ids}
     bdim = np.argmax(nz, axis=1)
-    if len(ids) <= 10:
+    if len(ids) <= 6:
         subsets = [[q for b, q in enumerate(ids) if mask >> b & 1] for mask in range(1 << len(ids))]
     else:  # many kinds: the kinds with the most rows, as many as pay
         by = sorted(ids, key=lambda q: -int(np.sum(kinds == q)))
@@ -899,6 +899,8 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
         dE = np.any([dims[q] for q in sub], axis=0) if sub else np.zeros(J.shape[1], dtype=bool)
         elim = np.isin(kinds, sub) | ((kinds < 0) & dE[bdim]) if sub else np.zeros(m, dtype=bool)
         n, mL = int(dE.sum()), int(m - elim.sum())
+        if sub and n == 0:  # rows on no value (a constraint its moves cannot move): nothing to eliminate
+            continue
         cost = 9.0 * T * n**3 + mL**3 / 3 + 12.0 * mL**2 + 12.0 * T * n * n * mL * (n > 0)
         if cost < best:
             best, choice = cost, elim
@@ -941,22 +943,34 @@ def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) ->
             c = constraints[idx[0]]
             raise MrhmmError(f"constraint {c.label}: moves names {unknown[0]!r}, not a joint of the skeleton; joints: {', '.join(skel.names)}")
         mov = joint_dims(skel, [skel.index(j) for j in moves]) if moves else dep
+        if not (mov & dep).any():
+            c = constraints[idx[0]]
+            above = ", ".join(skel.names[j] for j in anc) or "none (only the root's position)"
+            raise MrhmmError(f"constraint {c.label}: none of its moves {list(moves)} moves its points (a joint's own rotation "
+                             f"does not move it); the joints above them: {above}")
         hit = [g for g in groups if (g[1] & mov).any()]
         for g in hit:
             idx, mov, dep = idx + g[0], mov | g[1], dep | g[2]
         groups = [g for g in groups if not any(g is h for h in hit)] + [[idx, mov, dep]]
-    while True:  # order: a group after those whose movable values it depends on; a cycle is merged into one group
-        done: list = []
-        rest = list(groups)
-        while rest:
-            free = [g for g in rest if not any((g[2] & h[1]).any() for h in rest if h is not g)]
-            if not free:
+    # order: group b after group a where b depends on a's movable values; groups on a cycle (each reaches the
+    # other) are merged into one — the strongly connected components of that graph, by its transitive closure
+    n = len(groups)
+    reach = np.array([[a != b and bool((groups[b][2] & groups[a][1]).any()) for b in range(n)] for a in range(n)]).reshape(n, n)
+    for m in range(n):
+        reach |= reach[:, m : m + 1] & reach[m : m + 1, :]
+    comp = list(range(n))
+    for a in range(n):
+        for b in range(a):
+            if reach[a, b] and reach[b, a]:
+                comp[a] = comp[b]
                 break
-            done += free
-            rest = [g for g in rest if not any(g is f for f in free)]
-        if not rest:
-            return [(sorted(g[0]), g[1]) for g in done]
-        groups = done + [[[k for g in rest for k in g[0]], np.any([g[1] for g in rest], axis=0), np.any([g[2] for g in rest], axis=0)]]
+    merged: dict = {}
+    for a in range(n):
+        i, mv, dp = merged.get(comp[a], ([], np.zeros_like(groups[a][1]), np.zeros_like(groups[a][2])))
+        merged[comp[a]] = (i + groups[a][0], mv | groups[a][1], dp | groups[a][2])
+    # a component before another it reaches: fewer components ahead of it first (the closure is a partial order)
+    order = sorted(merged, key=lambda a: sum(reach[b, a] and not reach[a, b] for b in merged))
+    return [(sorted(merged[a][0]), merged[a][1]) for a in order]
 
 
 def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
@@ -982,7 +996,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     iterations, tolerance : Gauss–Newton iterations at most, and the largest |g| (length unit) at which it stops.
     warn_distance : a constraint left further than this (length unit) gets a warning.
     max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
-    method : how each linearisation is solved: "auto" (the cheaper), "lagrange" (J P⁻¹ Jᵀ) or "nullspace" (``_NullSpace``).
+    method : how each linearisation is solved: "auto" (the cheaper), "lagrange" (J P⁻¹ Jᵀ) or "nullspace" (``_Eliminated``).
     """
     F = mlpg_factored(means, variances)
     xu = F.x
@@ -1028,7 +1042,7 @@ def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | No
     cache: dict = {}
     total = 0
     lin = None
-    for _ in range(3):  # active-set rounds for the bounds
+    for round_ in range(3):  # active-set rounds for the bounds
         g = prob.residual(x)
         scale = prob.scales()
         for _ in range(iterations):
@@ -1060,8 +1074,9 @@ def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | No
         free = prob.movable & rot  # the root's position is not bounded (a task pins the feet instead)
         below = (x < lo - 1e-6) & free if lo is not None else np.zeros_like(x, dtype=bool)
         above = (x > hi + 1e-6) & free if hi is not None else np.zeros_like(x, dtype=bool)
-        if not (below.any() or above.any()):
-            break
+        below[prob.bounds_t, prob.bounds_d] = above[prob.bounds_t, prob.bounds_d] = False  # pinned already (not met: conflict)
+        if round_ == 2 or not (below.any() or above.any()):
+            break  # (what the last round leaves outside is clipped by the caller)
         t, d = np.nonzero(below | above)
         value = np.where(below[t, d], lo[t, d] if lo is not None else 0.0, hi[t, d] if hi is not None else 0.0)
         prob.bounds_t = np.concatenate([prob.bounds_t, t])
