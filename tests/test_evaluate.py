@@ -128,3 +128,16 @@ def test_practitioners_baselines(small, name):
             got = fitted.motion(takes[n].factors, fitted.norm.samples)
             want = model.representation.decode(fitted.norm.Y[n], model.frame_time)
             assert position_rmse(got, want) < 1e-6
+
+
+@pytest.mark.parametrize("name", list(REGRESSORS))
+def test_practitioners_baselines_from_two_takes(small, name):
+    """Two training takes (a fold of leave one take out on three, as the CMU corpus's): one principal component,
+    no setting to choose; still a finite motion of the right length."""
+    corpus, model = small
+    takes = list(corpus.takes)[:2]
+    fitted = fit_regressor(name, model, takes, takes[0].sequence, 1.0)
+    assert fitted.loto_cm == {} and fitted.setting == REGRESSORS[name].settings[0]
+    lengths = [s.length for s in corpus.takes[3].segments]
+    m = fitted.motion(corpus.takes[3].factors, lengths)
+    assert m.n_frames == sum(lengths) and np.all(np.isfinite(m.values))

@@ -203,13 +203,16 @@ def _gp_fit(z: np.ndarray, F: np.ndarray, kernel: str) -> Callable[[np.ndarray],
     _, sv, Vt = np.linalg.svd(F - mean, full_matrices=False)
     Vt = Vt[sv > 1e-9 * sv[0]] if sv.size and sv[0] > 0 else Vt[:0]
     scores = (F - mean) @ Vt.T
+    if not len(Vt):  # the takes are all alike: nothing varies to regress
+        return lambda q: mean.copy()
     base = RBF(np.ones(m), (1e-2, 1e3)) if kernel == "rbf" else Matern(np.ones(m), (1e-2, 1e3), nu=2.5)
     k = ConstantKernel(1.0, (1e-3, 1e8)) * base + WhiteKernel(1e-2, (1e-8, 1e6))
     unit = float(scores.std()) if scores.size and scores.std() > 0 else 1.0
     with warnings.catch_warnings():  # a length scale at its bound (a factor that does not matter) is not news here
         warnings.simplefilter("ignore", ConvergenceWarning)
         gp = GaussianProcessRegressor(k, normalize_y=False, random_state=0).fit(z, scores / unit)
-    return lambda q: mean + (gp.predict(np.atleast_2d(q))[0] * unit) @ Vt
+    # (1, k) scores; scikit-learn returns (1,) for a single component (two training takes), hence the reshape
+    return lambda q: mean + (np.reshape(gp.predict(np.atleast_2d(q)), (1, -1))[0] * unit) @ Vt
 
 
 #: the practitioners' methods, each with the settings its leave-one-take-out chooses from
