@@ -581,22 +581,23 @@ def _reduced_banded(Zt, k, off, p0, p1, p2, ab):
 
 @njit(cache=True, fastmath=_FAST)
 def _forward_banded(cb, W, start):
-    """L W = R in place (W holds R on entry) for L lower triangular in LAPACK's banded form (cb[r − c, c] = L[r, c]),
+    """L W = R in place (W holds R on entry) for L lower triangular in LAPACK's banded form transposed (cb[c, r − c] =
+    L[r, c], so that a column of L is contiguous),
     column by column of L; W's columns sorted by ``start``, the first row at which each is nonzero, so that rows before
     a column's start are skipped (a hand's row at frame t has no reduced unknowns before frame t)."""
-    u1, N = cb.shape
+    N, u1 = cb.shape
     m = W.shape[1]
     a = 0
     row = np.empty(m)  # row c, apart from W, so that the updates below vectorise
     for c in range(N):
         while a < m and start[a] <= c:
             a += 1
-        piv = 1.0 / cb[0, c]
+        piv = 1.0 / cb[c, 0]
         for j in range(a):
             row[j] = W[c, j] * piv
             W[c, j] = row[j]
         for q in range(1, min(u1 - 1, N - 1 - c) + 1):
-            lq = cb[q, c]
+            lq = cb[c, q]
             if lq != 0.0:
                 target = W[c + q]
                 for j in range(a):
@@ -605,9 +606,9 @@ def _forward_banded(cb, W, start):
 
 @njit(cache=True, fastmath=_FAST)
 def _m_apply(Z, k, off, cb, v, out):
-    """out = M v = Z H⁻¹ Zᵀ v for v (T, n), with H = L Lᵀ in LAPACK's lower banded form (cb[r − c, c] = L[r, c])."""
+    """out = M v = Z H⁻¹ Zᵀ v for v (T, n), with H = L Lᵀ, L in LAPACK's lower banded form transposed (cb[c, r − c] = L[r, c])."""
     T, n = v.shape
-    u1, N = cb.shape
+    N, u1 = cb.shape
     z = np.empty(N)
     for t in range(T):
         for i in range(k[t]):
@@ -616,15 +617,15 @@ def _m_apply(Z, k, off, cb, v, out):
                 acc += Z[t, d, i] * v[t, d]
             z[off[t] + i] = acc
     for c in range(N):  # L w = Zᵀ v
-        zc = z[c] / cb[0, c]
+        zc = z[c] / cb[c, 0]
         z[c] = zc
         for q in range(1, min(u1 - 1, N - 1 - c) + 1):
-            z[c + q] -= cb[q, c] * zc
+            z[c + q] -= cb[c, q] * zc
     for c in range(N - 1, -1, -1):  # Lᵀ z = w
         acc = z[c]
         for q in range(1, min(u1 - 1, N - 1 - c) + 1):
-            acc -= cb[q, c] * z[c + q]
-        z[c] = acc / cb[0, c]
+            acc -= cb[c, q] * z[c + q]
+        z[c] = acc / cb[c, 0]
     for t in range(T):
         for d in range(n):
             acc = 0.0
@@ -745,7 +746,7 @@ class _Eliminated:
         T = F.x.shape[0]
         self.F, self.J_all, self.base, self.frames, self.elim, self.cache = F, J, base, frames, elim, cache
         if reuse is not None:  # the same eliminated rows: their factorisation is reused
-            for name in ("A", "dims", "order", "uniq", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol"):
+            for name in ("A", "dims", "order", "uniq", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol", "cholT"):
                 setattr(self, name, getattr(reuse, name))
         else:
             self._eliminate(F, J[elim], frames[elim])
@@ -766,7 +767,7 @@ class _Eliminated:
         start = off[fc]
         order = np.argsort(start, kind="stable")
         W = np.ascontiguousarray(R[:, order])
-        _forward_banded(self.chol, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
+        _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
         with _one_blas_thread():
             SE = np.empty_like(S)
             SE[np.ix_(order, order)] = W.T @ W
@@ -805,6 +806,7 @@ class _Eliminated:
         _reduced_banded(Zt, k, off, *self.bands, ab)
         with _one_blas_thread():
             self.chol = cholesky_banded(ab, lower=True, check_finite=False)
+        self.cholT = np.ascontiguousarray(self.chol.T)  # (N, u + 1): the compiled substitutions read L by columns
 
     def extended(self, rows: np.ndarray, frames: np.ndarray) -> _Eliminated:
         """This linearisation with further rows (m', D) at ``frames`` (m',) — the bounds an active-set round adds —
@@ -843,7 +845,7 @@ class _Eliminated:
             self._args = (self.dims.astype(np.int64), e, self.frames[self.elim].astype(np.int64), self.A, self.order.astype(np.int64),
                           np.searchsorted(self.cidx, np.arange(len(self.uniq) + 1)).astype(np.int64), self.slot.astype(np.int64),
                           self.uniq.astype(np.int64), self.pinv, *self.bands,
-                          self.Z, self.k, self.off, self.chol, *lag_args)
+                          self.Z, self.k, self.off, self.cholT, *lag_args)
         out = np.empty_like(x)
         _eliminated_solve(np.ascontiguousarray(x), g, self.base, *self._args, out)
         return out
