@@ -27,7 +27,7 @@ from .hands import hand_point_names
 FEET = ("LeftFoot", "RightFoot")
 PLANTED_CM = 5.0  # a foot within this of its lowest height in the unconstrained motion is planted (wider than the
 # 2 cm eval.metrics.foot_skating counts by: the constrained body moves the feet, and a slide a few cm up still skates)
-MAX_FOOT_FRAMES = 150  # pinned frames per foot at most (a longer motion pins every k-th planted frame)
+MAX_FOOT_FRAMES = 1000  # pinned frames per foot at most (a longer motion pins every k-th planted frame)
 MAX_HOLD_FRAMES = 50  # held frames constrained at most (likewise)
 FEET_PRIORITY = 100.0  # where a catch point is out of reach, the feet stay on the floor and the arms reach as far as they can
 

@@ -40,6 +40,7 @@ from .mlpg import _FAST, Factored, mlpg_factored
 
 END = ":end"  # "LeftHand:end" is the End Site below LeftHand
 BOUND_WEIGHT = 1000.0  # a bound's row counts this much more than a constraint's where they cannot all be met
+MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)
 
 
 @dataclass(frozen=True, eq=False)
@@ -761,12 +762,11 @@ class _Eliminated:
         CO = np.where(other, C, 0.0)
         lag = _Linearised(F, CO, fc, cache, base) if np.any(CO != 0) else None
         S = np.zeros((len(C), len(C))) if lag is None else lag.S
-        R = np.zeros((T * n, len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
-        R[(fc * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE, self.Z[fc])
-        R = R[self.used]
         start = off[fc]
-        order = np.argsort(start, kind="stable")
-        W = np.ascontiguousarray(R[:, order])
+        order = np.argsort(start, kind="stable")  # W's columns by the frame they start at (``_forward_banded``)
+        W = np.zeros((T * n, len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
+        W[(fc[order] * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE[order], self.Z[fc[order]])
+        W = W[self.used]
         _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
         with _one_blas_thread():
             SE = np.empty_like(S)
@@ -1084,10 +1084,12 @@ def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | No
         prob.bounds_t = np.concatenate([prob.bounds_t, t])
         prob.bounds_d = np.concatenate([prob.bounds_d, d])
         prob.bounds_v = np.concatenate([prob.bounds_v, value])
-        if lin is not None:  # the next round's first steps: the last linearisation with the new bounds' rows added
-            rows = np.zeros((len(t), D))
-            rows[np.arange(len(t)), d] = BOUND_WEIGHT
+        if lin is not None and len(t) <= MAX_EXTEND:  # the next round's first steps: the last linearisation with the new
+            rows = np.zeros((len(t), D))  # bounds' rows added by multipliers (many of them: a fresh linearisation instead,
+            rows[np.arange(len(t)), d] = BOUND_WEIGHT  # which eliminates those on the feet's values frame by frame)
             lin = lin.extended(rows, t)
+        else:
+            lin = None
     return x, total
 
 

@@ -28,8 +28,9 @@ Constraints = Sequence[PointConstraint] | Callable[["Generation"], Sequence[Poin
 
 #: The longest motion generated unless asked otherwise (an hour at 30 fps; 100,000 frames take ~7 s and 0.7 GB).
 MAX_FRAMES = 108_000
-#: The longest motion generated under constraints (their solve holds P⁻¹ at every constrained frame: T × frames × dims).
-MAX_CONSTRAINED_FRAMES = 1000
+#: The longest motion generated under constraints: the feet's rows are eliminated frame by frame (O(T)), but the hands'
+#: multipliers hold dense columns of P⁻¹ and M (T × rows); 3,000 frames (the viewer's most) took 1.6 s and 0.43 GB.
+MAX_CONSTRAINED_FRAMES = 3000
 
 
 @dataclass(frozen=True, eq=False)
