@@ -274,6 +274,19 @@ def test_catch_is_constrained_by_default(builtin_model):
     np.testing.assert_array_equal(mrhmm.generate(builtin_model, f, frames=100).values, gen.motion.values)
 
 
+def test_long_catch_is_constrained_and_longer_ones_warn(builtin_model, monkeypatch):
+    """600 frames (a long wait before the ball): met, feet planted at every frame; a motion over the limit is the
+    plain MLPG motion with a warning that says so."""
+    import mrhmm.generation.generate as generation
+
+    f = {"catch_x": 10.0, "catch_y": 140.0, "catch_z": 45.0}
+    gen = generate_catch(builtin_model, f, frames=600)
+    assert gen.motion.n_frames == 600 and gen.remaining.max() < 1e-5 and foot_skating(gen.motion) < 1e-3
+    monkeypatch.setattr(generation, "MAX_CONSTRAINED_FRAMES", 500)
+    gen = generate_catch(builtin_model, f, frames=600)
+    assert gen.unconstrained is None and any("at most 500 frames" in w for w in gen.warnings)
+
+
 def test_planted_feet_do_not_move(builtin_model):
     gen = generate_catch(builtin_model, {"catch_x": 30.0, "catch_y": 100.0}, frames=110)
     sk = gen.motion.skeleton
