@@ -29,3 +29,18 @@ def test_errors_are_one_line_exit_2(tmp_path, capsys, content):
     err = capsys.readouterr().err
     assert err.startswith("mrhmm: error: ") and "bad.bvh" in err and err.count("\n") == 1
     assert main(["info", str(tmp_path / "none.bvh")]) == 2
+
+
+def test_own_mocap_with_moving_joints_keeps_still_hands(tmp_path, capsys):
+    """`corpus import --joints moving` keeps the hands and feet even where they never rotate (mrhmm synth's hands do
+    not), so that `corpus factors --from-hands` still finds them."""
+    from mrhmm import Corpus
+    from mrhmm.sim import write_corpus
+
+    src = write_corpus(tmp_path / "s", n_takes=4, seed=3)
+    takes = sorted(str(p) for p in src.glob("take*.bvh"))
+    labels = [t[: -len(".bvh")] + ".lab" for t in takes]
+    assert main(["corpus", "import", *takes, "--labels", *labels, "-o", str(tmp_path / "mine"), "--joints", "moving", "--unit-cm", "1"]) == 0
+    names = Corpus.load(tmp_path / "mine").takes[0].motion.skeleton.names
+    assert {"LeftHand", "RightHand", "LeftFoot", "RightFoot"} <= set(names)
+    assert main(["corpus", "factors", str(tmp_path / "mine"), "--from-hands"]) == 0

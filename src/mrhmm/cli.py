@@ -457,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
     p.add_argument("--states", type=_states, default=3, metavar="N|auto",
                    help="states on every primitive (left-to-right, no skips; default 3, the paper's), or auto: per "
-                        "primitive, chosen by leave-one-take-out among 3 each and one per 2 or 3 frames of its typical length")
+                        "primitive, chosen by leave-one-take-out among 3 each and one per 3 frames of its median length")
     p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="linear",
                    help="regression basis ξ(v): linear (default, the paper's), quadratic, rbf (radial, centred on the takes), "
                         "or auto (basis, ridges and width chosen by leave-one-take-out, the table printed and stored)")
@@ -625,6 +625,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(args.func(args) or 0)
     except MrhmmError as exc:
         return _error(str(exc))
+    except BrokenPipeError:  # `mrhmm … | head`: the reader left; what mrhmm writes to files is written already
+        with contextlib.suppress(OSError):
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 — so that the interpreter's final flush does not fail again
+        return 0
     except OSError as exc:
         return _error(f"{exc.filename or ''}: {exc.strerror or exc}")
     except MemoryError:

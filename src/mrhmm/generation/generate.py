@@ -139,7 +139,7 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
              else float(np.maximum(np.round(dur_mean), 1.0).sum()))
     if total > max_frames:
         what = "asked for" if frames is not None or primitive_frames is not None else "implied by the factors' durations"
-        raise MrhmmError(f"{total:.4g} frames {what}: more than the {max_frames} allowed; "
+        raise MrhmmError(f"{total:,.0f} frames {what}: more than the {max_frames:,} allowed; "
                          "ask for fewer `frames`, a shorter `sequence`, or factors nearer the training range")
     edges = np.concatenate([[0], np.cumsum([model.count(p) for p in sequence])])
     if primitive_frames is None and frames is None and max(model.counts) > 3:

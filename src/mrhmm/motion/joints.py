@@ -97,8 +97,11 @@ def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
     """Joints whose rotation changes over the motion, without the digits.
 
     The digits are the descendants of joints named ...Hand/Wrist/Foot/Ankle (fingers, thumbs, toes),
-    whose captured angles are mostly noise in real mocap. The root is always included; fixed joints
-    in between are folded away by :func:`fold_joints`. For the CMU files this gives the 19 body joints.
+    whose captured angles are mostly noise in real mocap. The root is always included, and so are those
+    extremities themselves, rotating or not: they are where the body touches things (hands on a ball, feet on
+    the floor). Joints in between that turn less than ``tol_degrees`` are folded away by :func:`fold_joints` where
+    they do not turn at all, and kept where they do (a fold would move the joints below them). For the CMU files
+    this gives the 19 body joints.
     """
 
     m = motion.normalized()
@@ -110,6 +113,14 @@ def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
     keep = {0}
     for j in range(1, skel.n_joints):
         ang = m.values[:, starts[j] : starts[j + 1]]
-        if not digit[j] and ang.size and np.ptp(ang, axis=0).max() > tol_degrees:
+        extremity = bool(_DIGIT_PARENT.search(skel.names[j])) and not digit[j]
+        if not digit[j] and (extremity or (ang.size and np.ptp(ang, axis=0).max() > tol_degrees)):
             keep.add(j)
+    for j in sorted(keep, reverse=True):  # a joint above a kept one can be folded away only if it never turns at all
+        a = skel.parents[j]
+        while a > 0 and a not in keep:
+            ang = m.values[:, starts[a] : starts[a + 1]]
+            if ang.size and np.ptp(ang, axis=0).max() > 1e-9:
+                keep.add(a)
+            a = skel.parents[a]
     return [skel.names[j] for j in range(skel.n_joints) if j in keep]
