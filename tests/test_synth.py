@@ -162,3 +162,15 @@ def test_euler_continuous_matches_the_numpy_loop_bit_for_bit(order):
     for mats in walks:
         got, want = euler_continuous(mats, order), _euler_continuous_numpy(mats, order)
         assert got.tobytes() == want.tobytes()
+
+
+def test_ground_truth_takes_the_factors_by_name():
+    """The factors as a mapping by name give the same performance as in order; a missing one is named."""
+    from mrhmm import MrhmmError
+    from mrhmm.sim import FACTOR_NAMES, ground_truth
+
+    f = [5.0, 130.0, 45.0, 0.2, -4.0, -8.0]
+    a, b = ground_truth(f, frames=90), ground_truth(dict(zip(FACTOR_NAMES, f)), frames=90)
+    np.testing.assert_array_equal(a.motion.values, b.motion.values)
+    with pytest.raises(MrhmmError, match="missing vel_z"):
+        ground_truth(dict(zip(FACTOR_NAMES[:5], f)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import multiprocessing
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -117,8 +117,16 @@ def simulate_takes(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1)
     return list(performances(n_takes, seed, fps, workers))
 
 
-def ground_truth(factors: np.ndarray, frames: int | None = None, fps: float = 30.0) -> Performance:
-    """The mean performer's noise-free catch for factors [catch_x, catch_y, catch_z (cm), vel_x, vel_y, vel_z (m/s)]."""
+def ground_truth(factors: np.ndarray | Mapping[str, float], frames: int | None = None, fps: float = 30.0) -> Performance:
+    """The mean performer's noise-free catch for factors [catch_x, catch_y, catch_z (cm), vel_x, vel_y, vel_z (m/s)],
+    given in that order or as a mapping by those names (every one of them)."""
+    if isinstance(factors, Mapping):
+        missing = [n for n in FACTOR_NAMES if n not in factors]
+        unknown = [n for n in factors if n not in FACTOR_NAMES]
+        if missing or unknown:
+            raise MrhmmError(f"ground truth needs the 6 factors {', '.join(FACTOR_NAMES)}; "
+                             + (f"missing {', '.join(missing)}" if missing else f"unknown {', '.join(map(str, unknown))}"))
+        factors = [factors[n] for n in FACTOR_NAMES]
     f = np.asarray(factors, dtype=float)
     if f.shape != (6,):
         raise MrhmmError(f"ground truth needs the 6 factors {', '.join(FACTOR_NAMES)}; got {f.shape[0] if f.ndim == 1 else f.shape} values")
