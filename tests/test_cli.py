@@ -44,3 +44,20 @@ def test_own_mocap_with_moving_joints_keeps_still_hands(tmp_path, capsys):
     names = Corpus.load(tmp_path / "mine").takes[0].motion.skeleton.names
     assert {"LeftHand", "RightHand", "LeftFoot", "RightFoot"} <= set(names)
     assert main(["corpus", "factors", str(tmp_path / "mine"), "--from-hands"]) == 0
+
+
+def test_info_counts_only_the_labelled_takes_as_trained_on(tmp_path, capsys):
+    """A corpus with labels on two takes of four: `mrhmm info` says two were trained on, of four."""
+    import csv
+
+    from mrhmm.sim import write_corpus
+
+    src = write_corpus(tmp_path / "c", n_takes=4, seed=5)
+    rows = list(csv.reader((src / "takes.csv").read_text().splitlines()))
+    for r in rows[3:]:
+        r[2] = ""  # no labels for the last two takes
+    (src / "takes.csv").write_text("\n".join(",".join(r) for r in rows) + "\n")
+    assert main(["train", str(src), "-o", str(tmp_path / "m.npz"), "--no-regression", "--iterations", "2", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["info", str(tmp_path / "m.npz")]) == 0
+    assert "trained on   2 labelled takes (of 4 in the corpus" in capsys.readouterr().out

@@ -255,6 +255,13 @@ class Model:
         units = self.settings.get("factor_units") or [""] * len(self.factor_names)
         return tuple(str(u) for u in units)
 
+    def _trained_takes(self) -> str:
+        """How many takes training used: the labelled ones (their sequences), and the corpus's count where it had more."""
+        labelled, total = sum(self.sequences.values()), len(self.train_factors)
+        if not self.sequences or labelled == total:
+            return f"{total} takes"
+        return f"{labelled} labelled takes (of {total} in the corpus: the unlabelled ones are not trained on)"
+
     def describe(self) -> str:
         """A human summary of the model."""
         lo, hi = self.factor_min, self.factor_max
@@ -264,7 +271,7 @@ class Model:
             f"primitives   {len(self.primitives)}, {self.offsets[-1]} states: "
             + " ".join(f"{p} ({c})" for p, c in zip(self.primitives, self.counts)),
             f"features     {self.dim} static × 3 = {3 * self.dim} ({self.representation.kind}), {self.representation.skeleton.n_joints} joints, {1 / self.frame_time:.4g} fps",
-            f"trained on   {len(self.train_factors)} takes; mode {self.settings.get('mode')}, {len(self.log_likelihood)} EM iterations"
+            f"trained on   {self._trained_takes()}; mode {self.settings.get('mode')}, {len(self.log_likelihood)} EM iterations"
             + (f", final log-likelihood {self.log_likelihood[-1]:.1f}" if len(self.log_likelihood) else ""),
             f"sequence     {' '.join(self.default_sequence)} (default)",
             f"baseline     {'plain HMM stored alongside' if self.baseline is not None else 'none'}",
