@@ -890,22 +890,28 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
     nz = J != 0
     ids = [int(q) for q in np.unique(kinds[kinds >= 0])]
     dims = {q: np.any(nz[kinds == q], axis=0) for q in ids}
+    rows = {q: int(np.count_nonzero(kinds == q)) for q in ids}
     bdim = np.argmax(nz, axis=1)
+    bounds_on = np.bincount(bdim[kinds < 0], minlength=J.shape[1])  # bound rows per dimension
     if len(ids) <= 6:
         subsets = [[q for b, q in enumerate(ids) if mask >> b & 1] for mask in range(1 << len(ids))]
     else:  # many kinds: the kinds with the most rows, as many as pay
-        by = sorted(ids, key=lambda q: -int(np.sum(kinds == q)))
+        by = sorted(ids, key=lambda q: -rows[q])
         subsets = [by[:i] for i in range(len(by) + 1)]
-    best, choice = np.inf, np.zeros(m, dtype=bool)
+    best, pick = np.inf, []
     for sub in subsets:
         dE = np.any([dims[q] for q in sub], axis=0) if sub else np.zeros(J.shape[1], dtype=bool)
-        elim = np.isin(kinds, sub) | ((kinds < 0) & dE[bdim]) if sub else np.zeros(m, dtype=bool)
-        n, mL = int(dE.sum()), int(m - elim.sum())
+        n = int(dE.sum())
         if sub and n == 0:  # rows on no value (a constraint its moves cannot move): nothing to eliminate
             continue
+        mL = m - (sum(rows[q] for q in sub) + int(bounds_on[dE].sum()) if sub else 0)
         cost = 9.0 * T * n**3 + mL**3 / 3 + 12.0 * mL**2 + 12.0 * T * n * n * mL * (n > 0)
         if cost < best:
-            best, choice = cost, elim
+            best, pick = cost, sub
+    if not pick:
+        return np.zeros(m, dtype=bool)
+    dE = np.any([dims[q] for q in pick], axis=0)
+    choice = np.isin(kinds, pick) | ((kinds < 0) & dE[bdim])
     return choice
 
 
