@@ -113,7 +113,7 @@ def test_linearised_solve_equals_dense_kkt(rng):
     rep, means, var = tiny_problem(rng)
     cons = [pin("C:end", 5, [3.0, 20.0, 4.0]), midpoint("B", "C:end", 9, [-2.0, 18.0, 1.0]),
             PointConstraint(("A",), (1.0,), 0, np.array([1.0, 2.0, 3.0]), axes=(0, 2))]
-    prob = _Problem(rep, cons, len(means))
+    prob = _Problem(rep, cons)
     F = mlpg_factored(means, var)
     x0 = F.x + rng.normal(0, 2, F.x.shape)  # linearise somewhere other than the unconstrained optimum
     g, J, frames = prob.linearise(x0)
@@ -130,7 +130,7 @@ def test_eliminated_solve_equals_dense_kkt(rng):
     T = len(means)
     cons = [pin("C:end", 5, [3.0, 20.0, 4.0]), pin("B", 5, [0.0, 9.0, 1.0], axes=(1,)), midpoint("B", "C:end", 9, [-2.0, 18.0, 1.0]),
             PointConstraint(("A",), (1.0,), 0, np.array([1.0, 2.0, 3.0]), axes=(0, 2)), pin("C:end", T - 1, [1.0, 21.0, 0.0])]
-    prob = _Problem(rep, cons, T)
+    prob = _Problem(rep, cons)
     F = mlpg_factored(means, var)
     x0 = F.x + rng.normal(0, 2, F.x.shape)
     g, J, frames = prob.linearise(x0)

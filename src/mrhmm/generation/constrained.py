@@ -376,12 +376,8 @@ class _Problem:
     """The constraint rows g(x) and J for point constraints plus bound pins, for ``solve_constrained``; J's columns are
     those of the ``movable`` static values only (the others are held)."""
 
-    def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], T: int,
-                 movable: np.ndarray | None = None) -> None:
-        for c in constraints:
-            if not 0 <= c.frame < T:
-                raise MrhmmError(f"constraint {c.label}: frame {c.frame} is outside the motion's 0 .. {T - 1}")
-        self.constraints = list(constraints)
+    def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], movable: np.ndarray | None = None) -> None:
+        self.constraints = list(constraints)  # their frames within the motion (``solve_constrained`` checks)
         self.movable = np.ones(representation.dim, dtype=bool) if movable is None else movable  # (D,) what the solve may change
         names = sorted({p for c in constraints for p in c.points})
         self.kin = Kinematics(representation, tuple(names))
@@ -747,7 +743,8 @@ class _Eliminated:
         T = F.x.shape[0]
         self.F, self.J_all, self.base, self.frames, self.elim, self.cache = F, J, base, frames, elim, cache
         if reuse is not None:  # the same eliminated rows: their factorisation is reused
-            for name in ("A", "dims", "order", "uniq", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol", "cholT"):
+            for name in ("A", "dims", "order", "uniq", "first", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol",
+                         "cholT"):
                 setattr(self, name, getattr(reuse, name))
         else:
             self._eliminate(F, J[elim], frames[elim])
@@ -771,9 +768,9 @@ class _Eliminated:
         with _one_blas_thread():
             SE = np.empty_like(S)
             SE[np.ix_(order, order)] = W.T @ W
-        self.lagrange = (C, CE, fc, lag, _cholesky(S + SE))
         with _one_blas_thread():
-            self._Lc = np.linalg.cholesky(_ridged(S + SE))  # the compiled solve's factor of C M Cᵀ
+            Lc = np.linalg.cholesky(_ridged(S + SE))  # C M Cᵀ = L_c L_cᵀ
+        self.lagrange = (C, CE, fc, lag, Lc)
 
     def _eliminate(self, F: Factored, A: np.ndarray, fa: np.ndarray) -> None:
         """The eliminated rows' part: per-frame null spaces, P's bands, H = Zᵀ P Z and its banded Cholesky factor."""
@@ -784,6 +781,7 @@ class _Eliminated:
         order = np.argsort(fa, kind="stable")
         uniq, first, counts = np.unique(fa[order], return_index=True, return_counts=True)
         self.order, self.uniq = order, uniq
+        self.first = np.append(first, len(order)).astype(np.int64)  # frame c's rows: order[first[c] : first[c + 1]]
         self.cidx, self.slot = np.repeat(np.arange(len(uniq)), counts), np.arange(len(order)) - np.repeat(first, counts)
         At = np.zeros((len(uniq), counts.max(), n))
         At[self.cidx, self.slot] = self.A[order]
@@ -841,9 +839,9 @@ class _Eliminated:
                     lo = (np.zeros(len(c), np.int64), np.zeros((len(c), 0)), np.zeros(0, np.int64), np.zeros((T, 1, 0)))
                 else:
                     lo = (lag.col, lag.J, lag.dims.astype(np.int64), lag.G)
-                lag_args = (c, fc.astype(np.int64), np.ascontiguousarray(C), np.ascontiguousarray(CE), self._Lc, *lo)
+                lag_args = (c, fc.astype(np.int64), np.ascontiguousarray(C), np.ascontiguousarray(CE), self.lagrange[4], *lo)
             self._args = (self.dims.astype(np.int64), e, self.frames[self.elim].astype(np.int64), self.A, self.order.astype(np.int64),
-                          np.searchsorted(self.cidx, np.arange(len(self.uniq) + 1)).astype(np.int64), self.slot.astype(np.int64),
+                          self.first, self.slot.astype(np.int64),
                           self.uniq.astype(np.int64), self.pinv, *self.bands,
                           self.Z, self.k, self.off, self.cholT, *lag_args)
         out = np.empty_like(x)
@@ -869,9 +867,9 @@ class _Eliminated:
         y = y0 - self._m(py)
         out = base.copy()
         if self.lagrange is not None:
-            C, CE, fc, lag, cho = self.lagrange
+            C, CE, fc, lag, Lc = self.lagrange
             c = np.einsum("id,id->i", C, x[fc] - base[fc]) - g[~self.elim]
-            lam = cho_solve(cho, c - np.einsum("id,id->i", CE, y[fc]), check_finite=False)
+            lam = cho_solve((Lc, True), c - np.einsum("id,id->i", CE, y[fc]), check_finite=False)
             v = np.zeros((T, n))
             np.add.at(v, fc, CE * lam[:, None])
             y += self._m(v)
@@ -995,7 +993,8 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         How a static vector becomes a pose (forward kinematics of the constrained points).
     constraints : sequence of PointConstraint
         Empty: the result is ``mlpg(means, variances)`` exactly. Split by ``constraint_groups`` into problems on
-        disjoint static values, solved in turn (the catch's feet by the root and legs, then its hands by the upper body).
+        disjoint static values (by their ``moves``), solved in turn; constraints with the default ``moves`` that share
+        the root, as a catch's do, are one problem.
     lower, upper : (D,) arrays, optional
         Bounds on the static values (the training range; the rotations only, not the root's position); a value MLPG itself
         puts outside may stay where MLPG put it. Kept by an active set: a value pushed past its bound is pinned there
@@ -1021,7 +1020,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     total = bounded = 0
     problems = []
     for idx, movable in constraint_groups(representation.skeleton, constraints):
-        prob = _Problem(representation, [constraints[i] for i in idx], T, movable)
+        prob = _Problem(representation, [constraints[i] for i in idx], movable)
         x, steps = _solve_group(F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
         total += steps
         bounded += len(prob.bounds_t)
