@@ -113,9 +113,8 @@ def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
     keep = {0}
     for j in range(1, skel.n_joints):
         ang = m.values[:, starts[j] : starts[j + 1]]
-        extremity = bool(_DIGIT_PARENT.search(skel.names[j])) and not digit[j]
-        if not digit[j] and (extremity or (ang.size and np.ptp(ang, axis=0).max() > tol_degrees)):
-            keep.add(j)
+        if not digit[j] and (_DIGIT_PARENT.search(skel.names[j]) or (ang.size and np.ptp(ang, axis=0).max() > tol_degrees)):
+            keep.add(j)  # an extremity (…Hand, …Foot) even if it never turns
     for j in sorted(keep, reverse=True):  # a joint above a kept one can be folded away only if it never turns at all
         a = skel.parents[j]
         while a > 0 and a not in keep:

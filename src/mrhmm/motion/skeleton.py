@@ -127,10 +127,9 @@ def _channel_layout(skel: Skeleton) -> tuple[dict, list]:
         rotations: dict = {}
         positions = []
         for j, chans in enumerate(skel.channels):
-            cols = [starts[j] + k for k, c in enumerate(chans) if c in ROTATIONS]
-            rotations.setdefault(skel.rotation_order(j), ([], []))
-            rotations[skel.rotation_order(j)][0].append(j)
-            rotations[skel.rotation_order(j)][1].append(cols)
+            joints, cols = rotations.setdefault(skel.rotation_order(j), ([], []))
+            joints.append(j)
+            cols.append([starts[j] + k for k, c in enumerate(chans) if c in ROTATIONS])
             positions += [(j, AXIS[c[0]], starts[j] + k) for k, c in enumerate(chans) if c in POSITIONS]
         _LAYOUTS[key] = ({o: (np.array(js), np.array(cs, dtype=int).reshape(len(js), len(o))) for o, (js, cs) in rotations.items()},
                          positions)
