@@ -16,10 +16,12 @@ from mrhmm.catch.hands import hand_points
 from mrhmm.errors import MrhmmError
 from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
 from mrhmm.generation.constrained import (
+    SOFT_WEIGHT,
     Kinematics,
     PointConstraint,
     _Eliminated,
     _Linearised,
+    _penalised,
     _Problem,
     _schur,
     _split,
@@ -336,3 +338,40 @@ def test_joint_angles_stay_in_the_training_range(builtin_model):
         assert np.all(x[:, cols] >= np.minimum(lo[cols], free[:, cols]) - 1e-6), joint
         assert np.all(x[:, cols] <= np.maximum(hi[cols], free[:, cols]) + 1e-6), joint
     assert np.all(np.isfinite(motion.values))
+
+
+def test_soft_bound_is_the_penalised_objective(rng):
+    """_penalised's MLPG solution is the dense minimiser of ½ xᵀPx − rᵀx + ½ Σ_masked w p (x − b)²."""
+    _, means, var = tiny_problem(rng, T=9)
+    T, D = means.shape[0], means.shape[1] // 3
+    mask = rng.uniform(size=(T, D)) < 0.3
+    at = rng.normal(0, 30, (T, D))
+    P_band, r = ref.banded_system(means, var)
+    P = np.zeros((T * D, T * D))
+    for d in range(D):
+        for j in range(3):
+            for t in range(j, T):
+                P[t * D + d, (t - j) * D + d] = P[(t - j) * D + d, t * D + d] = P_band[d, 2 - j, t]
+    w = (SOFT_WEIGHT * mask / var[:, :D]).ravel()  # x flattened frame-major, as r
+    x = np.linalg.solve(P + np.diag(w), r.ravel() + w * at.ravel()).reshape(T, D)
+    np.testing.assert_allclose(_penalised(means, var, mask, at).x, x, rtol=1e-7, atol=1e-7)
+
+
+LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}
+
+
+def test_a_reachable_catch_below_the_training_range_is_met(builtin_model, monkeypatch):
+    """A ball 30 cm lower than any in training (the evaluation's "lower" ball) can be caught within the training
+    range of every joint (the motion found is the witness: every constraint met, every value in range); the bounds'
+    penalty stage finds it, where their active set alone leaves the feet sliding by centimetres."""
+    rep = builtin_model.representation
+    lo, hi = builtin_model.static_bounds()
+    rot = np.arange(rep.dim) < rep.dim - 3
+    gen = generate_catch(builtin_model, LOWER_BALL, allow_extrapolation=True)
+    assert gen.remaining.max() < 1e-3, [c.label for c, r in zip(gen.constraints, gen.remaining) if r >= 1e-3][:3]
+    free = rep.encode(gen.unconstrained)
+    x = rep.encode(gen.motion)
+    assert np.all(x[:, rot] >= np.minimum(lo, free)[:, rot] - 1e-6) and np.all(x[:, rot] <= np.maximum(hi, free)[:, rot] + 1e-6)
+    monkeypatch.setattr("mrhmm.generation.constrained.SOFT_ROUNDS", 0)  # the active set alone
+    hard = generate_catch(builtin_model, LOWER_BALL, allow_extrapolation=True)
+    assert hard.remaining.max() > 0.5 and any("cannot be met" in w for w in hard.warnings)

@@ -17,9 +17,12 @@ reachable constraints to ``tolerance``.
 Safeguards: a step is taken only as far as it reduces ‖g‖ (halving), so an unreachable or contradictory
 constraint ends at the nearest motion the iteration finds, with a warning giving the remaining distance, never
 NaN; J P⁻¹ Jᵀ gets a tiny ridge (10⁻¹⁰ of its diagonal) so that dependent rows (the same point pinned twice) are solved in the
-least-squares sense. Optional bounds on the static values (the training data's joint-angle range) are kept by
-an active set: a value pushed past its bound is pinned there and the problem solved again (what is left
-outside after three rounds, which happens only where the constraints cannot all be met, is clipped).
+least-squares sense. Optional bounds on the static values (the training data's joint-angle range) are kept in
+two stages (``_solve_group``): a penalty, which adds −½ w p (x − b)² to the objective for a value x past its
+bound b (w = SOFT_WEIGHT times the value's own precision p: a second Gaussian observation of it, so P stays
+banded) and solves again with the constraints exact; then an active set, which pins a value still outside at
+its bound and solves again (what is left outside after that, only where the constraints cannot all be met, is
+clipped).
 """
 
 from __future__ import annotations
@@ -39,7 +42,10 @@ from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
 from .mlpg import _FAST, Factored, mlpg_factored
 
 END = ":end"  # "LeftHand:end" is the End Site below LeftHand
-BOUND_WEIGHT = 1000.0  # a bound's row counts this much more than a constraint's where they cannot all be met
+BOUND_WEIGHT = 1000.0  # a hard bound's row counts this much more than a constraint's where they cannot all be met
+SOFT_WEIGHT = 1e4  # a penalised value is observed at its bound with this many times its own precision
+SOFT_ROUNDS = 3  # rounds of the bounds' penalty stage (``_solve_group``)
+BOUND_ROUNDS = 3  # rounds of the bounds' active set
 MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)
 
 
@@ -362,7 +368,7 @@ def _schur(J, col, frames, G, S):
 class ConstrainedResult:
     """x: (T, D) the constrained trajectory; unconstrained: (T, D) MLPG's; remaining: (n,) each constraint's
     remaining distance (length unit); iterations: Gauss–Newton iterations taken; bounded: how many (frame,
-    dimension) values the bounds pinned; warnings: one per constraint left further than ``warn_distance``."""
+    dimension) values the bounds penalised or pinned; warnings: one per constraint left further than ``warn_distance``."""
 
     x: np.ndarray
     unconstrained: np.ndarray
@@ -997,9 +1003,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         the root, as a catch's do, are one problem.
     lower, upper : (D,) arrays, optional
         Bounds on the static values (the training range; the rotations only, not the root's position); a value MLPG itself
-        puts outside may stay where MLPG put it. Kept by an active set: a value pushed past its bound is pinned there
-        (a constraint row weighted ``BOUND_WEIGHT``) and the problem solved again, for up to three rounds; values
-        still outside after that (only where the constraints cannot all be met) are clipped to the bounds.
+        puts outside may stay where MLPG put it. Kept in two stages (``_solve_group``): a value pushed past its bound
+        is penalised towards it in the objective and the problem solved again (up to SOFT_ROUNDS rounds); one still
+        outside is pinned at the bound by a constraint row weighted ``BOUND_WEIGHT`` (up to BOUND_ROUNDS rounds);
+        values still outside after that (only where the constraints cannot all be met) are clipped to the bounds.
     iterations, tolerance : Gauss–Newton iterations at most, and the largest |g| (length unit) at which it stops.
     warn_distance : a constraint left further than this (length unit) gets a warning.
     max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
@@ -1015,19 +1022,22 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             raise MrhmmError(f"constraint {c.label}: frame {c.frame} is outside the motion's 0 .. {T - 1}")
     lo = None if lower is None else np.minimum(np.asarray(lower, dtype=float)[None], xu)
     hi = None if upper is None else np.maximum(np.asarray(upper, dtype=float)[None], xu)
+    if (lo is None) != (hi is None):  # one side only: the other unbounded
+        lo = np.full_like(xu, -np.inf) if lo is None else lo
+        hi = np.full_like(xu, np.inf) if hi is None else hi
     x = xu.copy()
     remaining = np.zeros(len(constraints))
     total = bounded = 0
     problems = []
     for idx, movable in constraint_groups(representation.skeleton, constraints):
         prob = _Problem(representation, [constraints[i] for i in idx], movable)
-        x, steps = _solve_group(F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
+        x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
         total += steps
-        bounded += len(prob.bounds_t)
+        bounded += held
         problems.append((idx, prob))
-    if lo is not None or hi is not None:  # what the rounds left outside (only where constraints conflict): clipped
+    if lo is not None:  # what the active set left outside (only where the constraints cannot all be met): clipped
         rot = np.arange(D) < D - 3
-        x[:, rot] = np.clip(x, lo if lo is not None else -np.inf, hi if hi is not None else np.inf)[:, rot]
+        x[:, rot] = np.clip(x, lo, hi)[:, rot]
     for idx, prob in problems:
         remaining[idx] = prob.remaining(x)
     unmet = sorted(((r, c.label) for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
@@ -1038,64 +1048,123 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
 
 
-def _solve_group(F: Factored, prob: _Problem, x: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None, iterations: int,
-                 tolerance: float, max_turn: float, method: str) -> tuple[np.ndarray, int]:
-    """Gauss–Newton with step control and the bounds' active set for one group of constraints (``prob``), from x,
-    changing only ``prob.movable``; returns the trajectory and the iterations taken."""
+def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
+                 lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
+                 method: str) -> tuple[np.ndarray, int, int]:
+    """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
+    then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
+
+    Penalty: a value the solution puts past its bound b is observed at b as well, with w = SOFT_WEIGHT times its own
+    static precision p (``_penalised``), i.e. the objective gains −½ w p (x − b)², and the problem is solved again
+    with the constraints exact, for up to SOFT_ROUNDS rounds. This finds which values the bounds must hold and
+    moves the others to make room: pinning every value the unbounded solution puts outside at once (the active
+    set alone) over-constrains a catch below the training range, whose knees, hips and spine must share the
+    crouch — its feet slid by up to 6 cm where a motion within the range meets every constraint.
+    Active set: a value still past its bound (by a fraction of a degree after the penalty; by a lot where the
+    constraints cannot be met within the range, such as a point out of reach) is pinned at the bound by a
+    constraint row (weight BOUND_WEIGHT, so that the bound wins a conflict), for up to BOUND_ROUNDS rounds; the
+    caller clips what is left. Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
-    rot = np.arange(D) < D - 3
-    base = x.copy()
-    base[:, prob.movable] = F.x[:, prob.movable]  # the linearised solves' x_u: MLPG's on the movable values, x's elsewhere
-    cache: dict = {}
-    total = 0
-    lin = None
-    for round_ in range(3):  # active-set rounds for the bounds
-        g = prob.residual(x)
-        scale = prob.scales()
-        for _ in range(iterations):
-            if _error(g / scale) <= tolerance:
-                break
-            size = float(np.linalg.norm(g))
-            total += 1
-            found = None
-            if lin is not None:  # a chord step: the last linearisation, while it converges fast
-                cand = x + _limit(lin.solve(x, g) - x, rot, max_turn)
-                gc = prob.residual(cand)
-                if _norm(gc) < 0.5 * size:
-                    found = cand, gc
-            if found is None:
-                _, J, frames = prob.linearise(x)
-                lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method)
-                step = _limit(lin.solve(x, g) - x, rot, max_turn)
-                for _ in range(8):  # halve the step until it reduces the constraint error
-                    gc = prob.residual(x + step)
-                    if _norm(gc) < (1 - 1e-6) * size:
-                        found = x + step, gc
-                        break
-                    step = 0.5 * step
-            if found is None:
-                break  # no step reduces the constraint error: the nearest the iteration gets
-            x, g = found
-        if lo is None and hi is None:
+    free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
+    held = x.copy()
+
+    def base(F: Factored) -> np.ndarray:  # the linearised solves' x_u: MLPG's on the movable values, x's elsewhere
+        b = held.copy()
+        b[:, prob.movable] = F.x[:, prob.movable]
+        return b
+
+    cache: dict = {}  # columns of P⁻¹, for one F
+    x, lin, total = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method)
+    if lo is None:
+        return x, total, 0
+    soft = np.zeros(x.shape, dtype=bool)
+    at = np.zeros(x.shape)
+    for _ in range(SOFT_ROUNDS):
+        below, above = (x < lo - 1e-6) & free & ~soft, (x > hi + 1e-6) & free & ~soft
+        if not (below.any() or above.any()):
             break
-        free = prob.movable & rot  # the root's position is not bounded (a task pins the feet instead)
-        below = (x < lo - 1e-6) & free if lo is not None else np.zeros_like(x, dtype=bool)
-        above = (x > hi + 1e-6) & free if hi is not None else np.zeros_like(x, dtype=bool)
+        at[below], at[above] = lo[below], hi[above]
+        soft |= below | above
+        F, cache = _penalised(means, variances, soft, at), {}
+        x, lin, steps = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method, first=True)
+        total += steps
+    for _ in range(BOUND_ROUNDS):
+        below = (x < lo - 1e-6) & free
+        above = (x > hi + 1e-6) & free
         below[prob.bounds_t, prob.bounds_d] = above[prob.bounds_t, prob.bounds_d] = False  # pinned already (not met: conflict)
-        if round_ == 2 or not (below.any() or above.any()):
-            break  # (what the last round leaves outside is clipped by the caller)
+        if not (below.any() or above.any()):
+            break
         t, d = np.nonzero(below | above)
-        value = np.where(below[t, d], lo[t, d] if lo is not None else 0.0, hi[t, d] if hi is not None else 0.0)
         prob.bounds_t = np.concatenate([prob.bounds_t, t])
         prob.bounds_d = np.concatenate([prob.bounds_d, d])
-        prob.bounds_v = np.concatenate([prob.bounds_v, value])
-        if lin is not None and len(t) <= MAX_EXTEND:  # the next round's first steps: the last linearisation with the new
-            rows = np.zeros((len(t), D))  # bounds' rows added by multipliers (many of them: a fresh linearisation instead,
-            rows[np.arange(len(t)), d] = BOUND_WEIGHT  # which eliminates those on the feet's values frame by frame)
-            lin = lin.extended(rows, t)
+        prob.bounds_v = np.concatenate([prob.bounds_v, np.where(below[t, d], lo[t, d], hi[t, d])])
+        if len(t) <= MAX_EXTEND:  # the first steps: the last linearisation with the new rows added by multipliers
+            rows = np.zeros((len(t), D))  # (many of them: a fresh linearisation instead, which eliminates those on the
+            rows[np.arange(len(t)), d] = BOUND_WEIGHT  # feet's values frame by frame)
+            lin = lin.extended(rows, t) if lin is not None else None
         else:
             lin = None
-    return x, total
+        x, lin, steps = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method, lin=lin)
+        total += steps
+    return x, total, int(soft.sum()) + len(prob.bounds_t)
+
+
+def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache: dict, iterations: int,
+            tolerance: float, max_turn: float, method: str, lin=None, first: bool = False):
+    """Gauss–Newton with step control on ``prob``'s constraints from x: each step the linearised problem's exact
+    solution, from the last linearisation while that converges fast (a chord step: half the error gone or more),
+    else from a fresh one, halved until it reduces ‖g‖; stops at |g|/scale ≤ tolerance or when no step reduces ‖g‖
+    (the nearest the iteration gets). ``first``: take the first step even from a point that meets the constraints
+    (the objective changed: a soft bound). Returns x, the last linearisation and the iterations taken."""
+    rot = np.arange(x.shape[1]) < x.shape[1] - 3
+    g = prob.residual(x)
+    scale = prob.scales()
+    total = 0
+    for _ in range(iterations):
+        if not first and _error(g / scale) <= tolerance:
+            break
+        size = float(np.linalg.norm(g))
+        total += 1
+        found = None
+        if lin is not None and not first:
+            cand = x + _limit(lin.solve(x, g) - x, rot, max_turn)
+            gc = prob.residual(cand)
+            if _norm(gc) < 0.5 * size:
+                found = cand, gc
+        if found is None:
+            _, J, frames = prob.linearise(x)
+            lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method)
+            step = _limit(lin.solve(x, g) - x, rot, max_turn)
+            if first:  # the new objective's linearised optimum, taken whole; the next steps restore the constraints
+                first = False
+                x = x + step
+                g = prob.residual(x)
+                continue
+            for _ in range(8):  # halve the step until it reduces the constraint error
+                gc = prob.residual(x + step)
+                if _norm(gc) < (1 - 1e-6) * size:
+                    found = x + step, gc
+                    break
+                step = 0.5 * step
+        if found is None:
+            break  # no step reduces the constraint error: the nearest the iteration gets
+        x, g = found
+    return x, lin, total
+
+
+def _penalised(means: np.ndarray, variances: np.ndarray, mask: np.ndarray, at: np.ndarray) -> Factored:
+    """MLPG's factors with soft bounds: every masked static value x_td (mask (T, D)) also observed at ``at`` b_td with
+    w = SOFT_WEIGHT times its static precision p_td = 1/σ²_td. Two Gaussian observations of one value are one,
+
+        p' = (1 + w) p,   μ' = (μ + w b) / (1 + w),
+
+    so the objective gains −½ w p_td (x_td − b_td)² and the solve stays MLPG's banded one."""
+    D = means.shape[1] // 3
+    w = SOFT_WEIGHT * mask
+    m, v = means.copy(), variances.copy()
+    m[:, :D] = (means[:, :D] + w * at) / (1.0 + w)
+    v[:, :D] = variances[:, :D] / (1.0 + w)
+    return mlpg_factored(m, v)
 
 
 ConstraintSource = Sequence[PointConstraint] | Callable[..., Sequence[PointConstraint]]
