@@ -16,6 +16,7 @@ from mrhmm.catch.hands import hand_points
 from mrhmm.errors import MrhmmError
 from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
 from mrhmm.generation.constrained import (
+    BOUND_WEIGHT,
     SOFT_WEIGHT,
     Kinematics,
     PointConstraint,
@@ -355,6 +356,46 @@ def test_soft_bound_is_the_penalised_objective(rng):
     w = (SOFT_WEIGHT * mask / var[:, :D]).ravel()  # x flattened frame-major, as r
     x = np.linalg.solve(P + np.diag(w), r.ravel() + w * at.ravel()).reshape(T, D)
     np.testing.assert_allclose(_penalised(means, var, mask, at).x, x, rtol=1e-7, atol=1e-7)
+
+
+def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
+    """A bound's penalty taken as rows of the linearisation (S added to their multipliers' system, the factorisation of
+    the eliminated rows reused) and taken in MLPG (``_penalised``) solve the same problem: the dense KKT solve of
+    min ½ xᵀ(P + W)x − (r + W b)ᵀx subject to the linearised constraints, W = w p on the penalised values."""
+    rep, means, var = tiny_problem(rng, T=10)
+    T, D = means.shape[0], means.shape[1] // 3
+    cons = [pin("C:end", 4, [3.0, 20.0, 4.0]), midpoint("B", "C:end", 7, [-2.0, 18.0, 1.0])]
+    prob = _Problem(rep, cons)
+    F = mlpg_factored(means, var)
+    x0 = F.x + rng.normal(0, 2, F.x.shape)
+    g, J, frames = prob.linearise(x0)
+    mask = np.zeros((T, D), dtype=bool)
+    mask[rng.integers(0, T, 6), rng.integers(0, D - 3, 6)] = True
+    at = x0 + rng.normal(0, 5, x0.shape)
+    t, d = np.nonzero(mask)
+    P_band, r = ref.banded_system(means, var)
+    P = np.zeros((T * D, T * D))
+    for k in range(D):
+        for j in range(3):
+            for u in range(j, T):
+                P[u * D + k, (u - j) * D + k] = P[(u - j) * D + k, u * D + k] = P_band[k, 2 - j, u]
+    w = (SOFT_WEIGHT * mask / var[:, :D]).ravel()
+    Jd = np.zeros((len(J), T * D))
+    for i in range(len(J)):
+        Jd[i, frames[i] * D : (frames[i] + 1) * D] = J[i]
+    K = np.block([[P + np.diag(w), Jd.T], [Jd, np.zeros((len(J), len(J)))]])
+    b = np.einsum("id,id->i", J, x0[frames]) - g
+    want = np.linalg.solve(K, np.concatenate([r.ravel() + w * at.ravel(), b]))[: T * D].reshape(T, D)
+    rows = np.zeros((len(t), D))
+    rows[np.arange(len(t)), d] = BOUND_WEIGHT
+    soft = BOUND_WEIGHT**2 * var[t, d] / SOFT_WEIGHT
+    g2 = np.concatenate([g, BOUND_WEIGHT * (x0[t, d] - at[t, d])])
+    as_rows = _Linearised(F, J, frames, {}).extended(rows, t, soft).solve(x0, g2)
+    elim = _Eliminated(F, J, frames, F.x, np.arange(len(J)) < 3, {}).extended(rows, t, soft)
+    F2 = _penalised(means, var, mask, at)
+    in_mlpg = _Linearised(F2, J, frames, {}, F2.x).solve(x0, g)
+    for got in (as_rows, elim.solve(x0, g2), elim.solve_numpy(x0, g2), in_mlpg):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 
 LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}

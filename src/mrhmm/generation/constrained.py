@@ -414,13 +414,23 @@ class _Problem:
         self.w = self.row_scale[:, None] * wts[con]
         targets = np.array([c.target for c in constraints]).reshape(-1, 3)
         self.target = self.row_scale * targets[con, ax] if self.n else np.zeros(0)
-        self.bounds_t = np.zeros(0, dtype=int)
+        self.bounds_t = np.zeros(0, dtype=int)  # the bounds' pins: x[t, d] = v, rows weighted BOUND_WEIGHT
         self.bounds_d = np.zeros(0, dtype=int)
         self.bounds_v = np.zeros(0)
+        self.soft_t = np.zeros(0, dtype=int)  # the bounds' penalties: rows BOUND_WEIGHT (x[t, d] − v), ``soft`` their S
+        self.soft_d = np.zeros(0, dtype=int)
+        self.soft_v = np.zeros(0)
+        self.soft_s = np.zeros(0)
+
+    def _value_rows(self, x: np.ndarray) -> np.ndarray:
+        t, d = np.r_[self.soft_t, self.bounds_t], np.r_[self.soft_d, self.bounds_d]
+        return BOUND_WEIGHT * (x[t, d] - np.r_[self.soft_v, self.bounds_v])
 
     def residual(self, x: np.ndarray) -> np.ndarray:
+        """(m,) the rows: the constraints' (n), the bounds' penalties, the bounds' pins (the order in which a solve
+        adds them to a linearisation, ``_solve_group``)."""
         g = np.einsum("ik,ik->i", self.kin.positions(x[self.frames]).ravel()[self.idx], self.w) - self.target if self.n else np.zeros(0)
-        return np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)])
+        return np.concatenate([g, self._value_rows(x)])
 
     def linearise(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """g (m,), J (m, D) and each row's frame (m,)."""
@@ -431,19 +441,23 @@ class _Problem:
             J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w) * self.movable
         else:
             g, J = np.zeros(0), np.zeros((0, D))
-        nb = len(self.bounds_t)
-        Jb = np.zeros((nb, D))
-        Jb[np.arange(nb), self.bounds_d] = BOUND_WEIGHT
-        return (np.concatenate([g, BOUND_WEIGHT * (x[self.bounds_t, self.bounds_d] - self.bounds_v)]), np.concatenate([J, Jb]),
-                np.concatenate([self.row_frame, self.bounds_t]))
+        d = np.r_[self.soft_d, self.bounds_d]
+        Jb = np.zeros((len(d), D))
+        Jb[np.arange(len(d)), d] = BOUND_WEIGHT
+        return (np.concatenate([g, self._value_rows(x)]), np.concatenate([J, Jb]),
+                np.concatenate([self.row_frame, self.soft_t, self.bounds_t]))
 
     def scales(self) -> np.ndarray:
         """(m,) what each of ``residual``'s rows is scaled by: its constraint's priority, or a bound's weight."""
-        return np.concatenate([self.row_scale, np.full(len(self.bounds_t), BOUND_WEIGHT)])
+        return np.concatenate([self.row_scale, np.full(len(self.bounds_t) + len(self.soft_t), BOUND_WEIGHT)])
 
     def kinds(self) -> np.ndarray:
-        """(m,) the kind of each of ``linearise``'s rows; −1 for a bound's."""
-        return np.concatenate([self.row_kind, np.full(len(self.bounds_t), -1)])
+        """(m,) the kind of each of ``linearise``'s rows; −2 for a bound's penalty, −1 for its pin."""
+        return np.concatenate([self.row_kind, np.full(len(self.soft_t), -2), np.full(len(self.bounds_t), -1)])
+
+    def soft(self) -> np.ndarray:
+        """(m,) each row's S entry: 0 for an equality, > 0 for a penalty (``_Linearised``)."""
+        return np.concatenate([np.zeros(self.n), self.soft_s, np.zeros(len(self.bounds_t))])
 
     def remaining(self, x: np.ndarray) -> np.ndarray:
         """Each point constraint's remaining distance |Σ w p − target| over its axes."""
@@ -469,11 +483,16 @@ def _one_blas_thread():
 class _Linearised:
     """One linearisation of the constraints at x_k: rows J (m, A) on the active dimensions ``dims``, their frames'
     columns of P⁻¹ and the Cholesky factor of J P⁻¹ Jᵀ; ``solve`` gives the linearised problem's solution
-    x_u + P⁻¹ Jᵀ (J P⁻¹ Jᵀ + εI)⁻¹ (J x_k − g − J x_u) for any (x_k, g), so that later iterations can reuse it. x_u is
-    ``base`` (MLPG's solution by default; in a later group's solve, an earlier group's values where this one holds them)."""
+    x_u + P⁻¹ Jᵀ (J P⁻¹ Jᵀ + S + εI)⁻¹ (J x_k − g − J x_u) for any (x_k, g), so that later iterations can reuse it. x_u is
+    ``base`` (MLPG's solution by default; in a later group's solve, an earlier group's values where this one holds them).
+    S = diag(``soft``) (m,): a row i with soft_i > 0 is a penalty, not an equality — its residual ε_i costs ½ ε_i²/soft_i
+    in the objective (minimising ½ (x − x_u)ᵀ P (x − x_u) + ½ εᵀ S⁻¹ ε subject to J (x − x_k) + g = ε gives
+    x = x_u + P⁻¹ Jᵀ λ with (J P⁻¹ Jᵀ + S) λ = J x_k − g − J x_u)."""
 
-    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict, base: np.ndarray | None = None) -> None:
+    def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict, base: np.ndarray | None = None,
+                 soft: np.ndarray | None = None) -> None:
         self.F, self.base, self.J_all, self.cache = F, F.x if base is None else base, J, cache
+        self.soft = np.zeros(len(J)) if soft is None else soft
         m = len(J)
         self.dims = np.flatnonzero(np.any(J != 0, axis=0))
         uniq, col = np.unique(frames, return_inverse=True)
@@ -485,11 +504,14 @@ class _Linearised:
         self.S = np.empty((m, m))  # J P⁻¹ Jᵀ
         _schur(self.J, self.col, uniq.astype(np.int64), self.G, self.S)
         self.n_frames = len(uniq)
-        self.cho = _cholesky(self.S)
+        self.cho = _cholesky(self.S, self.soft)
 
-    def extended(self, rows: np.ndarray, frames: np.ndarray) -> _Linearised:
-        """This linearisation with further rows (m', D) at ``frames`` (m',): the bounds an active-set round adds."""
-        return _Linearised(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.cache, self.base)
+    def extended(self, rows: np.ndarray, frames: np.ndarray, soft: np.ndarray | None = None) -> _Linearised:
+        """This linearisation with further rows (m', D) at ``frames`` (m',), penalties where ``soft`` (m',) > 0: what a
+        round of the bounds adds."""
+        soft = np.zeros(len(rows)) if soft is None else soft
+        return _Linearised(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.cache, self.base,
+                           np.concatenate([self.soft, soft]))
 
     def correct(self, out: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """out + P⁻¹ Jᵀ λ (on ``dims``), in place."""
@@ -512,10 +534,13 @@ def _ridged(S: np.ndarray) -> np.ndarray:
     return S
 
 
-def _cholesky(S: np.ndarray):
-    """cho_factor of ``_ridged(S)``."""
+def _cholesky(S: np.ndarray, soft: np.ndarray | None = None):
+    """cho_factor of ``_ridged(S)`` + diag(soft)."""
+    S = _ridged(S)
+    if soft is not None:
+        S[np.diag_indices(len(S))] += soft
     with _one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
-        return cho_factor(_ridged(S), check_finite=False)
+        return cho_factor(S, check_finite=False)
 
 
 def _limit(step: np.ndarray, rot: np.ndarray, max_turn: float) -> np.ndarray:
@@ -745,9 +770,12 @@ class _Eliminated:
     P[t, t−1] = l1_t δ_{t−1} + l2_t l1_{t−1} δ_{t−2}, P[t, t−2] = l2_t δ_{t−2}. ``solve`` has ``_Linearised.solve``'s meaning."""
 
     def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, base: np.ndarray, elim: np.ndarray, cache: dict,
-                 reuse: _Eliminated | None = None) -> None:
+                 reuse: _Eliminated | None = None, soft: np.ndarray | None = None) -> None:
         T = F.x.shape[0]
         self.F, self.J_all, self.base, self.frames, self.elim, self.cache = F, J, base, frames, elim, cache
+        self.soft = np.zeros(len(J)) if soft is None else soft  # penalty rows (``_Linearised``), never eliminated
+        if np.any(elim & (self.soft > 0)):
+            raise MrhmmError("a penalty row cannot be eliminated")
         if reuse is not None:  # the same eliminated rows: their factorisation is reused
             for name in ("A", "dims", "order", "uniq", "first", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol",
                          "cholT"):
@@ -775,7 +803,9 @@ class _Eliminated:
             SE = np.empty_like(S)
             SE[np.ix_(order, order)] = W.T @ W
         with _one_blas_thread():
-            Lc = np.linalg.cholesky(_ridged(S + SE))  # C M Cᵀ = L_c L_cᵀ
+            K = _ridged(S + SE)
+            K[np.diag_indices(len(K))] += self.soft[~elim]
+            Lc = np.linalg.cholesky(K)  # C M Cᵀ + S = L_c L_cᵀ
         self.lagrange = (C, CE, fc, lag, Lc)
 
     def _eliminate(self, F: Factored, A: np.ndarray, fa: np.ndarray) -> None:
@@ -812,11 +842,13 @@ class _Eliminated:
             self.chol = cholesky_banded(ab, lower=True, check_finite=False)
         self.cholT = np.ascontiguousarray(self.chol.T)  # (N, u + 1): the compiled substitutions read L by columns
 
-    def extended(self, rows: np.ndarray, frames: np.ndarray) -> _Eliminated:
-        """This linearisation with further rows (m', D) at ``frames`` (m',) — the bounds an active-set round adds —
-        taken by multipliers, so that the eliminated rows' factorisation is reused."""
+    def extended(self, rows: np.ndarray, frames: np.ndarray, soft: np.ndarray | None = None) -> _Eliminated:
+        """This linearisation with further rows (m', D) at ``frames`` (m',), penalties where ``soft`` (m',) > 0 — what a
+        round of the bounds adds — taken by multipliers, so that the eliminated rows' factorisation is reused."""
+        soft = np.zeros(len(rows)) if soft is None else soft
         return _Eliminated(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.base,
-                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self)
+                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self,
+                           soft=np.concatenate([self.soft, soft]))
 
     def _zt(self, v: np.ndarray) -> np.ndarray:
         """Zᵀ v per frame for v (…, T, n): the reduced unknowns (N, …)."""
@@ -896,7 +928,7 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
     dims = {q: np.any(nz[kinds == q], axis=0) for q in ids}
     rows = {q: int(np.count_nonzero(kinds == q)) for q in ids}
     bdim = np.argmax(nz, axis=1)
-    bounds_on = np.bincount(bdim[kinds < 0], minlength=J.shape[1])  # bound rows per dimension
+    bounds_on = np.bincount(bdim[kinds == -1], minlength=J.shape[1])  # bound pins per dimension (penalties stay)
     if len(ids) <= 6:
         subsets = [[q for b, q in enumerate(ids) if mask >> b & 1] for mask in range(1 << len(ids))]
     else:  # many kinds: the kinds with the most rows, as many as pay
@@ -915,23 +947,24 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
     if not pick:
         return np.zeros(m, dtype=bool)
     dE = np.any([dims[q] for q in pick], axis=0)
-    choice = np.isin(kinds, pick) | ((kinds < 0) & dE[bdim])
+    choice = np.isin(kinds, pick) | ((kinds == -1) & dE[bdim])
     return choice
 
 
 def _linearisation(F: Factored, J: np.ndarray, frames: np.ndarray, kinds: np.ndarray, base: np.ndarray, cache: dict,
-                   method: str) -> _Linearised | _Eliminated:
+                   method: str, soft: np.ndarray | None = None) -> _Linearised | _Eliminated:
     """The linearisation's exact solver: rows eliminated frame by frame where the cost model (``_split``) says it pays,
-    the others by Lagrange multipliers; ``method`` "lagrange" eliminates none, "nullspace" all."""
+    the others by Lagrange multipliers; ``method`` "lagrange" eliminates none, "nullspace" all but penalties (soft > 0)."""
+    soft = np.zeros(len(J)) if soft is None else soft
     if method == "auto":
         elim = _split(J, kinds, len(F.x))
     elif method in ("lagrange", "nullspace"):
-        elim = np.full(len(J), method == "nullspace")
+        elim = np.full(len(J), method == "nullspace") & (soft == 0)
     else:
         raise MrhmmError(f"method must be 'auto', 'lagrange' or 'nullspace', got {method!r}")
     if not elim.any():
-        return _Linearised(F, J, frames, cache, base)
-    return _Eliminated(F, J, frames, base, elim, cache)
+        return _Linearised(F, J, frames, cache, base, soft)
+    return _Eliminated(F, J, frames, base, elim, cache, soft=soft)
 
 
 def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) -> list[tuple[list[int], np.ndarray]]:
@@ -1055,11 +1088,14 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
     Penalty: a value the solution puts past its bound b is observed at b as well, with w = SOFT_WEIGHT times its own
-    static precision p (``_penalised``), i.e. the objective gains −½ w p (x − b)², and the problem is solved again
-    with the constraints exact, for up to SOFT_ROUNDS rounds. This finds which values the bounds must hold and
-    moves the others to make room: pinning every value the unbounded solution puts outside at once (the active
-    set alone) over-constrains a catch below the training range, whose knees, hips and spine must share the
-    crouch — its feet slid by up to 6 cm where a motion within the range meets every constraint.
+    static precision p, i.e. the objective gains −½ w p (x − b)², and the problem is solved again with the
+    constraints exact, for up to SOFT_ROUNDS rounds. This finds which values the bounds must hold and moves the
+    others to make room: pinning every value the unbounded solution puts outside at once (the active set alone)
+    over-constrains a catch below the training range, whose knees, hips and spine must share the crouch — its
+    feet slid by up to 6 cm where a motion within the range meets every constraint. The penalty enters either as
+    rows with a diagonal S added to their multipliers' system (``_Linearised``: the last linearisation extended,
+    its factorisation reused — for up to MAX_EXTEND values a round) or, for more, in MLPG itself (``_penalised``,
+    then a fresh linearisation); the two are the same objective.
     Active set: a value still past its bound (by a fraction of a degree after the penalty; by a lot where the
     constraints cannot be met within the range, such as a point out of reach) is pinned at the bound by a
     constraint row (weight BOUND_WEIGHT, so that the bound wins a conflict), for up to BOUND_ROUNDS rounds; the
@@ -1077,7 +1113,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     x, lin, total = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method)
     if lo is None:
         return x, total, 0
-    soft = np.zeros(x.shape, dtype=bool)
+    soft = np.zeros(x.shape, dtype=bool)  # penalised, as rows or in F
+    in_F = np.zeros(x.shape, dtype=bool)  # penalised in F
     at = np.zeros(x.shape)
     for _ in range(SOFT_ROUNDS):
         below, above = (x < lo - 1e-6) & free & ~soft, (x > hi + 1e-6) & free & ~soft
@@ -1085,8 +1122,19 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             break
         at[below], at[above] = lo[below], hi[above]
         soft |= below | above
-        F, cache = _penalised(means, variances, soft, at), {}
-        x, lin, steps = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method, first=True)
+        t, d = np.nonzero(below | above)
+        if lin is not None and len(t) <= MAX_EXTEND:  # as rows: r = β (x − b) costs ½ w p (x − b)² = ½ r² / S, S = β²/(w p)
+            rows = np.zeros((len(t), D))
+            rows[np.arange(len(t)), d] = BOUND_WEIGHT
+            s = BOUND_WEIGHT**2 * variances[t, d] / SOFT_WEIGHT
+            prob.soft_t, prob.soft_d = np.r_[prob.soft_t, t], np.r_[prob.soft_d, d]
+            prob.soft_v, prob.soft_s = np.r_[prob.soft_v, at[t, d]], np.r_[prob.soft_s, s]
+            lin = lin.extended(rows, t, s)
+        else:  # in MLPG: every penalised value, the rows dropped
+            in_F = soft.copy()
+            prob.soft_t, prob.soft_d, prob.soft_v, prob.soft_s = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
+            F, cache, lin = _penalised(means, variances, in_F, at), {}, None
+        x, lin, steps = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method, lin=lin, first=True)
         total += steps
     for _ in range(BOUND_ROUNDS):
         below = (x < lo - 1e-6) & free
@@ -1098,10 +1146,10 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         prob.bounds_t = np.concatenate([prob.bounds_t, t])
         prob.bounds_d = np.concatenate([prob.bounds_d, d])
         prob.bounds_v = np.concatenate([prob.bounds_v, np.where(below[t, d], lo[t, d], hi[t, d])])
-        if len(t) <= MAX_EXTEND:  # the first steps: the last linearisation with the new rows added by multipliers
-            rows = np.zeros((len(t), D))  # (many of them: a fresh linearisation instead, which eliminates those on the
-            rows[np.arange(len(t)), d] = BOUND_WEIGHT  # feet's values frame by frame)
-            lin = lin.extended(rows, t) if lin is not None else None
+        if lin is not None and len(t) <= MAX_EXTEND:  # the first steps: the last linearisation with the new rows added
+            rows = np.zeros((len(t), D))  # by multipliers (many of them: a fresh linearisation instead, which
+            rows[np.arange(len(t)), d] = BOUND_WEIGHT  # eliminates those on the feet's values frame by frame)
+            lin = lin.extended(rows, t)
         else:
             lin = None
         x, lin, steps = _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method, lin=lin)
@@ -1113,36 +1161,41 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
             tolerance: float, max_turn: float, method: str, lin=None, first: bool = False):
     """Gauss–Newton with step control on ``prob``'s constraints from x: each step the linearised problem's exact
     solution, from the last linearisation while that converges fast (a chord step: half the error gone or more),
-    else from a fresh one, halved until it reduces ‖g‖; stops at |g|/scale ≤ tolerance or when no step reduces ‖g‖
-    (the nearest the iteration gets). ``first``: take the first step even from a point that meets the constraints
-    (the objective changed: a soft bound). Returns x, the last linearisation and the iterations taken."""
+    else from a fresh one, halved until it reduces ‖g‖ over the equality rows; stops at |g|/scale ≤ tolerance on
+    them or when no step reduces ‖g‖ (the nearest the iteration gets). ``first``: take the first step whole (from
+    ``lin`` if given, else a fresh linearisation), even from a point that meets the constraints — the objective
+    changed (a bound's penalty); the next steps restore them. Returns x, the last linearisation, the iterations."""
     rot = np.arange(x.shape[1]) < x.shape[1] - 3
+    hard = prob.soft() == 0  # penalties' residuals are not meant to vanish
     g = prob.residual(x)
-    scale = prob.scales()
+    scale = prob.scales()[hard]
     total = 0
     for _ in range(iterations):
-        if not first and _error(g / scale) <= tolerance:
+        if not first and _error(g[hard] / scale) <= tolerance:
             break
-        size = float(np.linalg.norm(g))
+        size = _norm(g[hard])
         total += 1
+        if first:
+            if lin is None:
+                _, J, frames = prob.linearise(x)
+                lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method, prob.soft())
+            x = x + _limit(lin.solve(x, g) - x, rot, max_turn)
+            g = prob.residual(x)
+            first = False
+            continue
         found = None
-        if lin is not None and not first:
+        if lin is not None:
             cand = x + _limit(lin.solve(x, g) - x, rot, max_turn)
             gc = prob.residual(cand)
-            if _norm(gc) < 0.5 * size:
+            if _norm(gc[hard]) < 0.5 * size:
                 found = cand, gc
         if found is None:
             _, J, frames = prob.linearise(x)
-            lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method)
+            lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method, prob.soft())
             step = _limit(lin.solve(x, g) - x, rot, max_turn)
-            if first:  # the new objective's linearised optimum, taken whole; the next steps restore the constraints
-                first = False
-                x = x + step
-                g = prob.residual(x)
-                continue
             for _ in range(8):  # halve the step until it reduces the constraint error
                 gc = prob.residual(x + step)
-                if _norm(gc) < (1 - 1e-6) * size:
+                if _norm(gc[hard]) < (1 - 1e-6) * size:
                     found = x + step, gc
                     break
                 step = 0.5 * step
