@@ -58,8 +58,9 @@ def tiny_problem(rng, T=14):
     return Representation("euler", sk), means, var
 
 
-def dense_kkt(means, var, J, frames, b):
-    """The oracle: min ½ xᵀPx − rᵀx s.t. J x = b with P, r built densely, by one solve of the full KKT system."""
+def dense_kkt(means, var, J, frames, b, w=None, at=None):
+    """The oracle: min ½ xᵀPx − rᵀx (+ ½ Σ w (x − at)², w and at (T, D), if given) s.t. J x = b, with P and r built
+    densely, by one solve of the full KKT system."""
     P_band, r = ref.banded_system(means, var)
     D, _, T = P_band.shape
     P = np.zeros((T * D, T * D))  # x flattened frame-major: index t·D + d
@@ -67,12 +68,15 @@ def dense_kkt(means, var, J, frames, b):
         for j in range(3):
             for t in range(j, T):
                 P[t * D + d, (t - j) * D + d] = P[(t - j) * D + d, t * D + d] = P_band[d, 2 - j, t]
+    r = r.ravel()
+    if w is not None:
+        P, r = P + np.diag(w.ravel()), r + (w * at).ravel()
     m = len(J)
     Jd = np.zeros((m, T * D))
     for i in range(m):
         Jd[i, frames[i] * D : (frames[i] + 1) * D] = J[i]
     K = np.block([[P, Jd.T], [Jd, np.zeros((m, m))]])
-    sol = np.linalg.solve(K, np.concatenate([r.ravel(), b]))
+    sol = np.linalg.solve(K, np.concatenate([r, b]))
     return sol[: T * D].reshape(T, D)
 
 
@@ -347,14 +351,7 @@ def test_soft_bound_is_the_penalised_objective(rng):
     T, D = means.shape[0], means.shape[1] // 3
     mask = rng.uniform(size=(T, D)) < 0.3
     at = rng.normal(0, 30, (T, D))
-    P_band, r = ref.banded_system(means, var)
-    P = np.zeros((T * D, T * D))
-    for d in range(D):
-        for j in range(3):
-            for t in range(j, T):
-                P[t * D + d, (t - j) * D + d] = P[(t - j) * D + d, t * D + d] = P_band[d, 2 - j, t]
-    w = (SOFT_WEIGHT * mask / var[:, :D]).ravel()  # x flattened frame-major, as r
-    x = np.linalg.solve(P + np.diag(w), r.ravel() + w * at.ravel()).reshape(T, D)
+    x = dense_kkt(means, var, np.zeros((0, D)), np.zeros(0, dtype=int), np.zeros(0), SOFT_WEIGHT * mask / var[:, :D], at)
     np.testing.assert_allclose(_penalised(means, var, mask, at).x, x, rtol=1e-7, atol=1e-7)
 
 
@@ -373,19 +370,8 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
     mask[rng.integers(0, T, 6), rng.integers(0, D - 3, 6)] = True
     at = x0 + rng.normal(0, 5, x0.shape)
     t, d = np.nonzero(mask)
-    P_band, r = ref.banded_system(means, var)
-    P = np.zeros((T * D, T * D))
-    for k in range(D):
-        for j in range(3):
-            for u in range(j, T):
-                P[u * D + k, (u - j) * D + k] = P[(u - j) * D + k, u * D + k] = P_band[k, 2 - j, u]
-    w = (SOFT_WEIGHT * mask / var[:, :D]).ravel()
-    Jd = np.zeros((len(J), T * D))
-    for i in range(len(J)):
-        Jd[i, frames[i] * D : (frames[i] + 1) * D] = J[i]
-    K = np.block([[P + np.diag(w), Jd.T], [Jd, np.zeros((len(J), len(J)))]])
     b = np.einsum("id,id->i", J, x0[frames]) - g
-    want = np.linalg.solve(K, np.concatenate([r.ravel() + w * at.ravel(), b]))[: T * D].reshape(T, D)
+    want = dense_kkt(means, var, J, frames, b, SOFT_WEIGHT * mask / var[:, :D], at)
     rows = np.zeros((len(t), D))
     rows[np.arange(len(t)), d] = BOUND_WEIGHT
     soft = BOUND_WEIGHT**2 * var[t, d] / SOFT_WEIGHT
