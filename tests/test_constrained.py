@@ -384,6 +384,40 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 
+def test_bounds_never_leave_constraints_further_than_the_active_set_alone(rng, monkeypatch):
+    """Random chains with random bounds that MLPG violates and points reachable within them (a pose inside the bounds
+    moved by forward kinematics): the two-stage bounds meet them at least as closely as the active set alone, keep
+    every value within its range, and count each value they hold once."""
+    import mrhmm.generation.constrained as C
+
+    def solve(means, var, rep, cons, lo, hi, rounds):
+        monkeypatch.setattr(C, "SOFT_ROUNDS", rounds)
+        return solve_constrained(means, var, rep, cons, lo, hi)
+
+    for _ in range(12):
+        rep, means, var = tiny_problem(rng, T=int(rng.integers(6, 16)))
+        T, D = means.shape[0], means.shape[1] // 3
+        xu = mlpg(means, var)
+        span = xu.max(0) - xu.min(0) + 1e-3
+        lo, hi = xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span
+        frames = rng.choice(T, 2, replace=False)
+        pose = np.clip(xu[frames] + rng.normal(0, 5, (2, D)), lo, hi)
+        cons = [pin("C:end", int(f), Kinematics(rep, ("C:end",)).positions(pose[k : k + 1])[0, 0]) for k, f in enumerate(frames)]
+        both, alone = solve(means, var, rep, cons, lo, hi, 3), solve(means, var, rep, cons, lo, hi, 0)
+        assert both.remaining.max() <= max(alone.remaining.max(), 1e-6)  # (the tolerance: both met)
+        rot = np.arange(D) < D - 3
+        assert np.all(both.x[:, rot] >= np.minimum(lo, xu)[:, rot] - 1e-9) and np.all(both.x[:, rot] <= np.maximum(hi, xu)[:, rot] + 1e-9)
+        assert both.bounded <= T * int(rot.sum())
+    # a value penalised and then pinned is one value held (a review's case, where the count had read 114 of 108)
+    rep, means, var = tiny_problem(np.random.default_rng(5), T=12)
+    xu = mlpg(means, var)
+    target = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [3.0, -4.0, 2.0]
+    span = xu.max(0) - xu.min(0)
+    r = solve_constrained(means, var, rep, [pin("C:end", 6, target, moves=("A", "B", "C"))], xu.min(0) + 0.3 * span,
+                          xu.max(0) - 0.3 * span)
+    assert 0 < r.bounded <= 12 * 9
+
+
 LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}
 
 
