@@ -27,6 +27,7 @@ clipped).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -46,6 +47,7 @@ BOUND_WEIGHT = 1000.0  # a hard bound's row counts this much more than a constra
 SOFT_WEIGHT = 1e4  # a penalised value is observed at its bound with this many times its own precision
 SOFT_ROUNDS = 3  # rounds of the bounds' penalty stage (``_solve_group``)
 BOUND_ROUNDS = 3  # rounds of the bounds' active set
+RELEASED = 1e300  # a released penalty's S: its row's multiplier vanishes (w = 0), the linearisation's rows unchanged
 MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)
 
 
@@ -506,6 +508,12 @@ class _Linearised:
         self.n_frames = len(uniq)
         self.cho = _cholesky(self.S, self.soft)
 
+    def with_soft(self, soft: np.ndarray) -> _Linearised:
+        """This linearisation with other penalties S = diag(soft) (m,) on its rows (only the factor redone)."""
+        out = copy.copy(self)
+        out.soft, out.cho = soft, _cholesky(self.S, soft)
+        return out
+
     def extended(self, rows: np.ndarray, frames: np.ndarray, soft: np.ndarray | None = None) -> _Linearised:
         """This linearisation with further rows (m', D) at ``frames`` (m',), penalties where ``soft`` (m',) > 0: what a
         round of the bounds adds."""
@@ -802,11 +810,24 @@ class _Eliminated:
         with _one_blas_thread():
             SE = np.empty_like(S)
             SE[np.ix_(order, order)] = W.T @ W
+        self._K = _ridged(S + SE)  # C M Cᵀ, ridged (``with_soft`` adds another S)
+        self.lagrange = (C, CE, fc, lag, self._factor())
+
+    def _factor(self) -> np.ndarray:
+        """L_c with C M Cᵀ + S = L_c L_cᵀ (S = diag(soft) on the rows left to multipliers)."""
+        K = self._K.copy()
+        K[np.diag_indices(len(K))] += self.soft[~self.elim]
         with _one_blas_thread():
-            K = _ridged(S + SE)
-            K[np.diag_indices(len(K))] += self.soft[~elim]
-            Lc = np.linalg.cholesky(K)  # C M Cᵀ + S = L_c L_cᵀ
-        self.lagrange = (C, CE, fc, lag, Lc)
+            return np.linalg.cholesky(K)
+
+    def with_soft(self, soft: np.ndarray) -> _Eliminated:
+        """This linearisation with other penalties S = diag(soft) (m,) on its rows (only the multipliers' factor redone)."""
+        out = copy.copy(self)
+        out.soft = soft
+        out.__dict__.pop("_args", None)  # the compiled solve's arguments hold the old factor
+        if self.lagrange is not None:
+            out.lagrange = self.lagrange[:4] + (out._factor(),)
+        return out
 
     def _eliminate(self, F: Factored, A: np.ndarray, fa: np.ndarray) -> None:
         """The eliminated rows' part: per-frame null spaces, P's bands, H = Zᵀ P Z and its banded Cholesky factor."""
@@ -1097,10 +1118,11 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     constraints cannot be met within the range, such as a point out of reach) is pinned at the bound by a
     constraint row (weight BOUND_WEIGHT, so that the bound wins a conflict), for up to BOUND_ROUNDS rounds, and what
     is left outside clipped. Safeguards: a penalised value that the others have made room for (inside its range:
-    the penalty pulls it outwards) is released; and if the two stages leave the constraints unmet, the active
+    the penalty pulls it outwards) is released (as a row: its S made infinite, only the multipliers' factor redone,
+    ``with_soft``; in MLPG: re-factorised); and if the two stages leave the constraints unmet, the active
     set alone is run from the unbounded solution as well and the result nearer to meeting them kept — so the result
     is never further from the constraints than the active set alone (on 600 random problems of a 4-joint chain with
-    random bounds and reachable or unreachable points: met where feasible in 327 of 352, the active set alone in 282,
+    random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
@@ -1125,6 +1147,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         x, lin, cache = start  # the active set alone (from the unbounded solution) as well, and the better kept
         Fk = F
         soft = np.zeros(x.shape, dtype=bool)  # penalised, as rows or in Fk
+        in_F = np.zeros(x.shape, dtype=bool)  # penalised in Fk
         at = np.zeros(x.shape)
         prob.soft_t, prob.soft_d, prob.soft_v, prob.soft_s = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
         prob.bounds_t, prob.bounds_d, prob.bounds_v = np.zeros(0, int), np.zeros(0, int), np.zeros(0)
@@ -1136,8 +1159,11 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             at[below], at[above] = lo[below], hi[above]
             soft = (soft & ~inside) | below | above  # released: inside; added: newly outside
             t, d = np.nonzero(below | above)
-            if lin is not None and len(t) <= MAX_EXTEND and not inside.any():  # as rows: r = β (x − b) costs
-                rows = np.zeros((len(t), D))  # ½ w p (x − b)² = ½ r² / S with S = β²/(w p); the last linearisation extended
+            if lin is not None and len(t) <= MAX_EXTEND and not (inside & in_F).any():  # as rows: r = β (x − b) costs
+                if inside.any():  # ½ w p (x − b)² = ½ r² / S with S = β²/(w p); a released row's S made (as good as) infinite
+                    prob.soft_s = np.where(inside[prob.soft_t, prob.soft_d], RELEASED, prob.soft_s)
+                    lin = lin.with_soft(prob.soft())
+                rows = np.zeros((len(t), D))  # the new rows: the last linearisation extended
                 rows[np.arange(len(t)), d] = BOUND_WEIGHT
                 sd = BOUND_WEIGHT**2 * variances[t, d] / SOFT_WEIGHT
                 prob.soft_t, prob.soft_d = np.r_[prob.soft_t, t], np.r_[prob.soft_d, d]
@@ -1145,7 +1171,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
                 lin = lin.extended(rows, t, sd)
             else:  # in MLPG: every value still penalised, the rows dropped, a fresh linearisation
                 prob.soft_t, prob.soft_d, prob.soft_v, prob.soft_s = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
-                Fk, cache, lin = _penalised(means, variances, soft, at), {}, None
+                in_F = soft.copy()
+                Fk, cache, lin = _penalised(means, variances, in_F, at), {}, None
             x, lin, steps = newton(Fk, x, cache, lin, first=True)
             total += steps
         for _ in range(BOUND_ROUNDS):
