@@ -17,6 +17,7 @@ from mrhmm.errors import MrhmmError
 from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
 from mrhmm.generation.constrained import (
     BOUND_WEIGHT,
+    RELEASED,
     SOFT_WEIGHT,
     Kinematics,
     PointConstraint,
@@ -381,6 +382,15 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
     F2 = _penalised(means, var, mask, at)
     in_mlpg = _Linearised(F2, J, frames, {}, F2.x).solve(x0, g)
     for got in (as_rows, elim.solve(x0, g2), elim.solve_numpy(x0, g2), in_mlpg):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    # a penalty released (its S made infinite, only the multipliers' factor redone) is no penalty
+    kept = mask.copy()
+    kept[t[0], d[0]] = False
+    want = dense_kkt(means, var, J, frames, b, SOFT_WEIGHT * kept / var[:, :D], at)
+    soft2 = np.concatenate([np.zeros(len(J)), np.where(np.arange(len(t)) == 0, RELEASED, soft)])
+    lin = _Linearised(F, J, frames, {}).extended(rows, t, soft).with_soft(soft2)
+    elim = elim.with_soft(soft2)
+    for got in (lin.solve(x0, g2), elim.solve(x0, g2), elim.solve_numpy(x0, g2)):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 
