@@ -377,8 +377,9 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
     rows[np.arange(len(t)), d] = BOUND_WEIGHT
     soft = BOUND_WEIGHT**2 * var[t, d] / SOFT_WEIGHT
     g2 = np.concatenate([g, BOUND_WEIGHT * (x0[t, d] - at[t, d])])
-    as_rows = _Linearised(F, J, frames, {}).extended(rows, t, soft).solve(x0, g2)
-    elim = _Eliminated(F, J, frames, F.x, np.arange(len(J)) < 3, {}).extended(rows, t, soft)
+    every = np.concatenate([np.zeros(len(J)), soft])  # the rows' S after the extension: equalities, then penalties
+    as_rows = _Linearised(F, J, frames, {}).extended(rows, t, every).solve(x0, g2)
+    elim = _Eliminated(F, J, frames, F.x, np.arange(len(J)) < 3, {}).extended(rows, t, every)
     F2 = _penalised(means, var, mask, at)
     in_mlpg = _Linearised(F2, J, frames, {}, F2.x).solve(x0, g)
     for got in (as_rows, elim.solve(x0, g2), elim.solve_numpy(x0, g2), in_mlpg):
@@ -388,7 +389,7 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
     kept[t[0], d[0]] = False
     want = dense_kkt(means, var, J, frames, b, SOFT_WEIGHT * kept / var[:, :D], at)
     soft2 = np.concatenate([np.zeros(len(J)), np.where(np.arange(len(t)) == 0, RELEASED, soft)])
-    lin = _Linearised(F, J, frames, {}).extended(rows, t, soft).with_soft(soft2)
+    lin = _Linearised(F, J, frames, {}).extended(rows, t, every).with_soft(soft2)
     elim = elim.with_soft(soft2)
     for got in (lin.solve(x0, g2), elim.solve(x0, g2), elim.solve_numpy(x0, g2)):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)

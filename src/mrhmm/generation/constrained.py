@@ -381,7 +381,7 @@ class ConstrainedResult:
 
 
 class _Problem:
-    """The constraint rows g(x) and J for point constraints plus bound pins, for ``solve_constrained``; J's columns are
+    """The constraint rows g(x) and J for point constraints plus the bounds' penalties and pins, for ``solve_constrained``; J's columns are
     those of the ``movable`` static values only (the others are held)."""
 
     def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], movable: np.ndarray | None = None) -> None:
@@ -416,13 +416,14 @@ class _Problem:
         self.w = self.row_scale[:, None] * wts[con]
         targets = np.array([c.target for c in constraints]).reshape(-1, 3)
         self.target = self.row_scale * targets[con, ax] if self.n else np.zeros(0)
-        self.bounds_t = np.zeros(0, dtype=int)  # the bounds' pins: x[t, d] = v, rows weighted BOUND_WEIGHT
-        self.bounds_d = np.zeros(0, dtype=int)
-        self.bounds_v = np.zeros(0)
-        self.soft_t = np.zeros(0, dtype=int)  # the bounds' penalties: rows BOUND_WEIGHT (x[t, d] − v), ``soft`` their S
-        self.soft_d = np.zeros(0, dtype=int)
-        self.soft_v = np.zeros(0)
-        self.soft_s = np.zeros(0)
+        self.drop_pins()  # the bounds' pins bounds_t, _d, _v: x[t, d] = v, rows weighted BOUND_WEIGHT
+        self.drop_penalties()  # the bounds' penalties soft_t, _d, _v, _s: rows BOUND_WEIGHT (x[t, d] − v), S = soft_s
+
+    def drop_penalties(self) -> None:
+        self.soft_t, self.soft_d, self.soft_v, self.soft_s = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
+
+    def drop_pins(self) -> None:
+        self.bounds_t, self.bounds_d, self.bounds_v = np.zeros(0, int), np.zeros(0, int), np.zeros(0)
 
     def _value_rows(self, x: np.ndarray) -> np.ndarray:
         t, d = np.r_[self.soft_t, self.bounds_t], np.r_[self.soft_d, self.bounds_d]
@@ -443,10 +444,7 @@ class _Problem:
             J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w) * self.movable
         else:
             g, J = np.zeros(0), np.zeros((0, D))
-        d = np.r_[self.soft_d, self.bounds_d]
-        Jb = np.zeros((len(d), D))
-        Jb[np.arange(len(d)), d] = BOUND_WEIGHT
-        return (np.concatenate([g, self._value_rows(x)]), np.concatenate([J, Jb]),
+        return (np.concatenate([g, self._value_rows(x)]), np.concatenate([J, _value_jacobian(np.r_[self.soft_d, self.bounds_d], D)]),
                 np.concatenate([self.row_frame, self.soft_t, self.bounds_t]))
 
     def scales(self) -> np.ndarray:
@@ -515,11 +513,11 @@ class _Linearised:
         return out
 
     def extended(self, rows: np.ndarray, frames: np.ndarray, soft: np.ndarray | None = None) -> _Linearised:
-        """This linearisation with further rows (m', D) at ``frames`` (m',), penalties where ``soft`` (m',) > 0: what a
-        round of the bounds adds."""
-        soft = np.zeros(len(rows)) if soft is None else soft
+        """This linearisation with further rows (m', D) at ``frames`` (m',): what a round of the bounds adds. ``soft``
+        (m + m',): every row's S after it (default: the rows' so far, and 0 — equalities — for the new ones)."""
+        soft = np.concatenate([self.soft, np.zeros(len(rows))]) if soft is None else soft
         return _Linearised(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.cache, self.base,
-                           np.concatenate([self.soft, soft]))
+                           soft)
 
     def correct(self, out: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """out + P⁻¹ Jᵀ λ (on ``dims``), in place."""
@@ -864,12 +862,11 @@ class _Eliminated:
         self.cholT = np.ascontiguousarray(self.chol.T)  # (N, u + 1): the compiled substitutions read L by columns
 
     def extended(self, rows: np.ndarray, frames: np.ndarray, soft: np.ndarray | None = None) -> _Eliminated:
-        """This linearisation with further rows (m', D) at ``frames`` (m',), penalties where ``soft`` (m',) > 0 — what a
-        round of the bounds adds — taken by multipliers, so that the eliminated rows' factorisation is reused."""
-        soft = np.zeros(len(rows)) if soft is None else soft
+        """This linearisation with further rows (m', D) at ``frames`` (m',) — what a round of the bounds adds — taken by
+        multipliers, so that the eliminated rows' factorisation is reused; ``soft`` as in ``_Linearised.extended``."""
+        soft = np.concatenate([self.soft, np.zeros(len(rows))]) if soft is None else soft
         return _Eliminated(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.base,
-                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self,
-                           soft=np.concatenate([self.soft, soft]))
+                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self, soft=soft)
 
     def _zt(self, v: np.ndarray) -> np.ndarray:
         """Zᵀ v per frame for v (…, T, n): the reduced unknowns (N, …)."""
@@ -1126,10 +1123,10 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     never the reverse). Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
-    held = x.copy()
+    x0 = x.copy()
 
     def base(F: Factored) -> np.ndarray:  # the linearised solves' x_u: MLPG's on the movable values, x's elsewhere
-        b = held.copy()
+        b = x0.copy()
         b[:, prob.movable] = F.x[:, prob.movable]
         return b
 
@@ -1141,7 +1138,6 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     if lo is None:
         return x, total, 0
     start = x, lin, cache
-    held_by = np.zeros(x.shape, dtype=bool)  # what the bounds hold: penalised, or pinned
     tried = []
     for penalty in (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
         x, lin, cache = start  # the active set alone (from the unbounded solution) as well, and the better kept
@@ -1149,8 +1145,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         soft = np.zeros(x.shape, dtype=bool)  # penalised, as rows or in Fk
         in_F = np.zeros(x.shape, dtype=bool)  # penalised in Fk
         at = np.zeros(x.shape)
-        prob.soft_t, prob.soft_d, prob.soft_v, prob.soft_s = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
-        prob.bounds_t, prob.bounds_d, prob.bounds_v = np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+        prob.drop_penalties()
+        prob.drop_pins()
         for _ in range(SOFT_ROUNDS if penalty else 0):
             below, above = (x < lo - 1e-6) & free & ~soft, (x > hi + 1e-6) & free & ~soft
             inside = soft & (x > lo) & (x < hi)  # penalised, but the others have made room: the penalty pulls it outwards
@@ -1160,17 +1156,15 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             soft = (soft & ~inside) | below | above  # released: inside; added: newly outside
             t, d = np.nonzero(below | above)
             if lin is not None and len(t) <= MAX_EXTEND and not (inside & in_F).any():  # as rows: r = β (x − b) costs
-                if inside.any():  # ½ w p (x − b)² = ½ r² / S with S = β²/(w p); a released row's S made (as good as) infinite
-                    prob.soft_s = np.where(inside[prob.soft_t, prob.soft_d], RELEASED, prob.soft_s)
-                    lin = lin.with_soft(prob.soft())
-                rows = np.zeros((len(t), D))  # the new rows: the last linearisation extended
-                rows[np.arange(len(t)), d] = BOUND_WEIGHT
-                sd = BOUND_WEIGHT**2 * variances[t, d] / SOFT_WEIGHT
+                # ½ w p (x − b)² = ½ r² / S with S = β²/(w p); a released row's S made (as good as) infinite
+                prob.soft_s = np.where(inside[prob.soft_t, prob.soft_d], RELEASED, prob.soft_s)
                 prob.soft_t, prob.soft_d = np.r_[prob.soft_t, t], np.r_[prob.soft_d, d]
-                prob.soft_v, prob.soft_s = np.r_[prob.soft_v, at[t, d]], np.r_[prob.soft_s, sd]
-                lin = lin.extended(rows, t, sd)
+                prob.soft_v = np.r_[prob.soft_v, at[t, d]]
+                prob.soft_s = np.r_[prob.soft_s, BOUND_WEIGHT**2 * variances[t, d] / SOFT_WEIGHT]
+                # the last linearisation extended by the new rows, or (releases only) its multipliers' factor redone
+                lin = lin.extended(_value_jacobian(d, D), t, prob.soft()) if len(t) else lin.with_soft(prob.soft())
             else:  # in MLPG: every value still penalised, the rows dropped, a fresh linearisation
-                prob.soft_t, prob.soft_d, prob.soft_v, prob.soft_s = np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
+                prob.drop_penalties()
                 in_F = soft.copy()
                 Fk, cache, lin = _penalised(means, variances, in_F, at), {}, None
             x, lin, steps = newton(Fk, x, cache, lin, first=True)
@@ -1185,18 +1179,14 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             prob.bounds_t = np.concatenate([prob.bounds_t, t])
             prob.bounds_d = np.concatenate([prob.bounds_d, d])
             prob.bounds_v = np.concatenate([prob.bounds_v, np.where(below[t, d], lo[t, d], hi[t, d])])
-            if lin is not None and len(t) <= MAX_EXTEND:  # the first steps: the last linearisation with the new rows
-                rows = np.zeros((len(t), D))  # added by multipliers (many of them: a fresh linearisation instead, which
-                rows[np.arange(len(t)), d] = BOUND_WEIGHT  # eliminates those on the feet's values frame by frame)
-                lin = lin.extended(rows, t)
-            else:
-                lin = None
+            # the first steps: the last linearisation with the new rows added by multipliers (many of them: a fresh
+            # linearisation instead, which eliminates those on the feet's values frame by frame)
+            lin = lin.extended(_value_jacobian(d, D), t) if lin is not None and len(t) <= MAX_EXTEND else None
             x, lin, steps = newton(Fk, x, cache, lin)
             total += steps
-        held_by = soft.copy()
-        held_by[prob.bounds_t, prob.bounds_d] = True
+        soft[prob.bounds_t, prob.bounds_d] = True  # what the bounds hold: penalised, or pinned (each value once)
         x = np.where(free, np.clip(x, lo, hi), x)  # what the rounds left outside (only where constraints conflict): clipped
-        tried.append((_error(prob.residual(x)[: prob.n] / prob.row_scale), x, int(held_by.sum())))
+        tried.append((_error(prob.residual(x)[: prob.n] / prob.row_scale), x, int(soft.sum())))
         if tried[-1][0] <= tolerance:
             break
     _, x, held = min(tried, key=lambda r: r[0])
@@ -1215,6 +1205,11 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
     hard = prob.soft() == 0  # penalties' residuals are not meant to vanish
     g = prob.residual(x)
     scale = prob.scales()[hard]
+
+    def fresh():
+        _, J, frames = prob.linearise(x)
+        return _linearisation(F, J, frames, prob.kinds(), base, cache, method, prob.soft())
+
     total = 0
     for _ in range(iterations):
         if not first and _error(g[hard] / scale) <= tolerance:
@@ -1222,9 +1217,7 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
         size = _norm(g[hard])
         total += 1
         if first:
-            if lin is None:
-                _, J, frames = prob.linearise(x)
-                lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method, prob.soft())
+            lin = fresh() if lin is None else lin
             x = x + _limit(lin.solve(x, g) - x, rot, max_turn)
             g = prob.residual(x)
             first = False
@@ -1236,8 +1229,7 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
             if _norm(gc[hard]) < 0.5 * size:
                 found = cand, gc
         if found is None:
-            _, J, frames = prob.linearise(x)
-            lin = _linearisation(F, J, frames, prob.kinds(), base, cache, method, prob.soft())
+            lin = fresh()
             step = _limit(lin.solve(x, g) - x, rot, max_turn)
             for _ in range(8):  # halve the step until it reduces the constraint error
                 gc = prob.residual(x + step)
@@ -1249,6 +1241,13 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
             break  # no step reduces the constraint error: the nearest the iteration gets
         x, g = found
     return x, lin, total
+
+
+def _value_jacobian(d: np.ndarray, D: int) -> np.ndarray:
+    """(len(d), D) the rows BOUND_WEIGHT · x[t, d[i]] of the bounds' pins and penalties, one per value."""
+    rows = np.zeros((len(d), D))
+    rows[np.arange(len(d)), d] = BOUND_WEIGHT
+    return rows
 
 
 def _penalised(means: np.ndarray, variances: np.ndarray, mask: np.ndarray, at: np.ndarray) -> Factored:
