@@ -110,16 +110,19 @@ def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
     digit = [False] * skel.n_joints
     for j, p in enumerate(skel.parents):
         digit[j] = p >= 0 and (digit[p] or bool(_DIGIT_PARENT.search(skel.names[p])))
+
+    def turn(j: int) -> float:  # the widest range (degrees) any of joint j's channels covers over the motion
+        ang = m.values[:, starts[j] : starts[j + 1]]
+        return float(np.ptp(ang, axis=0).max()) if ang.size else 0.0
+
     keep = {0}
     for j in range(1, skel.n_joints):
-        ang = m.values[:, starts[j] : starts[j + 1]]
-        if not digit[j] and (_DIGIT_PARENT.search(skel.names[j]) or (ang.size and np.ptp(ang, axis=0).max() > tol_degrees)):
+        if not digit[j] and (_DIGIT_PARENT.search(skel.names[j]) or turn(j) > tol_degrees):
             keep.add(j)  # an extremity (…Hand, …Foot) even if it never turns
     for j in sorted(keep, reverse=True):  # a joint above a kept one can be folded away only if it never turns at all
         a = skel.parents[j]
         while a > 0 and a not in keep:
-            ang = m.values[:, starts[a] : starts[a + 1]]
-            if ang.size and np.ptp(ang, axis=0).max() > 1e-9:
+            if turn(a) > 1e-9:
                 keep.add(a)
             a = skel.parents[a]
     return [skel.names[j] for j in range(skel.n_joints) if j in keep]
