@@ -29,3 +29,12 @@ def builtin_model(builtin_corpus_dir):
     corpus = Corpus.load(builtin_corpus_dir)
     model = train(corpus)
     return replace(model, baseline=train(corpus, TrainConfig(regression=False, n_states=model.counts)))
+
+
+@pytest.fixture(scope="session")
+def paper_model(builtin_corpus_dir):
+    """The paper's model of the built-in corpus (linear basis, 3 states per primitive), the default before issue #14's
+    radial basis: cases found on it stay tests of it."""
+    from mrhmm import Corpus, TrainConfig, train
+
+    return train(Corpus.load(builtin_corpus_dir), TrainConfig().paper())

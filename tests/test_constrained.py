@@ -432,18 +432,19 @@ def test_bounds_never_leave_constraints_further_than_the_active_set_alone(rng, m
 LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}
 
 
-def test_a_reachable_catch_below_the_training_range_is_met(builtin_model, monkeypatch):
+def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypatch):
     """A ball 30 cm lower than any in training (the evaluation's "lower" ball) can be caught within the training
     range of every joint (the motion found is the witness: every constraint met, every value in range); the bounds'
-    penalty stage finds it, where their active set alone leaves the feet sliding by centimetres."""
-    rep = builtin_model.representation
-    lo, hi = builtin_model.static_bounds()
+    penalty stage finds it, where their active set alone leaves the feet sliding by centimetres (on the paper's model;
+    the default radial model's crouch is nearer the training range, and the active set alone meets it too)."""
+    rep = paper_model.representation
+    lo, hi = paper_model.static_bounds()
     rot = np.arange(rep.dim) < rep.dim - 3
-    gen = generate_catch(builtin_model, LOWER_BALL, allow_extrapolation=True)
+    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     assert gen.remaining.max() < 1e-3, [c.label for c, r in zip(gen.constraints, gen.remaining) if r >= 1e-3][:3]
     free = rep.encode(gen.unconstrained)
     x = rep.encode(gen.motion)
     assert np.all(x[:, rot] >= np.minimum(lo, free)[:, rot] - 1e-6) and np.all(x[:, rot] <= np.maximum(hi, free)[:, rot] + 1e-6)
     monkeypatch.setattr("mrhmm.generation.constrained.SOFT_ROUNDS", 0)  # the active set alone
-    hard = generate_catch(builtin_model, LOWER_BALL, allow_extrapolation=True)
+    hard = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     assert hard.remaining.max() > 0.5 and any("cannot be met" in w for w in hard.warnings)

@@ -117,12 +117,17 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     assert Model.load(tmp_path / "k.npz").settings["kmeans"] == 5
 
 
-def test_opening_and_closing_stay_have_their_own_durations(model, corpus_dir):
-    """'stay' opens and closes every take; pooled, the opening one would take half the closing one's length."""
+def test_opening_and_closing_stay_have_their_own_durations(model, paper_model, corpus_dir):
+    """'stay' opens and closes every take; pooled, the opening one would take half the closing one's length. At the
+    mean factors a linear duration regression gives the takes' mean durations; the default radial one need not, but
+    still tells the opening 'stay' from the closing one."""
     corpus = Corpus.load(corpus_dir)
-    assert model.dur_contexts == ("stay#0", "stay#1")
-    gen = generate_catch(model)
     first = np.mean([t.segments[0].length for t in corpus.takes])
     last = np.mean([t.segments[-1].length for t in corpus.takes])
-    assert abs(gen.segments[0].length - first) <= 1.5 and abs(gen.segments[-1].length - last) <= 1.5
+    for m in (model, paper_model):
+        assert m.dur_contexts == ("stay#0", "stay#1")
+        gen = generate_catch(m)
+        a, b = gen.segments[0].length, gen.segments[-1].length
+        assert abs(a - first) < abs(a - last) and abs(b - last) < abs(b - first)
+    assert abs(a - first) <= 1.5 and abs(b - last) <= 1.5  # the paper's model
     assert abs(gen.contact_frame - np.mean([t.segments[3].start for t in corpus.takes])) <= 2

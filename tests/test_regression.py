@@ -79,8 +79,9 @@ def test_em_recovers_a_quadratic_model(rng):
 
 
 def test_penalty_is_the_kernel_ridge_of_a_gp_mean(rng):
-    """One frame per take, the rbf basis with penalty λ·K on the radial block and none on the linear part: the M-step
-    solution is the GP posterior mean with kernel φ, noise λ and a flat prior on the linear mean function."""
+    """One frame per take, the rbf basis with penalty λ·K on the radial block (λ·I in its whitened coordinates) and
+    none on the linear part: the M-step solution is the GP posterior mean with kernel φ, noise λ and a flat prior on
+    the linear mean function."""
     from mrhmm.model.train import ridge_solve
 
     z = rng.normal(0, 1, (12, 2))
@@ -98,7 +99,7 @@ def test_penalty_is_the_kernel_ridge_of_a_gp_mean(rng):
     Hm = X[:, :3]
     Ki = np.linalg.inv(Ky)
     beta = np.linalg.solve(Hm.T @ Ki @ Hm, Hm.T @ Ki @ y)
-    Ks = basis.features(q)[:, 3:]
+    Ks = basis.kernel(q)
     want = basis.features(q)[:, :3] @ beta + Ks @ Ki @ (y - Hm @ beta)
     np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-8)
 
@@ -150,3 +151,126 @@ def test_per_primitive_states_follow_typical_lengths(builtin_corpus_dir):
     assert generate(model, frames=100).n_frames == 100
     back = Model.from_arrays(model.to_arrays(), "m.npz")
     assert back.counts == counts
+
+
+def _ard_data(rng, n=24, m=3, outputs=8):
+    """Targets that depend on factor 0 only, smoothly (a GP draw per output on that factor), plus a little noise."""
+    z = rng.normal(0, 1, (n, m))
+    K = np.exp(-0.5 * (z[:, :1] - z[:, :1].T) ** 2 / 0.8**2) + 1e-9 * np.eye(n)
+    Y = np.linalg.cholesky(K) @ rng.normal(0, 1, (n, outputs)) + 0.05 * rng.normal(0, 1, (n, outputs))
+    return z, Y
+
+
+def test_lengthscales_gradient_and_scikit_learns_optimum(rng):
+    """The marginal likelihood's analytic gradient against finite differences, and its optimum against scikit-learn's
+    GaussianProcessRegressor (constant × ARD squared exponential + white noise) on the same principal-component
+    scores: ours is at least as high, and the relevant factor's length scale is the same."""
+    from scipy.optimize import check_grad
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    from mrhmm.model.lengthscales import BOUNDS, _nll, fit_lengthscales
+
+    z, Y = _ard_data(rng)
+    R = Y - Y.mean(axis=0)
+    U, sv, _ = np.linalg.svd(R, full_matrices=False)
+    S = U[:, sv > 1e-9 * sv[0]] * sv[sv > 1e-9 * sv[0]]
+    S = S / S.std()
+    D2 = (z.T[:, :, None] - z.T[:, None, :]) ** 2
+    for theta in (np.array([0.1, 1.0, -0.5, 0.2, -3.0]), np.array([-1.0, 2.0, 0.5, -0.3, -1.0])):
+        err = check_grad(lambda t: _nll(t, D2, S)[0], lambda t: _nll(t, D2, S)[1], theta)
+        assert err < 1e-4 * max(1.0, float(np.linalg.norm(_nll(theta, D2, S)[1])))
+    ours = fit_lengthscales(z, Y)
+    kernel = ConstantKernel(1.0, BOUNDS[1]) * RBF(np.ones(3), BOUNDS[0]) + WhiteKernel(1e-2, BOUNDS[2])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = GaussianProcessRegressor(kernel, random_state=0, n_restarts_optimizer=5).fit(z, S)
+    assert ours.nll <= -gp.log_marginal_likelihood_value_ + 1e-6
+    theirs = gp.kernel_.k1.k2.length_scale
+    assert abs(np.log(ours.lengths[0] / theirs[0])) < 0.05, (ours.lengths, theirs)
+    assert abs(np.log(ours.noise_ratio / (gp.kernel_.k2.noise_level / gp.kernel_.k1.k1.constant_value))) < 0.1
+
+
+def test_lengthscales_find_the_factor_that_matters(rng):
+    """Data depending on factor 0 only: its length scale is short, the others' at least ten times longer; too few
+    takes, or takes all alike, leave nothing to fit."""
+    from mrhmm.model.lengthscales import fit_lengthscales
+
+    z, Y = _ard_data(rng)
+    ls = fit_lengthscales(z, Y)
+    assert 0.3 < ls.lengths[0] < 2.5 and np.all(ls.lengths[1:] > 10 * ls.lengths[0]), ls.lengths
+    assert fit_lengthscales(z[:2], Y[:2]) is None
+    assert fit_lengthscales(z, np.ones_like(Y)) is None
+
+
+def test_whitened_radial_basis_fits_the_same_means(rng):
+    """With per-factor widths too, the whitened radial features (penalty λ·I) give the GP posterior mean of kernel φ
+    (dual form: no features at all) with noise λ and a flat linear mean; their Gram matrix is better conditioned by
+    orders of magnitude than the raw features' with the penalty λ·(K + 1e-4 I) of earlier versions."""
+    from mrhmm.model.lengthscales import fit_lengthscales
+    from mrhmm.model.train import ridge_solve
+
+    z, Y = _ard_data(rng)
+    y = Y[:, 0]
+    white = Basis.fit("rbf", z, 1.0, fit_lengthscales(z, Y))
+    raw = Basis("rbf", white.centres, white.width)
+    assert white.transform is not None and raw.transform is None and np.shape(white.width) == (3,)
+    lam = 1e-2
+    X = white.features(z)
+    P = white.penalty(3, 0.0, lam)
+    coef = ridge_solve((X.T @ X)[None], (X.T @ y)[None, None], np.array([1.0]), P, ["s"])[0, 0]
+    q = rng.normal(0, 1, (7, 3))
+    Ki = np.linalg.inv(raw.kernel_matrix() + lam * np.eye(len(z)))
+    Hm, Hq = np.hstack([np.ones((len(z), 1)), z]), np.hstack([np.ones((len(q), 1)), q])
+    beta = np.linalg.solve(Hm.T @ Ki @ Hm, Hm.T @ Ki @ y)
+    want = Hq @ beta + raw.kernel(q) @ Ki @ (y - Hm @ beta)
+    np.testing.assert_allclose(white.features(q) @ coef, want, rtol=1e-6, atol=1e-8)
+    Xr = raw.features(z)
+    assert np.linalg.cond(X.T @ X + P) * 100 < np.linalg.cond(Xr.T @ Xr + raw.penalty(3, 0.0, lam))
+
+
+def test_default_model_is_radial_with_per_factor_widths(builtin_model, tmp_path):
+    """The default chooses its basis by leave-one-take-out (the table stored); on the built-in corpus it is the
+    radial one, whose widths (one per factor, the catch position's shorter than the ball velocity's) and whitening
+    survive the model file, and `mrhmm info` shows them. A file of an rbf model before the widths (one width, raw
+    radial features) still loads as that."""
+    m = builtin_model
+    assert m.basis.kind == "rbf" and m.selection["table"] and np.shape(m.basis.width) == (6,)
+    w = dict(zip(m.factor_names, m.basis.width))
+    assert max(w["catch_x"], w["catch_y"]) < min(w["vel_x"], w["vel_y"], w["vel_z"])
+    back = Model.from_arrays(m.to_arrays(), "m.npz")
+    np.testing.assert_array_equal(back.xi(m.train_factors), m.xi(m.train_factors))
+    assert back.basis.ridge_ml == m.basis.ridge_ml
+    text = back.describe()
+    assert "widths catch_x" in text and "rbf" in text
+    arrays = m.to_arrays()
+    meta = json.loads(str(arrays["meta"]))
+    meta["basis"] = {"kind": "rbf", "width": 2.5, "centres": m.basis.centres.tolist()}
+    arrays["meta"] = np.array(json.dumps(meta))
+    arrays["H"] = m.H[:, :, : 7 + len(m.basis.centres)] if m.H.shape[2] >= 7 + len(m.basis.centres) else np.zeros(
+        m.H.shape[:2] + (7 + len(m.basis.centres),))
+    old = Model.from_arrays(arrays, "old.npz")
+    z = (m.train_factors - m.factor_mean) / m.factor_scale
+    d2 = ((z[:, None] - m.basis.centres[None]) ** 2).sum(-1)
+    np.testing.assert_allclose(old.xi(m.train_factors)[:, 7:], np.exp(-0.5 * d2 / 2.5**2))
+
+
+def test_a_large_corpus_is_searched_on_a_subset(builtin_corpus_dir, monkeypatch):
+    """Beyond SEARCH_TAKES takes the leave-one-take-out search runs on that many evenly spaced takes (the final fit
+    on all, the table saying so); beyond MAX_CENTRES takes the radial centres are that many of them."""
+    from mrhmm import Corpus
+    from mrhmm.model import basis as basis_module
+    from mrhmm.model import train as train_module
+
+    monkeypatch.setattr(train_module, "SEARCH_TAKES", 8)
+    monkeypatch.setattr(basis_module, "MAX_CENTRES", 10)
+    corpus = Corpus.load(builtin_corpus_dir, motions=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = train(corpus, TrainConfig(iterations=3))
+    assert model.selection["takes"] == 8 and "on 8 of the 14 takes" in model.selection["method"]
+    assert len(model.train_factors) == 14
+    if model.basis.kind == "rbf":
+        assert len(model.basis.centres) == 10
+    z = np.random.default_rng(0).normal(size=(30, 6))
+    assert len(Basis.fit("rbf", z).centres) == 10

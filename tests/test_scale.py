@@ -45,11 +45,13 @@ def corpus_dir(tmp_path_factory):
     return write_corpus(tmp_path_factory.mktemp("scale") / "corpus", n_takes=12, seed=3)
 
 
-CONFIGS = [TrainConfig(iterations=6), TrainConfig(mode="embedded", iterations=4), TrainConfig(kmeans=2, iterations=3),
-           TrainConfig(representation="rotvec", iterations=3), TrainConfig(regression=False, iterations=3)]
+PAPER = TrainConfig().paper()
+CONFIGS = [replace(PAPER, iterations=6), replace(PAPER, mode="embedded", iterations=4), replace(PAPER, kmeans=2, iterations=3),
+           replace(PAPER, representation="rotvec", iterations=3), TrainConfig(regression=False, iterations=3),
+           TrainConfig(iterations=4)]
 
 
-@pytest.mark.parametrize("cfg", CONFIGS, ids=["isolated", "embedded", "kmeans", "rotvec", "plain"])
+@pytest.mark.parametrize("cfg", CONFIGS, ids=["isolated", "embedded", "kmeans", "rotvec", "plain", "default-rbf"])
 def test_streaming_equals_whole_corpus_em(corpus_dir, cfg):
     corpus = Corpus.load(corpus_dir)
     with warnings.catch_warnings():

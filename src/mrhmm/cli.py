@@ -147,7 +147,7 @@ def _train(args: argparse.Namespace) -> int:
             em = _EmBar(args.iterations, "EM", show, after=bar)
             try:
                 model = train(corpus, cfg, progress=em, client=client, feature_progress=counter(bar),
-                              report=None if args.quiet else lambda text: print(text, file=sys.stderr), **opts)
+                              report=None if args.quiet else print, **opts)
             finally:
                 em.close()
         if model.regression and not args.no_baseline:
@@ -458,17 +458,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--states", type=_states, default=3, metavar="N|auto",
                    help="states on every primitive (left-to-right, no skips; default 3, the paper's), or auto: per "
                         "primitive, chosen by leave-one-take-out among 3 each and one per 3 frames of its median length")
-    p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="linear",
-                   help="regression basis ξ(v): linear (default, the paper's), quadratic, rbf (radial, centred on the takes), "
-                        "or auto (basis, ridges and width chosen by leave-one-take-out, the table printed and stored)")
+    p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="auto",
+                   help="regression basis ξ(v): auto (default: basis, ridges and width chosen by leave-one-take-out, the "
+                        "table printed and stored), linear (the paper's), quadratic, or rbf (radial, centred on the takes, "
+                        "one width per factor by a GP's marginal likelihood)")
     p.add_argument("--iterations", type=int, default=20, help="EM iterations at most (default 20)")
     p.add_argument("--tol", type=float, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
     p.add_argument("--ridge", type=float, default=None,
                    help="ridge on the linear terms, relative to occupancy (default: chosen under --basis auto, else 1e-3)")
     p.add_argument("--ridge-nonlinear", type=float, default=None,
-                   help="ridge on the quadratic or radial terms (default: chosen under --basis auto, else 0.1)")
+                   help="ridge on the quadratic or radial terms (default: chosen under --basis auto, else 0.1 (quadratic) "
+                        "or the marginal likelihood's (rbf))")
     p.add_argument("--rbf-width", type=float, default=None,
-                   help="radial width as a multiple of the takes' median factor distance (default: chosen, else 1)")
+                   help="radial widths as a multiple of the per-factor length scales a GP's marginal likelihood gives "
+                        "(default: chosen under --basis auto, else 1)")
     p.add_argument("--var-floor", type=float, default=0.01, help="variance floor as a fraction of the global variance")
     p.add_argument("--no-regression", action="store_true", help="train the plain HMM (ξ = [1]) for comparison")
     p.add_argument("--no-variances", action="store_true", help="keep the initial variances (the paper re-estimates means only)")

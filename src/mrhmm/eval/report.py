@@ -45,7 +45,7 @@ def settings_text(settings: dict) -> str:
     mr = settings["MRHMM"]
     out = [f"* MRHMM: basis {mr['basis']}, states {' '.join(map(str, mr['states']))}, ridge {mr['ridge']:.3g}"
            + (f", nonlinear ridge {mr['ridge_nonlinear']:.3g}" if mr.get("ridge_nonlinear") is not None else "")
-           + (f", radial width {mr['rbf_width']:.3g}" if mr.get("rbf_width") is not None else "")]
+           + (f", radial {mr['rbf_width']}" if mr.get("rbf_width") is not None else "")]
     for name, r in settings.items():
         if name != "MRHMM":
             tried = ", ".join(f"{k} {v:.2f}" for k, v in r["loto_cm"].items())

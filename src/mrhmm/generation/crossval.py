@@ -7,7 +7,7 @@ For each candidate state layout and basis, EM runs once on all takes; its last E
 the sufficient statistics G_n(i) = Σ_t γ_t(i) and S_n(i) = Σ_t γ_t(i) o_t. Leaving take h out, the M-step's weighted
 least squares is re-solved in closed form from the other takes' statistics, for every ridge pair at once:
     H_i^(−h) = [Σ_{n≠h} S_n ξ_nᵀ] [Σ_{n≠h} G_n ξ_n ξ_nᵀ + (Σ_{n≠h} G_n) P]⁻¹,
-with the radial centres (and width) of the basis refitted without take h. Take h is then regenerated from its own
+with the radial centres, widths and marginal-likelihood ridge of the basis refitted without take h. Take h is then regenerated from its own
 factors with its labelled primitive lengths (state durations regressed without take h, MLPG with the all-takes
 variances) and scored by joint-position RMSE (cm, forward kinematics) against its recording; the
 candidate's score is the mean over takes. The state alignment γ of take h comes from the all-takes fit: the
@@ -28,13 +28,14 @@ from ..errors import ModelError
 from ..model import train as _train
 from ..model.basis import Basis
 from ..model.model import state_means
-from ..model.select import Candidate
+from ..model.select import Candidate, nonlinear_ridge
 from .generate import state_plan
 from .mlpg import mlpg
 
 
-def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs) -> list[float]:
-    """Mean over labelled takes of the held-out joint-position RMSE (cm) for every (ridge, nonlinear ridge) pair."""
+def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_scales) -> list[float]:
+    """Mean over labelled takes of the held-out joint-position RMSE (cm) for every (ridge, nonlinear ridge) pair;
+    ``fold_scales(h)``: the radial basis' length scales without take h."""
     corpus = prep.corpus
     G, S1, occ = result.stats[0], result.stats[1], result.stats[3]
     z = prep.z
@@ -46,7 +47,8 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs) -> li
     for j, (h, ref) in enumerate(refs.items()):
         take = corpus.takes[h]
         keep = np.arange(N) != h
-        basis = Basis.fit(model.basis.kind, z[keep], width_factor or 1.0)
+        basis = Basis.fit(model.basis.kind, z[keep], width_factor or 1.0,
+                          fold_scales(h) if model.basis.kind == "rbf" else None)
         xi = basis.features(z)
         Xk = xi[keep]
         A = np.einsum("ns,nk,nl->skl", G[keep], Xk, Xk)
@@ -55,14 +57,14 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs) -> li
         # durations refitted without take h (on the fold's basis, at the EM's ridges): a basis centred on take h
         # would otherwise recall its own state durations
         d = _train.fit_durations(result.seg, occ, xi, S, cfg, corpus.primitives, model.counts,
-                                 _train.penalty_of(basis, m, mid.ridge, mid.ridge_nonlinear), keep)
+                                 _train.penalty_of(basis, m, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear)), keep)
         fold = replace(model, dur_H=d.H, dur_var=d.var, dur_contexts=d.contexts, dur_ctx_H=d.ctx_H, dur_ctx_var=d.ctx_var)
         ids, dur = state_plan(fold, xi[h], take.sequence, None, [s.length for s in take.segments])
         frames = np.repeat(np.arange(len(ids)), dur)
         var = model.var[ids][frames]
         for q, (lam, nl) in enumerate(pairs):
             try:
-                H = _train.ridge_solve(A, B, w, _train.penalty_of(basis, m, lam, nl), names)
+                H = _train.ridge_solve(A, B, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl)), names)
             except ModelError:
                 errs[q, j] = np.inf
                 continue
@@ -82,6 +84,13 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
         return cands[0], {"takes": len(labelled), "table": [],
                           "method": f"not cross-validated: {len(labelled)} labelled takes are too few; the paper's setting"}
     refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
+    cache: dict = {}
+
+    def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width
+        if h not in cache:
+            cache[h] = prep.scales(h)
+        return cache[h]
+
     groups: dict = {}
     for c in cands:
         groups.setdefault((c.counts, c.basis, c.width_factor), []).append(c)
@@ -89,18 +98,19 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     for (counts, kind, wf), group in groups.items():
         # EM at the group's middle ridges; the fold solves re-use its statistics for every ridge pair
         mid = group[len(group) // 2]
-        basis = Basis.fit(kind, prep.z, wf or 1.0) if prep.regression else Basis("none")
+        basis = Basis.fit(kind, prep.z, wf or 1.0, fold_scales(None) if kind == "rbf" else None) if prep.regression else Basis("none")
         try:
             with warnings.catch_warnings():  # a penalised M-step may lower the plain log-likelihood a little
                 warnings.simplefilter("ignore")
-                model, result = fit_model(prep, cfg, counts, basis, mid.ridge, mid.ridge_nonlinear)
+                model, result = fit_model(prep, cfg, counts, basis, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear))
         except ModelError:
             scored.extend((c, float("inf")) for c in group)
             continue
         if not prep.regression:
-            scores = _loto_scores(prep, cfg, model, result, wf, [(mid.ridge, None)], mid, refs) * len(group)
+            scores = _loto_scores(prep, cfg, model, result, wf, [(mid.ridge, None)], mid, refs, fold_scales) * len(group)
         else:
-            scores = _loto_scores(prep, cfg, model, result, wf, [(c.ridge, c.ridge_nonlinear) for c in group], mid, refs)
+            scores = _loto_scores(prep, cfg, model, result, wf, [(c.ridge, c.ridge_nonlinear) for c in group], mid, refs,
+                                  fold_scales)
         scored.extend(zip(group, scores))
     best = min(scored, key=lambda cs: cs[1])[0]
     table = [{"states": " ".join(map(str, c.counts)), "states_rule": c.states, "basis": c.basis, "ridge": c.ridge,

@@ -88,10 +88,11 @@ def format_selection(selection: dict) -> str:
     rows = selection.get("table", [])
     if not rows:
         return f"selection    {selection.get('method', 'none')}"
-    lines = [f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes; * = chosen",
+    lines = [(f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes; * = chosen; "
+              "rbf: widths × the marginal likelihood's, ridge(nl) ML: its ridge"),
              "             states        basis      ridge    ridge(nl)  width   LOTO RMSE (cm)"]
     for r in rows:
-        nl = "" if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"
+        nl = ("ML" if r["basis"] == "rbf" else "") if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"
         width = "" if r.get("width_factor") is None else f"{r['width_factor']:.3g}"
         lines.append(f"           {'*' if r.get('chosen') else ' '} {r['states']:<13} {r['basis']:<10} {r['ridge']:<8.3g} "
                      f"{nl:<10} {width:<7} {r['loto_rmse_cm']:.3f}")
@@ -287,7 +288,7 @@ class Model:
         if self.regression:
             st = self.settings
             nl = f", nonlinear terms {st.get('ridge_nonlinear_used'):.3g}" if self.basis.kind in ("quadratic", "rbf") else ""
-            width = f", width {self.basis.width:.3g} (standardised units), {len(self.basis.centres)} centres" \
+            width = f", {self.basis.describe_width(self.factor_names)} (standardised units), {len(self.basis.centres)} centres" \
                 if self.basis.kind == "rbf" else ""
             lines.append(f"basis        {self.basis.kind} ({self.H.shape[2]} regressors{width})")
             lines.append(f"ridge        linear terms {st.get('ridge_used', st.get('ridge')):.3g}{nl}")
@@ -446,7 +447,10 @@ class Model:
             raise bad("factor names must be distinct non-empty names")
         b = self.basis
         if b.kind == "rbf" and not (b.centres.ndim == 2 and b.centres.shape[1] == m and len(b.centres)
-                                    and np.all(np.isfinite(b.centres)) and math.isfinite(b.width) and b.width > 0):
+                                    and np.all(np.isfinite(b.centres)) and np.shape(b.width) in ((), (m,))
+                                    and np.all(np.isfinite(b.width)) and np.all(np.asarray(b.width) > 0)
+                                    and (b.transform is None or (b.transform.ndim == 2 and len(b.transform) == len(b.centres)
+                                                                 and np.all(np.isfinite(b.transform))))):
             raise bad(f"the rbf basis has centres of shape {b.centres.shape} for {m} factors, width {b.width!r}")
         n, D3 = int(self.offsets[-1]), 3 * self.representation.dim
         k = b.features(np.zeros(m)).shape[-1] if self.regression else 1

@@ -17,9 +17,11 @@ from .basis import KINDS
 GRID = {
     "linear": ((None,), (1e-3, 1e-2, 0.1, 1.0), (None,)),
     "quadratic": ((None,), (1e-2, 0.1), (0.1, 1.0)),
-    "rbf": ((1.0, 2.0), (1e-2, 0.1), (1e-3, 1e-2)),
+    # widths: multiples of the marginal-likelihood length scales; nonlinear ridge None: the marginal likelihood's
+    "rbf": ((1.0, 2.0), (1e-3, 1e-2, 0.1), (None,)),
 }
-#: explicit basis without a ridge: the paper's 1e-3 on the linear terms, 0.1 on the rest
+#: explicit basis without a ridge: the paper's 1e-3 on the linear terms, 0.1 on the quadratic ones (the radial ones:
+#: the marginal likelihood's, or 0.1 where it has nothing to fit)
 DEFAULT_RIDGE, DEFAULT_RIDGE_NONLINEAR = 1e-3, 0.1
 #: frames per state tried for per-primitive counts (besides the paper's 3 states on every primitive); one per 2 frames
 #: lost to one per 3 on every corpus we tried (more states than 14 takes can fit) and cost a third of the search
@@ -36,6 +38,14 @@ class Candidate:
     width_factor: float | None
     ridge: float
     ridge_nonlinear: float | None
+
+
+def nonlinear_ridge(basis, given: float | None) -> float | None:
+    """The nonlinear ridge a fit uses: ``given``, else for an rbf basis its marginal likelihood's (``Basis.ridge_ml``)
+    or DEFAULT_RIDGE_NONLINEAR."""
+    if given is not None or basis.kind != "rbf":
+        return given
+    return basis.ridge_ml if basis.ridge_ml is not None else DEFAULT_RIDGE_NONLINEAR
 
 
 def state_layouts(corpus: Corpus, n_states) -> list[tuple[tuple[int, ...], str]]:
@@ -68,7 +78,7 @@ def candidates(corpus: Corpus, cfg, regression: bool) -> list[Candidate]:
         widths, ridges, nonlinear = GRID[kind]
         if cfg.basis != "auto":  # an explicit basis takes the given ridges, else the defaults
             ridges = (DEFAULT_RIDGE,)
-            nonlinear = (None,) if kind == "linear" else (DEFAULT_RIDGE_NONLINEAR,)
+            nonlinear = (None,) if kind in ("linear", "rbf") else (DEFAULT_RIDGE_NONLINEAR,)
             widths = (None,) if kind != "rbf" else (1.0,)
         if cfg.ridge is not None:
             ridges = (cfg.ridge,)

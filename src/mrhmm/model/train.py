@@ -27,8 +27,13 @@ from ..io.corpus import Corpus
 from ..motion.features import Representation, deltas, fit_representation
 from .basis import KINDS, Basis
 from .hmm import ChainBatch, StateParams, e_step, e_step_sums, gaussian_constants, viterbi_segments
+from .lengthscales import LengthScales, fit_lengthscales
 from .model import Model, state_means
 from .store import FeatureStore, mean_rotations, prepare_motion, rotation_moments
+
+#: the leave-one-take-out search of basis, ridges and states runs on at most this many takes (evenly spaced; every take
+#: of it in memory): the choice of a handful of settings needs no more, and a 10⁶-frame corpus would not fit
+SEARCH_TAKES = 100
 
 
 @dataclass(frozen=True)
@@ -46,8 +51,9 @@ class TrainConfig:
     primitive (in the corpus' primitive order); None chooses per-primitive counts from the primitives' typical
     lengths by leave-one-take-out. basis: 'linear' (the paper's ξ = [1, z]), 'quadratic', 'rbf' or 'auto' (chosen with
     its ridges). ridge: on the linear terms (relative to occupancy); ridge_nonlinear: on the quadratic or radial terms;
-    None: chosen with the basis under 'auto', else 1e-3 and 0.1. rbf_width: the radial width as a multiple of the
-    training takes' median distance (standardised units); None: chosen under 'auto', else 1.
+    None: chosen with the basis under 'auto', else 1e-3 and (quadratic) 0.1 or (rbf) the marginal likelihood's
+    σ²/(s² N) (``lengthscales``). rbf_width: the radial widths as a multiple of the per-factor length scales that
+    maximise a GP's marginal likelihood of the takes; None: chosen under 'auto', else 1.
     kmeans > 0 refines the equal-split initialisation by up to that many rounds of Viterbi segmental
     k-means (as HTK's HInit) before EM; 0 is the paper's initialisation.
     """
@@ -64,7 +70,7 @@ class TrainConfig:
     mode: Literal["isolated", "embedded"] = "isolated"
     representation: Literal["euler", "rotvec"] = "euler"
     kmeans: int = 0
-    basis: str = "linear"
+    basis: str = "auto"
     ridge_nonlinear: float | None = None
     rbf_width: float | None = None
 
@@ -528,6 +534,15 @@ class Prepared:
     floor: np.ndarray
     regression: bool
     static_range: np.ndarray  # (2, D) smallest and largest static value in the training data
+    targets: tuple[np.ndarray, np.ndarray] | None = None  # what the radial basis' widths are fitted to (basis_targets)
+
+    def scales(self, leave_out: int | None = None) -> LengthScales | None:
+        """The marginal-likelihood length scales of the targets (``lengthscales``), without take ``leave_out``."""
+        if self.targets is None:
+            return None
+        idx, Y = self.targets
+        keep = idx != leave_out
+        return fit_lengthscales(self.z[idx[keep]], Y[keep])
 
 
 def factor_scaling(corpus: Corpus) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -554,8 +569,20 @@ def prepare(corpus: Corpus, cfg: TrainConfig) -> Prepared:
     mean_f, scale_f, z = factor_scaling(corpus)
     floor = cfg.var_floor * np.concatenate(obs).var(axis=0) + 1e-8
     every = np.concatenate(statics)
-    return Prepared(corpus, rep, obs, mean_f, scale_f, z, floor, cfg.regression and corpus.factors.shape[1] > 0,
-                    np.stack([every.min(axis=0), every.max(axis=0)]))
+    regression = cfg.regression and corpus.factors.shape[1] > 0
+    wants_rbf = regression and cfg.basis in ("rbf", "auto")
+    return Prepared(corpus, rep, obs, mean_f, scale_f, z, floor, regression, np.stack([every.min(axis=0), every.max(axis=0)]),
+                    basis_targets(corpus) if wants_rbf else None)
+
+
+def basis_targets(corpus: Corpus, joints: tuple[str, ...] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The takes the radial basis' widths are fitted to (``lengthscales.normalised_takes``: the most common sequence,
+    time-normalised joint positions), as (indices (n,), Y (n, P)); a corpus read without motions loads those takes."""
+    from .lengthscales import normalised_takes
+
+    takes = corpus.takes
+    return normalised_takes([t.sequence for t in takes], [[(s.start, s.end) for s in t.segments] for t in takes],
+                            lambda n: prepare_motion(takes[n].load_motion(), joints).positions())
 
 
 def penalty_of(basis: Basis, m: int, ridge: float, ridge_nonlinear: float | None) -> float | np.ndarray:
@@ -695,8 +722,9 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
     What the config leaves open (n_states None, basis 'auto' with its ridges and width) is chosen by
-    leave-one-take-out joint-position error on the corpus (generation.crossval, every take in memory); the model
-    file keeps that table. The final fit streams the takes in chunks (``fit_streamed``).
+    leave-one-take-out joint-position error on the corpus (generation.crossval, every take in memory; on a corpus
+    of more than SEARCH_TAKES takes, on that many evenly spaced ones); the model file keeps that table. The final
+    fit streams every take in chunks (``fit_streamed``).
 
     Parameters
     ----------
@@ -728,7 +756,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     Model
         H (S, 3D, k), variances (S, 3D), transitions and duration models; S = Σ states per primitive, k = ξ's length.
     """
-    from .select import candidates
+    from .select import candidates, nonlinear_ridge
 
     cfg = config
     _check(corpus, cfg)
@@ -742,12 +770,16 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         if not _CHOOSERS:
             raise ModelError("choosing the basis, ridges or states needs mrhmm.generation.crossval (import mrhmm); "
                              "or give `basis`, `ridge` and `n_states`")
-        mem = corpus if joints is None and all(t.motion.has_values for t in corpus.takes) else \
-            corpus.map_motions(lambda mo: prepare_motion(mo, joints))
+        search = corpus if len(corpus.takes) <= SEARCH_TAKES else corpus.subset(
+            np.unique(np.round(np.linspace(0, len(corpus.takes) - 1, SEARCH_TAKES)).astype(int)).tolist())
+        mem = search if joints is None and all(t.motion.has_values for t in search.takes) else \
+            search.map_motions(lambda mo: prepare_motion(mo, joints))
         with warnings.catch_warnings():  # the final fit warns of the same takes
             warnings.simplefilter("ignore")
             prep = prepare(mem, cfg)
         best, selection = _CHOOSERS[-1](prep, cfg, cands, fit_model)
+        if len(search.takes) < len(corpus.takes):
+            selection = {**selection, "method": f"{selection['method']}, on {len(search.takes)} of the {len(corpus.takes)} takes"}
         if report:
             from .model import format_selection
 
@@ -757,8 +789,11 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
         feature_store if isinstance(feature_store, FeatureStore) else
         FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.beside(Path(corpus.root).absolute()))
-    basis = Basis.fit(best.basis, factor_scaling(corpus)[2], best.width_factor or 1.0) if regression else Basis("none")
-    model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, best.ridge_nonlinear, progress, client=client,
+    z = factor_scaling(corpus)[2]
+    scales = fit_lengthscales(z[(t := basis_targets(corpus, joints))[0]], t[1]) if regression and best.basis == "rbf" else None
+    basis = Basis.fit(best.basis, z, best.width_factor or 1.0, scales) if regression else Basis("none")
+    nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear)
+    model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, nonlinear, progress, client=client,
                          store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress)
     if selection:
         model = replace(model, selection=selection)
