@@ -7,7 +7,8 @@
    model); and
    ``mrhmm.generate``'s default for a catch model, under contact, holding and planted-feet constraints (and
    under contact and holding only); target < 2 ms.
-   `train` on the built-in corpus with the default search of basis, ridges and states; target < 10 s.
+   `train` on the built-in corpus with the default search of basis and ridges (and with the states' search too);
+   target < 10 s.
 4. Rendering 100 frames at 640×480; target well under 10 s.
 5. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
 6. Scale (benchmarks/scale.py): synth, train time and peak memory from 10⁴ to 10⁶ frames, in-process and on Dask.
@@ -122,10 +123,10 @@ def speed() -> None:
         ours = best_time(lambda means=means, var=var: mlpg(means, var), repeat=7, number=20 if T == 100 else 2)
         theirs = best_time(lambda means=means, var=var: nn_mlpg(means, var, windows), repeat=5, number=5 if T == 100 else 1) if nn_mlpg else None
         row(f"MLPG, 60 dims, T = {T}", ours, theirs, "nnmnkwii mlpg", "≥ 10×")
-    row("train, 14 takes, default (paper's configuration)", best_time(lambda: train(corpus), repeat=2), None, "", "")
-    search = TrainConfig(basis="auto", n_states=None)
-    row("train, 14 takes, --basis auto --states auto (LOTO search)", best_time(lambda: train(corpus, search), repeat=2), None, "",
-        "< 10 s")
+    row("train, 14 takes, the paper's configuration", best_time(lambda: train(corpus, TrainConfig().paper()), repeat=2), None, "", "")
+    row("train, 14 takes, default (LOTO search of basis)", best_time(lambda: train(corpus), repeat=2), None, "", "< 10 s")
+    search = TrainConfig(n_states=None)
+    row("train, 14 takes, … and --states auto", best_time(lambda: train(corpus, search), repeat=2), None, "", "< 10 s")
     model = train(corpus)
     factors = dict(zip(model.factor_names, model.train_factors.mean(axis=0)))
     row(f"generate, 100-frame catch, {model.basis.kind} basis, {model.offsets[-1]} states", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),

@@ -45,7 +45,8 @@ from .mlpg import _FAST, Factored, mlpg_factored
 END = ":end"  # "LeftHand:end" is the End Site below LeftHand
 BOUND_WEIGHT = 1000.0  # a hard bound's row counts this much more than a constraint's where they cannot all be met
 SOFT_WEIGHT = 1e4  # a penalised value is observed at its bound with this many times its own precision
-SOFT_ROUNDS = 3  # rounds of the bounds' penalty stage (``_solve_group``)
+SOFT_ROUNDS = 6  # rounds of the bounds' penalty stage at most (``_solve_group``); the loop stops when no value is newly
+# outside: the built-in corpus' lower ball needs 2 under the paper's model and 5 under the radial default
 BOUND_ROUNDS = 3  # rounds of the bounds' active set
 RELEASED = 1e300  # a released penalty's S: its row's multiplier vanishes (w = 0), the linearisation's rows unchanged
 MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)

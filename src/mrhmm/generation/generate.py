@@ -111,7 +111,7 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
                 far.append(msg)
     if out or d > d_train:
         out.append(f"Mahalanobis distance {d:.2f} from the training takes (largest in training {d_train:.2f}); "
-                   "linear regression extrapolates without bound")
+                   "the regression's linear part extrapolates without bound")
     if d > 3 * d_train and d_train > 0:
         far.append(f"Mahalanobis distance {d:.2f} > 3 × the training takes' largest ({d_train:.2f})")
     if far and not allow_extrapolation:

@@ -38,14 +38,13 @@ SEARCH_TAKES = 100
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Training settings: the paper's model (linear basis, 3 states per primitive) plus variances, transitions and
-    durations by default; other bases, their ridges and per-primitive state counts on request, or chosen by
-    leave-one-take-out error with basis='auto' / n_states=None.
+    """Training settings: the regression basis and its ridges chosen by leave-one-take-out (basis='auto'), 3 states
+    per primitive as in the paper, plus variances, transitions and durations; the paper's model is ``paper()``.
 
-    The default is the paper's configuration because, measured on three simulated corpora with the catch's
-    constraints on, it generalised to unseen balls as well as or better than the configurations 'auto' picks, and
-    more smoothly (jerk 1.1× the performer's against up to 1.7×): leave-one-take-out against captured takes rewards
-    fitting their noise with finer states and a quadratic basis.
+    On three simulated corpora 'auto' picks the radial basis with per-factor widths, which generalised to unseen balls
+    with 17–25 % lower joint error than the paper's linear one at a jerk within 1.2× the performer's. The state counts
+    stay 3 by default: the per-primitive counts leave-one-take-out prefers (n_states=None) gained 0–0.12 cm and
+    made the motion jerkier (1.4–1.5×): leave-one-take-out against captured takes rewards fitting their noise.
 
     n_states: an int forces that many states on every primitive (3 is the paper's); a tuple gives one count per
     primitive (in the corpus' primitive order); None chooses per-primitive counts from the primitives' typical
