@@ -37,6 +37,7 @@ from numba import njit
 from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
+from .._blas import one_blas_thread
 from ..errors import MrhmmError
 from ..motion.features import Representation
 from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
@@ -468,19 +469,6 @@ class _Problem:
         return np.sqrt(np.add.reduceat(g * g, np.concatenate([[0], np.cumsum(self.n_axes)[:-1]])))
 
 
-_BLAS = None
-
-
-def _one_blas_thread():
-    """A context in which BLAS/LAPACK use one thread (threadpoolctl; the controller is made once)."""
-    global _BLAS
-    if _BLAS is None:
-        from threadpoolctl import ThreadpoolController
-
-        _BLAS = ThreadpoolController()
-    return _BLAS.limit(limits=1, user_api="blas")
-
-
 class _Linearised:
     """One linearisation of the constraints at x_k: rows J (m, A) on the active dimensions ``dims``, their frames'
     columns of P⁻¹ and the Cholesky factor of J P⁻¹ Jᵀ; ``solve`` gives the linearised problem's solution
@@ -546,7 +534,7 @@ def _cholesky(S: np.ndarray, soft: np.ndarray | None = None):
     S = _ridged(S)
     if soft is not None:
         S[np.diag_indices(len(S))] += soft
-    with _one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
+    with one_blas_thread():  # a few hundred rows: threads cost more than they gain, and oversubscribe a busy server
         return cho_factor(S, check_finite=False)
 
 
@@ -806,7 +794,7 @@ class _Eliminated:
         W[(fc[order] * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE[order], self.Z[fc[order]])
         W = W[self.used]
         _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
-        with _one_blas_thread():
+        with one_blas_thread():
             SE = np.empty_like(S)
             SE[np.ix_(order, order)] = W.T @ W
         self._K = _ridged(S + SE)  # C M Cᵀ, ridged (``with_soft`` adds another S)
@@ -816,7 +804,7 @@ class _Eliminated:
         """L_c with C M Cᵀ + S = L_c L_cᵀ (S = diag(soft) on the rows left to multipliers)."""
         K = self._K.copy()
         K[np.diag_indices(len(K))] += self.soft[~self.elim]
-        with _one_blas_thread():
+        with one_blas_thread():
             return np.linalg.cholesky(K)
 
     def with_soft(self, soft: np.ndarray) -> _Eliminated:
@@ -858,7 +846,7 @@ class _Eliminated:
         u = int((kk[2:] + kk[1:-1] + kk[:-2]).max()) - 1
         ab = np.zeros((u + 1, int(k.sum())))
         _reduced_banded(Zt, k, off, *self.bands, ab)
-        with _one_blas_thread():
+        with one_blas_thread():
             self.chol = cholesky_banded(ab, lower=True, check_finite=False)
         self.cholT = np.ascontiguousarray(self.chol.T)  # (N, u + 1): the compiled substitutions read L by columns
 

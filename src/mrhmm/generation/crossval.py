@@ -86,9 +86,9 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
     cache: dict = {}
 
-    def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width
-        if h not in cache:
-            cache[h] = prep.scales(h)
+    def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width, each
+        if h not in cache:  # from the all-takes optimum (one take less moves it little)
+            cache[h] = prep.scales(h, None if h is None else fold_scales(None))
         return cache[h]
 
     groups: dict = {}

@@ -39,6 +39,8 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
+from .._blas import one_blas_thread
+
 #: hyperparameter bounds (as eval.baselines' GP regression): length scales, signal variance, noise variance
 BOUNDS = ((1e-2, 1e3), (1e-3, 1e8), (1e-8, 1e6))
 #: at most this many takes enter the marginal likelihood (evenly spaced): its cost is O(N³) and the length scales of a
@@ -117,28 +119,35 @@ def _nll(theta: np.ndarray, D2: np.ndarray, R: np.ndarray) -> tuple[float, np.nd
     return nll, grad
 
 
-def fit_lengthscales(z: np.ndarray, Y: np.ndarray) -> LengthScales | None:
+def fit_lengthscales(z: np.ndarray, Y: np.ndarray, start: LengthScales | None = None) -> LengthScales | None:
     """The marginal-likelihood length scales for standardised factors z (N, m) and targets Y (N, P) (module
-    docstring); None when there is nothing to fit: fewer than 3 takes, no factors, or takes all alike."""
+    docstring); None when there is nothing to fit: fewer than 3 takes, no factors, or takes all alike. ``start``: an
+    optimum of nearly the same data (all takes, for a fold that leaves one out) to start from instead of the two
+    default starts — a few iterations instead of a few dozen."""
     z, Y = np.asarray(z, dtype=float), np.asarray(Y, dtype=float).reshape(len(z), -1)
     N, m = z.shape
     if N < 3 or m == 0:
         return None
     R = Y - Y.mean(axis=0)
-    U, sv, _ = np.linalg.svd(R, full_matrices=False)
-    if not sv.size or sv[0] <= 1e-12 * max(float(np.abs(Y).max()), 1e-300):  # the takes are all alike
+    # the principal-component scores from the N × N Gram matrix (P is thousands: one product instead of an SVD)
+    ev, U = np.linalg.eigh(R @ R.T)
+    ev, U = ev[::-1], U[:, ::-1]
+    if not ev.size or ev[0] <= (1e-12 * max(float(np.abs(Y).max()), 1e-300)) ** 2 * R.shape[1]:  # the takes are all alike
         return None
-    keep = sv > 1e-9 * sv[0]
-    scores = U[:, keep] * sv[keep]
+    keep = ev > 1e-18 * ev[0]  # singular values above 1e-9 of the largest
+    scores = U[:, keep] * np.sqrt(ev[keep])
     scores = scores / scores.std()
     D2 = (z.T[:, :, None] - z.T[:, None, :]) ** 2  # (m, N, N)
     bounds = [tuple(np.log(BOUNDS[0]))] * m + [tuple(np.log(BOUNDS[1])), tuple(np.log(BOUNDS[2]))]
     d = np.sqrt(D2.sum(axis=0))[np.triu_indices(N, 1)]
     best = None
-    for ell in (1.0, float(np.median(d))):  # two starts: scikit-learn's (ℓ = 1) and the takes' spacing
-        x0 = np.concatenate([np.full(m, np.log(ell)), [0.0, np.log(1e-2)]])
-        res = minimize(_nll, np.clip(x0, *np.array(bounds).T), args=(D2, scores), jac=True, method="L-BFGS-B", bounds=bounds)
-        if best is None or res.fun < best.fun:
-            best = res
+    starts = [np.concatenate([np.full(m, np.log(ell)), [0.0, np.log(1e-2)]])  # scikit-learn's (ℓ = 1), the takes' spacing
+              for ell in (1.0, float(np.median(d)))] if start is None else \
+        [np.concatenate([np.log(start.lengths), [np.log(start.signal), np.log(start.noise)]])]
+    with one_blas_thread():  # N ≤ MAX_TAKES: two BLAS threads made each evaluation 10× slower (mrhmm._blas)
+        for x0 in starts:
+            res = minimize(_nll, np.clip(x0, *np.array(bounds).T), args=(D2, scores), jac=True, method="L-BFGS-B", bounds=bounds)
+            if best is None or res.fun < best.fun:
+                best = res
     th = best.x
     return LengthScales(np.exp(th[:m]), float(np.exp(th[m])), float(np.exp(th[m + 1])), float(best.fun))

@@ -32,8 +32,9 @@ from .model import Model, state_means
 from .store import FeatureStore, mean_rotations, prepare_motion, rotation_moments
 
 #: the leave-one-take-out search of basis, ridges and states runs on at most this many takes (evenly spaced; every take
-#: of it in memory): the choice of a handful of settings needs no more, and a 10⁶-frame corpus would not fit
-SEARCH_TAKES = 100
+#: of it in memory): the choice of a handful of settings needs no more, its cost grows with the takes (about 0.25 s a
+#: take for the default grid here), and a 10⁶-frame corpus would not fit
+SEARCH_TAKES = 40
 
 
 @dataclass(frozen=True)
@@ -535,13 +536,14 @@ class Prepared:
     static_range: np.ndarray  # (2, D) smallest and largest static value in the training data
     targets: tuple[np.ndarray, np.ndarray] | None = None  # what the radial basis' widths are fitted to (basis_targets)
 
-    def scales(self, leave_out: int | None = None) -> LengthScales | None:
-        """The marginal-likelihood length scales of the targets (``lengthscales``), without take ``leave_out``."""
+    def scales(self, leave_out: int | None = None, start: LengthScales | None = None) -> LengthScales | None:
+        """The marginal-likelihood length scales of the targets (``lengthscales``), without take ``leave_out``,
+        from the optimum ``start`` if given."""
         if self.targets is None:
             return None
         idx, Y = self.targets
         keep = idx != leave_out
-        return fit_lengthscales(self.z[idx[keep]], Y[keep])
+        return fit_lengthscales(self.z[idx[keep]], Y[keep], start)
 
 
 def factor_scaling(corpus: Corpus) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
