@@ -8,6 +8,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 from _helpers import known_model, sample_corpus, sample_segments
 
 from mrhmm.cli import main
@@ -201,6 +202,11 @@ def test_lengthscales_find_the_factor_that_matters(rng):
     assert 0.3 < ls.lengths[0] < 2.5 and np.all(ls.lengths[1:] > 10 * ls.lengths[0]), ls.lengths
     assert fit_lengthscales(z[:2], Y[:2]) is None
     assert fit_lengthscales(z, np.ones_like(Y)) is None
+    flat = z.copy()
+    flat[:, 2] = 0.0  # a factor that never varies has no gradient: held at the upper bound, not left where it started
+    assert fit_lengthscales(flat, Y).lengths[2] == pytest.approx(1e3)
+    few = fit_lengthscales(z[:4], Y[:4])  # four takes: the noise would run to its bound and interpolate them
+    assert few.noise_ratio >= 1e-3
 
 
 def test_whitened_radial_basis_fits_the_same_means(rng):

@@ -146,8 +146,8 @@ def _train(args: argparse.Namespace) -> int:
         with progress_bar(len(corpus.takes), "features", "take", show) as bar:
             em = _EmBar(args.iterations, "EM", show, after=bar)
             try:
-                model = train(corpus, cfg, progress=em, client=client, feature_progress=counter(bar),
-                              report=None if args.quiet else print, **opts)
+                # no report callback: the model's summary printed below carries the selection's table
+                model = train(corpus, cfg, progress=em, client=client, feature_progress=counter(bar), **opts)
             finally:
                 em.close()
         if model.regression and not args.no_baseline:

@@ -193,7 +193,8 @@ def _settings(trained: Trained) -> dict:
     mr = trained.mr
     return {"MRHMM": {"basis": mr.basis.kind, "states": list(mr.counts), "ridge": mr.settings.get("ridge_used", mr.settings.get("ridge")),
                       "ridge_nonlinear": mr.settings.get("ridge_nonlinear_used"),
-                      "rbf_width": mr.basis.describe_width(mr.factor_names) if mr.basis.kind == "rbf" else None},
+                      "rbf_width": np.asarray(mr.basis.width, dtype=float).tolist() if mr.basis.kind == "rbf" else None,
+                      "factor_names": list(mr.factor_names)},
             **{name: {"setting": r.setting, "loto_cm": r.loto_cm} for name, r in trained.regressors.items()}}
 
 

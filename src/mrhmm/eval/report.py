@@ -40,12 +40,20 @@ def table(mean: dict) -> str:
     return "\n".join(lines)
 
 
+def _widths(mr: dict) -> str:
+    """The radial widths as the report prints them: one, or one per factor (named)."""
+    w = mr["rbf_width"]
+    if not isinstance(w, list):
+        return f", radial width {w:.3g}"
+    return ", radial widths " + ", ".join(f"{n} {x:.3g}" for n, x in zip(mr.get("factor_names", [f"f{k}" for k in range(len(w))]), w))
+
+
 def settings_text(settings: dict) -> str:
     """One line per method: the setting its leave-one-take-out chose, and the errors of those it tried."""
     mr = settings["MRHMM"]
     out = [f"* MRHMM: basis {mr['basis']}, states {' '.join(map(str, mr['states']))}, ridge {mr['ridge']:.3g}"
            + (f", nonlinear ridge {mr['ridge_nonlinear']:.3g}" if mr.get("ridge_nonlinear") is not None else "")
-           + (f", radial {mr['rbf_width']}" if mr.get("rbf_width") is not None else "")]
+           + (_widths(mr) if mr.get("rbf_width") is not None else "")]
     for name, r in settings.items():
         if name != "MRHMM":
             tried = ", ".join(f"{k} {v:.2f}" for k, v in r["loto_cm"].items())

@@ -87,8 +87,11 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     cache: dict = {}
 
     def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width, each
-        if h not in cache:  # from the all-takes optimum (one take less moves it little)
+        if h not in cache:  # from the all-takes optimum (one take less moves it little; the fold may stay at a
+            # bound where a fresh start would leave it, at a likelihood within 0.1 nats: harmless)
             cache[h] = prep.scales(h, None if h is None else fold_scales(None))
+            if cache[h] is None and h is not None:  # too few takes left to fit: score the all-takes widths the
+                cache[h] = fold_scales(None)  # final model will have, not the one-width fallback
         return cache[h]
 
     groups: dict = {}

@@ -21,7 +21,8 @@ within the bounds the evaluation's GP baseline uses (ℓ in [1e-2, 1e3], s² in 
 optimum against scikit-learn's GaussianProcessRegressor). We do not call scikit-learn here: it is not a core
 dependency, and this objective (many outputs sharing one kernel) is twenty lines.
 
-The GP has a constant mean, not the basis' linear one: removing the part linear in the factors first leaves a
+The GP has a constant mean (the targets' sample mean, removed first, as scikit-learn's ``normalize_y``), not the
+basis' linear one: removing the part linear in the factors first leaves a
 14-take corpus 7 degrees of freedom, and its marginal likelihood then peaks at near-white-noise kernels (a length
 scale at 0.1 on one factor and at the 1e3 bound on the others; measured on three simulated corpora), whereas the
 constant-mean optimum ranks the factors as the catch does (where the ball is caught matters, its velocity little).
@@ -43,6 +44,9 @@ from .._blas import one_blas_thread
 
 #: hyperparameter bounds (as eval.baselines' GP regression): length scales, signal variance, noise variance
 BOUNDS = ((1e-2, 1e3), (1e-3, 1e8), (1e-8, 1e6))
+#: the noise-to-signal ratio σ²/s² at least: with 4–5 takes the optimum runs to the noise bound (1e-8) and the radial
+#: part would interpolate every take, capture noise included
+MIN_NOISE_RATIO = 1e-3
 #: at most this many takes enter the marginal likelihood (evenly spaced): its cost is O(N³) and the length scales of a
 #: few hundred takes are as good as those of ten thousand
 MAX_TAKES = 256
@@ -60,8 +64,8 @@ class LengthScales:
 
     @property
     def noise_ratio(self) -> float:
-        """σ² / s²: the kernel-ridge ridge of the GP mean."""
-        return self.noise / self.signal
+        """σ² / s², at least MIN_NOISE_RATIO: the kernel-ridge ridge of the GP mean."""
+        return max(self.noise / self.signal, MIN_NOISE_RATIO)
 
 
 def resample(x: np.ndarray, n: int) -> np.ndarray:
@@ -138,7 +142,10 @@ def fit_lengthscales(z: np.ndarray, Y: np.ndarray, start: LengthScales | None = 
     scores = U[:, keep] * np.sqrt(ev[keep])
     scores = scores / scores.std()
     D2 = (z.T[:, :, None] - z.T[:, None, :]) ** 2  # (m, N, N)
-    bounds = [tuple(np.log(BOUNDS[0]))] * m + [tuple(np.log(BOUNDS[1])), tuple(np.log(BOUNDS[2]))]
+    # a factor that does not vary has no gradient: its length scale is held at the upper bound (irrelevant)
+    flat = np.ptp(z, axis=0) <= 1e-12
+    bounds = [(np.log(BOUNDS[0][1]),) * 2 if f else tuple(np.log(BOUNDS[0])) for f in flat] + \
+        [tuple(np.log(BOUNDS[1])), tuple(np.log(BOUNDS[2]))]
     d = np.sqrt(D2.sum(axis=0))[np.triu_indices(N, 1)]
     best = None
     starts = [np.concatenate([np.full(m, np.log(ell)), [0.0, np.log(1e-2)]])  # scikit-learn's (ℓ = 1), the takes' spacing

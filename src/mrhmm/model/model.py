@@ -451,7 +451,10 @@ class Model:
                                     and np.all(np.isfinite(b.width)) and np.all(np.asarray(b.width) > 0)
                                     and (b.transform is None or (b.transform.ndim == 2 and len(b.transform) == len(b.centres)
                                                                  and np.all(np.isfinite(b.transform))))):
-            raise bad(f"the rbf basis has centres of shape {b.centres.shape} for {m} factors, width {b.width!r}")
+            raise bad(f"the rbf basis has centres of shape {b.centres.shape} for {m} factors, width {b.width!r} and a "
+                      f"transform of shape {None if b.transform is None else b.transform.shape} (finite, one row per centre, expected)")
+        if b.ridge_ml is not None and not (math.isfinite(b.ridge_ml) and b.ridge_ml >= 0):
+            raise bad(f"the rbf basis' marginal-likelihood ridge is {b.ridge_ml!r}; expected a finite number ≥ 0")
         n, D3 = int(self.offsets[-1]), 3 * self.representation.dim
         k = b.features(np.zeros(m)).shape[-1] if self.regression else 1
         shapes = {
