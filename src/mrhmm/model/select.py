@@ -17,8 +17,9 @@ from .basis import KINDS
 GRID = {
     "linear": ((None,), (1e-3, 1e-2, 0.1, 1.0), (None,)),
     "quadratic": ((None,), (1e-2, 0.1), (0.1, 1.0)),
-    # widths: multiples of the marginal-likelihood length scales; nonlinear ridge None: the marginal likelihood's
-    "rbf": ((1.0, 2.0), (1e-3, 1e-2, 0.1), (None,)),
+    # widths: multiples of the marginal-likelihood length scales; nonlinear ridge None: the marginal likelihood's; the
+    # linear ridges reach 10: leave-one-take-out picked the grid's top (0.1, then 1) until it did not (10 on three corpora)
+    "rbf": ((1.0, 2.0), (1e-2, 0.1, 1.0, 10.0), (None,)),
 }
 #: explicit basis without a ridge: the paper's 1e-3 on the linear terms, 0.1 on the quadratic ones (the radial ones:
 #: the marginal likelihood's, or 0.1 where it has nothing to fit)

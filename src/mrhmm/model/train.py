@@ -43,9 +43,9 @@ class TrainConfig:
     per primitive as in the paper, plus variances, transitions and durations; the paper's model is ``paper()``.
 
     On three simulated corpora 'auto' picks the radial basis with per-factor widths, which generalised to unseen balls
-    with 17–25 % lower joint error than the paper's linear one at a jerk within 1.2× the performer's. The state counts
-    stay 3 by default: the per-primitive counts leave-one-take-out prefers (n_states=None) gained 0–0.12 cm and
-    made the motion jerkier (1.4–1.5×): leave-one-take-out against captured takes rewards fitting their noise.
+    with 19–26 % lower joint error than the paper's linear one at a jerk within 1.2× the performer's. The state counts
+    stay 3 by default: the per-primitive counts leave-one-take-out prefers (n_states=None) gained 0–0.08 cm and
+    made the motion jerkier (1.3–1.4×): leave-one-take-out against captured takes rewards fitting their noise.
 
     n_states: an int forces that many states on every primitive (3 is the paper's); a tuple gives one count per
     primitive (in the corpus' primitive order); None chooses per-primitive counts from the primitives' typical
