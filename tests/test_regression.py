@@ -122,7 +122,8 @@ def test_cross_validation_picks_linear_on_linear_data(tmp_path, rng):
         model = train(_corpus(tmp_path, rng, quadratic=False), TrainConfig(n_states=3, iterations=6, basis="auto"))
     assert model.basis.kind == "linear"
     chosen = [r for r in model.selection["table"] if r["chosen"]]
-    assert len(chosen) == 1 and chosen[0]["loto_rmse_cm"] == min(r["loto_rmse_cm"] for r in model.selection["table"])
+    low = min(model.selection["table"], key=lambda r: r["loto_rmse_cm"])
+    assert len(chosen) == 1 and chosen[0]["loto_rmse_cm"] <= low["loto_rmse_cm"] + low["loto_se_cm"]
     assert {r["basis"] for r in model.selection["table"]} == {"linear", "quadratic", "rbf"}
 
 
@@ -280,3 +281,19 @@ def test_a_large_corpus_is_searched_on_a_subset(builtin_corpus_dir, monkeypatch)
         assert len(model.basis.centres) == 10
     z = np.random.default_rng(0).normal(size=(30, 6))
     assert len(Basis.fit("rbf", z).centres) == 10
+
+
+def test_the_simplest_setting_within_one_standard_error_is_chosen():
+    """The one-standard-error rule: a radial basis a hair better than the linear one (within the takes' spread) loses
+    to it; one better by more than a standard error wins; among settings of one basis the lowest error wins."""
+    from mrhmm.generation.crossval import _one_standard_error
+    from mrhmm.model.select import Candidate
+
+    lin = Candidate((3, 3), "3 each", "linear", None, 0.01, None)
+    rbf = Candidate((3, 3), "3 each", "rbf", 1.0, 0.01, None)
+    fine = Candidate((5, 5), "1 per 3 frames", "rbf", 1.0, 0.01, None)
+    lin2 = Candidate((3, 3), "3 each", "linear", None, 0.1, None)
+    assert _one_standard_error([(lin, (14.8, 1.0)), (rbf, (14.65, 1.0)), (lin2, (14.9, 1.0))]) is lin
+    assert _one_standard_error([(lin, (14.8, 0.1)), (rbf, (14.65, 0.1))]) is rbf
+    assert _one_standard_error([(rbf, (3.0, 0.2)), (fine, (2.9, 0.2))]) is rbf
+    assert _one_standard_error([(lin, (float("inf"), float("inf"))), (rbf, (3.0, float("inf")))]) is rbf

@@ -33,9 +33,9 @@ from .generate import state_plan
 from .mlpg import mlpg
 
 
-def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_scales) -> list[float]:
-    """Mean over labelled takes of the held-out joint-position RMSE (cm) for every (ridge, nonlinear ridge) pair;
-    ``fold_scales(h)``: the radial basis' length scales without take h."""
+def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_scales) -> list[tuple[float, float]]:
+    """Mean over labelled takes of the held-out joint-position RMSE (cm), and its standard error, for every (ridge,
+    nonlinear ridge) pair; ``fold_scales(h)``: the radial basis' length scales without take h."""
     corpus = prep.corpus
     G, S1, occ = result.stats[0], result.stats[1], result.stats[3]
     z = prep.z
@@ -71,7 +71,9 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_
             means = state_means(H[ids], xi[h])
             pos = rep.decode(mlpg(means[frames], var), corpus.frame_time).positions()
             errs[q, j] = float(np.sqrt(np.mean(np.sum((pos - ref) ** 2, axis=-1)))) * unit
-    return errs.mean(axis=1).tolist()
+    with np.errstate(invalid="ignore"):  # an infinite error (a singular fold) gives an infinite mean and nan spread
+        se = errs.std(axis=1, ddof=1) / np.sqrt(errs.shape[1]) if errs.shape[1] > 1 else np.zeros(len(pairs))
+    return [(float(m), float(e) if np.isfinite(e) else float("inf")) for m, e in zip(errs.mean(axis=1), se)]
 
 
 def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Candidate, dict]:
@@ -97,7 +99,7 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     groups: dict = {}
     for c in cands:
         groups.setdefault((c.counts, c.basis, c.width_factor), []).append(c)
-    scored: list[tuple[Candidate, float]] = []
+    scored: list[tuple[Candidate, tuple[float, float]]] = []
     for (counts, kind, wf), group in groups.items():
         # EM at the group's middle ridges; the fold solves re-use its statistics for every ridge pair
         mid = group[len(group) // 2]
@@ -107,7 +109,7 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
                 warnings.simplefilter("ignore")
                 model, result = fit_model(prep, cfg, counts, basis, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear))
         except ModelError:
-            scored.extend((c, float("inf")) for c in group)
+            scored.extend((c, (float("inf"), float("inf"))) for c in group)
             continue
         if not prep.regression:
             scores = _loto_scores(prep, cfg, model, result, wf, [(mid.ridge, None)], mid, refs, fold_scales) * len(group)
@@ -115,12 +117,27 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
             scores = _loto_scores(prep, cfg, model, result, wf, [(c.ridge, c.ridge_nonlinear) for c in group], mid, refs,
                                   fold_scales)
         scored.extend(zip(group, scores))
-    best = min(scored, key=lambda cs: cs[1])[0]
+    best = _one_standard_error(scored)
     table = [{"states": " ".join(map(str, c.counts)), "states_rule": c.states, "basis": c.basis, "ridge": c.ridge,
-              "ridge_nonlinear": c.ridge_nonlinear, "width_factor": c.width_factor, "loto_rmse_cm": e, "chosen": c is best}
-             for c, e in scored]
+              "ridge_nonlinear": c.ridge_nonlinear, "width_factor": c.width_factor, "loto_rmse_cm": e, "loto_se_cm": se,
+              "chosen": c is best} for c, (e, se) in scored]
     return best, {"takes": len(labelled), "table": table,  # no timing: the same corpus gives the same model file
-                  "method": "leave-one-take-out joint position RMSE (cm), closed-form refit of the regression per fold"}
+                  "method": "leave-one-take-out joint position RMSE (cm), closed-form refit of the regression per fold; "
+                            "the simplest setting within one standard error of the lowest"}
+
+
+#: simpler first: the basis (the paper's linear one, then quadratic, then radial), then fewer states
+_SIMPLER = {"none": 0, "linear": 0, "quadratic": 1, "rbf": 2}
+
+
+def _one_standard_error(scored: list[tuple[Candidate, tuple[float, float]]]) -> Candidate:
+    """The one-standard-error rule (Hastie, Tibshirani & Friedman, §7.10): of the candidates whose mean error is within
+    one standard error (over the held-out takes) of the lowest, the simplest, and of those the lowest. On data from
+    a linear model a radial basis — which contains the linear terms — can score a percent lower by chance; the paper's
+    model is kept unless another is better by more than the takes' own spread."""
+    c0, (e0, se0) = min(scored, key=lambda cs: cs[1][0])
+    band = [(c, e) for c, (e, _) in scored if e <= e0 + (se0 if np.isfinite(se0) else 0.0)]
+    return min(band, key=lambda ce: (_SIMPLER.get(ce[0].basis, 3), sum(ce[0].counts), ce[1]))[0]
 
 
 _train.register_chooser(choose)

@@ -44,8 +44,8 @@ class TrainConfig:
 
     On three simulated corpora 'auto' picks the radial basis with per-factor widths, which generalised to unseen balls
     with 19–26 % lower joint error than the paper's linear one at a jerk within 1.2× the performer's. The state counts
-    stay 3 by default: the per-primitive counts leave-one-take-out prefers (n_states=None) gained 0–0.08 cm and
-    made the motion jerkier (1.3–1.4×): leave-one-take-out against captured takes rewards fitting their noise.
+    stay 3 by default: the finer per-primitive counts (one state per 3 frames) gained 0–0.08 cm and made the motion
+    jerkier (1.3–1.4×); n_states=None, under the one-standard-error rule of the search, keeps 3 on those corpora.
 
     n_states: an int forces that many states on every primitive (3 is the paper's); a tuple gives one count per
     primitive (in the corpus' primitive order); None chooses per-primitive counts from the primitives' typical
