@@ -135,7 +135,7 @@ def _one_standard_error(scored: list[tuple[Candidate, tuple[float, float]]]) -> 
     one standard error (over the held-out takes) of the lowest, the simplest, and of those the lowest. On data from
     a linear model a radial basis — which contains the linear terms — can score a percent lower by chance; the paper's
     model is kept unless another is better by more than the takes' own spread."""
-    c0, (e0, se0) = min(scored, key=lambda cs: cs[1][0])
+    _, (e0, se0) = min(scored, key=lambda cs: cs[1][0])
     band = [(c, e) for c, (e, _) in scored if e <= e0 + (se0 if np.isfinite(se0) else 0.0)]
     return min(band, key=lambda ce: (_SIMPLER.get(ce[0].basis, 3), sum(ce[0].counts), ce[1]))[0]
 
