@@ -17,17 +17,9 @@ import numpy as np
 
 from ..errors import MrhmmError
 from ..io.corpus import Take
+from ..model.lengthscales import resample  # the linear time-normalisation the basis' targets use too
 from ..model.model import Model
 from ..motion.motion import Motion
-
-
-def resample(x: np.ndarray, n: int) -> np.ndarray:
-    """Linear time-normalisation of (L, D) to (n, D)."""
-    if len(x) == 1:
-        return np.repeat(x, n, axis=0)
-    src = np.linspace(0.0, 1.0, len(x))
-    dst = np.linspace(0.0, 1.0, n)
-    return np.stack([np.interp(dst, src, x[:, d]) for d in range(x.shape[1])], axis=1)
 
 
 def warped_take(model: Model, take: Take, sequence: tuple[str, ...], lengths: list[int]) -> np.ndarray:

@@ -110,9 +110,9 @@ class Basis:
     def penalty(self, m: int, ridge: float, ridge_nonlinear: float | None = None, jitter: float = 1e-4) -> np.ndarray:
         """The penalty P (k, k): 0 on the bias, ``ridge`` on z, ``ridge_nonlinear`` (default ``ridge``) on the rest
         (for 'rbf', times K + jitter·I, the centres' kernel matrix, or I once ``whitened``: K of a wide kernel is nearly
-        singular, and the small ridge on the radial weights keeps the solve well conditioned); for 'rbf' the default
-        is ``ridge_ml`` where the widths came from the marginal likelihood."""
-        nl = ridge_nonlinear if ridge_nonlinear is not None else self.ridge_ml if self.ridge_ml is not None else ridge
+        singular, and the small ridge on the radial weights keeps the solve well conditioned). Training passes the
+        radial basis' ``ridge_ml`` as ``ridge_nonlinear`` (``select.nonlinear_ridge``)."""
+        nl = ridge if ridge_nonlinear is None else ridge_nonlinear
         lin = self.n_linear(m)
         k = lin + (m * (m + 1) // 2 if self.kind == "quadratic" else self.n_radial if self.kind == "rbf" else 0)
         P = np.zeros((k, k))

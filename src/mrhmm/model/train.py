@@ -797,7 +797,10 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         feature_store if isinstance(feature_store, FeatureStore) else
         FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.beside(Path(corpus.root).absolute()))
     z = factor_scaling(corpus)[2]
-    scales = fit_lengthscales(z[(t := basis_targets(corpus, joints))[0]], t[1]) if regression and best.basis == "rbf" else None
+    scales = None
+    if regression and best.basis == "rbf":
+        idx, Y = basis_targets(corpus, joints)
+        scales = fit_lengthscales(z[idx], Y)
     basis = Basis.fit(best.basis, z, best.width_factor or 1.0, scales) if regression else Basis("none")
     nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear)
     model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, nonlinear, progress, client=client,
