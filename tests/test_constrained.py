@@ -1,7 +1,9 @@
 """Constrained parameter generation: the linearised solve against a dense KKT solve, the analytic Jacobian against
 finite differences, the kernels against their references, and the catch's constraints on the built-in model."""
 
+import itertools
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 import mrhmm
 from mrhmm import _reference as ref
-from mrhmm.catch.constraints import PLANTED_CM, planted_runs
+from mrhmm.catch.constraints import PLANTED_CM, STEP_CM, STEP_FRAMES, STEP_LIFT_CM, feet_constraints, planted_runs, stances
 from mrhmm.catch.factors import catch_of
 from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
@@ -303,13 +305,56 @@ def test_planted_feet_do_not_move(builtin_model):
         now = gen.motion.positions()[:, sk.index(foot)]
         runs = planted_runs(free[:, 1], PLANTED_CM)
         assert runs
-        for a, b in runs:
-            np.testing.assert_allclose(now[a:b, [0, 2]], np.broadcast_to(now[a, [0, 2]], (b - a, 2)), atol=1e-5)
+        for a, b in runs:  # each stance of the stretch still: at every frame but the steps' between two stances
+            pieces = [(a + p, a + q) for p, q in stances(free[a:b][:, [0, 2]], STEP_CM)]
+            for i, (p, q) in enumerate(pieces):
+                lo, hi = p + (STEP_FRAMES if i > 0 else 0), q - (STEP_FRAMES if i < len(pieces) - 1 else 0)
+                if hi > lo:
+                    np.testing.assert_allclose(now[lo:hi, [0, 2]], np.broadcast_to(now[lo, [0, 2]], (hi - lo, 2)), atol=1e-5)
     # a user's pins: the left foot held at one point over frames 20-40
     target = gen.motion.positions()[20, sk.index("LeftFoot")] + [3.0, 0.0, -2.0]
     motion = generate_catch(builtin_model, {"catch_x": 30.0}, frames=110, constraints=False,
                             pins=[pin("LeftFoot", t, target) for t in range(20, 41)]).motion
     np.testing.assert_allclose(motion.positions()[20:41, sk.index("LeftFoot")], np.broadcast_to(target, (21, 3)), atol=1e-5)
+
+
+def test_stances_are_the_least_squares_split_of_the_fewest_pieces():
+    """Against brute force over every split: the fewest pieces (at most 3) whose points stay within the tolerance of
+    their mean, split where the squared deviation is least."""
+    rng = np.random.default_rng(0)
+
+    def brute(xz, tol, most=3):
+        n = len(xz)
+        sse = lambda pieces: sum(float(((xz[a:b] - xz[a:b].mean(axis=0)) ** 2).sum()) for a, b in pieces)
+        for j in range(1, most + 1):
+            splits = [list(zip((0, *c), (*c, n))) for c in itertools.combinations(range(1, n), j - 1)]
+            best = min(splits, key=sse)
+            if j == most or all(np.abs(xz[a:b] - xz[a:b].mean(axis=0)).max() <= tol for a, b in best):
+                return best
+
+    for _ in range(150):
+        xz = np.cumsum(rng.normal(size=(int(rng.integers(1, 13)), 2)), axis=0) * rng.uniform(0.1, 3.0)
+        tol = rng.uniform(0.2, 3.0)
+        assert stances(xz, tol) == brute(xz, tol)
+    still = np.zeros((40, 2))
+    assert stances(still, 1.0) == [(0, 40)]
+    step = np.r_[np.zeros((20, 2)), np.tile([15.0, 0.0], (20, 1))]
+    assert stances(step, 1.0) == [(0, 20), (20, 40)]
+
+
+def test_a_sliding_foot_steps(builtin_model):
+    """A planted stretch whose foot slides far is pinned as stances with a lifted step between them."""
+    gen = generate_catch(builtin_model, frames=110, constraints=False)
+    sk = gen.motion.skeleton
+    values = gen.motion.values.copy()
+    pos = gen.motion.positions()[:, sk.index("LeftFoot")]
+    slide = np.linspace(0.0, 12.0, len(values))  # the root slides 12 cm sideways while the feet stay low
+    values[:, 0] += slide
+    cons = feet_constraints(replace(gen.motion, values=values))
+    steps = [c for c in cons if "stepping" in c.name and c.points == ("LeftFoot",)]
+    assert steps and all(c.axes == (1,) and np.isclose(c.target[1], pos[:, 1].min() + STEP_LIFT_CM) for c in steps)
+    targets = {tuple(np.round(c.target[[0, 2]], 6)) for c in cons if "planted" in c.name and c.points == ("LeftFoot",)}
+    assert len(targets) >= 2  # more than one stance
 
 
 def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):

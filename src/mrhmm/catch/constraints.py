@@ -7,13 +7,20 @@
   palms while it moves with them (the ball's path follows the hands' midpoint, catch.ball);
 * feet: where the model's own (unconstrained) motion has a foot planted — within PLANTED_CM = 5 cm of its lowest
   height (eval.metrics.foot_skating counts within 2 cm; measured on the built-in corpus, 2 cm left 0.03 cm/frame of
-  skating on unseen balls and 5 cm 0.01) — the foot stays at one point for the whole stretch (the root's
-  position is free, so pinning the height too keeps the body from rising off the floor to reach).
+  skating on unseen balls and 5 cm 0.01) — the foot stands still (the root's position is free, so pinning the
+  height too keeps the body from rising off the floor to reach). Where the model's foot moves over such a stretch
+  — the performer steps wide for a wide ball, and the model, averaging takes with and without the step, slides
+  half of one — the stretch is cut into at most MAX_STANCES stances (``stances``: the fewest whose points each
+  stay within STEP_CM of their stance's mean, by exact dynamic programming); each stance is pinned at its mean
+  point, and between two the foot is free for 2 × STEP_FRAMES frames and lifted STEP_LIFT_CM off the floor at the
+  middle: a step. (Measured on 20 unseen balls each of seeds 0 and 2: one point per stretch, as before, raised the
+  joint error above the unconstrained motion's on seed 2, 2.35 against 2.25 cm; the steps give 2.09 and 2.11.)
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import pairwise
 
 import numpy as np
 
@@ -30,6 +37,13 @@ PLANTED_CM = 5.0  # a foot within this of its lowest height in the unconstrained
 MAX_FOOT_FRAMES = 1000  # pinned frames per foot at most (a longer motion pins every k-th planted frame)
 MAX_HOLD_FRAMES = 50  # held frames constrained at most (likewise)
 FEET_PRIORITY = 100.0  # where a catch point is out of reach, the feet stay on the floor and the arms reach as far as they can
+MAX_STANCES = 3  # a stretch is at most: the stance, a step out to the ball's side, the step back
+STEP_CM = 4.0  # a stance's points within this of its mean (the model's smeared steps move the foot 5–16 cm; tried 1.5
+# and 3 cm: more, shorter stances, more steps, and more joint error)
+STEP_FRAMES = 4  # frames free on either side of a stance's change (tried 2 and 3: the foot moved as fast as a jolt,
+# the motion 1.2–1.6 × as jerky as the performer)
+STEP_LIFT_CM = 3.0  # the foot's height above its lowest at a step's middle frame: a step, not a slide along the floor
+# (clear of the 2 cm band eval.metrics.foot_skating counts as planted; 5 cm made the motion jerkier and no better)
 
 
 def planted_runs(heights: np.ndarray, threshold: float, min_length: int = 2) -> list[tuple[int, int]]:
@@ -65,10 +79,39 @@ def contact_constraints(motion: Motion, segments: Sequence[Segment], catch: np.n
     return out
 
 
+def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[tuple[int, int]]:
+    """The fewest consecutive pieces [a, b) of a foot's horizontal path xz (n, 2), at most ``most``, whose points each lie
+    within ``tolerance`` (per axis) of their piece's mean; each count's pieces are the least-squares split (dynamic
+    programming over the split points, exact): D_j(b) = min_a D_{j−1}(a) + Σ_{t∈[a,b)} |x_t − x̄_{a:b}|². With no count
+    meeting the tolerance, ``most`` pieces."""
+    n = len(xz)
+    c1 = np.concatenate([np.zeros((1, 2)), np.cumsum(xz, axis=0)])
+    c2 = np.concatenate([[0.0], np.cumsum(np.sum(xz**2, axis=1))])
+    a, b = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")  # cost[a, b]: the piece [a, b)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = c1[b] - c1[a]
+        cost = np.where(b > a, c2[b] - c2[a] - np.sum(s**2, axis=-1) / np.maximum(b - a, 1), np.inf)
+    D, back = cost[0].copy(), []  # D[b]: the best split of [0, b) into j pieces
+    for j in range(1, most + 1):
+        if j > 1:
+            total = D[:, None] + cost
+            back.append(np.argmin(total, axis=0))
+            D = total[back[-1], np.arange(n + 1)]
+        edges = [n]
+        for arg in reversed(back):
+            edges.append(int(arg[edges[-1]]))
+        pieces = list(pairwise([0, *edges[::-1]]))
+        if j == most or all(np.abs(xz[p:q] - xz[p:q].mean(axis=0)).max() <= tolerance for p, q in pieces):
+            return pieces
+    return [(0, n)]
+
+
 def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, height_stride: int = 5) -> list[PointConstraint]:
-    """Each planted stretch of each foot (planted_runs) pinned at its mean position: horizontally (X, Z) at every frame,
-    the height at every ``height_stride``-th frame and the last (enough to keep the body from rising off the floor).
-    A foot planted for more than MAX_FOOT_FRAMES frames in all is pinned at every k-th of them (bounded cost)."""
+    """Each planted stretch of each foot (planted_runs) split into its stances (``stances``), each pinned at its mean
+    position: horizontally (X, Z) at every frame, the height at every ``height_stride``-th frame and the last (enough
+    to keep the body from rising off the floor); between two stances the foot is free for 2 × STEP_FRAMES frames and
+    its height is STEP_LIFT_CM above its lowest at the middle one. A foot planted for more than MAX_FOOT_FRAMES frames
+    in all is pinned at every k-th of them (bounded cost)."""
     sk = motion.skeleton
     present = [f for f in feet if f in sk.names]
     if not present:
@@ -76,14 +119,23 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     pos = motion.positions()[:, [sk.index(f) for f in present]]
     out = []
     for k, foot in enumerate(present):
+        lowest = pos[:, k, 1].min()
         runs = planted_runs(pos[:, k, 1], PLANTED_CM / unit_cm)
         stride = max(1, -(-sum(b - a for a, b in runs) // MAX_FOOT_FRAMES))  # 1 for any catch of a few seconds
         for a, b in runs:
-            target = pos[a:b, k].mean(axis=0)
-            frames = sorted(set(range(a, b, stride)) | {b - 1})
-            tall = set(frames[::height_stride]) | {b - 1}
-            out += [pin(foot, t, target, axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}", priority=FEET_PRIORITY)
-                    for t in frames]
+            pieces = [(a + p, a + q) for p, q in stances(pos[a:b, k][:, [0, 2]], STEP_CM / unit_cm)]
+            for i, (p, q) in enumerate(pieces):
+                lo, hi = p + (STEP_FRAMES if i > 0 else 0), q - (STEP_FRAMES if i < len(pieces) - 1 else 0)
+                if i > 0:  # the step from the stance before: off the floor at its middle
+                    out.append(pin(foot, p, [0.0, lowest + STEP_LIFT_CM / unit_cm, 0.0], axes=(1,),
+                                   name=f"{foot} stepping at frame {p}", priority=FEET_PRIORITY))
+                if hi <= lo:  # a stance too short to stand on: the foot passes through
+                    continue
+                target = pos[lo:hi, k].mean(axis=0)
+                frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
+                tall = set(frames[::height_stride]) | {hi - 1}
+                out += [pin(foot, t, target, axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}",
+                            priority=FEET_PRIORITY) for t in frames]
     return out
 
 
