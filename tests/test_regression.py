@@ -297,3 +297,27 @@ def test_the_simplest_setting_within_one_standard_error_is_chosen():
     assert _one_standard_error([(lin, (14.8, 0.1)), (rbf, (14.65, 0.1))]) is rbf
     assert _one_standard_error([(rbf, (3.0, 0.2)), (fine, (2.9, 0.2))]) is rbf
     assert _one_standard_error([(lin, (float("inf"), float("inf"))), (rbf, (3.0, float("inf")))]) is rbf
+
+
+def test_radial_nonlinear_ridge_is_searched_as_multiples_of_the_marginal_likelihoods(builtin_model, builtin_corpus_dir):
+    """Under 'auto' each radial setting is tried at every ML_SCALES multiple of its marginal-likelihood ridge (an
+    explicit basis, or a given nonlinear ridge, at that alone); the final model uses the chosen multiple, and the
+    table shows it."""
+    from mrhmm import Corpus
+    from mrhmm.model.model import format_selection
+    from mrhmm.model.select import ML_SCALES, candidates
+
+    corpus = Corpus.load(builtin_corpus_dir, motions=False)
+    auto = candidates(corpus, TrainConfig(), True)
+    rbf = [c for c in auto if c.basis == "rbf"]
+    assert {c.ml_scale for c in rbf} == set(ML_SCALES) and all(c.ml_scale == 1.0 for c in auto if c.basis != "rbf")
+    assert len(rbf) == len(ML_SCALES) * len({(c.width_factor, c.ridge) for c in rbf})
+    assert all(c.ml_scale == 1.0 for c in candidates(corpus, TrainConfig(basis="rbf"), True))
+    assert all(c.ml_scale == 1.0 and c.ridge_nonlinear == 0.5 for c in candidates(corpus, TrainConfig(ridge_nonlinear=0.5), True)
+               if c.basis == "rbf")
+    m = builtin_model
+    chosen = next(r for r in m.selection["table"] if r["chosen"])
+    if chosen["basis"] == "rbf":
+        assert m.settings["ridge_nonlinear_used"] == pytest.approx(chosen["ml_scale"] * m.basis.ridge_ml, rel=1e-12)
+    text = format_selection(m.selection)
+    assert "0.33×ML" in text and " ML " in text

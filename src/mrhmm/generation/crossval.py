@@ -35,7 +35,7 @@ from .mlpg import mlpg
 
 def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_scales) -> list[tuple[float, float]]:
     """Mean over labelled takes of the held-out joint-position RMSE (cm), and its standard error, for every (ridge,
-    nonlinear ridge) pair; ``fold_scales(h)``: the radial basis' length scales without take h."""
+    nonlinear ridge, ml_scale) triple; ``fold_scales(h)``: the radial basis' length scales without take h."""
     corpus = prep.corpus
     G, S1, occ = result.stats[0], result.stats[1], result.stats[3]
     z = prep.z
@@ -57,14 +57,14 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_
         # durations refitted without take h (on the fold's basis, at the EM's ridges): a basis centred on take h
         # would otherwise recall its own state durations
         d = _train.fit_durations(result.seg, occ, xi, S, cfg, corpus.primitives, model.counts,
-                                 _train.penalty_of(basis, m, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear)), keep)
+                                 _train.penalty_of(basis, m, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear, mid.ml_scale)), keep)
         fold = replace(model, dur_H=d.H, dur_var=d.var, dur_contexts=d.contexts, dur_ctx_H=d.ctx_H, dur_ctx_var=d.ctx_var)
         ids, dur = state_plan(fold, xi[h], take.sequence, None, [s.length for s in take.segments])
         frames = np.repeat(np.arange(len(ids)), dur)
         var = model.var[ids][frames]
-        for q, (lam, nl) in enumerate(pairs):
+        for q, (lam, nl, sc) in enumerate(pairs):
             try:
-                H = _train.ridge_solve(A, B, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl)), names)
+                H = _train.ridge_solve(A, B, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl, sc)), names)
             except ModelError:
                 errs[q, j] = np.inf
                 continue
@@ -101,25 +101,27 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
         groups.setdefault((c.counts, c.basis, c.width_factor), []).append(c)
     scored: list[tuple[Candidate, tuple[float, float]]] = []
     for (counts, kind, wf), group in groups.items():
-        # EM at the group's middle ridges; the fold solves re-use its statistics for every ridge pair
-        mid = group[len(group) // 2]
+        # EM at the group's middle ridges (the marginal likelihood's nonlinear one); the fold solves re-use its
+        # statistics for every ridge pair
+        at_ml = [c for c in group if c.ml_scale == 1.0] or group
+        mid = at_ml[len(at_ml) // 2]
         basis = Basis.fit(kind, prep.z, wf or 1.0, fold_scales(None) if kind == "rbf" else None) if prep.regression else Basis("none")
         try:
             with warnings.catch_warnings():  # a penalised M-step may lower the plain log-likelihood a little
                 warnings.simplefilter("ignore")
-                model, result = fit_model(prep, cfg, counts, basis, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear))
+                model, result = fit_model(prep, cfg, counts, basis, mid.ridge, nonlinear_ridge(basis, mid.ridge_nonlinear, mid.ml_scale))
         except ModelError:
             scored.extend((c, (float("inf"), float("inf"))) for c in group)
             continue
         if not prep.regression:
-            scores = _loto_scores(prep, cfg, model, result, wf, [(mid.ridge, None)], mid, refs, fold_scales) * len(group)
+            scores = _loto_scores(prep, cfg, model, result, wf, [(mid.ridge, None, 1.0)], mid, refs, fold_scales) * len(group)
         else:
-            scores = _loto_scores(prep, cfg, model, result, wf, [(c.ridge, c.ridge_nonlinear) for c in group], mid, refs,
+            scores = _loto_scores(prep, cfg, model, result, wf, [(c.ridge, c.ridge_nonlinear, c.ml_scale) for c in group], mid, refs,
                                   fold_scales)
         scored.extend(zip(group, scores))
     best = _one_standard_error(scored)
     table = [{"states": " ".join(map(str, c.counts)), "states_rule": c.states, "basis": c.basis, "ridge": c.ridge,
-              "ridge_nonlinear": c.ridge_nonlinear, "width_factor": c.width_factor, "loto_rmse_cm": e, "loto_se_cm": se,
+              "ridge_nonlinear": c.ridge_nonlinear, "ml_scale": c.ml_scale, "width_factor": c.width_factor, "loto_rmse_cm": e, "loto_se_cm": se,
               "chosen": c is best} for c, (e, se) in scored]
     return best, {"takes": len(labelled), "table": table,  # no timing: the same corpus gives the same model file
                   "method": "leave-one-take-out joint position RMSE (cm), closed-form refit of the regression per fold; "

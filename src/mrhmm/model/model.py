@@ -89,10 +89,11 @@ def format_selection(selection: dict) -> str:
     if not rows:
         return f"selection    {selection.get('method', 'none')}"
     lines = [(f"selection    by leave-one-take-out joint position RMSE over {selection.get('takes', '?')} takes; * = chosen; "
-              "rbf: widths × the marginal likelihood's, ridge(nl) ML: its ridge"),
+              "rbf: widths × the marginal likelihood's, ridge(nl) ML: its ridge (or a multiple)"),
              "             states        basis      ridge    ridge(nl)  width   LOTO RMSE (cm)"]
     for r in rows:
-        nl = ("ML" if r["basis"] == "rbf" else "") if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"
+        ml = "ML" if r.get("ml_scale", 1.0) == 1.0 else f"{r['ml_scale']:.2g}×ML"
+        nl = (ml if r["basis"] == "rbf" else "") if r["ridge_nonlinear"] is None else f"{r['ridge_nonlinear']:.3g}"
         width = "" if r.get("width_factor") is None else f"{r['width_factor']:.3g}"
         lines.append(f"           {'*' if r.get('chosen') else ' '} {r['states']:<13} {r['basis']:<10} {r['ridge']:<8.3g} "
                      f"{nl:<10} {width:<7} {r['loto_rmse_cm']:.3f}")

@@ -21,6 +21,10 @@ GRID = {
     # linear ridges reach 10: leave-one-take-out picked the grid's top (0.1, then 1) until it did not (10 on three corpora)
     "rbf": ((1.0, 2.0), (1e-2, 0.1, 1.0, 10.0), (None,)),
 }
+#: the radial basis' nonlinear ridges tried under 'auto': these multiples of its marginal likelihood's σ²/(s² N). A
+#: third of it scored lower in leave-one-take-out on one of our three corpora (seed 1: 3.377 against 3.386 cm; 2.12
+#: against 2.21 cm on its unseen balls) and higher on the other two; 0.1 and 3 × lost on all three
+ML_SCALES = (1 / 3, 1.0)
 #: explicit basis without a ridge: the paper's 1e-3 on the linear terms, 0.1 on the quadratic ones (the radial ones:
 #: the marginal likelihood's, or 0.1 where it has nothing to fit)
 DEFAULT_RIDGE, DEFAULT_RIDGE_NONLINEAR = 1e-3, 0.1
@@ -31,7 +35,8 @@ FRAMES_PER_STATE = (3.0,)
 
 @dataclass(frozen=True)
 class Candidate:
-    """One setting: states per primitive, basis kind, rbf width factor, ridges; ``states`` says how counts were set."""
+    """One setting: states per primitive, basis kind, rbf width factor, ridges; ``states`` says how counts were set;
+    ``ml_scale``: with ridge_nonlinear None, the multiple of the radial basis' marginal-likelihood ridge used."""
 
     counts: tuple[int, ...]
     states: str
@@ -39,14 +44,15 @@ class Candidate:
     width_factor: float | None
     ridge: float
     ridge_nonlinear: float | None
+    ml_scale: float = 1.0
 
 
-def nonlinear_ridge(basis, given: float | None) -> float | None:
-    """The nonlinear ridge a fit uses: ``given``, else for an rbf basis its marginal likelihood's (``Basis.ridge_ml``)
-    or DEFAULT_RIDGE_NONLINEAR."""
+def nonlinear_ridge(basis, given: float | None, ml_scale: float = 1.0) -> float | None:
+    """The nonlinear ridge a fit uses: ``given``, else for an rbf basis ``ml_scale`` × its marginal likelihood's
+    (``Basis.ridge_ml``) or DEFAULT_RIDGE_NONLINEAR."""
     if given is not None or basis.kind != "rbf":
         return given
-    return basis.ridge_ml if basis.ridge_ml is not None else DEFAULT_RIDGE_NONLINEAR
+    return ml_scale * basis.ridge_ml if basis.ridge_ml is not None else DEFAULT_RIDGE_NONLINEAR
 
 
 def state_layouts(corpus: Corpus, n_states) -> list[tuple[tuple[int, ...], str]]:
@@ -91,5 +97,6 @@ def candidates(corpus: Corpus, cfg, regression: bool) -> list[Candidate]:
             for w in widths:
                 for lam in ridges:
                     for nl in nonlinear:
-                        out.append(Candidate(counts, label, kind, w, lam, nl))
+                        scales = ML_SCALES if kind == "rbf" and nl is None and cfg.basis == "auto" else (1.0,)
+                        out.extend(Candidate(counts, label, kind, w, lam, nl, sc) for sc in scales)
     return out

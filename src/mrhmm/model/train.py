@@ -51,8 +51,8 @@ class TrainConfig:
     primitive (in the corpus' primitive order); None chooses per-primitive counts from the primitives' typical
     lengths by leave-one-take-out. basis: 'linear' (the paper's ξ = [1, z]), 'quadratic', 'rbf' or 'auto' (chosen with
     its ridges). ridge: on the linear terms (relative to occupancy); ridge_nonlinear: on the quadratic or radial terms;
-    None: chosen with the basis under 'auto', else 1e-3 and (quadratic) 0.1 or (rbf) the marginal likelihood's
-    σ²/(s² N) (``lengthscales``). rbf_width: the radial widths as a multiple of the per-factor length scales that
+    None: chosen with the basis under 'auto' (for rbf: the marginal likelihood's σ²/(s² N) or a multiple of it,
+    ``select.ML_SCALES``), else 1e-3 and (quadratic) 0.1 or (rbf) the marginal likelihood's (``lengthscales``). rbf_width: the radial widths as a multiple of the per-factor length scales that
     maximise a GP's marginal likelihood of the takes; None: chosen under 'auto', else 1.
     kmeans > 0 refines the equal-split initialisation by up to that many rounds of Viterbi segmental
     k-means (as HTK's HInit) before EM; 0 is the paper's initialisation.
@@ -802,7 +802,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         idx, Y = basis_targets(corpus, joints)
         scales = fit_lengthscales(z[idx], Y)
     basis = Basis.fit(best.basis, z, best.width_factor or 1.0, scales) if regression else Basis("none")
-    nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear)
+    nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear, best.ml_scale)
     model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, nonlinear, progress, client=client,
                          store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress)
     if selection:
