@@ -373,6 +373,25 @@ def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
     np.testing.assert_allclose(p, [25, 120, 40], atol=0.05)  # the least-squares compromise
 
 
+def test_a_hand_pinned_out_of_reach_leaves_the_feet_on_the_floor(builtin_model):
+    """Constraints of different priorities that cannot all be met: the feet (the catch's highest) are met exactly —
+    the body does not hop to reach — and the hand gets as far as it can towards the pin, with the warning."""
+    plain = generate_catch(builtin_model, frames=100)
+    c = plain.contact_frame
+    sk = plain.motion.skeleton
+    gen = generate_catch(builtin_model, frames=100, pins=[pin("RightHand:end", c, [0.0, 500.0, 40.0])])
+    assert any("RightHand:end" in w and "cannot be met" in w for w in gen.warnings)
+    feet = [r for k, r in zip(gen.constraints, gen.remaining) if k.points in (("LeftFoot",), ("RightFoot",))]
+    assert feet and max(feet) < 1e-5
+    for foot in ("LeftFoot", "RightFoot"):
+        np.testing.assert_allclose(gen.motion.positions()[:, sk.index(foot)], plain.motion.positions()[:, sk.index(foot)], atol=1e-4)
+    assert abs(gen.motion.positions()[c, 0, 1] - plain.motion.positions()[c, 0, 1]) < 10.0  # the hips stay at their height
+    hand = gen.remaining[[k.name == f"RightHand:end@{c}" for k in gen.constraints]][0]
+    reached = gen.motion.positions()[c]
+    assert 200.0 < hand < 500.0 - plain.motion.positions()[c, :, 1].max()  # it rose, as far as a standing body can
+    assert np.all(np.isfinite(reached))
+
+
 def test_joint_angles_stay_in_the_training_range(builtin_model):
     rep = builtin_model.representation
     lo, hi = builtin_model.static_bounds()

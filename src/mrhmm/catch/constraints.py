@@ -106,10 +106,11 @@ def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[t
     return [(0, n)]
 
 
-def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, height_stride: int = 5) -> list[PointConstraint]:
+def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, height_stride: int = 1) -> list[PointConstraint]:
     """Each planted stretch of each foot (planted_runs) split into its stances (``stances``), each pinned at its mean
-    position: horizontally (X, Z) at every frame, the height at every ``height_stride``-th frame and the last (enough
-    to keep the body from rising off the floor); between two stances the foot is free for 2 × STEP_FRAMES frames and
+    position: horizontally (X, Z) at every frame, the height at every ``height_stride``-th frame and the last (every
+    frame by default: with every 5th, a hand pinned metres out of reach lifted the feet between those frames in the
+    weighted compromise, before ``generation.constrained._reach``); between two stances the foot is free for 2 × STEP_FRAMES frames and
     its height is STEP_LIFT_CM above its lowest at the middle one. A foot planted for more than MAX_FOOT_FRAMES frames
     in all is pinned at every k-th of them (bounded cost)."""
     sk = motion.skeleton

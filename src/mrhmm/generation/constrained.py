@@ -17,7 +17,9 @@ reachable constraints to ``tolerance``.
 Safeguards: a step is taken only as far as it reduces ‖g‖ (halving), so an unreachable or contradictory
 constraint ends at the nearest motion the iteration finds, with a warning giving the remaining distance, never
 NaN; J P⁻¹ Jᵀ gets a tiny ridge (10⁻¹⁰ of its diagonal) so that dependent rows (the same point pinned twice) are solved in the
-least-squares sense. Optional bounds on the static values (the training data's joint-angle range) are kept in
+least-squares sense; where constraints of different priorities cannot all be met, the higher ones are met exactly
+and the lower ones brought as far as they can go towards what they reach on their own (``_reach``, by bisection on
+the fraction of the way), so a point out of reach never drags the planted feet off the floor. Optional bounds on the static values (the training data's joint-angle range) are kept in
 two stages (``_solve_group``): a penalty, which adds −½ w p (x − b)² to the objective for a value x past its
 bound b (w = SOFT_WEIGHT times the value's own precision p: a second Gaussian observation of it, so P stays
 banded) and solves again with the constraints exact; then an active set, which pins a value still outside at
@@ -30,7 +32,7 @@ from __future__ import annotations
 import copy
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -50,6 +52,7 @@ SOFT_ROUNDS = 6  # rounds of the bounds' penalty stage at most (``_solve_group``
 # outside: the built-in corpus' lower ball needs 2 under the paper's model and 5 under the radial default
 BOUND_ROUNDS = 3  # rounds of the bounds' active set
 RELEASED = 1e300  # a released penalty's S: its row's multiplier vanishes (w = 0), the linearisation's rows unchanged
+REACH_STEPS = 7  # halvings of the reachable fraction where constraints of different priorities conflict (``_reach``)
 MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)
 
 
@@ -1065,24 +1068,84 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     if (lo is None) != (hi is None):  # one side only: the other unbounded
         lo = np.full_like(xu, -np.inf) if lo is None else lo
         hi = np.full_like(xu, np.inf) if hi is None else hi
-    x = xu.copy()
-    remaining = np.zeros(len(constraints))
-    total = bounded = 0
-    problems = []
-    for idx, movable in constraint_groups(representation.skeleton, constraints):
-        prob = _Problem(representation, [constraints[i] for i in idx], movable)
-        x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
-        total += steps
-        bounded += held
-        problems.append((idx, prob))
-    for idx, prob in problems:
-        remaining[idx] = prob.remaining(x)
+    def solve(cons: Sequence[PointConstraint]) -> tuple[np.ndarray, np.ndarray, int, int]:
+        x, remaining, total, bounded, problems = xu.copy(), np.zeros(len(cons)), 0, 0, []
+        for idx, movable in constraint_groups(representation.skeleton, cons):
+            prob = _Problem(representation, [cons[i] for i in idx], movable)
+            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
+            total += steps
+            bounded += held
+            problems.append((idx, prob))
+        for idx, prob in problems:
+            remaining[idx] = prob.remaining(x)
+        return x, remaining, total, bounded
+
+    constraints = list(constraints)
+    x, remaining, total, bounded = solve(constraints)
+    if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
+        reached = _reach(solve, representation, constraints, xu, warn_distance)  # the higher ones exactly
+        if reached is not None:
+            x, _, steps, bounded = reached
+            total += steps
+            remaining = np.zeros(len(constraints))
+            for idx, movable in constraint_groups(representation.skeleton, constraints):
+                remaining[idx] = _Problem(representation, [constraints[i] for i in idx], movable).remaining(x)
     unmet = sorted(((r, c.label) for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
     warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
     if len(unmet) > 3:
         warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} length units remain)",)
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
+
+
+def _reach(solve: Callable, representation: Representation, constraints: list[PointConstraint], xu: np.ndarray,
+           met: float, steps: int = REACH_STEPS):
+    """Where constraints of different priorities cannot all be met: a motion that meets the highest-priority ones
+    exactly and brings the others as far towards what they can reach as it can, or None (one priority only, or
+    nothing feasible to start from).
+
+    The lower constraints are first solved alone (``solve``: their own least-squares compromise where they
+    contradict each other, such as a hand pinned far from the ball it must hold); the values they reach there, g,
+    become their goals (their own targets where met). Each then gets the target v + α (g − v) on its axes, v its
+    value in MLPG's motion ``xu``, and α ∈ [0, 1] is the largest at which ``solve`` meets every constraint (to
+    ``met``), by bisection (``steps`` halvings). The weighted compromise over all of them at once lets a hand pinned
+    metres out of reach drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the
+    built-in model, with the feet's rows 100 × the hand's)."""
+    top = max(c.priority for c in constraints)
+    lower = [i for i, c in enumerate(constraints) if c.priority < top]
+    if not lower:
+        return None
+    alone = [constraints[i] for i in lower]
+    x_low, left, total, _ = solve(alone)
+    prob = _Problem(representation, alone)
+    rows = np.repeat(np.arange(len(lower)), prob.n_axes)
+    axes = np.array([a for c in alone for a in c.axes], dtype=int)
+    start, goal = np.zeros((len(lower), 3)), np.zeros((len(lower), 3))  # v − t and g − t on each one's axes
+    start[rows, axes] = prob.residual(xu)[: prob.n] / prob.row_scale
+    goal[rows, axes] = prob.residual(x_low)[: prob.n] / prob.row_scale
+    goal[left <= met] = 0.0
+
+    def at(alpha: float) -> list[PointConstraint]:
+        out = list(constraints)
+        for j, i in enumerate(lower):
+            out[i] = replace(constraints[i], target=constraints[i].target + (1.0 - alpha) * start[j] + alpha * goal[j])
+        return out
+
+    best = None
+    a, b = 0.0, 1.0
+    for alpha in (1.0, 0.0, *([None] * steps)):
+        mid = 0.5 * (a + b) if alpha is None else alpha
+        trial = solve(at(mid))
+        total += trial[2]
+        if trial[1].max() <= met:
+            a, best = mid, trial
+            if mid == 1.0:
+                break
+        elif mid == 0.0:
+            return None
+        else:
+            b = mid
+    return best[0], best[1], total, best[3]
 
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
