@@ -352,9 +352,15 @@ def test_a_sliding_foot_steps(builtin_model):
     values[:, 0] += slide
     cons = feet_constraints(replace(gen.motion, values=values))
     steps = [c for c in cons if "stepping" in c.name and c.points == ("LeftFoot",)]
-    assert steps and all(c.axes == (1,) and np.isclose(c.target[1], pos[:, 1].min() + STEP_LIFT_CM) for c in steps)
-    targets = {tuple(np.round(c.target[[0, 2]], 6)) for c in cons if "planted" in c.name and c.points == ("LeftFoot",)}
-    assert len(targets) >= 2  # more than one stance
+    planted = [c for c in cons if "planted" in c.name and c.points == ("LeftFoot",)]
+    stands = {tuple(np.round(c.target, 6)) for c in planted}
+    assert len(stands) >= 2  # more than one stance
+    for c in steps:  # lifted above the higher of the stances on either side of it
+        before = max((k for k in planted if k.frame < c.frame), key=lambda k: k.frame)
+        after = min((k for k in planted if k.frame > c.frame), key=lambda k: k.frame)
+        assert c.axes == (1,) and np.isclose(c.target[1], max(before.target[1], after.target[1]) + STEP_LIFT_CM)
+        assert after.frame - before.frame == 2 * STEP_FRAMES + 1  # the foot free in between
+    assert steps and pos[:, 1].min() < min(k.target[1] for k in planted) + 5.0
 
 
 def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
@@ -390,6 +396,19 @@ def test_a_hand_pinned_out_of_reach_leaves_the_feet_on_the_floor(builtin_model):
     reached = gen.motion.positions()[c]
     assert 200.0 < hand < 500.0 - plain.motion.positions()[c, :, 1].max()  # it rose, as far as a standing body can
     assert np.all(np.isfinite(reached))
+
+
+def test_an_unreachable_pin_spoils_no_constraint_that_can_be_met(builtin_model):
+    """A hand pinned out of reach at one frame: the other pins, the contact and the holding (all reachable with the
+    feet planted) are met exactly, only the far pin is not."""
+    plain = generate_catch(builtin_model, frames=100)
+    sk = plain.motion.skeleton
+    near = pin("LeftHand", 80, plain.motion.positions()[80, sk.index("LeftHand")] + [0.0, 8.0, 5.0])
+    far = pin("RightHand:end", 10, [0.0, 500.0, 40.0])
+    gen = generate_catch(builtin_model, frames=100, pins=[far, near])
+    left = dict(zip([k.label for k in gen.constraints], gen.remaining))
+    assert left[far.label] > 200.0
+    assert max(r for name, r in left.items() if name != far.label) < 1e-4
 
 
 def test_joint_angles_stay_in_the_training_range(builtin_model):

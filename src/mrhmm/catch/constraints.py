@@ -10,10 +10,10 @@
   skating on unseen balls and 5 cm 0.01) — the foot stands still (the root's position is free, so pinning the
   height too keeps the body from rising off the floor to reach). Where the model's foot moves over such a stretch
   — the performer steps wide for a wide ball, and the model, averaging takes with and without the step, slides
-  half of one — the stretch is cut into at most MAX_STANCES stances (``stances``: the fewest whose points each
-  stay within STEP_CM of their stance's mean, by exact dynamic programming); each stance is pinned at its mean
-  point, and between two the foot is free for 2 × STEP_FRAMES frames and lifted STEP_LIFT_CM off the floor at the
-  middle: a step. (Measured on 20 unseen balls each of seeds 0 and 2: one point per stretch, as before, raised the
+  half of one — the stretch is cut into at most MAX_STANCES stances (``stances``: the least-squares split into the
+  fewest pieces for which that split keeps each piece's points within STEP_CM of its mean, by exact dynamic
+  programming); each stance is pinned at its mean point, and between two the foot is free for 2 × STEP_FRAMES
+  frames and lifted STEP_LIFT_CM above the higher of the two stances: a step. (Measured on 20 unseen balls each of seeds 0 and 2: one point per stretch, as before, raised the
   joint error above the unconstrained motion's on seed 2, 2.35 against 2.25 cm; the steps give 2.09 and 2.11.)
 """
 
@@ -42,7 +42,7 @@ STEP_CM = 4.0  # a stance's points within this of its mean (the model's smeared 
 # and 3 cm: more, shorter stances, more steps, and more joint error)
 STEP_FRAMES = 4  # frames free on either side of a stance's change (tried 2 and 3: the foot moved as fast as a jolt,
 # the motion 1.2–1.6 × as jerky as the performer)
-STEP_LIFT_CM = 3.0  # the foot's height above its lowest at a step's middle frame: a step, not a slide along the floor
+STEP_LIFT_CM = 3.0  # the foot's height above the higher of the two stances at a step: a step, not a slide along the floor
 # (clear of the 2 cm band eval.metrics.foot_skating counts as planted; 5 cm made the motion jerkier and no better)
 
 
@@ -80,10 +80,12 @@ def contact_constraints(motion: Motion, segments: Sequence[Segment], catch: np.n
 
 
 def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[tuple[int, int]]:
-    """The fewest consecutive pieces [a, b) of a foot's horizontal path xz (n, 2), at most ``most``, whose points each lie
-    within ``tolerance`` (per axis) of their piece's mean; each count's pieces are the least-squares split (dynamic
-    programming over the split points, exact): D_j(b) = min_a D_{j−1}(a) + Σ_{t∈[a,b)} |x_t − x̄_{a:b}|². With no count
-    meeting the tolerance, ``most`` pieces."""
+    """Consecutive pieces [a, b) of a foot's horizontal path xz (n, 2), at most ``most``: for j = 1, 2, … the
+    least-squares split into j pieces (dynamic programming over the split points, exact:
+    D_j(b) = min_a D_{j−1}(a) + Σ_{t∈[a,b)} |x_t − x̄_{a:b}|²), the first whose pieces each keep their points within
+    ``tolerance`` (per axis) of their mean; with none, ``most`` pieces. (Another split into fewer pieces may meet
+    the tolerance where the least-squares one does not: this is the least-squares rule, not the fewest pieces.)
+    Memory O(n²): a stretch of 1,000 frames takes ~60 MB."""
     n = len(xz)
     c1 = np.concatenate([np.zeros((1, 2)), np.cumsum(xz, axis=0)])
     c2 = np.concatenate([[0.0], np.cumsum(np.sum(xz**2, axis=1))])
@@ -111,7 +113,7 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     position: horizontally (X, Z) at every frame, the height at every ``height_stride``-th frame and the last (every
     frame by default: with every 5th, a hand pinned metres out of reach lifted the feet between those frames in the
     weighted compromise, before ``generation.constrained._reach``); between two stances the foot is free for 2 × STEP_FRAMES frames and
-    its height is STEP_LIFT_CM above its lowest at the middle one. A foot planted for more than MAX_FOOT_FRAMES frames
+    its height is STEP_LIFT_CM above the higher of the two stances at the first frame of the new one. A foot planted for more than MAX_FOOT_FRAMES frames
     in all is pinned at every k-th of them (bounded cost)."""
     sk = motion.skeleton
     present = [f for f in feet if f in sk.names]
@@ -120,22 +122,24 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     pos = motion.positions()[:, [sk.index(f) for f in present]]
     out = []
     for k, foot in enumerate(present):
-        lowest = pos[:, k, 1].min()
         runs = planted_runs(pos[:, k, 1], PLANTED_CM / unit_cm)
         stride = max(1, -(-sum(b - a for a, b in runs) // MAX_FOOT_FRAMES))  # 1 for any catch of a few seconds
         for a, b in runs:
             pieces = [(a + p, a + q) for p, q in stances(pos[a:b, k][:, [0, 2]], STEP_CM / unit_cm)]
-            for i, (p, q) in enumerate(pieces):
-                lo, hi = p + (STEP_FRAMES if i > 0 else 0), q - (STEP_FRAMES if i < len(pieces) - 1 else 0)
-                if i > 0:  # the step from the stance before: off the floor at its middle
-                    out.append(pin(foot, p, [0.0, lowest + STEP_LIFT_CM / unit_cm, 0.0], axes=(1,),
+            inner = [(p + (STEP_FRAMES if i > 0 else 0), q - (STEP_FRAMES if i < len(pieces) - 1 else 0))
+                     for i, (p, q) in enumerate(pieces)]  # each stance's frames, the steps' taken off
+            targets = [pos[lo:hi, k].mean(axis=0) if hi > lo else pos[p:q, k].mean(axis=0)
+                       for (lo, hi), (p, q) in zip(inner, pieces)]
+            for i, ((p, q), (lo, hi)) in enumerate(zip(pieces, inner)):
+                if i > 0:  # the step from the stance before: off the floor at the new stance's first frame
+                    top = max(targets[i - 1][1], targets[i][1])
+                    out.append(pin(foot, p, [0.0, top + STEP_LIFT_CM / unit_cm, 0.0], axes=(1,),
                                    name=f"{foot} stepping at frame {p}", priority=FEET_PRIORITY))
                 if hi <= lo:  # a stance too short to stand on: the foot passes through
                     continue
-                target = pos[lo:hi, k].mean(axis=0)
                 frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
                 tall = set(frames[::height_stride]) | {hi - 1}
-                out += [pin(foot, t, target, axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}",
+                out += [pin(foot, t, targets[i], axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}",
                             priority=FEET_PRIORITY) for t in frames]
     return out
 

@@ -52,7 +52,8 @@ SOFT_ROUNDS = 6  # rounds of the bounds' penalty stage at most (``_solve_group``
 # outside: the built-in corpus' lower ball needs 2 under the paper's model and 5 under the radial default
 BOUND_ROUNDS = 3  # rounds of the bounds' active set
 RELEASED = 1e300  # a released penalty's S: its row's multiplier vanishes (w = 0), the linearisation's rows unchanged
-REACH_STEPS = 7  # halvings of the reachable fraction where constraints of different priorities conflict (``_reach``)
+REACH_STEPS = 5  # halvings of the reachable fraction where constraints of different priorities conflict (``_reach``)
+MAX_REACH_TRIES = 3  # constraints to move one by one before moving every unmet one (``_reach``)
 MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)
 
 
@@ -1068,11 +1069,11 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     if (lo is None) != (hi is None):  # one side only: the other unbounded
         lo = np.full_like(xu, -np.inf) if lo is None else lo
         hi = np.full_like(xu, np.inf) if hi is None else hi
-    def solve(cons: Sequence[PointConstraint]) -> tuple[np.ndarray, np.ndarray, int, int]:
-        x, remaining, total, bounded, problems = xu.copy(), np.zeros(len(cons)), 0, 0, []
+    def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
+        x, remaining, total, bounded, problems = (xu if start is None else start).copy(), np.zeros(len(cons)), 0, 0, []
         for idx, movable in constraint_groups(representation.skeleton, cons):
             prob = _Problem(representation, [cons[i] for i in idx], movable)
-            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method)
+            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe)
             total += steps
             bounded += held
             problems.append((idx, prob))
@@ -1083,7 +1084,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     constraints = list(constraints)
     x, remaining, total, bounded = solve(constraints)
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
-        reached = _reach(solve, representation, constraints, xu, warn_distance)  # the higher ones exactly
+        reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
         if reached is not None:
             x, _, steps, bounded = reached
             total += steps
@@ -1099,50 +1100,74 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
 
 
 def _reach(solve: Callable, representation: Representation, constraints: list[PointConstraint], xu: np.ndarray,
-           met: float, steps: int = REACH_STEPS):
+           remaining: np.ndarray, met: float, steps: int = REACH_STEPS):
     """Where constraints of different priorities cannot all be met: a motion that meets the highest-priority ones
-    exactly and brings the others as far towards what they can reach as it can, or None (one priority only, or
-    nothing feasible to start from).
+    exactly, and every lower one it can, and brings the rest as far towards their targets as they go; or None (one
+    priority only, or nothing feasible found).
 
-    The lower constraints are first solved alone (``solve``: their own least-squares compromise where they
-    contradict each other, such as a hand pinned far from the ball it must hold); the values they reach there, g,
-    become their goals (their own targets where met). Each then gets the target v + α (g − v) on its axes, v its
-    value in MLPG's motion ``xu``, and α ∈ [0, 1] is the largest at which ``solve`` meets every constraint (to
-    ``met``), by bisection (``steps`` halvings). The weighted compromise over all of them at once lets a hand pinned
+    The lower constraints left unmet (``remaining`` > ``met``) are taken in order of their remaining distance; the
+    fewest of them that, held at their values v in MLPG's motion ``xu`` with every other constraint at its target,
+    leave a feasible problem are the ones moved: each to v + α (g − v), g its goal — its own target if it moves alone,
+    else what it reaches when the lower constraints are solved on their own (their least-squares compromise: a hand
+    pinned far from the ball it must hold) — with α ∈ [0, 1] the largest at which ``solve`` meets every constraint,
+    by bisection (``steps`` halvings). One weighted compromise over all of them at once, instead, lets a hand pinned
     metres out of reach drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the
-    built-in model, with the feet's rows 100 × the hand's)."""
+    built-in model, with the feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
+    feasible motion, its first stage only): an unreachable catch or pin takes 4–6 s here, against ~1.5 s for the
+    compromise alone."""
     top = max(c.priority for c in constraints)
     lower = [i for i, c in enumerate(constraints) if c.priority < top]
-    if not lower:
+    unmet = sorted((i for i in lower if remaining[i] > met), key=lambda i: -remaining[i])
+    if not unmet:
         return None
-    alone = [constraints[i] for i in lower]
-    x_low, left, total, _ = solve(alone)
-    prob = _Problem(representation, alone)
+    offsets = {}  # v − t on each lower constraint's axes, at MLPG's motion
+    prob = _Problem(representation, [constraints[i] for i in lower])
     rows = np.repeat(np.arange(len(lower)), prob.n_axes)
-    axes = np.array([a for c in alone for a in c.axes], dtype=int)
-    start, goal = np.zeros((len(lower), 3)), np.zeros((len(lower), 3))  # v − t and g − t on each one's axes
-    start[rows, axes] = prob.residual(xu)[: prob.n] / prob.row_scale
-    goal[rows, axes] = prob.residual(x_low)[: prob.n] / prob.row_scale
-    goal[left <= met] = 0.0
+    axes = np.array([a for i in lower for a in constraints[i].axes], dtype=int)
+    off = np.zeros((len(lower), 3))
+    off[rows, axes] = prob.residual(xu)[: prob.n] / prob.row_scale
+    offsets = dict(zip(lower, off))
 
-    def at(alpha: float) -> list[PointConstraint]:
+    def at(moving: list[int], goal: dict, alpha: float) -> list[PointConstraint]:
         out = list(constraints)
-        for j, i in enumerate(lower):
-            out[i] = replace(constraints[i], target=constraints[i].target + (1.0 - alpha) * start[j] + alpha * goal[j])
+        for i in moving:
+            c = constraints[i]
+            out[i] = replace(c, target=c.target + (1.0 - alpha) * offsets[i] + alpha * goal[i])
         return out
 
-    best = None
-    a, b = 0.0, 1.0
-    for alpha in (1.0, 0.0, *([None] * steps)):
-        mid = 0.5 * (a + b) if alpha is None else alpha
-        trial = solve(at(mid))
+    total, start = 0, None
+    for k in range(1, len(unmet) + 1):  # the fewest to move: each try at α = 0
+        moving = unmet[:k]
+        trial = solve(at(moving, {i: np.zeros(3) for i in moving}, 0.0))
+        total += trial[2]
+        if trial[1].max() <= met:
+            start = trial
+            break
+        if k == MAX_REACH_TRIES and k < len(unmet):  # many: move them all at once
+            moving = unmet
+            trial = solve(at(moving, {i: np.zeros(3) for i in moving}, 0.0))
+            total += trial[2]
+            start = trial if trial[1].max() <= met else None
+            break
+    if start is None:
+        return None
+    goal = {i: np.zeros(3) for i in moving}  # g − t: a lone constraint aims at its target
+    if len(moving) > 1:  # several, which may contradict each other: at what they reach on their own
+        alone = [constraints[i] for i in lower]
+        x_low, left, steps_alone, _ = solve(alone)
+        total += steps_alone
+        reached = _Problem(representation, alone).residual(x_low)[: prob.n] / prob.row_scale
+        g = np.zeros((len(lower), 3))
+        g[rows, axes] = reached
+        g[left <= met] = 0.0
+        goal = {i: g[lower.index(i)] for i in moving}
+    best, a, b = start, 0.0, 1.0
+    for _ in range(steps):
+        mid = 0.5 * (a + b)
+        trial = solve(at(moving, goal, mid), best[0], probe=True)  # from the last feasible motion: a few steps away
         total += trial[2]
         if trial[1].max() <= met:
             a, best = mid, trial
-            if mid == 1.0:
-                break
-        elif mid == 0.0:
-            return None
         else:
             b = mid
     return best[0], best[1], total, best[3]
@@ -1150,7 +1175,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
-                 method: str) -> tuple[np.ndarray, int, int]:
+                 method: str, probe: bool = False) -> tuple[np.ndarray, int, int]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
@@ -1172,7 +1197,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     set alone is run from the unbounded solution as well and the result nearer to meeting them kept — so the result
     is never further from the constraints than the active set alone (on 600 random problems of a 4-joint chain with
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
-    never the reverse). Returns the trajectory, the iterations taken and how many values the bounds held."""
+    never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
+    Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
     x0 = x.copy()
@@ -1191,7 +1217,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         return x, total, 0
     start = x, lin, cache
     tried = []
-    for penalty in (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
+    for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
         x, lin, cache = start  # the active set alone (from the unbounded solution) as well, and the better kept
         Fk = F
         soft = np.zeros(x.shape, dtype=bool)  # penalised, as rows or in Fk

@@ -24,7 +24,7 @@ GRID = {
 #: the radial basis' nonlinear ridges tried under 'auto': these multiples of its marginal likelihood's σ²/(s² N). A
 #: third of it scored lower in leave-one-take-out on one of our three corpora (seed 1: 3.377 against 3.386 cm; 2.12
 #: against 2.21 cm on its unseen balls) and higher on the other two; 0.1 and 3 × lost on all three
-ML_SCALES = (1 / 3, 1.0)
+ML_SCALES = (1.0, 1 / 3)  # the likelihood's first: an exact tie (no likelihood fit: both the default) keeps it
 #: explicit basis without a ridge: the paper's 1e-3 on the linear terms, 0.1 on the quadratic ones (the radial ones:
 #: the marginal likelihood's, or 0.1 where it has nothing to fit)
 DEFAULT_RIDGE, DEFAULT_RIDGE_NONLINEAR = 1e-3, 0.1
