@@ -11,7 +11,16 @@ from scipy.spatial.transform import Rotation
 
 import mrhmm
 from mrhmm import _reference as ref
-from mrhmm.catch.constraints import PLANTED_CM, STEP_CM, STEP_FRAMES, STEP_LIFT_CM, feet_constraints, planted_runs, stances
+from mrhmm.catch.constraints import (
+    PLANTED_CM,
+    STEP_CM,
+    STEP_FRAMES,
+    STEP_HOLD,
+    STEP_LIFT_CM,
+    feet_constraints,
+    planted_runs,
+    stances,
+)
 from mrhmm.catch.factors import catch_of
 from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
@@ -345,22 +354,28 @@ def test_stances_are_the_least_squares_split_of_the_fewest_pieces():
 def test_a_sliding_foot_steps(builtin_model):
     """A planted stretch whose foot slides far is pinned as stances with a lifted step between them."""
     gen = generate_catch(builtin_model, frames=110, constraints=False)
-    sk = gen.motion.skeleton
     values = gen.motion.values.copy()
-    pos = gen.motion.positions()[:, sk.index("LeftFoot")]
     slide = np.linspace(0.0, 12.0, len(values))  # the root slides 12 cm sideways while the feet stay low
     values[:, 0] += slide
     cons = feet_constraints(replace(gen.motion, values=values))
     steps = [c for c in cons if "stepping" in c.name and c.points == ("LeftFoot",)]
     planted = [c for c in cons if "planted" in c.name and c.points == ("LeftFoot",)]
     stands = {tuple(np.round(c.target, 6)) for c in planted}
-    assert len(stands) >= 2  # more than one stance
-    for c in steps:  # lifted above the higher of the stances on either side of it
+    assert len(stands) >= 2 and steps  # more than one stance, and a step between
+    frames = sorted(c.frame for c in planted + steps)
+    assert frames == list(range(frames[0], frames[-1] + 1))  # every frame of the stretch: a stance or a step
+    for c in steps:  # off the floor: above the line between the stances on either side; over them at its ends
         before = max((k for k in planted if k.frame < c.frame), key=lambda k: k.frame)
         after = min((k for k in planted if k.frame > c.frame), key=lambda k: k.frame)
-        assert c.axes == (1,) and np.isclose(c.target[1], max(before.target[1], after.target[1]) + STEP_LIFT_CM)
-        assert after.frame - before.frame == 2 * STEP_FRAMES + 1  # the foot free in between
-    assert steps and pos[:, 1].min() < min(k.target[1] for k in planted) + 5.0
+        f = (c.frame - before.frame) / (after.frame - before.frame)
+        line = before.target[1] + f * (after.target[1] - before.target[1])
+        assert np.isclose(c.target[1], line + STEP_LIFT_CM * np.sin(np.pi * f))
+        if c.frame - before.frame <= STEP_HOLD:
+            assert c.axes == (0, 1, 2) and np.allclose(c.target[[0, 2]], before.target[[0, 2]])
+        elif after.frame - c.frame <= STEP_HOLD:
+            assert c.axes == (0, 1, 2) and np.allclose(c.target[[0, 2]], after.target[[0, 2]])
+        else:
+            assert c.axes == (1,)
 
 
 def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):

@@ -12,9 +12,12 @@
   — the performer steps wide for a wide ball, and the model, averaging takes with and without the step, slides
   half of one — the stretch is cut into at most MAX_STANCES stances (``stances``: the least-squares split into the
   fewest pieces for which that split keeps each piece's points within STEP_CM of its mean, by exact dynamic
-  programming); each stance is pinned at its mean point, and between two the foot is free for 2 × STEP_FRAMES
-  frames and lifted STEP_LIFT_CM above the higher of the two stances: a step. (Measured on 20 unseen balls each of seeds 0 and 2: one point per stretch, as before, raised the
-  joint error above the unconstrained motion's on seed 2, 2.35 against 2.25 cm; the steps give 2.09 and 2.11.)
+  programming); each stance is pinned at its mean point in all three coordinates at every frame, and the
+  2 × STEP_FRAMES frames between two are a step (``step_constraints``): lift-off over the stance it leaves, a swing
+  STEP_LIFT_CM off the floor, touch-down over the next. (Measured on 20 unseen balls each of seeds 0, 1 and 2: one
+  point per stretch, as before, raised the joint error above the unconstrained motion's on seed 2, 2.35 against
+  2.25 cm; with the steps 2.18 / 1.96 / 2.09. A step that slid along the floor, or only lifted at its middle frame,
+  left 0.03–0.06 cm/frame of skating: the foot moved sideways while still within 2 cm of the floor.)
 """
 
 from __future__ import annotations
@@ -40,10 +43,11 @@ FEET_PRIORITY = 100.0  # where a catch point is out of reach, the feet stay on t
 MAX_STANCES = 3  # a stretch is at most: the stance, a step out to the ball's side, the step back
 STEP_CM = 4.0  # a stance's points within this of its mean (the model's smeared steps move the foot 5–16 cm; tried 1.5
 # and 3 cm: more, shorter stances, more steps, and more joint error)
-STEP_FRAMES = 4  # frames free on either side of a stance's change (tried 2 and 3: the foot moved as fast as a jolt,
-# the motion 1.2–1.6 × as jerky as the performer)
-STEP_LIFT_CM = 3.0  # the foot's height above the higher of the two stances at a step: a step, not a slide along the floor
-# (clear of the 2 cm band eval.metrics.foot_skating counts as planted; 5 cm made the motion jerkier and no better)
+STEP_FRAMES = 4  # a step's frames on either side of a stance's change (tried 2 and 3: the foot moved as fast as a
+# jolt, the motion 1.2–1.6 × as jerky as the performer)
+STEP_HOLD = 2  # a step's first and last frames over the stance it leaves / reaches (``step_constraints``)
+STEP_LIFT_CM = 3.0  # a step's height at its middle above the line between its stances: a step, not a slide along the
+# floor (clear of the 2 cm band eval.metrics.foot_skating counts as planted; 5 cm made the motion jerkier and no better)
 
 
 def planted_runs(heights: np.ndarray, threshold: float, min_length: int = 2) -> list[tuple[int, int]]:
@@ -108,13 +112,28 @@ def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[t
     return [(0, n)]
 
 
+def step_constraints(foot: str, start: int, end: int, before: np.ndarray, after: np.ndarray, unit_cm: float = 1.0) -> list[PointConstraint]:
+    """A step over the free frames [start, end) between two stances at ``before`` and ``after`` (3,): the height
+    follows the line between the stances plus STEP_LIFT_CM · sin(π j / (n + 1)) at the j-th of the n frames; the
+    first and last STEP_HOLD frames keep the foot over the stance it leaves or reaches (lift-off and touch-down, so
+    that the foot moves sideways only off the floor); in between it swings free."""
+    n = end - start
+    out = []
+    for j, t in enumerate(range(start, end), 1):
+        f = j / (n + 1)
+        height = before[1] + f * (after[1] - before[1]) + STEP_LIFT_CM / unit_cm * np.sin(np.pi * f)
+        over = before if j <= STEP_HOLD else after if j > n - STEP_HOLD else None
+        target, axes = ((over[0], height, over[2]), (0, 1, 2)) if over is not None else ((0.0, height, 0.0), (1,))
+        out.append(pin(foot, t, target, axes=axes, name=f"{foot} stepping at frame {t}", priority=FEET_PRIORITY))
+    return out
+
+
 def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, height_stride: int = 1) -> list[PointConstraint]:
     """Each planted stretch of each foot (planted_runs) split into its stances (``stances``), each pinned at its mean
     position: horizontally (X, Z) at every frame, the height at every ``height_stride``-th frame and the last (every
-    frame by default: with every 5th, a hand pinned metres out of reach lifted the feet between those frames in the
-    weighted compromise, before ``generation.constrained._reach``); between two stances the foot is free for 2 × STEP_FRAMES frames and
-    its height is STEP_LIFT_CM above the higher of the two stances at the first frame of the new one. A foot planted for more than MAX_FOOT_FRAMES frames
-    in all is pinned at every k-th of them (bounded cost)."""
+    frame by default: with every 5th, a hand pinned metres out of reach lifted the feet 1.2 m between those frames,
+    even with the feet met exactly); the 2 × STEP_FRAMES frames between two stances are a step (``step_constraints``).
+    A foot planted for more than MAX_FOOT_FRAMES frames in all is pinned at every k-th of them (bounded cost)."""
     sk = motion.skeleton
     present = [f for f in feet if f in sk.names]
     if not present:
@@ -131,10 +150,8 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
             targets = [pos[lo:hi, k].mean(axis=0) if hi > lo else pos[p:q, k].mean(axis=0)
                        for (lo, hi), (p, q) in zip(inner, pieces)]
             for i, ((p, q), (lo, hi)) in enumerate(zip(pieces, inner)):
-                if i > 0:  # the step from the stance before: off the floor at the new stance's first frame
-                    top = max(targets[i - 1][1], targets[i][1])
-                    out.append(pin(foot, p, [0.0, top + STEP_LIFT_CM / unit_cm, 0.0], axes=(1,),
-                                   name=f"{foot} stepping at frame {p}", priority=FEET_PRIORITY))
+                if i > 0:  # the step from the stance before: lift-off, swing, touch-down over the free frames
+                    out += step_constraints(foot, inner[i - 1][1], lo, targets[i - 1], targets[i], unit_cm)
                 if hi <= lo:  # a stance too short to stand on: the foot passes through
                     continue
                 frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
