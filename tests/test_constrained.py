@@ -378,6 +378,23 @@ def test_a_sliding_foot_steps(builtin_model):
             assert c.axes == (1,)
 
 
+def test_feet_constraints_stay_inside_the_motion(builtin_model):
+    """Random sideways jumps of the root (short stances, steps at a motion's end, motions cut short): every pin of a
+    foot is at a frame of the motion, one per frame. (A step past a short last stance once pinned frame 70 of a
+    70-frame take.)"""
+    gen = generate_catch(builtin_model, frames=70, constraints=False)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        values = gen.motion.values.copy()
+        for _ in range(int(rng.integers(1, 4))):
+            values[int(rng.integers(0, len(values))):, 0] += rng.uniform(-20.0, 20.0)
+        n = int(rng.integers(8, len(values) + 1))
+        cons = feet_constraints(replace(gen.motion, values=values[:n]))
+        for foot in ("LeftFoot", "RightFoot"):
+            frames = [c.frame for c in cons if c.points == (foot,)]
+            assert frames and all(0 <= f < n for f in frames) and len(frames) == len(set(frames))
+
+
 def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
     gen = generate_catch(builtin_model, frames=100, constraints=False)
     c = gen.contact_frame

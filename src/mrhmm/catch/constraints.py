@@ -145,15 +145,14 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
         stride = max(1, -(-sum(b - a for a, b in runs) // MAX_FOOT_FRAMES))  # 1 for any catch of a few seconds
         for a, b in runs:
             pieces = [(a + p, a + q) for p, q in stances(pos[a:b, k][:, [0, 2]], STEP_CM / unit_cm)]
-            inner = [(p + (STEP_FRAMES if i > 0 else 0), q - (STEP_FRAMES if i < len(pieces) - 1 else 0))
-                     for i, (p, q) in enumerate(pieces)]  # each stance's frames, the steps' taken off
-            targets = [pos[lo:hi, k].mean(axis=0) if hi > lo else pos[p:q, k].mean(axis=0)
-                       for (lo, hi), (p, q) in zip(inner, pieces)]
-            for i, ((p, q), (lo, hi)) in enumerate(zip(pieces, inner)):
-                if i > 0:  # the step from the stance before: lift-off, swing, touch-down over the free frames
-                    out += step_constraints(foot, inner[i - 1][1], lo, targets[i - 1], targets[i], unit_cm)
-                if hi <= lo:  # a stance too short to stand on: the foot passes through
-                    continue
+            # each stance's frames with its steps' taken off; a stance shorter than its steps is passed through
+            inner = [(min(p + (STEP_FRAMES if i > 0 else 0), q), max(q - (STEP_FRAMES if i < len(pieces) - 1 else 0), p))
+                     for i, (p, q) in enumerate(pieces)]
+            kept = [(lo, hi) for lo, hi in inner if hi > lo] or [(a, b)]
+            targets = [pos[lo:hi, k].mean(axis=0) for lo, hi in kept]
+            for i, (lo, hi) in enumerate(kept):
+                if i > 0:  # the step from the stance before: lift-off, swing, touch-down over the frames between
+                    out += step_constraints(foot, kept[i - 1][1], lo, targets[i - 1], targets[i], unit_cm)
                 frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
                 tall = set(frames[::height_stride]) | {hi - 1}
                 out += [pin(foot, t, targets[i], axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}",
