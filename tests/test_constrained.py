@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 import mrhmm
 from mrhmm import _reference as ref
 from mrhmm.catch.constraints import (
+    MAX_STANCE_FRAMES,
     PLANTED_CM,
     STEP_CM,
     STEP_FRAMES,
@@ -349,6 +350,9 @@ def test_stances_are_the_least_squares_split_of_the_fewest_pieces():
     assert stances(still, 1.0) == [(0, 40)]
     step = np.r_[np.zeros((20, 2)), np.tile([15.0, 0.0], (20, 1))]
     assert stances(step, 1.0) == [(0, 20), (20, 40)]
+    long = np.r_[np.zeros((1500, 2)), np.tile([15.0, 0.0], (1501, 1))]  # past MAX_STANCE_FRAMES: on a coarser grid
+    (a, b), (c, d) = stances(long, 1.0)
+    assert a == 0 and b == c and d == len(long) and abs(b - 1500) <= -(-len(long) // MAX_STANCE_FRAMES)
 
 
 def test_a_sliding_foot_steps(builtin_model):

@@ -38,6 +38,7 @@ FEET = ("LeftFoot", "RightFoot")
 PLANTED_CM = 5.0  # a foot within this of its lowest height in the unconstrained motion is planted (wider than the
 # 2 cm eval.metrics.foot_skating counts by: the constrained body moves the feet, and a slide a few cm up still skates)
 MAX_FOOT_FRAMES = 1000  # pinned frames per foot at most (a longer motion pins every k-th planted frame)
+MAX_STANCE_FRAMES = 400  # a planted stretch longer than this is split into stances on a coarser grid (``stances``)
 MAX_HOLD_FRAMES = 50  # held frames constrained at most (likewise)
 FEET_PRIORITY = 100.0  # where a catch point is out of reach, the feet stay on the floor and the arms reach as far as they can
 MAX_STANCES = 3  # a stretch is at most: the stance, a step out to the ball's side, the step back
@@ -89,8 +90,14 @@ def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[t
     D_j(b) = min_a D_{j−1}(a) + Σ_{t∈[a,b)} |x_t − x̄_{a:b}|²), the first whose pieces each keep their points within
     ``tolerance`` (per axis) of their mean; with none, ``most`` pieces. (Another split into fewer pieces may meet
     the tolerance where the least-squares one does not: this is the least-squares rule, not the fewest pieces.)
-    Memory O(n²): a stretch of 1,000 frames takes ~60 MB."""
+    The dynamic programme is O(n²) in time and memory; a stretch of more than MAX_STANCE_FRAMES frames is split on
+    every k-th frame (k the smallest that brings it within), its split points then k frames apart at most."""
     n = len(xz)
+    if n > MAX_STANCE_FRAMES:
+        k = -(-n // MAX_STANCE_FRAMES)
+        coarse = stances(xz[::k], tolerance, most)
+        edges = [0, *(min(k * q, n) for _, q in coarse[:-1]), n]
+        return list(pairwise(edges))
     c1 = np.concatenate([np.zeros((1, 2)), np.cumsum(xz, axis=0)])
     c2 = np.concatenate([[0.0], np.cumsum(np.sum(xz**2, axis=1))])
     a, b = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")  # cost[a, b]: the piece [a, b)
