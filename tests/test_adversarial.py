@@ -472,6 +472,31 @@ def test_an_internal_error_is_still_one_line(work, capsys, monkeypatch):
     refused(work, ["info", "c"], capsys, "internal error (ZeroDivisionError)", "MRHMM_TRACEBACK", code=1)
 
 
+def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(work, capsys, monkeypatch):
+    """Ctrl-C while a numba kernel runs surfaces as a SystemError caused by the KeyboardInterrupt: still
+    "interrupted", exit 130, not an internal error."""
+    from mrhmm import cli
+
+    def kernel(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("CPUDispatcher(<function e_step>) returned a result with an exception set") from exc
+
+    parser = cli.build_parser
+
+    def patched():
+        p = parser()
+        p._subparsers._group_actions[0].choices["info"].set_defaults(func=kernel)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", patched)
+    before = snapshot(work)
+    rc, out = _main_in(work, ["info", "c"], capsys)
+    assert rc == 130 and out.err == "mrhmm: interrupted\n", out.err
+    assert snapshot(work) == before
+
+
 # --------------------------------------------------------------------------------------------- D7: all or nothing; messages name the file
 
 

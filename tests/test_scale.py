@@ -238,12 +238,16 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     assert run_cli(["train", str(folder), "-o", str(model), "--iterations", "1", "--no-baseline"]).returncode == 0
     old = model.read_bytes()
     shutil.rmtree(folder / ".mrhmm")  # the interrupted run starts cold: its chunk entries say when EM begins
+    # the paper's configuration: no leave-one-take-out search in-process first (with 100,000 iterations a search
+    # never ends, and the interrupt would not reach the cluster's EM)
     proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), "--workers", "2",
-                             "--iterations", "100000", "--tol=-1e30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--basis", "linear", "--states", "3", "--ridge", "1e-3", "--iterations", "100000", "--tol=-1e30"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     store = folder / ".mrhmm" / "features"
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and not list(store.glob("*/chunks/*.summary.npy")) and proc.poll() is None:
         time.sleep(0.1)  # the chunks are packed: EM starts
+    assert list(store.glob("*/chunks/*.summary.npy")), "EM never started"
     time.sleep(1.0)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)

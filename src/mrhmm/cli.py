@@ -642,11 +642,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("mrhmm: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:  # a bug: still one line; MRHMM_TRACEBACK=1 shows where
+        if _interrupted(exc):  # Ctrl-C inside a compiled kernel surfaces as numba's SystemError, caused by it
+            print("mrhmm: interrupted", file=sys.stderr)
+            return 130
         if os.environ.get("MRHMM_TRACEBACK"):
             raise
         print(f"mrhmm: error: internal error ({type(exc).__name__}): {' '.join(str(exc).split())[:300]} "
               "(please report it; MRHMM_TRACEBACK=1 shows the traceback)", file=sys.stderr)
         return 1
+
+
+
+def _interrupted(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is behind ``exc`` (its cause or context, at any depth)."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 if __name__ == "__main__":
