@@ -455,42 +455,38 @@ def test_render_ball_files_are_checked(work, capsys, ball, expect):
     refused(work, ["render", "g.bvh", "-o", "r.png", "--ball", "ball.json"], capsys, "ball.json", expect)
 
 
-def test_an_internal_error_is_still_one_line(work, capsys, monkeypatch):
+def _info_runs(monkeypatch, func) -> None:
+    """`mrhmm info` made to run ``func`` (a command that fails the way a bug or a signal would)."""
     from mrhmm import cli
-
-    def boom(args):
-        return 1 / 0
 
     parser = cli.build_parser
 
     def patched():
         p = parser()
-        p._subparsers._group_actions[0].choices["info"].set_defaults(func=boom)
+        p._subparsers._group_actions[0].choices["info"].set_defaults(func=func)
         return p
 
     monkeypatch.setattr(cli, "build_parser", patched)
+
+
+def test_an_internal_error_is_still_one_line(work, capsys, monkeypatch):
+    def boom(args):
+        return 1 / 0
+
+    _info_runs(monkeypatch, boom)
     refused(work, ["info", "c"], capsys, "internal error (ZeroDivisionError)", "MRHMM_TRACEBACK", code=1)
 
 
 def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(work, capsys, monkeypatch):
     """Ctrl-C while a numba kernel runs surfaces as a SystemError caused by the KeyboardInterrupt: still
     "interrupted", exit 130, not an internal error."""
-    from mrhmm import cli
-
     def kernel(args):
         try:
             raise KeyboardInterrupt
         except KeyboardInterrupt as exc:
             raise SystemError("CPUDispatcher(<function e_step>) returned a result with an exception set") from exc
 
-    parser = cli.build_parser
-
-    def patched():
-        p = parser()
-        p._subparsers._group_actions[0].choices["info"].set_defaults(func=kernel)
-        return p
-
-    monkeypatch.setattr(cli, "build_parser", patched)
+    _info_runs(monkeypatch, kernel)
     before = snapshot(work)
     rc, out = _main_in(work, ["info", "c"], capsys)
     assert rc == 130 and out.err == "mrhmm: interrupted\n", out.err
