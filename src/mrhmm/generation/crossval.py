@@ -86,15 +86,11 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
         return cands[0], {"takes": len(labelled), "table": [],
                           "method": f"not cross-validated: {len(labelled)} labelled takes are too few; the paper's setting"}
     refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
-    cache: dict = {}
-
-    def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width, each
-        if h not in cache:  # from the all-takes optimum (one take less moves it little; the fold may stay at a
-            # bound where a fresh start would leave it, at a likelihood within 0.1 nats: harmless)
-            cache[h] = prep.scales(h, None if h is None else fold_scales(None))
-            if cache[h] is None and h is not None:  # too few takes left to fit: score the all-takes widths the
-                cache[h] = fold_scales(None)  # final model will have, not the one-width fallback
-        return cache[h]
+    def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width (the fold
+        # starts from the all-takes optimum and may stay at a bound a fresh start would leave, within 0.1 nats: harmless)
+        scales = prep.scales(h)
+        # too few takes left to fit: score the all-takes widths the final model will have, not the one-width fallback
+        return prep.scales() if scales is None and h is not None else scales
 
     groups: dict = {}
     for c in cands:

@@ -15,7 +15,7 @@ import math
 import warnings
 from collections import Counter
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Literal, NamedTuple
 
@@ -541,15 +541,19 @@ class Prepared:
     regression: bool
     static_range: np.ndarray  # (2, D) smallest and largest static value in the training data
     targets: tuple[np.ndarray, np.ndarray] | None = None  # what the radial basis' widths are fitted to (basis_targets)
+    _scales: dict = field(default_factory=dict, repr=False)  # scales() by take left out (None: all takes)
 
-    def scales(self, leave_out: int | None = None, start: LengthScales | None = None) -> LengthScales | None:
-        """The marginal-likelihood length scales of the targets (``lengthscales``), without take ``leave_out``,
-        from the optimum ``start`` if given."""
+    def scales(self, leave_out: int | None = None) -> LengthScales | None:
+        """The marginal-likelihood length scales of the targets (``lengthscales``), without take ``leave_out``
+        (from the all-takes optimum: one take less moves it little), each fitted once."""
         if self.targets is None:
             return None
-        idx, Y = self.targets
-        keep = idx != leave_out
-        return fit_lengthscales(self.z[idx[keep]], Y[keep], start)
+        if leave_out not in self._scales:
+            idx, Y = self.targets
+            keep = idx != leave_out
+            start = None if leave_out is None else self.scales()
+            self._scales[leave_out] = fit_lengthscales(self.z[idx[keep]], Y[keep], start)
+        return self._scales[leave_out]
 
 
 def factor_scaling(corpus: Corpus) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -773,6 +777,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     regression = cfg.regression and corpus.factors.shape[1] > 0
     cands = candidates(corpus, cfg, regression)
     selection: dict = {}
+    searched = None  # the search's preparation, where it is of this very corpus (its all-takes length scales reused)
     if len(cands) > 1:
         if not _CHOOSERS:
             raise ModelError("choosing the basis, ridges or states needs mrhmm.generation.crossval (import mrhmm); "
@@ -785,6 +790,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             warnings.simplefilter("ignore")
             prep = prepare(mem, cfg)
         best, selection = _CHOOSERS[-1](prep, cfg, cands, fit_model)
+        searched = prep if mem is corpus else None
         if len(search.takes) < len(corpus.takes):
             selection = {**selection, "method": f"{selection['method']}, on {len(search.takes)} of the {len(corpus.takes)} takes"}
         if report:
@@ -799,8 +805,11 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     z = factor_scaling(corpus)[2]
     scales = None
     if regression and best.basis == "rbf":
-        idx, Y = basis_targets(corpus, joints)
-        scales = fit_lengthscales(z[idx], Y)
+        if searched is not None and searched.targets is not None:
+            scales = searched.scales()
+        else:
+            idx, Y = basis_targets(corpus, joints)
+            scales = fit_lengthscales(z[idx], Y)
     basis = Basis.fit(best.basis, z, best.width_factor or 1.0, scales) if regression else Basis("none")
     nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear, best.ml_scale)
     model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, nonlinear, progress, client=client,
