@@ -652,7 +652,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
 
 
-
 def _interrupted(exc: BaseException) -> bool:
     """Whether a KeyboardInterrupt is behind ``exc`` (its cause or context, at any depth)."""
     seen = set()

@@ -1069,28 +1069,32 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     if (lo is None) != (hi is None):  # one side only: the other unbounded
         lo = np.full_like(xu, -np.inf) if lo is None else lo
         hi = np.full_like(xu, np.inf) if hi is None else hi
+    def problems(cons: Sequence[PointConstraint]) -> list[tuple[list[int], _Problem]]:
+        return [(idx, _Problem(representation, [cons[i] for i in idx], movable))
+                for idx, movable in constraint_groups(representation.skeleton, cons)]
+
+    def remaining_of(probs: list[tuple[list[int], _Problem]], x: np.ndarray) -> np.ndarray:
+        remaining = np.zeros(sum(len(idx) for idx, _ in probs))
+        for idx, prob in probs:
+            remaining[idx] = prob.remaining(x)
+        return remaining
+
     def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
-        x, remaining, total, bounded, problems = (xu if start is None else start).copy(), np.zeros(len(cons)), 0, 0, []
-        for idx, movable in constraint_groups(representation.skeleton, cons):
-            prob = _Problem(representation, [cons[i] for i in idx], movable)
+        x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
+        for _, prob in probs:
             x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe)
             total += steps
             bounded += held
-            problems.append((idx, prob))
-        for idx, prob in problems:
-            remaining[idx] = prob.remaining(x)
-        return x, remaining, total, bounded
+        return x, remaining_of(probs, x), total, bounded
 
     constraints = list(constraints)
     x, remaining, total, bounded = solve(constraints)
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
         reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
-        if reached is not None:
+        if reached is not None:  # measured against the constraints' own targets
             x, _, steps, bounded = reached
             total += steps
-            remaining = np.zeros(len(constraints))
-            for idx, movable in constraint_groups(representation.skeleton, constraints):
-                remaining[idx] = _Problem(representation, [constraints[i] for i in idx], movable).remaining(x)
+            remaining = remaining_of(problems(constraints), x)
     unmet = sorted(((r, c.label) for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
     warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
@@ -1120,48 +1124,45 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     unmet = sorted((i for i in lower if remaining[i] > met), key=lambda i: -remaining[i])
     if not unmet:
         return None
-    offsets = {}  # v − t on each lower constraint's axes, at MLPG's motion
     prob = _Problem(representation, [constraints[i] for i in lower])
     rows = np.repeat(np.arange(len(lower)), prob.n_axes)
     axes = np.array([a for i in lower for a in constraints[i].axes], dtype=int)
-    off = np.zeros((len(lower), 3))
-    off[rows, axes] = prob.residual(xu)[: prob.n] / prob.row_scale
-    offsets = dict(zip(lower, off))
+    where = {i: j for j, i in enumerate(lower)}
 
-    def at(moving: list[int], goal: dict, alpha: float) -> list[PointConstraint]:
-        out = list(constraints)
-        for i in moving:
-            c = constraints[i]
-            out[i] = replace(c, target=c.target + (1.0 - alpha) * offsets[i] + alpha * goal[i])
+    def offsets(x: np.ndarray) -> np.ndarray:  # (len(lower), 3): value − target on each lower constraint's axes at x
+        out = np.zeros((len(lower), 3))
+        out[rows, axes] = prob.residual(x)[: prob.n] / prob.row_scale
         return out
 
-    total, start = 0, None
-    for k in range(1, len(unmet) + 1):  # the fewest to move: each try at α = 0
-        moving = unmet[:k]
-        trial = solve(at(moving, {i: np.zeros(3) for i in moving}, 0.0))
+    start_at = offsets(xu)  # v − t
+    zero = np.zeros_like(start_at)
+
+    def at(moving: list[int], goal: np.ndarray, alpha: float) -> list[PointConstraint]:  # goal: g − t
+        out = list(constraints)
+        for i in moving:
+            c, j = constraints[i], where[i]
+            out[i] = replace(c, target=c.target + (1.0 - alpha) * start_at[j] + alpha * goal[j])
+        return out
+
+    # the fewest to move, each try at α = 0: the first, the first two, …, then (many) every unmet one at once
+    tries = [unmet[:k] for k in range(1, min(len(unmet), MAX_REACH_TRIES) + 1)]
+    tries += [unmet] if len(unmet) > MAX_REACH_TRIES else []
+    total, best = 0, None
+    for moving in tries:
+        trial = solve(at(moving, zero, 0.0))
         total += trial[2]
         if trial[1].max() <= met:
-            start = trial
+            best = trial
             break
-        if k == MAX_REACH_TRIES and k < len(unmet):  # many: move them all at once
-            moving = unmet
-            trial = solve(at(moving, {i: np.zeros(3) for i in moving}, 0.0))
-            total += trial[2]
-            start = trial if trial[1].max() <= met else None
-            break
-    if start is None:
+    if best is None:
         return None
-    goal = {i: np.zeros(3) for i in moving}  # g − t: a lone constraint aims at its target
+    goal = zero  # a lone constraint aims at its target
     if len(moving) > 1:  # several, which may contradict each other: at what they reach on their own
-        alone = [constraints[i] for i in lower]
-        x_low, left, steps_alone, _ = solve(alone)
+        x_low, left, steps_alone, _ = solve([constraints[i] for i in lower])
         total += steps_alone
-        reached = _Problem(representation, alone).residual(x_low)[: prob.n] / prob.row_scale
-        g = np.zeros((len(lower), 3))
-        g[rows, axes] = reached
-        g[left <= met] = 0.0
-        goal = {i: g[lower.index(i)] for i in moving}
-    best, a, b = start, 0.0, 1.0
+        goal = offsets(x_low)
+        goal[left <= met] = 0.0
+    a, b = 0.0, 1.0
     for _ in range(steps):
         mid = 0.5 * (a + b)
         trial = solve(at(moving, goal, mid), best[0], probe=True)  # from the last feasible motion: a few steps away
