@@ -5,7 +5,7 @@ from _helpers import ORDERS, random_bvh_text
 from scipy.spatial.transform import Rotation
 
 from mrhmm import parse_bvh
-from mrhmm.motion.skeleton import euler_to_matrix, forward_kinematics
+from mrhmm.motion.skeleton import euler_to_matrix, forward_kinematics, forward_kinematics_numpy
 
 
 def test_euler_to_matrix_matches_scipy_intrinsic(rng):
@@ -66,3 +66,43 @@ Frame Time: 0.04
 """
     m = parse_bvh(text)
     np.testing.assert_allclose(m.end_site_positions()[0, 0], [1 - 10, 2, 3], atol=1e-12)
+
+
+def test_fk_kernel_equals_the_numpy_reference(rng):
+    """The compiled forward kinematics against its numpy reference: joints, End Sites and rotations, for random trees in
+    every rotation order, and a skeleton with partial channels (a joint with none, one with a single rotation, a
+    position channel below the root)."""
+    for rot_first in (False, True):
+        m = parse_bvh(random_bvh_text(rng, n_joints=14, n_frames=7, rotation_first_root=rot_first))
+        for a, b in zip(forward_kinematics(m.skeleton, m.values), forward_kinematics_numpy(m.skeleton, m.values)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-11)
+    text = """HIERARCHY
+ROOT A
+{
+ OFFSET 1 2 3
+ CHANNELS 6 Xposition Yposition Zposition Yrotation Xrotation Zrotation
+ JOINT B
+ {
+  OFFSET 0 5 0
+  CHANNELS 0
+  JOINT C
+  {
+   OFFSET 2 0 1
+   CHANNELS 2 Zrotation Yposition
+   End Site
+   {
+    OFFSET 0 3 0
+   }
+  }
+ }
+}
+MOTION
+Frames: 3
+Frame Time: 0.04
+1 2 3 10 20 30 40 7
+-4 0 2 -90 5 170 -30 -2
+0 0 0 0 0 0 0 0
+"""
+    m = parse_bvh(text)
+    for a, b in zip(forward_kinematics(m.skeleton, m.values), forward_kinematics_numpy(m.skeleton, m.values)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-11)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from ..errors import BvhError
 
@@ -139,7 +140,23 @@ def _channel_layout(skel: Skeleton) -> tuple[dict, list]:
 def forward_kinematics(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World joint positions (F, J, 3), End Site positions (F, E, 3) and joint rotations (F, J, 3, 3).
 
-    p_j = p_parent + R_parent t_j,  R_j = R_parent R_local_j, for all frames at once.
+    p_j = p_parent + R_parent t_j,  R_j = R_parent R_local_j (``forward_kinematics_numpy``), compiled
+    (``_fk_kernel``): the numpy version's per-joint array operations cost ~1 ms for a 100-frame motion of 20 joints
+    — what a constrained catch reads its feet and hands from, and every viewer request its skeleton — the kernel ~20 µs.
+    """
+    values = np.ascontiguousarray(np.atleast_2d(values), dtype=float)
+    n = values.shape[0]
+    world_p = np.empty((n, skel.n_joints, 3))
+    world_r = np.empty((n, skel.n_joints, 3, 3))
+    ends = np.empty((n, len(skel.end_parents), 3))
+    _fk_kernel(values, *_kernel_layout(skel), world_p, world_r, ends)
+    return world_p, ends, world_r
+
+
+def forward_kinematics_numpy(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``forward_kinematics`` in numpy, all frames at once joint by joint: the reference its kernel is tested against.
+
+    p_j = p_parent + R_parent t_j,  R_j = R_parent R_local_j.
     """
     rot, trans = local_transforms(skel, np.atleast_2d(values))
     world_r = np.empty_like(rot)
@@ -155,3 +172,86 @@ def forward_kinematics(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, 
     for e, p in enumerate(skel.end_parents):
         ends[:, e] = world_p[:, p] + world_r[:, p] @ skel.end_offsets[e]
     return world_p, ends, world_r
+
+
+_KERNEL_LAYOUTS: dict = {}
+
+
+def _kernel_layout(skel: Skeleton) -> tuple:
+    """``_fk_kernel``'s description of a skeleton: parents (J,), offsets (J, 3), per joint its rotation channels'
+    axes and columns (J, R) (R the most any joint has; n_rot (J,) how many), its position channels' columns (J, 3)
+    (−1: none, the offset's component kept), the End Sites' parents (E,) and offsets (E, 3); cached per skeleton."""
+    key = id(skel)
+    hit = _KERNEL_LAYOUTS.get(key)
+    if hit is not None and hit[0] is skel:
+        return hit[1]
+    starts = skel.channel_starts
+    R = max([sum(c in ROTATIONS for c in ch) for ch in skel.channels] + [1])
+    axes = np.zeros((skel.n_joints, R), dtype=np.int64)
+    cols = np.zeros((skel.n_joints, R), dtype=np.int64)
+    n_rot = np.zeros(skel.n_joints, dtype=np.int64)
+    pos = np.full((skel.n_joints, 3), -1, dtype=np.int64)
+    for j, chans in enumerate(skel.channels):
+        for k, c in enumerate(chans):
+            if c in ROTATIONS:
+                axes[j, n_rot[j]], cols[j, n_rot[j]] = AXIS[c[0]], starts[j] + k
+                n_rot[j] += 1
+            elif c in POSITIONS:
+                pos[j, AXIS[c[0]]] = starts[j] + k
+    layout = (np.array(skel.parents, dtype=np.int64), np.ascontiguousarray(skel.offsets, dtype=float), axes, cols, n_rot, pos,
+              np.array(skel.end_parents, dtype=np.int64), np.ascontiguousarray(np.reshape(skel.end_offsets, (-1, 3)), dtype=float))
+    if len(_KERNEL_LAYOUTS) > 64:
+        _KERNEL_LAYOUTS.clear()
+    _KERNEL_LAYOUTS[key] = (skel, layout)
+    return layout
+
+
+@njit(cache=True)
+def _fk_kernel(values, parents, offsets, axes, cols, n_rot, pos, end_parents, end_offsets, world_p, world_r, ends):
+    """``forward_kinematics`` frame by frame: R_local = E_{a0}(θ0) E_{a1}(θ1) … (intrinsic, degrees, channel order),
+    t_j = the offset with its position channels' values in place, R_j = R_parent R_local, p_j = p_parent + R_parent t_j;
+    an End Site e at p_parent(e) + R_parent(e) offset_e."""
+    n = values.shape[0]
+    J = len(parents)
+    loc = np.empty((3, 3))
+    t = np.empty(3)
+    deg = np.pi / 180.0
+    for f in range(n):
+        for j in range(J):
+            for r in range(3):
+                for q in range(3):
+                    loc[r, q] = 1.0 if r == q else 0.0
+            for k in range(n_rot[j]):  # loc ← loc · E_a(θ): columns i = a + 1, m = a + 2 (mod 3) turn
+                a = axes[j, k]
+                th = values[f, cols[j, k]] * deg
+                c, s = np.cos(th), np.sin(th)
+                i, m = (a + 1) % 3, (a + 2) % 3
+                for r in range(3):
+                    x1, x2 = loc[r, i], loc[r, m]
+                    loc[r, i] = x1 * c + x2 * s
+                    loc[r, m] = x2 * c - x1 * s
+            for r in range(3):
+                t[r] = values[f, pos[j, r]] if pos[j, r] >= 0 else offsets[j, r]
+            p = parents[j]
+            for r in range(3):
+                if p < 0:
+                    world_p[f, j, r] = t[r]
+                    for q in range(3):
+                        world_r[f, j, r, q] = loc[r, q]
+                else:
+                    acc = world_p[f, p, r]
+                    for q in range(3):
+                        acc += world_r[f, p, r, q] * t[q]
+                    world_p[f, j, r] = acc
+                    for q in range(3):
+                        s2 = 0.0
+                        for u in range(3):
+                            s2 += world_r[f, p, r, u] * loc[u, q]
+                        world_r[f, j, r, q] = s2
+        for e in range(len(end_parents)):
+            p = end_parents[e]
+            for r in range(3):
+                acc = world_p[f, p, r]
+                for q in range(3):
+                    acc += world_r[f, p, r, q] * end_offsets[e, q]
+                ends[f, e, r] = acc
