@@ -197,3 +197,15 @@ def test_normalized_is_c_ordered_and_a_header_stays_a_header(tmp_path):
     assert n.values.flags.c_contiguous and n.has_values
     header = read_bvh_header(tmp_path / "m.bvh").normalized()
     assert not header.has_values and header.n_frames == 5 and header.skeleton.n_channels == n.skeleton.n_channels
+
+
+def test_motion_line_detection_equals_the_word_rule(rng):
+    """``_is_motion`` looks only at a line's start; it must agree with the rule it shortcuts — the first word, with
+    braces split off, is MOTION in any case — on lines built from braces, whitespace and MOTION-like words."""
+    from mrhmm.io.bvh import _is_motion, _words
+
+    parts = ["MOTION", "motion", "MoTiOn", "MOTIONS", "MOTIO", "M", "m", "{", "}", " ", "\t", "\x1c", "\u00a0", "x", "ｍotion", "Frames:"]
+    for _ in range(3000):
+        line = "".join(rng.choice(parts, size=int(rng.integers(0, 5))))
+        words = _words(line)
+        assert _is_motion(line) == (bool(words) and words[0].upper() == "MOTION"), repr(line)

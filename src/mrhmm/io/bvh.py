@@ -26,8 +26,14 @@ def _words(line: str) -> list[str]:
 
 
 def _is_motion(line: str) -> bool:
-    words = _words(line)
-    return bool(words) and words[0].upper() == "MOTION"
+    """Whether the line's first word (``_words``: braces apart) is MOTION, in any case. Only the first
+    whitespace-separated token is looked at, up to its first brace: a header is hundreds of lines, and padding
+    and splitting each whole line cost more than the rest of reading a 10,000-take corpus."""
+    if line.lstrip()[:1] not in ("m", "M"):  # what uppercases to MOTION starts with m or M (and is not empty)
+        return False
+    first = line.split(None, 1)[0]
+    cut = [i for i in (first.find("{"), first.find("}")) if i >= 0]
+    return (first[: min(cut)] if cut else first).upper() == "MOTION"
 
 
 def _tokens(lines: list[str], path: str) -> tuple[list[tuple[str, int]], int]:
@@ -157,9 +163,11 @@ def _header_value(line: str, key: str, path: str, line_no: int) -> str:
 _SKELETONS: dict[str, Skeleton] = {}
 
 
-def _parse_header(lines: list[str], path: str) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
-    """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time."""
-    m_idx = next((i for i, ln in enumerate(lines) if _is_motion(ln)), None)
+def _parse_header(lines: list[str], path: str, m_idx: int | None = None) -> tuple[Skeleton, int, float, str, list[tuple[int, str]]]:
+    """The skeleton, frame count, frame time (and its spelling) and the numbered non-blank lines after Frame Time;
+    ``m_idx``: the MOTION line's index, if the caller found it."""
+    if m_idx is None:
+        m_idx = next((i for i, ln in enumerate(lines) if _is_motion(ln)), None)
     key = "\n".join(lines[:m_idx]) if m_idx is not None else None
     skel = _SKELETONS.get(key)
     if skel is None:
@@ -315,18 +323,18 @@ def read_bvh_header(path: str | Path) -> Motion:
     lines: list[str] = []
     try:
         with open(path, encoding="utf-8", errors="replace") as fh:
-            after = None  # non-blank lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
+            after, m_idx = None, None  # non-blank lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
             for line in fh:
                 lines.append(line.rstrip("\r\n"))
                 if after is None and _is_motion(line):
-                    after = 2
+                    after, m_idx = 2, len(lines) - 1
                 elif after is not None and line.strip():
                     after -= 1
                     if after == 0:
                         break
     except OSError as exc:
         raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    skel, n_frames, frame_time, ft_text, _ = _parse_header(lines, p)
+    skel, n_frames, frame_time, ft_text, _ = _parse_header(lines, p, m_idx)
     return Motion(skel, np.zeros((n_frames, 0)), frame_time, ft_text, p)
 
 

@@ -7,6 +7,7 @@ import io
 import tomllib
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -72,9 +73,10 @@ class Corpus:
     def primitive_counts(self) -> Counter:
         return Counter(s.name for t in self.takes for s in t.segments)
 
-    @property
+    @cached_property
     def primitives(self) -> tuple[str, ...]:
-        """Primitive names: corpus.toml's ``primitives`` list if it has one, else in order of first appearance."""
+        """Primitive names: corpus.toml's ``primitives`` list if it has one, else in order of first appearance
+        (computed once: training asks hundreds of times, and a 10,000-take corpus' scan takes 5 ms)."""
         if isinstance(self.meta.get("primitives"), list):
             return tuple(str(p) for p in self.meta["primitives"])
         seen: dict[str, None] = {}
@@ -173,13 +175,14 @@ class Corpus:
             raise CorpusError(f"{csv_path}: no takes (only a header line)")
         takes: list[Take] = []
         names: set[str] = set()  # a scan of the takes so far was quadratic: seconds for 10,000 takes
+        resolved: dict = {}  # folders' real paths (``_inside``)
         for line_no, row in body:
             name = row[0].strip()
             if name and name in names:
                 raise CorpusError(f"{csv_path}: line {line_no}: take {name!r} appears twice")
             names.add(name)
             takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
-                                    motions))
+                                    motions, resolved))
         _check_one_layout(takes)
         if not motions:
             takes = _share_skeletons(takes)
@@ -231,12 +234,23 @@ def check_take_name(name: str, where: str) -> None:
                           "control characters, at most 200 characters)")
 
 
-def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool) -> Path:
-    """``root / rel``, refused unless it resolves (symlinks followed) inside the corpus folder."""
+def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, resolved: dict | None = None) -> Path:
+    """``root / rel``, refused unless it resolves (symlinks followed) inside the corpus folder. ``resolved``: the
+    real paths of folders already resolved in this load (a file that is not a symlink, named by a plain name, is
+    its folder's real path / its name; resolving every component of every take's two paths cost 0.4 s a thousand takes)."""
     path = root / rel
     if allow_outside or not rel:
         return path
-    real, base = path.resolve(), root.resolve()
+    resolved = {} if resolved is None else resolved
+    if "base" not in resolved:
+        resolved["base"] = root.resolve()
+    base, folder = resolved["base"], path.parent
+    if path.name in ("", ".", "..") or path.is_symlink():
+        real = path.resolve()
+    else:
+        if folder not in resolved:
+            resolved[folder] = folder.resolve()
+        real = resolved[folder] / path.name
     if real != base and base not in real.parents:
         raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
                           "(set allow_outside = true in corpus.toml to allow it)")
@@ -244,7 +258,7 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool) ->
 
 
 def _read_take(root: Path, where: str, header: list[str], row: list[str], primitives: set[str] | None,
-               allow_outside: bool = False, motions: bool = True) -> Take:
+               allow_outside: bool = False, motions: bool = True, resolved: dict | None = None) -> Take:
     """One row of takes.csv (``where`` names its file and line): the take's factors, its BVH and its labels, which
     must lie inside the corpus folder unless ``allow_outside``."""
     if len(row) != len(header):
@@ -262,14 +276,14 @@ def _read_take(root: Path, where: str, header: list[str], row: list[str], primit
         if abs(val) > MAX_FACTOR:
             raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is beyond ±{MAX_FACTOR:g}")
         factors.append(val)
-    bvh_path = _inside(root, bvh_rel, where, "BVH file", allow_outside)
+    bvh_path = _inside(root, bvh_rel, where, "BVH file", allow_outside, resolved)
     if not bvh_rel or not bvh_path.is_file():
         raise CorpusError(f"{where}: BVH file {bvh_rel!r} not found in {root}")
     motion = _read_motion(bvh_path) if motions else read_bvh_header(bvh_path)
     segs: list[Segment] = []
     lab_path = None
     if lab_rel:
-        lab_path = _inside(root, lab_rel, where, "label file", allow_outside)
+        lab_path = _inside(root, lab_rel, where, "label file", allow_outside, resolved)
         if not lab_path.is_file():
             raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
         segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
