@@ -3,8 +3,9 @@
 1. `mrhmm synth --takes 10000 --workers 2` (about 1.09 million frames); target ≤ 5 min on the 2-core machine.
 2. `mrhmm train` (model + plain-HMM baseline, as the command does) on the first takes of that corpus making 10⁴, 10⁵
    and 10⁶ frames, in-process and with `--workers 2`, each with the feature store cold (first run) and warm:
-   wall time, time per frame, the time per EM iteration (≈ the E-step), and peak memory (resident set of the
-   whole process tree, sampled every 50 ms with psutil: the command and its Dask workers).
+   wall time, time per frame, the time per EM iteration and of its E-step (one pass over the takes, in-process or
+   on the cluster; the iteration adds the M-step on the client), and peak memory (resident set of the whole process
+   tree, sampled every 50 ms with psutil: the command and its Dask workers).
    Targets: time per frame flat within 1.3× across sizes; memory flat beyond the chunk size; at 10⁶ frames
    ≤ 90 s cold, ≤ 45 s warm, ≤ 2 GB; `--workers 2` E-step ≥ 1.6× the in-process one.
 3. A plot of the curve: docs/scale.png (README, "Large corpora").
@@ -118,16 +119,27 @@ def subset(work: Path, frames: int) -> tuple[Path, int, int]:
 HELPER = r"""
 import json, resource, sys, time
 import mrhmm.cli as cli
-stamps = []
+import mrhmm.model.train as train
+stamps, passes = [], []
 orig = cli._EmBar.__call__
 def call(self, it, ll):
     stamps.append((self.desc, it, time.perf_counter()))
     orig(self, it, ll)
 cli._EmBar.__call__ = call
+run_em = train.run_em
+def timed_run_em(one_pass, chain_states, where, n_frames, *args, **kw):  # every pass over the takes (the E-step:
+    run = len({p[0] for p in passes})                                       # in-process or on the cluster), timed
+    def timed(step, model, want_sq):
+        t = time.perf_counter()
+        out = one_pass(step, model, want_sq)
+        passes.append((run, n_frames, step, time.perf_counter() - t))
+        return out
+    return run_em(timed, chain_states, where, n_frames, *args, **kw)
+train.run_em = timed_run_em
 t0 = time.perf_counter()
 rc = cli.main(sys.argv[1:])
 t1 = time.perf_counter()
-print(json.dumps({"rc": rc, "seconds": t1 - t0, "stamps": stamps,
+print(json.dumps({"rc": rc, "seconds": t1 - t0, "stamps": stamps, "passes": passes,
                   "maxrss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
 """
 
@@ -147,8 +159,14 @@ def train_once(corpus: Path, workers: int | None, cold: bool, out: Path) -> dict
         ts = [t for d, _, t in info["stamps"] if d == desc]
         per_iter += [b - a for a, b in itertools.pairwise(ts)]
     per_iter.sort()
+    # the model's E-steps: the EM passes of the first training on the whole corpus (the search's fits train on a
+    # subset; the plain-HMM baseline comes after)
+    whole = max((n for _, n, _, _ in info["passes"]), default=None)
+    run = next((r for r, n, _, _ in info["passes"] if n == whole), None)
+    e_steps = sorted(t for r, _, step, t in info["passes"] if r == run and step == "em")
     return {"wall": wall, "train_seconds": info["seconds"], "peak_bytes": peak, "main_maxrss": info["maxrss_bytes"],
-            "em_iteration": per_iter[len(per_iter) // 2] if per_iter else None, "iterations": len(per_iter) + 1}
+            "em_iteration": per_iter[len(per_iter) // 2] if per_iter else None, "iterations": len(per_iter) + 1,
+            "e_step": e_steps[len(e_steps) // 2] if e_steps else None}
 
 
 def plot(results: list[dict], path: Path) -> None:
@@ -164,10 +182,10 @@ def plot(results: list[dict], path: Path) -> None:
             x = [r["frames"] for r in rows]
             a.plot(x, [1e6 * r["train_seconds"] / r["frames"] for r in rows], style + marker, label=f"{mode}, {phase} store")
             b.plot(x, [r["peak_bytes"] / 2**30 for r in rows], style + marker, label=f"{mode}, {phase} store")
-        rows = [r for r in results if r["mode"] == mode and r["phase"] == "warm" and r["em_iteration"]]
-        c.plot([r["frames"] for r in rows], [1e6 * r["em_iteration"] / r["frames"] for r in rows], style + "^", label=mode)
+        rows = [r for r in results if r["mode"] == mode and r["phase"] == "warm" and r["e_step"]]
+        c.plot([r["frames"] for r in rows], [1e6 * r["e_step"] / r["frames"] for r in rows], style + "^", label=mode)
     for ax, title in ((a, "train time per frame (µs)"), (b, "peak memory, process tree (GiB)"),
-                      (c, "one EM iteration per frame (µs)")):
+                      (c, "one E-step (pass over the takes) per frame (µs)")):
         ax.set_xscale("log")
         ax.set_xlabel("frames in the corpus")
         ax.set_title(title, fontsize=10)
@@ -190,7 +208,7 @@ def main() -> int:
           f"measured {syn['when']} at load {syn['load']:.1f}")
     results = []
     print(f"{'frames':>9} {'takes':>6}  {'mode':<12} {'store':<5} {'wall s':>7} {'train s':>8} {'µs/frame':>9} "
-          f"{'EM iter s':>9} {'peak MiB':>9}  load")
+          f"{'EM iter s':>9} {'E-step s':>9} {'peak MiB':>9}  load")
     for size in SIZES:
         corpus, n_takes, frames = subset(work, size)
         for mode, workers in (("in-process", None), ("--workers 2", 2)):
@@ -199,8 +217,9 @@ def main() -> int:
                 r.update(frames=frames, takes=n_takes, mode=mode, phase=phase, load=os.getloadavg()[0])
                 results.append(r)
                 em = f"{r['em_iteration']:9.3f}" if r["em_iteration"] else "        —"
+                es = f"{r['e_step']:9.3f}" if r["e_step"] else "        —"
                 print(f"{frames:>9} {n_takes:>6}  {mode:<12} {phase:<5} {r['wall']:7.1f} {r['train_seconds']:8.1f} "
-                      f"{1e6 * r['train_seconds'] / frames:9.1f} {em} {r['peak_bytes'] / 2**20:9.0f}  {r['load']:.1f}", flush=True)
+                      f"{1e6 * r['train_seconds'] / frames:9.1f} {em} {es} {r['peak_bytes'] / 2**20:9.0f}  {r['load']:.1f}", flush=True)
     (work / "scale.json").write_text(json.dumps({"synth": syn, "train": results}, indent=1))
     big = [r for r in results if r["frames"] >= SIZES[-1]]
 
@@ -208,18 +227,27 @@ def main() -> int:
         return next(r for r in big if r["mode"] == mode and r["phase"] == phase)
 
     for phase in ("cold", "warm"):
-        per = [1e6 * r["train_seconds"] / r["frames"] for r in results if r["mode"] == "in-process" and r["phase"] == phase]
-        print(f"in-process, {phase} store: time per frame varies {max(per) / min(per):.2f}× across sizes (target ≤ 1.3×)")
-    ratio = pick("in-process", "warm")["em_iteration"] / pick("--workers 2", "warm")["em_iteration"]
+        rows = [r for r in results if r["mode"] == "in-process" and r["phase"] == phase]
+        per = [1e6 * r["train_seconds"] / r["frames"] for r in rows]
+        # the cost of each further frame: the slope between consecutive sizes (what stays of the time per frame once
+        # the fixed cost — the search of basis and ridges on at most 40 takes, start-up — is taken out)
+        slopes = [1e6 * (b["train_seconds"] - a["train_seconds"]) / (b["frames"] - a["frames"]) for a, b in itertools.pairwise(rows)]
+        fixed = rows[0]["train_seconds"] - slopes[0] * rows[0]["frames"] / 1e6 if slopes else float("nan")
+        print(f"in-process, {phase} store: time per frame varies {max(per) / min(per):.2f}× across sizes (target ≤ 1.3×); "
+              f"each further frame costs {' → '.join(f'{x:.1f}' for x in slopes)} µs between sizes "
+              f"({max(slopes) / min(slopes) if slopes and min(slopes) > 0 else float('nan'):.2f}×), on a fixed {fixed:.1f} s")
+    ratio = pick("in-process", "warm")["e_step"] / pick("--workers 2", "warm")["e_step"]
+    ratio_iter = pick("in-process", "warm")["em_iteration"] / pick("--workers 2", "warm")["em_iteration"]
     print(f"10⁶ frames: cold {pick('in-process', 'cold')['wall']:.0f} s (≤ 90), warm {pick('in-process', 'warm')['wall']:.0f} s (≤ 45), "
           f"peak {max(r['peak_bytes'] for r in big if r['mode'] == 'in-process') / 2**30:.2f} GiB (≤ 2); "
-          f"--workers 2 EM iteration {ratio:.2f}× in-process (≥ 1.6)")
-    print("\n| frames | takes | mode | feature store | wall (s) | µs/frame | one EM iteration (s) | peak memory (MiB) |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"--workers 2 E-step {ratio:.2f}× in-process (≥ 1.6; the whole EM iteration, with the M-step on the client, {ratio_iter:.2f}×)")
+    print("\n| frames | takes | mode | feature store | wall (s) | µs/frame | one EM iteration (s) | its E-step (s) | peak memory (MiB) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in results:
         em = f"{r['em_iteration']:.2f}" if r["em_iteration"] else "—"
+        es = f"{r['e_step']:.2f}" if r["e_step"] else "—"
         print(f"| {r['frames']:,} | {r['takes']:,} | {r['mode']} | {r['phase']} | {r['wall']:.1f} | "
-              f"{1e6 * r['wall'] / r['frames']:.0f} | {em} | {r['peak_bytes'] / 2**20:.0f} |")
+              f"{1e6 * r['wall'] / r['frames']:.0f} | {em} | {es} | {r['peak_bytes'] / 2**20:.0f} |")
     out = ROOT / "docs" / "scale.png"
     plot(results, out)
     print(f"plot: {out}")
