@@ -7,7 +7,9 @@
    on the cluster; the iteration adds the M-step on the client), and peak memory (resident set of the whole process
    tree, sampled every 50 ms with psutil: the command and its Dask workers).
    Targets: time per frame flat within 1.3× across sizes; memory flat beyond the chunk size; at 10⁶ frames
-   ≤ 90 s cold, ≤ 45 s warm, ≤ 2 GB; `--workers 2` E-step ≥ 1.6× the in-process one.
+   ≤ 90 s cold, ≤ 45 s warm, ≤ 2 GB; `--workers 2` E-step ≥ 1.6× the in-process one. In-process runs the chunks
+   in a thread per core (`--threads`, default all); the largest size is also trained warm with `--threads 1`, the
+   in-process E-step as it was when the target was set, and the workers' ratio is given against both.
 3. A plot of the curve: docs/scale.png (README, "Large corpora").
 
 Corpora live in $MRHMM_BENCH_DIR (default: the system temp folder), never in the repository; the 10,000-take corpus
@@ -144,12 +146,12 @@ print(json.dumps({"rc": rc, "seconds": t1 - t0, "stamps": stamps, "passes": pass
 """
 
 
-def train_once(corpus: Path, workers: int | None, cold: bool, out: Path) -> dict:
+def train_once(corpus: Path, workers: int | None, cold: bool, out: Path, extra: tuple[str, ...] = ()) -> dict:
     import shutil
 
     if cold:
         shutil.rmtree(corpus / ".mrhmm", ignore_errors=True)
-    cmd = [sys.executable, "-c", HELPER, "train", str(corpus), "-o", str(out), "--quiet", "--force"]
+    cmd = [sys.executable, "-c", HELPER, "train", str(corpus), "-o", str(out), "--quiet", "--force", *extra]
     if workers:
         cmd += ["--workers", str(workers)]
     wall, peak, stdout = run_measured(cmd)
@@ -159,10 +161,11 @@ def train_once(corpus: Path, workers: int | None, cold: bool, out: Path) -> dict
         ts = [t for d, _, t in info["stamps"] if d == desc]
         per_iter += [b - a for a, b in itertools.pairwise(ts)]
     per_iter.sort()
-    # the model's E-steps: the EM passes of the first training on the whole corpus (the search's fits train on a
-    # subset; the plain-HMM baseline comes after)
+    # the model's E-steps: the EM passes of the model's final fit — the last training on the whole corpus but one
+    # (the plain-HMM baseline comes last; the search's fits come before, on the whole corpus only when it is small)
     whole = max((n for _, n, _, _ in info["passes"]), default=None)
-    run = next((r for r, n, _, _ in info["passes"] if n == whole), None)
+    runs = sorted({r for r, n, _, _ in info["passes"] if n == whole})
+    run = runs[-2] if len(runs) >= 2 else (runs[-1] if runs else None)
     e_steps = sorted(t for r, _, step, t in info["passes"] if r == run and step == "em")
     return {"wall": wall, "train_seconds": info["seconds"], "peak_bytes": peak, "main_maxrss": info["maxrss_bytes"],
             "em_iteration": per_iter[len(per_iter) // 2] if per_iter else None, "iterations": len(per_iter) + 1,
@@ -220,7 +223,15 @@ def main() -> int:
                 es = f"{r['e_step']:9.3f}" if r["e_step"] else "        —"
                 print(f"{frames:>9} {n_takes:>6}  {mode:<12} {phase:<5} {r['wall']:7.1f} {r['train_seconds']:8.1f} "
                       f"{1e6 * r['train_seconds'] / frames:9.1f} {em} {es} {r['peak_bytes'] / 2**20:9.0f}  {r['load']:.1f}", flush=True)
-    (work / "scale.json").write_text(json.dumps({"synth": syn, "train": results}, indent=1))
+    # the in-process E-step on one thread (--threads 1), as it ran before the chunks were threaded: what a cluster's
+    # workers are measured against as well as the threaded default
+    corpus, n_takes, frames = subset(work, SIZES[-1])
+    one = train_once(corpus, None, False, work / "model.npz", ("--threads", "1"))
+    one.update(frames=frames, takes=n_takes, mode="in-process, --threads 1", phase="warm", load=os.getloadavg()[0])
+    print(f"{frames:>9} {n_takes:>6}  {'--threads 1':<12} {'warm':<5} {one['wall']:7.1f} {one['train_seconds']:8.1f} "
+          f"{1e6 * one['train_seconds'] / frames:9.1f} {one['em_iteration']:9.3f} {one['e_step']:9.3f} {one['peak_bytes'] / 2**20:9.0f}  "
+          f"{one['load']:.1f}", flush=True)
+    (work / "scale.json").write_text(json.dumps({"synth": syn, "train": results + [one]}, indent=1))
     big = [r for r in results if r["frames"] >= SIZES[-1]]
 
     def pick(mode, phase):
@@ -237,13 +248,15 @@ def main() -> int:
               f"each further frame costs {' → '.join(f'{x:.1f}' for x in slopes)} µs between sizes "
               f"({max(slopes) / min(slopes) if slopes and min(slopes) > 0 else float('nan'):.2f}×), on a fixed {fixed:.1f} s")
     ratio = pick("in-process", "warm")["e_step"] / pick("--workers 2", "warm")["e_step"]
-    ratio_iter = pick("in-process", "warm")["em_iteration"] / pick("--workers 2", "warm")["em_iteration"]
+    ratio_one = one["e_step"] / pick("--workers 2", "warm")["e_step"]
+    threaded = one["e_step"] / pick("in-process", "warm")["e_step"]
     print(f"10⁶ frames: cold {pick('in-process', 'cold')['wall']:.0f} s (≤ 90), warm {pick('in-process', 'warm')['wall']:.0f} s (≤ 45), "
           f"peak {max(r['peak_bytes'] for r in big if r['mode'] == 'in-process') / 2**30:.2f} GiB (≤ 2); "
-          f"--workers 2 E-step {ratio:.2f}× in-process (≥ 1.6; the whole EM iteration, with the M-step on the client, {ratio_iter:.2f}×)")
+          f"--workers 2 E-step {ratio_one:.2f}× the in-process one on one thread (≥ 1.6), {ratio:.2f}× the threaded default's "
+          f"(which is {threaded:.2f}× one thread's)")
     print("\n| frames | takes | mode | feature store | wall (s) | µs/frame | one EM iteration (s) | its E-step (s) | peak memory (MiB) |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for r in results:
+    for r in results + [one]:
         em = f"{r['em_iteration']:.2f}" if r["em_iteration"] else "—"
         es = f"{r['e_step']:.2f}" if r["e_step"] else "—"
         print(f"| {r['frames']:,} | {r['takes']:,} | {r['mode']} | {r['phase']} | {r['wall']:.1f} | "

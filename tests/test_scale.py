@@ -57,11 +57,43 @@ def test_streaming_equals_whole_corpus_em(corpus_dir, cfg):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         whole = train(corpus, cfg, chunk_frames=WHOLE)
-        one_take_chunks = train(corpus, cfg, chunk_frames=1)
-        few = train(corpus, cfg, chunk_frames=300)
+        one_take_chunks = train(corpus, cfg, chunk_frames=1, threads=1)
+        few = train(corpus, cfg, chunk_frames=300, threads=3)  # chunks in three threads (``stream.chunk_passes``)
     assert len(whole.log_likelihood) == len(one_take_chunks.log_likelihood)
     assert_same_model(one_take_chunks, whole)
     assert_same_model(few, whole)
+
+
+def test_threads_are_checked_and_an_error_in_a_thread_reaches_the_caller(corpus_dir, monkeypatch):
+    """``threads`` must be a whole number ≥ 1 (the CLI's --threads too); a chunk's E-step that raises in a thread
+    raises in the caller, and the chunks not started are cancelled (no thread keeps running after train returns)."""
+    import threading
+
+    from mrhmm import ModelError
+    from mrhmm.cli import main
+    from mrhmm.model import stream
+
+    corpus = Corpus.load(corpus_dir)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ModelError, match="`threads` must be"):
+            train(corpus, PAPER, threads=bad)
+    assert main(["train", str(corpus_dir), "-o", "/nonexistent/m.npz", "--threads", "0"]) == 2
+    calls = []
+
+    def broken(chunk, step, model, want_sq):
+        calls.append(chunk.start)
+        if len(calls) == 2:
+            raise RuntimeError("E-step failed")
+        time.sleep(0.05)
+        return real(chunk, step, model, want_sq)
+
+    real = stream.chunk_statistics
+    monkeypatch.setattr(stream, "chunk_statistics", broken)
+    with pytest.raises(RuntimeError, match="E-step failed"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        train(corpus, replace(PAPER, iterations=1), chunk_frames=1, threads=2)
+    assert len(calls) < len(corpus.takes)  # the rest were cancelled
+    assert not [t for t in threading.enumerate() if t.name.startswith("mrhmm-e-step")]
 
 
 def test_rotvec_reference_is_scipys_mean(corpus_dir):

@@ -139,7 +139,10 @@ def _train(args: argparse.Namespace) -> int:
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
         kmeans=args.kmeans, basis=args.basis, ridge_nonlinear=args.ridge_nonlinear, rbf_width=args.rbf_width,
     )
-    opts = {"feature_store": args.feature_store, "joints": _joint_names(corpus, args.joints), "chunk_frames": args.chunk_frames}
+    if args.threads is not None and args.threads < 1:
+        raise MrhmmError(f"--threads must be at least 1, got {args.threads}")
+    opts = {"feature_store": args.feature_store, "joints": _joint_names(corpus, args.joints), "chunk_frames": args.chunk_frames,
+            "threads": args.threads}
     show = not args.quiet
     with _client(args) as client, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -490,6 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where each take's features are cached (default CORPUS/.mrhmm/features)")
     p.add_argument("--chunk-frames", type=int, default=CHUNK_FRAMES, metavar="N",
                    help=f"frames per chunk of takes in the streamed E-step (default {CHUNK_FRAMES}; memory grows with it)")
+    p.add_argument("--threads", type=int, metavar="N",
+                   help="threads for the in-process E-step, one chunk each (default: every core this process may use)")
     _cluster_arguments(p)
     _force_option(p)
     p.set_defaults(func=_train)

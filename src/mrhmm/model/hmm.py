@@ -188,7 +188,7 @@ def segment_posteriors(o, mean, ivar, logconst, states, log_stay, log_leave, fre
     return chain_forward_backward(logb, *chain_transitions(states, log_stay, log_leave, free_end))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the GIL released: training runs chunks in threads (model.stream.chunk_passes)
 def e_step(batch, params, want_sq):
     """E-step over all segments of a ChainBatch with StateParams: per (take, state) occupancies and sums.
 
@@ -228,7 +228,7 @@ def e_step(batch, params, want_sq):
     return G, S1, S2, occ, ll
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the GIL released: training runs chunks in threads (model.stream.chunk_passes)
 def e_step_sums(batch, H, xi, ivar, logconst, log_stay, log_leave, want_sq):
     """``e_step`` summed over the batch's takes as the M-step needs them, without per-take arrays:
 
@@ -298,7 +298,7 @@ def gaussian_constants(var: np.ndarray) -> np.ndarray:
     return -0.5 * (var.shape[1] * np.log(2 * np.pi) + np.log(var).sum(axis=1))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # the GIL released: training runs chunks in threads (model.stream.chunk_passes)
 def viterbi_segments(batch, params):
     """Viterbi alignment of every segment of a ChainBatch with StateParams (each chain must end by leaving its last
     state): the chain position of every frame (N,) and every segment's best log score (−inf where no path fits)."""

@@ -646,11 +646,12 @@ def fit_model(prep: Prepared, cfg: TrainConfig, counts: tuple[int, ...], basis: 
 def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basis: Basis, ridge: float,
                  ridge_nonlinear: float | None, progress: Callable[[int, float], None] | None = None, *, client=None,
                  store: FeatureStore | None = None, joints: tuple[str, ...] | None = None, chunk_frames: int = CHUNK_FRAMES,
-                 feature_progress: Callable[[int, int], None] | None = None) -> Model:
+                 feature_progress: Callable[[int, int], None] | None = None, threads: int = 1) -> Model:
     """``fit_model`` with the takes streamed in chunks of about ``chunk_frames`` frames (model.stream): the
     features through the feature store ``store`` (or in memory when it is None and the corpus holds its motions),
-    each EM pass the tree sum of the chunks' Stats, on the Dask ``client``'s workers if given. Memory is
-    O(chunk + model); the model equals the in-memory one to rounding."""
+    each EM pass the tree sum of the chunks' Stats, on the Dask ``client``'s workers if given, else in ``threads``
+    threads (``stream.chunk_passes``). Memory is O(threads × chunk + model); the model equals the in-memory one to
+    rounding, whatever the threads."""
     from . import stream
 
     regression = cfg.regression and corpus.factors.shape[1] > 0
@@ -677,7 +678,7 @@ def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basi
     floor = cfg.var_floor * whole.m2 / max(whole.n, 1) + 1e-8
     if client is None:
         def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
-            return tree_sum(stream.chunk_statistics(c, step, model, want_sq) for c in chunks)
+            return tree_sum(stream.chunk_passes(chunks, step, model, want_sq, threads))
     else:
         from .distributed import ChunkPass
 
@@ -729,7 +730,7 @@ def _check(corpus: Corpus, cfg: TrainConfig) -> None:
 def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callable[[int, float], None] | None = None,
           report: Callable[[str], None] | None = None, *, client=None, feature_store: FeatureStore | str | Path | None = None,
           joints: tuple[str, ...] | None = None, chunk_frames: int = CHUNK_FRAMES,
-          feature_progress: Callable[[int, int], None] | None = None) -> Model:
+          feature_progress: Callable[[int, int], None] | None = None, threads: int | None = None) -> Model:
     """Train a multiple-regression HMM on a labelled corpus (module docstring: the EM equations).
 
     What the config leaves open (n_states None, basis 'auto' with its ridges and width) is chosen by
@@ -761,6 +762,9 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         depend on the chunking beyond rounding.
     feature_progress : callable, optional
         ``feature_progress(done, total)`` as the takes' features are ready.
+    threads : int, optional
+        Threads for the in-process E-step of the final fit (chunks at once; ignored with ``client``); default: the
+        cores this process may use. The model does not depend on it beyond rounding.
 
     Returns
     -------
@@ -768,11 +772,14 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         H (S, 3D, k), variances (S, 3D), transitions and duration models; S = Σ states per primitive, k = ξ's length.
     """
     from .select import candidates, nonlinear_ridge
+    from .stream import default_threads
 
     cfg = config
     _check(corpus, cfg)
     if isinstance(chunk_frames, bool) or not isinstance(chunk_frames, (int, np.integer)) or chunk_frames < 1:
         raise ModelError(f"`chunk_frames` must be a whole number of at least 1, got {chunk_frames}")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1):
+        raise ModelError(f"`threads` must be a whole number of at least 1, got {threads}")
     warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
     regression = cfg.regression and corpus.factors.shape[1] > 0
     cands = candidates(corpus, cfg, regression)
@@ -813,7 +820,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     basis = Basis.fit(best.basis, z, best.width_factor or 1.0, scales) if regression else Basis("none")
     nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear, best.ml_scale)
     model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, nonlinear, progress, client=client,
-                         store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress)
+                         store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress,
+                         threads=default_threads() if threads is None else int(threads))
     if selection:
         model = replace(model, selection=selection)
     return model
