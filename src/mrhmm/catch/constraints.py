@@ -93,6 +93,8 @@ def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[t
     The dynamic programme is O(n²) in time and memory; a stretch of more than MAX_STANCE_FRAMES frames is split on
     every k-th frame (k the smallest that brings it within), its split points then k frames apart at most."""
     n = len(xz)
+    if not n or np.abs(xz - xz.mean(axis=0)).max() <= tolerance:  # one piece does (the rule's j = 1), no programme needed
+        return [(0, n)]
     if n > MAX_STANCE_FRAMES:
         k = -(-n // MAX_STANCE_FRAMES)
         coarse = stances(xz[::k], tolerance, most)

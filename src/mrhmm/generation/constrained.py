@@ -37,6 +37,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba import njit
 from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
+from scipy.linalg.blas import dsyrk
 from scipy.spatial.transform import Rotation
 
 from .._blas import one_blas_thread
@@ -432,8 +433,10 @@ class _Problem:
         self.bounds_t, self.bounds_d, self.bounds_v = np.zeros(0, int), np.zeros(0, int), np.zeros(0)
 
     def _value_rows(self, x: np.ndarray) -> np.ndarray:
-        t, d = np.r_[self.soft_t, self.bounds_t], np.r_[self.soft_d, self.bounds_d]
-        return BOUND_WEIGHT * (x[t, d] - np.r_[self.soft_v, self.bounds_v])
+        if not (len(self.soft_t) or len(self.bounds_t)):
+            return np.zeros(0)
+        t, d = np.concatenate((self.soft_t, self.bounds_t)), np.concatenate((self.soft_d, self.bounds_d))
+        return BOUND_WEIGHT * (x[t, d] - np.concatenate((self.soft_v, self.bounds_v)))
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         """(m,) the rows: the constraints' (n), the bounds' penalties, the bounds' pins (the order in which a solve
@@ -450,7 +453,8 @@ class _Problem:
             J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w) * self.movable
         else:
             g, J = np.zeros(0), np.zeros((0, D))
-        return (np.concatenate([g, self._value_rows(x)]), np.concatenate([J, _value_jacobian(np.r_[self.soft_d, self.bounds_d], D)]),
+        values = _value_jacobian(np.concatenate((self.soft_d, self.bounds_d)), D)
+        return (np.concatenate([g, self._value_rows(x)]), np.concatenate([J, values]),
                 np.concatenate([self.row_frame, self.soft_t, self.bounds_t]))
 
     def scales(self) -> np.ndarray:
@@ -483,7 +487,7 @@ class _Linearised:
     x = x_u + P⁻¹ Jᵀ λ with (J P⁻¹ Jᵀ + S) λ = J x_k − g − J x_u)."""
 
     def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, cache: dict, base: np.ndarray | None = None,
-                 soft: np.ndarray | None = None) -> None:
+                 soft: np.ndarray | None = None, factor: bool = True) -> None:
         self.F, self.base, self.J_all, self.cache = F, F.x if base is None else base, J, cache
         self.soft = np.zeros(len(J)) if soft is None else soft
         m = len(J)
@@ -497,7 +501,7 @@ class _Linearised:
         self.S = np.empty((m, m))  # J P⁻¹ Jᵀ
         _schur(self.J, self.col, uniq.astype(np.int64), self.G, self.S)
         self.n_frames = len(uniq)
-        self.cho = _cholesky(self.S, self.soft)
+        self.cho = _cholesky(self.S, self.soft) if factor else None  # not ``factor``: S and the columns only (``_Eliminated``)
 
     def with_soft(self, soft: np.ndarray) -> _Linearised:
         """This linearisation with other penalties S = diag(soft) (m,) on its rows (only the factor redone)."""
@@ -790,7 +794,7 @@ class _Eliminated:
         other = np.ones(J.shape[1], dtype=bool)
         other[dims] = False
         CO = np.where(other, C, 0.0)
-        lag = _Linearised(F, CO, fc, cache, base) if np.any(CO != 0) else None
+        lag = _Linearised(F, CO, fc, cache, base, factor=False) if np.any(CO != 0) else None
         S = np.zeros((len(C), len(C))) if lag is None else lag.S
         start = off[fc]
         order = np.argsort(start, kind="stable")  # W's columns by the frame they start at (``_forward_banded``)
@@ -800,7 +804,9 @@ class _Eliminated:
         _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
         with one_blas_thread():
             SE = np.empty_like(S)
-            SE[np.ix_(order, order)] = W.T @ W
+            # Wᵀ W's upper triangle (W.T is Fortran-ordered: no copy), half a product's work
+            WtW = dsyrk(1.0, W.T) if W.size else np.zeros((W.shape[1], W.shape[1]))
+            SE[np.ix_(order, order)] = np.triu(WtW) + np.triu(WtW, 1).T
         self._K = _ridged(S + SE)  # C M Cᵀ, ridged (``with_soft`` adds another S)
         self.lagrange = (C, CE, fc, lag, self._factor())
 
