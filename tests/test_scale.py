@@ -264,7 +264,10 @@ def run_cli(args, **kw):
     return subprocess.run([sys.executable, "-m", "mrhmm.cli", *args], capture_output=True, text=True, check=False, **kw)
 
 
-def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path):
+@pytest.mark.parametrize("where", [("--workers", "2"), ("--threads", "2", "--chunk-frames", "200")], ids=["workers", "threads"])
+def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
+    """Ctrl-C during EM on a local cluster, or in-process with the chunks in two threads: exit 130, "interrupted",
+    the old model file as it was and no temporary file."""
     folder = copy_corpus(corpus_dir, tmp_path / "c")
     model = tmp_path / "model.npz"
     assert run_cli(["train", str(folder), "-o", str(model), "--iterations", "1", "--no-baseline"]).returncode == 0
@@ -272,7 +275,7 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     shutil.rmtree(folder / ".mrhmm")  # the interrupted run starts cold: its chunk entries say when EM begins
     # the paper's configuration: no leave-one-take-out search in-process first (with 100,000 iterations a search
     # never ends, and the interrupt would not reach the cluster's EM)
-    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), "--workers", "2",
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), *where,
                              "--basis", "linear", "--states", "3", "--ridge", "1e-3", "--iterations", "100000", "--tol=-1e30"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     store = folder / ".mrhmm" / "features"
@@ -283,7 +286,12 @@ def test_interrupted_train_with_workers_keeps_the_old_model(corpus_dir, tmp_path
     time.sleep(1.0)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:  # seen once in a fresh clone's full run (2026-12-23), not reproduced since:
+        proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack, so that the hang shows where it is
+        _, err = proc.communicate(timeout=60)
+        pytest.fail(f"train did not stop within 120 s of Ctrl-C; its stderr ends: {err[-6000:]}")
     assert proc.returncode == 130, err
     assert "interrupted" in err
     assert model.read_bytes() == old

@@ -13,7 +13,7 @@ import os
 import tempfile
 from pathlib import Path
 
-_KERNEL_DIRS = ("generation", "model")
+_KERNEL_DIRS = ("generation", "model", "motion")
 
 
 def _writable(folder: Path) -> bool:
