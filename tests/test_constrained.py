@@ -353,6 +353,11 @@ def test_stances_are_the_least_squares_split_of_the_fewest_pieces():
     long = np.r_[np.zeros((1500, 2)), np.tile([15.0, 0.0], (1501, 1))]  # past MAX_STANCE_FRAMES: on a coarser grid
     (a, b), (c, d) = stances(long, 1.0)
     assert a == 0 and b == c and d == len(long) and abs(b - 1500) <= -(-len(long) // MAX_STANCE_FRAMES)
+    # a long stretch is judged on its coarse grid only (the whole stretch within the tolerance does not shortcut that):
+    # the whole, ±1 around 0, is within 1.05 of its mean; its every other frame is −1 but the first (+1), 1.99 from theirs
+    wobble = np.zeros((402, 2))
+    wobble[1::2, 0], wobble[0::2, 0], wobble[0, 0] = 1.0, -1.0, 1.0
+    assert stances(wobble, 1.05) == [(0, 2), (2, 402)]
 
 
 def test_a_sliding_foot_steps(builtin_model):

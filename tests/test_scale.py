@@ -96,6 +96,48 @@ def test_threads_are_checked_and_an_error_in_a_thread_reaches_the_caller(corpus_
     assert not [t for t in threading.enumerate() if t.name.startswith("mrhmm-e-step")]
 
 
+def test_an_error_while_summing_stops_the_threads_at_once(corpus_dir, monkeypatch):
+    """An exception in the caller between chunks (in the sums: where a Ctrl-C usually lands) closes the pass even
+    while the traceback is alive (pytest's ``excinfo`` holds it, as IPython's ``sys.last_traceback`` would): no
+    E-step thread keeps running and BLAS has its threads back."""
+    import threading
+
+    from threadpoolctl import threadpool_info
+
+    from mrhmm.model import train as train_module
+
+    corpus = Corpus.load(corpus_dir)
+    blas_before = [d["num_threads"] for d in threadpool_info()]
+    real = train_module.add_stats
+    calls = []
+
+    def failing(a, b):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(a, b)
+
+    monkeypatch.setattr(train_module, "add_stats", failing)
+    with pytest.raises(KeyboardInterrupt) as excinfo, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        train(corpus, replace(PAPER, iterations=1), chunk_frames=1, threads=2)
+    assert excinfo.value is not None
+    assert not [t for t in threading.enumerate() if t.name.startswith("mrhmm-e-step")]
+    assert [d["num_threads"] for d in threadpool_info()] == blas_before
+
+
+def test_the_threads_see_the_callers_numpy_error_state(monkeypatch):
+    """numpy's error state is per context: the E-step's threads run in a copy of the caller's (the CLI ignores
+    floating-point warnings for the whole command; a thread of its own would warn)."""
+    from mrhmm.model import stream
+
+    seen = []
+    monkeypatch.setattr(stream, "chunk_statistics", lambda c, *a: seen.append(np.geterr()["divide"]) or c)
+    with np.errstate(divide="ignore"):
+        out = list(stream.chunk_passes([1, 2, 3, 4], "em", None, False, threads=2))
+    assert out == [1, 2, 3, 4] and seen == ["ignore"] * 4
+
+
 def test_rotvec_reference_is_scipys_mean(corpus_dir):
     corpus = Corpus.load(corpus_dir)
     motions = [prepare_motion(t.motion, None) for t in corpus.takes]

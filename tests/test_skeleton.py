@@ -106,3 +106,17 @@ Frame Time: 0.04
     m = parse_bvh(text)
     for a, b in zip(forward_kinematics(m.skeleton, m.values), forward_kinematics_numpy(m.skeleton, m.values)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-11)
+
+
+def test_fk_refuses_values_narrower_than_the_channels():
+    """The kernel reads every channel's column unchecked: a header-only motion (values (F, 0)) or too few columns is
+    refused with a message, never read out of bounds."""
+    import pytest
+
+    from mrhmm import BvhError
+
+    m = parse_bvh(random_bvh_text(np.random.default_rng(0), n_joints=4, n_frames=3))
+    with pytest.raises(BvhError, match="header-only"):
+        forward_kinematics(m.skeleton, np.zeros((3, 0)))
+    with pytest.raises(BvhError, match=f"needs {m.skeleton.n_channels} channel values"):
+        forward_kinematics(m.skeleton, m.values[:, :-1])

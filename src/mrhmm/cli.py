@@ -494,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-frames", type=int, default=CHUNK_FRAMES, metavar="N",
                    help=f"frames per chunk of takes in the streamed E-step (default {CHUNK_FRAMES}; memory grows with it)")
     p.add_argument("--threads", type=int, metavar="N",
-                   help="threads for the in-process E-step, one chunk each (default: every core this process may use)")
+                   help="threads for the in-process E-step, one chunk each (default: the cores this process may use, at most 4)")
     _cluster_arguments(p)
     _force_option(p)
     p.set_defaults(func=_train)

@@ -93,13 +93,13 @@ def stances(xz: np.ndarray, tolerance: float, most: int = MAX_STANCES) -> list[t
     The dynamic programme is O(n²) in time and memory; a stretch of more than MAX_STANCE_FRAMES frames is split on
     every k-th frame (k the smallest that brings it within), its split points then k frames apart at most."""
     n = len(xz)
-    if not n or np.abs(xz - xz.mean(axis=0)).max() <= tolerance:  # one piece does (the rule's j = 1), no programme needed
-        return [(0, n)]
     if n > MAX_STANCE_FRAMES:
         k = -(-n // MAX_STANCE_FRAMES)
         coarse = stances(xz[::k], tolerance, most)
         edges = [0, *(min(k * q, n) for _, q in coarse[:-1]), n]
         return list(pairwise(edges))
+    if not n or np.abs(xz - xz.mean(axis=0)).max() <= tolerance:  # one piece does (the rule's j = 1), no programme needed
+        return [(0, n)]
     c1 = np.concatenate([np.zeros((1, 2)), np.cumsum(xz, axis=0)])
     c2 = np.concatenate([[0.0], np.cumsum(np.sum(xz**2, axis=1))])
     a, b = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")  # cost[a, b]: the piece [a, b)

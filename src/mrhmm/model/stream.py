@@ -293,12 +293,19 @@ def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
     return (*out, [str(w.message) for w in caught])
 
 
+#: The default threads at most: each holds a chunk (``CHUNK_FRAMES`` frames' observations and per-take sums: a second
+#: thread took the 10⁶-frame training from 0.54 to 0.75 GiB), so memory is O(threads × chunk); and past a few threads
+#: the serial Python between the kernels caps the gain (two gave 1.46×).
+MAX_DEFAULT_THREADS = 4
+
+
 def default_threads() -> int:
-    """The cores this process may run on (its CPU affinity, else the machine's count)."""
+    """The cores this process may run on (its CPU affinity, else the machine's count), at most MAX_DEFAULT_THREADS."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_DEFAULT_THREADS))
 
 
 def chunk_passes(chunks: list[TakeChunk], step: str, model: tuple | None, want_sq: bool, threads: int = 1) -> Iterator[Stats]:
@@ -306,11 +313,14 @@ def chunk_passes(chunks: list[TakeChunk], step: str, model: tuple | None, want_s
     GIL and BLAS runs one thread each, so two threads on two cores do the E-step ~1.6–1.8× as fast as one (the
     Python glue between kernels is what stays serial). In chunk order, so ``train.tree_sum`` adds the same numbers in
     the same tree whatever the thread count; at most ``threads`` chunks are held at once. An exception (a Ctrl-C in
-    the caller's thread) cancels the chunks not started and waits for the running ones (one chunk's E-step each)."""
+    the caller's thread) cancels the chunks not started and waits for the running ones (one chunk's E-step each);
+    a consumer that stops early must close the generator (``contextlib.closing``: ``train.fit_streamed`` does), so
+    that its threads stop and BLAS gets its threads back at once, not when the generator is collected."""
     if threads <= 1 or len(chunks) <= 1:
         for c in chunks:
             yield chunk_statistics(c, step, model, want_sq)
         return
+    import contextvars
     from collections import deque
     from concurrent.futures import ThreadPoolExecutor
 
@@ -321,7 +331,8 @@ def chunk_passes(chunks: list[TakeChunk], step: str, model: tuple | None, want_s
         with one_blas_thread():  # threads × BLAS threads would oversubscribe the cores
             todo, running = iter(chunks), deque()
             for c in todo:  # keep ``threads`` chunks in flight, hand results back in order
-                running.append(pool.submit(chunk_statistics, c, step, model, want_sq))
+                # in a copy of the caller's context: numpy's error state (the CLI's errstate) holds in the threads too
+                running.append(pool.submit(contextvars.copy_context().run, chunk_statistics, c, step, model, want_sq))
                 if len(running) >= threads:
                     yield running.popleft().result()
             while running:

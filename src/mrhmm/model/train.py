@@ -10,6 +10,7 @@ Durations: per state a Gaussian over the expected frames of each visit, mean reg
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import math
 import warnings
@@ -678,7 +679,8 @@ def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basi
     floor = cfg.var_floor * whole.m2 / max(whole.n, 1) + 1e-8
     if client is None:
         def one_pass(step: str, model: tuple | None, want_sq: bool) -> Stats:
-            return tree_sum(stream.chunk_passes(chunks, step, model, want_sq, threads))
+            with contextlib.closing(stream.chunk_passes(chunks, step, model, want_sq, threads)) as parts:
+                return tree_sum(parts)  # an error in the sums (a Ctrl-C) closes the pass: its threads stop now
     else:
         from .distributed import ChunkPass
 
@@ -764,7 +766,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         ``feature_progress(done, total)`` as the takes' features are ready.
     threads : int, optional
         Threads for the in-process E-step of the final fit (chunks at once; ignored with ``client``); default: the
-        cores this process may use. The model does not depend on it beyond rounding.
+        cores this process may use, at most ``stream.MAX_DEFAULT_THREADS``. Memory grows by a chunk a thread. The model
+        does not depend on it beyond rounding.
 
     Returns
     -------

@@ -145,6 +145,10 @@ def forward_kinematics(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, 
     — what a constrained catch reads its feet and hands from, and every viewer request its skeleton — the kernel ~20 µs.
     """
     values = np.ascontiguousarray(np.atleast_2d(values), dtype=float)
+    if values.ndim != 2 or values.shape[1] < skel.n_channels:  # the kernel reads every channel's column unchecked
+        raise BvhError(f"forward kinematics needs {skel.n_channels} channel values a frame (the skeleton's channels), "
+                       f"got an array of shape {values.shape}" + (" (a header-only motion: read its frames first)"
+                                                                  if values.ndim == 2 and values.shape[1] == 0 else ""))
     n = values.shape[0]
     world_p = np.empty((n, skel.n_joints, 3))
     world_r = np.empty((n, skel.n_joints, 3, 3))
