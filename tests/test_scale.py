@@ -319,7 +319,10 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     # never ends, and the interrupt would not reach the cluster's EM)
     proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), *where,
                              "--basis", "linear", "--states", "3", "--ridge", "1e-3", "--iterations", "100000", "--tol=-1e30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            # a Ctrl-C as at a terminal even when this suite runs in the background: a shell starts
+                            # background jobs with SIGINT ignored, which the child would inherit (and Python keep)
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     store = folder / ".mrhmm" / "features"
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and not list(store.glob("*/chunks/*.summary.npy")) and proc.poll() is None:
@@ -330,8 +333,8 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=120)
-    except subprocess.TimeoutExpired:  # seen once in a fresh clone's full run (2026-12-23), not reproduced since:
-        proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack, so that the hang shows where it is
+    except subprocess.TimeoutExpired:  # seen when the suite ran in a background shell, before preexec_fn above:
+        proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack, so that a hang shows where it is
         _, err = proc.communicate(timeout=60)
         pytest.fail(f"train did not stop within 120 s of Ctrl-C; its stderr ends: {err[-6000:]}")
     assert proc.returncode == 130, err
