@@ -153,7 +153,10 @@ def forward_kinematics(skel: Skeleton, values: np.ndarray) -> tuple[np.ndarray, 
     world_p = np.empty((n, skel.n_joints, 3))
     world_r = np.empty((n, skel.n_joints, 3, 3))
     ends = np.empty((n, len(skel.end_parents), 3))
-    _fk_kernel(values, *_kernel_layout(skel), world_p, world_r, ends)
+    axes, cols, n_rot, pos = _kernel_channels(skel)
+    _fk_kernel(values, np.asarray(skel.parents, dtype=np.int64), np.ascontiguousarray(skel.offsets, dtype=float), axes, cols,
+               n_rot, pos, np.asarray(skel.end_parents, dtype=np.int64),
+               np.ascontiguousarray(np.reshape(skel.end_offsets, (-1, 3)), dtype=float), world_p, world_r, ends)
     return world_p, ends, world_r
 
 
@@ -178,36 +181,29 @@ def forward_kinematics_numpy(skel: Skeleton, values: np.ndarray) -> tuple[np.nda
     return world_p, ends, world_r
 
 
-_KERNEL_LAYOUTS: dict = {}
+_KERNEL_CHANNELS: dict = {}
 
 
-def _kernel_layout(skel: Skeleton) -> tuple:
-    """``_fk_kernel``'s description of a skeleton: parents (J,), offsets (J, 3), per joint its rotation channels'
-    axes and columns (J, R) (R the most any joint has; n_rot (J,) how many), its position channels' columns (J, 3)
-    (−1: none, the offset's component kept), the End Sites' parents (E,) and offsets (E, 3); cached per skeleton."""
-    key = id(skel)
-    hit = _KERNEL_LAYOUTS.get(key)
-    if hit is not None and hit[0] is skel:
-        return hit[1]
-    starts = skel.channel_starts
-    R = max([sum(c in ROTATIONS for c in ch) for ch in skel.channels] + [1])
-    axes = np.zeros((skel.n_joints, R), dtype=np.int64)
-    cols = np.zeros((skel.n_joints, R), dtype=np.int64)
-    n_rot = np.zeros(skel.n_joints, dtype=np.int64)
-    pos = np.full((skel.n_joints, 3), -1, dtype=np.int64)
-    for j, chans in enumerate(skel.channels):
-        for k, c in enumerate(chans):
-            if c in ROTATIONS:
-                axes[j, n_rot[j]], cols[j, n_rot[j]] = AXIS[c[0]], starts[j] + k
-                n_rot[j] += 1
-            elif c in POSITIONS:
-                pos[j, AXIS[c[0]]] = starts[j] + k
-    layout = (np.array(skel.parents, dtype=np.int64), np.ascontiguousarray(skel.offsets, dtype=float), axes, cols, n_rot, pos,
-              np.array(skel.end_parents, dtype=np.int64), np.ascontiguousarray(np.reshape(skel.end_offsets, (-1, 3)), dtype=float))
-    if len(_KERNEL_LAYOUTS) > 64:
-        _KERNEL_LAYOUTS.clear()
-    _KERNEL_LAYOUTS[key] = (skel, layout)
-    return layout
+def _kernel_channels(skel: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``_channel_layout`` as ``_fk_kernel`` reads it: per joint its rotation axes and columns (J, R) in channel order
+    (R the most any joint has), how many (J,), and its position channels' columns (J, 3) (−1: none, the offset's
+    component kept); cached by the channels' layout, as ``_channel_layout`` is."""
+    key = skel.channels
+    if key not in _KERNEL_CHANNELS:
+        rotations, positions = _channel_layout(skel)
+        R = max([len(order) for order in rotations] + [1])
+        axes = np.zeros((skel.n_joints, R), dtype=np.int64)
+        cols = np.zeros((skel.n_joints, R), dtype=np.int64)
+        n_rot = np.zeros(skel.n_joints, dtype=np.int64)
+        for order, (joints, columns) in rotations.items():
+            axes[joints, : len(order)] = [AXIS[a] for a in order]
+            cols[joints, : len(order)] = columns
+            n_rot[joints] = len(order)
+        pos = np.full((skel.n_joints, 3), -1, dtype=np.int64)
+        for j, axis, col in positions:
+            pos[j, axis] = col
+        _KERNEL_CHANNELS[key] = (axes, cols, n_rot, pos)
+    return _KERNEL_CHANNELS[key]
 
 
 @njit(cache=True)
