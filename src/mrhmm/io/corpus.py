@@ -242,15 +242,14 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, re
     if allow_outside or not rel:
         return path
     resolved = {} if resolved is None else resolved
-    if "base" not in resolved:
-        resolved["base"] = root.resolve()
-    base, folder = resolved["base"], path.parent
-    if path.name in ("", ".", "..") or path.is_symlink():
-        real = path.resolve()
-    else:
+
+    def real_folder(folder: Path) -> Path:
         if folder not in resolved:
             resolved[folder] = folder.resolve()
-        real = resolved[folder] / path.name
+        return resolved[folder]
+
+    base = real_folder(root)
+    real = path.resolve() if path.name in ("", ".", "..") or path.is_symlink() else real_folder(path.parent) / path.name
     if real != base and base not in real.parents:
         raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
                           "(set allow_outside = true in corpus.toml to allow it)")
