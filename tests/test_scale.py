@@ -64,10 +64,11 @@ def test_streaming_equals_whole_corpus_em(corpus_dir, cfg):
     assert_same_model(few, whole)
 
 
-def test_threads_are_checked_and_an_error_in_a_thread_reaches_the_caller(corpus_dir, monkeypatch):
+def test_threads_are_checked_and_an_error_in_a_thread_reaches_the_caller(corpus_dir, monkeypatch, tmp_path):
     """``threads`` must be a whole number ≥ 1 (the CLI's --threads too); a chunk's E-step that raises in a thread
     raises in the caller, and the chunks not started are cancelled (no thread keeps running after train returns)."""
     import threading
+    from contextlib import redirect_stderr
 
     from mrhmm import ModelError
     from mrhmm.cli import main
@@ -77,7 +78,10 @@ def test_threads_are_checked_and_an_error_in_a_thread_reaches_the_caller(corpus_
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ModelError, match="`threads` must be"):
             train(corpus, PAPER, threads=bad)
-    assert main(["train", str(corpus_dir), "-o", "/nonexistent/m.npz", "--threads", "0"]) == 2
+    err = io.StringIO()
+    with redirect_stderr(err):
+        assert main(["train", str(corpus_dir), "-o", str(tmp_path / "m.npz"), "--threads", "0"]) == 2
+    assert "--threads must be a whole number of at least 1, got 0" in err.getvalue()  # the library's check, as a flag
     calls = []
 
     def broken(chunk, step, model, want_sq):

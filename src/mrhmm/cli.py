@@ -139,8 +139,6 @@ def _train(args: argparse.Namespace) -> int:
         duration_regression=not args.no_duration_regression, mode=args.mode, representation=args.representation,
         kmeans=args.kmeans, basis=args.basis, ridge_nonlinear=args.ridge_nonlinear, rbf_width=args.rbf_width,
     )
-    if args.threads is not None and args.threads < 1:
-        raise MrhmmError(f"--threads must be at least 1, got {args.threads}")
     opts = {"feature_store": args.feature_store, "joints": _joint_names(corpus, args.joints), "chunk_frames": args.chunk_frames,
             "threads": args.threads}
     show = not args.quiet

@@ -779,10 +779,9 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
 
     cfg = config
     _check(corpus, cfg)
-    if isinstance(chunk_frames, bool) or not isinstance(chunk_frames, (int, np.integer)) or chunk_frames < 1:
-        raise ModelError(f"`chunk_frames` must be a whole number of at least 1, got {chunk_frames}")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1):
-        raise ModelError(f"`threads` must be a whole number of at least 1, got {threads}")
+    for name, value in (("chunk_frames", chunk_frames), ("threads", 1 if threads is None else threads)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ModelError(f"`{name}` must be a whole number of at least 1, got {value}")
     warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
     regression = cfg.regression and corpus.factors.shape[1] > 0
     cands = candidates(corpus, cfg, regression)
