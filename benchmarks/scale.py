@@ -8,7 +8,7 @@
    tree, sampled every 50 ms with psutil: the command and its Dask workers).
    Targets: time per frame flat within 1.3× across sizes; memory flat beyond the chunk size; at 10⁶ frames
    ≤ 90 s cold, ≤ 45 s warm, ≤ 2 GB; `--workers 2` E-step ≥ 1.6× the in-process one. In-process runs the chunks
-   in a thread per core (`--threads`, default all); the largest size is also trained warm with `--threads 1`, the
+   in a thread per core (`--threads`, default the cores, at most 4); the largest size is also trained warm with `--threads 1`, the
    in-process E-step as it was when the target was set, and the workers' ratio is given against both.
 3. A plot of the curve: docs/scale.png (README, "Large corpora").
 
@@ -202,6 +202,14 @@ def plot(results: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def print_row(r: dict, label: str) -> None:
+    """One training's line of the benchmark's running table."""
+    em = f"{r['em_iteration']:9.3f}" if r["em_iteration"] else "        —"
+    es = f"{r['e_step']:9.3f}" if r["e_step"] else "        —"
+    print(f"{r['frames']:>9} {r['takes']:>6}  {label:<12} {r['phase']:<5} {r['wall']:7.1f} {r['train_seconds']:8.1f} "
+          f"{1e6 * r['train_seconds'] / r['frames']:9.1f} {em} {es} {r['peak_bytes'] / 2**20:9.0f}  {r['load']:.1f}", flush=True)
+
+
 def main() -> int:
     work = Path(os.environ.get("MRHMM_BENCH_DIR", Path(tempfile.gettempdir()) / "mrhmm-bench-scale"))
     work.mkdir(parents=True, exist_ok=True)
@@ -219,18 +227,13 @@ def main() -> int:
                 r = train_once(corpus, workers, phase == "cold", work / "model.npz")
                 r.update(frames=frames, takes=n_takes, mode=mode, phase=phase, load=os.getloadavg()[0])
                 results.append(r)
-                em = f"{r['em_iteration']:9.3f}" if r["em_iteration"] else "        —"
-                es = f"{r['e_step']:9.3f}" if r["e_step"] else "        —"
-                print(f"{frames:>9} {n_takes:>6}  {mode:<12} {phase:<5} {r['wall']:7.1f} {r['train_seconds']:8.1f} "
-                      f"{1e6 * r['train_seconds'] / frames:9.1f} {em} {es} {r['peak_bytes'] / 2**20:9.0f}  {r['load']:.1f}", flush=True)
+                print_row(r, mode)
     # the in-process E-step on one thread (--threads 1), as it ran before the chunks were threaded: what a cluster's
     # workers are measured against as well as the threaded default
     corpus, n_takes, frames = subset(work, SIZES[-1])
     one = train_once(corpus, None, False, work / "model.npz", ("--threads", "1"))
     one.update(frames=frames, takes=n_takes, mode="in-process, --threads 1", phase="warm", load=os.getloadavg()[0])
-    print(f"{frames:>9} {n_takes:>6}  {'--threads 1':<12} {'warm':<5} {one['wall']:7.1f} {one['train_seconds']:8.1f} "
-          f"{1e6 * one['train_seconds'] / frames:9.1f} {one['em_iteration']:9.3f} {one['e_step']:9.3f} {one['peak_bytes'] / 2**20:9.0f}  "
-          f"{one['load']:.1f}", flush=True)
+    print_row(one, "--threads 1")
     (work / "scale.json").write_text(json.dumps({"synth": syn, "train": results + [one]}, indent=1))
     big = [r for r in results if r["frames"] >= SIZES[-1]]
 
