@@ -275,6 +275,33 @@ def test_dask_equals_in_process(corpus_dir, client, tmp_path):
     assert len(client.scheduler_info()["workers"]) == 2
 
 
+def _churn() -> int:
+    """Page faults of five chunks' E-step allocations (three per-take arrays of ~15 MB each, a chunk's takes varying
+    in number, freed when the chunk is done) after two chunks."""
+    import resource
+
+    def once(takes):
+        a = np.ones((takes, 18, 180))
+        b, c = np.ones_like(a), np.ones_like(a)
+        return float(a[0, 0, 0] + b[-1, -1, -1] + c[1, 1, 1])
+
+    once(600), once(560)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for takes in (570, 590, 580, 595, 575):
+        once(takes)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+def test_a_worker_reuses_freed_memory_instead_of_faulting_it_in_again(client):
+    """In a task (a worker's executor thread, where the E-step runs), memory freed by one chunk is reused by the next:
+    ``distributed.WORKER_MALLOC`` 1,300 page faults in five chunks; Dask's default 6,200-8,800, glibc's adaptive
+    thresholds 11,600 (the pages of a chunk's arrays faulted in again, a quarter of an E-step pass's time)."""
+    pages = 3 * 600 * 18 * 180 * 8 // 4096  # one chunk's arrays
+    for worker in sorted(client.scheduler_info()["workers"]):
+        faults = client.submit(_churn, pure=False, workers=[worker]).result()
+        assert faults < pages // 3, f"{worker}: {faults} page faults in five chunks (one chunk's arrays are {pages} pages)"
+
+
 def test_dask_survives_a_lost_worker(corpus_dir, client, tmp_path):
     """A worker killed while the E-step runs: its tasks run again elsewhere and the model is the same."""
     import threading

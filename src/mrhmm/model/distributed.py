@@ -28,6 +28,16 @@ from .train import Stats, add_stats, tree_sum
 #: How often a task is retried when it raised (e.g. its worker was killed while running it).
 RETRIES = 3
 
+#: glibc's allocator in the LocalCluster's workers: memory below 256 MiB from the heap, and up to 512 MiB of freed heap
+#: kept. A chunk's E-step allocates and frees per-take arrays of tens of MB (``train.chains_statistics``); with Dask's
+#: MALLOC_TRIM_THRESHOLD_=65536, and also with glibc's adaptive thresholds (that variable unset), a worker gave them
+#: back to the system after every chunk and faulted their pages in again: at 10⁶ frames 53,000 page faults and
+#: 0.16-0.25 s of system time a pass per worker, the pass 0.60-0.94 s; with these 3,500 faults, 0.01-0.04 s, the
+#: pass 0.49-0.51 s (``mrhmm train --workers 2``, six passes each). A worker's memory stays O(chunk + model): what it
+#: keeps is what the last chunk used. For a cluster mrhmm does not start (``--scheduler``), set these in the workers'
+#: environment (README, "large corpora").
+WORKER_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(256 << 20), "MALLOC_TRIM_THRESHOLD_": str(512 << 20)}
+
 
 def _require():
     try:
@@ -55,10 +65,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         raise MrhmmError(f"`workers` must be at least 1, got {workers}")
     import dask
 
-    # Dask starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also turns off glibc's adaptive mmap threshold:
-    # every per-take sum array of a chunk's E-step (tens of MB) is then a fresh mmap whose pages fault in again, and
-    # one EM iteration at 10⁶ frames took 0.79-0.89 s instead of 0.45 s (measured in one process with and without it)
-    with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}), \
+    with dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}), \
             distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                      silence_logs=40) as lc, distributed.Client(lc) as client:
         yield client
