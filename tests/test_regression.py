@@ -321,3 +321,40 @@ def test_radial_nonlinear_ridge_is_searched_as_multiples_of_the_marginal_likelih
         assert m.settings["ridge_nonlinear_used"] == pytest.approx(chosen["ml_scale"] * m.basis.ridge_ml, rel=1e-12)
     text = format_selection(m.selection)
     assert "0.33×ML" in text and " ML " in text
+
+
+def test_ridge_solve_refuses_exactly_what_the_eigenvalue_rule_refuses(rng):
+    """ridge_solve skips the eigenvalues where a Cholesky factor and ‖A‖_F ‖A⁻¹‖_F < 1e12 prove the rule passes; the
+    decisions must still be the rule's (oracle: λ_min ≤ 10⁻¹² |λ_max| of each state's A_reg, by numpy's eigvalsh) on
+    batches of well-conditioned, nearly singular, singular, indefinite and non-finite matrices."""
+    from mrhmm.errors import ModelError
+    from mrhmm.model.train import ridge_solve
+
+    k, checked = 6, {"accepted": 0, "refused": 0}
+    for trial in range(300):
+        S = int(rng.integers(1, 4))
+        Q = np.linalg.qr(rng.normal(size=(S, k, k)))[0]
+        kind = trial % 5
+        lam = 10.0 ** rng.uniform(-3, 3, (S, k))
+        if kind == 1:  # condition numbers around the 1e12 limit
+            lam[:, 0] = lam[:, -1] * 10.0 ** rng.uniform(-14, -10, S)
+        elif kind == 2:  # singular
+            lam[:, 0] = 0.0
+        elif kind == 3:  # indefinite
+            lam[:, 0] = -lam[:, 0]
+        A = np.einsum("sij,sj,skj->sik", Q, lam, Q)
+        if kind == 4 and trial % 10 == 4:
+            A[-1, 1, 2] = np.nan
+        B = rng.normal(size=(S, 2, k))
+        eig = np.linalg.eigvalsh(np.where(np.isfinite(A), A, 1.0))
+        bad = ~np.isfinite(A).all(axis=(1, 2)) | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1]))
+        names = [f"state {i}" for i in range(S)]
+        if bad.any():
+            with pytest.raises(ModelError, match=f"state {np.flatnonzero(bad)[0]} is singular"):
+                ridge_solve(A, B, np.ones(S), 0.0, names)
+            checked["refused"] += 1
+        else:
+            X = ridge_solve(A, B, np.ones(S), 0.0, names)
+            np.testing.assert_allclose(np.einsum("sdk,skl->sdl", X, A), B, rtol=0, atol=1e-6 * np.abs(B).max() * np.linalg.cond(A).max())
+            checked["accepted"] += 1
+    assert min(checked.values()) > 50, checked

@@ -183,7 +183,7 @@ def hard_statistics(seg: TrainingChains, pos: np.ndarray, n_takes: int, n_total:
 def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, what: list[str]) -> np.ndarray:
     """Solve X A_reg = B per state: A (S, k, k) symmetric, B (S, d, k) -> X (S, d, k), A_reg = A + ridge·weight·I'
     (not the bias) for a scalar ridge, A + weight·P for a penalty matrix P (k, k) (basis.Basis.penalty). A_reg whose
-    condition number exceeds 1e12 is refused with the name of its state."""
+    condition number exceeds 1e12 (λ_min ≤ 10⁻¹² |λ_max|) is refused with the name of its state; X = B A_reg⁻¹."""
     k = A.shape[1]
     reg = A.copy()
     if np.ndim(ridge) == 2:
@@ -191,16 +191,24 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
     else:
         idx = np.arange(1, k)
         reg[:, idx, idx] += ridge * weight[:, None]
+    inv = None
     if k > 1:
         finite = np.isfinite(reg).all(axis=(1, 2))
-        eig = np.linalg.eigvalsh(np.where(finite[:, None, None], reg, 1.0))  # ascending, per state
-        bad = np.flatnonzero(~finite | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1])))
-        if bad.size:
-            raise ModelError(
-                f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
-                f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
-            )
-    return B @ np.linalg.inv(reg)
+        if finite.all():
+            with contextlib.suppress(np.linalg.LinAlgError):  # not positive definite (or singular): the eigenvalues decide
+                np.linalg.cholesky(reg)
+                inv = np.linalg.inv(reg)
+        # positive definite and cond₂(A) ≤ ‖A‖_F ‖A⁻¹‖_F below 1e12 for every state pass the eigenvalue test, which then
+        # need not be run (in the leave-one-take-out search it cost more than the solves)
+        if inv is None or not np.all(np.linalg.norm(reg, axis=(1, 2)) * np.linalg.norm(inv, axis=(1, 2)) < 1e12):
+            eig = np.linalg.eigvalsh(np.where(finite[:, None, None], reg, 1.0))  # ascending, per state
+            bad = np.flatnonzero(~finite | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1])))
+            if bad.size:
+                raise ModelError(
+                    f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
+                    f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
+                )
+    return B @ (np.linalg.inv(reg) if inv is None else inv)
 
 
 class Stats(NamedTuple):
