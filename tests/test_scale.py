@@ -275,31 +275,54 @@ def test_dask_equals_in_process(corpus_dir, client, tmp_path):
     assert len(client.scheduler_info()["workers"]) == 2
 
 
-def _churn() -> int:
-    """Page faults of five chunks' E-step allocations (three per-take arrays of ~15 MB each, a chunk's takes varying
-    in number, freed when the chunk is done) after two chunks."""
+def _churn(takes: tuple[int, ...]) -> int:
+    """Page faults of a chunk E-step's allocations (three per-take arrays of takes × 18 states × 180 values, freed when
+    the chunk is done) for chunks of ``takes[2:]`` takes, after two chunks of ``takes[:2]``. numpy's huge-page advice
+    is turned off, so that each fresh page faults (with it the count depends on where mmaps fall)."""
     import resource
 
-    def once(takes):
-        a = np.ones((takes, 18, 180))
+    from numpy._core.multiarray import _set_madvise_hugepage
+
+    _set_madvise_hugepage(False)
+
+    def once(n):
+        a = np.ones((n, 18, 180))
         b, c = np.ones_like(a), np.ones_like(a)
         return float(a[0, 0, 0] + b[-1, -1, -1] + c[1, 1, 1])
 
-    once(600), once(560)
+    once(takes[0]), once(takes[1])
     before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for takes in (570, 590, 580, 595, 575):
-        once(takes)
+    for n in takes[2:]:
+        once(n)
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
 
-def test_a_worker_reuses_freed_memory_instead_of_faulting_it_in_again(client):
-    """In a task (a worker's executor thread, where the E-step runs), memory freed by one chunk is reused by the next:
-    ``distributed.WORKER_MALLOC`` 1,300 page faults in five chunks; Dask's default 6,200-8,800, glibc's adaptive
-    thresholds 11,600 (the pages of a chunk's arrays faulted in again, a quarter of an E-step pass's time)."""
-    pages = 3 * 600 * 18 * 180 * 8 // 4096  # one chunk's arrays
+@pytest.mark.skipif(sys.platform != "linux", reason="glibc's allocator settings")
+@pytest.mark.parametrize("takes", [600, 3000], ids=["15 MB arrays", "78 MB arrays"])
+def test_a_worker_reuses_freed_memory_instead_of_faulting_it_in_again(client, takes):
+    """In a task (a worker's executor thread, where the E-step runs), memory freed by one chunk is reused by the next
+    (``distributed.WORKER_MALLOC``): 0-1 page faults in five chunks, where Dask's default faulted ~55,000 for 15 MB
+    arrays (a quarter of an E-step pass's time) and a thread's own arena every page of arrays over 64 MiB."""
+    sizes = (takes, takes - 40, takes - 30, takes - 10, takes - 20, takes - 5, takes - 25)
+    pages = 3 * takes * 18 * 180 * 8 // os.sysconf("SC_PAGE_SIZE")  # one chunk's arrays
     for worker in sorted(client.scheduler_info()["workers"]):
-        faults = client.submit(_churn, pure=False, workers=[worker]).result()
-        assert faults < pages // 3, f"{worker}: {faults} page faults in five chunks (one chunk's arrays are {pages} pages)"
+        faults = client.submit(_churn, sizes, pure=False, workers=[worker]).result()
+        assert faults < pages // 10, f"{worker}: {faults} page faults in five chunks (one chunk's arrays are {pages} pages)"
+
+
+def test_the_local_cluster_sets_its_allocator_whatever_the_environment_and_restores_it(monkeypatch):
+    """A MALLOC_TRIM_THRESHOLD_ in the user's shell (Dask's docs suggest 65536) would win over Dask's configuration and
+    undo WORKER_MALLOC; the cluster sets its own, and the client's environment is as it was afterwards (Dask's
+    nanny copies its variables into it)."""
+    from mrhmm.model.distributed import WORKER_MALLOC, cluster
+
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    monkeypatch.delenv("MALLOC_ARENA_MAX", raising=False)
+    before = dict(os.environ)
+    with cluster(workers=1) as c:
+        seen = list(c.run(lambda: {k: os.environ.get(k) for k in WORKER_MALLOC}).values())
+    assert seen == [WORKER_MALLOC]
+    assert dict(os.environ) == before
 
 
 def test_dask_survives_a_lost_worker(corpus_dir, client, tmp_path):
@@ -478,3 +501,4 @@ def test_the_cli_default_chunk_size_is_trainings():
     from mrhmm.model import train as training
 
     assert cli.CHUNK_FRAMES == training.CHUNK_FRAMES
+
