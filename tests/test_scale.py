@@ -502,3 +502,36 @@ def test_the_cli_default_chunk_size_is_trainings():
 
     assert cli.CHUNK_FRAMES == training.CHUNK_FRAMES
 
+
+def test_chunks_are_consecutive_equal_and_no_larger_than_asked(rng):
+    """``stream.make_chunks`` on random corpora (frameless takes, single long takes, any chunk size): the chunks cover
+    the takes in order, there are at most ⌈N / chunk_frames⌉, a chunk without its last take (with frames) is under chunk_frames,
+    only a frameless corpus has a frameless chunk, and takes of one length L make chunks within 2 L of each other."""
+    from types import SimpleNamespace as NS
+
+    from mrhmm.model.stream import make_chunks
+
+    def chunks_of(frames, cf):
+        takes = [NS(name=f"t{i}", bvh_path=f"/x/{i}.bvh", motion=NS(n_frames=f), segments=()) for i, f in enumerate(frames)]
+        layout = NS(take=np.arange(len(frames)), chain=np.arange(len(frames)), states=np.zeros(len(frames), int))
+        out = make_chunks(NS(takes=takes, primitives=("a",)), layout, np.ones((len(frames), 1)), NS(mode="isolated"), (1,), cf)
+        return [[t[2] for t in c.takes] for c in out], [(c.start, c.stop) for c in out]
+
+    for trial in range(400):
+        n = int(rng.integers(1, 40))
+        frames = [int(f) for f in rng.integers(0, 300, n)] if trial % 4 else [int(rng.integers(50, 150))] * n
+        if trial % 7 == 0:
+            frames[int(rng.integers(n))] = 5000
+        if trial % 5 == 0:
+            frames += [0] * int(rng.integers(1, 4))
+        cf = int(rng.choice([1, 37, 200, 1000, 10**9]))
+        parts, spans = chunks_of(frames, cf)
+        N = sum(frames)
+        assert [s for s, _ in spans] == [0] + [e for _, e in spans[:-1]] and spans[-1][1] == len(frames)
+        assert len(parts) <= max(1, -(-N // cf)), (frames, cf, parts)
+        bodies = [np.trim_zeros(np.array(p), "b")[:-1] for p in parts]  # a chunk without its last take (and frameless ones after it)
+        assert all(b.sum() < cf for b in bodies), (frames, cf, parts)
+        assert N == 0 or all(sum(p) > 0 for p in parts), (frames, cf, parts)
+        if trial % 4 == 0 and trial % 7 and trial % 5:
+            sizes = [sum(p) for p in parts]
+            assert max(sizes) - min(sizes) <= 2 * frames[0], (frames, cf, sizes)

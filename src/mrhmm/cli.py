@@ -490,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feature-store", metavar="DIR",
                    help="where each take's features are cached (default CORPUS/.mrhmm/features)")
     p.add_argument("--chunk-frames", type=int, default=CHUNK_FRAMES, metavar="N",
-                   help=f"frames per chunk of takes in the streamed E-step, at most (the corpus is cut into equal chunks; default {CHUNK_FRAMES}; memory grows with it)")
+                   help=f"the most frames in a chunk of takes in the streamed E-step, give or take the take that crosses it (the corpus is cut into equal chunks; default {CHUNK_FRAMES}; memory grows with it)")
     p.add_argument("--threads", type=int, metavar="N",
                    help="threads for the in-process E-step, one chunk each (default: the cores this process may use, at most 4)")
     _cluster_arguments(p)

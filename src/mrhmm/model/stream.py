@@ -124,25 +124,28 @@ class TakeChunk:
 
 def make_chunks(corpus, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig, counts: tuple[int, ...], chunk_frames: int,
                 statics: list[np.ndarray] | None = None) -> list[TakeChunk]:
-    """Consecutive takes grouped into K = ⌈N / ``chunk_frames``⌉ chunks of about N / K frames each (N: the corpus'
-    frames): chunk j ends at the first take where the running count of frames reaches (j + 1) N / K, so a chunk holds
-    at most N / K frames plus one take, no more than ``chunk_frames`` allows. Equal chunks share a pass evenly among
-    threads and workers (at 10⁶ frames, 16 chunks of 62,500 instead of 15 of 65,536 and one of 17,000)."""
+    """Consecutive takes grouped into at most K = ⌈N / ``chunk_frames``⌉ chunks of about equal frames (N: the
+    corpus' frames): a chunk ends at the first take where it reaches R / (K − j) frames, R the frames not in the j
+    chunks before it (so a long take is followed by chunks of the rest's equal shares, not by a string of short ones),
+    and never before a stretch of frameless takes that ends the corpus. A chunk holds at most ``chunk_frames`` frames
+    plus the take that crosses it. Equal chunks share a pass evenly among threads and workers (at 10⁶ frames,
+    16 chunks of 62,500 instead of 15 of 65,536 and one of 17,000)."""
     labels = [_TakeLabels(t.name, t.segments) for t in corpus.takes]
     # absolute paths: a Dask worker may run in another working directory (os.path.abspath is lexical, no system call)
     takes = [(t.name, os.path.abspath(t.bvh_path), t.motion.n_frames, None if statics is None else statics[n])
              for n, t in enumerate(corpus.takes)]
     total = sum(t.motion.n_frames for t in corpus.takes)
     count = max(1, -(-total // chunk_frames))
-    chunks, start, frames = [], 0, 0
+    chunks, start, done, frames = [], 0, 0, 0  # done: frames in the chunks so far; frames: in this one
     for n, t in enumerate(corpus.takes):
         frames += t.motion.n_frames
-        if frames * count >= (len(chunks) + 1) * total or n == len(corpus.takes) - 1:
+        rest = total - done  # this chunk's and the later chunks' frames
+        if (frames * (count - len(chunks)) >= rest and frames < rest) or n == len(corpus.takes) - 1:
             seg0 = int(np.searchsorted(layout.take, start))
             chunks.append(TakeChunk(start, n + 1, tuple(takes[start : n + 1]), _Labels(tuple(labels[start : n + 1]), corpus.primitives),
                                     xi[start : n + 1], int(layout.chain[seg0]) if seg0 < len(layout.take) else len(layout.states),
                                     seg0, corpus.primitives, tuple(counts), cfg.mode))
-            start = n + 1
+            start, done, frames = n + 1, done + frames, 0
     return chunks
 
 
