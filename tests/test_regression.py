@@ -324,20 +324,23 @@ def test_radial_nonlinear_ridge_is_searched_as_multiples_of_the_marginal_likelih
 
 
 def test_ridge_solve_refuses_exactly_what_the_eigenvalue_rule_refuses(rng):
-    """ridge_solve skips the eigenvalues where a Cholesky factor and ‖A‖_F ‖A⁻¹‖_F < 1e12 prove the rule passes; the
+    """ridge_solve skips the eigenvalues where a Cholesky factor and ‖A‖_F ‖A⁻¹‖_F < 1e11 prove the rule passes; the
     decisions must still be the rule's (oracle: λ_min ≤ 10⁻¹² |λ_max| of each state's A_reg, by numpy's eigvalsh) on
-    batches of well-conditioned, nearly singular, singular, indefinite and non-finite matrices."""
+    batches of well-conditioned, nearly singular (condition numbers 10¹⁰ … 10¹⁴, and within 10⁻⁴ of 10¹², where the
+    bound and the eigenvalues round differently), singular, indefinite and non-finite matrices."""
     from mrhmm.errors import ModelError
     from mrhmm.model.train import ridge_solve
 
     k, checked = 6, {"accepted": 0, "refused": 0}
-    for trial in range(300):
+    for trial in range(1500):
         S = int(rng.integers(1, 4))
         Q = np.linalg.qr(rng.normal(size=(S, k, k)))[0]
         kind = trial % 5
         lam = 10.0 ** rng.uniform(-3, 3, (S, k))
-        if kind == 1:  # condition numbers around the 1e12 limit
-            lam[:, 0] = lam[:, -1] * 10.0 ** rng.uniform(-14, -10, S)
+        if kind == 1:  # condition numbers around the 1e12 limit, half of them within 1e-4 of it (one dominant eigenvalue)
+            near = rng.random(S) < 0.5
+            lam[:, 0] = lam[:, -1] * np.where(near, 1e-12 * (1 + rng.uniform(-1e-4, 1e-4, S)), 10.0 ** rng.uniform(-14, -10, S))
+            lam[near, 1:-1] = lam[near, -1:] * 1e-6
         elif kind == 2:  # singular
             lam[:, 0] = 0.0
         elif kind == 3:  # indefinite
@@ -357,4 +360,4 @@ def test_ridge_solve_refuses_exactly_what_the_eigenvalue_rule_refuses(rng):
             X = ridge_solve(A, B, np.ones(S), 0.0, names)
             np.testing.assert_allclose(np.einsum("sdk,skl->sdl", X, A), B, rtol=0, atol=1e-6 * np.abs(B).max() * np.linalg.cond(A).max())
             checked["accepted"] += 1
-    assert min(checked.values()) > 50, checked
+    assert min(checked.values()) > 250, checked

@@ -198,9 +198,10 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
             with contextlib.suppress(np.linalg.LinAlgError):  # not positive definite (or singular): the eigenvalues decide
                 np.linalg.cholesky(reg)
                 inv = np.linalg.inv(reg)
-        # positive definite and cond₂(A) ≤ ‖A‖_F ‖A⁻¹‖_F below 1e12 for every state pass the eigenvalue test, which then
-        # need not be run (in the leave-one-take-out search it cost more than the solves)
-        if inv is None or not np.all(np.linalg.norm(reg, axis=(1, 2)) * np.linalg.norm(inv, axis=(1, 2)) < 1e12):
+        # positive definite with cond₂(A) ≤ ‖A‖_F ‖A⁻¹‖_F below 1e11 for every state passes the eigenvalue test (the
+        # decade's margin: near 1e12 both sides' rounding, ~1e-5 relative, could disagree), which then need not be run
+        # (in the leave-one-take-out search it cost more than the solves)
+        if inv is None or not np.all(np.linalg.norm(reg, axis=(1, 2)) * np.linalg.norm(inv, axis=(1, 2)) < 1e11):
             eig = np.linalg.eigvalsh(np.where(finite[:, None, None], reg, 1.0))  # ascending, per state
             bad = np.flatnonzero(~finite | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1])))
             if bad.size:
