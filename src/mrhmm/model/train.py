@@ -409,18 +409,23 @@ def run_em(one_pass: Pass, chain_states: np.ndarray, where: tuple[str, ...], n_f
     return Fit(H, var, stay, occ, history)
 
 
-def regress_durations(d: np.ndarray, X: np.ndarray, ridge: float | np.ndarray, what: str) -> tuple[np.ndarray, float]:
-    """Duration-mean coefficients (k,) regressed on ξ rows X (n, k) with a ridge on the non-bias terms (at least
-    1e-6, as there is one sample per visit; or the basis' penalty matrix P (k, k), its diagonal beyond the bias at
-    least 1e-6), and the residual variance (at least ¼ frame²)."""
+def regress_durations(ds: list[np.ndarray], Xs: list[np.ndarray], ridge: float | np.ndarray, whats: list[str]
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Duration-mean coefficients (S, k) of S states, each regressed on its visits' ξ rows Xs[s] (n_s, k) from their
+    durations ds[s] (n_s,), with a ridge on the non-bias terms (at least 1e-6, as there is one sample per visit; or
+    the basis' penalty matrix P (k, k), its diagonal beyond the bias at least 1e-6) weighted by n_s, in one
+    ``ridge_solve``; and the residual variances (S,) (at least ¼ frame²)."""
+    k = Xs[0].shape[1]
     if np.ndim(ridge) == 2:
-        ridge = ridge[: X.shape[1], : X.shape[1]].copy()
+        ridge = ridge[:k, :k].copy()
         idx = np.arange(1, len(ridge))
         ridge[idx, idx] += 1e-6  # one sample per visit: a radial block penalised by a near-singular K needs the floor too
     else:
         ridge = max(ridge, 1e-6)
-    coef = ridge_solve((X.T @ X)[None], (X.T @ d)[None, None], np.array([float(len(d))]), ridge, [what])[0, 0]
-    return coef, max(float(np.mean((d - X @ coef) ** 2)), 0.25)
+    A = np.stack([X.T @ X for X in Xs])
+    B = np.stack([(X.T @ d)[None] for d, X in zip(ds, Xs)])
+    coef = ridge_solve(A, B, np.array([float(len(d)) for d in ds]), ridge, whats)[:, 0]
+    return coef, np.array([max(float(np.mean((d - X @ c) ** 2)), 0.25) for d, X, c in zip(ds, Xs, coef)])
 
 
 @dataclass(frozen=True, eq=False)
@@ -455,10 +460,11 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     dxi = xi if cfg.duration_regression else xi[:, :1]
     H = np.zeros((n_total, k))
     var = np.ones(n_total)
-    for s in range(n_total):
-        rows = np.flatnonzero((seg.states == s) & used)
-        coef, var[s] = regress_durations(occ[rows], dxi[take_of_pos[rows]], penalty, f"the duration of state {s}")
-        H[s, : len(coef)] = coef
+    if n_total:
+        rows = [np.flatnonzero((seg.states == s) & used) for s in range(n_total)]
+        coef, var = regress_durations([occ[r] for r in rows], [dxi[take_of_pos[r]] for r in rows], penalty,
+                                      [f"the duration of state {s}" for s in range(n_total)])
+        H[:, : coef.shape[1]] = coef
     S = max(counts) if len(counts) else 0
     contexts, ctx_H, ctx_var = [], [], []
     occurrence = seg.occurrence if seg.occurrence is not None else np.zeros(len(seg.states), dtype=int)
@@ -467,17 +473,16 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
         if not mine.any() or occurrence[mine].max() == 0:
             continue
         for j in range(int(occurrence[mine].max()) + 1):
+            rows = [np.flatnonzero((seg.states == first[p] + kk) & (occurrence == j) & used) for kk in range(counts[p])]
+            if min(len(r) for r in rows) < 3:  # too few visits of a state in this occurrence: the pooled model serves
+                continue
             h, v = np.zeros((S, k)), np.ones(S)
-            for kk in range(counts[p]):
-                rows = np.flatnonzero((seg.states == first[p] + kk) & (occurrence == j) & used)
-                if len(rows) < 3:
-                    break
-                coef, v[kk] = regress_durations(occ[rows], dxi[take_of_pos[rows]], penalty, f"the duration of {name}#{j}")
-                h[kk, : len(coef)] = coef
-            else:
-                contexts.append(f"{name}#{j}")
-                ctx_H.append(h)
-                ctx_var.append(v)
+            coef, v[: counts[p]] = regress_durations([occ[r] for r in rows], [dxi[take_of_pos[r]] for r in rows], penalty,
+                                                     [f"the duration of {name}#{j}"] * counts[p])
+            h[: counts[p], : coef.shape[1]] = coef
+            contexts.append(f"{name}#{j}")
+            ctx_H.append(h)
+            ctx_var.append(v)
     return Durations(H, var, tuple(contexts), np.array(ctx_H).reshape(-1, S, k), np.array(ctx_var).reshape(-1, S))
 
 
