@@ -371,12 +371,13 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     shutil.rmtree(folder / ".mrhmm")  # the interrupted run starts cold: its chunk entries say when EM begins
     # the paper's configuration: no leave-one-take-out search in-process first (with 100,000 iterations a search
     # never ends, and the interrupt would not reach the cluster's EM)
-    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "mrhmm.cli", "train", str(folder), "-o", str(model), *where,
+    # a Ctrl-C as at a terminal even when this suite runs in the background: a shell starts background jobs with SIGINT
+    # ignored, which the child would inherit (and Python keep), so the child sets Python's handler first (in the child,
+    # not by a preexec_fn, which is unsafe in a process with threads — this one has the cluster fixture's)
+    cli = "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from mrhmm.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-c", cli, "train", str(folder), "-o", str(model), *where,
                              "--basis", "linear", "--states", "3", "--ridge", "1e-3", "--iterations", "100000", "--tol=-1e30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            # a Ctrl-C as at a terminal even when this suite runs in the background: a shell starts
-                            # background jobs with SIGINT ignored, which the child would inherit (and Python keep)
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     store = folder / ".mrhmm" / "features"
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and not list(store.glob("*/chunks/*.summary.npy")) and proc.poll() is None:
@@ -387,7 +388,7 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=120)
-    except subprocess.TimeoutExpired:  # seen when the suite ran in a background shell, before preexec_fn above:
+    except subprocess.TimeoutExpired:  # seen when the suite ran in a background shell, before the handler above:
         proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack, so that a hang shows where it is
         _, err = proc.communicate(timeout=60)
         pytest.fail(f"train did not stop within 120 s of Ctrl-C; its stderr ends: {err[-6000:]}")
