@@ -321,7 +321,9 @@ def test_the_local_cluster_sets_its_allocator_whatever_the_environment_and_resto
     before = dict(os.environ)
     with cluster(workers=1) as c:
         seen = list(c.run(lambda: {k: os.environ.get(k) for k in WORKER_MALLOC}).values())
+        os.environ["MRHMM_TEST_SET_MEANWHILE"] = "1"  # the caller's own changes meanwhile stay
     assert seen == [WORKER_MALLOC]
+    assert os.environ.pop("MRHMM_TEST_SET_MEANWHILE") == "1"
     assert dict(os.environ) == before
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -34,27 +34,29 @@ RETRIES = 3
 #: per-take arrays of tens of MB (``train.chains_statistics``); with Dask's MALLOC_TRIM_THRESHOLD_=65536, and also
 #: with glibc's adaptive thresholds (that variable unset), a worker gave them back to the system after every chunk
 #: and faulted their pages in again: at 10⁶ frames 53,000 page faults and 0.16-0.25 s of system time a pass per
-#: worker, the pass 0.60-0.94 s; with these 3,500 faults, 0.01-0.04 s, the pass 0.49-0.51 s (``mrhmm train
-#: --workers 2``, six passes each). The price: a worker's resident memory stays at the most its tasks used at once
+#: worker, the pass 0.60-0.94 s; with these 1,300-3,500 faults, 0.01-0.04 s, the pass's median 0.47-0.62 s (``mrhmm
+#: train --workers 2``, ten runs of six passes). The price: a worker's resident memory stays at the most its tasks used at once
 #: (what Dask's memory monitor sees), not less. Set whatever the environment says (``cluster``); a cluster mrhmm does
 #: not start (``--scheduler``) needs them in its workers' environment (README, "large corpora").
 WORKER_MALLOC = {"MALLOC_ARENA_MAX": "1", "MALLOC_MMAP_THRESHOLD_": str(256 << 20), "MALLOC_TRIM_THRESHOLD_": str(512 << 20)}
 
 
 @contextlib.contextmanager
-def _environ(values: dict[str, str]) -> Iterator[None]:
-    """os.environ with ``values`` set, restored on exit. Dask's nanny takes an environment variable over its
-    configuration (so a MALLOC_TRIM_THRESHOLD_ in the user's shell would silently undo WORKER_MALLOC), and copies
-    its pre-spawn variables into this process' environment (where later child processes would inherit them)."""
-    saved = dict(os.environ)
+def _environ(values: dict[str, str], also: Iterable[str] = ()) -> Iterator[None]:
+    """os.environ with ``values`` set; on exit those variables and the ``also`` ones are as they were (others are
+    left alone). Dask's nanny takes an environment variable over its configuration (so a MALLOC_TRIM_THRESHOLD_ in
+    the user's shell would silently undo WORKER_MALLOC), and copies its pre-spawn variables into this process'
+    environment (where later child processes would inherit them)."""
+    keys = set(values) | set(also)
+    saved = {k: os.environ.get(k) for k in keys}
     os.environ.update(values)
     try:
         yield
     finally:
-        for k in set(os.environ) - set(saved):
-            del os.environ[k]
         for k, v in saved.items():
-            if os.environ.get(k) != v:
+            if v is None:
+                os.environ.pop(k, None)
+            elif os.environ.get(k) != v:
                 os.environ[k] = v
 
 
@@ -84,7 +86,8 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         raise MrhmmError(f"`workers` must be at least 1, got {workers}")
     import dask
 
-    with _environ(WORKER_MALLOC), dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}), \
+    spawned = set(dask.config.get("distributed.nanny.pre-spawn-environ")) | {"PYTHONHASHSEED"}  # what the nanny copies here
+    with _environ(WORKER_MALLOC, spawned), dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}), \
             distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                                      silence_logs=40) as lc, distributed.Client(lc) as client:
         yield client
