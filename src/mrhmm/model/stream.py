@@ -134,7 +134,7 @@ def make_chunks(corpus, layout: TrainingChains, xi: np.ndarray, cfg: TrainConfig
     # absolute paths: a Dask worker may run in another working directory (os.path.abspath is lexical, no system call)
     takes = [(t.name, os.path.abspath(t.bvh_path), t.motion.n_frames, None if statics is None else statics[n])
              for n, t in enumerate(corpus.takes)]
-    total = sum(t.motion.n_frames for t in corpus.takes)
+    total = sum(n_frames for _, _, n_frames, _ in takes)
     count = max(1, -(-total // chunk_frames))
     chunks, start, done, frames = [], 0, 0, 0  # done: frames in the chunks so far; frames: in this one
     for n, t in enumerate(corpus.takes):
@@ -318,8 +318,8 @@ def default_threads() -> int:
 
 def chunk_passes(chunks: list[TakeChunk], step: str, model: tuple | None, want_sq: bool, threads: int = 1) -> Iterator[Stats]:
     """``chunk_statistics`` of every chunk, in chunk order, computed by ``threads`` threads: the kernels release the
-    GIL and BLAS runs one thread each, so two threads on two cores do the E-step ~1.6–1.8× as fast as one (the
-    Python glue between kernels is what stays serial). In chunk order, so ``train.tree_sum`` adds the same numbers in
+    GIL and BLAS runs one thread each, so two threads on two cores do the E-step 1.27–1.49× as fast as one at
+    10⁶ frames (the Python glue between kernels, and the radial model's BLAS products, stay serial). In chunk order, so ``train.tree_sum`` adds the same numbers in
     the same tree whatever the thread count; at most ``threads`` chunks are held at once. An exception (a Ctrl-C in
     the caller's thread) cancels the chunks not started and waits for the running ones (one chunk's E-step each);
     a consumer that stops early must close the generator (``contextlib.closing``: ``train.fit_streamed`` does), so
@@ -337,8 +337,8 @@ def chunk_passes(chunks: list[TakeChunk], step: str, model: tuple | None, want_s
     pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="mrhmm-e-step")
     try:
         with one_blas_thread():  # threads × BLAS threads would oversubscribe the cores
-            todo, running = iter(chunks), deque()
-            for c in todo:  # keep ``threads`` chunks in flight, hand results back in order
+            running: deque = deque()
+            for c in chunks:  # keep ``threads`` chunks in flight, hand results back in order
                 # in a copy of the caller's context: numpy's error state (the CLI's errstate) holds in the threads too
                 running.append(pool.submit(contextvars.copy_context().run, chunk_statistics, c, step, model, want_sq))
                 if len(running) >= threads:

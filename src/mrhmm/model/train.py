@@ -458,12 +458,15 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
     used = np.ones(len(seg.states), dtype=bool) if keep is None else keep[take_of_pos]
     k = xi.shape[1]
     dxi = xi if cfg.duration_regression else xi[:, :1]
+
+    def regress(rows: list[np.ndarray], whats: list[str]) -> tuple[np.ndarray, np.ndarray]:  # rows: each state's visits
+        return regress_durations([occ[r] for r in rows], [dxi[take_of_pos[r]] for r in rows], penalty, whats)
+
     H = np.zeros((n_total, k))
     var = np.ones(n_total)
     if n_total:
-        rows = [np.flatnonzero((seg.states == s) & used) for s in range(n_total)]
-        coef, var = regress_durations([occ[r] for r in rows], [dxi[take_of_pos[r]] for r in rows], penalty,
-                                      [f"the duration of state {s}" for s in range(n_total)])
+        coef, var = regress([np.flatnonzero((seg.states == s) & used) for s in range(n_total)],
+                            [f"the duration of state {s}" for s in range(n_total)])
         H[:, : coef.shape[1]] = coef
     S = max(counts) if len(counts) else 0
     contexts, ctx_H, ctx_var = [], [], []
@@ -477,8 +480,7 @@ def fit_durations(seg: TrainingChains, occ: np.ndarray, xi: np.ndarray, n_total:
             if min(len(r) for r in rows) < 3:  # too few visits of a state in this occurrence: the pooled model serves
                 continue
             h, v = np.zeros((S, k)), np.ones(S)
-            coef, v[: counts[p]] = regress_durations([occ[r] for r in rows], [dxi[take_of_pos[r]] for r in rows], penalty,
-                                                     [f"the duration of {name}#{j}"] * counts[p])
+            coef, v[: counts[p]] = regress(rows, [f"the duration of {name}#{j}"] * counts[p])
             h[: counts[p], : coef.shape[1]] = coef
             contexts.append(f"{name}#{j}")
             ctx_H.append(h)
