@@ -247,6 +247,38 @@ def test_kernels_match_references(rng):
     np.testing.assert_allclose(S, ref.schur(J, col, frames, G), rtol=1e-12, atol=1e-12)
 
 
+def test_frame_nullspaces_match_the_svd(rng):
+    """The Householder fast path and the SVD fallback against numpy's SVD: the same A⁺, rank and null space (an
+    orthonormal basis of it, any one), on full-rank frames, repeated and nearly repeated rows, a zero frame, m ≥ n."""
+    from mrhmm.generation.constrained import _frame_nullspaces
+
+    for n, rows in ((18, (3, 6, 1, 5, 6, 6, 0, 4)), (4, (5, 4, 2))):
+        At = np.zeros((len(rows), max(rows) or 1, n))
+        for c, m in enumerate(rows):
+            At[c, :m] = rng.normal(0, 1, (m, n)) * rng.uniform(0.1, 100)
+        if n == 18:
+            At[4, 5] = At[4, 2]  # the same row twice: rank 5
+            At[5, 5] = At[5, 1] + 1e-13 * rng.normal(0, 1, n)  # nearly: below the rule's 10⁻¹⁰
+            At[3, :, 4:] = 0.0  # rows on a few values only, as a foot's
+        counts = np.array([max(m, 1) if m else 0 for m in rows], dtype=np.int64)
+        counts[counts == 0] = 1  # the zero frame: one zero row
+        frames = np.arange(len(rows), dtype=np.int64) * 2
+        T = 2 * len(rows)
+        pinv = np.zeros((len(rows), n, At.shape[1]))
+        Zt = np.broadcast_to(np.eye(n), (T, n, n)).copy()
+        k = np.full(T, n, dtype=np.int64)
+        _frame_nullspaces(At, counts, frames, pinv, Zt, k)
+        want_pinv, bases = ref.frame_nullspaces(At, counts)
+        np.testing.assert_allclose(pinv, want_pinv, rtol=1e-9, atol=1e-9 * np.abs(want_pinv).max())
+        for c, t in enumerate(frames):
+            assert k[t] == bases[c].shape[1]
+            Z = Zt[t, : k[t]].T
+            np.testing.assert_allclose(Z.T @ Z, np.eye(k[t]), atol=1e-12)
+            np.testing.assert_allclose(Z @ Z.T, bases[c] @ bases[c].T, atol=1e-9)
+            assert not Zt[t, k[t] :].any()
+        assert (k[1::2] == n).all() and (Zt[1::2] == np.eye(n)).all()  # frames without rows untouched
+
+
 def test_constraints_are_met_when_reachable(rng):
     rep, means, var = tiny_problem(rng)
     free = Kinematics(rep, ("C:end",)).positions(mlpg(means, var)[[6]])[0, 0]

@@ -14,6 +14,7 @@ its performance tricks. None of this is used on a hot path.
 * ``mlpg``             ↔ ``generation.mlpg.mlpg`` (any 3-tap windows, through scipy's banded solver)
 * ``inverse_columns``  ↔ ``generation.mlpg.Factored.inverse_columns``
 * ``schur``            ↔ ``generation.constrained._schur``
+* ``frame_nullspaces`` ↔ ``generation.constrained._frame_nullspaces``
 """
 
 from __future__ import annotations
@@ -194,3 +195,16 @@ def schur(J: np.ndarray, col: np.ndarray, frames: np.ndarray, G: np.ndarray) -> 
     with a_i = col[i] the row's column in G (T, u, A) (``inverse_columns`` at ``frames``) and f_j = frames[col[j]]."""
     sub = G[np.asarray(frames)[col]][:, col]  # [j, i, k] = (P_k⁻¹)[f_j, f_i]
     return np.einsum("ik,jk,jik->ij", J, J, sub)
+
+
+def frame_nullspaces(At: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Per frame c with rows A = At[c, :counts[c]] (m, n), by numpy's SVD A = U S Vᵀ with rank r the singular values
+    above 10⁻¹⁰ of the largest: A⁺ = V_r S_r⁻¹ U_rᵀ (frames, n, rows; zero beyond m) and the null space's basis
+    V[:, r:] (n, n − r) per frame."""
+    pinv, bases = np.zeros((len(At), At.shape[2], At.shape[1])), []
+    for c, m in enumerate(counts):
+        U, sv, Vt = np.linalg.svd(At[c, :m])
+        r = int(np.sum(sv > 1e-10 * sv[0]))
+        pinv[c, :, :m] = Vt[:r].T @ (U[:, :r] / sv[:r]).T
+        bases.append(Vt[r:].T)
+    return pinv, bases

@@ -561,13 +561,89 @@ def _error(g: np.ndarray) -> float:
 
 
 @njit(cache=True)
+def _householder_basis(A, Q, Rinv):
+    """For A (m, n), m < n: Aᵀ = Q₁ R by Householder reflections (Q (n, n) orthogonal, its first m columns Q₁ a basis of
+    A's rows, the other n − m one of its null space; R (m, m) upper triangular) and Rinv = R⁻¹. Returns
+    ‖R‖_F ‖R⁻¹‖_F, an upper bound on A's condition number σ₁/σ_m (inf where R is singular)."""
+    m, n = A.shape
+    B = A.T.copy()  # (n, m), reduced to R in place
+    for r in range(n):
+        for c in range(n):
+            Q[r, c] = 1.0 if r == c else 0.0
+    v = np.empty(n)
+    for j in range(m):
+        norm = 0.0
+        for r in range(j, n):
+            norm += B[r, j] * B[r, j]
+        norm = np.sqrt(norm)
+        alpha = -norm if B[j, j] >= 0.0 else norm  # the sign that avoids cancellation in v₀ = x₀ − α
+        vv = 0.0
+        for r in range(j, n):
+            v[r] = B[r, j]
+        v[j] -= alpha
+        for r in range(j, n):
+            vv += v[r] * v[r]
+        if vv == 0.0:  # the column is zero below the diagonal already
+            continue
+        for c in range(j, m):  # B ← H B, H = I − 2 v vᵀ / vᵀv
+            s = 0.0
+            for r in range(j, n):
+                s += v[r] * B[r, c]
+            s *= 2.0 / vv
+            for r in range(j, n):
+                B[r, c] -= s * v[r]
+        for r in range(n):  # Q ← Q H
+            s = 0.0
+            for q in range(j, n):
+                s += Q[r, q] * v[q]
+            s *= 2.0 / vv
+            for q in range(j, n):
+                Q[r, q] -= s * v[q]
+    nr, ni = 0.0, 0.0
+    for j in range(m - 1, -1, -1):  # R⁻¹ by back substitution, column by column
+        if B[j, j] == 0.0:
+            return np.inf
+        for c in range(m):
+            s = 1.0 if c == j else 0.0
+            for q in range(j + 1, m):
+                s -= B[j, q] * Rinv[q, c]
+            Rinv[j, c] = s / B[j, j] if c >= j else 0.0
+    for r in range(m):
+        for c in range(r, m):
+            nr += B[r, c] * B[r, c]
+            ni += Rinv[r, c] * Rinv[r, c]
+    return np.sqrt(nr * ni)
+
+
+@njit(cache=True)
 def _frame_nullspaces(At, counts, frames, pinv, Zt, k):
-    """Per frame c with rows A = At[c, :counts[c]] (m, n): A = U S Vᵀ (an SVD; singular values below 10⁻¹⁰ of the
-    largest count as zero, rank r); pinv[c, :, :m] = V_r S_r⁻¹ U_rᵀ, and for t = frames[c] the null space's basis
-    vectors Zt[t, i] = V[:, r + i] (i < n − r; later rows zero) and k[t] = n − r. Other frames keep Zt and k as given."""
+    """Per frame c with rows A = At[c, :counts[c]] (m, n): A's rank r (singular values below 10⁻¹⁰ of the largest count
+    as zero), pinv[c, :, :m] = A⁺ (V_r S_r⁻¹ U_rᵀ for A = U S Vᵀ), and for t = frames[c] an orthonormal basis of A's null
+    space, Zt[t, i] (i < n − r; later rows zero), k[t] = n − r. Other frames keep Zt and k as given.
+
+    Fast path (m < n, as a planted foot's 2–6 rows on ~18 values): Aᵀ = Q₁ R by Householder (``_householder_basis``);
+    where ‖R‖_F ‖R⁻¹‖_F < 10⁹ — a bound on σ₁/σ_m, so the SVD's rule gives r = m — A⁺ = Q₁ R⁻ᵀ and the null space is
+    spanned by Q's other columns: the SVD's A⁺ and null space (another basis of it), at a third of its cost (1.41 → 0.47 ms for the built-in catch's 100 frames). Otherwise
+    (rank-deficient or nearly: the same point pinned twice) the SVD, as the rule is stated. ``_frame_nullspaces_numpy``
+    is the reference (``_reference.frame_nullspaces``)."""
     n = At.shape[2]
+    Q = np.empty((n, n))
+    Rinv = np.empty((n, n))
     for c in range(len(frames)):
         m = counts[c]
+        t = frames[c]
+        if m < n and _householder_basis(np.ascontiguousarray(At[c, :m]), Q, Rinv[:m, :m]) < 1e9:
+            for a in range(n):
+                for b in range(m):
+                    acc = 0.0
+                    for q in range(b, m):  # R⁻ᵀ[q, b] = R⁻¹[b, q], zero for q < b
+                        acc += Q[a, q] * Rinv[b, q]
+                    pinv[c, a, b] = acc
+            k[t] = n - m
+            for i in range(n):
+                for d in range(n):
+                    Zt[t, i, d] = Q[d, m + i] if i < n - m else 0.0
+            continue
         U, sv, Vt = np.linalg.svd(np.ascontiguousarray(At[c, :m]))
         r = 0
         while r < len(sv) and sv[r] > 1e-10 * sv[0]:
@@ -578,7 +654,6 @@ def _frame_nullspaces(At, counts, frames, pinv, Zt, k):
                 for q in range(r):
                     acc += Vt[q, a] * U[b, q] / sv[q]
                 pinv[c, a, b] = acc
-        t = frames[c]
         k[t] = n - r
         for i in range(n):
             for d in range(n):
@@ -586,11 +661,11 @@ def _frame_nullspaces(At, counts, frames, pinv, Zt, k):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _reduced_banded(Zt, k, off, p0, p1, p2, ab):
-    """Zᵀ P Z in LAPACK's lower banded form: ab[r − c, c] = H[r, c] for r ≥ c, where frame t's unknowns are off[t] …
-    off[t] + k[t] − 1 and the block (t, t − o) is Σ_d Zt[t, i, d] P_d[t, t − o] Zt[t − o, j, d] (o = 0, 1, 2; P's bands
-    p0 = P[t, t], p1 = P[t, t − 1], p2 = P[t, t − 2], each (T, n)). Zt: (T, n, n), frame t's basis vectors in its
-    first k[t] rows."""
+def _reduced_banded(Zt, k, off, p0, p1, p2, cb):
+    """Zᵀ P Z in LAPACK's lower banded form transposed: cb[c, r − c] = H[r, c] for r ≥ c, where frame t's unknowns are
+    off[t] … off[t] + k[t] − 1 and the block (t, t − o) is Σ_d Zt[t, i, d] P_d[t, t − o] Zt[t − o, j, d] (o = 0, 1, 2;
+    P's bands p0 = P[t, t], p1 = P[t, t − 1], p2 = P[t, t − 2], each (T, n)). Zt: (T, n, n), frame t's basis vectors
+    in its first k[t] rows."""
     T, n = p0.shape
     zb = np.empty(n)
     for t in range(T):
@@ -607,7 +682,22 @@ def _reduced_banded(Zt, k, off, p0, p1, p2, ab):
                     acc = 0.0
                     for d in range(n):
                         acc += zb[d] * Zt[s, jj, d]
-                    ab[r - off[s] - jj, off[s] + jj] = acc
+                    cb[off[s] + jj, r - off[s] - jj] = acc
+
+
+@njit(cache=True)
+def _reduced_columns(CE, fc, Z, k, off, order, W):
+    """W[:, j] = Zᵀ c_i for i = order[j]: row i of C_E (on the eliminated values, at frame fc[i]) in the reduced
+    unknowns, W[off[t] + a, j] = Σ_d CE[i, d] Z[t, d, a] for a < k[t], t = fc[i] (W zero elsewhere on entry)."""
+    n = CE.shape[1]
+    for j in range(len(order)):
+        i = order[j]
+        t = fc[i]
+        for a in range(k[t]):
+            acc = 0.0
+            for d in range(n):
+                acc += CE[i, d] * Z[t, d, a]
+            W[off[t] + a, j] = acc
 
 
 @njit(cache=True, fastmath=_FAST)
@@ -798,9 +888,8 @@ class _Eliminated:
         S = np.zeros((len(C), len(C))) if lag is None else lag.S
         start = off[fc]
         order = np.argsort(start, kind="stable")  # W's columns by the frame they start at (``_forward_banded``)
-        W = np.zeros((T * n, len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
-        W[(fc[order] * n)[:, None] + np.arange(n), np.arange(len(C))[:, None]] = np.einsum("id,idk->ik", CE[order], self.Z[fc[order]])
-        W = W[self.used]
+        W = np.zeros((int(self.k.sum()), len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
+        _reduced_columns(CE, fc.astype(np.int64), self.Z, self.k, off, order, W)
         _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
         with one_blas_thread():
             SE = np.empty_like(S)
@@ -854,11 +943,11 @@ class _Eliminated:
         self.bands = (dl + l1**2 * d1 + l2**2 * d2, l1 * d1 + l2 * l1p * d2, l2 * d2)  # P[t, t], P[t, t−1], P[t, t−2]
         kk = np.concatenate([[0, 0], k])
         u = int((kk[2:] + kk[1:-1] + kk[:-2]).max()) - 1
-        ab = np.zeros((u + 1, int(k.sum())))
-        _reduced_banded(Zt, k, off, *self.bands, ab)
-        with one_blas_thread():
-            self.chol = cholesky_banded(ab, lower=True, check_finite=False)
-        self.cholT = np.ascontiguousarray(self.chol.T)  # (N, u + 1): the compiled substitutions read L by columns
+        cb = np.zeros((int(k.sum()), u + 1))  # (N, u + 1): the compiled substitutions read L by columns
+        _reduced_banded(Zt, k, off, *self.bands, cb)
+        with one_blas_thread():  # cb.T is LAPACK's lower banded form in column-major order: no copy either way
+            self.chol = cholesky_banded(cb.T, lower=True, overwrite_ab=True, check_finite=False)
+        self.cholT = np.ascontiguousarray(self.chol.T)
 
     def extended(self, rows: np.ndarray, frames: np.ndarray, soft: np.ndarray | None = None) -> _Eliminated:
         """This linearisation with further rows (m', D) at ``frames`` (m',) — what a round of the bounds adds — taken by
