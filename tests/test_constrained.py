@@ -189,6 +189,52 @@ def test_nullspace_solve_meets_repeated_rows_in_the_least_squares_sense(rng):
     assert np.all(np.isfinite(a.x)) and a.warnings
 
 
+def split_by_enumeration(J, kinds, T):
+    """``_split``'s rule subset by subset, in plain Python: the oracle of its vectorised form."""
+    m, D = J.shape
+    nz = J != 0
+    ids = sorted({int(q) for q in kinds if q >= 0})
+    dims = {q: nz[kinds == q].any(axis=0) for q in ids}
+    rows = {q: int((kinds == q).sum()) for q in ids}
+    bdim = np.argmax(nz, axis=1)
+    if len(ids) <= 6:
+        subsets = [[q for b, q in enumerate(ids) if mask >> b & 1] for mask in range(1 << len(ids))]
+    else:
+        by = sorted(ids, key=lambda q: -rows[q])
+        subsets = [by[:i] for i in range(len(by) + 1)]
+    best, pick = np.inf, []
+    for sub in subsets:
+        dE = np.zeros(D, dtype=bool)
+        for q in sub:
+            dE |= dims[q]
+        n = int(dE.sum())
+        if sub and n == 0:
+            continue
+        mL = m - (sum(rows[q] for q in sub) + sum(1 for i in range(m) if kinds[i] == -1 and dE[bdim[i]]) if sub else 0)
+        cost = 9.0 * T * n**3 + mL**3 / 3 + 12.0 * mL**2 + 12.0 * T * n * n * mL * (n > 0)
+        if cost < best:
+            best, pick = cost, sub
+    dE = np.zeros(D, dtype=bool)
+    for q in pick:
+        dE |= dims[q]
+    return np.array([kinds[i] in pick or (kinds[i] == -1 and dE[bdim[i]]) for i in range(m)], dtype=bool)
+
+
+def test_split_is_its_rule_by_enumeration(rng):
+    for _ in range(300):
+        T, D, k = int(rng.integers(5, 120)), int(rng.integers(3, 40)), int(rng.integers(0, 9))
+        m = int(rng.integers(1, 300))
+        kinds = rng.integers(-2 if rng.random() < 0.5 else 0, max(k, 1), m)
+        width = {q: rng.random(D) < rng.uniform(0.05, 0.6) for q in range(max(k, 1))}
+        J = np.zeros((m, D))
+        for i, q in enumerate(kinds):
+            if q >= 0:
+                J[i] = rng.normal(0, 1, D) * width[q] * (rng.random(D) < 0.8)
+            else:  # a bound's row: one value
+                J[i, rng.integers(D)] = 1000.0
+        np.testing.assert_array_equal(_split(J, kinds, T), split_by_enumeration(J, kinds, T))
+
+
 def test_groups_split_disjoint_parts_and_order_them(rng):
     """A constraint moving only the last joint is solved after one moving the root and the first joint, as its point
     depends on those; each is met, and the values a group does not move are held at what the earlier group left."""
@@ -296,6 +342,29 @@ def test_no_constraints_is_plain_mlpg(rng, builtin_model):
                                   plain_generate(builtin_model, f, frames=90).values)
     gen = generate_catch(builtin_model, f, frames=90, constraints=False)
     assert gen.constraints == () and gen.unconstrained is None
+
+
+def test_pins_are_pin_at_each_frame():
+    from mrhmm.generation.constrained import pins
+
+    targets = np.arange(12.0).reshape(4, 3)
+    axes = [(0, 1, 2), (1,), (0, 2), (2,)]
+    many = pins("C:end", [3, 1, 4, 1], targets, axes, [f"n{i}" for i in range(4)], priority=7.0, moves=("B",))
+    one = [pin("C:end", f, t, axes=a, name=f"n{i}", priority=7.0, moves=("B",)) for i, (f, t, a) in enumerate(zip([3, 1, 4, 1], targets, axes))]
+    for a, b in zip(many, one, strict=True):
+        assert (a.points, a.weights, a.frame, a.axes, a.name, a.priority, a.moves) == (b.points, b.weights, b.frame, b.axes, b.name, b.priority, b.moves)
+        np.testing.assert_array_equal(a.target, b.target)
+    assert [c.label for c in pins("A", [2], [[0, 0, 0]])] == ["A@2"] and pins("A", [], np.zeros((0, 3))) == []
+    bad = targets.copy()
+    bad[2, 1] = np.inf
+    with pytest.raises(MrhmmError, match=r"constraint n2: target .* is not finite"):  # the bad frame's own error, as pin's
+        pins("C:end", [0, 1, 2, 3], bad, names=["n0", "n1", "n2", "n3"])
+    with pytest.raises(MrhmmError, match="axes must be among 0, 1, 2, got \\(3,\\)"):
+        pins("C:end", [0, 1], targets[:2], [(0,), (3,)])
+    with pytest.raises(MrhmmError, match="priority must be a positive number"):
+        pins("C:end", [0], targets[:1], priority=0.0)
+    with pytest.raises(MrhmmError, match="2 frames, 1 axes"):
+        pins("C:end", [0, 1], targets[:2], [(0,)])
 
 
 def test_bad_constraints_are_refused(rng):

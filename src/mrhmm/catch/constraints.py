@@ -27,7 +27,7 @@ from itertools import pairwise
 
 import numpy as np
 
-from ..generation.constrained import PointConstraint, midpoint, offset, pin
+from ..generation.constrained import PointConstraint, midpoint, offset, pins
 from ..io.labels import Segment
 from ..motion.motion import Motion
 from .ball import BALL_RADIUS_CM
@@ -127,14 +127,15 @@ def step_constraints(foot: str, start: int, end: int, before: np.ndarray, after:
     first and last STEP_HOLD frames keep the foot over the stance it leaves or reaches (lift-off and touch-down, so
     that the foot moves sideways only off the floor); in between it swings free."""
     n = end - start
-    out = []
-    for j, t in enumerate(range(start, end), 1):
-        f = j / (n + 1)
-        height = before[1] + f * (after[1] - before[1]) + STEP_LIFT_CM / unit_cm * np.sin(np.pi * f)
-        over = before if j <= STEP_HOLD else after if j > n - STEP_HOLD else None
-        target, axes = ((over[0], height, over[2]), (0, 1, 2)) if over is not None else ((0.0, height, 0.0), (1,))
-        out.append(pin(foot, t, target, axes=axes, name=f"{foot} stepping at frame {t}", priority=FEET_PRIORITY))
-    return out
+    j = np.arange(1, n + 1)
+    f = j / (n + 1)
+    targets = np.zeros((n, 3))
+    targets[:, 1] = before[1] + f * (after[1] - before[1]) + STEP_LIFT_CM / unit_cm * np.sin(np.pi * f)
+    leaving, reaching = j <= STEP_HOLD, j > n - STEP_HOLD
+    targets[:, [0, 2]] = np.where(leaving[:, None], before[[0, 2]], np.where(reaching[:, None], after[[0, 2]], 0.0))
+    axes = [(0, 1, 2) if a or b else (1,) for a, b in zip(leaving, reaching)]
+    frames = range(start, end)
+    return pins(foot, frames, targets, axes, [f"{foot} stepping at frame {t}" for t in frames], FEET_PRIORITY)
 
 
 def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET, height_stride: int = 1) -> list[PointConstraint]:
@@ -164,8 +165,8 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
                     out += step_constraints(foot, kept[i - 1][1], lo, targets[i - 1], targets[i], unit_cm)
                 frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
                 tall = set(frames[::height_stride]) | {hi - 1}
-                out += [pin(foot, t, targets[i], axes=(0, 1, 2) if t in tall else (0, 2), name=f"{foot} planted at frame {t}",
-                            priority=FEET_PRIORITY) for t in frames]
+                out += pins(foot, frames, np.broadcast_to(targets[i], (len(frames), 3)), [(0, 1, 2) if t in tall else (0, 2) for t in frames],
+                            [f"{foot} planted at frame {t}" for t in frames], FEET_PRIORITY)
     return out
 
 

@@ -104,6 +104,32 @@ def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] =
                            tuple(moves))
 
 
+def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[tuple[int, ...]] | tuple[int, ...] = (0, 1, 2),
+         names: Sequence[str] | None = None, priority: float = 1.0, moves: tuple[str, ...] = ()) -> list[PointConstraint]:
+    """``pin`` at many frames at once: a joint or End Site at targets (n, 3) at frames (n,); ``axes`` one tuple for all or
+    one per frame, ``names`` one per frame (default "POINT@FRAME"). The same checks as ``PointConstraint``'s, on the
+    arrays at once (a catch's planted feet are a few hundred of these: one by one, their checks cost 0.9 ms)."""
+    frames = [int(f) for f in frames]
+    targets = np.asarray(targets, dtype=float).reshape(len(frames), 3)
+    per = [tuple(axes)] * len(frames) if not len(axes) or isinstance(axes[0], int | np.integer) else [tuple(a) for a in axes]
+    names = [f"{point}@{f}" for f in frames] if names is None else list(names)
+    if len(per) != len(frames) or len(names) != len(frames):
+        raise MrhmmError(f"pins on {point}: {len(frames)} frames, {len(per)} axes, {len(names)} names: one each per frame")
+    if len(frames):  # any bad one is built alone, so that its error is PointConstraint's own
+        wrong = {a for a in set(per) if not a or any(q not in (0, 1, 2) for q in a)}
+        bad = ~np.isfinite(targets).all(axis=1) | (np.array([a in wrong for a in per]) if wrong else False)
+        if bad.any() or not (math.isfinite(priority) and priority > 0):
+            i = int(np.argmax(bad))
+            PointConstraint((point,), (1.0,), frames[i], targets[i], per[i], names[i], float(priority), tuple(moves))
+    out = []
+    base = {"points": (point,), "weights": (1.0,), "priority": float(priority), "moves": tuple(moves)}
+    for f, t, a, name in zip(frames, targets, per, names):  # checked above: built without __post_init__'s per-object checks
+        c = object.__new__(PointConstraint)
+        c.__dict__.update(base, frame=f, target=t, axes=a, name=name)
+        out.append(c)
+    return out
+
+
 def midpoint(a: str, b: str, frame: int, target: Sequence[float], name: str = "", moves: tuple[str, ...] = ()) -> PointConstraint:
     """The midpoint of two body points at ``target`` at ``frame``."""
     return PointConstraint((a, b), (0.5, 0.5), int(frame), np.asarray(target, dtype=float), (0, 1, 2), name or f"mid({a},{b})@{frame}",
@@ -392,37 +418,33 @@ class _Problem:
     those of the ``movable`` static values only (the others are held)."""
 
     def __init__(self, representation: Representation, constraints: Sequence[PointConstraint], movable: np.ndarray | None = None) -> None:
-        self.constraints = list(constraints)  # their frames within the motion (``solve_constrained`` checks)
+        self.constraints = cons = list(constraints)  # their frames within the motion (``solve_constrained`` checks)
         self.movable = np.ones(representation.dim, dtype=bool) if movable is None else movable  # (D,) what the solve may change
-        names = sorted({p for c in constraints for p in c.points})
+        n_c = len(cons)
+        kinds: dict = {}  # (points, weights, moves) → kind: ``_split`` eliminates by kind
+        kind = np.fromiter((kinds.setdefault((c.points, c.weights, c.moves), len(kinds)) for c in cons), int, n_c)
+        names = sorted({p for key in kinds for p in key[0]})
         self.kin = Kinematics(representation, tuple(names))
-        self.frames = np.array(sorted({c.frame for c in constraints}), dtype=int)
-        fidx = {f: i for i, f in enumerate(self.frames)}
+        frame = np.fromiter((c.frame for c in cons), int, n_c)
+        self.frames = np.unique(frame)
         pidx = {p: i for i, p in enumerate(names)}
-        P = len(names)
-        width = max(len(c.points) for c in constraints) if constraints else 1
-        kinds: dict = {}
-        axes, per = [], []  # per constraint: (frame index, kind, priority), its points' indices and weights (padded)
-        pts = np.zeros((len(constraints), width), dtype=int)
-        wts = np.zeros((len(constraints), width))
-        for i, c in enumerate(constraints):
-            per.append((fidx[c.frame], kinds.setdefault((c.points, c.weights, c.moves), len(kinds)), c.priority))
-            axes.append(c.axes)
-            pts[i, : len(c.points)] = [pidx[p] for p in c.points]
-            wts[i, : len(c.points)] = c.weights
-        self.n_axes = np.array([len(a) for a in axes], dtype=int)  # rows per constraint
-        con = np.repeat(np.arange(len(constraints)), self.n_axes)  # each row's constraint
-        ax = np.array([a for al in axes for a in al], dtype=int)
-        fi, kind, prio = (np.array([q[j] for q in per]) for j in range(3)) if per else (np.zeros(0, int),) * 3
+        width = max((len(key[0]) for key in kinds), default=1)
+        kpts, kwts = np.zeros((len(kinds), width), dtype=int), np.zeros((len(kinds), width))  # per kind, padded
+        for (points, weights, _), q in kinds.items():
+            kpts[q, : len(points)] = [pidx[p] for p in points]
+            kwts[q, : len(points)] = weights
+        self.n_axes = np.fromiter((len(c.axes) for c in cons), int, n_c)  # rows per constraint
+        con = np.repeat(np.arange(n_c), self.n_axes)  # each row's constraint
+        ax = np.fromiter((a for c in cons for a in c.axes), int, int(self.n_axes.sum()))
         self.n = len(con)
-        self.row_kind = kind[con].astype(int)  # the same points, weights and moves: ``_split`` eliminates by kind
-        self.row_scale = prio[con].astype(float)
-        self.row_frame = self.frames[fi[con].astype(int)] if self.n else np.zeros(0, dtype=int)
+        self.row_kind = kind[con]
+        self.row_scale = np.fromiter((c.priority for c in cons), float, n_c)[con]
+        self.row_frame = frame[con]
         # row i: g_i = Σ_k w[i, k] · positions.flat[idx[i, k]] − target_i (positions (frames, points, 3) flattened)
-        self.idx = (fi[con, None].astype(int) * P + pts[con]) * 3 + ax[:, None]
-        self.w = self.row_scale[:, None] * wts[con]
-        targets = np.array([c.target for c in constraints]).reshape(-1, 3)
-        self.target = self.row_scale * targets[con, ax] if self.n else np.zeros(0)
+        fi = np.searchsorted(self.frames, frame)
+        self.idx = (fi[con, None] * len(names) + kpts[kind[con]]) * 3 + ax[:, None]
+        self.w = self.row_scale[:, None] * kwts[kind[con]]
+        self.target = self.row_scale * np.array([c.target for c in cons]).reshape(-1, 3)[con, ax] if self.n else np.zeros(0)
         self.drop_pins()  # the bounds' pins bounds_t, _d, _v: x[t, d] = v, rows weighted BOUND_WEIGHT
         self.drop_penalties()  # the bounds' penalties soft_t, _d, _v, _s: rows BOUND_WEIGHT (x[t, d] − v), S = soft_s
 
@@ -438,18 +460,33 @@ class _Problem:
         t, d = np.concatenate((self.soft_t, self.bounds_t)), np.concatenate((self.soft_d, self.bounds_d))
         return BOUND_WEIGHT * (x[t, d] - np.concatenate((self.soft_v, self.bounds_v)))
 
+    def _points(self, x: np.ndarray, p: np.ndarray | None = None) -> np.ndarray:
+        """(n,) the point constraints' rows at x (from the points' positions p (frames, P, 3) if given). The last x's are
+        kept and reused: a solve evaluates its result up to four times (its last step, its bounds' check, the
+        remaining distances, the group's)."""
+        if not self.n:
+            return np.zeros(0)
+        last = self.__dict__.get("_last")
+        if p is None and last is not None and np.array_equal(last[0], x):
+            return last[1]
+        if p is None:
+            p = self.kin.positions(x[self.frames])
+        g = np.einsum("ik,ik->i", p.ravel()[self.idx], self.w) - self.target
+        g.flags.writeable = False
+        self._last = (x.copy(), g)
+        return g
+
     def residual(self, x: np.ndarray) -> np.ndarray:
         """(m,) the rows: the constraints' (n), the bounds' penalties, the bounds' pins (the order in which a solve
         adds them to a linearisation, ``_solve_group``)."""
-        g = np.einsum("ik,ik->i", self.kin.positions(x[self.frames]).ravel()[self.idx], self.w) - self.target if self.n else np.zeros(0)
-        return np.concatenate([g, self._value_rows(x)])
+        return np.concatenate([self._points(x), self._value_rows(x)])
 
     def linearise(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """g (m,), J (m, D) and each row's frame (m,)."""
         D = x.shape[1]
         if self.n:
             p, jac = self.kin.jacobian(x[self.frames])
-            g = np.einsum("ik,ik->i", p.ravel()[self.idx], self.w) - self.target
+            g = self._points(x, p)
             J = np.einsum("ikd,ik->id", jac.reshape(-1, D)[self.idx], self.w) * self.movable
         else:
             g, J = np.zeros(0), np.zeros((0, D))
@@ -471,7 +508,7 @@ class _Problem:
 
     def remaining(self, x: np.ndarray) -> np.ndarray:
         """Each point constraint's remaining distance |Σ w p − target| over its axes."""
-        g = self.residual(x)[: self.n] / self.row_scale if self.n else np.zeros(0)
+        g = self._points(x) / self.row_scale if self.n else np.zeros(0)
         if not len(self.constraints):
             return np.zeros(0)
         return np.sqrt(np.add.reduceat(g * g, np.concatenate([[0], np.cumsum(self.n_axes)[:-1]])))
@@ -1028,33 +1065,32 @@ def _split(J: np.ndarray, kinds: np.ndarray, T: int) -> np.ndarray:
     whose elimination the cost model says is cheapest — about 9 T n³ for the n dimensions eliminated, m_L³/3 + 12 m_L²
     for the m_L rows left to Lagrange multipliers, and 12 T n² m_L for their columns of M. A bound's row goes with the
     eliminated rows if its dimension is among theirs. No row eliminated: ``_Linearised`` alone."""
-    m = len(J)
+    m, D = J.shape
     nz = J != 0
-    ids = [int(q) for q in np.unique(kinds[kinds >= 0])]
-    dims = {q: np.any(nz[kinds == q], axis=0) for q in ids}
-    rows = {q: int(np.count_nonzero(kinds == q)) for q in ids}
+    mine = kinds >= 0
+    ids, kidx = np.unique(kinds[mine], return_inverse=True)
+    order = np.argsort(kidx, kind="stable")
+    starts = np.searchsorted(kidx[order], np.arange(len(ids)))
+    dims = np.logical_or.reduceat(nz[mine][order], starts, axis=0) if len(ids) else np.zeros((0, D), dtype=bool)  # (kinds, D)
+    rows = np.bincount(kidx, minlength=len(ids))
     bdim = np.argmax(nz, axis=1)
-    bounds_on = np.bincount(bdim[kinds == -1], minlength=J.shape[1])  # bound pins per dimension (penalties stay)
-    if len(ids) <= 6:
-        subsets = [[q for b, q in enumerate(ids) if mask >> b & 1] for mask in range(1 << len(ids))]
+    bounds_on = np.bincount(bdim[kinds == -1], minlength=D)  # bound pins per dimension (penalties stay)
+    k = len(ids)
+    if k <= 6:  # every subset of the kinds, subset s holding kind b where bit b of s is set
+        subsets = (np.arange(1 << k)[:, None] >> np.arange(k)) & 1 == 1
     else:  # many kinds: the kinds with the most rows, as many as pay
-        by = sorted(ids, key=lambda q: -rows[q])
-        subsets = [by[:i] for i in range(len(by) + 1)]
-    best, pick = np.inf, []
-    for sub in subsets:
-        dE = np.any([dims[q] for q in sub], axis=0) if sub else np.zeros(J.shape[1], dtype=bool)
-        n = int(dE.sum())
-        if sub and n == 0:  # rows on no value (a constraint its moves cannot move): nothing to eliminate
-            continue
-        mL = m - (sum(rows[q] for q in sub) + int(bounds_on[dE].sum()) if sub else 0)
-        cost = 9.0 * T * n**3 + mL**3 / 3 + 12.0 * mL**2 + 12.0 * T * n * n * mL * (n > 0)
-        if cost < best:
-            best, pick = cost, sub
-    if not pick:
+        rank = np.empty(k, dtype=int)
+        rank[np.argsort(-rows, kind="stable")] = np.arange(k)
+        subsets = np.arange(k + 1)[:, None] > rank[None, :]
+    dE = (subsets.astype(float) @ dims) > 0  # (subsets, D) the dimensions each would eliminate
+    n = dE.sum(axis=1).astype(float)
+    mL = m - (subsets @ rows + dE @ bounds_on).astype(float)
+    cost = 9.0 * T * n**3 + mL**3 / 3 + 12.0 * mL**2 + 12.0 * T * n * n * mL * (n > 0)
+    cost[subsets.any(axis=1) & (n == 0)] = np.inf  # rows on no value (a constraint its moves cannot move): nothing to eliminate
+    pick = int(np.argmin(cost))  # the first of the cheapest
+    if not subsets[pick].any():
         return np.zeros(m, dtype=bool)
-    dE = np.any([dims[q] for q in pick], axis=0)
-    choice = np.isin(kinds, pick) | ((kinds == -1) & dE[bdim])
-    return choice
+    return np.isin(kinds, ids[subsets[pick]]) | ((kinds == -1) & dE[pick][bdim])
 
 
 def _linearisation(F: Factored, J: np.ndarray, frames: np.ndarray, kinds: np.ndarray, base: np.ndarray, cache: dict,
