@@ -763,8 +763,10 @@ def _forward_banded(cb, W, start):
 
 
 @njit(cache=True, fastmath=_FAST)
-def _m_apply(Z, k, off, cb, v, out):
-    """out = M v = Z H⁻¹ Zᵀ v for v (T, n), with H = L Lᵀ, L in LAPACK's lower banded form transposed (cb[c, r − c] = L[r, c])."""
+def _m_apply(Zt, k, off, cb, v, out):
+    """out = M v = Z H⁻¹ Zᵀ v for v (T, n), with H = L Lᵀ, L in LAPACK's lower banded form transposed (cb[c, r − c] =
+    L[r, c]); Zt (T, n, n): frame t's basis vectors in its first k[t] rows (contiguous, so that both products run
+    along them)."""
     T, n = v.shape
     N, u1 = cb.shape
     z = np.empty(N)
@@ -772,7 +774,7 @@ def _m_apply(Z, k, off, cb, v, out):
         for i in range(k[t]):
             acc = 0.0
             for d in range(n):
-                acc += Z[t, d, i] * v[t, d]
+                acc += Zt[t, i, d] * v[t, d]
             z[off[t] + i] = acc
     for c in range(N):  # L w = Zᵀ v
         zc = z[c] / cb[c, 0]
@@ -786,14 +788,15 @@ def _m_apply(Z, k, off, cb, v, out):
         z[c] = acc / cb[c, 0]
     for t in range(T):
         for d in range(n):
-            acc = 0.0
-            for i in range(k[t]):
-                acc += Z[t, d, i] * z[off[t] + i]
-            out[t, d] = acc
+            out[t, d] = 0.0
+        for i in range(k[t]):
+            zi = z[off[t] + i]
+            for d in range(n):
+                out[t, d] += zi * Zt[t, i, d]
 
 
 @njit(cache=True, fastmath=_FAST)
-def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, first, slot, uniq, pinv, p0, p1, p2, Z, k, off, cb,
+def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, first, slot, uniq, pinv, p0, p1, p2, Zt, k, off, cb,
                       rows_c, fc, C, CE, Lc, col, JO, dims_o, G, out):
     """``_Eliminated.solve`` compiled (the numpy version, ``_Eliminated.solve_numpy``, is its reference): out (T, D) =
     base + y with y_A = y⁰ − M P y⁰ and, for the rows by multipliers (none when rows_c is empty), λ from
@@ -829,7 +832,7 @@ def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, first, slot, uniq,
                 acc += p2[t + 2, d] * y0[t + 2, d]
             py[t, d] = -acc
     y = np.empty((T, n))
-    _m_apply(Z, k, off, cb, py, y)
+    _m_apply(Zt, k, off, cb, py, y)
     for t in range(T):
         for d in range(n):
             y[t, d] += y0[t, d]
@@ -861,7 +864,7 @@ def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, first, slot, uniq,
             for q in range(n):
                 v[fc[i], q] += CE[i, q] * lam[i]
         w = np.empty((T, n))
-        _m_apply(Z, k, off, cb, v, w)
+        _m_apply(Zt, k, off, cb, v, w)
         for t in range(T):
             for d in range(n):
                 y[t, d] += w[t, d]
@@ -871,12 +874,14 @@ def _eliminated_solve(x, g, base, dims, rows_e, fa, A, order, first, slot, uniq,
             for i in range(mc):
                 for j in range(no):
                     q[col[i], j] += JO[i, j] * lam[i]
-            for t in range(T):
+            acc = np.empty(no)
+            for t in range(T):  # along G's rows, contiguous
+                acc[:] = 0.0
+                for a in range(G.shape[1]):
+                    for j in range(no):
+                        acc[j] += G[t, a, j] * q[a, j]
                 for j in range(no):
-                    acc = 0.0
-                    for a in range(G.shape[1]):
-                        acc += G[t, a, j] * q[a, j]
-                    out[t, dims_o[j]] += acc
+                    out[t, dims_o[j]] += acc[j]
     for t in range(T):
         for q in range(n):
             out[t, dims[q]] += y[t, q]
@@ -907,7 +912,7 @@ class _Eliminated:
         if np.any(elim & (self.soft > 0)):
             raise MrhmmError("a penalty row cannot be eliminated")
         if reuse is not None:  # the same eliminated rows: their factorisation is reused
-            for name in ("A", "dims", "order", "uniq", "first", "cidx", "slot", "pinv", "Z", "k", "off", "used", "bands", "chol",
+            for name in ("A", "dims", "order", "uniq", "first", "cidx", "slot", "pinv", "Z", "Zt", "k", "off", "used", "bands", "chol",
                          "cholT"):
                 setattr(self, name, getattr(reuse, name))
         else:
@@ -970,7 +975,7 @@ class _Eliminated:
         Zt[:] = np.eye(n)
         k = np.full(T, n, dtype=np.int64)
         _frame_nullspaces(At, counts.astype(np.int64), uniq.astype(np.int64), self.pinv, Zt, k)
-        self.Z, self.k = np.ascontiguousarray(np.transpose(Zt, (0, 2, 1))), k  # Z[t] (n, n): the basis in its first k[t] columns
+        self.Z, self.Zt, self.k = np.ascontiguousarray(np.transpose(Zt, (0, 2, 1))), Zt, k  # Z[t] (n, n): the basis in its first k[t] columns
         self.off = off = np.concatenate([[0], np.cumsum(k)[:-1]]).astype(np.int64)
         self.used = (np.arange(n)[None, :] < k[:, None]).ravel()  # (T·n,) the reduced unknowns among n a frame
         dl = 1.0 / F.dinv[:T, dims]
@@ -1024,7 +1029,7 @@ class _Eliminated:
             self._args = (self.dims.astype(np.int64), e, self.frames[self.elim].astype(np.int64), self.A, self.order.astype(np.int64),
                           self.first, self.slot.astype(np.int64),
                           self.uniq.astype(np.int64), self.pinv, *self.bands,
-                          self.Z, self.k, self.off, self.cholT, *lag_args)
+                          self.Zt, self.k, self.off, self.cholT, *lag_args)
         out = np.empty_like(x)
         _eliminated_solve(np.ascontiguousarray(x), g, self.base, *self._args, out)
         return out
