@@ -55,6 +55,7 @@ BOUND_ROUNDS = 3  # rounds of the bounds' active set
 RELEASED = 1e300  # a released penalty's S: its row's multiplier vanishes (w = 0), the linearisation's rows unchanged
 REACH_STEPS = 5  # halvings of the reachable fraction where constraints of different priorities conflict (``_reach``)
 MAX_REACH_TRIES = 3  # constraints to move one by one before moving every unmet one (``_reach``)
+ROUND_TOLERANCE = 1e-3  # the constraints' tolerance (length unit) within the bounds' rounds, before the last (``_solve_group``)
 MAX_EXTEND = 64  # a bounds' round with more new rows than this starts from a fresh linearisation (``_solve_group``)
 
 
@@ -1345,8 +1346,10 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         b[:, prob.movable] = F.x[:, prob.movable]
         return b
 
-    def newton(F, x, cache, lin=None, first=False):
-        return _newton(F, prob, x, base(F), cache, iterations, tolerance, max_turn, method, lin=lin, first=first)
+    def newton(F, x, cache, lin=None, first=False, tol=tolerance):
+        return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first)
+
+    rough = max(tolerance, ROUND_TOLERANCE)  # the bounds' rounds: each only finds which values the next must hold
 
     cache: dict = {}  # columns of P⁻¹, for one F
     x, lin, total = newton(F, x, cache)
@@ -1382,7 +1385,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
                 prob.drop_penalties()
                 in_F = soft.copy()
                 Fk, cache, lin = _penalised(means, variances, in_F, at), {}, None
-            x, lin, steps = newton(Fk, x, cache, lin, first=True)
+            x, lin, steps = newton(Fk, x, cache, lin, first=True, tol=rough)
             total += steps
         for _ in range(BOUND_ROUNDS):
             below = (x < lo - 1e-6) & free
@@ -1397,8 +1400,10 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             # the first steps: the last linearisation with the new rows added by multipliers (many of them: a fresh
             # linearisation instead, which eliminates those on the feet's values frame by frame)
             lin = lin.extended(_value_jacobian(d, D), t) if lin is not None and len(t) <= MAX_EXTEND else None
-            x, lin, steps = newton(Fk, x, cache, lin)
+            x, lin, steps = newton(Fk, x, cache, lin, tol=rough)
             total += steps
+        x, lin, steps = newton(Fk, x, cache, lin)  # the last round's motion brought to the constraints (a few chord steps)
+        total += steps
         soft[prob.bounds_t, prob.bounds_d] = True  # what the bounds hold: penalised, or pinned (each value once)
         x = np.where(free, np.clip(x, lo, hi), x)  # what the rounds left outside (only where constraints conflict): clipped
         tried.append((_error(prob.residual(x)[: prob.n] / prob.row_scale), x, int(soft.sum())))
