@@ -138,6 +138,16 @@ def speed() -> None:
 
     row("generate, 100 frames, constrained (default)", best_time(lambda: mrhmm.generate(model, factors, frames=100), repeat=7, number=5),
         None, "", "< 2 ms")
+    # at the training mean the bounds (the training range of each joint) are not reached; at other balls they often
+    # are, and their rounds cost most of the time: 20 balls drawn uniformly from the training factors' box
+    rng = np.random.default_rng(1)
+    lo, hi = model.train_factors.min(axis=0), model.train_factors.max(axis=0)
+    balls = [dict(zip(model.factor_names, rng.uniform(lo, hi))) for _ in range(20)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a corner of the box may be out of the arms' reach: its warning is not timed
+        per_ball = [best_time(lambda f=f: mrhmm.generate(model, f, frames=100), repeat=3) for f in balls]
+    row("  … 20 random in-range balls: median", float(np.median(per_ball)), None, "", "< 2 ms")
+    row("  … 20 random in-range balls: slowest", max(per_ball), None, "", "")
     unit = float(model.settings.get("unit_cm", 1.0))
     catch, _ = catch_in_motion_units(model.factor_names, model.train_factors.mean(axis=0), model.factor_units, unit)
     hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, unit, feet=False)
