@@ -7,7 +7,7 @@ The public API is the pipeline, stage by stage (each stage is a subpackage; see 
 * the body (``mrhmm.motion``): :class:`Motion`
 * the model (``mrhmm.model``): :class:`TrainConfig`, :func:`train`, :class:`Model`
 * generation (``mrhmm.generation``): :func:`generate`, :func:`generate_detailed`, :class:`Generation`, :func:`mlpg`,
-  and kinematic constraints for them: :func:`pin`, :class:`PointConstraint` (``mrhmm.generation.constrained``).
+  and kinematic constraints for them: :func:`pin`, :func:`pins` (one point at many frames), :class:`PointConstraint` (``mrhmm.generation.constrained``).
   ``mrhmm.generate`` is the catch layer's: for a model whose factors are a catch, it generates under the catch's
   contact, holding and planted-feet constraints unless ``constraints=False``.
 * errors: :class:`MrhmmError` and its kinds
@@ -24,7 +24,7 @@ from ._outputs import writing
 from .catch.generate import generate
 from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
-from .generation.constrained import PointConstraint, pin
+from .generation.constrained import PointConstraint, pin, pins
 from .generation.generate import Generation, generate_detailed
 from .generation.mlpg import mlpg
 from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
@@ -39,5 +39,5 @@ __version__ = "0.1.0"
 __all__ = [
     "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
     "MrhmmError", "PointConstraint", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
-    "parse_bvh", "pin", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "writing",
+    "parse_bvh", "pin", "pins", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "writing",
 ]
