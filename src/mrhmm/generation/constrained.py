@@ -907,7 +907,6 @@ class _Eliminated:
 
     def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, base: np.ndarray, elim: np.ndarray, cache: dict,
                  reuse: _Eliminated | None = None, soft: np.ndarray | None = None) -> None:
-        T = F.x.shape[0]
         self.F, self.J_all, self.base, self.frames, self.elim, self.cache = F, J, base, frames, elim, cache
         self.soft = np.zeros(len(J)) if soft is None else soft  # penalty rows (``_Linearised``), never eliminated
         if np.any(elim & (self.soft > 0)):
@@ -921,7 +920,7 @@ class _Eliminated:
         self.lagrange = None
         if np.all(elim):
             return
-        dims, n, off = self.dims, len(self.dims), self.off
+        dims, off = self.dims, self.off
         C, fc = J[~elim], frames[~elim]
         CE = C[:, dims]
         other = np.ones(J.shape[1], dtype=bool)
