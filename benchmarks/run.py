@@ -144,7 +144,7 @@ def speed() -> None:
     lo, hi = model.train_factors.min(axis=0), model.train_factors.max(axis=0)
     balls = [dict(zip(model.factor_names, rng.uniform(lo, hi))) for _ in range(20)]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a corner of the box may be out of the arms' reach: its warning is not timed
+        warnings.simplefilter("ignore")  # a ball out of the arms' reach would warn (and be timed with its search; none here is)
         per_ball = [best_time(lambda f=f: mrhmm.generate(model, f, frames=100), repeat=3) for f in balls]
     row("  … 20 random in-range balls: median", float(np.median(per_ball)), None, "", "< 2 ms")
     row("  … 20 random in-range balls: slowest", max(per_ball), None, "", "")

@@ -305,7 +305,8 @@ def test_frame_nullspaces_match_the_svd(rng):
         if n == 18:
             At[4, 5] = At[4, 2]  # the same row twice: rank 5
             At[5, 5] = At[5, 1] + 1e-13 * rng.normal(0, 1, n)  # nearly: below the rule's 10⁻¹⁰
-            At[3, :, 4:] = 0.0  # rows on a few values only, as a foot's
+            At[3, :, 4:] = 0.0  # five rows on four values: rank 4
+            At[7, :, 8:] = 0.0  # four rows on eight values, as a foot's: full rank
         counts = np.array([max(m, 1) if m else 0 for m in rows], dtype=np.int64)
         counts[counts == 0] = 1  # the zero frame: one zero row
         frames = np.arange(len(rows), dtype=np.int64) * 2
@@ -318,6 +319,10 @@ def test_frame_nullspaces_match_the_svd(rng):
         np.testing.assert_allclose(pinv, want_pinv, rtol=1e-9, atol=1e-9 * np.abs(want_pinv).max())
         for c, t in enumerate(frames):
             assert k[t] == bases[c].shape[1]
+            m = counts[c]
+            if n == 18 and c in (0, 1, 2, 7):  # well conditioned, m < n: the fast path, whose basis is Householder's
+                Q = np.linalg.qr(At[c, :m].T, mode="complete")[0]  # LAPACK's reflectors: the same signs
+                np.testing.assert_allclose(Zt[t, : n - m], Q[:, m:].T, atol=1e-12)
             Z = Zt[t, : k[t]].T
             np.testing.assert_allclose(Z.T @ Z, np.eye(k[t]), atol=1e-12)
             np.testing.assert_allclose(Z @ Z.T, bases[c] @ bases[c].T, atol=1e-9)
@@ -354,7 +359,9 @@ def test_pins_are_pin_at_each_frame():
     for a, b in zip(many, one, strict=True):
         assert (a.points, a.weights, a.frame, a.axes, a.name, a.priority, a.moves) == (b.points, b.weights, b.frame, b.axes, b.name, b.priority, b.moves)
         np.testing.assert_array_equal(a.target, b.target)
-    assert [c.label for c in pins("A", [2], [[0, 0, 0]])] == ["A@2"] and pins("A", [], np.zeros((0, 3))) == []
+    assert [c.name for c in pins("A", [2, 3], [[0, 0, 0]] * 2, names=["", "b"])] == ["A@2", "b"]  # pin's default name
+    assert pins("A", [], np.zeros((0, 3))) == []
+    assert pins("A", [1], [[0, 0, 0]], np.array([0, 2]))[0].axes == (0, 2) and type(pins("A", [1], [[0, 0, 0]], np.array([1]))[0].axes[0]) is int
     bad = targets.copy()
     bad[2, 1] = np.inf
     with pytest.raises(MrhmmError, match=r"constraint n2: target .* is not finite"):  # the bad frame's own error, as pin's
@@ -363,6 +370,10 @@ def test_pins_are_pin_at_each_frame():
         pins("C:end", [0, 1], targets[:2], [(0,), (3,)])
     with pytest.raises(MrhmmError, match="priority must be a positive number"):
         pins("C:end", [0], targets[:1], priority=0.0)
+    with pytest.raises(MrhmmError, match="priority must be a positive number"):
+        pins("C:end", [], np.zeros((0, 3)), priority=-1.0)
+    with pytest.raises(MrhmmError, match="axes must be among 0, 1, 2"):
+        pins("C:end", [0], targets[:1], (0.5,))
     with pytest.raises(MrhmmError, match="2 frames, 1 axes"):
         pins("C:end", [0, 1], targets[:2], [(0,)])
 
@@ -652,6 +663,45 @@ def test_bounds_never_leave_constraints_further_than_the_active_set_alone(rng, m
     r = solve_constrained(means, var, rep, [pin("C:end", 6, target, moves=("A", "B", "C"))], xu.min(0) + 0.3 * span,
                           xu.max(0) - 0.3 * span)
     assert 0 < r.bounded <= 12 * 9
+
+
+def test_rough_rounds_meet_what_exact_rounds_meet(rng, monkeypatch):
+    """The bounds' rounds with the constraints to ROUND_TOLERANCE (the default) against every round to ``tolerance``: the
+    same values held and the constraints met as closely (to ``tolerance``) on random bounded chains; and where a
+    constraint is out of reach (``_reach``'s bisection, whose solves never take the rough rounds) the same motion."""
+    import mrhmm.generation.constrained as C
+
+    def both(*args):
+        rough = solve_constrained(*args)
+        with monkeypatch.context() as m:
+            m.setattr(C, "ROUND_TOLERANCE", 1e-6)  # = the tolerance: every round exact, as before the rough rounds
+            exact = solve_constrained(*args)
+        return rough, exact
+
+    checked = 0
+    for _ in range(12):
+        rep, means, var = tiny_problem(rng, T=int(rng.integers(6, 16)))
+        T, D = means.shape[0], means.shape[1] // 3
+        xu = mlpg(means, var)
+        span = xu.max(0) - xu.min(0) + 1e-3
+        lo, hi = xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span
+        frames = rng.choice(T, 2, replace=False)
+        pose = np.clip(xu[frames] + rng.normal(0, 5, (2, D)), lo, hi)
+        cons = [pin("C:end", int(f), Kinematics(rep, ("C:end",)).positions(pose[k : k + 1])[0, 0]) for k, f in enumerate(frames)]
+        rough, exact = both(means, var, rep, cons, lo, hi)
+        if exact.remaining.max() <= 1e-6:
+            assert rough.remaining.max() <= 1e-6
+            checked += 1
+        assert rough.bounded == exact.bounded and rough.iterations <= exact.iterations + 12
+    assert checked >= 6
+    rep, means, var = tiny_problem(np.random.default_rng(3), T=12)
+    xu = mlpg(means, var)
+    span = xu.max(0) - xu.min(0)
+    far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
+    cons = [pin("C:end", 6, far), pin("B", 6, Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0], priority=100.0)]  # B held: out of reach
+    rough, exact = both(means, var, rep, cons, xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span)
+    assert rough.remaining[0] > 1.0 and rough.warnings
+    np.testing.assert_allclose(rough.x, exact.x, atol=1e-9)
 
 
 LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}

@@ -112,18 +112,25 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
     arrays at once (a catch's planted feet are a few hundred of these: one by one, their checks cost 0.9 ms)."""
     frames = [int(f) for f in frames]
     targets = np.asarray(targets, dtype=float).reshape(len(frames), 3)
-    per = [tuple(axes)] * len(frames) if not len(axes) or isinstance(axes[0], int | np.integer) else [tuple(a) for a in axes]
-    names = [f"{point}@{f}" for f in frames] if names is None else list(names)
+    def plain(a) -> tuple:  # numpy's integers as Python's (JSON, equality), anything else left for the check below
+        return tuple(int(q) if isinstance(q, np.integer) else q for q in a)
+
+    one = not len(axes) or np.ndim(axes[0]) == 0  # one tuple for every frame, or one per frame
+    per = [plain(axes)] * len(frames) if one else [plain(a) for a in axes]
+    names = [""] * len(frames) if names is None else list(names)
     if len(per) != len(frames) or len(names) != len(frames):
         raise MrhmmError(f"pins on {point}: {len(frames)} frames, {len(per)} axes, {len(names)} names: one each per frame")
+    names = [n or f"{point}@{f}" for n, f in zip(names, frames)]  # as pin's default
+    if not (math.isfinite(priority) and priority > 0):
+        raise MrhmmError(f"constraint {point}: priority must be a positive number, got {priority}")
     if len(frames):  # any bad one is built alone, so that its error is PointConstraint's own
         wrong = {a for a in set(per) if not a or any(q not in (0, 1, 2) for q in a)}
         bad = ~np.isfinite(targets).all(axis=1) | (np.array([a in wrong for a in per]) if wrong else False)
-        if bad.any() or not (math.isfinite(priority) and priority > 0):
+        if bad.any():
             i = int(np.argmax(bad))
-            PointConstraint((point,), (1.0,), frames[i], targets[i], per[i], names[i], float(priority), tuple(moves))
+            PointConstraint((point,), (1.0,), frames[i], targets[i], per[i], names[i], priority, tuple(moves))
     out = []
-    base = {"points": (point,), "weights": (1.0,), "priority": float(priority), "moves": tuple(moves)}
+    base = {"points": (point,), "weights": (1.0,), "priority": priority, "moves": tuple(moves)}
     for f, t, a, name in zip(frames, targets, per, names):  # checked above: built without __post_init__'s per-object checks
         c = object.__new__(PointConstraint)
         c.__dict__.update(base, frame=f, target=t, axes=a, name=name)
@@ -1215,16 +1222,17 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             remaining[idx] = prob.remaining(x)
         return remaining
 
-    def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
+    def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False,
+              rough: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
         x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
         for _, prob in probs:
-            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe)
+            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough)
             total += steps
             bounded += held
         return x, remaining_of(probs, x), total, bounded
 
     constraints = list(constraints)
-    x, remaining, total, bounded = solve(constraints)
+    x, remaining, total, bounded = solve(constraints, rough=True)  # ``_reach``'s solves: each round to ``tolerance``
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
         reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
         if reached is not None:  # measured against the constraints' own targets
@@ -1312,15 +1320,16 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
-                 method: str, probe: bool = False) -> tuple[np.ndarray, int, int]:
+                 method: str, probe: bool = False, rough: bool = False) -> tuple[np.ndarray, int, int]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
     Penalty: a value the solution puts past its bound b is observed at b as well, with w = SOFT_WEIGHT times its own
     static precision p, i.e. the objective gains −½ w p (x − b)², and the problem is solved again with the
-    constraints exact, for up to SOFT_ROUNDS rounds (within the rounds, of both stages, the constraints are met to
-    ROUND_TOLERANCE only, the last round's motion then to ``tolerance``: on 20 random catches of the built-in model half
-    the iterations, the same values held, the motions within 2·10⁻⁵ degrees of meeting them exactly each round).
+    constraints exact, for up to SOFT_ROUNDS rounds (with ``rough``, within the rounds of both stages the
+    constraints are met to ROUND_TOLERANCE only and the last round's motion then to ``tolerance``, the stage run again
+    as without it where that falls short: on the benchmark's 20 random catches of the built-in model half the
+    iterations, the same values held, the motions within 6·10⁻⁵ degrees of meeting them exactly each round).
     This finds which values the bounds must hold and moves the others to make room: pinning every value the unbounded solution puts outside at once (the active set alone)
     over-constrains a catch below the training range, whose knees, hips and spine must share the crouch — its
     feet slid by up to 6 cm where a motion within the range meets every constraint. The penalty enters either as
@@ -1337,6 +1346,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     is never further from the constraints than the active set alone (on 600 random problems of a 4-joint chain with
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
+    ``rough``: the rounds to ROUND_TOLERANCE (above); ``solve_constrained``'s first solve only, not ``_reach``'s.
     Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
@@ -1350,16 +1360,18 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     def newton(F, x, cache, lin=None, first=False, tol=tolerance):
         return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first)
 
-    rough = max(tolerance, ROUND_TOLERANCE)  # the bounds' rounds: each only finds which values the next must hold
-
     cache: dict = {}  # columns of P⁻¹, for one F
     x, lin, total = newton(F, x, cache)
     if lo is None:
         return x, total, 0
     start = x, lin, cache
-    tried = []
-    for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
-        x, lin, cache = start  # the active set alone (from the unbounded solution) as well, and the better kept
+
+    def stage(penalty: bool, rounds: float) -> tuple[np.ndarray, np.ndarray, int]:
+        """The penalty stage (``penalty``) and then the active set, or the active set alone, from ``start``; the
+        constraints met to ``rounds`` within the rounds, the last round's motion then to ``tolerance``. Returns the
+        motion before the clip, what the bounds hold (T, D) and the iterations."""
+        x, lin, cache = start
+        steps_all = 0
         Fk = F
         soft = np.zeros(x.shape, dtype=bool)  # penalised, as rows or in Fk
         in_F = np.zeros(x.shape, dtype=bool)  # penalised in Fk
@@ -1386,8 +1398,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
                 prob.drop_penalties()
                 in_F = soft.copy()
                 Fk, cache, lin = _penalised(means, variances, in_F, at), {}, None
-            x, lin, steps = newton(Fk, x, cache, lin, first=True, tol=rough)
-            total += steps
+            x, lin, steps = newton(Fk, x, cache, lin, first=True, tol=rounds)
+            steps_all += steps
         for _ in range(BOUND_ROUNDS):
             below = (x < lo - 1e-6) & free
             above = (x > hi + 1e-6) & free
@@ -1401,14 +1413,30 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             # the first steps: the last linearisation with the new rows added by multipliers (many of them: a fresh
             # linearisation instead, which eliminates those on the feet's values frame by frame)
             lin = lin.extended(_value_jacobian(d, D), t) if lin is not None and len(t) <= MAX_EXTEND else None
-            x, lin, steps = newton(Fk, x, cache, lin, tol=rough)
-            total += steps
-        x, lin, steps = newton(Fk, x, cache, lin)  # the last round's motion brought to the constraints (a few chord steps)
-        total += steps
+            x, lin, steps = newton(Fk, x, cache, lin, tol=rounds)
+            steps_all += steps
+        if rounds > tolerance:  # the last round's motion brought to the constraints (a few chord steps)
+            x, lin, steps = newton(Fk, x, cache, lin)
+            steps_all += steps
         soft[prob.bounds_t, prob.bounds_d] = True  # what the bounds hold: penalised, or pinned (each value once)
-        x = np.where(free, np.clip(x, lo, hi), x)  # what the rounds left outside (only where constraints conflict): clipped
-        tried.append((_error(prob.residual(x)[: prob.n] / prob.row_scale), x, int(soft.sum())))
-        if tried[-1][0] <= tolerance:
+        return x, soft, steps_all
+
+    # ``rough``: within the rounds the constraints to ROUND_TOLERANCE only (each round only finds which values the next
+    # must hold); where that ends short of ``tolerance`` (constraints that cannot all be met), the stage again with
+    # every round to ``tolerance``, as without ``rough``. ``_reach``'s solves never: its bisection's verdicts of
+    # feasible or not turn on the last digits of each try (a point out of reach moved 1.9° elsewhere)
+    rough = [ROUND_TOLERANCE] if rough and not probe and ROUND_TOLERANCE > tolerance else []
+    tried = []
+    for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
+        for rounds in (*rough, tolerance):  # the active set alone (from the unbounded solution) as well, and the better kept
+            x, soft, steps = stage(penalty, rounds)
+            total += steps
+            x = np.where(free, np.clip(x, lo, hi), x)  # what the rounds left outside (only where constraints conflict): clipped
+            error = _error(prob.residual(x)[: prob.n] / prob.row_scale)
+            if error <= tolerance:
+                break
+        tried.append((error, x, int(soft.sum())))
+        if error <= tolerance:
             break
     _, x, held = min(tried, key=lambda r: r[0])
     return x, total, held
