@@ -124,27 +124,32 @@ def _solve_store(means, variances, x, l1, l2, dinv):
 
 
 @njit(cache=True, fastmath=_FAST, error_model="numpy")
-def _inverse_columns(l1, l2, dinv, frames, dims, out):
-    """out[t, a, k] = (P_d⁻¹)[t, f] for f = frames[a], d = dims[k]: P_d y = e_f solved with the factors of ``_solve_store``.
+def _inverse_columns(l1, l2, dinv, frames, out):
+    """out[t, a, k] = (P_k⁻¹)[t, f] for f = frames[a]: P_k y = e_f solved with the factors of ``_solve_store``, for the
+    K dimensions whose factors l1, l2, dinv ((T + 2, K), rows T, T+1 zero) are given.
 
     L w = e_f is zero before f and w[t] = −l1[t] w[t−1] − l2[t] w[t−2] after it; then y = Δ⁻¹ w and the back
-    substitution y[t] ← y[t] − l1[t+1] y[t+1] − l2[t+2] y[t+2]. l1, l2, dinv: (T + 2, D), rows T, T+1 zero.
+    substitution y[t] ← y[t] − l1[t+1] y[t+1] − l2[t+2] y[t+2]. All K dimensions at once, along the contiguous rows
+    of the factors: each dimension's recurrence is a chain of dependent steps, K of them side by side vectorise
+    (27 dimensions at the 23 frames of a catch's hands: 0.54 → ~0.1 ms).
     """
     T = out.shape[0]
-    y = np.zeros(T + 2)
+    K = l1.shape[1]
+    y = np.zeros((T + 2, K))
     for a in range(len(frames)):
         f = frames[a]
-        for k in range(len(dims)):
-            d = dims[k]
-            y[:] = 0.0
-            y[f] = 1.0
-            for t in range(f + 1, T):
-                y[t] = -l1[t, d] * y[t - 1] - l2[t, d] * y[t - 2]
-            for t in range(f, T):
-                y[t] *= dinv[t, d]
-            for t in range(T - 1, -1, -1):
-                y[t] -= l1[t + 1, d] * y[t + 1] + l2[t + 2, d] * y[t + 2]
-                out[t, a, k] = y[t]
+        y[:] = 0.0
+        y[f] = 1.0
+        for t in range(f + 1, T):
+            for k in range(K):
+                y[t, k] = -l1[t, k] * y[t - 1, k] - l2[t, k] * y[t - 2, k]
+        for t in range(f, T):
+            for k in range(K):
+                y[t, k] *= dinv[t, k]
+        for t in range(T - 1, -1, -1):
+            for k in range(K):
+                y[t, k] -= l1[t + 1, k] * y[t + 1, k] + l2[t + 2, k] * y[t + 2, k]
+                out[t, a, k] = y[t, k]
 
 
 class Factored(NamedTuple):
@@ -162,7 +167,8 @@ class Factored(NamedTuple):
         """(T, len(frames), len(dims)) columns of P⁻¹: entry [t, a, k] is (P_d⁻¹)[t, frames[a]] for d = dims[k]."""
         T = self.x.shape[0]
         out = np.empty((T, len(frames), len(dims)))
-        _inverse_columns(self.l1, self.l2, self.dinv, np.asarray(frames, dtype=np.int64), np.asarray(dims, dtype=np.int64), out)
+        dims = np.asarray(dims, dtype=np.int64)
+        _inverse_columns(self.l1[:, dims], self.l2[:, dims], self.dinv[:, dims], np.asarray(frames, dtype=np.int64), out)
         return out
 
 
