@@ -116,7 +116,12 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
         return tuple(int(q) if isinstance(q, np.integer) else q for q in a)
 
     one = not len(axes) or np.ndim(axes[0]) == 0  # one tuple for every frame, or one per frame
-    per = [plain(axes)] * len(frames) if one else [plain(a) for a in axes]
+    if one:
+        per = [plain(axes)] * len(frames)
+    else:  # a few distinct tuples among many frames: each converted once
+        given = [tuple(a) for a in axes]
+        seen = {a: plain(a) for a in set(given)}
+        per = [seen[a] for a in given]
     names = [""] * len(frames) if names is None else list(names)
     if len(per) != len(frames) or len(names) != len(frames):
         raise MrhmmError(f"pins on {point}: {len(frames)} frames, {len(per)} axes, {len(names)} names: one each per frame")
