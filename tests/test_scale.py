@@ -290,11 +290,14 @@ def _churn(takes: tuple[int, ...]) -> int:
         b, c = np.ones_like(a), np.ones_like(a)
         return float(a[0, 0, 0] + b[-1, -1, -1] + c[1, 1, 1])
 
+    # this thread's faults only (Linux): the worker's other threads (its event loop, heartbeats, profiler, a previous
+    # test's data being freed) fault pages of their own, ~3,000 once in a full run of the suite
+    who = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
     once(takes[0]), once(takes[1])
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    before = resource.getrusage(who).ru_minflt
     for n in takes[2:]:
         once(n)
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    return resource.getrusage(who).ru_minflt - before
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="glibc's allocator settings")
