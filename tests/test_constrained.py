@@ -631,6 +631,21 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 
+def bounded_chain(rng):
+    """A random chain whose bounds MLPG violates (the middle half of each value's range over its motion) and two points
+    reachable within them (a pose inside the bounds moved by forward kinematics): rep, means, var, MLPG's x, lo, hi and
+    the constraints."""
+    rep, means, var = tiny_problem(rng, T=int(rng.integers(6, 16)))
+    T, D = means.shape[0], means.shape[1] // 3
+    xu = mlpg(means, var)
+    span = xu.max(0) - xu.min(0) + 1e-3
+    lo, hi = xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span
+    frames = rng.choice(T, 2, replace=False)
+    pose = np.clip(xu[frames] + rng.normal(0, 5, (2, D)), lo, hi)
+    cons = [pin("C:end", int(f), Kinematics(rep, ("C:end",)).positions(pose[k : k + 1])[0, 0]) for k, f in enumerate(frames)]
+    return rep, means, var, xu, lo, hi, cons
+
+
 def test_bounds_never_leave_constraints_further_than_the_active_set_alone(rng, monkeypatch):
     """Random chains with random bounds that MLPG violates and points reachable within them (a pose inside the bounds
     moved by forward kinematics): the two-stage bounds meet them at least as closely as the active set alone, keep
@@ -642,14 +657,8 @@ def test_bounds_never_leave_constraints_further_than_the_active_set_alone(rng, m
         return solve_constrained(means, var, rep, cons, lo, hi)
 
     for _ in range(12):
-        rep, means, var = tiny_problem(rng, T=int(rng.integers(6, 16)))
-        T, D = means.shape[0], means.shape[1] // 3
-        xu = mlpg(means, var)
-        span = xu.max(0) - xu.min(0) + 1e-3
-        lo, hi = xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span
-        frames = rng.choice(T, 2, replace=False)
-        pose = np.clip(xu[frames] + rng.normal(0, 5, (2, D)), lo, hi)
-        cons = [pin("C:end", int(f), Kinematics(rep, ("C:end",)).positions(pose[k : k + 1])[0, 0]) for k, f in enumerate(frames)]
+        rep, means, var, xu, lo, hi, cons = bounded_chain(rng)
+        T, D = xu.shape
         both, alone = solve(means, var, rep, cons, lo, hi, 3), solve(means, var, rep, cons, lo, hi, 0)
         assert both.remaining.max() <= max(alone.remaining.max(), 1e-6)  # (the tolerance: both met)
         rot = np.arange(D) < D - 3
@@ -680,14 +689,7 @@ def test_rough_rounds_meet_what_exact_rounds_meet(rng, monkeypatch):
 
     checked = 0
     for _ in range(12):
-        rep, means, var = tiny_problem(rng, T=int(rng.integers(6, 16)))
-        T, D = means.shape[0], means.shape[1] // 3
-        xu = mlpg(means, var)
-        span = xu.max(0) - xu.min(0) + 1e-3
-        lo, hi = xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span
-        frames = rng.choice(T, 2, replace=False)
-        pose = np.clip(xu[frames] + rng.normal(0, 5, (2, D)), lo, hi)
-        cons = [pin("C:end", int(f), Kinematics(rep, ("C:end",)).positions(pose[k : k + 1])[0, 0]) for k, f in enumerate(frames)]
+        rep, means, var, xu, lo, hi, cons = bounded_chain(rng)
         rough, exact = both(means, var, rep, cons, lo, hi)
         if exact.remaining.max() <= 1e-6:
             assert rough.remaining.max() <= 1e-6
