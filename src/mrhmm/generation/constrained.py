@@ -673,9 +673,9 @@ def _frame_nullspaces(At, counts, frames, pinv, Zt, k):
 
     Fast path (m < n, as a planted foot's 2–6 rows on ~18 values): Aᵀ = Q₁ R by Householder (``_householder_basis``);
     where ‖R‖_F ‖R⁻¹‖_F < 10⁹ — a bound on σ₁/σ_m, so the SVD's rule gives r = m — A⁺ = Q₁ R⁻ᵀ and the null space is
-    spanned by Q's other columns: the SVD's A⁺ and null space (another basis of it), at a third of its cost (1.41 → 0.47 ms for the built-in catch's 100 frames). Otherwise
-    (rank-deficient or nearly: the same point pinned twice) the SVD, as the rule is stated. ``_frame_nullspaces_numpy``
-    is the reference (``_reference.frame_nullspaces``)."""
+    spanned by Q's other columns: the SVD's A⁺ and null space (another basis of it), at a third of its cost (1.41 →
+    0.47 ms for the built-in catch's 100 frames). Otherwise (rank-deficient or nearly: the same point pinned twice)
+    the SVD, as the rule is stated. ``_reference.frame_nullspaces`` is the reference."""
     n = At.shape[2]
     Q = np.empty((n, n))
     Rinv = np.empty((n, n))
@@ -909,7 +909,7 @@ class _Eliminated:
     dimensions ``dims``) and C y = c (the others). Each row lives at one frame. Per frame A_t = U S Vᵀ (an SVD; singular
     values below 10⁻¹⁰ of the largest count as zero, so repeated or contradictory rows are met in the least-squares
     sense): the y_t meeting it are y_t = A_t⁺ a_t + Z_t z_t, A_t⁺ = V_r S_r⁻¹ U_rᵀ and Z_t the other n − r_t columns of
-    V (Z_t = I at frames without such rows). With H = Zᵀ P Z — positive definite and block-pentadiagonal, since P
+    V (Z_t = I at frames without such rows; computed by a Householder QR where that provides the same, ``_frame_nullspaces``). With H = Zᵀ P Z — positive definite and block-pentadiagonal, since P
     couples frame t with t ± 1 and t ± 2 one dimension at a time: a banded Cholesky factorisation, O(T n³) where
     J P⁻¹ Jᵀ over all m rows costs O(m³) — and M = Z H⁻¹ Zᵀ on ``dims`` (P⁻¹ on the others):
         y_A = y⁰ − M P y⁰,  y⁰_t = A_t⁺ a_t     (the most likely y meeting A y = a),
