@@ -736,9 +736,9 @@ def _reduced_banded(Zt, k, off, p0, p1, p2, cb):
 
 
 @njit(cache=True)
-def _reduced_columns(CE, fc, Z, k, off, order, W):
+def _reduced_columns(CE, fc, Zt, k, off, order, W):
     """W[:, j] = Zᵀ c_i for i = order[j]: row i of C_E (on the eliminated values, at frame fc[i]) in the reduced
-    unknowns, W[off[t] + a, j] = Σ_d CE[i, d] Z[t, d, a] for a < k[t], t = fc[i] (W zero elsewhere on entry)."""
+    unknowns, W[off[t] + a, j] = Σ_d CE[i, d] Zt[t, a, d] for a < k[t], t = fc[i] (W zero elsewhere on entry)."""
     n = CE.shape[1]
     for j in range(len(order)):
         i = order[j]
@@ -746,7 +746,7 @@ def _reduced_columns(CE, fc, Z, k, off, order, W):
         for a in range(k[t]):
             acc = 0.0
             for d in range(n):
-                acc += CE[i, d] * Z[t, d, a]
+                acc += CE[i, d] * Zt[t, a, d]
             W[off[t] + a, j] = acc
 
 
@@ -909,7 +909,8 @@ class _Eliminated:
     dimensions ``dims``) and C y = c (the others). Each row lives at one frame. Per frame A_t = U S Vᵀ (an SVD; singular
     values below 10⁻¹⁰ of the largest count as zero, so repeated or contradictory rows are met in the least-squares
     sense): the y_t meeting it are y_t = A_t⁺ a_t + Z_t z_t, A_t⁺ = V_r S_r⁻¹ U_rᵀ and Z_t the other n − r_t columns of
-    V (Z_t = I at frames without such rows; computed by a Householder QR where that provides the same, ``_frame_nullspaces``). With H = Zᵀ P Z — positive definite and block-pentadiagonal, since P
+    V (Z_t = I at frames without such rows; by a Householder QR where that gives the same, ``_frame_nullspaces``).
+    With H = Zᵀ P Z — positive definite and block-pentadiagonal, since P
     couples frame t with t ± 1 and t ± 2 one dimension at a time: a banded Cholesky factorisation, O(T n³) where
     J P⁻¹ Jᵀ over all m rows costs O(m³) — and M = Z H⁻¹ Zᵀ on ``dims`` (P⁻¹ on the others):
         y_A = y⁰ − M P y⁰,  y⁰_t = A_t⁺ a_t     (the most likely y meeting A y = a),
@@ -924,7 +925,7 @@ class _Eliminated:
         if np.any(elim & (self.soft > 0)):
             raise MrhmmError("a penalty row cannot be eliminated")
         if reuse is not None:  # the same eliminated rows: their factorisation is reused
-            for name in ("A", "dims", "order", "uniq", "first", "cidx", "slot", "pinv", "Z", "Zt", "k", "off", "used", "bands", "chol",
+            for name in ("A", "dims", "order", "uniq", "first", "cidx", "slot", "pinv", "Zt", "k", "off", "used", "bands", "chol",
                          "cholT"):
                 setattr(self, name, getattr(reuse, name))
         else:
@@ -943,7 +944,7 @@ class _Eliminated:
         start = off[fc]
         order = np.argsort(start, kind="stable")  # W's columns by the frame they start at (``_forward_banded``)
         W = np.zeros((int(self.k.sum()), len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
-        _reduced_columns(CE, fc.astype(np.int64), self.Z, self.k, off, order, W)
+        _reduced_columns(CE, fc.astype(np.int64), self.Zt, self.k, off, order, W)
         _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
         with one_blas_thread():
             SE = np.empty_like(S)
@@ -987,7 +988,7 @@ class _Eliminated:
         Zt[:] = np.eye(n)
         k = np.full(T, n, dtype=np.int64)
         _frame_nullspaces(At, counts.astype(np.int64), uniq.astype(np.int64), self.pinv, Zt, k)
-        self.Z, self.Zt, self.k = np.ascontiguousarray(np.transpose(Zt, (0, 2, 1))), Zt, k  # Z[t] (n, n): the basis in its first k[t] columns
+        self.Zt, self.k = Zt, k  # Zt[t] (n, n): frame t's basis vectors in its first k[t] rows
         self.off = off = np.concatenate([[0], np.cumsum(k)[:-1]]).astype(np.int64)
         self.used = (np.arange(n)[None, :] < k[:, None]).ravel()  # (T·n,) the reduced unknowns among n a frame
         dl = 1.0 / F.dinv[:T, dims]
@@ -1012,14 +1013,14 @@ class _Eliminated:
 
     def _zt(self, v: np.ndarray) -> np.ndarray:
         """Zᵀ v per frame for v (…, T, n): the reduced unknowns (N, …)."""
-        zt = np.einsum("tdi,...td->ti...", self.Z, v)
+        zt = np.einsum("tid,...td->ti...", self.Zt, v)
         return zt.reshape((-1,) + zt.shape[2:])[self.used]
 
     def _m(self, v: np.ndarray) -> np.ndarray:
         """M v = Z H⁻¹ Zᵀ v for v (T, n)."""
         z = np.zeros(self.used.shape)
         z[self.used] = cho_solve_banded((self.chol, True), self._zt(v), check_finite=False)
-        return np.einsum("tdi,ti->td", self.Z, z.reshape(len(self.Z), -1))
+        return np.einsum("tid,ti->td", self.Zt, z.reshape(len(self.Zt), -1))
 
     def solve(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """The linearised problem's solution for (x_k, g), compiled (``_eliminated_solve``)."""
@@ -1048,7 +1049,7 @@ class _Eliminated:
 
     def solve_numpy(self, x: np.ndarray, g: np.ndarray) -> np.ndarray:
         """``solve`` in numpy: the reference the compiled kernel is tested against."""
-        T, n = len(self.Z), len(self.dims)
+        T, n = len(self.Zt), len(self.dims)
         base, f, dims = self.base, self.frames, self.dims
         fa = f[self.elim]
         a = np.einsum("ik,ik->i", self.A, x[fa][:, dims] - base[fa][:, dims]) - g[self.elim]
@@ -1237,7 +1238,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         return x, remaining_of(probs, x), total, bounded
 
     constraints = list(constraints)
-    x, remaining, total, bounded = solve(constraints, rough=True)  # ``_reach``'s solves: each round to ``tolerance``
+    x, remaining, total, bounded = solve(constraints, rough=True)  # rough rounds here only, not in ``_reach``'s solves
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
         reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
         if reached is not None:  # measured against the constraints' own targets
@@ -1280,7 +1281,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
     def offsets(x: np.ndarray) -> np.ndarray:  # (len(lower), 3): value − target on each lower constraint's axes at x
         out = np.zeros((len(lower), 3))
-        out[rows, axes] = prob.residual(x)[: prob.n] / prob.row_scale
+        out[rows, axes] = prob._points(x) / prob.row_scale
         return out
 
     start_at = offsets(xu)  # v − t
@@ -1335,8 +1336,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     constraints are met to ROUND_TOLERANCE only and the last round's motion then to ``tolerance``, the stage run again
     as without it where that falls short: on the benchmark's 20 random catches of the built-in model half the
     iterations, the same values held, the motions within 6·10⁻⁵ degrees of meeting them exactly each round).
-    This finds which values the bounds must hold and moves the others to make room: pinning every value the unbounded solution puts outside at once (the active set alone)
-    over-constrains a catch below the training range, whose knees, hips and spine must share the crouch — its
+    This finds which values the bounds must hold and moves the others to make room: pinning every value the
+    unbounded solution puts outside at once (the active set alone) over-constrains a catch below the training range, whose knees, hips and spine must share the crouch — its
     feet slid by up to 6 cm where a motion within the range meets every constraint. The penalty enters either as
     rows with a diagonal S added to their multipliers' system (``_Linearised``: the last linearisation extended,
     its factorisation reused — for up to MAX_EXTEND values a round) or, for more, in MLPG itself (``_penalised``,
@@ -1430,14 +1431,14 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     # must hold); where that ends short of ``tolerance`` (constraints that cannot all be met), the stage again with
     # every round to ``tolerance``, as without ``rough``. ``_reach``'s solves never: its bisection's verdicts of
     # feasible or not turn on the last digits of each try (a point out of reach moved 1.9° elsewhere)
-    rough = [ROUND_TOLERANCE] if rough and not probe and ROUND_TOLERANCE > tolerance else []
+    schedule = (ROUND_TOLERANCE, tolerance) if rough and not probe and ROUND_TOLERANCE > tolerance else (tolerance,)
     tried = []
     for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
-        for rounds in (*rough, tolerance):  # the active set alone (from the unbounded solution) as well, and the better kept
+        for rounds in schedule:  # the active set alone (from the unbounded solution) as well, and the better kept
             x, soft, steps = stage(penalty, rounds)
             total += steps
             x = np.where(free, np.clip(x, lo, hi), x)  # what the rounds left outside (only where constraints conflict): clipped
-            error = _error(prob.residual(x)[: prob.n] / prob.row_scale)
+            error = _error(prob._points(x) / prob.row_scale)
             if error <= tolerance:
                 break
         tried.append((error, x, int(soft.sum())))

@@ -131,7 +131,7 @@ def _inverse_columns(l1, l2, dinv, frames, out):
     L w = e_f is zero before f and w[t] = −l1[t] w[t−1] − l2[t] w[t−2] after it; then y = Δ⁻¹ w and the back
     substitution y[t] ← y[t] − l1[t+1] y[t+1] − l2[t+2] y[t+2]. All K dimensions at once, along the contiguous rows
     of the factors: each dimension's recurrence is a chain of dependent steps, K of them side by side vectorise
-    (27 dimensions at the 23 frames of a catch's hands: 0.54 → ~0.1 ms).
+    (27 dimensions at the 23 frames of a catch's hands: 0.50 → 0.17 ms, bit-identical).
     """
     T = out.shape[0]
     K = l1.shape[1]
