@@ -25,7 +25,7 @@ from mrhmm.catch.constraints import (
 from mrhmm.catch.factors import catch_of
 from mrhmm.catch.generate import generate_catch
 from mrhmm.catch.hands import hand_points
-from mrhmm.errors import MrhmmError
+from mrhmm.errors import Cancelled, MrhmmError
 from mrhmm.eval.metrics import contact_distance, foot_skating, hold_gap
 from mrhmm.generation.constrained import (
     BOUND_WEIGHT,
@@ -530,6 +530,31 @@ def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
     assert np.all(np.isfinite(two.motion.values)) and sum("cannot be met" in w for w in two.warnings) == 2
     p = hand_points(two.motion)[c, 0]
     np.testing.assert_allclose(p, [25, 120, 40], atol=0.05)  # the least-squares compromise
+
+
+class _Countdown:
+    """``is_set()`` false for its first n calls, then true: a caller that gives up in the middle of a solve."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.calls = n, 0
+
+    def is_set(self) -> bool:
+        self.calls += 1
+        return self.calls > self.n
+
+
+def test_a_cancelled_solve_stops_at_its_next_iteration(builtin_model):
+    """``cancel`` is checked before every Gauss–Newton iteration: set after 5 checks, the solve of an unreachable pin
+    (hundreds of iterations) raises Cancelled at the 6th; never set, the motion is the same as without it."""
+    c = generate_catch(builtin_model, frames=100, constraints=False).contact_frame
+    cancel = _Countdown(5)
+    with pytest.raises(Cancelled):
+        generate_catch(builtin_model, frames=100, pins=[pin("RightHand:end", c, [0.0, 400.0, 40.0])], cancel=cancel)
+    assert cancel.calls == 6
+    never = _Countdown(10**9)
+    a, b = generate_catch(builtin_model, frames=100, cancel=never), generate_catch(builtin_model, frames=100)
+    assert never.calls > 0
+    np.testing.assert_array_equal(a.motion.values, b.motion.values)
 
 
 def test_a_hand_pinned_out_of_reach_leaves_the_feet_on_the_floor(builtin_model):

@@ -10,7 +10,7 @@ The public API is the pipeline, stage by stage (each stage is a subpackage; see 
   and kinematic constraints for them: :func:`pin`, :func:`pins` (one point at many frames), :class:`PointConstraint` (``mrhmm.generation.constrained``).
   ``mrhmm.generate`` is the catch layer's: for a model whose factors are a catch, it generates under the catch's
   contact, holding and planted-feet constraints unless ``constraints=False``.
-* errors: :class:`MrhmmError` and its kinds
+* errors: :class:`MrhmmError` and its kinds; :class:`Cancelled` (a generation given a ``cancel`` event that was set)
 
 The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: a generation with the ball's
 path); evaluation is ``mrhmm.eval``, rendering and the viewer ``mrhmm.viz``, the simulated performer ``mrhmm.sim``.
@@ -22,7 +22,7 @@ from . import (
 )
 from ._outputs import writing
 from .catch.generate import generate
-from .errors import BvhError, CorpusError, FactorError, LabelError, ModelError, MrhmmError
+from .errors import BvhError, Cancelled, CorpusError, FactorError, LabelError, ModelError, MrhmmError
 from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
 from .generation.constrained import PointConstraint, pin, pins
 from .generation.generate import Generation, generate_detailed
@@ -37,7 +37,7 @@ from .motion.motion import Motion
 __version__ = "0.1.0"
 
 __all__ = [
-    "BvhError", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
+    "BvhError", "Cancelled", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
     "MrhmmError", "PointConstraint", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
     "parse_bvh", "pin", "pins", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "writing",
 ]

@@ -25,3 +25,8 @@ class ModelError(MrhmmError):
 
 class FactorError(MrhmmError):
     """Factor values that are unknown, non-numeric, or too far outside the training range."""
+
+
+class Cancelled(Exception):
+    """A computation stopped because its caller set the ``cancel`` event it was given (not an error in the input:
+    the viewer's answer for a slider position the user has already left)."""

@@ -41,7 +41,7 @@ from scipy.linalg.blas import dsyrk
 from scipy.spatial.transform import Rotation
 
 from .._blas import one_blas_thread
-from ..errors import MrhmmError
+from ..errors import Cancelled, MrhmmError
 from ..motion.features import Representation
 from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
 from .mlpg import _FAST, Factored, mlpg_factored
@@ -1181,7 +1181,7 @@ def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) ->
 def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
                       constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                       iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
-                      max_turn: float = 30.0, method: str = "auto") -> ConstrainedResult:
+                      max_turn: float = 30.0, method: str = "auto", cancel=None) -> ConstrainedResult:
     """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
 
     Parameters
@@ -1204,6 +1204,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     warn_distance : a constraint left further than this (length unit) gets a warning.
     max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
     method : how each linearisation is solved: "auto" (the cheaper), "lagrange" (J P⁻¹ Jᵀ) or "nullspace" (``_Eliminated``).
+    cancel : an object with ``is_set()`` (a ``threading.Event``), optional
+        Checked before every Gauss–Newton iteration: once set, ``errors.Cancelled`` is raised (within one iteration,
+        a few ms; an unreachable request otherwise runs for seconds). The viewer sets it for a request whose client
+        has gone.
     """
     F = mlpg_factored(means, variances)
     xu = F.x
@@ -1232,7 +1236,8 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
               rough: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
         x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
         for _, prob in probs:
-            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough)
+            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough,
+                                          cancel)
             total += steps
             bounded += held
         return x, remaining_of(probs, x), total, bounded
@@ -1326,7 +1331,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
-                 method: str, probe: bool = False, rough: bool = False) -> tuple[np.ndarray, int, int]:
+                 method: str, probe: bool = False, rough: bool = False, cancel=None) -> tuple[np.ndarray, int, int]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
@@ -1353,7 +1358,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
     ``rough``: the rounds to ROUND_TOLERANCE (above); ``solve_constrained``'s first solve only, not ``_reach``'s.
-    Returns the trajectory, the iterations taken and how many values the bounds held."""
+    ``cancel``: as ``solve_constrained``'s. Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
     x0 = x.copy()
@@ -1364,7 +1369,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         return b
 
     def newton(F, x, cache, lin=None, first=False, tol=tolerance):
-        return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first)
+        return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first, cancel=cancel)
 
     cache: dict = {}  # columns of P⁻¹, for one F
     x, lin, total = newton(F, x, cache)
@@ -1449,13 +1454,14 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
 
 
 def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache: dict, iterations: int,
-            tolerance: float, max_turn: float, method: str, lin=None, first: bool = False):
+            tolerance: float, max_turn: float, method: str, lin=None, first: bool = False, cancel=None):
     """Gauss–Newton with step control on ``prob``'s constraints from x: each step the linearised problem's exact
     solution, from the last linearisation while that converges fast (a chord step: half the error gone or more),
     else from a fresh one, halved until it reduces ‖g‖ over the equality rows; stops at |g|/scale ≤ tolerance on
     them or when no step reduces ‖g‖ (the nearest the iteration gets). ``first``: take the first step whole (from
     ``lin`` if given, else a fresh linearisation), even from a point that meets the constraints — the objective
-    changed (a bound's penalty); the next steps restore them. Returns x, the last linearisation, the iterations."""
+    changed (a bound's penalty); the next steps restore them. ``cancel`` (``solve_constrained``'s): checked before
+    every iteration. Returns x, the last linearisation, the iterations."""
     rot = np.arange(x.shape[1]) < x.shape[1] - 3
     hard = prob.soft() == 0  # penalties' residuals are not meant to vanish
     g = prob.residual(x)
@@ -1467,6 +1473,8 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
 
     total = 0
     for _ in range(iterations):
+        if cancel is not None and cancel.is_set():
+            raise Cancelled("constrained generation cancelled by its caller")
         if not first and _error(g[hard] / scale) <= tolerance:
             break
         size = _norm(g[hard])
