@@ -15,6 +15,7 @@ from _helpers import needs_three
 from starlette.testclient import TestClient
 
 from mrhmm import parse_bvh
+from mrhmm.errors import Cancelled
 from mrhmm.viz.server import create_app
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -134,6 +135,27 @@ def test_concurrent_load_on_loopback(live_server):
     assert elapsed < 60
 
 
+def test_a_request_whose_client_leaves_is_cancelled(live_server, monkeypatch):
+    """A client that gives up on its request (the page, when newer inputs supersede a slow answer): the server sets
+    the generation's ``cancel`` event, so the solve stops instead of holding a worker for seconds."""
+    import mrhmm.viz.server.app as app_module
+
+    seen = []
+
+    def until_cancelled(*args, cancel=None, **kwargs):  # a generation that runs until it is cancelled (20 s at most)
+        seen.append(cancel.wait(20.0))
+        raise Cancelled("stopped")
+
+    monkeypatch.setattr(app_module, "generate_catch", until_cancelled)
+    with pytest.raises(httpx.ReadTimeout):
+        httpx.post(live_server + "/api/generate", json={"factors": {}, "frames": 100}, timeout=httpx.Timeout(10.0, read=0.5))
+    for _ in range(400):
+        if seen:
+            break
+        time.sleep(0.05)
+    assert seen == [True]
+
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
@@ -189,6 +211,44 @@ def test_page_in_headless_chromium(live_server, tmp_path):
         assert page.evaluate("Number(document.getElementById('f_catch_x').value)") != cx
         browser.close()
     assert problems == []
+
+
+@needs_three
+def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
+    """One request at a time: inputs that change while an answer is slow (a catch out of reach takes seconds) abort
+    it — the server stops its solve — and the page then shows the answer for the inputs as they are, without waiting."""
+    from playwright.sync_api import sync_playwright
+
+    import mrhmm.viz.server.app as app_module
+
+    real, outcomes = app_module.generate_catch, []
+    high = float(model.factor_max[list(model.factor_names).index("catch_y")])
+
+    def slow_when_high(model_, factors, *args, cancel=None, **kwargs):  # above the training range: 15 s unless cancelled
+        if factors["catch_y"] > high and cancel.wait(15.0):
+            outcomes.append("cancelled")
+            raise Cancelled("stopped")
+        outcomes.append("done")
+        return real(model_, factors, *args, cancel=cancel, **kwargs)
+
+    monkeypatch.setattr(app_module, "generate_catch", slow_when_high)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page()
+        problems = []
+        page.on("pageerror", lambda e: problems.append(str(e)))
+        page.goto(live_server + "/")
+        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
+        set_y = "(v) => { const s = document.getElementById('f_catch_y'); s.value = v; s.dispatchEvent(new Event('input')); }"
+        page.evaluate(set_y, "9999")  # the slider's top: a slow request
+        page.wait_for_function("window.mrhmm.pending === 1 && window.mrhmm.requests >= 2", timeout=5000)
+        page.evaluate(set_y, "120")
+        page.wait_for_function("window.mrhmm.pending === 0", timeout=10000)  # well before the slow answer's 15 s
+        shown, slider = page.evaluate("[window.mrhmm.motion.factors.catch_y, Number(document.getElementById('f_catch_y').value)]")
+        assert shown == pytest.approx(slider) and slider < high
+        assert page.evaluate("window.mrhmm.aborted") == 1
+        browser.close()
+    assert sorted(outcomes[-2:]) == ["cancelled", "done"] and problems == []  # in either order: two threads
 
 
 @needs_three

@@ -6,6 +6,7 @@ POST /api/generate   {"factors": {name: number}, "frames": int | null, "sequence
                       holding, planted feet; "contact_ik" is a deprecated alias)} -> joint positions, BVH channel values,
                       labels, ball path, warnings, the hands' remaining distance from the ball (422 for bad requests)
 POST /api/bvh        the same request -> the motion as a BVH file
+A request whose client disconnects before its answer is cancelled (the generation stops; answered 499, unread).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import json
 import math
 import os
 import re
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -32,7 +34,7 @@ from ...catch.ball import BALL_RADIUS_CM, path_json
 from ...catch.factors import has_ball
 from ...catch.generate import CatchGeneration, generate_catch
 from ...catch.hands import hand_point_rows, miss_distance
-from ...errors import MrhmmError
+from ...errors import Cancelled, MrhmmError
 from ...io.bvh import format_bvh
 from ...model.model import Model
 from ...motion.skeleton import forward_kinematics
@@ -207,13 +209,25 @@ def motion_json(gen: CatchGeneration) -> dict:
     }
 
 
+async def watch_disconnect(request: Request, cancel: threading.Event) -> None:
+    """Set ``cancel`` when the client disconnects (its body read already: the next ASGI message is the disconnect)."""
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            cancel.set()
+            return
+        await anyio.sleep(0.05)  # anything else (no server sends more after the body): not a busy loop
+
+
 def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette:
     """The viewer app for one model.
 
     Requests must name this server in their Host header (``allowed_hosts``, 'localhost' or an IP literal;
     by default also Starlette's test client); POSTs must be JSON (``Content-Type: application/json``, at
     most MAX_BODY bytes), so that another web page cannot make the viewer work blind; each generation
-    is bounded (MAX_FRAMES, MAX_SEQUENCE) and runs in a worker thread, so the others are not stalled.
+    is bounded (MAX_FRAMES, MAX_SEQUENCE) and runs in a worker thread, so the others are not stalled; a request
+    whose client goes away (the page has newer inputs) is cancelled within a solver iteration, so that it does not
+    hold a worker for the seconds an out-of-reach catch takes.
     No CORS headers are sent: other origins cannot read the answers.
     """
     host_ok = host_checker({"localhost", *(h.lower() for h in (allowed_hosts if allowed_hosts is not None else {TEST_HOST}))})
@@ -239,9 +253,11 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
         "unit_cm": unit_cm,
     }
 
-    def run(req: dict) -> tuple[CatchGeneration, CatchGeneration | None]:
+    def run(req: dict, cancel: threading.Event) -> tuple[CatchGeneration, CatchGeneration | None]:
+        if cancel.is_set():  # gone while it waited for a worker
+            raise Cancelled("the client has gone")
         gen = generate_catch(model, req["factors"], req["frames"], req["sequence"], req["allow_extrapolation"],
-                             constraints=req["constraints"], max_frames=MAX_FRAMES)
+                             constraints=req["constraints"], max_frames=MAX_FRAMES, cancel=cancel)
         ghost = None
         if req["baseline"] and model.baseline is not None:
             ghost = generate_catch(model.baseline, req["factors"], gen.motion.n_frames, tuple(s.name for s in gen.segments), True,
@@ -281,8 +297,8 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
     async def model_info(request: Request) -> Response:
         return JSONResponse(info)
 
-    def answer(req: dict) -> Response:
-        gen, ghost = run(req)
+    def answer(req: dict, cancel: threading.Event) -> Response:
+        gen, ghost = run(req, cancel)
         out = motion_json(gen)
         out.update({
             "fps": 1.0 / model.frame_time, "factors": gen.factors, "factor_units": dict(zip(model.factor_names, model.factor_units)),
@@ -297,19 +313,31 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
         except ValueError:
             raise BadRequest("the generated motion holds non-finite numbers (factors too far outside the training range)") from None
 
-    def bvh_answer(req: dict) -> Response:
-        gen, _ = run(req)
+    def bvh_answer(req: dict, cancel: threading.Event) -> Response:
+        gen, _ = run(req, cancel)
         return PlainTextResponse(format_bvh(gen.motion), headers={"Content-Disposition": 'attachment; filename="mrhmm_catch.bvh"'})
 
-    def endpoint(work: Callable[[dict], Response]):
-        """A POST handler: the request validated, ``work`` run in a worker thread, refusals as 4xx answers."""
+    def endpoint(work: Callable[[dict, threading.Event], Response]):
+        """A POST handler: the request validated, ``work`` run in a worker thread with an event set if the client
+        disconnects meanwhile (the generation then stops: ``Cancelled``), refusals as 4xx answers."""
 
         async def handle(request: Request) -> Response:
             try:
                 req = await request_of(request)
-                return await in_worker(lambda: work(req))
             except (BadRequest, Refused, MrhmmError) as exc:
                 return refusal(exc)
+            cancel = threading.Event()
+            async with anyio.create_task_group() as tg:  # errors caught inside: a task group would wrap them
+                tg.start_soon(watch_disconnect, request, cancel)
+                try:
+                    response = await in_worker(lambda: work(req, cancel))
+                except Cancelled:
+                    response = Response(status_code=499)  # nginx's "client closed request": nobody reads it
+                except (BadRequest, Refused, MrhmmError) as exc:
+                    response = refusal(exc)
+                finally:
+                    tg.cancel_scope.cancel()
+            return response
 
         return handle
 

@@ -2,7 +2,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-const state = { model: null, motion: null, frame: 0, playing: true, requests: 0, responses: 0, pending: 0, seq: 0, lastShown: 0 };
+const state = { model: null, motion: null, frame: 0, playing: true, requests: 0, responses: 0, aborted: 0, pending: 0, seq: 0, lastShown: 0 };
 window.mrhmm = state;  // for the browser tests
 const $ = (id) => document.getElementById(id);
 
@@ -110,17 +110,55 @@ function request() {
 let timer = null;
 function schedule() { clearTimeout(timer); timer = setTimeout(regenerate, 10); }
 
+// One request at a time, the newest inputs sent when it returns: a drag sends one every ~40 ms, and a catch out of
+// the arms' reach takes seconds to generate, so without this the answers for positions long left queue up on the
+// server (a drag into the sliders' far corner and back: 13 s after the last move before the page caught up). A
+// request still out SUPERSEDE_MS after newer inputs arrive is aborted (the server then stops its solve), so the
+// newest inputs need not wait for a slow answer either.
+// pending: 0 once the page shows the answer for the inputs as they are (1: a request out, 2: and another to follow).
+const SUPERSEDE_MS = 250;
+let busy = false, again = false, controller = null, sentAt = 0;
 async function regenerate() {
+  if (busy) {
+    again = true;
+    state.pending = 2;
+    const wait = SUPERSEDE_MS - (performance.now() - sentAt);
+    const mine = controller;
+    setTimeout(() => { if (controller === mine && again) mine.abort(); }, Math.max(0, wait));
+    return;
+  }
+  busy = true;
+  try {
+    do {
+      again = false;
+      state.pending = 1;
+      await generateOnce();  // its answer is shown even if the inputs moved on: the body follows a drag as fast as it can
+    } while (again);
+  } finally {
+    busy = false;
+    state.pending = 0;
+  }
+}
+
+async function generateOnce() {
   const id = ++state.seq;
   state.requests++;
-  state.pending++;
   const t0 = performance.now();
-  let res;
+  const slow = setTimeout(() => { $('status').textContent = 'generating… (a catch out of reach takes a few seconds)'; }, 400);
+  controller = new AbortController();
+  sentAt = t0;
+  let res, data;
   try {
-    res = await fetch('/api/generate', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()) });
-  } finally { state.pending--; }
-  const data = await res.json();
-  state.responses++;
+    res = await fetch('/api/generate', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()),
+                                         signal: controller.signal });
+    data = await res.json();
+  } catch (err) {
+    if (err.name === 'AbortError') { state.aborted++; return; }  // superseded: the next request follows
+    throw err;
+  } finally {
+    clearTimeout(slow);
+    state.responses++;
+  }
   if (id < state.lastShown) return;  // a newer answer is already on screen
   state.lastShown = id;
   if (!res.ok) { $('status').textContent = data.error; return; }
