@@ -156,6 +156,35 @@ def test_a_request_whose_client_leaves_is_cancelled(live_server, monkeypatch):
     assert seen == [True]
 
 
+def test_a_slow_request_whose_client_waits_is_answered(live_server, monkeypatch):
+    """The disconnect watch does not cancel a client that is still waiting, however long the generation takes."""
+    import mrhmm.viz.server.app as app_module
+
+    real, seen = app_module.generate_catch, []
+
+    def slow(*args, cancel=None, **kwargs):
+        seen.append(cancel.wait(1.5))  # 1.5 s of "solving", watching the event
+        return real(*args, cancel=cancel, **kwargs)
+
+    monkeypatch.setattr(app_module, "generate_catch", slow)
+    r = httpx.post(live_server + "/api/generate", json={"factors": {}, "frames": 100}, timeout=30.0)
+    assert r.status_code == 200 and seen == [False]
+
+
+def test_a_bug_in_generation_is_a_plain_500(model, monkeypatch):
+    """An unexpected error inside the worker comes out as itself (a 500; Starlette's error handling sees its type),
+    not wrapped in the disconnect watch's task group."""
+    import mrhmm.viz.server.app as app_module
+
+    def broken(*args, **kwargs):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(app_module, "generate_catch", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        TestClient(create_app(model)).post("/api/generate", json={"factors": {}})
+    assert TestClient(create_app(model), raise_server_exceptions=False).post("/api/bvh", json={"factors": {}}).status_code == 500
+
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
@@ -240,8 +269,9 @@ def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
         page.goto(live_server + "/")
         page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
         set_y = "(v) => { const s = document.getElementById('f_catch_y'); s.value = v; s.dispatchEvent(new Event('input')); }"
+        sent = page.evaluate("window.mrhmm.requests")
         page.evaluate(set_y, "9999")  # the slider's top: a slow request
-        page.wait_for_function("window.mrhmm.pending === 1 && window.mrhmm.requests >= 2", timeout=5000)
+        page.wait_for_function(f"window.mrhmm.requests === {sent + 1}", timeout=5000)
         page.evaluate(set_y, "120")
         page.wait_for_function("window.mrhmm.pending === 0", timeout=10000)  # well before the slow answer's 15 s
         shown, slider = page.evaluate("[window.mrhmm.motion.factors.catch_y, Number(document.getElementById('f_catch_y').value)]")
@@ -249,6 +279,44 @@ def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
         assert page.evaluate("window.mrhmm.aborted") == 1
         browser.close()
     assert sorted(outcomes[-2:]) == ["cancelled", "done"] and problems == []  # in either order: two threads
+
+
+@needs_three
+@pytest.mark.parametrize("failure", ["network", "500"])
+def test_the_page_recovers_from_a_failed_answer(live_server, failure):
+    """A request that fails (the network, or a server error's plain-text 500) while newer inputs wait: the page says
+    so and still sends the newest inputs, and ends showing their answer."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page()
+        problems = []
+        page.on("pageerror", lambda e: problems.append(str(e)))
+        page.goto(live_server + "/")
+        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
+
+        page.evaluate("""(failure) => {  // the next request fails 300 ms after it is sent
+            const real = window.fetch;
+            let first = true;
+            window.fetch = (url, options) => {
+                if (!first || url !== '/api/generate') return real(url, options);
+                first = false;
+                return new Promise((resolve, reject) => setTimeout(() => failure === 'network'
+                    ? reject(new TypeError('Failed to fetch'))
+                    : resolve(new Response('Internal Server Error', { status: 500, headers: { 'Content-Type': 'text/plain' } })), 300));
+            };
+        }""", failure)
+        set_y = "(v) => { const s = document.getElementById('f_catch_y'); s.value = v; s.dispatchEvent(new Event('input')); }"
+        sent = page.evaluate("window.mrhmm.requests")
+        page.evaluate(set_y, "100")
+        page.wait_for_function(f"window.mrhmm.requests === {sent + 1}", timeout=5000)  # out (and to fail)
+        page.evaluate(set_y, "130")
+        page.wait_for_function("window.mrhmm.pending === 0", timeout=10000)
+        shown, slider = page.evaluate("[window.mrhmm.motion.factors.catch_y, Number(document.getElementById('f_catch_y').value)]")
+        assert shown == pytest.approx(slider) and slider > 120
+        browser.close()
+    assert problems == []
 
 
 @needs_three

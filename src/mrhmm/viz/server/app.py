@@ -25,7 +25,7 @@ import anyio.to_thread
 import numpy as np
 from starlette.applications import Starlette
 from starlette.middleware import Middleware
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
@@ -324,10 +324,13 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
         async def handle(request: Request) -> Response:
             try:
                 req = await request_of(request)
+            except ClientDisconnect:  # gone during its upload
+                return Response(status_code=499)
             except (BadRequest, Refused, MrhmmError) as exc:
                 return refusal(exc)
             cancel = threading.Event()
-            async with anyio.create_task_group() as tg:  # errors caught inside: a task group would wrap them
+            failure: BaseException | None = None
+            async with anyio.create_task_group() as tg:  # every error caught inside: the task group would wrap it in a group
                 tg.start_soon(watch_disconnect, request, cancel)
                 try:
                     response = await in_worker(lambda: work(req, cancel))
@@ -335,8 +338,12 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
                     response = Response(status_code=499)  # nginx's "client closed request": nobody reads it
                 except (BadRequest, Refused, MrhmmError) as exc:
                     response = refusal(exc)
+                except BaseException as exc:  # a bug: re-raised as itself below (a 500, as without the watch)
+                    failure = exc
                 finally:
                     tg.cancel_scope.cancel()
+            if failure is not None:
+                raise failure
             return response
 
         return handle

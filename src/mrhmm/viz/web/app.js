@@ -108,22 +108,30 @@ function request() {
 }
 
 let timer = null;
-function schedule() { clearTimeout(timer); timer = setTimeout(regenerate, 10); }
+function schedule() {  // inputs changed: sent 10 ms later (a burst of events is one request)
+  clearTimeout(timer);
+  state.pending = busy ? 2 : Math.max(state.pending, 1);
+  timer = setTimeout(() => { timer = null; regenerate(); }, 10);
+}
 
 // One request at a time, the newest inputs sent when it returns: a drag sends one every ~40 ms, and a catch out of
 // the arms' reach takes seconds to generate, so without this the answers for positions long left queue up on the
 // server (a drag into the sliders' far corner and back: 13 s after the last move before the page caught up). A
-// request still out SUPERSEDE_MS after newer inputs arrive is aborted (the server then stops its solve), so the
-// newest inputs need not wait for a slow answer either.
-// pending: 0 once the page shows the answer for the inputs as they are (1: a request out, 2: and another to follow).
+// request superseded by newer inputs is aborted (the server then stops its solve) once it has been out
+// SUPERSEDE_MS or three times the quickest of the last five answers, whichever is longer: a slow answer (out of reach)
+// is not waited for, while answers that are all slow (thousands of frames) still show as the body follows a drag.
+// pending: 0 once the page shows the answer for the inputs as they are (1: a request out or about to go, 2: and
+// another to follow).
 const SUPERSEDE_MS = 250;
 let busy = false, again = false, controller = null, sentAt = 0;
+const recent = [];  // the last answers' times (ms)
 async function regenerate() {
   if (busy) {
     again = true;
     state.pending = 2;
-    const wait = SUPERSEDE_MS - (performance.now() - sentAt);
     const mine = controller;
+    const typical = recent.length ? Math.min(...recent) : 0;
+    const wait = Math.max(SUPERSEDE_MS, 3 * typical) - (performance.now() - sentAt);
     setTimeout(() => { if (controller === mine && again) mine.abort(); }, Math.max(0, wait));
     return;
   }
@@ -132,11 +140,15 @@ async function regenerate() {
     do {
       again = false;
       state.pending = 1;
-      await generateOnce();  // its answer is shown even if the inputs moved on: the body follows a drag as fast as it can
+      try {
+        await generateOnce();  // its answer is shown even if the inputs moved on: the body follows a drag as fast as it can
+      } catch (err) {  // the network, or an answer that is not the API's JSON (a server error): said, and the newest inputs still go
+        $('status').textContent = `the viewer's server did not answer: ${err.message}`;
+      }
     } while (again);
   } finally {
     busy = false;
-    state.pending = 0;
+    state.pending = timer !== null ? 1 : 0;  // inputs that changed meanwhile are about to go
   }
 }
 
@@ -151,7 +163,8 @@ async function generateOnce() {
   try {
     res = await fetch('/api/generate', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()),
                                          signal: controller.signal });
-    data = await res.json();
+    const text = await res.text();
+    try { data = JSON.parse(text); } catch { throw new Error(`HTTP ${res.status}: ${text.slice(0, 120)}`); }
   } catch (err) {
     if (err.name === 'AbortError') { state.aborted++; return; }  // superseded: the next request follows
     throw err;
@@ -159,10 +172,13 @@ async function generateOnce() {
     clearTimeout(slow);
     state.responses++;
   }
+  const ms = performance.now() - t0;
+  recent.push(ms);
+  if (recent.length > 5) recent.shift();
   if (id < state.lastShown) return;  // a newer answer is already on screen
   state.lastShown = id;
-  if (!res.ok) { $('status').textContent = data.error; return; }
-  show(data, performance.now() - t0);
+  if (!res.ok) { $('status').textContent = data.error ?? `HTTP ${res.status}`; return; }
+  show(data, ms);
 }
 
 function show(data, ms) {
@@ -278,7 +294,17 @@ $('frames').addEventListener('change', schedule);
 $('baseline').addEventListener('change', schedule);
 $('constraints').addEventListener('change', schedule);
 $('download').addEventListener('click', async () => {
-  const res = await fetch('/api/bvh', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()) });
+  let res;
+  try {
+    res = await fetch('/api/bvh', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()) });
+  } catch (err) { $('status').textContent = `the viewer's server did not answer: ${err.message}`; return; }
+  if (!res.ok) {  // a refusal: its message, not a file holding it
+    const text = await res.text();
+    let message = `HTTP ${res.status}`;
+    try { message = JSON.parse(text).error ?? message; } catch { /* not JSON: the status says enough */ }
+    $('status').textContent = `download: ${message}`;
+    return;
+  }
   const url = URL.createObjectURL(await res.blob());
   const link = Object.assign(document.createElement('a'), { href: url, download: 'mrhmm_catch.bvh' });
   link.click();
