@@ -185,6 +185,19 @@ def test_a_bug_in_generation_is_a_plain_500(model, monkeypatch):
     assert TestClient(create_app(model), raise_server_exceptions=False).post("/api/bvh", json={"factors": {}}).status_code == 500
 
 
+def test_a_client_gone_during_its_upload_is_no_server_error(live_server, caplog):
+    """A client that closes its connection half-way through the request body (a hostile or broken one): answered
+    (499, unread) without the traceback of an "Exception in ASGI application" in the server's log."""
+    host, port = live_server.removeprefix("http://").split(":")
+    for _ in range(3):
+        with socket.create_connection((host, int(port))) as s:
+            s.sendall(f"POST /api/generate HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n"
+                      f"Content-Length: 1000\r\n\r\n{{\"factors\": {{".encode())
+    time.sleep(0.5)
+    assert httpx.get(live_server + "/api/model", timeout=5.0).status_code == 200
+    assert not [r for r in caplog.records if "Exception in ASGI application" in r.getMessage()]
+
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking",
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
@@ -317,6 +330,26 @@ def test_the_page_recovers_from_a_failed_answer(live_server, failure):
         assert shown == pytest.approx(slider) and slider > 120
         browser.close()
     assert problems == []
+
+
+@needs_three
+def test_a_refused_download_is_said_not_saved(live_server):
+    """The BVH download of a request the server refuses (too many frames): its message in the status line, no file."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(accept_downloads=True)
+        downloads = []
+        page.on("download", lambda d: downloads.append(d))
+        page.goto(live_server + "/")
+        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
+        page.evaluate("() => { const s = document.getElementById('frames'); s.value = 5000; s.dispatchEvent(new Event('change')); }")
+        page.wait_for_function("window.mrhmm.pending === 0", timeout=10000)
+        page.click("#download")
+        page.wait_for_function("document.getElementById('status').textContent.startsWith('download: ')", timeout=10000)
+        assert "3000" in page.inner_text("#status") and downloads == []
+        browser.close()
 
 
 @needs_three
