@@ -61,3 +61,23 @@ def test_info_counts_only_the_labelled_takes_as_trained_on(tmp_path, capsys):
     capsys.readouterr()
     assert main(["info", str(tmp_path / "m.npz")]) == 0
     assert "trained on   2 labelled takes (of 4 in the corpus" in capsys.readouterr().out
+
+
+def test_generate_shows_a_bar_while_it_searches_for_a_catch_out_of_reach(builtin_model, tmp_path, monkeypatch):
+    """A pin out of reach takes seconds: on a terminal `mrhmm generate` draws a progress bar after the first second,
+    saying it searches for the nearest motion (not on a plain pipe: tqdm's own check)."""
+    import io
+    import sys
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    path = tmp_path / "m.npz"
+    builtin_model.save(path)
+    err = Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    assert main(["generate", str(path), "-o", str(tmp_path / "far.bvh"), "--frames", "100",
+                 "--pin", "RightHand:end@30=0,400,40"]) == 0
+    assert "out of reach: searching for the nearest motion" in err.getvalue()
+    assert "cannot be met" in err.getvalue()

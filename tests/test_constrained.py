@@ -557,6 +557,20 @@ def test_a_cancelled_solve_stops_at_its_next_iteration(builtin_model):
     np.testing.assert_array_equal(a.motion.values, b.motion.values)
 
 
+def test_progress_is_told_every_iteration_and_the_search_for_the_nearest_motion(builtin_model):
+    """``progress(phase)`` before every Gauss–Newton iteration: "solve" only for a catch that can be met; for a pin out
+    of reach "solve" and then "reach", the search for the nearest motion (what ``mrhmm generate`` draws as a bar)."""
+    phases = []
+    gen = generate_catch(builtin_model, frames=100, progress=phases.append)
+    assert set(phases) == {"solve"} and len(phases) >= 2  # several iterations
+    c = gen.contact_frame
+    phases.clear()
+    far = generate_catch(builtin_model, frames=100, pins=[pin("RightHand:end", c, [0.0, 400.0, 40.0])], progress=phases.append)
+    assert any("cannot be met" in w for w in far.warnings)
+    first = phases.index("reach")
+    assert first > 0 and set(phases[:first]) == {"solve"} and set(phases[first:]) == {"reach"}
+
+
 def test_a_hand_pinned_out_of_reach_leaves_the_feet_on_the_floor(builtin_model):
     """Constraints of different priorities that cannot all be met: the feet (the catch's highest) are met exactly —
     the body does not hop to reach — and the hand gets as far as it can towards the pin, with the warning."""

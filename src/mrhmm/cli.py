@@ -230,8 +230,20 @@ def _generate(args: argparse.Namespace) -> int:
         check_outputs([bvh, bvh.with_suffix(".lab"), bvh.with_suffix(".json")])
     model = Model.load(args.model)
     pins = _parse_pins(args.pin, model)
-    gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation,
-                         constraints=not args.no_constraints, pins=pins)
+    from ._progress import progress_bar
+
+    # a catch out of reach takes seconds (the nearest reachable motion is searched for): a bar after the first second
+    with progress_bar(None, "constrained generation", "step", delay=1.0) as bar:
+        seen = {"solve"}
+
+        def step(phase: str) -> None:
+            if phase not in seen:  # "reach"
+                seen.add(phase)
+                bar.set_description_str("out of reach: searching for the nearest motion", refresh=False)
+            bar.update()
+
+        gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation,
+                             constraints=not args.no_constraints, pins=pins, progress=step)
     if args.contact_ik:
         print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
               "(constrained generation; --no-constraints turns it off)", file=sys.stderr)

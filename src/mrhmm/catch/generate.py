@@ -38,14 +38,14 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
                    sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
                    primitive_frames: list[int] | None = None, constraints: bool = True,
                    pins: Sequence[PointConstraint] = (), contact_ik: bool | None = None,
-                   max_frames: int = MAX_FRAMES, cancel=None) -> CatchGeneration:
+                   max_frames: int = MAX_FRAMES, cancel=None, progress=None) -> CatchGeneration:
     """``generate_detailed`` under the catch's constraints, and, for a model whose factors are the catch factors, the ball.
 
     constraints: for a catch model, generate under contact (hands on the ball at the first frame of ``keep``),
     holding (through ``keep``) and planted feet (catch.constraints) — the default; False gives the paper's plain
     MLPG. pins: further constraints of the user's (applied either way). contact_ik: deprecated alias of
     ``constraints`` (the post-hoc contact correction it named is gone). A model without catch factors gives a
-    CatchGeneration without a ball (and only the pins). cancel: as ``generate_detailed``'s.
+    CatchGeneration without a ball (and only the pins). cancel, progress: as ``generate_detailed``'s.
     """
     if contact_ik is not None:
         warnings.warn("contact_ik is deprecated: constrained generation is the default (constraints=False turns it off)",
@@ -63,7 +63,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
         return task + list(pins)
 
     gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
-                            constraints=build if (constraints and ball) or pins else None, cancel=cancel)
+                            constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
     if not ball:
         return out

@@ -1181,7 +1181,8 @@ def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) ->
 def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
                       constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                       iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
-                      max_turn: float = 30.0, method: str = "auto", cancel=None) -> ConstrainedResult:
+                      max_turn: float = 30.0, method: str = "auto", cancel=None,
+                      progress: Callable[[str], None] | None = None) -> ConstrainedResult:
     """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
 
     Parameters
@@ -1208,6 +1209,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         Checked before every Gauss–Newton iteration: once set, ``errors.Cancelled`` is raised (within one iteration,
         a few ms; an unreachable request otherwise runs for seconds). The viewer sets it for a request whose client
         has gone.
+    progress : callable, optional
+        Called before every Gauss–Newton iteration with the phase: "solve", or "reach" once the constraints are
+        known not to be all reachable and the nearest motion is searched for (``_reach``: seconds). ``mrhmm
+        generate`` draws it as a progress bar when that takes more than a second.
     """
     F = mlpg_factored(means, variances)
     xu = F.x
@@ -1222,6 +1227,14 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     if (lo is None) != (hi is None):  # one side only: the other unbounded
         lo = np.full_like(xu, -np.inf) if lo is None else lo
         hi = np.full_like(xu, np.inf) if hi is None else hi
+    phase = ["solve"]
+
+    def tick() -> None:  # before every Gauss–Newton iteration (``_newton``)
+        if cancel is not None and cancel.is_set():
+            raise Cancelled("constrained generation cancelled by its caller")
+        if progress is not None:
+            progress(phase[0])
+
     def problems(cons: Sequence[PointConstraint]) -> list[tuple[list[int], _Problem]]:
         return [(idx, _Problem(representation, [cons[i] for i in idx], movable))
                 for idx, movable in constraint_groups(representation.skeleton, cons)]
@@ -1237,7 +1250,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
         for _, prob in probs:
             x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough,
-                                          cancel)
+                                          tick)
             total += steps
             bounded += held
         return x, remaining_of(probs, x), total, bounded
@@ -1245,6 +1258,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     constraints = list(constraints)
     x, remaining, total, bounded = solve(constraints, rough=True)  # rough rounds here only, not in ``_reach``'s solves
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
+        phase[0] = "reach"
         reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
         if reached is not None:  # measured against the constraints' own targets
             x, _, steps, bounded = reached
@@ -1331,7 +1345,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
-                 method: str, probe: bool = False, rough: bool = False, cancel=None) -> tuple[np.ndarray, int, int]:
+                 method: str, probe: bool = False, rough: bool = False, tick: Callable[[], None] | None = None
+                 ) -> tuple[np.ndarray, int, int]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
@@ -1358,7 +1373,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
     ``rough``: the rounds to ROUND_TOLERANCE (above); ``solve_constrained``'s first solve only, not ``_reach``'s.
-    ``cancel``: as ``solve_constrained``'s. Returns the trajectory, the iterations taken and how many values the bounds held."""
+    ``tick``: called before every iteration (``solve_constrained``'s cancel and progress). Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
     x0 = x.copy()
@@ -1369,7 +1384,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         return b
 
     def newton(F, x, cache, lin=None, first=False, tol=tolerance):
-        return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first, cancel=cancel)
+        return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first, tick=tick)
 
     cache: dict = {}  # columns of P⁻¹, for one F
     x, lin, total = newton(F, x, cache)
@@ -1454,14 +1469,14 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
 
 
 def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache: dict, iterations: int,
-            tolerance: float, max_turn: float, method: str, lin=None, first: bool = False, cancel=None):
+            tolerance: float, max_turn: float, method: str, lin=None, first: bool = False, tick: Callable[[], None] | None = None):
     """Gauss–Newton with step control on ``prob``'s constraints from x: each step the linearised problem's exact
     solution, from the last linearisation while that converges fast (a chord step: half the error gone or more),
     else from a fresh one, halved until it reduces ‖g‖ over the equality rows; stops at |g|/scale ≤ tolerance on
     them or when no step reduces ‖g‖ (the nearest the iteration gets). ``first``: take the first step whole (from
     ``lin`` if given, else a fresh linearisation), even from a point that meets the constraints — the objective
-    changed (a bound's penalty); the next steps restore them. ``cancel`` (``solve_constrained``'s): checked before
-    every iteration. Returns x, the last linearisation, the iterations."""
+    changed (a bound's penalty); the next steps restore them. ``tick``: called before every iteration (it may raise:
+    ``solve_constrained``'s cancel). Returns x, the last linearisation, the iterations."""
     rot = np.arange(x.shape[1]) < x.shape[1] - 3
     hard = prob.soft() == 0  # penalties' residuals are not meant to vanish
     g = prob.residual(x)
@@ -1473,8 +1488,8 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
 
     total = 0
     for _ in range(iterations):
-        if cancel is not None and cancel.is_set():
-            raise Cancelled("constrained generation cancelled by its caller")
+        if tick is not None:
+            tick()
         if not first and _error(g[hard] / scale) <= tolerance:
             break
         size = _norm(g[hard])

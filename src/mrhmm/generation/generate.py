@@ -174,7 +174,7 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
 
 
 def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, dur: np.ndarray,
-               constraints: Constraints | None, bounded: bool = True, cancel=None) -> Generation:
+               constraints: Constraints | None, bounded: bool = True, cancel=None, progress=None) -> Generation:
     """``gen`` regenerated under the constraints (generation.constrained), with the training range as joint bounds."""
     if gen.motion.n_frames > MAX_CONSTRAINED_FRAMES:
         note = (f"constraints are applied to motions of at most {MAX_CONSTRAINED_FRAMES} frames; "
@@ -187,7 +187,7 @@ def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, d
     frames = np.repeat(np.arange(len(ids)), dur)
     lo, hi = model.static_bounds() if bounded else (None, None)
     res = solve_constrained(means[frames], model.var[ids][frames], model.representation, cons, lo, hi,
-                            tolerance=1e-6, warn_distance=1e-2, cancel=cancel)
+                            tolerance=1e-6, warn_distance=1e-2, cancel=cancel, progress=progress)
     motion = model.representation.decode(res.x, model.frame_time, "generated")
     return replace(gen, motion=motion, warnings=gen.warnings + res.warnings, constraints=cons, remaining=res.remaining,
                    unconstrained=gen.motion)
@@ -245,7 +245,8 @@ def check_finite(motion: Motion) -> Motion:
 def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                       sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
                       primitive_frames: list[int] | None = None, max_frames: int = MAX_FRAMES,
-                      constraints: Constraints | None = None, cancel=None) -> Generation:
+                      constraints: Constraints | None = None, cancel=None,
+                      progress: Callable[[str], None] | None = None) -> Generation:
     """Generate a motion with its labels, state durations and range warnings (parameters as :func:`generate`).
 
     Parameters
@@ -260,6 +261,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     cancel : threading.Event (anything with ``is_set()``), optional
         Once set, the constrained solve stops within an iteration and raises ``mrhmm.errors.Cancelled`` (a server
         whose client has gone; ``solve_constrained``).
+    progress : callable, optional
+        Called with "solve" or "reach" before every iteration of the constrained solve (``solve_constrained``).
 
     Returns
     -------
@@ -279,7 +282,7 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
     gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d,
                      factor_units=dict(zip(model.factor_names, model.factor_units)))
-    return _constrain(model, gen, xi, ids, dur, constraints, cancel=cancel) if constraints is not None else gen
+    return _constrain(model, gen, xi, ids, dur, constraints, cancel=cancel, progress=progress) if constraints is not None else gen
 
 
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:
