@@ -1,5 +1,6 @@
 """The viewer: API validation (422, never 500), concurrent load on loopback, and the page in headless Chromium."""
 
+import contextlib
 import os
 import shutil
 import socket
@@ -203,6 +204,22 @@ ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"
         "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]
 
 
+@contextlib.contextmanager
+def loaded_page(live_server, **options):
+    """Headless Chromium on the viewer, its first answer shown: (page, the page's errors so far)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(**options)
+        problems = []
+        page.on("pageerror", lambda e: problems.append(str(e)))
+        page.goto(live_server + "/")
+        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
+        yield page, problems
+        browser.close()
+
+
 @needs_three
 def test_page_in_headless_chromium(live_server, tmp_path):
     from playwright.sync_api import sync_playwright
@@ -259,8 +276,6 @@ def test_page_in_headless_chromium(live_server, tmp_path):
 def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
     """One request at a time: inputs that change while an answer is slow (a catch out of reach takes seconds) abort
     it — the server stops its solve — and the page then shows the answer for the inputs as they are, without waiting."""
-    from playwright.sync_api import sync_playwright
-
     import mrhmm.viz.server.app as app_module
 
     real, outcomes = app_module.generate_catch, []
@@ -274,13 +289,7 @@ def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
         return real(model_, factors, *args, cancel=cancel, **kwargs)
 
     monkeypatch.setattr(app_module, "generate_catch", slow_when_high)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page()
-        problems = []
-        page.on("pageerror", lambda e: problems.append(str(e)))
-        page.goto(live_server + "/")
-        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
+    with loaded_page(live_server) as (page, problems):
         set_y = "(v) => { const s = document.getElementById('f_catch_y'); s.value = v; s.dispatchEvent(new Event('input')); }"
         sent = page.evaluate("window.mrhmm.requests")
         page.evaluate(set_y, "9999")  # the slider's top: a slow request
@@ -290,7 +299,6 @@ def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
         shown, slider = page.evaluate("[window.mrhmm.motion.factors.catch_y, Number(document.getElementById('f_catch_y').value)]")
         assert shown == pytest.approx(slider) and slider < high
         assert page.evaluate("window.mrhmm.aborted") == 1
-        browser.close()
     assert sorted(outcomes[-2:]) == ["cancelled", "done"] and problems == []  # in either order: two threads
 
 
@@ -299,16 +307,7 @@ def test_the_page_supersedes_a_slow_answer(live_server, model, monkeypatch):
 def test_the_page_recovers_from_a_failed_answer(live_server, failure):
     """A request that fails (the network, or a server error's plain-text 500) while newer inputs wait: the page says
     so and still sends the newest inputs, and ends showing their answer."""
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page()
-        problems = []
-        page.on("pageerror", lambda e: problems.append(str(e)))
-        page.goto(live_server + "/")
-        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
-
+    with loaded_page(live_server) as (page, problems):
         page.evaluate("""(failure) => {  // the next request fails 300 ms after it is sent
             const real = window.fetch;
             let first = true;
@@ -328,28 +327,21 @@ def test_the_page_recovers_from_a_failed_answer(live_server, failure):
         page.wait_for_function("window.mrhmm.pending === 0", timeout=10000)
         shown, slider = page.evaluate("[window.mrhmm.motion.factors.catch_y, Number(document.getElementById('f_catch_y').value)]")
         assert shown == pytest.approx(slider) and slider > 120
-        browser.close()
     assert problems == []
 
 
 @needs_three
 def test_a_refused_download_is_said_not_saved(live_server):
     """The BVH download of a request the server refuses (too many frames): its message in the status line, no file."""
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        page = browser.new_page(accept_downloads=True)
+    with loaded_page(live_server, accept_downloads=True) as (page, problems):
         downloads = []
         page.on("download", lambda d: downloads.append(d))
-        page.goto(live_server + "/")
-        page.wait_for_function("window.mrhmm && window.mrhmm.responses >= 1 && window.mrhmm.pending === 0", timeout=20000)
         page.evaluate("() => { const s = document.getElementById('frames'); s.value = 5000; s.dispatchEvent(new Event('change')); }")
         page.wait_for_function("window.mrhmm.pending === 0", timeout=10000)
         page.click("#download")
         page.wait_for_function("document.getElementById('status').textContent.startsWith('download: ')", timeout=10000)
         assert "3000" in page.inner_text("#status") and downloads == []
-        browser.close()
+    assert problems == []
 
 
 @needs_three

@@ -338,7 +338,7 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
                     response = Response(status_code=499)  # nginx's "client closed request": nobody reads it
                 except (BadRequest, Refused, MrhmmError) as exc:
                     response = refusal(exc)
-                except BaseException as exc:  # a bug: re-raised as itself below (a 500, as without the watch)
+                except BaseException as exc:  # noqa: BLE001  (a bug: re-raised as itself below, a 500 as without the watch)
                     failure = exc
                 finally:
                     tg.cancel_scope.cancel()
