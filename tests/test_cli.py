@@ -64,10 +64,12 @@ def test_info_counts_only_the_labelled_takes_as_trained_on(tmp_path, capsys):
 
 
 def test_generate_shows_a_bar_while_it_searches_for_a_catch_out_of_reach(builtin_model, tmp_path, monkeypatch):
-    """A pin out of reach takes seconds: on a terminal `mrhmm generate` draws a progress bar after the first second,
-    saying it searches for the nearest motion (not on a plain pipe: tqdm's own check)."""
+    """A pin out of reach takes seconds: on a terminal `mrhmm generate` draws a progress bar (after the solve's first
+    second; here at once), saying when it searches for the nearest motion (not on a plain pipe: tqdm's own check)."""
     import io
     import sys
+
+    import mrhmm.cli
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:
@@ -77,7 +79,9 @@ def test_generate_shows_a_bar_while_it_searches_for_a_catch_out_of_reach(builtin
     builtin_model.save(path)
     err = Terminal()
     monkeypatch.setattr(sys, "stderr", err)
+    monkeypatch.setattr(mrhmm.cli, "GENERATE_BAR_DELAY", 0.0)  # not a race against this machine's speed
     assert main(["generate", str(path), "-o", str(tmp_path / "far.bvh"), "--frames", "100",
                  "--pin", "RightHand:end@30=0,400,40"]) == 0
-    assert "out of reach: searching for the nearest motion" in err.getvalue()
-    assert "cannot be met" in err.getvalue()
+    text = err.getvalue()
+    assert "constrained generation:" in text and "out of reach: searching for the nearest motion:" in text
+    assert text.index("out of reach") < text.index("cannot be met")  # the bar closed before the warnings

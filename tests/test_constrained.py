@@ -555,6 +555,11 @@ def test_a_cancelled_solve_stops_at_its_next_iteration(builtin_model):
     a, b = generate_catch(builtin_model, frames=100, cancel=never), generate_catch(builtin_model, frames=100)
     assert never.calls > 0
     np.testing.assert_array_equal(a.motion.values, b.motion.values)
+    with pytest.raises(Cancelled):  # the public mrhmm.generate passes it on
+        mrhmm.generate(builtin_model, frames=100, cancel=_Countdown(0))
+    phases = []
+    mrhmm.generate(builtin_model, frames=100, progress=phases.append)
+    assert phases and set(phases) == {"solve"}
 
 
 def test_progress_is_told_every_iteration_and_the_search_for_the_nearest_motion(builtin_model):

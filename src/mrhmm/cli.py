@@ -216,6 +216,10 @@ def _parse_pins(items: list[str] | None, model) -> list:
     return out
 
 
+GENERATE_BAR_DELAY = 1.0  # seconds of constrained solve before `generate` draws its bar (a quick catch stays quiet)
+PHASES = {"solve": "constrained generation", "reach": "out of reach: searching for the nearest motion"}  # the bar's text
+
+
 def _generate(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -230,20 +234,27 @@ def _generate(args: argparse.Namespace) -> int:
         check_outputs([bvh, bvh.with_suffix(".lab"), bvh.with_suffix(".json")])
     model = Model.load(args.model)
     pins = _parse_pins(args.pin, model)
+    factors = _parse_factors(args)
     from ._progress import progress_bar
 
-    # a catch out of reach takes seconds (the nearest reachable motion is searched for): a bar after the first second
-    with progress_bar(None, "constrained generation", "step", delay=1.0) as bar:
-        seen = {"solve"}
+    # a catch out of reach takes seconds (the nearest reachable motion is searched for): a bar once the constrained
+    # solve has run GENERATE_BAR_DELAY seconds (made at its first iteration, so the delay counts from there)
+    bar: list = []  # [tqdm, its phase]
 
-        def step(phase: str) -> None:
-            if phase not in seen:  # "reach"
-                seen.add(phase)
-                bar.set_description_str("out of reach: searching for the nearest motion", refresh=False)
-            bar.update()
+    def step(phase: str) -> None:
+        if not bar:
+            bar.extend([progress_bar(None, PHASES[phase], " step", delay=GENERATE_BAR_DELAY), phase])
+        elif bar[1] != phase:
+            bar[1] = phase
+            bar[0].set_description_str(PHASES[phase], refresh=False)
+        bar[0].update()
 
-        gen = generate_catch(model, _parse_factors(args), args.frames, args.sequence, args.allow_extrapolation,
+    try:
+        gen = generate_catch(model, factors, args.frames, args.sequence, args.allow_extrapolation,
                              constraints=not args.no_constraints, pins=pins, progress=step)
+    finally:
+        if bar:
+            bar[0].close()
     if args.contact_ik:
         print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
               "(constrained generation; --no-constraints turns it off)", file=sys.stderr)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import threading
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -38,7 +39,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
                    sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
                    primitive_frames: list[int] | None = None, constraints: bool = True,
                    pins: Sequence[PointConstraint] = (), contact_ik: bool | None = None,
-                   max_frames: int = MAX_FRAMES, cancel=None, progress=None) -> CatchGeneration:
+                   max_frames: int = MAX_FRAMES, *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> CatchGeneration:
     """``generate_detailed`` under the catch's constraints, and, for a model whose factors are the catch factors, the ball.
 
     constraints: for a catch model, generate under contact (hands on the ball at the first frame of ``keep``),
@@ -76,17 +77,20 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
 
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
              sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-             constraints: Sequence[PointConstraint] | bool = True) -> Motion:
+             constraints: Sequence[PointConstraint] | bool = True, *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> Motion:
     """``mrhmm.generate``: a motion for the given factors; for a catch model, under the catch's constraints.
 
     constraints: True (default) — a catch model's contact, holding and planted feet; False — plain MLPG (the
     paper's); a list of PointConstraints (``mrhmm.pin``, …) — those, added to the catch's. A constraint that cannot
-    be met gives a UserWarning with the remaining distance, and the nearest motion found.
+    be met gives a UserWarning with the remaining distance, and the nearest motion found. cancel, progress: as
+    ``generate_detailed``'s (a ``threading.Event`` that stops the constrained solve, ``mrhmm.Cancelled``; a callable told
+    "solve" or "reach" before each of its iterations).
     """
     if constraints is False or (constraints is True and not has_ball(model.factor_names)):
         return plain_generate(model, factors, frames, sequence, allow_extrapolation)
     pins = () if isinstance(constraints, bool) else tuple(constraints)
-    gen = generate_catch(model, factors, frames, sequence, allow_extrapolation, constraints=constraints is not False, pins=pins)
+    gen = generate_catch(model, factors, frames, sequence, allow_extrapolation, constraints=constraints is not False, pins=pins,
+                         cancel=cancel, progress=progress)
     for w in gen.warnings:
         if w.startswith("constraint"):  # one that could not be met, or a motion too long for them
             warnings.warn(w, stacklevel=2)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -1181,8 +1182,7 @@ def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) ->
 def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
                       constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                       iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
-                      max_turn: float = 30.0, method: str = "auto", cancel=None,
-                      progress: Callable[[str], None] | None = None) -> ConstrainedResult:
+                      max_turn: float = 30.0, method: str = "auto", *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> ConstrainedResult:
     """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
 
     Parameters
@@ -1210,9 +1210,9 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         a few ms; an unreachable request otherwise runs for seconds). The viewer sets it for a request whose client
         has gone.
     progress : callable, optional
-        Called before every Gauss–Newton iteration with the phase: "solve", or "reach" once the constraints are
-        known not to be all reachable and the nearest motion is searched for (``_reach``: seconds). ``mrhmm
-        generate`` draws it as a progress bar when that takes more than a second.
+        Called before every Gauss–Newton iteration (and each solve's last convergence check) with the phase:
+        "solve", or "reach" once the constraints are known not to be all reachable and the nearest motion is searched
+        for (``_reach``: seconds). ``mrhmm generate`` draws it as a progress bar when that takes more than a second.
     """
     F = mlpg_factored(means, variances)
     xu = F.x
@@ -1286,8 +1286,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     by bisection (``steps`` halvings). One weighted compromise over all of them at once, instead, lets a hand pinned
     metres out of reach drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the
     built-in model, with the feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
-    feasible motion, its first stage only): an unreachable catch or pin takes 4–6 s here, against ~1.5 s for the
-    compromise alone."""
+    feasible motion, its first stage only): an unreachable catch or pin takes 2–9 s here (4–6 s for the cases
+    measured when it was written), against ~1.5 s for the compromise alone."""
     top = max(c.priority for c in constraints)
     lower = [i for i, c in enumerate(constraints) if c.priority < top]
     unmet = sorted((i for i in lower if remaining[i] > met), key=lambda i: -remaining[i])

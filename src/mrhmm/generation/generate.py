@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 import warnings as _warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -174,7 +175,7 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
 
 
 def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, dur: np.ndarray,
-               constraints: Constraints | None, bounded: bool = True, cancel=None, progress=None) -> Generation:
+               constraints: Constraints | None, bounded: bool = True, *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> Generation:
     """``gen`` regenerated under the constraints (generation.constrained), with the training range as joint bounds."""
     if gen.motion.n_frames > MAX_CONSTRAINED_FRAMES:
         note = (f"constraints are applied to motions of at most {MAX_CONSTRAINED_FRAMES} frames; "
@@ -195,7 +196,7 @@ def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, d
 
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
              sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
-             constraints: Constraints | None = None) -> Motion:
+             constraints: Constraints | None = None, *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> Motion:
     """A motion for the given factors: durations (HTS rule), μ = Hξ per state, then MLPG (the fast path).
 
     Parameters
@@ -212,6 +213,7 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     constraints : PointConstraints or a function of the unconstrained Generation returning them, optional
         Kinematic constraints (``mrhmm.pin``, …) the motion must meet (``generate_detailed``); one that cannot be
         met is warned about (``UserWarning``, with the remaining distance) and the nearest motion found returned.
+    cancel, progress : as :func:`generate_detailed`'s (used only with constraints).
 
     Returns
     -------
@@ -219,7 +221,8 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
         F frames in the model's skeleton. :func:`generate_detailed` also gives labels, durations and warnings.
     """
     if constraints is not None and (callable(constraints) or constraints):
-        gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, constraints=constraints)
+        gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, constraints=constraints, cancel=cancel,
+                                progress=progress)
         for w in gen.warnings:
             if w.startswith("constraint"):  # solve_constrained's: a constraint that could not be met
                 _warnings.warn(w, stacklevel=2)
@@ -245,8 +248,7 @@ def check_finite(motion: Motion) -> Motion:
 def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
                       sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False,
                       primitive_frames: list[int] | None = None, max_frames: int = MAX_FRAMES,
-                      constraints: Constraints | None = None, cancel=None,
-                      progress: Callable[[str], None] | None = None) -> Generation:
+                      constraints: Constraints | None = None, *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> Generation:
     """Generate a motion with its labels, state durations and range warnings (parameters as :func:`generate`).
 
     Parameters
@@ -262,7 +264,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
         Once set, the constrained solve stops within an iteration and raises ``mrhmm.errors.Cancelled`` (a server
         whose client has gone; ``solve_constrained``).
     progress : callable, optional
-        Called with "solve" or "reach" before every iteration of the constrained solve (``solve_constrained``).
+        Called with "solve" or "reach" (the search for the nearest motion where the constraints cannot all be met)
+        before every iteration of the constrained solve (``solve_constrained``).
 
     Returns
     -------
