@@ -239,22 +239,23 @@ def _generate(args: argparse.Namespace) -> int:
 
     # a catch out of reach takes seconds (the nearest reachable motion is searched for): a bar once the constrained
     # solve has run GENERATE_BAR_DELAY seconds (made at its first iteration, so the delay counts from there)
-    bar: list = []  # [tqdm, its phase]
+    bar, shown = None, None  # the bar, made at the first step, and the phase it shows
 
     def step(phase: str) -> None:
-        if not bar:
-            bar.extend([progress_bar(None, PHASES[phase], " step", delay=GENERATE_BAR_DELAY), phase])
-        elif bar[1] != phase:
-            bar[1] = phase
-            bar[0].set_description_str(PHASES[phase], refresh=False)
-        bar[0].update()
+        nonlocal bar, shown
+        if bar is None:
+            bar = progress_bar(None, PHASES[phase], " step", delay=GENERATE_BAR_DELAY)
+        elif phase != shown:
+            bar.set_description_str(PHASES[phase], refresh=False)
+        shown = phase
+        bar.update()
 
     try:
         gen = generate_catch(model, factors, args.frames, args.sequence, args.allow_extrapolation,
                              constraints=not args.no_constraints, pins=pins, progress=step)
     finally:
-        if bar:
-            bar[0].close()
+        if bar is not None:
+            bar.close()
     if args.contact_ik:
         print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
               "(constrained generation; --no-constraints turns it off)", file=sys.stderr)

@@ -1227,13 +1227,13 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     if (lo is None) != (hi is None):  # one side only: the other unbounded
         lo = np.full_like(xu, -np.inf) if lo is None else lo
         hi = np.full_like(xu, np.inf) if hi is None else hi
-    phase = ["solve"]
+    phase = "solve"  # "reach" once ``_reach`` starts (read by ``tick`` when it runs)
 
     def tick() -> None:  # before every Gauss–Newton iteration (``_newton``)
         if cancel is not None and cancel.is_set():
             raise Cancelled("constrained generation cancelled by its caller")
         if progress is not None:
-            progress(phase[0])
+            progress(phase)
 
     def problems(cons: Sequence[PointConstraint]) -> list[tuple[list[int], _Problem]]:
         return [(idx, _Problem(representation, [cons[i] for i in idx], movable))
@@ -1258,7 +1258,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     constraints = list(constraints)
     x, remaining, total, bounded = solve(constraints, rough=True)  # rough rounds here only, not in ``_reach``'s solves
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
-        phase[0] = "reach"
+        phase = "reach"
         reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
         if reached is not None:  # measured against the constraints' own targets
             x, _, steps, bounded = reached
