@@ -2,7 +2,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 
-const state = { model: null, motion: null, frame: 0, playing: true, requests: 0, responses: 0, aborted: 0, pending: 0, seq: 0, lastShown: 0 };
+const state = { model: null, motion: null, frame: 0, playing: true, requests: 0, responses: 0, aborted: 0, pending: 0 };
 window.mrhmm = state;  // for the browser tests
 const $ = (id) => document.getElementById(id);
 
@@ -152,8 +152,13 @@ async function regenerate() {
   }
 }
 
+// The JSON of an answer, or an Error naming its status and its first words (a server error's plain-text 500).
+async function answerOf(res) {
+  const text = await res.text();
+  try { return JSON.parse(text); } catch { throw new Error(`HTTP ${res.status}: ${text.slice(0, 120)}`); }
+}
+
 async function generateOnce() {
-  const id = ++state.seq;
   state.requests++;
   const t0 = performance.now();
   const slow = setTimeout(() => { $('status').textContent = 'generating… (a catch out of reach takes a few seconds)'; }, 400);
@@ -163,8 +168,7 @@ async function generateOnce() {
   try {
     res = await fetch('/api/generate', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()),
                                          signal: controller.signal });
-    const text = await res.text();
-    try { data = JSON.parse(text); } catch { throw new Error(`HTTP ${res.status}: ${text.slice(0, 120)}`); }
+    data = await answerOf(res);
   } catch (err) {
     if (err.name === 'AbortError') { state.aborted++; return; }  // superseded: the next request follows
     throw err;
@@ -175,8 +179,6 @@ async function generateOnce() {
   const ms = performance.now() - t0;
   recent.push(ms);
   if (recent.length > 5) recent.shift();
-  if (id < state.lastShown) return;  // a newer answer is already on screen
-  state.lastShown = id;
   if (!res.ok) { $('status').textContent = data.error ?? `HTTP ${res.status}`; return; }
   show(data, ms);
 }
@@ -299,9 +301,8 @@ $('download').addEventListener('click', async () => {
     res = await fetch('/api/bvh', { method: 'POST', headers: { 'Content-Type': 'application/json' }, body: JSON.stringify(request()) });
   } catch (err) { $('status').textContent = `the viewer's server did not answer: ${err.message}`; return; }
   if (!res.ok) {  // a refusal: its message, not a file holding it
-    const text = await res.text();
-    let message = `HTTP ${res.status}`;
-    try { message = JSON.parse(text).error ?? message; } catch { /* not JSON: the status says enough */ }
+    let message;
+    try { message = (await answerOf(res)).error ?? `HTTP ${res.status}`; } catch { message = `HTTP ${res.status}`; }
     $('status').textContent = `download: ${message}`;
     return;
   }
