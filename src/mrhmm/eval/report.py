@@ -18,9 +18,9 @@ from .plots import make_plots
 
 def table(mean: dict) -> str:
     """A markdown table of the methods' mean metrics, with the paired comparison against REFERENCE per case."""
-    lines = ["| method | joint position RMSE (cm) | pose RMSE, root-relative (cm) | joint angle RMSE (°) "
-             "| hands to ball at contact, mean / median (cm) | jerk (m/s³) | foot skating (cm/frame) "
-             f"| contact-time error (frames) | {REFERENCE} lower joint RMSE / hands to ball (cases) |",
+    lines = [("| method | joint position RMSE (cm) | pose RMSE, root-relative (cm) | joint angle RMSE (°) "
+              "| hands to ball at contact, mean / median (cm) | jerk (m/s³) | foot skating (cm/frame) "
+              f"| contact-time error (frames) | {REFERENCE} lower joint RMSE / hands to ball (cases) |"),
              "|---|---|---|---|---|---|---|---|---|"]
     ref = mean[REFERENCE]
     pairs = mean.get("paired", {})
@@ -63,8 +63,8 @@ def settings_text(settings: dict) -> str:
 def catch_table(cases: list[dict]) -> str:
     """The catch's own measures per method over ``cases``: hands to ball at contact (median, 95th percentile), the held
     ball's worst gap through keep (metrics.hold_gap) and foot skating (mean and worst case, cm/frame)."""
-    lines = ["| method | hands to ball at contact, median / p95 (cm) | held ball gap, worst frame of keep, worst case (cm) "
-             "| foot skating, mean / worst case (cm/frame) |", "|---|---|---|---|"]
+    lines = [("| method | hands to ball at contact, median / p95 (cm) | held ball gap, worst frame of keep, worst case (cm) "
+              "| foot skating, mean / worst case (cm/frame) |"), "|---|---|---|---|"]
     for m in method_names():
         c = [r[m].contact_cm for r in cases]
         lines.append(f"| {m} | {np.median(c):.2f} / {np.percentile(c, 95):.2f} | {max(r[m].hold_gap_cm for r in cases):.2f} | "
@@ -93,32 +93,32 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
     plots = make_plots(report, corpus, out, model)
     n = report["takes"]
     md = [f"# mrhmm evaluation: {report['corpus']}", "",
-          f"{n} takes, {report['frames']} frames. Methods: MRHMM (trained with the settings given — basis, ridges "
-          "and states per primitive as listed under the tables, chosen by leave-one-take-out where they are 'auto'; generated under the catch's contact, holding and planted-feet "
-          "constraints), MRHMM unconstrained (the paper's plain MLPG from the same model), the plain HMM without regression, the nearest take "
-          f"time-warped primitive by primitive, the inverse-distance blend of the {report['k']} nearest takes, and the "
-          "practitioners' methods over takes time-normalised at their label boundaries: RBF interpolation (scipy, "
-          "degree-1 polynomial), contextual ProMP (movement_primitives weights conditioned on the factors by their joint "
-          "Gaussian) and GP regression (scikit-learn). Each baseline's one setting (RBF kernel, ProMP weights per channel, "
-          "GP kernel) is chosen by leave-one-take-out on the training takes only, never on the test cases. Every method "
-          "is given the reference's primitive lengths (so frames align); the contact-time error is measured separately "
-          "with the model's own durations. The last column: on how many cases the unconstrained MRHMM's joint RMSE / hands-to-ball "
-          "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE).", ""]
+          (f"{n} takes, {report['frames']} frames. Methods: MRHMM (trained with the settings given — basis, ridges "
+           "and states per primitive as listed under the tables, chosen by leave-one-take-out where they are 'auto'; generated under the catch's contact, holding and planted-feet "
+           "constraints), MRHMM unconstrained (the paper's plain MLPG from the same model), the plain HMM without regression, the nearest take "
+           f"time-warped primitive by primitive, the inverse-distance blend of the {report['k']} nearest takes, and the "
+           "practitioners' methods over takes time-normalised at their label boundaries: RBF interpolation (scipy, "
+           "degree-1 polynomial), contextual ProMP (movement_primitives weights conditioned on the factors by their joint "
+           "Gaussian) and GP regression (scikit-learn). Each baseline's one setting (RBF kernel, ProMP weights per channel, "
+           "GP kernel) is chosen by leave-one-take-out on the training takes only, never on the test cases. Every method "
+           "is given the reference's primitive lengths (so frames align); the contact-time error is measured separately "
+           "with the model's own durations. The last column: on how many cases the unconstrained MRHMM's joint RMSE / hands-to-ball "
+           "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE)."), ""]
     if "loto" in report:
         md += ["## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.",
                "", table(report["loto"]["mean"]), "", catch_table(report["loto"]["cases"]), ""]
     if "unseen" in report:
         md += ["Settings chosen on all takes (for the unseen balls):", "", settings_text(report["unseen"]["settings"]), ""]
     if n < 8 and "loto" in report:
-        md += [f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
-               "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
-               "about unseen balls. Where takes stand at different places in the capture volume, the joint-position RMSE "
-               "is mostly that offset; the root-relative pose RMSE shows the pose alone.", ""]
+        md += [(f"**Caveat:** with {n} takes each fold trains a {len(corpus.factor_names)}-factor regression on {n - 1} takes; "
+                "the regression is held up by the ridge and extrapolates to the held-out take, so these numbers say little "
+                "about unseen balls. Where takes stand at different places in the capture volume, the joint-position RMSE "
+                "is mostly that offset; the root-relative pose RMSE shows the pose alone."), ""]
     if "unseen" in report:
         ins, outs = report["unseen"]["inside"], report["unseen"]["outside"]
         md += ["## Unseen balls", "",
-               f"{len(ins['cases'])} balls inside the training range, drawn like the session's; the reference is the simulated "
-               "performer's noise-free catch of the same ball. Models trained on all takes.", "", table(ins["mean"]), "",
+               (f"{len(ins['cases'])} balls inside the training range, drawn like the session's; the reference is the simulated "
+                "performer's noise-free catch of the same ball. Models trained on all takes."), "", table(ins["mean"]), "",
                catch_table(ins["cases"]), "",
                f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), "",
                catch_table(outs["cases"]), ""]

@@ -7,6 +7,7 @@ from takes split evenly into the sequence, as HTK does, and then used to align.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -50,15 +51,17 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     pos, score = hsmm_viterbi(logb, d_mean, d_var)
     prim = np.repeat(np.arange(len(sequence)), [model.count(p) for p in sequence])[pos]  # every frame's primitive
     bounds = np.concatenate([[0], np.flatnonzero(np.diff(prim)) + 1, [len(obs)]])
-    segs = tuple(Segment(int(a), int(b), sequence[int(prim[a])]) for a, b in zip(bounds[:-1], bounds[1:]))
+    segs = tuple(Segment(int(a), int(b), sequence[int(prim[a])]) for a, b in itertools.pairwise(bounds))
     err = None
     if take.segments and tuple(s.name for s in take.segments) == sequence:
         err = float(np.mean([abs(a.start - b.start) for a, b in zip(segs[1:], take.segments[1:])])) if len(segs) > 1 else 0.0
     return Alignment(take.name, segs, float(score), err)
 
 
-def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainConfig = TrainConfig()) -> Model:
-    """Train from takes split evenly into ``sequence`` (embedded mode: the boundaries move during EM)."""
+def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainConfig | None = None) -> Model:
+    """Train from takes split evenly into ``sequence`` (embedded mode: the boundaries move during EM); ``config``
+    default ``TrainConfig()``."""
+    config = TrainConfig() if config is None else config
     takes = []
     for t in corpus.takes:
         edges = np.linspace(0, t.motion.n_frames, len(sequence) + 1).round().astype(int)

@@ -54,9 +54,8 @@ def fold_joints(motion: Motion, keep: list[str]) -> Motion:
         kept_parent[j] = anchor
         if skel.names[j] in keep_set:
             r_pre = base_r
-            if not np.allclose(r_pre, np.eye(3), atol=1e-9):
-                if m.n_frames and not np.allclose(r_pre, r_pre[:1], atol=1e-6):
-                    raise BvhError(f"{motion.source or 'motion'}: cannot remove a rotating joint above {skel.names[j]!r}")
+            if not np.allclose(r_pre, np.eye(3), atol=1e-9) and m.n_frames and not np.allclose(r_pre, r_pre[:1], atol=1e-6):
+                raise BvhError(f"{motion.source or 'motion'}: cannot remove a rotating joint above {skel.names[j]!r}")
             new_index[j] = len(names)
             names.append(skel.names[j])
             parents.append(-1 if anchor < 0 else new_index[anchor])
