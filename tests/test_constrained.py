@@ -608,6 +608,26 @@ def test_an_unreachable_pin_spoils_no_constraint_that_can_be_met(builtin_model):
     assert max(r for name, r in left.items() if name != far.label) < 1e-4
 
 
+def test_a_pin_that_cannot_be_met_ends_no_further_than_the_catch_without_it(builtin_model):
+    """Where holding a lower constraint where MLPG's motion has it is infeasible, the search starts from the motion that
+    meets every other constraint: the head pinned 2 cm above where the catch has it at the last frame leaves the feet
+    planted (the first solve's compromise had them 0.3 cm off: ``_reach`` found nothing), and a wrist pinned out of
+    reach at the contact frame ends no further off than in the catch without it, the contact met (the search from
+    MLPG's motion moved the contact too, and left both further off than the catch alone)."""
+    plain = generate_catch(builtin_model, frames=100)
+    sk, c = plain.motion.skeleton, plain.contact_frame
+    head = plain.motion.positions()[99, sk.index("Head")]
+    for p, others_met in ((pin("Head", 99, head + [0.0, 2.0, 0.0]), "feet"), (pin("RightHand", c, [0.0, 200.0, 40.0]), "all")):
+        before = float(np.linalg.norm(plain.motion.positions()[p.frame, sk.index(p.points[0])] - p.target))
+        gen = generate_catch(builtin_model, frames=100, pins=[p])
+        left = dict(zip([k.label for k in gen.constraints], gen.remaining))
+        assert left.pop(p.label) <= before + 1e-6, p.label
+        feet = [r for k, r in zip(gen.constraints, gen.remaining) if k.points in (("LeftFoot",), ("RightFoot",))]
+        assert feet and max(feet) < 1e-5, p.label
+        if others_met == "all":
+            assert max(left.values()) < 1e-5, p.label
+
+
 def test_joint_angles_stay_in_the_training_range(builtin_model):
     rep = builtin_model.representation
     lo, hi = builtin_model.static_bounds()

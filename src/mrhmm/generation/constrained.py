@@ -1279,11 +1279,17 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     priority only, or nothing feasible found).
 
     The lower constraints left unmet (``remaining`` > ``met``) are taken in order of their remaining distance; the
-    fewest of them that, held at their values v in MLPG's motion ``xu`` with every other constraint at its target,
-    leave a feasible problem are the ones moved: each to v + α (g − v), g its goal — its own target if it moves alone,
-    else what it reaches when the lower constraints are solved on their own (their least-squares compromise: a hand
-    pinned far from the ball it must hold) — with α ∈ [0, 1] the largest at which ``solve`` meets every constraint,
-    by bisection (``steps`` halvings). One weighted compromise over all of them at once, instead, lets a hand pinned
+    fewest of them that, held at their values v in a start motion with every other constraint at its target, leave a
+    feasible problem are the ones moved: each to v + α (g − v), g its goal — its own target if it moves alone, else
+    what it reaches when the lower constraints are solved on their own (their least-squares compromise: a hand pinned
+    far from the ball it must hold) — with α ∈ [0, 1] the largest at which ``solve`` meets every constraint, by
+    bisection (``steps`` halvings). The start motion is MLPG's, ``xu``; where no set of them held there is feasible
+    (MLPG's head with the hands on the ball), or where more than one had to move and the result is nowhere nearer than
+    the motion that meets every constraint but the first (solved as the bisection's tries are), that motion is the
+    start: held there, the first is met at α = 0 by construction, so the search ends no further from any constraint
+    than that motion (before, a head pinned 2 cm above where the catch has it left the planted feet 0.3 cm off:
+    nothing found, the first solve's compromise kept; and a wrist pinned out of reach at the contact frame left both
+    the pin and the contact further off than the catch alone). One weighted compromise over all of them at once, instead, lets a hand pinned
     metres out of reach drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the
     built-in model, with the feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
     feasible motion, its first stage only): an unreachable catch or pin takes 2–9 s here (4–6 s for the cases
@@ -1303,44 +1309,64 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
         out[rows, axes] = prob._points(x) / prob.row_scale
         return out
 
-    start_at = offsets(xu)  # v − t
-    zero = np.zeros_like(start_at)
+    zero = np.zeros((len(lower), 3))
+    total = 0
 
-    def at(moving: list[int], goal: np.ndarray, alpha: float) -> list[PointConstraint]:  # goal: g − t
+    def at(moving: list[int], start: np.ndarray, goal: np.ndarray, alpha: float) -> list[PointConstraint]:  # v − t, g − t
         out = list(constraints)
         for i in moving:
             c, j = constraints[i], where[i]
-            out[i] = replace(c, target=c.target + (1.0 - alpha) * start_at[j] + alpha * goal[j])
+            out[i] = replace(c, target=c.target + (1.0 - alpha) * start[j] + alpha * goal[j])
         return out
+
+    def search(moving: list[int], start: np.ndarray, best: tuple) -> tuple:
+        """From ``best`` (feasible with ``moving`` held at ``start``), the bisection on α."""
+        nonlocal total
+        goal = zero  # a lone constraint aims at its target
+        if len(moving) > 1:  # several, which may contradict each other: at what they reach on their own
+            x_low, left, steps_alone, _ = solve([constraints[i] for i in lower])
+            total += steps_alone
+            goal = offsets(x_low)
+            goal[left <= met] = 0.0
+        a, b = 0.0, 1.0
+        for _ in range(steps):
+            mid = 0.5 * (a + b)
+            trial = solve(at(moving, start, goal, mid), best[0], probe=True)  # from the last feasible motion: a few steps away
+            total += trial[2]
+            if trial[1].max() <= met:
+                a, best = mid, trial
+            else:
+                b = mid
+        return best
 
     # the fewest to move, each try at α = 0: the first, the first two, …, then (many) every unmet one at once
     tries = [unmet[:k] for k in range(1, min(len(unmet), MAX_REACH_TRIES) + 1)]
     tries += [unmet] if len(unmet) > MAX_REACH_TRIES else []
-    total, best = 0, None
-    for moving in tries:
-        trial = solve(at(moving, zero, 0.0))
+    from_xu = offsets(xu)
+    found, moved = None, []
+    for moving in tries:  # held where MLPG's motion has them
+        trial = solve(at(moving, from_xu, zero, 0.0))
         total += trial[2]
         if trial[1].max() <= met:
-            best = trial
+            found, moved = search(moving, from_xu, trial), moving
             break
-    if best is None:
+    whole = _Problem(representation, constraints)
+    # held where the motion that meets every constraint but them has them (met there at α = 0): where nothing was
+    # found, or where more than the first had to move (moving the first alone already meets every other one exactly)
+    for moving in tries if found is None else tries[:1] if len(moved) > 1 else ():
+        others = solve([c for i, c in enumerate(constraints) if i not in moving], probe=True)  # as the bisection's tries
+        total += others[2]
+        if others[1].max() > met:
+            continue
+        if found is not None:  # kept unless that motion is as near on every constraint and nearer on some
+            r_found, r_others = whole.remaining(found[0]), whole.remaining(others[0])
+            if not (np.all(r_others <= r_found + met) and r_others.sum() < r_found.sum() - met):
+                break
+        found = search(moving, offsets(others[0]), others)
+        break
+    if found is None:
         return None
-    goal = zero  # a lone constraint aims at its target
-    if len(moving) > 1:  # several, which may contradict each other: at what they reach on their own
-        x_low, left, steps_alone, _ = solve([constraints[i] for i in lower])
-        total += steps_alone
-        goal = offsets(x_low)
-        goal[left <= met] = 0.0
-    a, b = 0.0, 1.0
-    for _ in range(steps):
-        mid = 0.5 * (a + b)
-        trial = solve(at(moving, goal, mid), best[0], probe=True)  # from the last feasible motion: a few steps away
-        total += trial[2]
-        if trial[1].max() <= met:
-            a, best = mid, trial
-        else:
-            b = mid
-    return best[0], best[1], total, best[3]
+    return found[0], found[1], total, found[3]
 
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
