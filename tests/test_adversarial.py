@@ -134,7 +134,7 @@ def test_import_into_the_source_folder_with_force_keeps_a_backup(work, capsys):
     (["train", "c", "-o", "c/takes.csv", "--quiet"], "input"),
     (["train", "c", "-o", "c/corpus.toml", "--quiet"], "input"),
     (["align", "c", "--model", "m.npz", "-o", "c"], "take01.lab"),
-    (["generate", "m.npz", "-o", "m.npz"], "end in .bvh"),
+    (["generate", "m.npz", "-o", "m.npz"], "ending in .bvh"),
     (["train", "c", "-o", "g.bvh", "--quiet"], "holds a BVH file, not a model"),
     (["generate", "m.npz", "-o", "c/aligned/../take02.bvh"], "belongs to the corpus"),
     (["render", "g.bvh", "-o", "g.bvh"], "g.bvh: is an input"),

@@ -376,6 +376,52 @@ def test_pins_are_pin_at_each_frame():
         pins("C:end", [0], targets[:1], (0.5,))
     with pytest.raises(MrhmmError, match="2 frames, 1 axes"):
         pins("C:end", [0, 1], targets[:2], [(0,)])
+    with pytest.raises(MrhmmError, match=r"4 frames need 4 × 3 targets, got shape \(2, 3\)"):
+        pins("C:end", [0, 1, 2, 3], targets[:2])
+    with pytest.raises(MrhmmError, match="frames must be whole numbers, got 1.5"):
+        pins("C:end", [0, 1.5], targets[:2])
+    assert [c.frame for c in pins("C:end", np.array([0.0, 2.0]), targets[:2])] == [0, 2]
+    with pytest.raises(MrhmmError, match=r"target .* is not finite or beyond 1e\+09"):
+        pins("C:end", [0], [[1e300, 0, 0]])
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: pin("A", 60.5, (0, 0, 0)), "frame must be a whole number, got 60.5"),
+    (lambda: pin("A", True, (0, 0, 0)), "frame must be a whole number, got True"),
+    (lambda: pin("A", "60", (0, 0, 0)), "frame must be a whole number, got '60'"),
+    (lambda: pin("A", 6, (20, 130)), r"target must be 3 numbers \(X, Y, Z\), got \(20, 130\)"),
+    (lambda: pin("A", 6, (1e308, 0, 0)), r"not finite or beyond 1e\+09 length units"),
+    (lambda: pin("A", 6, (0, 0, 0), priority=1e300), r"priority must be a positive number, at most 1e\+06"),
+    (lambda: pin(None, 6, (0, 0, 0)), "the point must be a joint name"),
+    (lambda: pin("A", 6, (0, 0, 0), moves="LeftArm"), "moves must be a tuple of joint names"),
+    (lambda: PointConstraint("LeftHand", (1.0,), 6, (0, 0, 0)), "points must be a tuple of joint names .*got 'LeftHand'"),
+    (lambda: PointConstraint(("A",), (float("nan"),), 6, (0, 0, 0)), "weights must be finite"),
+    (lambda: PointConstraint(("A", "B"), (0.0, 0.0), 6, (0, 0, 0)), "not all zero"),
+    (lambda: PointConstraint(("A",), (1e300,), 6, (0, 0, 0)), r"at most 1e\+06 in size"),
+])
+def test_a_constraint_that_means_nothing_is_refused_by_name(make, message):
+    """A constraint the solve could only turn into NaN or silence (a NaN or zero weight, a priority or target that
+    overflows), or that would be read wrongly (a fractional or boolean frame, a joint name as a string of letters,
+    two coordinates), is refused when it is made, naming it — not after the solve (found by an adversarial pass: a NaN
+    weight dropped every catch constraint without a warning)."""
+    with pytest.raises(MrhmmError, match=message):
+        make()
+
+
+def test_generate_refuses_what_is_not_a_constraint_and_warns_of_the_range(builtin_model):
+    with pytest.raises(MrhmmError, match="constraints must be True, False or a list of PointConstraints"):
+        mrhmm.generate(builtin_model, constraints=None)
+    with pytest.raises(MrhmmError, match="constraints must be PointConstraints .*got str 'x'"):
+        mrhmm.generate(builtin_model, constraints=["x"])
+    with pytest.raises(MrhmmError, match=r"cancel must have an is_set\(\) method"):
+        mrhmm.generate(builtin_model, cancel=object())
+    one = pin("LeftHand:end", 40, (20.0, 120.0, 40.0))
+    np.testing.assert_array_equal(mrhmm.generate(builtin_model, frames=90, constraints=one).values,
+                                  mrhmm.generate(builtin_model, frames=90, constraints=[one]).values)
+    hi = float(builtin_model.factor_max[0]) + 0.1 * float(builtin_model.factor_max[0] - builtin_model.factor_min[0])
+    for constraints in (False, True):  # the factors' range warned by both paths, as the CLI and generate_detailed do
+        with pytest.warns(UserWarning, match=f"{builtin_model.factor_names[0]} = .* is outside the training range"):
+            mrhmm.generate(builtin_model, {builtin_model.factor_names[0]: hi}, frames=90, constraints=constraints)
 
 
 def test_bad_constraints_are_refused(rng):

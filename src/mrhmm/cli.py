@@ -226,12 +226,10 @@ def _generate(args: argparse.Namespace) -> int:
     from .catch.factors import catch_in_motion_units, has_ball
     from .catch.generate import generate_catch
     from .catch.hands import hand_points, miss_distance
-    from .generation.generate import write_generation
+    from .generation.generate import output_paths, write_generation
     from .model.model import Model
 
-    bvh = Path(args.output)
-    if bvh.suffix.lower() == ".bvh":
-        check_outputs([bvh, bvh.with_suffix(".lab"), bvh.with_suffix(".json")])
+    check_outputs(list(output_paths(args.output)))  # before any work: a wrong name, or an output that is an input
     model = Model.load(args.model)
     pins = _parse_pins(args.pin, model)
     factors = _parse_factors(args)

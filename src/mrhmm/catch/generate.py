@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -86,14 +86,19 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     ``generate_detailed``'s (a ``threading.Event`` that stops the constrained solve, ``mrhmm.Cancelled``; a callable told
     "solve" or "reach" before each of its iterations).
     """
+    if isinstance(constraints, np.bool_):
+        constraints = bool(constraints)
+    elif isinstance(constraints, PointConstraint):  # one, not in a list
+        constraints = [constraints]
+    elif not isinstance(constraints, bool) and (isinstance(constraints, (str, bytes)) or not isinstance(constraints, Iterable)):
+        raise MrhmmError(f"constraints must be True, False or a list of PointConstraints (mrhmm.pin, …), got {str(constraints)[:80]!r}")
     if constraints is False or (constraints is True and not has_ball(model.factor_names)):
         return plain_generate(model, factors, frames, sequence, allow_extrapolation)
     pins = () if isinstance(constraints, bool) else tuple(constraints)
     gen = generate_catch(model, factors, frames, sequence, allow_extrapolation, constraints=constraints is not False, pins=pins,
                          cancel=cancel, progress=progress)
-    for w in gen.warnings:
-        if w.startswith("constraint"):  # one that could not be met, or a motion too long for them
-            warnings.warn(w, stacklevel=2)
+    for w in gen.warnings:  # the factors' range, constraints that could not be met, a motion too long for them
+        warnings.warn(w, stacklevel=2)
     return gen.motion
 
 

@@ -84,26 +84,69 @@ class PointConstraint:
     moves: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "target", np.asarray(self.target, dtype=float).reshape(3))
+        for name in ("points", "moves"):  # a bare string would be taken letter by letter
+            v = getattr(self, name)
+            if isinstance(v, str) or not all(isinstance(q, str) for q in v):
+                raise MrhmmError(f"constraint {self.name or repr(v)}: {name} must be a tuple of joint names (\"JOINT\" or "
+                                 f"\"JOINT:end\"), got {v!r}")
+            object.__setattr__(self, name, tuple(v))
+        object.__setattr__(self, "frame", _frame_index(self.frame, self.label))
+        object.__setattr__(self, "target", _target(self.target, self.label))
         if len(self.points) != len(self.weights) or not self.points:
             raise MrhmmError(f"constraint {self.label}: needs one weight per point, got {len(self.points)} points, {len(self.weights)} weights")
-        if not all(map(math.isfinite, self.target.tolist())):  # math, not numpy: a task builds hundreds of these
-            raise MrhmmError(f"constraint {self.label}: target {self.target.tolist()} is not finite")
+        weights = tuple(float(w) for w in self.weights)
+        if not all(math.isfinite(w) and abs(w) <= MAX_WEIGHT for w in weights) or not any(weights):
+            raise MrhmmError(f"constraint {self.label}: weights must be finite, at most {MAX_WEIGHT:g} in size and not all zero, "
+                             f"got {list(self.weights)}")
+        object.__setattr__(self, "weights", weights)
         if not self.axes or any(a not in (0, 1, 2) for a in self.axes):
             raise MrhmmError(f"constraint {self.label}: axes must be among 0, 1, 2, got {self.axes}")
-        if not (math.isfinite(self.priority) and self.priority > 0):
-            raise MrhmmError(f"constraint {self.label}: priority must be a positive number, got {self.priority}")
+        _check_priority(self.priority, self.label)
 
     @property
     def label(self) -> str:
         return self.name or f"{'+'.join(self.points)}@{self.frame}"
 
 
+#: a target further than this from the origin (length units) is no place on a body's scale (the BVH reader's limit)
+MAX_TARGET = 1e9
+#: a weight or priority larger than this swamps every other row of the solve (the feet's priority is 100)
+MAX_WEIGHT = 1e6
+
+
+def _frame_index(frame, label: str) -> int:
+    """A constraint's frame as an int: a whole number (an int, numpy's, or a float with no fraction), else MrhmmError."""
+    ok = isinstance(frame, (int, np.integer, float, np.floating)) and not isinstance(frame, (bool, np.bool_))
+    if not (ok and float(frame).is_integer()):
+        raise MrhmmError(f"constraint {label}: frame must be a whole number, got {frame!r}")
+    return int(frame)
+
+
+def _target(target, label: str) -> np.ndarray:
+    """A constraint's target as (3,) floats, finite and within MAX_TARGET, else MrhmmError."""
+    try:
+        t = np.asarray(target, dtype=float)
+    except (TypeError, ValueError):
+        t = None
+    if t is None or t.size != 3:
+        raise MrhmmError(f"constraint {label}: target must be 3 numbers (X, Y, Z), got {target!r}")
+    t = t.reshape(3)
+    if not all(math.isfinite(v) and abs(v) < MAX_TARGET for v in t.tolist()):  # math, not numpy: a task builds hundreds of these
+        raise MrhmmError(f"constraint {label}: target {t.tolist()} is not finite or beyond {MAX_TARGET:g} length units")
+    return t
+
+
+def _check_priority(priority, label: str) -> None:
+    if not (isinstance(priority, (int, float, np.integer, np.floating)) and math.isfinite(priority) and 0 < priority <= MAX_WEIGHT):
+        raise MrhmmError(f"constraint {label}: priority must be a positive number, at most {MAX_WEIGHT:g}, got {priority!r}")
+
+
 def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] = (0, 1, 2), name: str = "",
         priority: float = 1.0, moves: tuple[str, ...] = ()) -> PointConstraint:
     """A joint or End Site (``"JOINT:end"``) at ``target`` (3,) at ``frame``."""
-    return PointConstraint((point,), (1.0,), int(frame), np.asarray(target, dtype=float), axes, name or f"{point}@{frame}", priority,
-                           tuple(moves))
+    if not isinstance(point, str):
+        raise MrhmmError(f"pin: the point must be a joint name (\"JOINT\" or \"JOINT:end\"), got {point!r}")
+    return PointConstraint((point,), (1.0,), frame, target, axes, name or f"{point}@{frame}", priority, moves)
 
 
 def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[tuple[int, ...]] | tuple[int, ...] = (0, 1, 2),
@@ -111,8 +154,23 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
     """``pin`` at many frames at once: a joint or End Site at targets (n, 3) at frames (n,); ``axes`` one tuple for all or
     one per frame, ``names`` one per frame (default "POINT@FRAME"). The same checks as ``PointConstraint``'s, on the
     arrays at once (a catch's planted feet are a few hundred of these: one by one, their checks cost 0.9 ms)."""
-    frames = [int(f) for f in frames]
-    targets = np.asarray(targets, dtype=float).reshape(len(frames), 3)
+    if not isinstance(point, str):
+        raise MrhmmError(f"pins: the point must be a joint name (\"JOINT\" or \"JOINT:end\"), got {point!r}")
+    if isinstance(moves, str):
+        raise MrhmmError(f"pins on {point}: moves must be a tuple of joint names, got {moves!r}")
+    fr = np.asarray(frames)
+    if fr.ndim != 1 or fr.dtype.kind not in "iuf" or (fr.dtype.kind == "f" and not np.all(np.isfinite(fr) & (fr == np.round(fr)))):
+        bad = next((f for f in np.ravel(fr).tolist() if not (isinstance(f, (int, float)) and not isinstance(f, bool)
+                                                            and float(f).is_integer())), frames)
+        raise MrhmmError(f"pins on {point}: frames must be whole numbers, got {bad!r}")
+    frames = [int(f) for f in fr.tolist()]
+    try:
+        targets = np.asarray(targets, dtype=float)
+    except (TypeError, ValueError):
+        raise MrhmmError(f"pins on {point}: targets must be numbers, {len(frames)} × 3") from None
+    if targets.size != 3 * len(frames):
+        raise MrhmmError(f"pins on {point}: {len(frames)} frames need {len(frames)} × 3 targets, got shape {targets.shape}")
+    targets = targets.reshape(len(frames), 3)
     def plain(a) -> tuple:  # numpy's integers as Python's (JSON, equality), anything else left for the check below
         return tuple(int(q) if isinstance(q, np.integer) else q for q in a)
 
@@ -127,11 +185,10 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
     if len(per) != len(frames) or len(names) != len(frames):
         raise MrhmmError(f"pins on {point}: {len(frames)} frames, {len(per)} axes, {len(names)} names: one each per frame")
     names = [n or f"{point}@{f}" for n, f in zip(names, frames)]  # as pin's default
-    if not (math.isfinite(priority) and priority > 0):
-        raise MrhmmError(f"constraint {point}: priority must be a positive number, got {priority}")
+    _check_priority(priority, point)
     if len(frames):  # any bad one is built alone, so that its error is PointConstraint's own
         wrong = {a for a in set(per) if not a or any(q not in (0, 1, 2) for q in a)}
-        bad = ~np.isfinite(targets).all(axis=1) | (np.array([a in wrong for a in per]) if wrong else False)
+        bad = ~(np.isfinite(targets) & (np.abs(targets) < MAX_TARGET)).all(axis=1) | (np.array([a in wrong for a in per]) if wrong else False)
         if bad.any():
             i = int(np.argmax(bad))
             PointConstraint((point,), (1.0,), frames[i], targets[i], per[i], names[i], priority, tuple(moves))
@@ -1214,12 +1271,16 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         "solve", or "reach" once the constraints are known not to be all reachable and the nearest motion is searched
         for (``_reach``: seconds). ``mrhmm generate`` draws it as a progress bar when that takes more than a second.
     """
+    if cancel is not None and not callable(getattr(cancel, "is_set", None)):
+        raise MrhmmError(f"cancel must have an is_set() method (a threading.Event), got {type(cancel).__name__}")
     F = mlpg_factored(means, variances)
     xu = F.x
     if not constraints:
         return ConstrainedResult(xu.copy(), xu, np.zeros(0), 0, 0, ())
     T = xu.shape[0]
     for c in constraints:
+        if not isinstance(c, PointConstraint):
+            raise MrhmmError(f"constraints must be PointConstraints (mrhmm.pin, mrhmm.pins, …), got {type(c).__name__} {str(c)[:60]!r}")
         if not 0 <= c.frame < T:
             raise MrhmmError(f"constraint {c.label}: frame {c.frame} is outside the motion's 0 .. {T - 1}")
     lo = None if lower is None else np.minimum(np.asarray(lower, dtype=float)[None], xu)

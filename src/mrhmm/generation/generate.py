@@ -177,13 +177,14 @@ def trajectory(model: Model, xi: np.ndarray, ids: np.ndarray, durations: np.ndar
 def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, dur: np.ndarray,
                constraints: Constraints | None, bounded: bool = True, *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> Generation:
     """``gen`` regenerated under the constraints (generation.constrained), with the training range as joint bounds."""
-    if gen.motion.n_frames > MAX_CONSTRAINED_FRAMES:
-        note = (f"constraints are applied to motions of at most {MAX_CONSTRAINED_FRAMES} frames; "
-                f"these {gen.motion.n_frames} frames are the plain MLPG motion")
-        return replace(gen, warnings=gen.warnings + (note,))
     cons = tuple(constraints(gen) if callable(constraints) else (constraints or ()))
     if not cons:
         return gen
+    if gen.motion.n_frames > MAX_CONSTRAINED_FRAMES:
+        note = (f"constraints are applied to motions of at most {MAX_CONSTRAINED_FRAMES} frames; these "
+                f"{gen.motion.n_frames} frames are the plain MLPG motion: none of its {len(cons)} constraints "
+                f"({', '.join(c.label for c in cons[:2])}{', …' if len(cons) > 2 else ''}) is applied")
+        return replace(gen, warnings=gen.warnings + (note,))
     means = state_means(model.H[ids], xi)
     frames = np.repeat(np.arange(len(ids)), dur)
     lo, hi = model.static_bounds() if bounded else (None, None)
@@ -223,12 +224,12 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     if constraints is not None and (callable(constraints) or constraints):
         gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, constraints=constraints, cancel=cancel,
                                 progress=progress)
-        for w in gen.warnings:
-            if w.startswith("constraint"):  # solve_constrained's: a constraint that could not be met
-                _warnings.warn(w, stacklevel=2)
+        for w in gen.warnings:  # the factors' range, constraints that could not be met
+            _warnings.warn(w, stacklevel=2)
         return gen.motion
     v = resolve_factors(model, factors)
-    check_range(model, v, allow_extrapolation)
+    for w in check_range(model, v, allow_extrapolation)[0]:
+        _warnings.warn(w, stacklevel=2)
     xi = model.xi(v)
     ids, dur = state_plan(model, xi, _sequence(model, sequence), frames)
     return check_finite(model.representation.decode(trajectory(model, xi, ids, dur), model.frame_time))
@@ -288,12 +289,17 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     return _constrain(model, gen, xi, ids, dur, constraints, cancel=cancel, progress=progress) if constraints is not None else gen
 
 
+def output_paths(out: str | Path) -> tuple[Path, Path, Path]:
+    """OUT.bvh, OUT.lab and OUT.json for an output name OUT.bvh; MrhmmError for any other name."""
+    bvh = Path(out)
+    if bvh.suffix.lower() != ".bvh" or not str(out).strip():
+        raise MrhmmError(f"{str(out)!r}: the output must be a file name ending in .bvh, such as catch.bvh")
+    return bvh, bvh.with_suffix(".lab"), bvh.with_suffix(".json")
+
+
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:
     """Write OUT.bvh, OUT.lab and OUT.json (factors, durations, warnings, ball path) atomically; returns the paths."""
-    bvh = Path(out)
-    if bvh.suffix.lower() != ".bvh":
-        raise MrhmmError(f"{bvh}: the output must end in .bvh")
-    lab, js = bvh.with_suffix(".lab"), bvh.with_suffix(".json")
+    bvh, lab, js = output_paths(out)
     try:
         info = json.dumps(gen.info(), indent=1, allow_nan=False)
     except ValueError:
