@@ -23,6 +23,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from mrhmm import Corpus, TrainConfig, train
+from mrhmm.errors import MrhmmError
 from mrhmm.io.bvh import format_bvh, read_bvh
 from mrhmm.model.store import FeatureStore, content_hash, mean_rotations, prepare_motion, rotation_moments
 
@@ -230,6 +231,21 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
     assert {str(victim), str(other)} <= {str(w.message).split(":")[0] for w in record}
     assert_same_model(again, expected)
     assert np.load(victim).shape[1] == np.load(other).shape[1] == again.representation.dim and np.load(other).shape[0] > 3
+    # an entry that is a folder, one that holds a NaN: recomputed too (the folder was fatal, the NaN blamed on the BVH)
+    victim.unlink()
+    victim.mkdir()
+    (victim / "x").touch()
+    bad = np.load(other)
+    bad[1, 2] = np.nan
+    np.save(other, bad)
+    for p in store.root.glob("*/chunks/*"):
+        p.unlink()
+    with pytest.warns(UserWarning, match="corrupt feature-store entry") as record:
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    said = {str(w.message).split(":")[0]: str(w.message) for w in record}
+    assert "it is not a file" in said[str(victim)] and "not finite" in said[str(other)]
+    assert_same_model(again, expected)
+    assert victim.is_file() and np.isfinite(np.load(other)).all()
 
 
 def test_feature_store_keys_joints_and_representation(corpus_dir, tmp_path):
@@ -324,6 +340,7 @@ def test_the_local_cluster_sets_its_allocator_whatever_the_environment_and_resto
 
     monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
     monkeypatch.delenv("MALLOC_ARENA_MAX", raising=False)
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:1")  # `workers` given: a local cluster, not this
     before = dict(os.environ)
     with cluster(workers=1) as c:
         seen = list(c.run(lambda: {k: os.environ.get(k) for k in WORKER_MALLOC}).values())
@@ -331,6 +348,42 @@ def test_the_local_cluster_sets_its_allocator_whatever_the_environment_and_resto
     assert seen == [WORKER_MALLOC]
     assert os.environ.pop("MRHMM_TEST_SET_MEANWHILE") == "1"
     assert dict(os.environ) == before
+
+
+def test_a_scheduler_that_cannot_serve_is_said_at_once(monkeypatch):
+    """A malformed address, a port out of range or refused: a clear MrhmmError at once (not Dask's ValueError as an
+    internal error, nor a 20 s timeout); a scheduler without workers: waited for, then refused (it hung forever)."""
+    import distributed
+
+    from mrhmm.model import distributed as dist
+
+    for address, message in (("garbage", "not a scheduler address Dask can use .*missing port"),
+                             ("foo://bar:12", "unknown address scheme"),
+                             ("tcp://127.0.0.1:99999", "port 99999 is not between 1 and 65535"),
+                             ("tcp://127.0.0.1:1", "cannot reach the Dask scheduler at tcp://127.0.0.1:1: .*[Rr]efused")):
+        t = time.perf_counter()
+        with pytest.raises(MrhmmError, match=message), dist.cluster(scheduler=address):
+            pass
+        assert time.perf_counter() - t < 10.0, address
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:1")
+    with pytest.raises(MrhmmError, match=r"\(from DASK_SCHEDULER_ADDRESS\)"), dist.cluster():
+        pass
+    monkeypatch.setattr(dist, "WORKER_WAIT", 1.0)
+    with distributed.LocalCluster(n_workers=0, dashboard_address=":0", silence_logs=40) as lc, \
+            pytest.warns(UserWarning, match="has no workers yet"), \
+            pytest.raises(MrhmmError, match="has no workers \\(waited 1 s\\)"), dist.cluster(scheduler=lc.scheduler_address):
+        pass
+
+
+def test_local_processes_are_capped_at_a_few_a_core(monkeypatch):
+    from mrhmm import _cores
+
+    monkeypatch.setattr(_cores, "cores", lambda: 2)
+    assert _cores.local_processes(2) == 2
+    with pytest.warns(UserWarning, match="`workers` = 5 is more than the 2 cores here: 5 processes share them$"):
+        assert _cores.local_processes(5) == 5
+    with pytest.warns(UserWarning, match="1000 is more than the 2 cores here: 8 processes share them \\(at most 4 a core\\)"):
+        assert _cores.local_processes(1000) == 8
 
 
 def test_dask_survives_a_lost_worker(corpus_dir, client, tmp_path):

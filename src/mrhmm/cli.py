@@ -97,6 +97,8 @@ def _client(args: argparse.Namespace):
         raise MrhmmError(f"--workers must be at least 1, got {workers}")
     if workers and scheduler:
         raise MrhmmError("give --workers N (a local cluster) or --scheduler ADDRESS (an existing one), not both")
+    if scheduler is not None and not scheduler.strip():
+        raise MrhmmError("--scheduler: an empty address; expected tcp://HOST:PORT")
     if not (workers or scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")):
         yield None
         return
@@ -126,6 +128,17 @@ def _states(text: str) -> int | None:
         raise argparse.ArgumentTypeError(f"expected a whole number or 'auto', got {text!r}") from None
 
 
+@contextlib.contextmanager
+def _said(caught: list):
+    """On leaving (an error too: a corrupt entry recomputed before it is still news), the warnings ``caught`` so far,
+    each once (the baseline repeats the model's), as one line each."""
+    try:
+        yield
+    finally:
+        for text in dict.fromkeys(str(w.message) for w in caught):
+            print(f"mrhmm: warning: {flag_text(text)}", file=sys.stderr)
+
+
 def _train(args: argparse.Namespace) -> int:
     from ._progress import counter, progress_bar
     from .io.corpus import Corpus
@@ -142,7 +155,7 @@ def _train(args: argparse.Namespace) -> int:
     opts = {"feature_store": args.feature_store, "joints": _joint_names(corpus, args.joints), "chunk_frames": args.chunk_frames,
             "threads": args.threads}
     show = not args.quiet
-    with _client(args) as client, warnings.catch_warnings(record=True) as caught:
+    with _client(args) as client, warnings.catch_warnings(record=True) as caught, _said(caught):
         warnings.simplefilter("always")
         with progress_bar(len(corpus.takes), "features", "take", show) as bar:
             em = _EmBar(args.iterations, "EM", show, after=bar)
@@ -159,8 +172,6 @@ def _train(args: argparse.Namespace) -> int:
                 model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts), progress=em, client=client, **opts))
             finally:
                 em.close()
-    for text in dict.fromkeys(str(w.message) for w in caught):  # the baseline repeats the model's warnings
-        print(f"mrhmm: warning: {flag_text(text)}", file=sys.stderr)
     model.save(args.output)
     print(model.describe())
     print(f"wrote {args.output}")

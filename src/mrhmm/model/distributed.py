@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 
 import numpy as np
 
+from .._cores import local_processes
 from ..errors import MrhmmError
 from .stream import TakeChunk, chunk_statistics
 from .train import Stats, add_stats, tree_sum
@@ -68,29 +71,59 @@ def _require():
     return distributed
 
 
+#: how long a scheduler without workers is waited for (a batch system may still be starting them)
+WORKER_WAIT = 120.0
+def _join(distributed, address: str, where: str):
+    """A Client of the scheduler at ``address``; MrhmmError at once for a malformed address or a refused connection,
+    after 20 s for one that does not answer, and after WORKER_WAIT for a scheduler without workers."""
+    try:
+        scheme, loc = distributed.comm.parse_address(address)
+        if scheme in ("tcp", "tls"):
+            host, port = distributed.comm.parse_host_port(loc)
+            if not 0 < port < 65536:
+                raise ValueError(f"port {port} is not between 1 and 65535")
+            with socket.create_connection((host, port), timeout=5):  # refused at once, not after the client's 20 s
+                pass
+        client = distributed.Client(address, timeout="20s")
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise MrhmmError(f"{where}: not a scheduler address Dask can use ({exc}); expected tcp://HOST:PORT") from None
+    except (OSError, TimeoutError) as exc:
+        raise MrhmmError(f"cannot reach {where}: {exc}") from None
+    if not client.scheduler_info().get("workers"):
+        warnings.warn(f"{where} has no workers yet: waiting up to {WORKER_WAIT:g} s for one", stacklevel=3)
+        try:
+            client.wait_for_workers(1, timeout=WORKER_WAIT)
+        except (TimeoutError, OSError):
+            client.close()
+            raise MrhmmError(f"{where} has no workers (waited {WORKER_WAIT:g} s): start some (`dask worker {address}`), "
+                             "or use a local cluster (`workers`)") from None
+    return client
+
+
 @contextlib.contextmanager
 def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterator:
-    """A ``dask.distributed.Client``: joined to the scheduler at ``scheduler`` (or $DASK_SCHEDULER_ADDRESS), else on a
-    LocalCluster of ``workers`` single-threaded worker processes; closed (and the LocalCluster stopped) on exit."""
+    """A ``dask.distributed.Client``: joined to the scheduler at ``scheduler`` (or, unless ``workers`` is given,
+    $DASK_SCHEDULER_ADDRESS), else on a LocalCluster of ``workers`` single-threaded worker processes (at most
+    ``_cores.PER_CORE`` a core); closed (and the LocalCluster stopped) on exit."""
     distributed = _require()
-    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    env = None if scheduler or workers else os.environ.get("DASK_SCHEDULER_ADDRESS")  # the given flag wins
+    address = scheduler or env
     if address:
-        try:
-            client = distributed.Client(address, timeout="20s")
-        except (OSError, TimeoutError) as exc:
-            raise MrhmmError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
-        with client:
+        with _join(distributed, address, f"the Dask scheduler at {address}" + (" (from DASK_SCHEDULER_ADDRESS)" if env else "")) as client:
             yield client
         return
     if not workers or workers < 1:
         raise MrhmmError(f"`workers` must be at least 1, got {workers}")
+    workers = local_processes(workers)
     import dask
 
     spawned = set(dask.config.get("distributed.nanny.pre-spawn-environ")) | {"PYTHONHASHSEED"}  # what the nanny copies here
-    with _environ(WORKER_MALLOC, spawned), dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}), \
-            distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                     silence_logs=40) as lc, distributed.Client(lc) as client:
-        yield client
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(_environ(WORKER_MALLOC, spawned))
+        stack.enter_context(dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}))
+        lc = stack.enter_context(distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                          dashboard_address=":0", silence_logs=40))
+        yield stack.enter_context(distributed.Client(lc))
 
 
 def _value(x):
@@ -105,16 +138,27 @@ def put(client, value, worker: str | None = None):
     return client.submit(_value, value, pure=False, retries=RETRIES, **where)
 
 
+def _recorded(fn: Callable, *args):
+    """``fn(*args)`` and the warnings it gave, as (text, category) pairs: a worker's own would be printed by the worker
+    process in Python's two-line format, past the client's handling of warnings (and its progress bars)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = fn(*args)
+    return out, [(str(w.message), w.category) for w in caught]
+
+
 def map_in_order(client, fn: Callable, items: list, *args, on_result: Callable | None = None) -> list:
     """``[fn(item, *args) for item in items]`` on the workers (retried if a worker is lost), results in item order;
-    ``on_result(result)`` is called as each finishes."""
+    ``on_result(result)`` is called as each finishes, and the warnings each task gave are given again here."""
     distributed = _require()
     shared = [put(client, a) if not isinstance(a, (str, int, float, tuple, type(None))) else a for a in args]
-    futures = client.map(fn, items, *[[a] * len(items) for a in shared], pure=False, retries=RETRIES)
+    futures = client.map(_recorded, [fn] * len(items), items, *[[a] * len(items) for a in shared], pure=False, retries=RETRIES)
     index = {f.key: k for k, f in enumerate(futures)}
     out: list = [None] * len(items)
-    for fut, result in distributed.as_completed(futures, with_results=True):
+    for fut, (result, said) in distributed.as_completed(futures, with_results=True):
         out[index[fut.key]] = result
+        for text, category in said:
+            warnings.warn(text, category, stacklevel=2)
         if on_result:
             on_result(result)
     return out

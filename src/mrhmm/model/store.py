@@ -24,6 +24,7 @@ import contextlib
 import hashlib
 import os
 import secrets
+import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -113,18 +114,39 @@ class FeatureStore:
     def entry(self, bvh_hash: str, key: str, what: str = "") -> Path:
         return self.root / key / f"{bvh_hash}{what}.npy"
 
+    def check(self) -> None:
+        """MrhmmError now, before any work, if the store cannot be made where it is asked for (below a file, say)."""
+        try:
+            if self.root.exists() and not self.root.is_dir():
+                raise NotADirectoryError(0, "a file is there")
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise MrhmmError(f"{self.root}: cannot make the feature store there ({exc.strerror or exc}); "
+                             "choose another place for it (feature_store=, --feature-store)") from None
+
     def _read(self, path: Path, shape: tuple[int, ...], take: str) -> np.ndarray | None:
-        """The memory-mapped entry, None if it is missing; a corrupt one is reported and removed."""
-        if not path.is_file():
+        """The memory-mapped entry, None if it is missing; a corrupt one (not a file, not a float64 .npy of ``shape``,
+        a value not finite or beyond the training's 1e9 limit) is reported and removed."""
+        if not os.path.lexists(path):
             return None
         try:
-            arr = np.load(path, mmap_mode="r", allow_pickle=False)
+            if not path.is_file():
+                raise ValueError("it is not a file")
+            try:
+                arr = np.load(path, mmap_mode="r", allow_pickle=False)
+            except ValueError as exc:  # numpy's text for an object array suggests loading it unsafely: not here
+                raise ValueError("it is not a float64 .npy file" if "pickle" in str(exc) else str(exc)) from None
             if arr.dtype != np.float64 or arr.shape != shape:
                 raise ValueError(f"holds {arr.dtype} {arr.shape}, expected float64 {shape}")
+            if arr.size and not float(np.abs(arr).max()) < 1e9:  # NaN compares False too; train.check_magnitudes' limit
+                raise ValueError("it holds a value that is not finite or beyond 1e9")
             return arr
         except (ValueError, OSError, EOFError) as exc:
             warnings.warn(f"{path}: corrupt feature-store entry for take {take!r} ({exc}); recomputing it", stacklevel=3)
-            path.unlink(missing_ok=True)
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)  # the store is mrhmm's own cache (its entries are named by hash)
+            else:
+                path.unlink(missing_ok=True)
             return None
 
     def write(self, path: Path, arr: np.ndarray) -> None:

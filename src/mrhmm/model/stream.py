@@ -228,13 +228,18 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
         return None
     n_obs = int(chunk.layout.bounds[-1])
     n_takes = len(chunk.takes)
+    where = obs_path
     try:
         read_npy(str(obs_path), (n_obs, 3 * dim))
-        v = np.load(sum_path, allow_pickle=False)
+        where = sum_path
+        try:
+            v = np.load(sum_path, allow_pickle=False)
+        except ValueError as exc:  # numpy's text for an object array suggests loading it unsafely: not here
+            raise ValueError("it is not a float64 .npy file" if "pickle" in str(exc) else str(exc)) from None
         if v.dtype != np.float64 or v.shape != (1 + 8 * dim + 3 * n_takes,):
             raise ValueError(f"holds {v.dtype} {v.shape}")
     except (ValueError, OSError, EOFError) as exc:
-        warnings.warn(f"{obs_path}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
+        warnings.warn(f"{where}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
         obs_path.unlink(missing_ok=True)
         sum_path.unlink(missing_ok=True)
         return None
@@ -286,19 +291,15 @@ def prepared_chunks(n_takes: int, chunks: list[TakeChunk], rep: Representation |
             if feature_progress:
                 feature_progress(count[0], n)
 
+        # the tasks' warnings (a corrupt store entry…) are given again here, in the client's process
         done = map_in_order(client, _prepare_task, list(enumerate(chunks)), root, rep, joints, on_result=tick)
-        for text in dict.fromkeys(w for d in done for w in d[4]):  # the workers' warnings (a corrupt store entry…)
-            warnings.warn(text, stacklevel=3)
     return rep, [d[0] for d in done], [d[1] for d in done], [j for d in done for j in d[2]]
 
 
 def _prepare_task(item: tuple[int, TakeChunk], root, rep, joints):
-    """``prepare_chunk`` on a worker, with the warnings it raised (they would stay in the worker's log) appended."""
+    """``prepare_chunk`` on a worker."""
     index, chunk = item
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        out = prepare_chunk(chunk, root, rep, joints, index)
-    return (*out, [str(w.message) for w in caught])
+    return prepare_chunk(chunk, root, rep, joints, index)
 
 
 #: The default threads at most: each holds a chunk (``CHUNK_FRAMES`` frames' observations and per-take sums: a second
@@ -309,11 +310,9 @@ MAX_DEFAULT_THREADS = 4
 
 def default_threads() -> int:
     """The cores this process may run on (its CPU affinity, else the machine's count), at most MAX_DEFAULT_THREADS."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_DEFAULT_THREADS))
+    from .._cores import cores
+
+    return max(1, min(cores(), MAX_DEFAULT_THREADS))
 
 
 def chunk_passes(chunks: list[TakeChunk], step: str, model: tuple | None, want_sq: bool, threads: int = 1) -> Iterator[Stats]:

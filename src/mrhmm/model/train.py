@@ -798,6 +798,13 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     for name, value in (("chunk_frames", chunk_frames), ("threads", 1 if threads is None else threads)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ModelError(f"`{name}` must be a whole number of at least 1, got {value}")
+    if isinstance(feature_store, (str, Path)) and not str(feature_store).strip():
+        raise ModelError("`feature_store` is an empty path: give a folder, or leave it out (the store goes beside the corpus)")
+    store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
+        feature_store if isinstance(feature_store, FeatureStore) else
+        FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.beside(Path(corpus.root).absolute()))
+    if store is not None:
+        store.check()  # now, not after the search
     warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
     regression = cfg.regression and corpus.factors.shape[1] > 0
     cands = candidates(corpus, cfg, regression)
@@ -824,9 +831,6 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
             report(format_selection(selection))
     else:
         best = cands[0]
-    store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
-        feature_store if isinstance(feature_store, FeatureStore) else
-        FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.beside(Path(corpus.root).absolute()))
     z = factor_scaling(corpus)[2]
     scales = None
     if regression and best.basis == "rbf":

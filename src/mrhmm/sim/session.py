@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import _outputs
 from .._atomic import staged
+from .._cores import local_processes
 from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
 from ..errors import MrhmmError
 from ..io.bvh import format_bvh
@@ -94,6 +95,7 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
     takes are performed in that many processes. Candidates are drawn from one generator in order and the first
     ``n_takes`` the performer reached are kept, so the takes are the same whatever ``workers`` is."""
     _check(n_takes, seed, fps, workers)
+    workers = local_processes(min(workers, n_takes))
     rng = np.random.default_rng(seed)
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
     done = 0
