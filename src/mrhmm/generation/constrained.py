@@ -92,9 +92,12 @@ class PointConstraint:
             object.__setattr__(self, name, tuple(v))
         object.__setattr__(self, "frame", _frame_index(self.frame, self.label))
         object.__setattr__(self, "target", _target(self.target, self.label))
-        if len(self.points) != len(self.weights) or not self.points:
-            raise MrhmmError(f"constraint {self.label}: needs one weight per point, got {len(self.points)} points, {len(self.weights)} weights")
-        weights = tuple(float(w) for w in self.weights)
+        try:
+            weights = tuple(float(w) for w in self.weights)
+        except (TypeError, ValueError):
+            raise MrhmmError(f"constraint {self.label}: weights must be numbers, one per point, got {self.weights!r}") from None
+        if len(self.points) != len(weights) or not self.points:
+            raise MrhmmError(f"constraint {self.label}: needs one weight per point, got {len(self.points)} points, {len(weights)} weights")
         if not all(math.isfinite(w) and abs(w) <= MAX_WEIGHT for w in weights) or not any(weights):
             raise MrhmmError(f"constraint {self.label}: weights must be finite, at most {MAX_WEIGHT:g} in size and not all zero, "
                              f"got {list(self.weights)}")
@@ -1347,12 +1350,13 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     bisection (``steps`` halvings). The start motion is MLPG's, ``xu``; where no set of them held there is feasible
     (MLPG's head with the hands on the ball), or where more than one had to move and the result is nowhere nearer than
     the motion that meets every constraint but the first (solved as the bisection's tries are), that motion is the
-    start: held there, the first is met at α = 0 by construction, so the search ends no further from any constraint
-    than that motion (before, a head pinned 2 cm above where the catch has it left the planted feet 0.3 cm off:
-    nothing found, the first solve's compromise kept; and a wrist pinned out of reach at the contact frame left both
-    the pin and the contact further off than the catch alone). One weighted compromise over all of them at once, instead, lets a hand pinned
-    metres out of reach drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the
-    built-in model, with the feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
+    start (or, where nothing was found, the motion without the first two, …): held there, the moved ones are met at
+    α = 0 by construction, so the search ends no further from any constraint than that motion (before, a head pinned
+    2 cm above where the catch has it left the planted feet 0.3 cm off: nothing found, the first solve's compromise
+    kept; and a wrist pinned out of reach at the contact frame left both the pin and the contact further off than the
+    catch alone). One weighted compromise over all of them at once, instead, lets a hand pinned metres out of reach
+    drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the built-in model, with the
+    feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
     feasible motion, its first stage only): an unreachable catch or pin takes 2–9 s here (4–6 s for the cases
     measured when it was written), against ~1.5 s for the compromise alone."""
     top = max(c.priority for c in constraints)
