@@ -574,6 +574,8 @@ def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
     two = generate_catch(builtin_model, frames=100, constraints=False,
                          pins=[pin("LeftHand:end", c, [20, 120, 40]), pin("LeftHand:end", c, [30, 120, 40])])
     assert np.all(np.isfinite(two.motion.values)) and sum("cannot be met" in w for w in two.warnings) == 2
+    assert {w.split(" cannot")[0] for w in two.warnings} == {f"constraint LeftHand:end@{c} (target 20, 120, 40)",
+                                                             f"constraint LeftHand:end@{c} (target 30, 120, 40)"}  # which is which
     p = hand_points(two.motion)[c, 0]
     np.testing.assert_allclose(p, [25, 120, 40], atol=0.05)  # the least-squares compromise
 

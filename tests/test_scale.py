@@ -380,9 +380,9 @@ def test_local_processes_are_capped_at_a_few_a_core(monkeypatch):
 
     monkeypatch.setattr(_cores, "cores", lambda: 2)
     assert _cores.local_processes(2) == 2
-    with pytest.warns(UserWarning, match="`workers` = 5 is more than the 2 cores here: 5 processes share them$"):
+    with pytest.warns(UserWarning, match="`workers` = 5 is more than the 2 cores here: 5 share them$"):
         assert _cores.local_processes(5) == 5
-    with pytest.warns(UserWarning, match="1000 is more than the 2 cores here: 8 processes share them \\(at most 4 a core\\)"):
+    with pytest.warns(UserWarning, match="1000 is more than the 2 cores here: 8 share them \\(at most 4 a core\\)"):
         assert _cores.local_processes(1000) == 8
 
 
@@ -488,6 +488,27 @@ def test_progress_bar_draws_on_a_terminal_only(monkeypatch):
             for k in range(1, 6):
                 tick(k, 5)
         assert ("5/5" in stream.getvalue()) is drawn
+
+
+def test_a_lazy_bar_is_drawn_from_its_first_update_only(monkeypatch):
+    """`train`'s features bar and `evaluate`'s folds bar: nothing on the terminal while the work before them runs (the
+    basis search stood as "features 0/60" for seconds, an `--unseen-only` run showed a folds bar no fold moved)."""
+    from mrhmm._progress import LazyBar, counter
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr(sys, "stderr", Tty())
+    with LazyBar(5, "folds", "fold") as never:
+        pass
+    assert never.bar is None and sys.stderr.getvalue() == ""
+    with LazyBar(5, "work", "take") as bar:
+        tick = counter(bar)
+        assert sys.stderr.getvalue() == ""
+        for k in range(1, 6):
+            tick(k, 5)
+    assert "5/5" in sys.stderr.getvalue()
 
 
 def test_parallel_synth_writes_the_same_corpus(tmp_path):

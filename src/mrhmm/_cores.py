@@ -18,12 +18,12 @@ def cores() -> int:
 
 
 def local_processes(n: int, what: str = "`workers`") -> int:
-    """``n`` local processes, warned about above the cores and capped at PER_CORE a core (1,000 asked for on two
-    cores started 23 interpreters and ran 15× slower than one)."""
+    """``n`` local processes (or threads, each holding a chunk), warned about above the cores and capped at PER_CORE a
+    core (1,000 processes asked for on two cores started 23 interpreters and ran 15× slower than one)."""
     have = cores()
     if n <= have:
         return n
     cap = min(n, PER_CORE * have)
-    warnings.warn(f"{what} = {n} is more than the {have} cores here: {cap} processes share them"
+    warnings.warn(f"{what} = {n} is more than the {have} cores here: {cap} share them"
                   + (f" (at most {PER_CORE} a core)" if cap < n else ""), stacklevel=3)
     return cap

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from typing import Self
 
 from tqdm import tqdm
 
@@ -15,12 +16,39 @@ def progress_bar(total: int | None, desc: str, unit: str = "it", enabled: bool =
                 leave=True, mininterval=0.2, delay=delay)
 
 
-def counter(bar: tqdm) -> Callable[[int, int], None]:
+def counter(bar: tqdm | LazyBar) -> Callable[[int, int], None]:
     """A ``progress(done, total)`` callback that moves ``bar`` to ``done``."""
 
     def update(done: int, total: int) -> None:
+        nonlocal bar
+        if isinstance(bar, LazyBar):
+            bar = bar.get()
         if bar.total != total:
             bar.total = total
         bar.update(done - bar.n)
 
     return update
+
+
+class LazyBar:
+    """A ``progress_bar`` made at its first update: work before that (the basis search before the features are read, a
+    leave-one-take-out that does not run) neither shows as 0 % of it nor counts in its rate. A context manager, as tqdm."""
+
+    def __init__(self, total: int | None, desc: str, unit: str = "it", enabled: bool = True, delay: float = 0.0) -> None:
+        self._args = (total, desc, unit, enabled, delay)
+        self.bar: tqdm | None = None
+
+    def get(self) -> tqdm:
+        if self.bar is None:
+            self.bar = progress_bar(*self._args)
+        return self.bar
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -140,7 +140,7 @@ def _said(caught: list):
 
 
 def _train(args: argparse.Namespace) -> int:
-    from ._progress import counter, progress_bar
+    from ._progress import LazyBar, counter
     from .io.corpus import Corpus
     from .model.train import TrainConfig, train
 
@@ -157,7 +157,9 @@ def _train(args: argparse.Namespace) -> int:
     show = not args.quiet
     with _client(args) as client, warnings.catch_warnings(record=True) as caught, _said(caught):
         warnings.simplefilter("always")
-        with progress_bar(len(corpus.takes), "features", "take", show) as bar:
+        if client is not None and args.threads is not None:
+            warnings.warn("--threads is for training in-process: on a cluster each worker runs one thread")
+        with LazyBar(len(corpus.takes), "features", "take", show) as bar:
             em = _EmBar(args.iterations, "EM", show, after=bar)
             try:
                 # no report callback: the model's summary printed below carries the selection's table
@@ -346,7 +348,7 @@ def _camera(text: str) -> tuple[float, float, float | None, float]:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from ._progress import counter, progress_bar
+    from ._progress import LazyBar, counter
     from .eval.experiment import evaluate
     from .eval.report import table, write_report
     from .io.corpus import Corpus
@@ -361,8 +363,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         settings = Model.load(args.model).settings
         cfg = TrainConfig(**{k: v for k, v in settings.items() if k in TrainConfig.__dataclass_fields__})
     with _client(args) as client:
-        full = train(corpus, cfg, client=client)
-        with progress_bar(len(corpus.takes), "folds", "fold") as bar:
+        em = _EmBar(cfg.iterations, "EM (the model on all takes)", True)
+        try:
+            full = train(corpus, cfg, client=client, progress=em)
+        finally:
+            em.close()
+        with LazyBar(len(corpus.takes), "folds", "fold") as bar:  # none with --unseen-only
             report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full, loto=not args.unseen_only,
                               client=client, progress=counter(bar))
     path = write_report(report, corpus, args.output, full)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import copy
 import math
 import threading
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -1328,7 +1329,9 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             x, _, steps, bounded = reached
             total += steps
             remaining = remaining_of(problems(constraints), x)
-    unmet = sorted(((r, c.label) for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
+    shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
+    unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
+                    for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
     warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
     if len(unmet) > 3:

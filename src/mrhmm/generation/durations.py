@@ -11,7 +11,7 @@ def round_to_total(d: np.ndarray, total: int) -> np.ndarray:
     """Integers ≥ 1 that sum to ``total`` and stay as close to ``d`` as possible (largest remainder)."""
     n = len(d)
     if total < n:
-        raise MrhmmError(f"{total} frames cannot hold {n} states (at least one frame each)")
+        raise MrhmmError(f"{total} frame{'' if total == 1 else 's'} cannot hold {n} states (at least one frame each)")
     d = np.maximum(np.asarray(d, dtype=float), 1.0)
     d = d * total / d.sum()
     out = np.maximum(np.floor(d).astype(int), 1)

@@ -790,6 +790,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     Model
         H (S, 3D, k), variances (S, 3D), transitions and duration models; S = Σ states per primitive, k = ξ's length.
     """
+    from .._cores import local_processes
     from .select import candidates, nonlinear_ridge
     from .stream import default_threads
 
@@ -843,7 +844,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     nonlinear = nonlinear_ridge(basis, best.ridge_nonlinear, best.ml_scale)
     model = fit_streamed(corpus, cfg, best.counts, basis, best.ridge, nonlinear, progress, client=client,
                          store=store, joints=joints, chunk_frames=chunk_frames, feature_progress=feature_progress,
-                         threads=default_threads() if threads is None else int(threads))
+                         threads=default_threads() if threads is None else local_processes(int(threads), "`threads`"))
     if selection:
         model = replace(model, selection=selection)
     return model
