@@ -398,6 +398,14 @@ def test_pins_are_pin_at_each_frame():
     (lambda: PointConstraint(("A",), (float("nan"),), 6, (0, 0, 0)), "weights must be finite"),
     (lambda: PointConstraint(("A", "B"), (0.0, 0.0), 6, (0, 0, 0)), "not all zero"),
     (lambda: PointConstraint(("A",), (1e300,), 6, (0, 0, 0)), r"at most 1e\+06 in size"),
+    (lambda: PointConstraint(("A", "B"), "12", 6, (0, 0, 0)), "weights must be numbers, one per point"),
+    (lambda: PointConstraint(None, (1.0,), 6, (0, 0, 0)), "points must be a tuple of joint names"),
+    (lambda: PointConstraint(("A",), (1.0,), 6, (0, 0, 0), name=5), "its name must be a string"),
+    (lambda: pin("A", 6, (0, 0, 0), axes=(True,)), "axes must be among 0, 1, 2"),
+    (lambda: pin("A", 6, (0, 0, 0), priority=True), "priority must be a positive number"),
+    (lambda: mrhmm.pins("A", [0, True], np.zeros((2, 3))), "frames must be whole numbers, got True"),
+    (lambda: mrhmm.pins("A", [0, 1], np.zeros((2, 3)), names="ab"), "names must be a list of strings"),
+    (lambda: mrhmm.pins("A", [0], np.zeros((1, 3)), moves=[1]), "moves must be a tuple of joint names"),
 ])
 def test_a_constraint_that_means_nothing_is_refused_by_name(make, message):
     """A constraint the solve could only turn into NaN or silence (a NaN or zero weight, a priority or target that
@@ -415,6 +423,10 @@ def test_generate_refuses_what_is_not_a_constraint_and_warns_of_the_range(builti
         mrhmm.generate(builtin_model, constraints=["x"])
     with pytest.raises(MrhmmError, match=r"cancel must have an is_set\(\) method"):
         mrhmm.generate(builtin_model, cancel=object())
+    with pytest.raises(MrhmmError, match=r"cancel must have an is_set\(\) method"):  # even where no solve would read it
+        mrhmm.generate(builtin_model, constraints=False, cancel=object())
+    assert pin("A", 6, (0, 0, 0), axes=2).axes == (2,) and pin("A", 6, (0, 0, 0), axes=np.array([0, 1])).axes == (0, 1)
+    assert mrhmm.pins("A", [0], np.zeros((1, 3)), axes=1)[0].axes == (1,)
     one = pin("LeftHand:end", 40, (20.0, 120.0, 40.0))
     np.testing.assert_array_equal(mrhmm.generate(builtin_model, frames=90, constraints=one).values,
                                   mrhmm.generate(builtin_model, frames=90, constraints=[one]).values)

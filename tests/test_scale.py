@@ -221,6 +221,12 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert any(str(chunk) in str(w.message) for w in record)
     assert_same_model(again, expected)
+    chunk.unlink()  # a folder where a chunk entry should be: recomputed too (it was fatal)
+    chunk.mkdir()
+    with pytest.warns(UserWarning, match="corrupt feature-store chunk entry .*it is not a file") as record:
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    assert any(str(chunk) in str(w.message) for w in record) and chunk.is_file()
+    assert_same_model(again, expected)
     victim, other = entries[2], entries[3]
     victim.write_bytes(victim.read_bytes()[:100])
     np.save(other, np.zeros((3, 3)))

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import MrhmmError
-from ..generation.constrained import PointConstraint
+from ..generation.constrained import PointConstraint, check_cancel
 from ..generation.generate import MAX_FRAMES, Generation, check_finite, generate_detailed
 from ..generation.generate import generate as plain_generate
 from ..model.model import Model
@@ -86,6 +86,9 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     ``generate_detailed``'s (a ``threading.Event`` that stops the constrained solve, ``mrhmm.Cancelled``; a callable told
     "solve" or "reach" before each of its iterations).
     """
+    check_cancel(cancel)  # even where no constrained solve would read it
+    if isinstance(constraints, np.ndarray) and constraints.ndim == 0 and constraints.dtype == bool:
+        constraints = bool(constraints)
     if isinstance(constraints, np.bool_):
         constraints = bool(constraints)
     elif isinstance(constraints, PointConstraint):  # one, not in a list

@@ -33,7 +33,7 @@ import copy
 import math
 import threading
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -85,15 +85,19 @@ class PointConstraint:
     moves: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            raise MrhmmError(f"constraint {self.name!r}: its name must be a string")
         for name in ("points", "moves"):  # a bare string would be taken letter by letter
             v = getattr(self, name)
-            if isinstance(v, str) or not all(isinstance(q, str) for q in v):
+            if isinstance(v, str) or not isinstance(v, Iterable) or not all(isinstance(q, str) for q in v):
                 raise MrhmmError(f"constraint {self.name or repr(v)}: {name} must be a tuple of joint names (\"JOINT\" or "
                                  f"\"JOINT:end\"), got {v!r}")
             object.__setattr__(self, name, tuple(v))
         object.__setattr__(self, "frame", _frame_index(self.frame, self.label))
         object.__setattr__(self, "target", _target(self.target, self.label))
         try:
+            if isinstance(self.weights, str):
+                raise TypeError
             weights = tuple(float(w) for w in self.weights)
         except (TypeError, ValueError):
             raise MrhmmError(f"constraint {self.label}: weights must be numbers, one per point, got {self.weights!r}") from None
@@ -103,8 +107,7 @@ class PointConstraint:
             raise MrhmmError(f"constraint {self.label}: weights must be finite, at most {MAX_WEIGHT:g} in size and not all zero, "
                              f"got {list(self.weights)}")
         object.__setattr__(self, "weights", weights)
-        if not self.axes or any(a not in (0, 1, 2) for a in self.axes):
-            raise MrhmmError(f"constraint {self.label}: axes must be among 0, 1, 2, got {self.axes}")
+        object.__setattr__(self, "axes", _axes(self.axes, self.label))
         _check_priority(self.priority, self.label)
 
     @property
@@ -140,8 +143,24 @@ def _target(target, label: str) -> np.ndarray:
     return t
 
 
+def _axes(axes, label: str) -> tuple[int, ...]:
+    """A constraint's axes as a tuple of ints among 0, 1, 2 (one int: that axis alone), else MrhmmError."""
+    one = isinstance(axes, (int, np.integer)) and not isinstance(axes, (bool, np.bool_))
+    seq = (axes,) if one else tuple(axes) if isinstance(axes, Iterable) and not isinstance(axes, str) else None
+    if not seq or any(isinstance(a, (bool, np.bool_)) or a not in (0, 1, 2) for a in seq):
+        raise MrhmmError(f"constraint {label}: axes must be among 0, 1, 2, got {axes!r}")
+    return tuple(int(a) for a in seq)
+
+
+def check_cancel(cancel) -> None:
+    """MrhmmError unless ``cancel`` is None or has an ``is_set()`` (a ``threading.Event``)."""
+    if cancel is not None and not callable(getattr(cancel, "is_set", None)):
+        raise MrhmmError(f"cancel must have an is_set() method (a threading.Event), got {type(cancel).__name__}")
+
+
 def _check_priority(priority, label: str) -> None:
-    if not (isinstance(priority, (int, float, np.integer, np.floating)) and math.isfinite(priority) and 0 < priority <= MAX_WEIGHT):
+    if isinstance(priority, (bool, np.bool_)) or not (isinstance(priority, (int, float, np.integer, np.floating))
+                                                       and math.isfinite(priority) and 0 < priority <= MAX_WEIGHT):
         raise MrhmmError(f"constraint {label}: priority must be a positive number, at most {MAX_WEIGHT:g}, got {priority!r}")
 
 
@@ -160,8 +179,12 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
     arrays at once (a catch's planted feet are a few hundred of these: one by one, their checks cost 0.9 ms)."""
     if not isinstance(point, str):
         raise MrhmmError(f"pins: the point must be a joint name (\"JOINT\" or \"JOINT:end\"), got {point!r}")
-    if isinstance(moves, str):
+    if isinstance(moves, str) or not isinstance(moves, Iterable) or not all(isinstance(q, str) for q in moves):
         raise MrhmmError(f"pins on {point}: moves must be a tuple of joint names, got {moves!r}")
+    if names is not None and (isinstance(names, str) or not all(isinstance(q, str) for q in names)):
+        raise MrhmmError(f"pins on {point}: names must be a list of strings, one per frame, got {names!r:.80}")
+    if not isinstance(frames, np.ndarray) and any(isinstance(f, (bool, np.bool_)) for f in frames):
+        raise MrhmmError(f"pins on {point}: frames must be whole numbers, got {next(f for f in frames if isinstance(f, (bool, np.bool_)))!r}")
     fr = np.asarray(frames)
     if fr.ndim != 1 or fr.dtype.kind not in "iuf" or (fr.dtype.kind == "f" and not np.all(np.isfinite(fr) & (fr == np.round(fr)))):
         bad = next((f for f in np.ravel(fr).tolist() if not (isinstance(f, (int, float)) and not isinstance(f, bool)
@@ -178,6 +201,8 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
     def plain(a) -> tuple:  # numpy's integers as Python's (JSON, equality), anything else left for the check below
         return tuple(int(q) if isinstance(q, np.integer) else q for q in a)
 
+    if isinstance(axes, (int, np.integer)) and not isinstance(axes, (bool, np.bool_)):
+        axes = (axes,)  # one axis for every frame
     one = not len(axes) or np.ndim(axes[0]) == 0  # one tuple for every frame, or one per frame
     if one:
         per = [plain(axes)] * len(frames)
@@ -1275,8 +1300,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         "solve", or "reach" once the constraints are known not to be all reachable and the nearest motion is searched
         for (``_reach``: seconds). ``mrhmm generate`` draws it as a progress bar when that takes more than a second.
     """
-    if cancel is not None and not callable(getattr(cancel, "is_set", None)):
-        raise MrhmmError(f"cancel must have an is_set() method (a threading.Event), got {type(cancel).__name__}")
+    check_cancel(cancel)
     F = mlpg_factored(means, variances)
     xu = F.x
     if not constraints:

@@ -19,7 +19,7 @@ from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
 from ..motion.motion import Motion
 from ..units import with_unit
-from .constrained import PointConstraint, solve_constrained
+from .constrained import PointConstraint, check_cancel, solve_constrained
 from .durations import state_durations
 from .mlpg import mlpg
 
@@ -221,6 +221,7 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     Motion
         F frames in the model's skeleton. :func:`generate_detailed` also gives labels, durations and warnings.
     """
+    check_cancel(cancel)  # even where no constrained solve would read it
     if constraints is not None and (callable(constraints) or constraints):
         gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, constraints=constraints, cancel=cancel,
                                 progress=progress)
@@ -274,6 +275,7 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
         The motion, its segments, durations (K,) per state, the factors used, warnings, Mahalanobis distance.
         The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and its constraints.
     """
+    check_cancel(cancel)
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
     xi = model.xi(v)

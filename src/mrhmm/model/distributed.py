@@ -75,7 +75,8 @@ def _require():
 WORKER_WAIT = 120.0
 def _join(distributed, address: str, where: str):
     """A Client of the scheduler at ``address``; MrhmmError at once for a malformed address or a refused connection,
-    after 20 s for one that does not answer, and after WORKER_WAIT for a scheduler without workers."""
+    after 20 s for one that does not answer, and after WORKER_WAIT for a scheduler without workers (a port that
+    answers but is not a scheduler's, a dashboard's, is left to Dask, which can wait there for minutes)."""
     try:
         scheme, loc = distributed.comm.parse_address(address)
         if scheme in ("tcp", "tls"):
@@ -138,13 +139,30 @@ def put(client, value, worker: str | None = None):
     return client.submit(_value, value, pure=False, retries=RETRIES, **where)
 
 
-def _recorded(fn: Callable, *args):
-    """``fn(*args)`` and the warnings it gave, as (text, category) pairs: a worker's own would be printed by the worker
-    process in Python's two-line format, past the client's handling of warnings (and its progress bars)."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        out = fn(*args)
-    return out, [(str(w.message), w.category) for w in caught]
+def _single_threaded() -> bool:
+    """Whether this task runs on a worker of one thread (mrhmm's LocalCluster's) or in no worker at all."""
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return True
+    n = getattr(worker, "nthreads", None) or getattr(getattr(worker, "state", None), "nthreads", None)
+    return n == 1
+
+
+def _recorded(fn: Callable, errstate: dict, *args):
+    """``fn(*args)`` under the client's numpy error state, and the warnings it gave, each once, as (text, category)
+    pairs: a worker's own would be printed by the worker process in Python's two-line format, past the client's
+    handling of warnings (and its progress bars). Only on a single-threaded worker: ``warnings.catch_warnings`` is not
+    thread-safe, so on a worker of several threads (a cluster of one's own) the warnings stay in its log."""
+    with np.errstate(**errstate):
+        if not _single_threaded():
+            return fn(*args), []
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            out = fn(*args)
+    return out, list(dict.fromkeys((str(w.message), w.category) for w in caught))
 
 
 def map_in_order(client, fn: Callable, items: list, *args, on_result: Callable | None = None) -> list:
@@ -152,7 +170,8 @@ def map_in_order(client, fn: Callable, items: list, *args, on_result: Callable |
     ``on_result(result)`` is called as each finishes, and the warnings each task gave are given again here."""
     distributed = _require()
     shared = [put(client, a) if not isinstance(a, (str, int, float, tuple, type(None))) else a for a in args]
-    futures = client.map(_recorded, [fn] * len(items), items, *[[a] * len(items) for a in shared], pure=False, retries=RETRIES)
+    n = len(items)
+    futures = client.map(_recorded, [fn] * n, [np.geterr()] * n, items, *[[a] * n for a in shared], pure=False, retries=RETRIES)
     index = {f.key: k for k, f in enumerate(futures)}
     out: list = [None] * len(items)
     for fut, (result, said) in distributed.as_completed(futures, with_results=True):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import mmap
 import os
+import shutil
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -224,12 +225,16 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
 
 def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
     """A chunk's cached (summary, jumps), or None if missing; a corrupt entry is reported and removed."""
-    if not (obs_path.is_file() and sum_path.is_file()):
+    if not (os.path.lexists(obs_path) or os.path.lexists(sum_path)):
         return None
     n_obs = int(chunk.layout.bounds[-1])
     n_takes = len(chunk.takes)
     where = obs_path
     try:
+        for path in (obs_path, sum_path):
+            if not path.is_file():
+                where = path
+                raise ValueError("it is missing" if not os.path.lexists(path) else "it is not a file")
         read_npy(str(obs_path), (n_obs, 3 * dim))
         where = sum_path
         try:
@@ -240,8 +245,11 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
             raise ValueError(f"holds {v.dtype} {v.shape}")
     except (ValueError, OSError, EOFError) as exc:
         warnings.warn(f"{where}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
-        obs_path.unlink(missing_ok=True)
-        sum_path.unlink(missing_ok=True)
+        for path in (obs_path, sum_path):
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)  # the store is mrhmm's own cache (its entries are named by hash)
+            else:
+                path.unlink(missing_ok=True)
         return None
     d3, e = 3 * dim, 1 + 6 * dim
     jumps = [(float(a), int(b), int(c)) for a, b, c in v[e + 2 * dim :].reshape(n_takes, 3)]
