@@ -444,7 +444,7 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     cli = "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from mrhmm.cli import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-c", cli, "train", str(folder), "-o", str(model), *where,
                              "--basis", "linear", "--states", "3", "--ridge", "1e-3", "--iterations", "100000", "--tol=-1e30"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     store = folder / ".mrhmm" / "features"
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline and not list(store.glob("*/chunks/*.summary.npy")) and proc.poll() is None:
@@ -452,7 +452,7 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     assert list(store.glob("*/chunks/*.summary.npy")), "EM never started"
     time.sleep(1.0)
     assert proc.poll() is None, proc.communicate()
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)  # to its whole process group, as a terminal does: the cluster's workers too
     try:
         _, err = proc.communicate(timeout=120)
     except subprocess.TimeoutExpired:  # seen when the suite ran in a background shell, before the handler above:
@@ -460,7 +460,7 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
         _, err = proc.communicate(timeout=60)
         pytest.fail(f"train did not stop within 120 s of Ctrl-C; its stderr ends: {err[-6000:]}")
     assert proc.returncode == 130, err
-    assert "interrupted" in err
+    assert "interrupted" in err and "Traceback" not in err, err  # the workers' own KeyboardInterrupts printed 60–140 lines
     assert model.read_bytes() == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "model.npz"]  # no temporary file left
 

@@ -123,7 +123,8 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         stack.enter_context(_environ(WORKER_MALLOC, spawned))
         stack.enter_context(dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}))
         lc = stack.enter_context(distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                          dashboard_address=":0", silence_logs=40))
+                                                          dashboard_address=":0", silence_logs=40,
+                                                          preload=["mrhmm.model.worker_setup"]))
         yield stack.enter_context(distributed.Client(lc))
 
 

@@ -1,0 +1,17 @@
+"""Preloaded by the workers of mrhmm's LocalCluster (``distributed.cluster``): Ctrl-C is the client's.
+
+A Ctrl-C at a terminal goes to the whole process group, so every worker process got a KeyboardInterrupt too and
+printed its traceback (60–140 lines in all) while the client stopped the cluster anyway; a worker ignores SIGINT from
+here on, and the client closes it (or its nanny terminates it). Its first second of start-up, before this runs, is
+not covered.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+
+
+def dask_setup(worker) -> None:  # noqa: ARG001 - Dask's preload hook
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
