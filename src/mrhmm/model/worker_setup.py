@@ -12,6 +12,6 @@ import signal
 import threading
 
 
-def dask_setup(worker) -> None:  # noqa: ARG001 - Dask's preload hook
+def dask_setup(worker) -> None:  # Dask's preload hook (the worker is not needed)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
