@@ -496,6 +496,29 @@ def test_progress_bar_draws_on_a_terminal_only(monkeypatch):
         assert ("5/5" in stream.getvalue()) is drawn
 
 
+def test_a_bar_on_a_terminal_that_reports_no_size_is_drawn(monkeypatch):
+    """A pseudo-terminal never sized (``script`` without one, some CI runners) reports 0 × 0: tqdm drew no bar at all
+    (blank lines); it gets 80 × 24."""
+    import select
+
+    from mrhmm._progress import progress_bar
+
+    master, slave = os.openpty()
+    try:
+        with os.fdopen(slave, "w") as tty:
+            assert os.get_terminal_size(tty.fileno()).columns == 0
+            monkeypatch.setattr(sys, "stderr", tty)
+            with progress_bar(3, "work", "take") as bar:
+                bar.update(3)
+            tty.flush()
+            out = b""
+            while select.select([master], [], [], 1.0)[0]:
+                out += os.read(master, 65536)
+    finally:
+        os.close(master)
+    assert b"3/3" in out
+
+
 def test_a_lazy_bar_is_drawn_from_its_first_update_only(monkeypatch):
     """`train`'s features bar and `evaluate`'s folds bar: nothing on the terminal while the work before them runs (the
     basis search stood as "features 0/60" for seconds, an `--unseen-only` run showed a folds bar no fold moved)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from typing import Self
@@ -12,8 +13,13 @@ from tqdm import tqdm
 def progress_bar(total: int | None, desc: str, unit: str = "it", enabled: bool = True, delay: float = 0.0) -> tqdm:
     """A tqdm bar on stderr; disabled when ``enabled`` is False or stderr is not a terminal (tqdm's disable=None).
     total None: a count without an end; delay: drawn only once this many seconds have passed (quick work stays quiet)."""
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=None if enabled else True, dynamic_ncols=True,
-                leave=True, mininterval=0.2, delay=delay)
+    try:  # a terminal that reports no size (a pseudo-terminal never sized) got no bar at all: 80 × 24 then
+        size = os.get_terminal_size(sys.stderr.fileno())
+        sized = size.columns > 0 and size.lines > 0
+    except (AttributeError, OSError, ValueError):  # not a terminal (tqdm stays quiet), or a stream without a descriptor
+        sized = True
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=None if enabled else True, dynamic_ncols=sized,
+                ncols=None if sized else 80, nrows=None if sized else 24, leave=True, mininterval=0.2, delay=delay)
 
 
 def counter(bar: tqdm | LazyBar) -> Callable[[int, int], None]:
