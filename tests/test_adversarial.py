@@ -301,6 +301,8 @@ def test_new_outputs_follow_the_umask(work, capsys):
     (["--frames", "0"], "--frames must be positive"),
     (["--factor", "catch_x=1e308", "--allow-extrapolation", "--frames", "100"], "finite"),
     (["--factor", "catch_x=nan"], "not finite"),
+    (["--position", "nan", "120", "45"], "--position nan 120 45: nan is not a finite number"),
+    (["--position", "10", "120", "45", "--factor", "catch_x=20"], "--position and --factor catch_x=… both give catch_x"),
     (["--sequence", " ".join(["stay"] * 60000)], "primitives"),
 ])
 def test_generation_is_bounded_and_finite(work, capsys, args, expect):

@@ -198,10 +198,16 @@ def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
             raise MrhmmError(f"--factor {item!r}: {value!r} is not a number") from None
     from .catch.factors import FACTOR_NAMES
 
-    if args.position:
-        out.update(zip(FACTOR_NAMES[:3], args.position))
-    if args.velocity:
-        out.update(zip(FACTOR_NAMES[3:], args.velocity))
+    for flag, values, names in (("--position", args.position, FACTOR_NAMES[:3]), ("--velocity", args.velocity, FACTOR_NAMES[3:])):
+        if not values:
+            continue
+        both = [n for n in names if n in out]
+        if both:  # which one wins would be a guess
+            raise MrhmmError(f"{flag} and --factor {both[0]}=… both give {both[0]}: give one")
+        bad = next((v for v in values if not math.isfinite(v)), None)
+        if bad is not None:
+            raise MrhmmError(f"{flag} {' '.join(f'{v:g}' for v in values)}: {bad:g} is not a finite number")
+        out.update(zip(names, values))
     return out
 
 
