@@ -174,3 +174,21 @@ def test_ground_truth_takes_the_factors_by_name():
     np.testing.assert_array_equal(a.motion.values, b.motion.values)
     with pytest.raises(MrhmmError, match="missing vel_z"):
         ground_truth(dict(zip(FACTOR_NAMES[:5], f)))
+
+
+def test_an_interrupted_synth_into_a_new_folder_leaves_no_folder(tmp_path):
+    """Ctrl-C (or any error) part way: the takes written so far were temporary files, and a folder the run made is
+    gone too (an empty one was left); a folder that was there before stays."""
+    from mrhmm.sim import write_corpus
+
+    def stop(done, total):
+        if done == 2:
+            raise KeyboardInterrupt
+
+    for existed in (False, True):
+        out = tmp_path / f"c{existed}"
+        if existed:
+            out.mkdir()
+        with pytest.raises(KeyboardInterrupt):
+            write_corpus(out, n_takes=4, seed=0, progress=stop)
+        assert out.exists() is existed and (not existed or not any(out.iterdir()))

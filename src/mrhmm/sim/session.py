@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, replace
@@ -151,6 +152,19 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
     names = [f"take{k:02d}" for k in range(1, n_takes + 1)]
     targets = [out / f"{n}{ext}" for n in names for ext in (".bvh", ".lab", ".ball.json")] + [out / "takes.csv", out / "corpus.toml"]
     ours = _synthetic(out)
+    created = not os.path.lexists(out)
+    try:
+        return _write(out, names, targets, ours, n_takes, seed, fps, workers, progress)
+    except BaseException:
+        with contextlib.suppress(OSError):  # an interrupted or failed run into a new folder leaves no empty folder
+            if created and out.is_dir() and not any(out.iterdir()):
+                out.rmdir()
+        raise
+
+
+def _write(out: Path, names: list[str], targets: list[Path], ours: bool, n_takes: int, seed: int, fps: float, workers: int,
+           progress: Callable[[int, int], None] | None) -> Path:
+    """``write_corpus``'s writing, once its checks have passed."""
     with _outputs.updating(out, backup=False) if ours else contextlib.nullcontext(), staged(targets) as tmps:
         tmp = dict(zip(targets, tmps))
 
