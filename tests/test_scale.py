@@ -647,3 +647,19 @@ def test_chunks_are_consecutive_equal_and_no_larger_than_asked(rng):
         if trial % 4 == 0 and trial % 7 and trial % 5:
             sizes = [sum(p) for p in parts]
             assert max(sizes) - min(sizes) <= 2 * frames[0], (frames, cf, sizes)
+
+
+def test_a_killed_writes_temporaries_are_cleared_once_stale(tmp_path):
+    """A write killed mid-way leaves its temporary file (a packed chunk's is ~94 MB); the next training clears those a
+    day old, and leaves a fresh one (another process' write in progress, on a shared filesystem)."""
+    store = FeatureStore(tmp_path / "store")
+    (store.root / "k" / "chunks").mkdir(parents=True)
+    stale, fresh = store.root / "k" / ".abc.npy.123-beef.tmp", store.root / "k" / "chunks" / ".def.npy.456-cafe.tmp"
+    stale.write_bytes(b"x")
+    fresh.write_bytes(b"y")
+    os.utime(stale, (time.time() - 2 * 86400,) * 2)
+    keep = store.root / "k" / "abc.npy"  # an entry, however old, is not a temporary
+    keep.write_bytes(b"z")
+    os.utime(keep, (time.time() - 9 * 86400,) * 2)
+    store.check()
+    assert not stale.exists() and fresh.exists() and keep.exists()

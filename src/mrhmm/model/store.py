@@ -25,6 +25,7 @@ import hashlib
 import os
 import secrets
 import shutil
+import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +102,10 @@ def mean_rotations(moments: np.ndarray) -> np.ndarray:
     return np.array([np.linalg.eigh(K)[1][:, -1] for K in moments])
 
 
+#: a store's temporary file older than this (seconds) is a write that never finished (``FeatureStore.check``)
+STALE_SECONDS = 86400.0
+
+
 @dataclass(frozen=True)
 class FeatureStore:
     """A folder of feature entries (module docstring); ``beside(corpus_root)`` is the default place."""
@@ -115,7 +120,9 @@ class FeatureStore:
         return self.root / key / f"{bvh_hash}{what}.npy"
 
     def check(self) -> None:
-        """MrhmmError now, before any work, if the store cannot be made where it is asked for (below a file, say)."""
+        """MrhmmError now, before any work, if the store cannot be made where it is asked for (below a file, say); and
+        the temporary files of writes that never finished (a process killed) removed once a day old — a fresher one
+        may be another process' write in progress (a cluster's, on a shared filesystem)."""
         try:
             if self.root.exists() and not self.root.is_dir():
                 raise NotADirectoryError(0, "a file is there")
@@ -123,6 +130,11 @@ class FeatureStore:
         except OSError as exc:
             raise MrhmmError(f"{self.root}: cannot make the feature store there ({exc.strerror or exc}); "
                              "choose another place for it (feature_store=, --feature-store)") from None
+        old = time.time() - STALE_SECONDS
+        for tmp in (*self.root.glob("*/.*.tmp"), *self.root.glob("*/chunks/.*.tmp")):
+            with contextlib.suppress(OSError):  # gone meanwhile, or a store one may only read
+                if tmp.lstat().st_mtime < old:
+                    tmp.unlink()
 
     def _read(self, path: Path, shape: tuple[int, ...], take: str) -> np.ndarray | None:
         """The memory-mapped entry, None if it is missing; a corrupt one (not a file, not a float64 .npy of ``shape``,
