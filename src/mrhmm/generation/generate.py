@@ -140,7 +140,8 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
              else float(np.maximum(np.round(dur_mean), 1.0).sum()))
     if total > max_frames:
         what = "asked for" if frames is not None or primitive_frames is not None else "implied by the factors' durations"
-        raise MrhmmError(f"{total:,.0f} frames {what}: more than the {max_frames:,} allowed; "
+        shown = f"{total:,.0f}" if total < 1e9 else f"{total:.3g}"  # not a 300-digit number for durations that overflow
+        raise MrhmmError(f"{shown} frames {what}: more than the {max_frames:,} allowed; "
                          "ask for fewer `frames`, a shorter `sequence`, or factors nearer the training range")
     edges = np.concatenate([[0], np.cumsum([model.count(p) for p in sequence])])
     if primitive_frames is None and frames is None and max(model.counts) > 3:
