@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import MrhmmError
-from ..generation.constrained import PointConstraint, check_cancel
+from ..generation.constrained import PointConstraint
 from ..generation.generate import MAX_FRAMES, Generation, check_finite, generate_detailed
 from ..generation.generate import generate as plain_generate
 from ..model.model import Model
@@ -86,17 +86,14 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     ``generate_detailed``'s (a ``threading.Event`` that stops the constrained solve, ``mrhmm.Cancelled``; a callable told
     "solve" or "reach" before each of its iterations).
     """
-    check_cancel(cancel)  # even where no constrained solve would read it
-    if isinstance(constraints, np.ndarray) and constraints.ndim == 0 and constraints.dtype == bool:
-        constraints = bool(constraints)
-    if isinstance(constraints, np.bool_):
+    if isinstance(constraints, np.bool_) or (isinstance(constraints, np.ndarray) and constraints.shape == () and constraints.dtype == bool):
         constraints = bool(constraints)
     elif isinstance(constraints, PointConstraint):  # one, not in a list
         constraints = [constraints]
     elif not isinstance(constraints, bool) and (isinstance(constraints, (str, bytes)) or not isinstance(constraints, Iterable)):
         raise MrhmmError(f"constraints must be True, False or a list of PointConstraints (mrhmm.pin, …), got {str(constraints)[:80]!r}")
     if constraints is False or (constraints is True and not has_ball(model.factor_names)):
-        return plain_generate(model, factors, frames, sequence, allow_extrapolation)
+        return plain_generate(model, factors, frames, sequence, allow_extrapolation, cancel=cancel)  # which checks it
     pins = () if isinstance(constraints, bool) else tuple(constraints)
     gen = generate_catch(model, factors, frames, sequence, allow_extrapolation, constraints=constraints is not False, pins=pins,
                          cancel=cancel, progress=progress)

@@ -1442,7 +1442,6 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
         if trial[1].max() <= met:
             found, moved = search(moving, from_xu, trial), moving
             break
-    whole = _Problem(representation, constraints)
     # held where the motion that meets every constraint but them has them (met there at α = 0): where nothing was
     # found, or where more than the first had to move (moving the first alone already meets every other one exactly)
     for moving in tries if found is None else tries[:1] if len(moved) > 1 else ():
@@ -1451,6 +1450,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
         if others[1].max() > met:
             continue
         if found is not None:  # kept unless that motion is as near on every constraint and nearer on some
+            whole = _Problem(representation, constraints)
             r_found, r_others = whole.remaining(found[0]), whole.remaining(others[0])
             if not (np.all(r_others <= r_found + met) and r_others.sum() < r_found.sum() - met):
                 break

@@ -102,6 +102,24 @@ def mean_rotations(moments: np.ndarray) -> np.ndarray:
     return np.array([np.linalg.eigh(K)[1][:, -1] for K in moments])
 
 
+def load_entry(path: Path, **kw) -> np.ndarray:
+    """``np.load`` of a store entry without pickles; ValueError "it is not a float64 .npy file" for an object array
+    (numpy's own text suggests loading it unsafely: not here)."""
+    try:
+        return np.load(path, allow_pickle=False, **kw)
+    except ValueError as exc:
+        raise ValueError("it is not a float64 .npy file" if "pickle" in str(exc) else str(exc)) from None
+
+
+def discard(path: Path) -> None:
+    """Remove a corrupt store entry, whatever is there (a file, a symlink, a folder): the store is mrhmm's own cache,
+    its entries named by hash."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
 #: a store's temporary file older than this (seconds) is a write that never finished (``FeatureStore.check``)
 STALE_SECONDS = 86400.0
 
@@ -144,10 +162,7 @@ class FeatureStore:
         try:
             if not path.is_file():
                 raise ValueError("it is not a file")
-            try:
-                arr = np.load(path, mmap_mode="r", allow_pickle=False)
-            except ValueError as exc:  # numpy's text for an object array suggests loading it unsafely: not here
-                raise ValueError("it is not a float64 .npy file" if "pickle" in str(exc) else str(exc)) from None
+            arr = load_entry(path, mmap_mode="r")
             if arr.dtype != np.float64 or arr.shape != shape:
                 raise ValueError(f"holds {arr.dtype} {arr.shape}, expected float64 {shape}")
             if arr.size and not float(np.abs(arr).max()) < 1e9:  # NaN compares False too; train.check_magnitudes' limit
@@ -155,10 +170,7 @@ class FeatureStore:
             return arr
         except (ValueError, OSError, EOFError) as exc:
             warnings.warn(f"{path}: corrupt feature-store entry for take {take!r} ({exc}); recomputing it", stacklevel=3)
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)  # the store is mrhmm's own cache (its entries are named by hash)
-            else:
-                path.unlink(missing_ok=True)
+            discard(path)
             return None
 
     def write(self, path: Path, arr: np.ndarray) -> None:

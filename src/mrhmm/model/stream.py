@@ -14,7 +14,6 @@ from __future__ import annotations
 import hashlib
 import mmap
 import os
-import shutil
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -26,7 +25,7 @@ import numpy as np
 
 from ..io.labels import Segment
 from ..motion.features import Representation, deltas
-from .store import FORMAT, FeatureStore, content_hash, feature_key, mean_rotations
+from .store import FORMAT, FeatureStore, content_hash, discard, feature_key, load_entry, mean_rotations
 from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, check_magnitudes, equal_split
 
 
@@ -237,19 +236,13 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
                 raise ValueError("it is missing" if not os.path.lexists(path) else "it is not a file")
         read_npy(str(obs_path), (n_obs, 3 * dim))
         where = sum_path
-        try:
-            v = np.load(sum_path, allow_pickle=False)
-        except ValueError as exc:  # numpy's text for an object array suggests loading it unsafely: not here
-            raise ValueError("it is not a float64 .npy file" if "pickle" in str(exc) else str(exc)) from None
+        v = load_entry(sum_path)
         if v.dtype != np.float64 or v.shape != (1 + 8 * dim + 3 * n_takes,):
             raise ValueError(f"holds {v.dtype} {v.shape}")
     except (ValueError, OSError, EOFError) as exc:
         warnings.warn(f"{where}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
-        for path in (obs_path, sum_path):
-            if path.is_dir() and not path.is_symlink():
-                shutil.rmtree(path, ignore_errors=True)  # the store is mrhmm's own cache (its entries are named by hash)
-            else:
-                path.unlink(missing_ok=True)
+        discard(obs_path)
+        discard(sum_path)
         return None
     d3, e = 3 * dim, 1 + 6 * dim
     jumps = [(float(a), int(b), int(c)) for a, b, c in v[e + 2 * dim :].reshape(n_takes, 3)]
