@@ -381,6 +381,40 @@ def test_a_scheduler_that_cannot_serve_is_said_at_once(monkeypatch):
         pass
 
 
+def test_a_port_that_is_not_a_schedulers_is_said_at_once(monkeypatch):
+    """A web server's port (the dashboard's, the common slip) and an SSH server's: one MrhmmError naming the address,
+    quickly (Dask's client waited for good on the first, dask/distributed#8071, and asked for 2.82 EiB on the second)."""
+    import socket
+    import threading
+
+    from mrhmm.model import distributed as dist
+
+    monkeypatch.setattr(dist, "HANDSHAKE_WAIT", 1.0)
+    for greeting, message in ((None, "accepts connections but says nothing in 1 s.*the dashboard's"),
+                              (b"SSH-2.0-OpenSSH_9.2p1\r\n", "answers, but not as a Dask scheduler does \\(it says 'SSH-2.0-OpenSSH_'\\)")):
+        server = socket.create_server(("127.0.0.1", 0))
+        port = server.getsockname()[1]
+        held = []
+
+        def serve(server=server, greeting=greeting, held=held):
+            conn, _ = server.accept()  # a web server waits for its request; this one holds the connection open
+            held.append(conn)
+            if greeting:
+                conn.sendall(greeting)
+
+        threading.Thread(target=serve, daemon=True).start()
+        t = time.perf_counter()
+        try:
+            with pytest.raises(MrhmmError, match=f"the Dask scheduler at tcp://127.0.0.1:{port}: .*{message}"), \
+                    dist.cluster(scheduler=f"tcp://127.0.0.1:{port}"):
+                pass
+        finally:
+            server.close()
+            for conn in held:
+                conn.close()
+        assert time.perf_counter() - t < 5.0
+
+
 def test_local_processes_are_capped_at_a_few_a_core(monkeypatch):
     from mrhmm import _cores
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import struct
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 
@@ -73,18 +74,46 @@ def _require():
 
 #: how long a scheduler without workers is waited for (a batch system may still be starting them)
 WORKER_WAIT = 120.0
+#: how long a plain-TCP port is given to say its first words: a Dask scheduler sends its handshake as soon as it
+#: accepts (within a millisecond here); a web server (the dashboard's port) says nothing until asked
+HANDSHAKE_WAIT = 10.0
+
+
+def _speaks_dask(sock: socket.socket, where: str) -> None:
+    """MrhmmError unless the first 16 bytes the peer sends, within HANDSHAKE_WAIT, are the header of a Dask TCP
+    message: its total length and frame count, two little-endian uint64 (``distributed.comm.tcp``), a handshake of a
+    few frames and well under 1 GiB. Dask's client does not check this itself: on a web server's port (the
+    dashboard's, 8787 by default) it waited for good whatever its timeout (dask/distributed#8071), and on an SSH
+    port it read the banner as a length and asked for 2.82 EiB of memory."""
+    sock.settimeout(HANDSHAKE_WAIT)
+    head = b""
+    try:
+        while len(head) < 16 and (part := sock.recv(16 - len(head))):
+            head += part
+    except (TimeoutError, OSError):
+        pass
+    if not head:
+        raise MrhmmError(f"{where}: the port accepts connections but says nothing in {HANDSHAKE_WAIT:g} s, where a Dask "
+                         "scheduler greets at once; is it another service's, the dashboard's (8787 by default; the scheduler's is 8786)?")
+    size, frames = struct.unpack("<QQ", head.ljust(16, b"\0"))
+    if len(head) < 16 or not 1 <= frames <= 64 or not 8 * frames <= size < 1 << 30:
+        said = head.decode("ascii", "replace").strip()
+        raise MrhmmError(f"{where}: the port answers, but not as a Dask scheduler does (it says {said!r})")
+
+
 def _join(distributed, address: str, where: str):
-    """A Client of the scheduler at ``address``; MrhmmError at once for a malformed address or a refused connection,
-    after 20 s for one that does not answer, and after WORKER_WAIT for a scheduler without workers (a port that
-    answers but is not a scheduler's, a dashboard's, is left to Dask, which can wait there for minutes)."""
+    """A Client of the scheduler at ``address``; MrhmmError at once for a malformed address, a refused connection or
+    a plain-TCP port that answers as something else does (``_speaks_dask``), after 20 s for one that does not
+    answer, and after WORKER_WAIT for a scheduler without workers."""
     try:
         scheme, loc = distributed.comm.parse_address(address)
         if scheme in ("tcp", "tls"):
             host, port = distributed.comm.parse_host_port(loc)
             if not 0 < port < 65536:
                 raise ValueError(f"port {port} is not between 1 and 65535")
-            with socket.create_connection((host, port), timeout=5):  # refused at once, not after the client's 20 s
-                pass
+            with socket.create_connection((host, port), timeout=5) as sock:  # refused at once, not after the client's 20 s
+                if scheme == "tcp":  # TLS: the client speaks first, nothing to listen for
+                    _speaks_dask(sock, where)
         client = distributed.Client(address, timeout="20s")
     except (ValueError, TypeError, OverflowError) as exc:
         raise MrhmmError(f"{where}: not a scheduler address Dask can use ({exc}); expected tcp://HOST:PORT") from None
