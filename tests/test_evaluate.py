@@ -47,6 +47,16 @@ def test_resample_keeps_ends_and_lines():
     assert resample(x[:1], 4).shape == (4, 2)
 
 
+def test_resample_is_np_interp_to_the_bit():
+    """All columns at once, with np.interp's arithmetic: the model files do not change with the vectorised form."""
+    rng = np.random.default_rng(3)
+    for L, n in [(2, 2), (2, 9), (3, 40), (17, 5), (40, 37), (97, 333), (200, 11)]:
+        x = rng.normal(size=(L, 4, 3)) * 10.0 ** rng.integers(-3, 5)
+        src, dst = np.linspace(0, 1, L), np.linspace(0, 1, n)
+        ref = np.stack([np.interp(dst, src, col) for col in x.reshape(L, -1).T], axis=1).reshape((n,) + x.shape[1:])
+        assert np.array_equal(resample(x, n), ref), (L, n)
+
+
 def test_nearest_take_baseline_reproduces_a_training_take(tmp_path):
     corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=1))
     model = train(corpus, TrainConfig(iterations=1).paper())

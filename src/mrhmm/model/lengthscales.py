@@ -69,12 +69,23 @@ class LengthScales:
 
 
 def resample(x: np.ndarray, n: int) -> np.ndarray:
-    """Linear time-normalisation of (L, …) to (n, …)."""
+    """Linear time-normalisation of (L, …) to (n, …): sample i at u_i = i / (n − 1) of [0, 1], the L frames at
+    s_j = j / (L − 1), and with s_j ≤ u_i < s_{j+1}
+
+        y_i = (x_{j+1} − x_j) / (s_{j+1} − s_j) · (u_i − s_j) + x_j,   y_i = x_j where u_i = s_j,
+
+    ``np.interp``'s arithmetic to the bit (tests), for every column at once: a column at a time was 1.1 s of the
+    basis targets of 256 takes, four fifths of it."""
     if len(x) == 1:
         return np.repeat(x, n, axis=0)
     flat = x.reshape(len(x), -1)
     src, dst = np.linspace(0.0, 1.0, len(x)), np.linspace(0.0, 1.0, n)
-    out = np.stack([np.interp(dst, src, flat[:, d]) for d in range(flat.shape[1])], axis=1)
+    j = np.clip(np.searchsorted(src, dst, side="right") - 1, 0, len(x) - 2)
+    slope = (flat[j + 1] - flat[j]) / (src[j + 1] - src[j])[:, None]
+    out = slope * (dst - src[j])[:, None] + flat[j]
+    on = dst == src[j]  # on a frame (u_0 = 0 among them): its value, not the line's rounding of it
+    out[on] = flat[j[on]]
+    out[dst >= src[-1]] = flat[-1]
     return out.reshape((n,) + x.shape[1:])
 
 
