@@ -147,7 +147,8 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
     workers = local_processes(workers)
     import dask
 
-    spawned = set(dask.config.get("distributed.nanny.pre-spawn-environ")) | {"PYTHONHASHSEED"}  # what the nanny copies here
+    # what the nanny copies here, and the marker by which Dask titles its child processes (distributed.proctitle)
+    spawned = set(dask.config.get("distributed.nanny.pre-spawn-environ")) | {"PYTHONHASHSEED", "__DASK_PARENT_PID"}
     with contextlib.ExitStack() as stack:
         stack.enter_context(_environ(WORKER_MALLOC, spawned))
         stack.enter_context(dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}))
