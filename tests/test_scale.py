@@ -227,6 +227,18 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert any(str(chunk) in str(w.message) for w in record) and chunk.is_file()
     assert_same_model(again, expected)
+    # a NaN, then a value far past its features' range, in a chunk's packed observations (the NaN made the E-step
+    # blame the first take: "no state path fits the frames"; the other trained on it)
+    for row, col, value, said in ((3, 7, np.nan, "column 7 holds nan"), (40, 2, 1e6, "column 2 holds 1e\\+06")):
+        packed = np.load(chunk, mmap_mode="r+")
+        packed[row, col] = value
+        packed.flush()
+        del packed
+        with pytest.warns(UserWarning, match=f"corrupt feature-store chunk entry \\({said}, outside the range its features can have") as record:
+            again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+        assert any(str(chunk) in str(w.message) for w in record)
+        assert_same_model(again, expected)
+        assert np.isfinite(np.load(chunk)).all()
     victim, other = entries[2], entries[3]
     victim.write_bytes(victim.read_bytes()[:100])
     np.save(other, np.zeros((3, 3)))
