@@ -192,3 +192,40 @@ def test_an_interrupted_synth_into_a_new_folder_leaves_no_folder(tmp_path):
         with pytest.raises(KeyboardInterrupt):
             write_corpus(out, n_takes=4, seed=0, progress=stop)
         assert out.exists() is existed and (not existed or not any(out.iterdir()))
+
+
+def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_path):
+    """kill -9 of ``synth --workers 2`` part way: its worker processes exit (they ran on for good, 200 MB each), and
+    the folder of temporaries it left is cleared by the next synth there (which refused it: "not a corpus folder")."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    out = tmp_path / "big"
+    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(out), "--takes", "3000", "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    parent = psutil.Process(proc.pid)
+
+    def spawned(p):
+        try:
+            return "spawn_main" in " ".join(p.cmdline())
+        except psutil.Error:  # a child gone meanwhile
+            return False
+
+    deadline, workers = time.monotonic() + 120, []
+    while time.monotonic() < deadline and proc.poll() is None and not (len(workers) == 2 and any(out.glob(".take05.bvh.*"))):
+        time.sleep(0.2)  # until both workers are at work: takes are being written
+        workers = [p for p in parent.children(recursive=True) if spawned(p)]
+    assert len(workers) == 2, "the workers never started"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive, f"{len(alive)} workers outlived their killed parent"
+    assert any(p.name.startswith(".") for p in out.iterdir())  # the killed run's temporaries
+    assert main(["synth", str(out), "--takes", "2"]) == 0
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+    assert Corpus.load(out).takes[1].name == "take02"

@@ -27,3 +27,20 @@ def local_processes(n: int, what: str = "`workers`") -> int:
     warnings.warn(f"{what} = {n} is more than the {have} cores here: {cap} share them"
                   + (f" (at most {PER_CORE} a core)" if cap < n else ""), stacklevel=3)
     return cap
+
+
+def exit_with_parent(parent: int, every: float = 0.5) -> None:
+    """A process pool's initializer: this worker exits once ``parent`` is no longer its parent. A pool's workers
+    block on its call queue, whose pipe they hold both ends of, so a parent killed outright (kill -9, an OOM kill)
+    never tells them: ``mrhmm synth --workers 2`` killed so left both workers running for good, 200 MB each. POSIX
+    reparents an orphan (to init or a subreaper), which ``os.getppid`` shows; checked every ``every`` seconds by a
+    daemon thread."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="mrhmm-exit-with-parent", daemon=True).start()

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import _outputs
-from .._atomic import staged
-from .._cores import local_processes
+from .._atomic import recover, staged
+from .._cores import exit_with_parent, local_processes
 from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
 from ..errors import MrhmmError
 from ..io.bvh import format_bvh
@@ -98,7 +98,8 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
     _check(n_takes, seed, fps, workers)
     workers = local_processes(min(workers, n_takes))
     rng = np.random.default_rng(seed)
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=exit_with_parent,
+                               initargs=(os.getpid(),)) if workers > 1 else None
     done = 0
     try:
         while done < n_takes:
@@ -147,6 +148,8 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
     """
     _check(n_takes, seed, fps, workers)
     out = Path(out_dir)
+    if out.is_dir():
+        recover(out)  # a run killed there (kill -9) left its temporaries: a folder of them alone is no corpus to protect
     if out.exists() and any(out.iterdir()) and not (out / "takes.csv").is_file():
         raise MrhmmError(f"{out}: exists and is not a corpus folder; refusing to write into it")
     names = [f"take{k:02d}" for k in range(1, n_takes + 1)]
