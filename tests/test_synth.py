@@ -229,3 +229,30 @@ def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_
     assert main(["synth", str(out), "--takes", "2"]) == 0
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
     assert Corpus.load(out).takes[1].name == "take02"
+
+
+def test_ctrl_c_while_synths_workers_start_prints_one_line(tmp_path):
+    """Ctrl-C at a terminal (SIGINT to the whole process group) while the workers are still importing: "mrhmm:
+    interrupted" alone, exit 130 (each worker printed its KeyboardInterrupt traceback, 97 lines in all)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import psutil
+
+    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(tmp_path / "c"), "--takes", "3000", "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    parent = psutil.Process(proc.pid)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if sum("spawn_main" in " ".join(p.cmdline()) for p in parent.children()) == 2:
+                break
+        except psutil.Error:
+            pass
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)  # the workers have just been spawned: they are importing numpy and scipy
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-2000:]

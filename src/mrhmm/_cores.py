@@ -1,9 +1,13 @@
-"""How many processes or threads to run on this machine."""
+"""How many processes or threads to run on this machine, and the local worker processes' manners."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
+import threading
 import warnings
+from collections.abc import Iterator
 
 #: at most this many local processes a core: more only share the cores (and each is a Python interpreter of ~100 MB)
 PER_CORE = 4
@@ -35,7 +39,6 @@ def exit_with_parent(parent: int, every: float = 0.5) -> None:
     never tells them: ``mrhmm synth --workers 2`` killed so left both workers running for good, 200 MB each. POSIX
     reparents an orphan (to init or a subreaper), which ``os.getppid`` shows; checked every ``every`` seconds by a
     daemon thread."""
-    import threading
     import time
 
     def watch() -> None:
@@ -44,3 +47,21 @@ def exit_with_parent(parent: int, every: float = 0.5) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="mrhmm-exit-with-parent", daemon=True).start()
+
+
+@contextlib.contextmanager
+def interrupts_ignored() -> Iterator[None]:
+    """Ctrl-C ignored while the worker processes a pool starts now are spawned: an ignored signal stays ignored
+    through exec, and Python installs its KeyboardInterrupt handler only where SIGINT is at its default, so they
+    ignore it from their first instruction. A Ctrl-C at a terminal goes to the whole process group, and a worker
+    still importing numpy and scipy printed its traceback (97 lines in all for ``synth --workers 2`` interrupted
+    in its first seconds); the parent stops them. Keep it around the spawns only (milliseconds): a Ctrl-C then is lost.
+    Outside the main thread (where signals cannot be set) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)

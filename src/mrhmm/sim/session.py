@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import _outputs
 from .._atomic import recover, staged
-from .._cores import exit_with_parent, local_processes
+from .._cores import exit_with_parent, interrupts_ignored, local_processes
 from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
 from ..errors import MrhmmError
 from ..io.bvh import format_bvh
@@ -106,7 +106,11 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
             need = n_takes - done
             batch = _candidates(rng, need + need // 20 + 2 if pool else 1, fps)  # a few spare for balls not reached
             jobs = [(p, v, style, fps) for p, v, style in batch]
-            results = pool.map(_perform, jobs, chunksize=max(1, len(jobs) // (8 * workers))) if pool else map(_perform, jobs)
+            if pool:  # the first map starts the workers (one a submit): they are spawned ignoring Ctrl-C (``_cores``)
+                with interrupts_ignored() if not done else contextlib.nullcontext():
+                    results = pool.map(_perform, jobs, chunksize=max(1, len(jobs) // (8 * workers)))
+            else:
+                results = map(_perform, jobs)
             for perf in results:
                 if perf.reached and done < n_takes:
                     done += 1
