@@ -511,6 +511,41 @@ def test_interrupted_train_keeps_the_old_model(corpus_dir, tmp_path, where):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "model.npz"]  # no temporary file left
 
 
+def test_ctrl_c_while_the_local_clusters_workers_start_prints_one_line(corpus_dir, tmp_path):
+    """Ctrl-C to the process group while the workers are still importing (before any preload runs): "mrhmm:
+    interrupted" alone and at once — each worker printed its KeyboardInterrupt traceback (47–207 lines), and once
+    they ignored it, closing the cluster waited 1.5–3.5 s for them and logged their nannies' failure (28 lines)."""
+    import psutil
+
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    cli = "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); from mrhmm.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.Popen([sys.executable, "-c", cli, "train", str(folder), "-o", str(tmp_path / "m.npz"), "--workers", "2",
+                             "--basis", "linear", "--states", "3", "--ridge", "1e-3"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    parent = psutil.Process(proc.pid)
+
+    def workers():
+        n = 0
+        for p in parent.children():
+            try:
+                n += "spawn_main" in " ".join(p.cmdline())
+            except psutil.Error:
+                pass
+        return n
+
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and workers() < 2:
+        time.sleep(0.02)
+    assert proc.poll() is None and workers() == 2, "the workers never started"
+    time.sleep(0.3)  # importing: numpy, scipy, Dask
+    t = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-3000:]
+    assert time.monotonic() - t < 1.5
+    assert not (tmp_path / "m.npz").exists()
+
+
 def test_cli_train_workers_and_progress_quiet_off_a_terminal(corpus_dir, tmp_path):
     folder = copy_corpus(corpus_dir, tmp_path / "c")
     a, b = tmp_path / "a.npz", tmp_path / "b.npz"

@@ -150,12 +150,74 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
     # what the nanny copies here, and the marker by which Dask titles its child processes (distributed.proctitle)
     spawned = set(dask.config.get("distributed.nanny.pre-spawn-environ")) | {"PYTHONHASHSEED", "__DASK_PARENT_PID"}
     with contextlib.ExitStack() as stack:
+        quiet = stack.enter_context(_Hushed())  # entered first, so that it ends after the cluster has closed
         stack.enter_context(_environ(WORKER_MALLOC, spawned))
         stack.enter_context(dask.config.set({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in WORKER_MALLOC.items()}))
-        lc = stack.enter_context(distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+        lc = stack.enter_context(distributed.LocalCluster(n_workers=0, threads_per_worker=1, processes=True,
                                                           dashboard_address=":0", silence_logs=40,
                                                           preload=["mrhmm.model.worker_setup"]))
-        yield stack.enter_context(distributed.Client(lc))
+        client = stack.enter_context(distributed.Client(lc))
+        procs = _spawn_workers(lc, workers)
+        try:
+            try:
+                client.wait_for_workers(workers, timeout=WORKER_WAIT)
+            except TimeoutError:
+                raise MrhmmError(f"the local cluster's {workers} workers did not all start within {WORKER_WAIT:g} s") from None
+            yield client
+        except KeyboardInterrupt:
+            # stopped at once: a graceful close waits for workers still starting (1.5–3.5 s after a Ctrl-C, silent);
+            # their nannies' "failed to start" errors (28 lines through tornado's log) are no news after a Ctrl-C
+            quiet.now()
+            for p in procs:
+                with contextlib.suppress(OSError, ValueError):
+                    p.kill()
+            raise
+
+
+class _Hushed(contextlib.AbstractContextManager):
+    """Dask's and tornado's logs silenced from ``now()`` until this context ends, then as they were."""
+
+    NAMES = ("distributed", "tornado.application")
+
+    def __enter__(self):
+        import logging
+
+        self.loggers = [logging.getLogger(n) for n in self.NAMES]
+        self.levels = None
+        return self
+
+    def now(self) -> None:
+        import logging
+
+        self.levels = [lg.level for lg in self.loggers]
+        for lg in self.loggers:
+            lg.setLevel(logging.CRITICAL + 1)
+
+    def __exit__(self, *exc):
+        if self.levels is not None:
+            for lg, level in zip(self.loggers, self.levels):
+                lg.setLevel(level)
+        return None
+
+
+def _spawn_workers(lc, workers: int) -> set:
+    """Scale the LocalCluster to ``workers`` with Ctrl-C ignored until their processes exist (returned) (the nannies spawn them
+    from the event loop's thread, within ~0.1 s of the scale): they then ignore it from their first instruction
+    (``_cores.interrupts_ignored``), where up to ~3 s of start-up (importing numpy, scipy, Dask) each printed its
+    KeyboardInterrupt traceback (47–207 lines in all, at 1.5–3 s); ``worker_setup`` keeps it so. A Ctrl-C in that
+    tenth of a second is lost; at most 10 s are waited."""
+    import multiprocessing
+    import time
+
+    from .._cores import interrupts_ignored
+
+    before = set(multiprocessing.active_children())
+    with interrupts_ignored():
+        lc.scale(workers)
+        deadline = time.monotonic() + 10.0
+        while len(new := set(multiprocessing.active_children()) - before) < workers and time.monotonic() < deadline:
+            time.sleep(0.005)
+    return new
 
 
 def _value(x):

@@ -2,8 +2,9 @@
 
 A Ctrl-C at a terminal goes to the whole process group, so every worker process got a KeyboardInterrupt too and
 printed its traceback (60–140 lines in all) while the client stopped the cluster anyway; a worker ignores SIGINT from
-here on, and the client closes it (or its nanny terminates it). Its first second of start-up, before this runs, is
-not covered.
+here on, and the client closes it (or its nanny terminates it). Its start-up before this runs is covered by its
+spawning: ``distributed._spawn_workers`` starts the processes with SIGINT ignored, which they inherit; this keeps it
+so whatever the start-up did.
 """
 
 from __future__ import annotations
