@@ -63,5 +63,5 @@ def interrupts_ignored() -> Iterator[None]:
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
-    finally:
-        signal.signal(signal.SIGINT, old)
+    finally:  # None: a handler not set from Python, which cannot be put back; Python's own then
+        signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
