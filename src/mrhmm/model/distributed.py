@@ -175,7 +175,8 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
 
 
 class _Hushed(contextlib.AbstractContextManager):
-    """Dask's and tornado's logs silenced from ``now()`` until this context ends, then as they were."""
+    """Dask's and tornado's logs silenced from ``now()`` until this context ends, then at the levels they had when it
+    began (the cluster's ``silence_logs``, entered later, restores its own level on closing: before this ends)."""
 
     NAMES = ("distributed", "tornado.application")
 
@@ -183,29 +184,30 @@ class _Hushed(contextlib.AbstractContextManager):
         import logging
 
         self.loggers = [logging.getLogger(n) for n in self.NAMES]
-        self.levels = None
+        self.levels = [lg.level for lg in self.loggers]
+        self.hushed = False
         return self
 
     def now(self) -> None:
         import logging
 
-        self.levels = [lg.level for lg in self.loggers]
+        self.hushed = True
         for lg in self.loggers:
             lg.setLevel(logging.CRITICAL + 1)
 
     def __exit__(self, *exc):
-        if self.levels is not None:
+        if self.hushed:
             for lg, level in zip(self.loggers, self.levels):
                 lg.setLevel(level)
         return None
 
 
 def _spawn_workers(lc, workers: int) -> set:
-    """Scale the LocalCluster to ``workers`` with Ctrl-C ignored until their processes exist (returned) (the nannies spawn them
-    from the event loop's thread, within ~0.1 s of the scale): they then ignore it from their first instruction
-    (``_cores.interrupts_ignored``), where up to ~3 s of start-up (importing numpy, scipy, Dask) each printed its
-    KeyboardInterrupt traceback (47–207 lines in all, at 1.5–3 s); ``worker_setup`` keeps it so. A Ctrl-C in that
-    tenth of a second is lost; at most 10 s are waited."""
+    """Scale the LocalCluster to ``workers`` with Ctrl-C ignored until their processes exist, and return those. The
+    nannies spawn them from the event loop's thread, 25–35 ms after the scale here; they then ignore Ctrl-C from
+    their first instruction (``_cores.interrupts_ignored``), where up to ~3 s of start-up (importing numpy, scipy,
+    Dask) each printed its KeyboardInterrupt traceback (47–207 lines in all, at 1.5–3 s); ``worker_setup`` keeps it
+    so. A Ctrl-C in those milliseconds is lost; at most 10 s are waited."""
     import multiprocessing
     import time
 
