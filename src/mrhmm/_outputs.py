@@ -158,16 +158,24 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
     return kind if kind in _TEXT_KINDS else "text"
 
 
-#: Keys by which a JSON file is one mrhmm writes: a generation's OUT.json, a take's ball, an evaluation's metrics.
-_OUR_JSON = ({"factors", "frames", "state_durations"}, {"positions", "contact_frame"}, {"loto", "corpus"})
+#: Keys by which a JSON file is one mrhmm writes: a generation's OUT.json, a take's ball, an evaluation's metrics
+#: (with its leave-one-take-out part, or its unseen balls alone: ``--unseen-only``).
+_OUR_JSON = ({"factors", "frames", "state_durations"}, {"positions", "contact_frame"}, {"loto", "corpus"},
+             {"unseen", "corpus", "methods"})
 _MAX_JSON_SNIFF = 64 << 20
+#: How a markdown file mrhmm writes begins: an evaluation's report.md (``eval.report``)
+OUR_MARKDOWN = b"# mrhmm evaluation: "
 
 
 def kind_of_file(path: str | os.PathLike[str]) -> str | None:
-    """kind_of for a file; a JSON file is 'mrhmm JSON' only if it has the keys of one mrhmm writes."""
+    """kind_of for a file; a JSON file is 'mrhmm JSON' only if it has the keys of one mrhmm writes, a markdown file
+    'mrhmm markdown' only if it begins as mrhmm's report does (any other, your notes, is not replaced unasked)."""
     try:
         with open(path, "rb") as fh:
-            kind = kind_of(fh.read(64), path)
+            head = fh.read(64)
+            kind = kind_of(head, path)
+            if kind == "markdown":
+                return "mrhmm markdown" if head.startswith(OUR_MARKDOWN) else "markdown"
             if kind == "JSON":
                 fh.seek(0)
                 if os.fstat(fh.fileno()).st_size > _MAX_JSON_SNIFF:
@@ -185,7 +193,7 @@ def kind_of_file(path: str | os.PathLike[str]) -> str | None:
 def expected_kind(path: str | os.PathLike[str]) -> str | None:
     """The kind an output named ``path`` will have (None: known only once written)."""
     kind = _SUFFIX_KIND.get(Path(path).suffix.lower())
-    return "mrhmm JSON" if kind == "JSON" else kind
+    return f"mrhmm {kind}" if kind in ("JSON", "markdown") else kind
 
 
 # --------------------------------------------------------------------------------------------- the check
@@ -206,8 +214,8 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         return f"belongs to the corpus in {root} ({what})", True
     old = kind_of_file(target)
     if new_kind is not None and old is not None and old != new_kind:
-        if new_kind == "mrhmm JSON" and old == "JSON":
-            return "holds JSON that mrhmm did not write", True
+        if new_kind in ("mrhmm JSON", "mrhmm markdown") and old == new_kind.split()[1]:
+            return f"holds {old} that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
     return None, old in ("BVH", "label") and not generated_here(target)
 
