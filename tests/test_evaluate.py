@@ -151,3 +151,62 @@ def test_practitioners_baselines_from_two_takes(small, name):
     lengths = [s.length for s in corpus.takes[3].segments]
     m = fitted.motion(corpus.takes[3].factors, lengths)
     assert m.n_frames == sum(lengths) and np.all(np.isfinite(m.values))
+
+
+def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_path, capsys):
+    """Your own report.md is not replaced unasked (it was, without a backup), and with --force it keeps one; its own
+    outputs are replaced by a re-run, --unseen-only too (its metrics.json was taken for someone else's); a foreign
+    file among the plots is refused before any work (it was after it, with the other plots already replaced); a
+    negative --seed is refused before the training (it was an internal error after it)."""
+    import time
+
+    c = write_corpus(tmp_path / "c", n_takes=4, seed=3)
+    out = tmp_path / "ev"
+    out.mkdir()
+    (out / "report.md").write_text("# my notes\n")
+    t = time.perf_counter()
+    assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1"]) == 2
+    assert "report.md: holds markdown that mrhmm did not write; not replaced" in capsys.readouterr().err
+    assert (out / "report.md").read_text() == "# my notes\n" and time.perf_counter() - t < 5.0
+    assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--force"]) == 0
+    assert (out / "report.md.bak").read_text() == "# my notes\n"
+    assert (out / "report.md").read_text().startswith("# mrhmm evaluation: ")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "4"]) == 0  # its own: no --force
+    assert sorted(p.name for p in out.iterdir()) == sorted(before)  # no new backups
+    assert (out / "metrics.json").read_bytes() != before["metrics.json"]
+    (out / "hand_paths.png").write_text("not a plot\n")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    t = time.perf_counter()
+    assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "5"]) == 2
+    assert "hand_paths.png: holds a text file, not a PNG" in capsys.readouterr().err and time.perf_counter() - t < 5.0
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--seed", "-1"]) == 2
+    assert capsys.readouterr().err.strip() == "mrhmm: error: --seed must be a whole number from 0 up, got -1"
+    assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--balls", "100000000"]) == 2
+    assert "--balls must be a whole number from 1 to 10,000, got 100000000" in capsys.readouterr().err
+    assert not (tmp_path / "e2").exists()
+
+
+def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypatch):
+    """The plots, metrics.json and report.md are one all-or-nothing write: a plot that fails (or a Ctrl-C while the
+    plots are drawn) leaves the folder's earlier files as they were, its plots matching its tables."""
+    from mrhmm.eval import plots
+
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=3))
+    cfg = TrainConfig(iterations=2)
+    full = train(corpus, cfg)
+    report = evaluate(corpus, cfg, n_balls=1, seed=1, model=full, loto=False)
+    write_report(report, corpus, tmp_path / "r", full)
+    before = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
+    assert sorted(before) == sorted(["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png", "metrics.json", "report.md"])
+    other = evaluate(corpus, cfg, n_balls=1, seed=2, model=full, loto=False)
+
+    def fail(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("mrhmm.viz.video.render", fail)  # the last plot
+    with pytest.raises(KeyboardInterrupt):
+        write_report(other, corpus, tmp_path / "r", full)
+    assert {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()} == before  # no temporaries either
+    assert plots.plot_names(loto=False, unseen=True) == ["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png"]

@@ -355,15 +355,16 @@ def _camera(text: str) -> tuple[float, float, float | None, float]:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from ._progress import LazyBar, counter
-    from .eval.experiment import evaluate
-    from .eval.report import table, write_report
+    from .eval.experiment import check_evaluation, evaluate
+    from .eval.report import output_names, table, write_report
     from .io.corpus import Corpus
     from .model.model import Model
     from .model.train import TrainConfig, train
 
     check_folder(args.output)
-    check_outputs([Path(args.output) / "report.md", Path(args.output) / "metrics.json"])
+    check_outputs([Path(args.output) / name for name in output_names(loto=not args.unseen_only)])  # before any work
     corpus = _prepare_corpus(Corpus.load(args.corpus), args)
+    check_evaluation(corpus, args.balls, args.seed, loto=not args.unseen_only)  # before the training
     cfg = TrainConfig()
     if args.model:
         settings = Model.load(args.model).settings
@@ -626,7 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Library parameter names (written `name` in messages) whose flag is not --name-with-dashes.
 FLAGS = {"n_states": "--states", "unit_cm": "--unit-cm", "var_floor": "--var-floor", "n_balls": "--balls",
-         "k": "k", "no_regression": "--no-regression"}
+         "no_regression": "--no-regression"}
 #: The arguments of each command that name its inputs (files, or corpus folders).
 INPUTS = ("path", "corpus", "model", "motion", "ball", "compare", "files", "labels")
 

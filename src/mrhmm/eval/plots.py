@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_path
 from ..catch.generate import generate_catch
 from ..catch.hands import hand_points
 from ..io.corpus import Corpus
@@ -14,8 +13,16 @@ from ..model.model import Model
 from ..units import labelled
 
 
-def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Path]:
-    """Error against each factor, per-joint error, hand paths against ball paths, a contact sheet.
+def plot_names(loto: bool, unseen: bool) -> list[str]:
+    """The plots' file names of an evaluation with a leave-one-take-out part and/or unseen balls, in report order:
+    known before any work, so that the outputs are checked first and written together (``report.write_report``)."""
+    return ["error_by_factor.png"] + (["per_joint_error.png"] if loto else []) + ["hand_paths.png"] + \
+        (["sheet_generated_vs_truth.png"] if unseen else [])
+
+
+def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path]) -> None:
+    """Error against each factor, per-joint error, hand paths against ball paths, a contact sheet, each written to
+    ``paths[name]`` (names: ``plot_names``).
 
     ``model`` is trained on all takes: the hand paths and the sheet are its generations.
     """
@@ -24,7 +31,6 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    paths = []
     cases = report["unseen"]["inside"]["cases"] if "unseen" in report else report["loto"]["cases"]
     f = np.array([c["factors"] for c in cases])
     fig, axes = plt.subplots(2, 3, figsize=(11, 6))
@@ -36,17 +42,17 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
     axes.flat[0].legend(fontsize=7)
     fig.suptitle("contact distance against each factor")
     fig.tight_layout()
-    paths.append(_save(fig, out / "error_by_factor.png"))
+    fig.savefig(paths["error_by_factor.png"], dpi=90)
     plt.close(fig)
 
-    if "per_joint_rmse_cm" in report:  # from the leave-one-take-out
+    if "loto" in report:
         fig, ax = plt.subplots(figsize=(10, 3.5))
         ax.bar(report["joints"], report["per_joint_rmse_cm"])
         ax.set_ylabel("position RMSE (cm)")
         ax.set_title("MRHMM per-joint error, leave one take out")
         ax.tick_params(axis="x", rotation=60, labelsize=7)
         fig.tight_layout()
-        paths.append(_save(fig, out / "per_joint_error.png"))
+        fig.savefig(paths["per_joint_error.png"], dpi=90)
         plt.close(fig)
 
     picks = cases[:3]
@@ -71,7 +77,7 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
         ax.set_aspect("equal")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    paths.append(_save(fig, out / "hand_paths.png"))
+    fig.savefig(paths["hand_paths.png"], dpi=90)
     plt.close(fig)
 
     if "unseen" in report:
@@ -84,12 +90,5 @@ def make_plots(report: dict, corpus: Corpus, out: Path, model: Model) -> list[Pa
         gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), sequence=tuple(s.name for s in gt.segments),
                          primitive_frames=[s.length for s in gt.segments], allow_extrapolation=True)
         labels = [s.name for s in gen.segments for _ in range(s.length)]
-        paths.append(render(Scene(gen.motion, labels, gen.ball, None), out / "sheet_generated_vs_truth.png", compare=gt.motion,
-                            size=(200, 280), sheet=8, view=(25.0, 8.0, None, 40.0)))
-    return paths
-
-
-def _save(fig, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=90)
-    return path
+        render(Scene(gen.motion, labels, gen.ball, None), paths["sheet_generated_vs_truth.png"], compare=gt.motion,
+               size=(200, 280), sheet=8, view=(25.0, 8.0, None, 40.0))

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import write_files
+from .._atomic import staged
 from ..io.corpus import Corpus
 from ..model.model import Model
 from .experiment import REFERENCE, method_names
 from .metrics import Scores
-from .plots import make_plots
+from .plots import make_plots, plot_names
 
 
 def table(mean: dict) -> str:
@@ -86,11 +86,17 @@ def _jsonable(obj):
     return obj
 
 
+def output_names(loto: bool, unseen: bool = True) -> list[str]:
+    """The files an evaluation writes (``write_report``), known before it runs: the plots, metrics.json, report.md."""
+    return plot_names(loto, unseen) + ["metrics.json", "report.md"]
+
+
 def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model) -> Path:
-    """report.md, metrics.json and the plots into ``out_dir``; ``model`` is the one trained on all takes (for the plots)."""
+    """report.md, metrics.json and the plots into ``out_dir``, all or nothing (a failed plot or a Ctrl-C replaces
+    none of them: a folder's plots match its tables); ``model`` is the one trained on all takes (for the plots)."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    plots = make_plots(report, corpus, out, model)
+    names = output_names("loto" in report, "unseen" in report)
+    plots = [out / n for n in plot_names("loto" in report, "unseen" in report)]
     n = report["takes"]
     md = [f"# mrhmm evaluation: {report['corpus']}", "",
           (f"{n} takes, {report['frames']} frames. Methods: MRHMM (trained with the settings given — basis, ridges "
@@ -123,5 +129,10 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
                f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), "",
                catch_table(outs["cases"]), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
-    write_files({out / "metrics.json": json.dumps(_jsonable(report), indent=1), out / "report.md": "\n".join(md)})  # together
+    with staged([out / name for name in names]) as tmps:
+        tmp = dict(zip(names, tmps))
+        make_plots(report, corpus, model, tmp)
+        tmp["metrics.json"].write_text(json.dumps(_jsonable(report), indent=1), encoding="utf-8")
+        with open(tmp["report.md"], "w", encoding="utf-8", newline="\n") as fh:
+            fh.write("\n".join(md))
     return out / "report.md"
