@@ -267,6 +267,16 @@ def test_a_symlink_out_of_the_corpus_is_refused_unless_allowed(work, capsys):
     assert "takes        8," in ok(work, ["info", "c"], capsys)
 
 
+@pytest.mark.parametrize("name", ["take02.lab", "take03.bvh"])
+def test_a_symlink_loop_in_a_corpus_is_one_line(work, capsys, name):
+    """A take's file that is a link to itself: the line of takes.csv and the file (it was an internal error, Python's
+    RuntimeError from resolving the loop)."""
+    (work / "c" / name).unlink()
+    (work / "c" / name).symlink_to(name)
+    line = {"take02.lab": 3, "take03.bvh": 4}[name]
+    refused(work, ["info", "c"], capsys, f"takes.csv: line {line}: ", f"'{name}' cannot be followed: a symlink loop")
+
+
 # --------------------------------------------------------------------------------------------- D5, D6: nothing exits 0 with output mrhmm refuses
 
 

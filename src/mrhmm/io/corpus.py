@@ -248,8 +248,12 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, re
             resolved[folder] = folder.resolve()
         return resolved[folder]
 
-    base = real_folder(root)
-    real = path.resolve() if path.name in ("", ".", "..") or path.is_symlink() else real_folder(path.parent) / path.name
+    try:
+        base = real_folder(root)
+        real = path.resolve() if path.name in ("", ".", "..") or path.is_symlink() else real_folder(path.parent) / path.name
+    except (RuntimeError, OSError) as exc:  # Python 3.11's resolve() raises RuntimeError on a symlink loop
+        raise CorpusError(f"{where}: {what} {rel!r} cannot be followed: "
+                          + ("a symlink loop" if isinstance(exc, RuntimeError) else exc.strerror or str(exc))) from None
     if real != base and base not in real.parents:
         raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
                           "(set allow_outside = true in corpus.toml to allow it)")
