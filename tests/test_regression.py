@@ -361,3 +361,19 @@ def test_ridge_solve_refuses_exactly_what_the_eigenvalue_rule_refuses(rng):
             np.testing.assert_allclose(np.einsum("sdk,skl->sdl", X, A), B, rtol=0, atol=1e-6 * np.abs(B).max() * np.linalg.cond(A).max())
             checked["accepted"] += 1
     assert min(checked.values()) > 250, checked
+
+
+def test_info_gives_the_lengths_generated_at_the_training_mean(builtin_model):
+    """`mrhmm info`'s mean frames are the durations at the factors' mean, for the radial basis too (it printed the
+    intercept, up to 40 % off what generation gives there: the radial terms are not 0 at the mean)."""
+    import re
+
+    from mrhmm.generation.generate import generate_detailed
+
+    m = builtin_model
+    line = next(x for x in m.describe().splitlines() if x.startswith("mean frames"))
+    said = [float(v) for v in re.findall(r"(\d+\.\d)", line)]  # stay's two occurrences, then the others
+    gen = generate_detailed(m, dict(zip(m.factor_names, m.factor_mean)), constraints=[])
+    lengths = [s.length for s in gen.segments]  # stay, prep, catch, keep, throw, follow, stay
+    got = [lengths[0], lengths[-1]] + lengths[1:-1]
+    assert len(said) == len(got) and all(abs(a - b) < 1.0 for a, b in zip(said, got)), (line, lengths)
