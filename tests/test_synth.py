@@ -1,5 +1,6 @@
 """The simulated performer: contact, holding, anatomy, planted feet, smoothness, determinism, ground truth."""
 
+import contextlib
 import filecmp
 
 import numpy as np
@@ -256,3 +257,28 @@ def test_ctrl_c_while_synths_workers_start_prints_one_line(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)  # the workers have just been spawned: they are importing numpy and scipy
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-2000:]
+
+
+@pytest.mark.parametrize("gap", [0.001, 0.05], ids=["during the clean-up", "during the exit"])
+def test_two_ctrl_cs_leave_no_temporaries_and_exit_130(tmp_path, gap):
+    """A second Ctrl-C (a terminal's repeat, `timeout`'s forward) while synth cleans up its temporaries left hundreds
+    of them (600 of 200 takes'), and one during the exit made it die by the signal (status −2)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "c"
+    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(out), "--takes", "200"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None and not any(out.glob(".take40.bvh.*")):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    time.sleep(gap)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-2000:]
+    assert not out.exists() or not any(out.iterdir())

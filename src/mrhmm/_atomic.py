@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import IO
 
 from . import _outputs
+from ._cores import interrupts_ignored
 from .errors import MrhmmError
 
 _TMP = re.compile(r"\.mrhmm-(\d+)-[0-9a-f]{8}\.tmp")
@@ -261,12 +262,13 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                     journal.unlink()
     except BaseException:
         if journal is None or renamed == 0:
-            for tmp in tmps:
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp)
-            if journal is not None:
-                with contextlib.suppress(OSError):
-                    journal.unlink()
+            with interrupts_ignored():  # a second Ctrl-C (a terminal's, `timeout`'s) left hundreds of them
+                for tmp in tmps:
+                    with contextlib.suppress(OSError):
+                        os.unlink(tmp)
+                if journal is not None:
+                    with contextlib.suppress(OSError):
+                        journal.unlink()
         raise
 
 

@@ -688,17 +688,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RecursionError:
         return _error("the input is nested too deeply")
     except KeyboardInterrupt:
-        print("mrhmm: interrupted", file=sys.stderr)
-        return 130
+        return _stopped(argv)
     except Exception as exc:  # a bug: still one line; MRHMM_TRACEBACK=1 shows where
         if _interrupted(exc):  # Ctrl-C inside a compiled kernel surfaces as numba's SystemError, caused by it
-            print("mrhmm: interrupted", file=sys.stderr)
-            return 130
+            return _stopped(argv)
         if os.environ.get("MRHMM_TRACEBACK"):
             raise
         print(f"mrhmm: error: internal error ({type(exc).__name__}): {' '.join(str(exc).split())[:300]} "
               "(please report it; MRHMM_TRACEBACK=1 shows the traceback)", file=sys.stderr)
         return 1
+
+
+def _stopped(argv: Sequence[str] | None) -> int:
+    """Exit status 130 after a Ctrl-C, said in one line. Run as the command (``argv`` None) a second Ctrl-C while
+    the process winds down (a cluster closing, interpreter exit) is ignored: it changes nothing asked for, and it
+    made the process die by the signal (status −2) with the line already printed."""
+    print("mrhmm: interrupted", file=sys.stderr)
+    if argv is None:
+        import signal
+
+        with contextlib.suppress(ValueError):  # not the main thread
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return 130
 
 
 def _interrupted(exc: BaseException) -> bool:
