@@ -196,7 +196,9 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
     corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=3))
     cfg = TrainConfig(iterations=2)
     full = train(corpus, cfg)
-    report = evaluate(corpus, cfg, n_balls=1, seed=1, model=full, loto=False)
+    seen = []
+    report = evaluate(corpus, cfg, n_balls=1, seed=1, model=full, loto=False, ball_progress=lambda d, t: seen.append((d, t)))
+    assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]  # the unseen balls' progress: 1 inside, 3 outside
     write_report(report, corpus, tmp_path / "r", full)
     before = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
     assert sorted(before) == sorted(["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png", "metrics.json", "report.md"])

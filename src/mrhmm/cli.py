@@ -375,9 +375,10 @@ def _evaluate(args: argparse.Namespace) -> int:
             full = train(corpus, cfg, client=client, progress=em)
         finally:
             em.close()
-        with LazyBar(len(corpus.takes), "folds", "fold") as bar:  # none with --unseen-only
+        with LazyBar(len(corpus.takes), "folds", "fold") as bar, \
+                LazyBar(args.balls + 3, "unseen balls", "ball") as balls:  # drawn from their first update: none with --unseen-only
             report = evaluate(corpus, cfg, n_balls=args.balls, seed=args.seed, model=full, loto=not args.unseen_only,
-                              client=client, progress=counter(bar))
+                              client=client, progress=counter(bar), ball_progress=counter(balls))
     path = write_report(report, corpus, args.output, full)
     if "loto" in report:
         print("leave one take out:")

@@ -246,13 +246,15 @@ def check_evaluation(corpus: Corpus, n_balls: int = 20, seed: int = 0, k: int = 
 
 def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 20, seed: int = 0, k: int = 3,
              unit_cm: float | None = None, model: Model | None = None, loto: bool = True, client=None,
-             progress: Callable[[int, int], None] | None = None) -> dict:
+             progress: Callable[[int, int], None] | None = None,
+             ball_progress: Callable[[int, int], None] | None = None) -> dict:
     """Leave-one-take-out on the corpus, and (for a simulated corpus) unseen balls; all methods, all metrics.
 
     ``model``: the model trained on all takes with ``config``, if the caller has it already (else trained here).
     ``loto`` False: the unseen balls only (a simulated corpus; the leave-one-take-out retrains every method per take).
     ``client``: a ``dask.distributed.Client``; the folds and the unseen balls then run on its workers (the results
-    are the same). ``progress(done, total)`` is called as folds finish.
+    are the same). ``progress(done, total)`` is called as folds finish, ``ball_progress(done, total)`` as unseen
+    balls do.
     """
     config = TrainConfig() if config is None else config
     check_evaluation(corpus, n_balls, seed, k, loto)
@@ -265,12 +267,22 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
     if simulated:
         trained = Trained.on(corpus, config, k, unit, model)
         cases = unseen_cases(corpus, n_balls, seed)
+        finished = [0]
+
+        def ball_done(_result=None) -> None:
+            finished[0] += 1
+            if ball_progress:
+                ball_progress(finished[0], len(cases))
+
         if client is None:
-            unseen = [unseen_case(case, trained, unit) for case in cases]
+            unseen = []
+            for case in cases:
+                unseen.append(unseen_case(case, trained, unit))
+                ball_done()
         else:
             from ..model.distributed import map_in_order
 
-            unseen = map_in_order(client, unseen_case, cases, trained, unit)
+            unseen = map_in_order(client, unseen_case, cases, trained, unit, on_result=ball_done)
         report["unseen"] = {
             "settings": _settings(trained),
             "inside": {"cases": [r for r in unseen if r["inside"]], "mean": summarise([r for r in unseen if r["inside"]])},
