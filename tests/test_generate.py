@@ -131,3 +131,24 @@ def test_opening_and_closing_stay_have_their_own_durations(model, paper_model, c
         assert abs(a - first) < abs(a - last) and abs(b - last) < abs(b - first)
     assert abs(a - first) <= 1.5 and abs(b - last) <= 1.5  # the paper's model
     assert abs(gen.contact_frame - np.mean([t.segments[3].start for t in corpus.takes])) <= 2
+
+
+def test_a_catch_model_without_hands_or_feet_says_which_constraints_it_cannot_apply(builtin_corpus_dir):
+    """A model trained on some joints only (`--joints Hips`): generated with the catch's constraints dropped, now
+    with a warning for each (they were dropped without a word)."""
+    import warnings
+
+    import mrhmm
+    from mrhmm import Corpus, TrainConfig, train
+
+    model = train(Corpus.load(builtin_corpus_dir), TrainConfig(iterations=2).paper(), joints=("Hips",))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mrhmm.generate(model)
+    said = [str(w.message) for w in caught]
+    assert any("no LeftHand or RightHand: the catch's contact and holding constraints are not applied" in s for s in said), said
+    assert any("no LeftFoot or RightFoot: the planted-feet constraints are not applied" in s for s in said), said
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        mrhmm.generate(model, constraints=False)  # none asked for: nothing to say
+    assert not [w for w in caught if "not applied" in str(w.message)]

@@ -56,16 +56,20 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     ball = has_ball(model.factor_names)
     unit = float(model.settings.get("unit_cm", 1.0))
 
+    missing: list[str] = []
+
     def build(gen: Generation) -> list[PointConstraint]:
         task = []
         if constraints and ball:
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
             task = catch_constraints(gen.motion, gen.segments, catch, unit)
+            missing.extend(_missing_points(gen.motion.skeleton))
         return task + list(pins)
 
     gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
                             constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
+    out = replace(out, warnings=tuple(out.warnings) + tuple(missing))
     if not ball:
         return out
     catch, velocity = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
@@ -73,6 +77,20 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     if not np.all(np.isfinite(path) | np.isnan(path)):  # NaN marks a hidden ball; ±inf is an overflow
         raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")
     return replace(out, motion=check_finite(gen.motion), ball=path, contact_frame=contact)
+
+
+def _missing_points(sk) -> list[str]:
+    """What a model's skeleton lacks for the catch's constraints (a model trained on `--joints` without the arms or
+    legs): each a warning, where they were left out without a word."""
+    from .constraints import FEET
+    from .hands import hand_point_names
+
+    out = []
+    if hand_point_names(sk) is None:
+        out.append("the model's skeleton has no LeftHand or RightHand: the catch's contact and holding constraints are not applied")
+    if not any(f in sk.names for f in FEET):
+        out.append(f"the model's skeleton has no {' or '.join(FEET)}: the planted-feet constraints are not applied")
+    return out
 
 
 def generate(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
