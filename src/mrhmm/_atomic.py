@@ -193,10 +193,10 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
             try:
                 t.parent.mkdir(parents=True, exist_ok=True)
                 tmp = t.with_name(f".{t.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp{t.suffix}")
+                tmps.append(tmp)  # before it exists: a Ctrl-C between its creation and the append left it behind
                 os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
             except OSError as exc:
                 raise _write_error(t, exc) from None
-            tmps.append(tmp)
         try:
             yield list(tmps)
         except OSError as exc:
