@@ -84,7 +84,8 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
     labelled = [n for n, t in enumerate(corpus.takes) if t.segments and all(seen[p] > 1 for p in t.sequence)]
     if len(labelled) < 3:  # nothing to leave out: the first candidate (3 states each, the linear basis: the paper's)
         return cands[0], {"takes": len(labelled), "table": [],
-                          "method": f"not cross-validated: {len(labelled)} labelled takes are too few; the paper's setting"}
+                          "method": f"not cross-validated: {len(labelled)} takes can be left out (labelled, each of their primitives in "
+                                    "another take too), too few; the paper's setting"}
     refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
     def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width (the fold
         # starts from the all-takes optimum and may stay at a bound a fresh start would leave, within 0.1 nats: harmless)

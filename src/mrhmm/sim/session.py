@@ -96,7 +96,7 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
     takes are performed in that many processes. Candidates are drawn from one generator in order and the first
     ``n_takes`` the performer reached are kept, so the takes are the same whatever ``workers`` is."""
     _check(n_takes, seed, fps, workers)
-    workers = local_processes(min(workers, n_takes))
+    workers = min(local_processes(workers), n_takes)  # the warning quotes the number asked for
     rng = np.random.default_rng(seed)
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=exit_with_parent,
                                initargs=(os.getpid(),)) if workers > 1 else None
