@@ -38,6 +38,8 @@ def assert_one_line(code, err, *names):
         (GOOD.replace("Frames: 3", "Frames: 2"), "header says 2 frames"),  # more data than frames
         (GOOD.rstrip("\n") + " 7.0\n", "expected 12"),  # a line with one value too many
         (GOOD.split("MOTION")[0], "no MOTION section"),
+        ("\x89PNG\r\n\x1a\nbinary\n", "PNG' at line 1, where a BVH begins HIERARCHY"),  # it said "no MOTION section (… truncated?)"
+        ("take,bvh\ntake01,take01.bvh\n", "not a BVH file: it begins 'take,bvh' at line 1"),
     ],
 )
 def test_malformed_bvh(tmp_path, capsys, text, expect):
