@@ -219,12 +219,14 @@ def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_
 
     deadline, workers = time.monotonic() + 120, []
     while time.monotonic() < deadline and proc.poll() is None and not (len(workers) == 2 and any(out.glob(".take05.bvh.*"))):
-        time.sleep(0.2)  # until both workers are at work: takes are being written
+        time.sleep(0.2)  # until both workers exist (and the temporaries: staged makes them all first)
         workers = [p for p in parent.children(recursive=True) if spawned(p)]
     assert len(workers) == 2, "the workers never started"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     gone, alive = psutil.wait_procs(workers, timeout=10)
+    for p in alive:
+        p.kill()
     assert not alive, f"{len(alive)} workers outlived their killed parent"
     assert any(p.name.startswith(".") for p in out.iterdir())  # the killed run's temporaries
     assert main(["synth", str(out), "--takes", "2"]) == 0
@@ -246,17 +248,25 @@ def test_ctrl_c_while_synths_workers_start_prints_one_line(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(tmp_path / "c"), "--takes", "3000", "--workers", "2"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     parent = psutil.Process(proc.pid)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            if sum("spawn_main" in " ".join(p.cmdline()) for p in parent.children()) == 2:
-                break
-        except psutil.Error:
-            pass
-        time.sleep(0.02)
-    os.killpg(proc.pid, signal.SIGINT)  # the workers have just been spawned: they are importing numpy and scipy
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-2000:]
+    try:
+        deadline, started = time.monotonic() + 60, False
+        while time.monotonic() < deadline and proc.poll() is None and not started:
+            try:
+                started = sum("spawn_main" in " ".join(p.cmdline()) for p in parent.children()) == 2
+            except psutil.Error:
+                pass
+            time.sleep(0.02)
+        assert started, "the workers never started"
+        time.sleep(0.3)  # past the milliseconds of the spawns (a Ctrl-C there is ignored): they are importing numpy, scipy
+        t = time.monotonic()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        # the workers are killed, not waited for (their chunks of ~200 takes each took 22–29 s)
+        assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-2000:]
+        assert time.monotonic() - t < 10.0
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
 
 
 @pytest.mark.parametrize("gap", [0.001, 0.05], ids=["during the clean-up", "during the exit"])

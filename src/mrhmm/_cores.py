@@ -55,8 +55,9 @@ def interrupts_ignored() -> Iterator[None]:
     through exec, and Python installs its KeyboardInterrupt handler only where SIGINT is at its default, so they
     ignore it from their first instruction. A Ctrl-C at a terminal goes to the whole process group, and a worker
     still importing numpy and scipy printed its traceback (97 lines in all for ``synth --workers 2`` interrupted
-    in its first seconds); the parent stops them. Keep it around the spawns only (milliseconds): a Ctrl-C then is lost.
-    Outside the main thread (where signals cannot be set) it does nothing."""
+    in its first seconds); the parent stops them, and a pool's initializer takes it again (``pool_worker``). Keep it
+    to moments (the spawns, a clean-up that must finish): a Ctrl-C then is lost. Outside the main thread (where signals
+    cannot be set) it does nothing."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -65,3 +66,12 @@ def interrupts_ignored() -> Iterator[None]:
         yield
     finally:  # None: a handler not set from Python, which cannot be put back; Python's own then
         signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
+
+
+def pool_worker(parent: int) -> None:
+    """A local process pool's initializer: ``exit_with_parent``, and Ctrl-C taken again from here on. The workers are
+    spawned ignoring it (``interrupts_ignored``) so that their start-up — the imports, done by the time this runs — is
+    quiet; ignoring it for their whole life made a Ctrl-C wait for the chunks of work they were on (22–29 s for
+    ``synth --takes 3000 --workers 2``, against 9 s)."""
+    exit_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import _outputs
 from .._atomic import recover, staged
-from .._cores import exit_with_parent, interrupts_ignored, local_processes
+from .._cores import cores, interrupts_ignored, local_processes, pool_worker
 from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
 from ..errors import MrhmmError
 from ..io.bvh import format_bvh
@@ -96,9 +96,11 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
     takes are performed in that many processes. Candidates are drawn from one generator in order and the first
     ``n_takes`` the performer reached are kept, so the takes are the same whatever ``workers`` is."""
     _check(n_takes, seed, fps, workers)
-    workers = min(local_processes(workers), n_takes)  # the warning quotes the number asked for
+    # more processes than cores are warned about (quoting the number asked for) only where that many would run
+    workers = min(local_processes(workers), n_takes) if min(workers, n_takes) > cores() else min(workers, n_takes)
     rng = np.random.default_rng(seed)
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=exit_with_parent,
+    before = set(multiprocessing.active_children())
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=pool_worker,
                                initargs=(os.getpid(),)) if workers > 1 else None
     done = 0
     try:
@@ -115,6 +117,12 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
                 if perf.reached and done < n_takes:
                     done += 1
                     yield replace(perf, motion=replace(perf.motion, source=f"take{done:02d}"))
+    except BaseException:  # a Ctrl-C, an error, the consumer gone: the work in the workers is not wanted
+        if pool:  # stopped at once (a shutdown waits for the chunks they are on and have queued: 7–19 s)
+            for proc in set(multiprocessing.active_children()) - before:
+                with contextlib.suppress(OSError, ValueError):
+                    proc.kill()
+        raise
     finally:
         if pool:
             pool.shutdown(cancel_futures=True)
