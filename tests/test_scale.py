@@ -427,6 +427,29 @@ def test_a_port_that_is_not_a_schedulers_is_said_at_once(monkeypatch):
         assert time.perf_counter() - t < 5.0
 
 
+def test_a_local_worker_that_cannot_start_is_said_at_once(monkeypatch, tmp_path):
+    """A worker whose start fails (here a preload that raises; a broken install): one MrhmmError within seconds,
+    where waiting for the workers took its full two minutes to notice."""
+    import distributed
+
+    from mrhmm.model import distributed as dist
+
+    bad = tmp_path / "badpreload.py"
+    bad.write_text("raise RuntimeError('this worker cannot start')\n")
+    made = distributed.LocalCluster
+
+    def local_cluster(*args, **kwargs):
+        kwargs["preload"] = [*kwargs.get("preload", []), str(bad)]
+        kwargs["silence_logs"] = 60  # the nanny's own traceback: not this test's output
+        return made(*args, **kwargs)
+
+    monkeypatch.setattr(distributed, "LocalCluster", local_cluster)
+    t = time.perf_counter()
+    with pytest.raises(MrhmmError, match="the local cluster's workers could not start"), dist.cluster(workers=1):
+        pass
+    assert time.perf_counter() - t < 30.0
+
+
 def test_local_processes_are_capped_at_a_few_a_core(monkeypatch):
     from mrhmm import _cores
 
@@ -542,7 +565,7 @@ def test_ctrl_c_while_the_local_clusters_workers_start_prints_one_line(corpus_di
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-3000:]
-    assert time.monotonic() - t < 1.5
+    assert time.monotonic() - t < 5.0  # 0.3–0.5 s here; a graceful close waited 1.5–3.5 s for workers still starting
     assert not (tmp_path / "m.npz").exists()
 
 

@@ -159,10 +159,7 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
         client = stack.enter_context(distributed.Client(lc))
         procs = _spawn_workers(lc, workers)
         try:
-            try:
-                client.wait_for_workers(workers, timeout=WORKER_WAIT)
-            except TimeoutError:
-                raise MrhmmError(f"the local cluster's {workers} workers did not all start within {WORKER_WAIT:g} s") from None
+            _wait_started(lc, client, workers)
             yield client
         except KeyboardInterrupt:
             # stopped at once: a graceful close waits for workers still starting (1.5–3.5 s after a Ctrl-C, silent);
@@ -172,6 +169,22 @@ def cluster(workers: int | None = None, scheduler: str | None = None) -> Iterato
                 with contextlib.suppress(OSError, ValueError):
                     p.kill()
             raise
+
+
+def _wait_started(lc, client, workers: int) -> None:
+    """Until the scaled LocalCluster's ``workers`` have joined its scheduler; MrhmmError as soon as a nanny has failed
+    to start its worker (waiting for the workers alone took WORKER_WAIT to notice), or after WORKER_WAIT."""
+    import time
+
+    from distributed.core import Status
+
+    deadline = time.monotonic() + WORKER_WAIT
+    while len(client.scheduler_info().get("workers", {})) < workers:
+        if any(getattr(n, "status", None) == Status.failed for n in list(lc.workers.values())):
+            raise MrhmmError("the local cluster's workers could not start (Dask's log above says why)")
+        if time.monotonic() > deadline:
+            raise MrhmmError(f"the local cluster's workers did not all start within {WORKER_WAIT:g} s")
+        time.sleep(0.05)
 
 
 class _Hushed(contextlib.AbstractContextManager):
