@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import errno
 import io
+import os
 import tomllib
 from collections import Counter
 from dataclasses import dataclass, field
@@ -239,6 +241,12 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, re
     real paths of folders already resolved in this load (a file that is not a symlink, named by a plain name, is
     its folder's real path / its name; resolving every component of every take's two paths cost 0.4 s a thousand takes)."""
     path = root / rel
+    if rel:
+        try:
+            os.stat(path)
+        except OSError as exc:  # ELOOP: a symlink loop, on every Python (3.13's resolve() no longer raises on one)
+            if exc.errno == errno.ELOOP:
+                raise CorpusError(f"{where}: {what} {rel!r} cannot be followed: a symlink loop") from None
     if allow_outside or not rel:
         return path
     resolved = {} if resolved is None else resolved
