@@ -75,8 +75,9 @@ def _require():
 #: how long a scheduler without workers is waited for (a batch system may still be starting them)
 WORKER_WAIT = 120.0
 #: how long a plain-TCP port is given to say its first words: a Dask scheduler sends its handshake as soon as it
-#: accepts (within a millisecond here); a web server (the dashboard's port) says nothing until asked
-HANDSHAKE_WAIT = 10.0
+#: accepts (within a millisecond here; a busy one later: as long as Dask's client would wait for it); a web server
+#: (the dashboard's port) says nothing until asked
+HANDSHAKE_WAIT = 20.0
 
 
 def _speaks_dask(sock: socket.socket, where: str) -> None:
@@ -86,15 +87,20 @@ def _speaks_dask(sock: socket.socket, where: str) -> None:
     dashboard's, 8787 by default) it waited for good whatever its timeout (dask/distributed#8071), and on an SSH
     port it read the banner as a length and asked for 2.82 EiB of memory."""
     sock.settimeout(HANDSHAKE_WAIT)
-    head = b""
+    head, closed = b"", False
     try:
-        while len(head) < 16 and (part := sock.recv(16 - len(head))):
+        while len(head) < 16:
+            part = sock.recv(16 - len(head))
+            if not part:
+                closed = True
+                break
             head += part
     except (TimeoutError, OSError):
         pass
     if not head:
-        raise MrhmmError(f"{where}: the port accepts connections but says nothing in {HANDSHAKE_WAIT:g} s, where a Dask "
-                         "scheduler greets at once; is it another service's, the dashboard's (8787 by default; the scheduler's is 8786)?")
+        said = "closes the connection without a word" if closed else f"says nothing in {HANDSHAKE_WAIT:g} s"
+        raise MrhmmError(f"{where}: the port accepts connections but {said}, where a Dask scheduler greets at once; "
+                         "is it another service's, the dashboard's (8787 by default; the scheduler's is 8786)?")
     size, frames = struct.unpack("<QQ", head.ljust(16, b"\0"))
     if len(head) < 16 or not 1 <= frames <= 64 or not 8 * frames <= size < 1 << 30:
         said = head.decode("ascii", "replace").strip()
