@@ -249,11 +249,12 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                     raise _write_error(targets[order[-1]], exc) from None
                 _step()
             for i in order:
+                renamed += 1  # before: a Ctrl-C just after a rename must leave the journal for the next look to finish
                 try:
                     os.replace(tmps[i], targets[i])
                 except OSError as exc:
+                    renamed -= 1
                     raise _write_error(targets[i], exc) from None
-                renamed += 1
                 _step()
             for folder in {t.parent for t in targets}:
                 _fsync_dir(folder)
