@@ -182,7 +182,7 @@ def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_pa
     assert "hand_paths.png: holds a text file, not a PNG" in capsys.readouterr().err and time.perf_counter() - t < 5.0
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--seed", "-1"]) == 2
-    assert capsys.readouterr().err.strip() == "mrhmm: error: --seed must be a whole number from 0 up, got -1"
+    assert capsys.readouterr().err.strip() == "mrhmm: error: --seed must be a whole number ≥ 0, got -1"
     assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--balls", "100000000"]) == 2
     assert "--balls must be a whole number from 1 to 10,000, got 100000000" in capsys.readouterr().err
     assert not (tmp_path / "e2").exists()

@@ -362,9 +362,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     from .model.train import TrainConfig, train
 
     check_folder(args.output)
-    check_outputs([Path(args.output) / name for name in output_names(loto=not args.unseen_only)])  # before any work
     corpus = _prepare_corpus(Corpus.load(args.corpus), args)
     check_evaluation(corpus, args.balls, args.seed, loto=not args.unseen_only)  # before the training
+    simulated = corpus.meta.get("generator") == "mrhmm.synth"  # unseen balls only for a simulated corpus
+    check_outputs([Path(args.output) / name for name in output_names(not args.unseen_only, simulated)])  # before any work
     cfg = TrainConfig()
     if args.model:
         settings = Model.load(args.model).settings

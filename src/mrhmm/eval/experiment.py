@@ -223,7 +223,7 @@ MAX_BALLS = 10_000
 
 def _whole(value, name: str, low: int, high: int | None = None) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (high is not None and value > high):
-        raise MrhmmError(f"`{name}` must be a whole number from {low}" + (f" to {high:,}" if high is not None else " up")
+        raise MrhmmError(f"`{name}` must be a whole number " + (f"from {low} to {high:,}" if high is not None else f"≥ {low}")
                          + f", got {value!r}")
 
 

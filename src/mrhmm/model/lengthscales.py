@@ -74,8 +74,9 @@ def resample(x: np.ndarray, n: int) -> np.ndarray:
 
         y_i = (x_{j+1} − x_j) / (s_{j+1} − s_j) · (u_i − s_j) + x_j,   y_i = x_j where u_i = s_j,
 
-    ``np.interp``'s arithmetic to the bit (tests), for every column at once: a column at a time was 1.1 s of the
-    basis targets of 256 takes, four fifths of it."""
+    ``np.interp``'s arithmetic to the bit for finite float64 values (tests; np.interp's fallbacks for infinities are
+    not copied, and the targets are finite), for every column at once: a column at a time was 1.1 s of the basis
+    targets of 256 takes, four fifths of it."""
     if len(x) == 1:
         return np.repeat(x, n, axis=0)
     flat = x.reshape(len(x), -1)
