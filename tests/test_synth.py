@@ -224,7 +224,7 @@ def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_
     assert len(workers) == 2, "the workers never started"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    gone, alive = psutil.wait_procs(workers, timeout=10)
+    _, alive = psutil.wait_procs(workers, timeout=10)
     for p in alive:
         p.kill()
     assert not alive, f"{len(alive)} workers outlived their killed parent"

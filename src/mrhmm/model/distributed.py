@@ -218,7 +218,6 @@ class _Hushed(contextlib.AbstractContextManager):
         if self.hushed:
             for lg, level in zip(self.loggers, self.levels):
                 lg.setLevel(level)
-        return None
 
 
 def _spawn_workers(lc, workers: int) -> set:
