@@ -62,8 +62,9 @@ def hold_gap(motion: Motion, keep: tuple[int, int], point: np.ndarray, unit_cm: 
 
     The ball is caught at ``point`` at frame ``start`` and then moves with the hands, keeping its offset from the hand
     points' midpoint m: b_t = m_t + (point − m_start). Held, its centre is between the palms and they are on its
-    surface: the gap at frame t is max(|b_t − m_t|, | |h_L − h_R| / 2 − radius |); 0 when both palms stay on the
-    ball, the miss at contact plus any squeeze or spread of the hands otherwise.
+    surface: the gap at frame t is max(|b_t − m_t|, | |h_L − h_R| / 2 − radius |), and |b_t − m_t| is the miss at
+    contact on every frame; so the worst gap is the larger of the miss at contact and the hands' worst squeeze or
+    spread (0 when both palms stay on the ball).
     """
     hands = hand_points(motion)
     if hands is None:

@@ -56,10 +56,13 @@ def settings_text(settings: dict) -> str:
            + (_widths(mr) if mr.get("rbf_width") is not None else "")]
     for name, r in settings.items():
         if name != "MRHMM":
-            tried = ", ".join(f"{k} {v:.2f}" for k, v in r["loto_cm"].items())
+            # a setting whose fit failed on some fold scores inf: said so, not printed as a number
+            tried = ", ".join(f"{k} {v:.2f}" if np.isfinite(v) else f"{k} (its fit failed on a fold)" for k, v in r["loto_cm"].items())
             out.append(f"* {name}: {r['setting']} (" + (f"leave-one-take-out joint RMSE, cm: {tried})" if tried else
                                                         "too few takes to choose: the first setting)"))
     return "\n".join(out)
+
+
 def catch_table(cases: list[dict]) -> str:
     """The catch's own measures per method over ``cases``: hands to ball at contact (median, 95th percentile), the held
     ball's worst gap through keep (metrics.hold_gap) and foot skating (mean and worst case, cm/frame)."""
