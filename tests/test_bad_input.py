@@ -79,6 +79,17 @@ def test_bad_labels(tmp_path, rng, capsys, lab, expect):
     assert_one_line(*run(["info", str(d)], capsys), "t1.lab", expect)
 
 
+def test_a_wrong_frame_count_is_blamed_on_the_bvh_by_every_command(tmp_path, rng, capsys):
+    """A BVH whose 'Frames:' is short of its data: `train` read only the header and blamed the labels ("ends at
+    frame 12, past the motion's 10 frames"), `info` the BVH; both now name the BVH and what its header says."""
+    d = make_corpus(tmp_path / "c", rng)
+    bvh = d / "t1.bvh"
+    bvh.write_text(bvh.read_text().replace("Frames: 12", "Frames: 10"))
+    for args in (["info", str(d)], ["train", str(d), "-o", str(tmp_path / "m.npz"), "--quiet"]):
+        assert_one_line(*run(args, capsys), "t1.bvh", "the header says 10 frames")
+    assert not (tmp_path / "m.npz").exists()
+
+
 def test_unknown_label_names(tmp_path, rng, capsys):
     d = make_corpus(tmp_path / "c", rng)
     (d / "corpus.toml").write_text('primitives = ["a", "b"]\n')

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import recover, write_text_atomic
-from ..errors import CorpusError, MrhmmError
+from ..errors import CorpusError, LabelError, MrhmmError
 from ..motion.motion import Motion
 from ..units import check_unit, with_unit
 from .bvh import read_bvh, read_bvh_header
@@ -297,7 +297,12 @@ def _read_take(root: Path, where: str, header: list[str], row: list[str], primit
         lab_path = _inside(root, lab_rel, where, "label file", allow_outside, resolved)
         if not lab_path.is_file():
             raise CorpusError(f"{where}: label file {lab_rel!r} not found in {root}")
-        segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
+        try:
+            segs = read_lab(lab_path, motion.frame_time, motion.n_frames, primitives)
+        except LabelError:
+            if not motions:  # the header's frame count may be what is wrong: a broken BVH is blamed, as `info` does
+                _read_motion(bvh_path)
+            raise
     return Take(name, motion, tuple(segs), np.array(factors), bvh_path, lab_path)
 
 
