@@ -114,6 +114,20 @@ def test_synth_command_is_deterministic_and_loads(tmp_path, capsys):
     assert np.linalg.norm(hands - take.factors[:3]) < 1.0
 
 
+def test_a_smaller_synth_over_an_earlier_one_replaces_it_whole(tmp_path, capsys):
+    """5 takes over a synth corpus of 4: take05's files were left beside the new corpus, listed nowhere; a file
+    of yours there (and a take file the earlier takes.csv did not list) stays."""
+    out = tmp_path / "c"
+    assert main(["synth", str(out), "--takes", "5", "--seed", "1"]) == 0
+    (out / "notes.txt").write_text("mine")
+    (out / "take09.bvh").write_text("not listed")
+    assert main(["synth", str(out), "--takes", "3", "--seed", "2"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    takes = [f"take0{k}{ext}" for k in (1, 2, 3) for ext in (".ball.json", ".bvh", ".lab")]
+    assert names == sorted(takes + ["corpus.toml", "takes.csv", "notes.txt", "take09.bvh"])
+    assert len(Corpus.load(out).takes) == 3 and (out / "notes.txt").read_text() == "mine"
+
+
 def test_no_joint_turns_more_than_20_degrees_between_frames():
     """#16: the built-in corpus must not trip training's gimbal-lock warning; no joint turns > 20° per frame (a few hundred takes)."""
     from mrhmm.motion.features import unwrap_degrees

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import multiprocessing
 import os
+import re
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, replace
@@ -153,7 +155,8 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
                  progress: Callable[[int, int], None] | None = None) -> Path:
     """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``, all or nothing.
 
-    A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output; any other corpus there is
+    A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output, whole (its takes beyond the new
+    count are removed once the new corpus is in place); any other corpus there is
     protected by the output rule (``mrhmm._outputs``). ``workers`` > 1 performs the takes in that many processes
     (the corpus is the same); ``progress(done, n_takes)`` is called after every take. Each take is written to its
     temporary files as it is performed, so memory does not grow with the number of takes.
@@ -167,14 +170,36 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
     names = [f"take{k:02d}" for k in range(1, n_takes + 1)]
     targets = [out / f"{n}{ext}" for n in names for ext in (".bvh", ".lab", ".ball.json")] + [out / "takes.csv", out / "corpus.toml"]
     ours = _synthetic(out)
+    earlier = _earlier_takes(out) if ours else []
     created = not os.path.lexists(out)
     try:
-        return _write(out, names, targets, ours, n_takes, seed, fps, workers, progress)
+        _write(out, names, targets, ours, n_takes, seed, fps, workers, progress)
     except BaseException:
         with contextlib.suppress(OSError):  # an interrupted or failed run into a new folder leaves no empty folder
             if created and out.is_dir() and not any(out.iterdir()):
                 out.rmdir()
         raise
+    new = set(targets)
+    for path in earlier:  # the earlier corpus's takes beyond the new count: files nothing lists any more
+        if path not in new:
+            with contextlib.suppress(OSError):
+                path.unlink()
+    return out
+
+
+def _earlier_takes(out: Path) -> list[Path]:
+    """The take files of the corpus ``mrhmm synth`` wrote in ``out`` before, as its takes.csv lists them: only
+    synth's own names (``takeNN.bvh``, ``.lab``, ``.ball.json``), regular files, so nothing else there is touched."""
+    try:
+        with open(out / "takes.csv", encoding="utf-8", newline="") as fh:
+            rows = list(csv.reader(fh))[1:]
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return []
+    files = []
+    for row in rows:
+        if row and re.fullmatch(r"take\d+", row[0]) and row[1:3] == [f"{row[0]}.bvh", f"{row[0]}.lab"]:
+            files += [out / f"{row[0]}{ext}" for ext in (".bvh", ".lab", ".ball.json")]
+    return [p for p in files if p.is_file() and not p.is_symlink()]
 
 
 def _write(out: Path, names: list[str], targets: list[Path], ours: bool, n_takes: int, seed: int, fps: float, workers: int,
