@@ -97,6 +97,7 @@ def test_train_and_generate_commands(corpus_dir, tmp_path, capsys):
     out_text = capsys.readouterr().out
     info = json.loads(plain.with_suffix(".json").read_text())
     assert info["ball"]["contact_frame"] is not None and info["constraints"]["count"] == 1 and "constraints 1, largest remaining" in out_text
+    assert info["fps"] == 30.0 and info["frame_time"] == 0.0333333  # the BVH's Frame Time; fps was 30.00003000003
     np.testing.assert_allclose(read_bvh(plain).positions()[3, read_bvh(plain).skeleton.index("LeftFoot")], [12, 7, 1], atol=1e-4)
     assert main(["generate", str(model_path), "-o", str(plain), "--pin", "LeftFoot@3=12,7"]) == 2
     assert "--pin 'LeftFoot@3=12,7': expected JOINT@FRAME=X,Y,Z" in capsys.readouterr().err

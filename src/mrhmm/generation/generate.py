@@ -17,7 +17,7 @@ from ..errors import FactorError, MrhmmError
 from ..io.bvh import format_bvh
 from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
-from ..motion.motion import Motion
+from ..motion.motion import Motion, frame_rate
 from ..units import with_unit
 from .constrained import PointConstraint, check_cancel, solve_constrained
 from .durations import state_durations
@@ -59,12 +59,13 @@ class Generation:
     factor_units: dict[str, str] = field(default_factory=dict)
 
     def info(self) -> dict:
-        """What OUT.json holds: factors, frames, fps, primitives, state durations, warnings, Mahalanobis distance."""
+        """What OUT.json holds: factors, frames, fps (six digits) and the exact frame time, primitives, state durations, warnings, Mahalanobis distance."""
         return {
             "factors": self.factors,
             "factor_units": self.factor_units,
             "frames": self.motion.n_frames,
-            "fps": 1.0 / self.motion.frame_time,
+            "fps": frame_rate(self.motion.frame_time),
+            "frame_time": self.motion.frame_time,
             "primitives": [{"name": s.name, "start": s.start, "end": s.end} for s in self.segments],
             "state_durations": self.durations.tolist(),
             "warnings": list(self.warnings),

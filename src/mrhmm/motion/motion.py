@@ -10,6 +10,12 @@ from ..errors import BvhError
 from .skeleton import AXIS, POSITIONS, ROTATIONS, Skeleton, forward_kinematics
 
 
+def frame_rate(frame_time: float) -> float:
+    """Frames per second as files and people read it: 1 / frame_time to six significant digits, the precision a BVH
+    writes its Frame Time with (0.0333333 s is 30 fps, not 30.00003; 0.00833333 s is 120)."""
+    return float(f"{1.0 / frame_time:.6g}")
+
+
 @dataclass(frozen=True, eq=False)
 class Motion:
     """A skeleton and its channel values.
@@ -35,6 +41,7 @@ class Motion:
 
     @property
     def fps(self) -> float:
+        """1 / frame_time, exact (what computations use; :func:`frame_rate` is the one to show)."""
         return 1.0 / self.frame_time
 
     @property
