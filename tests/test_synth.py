@@ -2,6 +2,7 @@
 
 import contextlib
 import filecmp
+import tomllib
 
 import numpy as np
 import pytest
@@ -106,6 +107,8 @@ def test_synth_command_is_deterministic_and_loads(tmp_path, capsys):
     c = Corpus.load(a)
     assert c.factor_names == ("catch_x", "catch_y", "catch_z", "vel_x", "vel_y", "vel_z")
     assert c.meta["units"] == "cm" and c.meta["seed"] == 5 and c.skeleton.n_joints == 19
+    region = tomllib.loads((a / "corpus.toml").read_text())["region"]
+    assert region["speed"] == [3, 12] and region["catch_y"] == [70, 180]  # the factors' units (it said 300-1200, cm/s)
     # the corpus' factors are the performance's: the palms' midpoint at the contact frame is the catch position
     take = c.takes[0]
     sk = take.motion.skeleton

@@ -229,7 +229,8 @@ def _write(out: Path, names: list[str], targets: list[Path], ours: bool, n_takes
         f = np.array([r[3] for r in rows])
         ranges = "\n".join(f"{n} = [{f[:, k].min():.4g}, {f[:, k].max():.4g}]" for k, n in enumerate(FACTOR_NAMES))
         units = "\n".join(f'{n} = "{u}"' for n, u in zip(FACTOR_NAMES, FACTOR_UNITS))
-        region = "\n".join(f"{k} = [{lo:g}, {hi:g}]" for k, (lo, hi) in REGION.items())
+        region = "\n".join(f"{k} = [{lo / 100 if k == 'speed' else lo:g}, {hi / 100 if k == 'speed' else hi:g}]"
+                           for k, (lo, hi) in REGION.items())  # in the factors' units: speed in m/s
         put(out / "corpus.toml", f'''# A simulated capture session written by `mrhmm synth`.
 generator = "mrhmm.synth"
 seed = {seed}
@@ -245,7 +246,7 @@ factors = "catch position (ball centre at the contact frame, the first frame of 
 [factor_units]
 {units}
 
-[region]
+[region]  # where the balls were drawn from: the catch point in cm, the speed in m/s (as vel_x, vel_y, vel_z)
 {region}
 
 [factor_ranges]
