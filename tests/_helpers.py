@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,13 @@ NO_SHARED = f"needs the CMU files of {SHARED / 'data' / 'cmu'} (the shared/ fold
 needs_shared = pytest.mark.skipif(not CMU, reason=NO_SHARED)
 #: for parametrize: every CMU file, or one skipped case that says why
 CMU_CASES = CMU or [pytest.param(None, marks=pytest.mark.skip(reason=NO_SHARED), id="no-shared")]
+
+
+#: The ``mrhmm`` command as a terminal runs it, for tests that send it Ctrl-C: a shell starts background jobs (a CI
+#: runner under nohup, `make test &`) with SIGINT ignored, which a child inherits and Python keeps, so the command
+#: would run to its end and exit 0. The child sets Python's handler itself (a preexec_fn is unsafe beside threads).
+MRHMM_AT_A_TERMINAL = [sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                       "from mrhmm.cli import main; sys.exit(main())"]
 
 
 def cmu(prefix: str) -> Path:

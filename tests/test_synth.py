@@ -6,6 +6,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from _helpers import MRHMM_AT_A_TERMINAL
 
 from mrhmm import Corpus
 from mrhmm.cli import main
@@ -224,7 +225,7 @@ def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_
     import psutil
 
     out = tmp_path / "big"
-    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(out), "--takes", "3000", "--workers", "2"],
+    proc = subprocess.Popen([*MRHMM_AT_A_TERMINAL, "synth", str(out), "--takes", "3000", "--workers", "2"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     parent = psutil.Process(proc.pid)
 
@@ -262,7 +263,7 @@ def test_ctrl_c_while_synths_workers_start_prints_one_line(tmp_path):
 
     import psutil
 
-    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(tmp_path / "c"), "--takes", "3000", "--workers", "2"],
+    proc = subprocess.Popen([*MRHMM_AT_A_TERMINAL, "synth", str(tmp_path / "c"), "--takes", "3000", "--workers", "2"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     parent = psutil.Process(proc.pid)
     try:
@@ -297,7 +298,7 @@ def test_two_ctrl_cs_leave_no_temporaries_and_exit_130(tmp_path, gap):
     import time
 
     out = tmp_path / "c"
-    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(out), "--takes", "200"],
+    proc = subprocess.Popen([*MRHMM_AT_A_TERMINAL, "synth", str(out), "--takes", "200"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None and not any(out.glob(".take40.bvh.*")):
