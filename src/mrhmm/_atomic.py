@@ -172,7 +172,10 @@ def last_backups() -> list[Path]:
 def _through_link(target: Path) -> Path:
     """The file a write to ``target`` replaces: a symlink's target (resolved), so that ``-o current.npz`` pointing at
     ``models/v3.npz`` updates v3 and keeps the link, as ``cp`` and editors do (the rename replaced the link itself)."""
-    return Path(os.path.realpath(target)) if os.path.islink(target) else target
+    if not os.path.islink(target):
+        return target
+    real = Path(os.path.realpath(target))
+    return real if real.parent.is_dir() else target  # a link into no folder: no folders made far away, the link replaced
 
 
 #: Above this many files, ``staged`` syncs them with one os.sync() instead of an fsync each.
