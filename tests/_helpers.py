@@ -22,8 +22,8 @@ CMU_CASES = CMU or [pytest.param(None, marks=pytest.mark.skip(reason=NO_SHARED),
 #: The ``mrhmm`` command as a terminal runs it, for tests that send it Ctrl-C: a shell starts background jobs (a CI
 #: runner under nohup, `make test &`) with SIGINT ignored, which a child inherits and Python keeps, so the command
 #: would run to its end and exit 0. The child sets Python's handler itself (a preexec_fn is unsafe beside threads).
-MRHMM_AT_A_TERMINAL = [sys.executable, "-c", "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-                       "from mrhmm.cli import main; sys.exit(main())"]
+MRHMM_AT_A_TERMINAL = [sys.executable, "-c", ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                                              "from mrhmm.cli import main; sys.exit(main())")]
 
 
 def cmu(prefix: str) -> Path:

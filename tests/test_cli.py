@@ -85,3 +85,36 @@ def test_generate_shows_a_bar_while_it_searches_for_a_catch_out_of_reach(builtin
     text = err.getvalue()
     assert "constrained generation:" in text and "out of reach: searching for the nearest motion:" in text
     assert text.index("out of reach") < text.index("cannot be met")  # the bar closed before the warnings
+
+
+@pytest.mark.parametrize("who", ["the command", "a program of yours"])
+def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
+    """Ctrl-C in the first second, while `import mrhmm` runs (~1 s: numba, scipy): the command printed Python's
+    KeyboardInterrupt traceback; now "mrhmm: interrupted" and 130 as later. A program that imports mrhmm still gets
+    its KeyboardInterrupt."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    d = make_corpus(tmp_path / "c", rng)
+    if who == "the command":
+        args = [str(Path(sys.executable).parent / "mrhmm"), "info", str(d)]
+    else:
+        args = [sys.executable, "-c", "try:\n import mrhmm\nexcept KeyboardInterrupt:\n print('caught')"]
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # a background runner's: the child would inherit it
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # reset to the default in the child by exec
+    try:
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    time.sleep(0.25)  # inside the imports (0.8-1.4 s here)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    if who == "the command":
+        assert proc.returncode == 130 and err == "mrhmm: interrupted\n", err
+    else:
+        assert proc.returncode == 0 and out == "caught\n", err

@@ -219,7 +219,6 @@ def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_
     import os
     import signal
     import subprocess
-    import sys
     import time
 
     import psutil
@@ -258,7 +257,6 @@ def test_ctrl_c_while_synths_workers_start_prints_one_line(tmp_path):
     import os
     import signal
     import subprocess
-    import sys
     import time
 
     import psutil
@@ -294,7 +292,6 @@ def test_two_ctrl_cs_leave_no_temporaries_and_exit_130(tmp_path, gap):
     import os
     import signal
     import subprocess
-    import sys
     import time
 
     out = tmp_path / "c"

@@ -16,23 +16,39 @@ The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: 
 path); evaluation is ``mrhmm.eval``, rendering and the viewer ``mrhmm.viz``, the simulated performer ``mrhmm.sim``.
 """
 
-from . import (
-    _numba_cache,  # noqa: F401  (before the kernels: a read-only install must start)
-    catch,  # the task layer, as mrhmm.catch (it builds on the stages below, which never import it)
-)
-from ._outputs import writing
-from .catch.generate import generate
-from .errors import BvhError, Cancelled, CorpusError, FactorError, LabelError, ModelError, MrhmmError
-from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
-from .generation.constrained import PointConstraint, pin, pins
-from .generation.generate import Generation, generate_detailed
-from .generation.mlpg import mlpg
-from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
-from .io.corpus import Corpus, Take
-from .io.labels import Segment, format_lab, read_lab, write_lab
-from .model.model import Model
-from .model.train import TrainConfig, train
-from .motion.motion import Motion
+import os as _os
+import sys as _sys
+
+
+def _the_command() -> bool:
+    """Whether this process is the ``mrhmm`` command (its script, or ``python -m mrhmm``, whose argv[0] is '-m' while
+    the package is imported), not a program of yours that imports the package."""
+    return _sys.argv[:1] == ["-m"] or _os.path.basename(_sys.argv[0] if _sys.argv else "") == "mrhmm"
+
+
+try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command's "interrupted", not a traceback
+    from . import (
+        _numba_cache,  # noqa: F401  (before the kernels: a read-only install must start)
+        catch,  # the task layer, as mrhmm.catch (it builds on the stages below, which never import it)
+    )
+    from ._outputs import writing
+    from .catch.generate import generate
+    from .errors import BvhError, Cancelled, CorpusError, FactorError, LabelError, ModelError, MrhmmError
+    from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
+    from .generation.constrained import PointConstraint, pin, pins
+    from .generation.generate import Generation, generate_detailed
+    from .generation.mlpg import mlpg
+    from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
+    from .io.corpus import Corpus, Take
+    from .io.labels import Segment, format_lab, read_lab, write_lab
+    from .model.model import Model
+    from .model.train import TrainConfig, train
+    from .motion.motion import Motion
+except KeyboardInterrupt:
+    if not _the_command():
+        raise
+    print("mrhmm: interrupted", file=_sys.stderr)
+    raise SystemExit(130) from None
 
 __version__ = "0.1.0"
 

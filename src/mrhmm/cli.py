@@ -667,10 +667,9 @@ def _error(text: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script: one line and exit status 2 for every error a user can cause."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    _one_line_warnings()
     try:
+        args = build_parser().parse_args(argv)
+        _one_line_warnings()
         inputs = _inputs(args)
         for p in inputs + ([Path(args.output)] if getattr(args, "output", None) else []):
             recover(p if p.is_dir() else p.parent)  # finish or undo what a killed mrhmm left
