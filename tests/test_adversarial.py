@@ -394,6 +394,25 @@ def test_import_unit_is_bounded(work, capsys, unit):
     assert not (work / "imp").exists()
 
 
+@pytest.mark.parametrize("tail", ["5-", "-5", "1-2-3"])
+def test_a_piece_that_is_not_start_end_is_one_line(work, capsys, tail):
+    """`take.bvh:5-` was an internal error (int('')); a file whose name looks like one is still a file."""
+    refused(work, ["corpus", "import", f"c/take01.bvh:{tail}", "-o", "imp"], capsys, f"c/take01.bvh:{tail}: a piece is FILE:START-END")
+    assert not (work / "imp").exists()
+    shutil.copy(work / "c/take01.bvh", work / f"odd:{tail}")
+    ok(work, ["corpus", "import", f"odd:{tail}", "-o", "imp"], capsys)
+
+
+def test_a_byte_order_mark_is_no_text(work, capsys):
+    """A BVH or label file saved with a UTF-8 BOM (Notepad) was refused: "expected 'HIERARCHY', found '\\ufeffHIERARCHY'"."""
+    bom = "\ufeff"
+    (work / "b.bvh").write_text(bom + (work / "c/take01.bvh").read_text(), encoding="utf-8")
+    (work / "b.lab").write_text(bom + (work / "c/take01.lab").read_text(), encoding="utf-8")
+    ok(work, ["info", "b.bvh"], capsys)
+    ok(work, ["corpus", "import", "b.bvh", "--labels", "b.lab", "-o", "imp"], capsys)
+    assert Corpus.load(work / "imp").takes[0].segments == Corpus.load(work / "c").takes[0].segments
+
+
 def test_a_huge_factor_in_takes_csv(work, capsys):
     _rewrite(work / "c", "take01", 3, "1e308")
     refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "takes.csv: line 2", "1e308")

@@ -219,7 +219,7 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
     BvhError
         One line naming ``path``, the line and what was expected.
     """
-    skel, n_frames, frame_time, ft_text, data = _parse_header(text.splitlines(), path)
+    skel, n_frames, frame_time, ft_text, data = _parse_header(text.removeprefix("\ufeff").splitlines(), path)  # a BOM: no text
     n_ch = skel.n_channels
     fast = _frames_fast(data, n_frames, n_ch)
     if fast is not None:
@@ -298,7 +298,7 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
     """
     p = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8", errors="replace")
+        text = Path(path).read_text(encoding="utf-8-sig", errors="replace")
     except OSError as exc:
         raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
     motion = parse_bvh(text, p)
@@ -325,7 +325,7 @@ def read_bvh_header(path: str | Path) -> Motion:
     p = str(path)
     lines: list[str] = []
     try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
+        with open(path, encoding="utf-8-sig", errors="replace") as fh:
             after, m_idx = None, None  # non-blank lines still to read once MOTION is seen: 'Frames:' and 'Frame Time:'
             for line in fh:
                 lines.append(line.rstrip("\r\n"))

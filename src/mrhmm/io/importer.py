@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -104,14 +105,18 @@ def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path) 
 
 
 def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
-    """'FILE' or 'FILE:START-END' (frames, inclusive)."""
+    """'FILE' or 'FILE:START-END' (frames, inclusive; ASCII digits). A tail of digits and dashes that is not
+    START-END ('take.bvh:5-', ':-5', ':1-2-3') is refused by name, unless the whole spec is a file's name."""
     head, sep, tail = spec.rpartition(":")
-    if sep and tail and "-" in tail and tail.replace("-", "").isdigit():
-        a, b = (int(x) for x in tail.split("-", 1))
-        if b < a:
-            raise CorpusError(f"{spec}: the frame range must run forward (START-END)")
-        return Path(head), (a, b)
-    return Path(spec), None
+    if not sep or not re.fullmatch(r"[0-9-]+", tail) or "-" not in tail or os.path.isfile(spec):
+        return Path(spec), None
+    m = re.fullmatch(r"([0-9]+)-([0-9]+)", tail)
+    if m is None:
+        raise CorpusError(f"{spec}: a piece is FILE:START-END, two frame numbers (e.g. {head or 'take.bvh'}:0-120), got {tail!r}")
+    a, b = int(m.group(1)), int(m.group(2))
+    if b < a:
+        raise CorpusError(f"{spec}: the frame range must run forward (START-END)")
+    return Path(head), (a, b)
 
 
 def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None,

@@ -27,7 +27,7 @@ class Segment:
 def parse_lab(text: str, path: str = "<string>") -> list[tuple[int, int, str]]:
     """(start, end, name) triples in 100 ns units; extra fields after the name (HTK scores) are ignored."""
     out = []
-    for i, line in enumerate(text.splitlines(), start=1):
+    for i, line in enumerate(text.removeprefix("\ufeff").splitlines(), start=1):  # a BOM (Notepad's UTF-8) is no text
         words = line.split()
         if not words:
             continue
@@ -96,7 +96,7 @@ def read_lab(path: str | Path, frame_time: float, n_frames: int, primitives: set
         One line naming the file, the label, the frame and the rule broken.
     """
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise LabelError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
