@@ -172,10 +172,7 @@ def last_backups() -> list[Path]:
 def _through_link(target: Path) -> Path:
     """The file a write to ``target`` replaces: a symlink's target (resolved), so that ``-o current.npz`` pointing at
     ``models/v3.npz`` updates v3 and keeps the link, as ``cp`` and editors do (the rename replaced the link itself)."""
-    if not os.path.islink(target):
-        return target
-    real = Path(os.path.realpath(target))
-    return real if real.parent.is_dir() else target  # a link into no folder: no folders made far away, the link replaced
+    return Path(os.path.realpath(target)) if os.path.islink(target) else target
 
 
 #: Above this many files, ``staged`` syncs them with one os.sync() instead of an fsync each.
