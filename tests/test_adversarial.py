@@ -204,21 +204,6 @@ def test_outputs_that_are_not_regular_files_or_link_into_a_corpus(work, capsys):
     refused(work, ["generate", "m.npz", "-o", "cl/take04.bvh"], capsys, "belongs to the corpus")
 
 
-def test_an_output_through_a_symlink_updates_its_target_and_keeps_the_link(work, capsys):
-    """`-o current.npz` with current.npz -> models/v1.npz: the rename replaced the link by a file, v1 kept the
-    old model; now v1 is the new model and the link stays (as cp and editors do)."""
-    (work / "models").mkdir()
-    shutil.copy(work / "m.npz", work / "models/v1.npz")
-    (work / "current.npz").symlink_to("models/v1.npz")
-    old = (work / "models/v1.npz").read_bytes()
-    ok(work, ["train", "c", "-o", "current.npz", "--quiet", "--states", "2"], capsys)
-    assert (work / "current.npz").is_symlink() and os.readlink(work / "current.npz") == "models/v1.npz"
-    assert (work / "models/v1.npz").read_bytes() != old
-    assert sorted(p.name for p in (work / "models").iterdir()) == ["v1.npz"]  # no temporaries, no backup needed
-    (work / "walk.bvh").symlink_to(work / "c/take03.bvh")  # still: a link into a corpus is its file
-    refused(work, ["generate", "m.npz", "-o", "walk.bvh"], capsys, "belongs to the corpus")
-
-
 def test_backups_are_never_overwritten(work, capsys):
     first = (work / "c/takes.csv").read_bytes()
     ok(work, ["corpus", "factors", "c", "--from-hands"], capsys)

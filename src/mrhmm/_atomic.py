@@ -169,12 +169,6 @@ def last_backups() -> list[Path]:
     return list(_last_backups)
 
 
-def _through_link(target: Path) -> Path:
-    """The file a write to ``target`` replaces: a symlink's target (resolved), so that ``-o current.npz`` pointing at
-    ``models/v3.npz`` updates v3 and keeps the link, as ``cp`` and editors do (the rename replaced the link itself)."""
-    return Path(os.path.realpath(target)) if os.path.islink(target) else target
-
-
 #: Above this many files, ``staged`` syncs them with one os.sync() instead of an fsync each.
 SYNC_ALL = 64
 
@@ -187,7 +181,7 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
 
     The temporaries reach the disk before any is renamed: one fsync each, or for more than ``SYNC_ALL`` files one
     ``os.sync()`` (an fsync costs ~6 ms here: the 30,000 files of a 10,000-take ``mrhmm synth`` took minutes)."""
-    targets = [_through_link(Path(t)) for t in targets]
+    targets = [Path(t) for t in targets]
     for folder in {t.parent for t in targets}:
         recover(folder)
     backups = _outputs.check(targets, kinds)
