@@ -118,18 +118,17 @@ def test_synth_command_is_deterministic_and_loads(tmp_path, capsys):
     assert np.linalg.norm(hands - take.factors[:3]) < 1.0
 
 
-def test_a_smaller_synth_over_an_earlier_one_replaces_it_whole(tmp_path, capsys):
-    """5 takes over a synth corpus of 4: take05's files were left beside the new corpus, listed nowhere; a file
-    of yours there (and a take file the earlier takes.csv did not list) stays."""
+def test_a_smaller_synth_over_an_earlier_one_names_the_takes_it_leaves(tmp_path, capsys):
+    """5 takes over a synth corpus of 7: take06 and take07 were left beside the new corpus without a word; they are
+    still left (removing them could not be made all-or-nothing, and they may be yours by now), and said."""
     out = tmp_path / "c"
-    assert main(["synth", str(out), "--takes", "5", "--seed", "1"]) == 0
-    (out / "notes.txt").write_text("mine")
-    (out / "take09.bvh").write_text("not listed")
-    assert main(["synth", str(out), "--takes", "3", "--seed", "2"]) == 0
-    names = sorted(p.name for p in out.iterdir())
-    takes = [f"take0{k}{ext}" for k in (1, 2, 3) for ext in (".ball.json", ".bvh", ".lab")]
-    assert names == sorted(takes + ["corpus.toml", "takes.csv", "notes.txt", "take09.bvh"])
-    assert len(Corpus.load(out).takes) == 3 and (out / "notes.txt").read_text() == "mine"
+    assert main(["synth", str(out), "--takes", "7", "--seed", "1"]) == 0
+    assert main(["synth", str(out), "--takes", "5", "--seed", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "the earlier corpus's 2 takes (take06 … take07) are left in the folder" in err and err.count("\n") == 1, err
+    assert len(Corpus.load(out).takes) == 5 and (out / "take07.bvh").is_file()
+    assert main(["synth", str(out), "--takes", "5", "--seed", "2"]) == 0  # the same size again: nothing to say
+    assert capsys.readouterr().err == ""
 
 
 def test_no_joint_turns_more_than_20_degrees_between_frames():

@@ -8,6 +8,7 @@ import json
 import multiprocessing
 import os
 import re
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, replace
@@ -155,8 +156,8 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
                  progress: Callable[[int, int], None] | None = None) -> Path:
     """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``, all or nothing.
 
-    A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output, whole (its takes beyond the new
-    count are removed once the new corpus is in place); any other corpus there is
+    A corpus that ``mrhmm synth`` wrote before is replaced as an earlier output (its takes beyond the new count are
+    left, with a warning naming them); any other corpus there is
     protected by the output rule (``mrhmm._outputs``). ``workers`` > 1 performs the takes in that many processes
     (the corpus is the same); ``progress(done, n_takes)`` is called after every take. Each take is written to its
     temporary files as it is performed, so memory does not grow with the number of takes.
@@ -180,16 +181,17 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
                 out.rmdir()
         raise
     new = set(targets)
-    for path in earlier:  # the earlier corpus's takes beyond the new count: files nothing lists any more
-        if path not in new:
-            with contextlib.suppress(OSError):
-                path.unlink()
+    left = sorted({p.name.split(".")[0] for p in earlier if p not in new})
+    if left:  # kept, not removed: a run killed after its commit could not finish a removal, and they may be yours now
+        which = f"take {left[0]} is" if len(left) == 1 else f"{len(left)} takes ({left[0]} … {left[-1]}) are"
+        warnings.warn(f"{out}: the earlier corpus's {which} left in the folder, listed nowhere in the new one of {n_takes}; "
+                      "delete their .bvh, .lab and .ball.json files if you do not need them", stacklevel=2)
     return out
 
 
 def _earlier_takes(out: Path) -> list[Path]:
     """The take files of the corpus ``mrhmm synth`` wrote in ``out`` before, as its takes.csv lists them: only
-    synth's own names (``takeNN.bvh``, ``.lab``, ``.ball.json``), regular files, so nothing else there is touched."""
+    synth's own names (``takeNN.bvh``, ``.lab``, ``.ball.json``), regular files."""
     try:
         with open(out / "takes.csv", encoding="utf-8", newline="") as fh:
             rows = list(csv.reader(fh))[1:]
