@@ -209,3 +209,13 @@ def test_motion_line_detection_equals_the_word_rule(rng):
         line = "".join(rng.choice(parts, size=int(rng.integers(0, 5))))
         words = _words(line)
         assert _is_motion(line) == (bool(words) and words[0].upper() == "MOTION"), repr(line)
+
+
+@pytest.mark.parametrize("frame_time, fps", [(0.0333333, 30.0), (0.0166667, 60.0), (0.0041667, 240.0), (0.008333, 120.0),
+                                             (0.0333667, 29.97), (0.04, 25.0), (1 / 7.5, 7.5)])
+def test_the_frame_rate_shown_is_the_one_meant(frame_time, fps):
+    """OUT.json and the viewer said 30.000030000029998 for a Frame Time of 0.0333333, and six digits alone 59.9999
+    for the 0.0166667 mrhmm writes for 60 fps."""
+    from mrhmm.motion.motion import frame_rate
+
+    assert frame_rate(frame_time) == fps

@@ -11,9 +11,12 @@ from .skeleton import AXIS, POSITIONS, ROTATIONS, Skeleton, forward_kinematics
 
 
 def frame_rate(frame_time: float) -> float:
-    """Frames per second as files and people read it: 1 / frame_time to six significant digits, the precision a BVH
-    writes its Frame Time with (0.0333333 s is 30 fps, not 30.00003; 0.00833333 s is 120)."""
-    return float(f"{1.0 / frame_time:.6g}")
+    """Frames per second as files and people read it: the whole number 1 / frame_time is within 10⁻⁴ of (a Frame Time
+    is written with a few digits: 0.0333333 s is 30 fps, not 30.00003; 0.0166667, 60; CMU's 0.008333, 120), else
+    1 / frame_time to six significant digits (NTSC's 0.0333667 s, 29.97)."""
+    rate = 1.0 / frame_time
+    whole = round(rate)
+    return float(whole) if whole and abs(rate - whole) <= 1e-4 * rate else float(f"{rate:.6g}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -37,6 +37,7 @@ from ...catch.hands import hand_point_rows, miss_distance
 from ...errors import Cancelled, MrhmmError
 from ...io.bvh import format_bvh
 from ...model.model import Model
+from ...motion.motion import frame_rate
 from ...motion.skeleton import forward_kinematics
 from ...units import cm_per
 
@@ -244,7 +245,7 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
                                                 model.train_factors.mean(axis=0), model.factor_units)],
         "primitives": list(model.primitives),
         "sequence": list(model.default_sequence),
-        "fps": 1.0 / model.frame_time,
+        "fps": frame_rate(model.frame_time),
         "points": list(sk.names) + [f"{sk.names[p]} end" for p in sk.end_parents],
         "bones": bones,
         "has_baseline": model.baseline is not None,
@@ -301,7 +302,7 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
         gen, ghost = run(req, cancel)
         out = motion_json(gen)
         out.update({
-            "fps": 1.0 / model.frame_time, "factors": gen.factors, "factor_units": dict(zip(model.factor_names, model.factor_units)),
+            "fps": frame_rate(model.frame_time), "factors": gen.factors, "factor_units": dict(zip(model.factor_names, model.factor_units)),
             "warnings": [_param_names(w) for w in gen.warnings],
             "mahalanobis": gen.mahalanobis, "contact_frame": gen.contact_frame,
             "ball": None if gen.ball is None else path_json(gen.ball, 2),
