@@ -87,34 +87,47 @@ def test_generate_shows_a_bar_while_it_searches_for_a_catch_out_of_reach(builtin
     assert text.index("out of reach") < text.index("cannot be met")  # the bar closed before the warnings
 
 
-@pytest.mark.parametrize("who", ["the command", "a program of yours"])
+@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm", "python -m yours", "python -c"])
 def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
     """Ctrl-C in the first second, while `import mrhmm` runs (~1 s: numba, scipy): the command printed Python's
-    KeyboardInterrupt traceback; now "mrhmm: interrupted" and 130 as later. A program that imports mrhmm still gets
-    its KeyboardInterrupt."""
+    KeyboardInterrupt traceback; now "mrhmm: interrupted" and 130 as later. A program that imports mrhmm (run as a
+    module too: its argv[0] is '-m' then, as the command's) still gets its KeyboardInterrupt."""
+    import os
+    import re
     import signal
     import subprocess
     import sys
-    import time
     from pathlib import Path
 
     d = make_corpus(tmp_path / "c", rng)
-    if who == "the command":
-        args = [str(Path(sys.executable).parent / "mrhmm"), "info", str(d)]
-    else:
-        args = [sys.executable, "-c", "try:\n import mrhmm\nexcept KeyboardInterrupt:\n print('caught')"]
+    (tmp_path / "yours").mkdir()
+    (tmp_path / "yours/__init__.py").write_text("import mrhmm\n")
+    (tmp_path / "yours/__main__.py").write_text("")
+    args = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm"), "info", str(d)],
+            "python -m mrhmm": [sys.executable, "-m", "mrhmm", "info", str(d)],
+            "python -m yours": [sys.executable, "-m", "yours"],
+            "python -c": [sys.executable, "-c", "try:\n import mrhmm\nexcept KeyboardInterrupt:\n print('caught')"]}[who]
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}  # a line as each module's import ends (or fails): mrhmm's last
     ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # a background runner's: the child would inherit it
     if ignored:
         signal.signal(signal.SIGINT, signal.default_int_handler)  # reset to the default in the child by exec
     try:
-        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
     finally:
         if ignored:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
-    time.sleep(0.25)  # inside the imports (0.8-1.4 s here)
+    seen = []
+    for line in proc.stderr:  # numpy imported: the package's import is under way, and has ~0.5 s to go
+        seen.append(line)
+        if re.search(r"\|\s+numpy$", line):
+            break
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    if who == "the command":
-        assert proc.returncode == 130 and err == "mrhmm: interrupted\n", err
+    lines = [ln for ln in (*seen, *err.splitlines(keepends=True)) if not ln.startswith("import time:")]
+    assert not any(re.search(r"\|\s+mrhmm$", ln) for ln in seen), "the import had ended before the Ctrl-C"
+    if who.startswith(("mrhmm", "python -m mrhmm")):
+        assert proc.returncode == 130 and lines == ["mrhmm: interrupted\n"], lines
+    elif who == "python -m yours":
+        assert proc.returncode == -signal.SIGINT and lines[-1] == "KeyboardInterrupt\n", lines
     else:
-        assert proc.returncode == 0 and out == "caught\n", err
+        assert proc.returncode == 0 and out == "caught\n", lines

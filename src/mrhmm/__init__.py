@@ -17,13 +17,24 @@ path); evaluation is ``mrhmm.eval``, rendering and the viewer ``mrhmm.viz``, the
 """
 
 import os as _os
+import signal as _signal
 import sys as _sys
 
 
 def _the_command() -> bool:
-    """Whether this process is the ``mrhmm`` command (its script, or ``python -m mrhmm``, whose argv[0] is '-m' while
-    the package is imported), not a program of yours that imports the package."""
-    return _sys.argv[:1] == ["-m"] or _os.path.basename(_sys.argv[0] if _sys.argv else "") == "mrhmm"
+    """Whether this process is the ``mrhmm`` command — its script, ``python -m mrhmm`` or ``-m mrhmm.cli`` — not a
+    program of yours that imports the package (``python -m yours`` too): read from the interpreter's own command line."""
+    args = iter(_sys.orig_argv[1:])
+    for arg in args:
+        if arg == "-m":
+            module = next(args, "")
+            return module == "mrhmm" or module.startswith("mrhmm.")
+        if arg in ("-X", "-W"):  # an option with its value apart
+            next(args, None)
+        elif arg == "-c" or arg == "-" or not arg.startswith("-"):  # a program given otherwise: the script's name decides
+            name = _os.path.basename(arg)
+            return name.removesuffix(".exe").removesuffix("-script.py") == "mrhmm"
+    return False
 
 
 try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command's "interrupted", not a traceback
@@ -45,7 +56,9 @@ try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command'
     from .model.train import TrainConfig, train
     from .motion.motion import Motion
 except KeyboardInterrupt:
+    _handler = _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # first: a second Ctrl-C while it exits changes nothing
     if not _the_command():
+        _signal.signal(_signal.SIGINT, _handler)
         raise
     print("mrhmm: interrupted", file=_sys.stderr)
     raise SystemExit(130) from None
