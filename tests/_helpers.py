@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
-import sys
+import signal
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -19,11 +21,20 @@ needs_shared = pytest.mark.skipif(not CMU, reason=NO_SHARED)
 CMU_CASES = CMU or [pytest.param(None, marks=pytest.mark.skip(reason=NO_SHARED), id="no-shared")]
 
 
-#: The ``mrhmm`` command as a terminal runs it, for tests that send it Ctrl-C: a shell starts background jobs (a CI
-#: runner under nohup, `make test &`) with SIGINT ignored, which a child inherits and Python keeps, so the command
-#: would run to its end and exit 0. The child sets Python's handler itself (a preexec_fn is unsafe beside threads).
-MRHMM_AT_A_TERMINAL = [sys.executable, "-c", ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-                                              "from mrhmm.cli import main; sys.exit(main())")]
+@contextlib.contextmanager
+def sigint_for_children() -> Iterator[None]:
+    """Children started in this block take Ctrl-C as at a terminal. A shell starts background jobs (a CI runner under
+    nohup, `make test &`) with SIGINT ignored, which a child inherits through exec and Python keeps, so the command
+    would run to its end and exit 0; a handler set here instead is reset to the default by exec (in this process's
+    main thread: no preexec_fn, which is unsafe beside threads)."""
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def cmu(prefix: str) -> Path:

@@ -2,11 +2,12 @@
 
 import contextlib
 import filecmp
+import sys
 import tomllib
 
 import numpy as np
 import pytest
-from _helpers import MRHMM_AT_A_TERMINAL
+from _helpers import sigint_for_children
 
 from mrhmm import Corpus
 from mrhmm.cli import main
@@ -223,7 +224,7 @@ def test_a_killed_synth_leaves_no_workers_and_its_folder_takes_the_next_run(tmp_
     import psutil
 
     out = tmp_path / "big"
-    proc = subprocess.Popen([*MRHMM_AT_A_TERMINAL, "synth", str(out), "--takes", "3000", "--workers", "2"],
+    proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(out), "--takes", "3000", "--workers", "2"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     parent = psutil.Process(proc.pid)
 
@@ -260,8 +261,9 @@ def test_ctrl_c_while_synths_workers_start_prints_one_line(tmp_path):
 
     import psutil
 
-    proc = subprocess.Popen([*MRHMM_AT_A_TERMINAL, "synth", str(tmp_path / "c"), "--takes", "3000", "--workers", "2"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    with sigint_for_children():
+        proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(tmp_path / "c"), "--takes", "3000", "--workers", "2"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     parent = psutil.Process(proc.pid)
     try:
         deadline, started = time.monotonic() + 60, False
@@ -294,8 +296,9 @@ def test_two_ctrl_cs_leave_no_temporaries_and_exit_130(tmp_path, gap):
     import time
 
     out = tmp_path / "c"
-    proc = subprocess.Popen([*MRHMM_AT_A_TERMINAL, "synth", str(out), "--takes", "200"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    with sigint_for_children():
+        proc = subprocess.Popen([sys.executable, "-m", "mrhmm.cli", "synth", str(out), "--takes", "200"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None and not any(out.glob(".take40.bvh.*")):
         time.sleep(0.05)
