@@ -788,3 +788,29 @@ def test_viewer_generation_does_not_stall_other_requests(base):
     finally:
         server.should_exit = True
         thread.join(timeout=10)
+
+
+def _columns(corpus: Path, keep) -> None:
+    """Rewrite takes.csv with the columns ``keep(cells)`` gives, the header too."""
+    lines = (corpus / "takes.csv").read_text().splitlines()
+    (corpus / "takes.csv").write_text("\n".join(",".join(keep(line.split(","))) for line in lines) + "\n")
+
+
+def test_align_takes_the_models_factors_by_name_and_refuses_another_kind_of_corpus(work, capsys):
+    """A corpus without factors was an internal error ("operands could not be broadcast (0,) (6,)"); factors in another
+    order, or other factors, another frame rate or length unit were aligned without a word (and wrongly)."""
+    first = ok(work, ["align", "c", "--model", "m.npz"], capsys)
+    shutil.copytree(work / "c", work / "swapped")
+    _columns(work / "swapped", lambda c: c[:3] + c[3:][::-1])  # vel_z … catch_x
+    assert ok(work, ["align", "swapped", "--model", "m.npz"], capsys).replace("swapped", "c") == first
+    shutil.copytree(work / "c", work / "bare")
+    _columns(work / "bare", lambda c: c[:3])
+    (work / "bare/corpus.toml").write_text("")
+    code, out = _main_in(work, ["align", "bare", "--model", "m.npz"], capsys)
+    assert code == 0 and "the corpus has no factors, the model regresses on catch_x" in out.err, out
+    _columns(work / "bare", lambda c: c + (["foo"] if c[0] == "take" else ["1"]))
+    refused(work, ["align", "bare", "--model", "m.npz"], capsys, "takes.csv has no factor catch_x of the model's", "its factors are foo")
+    (work / "c/corpus.toml").write_text((work / "c/corpus.toml").read_text().replace('units = "cm"', 'units = "cm"\nunit_cm = 2.54'))
+    refused(work, ["align", "c", "--model", "m.npz"], capsys, "its length unit is 2.54 cm", "the model's 1 cm")
+    write_corpus(work / "c60", n_takes=2, seed=1, fps=60)
+    refused(work, ["align", "c60", "--model", "m.npz"], capsys, "its takes run at 60 fps, the model's at 30")

@@ -8,6 +8,7 @@ from takes split evenly into the sequence, as HTK does, and then used to align.
 from __future__ import annotations
 
 import itertools
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from ..errors import ModelError
 from ..io.corpus import Corpus, Take
 from ..io.labels import Segment, format_lab
 from ..motion.features import deltas
+from ..motion.motion import frame_rate
 from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
 from .model import Model, state_means
 from .train import TrainConfig, train
@@ -103,6 +105,32 @@ def alignment_files(corpus: Corpus, results: list[Alignment], out_dir: str | Pat
     return {out / f"{r.take}.lab": format_lab(list(r.segments), by_name[r.take].motion.frame_time) for r in results}
 
 
+def takes_factors(model: Model, corpus: Corpus) -> np.ndarray:
+    """The takes' factors (N, m) in the model's order, once the corpus is known to be the model's kind: the same frame
+    rate, the same length unit, the model's factors by name (ModelError naming what differs). A corpus without factors
+    (just imported: ``corpus factors --from-hands`` needs labels) is aligned at the model's training mean, with a warning."""
+    fps, model_fps = frame_rate(corpus.frame_time), frame_rate(model.frame_time)
+    if not np.isclose(corpus.frame_time, model.frame_time, rtol=1e-4):
+        raise ModelError(f"{corpus.root}: its takes run at {fps:.6g} fps, the model's at {model_fps:.6g}; align with a model "
+                         "trained at the corpus's frame rate")
+    unit, model_unit = float(corpus.meta.get("unit_cm", 1.0)), float(model.settings.get("unit_cm", 1.0))
+    if not np.isclose(unit, model_unit, rtol=1e-6):
+        raise ModelError(f"{corpus.root}: its length unit is {unit:g} cm (corpus.toml's unit_cm), the model's {model_unit:g} cm; "
+                         "align with a model trained in the corpus's unit")
+    n, names = len(corpus.takes), model.factor_names
+    if not model.regression:
+        return np.zeros((n, len(names)))  # unused: ξ = [1]
+    if not corpus.factor_names:
+        warnings.warn(f"{corpus.root}: the corpus has no factors, the model regresses on {', '.join(names)}: aligned at "
+                      "the model's training mean", stacklevel=3)
+        return np.repeat(model.train_factors.mean(axis=0)[None], n, axis=0)
+    missing = [f for f in names if f not in corpus.factor_names]
+    if missing:
+        raise ModelError(f"{corpus.root}: takes.csv has no factor {missing[0]} of the model's ({', '.join(names)}); its "
+                         f"factors are {', '.join(corpus.factor_names)}")
+    return corpus.factors[:, [corpus.factor_names.index(f) for f in names]]
+
+
 def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path | None) -> list[Alignment]:
     """Align every take and write ``<take>.lab`` files into ``out_dir`` (all or nothing; None: write nothing)."""
     if model is None:
@@ -112,10 +140,11 @@ def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] 
                 raise ModelError("a flat start needs the primitive sequence (`sequence`) or at least one labelled take")
             sequence = labelled[0].sequence
         model = flat_start_model(corpus, sequence)
+    factors = takes_factors(model, corpus)
     results = []
-    for t in corpus.takes:
+    for t, f in zip(corpus.takes, factors):
         seq = sequence or (t.sequence if t.segments else model.default_sequence)
-        results.append(align_take(model, t, tuple(seq)))
+        results.append(align_take(model, replace(t, factors=f), tuple(seq)))
     if out_dir is not None:
         write_files(alignment_files(corpus, results, out_dir))
     return results
