@@ -814,3 +814,20 @@ def test_align_takes_the_models_factors_by_name_and_refuses_another_kind_of_corp
     refused(work, ["align", "c", "--model", "m.npz"], capsys, "its length unit is 2.54 cm", "the model's 1 cm")
     write_corpus(work / "c60", n_takes=2, seed=1, fps=60)
     refused(work, ["align", "c60", "--model", "m.npz"], capsys, "its takes run at 60 fps, the model's at 30")
+
+
+def test_import_checks_the_whole_corpus_before_writing_it(work, capsys):
+    """A second file at another frame rate (or skeleton) was found only by loading the corpus just written: the folder
+    stayed, the error blamed the copies and a rerun was refused ("already holds a corpus"); a file name with a leading
+    space made a corpus whose takes.csv named a file that was then not found; two pieces making one take name said
+    "two BVH files share a name" without naming them."""
+    text = (work / "c/take01.bvh").read_text()
+    (work / "fast.bvh").write_text(text.replace("Frame Time: 0.0333333", "Frame Time: 0.00833333"))
+    refused(work, ["corpus", "import", "c/take01.bvh", "fast.bvh", "-o", "imp"], capsys,
+            "fast.bvh: frame time 0.00833333 s differs from c/take01.bvh's 0.0333333 s")
+    assert not (work / "imp").exists()
+    (work / " lead.bvh").write_text(text)
+    ok(work, ["corpus", "import", " lead.bvh", "-o", "imp"], capsys)
+    assert [t.name for t in Corpus.load(work / "imp").takes] == ["lead"]
+    refused(work, ["corpus", "import", "c/take01.bvh:0-9", "c/take01.bvh:0-20", "-o", "imp2"], capsys,
+            "c/take01.bvh:0-9 and c/take01.bvh:0-20 both make take 'take01_0'")

@@ -61,15 +61,26 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         keep = motions[0].moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
         if not keep:
             raise CorpusError(f"`joints` {joints!r} names no joints; give 'moving' or a comma-separated list")
-    names = [p.stem + (f"_{span[0]}" if span else "") for p, span in pieces]
-    if len(set(names)) != len(names):
-        raise CorpusError("two BVH files share a name; take names come from the file names and must be unique")
+    names = [p.stem.strip() + (f"_{span[0]}" if span else "") for p, span in pieces]  # takes.csv's cells are read stripped
+    seen: dict[str, str] = {}
+    for spec, name in zip(files, names):
+        if name in seen:
+            raise CorpusError(f"{seen[name]} and {spec} both make take {name!r} (a take is named after its file, and a piece "
+                              "after its first frame too); rename one of the files, or start the pieces at different frames")
+        seen[name] = str(spec)
     for p, name in zip(paths, names):
         check_take_name(name, str(p))
+    reduced = [m.select_joints(keep) if keep else m.normalized() for m in motions]
+    for (p, _), m in zip(pieces[1:], reduced[1:]):  # a corpus has one layout and frame time: said of the files given
+        if not m.skeleton.same_layout(reduced[0].skeleton):
+            raise CorpusError(f"{p}: its skeleton (joints, hierarchy, channel orders{', after --joints' if keep else ''}) "
+                              f"differs from {paths[0]}'s; a corpus needs one skeleton layout")
+        if not np.isclose(m.frame_time, reduced[0].frame_time, rtol=1e-4):
+            raise CorpusError(f"{p}: frame time {m.frame_time:g} s differs from {paths[0]}'s {reduced[0].frame_time:g} s; "
+                              "a corpus has one frame rate")
     files: dict[Path, str] = {}
     rows = []
-    for k, (m, name) in enumerate(zip(motions, names)):
-        m = m.select_joints(keep) if keep else m.normalized()
+    for k, (m, name) in enumerate(zip(reduced, names)):
         files[out / f"{name}.bvh"] = format_bvh(m)
         lab = ""
         if segments is not None:
