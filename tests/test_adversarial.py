@@ -163,6 +163,15 @@ def test_a_json_of_yours_beside_a_generated_bvh_is_kept(work, capsys):
     assert not (work / "package.bvh").exists()
 
 
+def test_a_corpus_toml_of_yours_is_kept(work, capsys):
+    """corpus import into a folder holding your corpus.toml (and no takes.csv) replaced it without a backup."""
+    (work / "mine").mkdir()
+    (work / "mine/corpus.toml").write_text('my = "notes"\n')
+    refused(work, ["corpus", "import", "c/take01.bvh", "-o", "mine"], capsys, "corpus.toml", "TOML that mrhmm did not write")
+    ok(work, ["corpus", "import", "c/take01.bvh", "-o", "mine", "--force"], capsys)
+    assert (work / "mine/corpus.toml.bak").read_text() == 'my = "notes"\n'
+
+
 def test_synth_over_an_imported_corpus_keeps_its_settings(work, capsys):
     imp = work / "imp"
     ok(work, ["corpus", "import", cmu("141_28"), "--joints", "moving", "--unit-cm", "5.6444", "-o", imp], capsys)

@@ -165,17 +165,22 @@ _OUR_JSON = ({"factors", "frames", "state_durations"}, {"positions", "contact_fr
 _MAX_JSON_SNIFF = 64 << 20
 #: How a markdown file mrhmm writes begins: an evaluation's report.md (``eval.report``)
 OUR_MARKDOWN = b"# mrhmm evaluation: "
+#: How the corpus.toml files mrhmm writes begin (``corpus import``'s, ``synth``'s)
+OUR_TOML = (b"# imported by `mrhmm corpus import`", b"# A simulated capture session written by `mrhmm synth`")
 
 
 def kind_of_file(path: str | os.PathLike[str]) -> str | None:
     """kind_of for a file; a JSON file is 'mrhmm JSON' only if it has the keys of one mrhmm writes, a markdown file
-    'mrhmm markdown' only if it begins as mrhmm's report does (any other, your notes, is not replaced unasked)."""
+    'mrhmm markdown' only if it begins as mrhmm's report does, a TOML file 'mrhmm TOML' only if it begins as the
+    corpus.toml mrhmm writes do (any other, your notes or settings, is not replaced unasked)."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(64)
             kind = kind_of(head, path)
             if kind == "markdown":
                 return "mrhmm markdown" if head.startswith(OUR_MARKDOWN) else "markdown"
+            if kind == "TOML":
+                return "mrhmm TOML" if head.startswith(OUR_TOML) else "TOML"
             if kind == "JSON":
                 fh.seek(0)
                 if os.fstat(fh.fileno()).st_size > _MAX_JSON_SNIFF:
@@ -193,7 +198,7 @@ def kind_of_file(path: str | os.PathLike[str]) -> str | None:
 def expected_kind(path: str | os.PathLike[str]) -> str | None:
     """The kind an output named ``path`` will have (None: known only once written)."""
     kind = _SUFFIX_KIND.get(Path(path).suffix.lower())
-    return f"mrhmm {kind}" if kind in ("JSON", "markdown") else kind
+    return f"mrhmm {kind}" if kind in ("JSON", "markdown", "TOML") else kind
 
 
 # --------------------------------------------------------------------------------------------- the check
@@ -214,7 +219,7 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         return f"belongs to the corpus in {root} ({what})", True
     old = kind_of_file(target)
     if new_kind is not None and old is not None and old != new_kind:
-        if new_kind in ("mrhmm JSON", "mrhmm markdown") and old == new_kind.split()[1]:
+        if new_kind in ("mrhmm JSON", "mrhmm markdown", "mrhmm TOML") and old == new_kind.split()[1]:
             return f"holds {old} that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
     return None, old in ("BVH", "label") and not generated_here(target)
