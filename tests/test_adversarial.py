@@ -840,3 +840,21 @@ def test_import_checks_the_whole_corpus_before_writing_it(work, capsys):
     assert [t.name for t in Corpus.load(work / "imp").takes] == ["lead"]
     refused(work, ["corpus", "import", "c/take01.bvh:0-9", "c/take01.bvh:0-20", "-o", "imp2"], capsys,
             "c/take01.bvh:0-9 and c/take01.bvh:0-20 both make take 'take01_0'")
+
+
+def test_corpus_updates_keep_your_factor_values_and_columns(work, capsys):
+    """align --apply rewrote every factor to six digits (1234567.891 became 1.23457e+06), and corpus factors
+    --from-hands dropped a factor column of yours (and its unit) with the rest of takes.csv."""
+    c = work / "c"
+    _rewrite(c, "take01", 3, "1234567.891")
+    _rewrite(c, "take02", 3, "84.756531234")
+    _rewrite(c, "take03", 2, "")  # one unlabelled take for --apply to label
+    ok(work, ["align", "c", "--model", "m.npz", "--apply", "-o", "al"], capsys)
+    cells = {line.split(",")[0]: line.split(",") for line in (c / "takes.csv").read_text().splitlines()}
+    assert cells["take01"][3] == "1234567.891" and cells["take02"][3] == "84.756531234" and cells["take03"][2] == "take03.aligned.lab"
+    _columns(c, lambda cl: cl + (["subject"] if cl[0] == "take" else ["0.1234567891"]))
+    (c / "corpus.toml").write_text((c / "corpus.toml").read_text().replace("[factor_units]", '[factor_units]\nsubject = "m"'))
+    ok(work, ["corpus", "factors", "c", "--from-hands"], capsys)
+    corpus = Corpus.load(c)
+    assert corpus.factor_names[-1] == "subject" and corpus.factor_units[-1] == "m"
+    assert (c / "takes.csv").read_text().splitlines()[1].endswith(",0.1234567891")

@@ -416,7 +416,9 @@ def _corpus_factors(args: argparse.Namespace) -> int:
     backup = write_factors(corpus, f, FACTOR_NAMES, FACTOR_UNITS)  # the job of this command: takes.csv is updated, with a backup
     for t, row in zip(corpus.takes, f):
         print(f"{t.name:<20} " + " ".join(f"{n}={with_unit(f'{v:.4g}', u)}" for n, v, u in zip(FACTOR_NAMES, row, FACTOR_UNITS)))
-    print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name}) and corpus.toml's [factor_units]")
+    kept = [n for n in corpus.factor_names if n not in FACTOR_NAMES]
+    print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name}) and corpus.toml's [factor_units]"
+          + (f"; your other factor columns kept as they were: {', '.join(kept)}" if kept else ""))
     return 0
 
 

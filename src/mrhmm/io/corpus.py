@@ -8,6 +8,7 @@ import io
 import os
 import tomllib
 from collections import Counter
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -364,8 +365,10 @@ def _read_rows(csv_path: Path) -> list[tuple[int, list[str]]]:
     return rows
 
 
-def format_takes_csv(rows: list[tuple[str, str, str, list[float]]], factor_names: list[str]) -> str:
-    """The text of a ``takes.csv``; factors must be finite (mrhmm would refuse to read anything else)."""
+def format_takes_csv(rows: list[tuple[str, str, str, list[float]]], factor_names: list[str], exact: Collection[str] = ()) -> str:
+    """The text of a ``takes.csv``; factors must be finite (mrhmm would refuse to read anything else). Factors are
+    written to six digits (computed ones: a synthetic take's, the hands'), those named in ``exact`` to the last digit
+    that tells the float apart (a value read from takes.csv and written back is the value it was)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(list(HEADER) + list(factor_names))
@@ -373,7 +376,7 @@ def format_takes_csv(rows: list[tuple[str, str, str, list[float]]], factor_names
         bad = [f"{n} = {v}" for n, v in zip(factor_names, factors) if not (np.isfinite(v) and abs(v) <= MAX_FACTOR)]
         if bad:
             raise CorpusError(f"take {take!r}: factor {bad[0]} is not finite or beyond ±{MAX_FACTOR:g}; takes.csv not written")
-        w.writerow([take, bvh, lab] + [f"{v:.6g}" for v in factors])
+        w.writerow([take, bvh, lab] + [repr(float(v)) if n in exact else f"{v:.6g}" for n, v in zip(factor_names, factors)])
     return buf.getvalue()
 
 

@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 import re
+from collections.abc import Collection
 from pathlib import Path
 
 import numpy as np
@@ -131,15 +132,19 @@ def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
 
 
 def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]]], names: tuple[str, ...] | None = None,
-                     extra: dict[Path, str] | None = None, meta: dict[Path, str] | None = None) -> Path:
+                     extra: dict[Path, str] | None = None, meta: dict[Path, str] | None = None,
+                     exact: Collection[str] | None = None) -> Path:
     """Rewrite takes.csv with these rows (and factor columns), together with ``extra`` files (all or nothing),
     keeping the old takes.csv as takes.csv.bak (takes.csv.bak.1, .2, … when earlier backups exist: none is
-    ever overwritten). Returns the backup's path."""
+    ever overwritten). Returns the backup's path. The factors named in ``exact`` (default: the corpus's own, as read)
+    are written back to their last digit, the others to six."""
     path = corpus.root / "takes.csv"
     files = dict(extra or {})
     _outputs.check(list(files))  # only takes.csv is this update's to replace
     files.update(meta or {})  # corpus.toml, updated as this corpus's own file (like takes.csv)
-    files[path] = format_takes_csv(rows, list(corpus.factor_names if names is None else names))
+    names = corpus.factor_names if names is None else names
+    kept = set(corpus.factor_names) if exact is None else exact
+    files[path] = format_takes_csv(rows, list(names), exact=kept)
     with _outputs.updating(corpus.root):
         write_files(files)
     return next(b for b in last_backups() if b.name.startswith("takes.csv.bak"))
@@ -147,12 +152,18 @@ def write_takes_rows(corpus: Corpus, rows: list[tuple[str, str, str, list[float]
 
 def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...], units: tuple[str, ...] | None = None) -> Path:
     """Rewrite takes.csv with these factor columns (and, with ``units``, corpus.toml's ``[factor_units]``), keeping a
-    backup of the old files; returns takes.csv's backup's path."""
+    backup of the old files; returns takes.csv's backup's path. The corpus's other factor columns (a subject, a
+    session of yours) stay after them, as they were, with their units."""
+    others = [k for k, n in enumerate(corpus.factor_names) if n not in names]
+    kept = tuple(corpus.factor_names[k] for k in others)
+    factors = np.hstack([factors, corpus.factors[:, others]]) if others else factors
     rows = [(t.name, _rel(corpus, t.bvh_path), _rel(corpus, t.lab_path) if t.lab_path else "", f.tolist())
             for t, f in zip(corpus.takes, factors)]
     toml = corpus.root / "corpus.toml"
-    meta = {toml: with_factor_units(toml.read_text(encoding="utf-8") if toml.is_file() else "", names, units)} if units else None
-    return write_takes_rows(corpus, rows, names, meta=meta)
+    all_units = None if units is None else tuple(units) + tuple(corpus.factor_units[k] for k in others)
+    meta = {toml: with_factor_units(toml.read_text(encoding="utf-8") if toml.is_file() else "", names + kept, all_units)} \
+        if all_units else None
+    return write_takes_rows(corpus, rows, names + kept, meta=meta, exact=set(kept))
 
 
 def with_factor_units(toml_text: str, names: tuple[str, ...], units: tuple[str, ...]) -> str:
