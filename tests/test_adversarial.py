@@ -267,10 +267,12 @@ def test_a_symlink_out_of_the_corpus_is_refused_unless_allowed(work, capsys):
     outside.mkdir()
     shutil.move(work / "c/take02.bvh", outside / "take02.bvh")
     (work / "c/take02.bvh").symlink_to(outside / "take02.bvh")
-    refused(work, ["info", "c"], capsys, "outside the corpus", "allow_outside")
+    refused(work, ["info", "c"], capsys, "outside the corpus", "allow_outside = true at the top of corpus.toml, before any [table]")
     with open(work / "c/corpus.toml", "a") as fh:
         fh.write("\nallow_outside = true\n")
-    # corpus.toml's tables come last; a key after them belongs to the last table, so put it first
+    # corpus.toml's tables come last; a key after them belongs to the last table (it was then read as a unit, or not at
+    # all, with the same advice given again), so it must go first
+    refused(work, ["info", "c"], capsys, "allow_outside is inside the [mean_style] table", "put it at the top of the file")
     text = (work / "c/corpus.toml").read_text().replace("\nallow_outside = true\n", "")
     (work / "c/corpus.toml").write_text("allow_outside = true\n" + text)
     assert "takes        8," in ok(work, ["info", "c"], capsys)

@@ -215,6 +215,11 @@ def check_meta(meta: dict, toml_path: Path) -> None:
             raise CorpusError(f"{toml_path}: unit_cm must be a positive number of centimetres per unit (1e-6 to 1e6), got {u!r}")
     if "allow_outside" in meta and not isinstance(meta["allow_outside"], bool):
         raise CorpusError(f"{toml_path}: allow_outside must be true or false, got {meta['allow_outside']!r}")
+    for table, value in meta.items():  # a top-level setting appended below a [table] (import's [[sources]] come last)
+        for entry in value if isinstance(value, list) else [value]:
+            if isinstance(entry, dict) and "allow_outside" in entry:
+                raise CorpusError(f"{toml_path}: allow_outside is inside the [{table}] table, where it means nothing; "
+                                  "put it at the top of the file, before any [table]")
     if "factor_units" in meta:
         units = meta["factor_units"]
         if not isinstance(units, dict):
@@ -265,7 +270,7 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, re
                           + ("a symlink loop" if isinstance(exc, RuntimeError) else exc.strerror or str(exc))) from None
     if real != base and base not in real.parents:
         raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
-                          "(set allow_outside = true in corpus.toml to allow it)")
+                          "(set allow_outside = true at the top of corpus.toml, before any [table], to allow it)")
     return path
 
 
