@@ -40,6 +40,7 @@ def assert_one_line(code, err, *names):
         (GOOD.split("MOTION")[0], "no MOTION section"),
         ("\x89PNG\r\n\x1a\nbinary\n", "PNG' at line 1, where a BVH begins HIERARCHY"),  # it said "no MOTION section (… truncated?)"
         ("take,bvh\ntake01,take01.bvh\n", "not a BVH file: it begins 'take,bvh' at line 1"),
+        (GOOD.replace("Frame Time: 0.0333333", "Frame Time: 30"), "Frame Time is seconds per frame, at most 1; found '30' (a frame rate?"),
     ],
 )
 def test_malformed_bvh(tmp_path, capsys, text, expect):

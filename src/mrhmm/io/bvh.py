@@ -16,6 +16,8 @@ from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
 
 _CHANNEL_NAMES = {c.lower(): c for c in ROTATIONS + POSITIONS}
 MAX_DEPTH = 200  # joints nested deeper than any skeleton (and than Python's recursion allows)
+#: Seconds per frame at most (1 fps): a larger Frame Time is a frame rate written in its place (30 for 1/30).
+MAX_FRAME_TIME = 1.0
 
 
 # --------------------------------------------------------------------------------------------- reading
@@ -196,6 +198,9 @@ def _parse_header(lines: list[str], path: str, m_idx: int | None = None) -> tupl
         raise BvhError(f"{path}: line {rest[1][0]}: expected a frame time in seconds, found {ft_text!r}") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise BvhError(f"{path}: line {rest[1][0]}: the frame time must be positive, found {ft_text!r}")
+    if frame_time > MAX_FRAME_TIME:  # a frame rate written where the seconds per frame go
+        raise BvhError(f"{path}: line {rest[1][0]}: Frame Time is seconds per frame, at most {MAX_FRAME_TIME:g}; found "
+                       f"{ft_text!r} (a frame rate? {frame_time:g} fps is {1 / frame_time:.7f})")
     return skel, n_frames, frame_time, ft_text, rest[2:]
 
 
