@@ -49,6 +49,13 @@ def test_malformed_bvh(tmp_path, capsys, text, expect):
     assert_one_line(*run(["info", str(p)], capsys), "bad.bvh", expect)
 
 
+def test_a_joint_name_that_is_not_utf8_is_refused_not_changed(tmp_path, capsys):
+    """A Latin-1 'Kopfé' was read as 'Kopf\ufffd' and written so into the corpus, without a word."""
+    p = tmp_path / "latin.bvh"
+    p.write_bytes(GOOD.replace("JOINT ", "JOINT Kopf\u00e9", 1).encode("latin-1"))
+    assert_one_line(*run(["info", str(p)], capsys), "latin.bvh: line", "is not UTF-8 text (a Latin-1 file?)")
+
+
 def test_nan_and_infinite_values(tmp_path, capsys):
     lines = GOOD.splitlines()
     vals = lines[-2].split()

@@ -85,6 +85,9 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
 
     def joint(parent: int, depth: int = 0) -> None:
         name, name_line = take()
+        if "\ufffd" in name:  # the reader's replacement for bytes that are not UTF-8: the name would change silently
+            raise BvhError(f"{path}: line {name_line}: joint name {name!r} is not UTF-8 text (a Latin-1 file?); save the "
+                           "file as UTF-8 (iconv -f latin1 -t utf-8)")
         if depth > MAX_DEPTH:
             raise BvhError(f"{path}: line {name_line}: joints nested more than {MAX_DEPTH} deep")
         take("{")
