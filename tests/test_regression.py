@@ -377,3 +377,22 @@ def test_info_gives_the_lengths_generated_at_the_training_mean(builtin_model):
     lengths = [s.length for s in gen.segments]  # stay, prep, catch, keep, throw, follow, stay
     got = [lengths[0], lengths[-1]] + lengths[1:-1]
     assert len(said) == len(got) and all(abs(a - b) < 1.0 for a, b in zip(said, got)), (line, lengths)
+
+
+def test_info_gives_each_state_at_least_the_frame_generation_gives_it(builtin_model):
+    """A duration regression extrapolated below one frame (a real capture of three takes: "stay 15.4 / -2.3") is said
+    as the one frame a state gets when generated, not as a negative length."""
+    import dataclasses
+    import re
+
+    from mrhmm.generation.generate import generate_detailed
+
+    m = builtin_model
+    c = len(m.dur_contexts) - 1  # the closing stay
+    H = m.dur_ctx_H.copy()
+    H[c] *= -1.0  # every state of it regressed to minus its length
+    low = dataclasses.replace(m, dur_ctx_H=H)
+    line = next(x for x in low.describe().splitlines() if x.startswith("mean frames"))
+    closing = float(re.findall(r"(-?\d+\.\d)", line)[1])
+    gen = generate_detailed(low, dict(zip(m.factor_names, m.factor_mean)), constraints=[])
+    assert closing == gen.segments[-1].length == m.count("stay"), line

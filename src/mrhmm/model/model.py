@@ -281,12 +281,13 @@ class Model:
         for k, (name, unit) in enumerate(zip(self.factor_names, self.factor_units)):
             lines.append(f"factor       {name:<10} trained on {with_unit(f'{lo[k]:.4g} .. {hi[k]:.4g}', unit)}")
         # at the training factors' mean: the intercept alone is that only for the linear basis (the radial terms are
-        # not 0 there: the intercept was up to 40 % off the generated lengths)
+        # not 0 there: the intercept was up to 40 % off the generated lengths); each state at least one frame, as
+        # generation has it (durations.state_durations: a regression extrapolated below 1 said "-2.3 frames")
         xi = self.xi(self.factor_mean)
-        dur = np.add.reduceat(self.dur_H @ xi, self.offsets[:-1])
+        dur = np.add.reduceat(np.maximum(self.dur_H @ xi, 1.0), self.offsets[:-1])
         by_occurrence = {c.split("#")[0]: [] for c in self.dur_contexts}
         for c, h in zip(self.dur_contexts, self.dur_ctx_H):
-            by_occurrence[c.split("#")[0]].append(f"{(h[: self.count(c.split('#')[0])] @ xi).sum():.1f}")
+            by_occurrence[c.split("#")[0]].append(f"{np.maximum(h[: self.count(c.split('#')[0])] @ xi, 1.0).sum():.1f}")
         lines.append("mean frames  " + ", ".join(f"{p} {' / '.join(by_occurrence[p])}" if p in by_occurrence else f"{p} {d:.1f}"
                                                  for p, d in zip(self.primitives, dur)))
         if self.regression:
