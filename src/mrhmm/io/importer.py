@@ -14,6 +14,7 @@ import numpy as np
 from .. import _outputs
 from .._atomic import last_backups, write_files
 from ..errors import CorpusError
+from ..motion.motion import Motion
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
@@ -41,8 +42,12 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     if not (isinstance(unit_cm, (int, float)) and np.isfinite(unit_cm) and 1e-6 <= unit_cm <= 1e6):
         raise CorpusError(f"`unit_cm` must be a positive number of centimetres per BVH unit (1e-6 to 1e6), got {unit_cm}")
     motions = []
+    parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
     for p, span in pieces:
-        m = read_bvh(p, warn=False)
+        key = os.path.realpath(p)
+        if key not in parsed:
+            parsed[key] = read_bvh(p, warn=False)
+        m = parsed[key]
         if drop_first:
             if m.n_frames < 2:
                 raise CorpusError(f"{p}: `drop_first` needs at least 2 frames, the file has {m.n_frames}")
@@ -106,10 +111,13 @@ def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path) 
     path of the machine it ran on), its name, SHA-256 and the frames taken, so a copied corpus still says where it came from.
     """
     lines = []
+    digests: dict[Path, str] = {}  # a file cut into pieces is hashed once
     for p, span in pieces:
         rel = Path(os.path.relpath(p.resolve(), out.resolve())).as_posix()
+        if p.resolve() not in digests:
+            digests[p.resolve()] = hashlib.sha256(p.read_bytes()).hexdigest()
         lines += ["[[sources]]  # relative to this folder", f"path = {json.dumps(rel)}", f"name = {json.dumps(p.name)}",
-                  f'sha256 = "{hashlib.sha256(p.read_bytes()).hexdigest()}"']  # JSON strings are TOML basic strings
+                  f'sha256 = "{digests[p.resolve()]}"']  # JSON strings are TOML basic strings
         if span is not None:
             lines.append(f'frames = "{span[0]}-{span[1]}"')
         lines.append("")
