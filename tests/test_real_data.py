@@ -113,6 +113,13 @@ def test_align_apply_labels_unlabelled_takes(tmp_path, capsys):
     assert (tmp_path / "c" / "takes.csv.bak").exists()
     original = (tmp_path / "c" / "takes.csv.bak").read_text()
     assert main(["align", str(tmp_path / "c"), "--sequence", "stay prep catch keep throw follow stay", "--apply"]) == 0
+    assert "every take in" in capsys.readouterr().out  # nothing left to label: takes.csv kept, no new backup (it made one)
+    assert not (tmp_path / "c" / "takes.csv.bak.1").exists()
+    csv = tmp_path / "c" / "takes.csv"
+    lines = csv.read_text().splitlines()
+    lines[1] = ",".join(lines[1].split(",")[:2] + [""] + lines[1].split(",")[3:])  # one take unlabelled again
+    csv.write_text("\n".join(lines) + "\n")
+    assert main(["align", str(tmp_path / "c"), "--sequence", "stay prep catch keep throw follow stay", "--apply"]) == 0
     assert (tmp_path / "c" / "takes.csv.bak").read_text() == original  # an earlier backup is never overwritten
     assert (tmp_path / "c" / "takes.csv.bak.1").exists()
 

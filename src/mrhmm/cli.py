@@ -435,7 +435,8 @@ def _align(args: argparse.Namespace) -> int:
     check_outputs([out / f"{t.name}.lab" for t in corpus.takes])
     results = align_corpus(corpus, model, seq, None)
     files = alignment_files(corpus, results, out)
-    if args.apply:  # the aligned folder, the new labels and takes.csv, all or nothing
+    apply = args.apply and any(not t.segments for t in corpus.takes)  # else takes.csv stays as it is, with no new backup
+    if apply:  # the aligned folder, the new labels and takes.csv, all or nothing
         done, backup = apply_alignment(corpus, results, extra=files)
     else:
         write_files(files)
@@ -445,10 +446,12 @@ def _align(args: argparse.Namespace) -> int:
         err = "" if r.boundary_error is None else f"  boundary error {r.boundary_error:.2f} frames vs its labels"
         print(f"{r.take:<20} {_segments_text(r.segments)}{err}")
     if errs:
-        print(f"mean boundary error against the hand labels: {mean_err:.2f} frames over {len(errs)} takes")
+        print(f"mean boundary error against the takes' own labels: {mean_err:.2f} frames over {len(errs)} takes")
     print(f"wrote {len(results)} label files to {out}/")
-    if args.apply:
+    if apply:
         print(f"labelled {len(done)} unlabelled takes in {args.corpus} (takes.csv updated; the old one is {backup.name})")
+    elif args.apply:
+        print(f"every take in {args.corpus} is labelled already: takes.csv unchanged")
     return 0
 
 
