@@ -110,6 +110,7 @@ def test_unknown_label_names(tmp_path, rng, capsys):
         ("take1,t1.bvh,t1.lab,1.5,-1", "take1,t1.bvh,t1.lab,,-1", "factor fx = '' is not a number"),  # missing
         ("take1,t1.bvh,t1.lab,1.5,-1", "take1,t1.bvh,t1.lab,fast,-1", "factor fx = 'fast' is not a number"),
         ("t2.bvh", "gone.bvh", "BVH file 'gone.bvh' not found"),
+        ("take,bvh,labels,fx,fy", "take,bvh,labels,fx,fy,", "line 1: column 6 has no name (a comma at the end of the header?)"),
     ],
 )
 def test_bad_takes_csv(tmp_path, rng, capsys, old, new, expect):

@@ -172,6 +172,10 @@ class Corpus:
         rows = _read_rows(csv_path)
         header, body = rows[0][1], rows[1:]
         factor_names = tuple(header[3:])
+        if "" in factor_names:
+            k = factor_names.index("") + 4
+            raise CorpusError(f"{csv_path}: line {rows[0][0]}: column {k} has no name"
+                              + (" (a comma at the end of the header?)" if k == len(header) else ""))
         if len(set(factor_names)) != len(factor_names):
             raise CorpusError(f"{csv_path}: line 1: factor columns must have distinct names")
         if not body:
