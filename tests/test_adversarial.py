@@ -872,3 +872,10 @@ def test_import_reads_a_file_cut_into_pieces_once(work, capsys, monkeypatch):
     ok(work, ["corpus", "import", "c/take01.bvh:0-9", "c/take01.bvh:10-19", "c/take01.bvh:20-29", "c/take02.bvh", "-o", "imp"], capsys)
     assert len(reads) == 2 and len(Corpus.load(work / "imp").takes) == 4
     assert Corpus.load(work / "imp").takes[1].motion.n_frames == 10
+
+
+def test_import_can_leave_one_take_unlabelled(work, capsys):
+    """`--labels a.lab ""` was ".: cannot read: Is a directory"; now '' leaves that take for `align` to label."""
+    ok(work, ["corpus", "import", "c/take01.bvh", "c/take02.bvh", "--labels", "c/take01.lab", "", "-o", "imp"], capsys)
+    corpus = Corpus.load(work / "imp")
+    assert corpus.takes[0].segments and not corpus.takes[1].segments and not (work / "imp/take02.lab").exists()

@@ -598,7 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
     q = csub.add_parser("import", help="build a corpus folder from BVH files (FILE or FILE:START-END)")
     q.add_argument("files", nargs="+", help="BVH files; FILE:START-END imports frames START..END as its own take")
     q.add_argument("-o", "--output", required=True, help="new corpus folder")
-    q.add_argument("--labels", nargs="+", help="one HTK .lab per BVH, in the same order")
+    q.add_argument("--labels", nargs="+", help="one HTK .lab per BVH, in the same order ('' leaves that take unlabelled)")
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
     q.add_argument("--unit-cm", type=float, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")

@@ -24,6 +24,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
                   joints: str | None = None, drop_first: bool = False, unit_cm: float = 1.0) -> Path:
     """Write a corpus folder from BVH files (reduced to ``joints``: 'moving' or 'A,B,…'), with optional labels.
 
+    ``labels``: one label file per BVH, in order ('' leaves that take unlabelled, for ``align`` to label).
     A file may be given as ``FILE:START-END`` to import only frames START..END (inclusive) as a take of
     its own (one capture holding several catches). ``drop_first`` drops frame 0 (the T-pose of CMU
     conversions); given labels are for the imported frames. The BVHs are written in mrhmm's layout,
@@ -61,7 +62,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
             raise CorpusError(f"{p}: no frames to import")
         motions.append(m)
     # every label file is read and checked before anything is written, so a bad one leaves no half corpus
-    segments = [read_lab(Path(lab), m.frame_time, m.n_frames) for lab, m in zip(labels, motions)] if labels is not None else None
+    segments = [read_lab(Path(lab), m.frame_time, m.n_frames) if str(lab) else None  # '': this take unlabelled
+                for lab, m in zip(labels, motions)] if labels is not None else None
     keep = None
     if joints:
         keep = motions[0].moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
@@ -89,7 +91,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     for k, (m, name) in enumerate(zip(reduced, names)):
         files[out / f"{name}.bvh"] = format_bvh(m)
         lab = ""
-        if segments is not None:
+        if segments is not None and segments[k] is not None:
             files[out / f"{name}.lab"] = format_lab(segments[k], m.frame_time)
             lab = f"{name}.lab"
         rows.append((name, f"{name}.bvh", lab, []))
