@@ -98,7 +98,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     files[out / "takes.csv"] = format_takes_csv(rows, [])
     files[out / "corpus.toml"] = "\n".join([
         "# imported by `mrhmm corpus import`",
-        f"unit_cm = {unit_cm:g}  # the BVH files' length unit, in centimetres (factors declare theirs in [factor_units])",
+        f"unit_cm = {float(unit_cm)!r}  # the BVH files' length unit, in centimetres (factors declare theirs in [factor_units])",
         f"joints = {json.dumps(joints or 'all')}",
         f"drop_first = {str(drop_first).lower()}",
         "",
