@@ -864,7 +864,7 @@ def test_corpus_updates_keep_your_factor_values_and_columns(work, capsys):
 
 def test_import_reads_a_file_cut_into_pieces_once(work, capsys, monkeypatch):
     """Each piece read and hashed the whole file again: 20 pieces of a 108 MB capture took 30 s (2.4 s now)."""
-    import mrhmm.io.importer as importer
+    from mrhmm.io import importer
 
     reads = []
     real = importer.read_bvh

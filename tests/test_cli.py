@@ -131,3 +131,54 @@ def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
         assert proc.returncode == -signal.SIGINT and lines[-1] == "KeyboardInterrupt\n", lines
     else:
         assert proc.returncode == 0 and out == "caught\n", lines
+
+
+def test_a_ctrl_c_inside_the_compilers_callback_is_sent_again_not_lost(monkeypatch):
+    """numba compiling a kernel (a fresh install's first run) calls back into Python through ctypes, which prints an
+    exception raised there as "Exception ignored …" and drops it: the Ctrl-C was lost and the compile broke ("internal
+    error (RuntimeError): no compiled obj"). Inside llvmlite the handler sends it again a moment later instead."""
+    import signal
+    import time
+
+    from mrhmm import _cores
+
+    sent = []
+    monkeypatch.setattr(_cores.os, "kill", lambda pid, sig: sent.append(sig))
+    from types import SimpleNamespace
+
+    callback = SimpleNamespace(f_code=SimpleNamespace(co_filename="/venv/site-packages/llvmlite/binding/executionengine.py"))
+    _cores._interrupt(signal.SIGINT, callback)  # a frame of llvmlite's: no KeyboardInterrupt inside the callback
+    time.sleep(_cores.RESEND + 0.2)
+    assert sent == [signal.SIGINT]
+    with pytest.raises(KeyboardInterrupt):
+        _cores._interrupt(signal.SIGINT, __import__("sys")._getframe())
+
+
+def test_ctrl_c_while_numba_compiles_stops_the_command(tmp_path):
+    """The first run after an install compiles numba's kernels (several seconds of `train`); a Ctrl-C at any moment of
+    it is "mrhmm: interrupted" and 130 (one of six such moments lost it before, and broke the compile)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from _helpers import sigint_for_children
+
+    from mrhmm.sim import write_corpus
+
+    write_corpus(tmp_path / "c", n_takes=4, seed=1)
+    for k, wait in enumerate((1.5, 2.5, 3.5)):
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / f"cache{k}")}  # cold: every kernel compiled
+        with sigint_for_children():
+            proc = subprocess.Popen([str(Path(sys.executable).parent / "mrhmm"), "train", str(tmp_path / "c"), "-o",
+                                     str(tmp_path / "m.npz"), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                    text=True, env=env)
+        try:
+            proc.wait(timeout=wait)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode in (0, 130) and "Exception ignored" not in err, err
+        if proc.returncode == 130:
+            assert err.strip() == "mrhmm: interrupted", err

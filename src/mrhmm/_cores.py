@@ -68,6 +68,39 @@ def interrupts_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
 
 
+#: Seconds after which a Ctrl-C that came inside a compiler's callback is delivered again (``interrupts_kept``)
+RESEND = 0.05
+
+
+def _interrupt(signum: int, frame) -> None:
+    """Python's KeyboardInterrupt, except inside llvmlite (numba compiling a kernel calls back into Python, and an
+    exception raised in a ctypes callback is printed as "Exception ignored …" and dropped): there the Ctrl-C is sent
+    again ``RESEND`` s later, outside it."""
+    if frame is not None and "llvmlite" in frame.f_code.co_filename:
+        timer = threading.Timer(RESEND, os.kill, (os.getpid(), signal.SIGINT))
+        timer.daemon = True
+        timer.start()
+        return
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def interrupts_kept() -> Iterator[None]:
+    """Ctrl-C is never lost in a callback while the block runs: the first run after an install compiles numba's kernels,
+    and a Ctrl-C during that was dropped with a traceback, the command running on (a fresh clone's Ctrl-C test caught
+    it). Only where Python's own handler is set, in the main thread; it is put back unless the block set another
+    (``cli._stopped`` ignores a second Ctrl-C while the command winds down)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield
+        return
+    signal.signal(signal.SIGINT, _interrupt)
+    try:
+        yield
+    finally:
+        if signal.getsignal(signal.SIGINT) is _interrupt:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def pool_worker(parent: int) -> None:
     """A local process pool's initializer: ``exit_with_parent``, and Ctrl-C taken again from here on. The workers are
     spawned ignoring it (``interrupts_ignored``) so that their start-up — the imports, done by the time this runs — is

@@ -672,6 +672,14 @@ def _error(text: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script: one line and exit status 2 for every error a user can cause."""
+    from ._cores import interrupts_kept
+
+    with interrupts_kept() if argv is None else contextlib.nullcontext():  # as the command: no Ctrl-C lost
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    """``main``'s work: the command, its errors said in one line."""
     try:
         args = build_parser().parse_args(argv)
         _one_line_warnings()
