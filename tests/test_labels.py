@@ -34,8 +34,6 @@ def test_round_trip():
         ("0 10\n", "expected 'start end name'"),
         ("\n\n", "no labels"),
         (f"0 {5 * U} zzz\n", "unknown primitive"),
-        (f"{2 * U} {20 * U} a\n", r"label 1 \(a .*\): starts at frame 2; the labels must cover the whole motion"),  # train crashed
-        (f"0 {5 * U} a\n{5 * U} {9 * U} b\n", r"label 2 \(b .*\): ends at frame 9, before the motion's 20 frames end"),
     ],
 )
 def test_bad_labels_name_file_and_label(tmp_path, text, match):

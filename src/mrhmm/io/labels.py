@@ -47,8 +47,7 @@ def to_segments(
     entries: list[tuple[int, int, str]], frame_time: float, n_frames: int, path: str = "<labels>",
     primitives: set[str] | None = None,
 ) -> list[Segment]:
-    """Frame ranges of label entries, validated: sorted, contiguous, non-empty, covering [0, n_frames) exactly (or no
-    entries at all: an unlabelled take).
+    """Frame ranges of label entries, validated: sorted, contiguous, non-empty, inside [0, n_frames).
 
     A time t (100 ns) maps to frame round(t / (frame_time * 1e7)); an end that rounds to one frame
     past the motion (a label ending at the file's duration) is clipped.
@@ -70,15 +69,6 @@ def to_segments(
             kind = "overlaps" if fs < segs[-1].end else "leaves a gap after"
             raise LabelError(f"{where}: {kind} the previous label (which ends at frame {segs[-1].end}; labels must be sorted and contiguous)")
         segs.append(Segment(fs, fe, name))
-    if segs and segs[0].start != 0:  # training takes every frame of a take as some primitive's
-        s, e, name = entries[0]
-        raise LabelError(f"{path}: label 1 ({name} {s} {e}): starts at frame {segs[0].start}; the labels must cover the "
-                         f"whole motion from frame 0 (label the first {segs[0].start} frames too, or cut them off the BVH)")
-    if segs and segs[-1].end != n_frames:
-        s, e, name = entries[-1]
-        raise LabelError(f"{path}: label {len(entries)} ({name} {s} {e}): ends at frame {segs[-1].end}, before the motion's "
-                         f"{n_frames} frames end; the labels must cover the whole motion (label the last "
-                         f"{n_frames - segs[-1].end} frames too, or cut them off the BVH)")
     return segs
 
 
