@@ -879,3 +879,20 @@ def test_import_can_leave_one_take_unlabelled(work, capsys):
     ok(work, ["corpus", "import", "c/take01.bvh", "c/take02.bvh", "--labels", "c/take01.lab", "", "-o", "imp"], capsys)
     corpus = Corpus.load(work / "imp")
     assert corpus.takes[0].segments and not corpus.takes[1].segments and not (work / "imp/take02.lab").exists()
+
+
+def test_labels_may_leave_a_head_and_a_tail_of_a_take_unlabelled(work, capsys):
+    """Training uses the frames the labels cover; the leave-one-take-out search compared a fold's motion, as long as
+    the labels, with the whole recording and crashed ("operands could not be broadcast (79,19,3) (93,19,3)"), where
+    `--basis linear` trained. Evaluation's held-out cases are the labelled frames too."""
+    from mrhmm.eval.experiment import take_case
+
+    lab = work / "c/take02.lab"
+    lines = lab.read_text().splitlines()
+    lab.write_text("\n".join(lines[1:-1]) + "\n")  # the first stay and the last one unlabelled
+    ok(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys)  # the default: the search
+    take = Corpus.load(work / "c").takes[1]
+    case = take_case(take)
+    assert case.reference.n_frames == sum(case.lengths) == take.labelled.stop - take.labelled.start < take.motion.n_frames
+    keep = next(sg for sg in take.segments if sg.name == "keep")
+    assert case.contact == keep.start - take.labelled.start > 0

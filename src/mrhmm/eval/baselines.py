@@ -248,7 +248,7 @@ def loto_rmse(norm: Normalised, method: Regressor, setting, unit_cm: float) -> f
             return float("inf")
         take = norm.takes[h]
         gen = norm.motion(y, [s.length for s in take.segments]).positions()
-        ref = take.motion.normalized().positions()
+        ref = take.motion.normalized().positions()[take.labelled]  # what is generated: the labelled frames
         errs.append(float(np.sqrt(np.mean(np.sum((gen - ref) ** 2, axis=-1)))) * unit_cm)
     return float(np.mean(errs))
 

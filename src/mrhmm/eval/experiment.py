@@ -120,10 +120,14 @@ def run_methods(case: Case, trained: Trained, unit_cm: float) -> dict:
 
 
 def take_case(take: Take) -> Case:
+    """A held-out take as a case: its labelled frames (labels may leave a head or a tail of the take unlabelled, which
+    no method generates), its factors, primitives and their lengths, the contact frame within them."""
     c = contact_frame(take.segments)
     if c is None:
         raise MrhmmError(f"take {take.name!r} has no '{CONTACT_PRIMITIVE}' primitive: the contact frame is its first frame")
-    return Case(take.name, take.motion.normalized(), take.factors, take.sequence, [s.length for s in take.segments], c)
+    span = take.labelled
+    return Case(take.name, take.motion.normalized().slice(span.start, span.stop), take.factors, take.sequence,
+                [s.length for s in take.segments], c - span.start)
 
 
 def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:

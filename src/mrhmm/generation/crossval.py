@@ -86,7 +86,9 @@ def choose(prep, cfg, cands: list[Candidate], fit_model: Callable) -> tuple[Cand
         return cands[0], {"takes": len(labelled), "table": [],
                           "method": f"not cross-validated: {len(labelled)} takes can be left out (labelled, each of their primitives in "
                                     "another take too), too few; the paper's setting"}
-    refs = {n: corpus.takes[n].motion.normalized().positions() for n in labelled}
+    # the recording over its labelled frames, which is what a fold generates (a take's labels may leave a head or a tail
+    # unlabelled: it crashed here, "(79,19,3) (93,19,3)")
+    refs = {n: corpus.takes[n].motion.normalized().positions()[corpus.takes[n].labelled] for n in labelled}
     def fold_scales(h: int | None):  # one marginal-likelihood fit per fold, whatever the layout and width (the fold
         # starts from the all-takes optimum and may stay at a bound a fresh start would leave, within 0.1 nats: harmless)
         scales = prep.scales(h)

@@ -41,6 +41,12 @@ class Take:
     def sequence(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.segments)
 
+    @property
+    def labelled(self) -> slice:
+        """The frames its labels cover, first label to last (labels may leave a head or a tail of a take unlabelled:
+        training uses what they cover, and so does every comparison with what a method generates); all if unlabelled."""
+        return slice(self.segments[0].start, self.segments[-1].end) if self.segments else slice(0, self.motion.n_frames)
+
     def load_motion(self) -> Motion:
         """The take's motion with its frames: ``motion`` itself, or read from ``bvh_path`` if the corpus was loaded
         with ``motions=False`` (then ``motion`` is header-only: its values have shape (F, 0))."""
