@@ -42,3 +42,11 @@ def test_bad_labels_name_file_and_label(tmp_path, text, match):
     with pytest.raises(LabelError, match=match) as info:
         read_lab(p, FT, 20, primitives={"a", "b"})
     assert "bad.lab" in str(info.value)
+
+
+def test_a_last_label_one_frame_late_is_clipped_as_documented():
+    """The docstring said so and the code refused it ("ends at frame 21, past the motion's 20 frames")."""
+    segs = to_segments(parse_lab(f"0 {5 * U} a\n{5 * U} {21 * U} b\n"), FT, 20)
+    assert segs[-1].end == 20
+    with pytest.raises(LabelError, match="past the motion"):
+        to_segments(parse_lab(f"0 {21 * U} a\n{21 * U} {22 * U} b\n"), FT, 20)  # only the last label's end, by one

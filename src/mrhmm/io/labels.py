@@ -63,6 +63,8 @@ def to_segments(
             raise LabelError(f"{where}: starts before the motion")
         if fe <= fs:
             raise LabelError(f"{where}: covers no frame (end must be after start by at least one frame, {unit:.0f} units)")
+        if fe == n_frames + 1 and k == len(entries):  # the last label ending one frame late (at the file's duration
+            fe = n_frames  # counted from the first frame's end, as some tools write it): clipped, as documented
         if fe > n_frames:
             raise LabelError(f"{where}: ends at frame {fe}, past the motion's {n_frames} frames")
         if segs and fs != segs[-1].end:
