@@ -814,6 +814,14 @@ def test_align_takes_the_models_factors_by_name_and_refuses_another_kind_of_corp
     shutil.copytree(work / "c", work / "swapped")
     _columns(work / "swapped", lambda c: c[:3] + c[3:][::-1])  # vel_z … catch_x
     assert ok(work, ["align", "swapped", "--model", "m.npz"], capsys).replace("swapped", "c") == first
+    shutil.copytree(work / "c", work / "metres")  # the catch point in m: converted (it was read as cm, 6.17 frames off)
+    _columns(work / "metres", lambda c: c[:3] + [f"{float(v) / 100:.9g}" for v in c[3:6]] + c[6:] if c[0] != "take" else c)
+    toml = work / "metres/corpus.toml"
+    toml.write_text(toml.read_text().replace('catch_x = "cm"\ncatch_y = "cm"\ncatch_z = "cm"', 'catch_x = "m"\ncatch_y = "m"\ncatch_z = "m"'))
+    assert Corpus.load(work / "metres").factor_units[0] == "m"
+    assert ok(work, ["align", "metres", "--model", "m.npz"], capsys).replace("metres", "c") == first
+    toml.write_text(toml.read_text().replace('catch_x = "m"', 'catch_x = "m/s"'))
+    refused(work, ["align", "metres", "--model", "m.npz"], capsys, "factor catch_x is in m/s", "the model's in cm; they do not convert")
     shutil.copytree(work / "c", work / "bare")
     _columns(work / "bare", lambda c: c[:3])
     (work / "bare/corpus.toml").write_text("")

@@ -20,6 +20,7 @@ from ..io.corpus import Corpus, Take
 from ..io.labels import Segment, format_lab
 from ..motion.features import deltas
 from ..motion.motion import frame_rate
+from ..units import cm_per
 from .hmm import chain_log_emissions, gaussian_constants, hsmm_viterbi
 from .model import Model, state_means
 from .train import TrainConfig, train
@@ -106,8 +107,9 @@ def alignment_files(corpus: Corpus, results: list[Alignment], out_dir: str | Pat
 
 
 def takes_factors(model: Model, corpus: Corpus) -> np.ndarray:
-    """The takes' factors (N, m) in the model's order, once the corpus is known to be the model's kind: the same frame
-    rate, the same length unit, the model's factors by name (ModelError naming what differs). A corpus without factors
+    """The takes' factors (N, m) in the model's order and units, once the corpus is known to be the model's kind: the same
+    frame rate, the same length unit, the model's factors by name, each in its unit or converted to it (a length in m
+    to cm; ModelError naming what differs). A corpus without factors
     (just imported: ``corpus factors --from-hands`` needs labels) is aligned at the model's training mean, with a warning."""
     fps, model_fps = frame_rate(corpus.frame_time), frame_rate(model.frame_time)
     if not np.isclose(corpus.frame_time, model.frame_time, rtol=1e-4):
@@ -128,7 +130,17 @@ def takes_factors(model: Model, corpus: Corpus) -> np.ndarray:
     if missing:
         raise ModelError(f"{corpus.root}: takes.csv has no factor {missing[0]} of the model's ({', '.join(names)}); its "
                          f"factors are {', '.join(corpus.factor_names)}")
-    return corpus.factors[:, [corpus.factor_names.index(f) for f in names]]
+    cols = [corpus.factor_names.index(f) for f in names]
+    scale = np.ones(len(names))
+    for k, (name, c) in enumerate(zip(names, cols)):  # a factor in another unit: converted where both are lengths or speeds
+        theirs, ours = corpus.factor_units[c], model.factor_units[k]
+        if theirs != ours:
+            a, b = cm_per(theirs), cm_per(ours)
+            if a is None or b is None or ("/" in theirs) != ("/" in ours):
+                raise ModelError(f"{corpus.root}: factor {name} is in {theirs or 'no unit'} (corpus.toml's [factor_units]), "
+                                 f"the model's in {ours or 'no unit'}; they do not convert")
+            scale[k] = a / b
+    return corpus.factors[:, cols] * scale
 
 
 def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path | None) -> list[Alignment]:
