@@ -89,3 +89,15 @@ def test_corpus_moved_to_another_folder_trains_the_same_model(tmp_path):
         assert sorted(a.files) == sorted(b.files)
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_factor_units_are_rewritten_whatever_their_header_looks_like():
+    """A `[factor_units]  # mine` header was not recognised: corpus factors appended a second table, and the corpus
+    no longer loaded ("Cannot declare ('factor_units',) twice")."""
+    import tomllib
+
+    from mrhmm.io.importer import with_factor_units
+
+    old = 'unit_cm = 2.0\n\n[factor_units]  # declared by hand\nx = "m"\n\n[ other ]\ny = 1\n'
+    new = tomllib.loads(with_factor_units(old, ("a", "b"), ("cm", "m/s")))
+    assert new["factor_units"] == {"a": "cm", "b": "m/s"} and new["other"] == {"y": 1} and new["unit_cm"] == 2.0

@@ -6,6 +6,7 @@ import hashlib
 import json
 import os
 import re
+import tomllib
 from collections.abc import Collection
 from pathlib import Path
 
@@ -177,17 +178,22 @@ def write_factors(corpus: Corpus, factors: np.ndarray, names: tuple[str, ...], u
 
 
 def with_factor_units(toml_text: str, names: tuple[str, ...], units: tuple[str, ...]) -> str:
-    """corpus.toml's text with its ``[factor_units]`` table (replaced if there was one) declaring these units."""
+    """corpus.toml's text with its ``[factor_units]`` table (replaced if there was one: its header may carry spaces
+    and a comment) declaring these units; CorpusError if the result would not be TOML mrhmm reads back."""
     lines, skip = [], False
     for line in toml_text.splitlines():
-        header = line.strip().startswith("[")
-        if header:
-            skip = line.strip() == "[factor_units]"
+        if line.strip().startswith("["):  # a table's header ends the one before
+            skip = re.fullmatch(r"\s*\[\s*factor_units\s*\]\s*(#.*)?", line) is not None
         if not skip:
             lines.append(line)
     body = "\n".join(lines).rstrip("\n")
     table = "\n".join(["[factor_units]"] + [f"{n} = {json.dumps(u)}" for n, u in zip(names, units)])
-    return (body + "\n\n" if body else "") + table + "\n"
+    text = (body + "\n\n" if body else "") + table + "\n"
+    try:
+        tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:  # what it could not see through (a [factor_units] written inline, …)
+        raise CorpusError(f"corpus.toml: its [factor_units] cannot be rewritten ({exc}); edit it by hand, then run again") from None
+    return text
 
 
 def _rel(corpus: Corpus, path: Path) -> str:
