@@ -272,7 +272,8 @@ def test_a_symlink_out_of_the_corpus_is_refused_unless_allowed(work, capsys):
         fh.write("\nallow_outside = true\n")
     # corpus.toml's tables come last; a key after them belongs to the last table (it was then read as a unit, or not at
     # all, with the same advice given again), so it must go first
-    refused(work, ["info", "c"], capsys, "allow_outside is inside the [mean_style] table", "put it at the top of the file")
+    code, out = _main_in(work, ["info", "c"], capsys)  # still refused, for the link, with the reason said first
+    assert code == 2 and "allow_outside is inside the [mean_style] table" in out.err and "outside the corpus" in out.err, out.err
     text = (work / "c/corpus.toml").read_text().replace("\nallow_outside = true\n", "")
     (work / "c/corpus.toml").write_text("allow_outside = true\n" + text)
     assert "takes        8," in ok(work, ["info", "c"], capsys)

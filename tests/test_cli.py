@@ -146,8 +146,9 @@ def test_a_ctrl_c_inside_the_compilers_callback_is_sent_again_not_lost(monkeypat
     monkeypatch.setattr(_cores.os, "kill", lambda pid, sig: sent.append(sig))
     from types import SimpleNamespace
 
-    callback = SimpleNamespace(f_code=SimpleNamespace(co_filename="/venv/site-packages/llvmlite/binding/executionengine.py"))
-    _cores._interrupt(signal.SIGINT, callback)  # a frame of llvmlite's: no KeyboardInterrupt inside the callback
+    callback = SimpleNamespace(f_globals={"__name__": "llvmlite.binding.executionengine"}, f_back=None)
+    hook = SimpleNamespace(f_globals={"__name__": "numba.core.codegen"}, f_back=callback)  # what the callback calls
+    _cores._interrupt(signal.SIGINT, hook)  # inside llvmlite's callback: no KeyboardInterrupt there
     time.sleep(_cores.RESEND + 0.2)
     assert sent == [signal.SIGINT]
     with pytest.raises(KeyboardInterrupt):

@@ -76,11 +76,14 @@ def _interrupt(signum: int, frame) -> None:
     """Python's KeyboardInterrupt, except inside llvmlite (numba compiling a kernel calls back into Python, and an
     exception raised in a ctypes callback is printed as "Exception ignored …" and dropped): there the Ctrl-C is sent
     again ``RESEND`` s later, outside it."""
-    if frame is not None and "llvmlite" in frame.f_code.co_filename:
-        timer = threading.Timer(RESEND, os.kill, (os.getpid(), signal.SIGINT))
-        timer.daemon = True
-        timer.start()
-        return
+    f, depth = frame, 0
+    while f is not None and depth < 8:  # the callback and what it calls (numba's hook, ctypes' helpers)
+        if f.f_globals.get("__name__", "").startswith("llvmlite."):
+            timer = threading.Timer(RESEND, os.kill, (os.getpid(), signal.SIGINT))
+            timer.daemon = True
+            timer.start()
+            return
+        f, depth = f.f_back, depth + 1
     raise KeyboardInterrupt
 
 

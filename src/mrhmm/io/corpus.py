@@ -7,6 +7,7 @@ import errno
 import io
 import os
 import tomllib
+import warnings
 from collections import Counter
 from collections.abc import Collection
 from dataclasses import dataclass, field
@@ -227,9 +228,10 @@ def check_meta(meta: dict, toml_path: Path) -> None:
         raise CorpusError(f"{toml_path}: allow_outside must be true or false, got {meta['allow_outside']!r}")
     for table, value in meta.items():  # a top-level setting appended below a [table] (import's [[sources]] come last)
         for entry in value if isinstance(value, list) else [value]:
-            if isinstance(entry, dict) and "allow_outside" in entry:
-                raise CorpusError(f"{toml_path}: allow_outside is inside the [{table}] table, where it means nothing; "
-                                  "put it at the top of the file, before any [table]")
+            if isinstance(entry, dict) and "allow_outside" in entry and "allow_outside" not in meta:
+                brackets = f"[[{table}]]" if isinstance(value, list) else f"[{table}]"
+                warnings.warn(f"{toml_path}: allow_outside is inside the {brackets} table, where it means nothing; "
+                              "put it at the top of the file, before any [table]", stacklevel=3)
     if "factor_units" in meta:
         units = meta["factor_units"]
         if not isinstance(units, dict):
