@@ -418,7 +418,7 @@ def _corpus_factors(args: argparse.Namespace) -> int:
         print(f"{t.name:<20} " + " ".join(f"{n}={with_unit(f'{v:.4g}', u)}" for n, v, u in zip(FACTOR_NAMES, row, FACTOR_UNITS)))
     kept = [n for n in corpus.factor_names if n not in FACTOR_NAMES]
     print(f"wrote {corpus.root / 'takes.csv'} (the old one is {backup.name}) and corpus.toml's [factor_units]"
-          + (f"; your other factor columns kept as they were: {', '.join(kept)}" if kept else ""))
+          + (f"; your other factor columns kept as they were, after the hands': {', '.join(kept)}" if kept else ""))
     return 0
 
 

@@ -202,8 +202,9 @@ def _parse_header(lines: list[str], path: str, m_idx: int | None = None) -> tupl
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise BvhError(f"{path}: line {rest[1][0]}: the frame time must be positive, found {ft_text!r}")
     if frame_time > MAX_FRAME_TIME:  # a frame rate written where the seconds per frame go
+        hint = f" (a frame rate? {frame_time:g} fps is {1 / frame_time:.7f})" if frame_time >= 2 else ""
         raise BvhError(f"{path}: line {rest[1][0]}: Frame Time is seconds per frame, at most {MAX_FRAME_TIME:g}; found "
-                       f"{ft_text!r} (a frame rate? {frame_time:g} fps is {1 / frame_time:.7f})")
+                       f"{ft_text!r}{hint}")
     return skel, n_frames, frame_time, ft_text, rest[2:]
 
 
