@@ -130,6 +130,8 @@ def test_a_smaller_synth_over_an_earlier_one_names_the_takes_it_leaves(tmp_path,
     assert len(Corpus.load(out).takes) == 5 and (out / "take07.bvh").is_file()
     assert main(["synth", str(out), "--takes", "5", "--seed", "2"]) == 0  # the same size again: nothing to say
     assert capsys.readouterr().err == ""
+    assert main(["synth", str(out), "--takes", "7", "--seed", "3"]) == 0  # the takes left are synth's own: no backups
+    assert not list(out.glob("*.bak*")) and len(Corpus.load(out).takes) == 7
 
 
 def test_no_joint_turns_more_than_20_degrees_between_frames():

@@ -226,13 +226,14 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
 
 
 def generated_here(path: str | os.PathLike[str]) -> bool:
-    """Whether a BVH or label file is an earlier ``mrhmm generate`` output: its OUT.json beside it is a generation's.
+    """Whether a BVH or label file is an earlier mrhmm output: its OUT.json beside it is a generation's, or its
+    NAME.ball.json a simulated take's (``synth``'s takes beyond a smaller corpus it replaced, left in the folder).
 
     Anything else of the same kind (a capture of yours, hand labels) is replaced without a word only by a new
     output of that kind, and then keeps a backup.
     """
-    js = Path(path).with_suffix(".json")
-    return js.is_file() and kind_of_file(js) == "mrhmm JSON"
+    p = Path(path)
+    return any(js.is_file() and kind_of_file(js) == "mrhmm JSON" for js in (p.with_suffix(".json"), p.with_suffix(".ball.json")))
 
 
 def _a(kind: str) -> str:
