@@ -25,7 +25,7 @@ import pytest
 from _helpers import cmu
 from starlette.testclient import TestClient
 
-from mrhmm import Corpus, Model
+from mrhmm import Corpus, Model, MrhmmError
 from mrhmm.cli import main
 from mrhmm.sim import write_corpus
 from mrhmm.viz.server import create_app
@@ -905,3 +905,20 @@ def test_labels_may_leave_a_head_and_a_tail_of_a_take_unlabelled(work, capsys):
     assert case.reference.n_frames == sum(case.lengths) == take.labelled.stop - take.labelled.start < take.motion.n_frames
     keep = next(sg for sg in take.segments if sg.name == "keep")
     assert case.contact == keep.start - take.labelled.start > 0
+
+
+def test_the_blends_use_the_takes_that_have_the_primitives(work, capsys):
+    """A training take whose labels leave a primitive out (its first stay) stopped evaluation: "take 'take02' has no
+    'stay' primitive to warp" (nearest take, k-NN blend); they now blend the takes in the case's sequence, as the
+    regressors do."""
+    from mrhmm.eval.baselines import knn_blend
+
+    lab = work / "c/take02.lab"
+    lab.write_text("\n".join(lab.read_text().splitlines()[1:]) + "\n")
+    corpus, model = Corpus.load(work / "c"), Model.load(work / "m.npz")
+    full = corpus.takes[0]
+    f = corpus.takes[1].factors  # the partial take is the nearest
+    blend = knn_blend(model, list(corpus.takes[1:]), f, full.sequence, [s.length for s in full.segments], 3)
+    assert blend.n_frames == sum(s.length for s in full.segments)
+    with pytest.raises(MrhmmError, match="no training take has every primitive"):
+        knn_blend(model, [corpus.takes[1]], f, full.sequence, [s.length for s in full.segments], 1)

@@ -48,8 +48,13 @@ def nearest_takes(train_takes: list[Take], factors: np.ndarray, k: int) -> tuple
 
 def knn_blend(model: Model, train_takes: list[Take], factors: np.ndarray, sequence: tuple[str, ...], lengths: list[int],
               k: int) -> Motion:
-    """Nearest take (k = 1) or the inverse-distance blend of the k nearest, time-warped to ``lengths``."""
-    takes, d = nearest_takes(train_takes, factors, k)
+    """Nearest take (k = 1) or the inverse-distance blend of the k nearest, time-warped to ``lengths``: among the takes
+    in ``sequence`` (as the regressors are; a take whose labels leave a primitive out has nothing to warp there), or,
+    if none is, those that have each of its primitives."""
+    usable = [t for t in train_takes if t.sequence == sequence] or [t for t in train_takes if set(sequence) <= set(t.sequence)]
+    if not usable:
+        raise MrhmmError(f"no training take has every primitive of {' '.join(sequence)} to blend")
+    takes, d = nearest_takes(usable, factors, min(k, len(usable)))
     w = 1.0 / (d + 1e-6)
     w /= w.sum()
     static = sum(wi * warped_take(model, t, sequence, lengths) for wi, t in zip(w, takes))
