@@ -920,5 +920,8 @@ def test_the_blends_use_the_takes_that_have_the_primitives(work, capsys):
     f = corpus.takes[1].factors  # the partial take is the nearest
     blend = knn_blend(model, list(corpus.takes[1:]), f, full.sequence, [s.length for s in full.segments], 3)
     assert blend.n_frames == sum(s.length for s in full.segments)
+    import dataclasses
+
+    stayless = dataclasses.replace(corpus.takes[2], segments=tuple(sg for sg in corpus.takes[2].segments if sg.name != "stay"))
     with pytest.raises(MrhmmError, match="no training take has every primitive"):
-        knn_blend(model, [corpus.takes[1]], f, full.sequence, [s.length for s in full.segments], 1)
+        knn_blend(model, [stayless], f, full.sequence, [s.length for s in full.segments], 1)
