@@ -908,20 +908,18 @@ def test_labels_may_leave_a_head_and_a_tail_of_a_take_unlabelled(work, capsys):
 
 
 def test_the_blends_use_the_takes_that_have_the_primitives(work, capsys):
-    """A training take whose labels leave a primitive out (its first stay) stopped evaluation: "take 'take02' has no
-    'stay' primitive to warp" (nearest take, k-NN blend); they now blend the takes in the case's sequence, as the
-    regressors do."""
-    from mrhmm.eval.baselines import knn_blend
-
-    lab = work / "c/take02.lab"
-    lab.write_text("\n".join(lab.read_text().splitlines()[1:]) + "\n")
-    corpus, model = Corpus.load(work / "c"), Model.load(work / "m.npz")
-    full = corpus.takes[0]
-    f = corpus.takes[1].factors  # the partial take is the nearest
-    blend = knn_blend(model, list(corpus.takes[1:]), f, full.sequence, [s.length for s in full.segments], 3)
-    assert blend.n_frames == sum(s.length for s in full.segments)
+    """A training take whose labels leave a primitive out (both stays unlabelled) stopped evaluation when it was among
+    the nearest: "take 'take02' has no 'stay' primitive to warp" (nearest take, k-NN blend); they now blend the takes
+    in the case's sequence, as the regressors do."""
     import dataclasses
 
-    stayless = dataclasses.replace(corpus.takes[2], segments=tuple(sg for sg in corpus.takes[2].segments if sg.name != "stay"))
+    from mrhmm.eval.baselines import knn_blend
+
+    corpus, model = Corpus.load(work / "c"), Model.load(work / "m.npz")
+    full = corpus.takes[0]
+    stayless = dataclasses.replace(corpus.takes[1], segments=tuple(sg for sg in corpus.takes[1].segments if sg.name != "stay"))
+    lengths = [s.length for s in full.segments]
+    blend = knn_blend(model, [stayless, *corpus.takes[2:]], stayless.factors, full.sequence, lengths, 3)  # the nearest: stayless
+    assert blend.n_frames == sum(lengths)
     with pytest.raises(MrhmmError, match="no training take has every primitive"):
-        knn_blend(model, [stayless], f, full.sequence, [s.length for s in full.segments], 1)
+        knn_blend(model, [stayless], stayless.factors, full.sequence, lengths, 1)
