@@ -80,13 +80,22 @@ def test_generate(client):
         ({"sequence": "stay jump"}, "unknown primitive 'jump'"),
         ({"sequence": 7}, "'sequence' must be"),
         ({"factors": {"catch_x": 900}}, "far outside"),
-        ({"colour": "red"}, "unknown fields"),
+        ({"colour": "red"}, "unknown fields: 'colour'"),
+        ({"factors": 0}, "'factors' must be an object"),  # 0, false, [] were read as no factors
+        ({"factors": []}, "'factors' must be an object"),
         ([1, 2, 3], "JSON object"),
     ],
 )
 def test_invalid_requests_get_422(client, body, expect):
     r = client.post("/api/generate", json=body)
     assert r.status_code == 422 and expect in r.json()["error"]
+
+
+def test_a_lone_surrogate_in_a_field_name_is_a_422(client):
+    """JSON may escape a lone surrogate (\\ud800): the message naming the field could not be encoded, a 500 with a
+    traceback in the server's log."""
+    r = client.post("/api/generate", content=b'{"\\ud800": 1}', headers={"Content-Type": "application/json"})
+    assert r.status_code == 422 and "unknown fields: '\\ud800'" in r.json()["error"]
 
 
 def test_non_json_body(client):

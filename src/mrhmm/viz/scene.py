@@ -41,13 +41,16 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
                 raise MrhmmError(f"{js}: not valid JSON: {str(exc)[:100] or 'nested too deeply'}") from None
             holder = info.get("ball", info) if isinstance(info, dict) else None
             positions = holder.get("positions") if isinstance(holder, dict) else None
+            if positions is None and ball_json:  # the file asked for holds no ball: said, not drawn without one
+                raise MrhmmError(f"{js}: no ball in it (expected a generation's OUT.json with a \"ball\" or a take's "
+                                 "\"positions\")")
             if positions is not None:
                 ball = _positions(positions, js)
                 if len(ball) != motion.n_frames:
                     raise MrhmmError(f"{js}: the ball has {len(ball)} positions but {bvh} has {motion.n_frames} frames")
                 radius = holder.get("radius")
                 if radius is not None and (isinstance(radius, bool) or not isinstance(radius, (int, float))
-                                           or not (np.isfinite(radius) and radius > 0)):
+                                           or not (_finite(radius) and radius > 0)):
                     raise MrhmmError(f"{js}: the ball radius must be a positive number, got {radius!r}")
             break
         elif ball_json:
@@ -55,6 +58,14 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
     if ball is None:
         ball = corpus_ball(bvh, motion)
     return Scene(motion, labels, ball, radius)
+
+
+def _finite(v: int | float) -> bool:
+    """A JSON number as a finite float (an integer of 400 digits is none: float() overflows)."""
+    try:
+        return bool(np.isfinite(float(v)))
+    except OverflowError:
+        return False
 
 
 def _positions(positions: object, js: Path) -> np.ndarray:
@@ -66,7 +77,7 @@ def _positions(positions: object, js: Path) -> np.ndarray:
         if p is None:
             rows.append([np.nan] * 3)
         elif (isinstance(p, list) and len(p) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
-              and all(np.isfinite(float(v)) for v in p)):
+              and all(_finite(v) for v in p)):
             rows.append([float(v) for v in p])
         else:
             raise MrhmmError(f"{js}: ball position {k} must be [x, y, z] (finite numbers) or null, got {str(p)[:40]}")

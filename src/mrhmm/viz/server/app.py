@@ -105,8 +105,9 @@ def parse_request(model: Model, body: object) -> dict:
         raise BadRequest("the request body must be a JSON object")
     unknown = set(body) - {"factors", "frames", "sequence", "baseline", "allow_extrapolation", "constraints", "contact_ik"}
     if unknown:
-        raise BadRequest(f"unknown fields: {', '.join(sorted(unknown))}")
-    factors = body.get("factors") or {}
+        raise BadRequest(f"unknown fields: {', '.join(repr(k) for k in sorted(unknown))}")  # repr: a lone surrogate is no UTF-8
+    factors = body.get("factors")
+    factors = {} if factors is None else factors  # 0, false or [] are no object of factors: refused, not read as none
     if not isinstance(factors, dict):
         raise BadRequest("'factors' must be an object of name: number")
     for name, value in factors.items():
