@@ -25,7 +25,7 @@ import pytest
 from _helpers import cmu
 from starlette.testclient import TestClient
 
-from mrhmm import Corpus, Model, MrhmmError
+from mrhmm import Corpus, Model, MrhmmError, parse_bvh
 from mrhmm.cli import main
 from mrhmm.sim import write_corpus
 from mrhmm.viz.server import create_app
@@ -492,10 +492,35 @@ def test_label_times_are_bounded(work, capsys):
     ({"ball": {"positions": "oops"}}, "list"),
     ({"ball": {"positions": [[1, 2]]}}, "[x, y, z]"),
     ({"ball": {"positions": [[1, 2, "x"]]}}, "[x, y, z]"),
+    (f'{{"positions": [[1{"0" * 400}, 0, 0]]}}', "ball position 0 must be [x, y, z]"),  # float() overflowed: internal error
+    ([1, 2, 3], "no ball in it"),  # a file asked for that holds no ball was ignored without a word
+    ({}, "no ball in it"),
+    ({"ball": None}, "no ball in it"),
 ])
 def test_render_ball_files_are_checked(work, capsys, ball, expect):
-    (work / "ball.json").write_text(json.dumps(ball))
+    (work / "ball.json").write_text(ball if isinstance(ball, str) else json.dumps(ball))
     refused(work, ["render", "g.bvh", "-o", "r.png", "--ball", "ball.json"], capsys, "ball.json", expect)
+
+
+def test_a_ball_radius_of_400_digits_is_one_line(work, capsys):
+    n = parse_bvh((work / "g.bvh").read_text()).n_frames
+    (work / "ball.json").write_text(f'{{"positions": {json.dumps([[0, 0, 0]] * n)}, "radius": 1{"0" * 400}}}')
+    refused(work, ["render", "g.bvh", "-o", "r.png", "--ball", "ball.json"], capsys, "ball.json", "radius must be a positive number")
+
+
+def test_render_refuses_what_it_cannot_draw_truly(work, capsys):
+    """A ghost at another frame rate was drawn frame by frame at double speed, and one of another length vanished,
+    without a word; a sheet's width left out the gaps between its tiles (16,636 px passed as 16,384); a skeleton whose
+    points all coincide made the camera sit on its target ('cannot convert float NaN to integer')."""
+    text = (work / "g.bvh").read_text()
+    (work / "g60.bvh").write_text(text.replace("Frame Time: 0.0333333", "Frame Time: 0.0166667"))
+    refused(work, ["render", "g.bvh", "--compare", "g60.bvh", "-o", "r.png"], capsys, "--compare g60.bvh: 60 fps, g.bvh 30")
+    code, out = _main_in(work, ["render", "g.bvh", "--compare", "c/take01.bvh", "-o", "r.png"], capsys)
+    assert code == 0 and "frames against g.bvh's" in out.err and "drawn frame by frame" in out.err
+    refused(work, ["render", "g.bvh", "-o", "s.png", "--sheet", "64", "--size", "256x16"], capsys, "16636-pixel-wide")
+    (work / "point.bvh").write_text("HIERARCHY\nROOT Root\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+                                    " End Site\n {\n  OFFSET 0 0 0\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.0333333\n0 0 0\n0 0 0\n")
+    ok(work, ["render", "point.bvh", "-o", "p.png"], capsys)
 
 
 def _info_runs(monkeypatch, func) -> None:

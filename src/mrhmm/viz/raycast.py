@@ -71,7 +71,7 @@ def auto_camera(points: np.ndarray, width: int = 640, height: int = 480, azimuth
     """A camera framing all ``points`` (N, 3): azimuth 0 looks at the performer's front (from +Z), degrees."""
     lo, hi = points.min(axis=0), points.max(axis=0)
     target = (lo + hi) / 2
-    radius = 0.5 * np.linalg.norm(hi - lo)
+    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1.0)  # points that all coincide (a one-point skeleton): 1 unit
     aspect = width / height
     half = np.radians(fov) / 2
     if distance is None:

@@ -60,7 +60,7 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
     return Scene(motion, labels, ball, radius)
 
 
-def _finite(v: int | float) -> bool:
+def _finite(v: float) -> bool:
     """A JSON number as a finite float (an integer of 400 digits is none: float() overflows)."""
     try:
         return bool(np.isfinite(float(v)))

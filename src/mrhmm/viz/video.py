@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ from .._atomic import atomic_path
 from .._progress import counter, progress_bar
 from ..catch.factors import CONTACT_PRIMITIVE
 from ..errors import MrhmmError
-from ..motion.motion import Motion
+from ..motion.motion import Motion, frame_rate
 from .raycast import contact_sheet, render_frames
 from .scene import Scene
 
@@ -46,6 +47,14 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
     m = scene.motion
     if m.n_frames == 0:
         raise MrhmmError(f"{m.source or 'motion'}: no frames to render")
+    if compare is not None:  # the ghost is drawn frame by frame beside the motion
+        if not np.isclose(compare.frame_time, m.frame_time, rtol=1e-4):
+            raise MrhmmError(f"`compare` {compare.source or ''}: {frame_rate(compare.frame_time):g} fps, {m.source or 'the motion'} "
+                             f"{frame_rate(m.frame_time):g}; the ghost is drawn frame by frame, so give one at the same rate")
+        if compare.n_frames != m.n_frames:
+            warnings.warn(f"`compare` {compare.source or ''}: {compare.n_frames} frames against {m.source or 'the motion'}'s "
+                          f"{m.n_frames}; the ghost is drawn frame by frame"
+                          + (", and gone after its last" if compare.n_frames < m.n_frames else ""), stacklevel=2)
     if out.suffix.lower() == ".png":
         n = sheet or 1
         frames = [round(x) for x in np.linspace(0, m.n_frames - 1, n)] if n > 1 else [m.n_frames // 2]
