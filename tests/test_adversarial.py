@@ -948,3 +948,15 @@ def test_the_blends_use_the_takes_that_have_the_primitives(work, capsys):
     assert blend.n_frames == sum(lengths)
     with pytest.raises(MrhmmError, match="no training take has every primitive"):
         knn_blend(model, [stayless], stayless.factors, full.sequence, lengths, 1)
+
+
+def test_render_says_when_its_frames_cannot_fit_in_memory(work, capsys, monkeypatch):
+    """Every frame is held before encoding: 108,000 frames at 640x480 need 100 GB, and the run went on until the
+    kernel killed it. Refused up front, naming what it needs (a machine of 1 GiB here)."""
+    import mrhmm.viz.video as video
+
+    pages = {"SC_PHYS_PAGES": 2**18, "SC_PAGE_SIZE": 4096}
+    monkeypatch.setattr(video.os, "sysconf", lambda name: pages[name])
+    refused(work, ["render", "g.bvh", "-o", "r.mp4", "--size", "2048x2048"], capsys,
+            "frames at 2048x2048 holds", "GiB of images, more than this machine's 1.0 GiB allow", "a smaller --size")
+    ok(work, ["render", "g.bvh", "-o", "r.gif", "--size", "64x48"], capsys)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -37,6 +38,20 @@ def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
     return path
 
 
+def _check_memory(frames: int, size: tuple[int, int], source: str | None) -> None:
+    """The frames are all held before they are encoded (F × H × W × 3 bytes): refused up front, naming what it needs,
+    where that is more than 80 % of this machine's memory (108,000 frames at 640x480 need 100 GB: the run went on
+    for hours, then the kernel killed it)."""
+    need = frames * size[0] * size[1] * 3
+    try:
+        have = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not POSIX: no check
+        return
+    if need > 0.8 * have:
+        raise MrhmmError(f"{source or 'motion'}: rendering {frames} frames at {size[0]}x{size[1]} holds {need / 2**30:.1f} GiB "
+                         f"of images, more than this machine's {have / 2**30:.1f} GiB allow; render fewer frames or a smaller `size`")
+
+
 def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),
            sheet: int | None = None, view: tuple[float, float, float | None, float] | None = None, progress: bool = False) -> Path:
     """Render a scene to ``out`` (.mp4, .gif, or .png: a contact sheet of ``sheet`` evenly spaced frames, the
@@ -63,6 +78,7 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
             frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
         return write_images(contact_sheet(imgs)[None], out, m.fps)
+    _check_memory(m.n_frames, size, m.source)
     with progress_bar(m.n_frames, f"rendering {out.name}", "frame", progress) as bar:
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view, progress=counter(bar))
     return write_images(imgs, out, m.fps)
