@@ -953,7 +953,7 @@ def test_the_blends_use_the_takes_that_have_the_primitives(work, capsys):
 def test_render_says_when_its_frames_cannot_fit_in_memory(work, capsys, monkeypatch):
     """Every frame is held before encoding: 108,000 frames at 640x480 need 100 GB, and the run went on until the
     kernel killed it. Refused up front, naming what it needs (a machine of 1 GiB here)."""
-    import mrhmm.viz.video as video
+    from mrhmm.viz import video
 
     pages = {"SC_PHYS_PAGES": 2**18, "SC_PAGE_SIZE": 4096}
     monkeypatch.setattr(video.os, "sysconf", lambda name: pages[name])
