@@ -9,7 +9,7 @@ import os
 import tomllib
 import warnings
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -197,7 +197,7 @@ class Corpus:
             names.add(name)
             takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
                                     motions, resolved))
-        _check_one_layout(takes)
+        check_one_layout([(t.motion, t.bvh_path) for t in takes])
         if not motions:
             takes = _share_skeletons(takes)
         return cls(root, tuple(takes), factor_names, meta)
@@ -340,19 +340,17 @@ def _share_skeletons(takes: list[Take]) -> list[Take]:
     return out
 
 
-def _check_one_layout(takes: list[Take]) -> None:
-    """Every take has the first take's skeleton layout and frame time."""
-    first = takes[0]
-    for t in takes[1:]:
-        if not t.motion.skeleton.same_layout(first.motion.skeleton):
-            raise CorpusError(
-                f"{t.bvh_path}: its skeleton (joints, hierarchy, channel orders) differs from {first.bvh_path}'s; "
-                "a corpus needs one skeleton layout"
-            )
-        if not np.isclose(t.motion.frame_time, first.motion.frame_time, rtol=1e-4):
-            raise CorpusError(
-                f"{t.bvh_path}: frame time {t.motion.frame_time} s differs from {first.bvh_path}'s {first.motion.frame_time} s"
-            )
+def check_one_layout(motions: Sequence[tuple[Motion, str | Path]], note: str = "") -> None:
+    """Every motion (with the file it is named by) has the first one's skeleton layout and frame time; ``note`` says
+    what the layouts were compared after (import's ``--joints``)."""
+    first, first_path = motions[0]
+    for m, path in motions[1:]:
+        if not m.skeleton.same_layout(first.skeleton):
+            raise CorpusError(f"{path}: its skeleton (joints, hierarchy, channel orders{note}) differs from {first_path}'s; "
+                              "a corpus needs one skeleton layout")
+        if not np.isclose(m.frame_time, first.frame_time, rtol=1e-4):
+            raise CorpusError(f"{path}: frame time {m.frame_time} s differs from {first_path}'s {first.frame_time} s; "
+                              "a corpus has one frame rate")
 
 
 def _read_motion(path: Path) -> Motion:

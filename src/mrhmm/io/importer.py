@@ -17,7 +17,7 @@ from .._atomic import last_backups, write_files
 from ..errors import CorpusError
 from ..motion.motion import Motion
 from .bvh import format_bvh, read_bvh
-from .corpus import Corpus, check_take_name, format_takes_csv
+from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
 
 
@@ -80,13 +80,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     for p, name in zip(paths, names):
         check_take_name(name, str(p))
     reduced = [m.select_joints(keep) if keep else m.normalized() for m in motions]
-    for (p, _), m in zip(pieces[1:], reduced[1:]):  # a corpus has one layout and frame time: said of the files given
-        if not m.skeleton.same_layout(reduced[0].skeleton):
-            raise CorpusError(f"{p}: its skeleton (joints, hierarchy, channel orders{', after --joints' if keep else ''}) "
-                              f"differs from {paths[0]}'s; a corpus needs one skeleton layout")
-        if not np.isclose(m.frame_time, reduced[0].frame_time, rtol=1e-4):
-            raise CorpusError(f"{p}: frame time {m.frame_time:g} s differs from {paths[0]}'s {reduced[0].frame_time:g} s; "
-                              "a corpus has one frame rate")
+    check_one_layout(list(zip(reduced, paths)), ", after --joints" if keep else "")  # said of the files given, before writing
     files: dict[Path, str] = {}
     rows = []
     for k, (m, name) in enumerate(zip(reduced, names)):
