@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,7 +51,7 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
                     raise MrhmmError(f"{js}: the ball has {len(ball)} positions but {bvh} has {motion.n_frames} frames")
                 radius = holder.get("radius")
                 if radius is not None and (isinstance(radius, bool) or not isinstance(radius, (int, float))
-                                           or not (_finite(radius) and radius > 0)):
+                                           or not (finite_number(radius) and radius > 0)):
                     raise MrhmmError(f"{js}: the ball radius must be a positive number, got {radius!r}")
             break
         elif ball_json:
@@ -60,10 +61,10 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
     return Scene(motion, labels, ball, radius)
 
 
-def _finite(v: float) -> bool:
-    """A JSON number as a finite float (an integer of 400 digits is none: float() overflows)."""
+def finite_number(v: float) -> bool:
+    """Whether a JSON number is a finite float (an integer of 400 digits is none: it overflows a float)."""
     try:
-        return bool(np.isfinite(float(v)))
+        return math.isfinite(v)
     except OverflowError:
         return False
 
@@ -77,7 +78,7 @@ def _positions(positions: object, js: Path) -> np.ndarray:
         if p is None:
             rows.append([np.nan] * 3)
         elif (isinstance(p, list) and len(p) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
-              and all(_finite(v) for v in p)):
+              and all(finite_number(v) for v in p)):
             rows.append([float(v) for v in p])
         else:
             raise MrhmmError(f"{js}: ball position {k} must be [x, y, z] (finite numbers) or null, got {str(p)[:40]}")

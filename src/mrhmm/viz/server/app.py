@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import math
 import os
 import re
 import threading
@@ -40,6 +39,7 @@ from ...model.model import Model
 from ...motion.motion import frame_rate
 from ...motion.skeleton import forward_kinematics
 from ...units import cm_per
+from ..scene import finite_number
 
 WEB = Path(__file__).resolve().parent.parent / "web"
 MAX_FRAMES = 3000  # per request, asked for or implied by the sequence and the factors' durations
@@ -113,7 +113,7 @@ def parse_request(model: Model, body: object) -> dict:
     for name, value in factors.items():
         if name not in model.factor_names:
             raise BadRequest(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not finite_number(value):
             raise BadRequest(f"factor {name} must be a finite number, got {_short(value)}")
     frames = body.get("frames")
     if frames is not None:
@@ -142,13 +142,6 @@ def parse_request(model: Model, body: object) -> dict:
     return {"factors": {k: float(v) for k, v in factors.items()}, "frames": frames, "sequence": seq,
             "baseline": body.get("baseline", False), "allow_extrapolation": body.get("allow_extrapolation", False),
             "constraints": body.get("constraints", True) or body.get("contact_ik", False)}
-
-
-def _finite(value: float) -> bool:
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer beyond any float
-        return False
 
 
 def _short(value: object) -> str:
