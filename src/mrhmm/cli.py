@@ -310,6 +310,8 @@ def _render(args: argparse.Namespace) -> int:
         raise MrhmmError(f"--size {args.size!r}: width and height must be 16 to 4096 pixels")
     if args.sheet is not None and not 1 <= args.sheet <= MAX_SHEET:
         raise MrhmmError(f"--sheet must be from 1 to {MAX_SHEET} frames, got {args.sheet}")
+    from .viz.raycast import SHEET_GAP
+
     width = None if args.sheet is None else args.sheet * w + (args.sheet - 1) * SHEET_GAP  # the tiles and the gaps between
     if width is not None and width > MAX_SHEET_WIDTH:
         raise MrhmmError(f"--sheet {args.sheet} tiles of {w} pixels make a {width}-pixel-wide sheet; "
@@ -327,7 +329,6 @@ def _render(args: argparse.Namespace) -> int:
 
 MAX_SHEET = 64
 MAX_SHEET_WIDTH = 16384
-SHEET_GAP = 4  # pixels between a contact sheet's tiles (viz.raycast.contact_sheet's default)
 
 
 def _camera(text: str) -> tuple[float, float, float | None, float]:

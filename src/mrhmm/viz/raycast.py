@@ -306,7 +306,11 @@ def render_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: f
     return out
 
 
-def contact_sheet(images: np.ndarray, gap: int = 4) -> np.ndarray:
+#: White pixels between a contact sheet's tiles
+SHEET_GAP = 4
+
+
+def contact_sheet(images: np.ndarray, gap: int = SHEET_GAP) -> np.ndarray:
     """Images (N, H, W, 3) side by side in one row, separated by ``gap`` white pixels."""
     n, h, w, _ = images.shape
     sheet = np.full((h, n * w + (n - 1) * gap, 3), 255, dtype=np.uint8)
