@@ -30,3 +30,14 @@ class FactorError(MrhmmError):
 class Cancelled(Exception):
     """A computation stopped because its caller set the ``cancel`` event it was given (not an error in the input:
     the viewer's answer for a slider position the user has already left)."""
+
+
+def check_whole(value: object, name: str, low: int, high: int | None = None) -> None:
+    """MrhmmError naming parameter ``name`` unless ``value`` is a whole number (an int or numpy's, not a bool) from
+    ``low`` (to ``high``)."""
+    import numbers
+
+    ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not ok or value < low or (high is not None and value > high):  # type: ignore[operator]
+        raise MrhmmError(f"`{name}` must be a whole number " + (f"from {low} to {high:,}" if high is not None else f"≥ {low}")
+                         + f", got {value!r}")

@@ -27,7 +27,7 @@ import numpy as np
 
 from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_in_motion_units, contact_frame, has_ball
 from ..catch.generate import generate_catch
-from ..errors import MrhmmError
+from ..errors import MrhmmError, check_whole
 from ..io.corpus import Corpus, Take
 from ..model.model import Model
 from ..model.train import TrainConfig, train
@@ -225,21 +225,15 @@ def unseen_case(case: Case, trained: Trained, unit: float) -> dict:
 MAX_BALLS = 10_000
 
 
-def _whole(value, name: str, low: int, high: int | None = None) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (high is not None and value > high):
-        raise MrhmmError(f"`{name}` must be a whole number " + (f"from {low} to {high:,}" if high is not None else f"≥ {low}")
-                         + f", got {value!r}")
-
-
 def check_evaluation(corpus: Corpus, n_balls: int = 20, seed: int = 0, k: int = 3, loto: bool = True) -> None:
     """``evaluate``'s refusals, before any work: a corpus without the catch factors or with fewer than 3 takes, a
     non-simulated corpus without leave-one-take-out, ``n_balls`` outside 1 … MAX_BALLS, ``k`` below 1, a negative
     ``seed``."""
     if not has_ball(corpus.factor_names):
         raise MrhmmError(f"{corpus.root}: evaluation needs the catch factors {', '.join(FACTOR_NAMES)}")
-    _whole(n_balls, "n_balls", 1, MAX_BALLS)
-    _whole(k, "k", 1)
-    _whole(seed, "seed", 0)
+    check_whole(n_balls, "n_balls", 1, MAX_BALLS)
+    check_whole(k, "k", 1)
+    check_whole(seed, "seed", 0)
     if len(corpus.takes) < 3:
         raise MrhmmError(f"{corpus.root}: evaluation needs at least 3 takes, found {len(corpus.takes)}"
                          + ("" if loto else " (the baselines' settings are chosen by leave-one-take-out on the training takes)"))

@@ -20,7 +20,7 @@ from .. import _outputs
 from .._atomic import recover, staged
 from .._cores import cores, interrupts_ignored, local_processes, pool_worker
 from ..catch.factors import FACTOR_NAMES, FACTOR_UNITS
-from ..errors import MrhmmError
+from ..errors import MrhmmError, check_whole
 from ..io.bvh import format_bvh
 from ..io.corpus import format_takes_csv
 from ..io.labels import format_lab
@@ -64,14 +64,11 @@ MAX_TAKES = 100_000
 
 
 def _check(n_takes: int, seed: int, fps: float, workers: int = 1) -> None:
-    if isinstance(n_takes, bool) or not isinstance(n_takes, (int, np.integer)) or not 1 <= n_takes <= MAX_TAKES:
-        raise MrhmmError(f"`takes` must be a whole number from 1 to {MAX_TAKES}, got {n_takes}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise MrhmmError(f"`seed` must be a whole number ≥ 0, got {seed}")
+    check_whole(n_takes, "takes", 1, MAX_TAKES)
+    check_whole(seed, "seed", 0)
     if not (isinstance(fps, (int, float)) and np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
         raise MrhmmError(f"`fps` must be from {MIN_FPS:g} to {MAX_FPS:g} frames per second, got {fps}")
-    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
-        raise MrhmmError(f"`workers` must be a whole number ≥ 1, got {workers}")
+    check_whole(workers, "workers", 1)
 
 
 def _candidates(rng: np.random.Generator, count: int, fps: float) -> list[tuple[np.ndarray, np.ndarray, Style]]:
