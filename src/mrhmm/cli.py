@@ -397,11 +397,32 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _corpus_import(args: argparse.Namespace) -> int:
     from .io.importer import import_corpus
 
-    out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm)
+    out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm, args.up,
+                        _renames(args.rename), args.strip_namespace)
+    from .catch.hands import missing_joints_note
     from .io.corpus import Corpus
 
-    print(Corpus.load(out).describe())
+    corpus = Corpus.load(out)
+    note = missing_joints_note(corpus.takes[0].motion.skeleton)
+    if note:
+        warnings.warn(f"{out}: {note}", stacklevel=1)
+    print(corpus.describe())
     return 0
+
+
+def _renames(spec: str | None) -> dict[str, str]:
+    """--rename OLD=NEW,OLD=NEW,… as a mapping; each entry must be OLD=NEW with both names given, each OLD once."""
+    out: dict[str, str] = {}
+    for entry in (spec or "").split(","):
+        if not entry.strip():
+            continue
+        old, sep, new = (s.strip() for s in entry.partition("="))
+        if not sep or not old or not new or "=" in new:
+            raise MrhmmError(f"--rename: {entry.strip()!r} is not OLD=NEW (joint names, e.g. l_hand=LeftHand)")
+        if old in out:
+            raise MrhmmError(f"--rename: joint {old!r} is renamed twice")
+        out[old] = new
+    return out
 
 
 def _corpus_factors(args: argparse.Namespace) -> int:
@@ -605,6 +626,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
     q.add_argument("--unit-cm", type=float, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
+    q.add_argument("--up", choices=("y", "z", "-z", "x", "-x", "-y"), default="y",
+                   help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
+    q.add_argument("--rename", metavar="OLD=NEW,…", help="rename joints (the file's names; --joints uses the new ones)")
+    q.add_argument("--strip-namespace", action="store_true",
+                   help="drop a 'namespace:' from joint names, after --rename (Mixamo: mixamorig:LeftHand → LeftHand)")
     _force_option(q)
     q.set_defaults(func=_corpus_import)
     q = csub.add_parser("factors", help="write catch factors into takes.csv (a backup is kept)")

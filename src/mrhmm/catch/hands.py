@@ -11,6 +11,21 @@ from ..motion.motion import Motion
 from ..motion.skeleton import Skeleton, forward_kinematics
 from .factors import CONTACT_PRIMITIVE, contact_frame
 
+CATCH_JOINTS = ("LeftHand", "RightHand", "LeftFoot", "RightFoot")  # the palms (or their End Sites), the planted feet
+
+
+def missing_joints_note(sk: Skeleton) -> str | None:
+    """A one-line note when the skeleton lacks a joint of CATCH_JOINTS (None when it has them all): what the catch
+    layer then cannot do, and how to import the names (a namespace such as Mixamo's, or a rename)."""
+    missing = [n for n in CATCH_JOINTS if n not in sk.names]
+    if not missing:
+        return None
+    stripped = {n.rpartition(":")[2]: n for n in sk.names if ":" in n}
+    hint = (f"its joints carry a namespace ({stripped[missing[0]]!r}): import with `strip_namespace`" if missing[0] in stripped
+            else f"import with `rename` OLD={missing[0]},…")
+    return (f"no joint named {', '.join(missing)}: the catch layer reads the hands and feet by these names (factors from the "
+            f"hands, the contact, holding and feet constraints); {hint}")
+
 
 def hand_point_rows(sk: Skeleton) -> list[int] | None:
     """Rows of the left and right hand points in [joints | End Sites] positions: the End Site below LeftHand and

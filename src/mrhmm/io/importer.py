@@ -7,7 +7,8 @@ import json
 import os
 import re
 import tomllib
-from collections.abc import Collection
+import warnings
+from collections.abc import Collection, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -15,14 +16,17 @@ import numpy as np
 from .. import _outputs
 from .._atomic import last_backups, write_files
 from ..errors import CorpusError
+from ..motion.joints import rename_joints
 from ..motion.motion import Motion
+from ..motion.orient import UP_ROTATIONS, flat_along_y, to_y_up
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
 
 
 def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str | Path] | None = None,
-                  joints: str | None = None, drop_first: bool = False, unit_cm: float = 1.0) -> Path:
+                  joints: str | None = None, drop_first: bool = False, unit_cm: float = 1.0, up: str = "y",
+                  rename: Mapping[str, str] | None = None, strip_namespace: bool = False) -> Path:
     """Write a corpus folder from BVH files (reduced to ``joints``: 'moving' or 'A,B,…'), with optional labels.
 
     ``labels``: one label file per BVH, in order ('' leaves that take unlabelled, for ``align`` to label).
@@ -30,6 +34,12 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     its own (one capture holding several catches). ``drop_first`` drops frame 0 (the T-pose of CMU
     conversions); given labels are for the imported frames. The BVHs are written in mrhmm's layout,
     in their own channel orders.
+
+    Captures made another way than mrhmm's (Y up, CMU's joint names): ``up`` names the files' up axis ('z' for
+    Blender's and 3ds Max's exports; the body is turned to Y up, :func:`mrhmm.motion.orient.to_y_up`); a file that
+    lies flat along Y while ``up`` is 'y' is warned about. ``rename`` maps the files' joint names to new ones, and
+    ``strip_namespace`` then drops each name's 'namespace:' (Mixamo's 'mixamorig:LeftHand' → 'LeftHand');
+    ``joints`` names the joints as renamed. Each choice is kept in corpus.toml.
     """
     out = Path(out_dir)
     pieces = [parse_piece(str(f)) for f in files]
@@ -43,6 +53,9 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     _outputs.check_folder(out)
     if not (isinstance(unit_cm, (int, float)) and np.isfinite(unit_cm) and 1e-6 <= unit_cm <= 1e6):
         raise CorpusError(f"`unit_cm` must be a positive number of centimetres per BVH unit (1e-6 to 1e6), got {unit_cm}")
+    if up not in UP_ROTATIONS:
+        raise CorpusError(f"`up` must be one of {', '.join(UP_ROTATIONS)} (the files' up axis), got {up!r}")
+    rename = dict(rename or {})
     motions = []
     parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
     for p, span in pieces:
@@ -61,7 +74,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
             m = m.slice(a, b + 1)
         if m.n_frames == 0:
             raise CorpusError(f"{p}: no frames to import")
-        motions.append(m)
+        motions.append(rename_joints(m, rename, strip_namespace) if rename or strip_namespace else m)
     # every label file is read and checked before anything is written, so a bad one leaves no half corpus
     segments = [read_lab(Path(lab), m.frame_time, m.n_frames) if str(lab) else None  # '': this take unlabelled
                 for lab, m in zip(labels, motions)] if labels is not None else None
@@ -79,8 +92,12 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         seen[name] = str(spec)
     for p, name in zip(paths, names):
         check_take_name(name, str(p))
-    reduced = [m.select_joints(keep) if keep else m.normalized() for m in motions]
+    reduced = [to_y_up(m.select_joints(keep) if keep else m, up) for m in motions]
     check_one_layout(list(zip(reduced, paths)), ", after --joints" if keep else "")  # said of the files given, before writing
+    if up == "y":  # the catch's floor and gravity are along Y: a Z-up export imported as it is would be silently wrong
+        flat = [w for w in map(flat_along_y, reduced) if w]
+        if flat:
+            warnings.warn(flat[0] + (f" ({len(flat)} of the {len(reduced)} files lie so)" if len(flat) > 1 else ""), stacklevel=2)
     files: dict[Path, str] = {}
     rows = []
     for k, (m, name) in enumerate(zip(reduced, names)):
@@ -96,6 +113,9 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         f"unit_cm = {float(unit_cm)!r}  # the BVH files' length unit, in centimetres (factors declare theirs in [factor_units])",
         f"joints = {json.dumps(joints or 'all')}",
         f"drop_first = {str(drop_first).lower()}",
+        f"up = {json.dumps(up)}  # the files' up axis, turned to Y",
+        *(["strip_namespace = true"] if strip_namespace else []),
+        *([f"rename = {{ {', '.join(f'{json.dumps(a)} = {json.dumps(b)}' for a, b in rename.items())} }}"] if rename else []),
         "",
         *source_tables(pieces, out),
     ])

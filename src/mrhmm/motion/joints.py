@@ -125,3 +125,26 @@ def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
                 keep.add(a)
             a = skel.parents[a]
     return [skel.names[j] for j in range(skel.n_joints) if j in keep]
+
+
+def rename_joints(motion: Motion, rename: dict[str, str] | None = None, strip_namespace: bool = False) -> Motion:
+    """The motion with its joints renamed: first by ``rename`` (the file's name → the new one; every name given must be
+    a joint of the file), then, with ``strip_namespace``, every name's part up to its last ':' dropped (Mixamo's
+    'mixamorig:LeftHand' → 'LeftHand'). BvhError naming the file where a name is unknown, empty, or would be taken twice."""
+    skel, where = motion.skeleton, motion.source or "motion"
+    rename = dict(rename or {})
+    unknown = [old for old in rename if old not in skel.names]
+    if unknown:
+        raise BvhError(f"{where}: no joint named {unknown[0]!r} to rename; its joints are {', '.join(skel.names)}")
+    names = [rename.get(n, n) for n in skel.names]
+    if strip_namespace:
+        names = [n.rpartition(":")[2] for n in names]
+    for old, new in zip(skel.names, names):
+        if not new.strip() or any(c.isspace() for c in new):
+            raise BvhError(f"{where}: joint {old!r} would be renamed {new!r}; a BVH joint name is one word")
+    taken: dict[str, str] = {}
+    for old, new in zip(skel.names, names):
+        if new in taken:
+            raise BvhError(f"{where}: joints {taken[new]!r} and {old!r} would both be named {new!r}; rename one of them")
+        taken[new] = old
+    return replace(motion, skeleton=replace(skel, names=tuple(names)))
