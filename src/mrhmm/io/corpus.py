@@ -136,7 +136,11 @@ class Corpus:
         unlabelled = [t.name for t in self.takes if not t.segments]
         if unlabelled:
             lines.append(f"unlabelled   {', '.join(unlabelled)}")
-        lines += [f"meta         {key} = {val}" for key, val in self.meta.items() if not isinstance(val, dict)]
+        for key, val in self.meta.items():
+            if isinstance(val, list) and val and all(isinstance(v, dict) for v in val):  # [[sources]]: a line, not a dump
+                lines.append(f"meta         {key}: {len(val)} (corpus.toml [[{key}]])")
+            elif not isinstance(val, dict):
+                lines.append(f"meta         {key} = {val}")
         return "\n".join(lines)
 
     @classmethod
