@@ -183,3 +183,22 @@ def test_ctrl_c_while_numba_compiles_stops_the_command(tmp_path):
         assert proc.returncode in (0, 130) and "Exception ignored" not in err, err
         if proc.returncode == 130:
             assert err.strip() == "mrhmm: interrupted", err
+
+
+def test_help_into_a_pipe_whose_reader_left_is_quiet():
+    """`mrhmm --help | head -c0`: argparse's text waits in stdout's buffer and was flushed at exit into the closed pipe,
+    so Python printed "Exception ignored … BrokenPipeError" and exited 120; now it is quiet and exits 0 (buffered, as
+    at a terminal's pipe: not with PYTHONUNBUFFERED, where the write fails inside argparse, which ignores it)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run([sys.executable, "-m", "mrhmm", "--help"], check=False, stdout=w, stderr=subprocess.PIPE, env=env,
+                           timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 0 and p.stderr == b""

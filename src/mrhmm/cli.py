@@ -721,9 +721,14 @@ def _main(argv: Sequence[str] | None) -> int:
     except MrhmmError as exc:
         return _error(str(exc))
     except BrokenPipeError:  # `mrhmm … | head`: the reader left; what mrhmm writes to files is written already
-        with contextlib.suppress(OSError):
-            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 — so that the interpreter's final flush does not fail again
+        _reader_gone()
         return 0
+    except SystemExit:  # argparse's --help and usage errors: their text is buffered, flushed at exit
+        try:
+            sys.stdout.flush()
+        except BrokenPipeError:  # into a pipe whose reader left: Python's "Exception ignored … BrokenPipeError" otherwise
+            _reader_gone()
+        raise
     except OSError as exc:
         return _error(f"{exc.filename or ''}: {exc.strerror or exc}")
     except MemoryError:
@@ -740,6 +745,12 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"mrhmm: error: internal error ({type(exc).__name__}): {' '.join(str(exc).split())[:300]} "
               "(please report it; MRHMM_TRACEBACK=1 shows the traceback)", file=sys.stderr)
         return 1
+
+
+def _reader_gone() -> None:
+    """stdout's reader has left: stdout pointed at /dev/null, so that the interpreter's final flush does not fail again."""
+    with contextlib.suppress(OSError):
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115
 
 
 def _stopped(argv: Sequence[str] | None) -> int:
