@@ -129,3 +129,34 @@ def test_ball_of_a_corpus_take_from_its_factors(tmp_path):
     from mrhmm import Corpus
 
     np.testing.assert_allclose(scene.ball[keep], Corpus.load(d).takes[0].factors[:3], atol=1e-9)
+
+
+def test_a_picture_of_yours_replaced_by_a_render_keeps_a_backup(tmp_path, capsys):
+    """Every PNG, GIF and MP4 mrhmm renders carries its mark (a PNG Software text, a GIF comment, an MP4 comment): a
+    render over an earlier render replaces it as its own output, a picture of yours (no mark: a figure, another tool's
+    render) keeps a backup. Before, yours was replaced without one."""
+    import imageio.v2 as iio
+
+    from mrhmm._outputs import marked
+
+    bvh = tmp_path / "t.bvh"
+    bvh.write_text(TINY)
+    for ext in ("png", "gif", "mp4"):
+        out = tmp_path / f"t.{ext}"
+        assert main(["render", str(bvh), "-o", str(out), "--size", "40x30"]) == 0
+        assert marked(out)
+        assert main(["render", str(bvh), "-o", str(out), "--size", "48x36"]) == 0  # its own: no backup
+        assert not (tmp_path / f"t.{ext}.bak").exists()
+        yours = tmp_path / f"yours.{ext}"
+        frames = np.zeros((4, 16, 16, 3), dtype=np.uint8)
+        if ext == "png":
+            iio.imwrite(yours, frames[0])
+        elif ext == "gif":
+            iio.mimsave(yours, list(frames), duration=100, loop=0)
+        else:
+            iio.mimsave(yours, list(frames), fps=10, macro_block_size=1)
+        mine = yours.read_bytes()
+        assert not marked(yours)
+        assert main(["render", str(bvh), "-o", str(yours), "--size", "40x30"]) == 0
+        assert (tmp_path / f"yours.{ext}.bak").read_bytes() == mine and marked(yours)
+    capsys.readouterr()

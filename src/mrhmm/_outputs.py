@@ -22,6 +22,7 @@ import contextvars
 import csv
 import io
 import os
+import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -222,7 +223,7 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         if new_kind in ("mrhmm JSON", "mrhmm markdown", "mrhmm TOML") and old == new_kind.split()[1]:
             return f"holds {old} that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
-    return None, old in ("BVH", "label") and not generated_here(target)
+    return None, (old in ("BVH", "label") and not generated_here(target)) or (old in IMAGE_KINDS and not marked(target))
 
 
 def generated_here(path: str | os.PathLike[str]) -> bool:
@@ -234,6 +235,85 @@ def generated_here(path: str | os.PathLike[str]) -> bool:
     """
     p = Path(path)
     return any(js.is_file() and kind_of_file(js) == "mrhmm JSON" for js in (p.with_suffix(".json"), p.with_suffix(".ball.json")))
+
+
+# --------------------------------------------------------------------------------------------- images
+
+IMAGE_KINDS = ("PNG", "GIF", "MP4")
+#: The mark in every image mrhmm renders: PNG ``tEXt`` Software, a GIF comment, an MP4's comment metadata. A PNG, GIF
+#: or MP4 without it (a figure of yours, a render of another tool) is replaced by a render only with a backup.
+IMAGE_MARK = b"mrhmm"
+_PNG_KEY = b"Software\x00"
+_MAX_MOOV = 64 << 20
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return len(data).to_bytes(4, "big") + kind + data + zlib.crc32(kind + data).to_bytes(4, "big")
+
+
+def mark_image(path: str | os.PathLike[str]) -> None:
+    """Put IMAGE_MARK into the PNG or GIF at ``path`` (a temporary about to be renamed; an MP4 carries it from
+    ffmpeg's ``-metadata comment=``): a PNG ``tEXt`` chunk right after IHDR (signature 8 bytes + IHDR 25), a GIF
+    Comment Extension (0x21 0xFE, one sub-block, 0x00) right after the global colour table (header 6 + screen
+    descriptor 7 + 3·2^(n+1) bytes where its flag is set). Both are places the formats allow any such block."""
+    data = Path(path).read_bytes()
+    if data.startswith(b"\x89PNG"):
+        data = data[:33] + _png_chunk(b"tEXt", _PNG_KEY + IMAGE_MARK) + data[33:]
+    elif data.startswith(b"GIF8"):
+        flags = data[10]
+        at = 13 + (3 * 2 ** ((flags & 7) + 1) if flags & 0x80 else 0)
+        data = data[:at] + b"\x21\xfe" + bytes([len(IMAGE_MARK)]) + IMAGE_MARK + b"\x00" + data[at:]
+    else:
+        return
+    Path(path).write_bytes(data)
+
+
+def marked(path: str | os.PathLike[str]) -> bool:
+    """Whether the PNG, GIF or MP4 at ``path`` carries IMAGE_MARK where mrhmm puts it (see mark_image): a PNG's chunks
+    before IDAT, a GIF's blocks before its first image, an MP4's ``moov`` box (wherever it is in the file)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+            if head.startswith(b"\x89PNG"):
+                fh.seek(8)
+                while True:
+                    size, kind = int.from_bytes(fh.read(4), "big"), fh.read(4)
+                    if len(kind) < 4 or kind == b"IDAT":
+                        return False
+                    body = fh.read(size)
+                    if kind == b"tEXt" and body == _PNG_KEY + IMAGE_MARK:
+                        return True
+                    fh.seek(4, os.SEEK_CUR)  # the CRC
+            if head.startswith(b"GIF8"):
+                flags = head[10]
+                fh.seek(13 + (3 * 2 ** ((flags & 7) + 1) if flags & 0x80 else 0))
+                while fh.read(1) == b"\x21":  # extensions, up to the first image descriptor
+                    label, blocks = fh.read(1), b""
+                    while (n := fh.read(1)) and n != b"\x00":
+                        blocks += fh.read(n[0])
+                    if label == b"\xfe" and blocks == IMAGE_MARK:
+                        return True
+                return False
+            if head[4:8] == b"ftyp":
+                end, at = os.fstat(fh.fileno()).st_size, 0
+                while at + 8 <= end:
+                    fh.seek(at)
+                    box = fh.read(16)
+                    size, kind = int.from_bytes(box[:4], "big"), box[4:8]
+                    head_len = 8
+                    if size == 1:  # a 64-bit size follows
+                        size, head_len = int.from_bytes(box[8:16], "big"), 16
+                    elif size == 0:  # to the end of the file
+                        size = end - at
+                    if size < head_len:
+                        return False
+                    if kind == b"moov":
+                        fh.seek(at + head_len)
+                        return IMAGE_MARK in fh.read(min(size - head_len, _MAX_MOOV))
+                    at += size
+    except OSError:
+        pass
+    return False
 
 
 def _a(kind: str) -> str:

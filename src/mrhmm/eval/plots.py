@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._outputs import IMAGE_MARK
 from ..catch.generate import generate_catch
 from ..catch.hands import hand_points
 from ..io.corpus import Corpus
@@ -18,6 +19,12 @@ def plot_names(loto: bool, unseen: bool) -> list[str]:
     known before any work, so that the outputs are checked first and written together (``report.write_report``)."""
     return ["error_by_factor.png"] + (["per_joint_error.png"] if loto else []) + ["hand_paths.png"] + \
         (["sheet_generated_vs_truth.png"] if unseen else [])
+
+
+def _save(fig, path: Path) -> None:
+    """A figure as a PNG carrying mrhmm's image mark (``_outputs.IMAGE_MARK``, as the Software text; matplotlib's own
+    otherwise), so that the next evaluation replaces it as its own output, without a backup."""
+    fig.savefig(path, dpi=90, metadata={"Software": IMAGE_MARK.decode()})
 
 
 def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path]) -> None:
@@ -42,7 +49,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
     axes.flat[0].legend(fontsize=7)
     fig.suptitle("contact distance against each factor")
     fig.tight_layout()
-    fig.savefig(paths["error_by_factor.png"], dpi=90)
+    _save(fig, paths["error_by_factor.png"])
     plt.close(fig)
 
     if "loto" in report:
@@ -52,7 +59,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
         ax.set_title("MRHMM per-joint error, leave one take out")
         ax.tick_params(axis="x", rotation=60, labelsize=7)
         fig.tight_layout()
-        fig.savefig(paths["per_joint_error.png"], dpi=90)
+        _save(fig, paths["per_joint_error.png"])
         plt.close(fig)
 
     picks = cases[:3]
@@ -77,7 +84,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
         ax.set_aspect("equal")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(paths["hand_paths.png"], dpi=90)
+    _save(fig, paths["hand_paths.png"])
     plt.close(fig)
 
     if "unseen" in report:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_path
+from .._outputs import IMAGE_MARK, mark_image
 from .._progress import counter, progress_bar
 from ..catch.factors import CONTACT_PRIMITIVE
 from ..errors import MrhmmError
@@ -32,9 +33,11 @@ def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
             imageio.mimsave(tmp, list(images), duration=1000.0 / fps, loop=0)
         else:
             with imageio.get_writer(tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
-                                    ffmpeg_log_level="error") as w:
+                                    ffmpeg_log_level="error",
+                                    output_params=["-metadata", f"comment={IMAGE_MARK.decode()}"]) as w:
                 for img in images:
                     w.append_data(img)
+        mark_image(tmp)  # mrhmm's own: a later render replaces it without a backup, a figure of yours keeps one
     return path
 
 
