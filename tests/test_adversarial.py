@@ -960,3 +960,20 @@ def test_render_says_when_its_frames_cannot_fit_in_memory(work, capsys, monkeypa
     refused(work, ["render", "g.bvh", "-o", "r.mp4", "--size", "2048x2048"], capsys,
             "frames at 2048x2048 holds", "GiB of images, more than this machine's 1.0 GiB allow", "a smaller --size")
     ok(work, ["render", "g.bvh", "-o", "r.gif", "--size", "64x48"], capsys)
+
+
+def test_render_draws_a_motion_whose_annotations_beside_it_cannot_be_read(work, capsys):
+    """Only the BVH (and a --ball asked for) must be read: a broken takes.csv in its folder, another take's bad labels,
+    its own bad .lab or a broken JSON beside it stopped the render; now each is one warning naming the file, and the
+    motion is drawn without that annotation. A --ball file asked for is still an error (test above)."""
+    (work / "c/take01.ball.json").unlink()  # the ball from the take's factors, so from the corpus
+    (work / "c/take05.lab").write_text("not labels\n")  # another take's labels: the corpus no longer loads
+    code, out = _main_in(work, ["render", "c/take01.bvh", "-o", "a.png"], capsys)
+    assert code == 0 and "take05.lab" in out.err and "drawn without the ball" in out.err and out.err.count("\n") == 1
+    (work / "c/take01.lab").write_text("0 1 stay\n5 2 keep\n")
+    code, out = _main_in(work, ["render", "c/take01.bvh", "-o", "b.png"], capsys)
+    assert code == 0 and "take01.lab" in out.err and "drawn without its phase labels" in out.err
+    (work / "g.json").write_text("{not json")
+    code, out = _main_in(work, ["render", "g.bvh", "-o", "g.png"], capsys)
+    assert code == 0 and "g.json: not valid JSON" in out.err and "drawn without the ball" in out.err
+    assert (work / "a.png").stat().st_size and (work / "b.png").stat().st_size and (work / "g.png").stat().st_size

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,38 +28,60 @@ class Scene:
 
 def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
     """A BVH with its .lab beside it (if any) and the ball: from a generation or corpus JSON (given, or beside
-    it), else from the take's factors when the BVH is in a corpus folder."""
+    it), else from the take's factors when the BVH is in a corpus folder.
+
+    Only the BVH and a ``ball_json`` asked for must be read: what is found beside the BVH (its labels, a JSON, the
+    corpus of its folder) annotates the picture, so where it cannot be read it is warned about, naming the file, and
+    the motion is drawn without it (a broken takes.csv, or another take's bad labels, stopped the render)."""
     bvh = Path(bvh)
     motion = read_bvh(bvh)
     lab = bvh.with_suffix(".lab")
-    labels = frame_labels(read_lab(lab, motion.frame_time, motion.n_frames), motion.n_frames) if lab.is_file() else None
-    ball = radius = None
-    candidates = [Path(ball_json)] if ball_json else [bvh.with_suffix(".json"), bvh.with_suffix(".ball.json")]
-    for js in candidates:
+    labels = _beside(lambda: frame_labels(read_lab(lab, motion.frame_time, motion.n_frames), motion.n_frames),
+                     "its phase labels") if lab.is_file() else None
+    if ball_json:
+        ball, radius = _ball_file(Path(ball_json), bvh, motion, asked=True)
+        return Scene(motion, labels, ball, radius)
+    for js in (bvh.with_suffix(".json"), bvh.with_suffix(".ball.json")):
         if js.is_file():
-            try:
-                info = json.loads(js.read_text(encoding="utf-8"))
-            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
-                raise MrhmmError(f"{js}: not valid JSON: {str(exc)[:100] or 'nested too deeply'}") from None
-            holder = info.get("ball", info) if isinstance(info, dict) else None
-            positions = holder.get("positions") if isinstance(holder, dict) else None
-            if positions is None and ball_json:  # the file asked for holds no ball: said, not drawn without one
-                raise MrhmmError(f"{js}: no ball in it (expected a generation's OUT.json with a \"ball\" or a take's "
-                                 "\"positions\")")
-            if positions is not None:
-                ball = _positions(positions, js)
-                if len(ball) != motion.n_frames:
-                    raise MrhmmError(f"{js}: the ball has {len(ball)} positions but {bvh} has {motion.n_frames} frames")
-                radius = holder.get("radius")
-                if radius is not None and (isinstance(radius, bool) or not isinstance(radius, (int, float))
-                                           or not (finite_number(radius) and radius > 0)):
-                    raise MrhmmError(f"{js}: the ball radius must be a positive number, got {radius!r}")
+            ball, radius = _beside(lambda js=js: _ball_file(js, bvh, motion, asked=False), "the ball") or (None, None)
+            if ball is not None:
+                return Scene(motion, labels, ball, radius)
             break
-        elif ball_json:
-            raise MrhmmError(f"{js}: no such file")
-    if ball is None:
-        ball = corpus_ball(bvh, motion)
-    return Scene(motion, labels, ball, radius)
+    return Scene(motion, labels, _beside(lambda: corpus_ball(bvh, motion), "the ball"), None)
+
+
+def _beside(read, what: str):
+    """``read()``, or None with a warning naming the file where it fails (MrhmmError: its message names it)."""
+    try:
+        return read()
+    except MrhmmError as exc:
+        warnings.warn(f"{exc}; drawn without {what}", stacklevel=3)
+        return None
+
+
+def _ball_file(js: Path, bvh: Path, motion: Motion, asked: bool) -> tuple[np.ndarray | None, float | None]:
+    """The ball (F, 3) and its radius from a generation's OUT.json ("ball") or a take's ball JSON ("positions");
+    (None, None) for a JSON that holds no ball, unless it was ``asked`` for (then MrhmmError, as for any fault)."""
+    if not js.is_file():
+        raise MrhmmError(f"{js}: no such file")
+    try:
+        info = json.loads(js.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise MrhmmError(f"{js}: not valid JSON: {str(exc)[:100] or 'nested too deeply'}") from None
+    holder = info.get("ball", info) if isinstance(info, dict) else None
+    positions = holder.get("positions") if isinstance(holder, dict) else None
+    if positions is None:
+        if asked:  # the file asked for holds no ball: said, not drawn without one
+            raise MrhmmError(f"{js}: no ball in it (expected a generation's OUT.json with a \"ball\" or a take's \"positions\")")
+        return None, None
+    ball = _positions(positions, js)
+    if len(ball) != motion.n_frames:
+        raise MrhmmError(f"{js}: the ball has {len(ball)} positions but {bvh} has {motion.n_frames} frames")
+    radius = holder.get("radius")
+    if radius is not None and (isinstance(radius, bool) or not isinstance(radius, (int, float))
+                               or not (finite_number(radius) and radius > 0)):
+        raise MrhmmError(f"{js}: the ball radius must be a positive number, got {radius!r}")
+    return ball, radius
 
 
 def finite_number(v: float) -> bool:
