@@ -951,15 +951,48 @@ def test_the_blends_use_the_takes_that_have_the_primitives(work, capsys):
 
 
 def test_render_says_when_its_frames_cannot_fit_in_memory(work, capsys, monkeypatch):
-    """Every frame is held before encoding: 108,000 frames at 640x480 need 100 GB, and the run went on until the
-    kernel killed it. Refused up front, naming what it needs (a machine of 1 GiB here)."""
+    """A GIF's frames are all held before encoding: 108,000 frames at 640x480 need 100 GB, and the run went on until
+    the kernel killed it. Refused up front, naming what it needs (a machine of 1 GiB here); an MP4 is encoded frame by
+    frame, so it has no such limit (below)."""
     from mrhmm.viz import video
 
     pages = {"SC_PHYS_PAGES": 2**18, "SC_PAGE_SIZE": 4096}
     monkeypatch.setattr(video.os, "sysconf", lambda name: pages[name])
-    refused(work, ["render", "g.bvh", "-o", "r.mp4", "--size", "2048x2048"], capsys,
-            "frames at 2048x2048 holds", "GiB of images, more than this machine's 1.0 GiB allow", "a smaller --size")
+    refused(work, ["render", "g.bvh", "-o", "r.gif", "--size", "2048x2048"], capsys,
+            "frames at 2048x2048 holds", "GiB of images, more than this machine's 1.0 GiB allow", "render an MP4")
     ok(work, ["render", "g.bvh", "-o", "r.gif", "--size", "64x48"], capsys)
+
+
+def test_an_mp4_is_encoded_as_its_frames_are_drawn(work, capsys, monkeypatch):
+    """`render` to MP4 hands each frame to the encoder as it is drawn, so a video of any length needs one frame's
+    memory (it drew and held every frame first: a long motion could not be rendered on this machine at all)."""
+    import imageio.v2
+
+    from mrhmm.viz import video
+
+    drawn, behind = [0], []
+    real_frames, real_writer = video.iter_frames, imageio.v2.get_writer
+
+    def counted(*a, **k):
+        for img in real_frames(*a, **k):
+            drawn[0] += 1
+            yield img
+
+    def writer(*a, **k):
+        w = real_writer(*a, **k)
+        append = w.append_data
+
+        def append_data(img, *more):
+            behind.append(drawn[0] - len(behind) - 1)  # frames drawn but not yet encoded
+            return append(img, *more)
+
+        w.append_data = append_data
+        return w
+
+    monkeypatch.setattr(video, "iter_frames", counted)
+    monkeypatch.setattr(imageio.v2, "get_writer", writer)
+    ok(work, ["render", "g.bvh", "-o", "g.mp4", "--size", "64x48"], capsys)
+    assert len(behind) == drawn[0] == parse_bvh((work / "g.bvh").read_text()).n_frames and max(behind) == 0
 
 
 def test_render_draws_a_motion_whose_annotations_beside_it_cannot_be_read(work, capsys):

@@ -8,7 +8,7 @@ milliseconds. ``render_frames`` turns a motion into images (N, H, W, 3); ``viz.v
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -267,7 +267,25 @@ def render_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: f
                   size: tuple[int, int] = (640, 480), frames: list[int] | None = None, captions: bool = True,
                   progress: Callable[[int, int], None] | None = None, view: tuple[float, float, float | None, float] | None = None,
                   ) -> np.ndarray:
-    """Images (N, H, W, 3) uint8 of the given frames (default all): the body, the ball (F, 3; NaN = hidden), a ghost."""
+    """Images (N, H, W, 3) uint8 of the given frames (default all): ``iter_frames``' images held together;
+    ``progress(done, total)`` after each."""
+    frames = list(range(motion.n_frames)) if frames is None else list(frames)
+    out = None
+    for k, img in enumerate(iter_frames(motion, ball, ball_radius, labels, compare, camera, size, frames, captions, view)):
+        if out is None:
+            out = np.empty((len(frames),) + img.shape, dtype=np.uint8)
+        out[k] = img
+        if progress:
+            progress(k + 1, len(frames))
+    return out if out is not None else np.empty((0, size[1], size[0], 3), dtype=np.uint8)
+
+
+def iter_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: float | None = None,
+                labels: list[str | None] | None = None, compare: Motion | None = None, camera: Camera | None = None,
+                size: tuple[int, int] = (640, 480), frames: list[int] | None = None, captions: bool = True,
+                view: tuple[float, float, float | None, float] | None = None) -> Iterator[np.ndarray]:
+    """The images (H, W, 3) uint8 of the given frames (default all), one at a time (an encoder takes them as they
+    come: a video of any length in one frame's memory): the body, the ball (F, 3; NaN = hidden), a ghost."""
     fig = Figure.of(motion)
     ghost = Figure.of(compare) if compare is not None else None
     n = motion.n_frames
@@ -285,8 +303,7 @@ def render_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: f
     floor_y = float(min(fig.joints[..., 1].min(), fig.ends[..., 1].min() if fig.ends.size else np.inf))
     floor_c, floor_t, floor_p = floor_layer(camera, rays, floor_y, spacing=14 * fig.radius)
     r_ball = ball_radius if ball_radius is not None else 2.2 * fig.radius
-    out = np.empty((len(frames), camera.height, camera.width, 3), dtype=np.uint8)
-    for k, f in enumerate(frames):
+    for f in frames:
         canvas = Canvas(floor_c.copy(), floor_t.copy())
         shadow_pts = fig.points(f)
         draw_figure(canvas, camera, rays, fig, f)
@@ -300,10 +317,7 @@ def render_frames(motion: Motion, ball: np.ndarray | None = None, ball_radius: f
         if captions:
             lab = labels[f] if labels is not None and f < len(labels) and labels[f] else ""
             img = _caption(img, f"frame {f:4d}  {lab}")
-        out[k] = img
-        if progress:
-            progress(k + 1, len(frames))
-    return out
+        yield img
 
 
 #: White pixels between a contact sheet's tiles

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -14,12 +15,13 @@ from .._progress import counter, progress_bar
 from ..catch.factors import CONTACT_PRIMITIVE
 from ..errors import MrhmmError
 from ..motion.motion import Motion, frame_rate
-from .raycast import contact_sheet, render_frames
+from .raycast import contact_sheet, iter_frames, render_frames
 from .scene import Scene
 
 
-def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
-    """PNG (first image), GIF or MP4 (h264, yuv420p) at ``fps``, written atomically."""
+def write_images(images: Iterable[np.ndarray], path: str | Path, fps: float) -> Path:
+    """PNG (the first image), GIF or MP4 (h264, yuv420p) at ``fps``, written atomically. ``images``: (N, H, W, 3) or
+    images (H, W, 3) one at a time (an MP4 is encoded as they come; a GIF's encoder takes them all at once)."""
     import imageio.v2 as imageio
 
     path = Path(path)
@@ -28,7 +30,7 @@ def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
         raise MrhmmError(f"{path}: unsupported output; use .mp4, .gif or .png")
     with atomic_path(path) as tmp:
         if ext == ".png":
-            imageio.imwrite(tmp, images[0])
+            imageio.imwrite(tmp, next(iter(images)))
         elif ext == ".gif":
             imageio.mimsave(tmp, list(images), duration=1000.0 / fps, loop=0)
         else:
@@ -42,7 +44,7 @@ def write_images(images: np.ndarray, path: str | Path, fps: float) -> Path:
 
 
 def _check_memory(frames: int, size: tuple[int, int], source: str | None) -> None:
-    """The frames are all held before they are encoded (F × H × W × 3 bytes): refused up front, naming what it needs,
+    """A GIF's frames are all held before they are encoded (F × H × W × 3 bytes): refused up front, naming what it needs,
     where that is more than 80 % of this machine's memory (108,000 frames at 640x480 need 100 GB: the run went on
     for hours, then the kernel killed it)."""
     need = frames * size[0] * size[1] * 3
@@ -52,7 +54,8 @@ def _check_memory(frames: int, size: tuple[int, int], source: str | None) -> Non
         return
     if need > 0.8 * have:
         raise MrhmmError(f"{source or 'motion'}: rendering {frames} frames at {size[0]}x{size[1]} holds {need / 2**30:.1f} GiB "
-                         f"of images, more than this machine's {have / 2**30:.1f} GiB allow; render fewer frames or a smaller `size`")
+                         f"of images, more than this machine's {have / 2**30:.1f} GiB allow; render an MP4 (encoded frame by frame), fewer "
+                         "frames or a smaller `size`")
 
 
 def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: tuple[int, int] = (640, 480),
@@ -81,7 +84,14 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
             frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
         return write_images(contact_sheet(imgs)[None], out, m.fps)
-    _check_memory(m.n_frames, size, m.source)
+    if out.suffix.lower() == ".gif":  # Pillow's GIF encoder takes every frame at once
+        _check_memory(m.n_frames, size, m.source)
     with progress_bar(m.n_frames, f"rendering {out.name}", "frame", progress) as bar:
-        imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view, progress=counter(bar))
-    return write_images(imgs, out, m.fps)
+        tick = counter(bar)
+
+        def frames() -> Iterator[np.ndarray]:  # to the encoder as they are drawn: an MP4 of any length in a frame's memory
+            for k, img in enumerate(iter_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, view=view)):
+                yield img
+                tick(k + 1, m.n_frames)
+
+        return write_images(frames(), out, m.fps)
