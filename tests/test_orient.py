@@ -130,3 +130,24 @@ def test_import_renames_by_the_map_given(builtin_corpus_dir, tmp_path, capsys):
     assert main(["corpus", "import", *src, "-o", str(tmp_path / "bad"), "--rename", "Nope=x"]) == 2
     assert "take01.bvh: no joint named 'Nope' to rename" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_import_says_when_a_files_length_unit_looks_wrong(builtin_corpus_dir, tmp_path, capsys):
+    """A mm file read as cm is a body ten times a person's height, and mm and cm files given together are bodies of
+    ten times each other's height: both are said on import (the files carry no unit), a corpus of people is not."""
+    from dataclasses import replace
+
+    take = parse_bvh((builtin_corpus_dir / "take02.bvh").read_text(), "take02.bvh")
+    v = take.values.copy()
+    v[:, :3] *= 10  # the same capture in mm
+    sk = replace(take.skeleton, offsets=take.skeleton.offsets * 10, end_offsets=take.skeleton.end_offsets * 10)
+    (tmp_path / "mm.bvh").write_text(format_bvh(type(take)(sk, v, take.frame_time)))
+    cm = [str(builtin_corpus_dir / "take01.bvh"), str(builtin_corpus_dir / "take03.bvh")]
+    assert main(["corpus", "import", *cm, "-o", str(tmp_path / "ok")]) == 0
+    assert "warning" not in capsys.readouterr().err
+    assert main(["corpus", "import", *cm, str(tmp_path / "mm.bvh"), "-o", str(tmp_path / "mixed")]) == 0
+    err = capsys.readouterr().err
+    assert "mm.bvh: the body stands 14" in err and "not a person's 50–300 cm" in err and "(--unit-cm ≈ 0.11" in err
+    assert "mm.bvh: the body stands 10.2× as tall as in" in err and "files in different length units?" in err
+    assert main(["corpus", "import", str(tmp_path / "mm.bvh"), "-o", str(tmp_path / "mm"), "--unit-cm", "0.1"]) == 0
+    assert "warning" not in capsys.readouterr().err

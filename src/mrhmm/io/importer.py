@@ -18,7 +18,7 @@ from .._atomic import last_backups, write_files
 from ..errors import CorpusError
 from ..motion.joints import rename_joints
 from ..motion.motion import Motion
-from ..motion.orient import UP_ROTATIONS, flat_along_y, to_y_up
+from ..motion.orient import UP_ROTATIONS, flat_along_y, size_warnings, to_y_up
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
@@ -98,6 +98,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         flat = [w for w in map(flat_along_y, reduced) if w]
         if flat:
             warnings.warn(flat[0] + (f" ({len(flat)} of the {len(reduced)} files lie so)" if len(flat) > 1 else ""), stacklevel=2)
+    for text in size_warnings(reduced, float(unit_cm)):  # a mm file read as cm, mm and m files together
+        warnings.warn(text, stacklevel=2)
     files: dict[Path, str] = {}
     rows = []
     for k, (m, name) in enumerate(zip(reduced, names)):
