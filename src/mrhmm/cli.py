@@ -398,7 +398,7 @@ def _corpus_import(args: argparse.Namespace) -> int:
     from .io.importer import import_corpus
 
     out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm, args.up,
-                        _renames(args.rename), args.strip_namespace)
+                        _renames(args.rename), args.strip_namespace, args.fps)
     from .catch.hands import missing_joints_note
     from .io.corpus import Corpus
 
@@ -628,6 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--unit-cm", type=float, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
     q.add_argument("--up", choices=("y", "z", "-z", "x", "-x", "-y"), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
+    q.add_argument("--fps", type=float, help="resample every take to this frame rate (files at different rates: one corpus)")
     q.add_argument("--rename", metavar="OLD=NEW,…", help="rename joints (the file's names; --joints uses the new ones)")
     q.add_argument("--strip-namespace", action="store_true",
                    help="drop a 'namespace:' from joint names, after --rename (Mixamo: mixamorig:LeftHand → LeftHand)")

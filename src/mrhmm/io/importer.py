@@ -19,6 +19,7 @@ from ..errors import CorpusError
 from ..motion.joints import rename_joints
 from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, flat_along_y, size_warnings, to_y_up
+from ..motion.resample import MAX_FPS, resample
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
@@ -26,7 +27,7 @@ from .labels import format_lab, read_lab
 
 def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str | Path] | None = None,
                   joints: str | None = None, drop_first: bool = False, unit_cm: float = 1.0, up: str = "y",
-                  rename: Mapping[str, str] | None = None, strip_namespace: bool = False) -> Path:
+                  rename: Mapping[str, str] | None = None, strip_namespace: bool = False, fps: float | None = None) -> Path:
     """Write a corpus folder from BVH files (reduced to ``joints``: 'moving' or 'A,B,…'), with optional labels.
 
     ``labels``: one label file per BVH, in order ('' leaves that take unlabelled, for ``align`` to label).
@@ -39,7 +40,9 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     Blender's and 3ds Max's exports; the body is turned to Y up, :func:`mrhmm.motion.orient.to_y_up`); a file that
     lies flat along Y while ``up`` is 'y' is warned about. ``rename`` maps the files' joint names to new ones, and
     ``strip_namespace`` then drops each name's 'namespace:' (Mixamo's 'mixamorig:LeftHand' → 'LeftHand');
-    ``joints`` names the joints as renamed. Each choice is kept in corpus.toml.
+    ``joints`` names the joints as renamed. ``fps`` resamples every take to that frame rate
+    (:func:`mrhmm.motion.resample.resample`: files at different rates make one corpus; pieces and ``drop_first``
+    count the file's own frames, labels are in seconds). Each choice is kept in corpus.toml.
     """
     out = Path(out_dir)
     pieces = [parse_piece(str(f)) for f in files]
@@ -55,6 +58,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise CorpusError(f"`unit_cm` must be a positive number of centimetres per BVH unit (1e-6 to 1e6), got {unit_cm}")
     if up not in UP_ROTATIONS:
         raise CorpusError(f"`up` must be one of {', '.join(UP_ROTATIONS)} (the files' up axis), got {up!r}")
+    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= MAX_FPS):
+        raise CorpusError(f"`fps` must be a number of frames per second above 0 and at most {MAX_FPS:g}, got {fps}")
     rename = dict(rename or {})
     motions = []
     parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
@@ -74,6 +79,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
             m = m.slice(a, b + 1)
         if m.n_frames == 0:
             raise CorpusError(f"{p}: no frames to import")
+        if fps is not None:
+            m = resample(m, fps)
         motions.append(rename_joints(m, rename, strip_namespace) if rename or strip_namespace else m)
     # every label file is read and checked before anything is written, so a bad one leaves no half corpus
     segments = [read_lab(Path(lab), m.frame_time, m.n_frames) if str(lab) else None  # '': this take unlabelled
@@ -116,6 +123,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         f"joints = {json.dumps(joints or 'all')}",
         f"drop_first = {str(drop_first).lower()}",
         f"up = {json.dumps(up)}  # the files' up axis, turned to Y",
+        *([f"fps = {float(fps)!r}  # every take resampled to this frame rate"] if fps is not None else []),
         *(["strip_namespace = true"] if strip_namespace else []),
         *([f"rename = {{ {', '.join(f'{json.dumps(a)} = {json.dumps(b)}' for a, b in rename.items())} }}"] if rename else []),
         "",

@@ -1,0 +1,88 @@
+"""Resampling a motion to another frame rate (slerp per joint), and `corpus import --fps` making one corpus of files
+recorded at different rates."""
+
+import numpy as np
+import pytest
+from _helpers import random_bvh_text
+from scipy.spatial.transform import Rotation
+
+from mrhmm import Corpus, MrhmmError
+from mrhmm.cli import main
+from mrhmm.io.bvh import format_bvh, parse_bvh
+from mrhmm.motion.motion import Motion
+from mrhmm.motion.resample import resample
+
+ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
+
+
+def test_every_fourth_frame_of_120_fps_is_the_files_own_at_30(rng):
+    m = parse_bvh(random_bvh_text(rng, n_joints=6, n_frames=44), "t.bvh").normalized()
+    m = Motion(m.skeleton, m.values, 1 / 120, None, "t.bvh")
+    r = resample(m, 30)
+    assert r.n_frames == 11 and np.isclose(r.frame_time, 1 / 30)
+    assert np.array_equal(r.values, m.values[::4])  # exactly: no angle re-derived where a frame falls on one
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_a_turn_at_constant_speed_stays_one_between_the_files_frames(rng, order):
+    """The oracle: a joint turning about one fixed axis at a constant rate, and a root moving in a line, resampled at
+    a rate that puts new frames between the old ones (30 → 45 fps). Slerp of a rotation about one axis is the angle
+    interpolated linearly, so every new frame is the closed form at its time; and each joint's world position is the
+    original's FK at that time (computed on the finely sampled motion)."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=4, n_frames=2, orders=[order]), "t.bvh").normalized()
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+
+    def at(t: np.ndarray) -> np.ndarray:  # the motion's channels at times t (s): every joint turning about `axis`
+        v = np.zeros((len(t), m.values.shape[1]))
+        v[:, :3] = np.outer(t, [10.0, -3.0, 25.0])
+        for j in range(m.skeleton.n_joints):
+            o = m.skeleton.rotation_order(j)
+            turn = Rotation.from_rotvec(np.outer(40.0 * (j + 1) * t, axis), degrees=True).as_euler(o, degrees=True)
+            v[:, 3 + 3 * j : 6 + 3 * j] = np.unwrap(turn, period=360.0, axis=0)  # as a capture writes it: no jumps
+        return v
+
+    t30 = np.arange(31) / 30
+    r = resample(Motion(m.skeleton, at(t30), 1 / 30, None, "t.bvh"), 45)
+    t45 = np.arange(r.n_frames) / 45
+    assert r.n_frames == 46  # 31 frames of 1/30 s last 1.033 s: 46.5 frames at 45 fps, a tie rounded down
+    truth = Motion(m.skeleton, at(t45), 1 / 45)
+    np.testing.assert_allclose(r.positions(), truth.positions(), atol=1e-9)
+    np.testing.assert_allclose(r.end_site_positions(), truth.end_site_positions(), atol=1e-9)
+    assert np.abs(np.diff(r.values[:, 3:], axis=0)).max() < 180  # unwrapped: no whole turns between frames
+
+
+def test_a_channel_past_a_whole_turn_keeps_its_turn_count(rng):
+    m = parse_bvh(random_bvh_text(rng, n_joints=2, n_frames=2, orders=["ZXY"]), "t.bvh").normalized()
+    v = np.repeat(m.values[:1], 61, axis=0)
+    v[:, 3:] = 0.0
+    v[:, 3] = np.linspace(400.0, 700.0, 61)  # a yaw written past 360, as an unwrapped file has it
+    r = resample(Motion(m.skeleton, v, 1 / 60, None, "t.bvh"), 40)
+    np.testing.assert_allclose(r.values[:, 3], np.linspace(400.0, 700.0, r.n_frames), atol=1e-9)
+
+
+@pytest.mark.parametrize("fps", [0, -30, float("nan"), float("inf"), 5000, True])
+def test_a_frame_rate_out_of_bounds_is_refused_by_name(rng, fps):
+    m = parse_bvh(random_bvh_text(rng), "t.bvh")
+    with pytest.raises(MrhmmError, match="`fps` must be a number of frames per second"):
+        resample(m, fps)
+
+
+def test_import_makes_one_corpus_of_files_at_different_rates(builtin_corpus_dir, tmp_path, capsys):
+    """A 60 fps take beside 30 fps ones is refused (a corpus has one rate) unless --fps resamples them all; the
+    labels (in seconds) fit the resampled take, and the 60 fps copy of a take comes back as that take."""
+    take = parse_bvh((builtin_corpus_dir / "take02.bvh").read_text(), "take02.bvh").normalized()
+    fine = resample(take, 60)
+    (tmp_path / "take02_60.bvh").write_text(format_bvh(fine))
+    files = [str(builtin_corpus_dir / "take01.bvh"), str(tmp_path / "take02_60.bvh")]
+    labels = [str(builtin_corpus_dir / "take01.lab"), str(builtin_corpus_dir / "take02.lab")]
+    assert main(["corpus", "import", *files, "--labels", *labels, "-o", str(tmp_path / "no")]) == 2
+    assert "a corpus has one frame rate" in capsys.readouterr().err
+    assert main(["corpus", "import", *files, "--labels", *labels, "-o", str(tmp_path / "c"), "--fps", "30"]) == 0
+    c = Corpus.load(tmp_path / "c")
+    assert c.meta["fps"] == 30.0 and all(np.isclose(t.motion.frame_time, 1 / 30) for t in c.takes)
+    back = c.takes[1].motion
+    assert back.n_frames == take.n_frames and sum(s.length for s in c.takes[1].segments) == take.n_frames
+    assert np.abs(back.positions() - take.positions()).max() < 1e-3  # every other 60 fps frame: the take's own
+    assert main(["corpus", "import", *files, "-o", str(tmp_path / "bad"), "--fps", "0"]) == 2
+    assert "--fps must be a number of frames per second above 0" in capsys.readouterr().err
