@@ -1,6 +1,7 @@
 """Captures made another way: another up axis turned to Y, other joint names renamed, and `corpus import` doing both."""
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from mrhmm import BvhError, Corpus
 from mrhmm.cli import main
 from mrhmm.io.bvh import format_bvh, parse_bvh
 from mrhmm.motion.joints import rename_joints
-from mrhmm.motion.orient import UP_ROTATIONS, flat_along_y, to_y_up
+from mrhmm.motion.orient import UP_ROTATIONS, orientation_warnings, to_y_up
 
 AXES = {"x": [1, 0, 0], "-x": [-1, 0, 0], "y": [0, 1, 0], "-y": [0, -1, 0], "z": [0, 0, 1], "-z": [0, 0, -1]}
 ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
@@ -75,12 +76,40 @@ def test_renaming_joints_and_stripping_namespaces(rng):
         rename_joints(m, {"J1": "left hand"})
 
 
-def test_a_lying_body_is_named_and_a_standing_one_is_not(builtin_corpus_dir):
+def test_a_body_that_does_not_stand_along_y_is_named_with_the_turn_that_fixes_it(builtin_corpus_dir):
+    """Standing: nothing. Exported Z up (rest pose and motion lying along Y): the axis, with the sign that puts the head
+    above the feet (read from the joints' names). Turned the wrong way: its head below its feet, and the other sign."""
     take = Corpus.load(builtin_corpus_dir).takes[0].motion
-    assert flat_along_y(take) is None
-    lying = to_y_up(take, "-z")  # R_x(+90°): the performer's up now along Z
-    text = flat_along_y(lying)
-    assert text is not None and "along Z" in text and "give `up` z" in text
+    assert orientation_warnings(take) == []
+    for made_with, fix in (("-z", "z"), ("z", "-z"), ("x", "-x")):  # exported with the file's up along `fix`
+        export = to_y_up(take, made_with)
+        (text,) = orientation_warnings(export)
+        assert f"a capture with {fix[-1].upper()} up?" in text and f"give `up` {fix} to turn it" in text
+        assert orientation_warnings(to_y_up(export, fix)) == []
+    (text,) = orientation_warnings(to_y_up(to_y_up(take, "-z"), "-z"), "-z")  # turned with the wrong sign
+    assert "turned with `up` -z: its head is below its feet" in text and "give `up` z" in text
+    (text,) = orientation_warnings(to_y_up(take, "-y"))
+    assert "its head is below its feet" in text and "give `up` -y" in text
+
+
+def test_a_wide_pose_on_a_standing_rest_pose_is_not_taken_for_z_up(builtin_corpus_dir):
+    """The motion alone can span less along Y than along X (a wide crouch, legs spread in a dance: the adversarial
+    pass's false alarms at ratios 0.45–0.52); where the rest pose stands, that is not said to lie. Leaned over by its
+    root (Y/X 0.47 at 70°) it is not said to lie; on its side (0.28 at 90°, under half the ratio) it is."""
+    take = Corpus.load(builtin_corpus_dir).takes[0].motion
+    assert take.skeleton.channels[0][3] == "Zrotation"  # R_z first: adding θ turns the whole body about Z
+    for lean, said in ((70.0, False), (90.0, True)):
+        v = take.values.copy()
+        v[:, 3] += lean
+        assert bool(orientation_warnings(type(take)(take.skeleton, v, take.frame_time))) is said
+
+
+def test_a_two_joint_body_exported_z_up_is_named(rng):
+    text = ("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+            " JOINT Head\n {\n  OFFSET 0 0 60\n  CHANNELS 3 Zrotation Xrotation Yrotation\n  End Site\n  {\n   OFFSET 0 0 20\n"
+            "  }\n }\n}\nMOTION\nFrames: 2\nFrame Time: 0.0333333\n0 0 90 0 0 0 0 0 0\n0 0 90 0 0 0 0 0 0\n")
+    (said,) = orientation_warnings(parse_bvh(text, "two.bvh"))
+    assert "two.bvh: the body spans 0 along Y but 80 along Z" in said
 
 
 def _mixamo_z_up(src, out):
@@ -147,7 +176,35 @@ def test_import_says_when_a_files_length_unit_looks_wrong(builtin_corpus_dir, tm
     assert "warning" not in capsys.readouterr().err
     assert main(["corpus", "import", *cm, str(tmp_path / "mm.bvh"), "-o", str(tmp_path / "mixed")]) == 0
     err = capsys.readouterr().err
-    assert "mm.bvh: the body stands 14" in err and "not a person's 50–300 cm" in err and "(--unit-cm ≈ 0.11" in err
+    assert "mm.bvh: the body stands 1732 cm" in err and "not a person's 50–300 cm" in err and "(--unit-cm ≈ 0.098" in err
     assert "mm.bvh: the body stands 10.2× as tall as in" in err and "files in different length units?" in err
     assert main(["corpus", "import", str(tmp_path / "mm.bvh"), "-o", str(tmp_path / "mm"), "--unit-cm", "0.1"]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_import_names_and_flags_that_would_not_read_back_are_refused_or_kept(builtin_corpus_dir, tmp_path, capsys):
+    """The adversarial pass: a new name beyond U+FFFF wrote a corpus.toml TOML refuses (JSON's surrogate escapes),
+    a name with a brace a BVH that did not read back, both after the files were written; `--up -z` was taken for an
+    option; a second --rename silently replaced the first; --joints that left the hands out was blamed on the names."""
+    take = str(builtin_corpus_dir / "take01.bvh")
+    assert main(["corpus", "import", take, "-o", str(tmp_path / "emoji"), "--rename", "Neck=N🙂ck", "--rename", "Head=Kopf"]) == 0
+    c = Corpus.load(tmp_path / "emoji")
+    assert c.meta["rename"] == {"Neck": "N🙂ck", "Head": "Kopf"} and {"N🙂ck", "Kopf"} <= set(c.takes[0].motion.skeleton.names)
+    capsys.readouterr()
+    for bad in ("Head=Head}", "Head={", "Head=a\x01b", "Head=a\u200bb"):
+        assert main(["corpus", "import", take, "-o", str(tmp_path / "bad"), "--rename", bad]) == 2
+        assert "a BVH joint name is one word of printable characters without '{' or '}'" in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()
+    export = tmp_path / "zdown.bvh"
+    export.write_text(format_bvh(to_y_up(parse_bvh(Path(take).read_text(), take), "z")))  # up along -Z in the file
+    assert main(["corpus", "import", str(export), "-o", str(tmp_path / "turned"), "--up", "-z"]) == 0
+    assert "warning" not in capsys.readouterr().err and Corpus.load(tmp_path / "turned").meta["up"] == "-z"
+    assert main(["corpus", "import", str(export), "-o", str(tmp_path / "wrong"), "--up", "z"]) == 0
+    assert "turned with --up z: its head is below its feet" in capsys.readouterr().err
+    assert main(["corpus", "import", take, "-o", str(tmp_path / "few"), "--joints", "Hips,LowerBack"]) == 0
+    assert "--joints leaves out LeftHand, RightHand, LeftFoot, RightFoot" in capsys.readouterr().err
+    ns = tmp_path / "ns.bvh"
+    m = parse_bvh(Path(take).read_text(), take)
+    ns.write_text(format_bvh(rename_joints(m, {n: "mixamorig:" + n for n in m.skeleton.names})))
+    assert main(["corpus", "import", str(ns), "-o", str(tmp_path / "x"), "--strip-namespace", "--joints", "mixamorig:Head"]) == 2
+    assert "--joints names the joints as --rename and --strip-namespace leave them" in capsys.readouterr().err

@@ -399,26 +399,38 @@ def _corpus_import(args: argparse.Namespace) -> int:
 
     out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm, args.up,
                         _renames(args.rename), args.strip_namespace, args.fps)
-    from .catch.hands import missing_joints_note
+    from .catch.hands import CATCH_JOINTS, missing_joints_note
     from .io.corpus import Corpus
 
     corpus = Corpus.load(out)
     note = missing_joints_note(corpus.takes[0].motion.skeleton)
+    if note and args.joints:  # the file may have them, and --joints left them out
+        from .io.bvh import read_bvh_header
+        from .io.importer import parse_piece
+        from .motion.joints import rename_joints
+
+        first = rename_joints(read_bvh_header(parse_piece(args.files[0])[0]), _renames(args.rename), args.strip_namespace)
+        left_out = [n for n in CATCH_JOINTS if n in first.skeleton.names and n not in corpus.takes[0].motion.skeleton.names]
+        if left_out:
+            note = (f"--joints leaves out {', '.join(left_out)}, which the catch layer reads (factors from the hands, the contact, "
+                    "holding and feet constraints); add them to the list ('moving' keeps them)")
     if note:
         warnings.warn(f"{out}: {note}", stacklevel=1)
     print(corpus.describe())
     return 0
 
 
-def _renames(spec: str | None) -> dict[str, str]:
-    """--rename OLD=NEW,OLD=NEW,… as a mapping; each entry must be OLD=NEW with both names given, each OLD once."""
+def _renames(specs: list[str] | None) -> dict[str, str]:
+    """--rename OLD=NEW,OLD=NEW,… (repeatable) as one mapping; each entry must be OLD=NEW with both names given, each
+    OLD once."""
     out: dict[str, str] = {}
-    for entry in (spec or "").split(","):
+    for entry in ",".join(specs or []).split(","):
         if not entry.strip():
             continue
         old, sep, new = (s.strip() for s in entry.partition("="))
         if not sep or not old or not new or "=" in new:
-            raise MrhmmError(f"--rename: {entry.strip()!r} is not OLD=NEW (joint names, e.g. l_hand=LeftHand)")
+            raise MrhmmError(f"--rename: {entry.strip()!r} is not OLD=NEW (joint names, e.g. l_hand=LeftHand; a name "
+                             "holding ',' or '=' cannot be given here: rename it in the file)")
         if old in out:
             raise MrhmmError(f"--rename: joint {old!r} is renamed twice")
         out[old] = new
@@ -629,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--up", choices=("y", "z", "-z", "x", "-x", "-y"), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
     q.add_argument("--fps", type=float, help="resample every take to this frame rate (files at different rates: one corpus)")
-    q.add_argument("--rename", metavar="OLD=NEW,…", help="rename joints (the file's names; --joints uses the new ones)")
+    q.add_argument("--rename", action="append", metavar="OLD=NEW,…",
+                   help="rename joints (the file's names; repeatable; --joints uses the new ones)")
     q.add_argument("--strip-namespace", action="store_true",
                    help="drop a 'namespace:' from joint names, after --rename (Mixamo: mixamorig:LeftHand → LeftHand)")
     _force_option(q)
@@ -711,7 +724,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: Sequence[str] | None) -> int:
     """``main``'s work: the command, its errors said in one line."""
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_joined_axes(sys.argv[1:] if argv is None else list(argv)))
         _one_line_warnings()
         inputs = _inputs(args)
         for p in inputs + ([Path(args.output)] if getattr(args, "output", None) else []):
@@ -746,6 +759,17 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"mrhmm: error: internal error ({type(exc).__name__}): {' '.join(str(exc).split())[:300]} "
               "(please report it; MRHMM_TRACEBACK=1 shows the traceback)", file=sys.stderr)
         return 1
+
+
+def _joined_axes(argv: list[str]) -> list[str]:
+    """``--up -z`` as ``--up=-z``: argparse takes a value that begins with '-' for an option and refused it."""
+    out: list[str] = []
+    for a in argv:
+        if out and out[-1] == "--up" and a in ("-x", "-y", "-z"):
+            out[-1] = f"--up={a}"
+        else:
+            out.append(a)
+    return out
 
 
 def _reader_gone() -> None:

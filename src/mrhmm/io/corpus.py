@@ -139,8 +139,10 @@ class Corpus:
         for key, val in self.meta.items():
             if isinstance(val, list) and val and all(isinstance(v, dict) for v in val):  # [[sources]]: a line, not a dump
                 lines.append(f"meta         {key}: {len(val)} (corpus.toml [[{key}]])")
+            elif isinstance(val, dict) and val and all(isinstance(v, str) for v in val.values()):  # rename, factor_units
+                lines.append(f"meta         {key} = " + ", ".join(f"{k} → {v}" if key == "rename" else f"{k}: {v}" for k, v in val.items()))
             elif not isinstance(val, dict):
-                lines.append(f"meta         {key} = {val}")
+                lines.append(f"meta         {key} = {str(val).lower() if isinstance(val, bool) else val}")
         return "\n".join(lines)
 
     @classmethod

@@ -15,10 +15,10 @@ import numpy as np
 
 from .. import _outputs
 from .._atomic import last_backups, write_files
-from ..errors import CorpusError
+from ..errors import BvhError, CorpusError
 from ..motion.joints import rename_joints
 from ..motion.motion import Motion
-from ..motion.orient import UP_ROTATIONS, flat_along_y, size_warnings, to_y_up
+from ..motion.orient import UP_ROTATIONS, orientation_warnings, size_warnings, to_y_up
 from ..motion.resample import MAX_FPS, resample
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
@@ -99,13 +99,20 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         seen[name] = str(spec)
     for p, name in zip(paths, names):
         check_take_name(name, str(p))
-    reduced = [to_y_up(m.select_joints(keep) if keep else m, up) for m in motions]
+    try:
+        reduced = [to_y_up(m.select_joints(keep) if keep else m, up) for m in motions]
+    except BvhError as exc:
+        if keep and (rename or strip_namespace) and "no joints named" in str(exc):  # the file's names, not the new ones
+            raise CorpusError(f"{exc}; `joints` names the joints as `rename` and `strip_namespace` leave them") from None
+        raise
     check_one_layout(list(zip(reduced, paths)), ", after --joints" if keep else "")  # said of the files given, before writing
-    if up == "y":  # the catch's floor and gravity are along Y: a Z-up export imported as it is would be silently wrong
-        flat = [w for w in map(flat_along_y, reduced) if w]
-        if flat:
-            warnings.warn(flat[0] + (f" ({len(flat)} of the {len(reduced)} files lie so)" if len(flat) > 1 else ""), stacklevel=2)
-    for text in size_warnings(reduced, float(unit_cm)):  # a mm file read as cm, mm and m files together
+    # the catch's floor and gravity are along Y: a Z-up export imported as it is, or turned the wrong way, would be wrong
+    whole = [to_y_up(m, up) for m in motions] if keep else reduced  # the whole body: --joints may keep only a few
+    said = [ws for ws in (orientation_warnings(m, up) for m in whole) if ws]
+    if said:
+        more = f" ({len(said)} of the {len(reduced)} files)" if len(said) > 1 else ""
+        warnings.warn(said[0][0] + more, stacklevel=2)
+    for text in size_warnings(whole, float(unit_cm)):  # a mm file read as cm, mm and m files together
         warnings.warn(text, stacklevel=2)
     files: dict[Path, str] = {}
     rows = []
@@ -120,15 +127,20 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     files[out / "corpus.toml"] = "\n".join([
         "# imported by `mrhmm corpus import`",
         f"unit_cm = {float(unit_cm)!r}  # the BVH files' length unit, in centimetres (factors declare theirs in [factor_units])",
-        f"joints = {json.dumps(joints or 'all')}",
+        f"joints = {toml_string(joints or 'all', '`joints`')}",
         f"drop_first = {str(drop_first).lower()}",
-        f"up = {json.dumps(up)}  # the files' up axis, turned to Y",
+        f"up = {toml_string(up, '`up`')}  # the files' up axis, turned to Y",
         *([f"fps = {float(fps)!r}  # every take resampled to this frame rate"] if fps is not None else []),
         *(["strip_namespace = true"] if strip_namespace else []),
-        *([f"rename = {{ {', '.join(f'{json.dumps(a)} = {json.dumps(b)}' for a, b in rename.items())} }}"] if rename else []),
+        *([f"rename = {{ {', '.join(f'{toml_string(a, RENAME)} = {toml_string(b, RENAME)}' for a, b in rename.items())} }}"]
+          if rename else []),
         "",
         *source_tables(pieces, out),
     ])
+    try:  # what is written reads back (a name TOML cannot hold was written, and the corpus could not be loaded)
+        tomllib.loads(files[out / "corpus.toml"])
+    except tomllib.TOMLDecodeError as exc:
+        raise CorpusError(f"{out / 'corpus.toml'}: would not be valid TOML ({exc}); nothing written") from None
     write_files(files)  # all or nothing; takes.csv last
     return out
 
@@ -143,12 +155,25 @@ def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path) 
         rel = Path(os.path.relpath(p.resolve(), out.resolve())).as_posix()
         if p.resolve() not in digests:
             digests[p.resolve()] = hashlib.sha256(p.read_bytes()).hexdigest()
-        lines += ["[[sources]]  # relative to this folder", f"path = {json.dumps(rel)}", f"name = {json.dumps(p.name)}",
+        lines += ["[[sources]]  # relative to this folder", f"path = {toml_string(rel, str(p))}", f"name = {toml_string(p.name, str(p))}",
                   f'sha256 = "{digests[p.resolve()]}"']  # JSON strings are TOML basic strings
         if span is not None:
             lines.append(f'frames = "{span[0]}-{span[1]}"')
         lines.append("")
     return lines
+
+
+RENAME = "`rename`"
+
+
+def toml_string(text: str, where: str) -> str:
+    """``text`` as a TOML basic string: JSON's escapes for the quote, the backslash and the control characters (each a
+    TOML escape too), DEL escaped as TOML requires, every other character as itself — not JSON's ASCII escapes, whose
+    surrogate pairs for a character beyond U+FFFF (an emoji) TOML refuses. CorpusError naming ``where`` for text that is
+    not Unicode (a file name in another encoding, read with surrogate escapes)."""
+    if any(0xD800 <= ord(c) <= 0xDFFF for c in text):
+        raise CorpusError(f"{where}: {text!r} is not valid Unicode (a file name in another encoding?); rename it")
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
 def parse_piece(spec: str) -> tuple[Path, tuple[int, int] | None]:
@@ -211,7 +236,7 @@ def with_factor_units(toml_text: str, names: tuple[str, ...], units: tuple[str, 
         if not skip:
             lines.append(line)
     body = "\n".join(lines).rstrip("\n")
-    table = "\n".join(["[factor_units]"] + [f"{n} = {json.dumps(u)}" for n, u in zip(names, units)])
+    table = "\n".join(["[factor_units]"] + [f"{n} = {toml_string(u, f'factor {n}')}" for n, u in zip(names, units)])
     text = (body + "\n\n" if body else "") + table + "\n"
     try:
         tomllib.loads(text)

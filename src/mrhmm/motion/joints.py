@@ -139,9 +139,10 @@ def rename_joints(motion: Motion, rename: dict[str, str] | None = None, strip_na
     names = [rename.get(n, n) for n in skel.names]
     if strip_namespace:
         names = [n.rpartition(":")[2] for n in names]
-    for old, new in zip(skel.names, names):
-        if not new.strip() or any(c.isspace() for c in new):
-            raise BvhError(f"{where}: joint {old!r} would be renamed {new!r}; a BVH joint name is one word")
+    for old, new in zip(skel.names, names):  # a name the BVH reader reads back: one word, no braces, printable
+        if not new or not new.isprintable() or any(c.isspace() or c in "{}" for c in new):
+            raise BvhError(f"{where}: joint {old!r} would be renamed {new!r}; a BVH joint name is one word of printable "
+                           "characters without '{' or '}'")
     taken: dict[str, str] = {}
     for old, new in zip(skel.names, names):
         if new in taken:

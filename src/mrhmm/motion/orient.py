@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -57,28 +58,81 @@ def to_y_up(motion: Motion, up: str) -> Motion:
     return Motion(turned, values, motion.frame_time, motion.frame_time_text, motion.source).normalized()
 
 
+def _points(motion: Motion, values: np.ndarray) -> np.ndarray:
+    """(N, J + E, 3) every joint and End Site at the frames ``values`` (N, C)."""
+    m = Motion(motion.skeleton, values, motion.frame_time)
+    return np.concatenate([m.positions(), m.end_site_positions()], axis=1)
+
+
+def _picked(motion: Motion, frames: int) -> np.ndarray:
+    return motion.values[np.unique(np.linspace(0, motion.n_frames - 1, min(frames, motion.n_frames)).astype(int))]
+
+
 def body_span(motion: Motion, frames: int = 50) -> np.ndarray:
-    """(3,) the body's median extent along X, Y and Z over up to ``frames`` evenly spaced frames (zeros without any):
-    along Y, the height it stands (or crouches) to."""
+    """(3,) the body's median extent (its joints and End Sites) along X, Y and Z over up to ``frames`` evenly spaced
+    frames (zeros without any): along Y, the height it stands (or crouches) to."""
     if not motion.has_values or not motion.n_frames:
         return np.zeros(3)
-    pick = np.unique(np.linspace(0, motion.n_frames - 1, min(frames, motion.n_frames)).astype(int))
-    return np.median(np.ptp(Motion(motion.skeleton, motion.values[pick], motion.frame_time).positions(), axis=1), axis=0)
+    return np.median(np.ptp(_points(motion, _picked(motion, frames)), axis=1), axis=0)
 
 
-def flat_along_y(motion: Motion, frames: int = 50) -> str | None:
-    """A one-line warning when the body is flat along Y (its ``body_span`` along Y below FLAT_RATIO × its widest along
-    X or Z): a capture with another axis up; None when it stands along Y."""
-    if motion.skeleton.n_joints < 3:
+def rest_span(motion: Motion) -> np.ndarray:
+    """(3,) the extent of the rest pose (every channel 0: the offsets alone) along X, Y and Z."""
+    return np.ptp(_points(motion, np.zeros((1, motion.skeleton.n_channels)))[0], axis=0)
+
+
+def _flat(span: np.ndarray) -> tuple[float, int]:
+    """(span along Y / the widest along X or Z, which of X (0) and Z (2) that is)."""
+    wide = int(np.argmax(span[[0, 2]])) * 2
+    return (span[1] / span[wide] if span[wide] > 0 else np.inf), wide
+
+
+_HEAD = re.compile(r"head", re.IGNORECASE)
+_FOOT = re.compile(r"foot|toe|ankle", re.IGNORECASE)
+
+
+def upside_down(motion: Motion, frames: int = 50) -> bool | None:
+    """Whether the joint named …Head… is below those named …Foot…/…Toe…/…Ankle… (median over up to ``frames``
+    frames); None where the skeleton names no head or no feet (then nothing is known)."""
+    names = motion.skeleton.names
+    head = [j for j, n in enumerate(names) if _HEAD.search(n)]
+    feet = [j for j, n in enumerate(names) if _FOOT.search(n)]
+    if not head or not feet or not motion.has_values or not motion.n_frames:
         return None
-    span = body_span(motion, frames)
-    wide = int(np.argmax(span[[0, 2]])) * 2  # 0: X, 2: Z
-    if not span[wide] > 0 or span[1] >= FLAT_RATIO * span[wide]:
-        return None
-    axis = "XYZ"[wide]
-    return (f"{motion.source or 'motion'}: the body spans {span[1]:.3g} along Y but {span[wide]:.3g} along {axis} (median over "
-            f"up to {frames} frames): a capture with {axis} up? mrhmm's floor and gravity are along Y; give `up` {axis.lower()} "
-            f"(or -{axis.lower()}) to turn it")
+    y = _points(motion, _picked(motion, frames))[:, :, 1]
+    return bool(np.median(y[:, head[0]]) < np.median(y[:, feet].mean(axis=1)))
+
+
+def _opposite(up: str) -> str:
+    return up[1:] if up.startswith("-") else "-" + up
+
+
+def orientation_warnings(turned: Motion, up: str = "y", frames: int = 50) -> list[str]:
+    """One-line warnings for a motion turned by ``to_y_up(…, up)`` that does not stand along +Y:
+
+    * flat along Y — its ``body_span`` along Y under FLAT_RATIO × its widest along X or Z, and its rest pose's too (a
+      crouch with arms spread, legs spread in a dance, stand on a rest pose that stands; a body in a Z-up export lies
+      in both), or under FLAT_RATIO / 2 whatever the rest pose: with ``up`` 'y', the axis it stands along is named,
+      with the sign that puts the head above the feet where the joints' names tell (``upside_down``);
+    * upside down — its head below its feet: the other sign of ``up``."""
+    where = turned.source or "motion"
+    if not turned.has_values or not turned.n_frames or turned.skeleton.n_joints + len(turned.skeleton.end_parents) < 3:
+        return []
+    span = body_span(turned, frames)
+    ratio, wide = _flat(span)
+    if ratio < FLAT_RATIO / 2 or (ratio < FLAT_RATIO and _flat(rest_span(turned))[0] < FLAT_RATIO):
+        axis = "xyz"[wide]
+        said = (f"{where}: the body spans {span[1]:.3g} along Y but {span[wide]:.3g} along {axis.upper()} (median over up to "
+                f"{frames} frames)")
+        if up != "y":
+            return [f"{said} after its turn with `up` {up}: give `up` the axis it stands along in the file"]
+        down = upside_down(to_y_up(turned, axis))
+        fix = {None: f"{axis} (or -{axis} if it then stands on its head)", False: axis, True: f"-{axis}"}[down]
+        return [f"{said}: a capture with {axis.upper()} up? mrhmm's floor and gravity are along Y; give `up` {fix} to turn it"]
+    if upside_down(turned, frames):
+        turned_with = f" turned with `up` {up}" if up != "y" else ""
+        return [f"{where}{turned_with}: its head is below its feet (median over up to {frames} frames): give `up` {_opposite(up)}"]
+    return []
 
 
 PERSON_CM = (50.0, 300.0)  # how tall a captured person's median span along Y can be, in cm (a child crouching … arms up)
@@ -88,8 +142,8 @@ UNIT_RATIO = 1.5  # files whose bodies differ in height by more: not one length 
 def size_warnings(motions: list[Motion], unit_cm: float) -> list[str]:
     """One-line warnings for a corpus' files whose length unit looks wrong: a body whose height (``body_span`` along Y
     × ``unit_cm``) is not a person's (PERSON_CM: a mm file read as cm is 10× too tall), and files whose heights differ
-    by more than UNIT_RATIO (mm and m files given together). Bodies flat along Y are left to ``flat_along_y``."""
-    heights = [(m, body_span(m)[1]) for m in motions if m.skeleton.n_joints >= 3 and flat_along_y(m) is None]
+    by more than UNIT_RATIO (mm and m files given together). Bodies that do not stand along Y are left to ``orientation_warnings``."""
+    heights = [(m, body_span(m)[1]) for m in motions if not orientation_warnings(m)]
     heights = [(m, h) for m, h in heights if h > 0]
     out = []
     off = [(m, h) for m, h in heights if not PERSON_CM[0] <= h * unit_cm <= PERSON_CM[1]]
