@@ -202,3 +202,37 @@ def test_help_into_a_pipe_whose_reader_left_is_quiet():
     finally:
         os.close(w)
     assert p.returncode == 0 and p.stderr == b""
+
+
+def test_generate_batch_makes_a_motion_a_row_as_generate_makes_each(builtin_model, tmp_path, capsys):
+    """`generate --batch T.csv -o DIR`: each row's three files are what `generate` makes for that row alone (the same
+    bytes); rows name their files (or are numbered); a bad table or a row far outside the range is one line naming the
+    file and line, with nothing written; the table is an input (never an output)."""
+    model = tmp_path / "m.npz"
+    builtin_model.save(model)
+    table = tmp_path / "balls.csv"
+    table.write_text("name,catch_y,vel_z\nlow,100,-8\nhigh,150,-9.5\n")
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(tmp_path / "out"), "--frames", "90"]) == 0
+    out = capsys.readouterr().out
+    assert "generated 2 motions into" in out and "hands to ball median 0.00 cm" in out
+    for name, y, vz in (("low", "100", "-8"), ("high", "150", "-9.5")):
+        one = tmp_path / f"one_{name}.bvh"
+        assert main(["generate", str(model), "-o", str(one), "--factor", f"catch_y={y}", "--factor", f"vel_z={vz}", "--frames", "90"]) == 0
+        for ext in (".bvh", ".lab"):
+            assert (tmp_path / "out" / f"{name}{ext}").read_bytes() == one.with_suffix(ext).read_bytes()
+    capsys.readouterr()
+    table.write_text("catch_y\n110\n120\n")
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(tmp_path / "numbered")]) == 0
+    assert sorted(p.name for p in (tmp_path / "numbered").glob("*.bvh")) == ["row0001.bvh", "row0002.bvh"]
+    for text, expect in (("catch_y,speed\n1,2\n", "line 1: column 'speed' is not a factor of the model"),
+                         ("catch_y\n110\nabc\n", "line 3: catch_y: expected a number, got 'abc'"),
+                         ("name,catch_y\na,110\nA,120\n", "line 3: name 'A' is taken by line 2 already"),
+                         ("name,catch_y\n../x,110\n", "name '../x' is not a plain file name"),
+                         ("catch_y\n110\n900\n", "line 3 (row0002): factors far outside the training range")):
+        table.write_text(text)
+        assert main(["generate", str(model), "--batch", str(table), "-o", str(tmp_path / "bad")]) == 2
+        err = capsys.readouterr().err
+        assert expect in err and err.count("\n") == 1 and "balls.csv" in err
+        assert not (tmp_path / "bad").exists()
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(tmp_path / "x.bvh")]) == 2
+    assert "with --batch, -o is a folder" in capsys.readouterr().err

@@ -240,6 +240,8 @@ PHASES = {"solve": "constrained generation", "reach": "out of reach: searching f
 
 
 def _generate(args: argparse.Namespace) -> int:
+    if args.batch:
+        return _generate_batch(args)
     import numpy as np
 
     from .catch.factors import catch_in_motion_units, has_ball
@@ -294,6 +296,67 @@ def _generate(args: argparse.Namespace) -> int:
     if gen.constraints:
         print(f"constraints {len(gen.constraints)}, largest remaining distance {float(gen.remaining.max()):.2g} (length unit)")
     print("wrote     " + " ".join(str(p) for p in paths))
+    return 0
+
+
+def _contact_cm(model, gen) -> tuple[float, float] | None:
+    """The hands' midpoint to the ball at the contact frame (cm), constrained and unconstrained; None without a ball."""
+    from .catch.factors import catch_in_motion_units, has_ball
+    from .catch.hands import hand_points, miss_distance
+
+    hands = hand_points(gen.motion)
+    if not has_ball(model.factor_names) or gen.contact_frame is None or hands is None:
+        return None
+    unit = float(model.settings.get("unit_cm", 1.0))
+    catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
+    free = hand_points(gen.unconstrained) if gen.unconstrained is not None else hands
+    return miss_distance(hands, gen.contact_frame, catch) * unit, miss_distance(free, gen.contact_frame, catch) * unit
+
+
+#: A batch's warnings printed for at most this many rows (each row's are in its OUT.json)
+BATCH_WARNED_ROWS = 5
+
+
+def _generate_batch(args: argparse.Namespace) -> int:
+    """`generate MODEL --batch T.csv -o DIR`: a motion a row, DIR/NAME.bvh + .lab + .json each written as it is made."""
+    from ._progress import progress_bar
+    from .catch.generate import generate_catch
+    from .generation.batch import check_rows, read_factor_table
+    from .generation.generate import output_paths, write_generation
+    from .model.model import Model
+
+    if args.factor or args.position or args.velocity:
+        raise MrhmmError("--batch gives the factors in its columns; --factor, --position and --velocity are for one motion")
+    out = Path(args.output)
+    if out.suffix.lower() == ".bvh":
+        raise MrhmmError(f"-o {args.output}: with --batch, -o is a folder for the motions (NAME.bvh, NAME.lab, NAME.json)")
+    if out.exists() and not out.is_dir():
+        raise MrhmmError(f"-o {args.output}: is a file; with --batch, -o is a folder")
+    model = Model.load(args.model)
+    rows = read_factor_table(args.batch, model.factor_names)
+    check_outputs([p for r in rows for p in output_paths(out / f"{r.name}.bvh")])  # before any work
+    check_rows(model, rows, args.allow_extrapolation)
+    pins = _parse_pins(args.pin, model)
+    contacts, warned = [], 0
+    with progress_bar(len(rows), f"generating into {out}", "motion") as bar:
+        for row in rows:
+            gen = generate_catch(model, row.factors, args.frames, args.sequence, args.allow_extrapolation,
+                                 constraints=not args.no_constraints, pins=pins)
+            write_generation(gen, out / f"{row.name}.bvh")  # each motion's three files all or nothing
+            if gen.warnings:
+                warned += 1
+                if warned <= BATCH_WARNED_ROWS:
+                    for w in gen.warnings:
+                        bar.write(f"mrhmm: warning: {row.name}: {flag_text(w)}", file=sys.stderr)
+            contacts.append(_contact_cm(model, gen))
+            bar.update()
+    if warned > BATCH_WARNED_ROWS:
+        print(f"mrhmm: warning: {warned - BATCH_WARNED_ROWS} more motions have warnings (each in its NAME.json)", file=sys.stderr)
+    print(f"generated {len(rows)} motions into {out} (NAME.bvh, NAME.lab, NAME.json each)")
+    if all(c is not None for c in contacts):
+        done, free = np.array(contacts).T
+        print(f"contact   hands to ball median {np.median(done):.2f} cm, largest {done.max():.2f}"
+              + (f" (unconstrained MLPG: median {np.median(free):.2f}, largest {free.max():.2f})" if not args.no_constraints else ""))
     return 0
 
 
@@ -588,7 +651,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("generate", help="generate a motion for given factors")
     p.add_argument("model", help="model file (.npz)")
-    p.add_argument("-o", "--output", required=True, help="output BVH; OUT.lab and OUT.json are written beside it")
+    p.add_argument("-o", "--output", required=True,
+                   help="output BVH; OUT.lab and OUT.json are written beside it (with --batch: a folder)")
+    p.add_argument("--batch", metavar="TABLE.csv",
+                   help="a motion a row: a CSV whose header names factors (and 'name'), written to -o DIR/NAME.bvh, …")
     p.add_argument("--factor", action="append", metavar="NAME=VALUE", help="a factor value (repeatable); others take their training mean")
     p.add_argument("--position", type=float, nargs=3, metavar=("X", "Y", "Z"),
                    help="catch position (catch_x catch_y catch_z) in the model's units: `mrhmm info MODEL` (built-in corpus: cm)")
@@ -679,7 +745,7 @@ def build_parser() -> argparse.ArgumentParser:
 FLAGS = {"n_states": "--states", "unit_cm": "--unit-cm", "var_floor": "--var-floor", "n_balls": "--balls",
          "no_regression": "--no-regression"}
 #: The arguments of each command that name its inputs (files, or corpus folders).
-INPUTS = ("path", "corpus", "model", "motion", "ball", "compare", "files", "labels")
+INPUTS = ("path", "corpus", "model", "motion", "ball", "compare", "files", "labels", "batch")
 
 
 def flag_text(message: str) -> str:
