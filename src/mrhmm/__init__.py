@@ -51,10 +51,14 @@ try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command'
     from .generation.mlpg import mlpg
     from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
     from .io.corpus import Corpus, Take
+    from .io.importer import import_corpus
     from .io.labels import Segment, format_lab, read_lab, write_lab
     from .model.model import Model
     from .model.train import TrainConfig, train
+    from .motion.joints import rename_joints
     from .motion.motion import Motion
+    from .motion.orient import to_y_up
+    from .motion.resample import resample
 except KeyboardInterrupt:
     _handler = _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # first: a second Ctrl-C while it exits changes nothing
     if not _the_command():
@@ -67,6 +71,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BvhError", "Cancelled", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
-    "MrhmmError", "PointConstraint", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed", "mlpg",
-    "parse_bvh", "pin", "pins", "read_bvh", "read_lab", "train", "write_bvh", "write_lab", "writing",
+    "MrhmmError", "PointConstraint", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed",
+    "import_corpus", "mlpg", "parse_bvh", "pin", "pins", "read_bvh", "read_lab", "rename_joints", "resample", "to_y_up", "train", "write_bvh",
+    "write_lab", "writing",
 ]
