@@ -311,3 +311,15 @@ def test_two_ctrl_cs_leave_no_temporaries_and_exit_130(tmp_path, gap):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and err.strip() == "mrhmm: interrupted", err[-2000:]
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_take_that_align_relabelled_counts_among_the_takes_left(tmp_path, capsys):
+    """A take whose takes.csv row names the `takeNN.aligned.lab` that `align --apply` writes (beside a .lab of its
+    own) was not counted as the earlier corpus's, so a smaller synth left it without a word (the third review)."""
+    out = tmp_path / "c"
+    assert main(["synth", str(out), "--takes", "7", "--seed", "1"]) == 0
+    index = out / "takes.csv"
+    (out / "take07.aligned.lab").write_text((out / "take07.lab").read_text())
+    index.write_text(index.read_text().replace("take07.bvh,take07.lab", "take07.bvh,take07.aligned.lab"))
+    assert main(["synth", str(out), "--takes", "6", "--seed", "2"]) == 0
+    assert "the earlier corpus's take take07 is left in the folder" in capsys.readouterr().err

@@ -188,7 +188,8 @@ def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: flo
 
 def _earlier_takes(out: Path) -> list[Path]:
     """The take files of the corpus ``mrhmm synth`` wrote in ``out`` before, as its takes.csv lists them: only
-    synth's own names (``takeNN.bvh``, ``.lab``, ``.ball.json``), regular files."""
+    synth's own names (``takeNN.bvh``, ``.lab``, ``.ball.json``, and the ``takeNN.aligned.lab`` that ``align --apply``
+    writes beside a ``.lab`` there), regular files."""
     try:
         with open(out / "takes.csv", encoding="utf-8", newline="") as fh:
             rows = list(csv.reader(fh))[1:]
@@ -196,8 +197,9 @@ def _earlier_takes(out: Path) -> list[Path]:
         return []
     files = []
     for row in rows:
-        if row and re.fullmatch(r"take\d+", row[0]) and row[1:3] == [f"{row[0]}.bvh", f"{row[0]}.lab"]:
-            files += [out / f"{row[0]}{ext}" for ext in (".bvh", ".lab", ".ball.json")]
+        if row and re.fullmatch(r"take\d+", row[0]) and row[1:2] == [f"{row[0]}.bvh"] and \
+                row[2:3] in ([f"{row[0]}.lab"], [f"{row[0]}.aligned.lab"]):
+            files += [out / f"{row[0]}{ext}" for ext in (".bvh", ".lab", ".aligned.lab", ".ball.json")]
     return [p for p in files if p.is_file() and not p.is_symlink()]
 
 
