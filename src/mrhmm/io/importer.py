@@ -109,11 +109,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     # the catch's floor and gravity are along Y: a Z-up export imported as it is, or turned the wrong way, would be wrong
     whole = [to_y_up(m, up) for m in motions] if keep else reduced  # the whole body: --joints may keep only a few
     said = [ws for ws in (orientation_warnings(m, up) for m in whole) if ws]
-    if said:
-        more = f" ({len(said)} of the {len(reduced)} files)" if len(said) > 1 else ""
-        warnings.warn(said[0][0] + more, stacklevel=2)
-    for text in size_warnings(whole, float(unit_cm)):  # a mm file read as cm, mm and m files together
-        warnings.warn(text, stacklevel=2)
+    notes = [said[0][0] + (f" ({len(said)} of the {len(reduced)} files)" if len(said) > 1 else "")] if said else []
+    notes += size_warnings(whole, float(unit_cm))  # a mm file read as cm, mm and m files together
     files: dict[Path, str] = {}
     rows = []
     for k, (m, name) in enumerate(zip(reduced, names)):
@@ -141,6 +138,9 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         tomllib.loads(files[out / "corpus.toml"])
     except tomllib.TOMLDecodeError as exc:
         raise CorpusError(f"{out / 'corpus.toml'}: would not be valid TOML ({exc}); nothing written") from None
+    _outputs.check(list(files))  # a refusal first, alone: the notes are for a corpus that is written
+    for text in notes:
+        warnings.warn(text, stacklevel=2)
     write_files(files)  # all or nothing; takes.csv last
     return out
 
