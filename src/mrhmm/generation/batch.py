@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import FactorError
+from ..io.corpus import PLAIN_NAME_RULE, plain_name
 from ..model.model import Model
 from .generate import check_range, resolve_factors
 
@@ -72,10 +73,8 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
             if not math.isfinite(value):
                 raise FactorError(f"{where}: {h}: expected a finite number, got {cell[:40]!r}")
             factors[h] = value
-        if (not name or "/" in name or "\\" in name or name.startswith(".") or len(name) > 200
-                or any(ord(c) < 32 or ord(c) == 127 for c in name)):
-            raise FactorError(f"{where}: name {name!r} is not a plain file name (no '/', '\\', leading '.', control "
-                              "characters, at most 200 characters)")
+        if not plain_name(name):
+            raise FactorError(f"{where}: name {name!r} is not a plain file name ({PLAIN_NAME_RULE})")
         if name.casefold() in seen:  # NAME.bvh and name.bvh are one file on a case-insensitive file system
             raise FactorError(f"{where}: name {name!r} is taken by line {seen[name.casefold()]} already")
         seen[name.casefold()] = line

@@ -249,15 +249,22 @@ def check_meta(meta: dict, toml_path: Path) -> None:
                 raise CorpusError(str(exc)) from None
 
 
+PLAIN_NAME_RULE = "no '/', '\\', leading '.', control characters, at most 200 characters"
+
+
+def plain_name(name: str) -> bool:
+    """Whether ``name`` can be a file name of its own in a folder (PLAIN_NAME_RULE): a take's, a generated motion's."""
+    return bool(name) and not ("/" in name or "\\" in name or name.startswith(".") or len(name) > 200
+                               or any(ord(c) < 32 or ord(c) == 127 for c in name))
+
+
 def check_take_name(name: str, where: str) -> None:
     """A take name is a name: it becomes a file name (``<take>.lab``), so no separators, no '..', no control
     characters, no leading dot."""
     if not name:
         raise CorpusError(f"{where}: empty take name")
-    if ("/" in name or "\\" in name or name in (".", "..") or name.startswith(".") or len(name) > 200
-            or any(ord(c) < 32 or ord(c) == 127 for c in name)):
-        raise CorpusError(f"{where}: take name {name!r} is not a plain name (no '/', '\\', leading '.', "
-                          "control characters, at most 200 characters)")
+    if not plain_name(name):
+        raise CorpusError(f"{where}: take name {name!r} is not a plain name ({PLAIN_NAME_RULE})")
 
 
 def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, resolved: dict | None = None) -> Path:
