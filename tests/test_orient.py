@@ -208,3 +208,17 @@ def test_import_names_and_flags_that_would_not_read_back_are_refused_or_kept(bui
     ns.write_text(format_bvh(rename_joints(m, {n: "mixamorig:" + n for n in m.skeleton.names})))
     assert main(["corpus", "import", str(ns), "-o", str(tmp_path / "x"), "--strip-namespace", "--joints", "mixamorig:Head"]) == 2
     assert "--joints names the joints as --rename and --strip-namespace leave them" in capsys.readouterr().err
+
+
+def test_info_of_a_bvh_says_its_extent_and_what_import_will_need(builtin_corpus_dir, tmp_path, capsys):
+    """`mrhmm info FILE.bvh` before any import: the body's extent along each axis, and the same notes as import (the
+    up axis, the catch's joint names), with the flags that fix them."""
+    (export,) = _mixamo_z_up(builtin_corpus_dir, tmp_path / "export")[:1]
+    assert main(["info", export]) == 0
+    out = capsys.readouterr().out
+    assert "extent       X 48.14, Y 38.17, Z 169.4" in out
+    assert "a capture with Z up? mrhmm's floor and gravity are along Y; give --up z to turn it" in out
+    assert "its joints carry a namespace ('mixamorig:LeftHand'): import with --strip-namespace" in out
+    assert main(["info", str(builtin_corpus_dir / "take01.bvh")]) == 0
+    out = capsys.readouterr().out
+    assert "extent       X 48.14, Y 169.4, Z 38.17" in out and "warning" not in out

@@ -43,8 +43,15 @@ def _info(args: argparse.Namespace) -> int:
             warnings.simplefilter("always")
             motion = read_bvh(path)
         print(motion.describe())
-        for w in caught:
-            print(f"warning      {w.message}")
+        from .catch.hands import missing_joints_note
+        from .motion.orient import body_span, orientation_warnings
+
+        if motion.has_values and motion.n_frames:
+            x, y, z = body_span(motion.normalized())
+            print(f"extent       X {x:.4g}, Y {y:.4g}, Z {z:.4g} (file units; the body's median span over its frames)")
+        notes = [*orientation_warnings(motion.normalized()), missing_joints_note(motion.skeleton)]
+        for w in [str(w.message) for w in caught] + [flag_text(n) for n in notes if n]:
+            print(f"warning      {w}")
     else:
         raise MrhmmError(f"{path}: no such file or folder")
     return 0
