@@ -61,7 +61,7 @@ def test_a_channel_past_a_whole_turn_keeps_its_turn_count(rng):
     np.testing.assert_allclose(r.values[:, 3], np.linspace(400.0, 700.0, r.n_frames), atol=1e-9)
 
 
-@pytest.mark.parametrize("fps", [0, -30, float("nan"), float("inf"), 5000, True])
+@pytest.mark.parametrize("fps", [0, 0.5, 1e-300, -30, float("nan"), float("inf"), 5000, True, "30"])
 def test_a_frame_rate_out_of_bounds_is_refused_by_name(rng, fps):
     m = parse_bvh(random_bvh_text(rng), "t.bvh")
     with pytest.raises(MrhmmError, match="`fps` must be a number of frames per second"):
@@ -85,4 +85,39 @@ def test_import_makes_one_corpus_of_files_at_different_rates(builtin_corpus_dir,
     assert back.n_frames == take.n_frames and sum(s.length for s in c.takes[1].segments) == take.n_frames
     assert np.abs(back.positions() - take.positions()).max() < 1e-3  # every other 60 fps frame: the take's own
     assert main(["corpus", "import", *files, "-o", str(tmp_path / "bad"), "--fps", "0"]) == 2
-    assert "--fps must be a number of frames per second above 0" in capsys.readouterr().err
+    assert "--fps must be a number of frames per second from 1 to 1000, got 0.0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("order", ORDERS)
+def test_the_channels_follow_the_files_branch_of_euler_angles(rng, order):
+    """A rotation has two sets of Tait–Bryan angles; scipy gives the one whose middle angle is within ±90°. A file
+    whose middle angle runs beyond 90° (valid BVH, common in captures) came back alternating between the two, a jump
+    of ~180° a frame where the file moved 0.5° (the adversarial pass). Now the file's own branch is followed: the
+    channels change as smoothly as the file's, and the joints sit where the rotations put them."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=3, n_frames=2, orders=[order]), "t.bvh").normalized()
+    t = np.arange(60)
+    v = np.repeat(m.values[:1], 60, axis=0)
+    v[:, 3:] = 0.0
+    for j in range(m.skeleton.n_joints):
+        v[:, 3 + 3 * j : 6 + 3 * j] = np.column_stack([10 + 0.3 * t, 100 + 0.2 * t, -20 + 0.5 * t])  # middle past 90°
+    src = Motion(m.skeleton, v, 1 / 60, None, "t.bvh")
+    for fps in (30, 25, 45):
+        r = resample(src, fps)
+        assert np.abs(np.diff(r.values[:, 3:], axis=0)).max() < 2.0 * 60 / fps  # the file's own speed (≤ 0.5° a frame)
+        times = np.arange(r.n_frames) / fps * 60
+        truth = Motion(m.skeleton, np.column_stack([np.interp(times, t, c) for c in v.T]), 1 / fps)  # linear per channel:
+        np.testing.assert_allclose(r.positions(), truth.positions(), atol=0.05)  # the slerp differs by a hair only
+
+
+def test_a_frame_time_of_a_few_digits_keeps_the_files_frames_exactly(rng):
+    """0.0083333 s is 120 fps as files write it (frame_rate); at 30 fps every 4th frame is the file's own, exactly
+    (with the written frame time itself, 1 frame in 120 was: the ratio 4.000016 drifts off whole frames)."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=4, n_frames=240), "t.bvh").normalized()
+    r = resample(Motion(m.skeleton, m.values, 0.0083333, "0.0083333", "t.bvh"), 30)
+    assert r.n_frames == 60 and np.array_equal(r.values, m.values[::4])
+
+
+def test_a_single_frame_is_held_for_the_takes_duration(rng):
+    m = parse_bvh(random_bvh_text(rng, n_joints=3, n_frames=1), "t.bvh").normalized()
+    r = resample(Motion(m.skeleton, m.values, 1 / 30, None, "t.bvh"), 120)
+    assert r.n_frames == 4 and np.array_equal(r.values, np.repeat(m.values, 4, axis=0))

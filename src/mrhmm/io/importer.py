@@ -19,7 +19,7 @@ from ..errors import BvhError, CorpusError
 from ..motion.joints import rename_joints
 from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, orientation_warnings, size_warnings, to_y_up
-from ..motion.resample import MAX_FPS, resample
+from ..motion.resample import MAX_FPS, MIN_FPS, resample
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
@@ -58,8 +58,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise CorpusError(f"`unit_cm` must be a positive number of centimetres per BVH unit (1e-6 to 1e6), got {unit_cm}")
     if up not in UP_ROTATIONS:
         raise CorpusError(f"`up` must be one of {', '.join(UP_ROTATIONS)} (the files' up axis), got {up!r}")
-    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= MAX_FPS):
-        raise CorpusError(f"`fps` must be a number of frames per second above 0 and at most {MAX_FPS:g}, got {fps}")
+    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not MIN_FPS <= fps <= MAX_FPS):
+        raise CorpusError(f"`fps` must be a number of frames per second from {MIN_FPS:g} to {MAX_FPS:g}, got {fps!r}")
     rename = dict(rename or {})
     motions = []
     parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
