@@ -236,3 +236,26 @@ def test_generate_batch_makes_a_motion_a_row_as_generate_makes_each(builtin_mode
         assert not (tmp_path / "bad").exists()
     assert main(["generate", str(model), "--batch", str(table), "-o", str(tmp_path / "x.bvh")]) == 2
     assert "with --batch, -o is a folder" in capsys.readouterr().err
+
+
+def test_generate_batch_refuses_before_the_first_motion_what_a_later_row_would_fail_on(builtin_model, tmp_path, capsys):
+    """The second adversarial pass: a pin past a later row's last frame, a name over 255 bytes in UTF-8, and an
+    evaluation's metrics.json among the outputs were found after earlier rows were written (or, for the metrics,
+    replaced without a backup); each is now refused before any motion, naming the line (or the file)."""
+    model = tmp_path / "m.npz"
+    builtin_model.save(model)
+    table, out = tmp_path / "t.csv", tmp_path / "out"
+    table.write_text("name,catch_x\nfirst,0\nsecond,30\n")
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(out), "--pin", "Head@400=1,2,3"]) == 2
+    assert "t.csv: line 2 (first): a pin at frame 400 is outside this row's motion of" in capsys.readouterr().err
+    table.write_text("name,catch_x\nfirst,0\n" + "é" * 130 + ",30\n")
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(out)]) == 2
+    assert "t.csv: line 3: name 'éé" in capsys.readouterr().err and not out.exists()
+    out.mkdir()
+    (out / "metrics.json").write_text('{"loto": {}, "corpus": "c"}')
+    table.write_text("name,catch_x\nmetrics,0\n")
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(out)]) == 2
+    assert "metrics.json: holds an evaluation's metrics JSON, not a generation's" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
+    assert main(["generate", str(model), "--batch", str(table), "-o", str(out), "--force"]) == 0
+    assert (out / "metrics.json.bak").read_text() == '{"loto": {}, "corpus": "c"}'

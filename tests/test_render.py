@@ -160,3 +160,20 @@ def test_a_picture_of_yours_replaced_by_a_render_keeps_a_backup(tmp_path, capsys
         assert main(["render", str(bvh), "-o", str(yours), "--size", "40x30"]) == 0
         assert (tmp_path / f"yours.{ext}.bak").read_bytes() == mine and marked(yours)
     capsys.readouterr()
+
+
+def test_only_mrhmms_own_mark_counts(tmp_path):
+    """An MP4 whose title merely mentions mrhmm is not mrhmm's (the mark is the comment atom holding exactly 'mrhmm'),
+    and a GIF too short to hold a screen descriptor is no mark, not an internal error (the second adversarial pass)."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    from mrhmm._outputs import marked
+
+    mine = tmp_path / "mine.mp4"
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-loglevel", "error", "-f", "lavfi", "-i", "testsrc=size=64x48:rate=5",
+                    "-t", "1", "-metadata", "title=my notes on mrhmm", "-pix_fmt", "yuv420p", str(mine)], check=True, timeout=120)
+    assert b"mrhmm" in mine.read_bytes() and not marked(mine)
+    (tmp_path / "t.gif").write_bytes(b"GIF89a\x01")
+    assert not marked(tmp_path / "t.gif")

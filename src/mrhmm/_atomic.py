@@ -16,6 +16,7 @@ rule asks for one.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import json
 import os
 import re
@@ -72,6 +73,22 @@ def _fsync_dir(folder: Path) -> None:
             os.fsync(fd)
         finally:
             os.close(fd)
+
+
+_RECOVERED: contextvars.ContextVar[frozenset[str]] = contextvars.ContextVar("mrhmm_recovered", default=frozenset())
+
+
+@contextlib.contextmanager
+def recovered(folder: str | os.PathLike[str]) -> Iterator[None]:
+    """``recover(folder)`` once for every write into it in this block (a batch of many motions into one folder: each
+    write listed the whole folder, quadratic in the motions). Only this run writes there meanwhile: what another run
+    killed in it leaves is finished by the next command, as always."""
+    recover(folder)
+    token = _RECOVERED.set(_RECOVERED.get() | {os.path.realpath(folder)})
+    try:
+        yield
+    finally:
+        _RECOVERED.reset(token)
 
 
 def recover(folder: str | os.PathLike[str]) -> None:
@@ -183,7 +200,8 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
     ``os.sync()`` (an fsync costs ~6 ms here: the 30,000 files of a 10,000-take ``mrhmm synth`` took minutes)."""
     targets = [Path(t) for t in targets]
     for folder in {t.parent for t in targets}:
-        recover(folder)
+        if os.path.realpath(folder) not in _RECOVERED.get():
+            recover(folder)
     backups = _outputs.check(targets, kinds)
     tmps: list[Path] = []
     journal: Path | None = None
@@ -204,7 +222,7 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
             raise _write_error(where, exc) from None
         for t, tmp in zip(targets, tmps):
             if os.path.lexists(t) and t not in backups:  # the rule by content: a file of another kind
-                reason, _ = _outputs.protection(t, _outputs.kind_of_file(tmp))
+                reason, _ = _outputs.protection(t, _outputs.kind_of_file(tmp), _outputs.json_role(tmp))
                 if reason is not None:
                     if not _outputs.policy().force:
                         raise _outputs.OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")

@@ -161,8 +161,10 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
 
 #: Keys by which a JSON file is one mrhmm writes: a generation's OUT.json, a take's ball, an evaluation's metrics
 #: (with its leave-one-take-out part, or its unseen balls alone: ``--unseen-only``).
-_OUR_JSON = ({"factors", "frames", "state_durations"}, {"positions", "contact_frame"}, {"loto", "corpus"},
-             {"unseen", "corpus", "methods"})
+_OUR_JSON_ROLES = (("a generation's", {"factors", "frames", "state_durations"}), ("a take's ball", {"positions", "contact_frame"}),
+                   ("an evaluation's metrics", {"loto", "corpus"}), ("an evaluation's metrics", {"unseen", "corpus", "methods"}))
+_OUR_JSON = tuple(keys for _, keys in _OUR_JSON_ROLES)
+GENERATION_JSON = _OUR_JSON_ROLES[0][0]
 _MAX_JSON_SNIFF = 64 << 20
 #: How a markdown file mrhmm writes begins: an evaluation's report.md (``eval.report``)
 OUR_MARKDOWN = b"# mrhmm evaluation: "
@@ -196,6 +198,23 @@ def kind_of_file(path: str | os.PathLike[str]) -> str | None:
         return "JSON" if Path(path).suffix.lower() == ".json" else None
 
 
+def json_role(path: str | os.PathLike[str]) -> str | None:
+    """Which JSON of mrhmm's a file is ("a generation's", "a take's ball", "an evaluation's metrics"), by its keys;
+    None for any other file (or one too large to sniff)."""
+    try:
+        if os.path.getsize(path) > _MAX_JSON_SNIFF:
+            return None
+        import json
+
+        with open(path, "rb") as fh:
+            data = json.loads(fh.read().decode("utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return None
+    if not isinstance(data, dict):
+        return None
+    return next((role for role, keys in _OUR_JSON_ROLES if keys <= data.keys()), None)
+
+
 def expected_kind(path: str | os.PathLike[str]) -> str | None:
     """The kind an output named ``path`` will have (None: known only once written)."""
     kind = _SUFFIX_KIND.get(Path(path).suffix.lower())
@@ -205,9 +224,10 @@ def expected_kind(path: str | os.PathLike[str]) -> str | None:
 # --------------------------------------------------------------------------------------------- the check
 
 
-def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> tuple[str | None, bool]:
+def protection(target: str | os.PathLike[str], new_kind: str | None = None, new_role: str | None = None) -> tuple[str | None, bool]:
     """Why ``target`` may not be replaced under the current policy (None if it may) and whether replacing it
-    must keep a backup."""
+    must keep a backup. ``new_role``: which JSON of mrhmm's the new file is (``json_role``, known once it is written):
+    one of another role (a generation's over an evaluation's metrics.json) is another kind of file."""
     p = _POLICY.get()
     key = _key(target)
     root = corpus_of(target)
@@ -223,6 +243,10 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None) -> t
         if new_kind in ("mrhmm JSON", "mrhmm markdown", "mrhmm TOML") and old == new_kind.split()[1]:
             return f"holds {old} that mrhmm did not write", True
         return f"holds {_a(old)} file, not {_a(new_kind)}", True
+    if new_role is not None and old == "mrhmm JSON":
+        have = json_role(target)
+        if have is not None and have != new_role:
+            return f"holds {have} JSON, not {new_role}", True
     return None, (old in ("BVH", "label") and not generated_here(target)) or (old in IMAGE_KINDS and not marked(target))
 
 
@@ -245,6 +269,10 @@ IMAGE_KINDS = ("PNG", "GIF", "MP4")
 IMAGE_MARK = b"mrhmm"
 _PNG_KEY = b"Software\x00"
 _MAX_MOOV = 64 << 20
+#: ffmpeg's ``-metadata comment=mrhmm`` in an MP4: the ©cmt atom (size, name) around one data atom (size, name, type 1:
+#: UTF-8, locale 0) that holds the text and nothing else — a title or comment that merely contains the word is not it
+_MP4_COMMENT = ((24 + len(IMAGE_MARK)).to_bytes(4, "big") + b"\xa9cmt" + (16 + len(IMAGE_MARK)).to_bytes(4, "big") + b"data"
+                + (1).to_bytes(4, "big") + (0).to_bytes(4, "big") + IMAGE_MARK)
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
@@ -285,6 +313,8 @@ def marked(path: str | os.PathLike[str]) -> bool:
                         return True
                     fh.seek(4, os.SEEK_CUR)  # the CRC
             if head.startswith(b"GIF8"):
+                if len(head) < 13:  # not even a screen descriptor: no mark
+                    return False
                 flags = head[10]
                 fh.seek(13 + (3 * 2 ** ((flags & 7) + 1) if flags & 0x80 else 0))
                 while fh.read(1) == b"\x21":  # extensions, up to the first image descriptor
@@ -307,9 +337,9 @@ def marked(path: str | os.PathLike[str]) -> bool:
                         size = end - at
                     if size < head_len:
                         return False
-                    if kind == b"moov":
+                    if kind == b"moov":  # its metadata's comment atom, exactly: ©cmt holding one 'data' of IMAGE_MARK
                         fh.seek(at + head_len)
-                        return IMAGE_MARK in fh.read(min(size - head_len, _MAX_MOOV))
+                        return _MP4_COMMENT in fh.read(min(size - head_len, _MAX_MOOV))
                     at += size
     except OSError:
         pass
@@ -320,8 +350,10 @@ def _a(kind: str) -> str:
     return ("an " if kind == "MP4" else "a ") + kind
 
 
-def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None] | None = None) -> list[Path]:
-    """Apply the rule to the outputs ``targets`` before anything is written (kinds default to the suffix's).
+def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None] | None = None,
+          roles: Sequence[str | None] | None = None) -> list[Path]:
+    """Apply the rule to the outputs ``targets`` before anything is written (kinds default to the suffix's; ``roles``,
+    which JSON of mrhmm's each will be, where the caller knows: ``protection``).
 
     Raises OutputError for the first protected file unless ``force`` is set; returns the existing targets
     whose replacement keeps a backup.
@@ -346,7 +378,7 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
         if not t.is_file() and not (t.is_symlink() and not t.exists()):
             raise OutputError(f"{t}: is not a regular file (a device, pipe or socket); not replaced")
         kind = kinds[k] if kinds is not None else expected_kind(t)
-        reason, backup = protection(t, kind)
+        reason, backup = protection(t, kind, roles[k] if roles is not None else None)
         if reason is not None and not _POLICY.get().force:
             raise OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")
         if backup:

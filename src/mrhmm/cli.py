@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import recover, write_files
+from ._outputs import GENERATION_JSON, check_folder, writing
 from ._outputs import check as check_outputs
-from ._outputs import check_folder, writing
 from .errors import MrhmmError
 from .units import cm_per, with_unit
 
@@ -257,7 +257,7 @@ def _generate(args: argparse.Namespace) -> int:
     from .generation.generate import output_paths, write_generation
     from .model.model import Model
 
-    check_outputs(list(output_paths(args.output)))  # before any work: a wrong name, or an output that is an input
+    check_outputs(list(output_paths(args.output)), roles=GENERATION_ROLES)  # before any work: a wrong name, an input
     model = Model.load(args.model)
     pins = _parse_pins(args.pin, model)
     factors = _parse_factors(args)
@@ -320,6 +320,9 @@ def _contact_cm(model, gen) -> tuple[float, float] | None:
     return miss_distance(hands, gen.contact_frame, catch) * unit, miss_distance(free, gen.contact_frame, catch) * unit
 
 
+#: What OUT.bvh, OUT.lab and OUT.json are (the JSON a generation's: an evaluation's metrics.json is not replaced by one)
+GENERATION_ROLES = (None, None, GENERATION_JSON)
+
 #: A batch's warnings printed for at most this many rows (each row's are in its OUT.json)
 BATCH_WARNED_ROWS = 5
 
@@ -341,14 +344,19 @@ def _generate_batch(args: argparse.Namespace) -> int:
         raise MrhmmError(f"-o {args.output}: is a file; with --batch, -o is a folder")
     model = Model.load(args.model)
     rows = read_factor_table(args.batch, model.factor_names)
-    check_outputs([p for r in rows for p in output_paths(out / f"{r.name}.bvh")])  # before any work
-    check_rows(model, rows, args.allow_extrapolation)
+    check_outputs([p for r in rows for p in output_paths(out / f"{r.name}.bvh")], roles=GENERATION_ROLES * len(rows))
     pins = _parse_pins(args.pin, model)
+    check_rows(model, rows, args.allow_extrapolation, args.frames, args.sequence, tuple(p.frame for p in pins))
     contacts, warned = [], 0
-    with progress_bar(len(rows), f"generating into {out}", "motion") as bar:
+    from ._atomic import recovered
+
+    with progress_bar(len(rows), f"generating into {out}", "motion") as bar, recovered(out):
         for row in rows:
-            gen = generate_catch(model, row.factors, args.frames, args.sequence, args.allow_extrapolation,
-                                 constraints=not args.no_constraints, pins=pins)
+            try:
+                gen = generate_catch(model, row.factors, args.frames, args.sequence, args.allow_extrapolation,
+                                     constraints=not args.no_constraints, pins=pins)
+            except MrhmmError as exc:  # what the checks above could not see: said of its row
+                raise MrhmmError(f"{row.where} ({row.name}): {exc}") from None
             write_generation(gen, out / f"{row.name}.bvh")  # each motion's three files all or nothing
             if gen.warnings:
                 warned += 1

@@ -8,10 +8,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import FactorError
+from ..errors import FactorError, MrhmmError
 from ..io.corpus import PLAIN_NAME_RULE, plain_name
 from ..model.model import Model
-from .generate import check_range, resolve_factors
+from .generate import check_range, generate_detailed, resolve_factors
 
 MAX_ROWS = 100_000
 NAME = "name"  # the optional column that names each row's files (else row0001, row0002, …)
@@ -46,8 +46,9 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
         raise FactorError(f"{path}: empty; expected a header naming factors ({', '.join(factor_names)}) and one row a motion")
     line, header = rows[0]
     header = [h.strip() for h in header]
+    naming = NAME not in factor_names  # a model whose factor is called 'name' reads that column as the factor
     for k, h in enumerate(header):
-        if h != NAME and h not in factor_names:
+        if not (h == NAME and naming) and h not in factor_names:
             what = f"column {k + 1} has no name" if not h else f"column {h!r} is not a factor of the model"
             raise FactorError(f"{path}: line {line}: {what}; its factors are {', '.join(factor_names)} (and '{NAME}' names a row)")
         if header.count(h) > 1:
@@ -63,7 +64,7 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
         factors, name = {}, f"row{k:04d}"
         for h, cell in zip(header, cells):
             cell = cell.strip()
-            if h == NAME:
+            if h == NAME and naming:
                 name = cell
                 continue
             try:
@@ -84,11 +85,18 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
     return out
 
 
-def check_rows(model: Model, rows: list[BatchRow], allow_extrapolation: bool = False) -> None:
-    """Every row's factors checked as ``generate`` checks one motion's (``resolve_factors``, ``check_range``) before
-    any is made, so that a row far outside the training range is refused, naming its line, with nothing written."""
+def check_rows(model: Model, rows: list[BatchRow], allow_extrapolation: bool = False, frames: int | None = None,
+               sequence: str | tuple[str, ...] | None = None, pin_frames: tuple[int, ...] = ()) -> None:
+    """Every row checked as ``generate`` checks one motion before any is made, so that a bad row is refused naming
+    its line, with nothing written: its factors (``resolve_factors``, ``check_range``: far outside the training
+    range), its motion's length (the plain MLPG's plan: at most MAX_FRAMES, ``frames`` and ``sequence`` as given)
+    and the frames of the pins given for every row (``pin_frames``), which must lie inside it."""
     for row in rows:
         try:
             check_range(model, resolve_factors(model, row.factors), allow_extrapolation)
-        except FactorError as exc:
+            n = generate_detailed(model, row.factors, frames, sequence, allow_extrapolation).motion.n_frames
+            late = [f for f in pin_frames if f >= n]
+            if late:
+                raise FactorError(f"a pin at frame {late[0]} is outside this row's motion of {n} frames (0 .. {n - 1})")
+        except MrhmmError as exc:
             raise FactorError(f"{row.where} ({row.name}): {exc}") from None

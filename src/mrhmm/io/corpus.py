@@ -249,13 +249,14 @@ def check_meta(meta: dict, toml_path: Path) -> None:
                 raise CorpusError(str(exc)) from None
 
 
-PLAIN_NAME_RULE = "no '/', '\\', leading '.', control characters, at most 200 characters"
+PLAIN_NAME_RULE = "no '/', '\\', leading '.', control characters, at most 200 bytes in UTF-8"
 
 
 def plain_name(name: str) -> bool:
     """Whether ``name`` can be a file name of its own in a folder (PLAIN_NAME_RULE): a take's, a generated motion's."""
-    return bool(name) and not ("/" in name or "\\" in name or name.startswith(".") or len(name) > 200
-                               or any(ord(c) < 32 or ord(c) == 127 for c in name))
+    return bool(name) and not ("/" in name or "\\" in name or name.startswith(".")
+                               or len(name.encode("utf-8", "surrogatepass")) > 200  # a file name holds 255 bytes, and
+                               or any(ord(c) < 32 or ord(c) == 127 for c in name))  # mrhmm's temporaries add ~40
 
 
 def check_take_name(name: str, where: str) -> None:
