@@ -259,3 +259,15 @@ def test_generate_batch_refuses_before_the_first_motion_what_a_later_row_would_f
     assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
     assert main(["generate", str(model), "--batch", str(table), "-o", str(out), "--force"]) == 0
     assert (out / "metrics.json.bak").read_text() == '{"loto": {}, "corpus": "c"}'
+
+
+def test_the_demo_run_again_replaces_its_own_outputs_without_backups(tmp_path, capsys):
+    """`make demo`'s job: the constrained catch meets the ball; run again, every output is its own earlier one (the
+    ground truth's BVH and labels kept a backup every run, having no mark of mrhmm's beside them; the render's images
+    now carry one)."""
+    out = tmp_path / "demo"
+    assert main(["demo", str(out)]) == 0
+    assert "constrained (the default) 0.00 cm" in capsys.readouterr().out
+    assert main(["demo", str(out)]) == 0
+    capsys.readouterr()
+    assert not [p.name for p in out.rglob("*.bak*")]

@@ -8,16 +8,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import write_files
 from .catch.factors import FACTOR_NAMES
 from .catch.generate import generate_catch
 from .catch.hands import hand_points, miss_distance
 from .eval.metrics import foot_skating
 from .generation.generate import write_generation
-from .io.bvh import read_bvh, write_bvh
+from .io.bvh import format_bvh, read_bvh
 from .io.corpus import Corpus
-from .io.labels import write_lab
+from .io.labels import format_lab
 from .model.train import TrainConfig, train
 from .sim import Style, corpus_factors, draw_ball, ground_truth, write_corpus
+from .sim.session import ball_json
 from .viz.scene import load_scene
 from .viz.video import render
 
@@ -49,8 +51,9 @@ def run_demo(out: Path) -> dict:
     gen = generate_catch(model, dict(zip(FACTOR_NAMES, f)))
     paths = write_generation(gen, out / "catch.bvh")
     gt = ground_truth(f, frames=gen.motion.n_frames)
-    write_bvh(gt.motion, out / "ground_truth.bvh")
-    write_lab(list(gt.segments), gt.motion.frame_time, out / "ground_truth.lab")
+    write_files({out / "ground_truth.bvh": format_bvh(gt.motion),  # a simulated take, with its ball: mrhmm's own output,
+                 out / "ground_truth.lab": format_lab(list(gt.segments), gt.motion.frame_time),  # replaced by the
+                 out / "ground_truth.ball.json": ball_json(gt)})  # next demo without a backup (it kept one each run)
     hands = hand_points(gen.motion)
     err = miss_distance(hands, gen.contact_frame, f[:3])
     free = gen.unconstrained if gen.unconstrained is not None else gen.motion

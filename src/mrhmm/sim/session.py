@@ -149,6 +149,12 @@ def ground_truth(factors: np.ndarray | Mapping[str, float], frames: int | None =
     return perform(f[:3], f[3:] * 100.0, Style(), fps, frames)
 
 
+def ball_json(perf: Performance) -> str:
+    """A take's ``NAME.ball.json``: the ball's radius, contact and release frames and its centre per frame (mm-rounded)."""
+    return json.dumps({"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
+                       "positions": np.round(perf.ball, 3).tolist()})
+
+
 def write_corpus(out_dir: str | Path, n_takes: int = 14, seed: int = 0, fps: float = 30.0, workers: int = 1,
                  progress: Callable[[int, int], None] | None = None) -> Path:
     """Write a complete corpus (BVH, .lab, takes.csv, corpus.toml, ball.json per take) to ``out_dir``, all or nothing.
@@ -219,9 +225,7 @@ def _write(out: Path, names: list[str], targets: list[Path], ours: bool, n_takes
             name = names[k - 1]
             put(out / f"{name}.bvh", format_bvh(perf.motion))
             put(out / f"{name}.lab", format_lab(list(perf.segments), perf.motion.frame_time))
-            ball = {"radius": BALL_RADIUS, "contact_frame": perf.contact_frame, "release_frame": perf.release_frame,
-                    "positions": np.round(perf.ball, 3).tolist()}
-            put(out / f"{name}.ball.json", json.dumps(ball))
+            put(out / f"{name}.ball.json", ball_json(perf))
             rows.append((name, f"{name}.bvh", f"{name}.lab", corpus_factors(perf.catch_position, perf.catch_velocity).tolist()))
             frames += perf.motion.n_frames
             if progress:
