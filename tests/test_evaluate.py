@@ -90,8 +90,10 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     assert "Leave one take out" in text and "Caveat" in text and "Unseen balls" in text
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert metrics["takes"] == 5
+    from mrhmm._outputs import marked
+
     for png in ("error_by_factor.png", "per_joint_error.png", "hand_paths.png", "sheet_generated_vs_truth.png"):
-        assert (tmp_path / "r" / png).stat().st_size > 1000
+        assert (tmp_path / "r" / png).stat().st_size > 1000 and marked(tmp_path / "r" / png)  # mrhmm's own: no backup
     assert main(["evaluate", str(tmp_path / "c"), "-o", str(tmp_path / "r2"), "--balls", "1"]) == 0
     out = capsys.readouterr().out
     assert "| MRHMM |" in out and "| RBF interpolation |" in out and "| contextual ProMP |" in out and "| GP regression |" in out

@@ -121,3 +121,41 @@ def test_a_single_frame_is_held_for_the_takes_duration(rng):
     m = parse_bvh(random_bvh_text(rng, n_joints=3, n_frames=1), "t.bvh").normalized()
     r = resample(Motion(m.skeleton, m.values, 1 / 30, None, "t.bvh"), 120)
     assert r.n_frames == 4 and np.array_equal(r.values, np.repeat(m.values, 4, axis=0))
+
+
+def test_a_channel_the_file_wraps_at_180_wraps_where_it_does_and_nowhere_else(rng):
+    """A yaw written wrapped to ±180° (as CMU's files are): the resampled channel jumps by a turn only where the file's
+    does (the review: with a guide unwrapped over the take, a jump every frame or two after the file's first wrap)."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=2, n_frames=2, orders=["ZXY"]), "t.bvh").normalized()
+    v = np.repeat(m.values[:1], 90, axis=0)
+    v[:, 3:] = 0.0
+    v[:, 3] = (150.0 + 5.0 * np.arange(90) + 180.0) % 360.0 - 180.0  # 150, 155, …, 175, -180, -175, … wrapped 2×
+    src = Motion(m.skeleton, v, 1 / 30, None, "t.bvh")
+    wraps = int((np.abs(np.diff(v[:, 3])) > 180).sum())
+    for fps in (45, 60, 24):
+        r = resample(src, fps)
+        assert int((np.abs(np.diff(r.values[:, 3:], axis=0)) > 180).sum()) == wraps == 2
+
+
+def test_a_joint_held_at_gimbal_lock_keeps_its_channels_smooth(rng):
+    """At gimbal lock (the middle angle exactly 90°) only a ± c is fixed, and scipy folds both into a, setting c to
+    0: the channels jumped ~30° a frame though the rotation was right. c is now kept at the file's, a solved for."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=2, n_frames=2, orders=["ZXY"]), "t.bvh").normalized()
+    t = np.arange(40)
+    v = np.repeat(m.values[:1], 40, axis=0)
+    v[:, 3:] = 0.0
+    v[:, 6:9] = np.column_stack([30 + 0.5 * t, np.full(40, 90.0), 20 + 0.3 * t])  # the child joint, locked
+    src = Motion(m.skeleton, v, 1 / 30, None, "t.bvh")
+    r = resample(src, 45)
+    assert np.abs(np.diff(r.values[:, 6:9], axis=0)).max() < 1.0
+    np.testing.assert_allclose(r.end_site_positions(), resample(src, 45).end_site_positions())
+    times = np.arange(r.n_frames) / 45 * 30
+    truth = Motion(m.skeleton, np.column_stack([np.interp(times, t, c) for c in v.T]), 1 / 45)
+    np.testing.assert_allclose(r.end_site_positions(), truth.end_site_positions(), atol=1e-6)  # a − c linear: slerp's too
+
+
+def test_numpy_frame_rates_and_header_only_motions(rng):
+    m = parse_bvh(random_bvh_text(rng, n_joints=2, n_frames=30), "t.bvh").normalized()
+    assert resample(m, np.int64(60)).n_frames == resample(m, 60.0).n_frames == 60
+    header = Motion(m.skeleton, np.zeros((30, 0)), m.frame_time)  # as Corpus.load(motions=False) has them
+    assert resample(header, 60).n_frames == 60 and not resample(header, 60).has_values

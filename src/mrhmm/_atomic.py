@@ -222,7 +222,8 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
             raise _write_error(where, exc) from None
         for t, tmp in zip(targets, tmps):
             if os.path.lexists(t) and t not in backups:  # the rule by content: a file of another kind
-                reason, _ = _outputs.protection(t, _outputs.kind_of_file(tmp), _outputs.json_role(tmp))
+                kind = _outputs.kind_of_file(tmp)
+                reason, _ = _outputs.protection(t, kind, _outputs.json_role(tmp) if kind == "mrhmm JSON" else None)
                 if reason is not None:
                     if not _outputs.policy().force:
                         raise _outputs.OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")

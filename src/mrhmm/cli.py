@@ -249,11 +249,8 @@ PHASES = {"solve": "constrained generation", "reach": "out of reach: searching f
 def _generate(args: argparse.Namespace) -> int:
     if args.batch:
         return _generate_batch(args)
-    import numpy as np
-
-    from .catch.factors import catch_in_motion_units, has_ball
     from .catch.generate import generate_catch
-    from .catch.hands import hand_points, miss_distance
+    from .catch.hands import contact_distances
     from .generation.generate import output_paths, write_generation
     from .model.model import Model
 
@@ -283,42 +280,26 @@ def _generate(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     if args.contact_ik:
-        print("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
-              "(constrained generation; --no-constraints turns it off)", file=sys.stderr)
+        print(DEPRECATED_CONTACT_IK, file=sys.stderr)
     for w in gen.warnings:
         print(f"mrhmm: warning: {flag_text(w)}", file=sys.stderr)
     paths = write_generation(gen, args.output)
     print(f"generated {gen.motion.n_frames} frames: {_segments_text(gen.segments)}")
     print("factors   " + (", ".join(f"{k}={with_unit(f'{v:.4g}', gen.factor_units.get(k, ''))}" for k, v in gen.factors.items())
                             or "(none: the model has no factors)"))
-    hands = hand_points(gen.motion)
-    if has_ball(model.factor_names) and gen.contact_frame is not None and hands is not None:
-        unit = float(model.settings.get("unit_cm", 1.0))
-        catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
-        line = f"contact   hands {miss_distance(hands, gen.contact_frame, catch) * unit:.2f} cm from the ball at frame {gen.contact_frame}"
-        if gen.unconstrained is not None:
-            free = hand_points(gen.unconstrained)
-            line += f" (unconstrained MLPG: {miss_distance(free, gen.contact_frame, catch) * unit:.2f} cm)"
-        print(line)
+    distances = contact_distances(model, gen)
+    if distances is not None:
+        done, free = distances
+        print(f"contact   hands {done:.2f} cm from the ball at frame {gen.contact_frame}"
+              + (f" (unconstrained MLPG: {free:.2f} cm)" if free is not None else ""))
     if gen.constraints:
         print(f"constraints {len(gen.constraints)}, largest remaining distance {float(gen.remaining.max()):.2g} (length unit)")
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 
 
-def _contact_cm(model, gen) -> tuple[float, float] | None:
-    """The hands' midpoint to the ball at the contact frame (cm), constrained and unconstrained; None without a ball."""
-    from .catch.factors import catch_in_motion_units, has_ball
-    from .catch.hands import hand_points, miss_distance
-
-    hands = hand_points(gen.motion)
-    if not has_ball(model.factor_names) or gen.contact_frame is None or hands is None:
-        return None
-    unit = float(model.settings.get("unit_cm", 1.0))
-    catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
-    free = hand_points(gen.unconstrained) if gen.unconstrained is not None else hands
-    return miss_distance(hands, gen.contact_frame, catch) * unit, miss_distance(free, gen.contact_frame, catch) * unit
-
+DEPRECATED_CONTACT_IK = ("mrhmm: warning: --contact-ik is deprecated and does nothing: the hands meet the ball by default "
+                         "(constrained generation; --no-constraints turns it off)")
 
 #: What OUT.bvh, OUT.lab and OUT.json are (the JSON a generation's: an evaluation's metrics.json is not replaced by one)
 GENERATION_ROLES = (None, None, GENERATION_JSON)
@@ -331,12 +312,15 @@ def _generate_batch(args: argparse.Namespace) -> int:
     """`generate MODEL --batch T.csv -o DIR`: a motion a row, DIR/NAME.bvh + .lab + .json each written as it is made."""
     from ._progress import progress_bar
     from .catch.generate import generate_catch
+    from .catch.hands import contact_distances
     from .generation.batch import check_rows, read_factor_table
     from .generation.generate import output_paths, write_generation
     from .model.model import Model
 
     if args.factor or args.position or args.velocity:
         raise MrhmmError("--batch gives the factors in its columns; --factor, --position and --velocity are for one motion")
+    if args.contact_ik:
+        print(DEPRECATED_CONTACT_IK, file=sys.stderr)
     out = Path(args.output)
     if out.suffix.lower() == ".bvh":
         raise MrhmmError(f"-o {args.output}: with --batch, -o is a folder for the motions (NAME.bvh, NAME.lab, NAME.json)")
@@ -356,22 +340,23 @@ def _generate_batch(args: argparse.Namespace) -> int:
                 gen = generate_catch(model, row.factors, args.frames, args.sequence, args.allow_extrapolation,
                                      constraints=not args.no_constraints, pins=pins)
             except MrhmmError as exc:  # what the checks above could not see: said of its row
-                raise MrhmmError(f"{row.where} ({row.name}): {exc}") from None
+                raise MrhmmError(f"{row.where} ({row.name}): {exc} ({bar.n} motions before it written)") from None
             write_generation(gen, out / f"{row.name}.bvh")  # each motion's three files all or nothing
             if gen.warnings:
                 warned += 1
                 if warned <= BATCH_WARNED_ROWS:
                     for w in gen.warnings:
                         bar.write(f"mrhmm: warning: {row.name}: {flag_text(w)}", file=sys.stderr)
-            contacts.append(_contact_cm(model, gen))
+            contacts.append(contact_distances(model, gen))
             bar.update()
     if warned > BATCH_WARNED_ROWS:
         print(f"mrhmm: warning: {warned - BATCH_WARNED_ROWS} more motions have warnings (each in its NAME.json)", file=sys.stderr)
-    print(f"generated {len(rows)} motions into {out} (NAME.bvh, NAME.lab, NAME.json each)")
-    if all(c is not None for c in contacts):
-        done, free = np.array(contacts).T
+    print(f"generated {len(rows)} motion{'s' if len(rows) != 1 else ''} into {out} (NAME.bvh, NAME.lab, NAME.json each)")
+    if contacts and all(c is not None for c in contacts):
+        done = np.array([c[0] for c in contacts])
+        free = np.array([c[1] for c in contacts if c[1] is not None])
         print(f"contact   hands to ball median {np.median(done):.2f} cm, largest {done.max():.2f}"
-              + (f" (unconstrained MLPG: median {np.median(free):.2f}, largest {free.max():.2f})" if not args.no_constraints else ""))
+              + (f" (unconstrained MLPG: median {np.median(free):.2f}, largest {free.max():.2f})" if len(free) else ""))
     return 0
 
 

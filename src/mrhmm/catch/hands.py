@@ -53,6 +53,20 @@ def miss_distance(hands: np.ndarray, frame: int, point: np.ndarray) -> float:
     return float(np.linalg.norm(hands[frame].mean(axis=0) - point))
 
 
+def contact_distances(model, gen) -> tuple[float, float | None] | None:
+    """The hands' midpoint to the catch point at the contact frame, in cm, of a catch generation (``generate_catch``)
+    and of its unconstrained MLPG (None where it was not constrained); None where the model has no ball or no hands."""
+    from .factors import catch_in_motion_units, has_ball
+
+    hands = hand_points(gen.motion)
+    if not has_ball(model.factor_names) or gen.contact_frame is None or hands is None:
+        return None
+    unit = float(model.settings.get("unit_cm", 1.0))
+    catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
+    free = None if gen.unconstrained is None else miss_distance(hand_points(gen.unconstrained), gen.contact_frame, catch) * unit
+    return miss_distance(hands, gen.contact_frame, catch) * unit, free
+
+
 def factors_from_hands(corpus: Corpus, window: int = 3) -> np.ndarray:
     """Per take (N, 6): the hand points' midpoint at the contact frame and its velocity over the ``window``
     frames before contact (units per second), in FACTOR_NAMES order."""

@@ -11,7 +11,7 @@ from pathlib import Path
 from ..errors import FactorError, MrhmmError
 from ..io.corpus import PLAIN_NAME_RULE, plain_name
 from ..model.model import Model
-from .generate import check_range, generate_detailed, resolve_factors
+from .generate import planned_frames
 
 MAX_ROWS = 100_000
 NAME = "name"  # the optional column that names each row's files (else row0001, row0002, …)
@@ -88,13 +88,12 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
 def check_rows(model: Model, rows: list[BatchRow], allow_extrapolation: bool = False, frames: int | None = None,
                sequence: str | tuple[str, ...] | None = None, pin_frames: tuple[int, ...] = ()) -> None:
     """Every row checked as ``generate`` checks one motion before any is made, so that a bad row is refused naming
-    its line, with nothing written: its factors (``resolve_factors``, ``check_range``: far outside the training
-    range), its motion's length (the plain MLPG's plan: at most MAX_FRAMES, ``frames`` and ``sequence`` as given)
-    and the frames of the pins given for every row (``pin_frames``), which must lie inside it."""
+    its line, with nothing written: its factors (far outside the training range), its motion's length
+    (``planned_frames``: the duration plan, at most MAX_FRAMES, ``frames`` and ``sequence`` as given) and the frames of
+    the pins given for every row (``pin_frames``), which must lie inside it."""
     for row in rows:
         try:
-            check_range(model, resolve_factors(model, row.factors), allow_extrapolation)
-            n = generate_detailed(model, row.factors, frames, sequence, allow_extrapolation).motion.n_frames
+            n = planned_frames(model, row.factors, frames, sequence, allow_extrapolation)
             late = [f for f in pin_frames if f >= n]
             if late:
                 raise FactorError(f"a pin at frame {late[0]} is outside this row's motion of {n} frames (0 .. {n - 1})")

@@ -293,6 +293,15 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     return _constrain(model, gen, xi, ids, dur, constraints, cancel=cancel, progress=progress) if constraints is not None else gen
 
 
+def planned_frames(model: Model, factors: Mapping[str, float] | None = None, frames: int | None = None,
+                   sequence: str | tuple[str, ...] | None = None, allow_extrapolation: bool = False) -> int:
+    """How many frames ``generate_detailed`` makes for these arguments, from the duration plan alone (no MLPG), with
+    its checks of the factors, the sequence and the length as it makes them (a batch's rows checked up front)."""
+    v = resolve_factors(model, factors)
+    check_range(model, v, allow_extrapolation)
+    return int(state_plan(model, model.xi(v), _sequence(model, sequence), frames)[1].sum())
+
+
 def output_paths(out: str | Path) -> tuple[Path, Path, Path]:
     """OUT.bvh, OUT.lab and OUT.json for an output name OUT.bvh; MrhmmError for any other name."""
     bvh = Path(out)

@@ -18,8 +18,8 @@ from .._atomic import last_backups, write_files
 from ..errors import BvhError, CorpusError
 from ..motion.joints import rename_joints
 from ..motion.motion import Motion
-from ..motion.orient import UP_ROTATIONS, orientation_warnings, size_warnings, to_y_up
-from ..motion.resample import MAX_FPS, MIN_FPS, resample
+from ..motion.orient import UP_ROTATIONS, orientation_warnings, sampled, size_warnings, to_y_up
+from ..motion.resample import check_fps, resample
 from .bvh import format_bvh, read_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
 from .labels import format_lab, read_lab
@@ -58,8 +58,8 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise CorpusError(f"`unit_cm` must be a positive number of centimetres per BVH unit (1e-6 to 1e6), got {unit_cm}")
     if up not in UP_ROTATIONS:
         raise CorpusError(f"`up` must be one of {', '.join(UP_ROTATIONS)} (the files' up axis), got {up!r}")
-    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or not MIN_FPS <= fps <= MAX_FPS):
-        raise CorpusError(f"`fps` must be a number of frames per second from {MIN_FPS:g} to {MAX_FPS:g}, got {fps!r}")
+    if fps is not None:
+        check_fps(fps)
     rename = dict(rename or {})
     motions = []
     parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
@@ -107,7 +107,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         raise
     check_one_layout(list(zip(reduced, paths)), ", after --joints" if keep else "")  # said of the files given, before writing
     # the catch's floor and gravity are along Y: a Z-up export imported as it is, or turned the wrong way, would be wrong
-    whole = [to_y_up(m, up) for m in motions] if keep else reduced  # the whole body: --joints may keep only a few
+    whole = [to_y_up(sampled(m), up) for m in motions] if keep else reduced  # the whole body: --joints may keep a few
     said = [ws for ws in (orientation_warnings(m, up) for m in whole) if ws]
     notes = [said[0][0] + (f" ({len(said)} of the {len(reduced)} files)" if len(said) > 1 else "")] if said else []
     notes += size_warnings(whole, float(unit_cm))  # a mm file read as cm, mm and m files together

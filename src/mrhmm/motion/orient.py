@@ -68,6 +68,14 @@ def _picked(motion: Motion, frames: int) -> np.ndarray:
     return motion.values[np.unique(np.linspace(0, motion.n_frames - 1, min(frames, motion.n_frames)).astype(int))]
 
 
+def sampled(motion: Motion, frames: int = 50) -> Motion:
+    """The motion at up to ``frames`` evenly spaced frames (what ``body_span`` and the checks read): a long capture
+    checked without turning all of it."""
+    if not motion.has_values or motion.n_frames <= frames:
+        return motion
+    return Motion(motion.skeleton, _picked(motion, frames), motion.frame_time, motion.frame_time_text, motion.source)
+
+
 def body_span(motion: Motion, frames: int = 50) -> np.ndarray:
     """(3,) the body's median extent (its joints and End Sites) along X, Y and Z over up to ``frames`` evenly spaced
     frames (zeros without any): along Y, the height it stands (or crouches) to."""
@@ -153,7 +161,7 @@ def size_warnings(motions: list[Motion], unit_cm: float) -> list[str]:
         more = f" ({len(off)} of the {len(heights)} files)" if len(off) > 1 else ""
         out.append(f"{m.source or 'motion'}: the body stands {h * unit_cm:.4g} cm tall ({h:.4g} units × `unit_cm` {unit_cm:g}){more}, "
                    f"not a person's {PERSON_CM[0]:g}–{PERSON_CM[1]:g} cm: is the file in another unit (`unit_cm` ≈ {guess:.3g}; mm: 0.1, "
-                   "m: 100, inches: 2.54)?")
+                   "m: 100, inches: 2.54, CMU's: 5.6444)?")
     if len(heights) > 1:
         (lo, h_lo), (hi, h_hi) = min(heights, key=lambda p: p[1]), max(heights, key=lambda p: p[1])
         if h_hi > UNIT_RATIO * h_lo:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import warnings
 
 import numpy as np
@@ -14,6 +15,12 @@ MIN_FPS = 1.0  # a Frame Time of at most 1 s, as the BVH reader takes (io.bvh.MA
 MAX_FPS = 1000.0
 
 
+def check_fps(fps: object) -> None:
+    """MrhmmError unless ``fps`` is a real number (numpy's too) from MIN_FPS to MAX_FPS."""
+    if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not np.isfinite(fps) or not MIN_FPS <= fps <= MAX_FPS:
+        raise MrhmmError(f"`fps` must be a number of frames per second from {MIN_FPS:g} to {MAX_FPS:g}, got {fps!r}")
+
+
 def resample(motion: Motion, fps: float) -> Motion:
     """The motion at ``fps`` frames per second, in mrhmm's layout: its duration kept (F frames last F / r, r the
     file's rate as ``frame_rate`` reads its Frame Time: 0.0083333 s is 120 fps), so round(F · fps / r) frames at
@@ -24,17 +31,19 @@ def resample(motion: Motion, fps: float) -> Motion:
 
     for the root's position p and each joint's rotation R_j, written back as Euler angles in the joint's own order.
     A rotation has two sets of Tait–Bryan angles, (a, b, c) and (a + 180°, 180° − b, c + 180°), each up to whole
-    turns: of the four nearest the file's own angles interpolated linearly (unwrapped first), the nearest is kept, so
-    the channels follow the file's branch (a middle angle beyond ±90°, or through gimbal lock) instead of jumping to
-    scipy's. A new frame that falls on one of the file's (u_k whole: every 4th when 120 fps becomes 30) keeps the
+    turns: the one nearest the file's own angles interpolated the short way between its two frames is kept, so the
+    channels follow the file's branch (a middle angle beyond ±90°, through gimbal lock, a channel that wraps at
+    ±180°) instead of jumping to scipy's; at gimbal lock (b = ±90°, where only a ± c is fixed) c is the file's and a
+    solved from R R_c(−c) = R_a(a) R_b(b). A new frame that falls on one of the file's (u_k whole: every 4th when 120 fps becomes 30) keeps the
     file's values exactly."""
-    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not np.isfinite(fps) or not MIN_FPS <= fps <= MAX_FPS:
-        raise MrhmmError(f"`fps` must be a number of frames per second from {MIN_FPS:g} to {MAX_FPS:g}, got {fps!r}")
+    check_fps(fps)
     m = motion.normalized()
     rate = frame_rate(m.frame_time)  # the rate the Frame Time's few digits stand for
     n_new = max(1, int(np.floor(m.n_frames * fps / rate + 0.5 - 1e-9)))  # a tie (46.5) rounds down: never past
-    if not m.has_values or not m.n_frames:
-        return Motion(m.skeleton, m.values[:0] if not m.n_frames else m.values, 1.0 / fps, None, m.source)
+    if not m.n_frames:
+        return Motion(m.skeleton, m.values, 1.0 / fps, None, m.source)
+    if not m.has_values:  # a header-only motion (the feature store's corpora): its frame count, resampled
+        return Motion(m.skeleton, np.zeros((n_new, 0)), 1.0 / fps, None, m.source)
     u = np.arange(n_new) * (rate / fps)  # each new frame's time in the file's frames
     nearest = np.rint(u)
     exact = (np.abs(u - nearest) <= 1e-9) & (nearest <= m.n_frames - 1)
@@ -48,10 +57,23 @@ def resample(motion: Motion, fps: float) -> Motion:
         cols = slice(3 + 3 * j, 6 + 3 * j)
         order = m.skeleton.rotation_order(j)
         angles = m.values[:, cols]
-        with warnings.catch_warnings():  # scipy's "Gimbal lock detected": the branch is chosen below, by the file's
+        # the file's angles interpolated the short way between each pair of its frames: exact at its frames, wrapped
+        # where the file wraps (an unwrapped guide sat a whole turn from a file's wrapped frames, and the result then
+        # jumped between the two every frame or two: the review's 105 jumps in a CMU thumb at 60 fps)
+        i0 = np.minimum(np.floor(u).astype(int), m.n_frames - 2)
+        guide = angles[i0] + (u - i0)[:, None] * ((angles[i0 + 1] - angles[i0] + 180.0) % 360.0 - 180.0)
+        rotations = Slerp(orig, Rotation.from_euler(order, angles, degrees=True))(u)
+        with warnings.catch_warnings():  # scipy's "Gimbal lock detected" (the third angle set to 0): handled below
             warnings.simplefilter("ignore", UserWarning)
-            one = Slerp(orig, Rotation.from_euler(order, angles, degrees=True))(u).as_euler(order, degrees=True)
-        guide = np.column_stack([np.interp(u, orig, col) for col in np.unwrap(angles, period=360.0, axis=0).T])
+            one = rotations.as_euler(order, degrees=True)
+        lock = np.abs(np.abs(one[:, 1]) - 90.0) < 1e-5  # at lock only a ± c is fixed: c kept at the file's, a solved
+        if lock.any():  # R R_c(−c) = R_a(a) R_b(b), decomposed with its third angle 0 (exactly, at lock)
+            c = guide[lock, 2]
+            rest = rotations[lock] * Rotation.from_euler(order[2], -c[:, None], degrees=True)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                ab = rest.as_euler(order, degrees=True)
+            one[lock] = np.column_stack([ab[:, 0], ab[:, 1], ab[:, 2] + c])
         other = one + np.array([180.0, 0.0, 180.0])
         other[:, 1] = 180.0 - one[:, 1]
         best = None
