@@ -183,6 +183,12 @@ def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_pa
     assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "5"]) == 2
     assert "hand_paths.png: holds a text file, not a PNG" in capsys.readouterr().err and time.perf_counter() - t < 5.0
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    (out / "hand_paths.png").unlink()
+    (out / "metrics.json").write_text('{"factors": {}, "frames": 1, "state_durations": []}')  # a generation's JSON
+    t = time.perf_counter()
+    assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "5"]) == 2
+    assert "metrics.json: holds a generation's JSON, not an evaluation's metrics" in capsys.readouterr().err
+    assert time.perf_counter() - t < 5.0  # before the work, not after it
     assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--seed", "-1"]) == 2
     assert capsys.readouterr().err.strip() == "mrhmm: error: --seed must be a whole number ≥ 0, got -1"
     assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--balls", "100000000"]) == 2

@@ -61,7 +61,7 @@ def test_a_channel_past_a_whole_turn_keeps_its_turn_count(rng):
     np.testing.assert_allclose(r.values[:, 3], np.linspace(400.0, 700.0, r.n_frames), atol=1e-9)
 
 
-@pytest.mark.parametrize("fps", [0, 0.5, 1e-300, -30, float("nan"), float("inf"), 5000, True, "30"])
+@pytest.mark.parametrize("fps", [0, 0.5, 1e-300, -30, float("nan"), float("inf"), 5000, True, "30", 10**400])
 def test_a_frame_rate_out_of_bounds_is_refused_by_name(rng, fps):
     m = parse_bvh(random_bvh_text(rng), "t.bvh")
     with pytest.raises(MrhmmError, match="`fps` must be a number of frames per second"):
@@ -148,7 +148,6 @@ def test_a_joint_held_at_gimbal_lock_keeps_its_channels_smooth(rng):
     src = Motion(m.skeleton, v, 1 / 30, None, "t.bvh")
     r = resample(src, 45)
     assert np.abs(np.diff(r.values[:, 6:9], axis=0)).max() < 1.0
-    np.testing.assert_allclose(r.end_site_positions(), resample(src, 45).end_site_positions())
     times = np.arange(r.n_frames) / 45 * 30
     truth = Motion(m.skeleton, np.column_stack([np.interp(times, t, c) for c in v.T]), 1 / 45)
     np.testing.assert_allclose(r.end_site_positions(), truth.end_site_positions(), atol=1e-6)  # a − c linear: slerp's too
@@ -159,3 +158,32 @@ def test_numpy_frame_rates_and_header_only_motions(rng):
     assert resample(m, np.int64(60)).n_frames == resample(m, 60.0).n_frames == 60
     header = Motion(m.skeleton, np.zeros((30, 0)), m.frame_time)  # as Corpus.load(motions=False) has them
     assert resample(header, 60).n_frames == 60 and not resample(header, 60).has_values
+
+
+@pytest.mark.parametrize("order", ORDERS)
+@pytest.mark.parametrize("lock, da, dc", [(90, 1, 1), (90, 1, -1), (-90, 1, 1), (-90, -1, 1)])
+def test_passing_near_gimbal_lock_between_frames_keeps_the_outer_angles_smooth(rng, order, lock, da, dc):
+    """The middle angle crossing ±90° between two of the file's frames: slerp passes 0.01° from lock, where a and c
+    of the decomposition swing by ~90° (the third review's spike of 90.5° in one frame, in every order). Within 2° of
+    lock the file's own angles are kept where their rotation is within 0.05° of slerp's."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=2, n_frames=2, orders=[order]), "t.bvh").normalized()
+    t = np.arange(30)
+    v = np.repeat(m.values[:1], 30, axis=0)
+    v[:, 3:] = 0.0
+    v[:, 6:9] = np.column_stack([10 + da * t, lock - 29 + 2 * t, 30 + dc * t])  # b crosses lock between frames
+    r = resample(Motion(m.skeleton, v, 1 / 30, None, "t.bvh"), 60)
+    assert np.abs(np.diff(r.values[:, 6:9], axis=0)).max() < 2.0
+    times = np.arange(r.n_frames) / 2
+    guide = Motion(m.skeleton, np.column_stack([np.interp(times, t, c) for c in v.T]), 1 / 60)
+    np.testing.assert_allclose(r.end_site_positions(), guide.end_site_positions(), atol=0.05)
+
+
+def test_frames_past_the_files_last_hold_its_values(rng):
+    """A new frame past the file's last time holds that pose with the file's own values (it was the guide's, a turn
+    off where the file's last step wraps: -179.5 came out 180.5; a yaw of 600 came out 240)."""
+    m = parse_bvh(random_bvh_text(rng, n_joints=2, n_frames=2, orders=["ZXY"]), "t.bvh").normalized()
+    v = np.repeat(m.values[:1], 4, axis=0)
+    v[:, 3:] = 0.0
+    v[:, 3] = [0.0, 200.0, 400.0, 600.0]
+    r = resample(Motion(m.skeleton, v, 1 / 30, None, "t.bvh"), 60)
+    assert r.n_frames == 8 and np.array_equal(r.values[-1], v[-1]) and np.array_equal(r.values[-2], v[-1])

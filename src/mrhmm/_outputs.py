@@ -164,7 +164,7 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
 _OUR_JSON_ROLES = (("a generation's", {"factors", "frames", "state_durations"}), ("a take's ball", {"positions", "contact_frame"}),
                    ("an evaluation's metrics", {"loto", "corpus"}), ("an evaluation's metrics", {"unseen", "corpus", "methods"}))
 _OUR_JSON = tuple(keys for _, keys in _OUR_JSON_ROLES)
-GENERATION_JSON = _OUR_JSON_ROLES[0][0]
+GENERATION_JSON, METRICS_JSON = _OUR_JSON_ROLES[0][0], _OUR_JSON_ROLES[2][0]
 _MAX_JSON_SNIFF = 64 << 20
 #: How a markdown file mrhmm writes begins: an evaluation's report.md (``eval.report``)
 OUR_MARKDOWN = b"# mrhmm evaluation: "

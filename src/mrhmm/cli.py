@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import recover, write_files
-from ._outputs import GENERATION_JSON, check_folder, writing
+from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError
 from .units import cm_per, with_unit
@@ -431,7 +431,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     corpus = _prepare_corpus(Corpus.load(args.corpus), args)
     check_evaluation(corpus, args.balls, args.seed, loto=not args.unseen_only)  # before the training
     simulated = corpus.meta.get("generator") == "mrhmm.synth"  # unseen balls only for a simulated corpus
-    check_outputs([Path(args.output) / name for name in output_names(not args.unseen_only, simulated)])  # before any work
+    names = output_names(not args.unseen_only, simulated)
+    check_outputs([Path(args.output) / name for name in names],  # before any work; its metrics.json an evaluation's
+                  roles=[METRICS_JSON if name == "metrics.json" else None for name in names])
     cfg = TrainConfig()
     if args.model:
         settings = Model.load(args.model).settings

@@ -64,7 +64,7 @@ def run_demo(out: Path) -> dict:
           f"unconstrained MLPG (--no-constraints, the paper's) {err_free:.1f} cm, performer's ground truth {gt.contact_error:.2f} cm")
     print(f"   foot skating: constrained {foot_skating(gen.motion):.3f} cm/frame, unconstrained {foot_skating(free):.3f}, "
           f"performer {foot_skating(gt.motion):.3f}")
-    outputs = list(paths) + [out / "ground_truth.bvh"]
+    outputs = list(paths) + [out / "ground_truth.bvh", out / "ground_truth.lab", out / "ground_truth.ball.json"]
     outputs += render_files(out / "catch.bvh", out / "catch.json", out, compare=out / "ground_truth.bvh")
     print("4. rendered the catch (ground truth as a green ghost)")
     print(f"done in {time.perf_counter() - t0:.1f} s. Results in {out}/:")

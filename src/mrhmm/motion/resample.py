@@ -13,12 +13,18 @@ from .motion import Motion, frame_rate
 
 MIN_FPS = 1.0  # a Frame Time of at most 1 s, as the BVH reader takes (io.bvh.MAX_FRAME_TIME)
 MAX_FPS = 1000.0
+NEAR_LOCK = 2.0  # degrees from gimbal lock within which a joint's outer angles follow the file's where they may
+LOCK_SLACK = 0.05  # degrees of rotation the file's angles may differ from slerp's there (mocap noise is ~10× that)
 
 
 def check_fps(fps: object) -> None:
-    """MrhmmError unless ``fps`` is a real number (numpy's too) from MIN_FPS to MAX_FPS."""
-    if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not np.isfinite(fps) or not MIN_FPS <= fps <= MAX_FPS:
-        raise MrhmmError(f"`fps` must be a number of frames per second from {MIN_FPS:g} to {MAX_FPS:g}, got {fps!r}")
+    """MrhmmError unless ``fps`` is a real number (numpy's, a Fraction) from MIN_FPS to MAX_FPS."""
+    try:
+        ok = not isinstance(fps, bool) and isinstance(fps, numbers.Real) and MIN_FPS <= float(fps) <= MAX_FPS
+    except (TypeError, ValueError, OverflowError):  # 10**400
+        ok = False
+    if not ok:
+        raise MrhmmError(f"`fps` must be a number of frames per second from {MIN_FPS:g} to {MAX_FPS:g}, got {fps!r}"[:200])
 
 
 def resample(motion: Motion, fps: float) -> Motion:
@@ -34,7 +40,11 @@ def resample(motion: Motion, fps: float) -> Motion:
     turns: the one nearest the file's own angles interpolated the short way between its two frames is kept, so the
     channels follow the file's branch (a middle angle beyond ±90°, through gimbal lock, a channel that wraps at
     ±180°) instead of jumping to scipy's; at gimbal lock (b = ±90°, where only a ± c is fixed) c is the file's and a
-    solved from R R_c(−c) = R_a(a) R_b(b). A new frame that falls on one of the file's (u_k whole: every 4th when 120 fps becomes 30) keeps the
+    solved from R R_c(−c) = R_a(a) R_b(b). Within NEAR_LOCK degrees of lock, where a and c are ill-conditioned (a
+    rotation 0.01° from lock can swing them by 90°), the guide's angles are written where their rotation is within
+    LOCK_SLACK of slerp's: there the channels are smooth and the rotation exact to LOCK_SLACK, not to rounding.
+    Slerp takes the shorter way between two frames, so a file step of 180° or more is interpolated the other way
+    round (the guide too). A new frame that falls on one of the file's (u_k whole: every 4th when 120 fps becomes 30) keeps the
     file's values exactly."""
     check_fps(fps)
     m = motion.normalized()
@@ -47,6 +57,7 @@ def resample(motion: Motion, fps: float) -> Motion:
     u = np.arange(n_new) * (rate / fps)  # each new frame's time in the file's frames
     nearest = np.rint(u)
     exact = (np.abs(u - nearest) <= 1e-9) & (nearest <= m.n_frames - 1)
+    held = ~exact & (u > m.n_frames - 1)  # past the file's last frame: that pose, its values
     u = np.where(exact, nearest, np.minimum(u, m.n_frames - 1))
     orig = np.arange(m.n_frames, dtype=float)
     if m.n_frames == 1:  # one pose: held for the take's duration
@@ -84,6 +95,13 @@ def resample(motion: Motion, fps: float) -> Motion:
             else:
                 nearer = np.abs(cand - guide).sum(axis=1) < np.abs(best - guide).sum(axis=1)
                 best[nearer] = cand[nearer]
+        near = np.abs(np.cos(np.radians(best[:, 1]))) < np.sin(np.radians(NEAR_LOCK))  # a and c ill-conditioned:
+        if near.any():  # the guide's own angles where they are within LOCK_SLACK of slerp's rotation (passing near
+            idx = np.flatnonzero(near)  # lock between two frames put a 90° spike in a and c)
+            off = (Rotation.from_euler(order, guide[idx], degrees=True).inv() * rotations[idx]).magnitude()
+            keep = idx[off < np.radians(LOCK_SLACK)]
+            best[keep] = guide[keep]
         values[:, cols] = best
     values[exact] = m.values[nearest[exact].astype(int)]
+    values[held] = m.values[-1]
     return Motion(m.skeleton, values, 1.0 / fps, None, m.source)
