@@ -777,6 +777,9 @@ def test_viewer_checks_the_host_header(base):
     for r in (evil.get("/api/model"), evil.get("/"), evil.post("/api/generate", json={})):
         assert r.status_code == 403
     assert good.get("/api/model", headers={"Host": "attacker.example"}).status_code == 403
+    for host in ("[::1]evil.com", "127.0.0.1:8000:80", "[::1]:", "localhost:x"):  # after the address: a port only
+        assert good.get("/api/model", headers={"Host": host}).status_code == 403, host
+    assert good.get("/api/model", headers={"Host": "LOCALHOST:8000"}).status_code == 200
     assert good.options("/api/generate", headers={"Origin": "http://evil.example",
                                                   "Access-Control-Request-Method": "POST"}).status_code in (403, 405)
 

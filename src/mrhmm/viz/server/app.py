@@ -155,15 +155,15 @@ def _param_names(message: str) -> str:
 
 
 def host_checker(allowed: set[str]) -> Callable[[str], bool]:
-    """Whether a Host header names this server: one of ``allowed`` (lower-case names) or an IP literal.
-    A page whose own name was re-pointed at this address (DNS rebinding) sends its name and is refused."""
+    """Whether a Host header names this server: one of ``allowed`` (lower-case names) or an IP literal, each with an
+    optional port (an IPv6 literal in brackets, as RFC 3986 writes it; nothing else after them). A page whose own name
+    was re-pointed at this address (DNS rebinding) sends its name and is refused."""
 
     def ok(header: str) -> bool:
-        host = header.strip().lower()
-        if host.startswith("["):
-            host = host[1:].partition("]")[0]
-        elif host.count(":") == 1:
-            host = host.partition(":")[0]
+        m = re.fullmatch(r"\[([^\]]*)\](?::[0-9]{1,5})?|([^:\[\]]*)(?::[0-9]{1,5})?", header.strip().lower())
+        if m is None:  # anything after a bracketed address but its port ('[::1]evil.com'), a second colon, …
+            return False
+        host = m.group(1) if m.group(1) is not None else m.group(2)
         if host in allowed:
             return True
         try:
