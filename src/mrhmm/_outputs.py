@@ -163,7 +163,6 @@ def kind_of(head: bytes, name: str | os.PathLike[str]) -> str | None:
 #: (with its leave-one-take-out part, or its unseen balls alone: ``--unseen-only``).
 _OUR_JSON_ROLES = (("a generation's", {"factors", "frames", "state_durations"}), ("a take's ball", {"positions", "contact_frame"}),
                    ("an evaluation's metrics", {"loto", "corpus"}), ("an evaluation's metrics", {"unseen", "corpus", "methods"}))
-_OUR_JSON = tuple(keys for _, keys in _OUR_JSON_ROLES)
 GENERATION_JSON, METRICS_JSON = _OUR_JSON_ROLES[0][0], _OUR_JSON_ROLES[2][0]
 _MAX_JSON_SNIFF = 64 << 20
 #: How a markdown file mrhmm writes begins: an evaluation's report.md (``eval.report``)
@@ -185,14 +184,7 @@ def kind_of_file(path: str | os.PathLike[str]) -> str | None:
             if kind == "TOML":
                 return "mrhmm TOML" if head.startswith(OUR_TOML) else "TOML"
             if kind == "JSON":
-                fh.seek(0)
-                if os.fstat(fh.fileno()).st_size > _MAX_JSON_SNIFF:
-                    return "JSON"
-                import json
-
-                data = json.loads(fh.read().decode("utf-8"))
-                ours = isinstance(data, dict) and any(keys <= data.keys() for keys in _OUR_JSON)
-                return "mrhmm JSON" if ours else "JSON"
+                return "mrhmm JSON" if json_role(path) is not None else "JSON"
             return kind
     except (OSError, ValueError, RecursionError):
         return "JSON" if Path(path).suffix.lower() == ".json" else None
