@@ -87,14 +87,9 @@ def resample(motion: Motion, fps: float) -> Motion:
             one[lock] = np.column_stack([ab[:, 0], ab[:, 1], ab[:, 2] + c])
         other = one + np.array([180.0, 0.0, 180.0])
         other[:, 1] = 180.0 - one[:, 1]
-        best = None
-        for cand in (one, other):  # each put within half a turn of the guide, the nearer of the two sets kept
-            cand = cand + 360.0 * np.round((guide - cand) / 360.0)
-            if best is None:
-                best = cand
-            else:
-                nearer = np.abs(cand - guide).sum(axis=1) < np.abs(best - guide).sum(axis=1)
-                best[nearer] = cand[nearer]
+        one, other = (c + 360.0 * np.round((guide - c) / 360.0) for c in (one, other))  # each within half a turn of it
+        nearer = np.abs(other - guide).sum(axis=1) < np.abs(one - guide).sum(axis=1)
+        best = np.where(nearer[:, None], other, one)  # the nearer of the two sets
         near = np.abs(np.cos(np.radians(best[:, 1]))) < np.sin(np.radians(NEAR_LOCK))  # a and c ill-conditioned:
         if near.any():  # the guide's own angles where they are within LOCK_SLACK of slerp's rotation (passing near
             idx = np.flatnonzero(near)  # lock between two frames put a 90° spike in a and c)
