@@ -46,10 +46,11 @@ def _info(args: argparse.Namespace) -> int:
         from .catch.hands import missing_joints_note
         from .motion.orient import body_span, orientation_warnings
 
+        layout = motion.normalized()
         if motion.has_values and motion.n_frames:
-            x, y, z = body_span(motion.normalized())
+            x, y, z = body_span(layout)
             print(f"extent       X {x:.4g}, Y {y:.4g}, Z {z:.4g} (file units; the body's median span over its frames)")
-        notes = [*orientation_warnings(motion.normalized()), missing_joints_note(motion.skeleton)]
+        notes = [*orientation_warnings(layout), missing_joints_note(motion.skeleton)]
         for w in [str(w.message) for w in caught] + [flag_text(n) for n in notes if n]:
             print(f"warning      {w}")
     else:
@@ -462,8 +463,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _corpus_import(args: argparse.Namespace) -> int:
     from .io.importer import import_corpus
 
+    renames = _renames(args.rename)
     out = import_corpus(args.files, args.output, args.labels, args.joints, args.drop_first, args.unit_cm, args.up,
-                        _renames(args.rename), args.strip_namespace, args.fps)
+                        renames, args.strip_namespace, args.fps)
     from .catch.hands import CATCH_JOINTS, missing_joints_note
     from .io.corpus import Corpus
 
@@ -474,7 +476,7 @@ def _corpus_import(args: argparse.Namespace) -> int:
         from .io.importer import parse_piece
         from .motion.joints import rename_joints
 
-        first = rename_joints(read_bvh_header(parse_piece(args.files[0])[0]), _renames(args.rename), args.strip_namespace)
+        first = rename_joints(read_bvh_header(parse_piece(args.files[0])[0]), renames, args.strip_namespace)
         left_out = [n for n in CATCH_JOINTS if n in first.skeleton.names and n not in corpus.takes[0].motion.skeleton.names]
         if left_out:
             note = (f"--joints leaves out {', '.join(left_out)}, which the catch layer reads (factors from the hands, the contact, "

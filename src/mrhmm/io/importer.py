@@ -38,7 +38,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
 
     Captures made another way than mrhmm's (Y up, CMU's joint names): ``up`` names the files' up axis ('z' for
     Blender's and 3ds Max's exports; the body is turned to Y up, :func:`mrhmm.motion.orient.to_y_up`); a file that
-    lies flat along Y while ``up`` is 'y' is warned about. ``rename`` maps the files' joint names to new ones, and
+    does not stand along +Y once turned, or whose height is not a person's, is warned about. ``rename`` maps the files' joint names to new ones, and
     ``strip_namespace`` then drops each name's 'namespace:' (Mixamo's 'mixamorig:LeftHand' → 'LeftHand');
     ``joints`` names the joints as renamed. ``fps`` resamples every take to that frame rate
     (:func:`mrhmm.motion.resample.resample`: files at different rates make one corpus; pieces and ``drop_first``
@@ -108,9 +108,11 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     check_one_layout(list(zip(reduced, paths)), ", after --joints" if keep else "")  # said of the files given, before writing
     # the catch's floor and gravity are along Y: a Z-up export imported as it is, or turned the wrong way, would be wrong
     whole = [to_y_up(sampled(m), up) for m in motions] if keep else reduced  # the whole body: --joints may keep a few
-    said = [ws for ws in (orientation_warnings(m, up) for m in whole) if ws]
+    turns = [orientation_warnings(m, up) for m in whole]
+    said = [ws for ws in turns if ws]
     notes = [said[0][0] + (f" ({len(said)} of the {len(reduced)} files)" if len(said) > 1 else "")] if said else []
-    notes += size_warnings(whole, float(unit_cm))  # a mm file read as cm, mm and m files together
+    standing = [m for m, ws in zip(whole, turns) if not ws]
+    notes += size_warnings(standing, float(unit_cm))  # a mm file read as cm, mm and m files together
     files: dict[Path, str] = {}
     rows = []
     for k, (m, name) in enumerate(zip(reduced, names)):
@@ -156,7 +158,7 @@ def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path) 
         if p.resolve() not in digests:
             digests[p.resolve()] = hashlib.sha256(p.read_bytes()).hexdigest()
         lines += ["[[sources]]  # relative to this folder", f"path = {toml_string(rel, str(p))}", f"name = {toml_string(p.name, str(p))}",
-                  f'sha256 = "{digests[p.resolve()]}"']  # JSON strings are TOML basic strings
+                  f'sha256 = "{digests[p.resolve()]}"']
         if span is not None:
             lines.append(f'frames = "{span[0]}-{span[1]}"')
         lines.append("")

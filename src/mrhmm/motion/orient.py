@@ -147,11 +147,12 @@ PERSON_CM = (50.0, 300.0)  # how tall a captured person's median span along Y ca
 UNIT_RATIO = 1.5  # files whose bodies differ in height by more: not one length unit (or not one performer)
 
 
-def size_warnings(motions: list[Motion], unit_cm: float) -> list[str]:
+def size_warnings(standing: list[Motion], unit_cm: float) -> list[str]:
     """One-line warnings for a corpus' files whose length unit looks wrong: a body whose height (``body_span`` along Y
     × ``unit_cm``) is not a person's (PERSON_CM: a mm file read as cm is 10× too tall), and files whose heights differ
-    by more than UNIT_RATIO (mm and m files given together). Bodies that do not stand along Y are left to ``orientation_warnings``."""
-    heights = [(m, body_span(m)[1]) for m in motions if not orientation_warnings(m)]
+    by more than UNIT_RATIO (mm and m files given together). ``standing``: the files' bodies that stand along Y (no
+    ``orientation_warnings``; the others' heights mean nothing)."""
+    heights = [(m, body_span(m)[1]) for m in standing]
     heights = [(m, h) for m, h in heights if h > 0]
     out = []
     off = [(m, h) for m, h in heights if not PERSON_CM[0] <= h * unit_cm <= PERSON_CM[1]]
