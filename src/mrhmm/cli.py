@@ -40,7 +40,7 @@ def _info(args: argparse.Namespace) -> int:
         from .io.bvh import read_bvh
 
         with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+            _every_warning()
             motion = read_bvh(path)
         print(motion.describe())
         from .catch.hands import missing_joints_note
@@ -136,6 +136,14 @@ def _states(text: str) -> int | None:
         raise argparse.ArgumentTypeError(f"expected a whole number or 'auto', got {text!r}") from None
 
 
+def _every_warning() -> None:
+    """Inside a recording ``catch_warnings``: every warning, each time, except Python's ResourceWarning, which it
+    ignores by default (a Ctrl-C while numba read a kernel's source left "unclosed file …/mlpg.py" among the command's
+    warnings: the cold-compile interrupt test saw it in about one run in six)."""
+    warnings.simplefilter("always")
+    warnings.simplefilter("ignore", ResourceWarning)
+
+
 @contextlib.contextmanager
 def _said(caught: list):
     """On leaving (an error too: a corrupt entry recomputed before it is still news), the warnings ``caught`` so far,
@@ -164,7 +172,7 @@ def _train(args: argparse.Namespace) -> int:
             "threads": args.threads}
     show = not args.quiet
     with _client(args) as client, warnings.catch_warnings(record=True) as caught, _said(caught):
-        warnings.simplefilter("always")
+        _every_warning()
         if client is not None and args.threads is not None:
             warnings.warn("--threads is for training in-process: on a cluster each worker runs one thread")
         with LazyBar(len(corpus.takes), "features", "take", show) as bar:
