@@ -1013,3 +1013,10 @@ def test_render_draws_a_motion_whose_annotations_beside_it_cannot_be_read(work, 
     code, out = _main_in(work, ["render", "g.bvh", "-o", "g.png"], capsys)
     assert code == 0 and "g.json: not valid JSON" in out.err and "drawn without the ball" in out.err
     assert (work / "a.png").stat().st_size and (work / "b.png").stat().st_size and (work / "g.png").stat().st_size
+    for held in ({"ball": None}, {"ball": {"positions": None}}, {"positions": None}):  # a ball that is none: was silent
+        (work / "g.json").write_text(json.dumps(held))
+        code, out = _main_in(work, ["render", "g.bvh", "-o", "g.png"], capsys)
+        assert code == 0 and "g.json: no ball in it" in out.err and "drawn without the ball" in out.err, (held, out.err)
+    (work / "g.json").write_text(json.dumps({"factors": {}}))  # a JSON of another kind beside: passed over in silence
+    code, out = _main_in(work, ["render", "g.bvh", "-o", "g.png"], capsys)
+    assert code == 0 and "g.json" not in out.err, out.err

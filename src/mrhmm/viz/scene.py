@@ -71,8 +71,11 @@ def _ball_file(js: Path, bvh: Path, motion: Motion, asked: bool) -> tuple[np.nda
     holder = info.get("ball", info) if isinstance(info, dict) else None
     positions = holder.get("positions") if isinstance(holder, dict) else None
     if positions is None:
-        if asked:  # the file asked for holds no ball: said, not drawn without one
-            raise MrhmmError(f"{js}: no ball in it (expected a generation's OUT.json with a \"ball\" or a take's \"positions\")")
+        # the file asked for holds no ball, or one beside holds a "ball" or "positions" that is none: said (a JSON of
+        # another kind beside, a non-catch model's OUT.json, is passed over in silence)
+        if asked or (isinstance(info, dict) and ("ball" in info or "positions" in info)):
+            raise MrhmmError(f"{js}: no ball in it (expected a generation's OUT.json with a \"ball\" holding \"positions\", "
+                             f"or a take's \"positions\")")
         return None, None
     ball = _positions(positions, js)
     if len(ball) != motion.n_frames:
