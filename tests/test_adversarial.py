@@ -1020,3 +1020,35 @@ def test_render_draws_a_motion_whose_annotations_beside_it_cannot_be_read(work, 
     (work / "g.json").write_text(json.dumps({"factors": {}}))  # a JSON of another kind beside: passed over in silence
     code, out = _main_in(work, ["render", "g.bvh", "-o", "g.png"], capsys)
     assert code == 0 and "g.json" not in out.err, out.err
+
+
+def test_numbers_are_ascii_decimals_wherever_they_are_read(work, capsys):
+    """Python's float() took '1_0' as 10 and '١' (Arabic-Indic) as 1, in takes.csv, a BVH's header, a BVH whose frames
+    are wrapped across lines, a --batch table and the command line; numpy's parser of the BVH frames refused them,
+    so one file's number was read where the next line's was not. Each is now refused, naming where."""
+    csv_path = work / "c/takes.csv"
+    rows = csv_path.read_text().split("\n")
+    cells = rows[2].split(",")
+    cells[3] = "1_0"
+    rows[2] = ",".join(cells)
+    csv_path.write_text("\n".join(rows))
+    refused(work, ["train", "c", "-o", "t.npz", "--quiet"], capsys, "takes.csv: line 3", "'1_0' is not a number")
+    text = (work / "g.bvh").read_text()
+    k = text.index("OFFSET ", text.index("JOINT"))
+    (work / "o.bvh").write_text(text[:k] + "OFFSET ١ " + text[k + len("OFFSET "):])
+    refused(work, ["info", "o.bvh"], capsys, "o.bvh: line", "expected a number, found '١'")
+    head, frames = text.split("Frame Time:")
+    lines = frames.split("\n")
+    words = lines[1].split()
+    words[2] = "1_0"
+    half = len(words) // 2  # the first frame wrapped over two lines: the careful parse, not numpy's fast one
+    lines[1] = " ".join(words[:half]) + "\n" + " ".join(words[half:])
+    (work / "w.bvh").write_text(head + "Frame Time:" + "\n".join(lines))
+    refused(work, ["info", "w.bvh"], capsys, "w.bvh: line", "frame 0, channel 2: '1_0' is not a number")
+    (work / "t.csv").write_text("vel_x\n1_0\n")
+    refused(work, ["generate", "m.npz", "--batch", "t.csv", "-o", "out"], capsys, "t.csv: line 2", "vel_x", "'1_0'")
+    refused(work, ["generate", "m.npz", "-o", "x.bvh", "--pin", "LeftHand@3=1_0,0,0"], capsys, "--pin")
+    refused(work, ["generate", "m.npz", "-o", "x.bvh", "--factor", "vel_x=1_0"], capsys, "--factor", "is not a number")
+    with pytest.raises(SystemExit) as exc:  # argparse's own refusal: its usage, then the line
+        _main_in(work, ["generate", "m.npz", "-o", "x.bvh", "--velocity", "1_0", "0", "0"], capsys)
+    assert exc.value.code == 2 and "argument --velocity: invalid number value: '1_0'" in capsys.readouterr().err

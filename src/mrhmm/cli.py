@@ -18,6 +18,7 @@ from ._atomic import recover, write_files
 from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError
+from .io.numbers import decimal, number
 from .units import cm_per, with_unit
 
 
@@ -209,7 +210,7 @@ def _parse_factors(args: argparse.Namespace) -> dict[str, float]:
         if not sep:
             raise MrhmmError(f"--factor {item!r}: expected NAME=VALUE")
         try:
-            out[name.strip()] = float(value)
+            out[name.strip()] = decimal(value)
         except ValueError:
             raise MrhmmError(f"--factor {item!r}: {value!r} is not a number") from None
     from .catch.factors import FACTOR_NAMES
@@ -238,7 +239,7 @@ def _parse_pins(items: list[str] | None, model) -> list:
         frame, eq, xyz = rest.partition("=")
         try:
             f = int(frame)
-            target = [float(v) for v in xyz.split(",")]
+            target = [decimal(v) for v in xyz.split(",")]
         except ValueError:
             f, target = -1, []
         if not at or not eq or f < 0 or len(target) != 3:
@@ -411,7 +412,7 @@ def _camera(text: str) -> tuple[float, float, float | None, float]:
     if len(parts) != 4:
         raise MrhmmError(usage)
     try:
-        az, el, dist, fov = (float(x) if x not in ("", "auto") else None for x in parts)
+        az, el, dist, fov = (decimal(x) if x not in ("", "auto") else None for x in parts)
     except ValueError:
         raise MrhmmError(usage) from None
     az = 35.0 if az is None else az
@@ -612,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out_dir", help="corpus folder to write (created; an existing corpus there is replaced take by take)")
     p.add_argument("--takes", type=int, default=14, help="number of takes (default 14, as in the paper)")
     p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
-    p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.add_argument("--fps", type=number, default=30.0, help="frame rate (default 30)")
     p.add_argument("--workers", type=int, default=1, metavar="N", help="perform the takes in N processes (the corpus is the same)")
     _force_option(p)
     p.set_defaults(func=_synth)
@@ -628,16 +629,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "table printed and stored), linear (the paper's), quadratic, or rbf (radial, centred on the takes, "
                         "one width per factor by a GP's marginal likelihood)")
     p.add_argument("--iterations", type=int, default=20, help="EM iterations at most (default 20)")
-    p.add_argument("--tol", type=float, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
-    p.add_argument("--ridge", type=float, default=None,
+    p.add_argument("--tol", type=number, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
+    p.add_argument("--ridge", type=number, default=None,
                    help="ridge on the linear terms, relative to occupancy (default: chosen under --basis auto, else 1e-3)")
-    p.add_argument("--ridge-nonlinear", type=float, default=None,
+    p.add_argument("--ridge-nonlinear", type=number, default=None,
                    help="ridge on the quadratic or radial terms (default: chosen under --basis auto, else 0.1 (quadratic) "
                         "or the marginal likelihood's (rbf))")
-    p.add_argument("--rbf-width", type=float, default=None,
+    p.add_argument("--rbf-width", type=number, default=None,
                    help="radial widths as a multiple of the per-factor length scales a GP's marginal likelihood gives "
                         "(default: chosen under --basis auto, else 1)")
-    p.add_argument("--var-floor", type=float, default=0.01, help="variance floor as a fraction of the global variance")
+    p.add_argument("--var-floor", type=number, default=0.01, help="variance floor as a fraction of the global variance")
     p.add_argument("--no-regression", action="store_true", help="train the plain HMM (ξ = [1]) for comparison")
     p.add_argument("--no-variances", action="store_true", help="keep the initial variances (the paper re-estimates means only)")
     p.add_argument("--no-transitions", action="store_true", help="keep the initial transition probabilities")
@@ -668,9 +669,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", metavar="TABLE.csv",
                    help="a motion a row: a CSV whose header names factors (and 'name'), written to -o DIR/NAME.bvh, …")
     p.add_argument("--factor", action="append", metavar="NAME=VALUE", help="a factor value (repeatable); others take their training mean")
-    p.add_argument("--position", type=float, nargs=3, metavar=("X", "Y", "Z"),
+    p.add_argument("--position", type=number, nargs=3, metavar=("X", "Y", "Z"),
                    help="catch position (catch_x catch_y catch_z) in the model's units: `mrhmm info MODEL` (built-in corpus: cm)")
-    p.add_argument("--velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
+    p.add_argument("--velocity", type=number, nargs=3, metavar=("VX", "VY", "VZ"),
                    help="ball velocity at contact (vel_x vel_y vel_z) in the model's units (built-in corpus: m/s)")
     p.add_argument("--frames", type=int, help="total frames (durations scaled by the HTS rule)")
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
@@ -715,10 +716,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--labels", nargs="+", help="one HTK .lab per BVH, in the same order ('' leaves that take unlabelled)")
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
-    q.add_argument("--unit-cm", type=float, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
+    q.add_argument("--unit-cm", type=number, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
     q.add_argument("--up", choices=("y", "z", "-z", "x", "-x", "-y"), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
-    q.add_argument("--fps", type=float, help="resample every take to this frame rate (files at different rates: one corpus)")
+    q.add_argument("--fps", type=number, help="resample every take to this frame rate (files at different rates: one corpus)")
     q.add_argument("--rename", action="append", metavar="OLD=NEW,…",
                    help="rename joints (the file's names; repeatable; --joints uses the new ones)")
     q.add_argument("--strip-namespace", action="store_true",

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..errors import FactorError, MrhmmError
 from ..io.corpus import PLAIN_NAME_RULE, plain_name
+from ..io.numbers import decimal
 from ..model.model import Model
 from .generate import planned_frames
 
@@ -68,7 +69,7 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
                 name = cell
                 continue
             try:
-                value = float(cell)
+                value = decimal(cell)
             except ValueError:
                 raise FactorError(f"{where}: {h}: expected a number, got {cell[:40]!r}") from None
             if not math.isfinite(value):

@@ -13,6 +13,7 @@ from .._atomic import write_text_atomic
 from ..errors import BvhError
 from ..motion.motion import Motion
 from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
+from .numbers import decimal
 
 _CHANNEL_NAMES = {c.lower(): c for c in ROTATIONS + POSITIONS}
 MAX_DEPTH = 200  # joints nested deeper than any skeleton (and than Python's recursion allows)
@@ -69,7 +70,7 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     def number() -> float:
         tok, line = take()
         try:
-            val = float(tok)
+            val = decimal(tok)
         except ValueError:
             raise BvhError(f"{path}: line {line}: expected a number, found {tok!r}") from None
         if not np.isfinite(val):
@@ -196,7 +197,7 @@ def _parse_header(lines: list[str], path: str, m_idx: int | None = None) -> tupl
     n_frames = int(n_text)
     ft_text = _header_value(rest[1][1], "Frame Time", path, rest[1][0])
     try:
-        frame_time = float(ft_text)
+        frame_time = decimal(ft_text)
     except ValueError:
         raise BvhError(f"{path}: line {rest[1][0]}: expected a frame time in seconds, found {ft_text!r}") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
@@ -246,8 +247,9 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
                 + (" (truncated?)" if total < n_frames * n_ch else "")
             )
     flat = [w for ws in words for w in ws]
-    try:
-        values = np.array(flat, dtype=float).reshape(n_frames, n_ch)
+    try:  # numpy's text parser, as the fast path's: np.array(words, dtype=float) is Python's float(), which takes '1_0'
+        values = np.loadtxt(io.StringIO("\n".join(" ".join(flat[f * n_ch : (f + 1) * n_ch]) for f in range(n_frames))),
+                            dtype=float, comments=None, ndmin=2).reshape(n_frames, n_ch)
     except ValueError:
         k = next(k for k, w in enumerate(flat) if not _is_float(w))
         frame = k // max(n_ch, 1)
@@ -278,7 +280,7 @@ def _frames_fast(data: list[tuple[int, str]], n_frames: int, n_ch: int) -> np.nd
 
 def _is_float(word: str) -> bool:
     try:
-        float(word)
+        decimal(word)
     except ValueError:
         return False
     return True

@@ -22,6 +22,7 @@ from ..motion.motion import Motion
 from ..units import check_unit, with_unit
 from .bvh import read_bvh, read_bvh_header
 from .labels import Segment, read_lab
+from .numbers import decimal
 
 HEADER = ("take", "bvh", "labels")
 MAX_FACTOR = 1e9  # |factor| larger than this overflows the regression's moments
@@ -311,7 +312,7 @@ def _read_take(root: Path, where: str, header: list[str], row: list[str], primit
     factors = []
     for fname, cell in zip(header[3:], row[3:]):
         try:
-            val = float(cell)
+            val = decimal(cell)
         except ValueError:
             raise CorpusError(f"{where}: factor {fname} = {cell.strip()!r} is not a number") from None
         if not np.isfinite(val):

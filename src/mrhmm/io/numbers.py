@@ -1,0 +1,30 @@
+"""Numbers written in text files and on the command line: ASCII decimal, as every other tool reads them.
+
+Python's ``float()`` also takes what no CSV, BVH or label file means as a number: ``1_000`` (a digit separator
+of Python's source: 1000), digits of other scripts (``'١٢'``, Arabic-Indic: 12.0) and whitespace inside the
+cell's padding rules. numpy's ``loadtxt``, which reads a BVH's motion lines, refuses both, so a number the
+header took was one its frames would not. ``decimal`` takes the grammar
+
+    [+-] (digits [. [digits]] | . digits) [(e|E) [+-] digits]   or   [+-] (inf | infinity | nan), any case,
+
+with surrounding spaces, and refuses anything else; ``inf`` and ``nan`` are read, so that the caller's check says
+"not finite", which is what is wrong with them.
+"""
+
+from __future__ import annotations
+
+import re
+
+_DECIMAL = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)\s*", re.ASCII | re.IGNORECASE)
+
+
+def decimal(text: str) -> float:
+    """``text`` as a float if it is an ASCII decimal number (the module's grammar), else ValueError."""
+    if not isinstance(text, str) or not _DECIMAL.fullmatch(text):
+        raise ValueError(f"not a decimal number: {text!r}")
+    return float(text)
+
+
+def number(text: str) -> float:
+    """``decimal`` for argparse (``type=number``): its name is what argparse says, "invalid number value: '1_0'"."""
+    return decimal(text)
