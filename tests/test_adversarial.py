@@ -1052,3 +1052,8 @@ def test_numbers_are_ascii_decimals_wherever_they_are_read(work, capsys):
     with pytest.raises(SystemExit) as exc:  # argparse's own refusal: its usage, then the line
         _main_in(work, ["generate", "m.npz", "-o", "x.bvh", "--velocity", "1_0", "0", "0"], capsys)
     assert exc.value.code == 2 and "argument --velocity: invalid number value: '1_0'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # int() likewise: '1_0' frames were 10
+        _main_in(work, ["generate", "m.npz", "-o", "x.bvh", "--frames", "1_0"], capsys)
+    assert exc.value.code == 2 and "argument --frames: invalid whole number value: '1_0'" in capsys.readouterr().err
+    refused(work, ["generate", "m.npz", "-o", "x.bvh", "--pin", "LeftHand@٣=0,0,0"], capsys, "--pin", "FRAME a frame number")
+    refused(work, ["render", "g.bvh", "-o", "x.png", "--size", "6_4x48"], capsys, "--size '6_4x48'")

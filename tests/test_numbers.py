@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
-from mrhmm.io.numbers import decimal
+from mrhmm.io.numbers import decimal, whole
 
 
 def loadtxt_reads(word: str):
@@ -53,3 +53,20 @@ def test_python_float_alone_would_not_do():
     for word in ("1_000", "١٢"):
         with pytest.raises(ValueError):
             decimal(word)
+
+
+def test_whole_reads_signed_ascii_digits_only():
+    """Brute force over short words: ``whole`` takes a word iff it is an optional sign and ASCII digits (spaces
+    around it), as int() reads it; int() itself also takes '1_0' and '٣'."""
+    for n in range(1, 5):
+        for chars in itertools.product("19+-_ ٣", repeat=n):
+            word = "".join(chars)
+            core = word.strip()
+            digits = core[1:] if core[:1] in "+-" else core
+            expect = int(core) if digits and digits.isascii() and digits.isdigit() else None
+            try:
+                got = whole(word)
+            except ValueError:
+                got = None
+            assert got == expect, (word, got, expect)
+    assert int("1_0") == 10 and int("٣") == 3

@@ -18,7 +18,7 @@ from ._atomic import recover, write_files
 from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError
-from .io.numbers import decimal, number
+from .io.numbers import decimal, number, whole, whole_number
 from .units import cm_per, with_unit
 
 
@@ -132,7 +132,7 @@ def _states(text: str) -> int | None:
     if text.strip().lower() == "auto":
         return None
     try:
-        return int(text)
+        return whole(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number or 'auto', got {text!r}") from None
 
@@ -238,7 +238,7 @@ def _parse_pins(items: list[str] | None, model) -> list:
         point, at, rest = item.partition("@")
         frame, eq, xyz = rest.partition("=")
         try:
-            f = int(frame)
+            f = whole(frame)
             target = [decimal(v) for v in xyz.split(",")]
         except ValueError:
             f, target = -1, []
@@ -376,7 +376,7 @@ def _render(args: argparse.Namespace) -> int:
     from .viz.video import render
 
     try:
-        w, h = (int(x) for x in args.size.lower().split("x"))
+        w, h = (whole(x) for x in args.size.lower().split("x"))
     except ValueError:
         raise MrhmmError(f"--size {args.size!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
     if w < 16 or h < 16 or w > 4096 or h > 4096:
@@ -588,7 +588,7 @@ CHUNK_FRAMES = 1 << 16
 
 
 def _cluster_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes (mrhmm[dask])")
+    p.add_argument("--workers", type=whole_number, metavar="N", help="run on a local Dask cluster of N worker processes (mrhmm[dask])")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="join the Dask cluster at ADDRESS (default $DASK_SCHEDULER_ADDRESS); its workers read the corpus by path")
 
@@ -611,10 +611,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("synth", help="write a simulated catch-and-throw corpus (the built-in default corpus)")
     p.add_argument("out_dir", help="corpus folder to write (created; an existing corpus there is replaced take by take)")
-    p.add_argument("--takes", type=int, default=14, help="number of takes (default 14, as in the paper)")
-    p.add_argument("--seed", type=int, default=0, help="random seed; the same seed writes the same corpus")
+    p.add_argument("--takes", type=whole_number, default=14, help="number of takes (default 14, as in the paper)")
+    p.add_argument("--seed", type=whole_number, default=0, help="random seed; the same seed writes the same corpus")
     p.add_argument("--fps", type=number, default=30.0, help="frame rate (default 30)")
-    p.add_argument("--workers", type=int, default=1, metavar="N", help="perform the takes in N processes (the corpus is the same)")
+    p.add_argument("--workers", type=whole_number, default=1, metavar="N", help="perform the takes in N processes (the corpus is the same)")
     _force_option(p)
     p.set_defaults(func=_synth)
 
@@ -628,7 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="regression basis ξ(v): auto (default: basis, ridges and width chosen by leave-one-take-out, the "
                         "table printed and stored), linear (the paper's), quadratic, or rbf (radial, centred on the takes, "
                         "one width per factor by a GP's marginal likelihood)")
-    p.add_argument("--iterations", type=int, default=20, help="EM iterations at most (default 20)")
+    p.add_argument("--iterations", type=whole_number, default=20, help="EM iterations at most (default 20)")
     p.add_argument("--tol", type=number, default=1e-4, help="stop when the log-likelihood gains less than this per frame")
     p.add_argument("--ridge", type=number, default=None,
                    help="ridge on the linear terms, relative to occupancy (default: chosen under --basis auto, else 1e-3)")
@@ -647,16 +647,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="isolated: each labelled instance alone; embedded: whole takes, boundaries can move")
     p.add_argument("--representation", choices=["euler", "rotvec"], default="euler",
                    help="rotations as the file's Euler angles (paper) or rotation vectors about each joint's mean")
-    p.add_argument("--kmeans", type=int, default=0, metavar="N",
+    p.add_argument("--kmeans", type=whole_number, default=0, metavar="N",
                    help="refine the equal-split initialisation by up to N rounds of Viterbi segmental k-means (default 0: the paper's)")
     p.add_argument("--joints", help="'moving' or a comma-separated list: train on these joints only")
     p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--feature-store", metavar="DIR",
                    help="where each take's features are cached (default CORPUS/.mrhmm/features)")
-    p.add_argument("--chunk-frames", type=int, default=CHUNK_FRAMES, metavar="N",
+    p.add_argument("--chunk-frames", type=whole_number, default=CHUNK_FRAMES, metavar="N",
                    help=f"the most frames in a chunk of takes in the streamed E-step, give or take the take that crosses it (the corpus is cut into equal chunks; default {CHUNK_FRAMES}; memory grows with it)")
-    p.add_argument("--threads", type=int, metavar="N",
+    p.add_argument("--threads", type=whole_number, metavar="N",
                    help="threads for the in-process E-step, one chunk each (default: the cores this process may use, at most 4)")
     _cluster_arguments(p)
     _force_option(p)
@@ -673,7 +673,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="catch position (catch_x catch_y catch_z) in the model's units: `mrhmm info MODEL` (built-in corpus: cm)")
     p.add_argument("--velocity", type=number, nargs=3, metavar=("VX", "VY", "VZ"),
                    help="ball velocity at contact (vel_x vel_y vel_z) in the model's units (built-in corpus: m/s)")
-    p.add_argument("--frames", type=int, help="total frames (durations scaled by the HTS rule)")
+    p.add_argument("--frames", type=whole_number, help="total frames (durations scaled by the HTS rule)")
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
     p.add_argument("--no-constraints", action="store_true",
@@ -689,7 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="OUT.mp4, OUT.gif or OUT.png")
     p.add_argument("--ball", help="JSON with the ball's positions (a generation's OUT.json or a corpus take's .ball.json)")
     p.add_argument("--compare", help="a second BVH drawn as a translucent ghost (e.g. the ground truth)")
-    p.add_argument("--sheet", type=int, help="with .png: a contact sheet of N evenly spaced frames in a row")
+    p.add_argument("--sheet", type=whole_number, help="with .png: a contact sheet of N evenly spaced frames in a row")
     p.add_argument("--size", default="640x480", help="WIDTHxHEIGHT in pixels (default 640x480; per tile for --sheet)")
     p.add_argument("--camera", help="azimuth,elevation,distance,fov in degrees and scene units (distance 'auto' frames the motion)")
     _force_option(p)
@@ -699,8 +699,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("corpus", help="corpus folder with catch factors")
     p.add_argument("-o", "--output", required=True, help="report folder (report.md, metrics.json, PNG plots)")
     p.add_argument("--model", help="take the training settings from this model file")
-    p.add_argument("--balls", type=int, default=20, help="unseen balls inside the training range (simulated corpora)")
-    p.add_argument("--seed", type=int, default=0, help="seed for the unseen balls")
+    p.add_argument("--balls", type=whole_number, default=20, help="unseen balls inside the training range (simulated corpora)")
+    p.add_argument("--seed", type=whole_number, default=0, help="seed for the unseen balls")
     p.add_argument("--unseen-only", action="store_true",
                    help="skip the leave-one-take-out (which retrains every method per take): unseen balls only (simulated corpora)")
     p.add_argument("--joints", help="'moving' or a comma-separated list: evaluate on these joints only")
@@ -729,7 +729,7 @@ def build_parser() -> argparse.ArgumentParser:
     q = csub.add_parser("factors", help="write catch factors into takes.csv (a backup is kept)")
     q.add_argument("corpus", help="corpus folder")
     q.add_argument("--from-hands", action="store_true", help="catch position and velocity from the hands at contact")
-    q.add_argument("--window", type=int, default=3, help="frames before contact for the velocity (default 3)")
+    q.add_argument("--window", type=whole_number, default=3, help="frames before contact for the velocity (default 3)")
     q.set_defaults(func=_corpus_factors)
 
     p = sub.add_parser("align", help="label takes by forced alignment (Viterbi through the primitive models)")
@@ -743,7 +743,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("view", help="serve the interactive viewer: move the ball, watch the catch, in the browser")
     p.add_argument("model", help="model file (.npz); one trained by `mrhmm train` keeps a plain-HMM ghost")
-    p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--port", type=whole_number, default=8000, help="port (default 8000)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.set_defaults(func=_view)
 

@@ -8,13 +8,15 @@ header took was one its frames would not. ``decimal`` takes the grammar
     [+-] (digits [. [digits]] | . digits) [(e|E) [+-] digits]   or   [+-] (inf | infinity | nan), any case,
 
 with surrounding spaces, and refuses anything else; ``inf`` and ``nan`` are read, so that the caller's check says
-"not finite", which is what is wrong with them.
+"not finite", which is what is wrong with them. ``whole`` does the same for int(), ``[+-] digits`` (a frame, a
+count, a size: int() too took '1_0' and '٣').
 """
 
 from __future__ import annotations
 
 import re
 
+_WHOLE = re.compile(r"\s*[+-]?\d+\s*", re.ASCII)
 _DECIMAL = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)\s*", re.ASCII | re.IGNORECASE)
 
 
@@ -25,6 +27,21 @@ def decimal(text: str) -> float:
     return float(text)
 
 
+def whole(text: str) -> int:
+    """``text`` as an int if it is ASCII digits with an optional sign, else ValueError."""
+    if not isinstance(text, str) or not _WHOLE.fullmatch(text):
+        raise ValueError(f"not a whole number: {text!r}")
+    return int(text)
+
+
 def number(text: str) -> float:
     """``decimal`` for argparse (``type=number``): its name is what argparse says, "invalid number value: '1_0'"."""
     return decimal(text)
+
+
+def whole_number(text: str) -> int:
+    """``whole`` for argparse (``type=whole_number``): "invalid whole number value: '1_0'"."""
+    return whole(text)
+
+
+whole_number.__name__ = "whole number"  # argparse names the type by it
