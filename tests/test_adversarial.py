@@ -879,6 +879,9 @@ def test_import_checks_the_whole_corpus_before_writing_it(work, capsys):
     assert [t.name for t in Corpus.load(work / "imp").takes] == ["lead"]
     refused(work, ["corpus", "import", "c/take01.bvh:0-9", "c/take01.bvh:0-20", "-o", "imp2"], capsys,
             "c/take01.bvh:0-9 and c/take01.bvh:0-20 both make take 'take01_0'")
+    (work / "Take01.bvh").write_text(text)  # one file on a case-insensitive file system: the second replaced the first
+    refused(work, ["corpus", "import", "c/take01.bvh", "Take01.bvh", "-o", "imp3"], capsys,
+            "c/take01.bvh and Take01.bvh both make takes 'take01' and 'Take01', one file name on some file systems")
 
 
 def test_corpus_updates_keep_your_factor_values_and_columns(work, capsys):

@@ -227,6 +227,7 @@ def test_generate_batch_makes_a_motion_a_row_as_generate_makes_each(builtin_mode
     for text, expect in (("catch_y,speed\n1,2\n", "line 1: column 'speed' is not a factor of the model"),
                          ("catch_y\n110\nabc\n", "line 3: catch_y: expected a number, got 'abc'"),
                          ("name,catch_y\na,110\nA,120\n", "line 3: name 'A' is taken by line 2 already"),
+                         ("name,catch_y\n\u00e9,110\ne\u0301,120\n", "line 3: name 'e\u0301' is taken by line 2 already"),
                          ("name,catch_y\n../x,110\n", "name '../x' is not a plain file name"),
                          ("catch_y\n110\n900\n", "line 3 (row0002): factors far outside the training range")):
         table.write_text(text)

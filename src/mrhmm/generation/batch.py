@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import FactorError, MrhmmError
-from ..io.corpus import PLAIN_NAME_RULE, plain_name
+from ..io.corpus import PLAIN_NAME_RULE, file_key, plain_name
 from ..io.numbers import decimal
 from ..model.model import Model
 from .generate import planned_frames
@@ -77,9 +77,10 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
             factors[h] = value
         if not plain_name(name):
             raise FactorError(f"{where}: name {name!r} is not a plain file name ({PLAIN_NAME_RULE})")
-        if name.casefold() in seen:  # NAME.bvh and name.bvh are one file on a case-insensitive file system
-            raise FactorError(f"{where}: name {name!r} is taken by line {seen[name.casefold()]} already")
-        seen[name.casefold()] = line
+        key = file_key(name)  # NAME.bvh and name.bvh are one file on some file systems
+        if key in seen:
+            raise FactorError(f"{where}: name {name!r} is taken by line {seen[key]} already")
+        seen[key] = line
         out.append(BatchRow(name, factors, where))
     if not out:
         raise FactorError(f"{path}: a header and no rows; one row a motion")

@@ -7,6 +7,7 @@ import errno
 import io
 import os
 import tomllib
+import unicodedata
 import warnings
 from collections import Counter
 from collections.abc import Collection, Sequence
@@ -258,6 +259,12 @@ def plain_name(name: str) -> bool:
     return bool(name) and not ("/" in name or "\\" in name or name.startswith(".")
                                or len(name.encode("utf-8", "surrogatepass")) > 200  # a file name holds 255 bytes, and
                                or any(ord(c) < 32 or ord(c) == 127 for c in name))  # mrhmm's temporaries add ~40
+
+
+def file_key(name: str) -> str:
+    """What makes two names one file somewhere: 'NAME.bvh' and 'name.bvh' on a case-insensitive file system
+    (macOS's and Windows' default), 'é' composed and decomposed on a normalising one (macOS)."""
+    return unicodedata.normalize("NFC", name).casefold()
 
 
 def check_take_name(name: str, where: str) -> None:

@@ -21,7 +21,7 @@ from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, orientation_warnings, sampled, size_warnings, to_y_up
 from ..motion.resample import check_fps, resample
 from .bvh import format_bvh, read_bvh
-from .corpus import Corpus, check_one_layout, check_take_name, format_takes_csv
+from .corpus import Corpus, check_one_layout, check_take_name, file_key, format_takes_csv
 from .labels import format_lab, read_lab
 
 
@@ -91,12 +91,14 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         if not keep:
             raise CorpusError(f"`joints` {joints!r} names no joints; give 'moving' or a comma-separated list")
     names = [p.stem.strip() + (f"_{span[0]}" if span else "") for p, span in pieces]  # takes.csv's cells are read stripped
-    seen: dict[str, str] = {}
-    for spec, name in zip(files, names):
-        if name in seen:
-            raise CorpusError(f"{seen[name]} and {spec} both make take {name!r} (a take is named after its file, and a piece "
+    seen: dict[str, tuple[str, str]] = {}
+    for spec, name in zip(files, names):  # by file_key: 'Walk' and 'walk' write one file on a case-insensitive system
+        if file_key(name) in seen:
+            first, other = seen[file_key(name)]
+            what = f"take {name!r}" if other == name else f"takes {other!r} and {name!r}, one file name on some file systems"
+            raise CorpusError(f"{first} and {spec} both make {what} (a take is named after its file, and a piece "
                               "after its first frame too); rename one of the files, or start the pieces at different frames")
-        seen[name] = str(spec)
+        seen[file_key(name)] = (str(spec), name)
     for p, name in zip(paths, names):
         check_take_name(name, str(p))
     try:
