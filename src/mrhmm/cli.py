@@ -19,6 +19,7 @@ from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError
 from .io.numbers import decimal, number, whole, whole_number
+from .motion.orient import UP_ROTATIONS
 from .units import cm_per, with_unit
 
 
@@ -717,7 +718,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
     q.add_argument("--unit-cm", type=number, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
-    q.add_argument("--up", choices=("y", "z", "-z", "x", "-x", "-y"), default="y",
+    q.add_argument("--up", choices=tuple(UP_ROTATIONS), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
     q.add_argument("--fps", type=number, help="resample every take to this frame rate (files at different rates: one corpus)")
     q.add_argument("--rename", action="append", metavar="OLD=NEW,…",
@@ -844,7 +845,7 @@ def _joined_axes(argv: list[str]) -> list[str]:
     """``--up -z`` as ``--up=-z``: argparse takes a value that begins with '-' for an option and refused it."""
     out: list[str] = []
     for a in argv:
-        if out and out[-1] == "--up" and a in ("-x", "-y", "-z"):
+        if out and out[-1] == "--up" and a.startswith("-") and a in UP_ROTATIONS:
             out[-1] = f"--up={a}"
         else:
             out.append(a)
