@@ -153,3 +153,29 @@ def test_a_catch_model_without_hands_or_feet_says_which_constraints_it_cannot_ap
         warnings.simplefilter("always")
         mrhmm.generate(model, constraints=False)  # none asked for: nothing to say
     assert not [w for w in caught if "not applied" in str(w.message)]
+
+
+def test_a_catch_point_far_from_the_models_own_hands_is_warned_of(builtin_model, monkeypatch):
+    """The CMU example's three-take model put its hands 264 cm from the catch point on average, and the constraints
+    pulled the body there in silence (5× the unconstrained jerk, the feet skating). The warning compares the
+    unconstrained hands' distance with the body's height, and travels with the generation."""
+    import mrhmm.catch.generate as catch_generate
+    from mrhmm.catch.factors import catch_in_motion_units, contact_segment
+    from mrhmm.catch.hands import hand_points
+    from mrhmm.generation.generate import generate_detailed
+
+    mean = dict(zip(builtin_model.factor_names, builtin_model.train_factors.mean(axis=0)))
+    gen = generate_detailed(builtin_model, mean, frames=100)
+    catch, _ = catch_in_motion_units(builtin_model.factor_names, np.array(list(gen.factors.values())), builtin_model.factor_units, 1.0)
+    c = contact_segment(gen.segments).start
+    own = hand_points(gen.motion)[c].mean(axis=0)
+    assert catch_generate._far_pull(gen.motion, gen.segments, catch, 1.0) is None  # 9–13 cm off: nothing said
+    y = gen.motion.positions()[..., 1]
+    height = np.max(y.max(axis=1) - y.min(axis=1))
+    for d, said in ((0.32 * height, False), (0.34 * height, True)):  # a third of the height, either side
+        far = catch_generate._far_pull(gen.motion, gen.segments, own + np.array([d, 0.0, 0.0]), 1.0)
+        assert (far is not None) == said and (not said or f"{d:.0f} cm from the catch point" in far), far
+    monkeypatch.setattr(catch_generate, "FAR_PULL", 0.01)  # so that an in-range ball is "far": the warning's path
+    out = generate_catch(builtin_model, mean, frames=100)
+    assert any("the model's own hands are" in w for w in out.warnings)
+    assert not any("own hands" in w for w in generate_catch(builtin_model, mean, frames=100, constraints=False).warnings)

@@ -64,6 +64,9 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
             task = catch_constraints(gen.motion, gen.segments, catch, unit)
             missing.extend(_missing_points(gen.motion.skeleton))
+            far = _far_pull(gen.motion, gen.segments, catch, unit)
+            if far is not None:
+                missing.append(far)
         return task + list(pins)
 
     gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
@@ -77,6 +80,32 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     if not np.all(np.isfinite(path) | np.isnan(path)):  # NaN marks a hidden ball; ±inf is an overflow
         raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")
     return replace(out, motion=check_finite(gen.motion), ball=path, contact_frame=contact)
+
+
+#: the model's own hands further than this fraction of the body's height from the catch point (about an arm's length):
+#: said. Measured: the built-in corpus' unseen balls of seeds 0–2 at most 13 cm inside the training range and 20 cm
+#: outside it (bodies of 168–169 cm); the CMU example's three-take model 264 cm on average, which the constraints
+#: then pulled the body through at 5× the unconstrained jerk, its feet skating (README, "Real motion capture")
+FAR_PULL = 1 / 3
+
+
+def _far_pull(motion: Motion, segments, catch: np.ndarray, unit: float) -> str | None:
+    """A warning where the unconstrained motion's hands are further than FAR_PULL × the body's height (its largest
+    vertical extent over the frames) from the catch point at the contact frame; None otherwise, or without hands."""
+    from .factors import contact_segment
+    from .hands import hand_points, miss_distance
+
+    hands, keep = hand_points(motion), contact_segment(segments)
+    if hands is None or keep is None or keep.start >= motion.n_frames:
+        return None
+    y = motion.positions()[..., 1]
+    height = float(np.max(y.max(axis=1) - y.min(axis=1)))
+    d = miss_distance(hands, keep.start, catch)
+    if not d > FAR_PULL * height:
+        return None
+    return (f"the model's own hands are {d * unit:.0f} cm from the catch point at the contact frame, more than a third of the "
+            f"body's height (its joints span {height * unit:.0f} cm, top to bottom): the constraints pull the body that far, which seldom looks natural "
+            "(few takes near these factors?); constraints=False (--no-constraints) gives the model's own motion")
 
 
 def _missing_points(sk) -> list[str]:
