@@ -227,21 +227,23 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert any(str(chunk) in str(w.message) for w in record) and chunk.is_file()
     assert_same_model(again, expected)
-    # a NaN, then a value far past its features' range, in a chunk's packed observations (the NaN made the E-step
-    # blame the first take: "no state path fits the frames"; the other trained on it)
-    for row, col, value, said in ((3, 7, np.nan, "column 7 holds nan"), (40, 2, 1e6, "column 2 holds 1e\\+06")):
+    # a NaN, a value far past its features' range, a value a little off inside it, one flipped bit, in a chunk's
+    # packed observations (the NaN made the E-step blame the first take: "no state path fits the frames"; the others
+    # trained on it; before the checksum, the last two went unseen)
+    for row, col, change in ((3, 7, lambda v: np.nan), (40, 2, lambda v: 1e6), (5, 1, lambda v: v * 1.001),
+                             (9, 4, lambda v: np.frombuffer((np.float64(v).view(np.uint64) ^ np.uint64(1)).tobytes())[0])):
         packed = np.load(chunk, mmap_mode="r+")
-        packed[row, col] = value
+        packed[row, col] = change(packed[row, col])
         packed.flush()
         del packed
-        with pytest.warns(UserWarning, match=f"corrupt feature-store chunk entry \\({said}, outside the range its features can have") as record:
+        with pytest.warns(UserWarning, match="corrupt feature-store chunk entry \\(its checksum does not match") as record:
             again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
         assert any(str(chunk) in str(w.message) for w in record)
         assert_same_model(again, expected)
         assert np.isfinite(np.load(chunk)).all()
     victim, other = entries[2], entries[3]
     victim.write_bytes(victim.read_bytes()[:100])
-    np.save(other, np.zeros((3, 3)))
+    np.save(other, np.zeros((3, 3)))  # a plain .npy: no trailer
     for p in store.root.glob("*/chunks/*"):
         p.unlink()
     with pytest.warns(UserWarning, match="corrupt feature-store entry") as record:
@@ -255,7 +257,7 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
     (victim / "x").touch()
     bad = np.load(other)
     bad[1, 2] = np.nan
-    np.save(other, bad)
+    store.write(other, bad)  # written with a NaN, its checksum right (by an older mrhmm, say): the value check finds it
     for p in store.root.glob("*/chunks/*"):
         p.unlink()
     with pytest.warns(UserWarning, match="corrupt feature-store entry") as record:

@@ -8,9 +8,13 @@ where the content hash is BLAKE2b-128 of the BVH file's bytes and ``key`` (``fea
 the features depend on: the store format, the representation (kind, skeleton layout, and for 'rotvec' the
 reference rotations) and the joint selection. A BVH file that changed has another content hash, so its old entry
 is never read again (stale entries are recomputed); an entry that cannot be read, or whose shape or type is not
-that of the take, is recomputed with a warning. Entries are written to a temporary file and renamed (without
-fsync: an entry a crash left unwritten fails that check), and several processes may fill one store at once: each
-writes whole files and the last rename wins.
+that of the take, is recomputed with a warning. Every entry ends in an 8-byte trailer, ``MRC1`` and the CRC-32
+(zlib's) of the bytes before it, the .npy header and data: ``read_entry`` checks it, so a value corrupted inside a
+well-formed entry (a flipped bit, a bad disk block) is found too and the entry recomputed with a warning (CRC-32
+runs at ~5 GB/s here: 0.3 s a warm run of 10⁶ frames, whose packed observations are 1.4 GB). numpy's loader reads
+an entry as the .npy it begins with. Entries are written to a temporary file and renamed (without fsync: an entry
+a crash left unwritten fails that check), and several processes may fill one store at once: each writes whole
+files and the last rename wins.
 
 For 'rotvec' the reference rotations are the chordal mean of every joint's rotation over the corpus:
     q̄_j = the unit eigenvector of the largest eigenvalue of K_j = Σ_takes Σ_t q_tj q_tjᵀ   (4×4)
@@ -22,11 +26,14 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
+import mmap
 import os
 import secrets
 import shutil
 import time
 import warnings
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,8 +46,10 @@ from ..motion.features import Representation
 from ..motion.motion import Motion
 from ..motion.skeleton import euler_to_matrix
 
-#: Bump when the encoding changes, so that old entries are not read as new ones.
-FORMAT = 2
+#: Bump when the encoding changes, so that old entries are not read as new ones (3: the CRC-32 trailer).
+FORMAT = 3
+#: an entry's last 8 bytes: this, then the CRC-32 of everything before them, little-endian
+TRAILER_MAGIC = b"MRC1"
 #: The store's folder inside a corpus folder.
 DEFAULT_DIR = ".mrhmm/features"
 
@@ -102,13 +111,35 @@ def mean_rotations(moments: np.ndarray) -> np.ndarray:
     return np.array([np.linalg.eigh(K)[1][:, -1] for K in moments])
 
 
-def load_entry(path: Path, **kw) -> np.ndarray:
-    """``np.load`` of a store entry without pickles; ValueError "it is not a float64 .npy file" for an object array
-    (numpy's own text suggests loading it unsafely: not here)."""
+def read_entry(path: str | Path) -> np.ndarray:
+    """A store entry memory-mapped (read-only), its trailer's CRC-32 checked; ValueError saying what is wrong with it
+    (too short, no trailer, a checksum that does not match, a header that is not a float64 C-order .npy's, a length
+    that is not its header's). numpy's header parser (a literal, never a pickle) reads the header."""
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        if size < len(TRAILER_MAGIC) + 4 + 10:  # a trailer and the .npy magic at least
+            raise ValueError(f"it is {size} bytes, too short for an entry")
+        # MAP_POPULATE (Linux): the pages in one go, where the checksum would fault them in 4 KiB at a time
+        mm = mmap.mmap(fh.fileno(), 0, flags=mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0), prot=mmap.PROT_READ)
+    tail = mm[-8:]
+    if tail[:4] != TRAILER_MAGIC:
+        raise ValueError("it has no checksum trailer (cut short?)")
+    with memoryview(mm) as view:
+        if zlib.crc32(view[:-8]) != int.from_bytes(tail[4:], "little"):
+            raise ValueError("its checksum does not match its contents (corrupted on disk?)")
+    head = io.BytesIO(mm[: min(size - 8, 1 << 16)])
     try:
-        return np.load(path, allow_pickle=False, **kw)
-    except ValueError as exc:
-        raise ValueError("it is not a float64 .npy file" if "pickle" in str(exc) else str(exc)) from None
+        version = np.lib.format.read_magic(head)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read(head)
+    except (ValueError, SyntaxError) as exc:
+        raise ValueError(f"its header is not a .npy header ({str(exc)[:80]})") from None
+    n = int(np.prod(shape))
+    if dtype != np.dtype("<f8") or fortran:
+        raise ValueError(f"it is not a float64 C-order .npy file (it holds {dtype}{', Fortran order' if fortran else ''})")
+    if head.tell() + 8 * n != size - 8:
+        raise ValueError(f"its length does not match its header ({size - 8 - head.tell()} bytes of data for {shape})")
+    return np.frombuffer(mm, dtype="<f8", count=n, offset=head.tell()).reshape(shape)
 
 
 def discard(path: Path) -> None:
@@ -162,9 +193,9 @@ class FeatureStore:
         try:
             if not path.is_file():
                 raise ValueError("it is not a file")
-            arr = load_entry(path, mmap_mode="r")
-            if arr.dtype != np.float64 or arr.shape != shape:
-                raise ValueError(f"holds {arr.dtype} {arr.shape}, expected float64 {shape}")
+            arr = read_entry(path)
+            if arr.shape != shape:
+                raise ValueError(f"holds {arr.shape}, expected {shape}")
             if arr.size and not float(np.abs(arr).max()) < 1e9:  # NaN compares False too; train.check_magnitudes' limit
                 raise ValueError("it holds a value that is not finite or beyond 1e9")
             return arr
@@ -174,14 +205,23 @@ class FeatureStore:
             return None
 
     def write(self, path: Path, arr: np.ndarray) -> None:
-        """Write a float64 entry: a temporary file beside it, renamed over it; no fsync, as entries are checked
-        when read. Not through ``_atomic.staged``: its output rule and crash recovery scan the folder on every
-        write (quadratic in a store of 10,000 entries), and this cache is mrhmm's own, never a user's file."""
+        """Write a float64 entry, the .npy and its trailer (module docstring): a temporary file beside it, renamed
+        over it; no fsync, as entries are checked when read. Not through ``_atomic.staged``: its output rule and crash
+        recovery scan the folder on every write (quadratic in a store of 10,000 entries), and this cache is mrhmm's
+        own, never a user's file. The checksum is of the header as written and of the array's own memory (no copy)."""
         tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as fh:
-                np.save(fh, np.ascontiguousarray(arr, dtype=np.float64), allow_pickle=False)
+            arr = np.ascontiguousarray(arr, dtype="<f8")
+            with open(tmp, "w+b") as fh:
+                np.save(fh, arr, allow_pickle=False)
+                fh.flush()
+                header_length = fh.tell() - arr.nbytes
+                fh.seek(0)
+                crc = zlib.crc32(fh.read(header_length))
+                fh.seek(0, os.SEEK_END)
+                crc = zlib.crc32(memoryview(arr).cast("B"), crc) if arr.size else crc
+                fh.write(TRAILER_MAGIC + crc.to_bytes(4, "little"))
             os.replace(tmp, path)
         except BaseException as exc:
             with contextlib.suppress(OSError):

@@ -24,8 +24,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ..io.labels import Segment
-from ..motion.features import WINDOWS, Representation, deltas
-from .store import FORMAT, FeatureStore, content_hash, discard, feature_key, load_entry, mean_rotations
+from ..motion.features import Representation, deltas
+from .store import FORMAT, FeatureStore, content_hash, discard, feature_key, mean_rotations, read_entry
 from .train import Stats, TrainConfig, TrainingChains, build_segments, chains_statistics, check_magnitudes, equal_split
 
 
@@ -158,8 +158,9 @@ def _npy_header(shape: tuple[int, ...]) -> bytes:
 
 
 def read_npy(path: str, shape: tuple[int, ...]) -> np.ndarray:
-    """A float64 C-order .npy of ``shape`` as ``write_npy`` wrote it, memory-mapped: one open and one mmap (numpy's
-    loader opens the file three times and parses its header with ``ast``); any other file is refused."""
+    """A float64 C-order .npy of ``shape`` as ``FeatureStore.write`` wrote it, memory-mapped: one open and one mmap
+    (numpy's loader opens the file three times and parses its header with ``ast``); any other file is refused. For
+    the E-step's every pass: the entry's checksum was checked once, when its chunk was prepared (``read_entry``)."""
     header = _npy_header(shape)
     with open(path, "rb") as fh:
         if fh.read(len(header)) != header:
@@ -234,16 +235,15 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
             if not path.is_file():
                 where = path
                 raise ValueError("it is missing" if not os.path.lexists(path) else "it is not a file")
-        obs = read_npy(str(obs_path), (n_obs, 3 * dim))
+        obs = read_entry(obs_path)  # its checksum: a value corrupted inside the entry is found (a NaN made the E-step
+        if obs.shape != (n_obs, 3 * dim):  # blame the first take: "no state path fits the frames")
+            raise ValueError(f"holds {obs.shape}, expected {(n_obs, 3 * dim)}")
         where = sum_path
-        v = load_entry(sum_path)
-        if v.dtype != np.float64 or v.shape != (1 + 8 * dim + 3 * n_takes,):
-            raise ValueError(f"holds {v.dtype} {v.shape}")
+        v = read_entry(sum_path)
+        if v.shape != (1 + 8 * dim + 3 * n_takes,):
+            raise ValueError(f"holds {v.shape}, expected {(1 + 8 * dim + 3 * n_takes,)}")
         if not np.isfinite(v).all():
             raise ValueError("it holds a non-finite number")
-        e = 1 + 6 * dim
-        where = obs_path
-        _check_range(obs, v[e : e + dim], v[e + dim : e + 2 * dim])
     except (ValueError, OSError, EOFError) as exc:
         warnings.warn(f"{where}: corrupt feature-store chunk entry ({exc}); recomputing it", stacklevel=3)
         discard(obs_path)
@@ -253,27 +253,6 @@ def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
     jumps = [(float(a), int(b), int(c)) for a, b, c in v[e + 2 * dim :].reshape(n_takes, 3)]
     return FeatureSummary(int(v[0]), v[1 : 1 + d3], v[1 + d3 : e], max(jumps, default=(-1.0, -1, -1)),
                           v[e : e + dim], v[e + dim : e + 2 * dim]), jumps
-
-
-def _check_range(obs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-    """ValueError unless every packed observation (N, 3D) lies where its static features' range [lo, hi] (D,) (the
-    chunk's summary, made when the entry was written) puts it: window w's feature Σ_k w_k c_{t+k−1} of values in
-    [lo, hi] lies in [Σ_k min(w_k lo, w_k hi), Σ_k max(w_k lo, w_k hi)] (edge replication keeps it a sum of those
-    values), give or take rounding. A NaN, an infinity or garbage in the entry fails it (a NaN made the E-step
-    blame the first take: "no state path fits the frames"); two passes over memory the E-step reads 40 times."""
-    if not len(obs):
-        return
-    w = WINDOWS[:, :, None]
-    lower = np.minimum(w * lo, w * hi).sum(axis=1).ravel()  # (3D,): window-major, as ``deltas`` lays them out
-    upper = np.maximum(w * lo, w * hi).sum(axis=1).ravel()
-    slack = 1e-9 * np.tile(np.abs(lo) + np.abs(hi) + 1e-300, len(WINDOWS))
-    low, high = obs.min(axis=0), obs.max(axis=0)
-    bad = ~((low >= lower - slack) & (high <= upper + slack))  # a NaN compares false
-    if bad.any():
-        col = int(np.argmax(bad))
-        value = low[col] if not low[col] >= lower[col] - slack[col] else high[col]
-        raise ValueError(f"column {col} holds {value:.6g}, outside the range its features can have "
-                         f"({lower[col]:.6g} … {upper[col]:.6g})")
 
 
 def take_moments(chunk: TakeChunk, store_root: str, n_joints: int, joints: tuple[str, ...] | None) -> np.ndarray:
