@@ -1060,3 +1060,23 @@ def test_numbers_are_ascii_decimals_wherever_they_are_read(work, capsys):
     assert exc.value.code == 2 and "argument --frames: invalid whole number value: '1_0'" in capsys.readouterr().err
     refused(work, ["generate", "m.npz", "-o", "x.bvh", "--pin", "LeftHand@٣=0,0,0"], capsys, "--pin", "FRAME a frame number")
     refused(work, ["render", "g.bvh", "-o", "x.png", "--size", "6_4x48"], capsys, "--size '6_4x48'")
+
+
+def test_train_keeps_a_zip_file_that_is_not_a_model(work, capsys):
+    """Every .npz, .docx and .zip begins as a model does (PK\\3\\4), so `train -o` replaced any of them without a
+    word (the third adversarial pass of 2026-12-24); now only a model mrhmm saved is one to replace."""
+    import zipfile
+
+    np.savez(work / "results.npz", weights=np.arange(5.0))
+    with zipfile.ZipFile(work / "thesis.docx", "w") as z:
+        z.writestr("word/document.xml", "<doc/>")
+    for name in ("results.npz", "thesis.docx"):
+        refused(work, ["train", "c", "-o", name, "--quiet", "--basis", "linear", "--iterations", "1"], capsys,
+                f"{name}: holds a ZIP file, not a model; not replaced")
+    before = (work / "results.npz").read_bytes()
+    ok(work, ["train", "c", "-o", "results.npz", "--quiet", "--basis", "linear", "--iterations", "1", "--force"], capsys)
+    assert (work / "results.npz.bak").read_bytes() == before and Model.load(work / "results.npz")
+    ok(work, ["train", "c", "-o", "m.npz", "--quiet", "--basis", "linear", "--iterations", "1"], capsys)  # its own: no backup
+    assert not list(work.glob("m.npz.bak*"))
+    with pytest.raises(MrhmmError, match="holds a ZIP file, not a model"):
+        Model.load(work / "m.npz").save(work / "thesis.docx")

@@ -174,11 +174,14 @@ OUR_TOML = (b"# imported by `mrhmm corpus import`", b"# A simulated capture sess
 def kind_of_file(path: str | os.PathLike[str]) -> str | None:
     """kind_of for a file; a JSON file is 'mrhmm JSON' only if it has the keys of one mrhmm writes, a markdown file
     'mrhmm markdown' only if it begins as mrhmm's report does, a TOML file 'mrhmm TOML' only if it begins as the
-    corpus.toml mrhmm writes do (any other, your notes or settings, is not replaced unasked)."""
+    corpus.toml mrhmm writes do (any other, your notes or settings, is not replaced unasked); a ZIP file is a 'model'
+    only if it is one of mrhmm's (``is_model``): another .npz of yours, a .docx, a .zip is a 'ZIP' file."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(64)
             kind = kind_of(head, path)
+            if kind == "model":
+                return "model" if is_model(path) else "ZIP"
             if kind == "markdown":
                 return "mrhmm markdown" if head.startswith(OUR_MARKDOWN) else "markdown"
             if kind == "TOML":
@@ -188,6 +191,31 @@ def kind_of_file(path: str | os.PathLike[str]) -> str | None:
             return kind
     except (OSError, ValueError, RecursionError):
         return "JSON" if Path(path).suffix.lower() == ".json" else None
+
+
+_MAX_META = 16 << 20
+
+
+def is_model(path: str | os.PathLike[str]) -> bool:
+    """Whether a ZIP file is a model mrhmm saved: it holds ``meta.npy``, a string (no pickle) of JSON whose "format"
+    is "mrhmm-model" (``Model.save``). Every .npz, .docx or .zip begins as a model does (PK\\3\\4): before, `train -o`
+    replaced any of them without a word."""
+    import json
+    import zipfile
+
+    import numpy as np
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            info = z.getinfo("meta.npy")
+            if info.file_size > _MAX_META:
+                return False
+            with z.open(info) as fh:
+                meta = np.load(io.BytesIO(fh.read()), allow_pickle=False)
+        data = json.loads(str(meta[()]))
+    except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile, EOFError, IndexError, TypeError):
+        return False
+    return isinstance(data, dict) and data.get("format") == "mrhmm-model"
 
 
 def json_role(path: str | os.PathLike[str]) -> str | None:
