@@ -757,15 +757,24 @@ def test_chunks_are_consecutive_equal_and_no_larger_than_asked(rng):
 
 def test_a_killed_writes_temporaries_are_cleared_once_stale(tmp_path):
     """A write killed mid-way leaves its temporary file (a packed chunk's is ~94 MB); the next training clears those a
-    day old, and leaves a fresh one (another process' write in progress, on a shared filesystem)."""
+    day old, and leaves a fresh one (another process' write in progress, on a shared filesystem). Only the store's
+    own: `--feature-store DIR` named a folder of the user's, and their hidden `.draft.tmp` a day old went (the third
+    adversarial pass of 2026-12-24)."""
     store = FeatureStore(tmp_path / "store")
-    (store.root / "k" / "chunks").mkdir(parents=True)
-    stale, fresh = store.root / "k" / ".abc.npy.123-beef.tmp", store.root / "k" / "chunks" / ".def.npy.456-cafe.tmp"
-    stale.write_bytes(b"x")
-    fresh.write_bytes(b"y")
-    os.utime(stale, (time.time() - 2 * 86400,) * 2)
-    keep = store.root / "k" / "abc.npy"  # an entry, however old, is not a temporary
+    key = "0123456789abcdef"
+    (store.root / key / "chunks").mkdir(parents=True)
+    stale = store.root / key / ".00ff.npy.123-0000beef.tmp"
+    fresh = store.root / key / "chunks" / ".0def.summary.npy.456-0000cafe.tmp"
+    stale_chunk = store.root / key / "chunks" / ".0def.npy.456-0000cafe.tmp"
+    yours = [store.root / "sub" / ".draft.tmp", store.root / key / ".notes.tmp", store.root / "sub" / ".00ff.npy.1-0000beef.tmp"]
+    for p in (stale, fresh, stale_chunk, *yours):
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(b"x")
+    for p in (stale, stale_chunk, *yours):
+        os.utime(p, (time.time() - 2 * 86400,) * 2)
+    keep = store.root / key / "abc.npy"  # an entry, however old, is not a temporary
     keep.write_bytes(b"z")
     os.utime(keep, (time.time() - 9 * 86400,) * 2)
     store.check()
-    assert not stale.exists() and fresh.exists() and keep.exists()
+    assert not stale.exists() and not stale_chunk.exists() and fresh.exists() and keep.exists()
+    assert all(p.exists() for p in yours)

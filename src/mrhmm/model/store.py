@@ -29,6 +29,7 @@ import hashlib
 import io
 import mmap
 import os
+import re
 import secrets
 import shutil
 import time
@@ -153,6 +154,8 @@ def discard(path: Path) -> None:
 
 #: a store's temporary file older than this (seconds) is a write that never finished (``FeatureStore.check``)
 STALE_SECONDS = 86400.0
+_OWN_TMP = re.compile(r"\.[0-9a-f]+(?:\.moments|\.summary)?\.npy\.\d+-[0-9a-f]{8}\.tmp")  # ``write``'s temporaries
+_KEY = re.compile(r"[0-9a-f]{16}")  # ``feature_key``'s (and the moments') folders
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,10 @@ class FeatureStore:
                              "choose another place for it (feature_store=, --feature-store)") from None
         old = time.time() - STALE_SECONDS
         for tmp in (*self.root.glob("*/.*.tmp"), *self.root.glob("*/chunks/.*.tmp")):
+            # only ``write``'s own, in a key's folder: a store given as --feature-store may be a folder of yours
+            key = tmp.parent.parent.name if tmp.parent.name == "chunks" else tmp.parent.name
+            if not (_OWN_TMP.fullmatch(tmp.name) and _KEY.fullmatch(key)):
+                continue
             with contextlib.suppress(OSError):  # gone meanwhile, or a store one may only read
                 if tmp.lstat().st_mtime < old:
                     tmp.unlink()
