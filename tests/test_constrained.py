@@ -376,8 +376,13 @@ def test_pins_are_pin_at_each_frame():
         pins("C:end", [0], targets[:1], (0.5,))
     with pytest.raises(MrhmmError, match="2 frames, 1 axes"):
         pins("C:end", [0, 1], targets[:2], [(0,)])
-    with pytest.raises(MrhmmError, match=r"4 frames need 4 × 3 targets, got shape \(2, 3\)"):
+    with pytest.raises(MrhmmError, match=r"4 frames need targets of shape \(4, 3\) .*, got shape \(2, 3\)"):
         pins("C:end", [0, 1, 2, 3], targets[:2])
+    four = np.arange(12.0).reshape(4, 3)  # a (3, n) array, or 3n numbers, was reshaped into scrambled points
+    for wrong in (four.T, four.ravel(), four.ravel().tolist()):
+        with pytest.raises(MrhmmError, match=r"4 frames need targets of shape \(4, 3\)"):
+            pins("C:end", [0, 1, 2, 3], wrong)
+    assert all(np.array_equal(c.target, [1, 2, 3]) for c in pins("C:end", [0, 1, 2], [1, 2, 3]))  # one point for all
     with pytest.raises(MrhmmError, match="frames must be whole numbers, got 1.5"):
         pins("C:end", [0, 1.5], targets[:2])
     assert [c.frame for c in pins("C:end", np.array([0.0, 2.0]), targets[:2])] == [0, 2]

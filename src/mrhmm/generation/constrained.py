@@ -174,7 +174,7 @@ def pin(point: str, frame: int, target: Sequence[float], axes: tuple[int, ...] =
 
 def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[tuple[int, ...]] | tuple[int, ...] = (0, 1, 2),
          names: Sequence[str] | None = None, priority: float = 1.0, moves: tuple[str, ...] = ()) -> list[PointConstraint]:
-    """``pin`` at many frames at once: a joint or End Site at targets (n, 3) at frames (n,); ``axes`` one tuple for all or
+    """``pin`` at many frames at once: a joint or End Site at targets (n, 3) (or one (3,) for all) at frames (n,); ``axes`` one tuple for all or
     one per frame, ``names`` one per frame (default "POINT@FRAME"). The same checks as ``PointConstraint``'s, on the
     arrays at once (a catch's planted feet are a few hundred of these: one by one, their checks cost 0.9 ms)."""
     if not isinstance(point, str):
@@ -195,9 +195,11 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
         targets = np.asarray(targets, dtype=float)
     except (TypeError, ValueError):
         raise MrhmmError(f"pins on {point}: targets must be numbers, {len(frames)} × 3") from None
-    if targets.size != 3 * len(frames):
-        raise MrhmmError(f"pins on {point}: {len(frames)} frames need {len(frames)} × 3 targets, got shape {targets.shape}")
-    targets = targets.reshape(len(frames), 3)
+    if targets.shape == (3,):  # one point for every frame
+        targets = np.broadcast_to(targets, (len(frames), 3))
+    if targets.shape != (len(frames), 3):  # by shape, not size: a (3, n) array was reshaped into scrambled points
+        raise MrhmmError(f"pins on {point}: {len(frames)} frames need targets of shape ({len(frames)}, 3) (or one (3,) point "
+                         f"for all), got shape {targets.shape}")
     def plain(a) -> tuple:  # numpy's integers as Python's (JSON, equality), anything else left for the check below
         return tuple(int(q) if isinstance(q, np.integer) else q for q in a)
 
