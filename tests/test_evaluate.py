@@ -220,3 +220,28 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
         write_report(other, corpus, tmp_path / "r", full)
     assert {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()} == before  # no temporaries either
     assert plots.plot_names(loto=False, unseen=True) == ["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png"]
+
+
+def test_rbf_interpolation_over_factors_that_do_not_all_vary():
+    """A factor constant over the takes, or two that move together, made the RBF baseline's polynomial singular and
+    stopped `evaluate` (LinAlgError). It now interpolates in the factors' span: there the same as RBFInterpolator on
+    the factors that vary (the oracle: the distances, so the kernel, are the same), and the interpolation itself
+    where every factor varies (bit for bit)."""
+    from scipy.interpolate import RBFInterpolator
+
+    from mrhmm.eval.baselines import _rbf_fit
+
+    rng = np.random.default_rng(0)
+    z, F = rng.normal(size=(9, 3)), rng.normal(size=(9, 4))
+    q = rng.normal(size=3)
+    assert np.array_equal(_rbf_fit(z, F, "thin_plate_spline")(q), RBFInterpolator(z, F, kernel="thin_plate_spline", degree=1)(q[None])[0])
+    flat = np.column_stack([z[:, :2], np.full(9, 0.7)])  # the third factor the same in every take
+    oracle = RBFInterpolator(z[:, :2], F, kernel="thin_plate_spline", degree=1)(q[None, :2])[0]
+    assert np.allclose(_rbf_fit(flat, F, "thin_plate_spline")(q), oracle, rtol=1e-9, atol=1e-12)
+    together = np.column_stack([z[:, :2], 2 * z[:, 0]])  # the third a multiple of the first: a line through the span
+    got = _rbf_fit(together, F, "linear")(np.r_[q[:2], 2 * q[0]])
+    scaled = np.column_stack([z[:, 0] * np.sqrt(5), z[:, 1]])  # the same points, in coordinates along the span
+    assert np.allclose(got, RBFInterpolator(scaled, F, kernel="linear", degree=1)(np.array([[q[0] * np.sqrt(5), q[1]]]))[0],
+                       rtol=1e-9, atol=1e-12)
+    same = np.ones((9, 3))  # every take at the same factors: their mean
+    assert np.allclose(_rbf_fit(same, F, "linear")(q), F.mean(axis=0))

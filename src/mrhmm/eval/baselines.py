@@ -149,11 +149,31 @@ def _rbf_fit(z: np.ndarray, F: np.ndarray, kernel: str) -> Callable[[np.ndarray]
     passes through every training take."""
     from scipy.interpolate import RBFInterpolator
 
+    span = _span(z)
+    z = span(z)
+    if not z.shape[1]:  # every take at the same factors: nothing to interpolate between
+        mean = F.mean(axis=0)
+        return lambda q: mean
     degree = 1 if len(z) >= z.shape[1] + 2 else 0
     if degree == 0 and kernel != "linear":
         raise ValueError(f"the {kernel} kernel needs a degree-1 polynomial: at least {z.shape[1] + 2} takes")
     f = RBFInterpolator(z, F, kernel=kernel, degree=degree)
-    return lambda q: f(np.atleast_2d(q))[0]
+    return lambda q: f(np.atleast_2d(span(q)))[0]
+
+
+def _span(z: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """Coordinates of the factors' affine span over the takes z (N, m): the identity where the centred z has full
+    column rank (every corpus measured), else the orthonormal coordinates (q − z̄) V_r of the r directions its
+    singular values above 10⁻¹⁰ of the largest give (distances within the span kept, so the interpolation is the
+    same there). A factor constant over the takes, or two that move together, made RBFInterpolator's degree-1
+    polynomial singular ("the matrix of monomials … does not have full column rank"), which stopped `evaluate`."""
+    mean = z.mean(axis=0)
+    sv, vt = np.linalg.svd(z - mean, full_matrices=False)[1:]
+    rank = int(np.sum(sv > 1e-10 * sv.max())) if sv.size and sv.max() > 0 else 0
+    if rank == z.shape[1]:
+        return lambda q: q
+    basis = vt[:rank].T
+    return lambda q: (np.asarray(q) - mean) @ basis
 
 
 def _phase(L: int) -> np.ndarray:
