@@ -1080,3 +1080,22 @@ def test_train_keeps_a_zip_file_that_is_not_a_model(work, capsys):
     assert not list(work.glob("m.npz.bak*"))
     with pytest.raises(MrhmmError, match="holds a ZIP file, not a model"):
         Model.load(work / "m.npz").save(work / "thesis.docx")
+
+
+def test_a_factor_the_same_in_every_take_is_said(work, capsys):
+    """A takes.csv column left at one value trained without a word; generate then refused 45.0001 as "outside the
+    training range 45 .. 45", and values 1 apart at 1e8 printed alike ("1e+08 is outside 1e+08 .. 1e+08")."""
+    from mrhmm.generation.generate import shown
+
+    path = work / "c/takes.csv"
+    rows = [r.split(",") for r in path.read_text().strip().split("\n")]
+    k = rows[0].index("catch_z")
+    for r in rows[1:]:
+        r[k] = "45.0"
+    path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+    rc, out = _main_in(work, ["train", "c", "-o", "z.npz", "--quiet", "--basis", "linear", "--iterations", "1"], capsys)
+    assert rc == 0 and "catch_z (= 45): the same in every take; the regression cannot learn from it" in out.err, out.err
+    refused(work, ["generate", "z.npz", "-o", "z.bvh", "--factor", "catch_z=45.0001"], capsys,
+            "catch_z = 45.0001 cm, but it is 45 cm in every training take")
+    assert shown(1e8 + 1, 1e8, 1e8 + 0.5) == ["100000001", "100000000", "100000000.5"]
+    assert shown(12.34567, 1.0, 2.0) == ["12.35", "1", "2"]  # 4 digits where they tell the values apart

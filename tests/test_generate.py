@@ -179,3 +179,22 @@ def test_a_catch_point_far_from_the_models_own_hands_is_warned_of(builtin_model,
     out = generate_catch(builtin_model, mean, frames=100)
     assert any("the model's own hands are" in w for w in out.warnings)
     assert not any("own hands" in w for w in generate_catch(builtin_model, mean, frames=100, constraints=False).warnings)
+
+
+def test_generate_refuses_arguments_it_cannot_mean(builtin_model, tmp_path):
+    """The third adversarial pass of 2026-12-24: a list or an array of factor values, a model's path, and
+    allow_extrapolation='no' (a true string: it extrapolated) were AttributeErrors or taken as meant."""
+    import mrhmm
+
+    values = builtin_model.train_factors.mean(axis=0)
+    for factors in (list(values), values):
+        with pytest.raises(FactorError, match="factors must be a mapping of names to values"):
+            mrhmm.generate(builtin_model, factors)
+    with pytest.raises(FactorError, match=r"generation needs a Model \(mrhmm.Model.load\(path\)\), got str 'm.npz'"):
+        mrhmm.generate("m.npz")
+    with pytest.raises(FactorError, match="`allow_extrapolation` must be True or False, got 'no'"):
+        mrhmm.generate(builtin_model, allow_extrapolation="no")
+    with pytest.raises(MrhmmError, match=r"train needs a Corpus \(mrhmm.Corpus.load\(folder\)\), got str 'c'"):
+        mrhmm.train("c")
+    with pytest.raises(MrhmmError, match="`config` must be a TrainConfig"):
+        mrhmm.train(object.__new__(Corpus), {"basis": "linear"})

@@ -84,3 +84,34 @@ def test_rotvec_representation_is_recorded(tmp_path, rng):
     model = train(corpus, TrainConfig(**PAPER, representation="rotvec", iterations=2))
     assert model.representation.kind == "rotvec" and model.representation.reference.shape == (1, 4)
     assert fit_representation("euler", [corpus.takes[0].motion]).kind == "euler"
+
+
+@pytest.mark.parametrize("kw, said", [
+    ({"representation": "Euler"}, "unknown `representation` 'Euler'"),  # trained rotation vectors in silence
+    ({"representation": "quat"}, "unknown `representation` 'quat'"),
+    ({"iterations": 2.5}, "`iterations` must be a whole number ≥ 0, got 2.5"),
+    ({"iterations": "5"}, "`iterations` must be a whole number ≥ 0, got '5'"),
+    ({"kmeans": 1.5}, "`kmeans` must be a whole number ≥ 0"),
+    ({"ridge": "0.1"}, "`ridge` must be a finite number ≥ 0 or None, got '0.1'"),
+    ({"tol": None}, "`tol` must be a number"),
+    ({"var_floor": None}, "`var_floor` must be a number in [0, 1)"),
+    ({"rbf_width": "2"}, "`rbf_width` must be a finite number > 0 or None"),
+    ({"n_states": 3.0}, "`n_states` must be a whole number ≥ 1, got 3.0"),
+    ({"n_states": ()}, "`n_states` gives no counts"),
+    ({"regression": 1}, "`regression` must be True or False, got 1"),
+    ({"mode": "Embedded"}, "unknown `mode` 'Embedded'"),
+    ({"basis": "RBF"}, "unknown `basis` 'RBF'"),
+])
+def test_train_config_refuses_what_it_cannot_mean_naming_the_setting(kw, said):
+    """The third adversarial pass of 2026-12-24: a typo in `representation` trained rotation vectors and recorded the
+    typo; wrong types were Python's TypeErrors from deep inside training, naming nothing."""
+    with pytest.raises(ModelError) as exc:
+        TrainConfig(**kw)
+    assert said in str(exc.value)
+
+
+def test_train_config_takes_numpys_scalars_as_pythons():
+    cfg = TrainConfig(n_states=np.int64(2), iterations=np.int32(4), ridge=np.float32(0.5), regression=np.bool_(True))
+    assert (cfg.n_states, cfg.iterations, cfg.ridge, cfg.regression) == (2, 4, 0.5, True)
+    assert type(cfg.n_states) is int and type(cfg.ridge) is float
+    assert TrainConfig(n_states=np.array([3, 4])).n_states == (3, 4) and TrainConfig(n_states=[2, 3]).n_states == (2, 3)

@@ -119,8 +119,8 @@ def _client(args: argparse.Namespace):
 
 
 def _joint_names(corpus, joints: str | None) -> tuple[str, ...] | None:
-    """--joints: 'moving' (the joints that move in the first take) or a comma-separated list."""
-    if not joints:
+    """--joints: 'moving' (the joints that move in the first take) or a comma-separated list ('' names none)."""
+    if joints is None:
         return None
     names = corpus.takes[0].load_motion().moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
     if not names:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..errors import MrhmmError
 from ..generation.constrained import PointConstraint
-from ..generation.generate import MAX_FRAMES, Generation, check_finite, generate_detailed
+from ..generation.generate import MAX_FRAMES, Generation, check_finite, check_model, generate_detailed
 from ..generation.generate import generate as plain_generate
 from ..model.model import Model
 from ..motion.motion import Motion
@@ -48,6 +48,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     ``constraints`` (the post-hoc contact correction it named is gone). A model without catch factors gives a
     CatchGeneration without a ball (and only the pins). cancel, progress: as ``generate_detailed``'s.
     """
+    check_model(model)
     if contact_ik is not None:
         warnings.warn("contact_ik is deprecated: constrained generation is the default (constraints=False turns it off)",
                       DeprecationWarning, stacklevel=2)
@@ -133,6 +134,7 @@ def generate(model: Model, factors: Mapping[str, float] | None = None, frames: i
     ``generate_detailed``'s (a ``threading.Event`` that stops the constrained solve, ``mrhmm.Cancelled``; a callable told
     "solve" or "reach" before each of its iterations).
     """
+    check_model(model)
     if isinstance(constraints, np.bool_) or (isinstance(constraints, np.ndarray) and constraints.shape == () and constraints.dtype == bool):
         constraints = bool(constraints)
     elif isinstance(constraints, PointConstraint):  # one, not in a list

@@ -75,8 +75,20 @@ class Generation:
         }
 
 
+def check_model(model) -> None:
+    """FactorError unless ``model`` is a Model (a path was "'str' object has no attribute 'factor_names'")."""
+    if not isinstance(model, Model):
+        raise FactorError(f"generation needs a Model (mrhmm.Model.load(path)), got {type(model).__name__} {str(model)[:60]!r}")
+
+
 def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarray:
-    """The factor vector (m,) in the model's order; factors not given take their training mean."""
+    """The factor vector (m,) in the model's order; factors not given take their training mean. FactorError for a
+    model that is not a Model (a path: ``Model.load`` it) or factors that are not a mapping of names to numbers (a
+    list or an array of values was an AttributeError)."""
+    check_model(model)
+    if given is not None and not isinstance(given, Mapping):
+        raise FactorError(f"factors must be a mapping of names to values (dict(zip(model.factor_names, values))), "
+                          f"got {type(given).__name__}")
     v = model.train_factors.mean(axis=0).copy() if len(model.train_factors) else np.zeros(len(model.factor_names))
     for name, value in (given or {}).items():
         if name not in model.factor_names:
@@ -91,6 +103,16 @@ def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarr
     return v
 
 
+def shown(*values: float) -> list[str]:
+    """The values at 4 significant digits, or at more where 4 print two different values alike ("catch_x = 1e+08 is
+    outside the training range 1e+08 .. 1e+08"), up to the 17 that tell any two floats apart."""
+    for digits in range(4, 18):
+        out = [f"{x:.{digits}g}" for x in values]
+        if len(set(out)) == len(set(values)):
+            return out
+    return [repr(float(x)) for x in values]
+
+
 def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) -> tuple[list[str], float]:
     """Warnings for factors outside the training range; FactorError if far outside (unless allowed).
 
@@ -98,6 +120,8 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     takes. Far outside: a factor beyond its range by more than half the range's width, or a
     Mahalanobis distance above 3× the training takes' largest.
     """
+    if not isinstance(allow_extrapolation, (bool, np.bool_)):  # 'no' is a true string: it extrapolated
+        raise FactorError(f"`allow_extrapolation` must be True or False, got {allow_extrapolation!r}")
     lo, hi = model.factor_min, model.factor_max
     d = float(model.mahalanobis(v))
     d_train = model.train_mahalanobis_max
@@ -105,8 +129,10 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
     for k, (name, unit) in enumerate(zip(model.factor_names, model.factor_units)):
         slack = 1e-9 * (abs(lo[k]) + abs(hi[k]) + 1.0)  # the training mean of equal values may differ from them by rounding
         if v[k] < lo[k] - slack or v[k] > hi[k] + slack:
-            msg = (f"{name} = {with_unit(f'{v[k]:.4g}', unit)} is outside the training range "
-                   f"{with_unit(f'{lo[k]:.4g} .. {hi[k]:.4g}', unit)}")
+            given, low, high = shown(v[k], lo[k], hi[k])
+            msg = (f"{name} = {with_unit(given, unit)} is outside the training range {with_unit(f'{low} .. {high}', unit)}"
+                   if lo[k] < hi[k] else f"{name} = {with_unit(given, unit)}, but it is {with_unit(low, unit)} in every "
+                   "training take (a factor that never varied has no range to generate in)")
             out.append(msg)
             width = max(hi[k] - lo[k], 1e-9)
             if max(lo[k] - v[k], v[k] - hi[k]) > 0.5 * width:

@@ -75,6 +75,54 @@ class TrainConfig:
     ridge_nonlinear: float | None = None
     rbf_width: float | None = None
 
+    def __post_init__(self) -> None:
+        """Each setting checked by type and range, naming it (ModelError), and numpy's scalars made Python's: a typo
+        such as representation='Euler' trained rotation vectors, n_states=np.int64(2) and iterations='5' were
+        internal errors (the third adversarial pass of 2026-12-24). What depends on the corpus is ``_check``'s."""
+        def whole(name: str, v, least: int):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < least:
+                raise ModelError(f"`{name}` must be a whole number ≥ {least}, got {v!r}")
+            return int(v)
+
+        def real(name: str, v, rule: str, ok, optional: bool = False):
+            if v is None and optional:
+                return None
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) or not ok(float(v)):
+                raise ModelError(f"`{name}` must be {rule}, got {v!r}")
+            return float(v)
+
+        n = self.n_states
+        if n is not None:
+            if isinstance(n, (tuple, list, np.ndarray)) and not isinstance(n, str):
+                n = tuple(whole("n_states", c, 1) for c in np.asarray(n, dtype=object).ravel())
+                if not n:
+                    raise ModelError("`n_states` gives no counts: one per primitive, an int for all, or None to choose them")
+            else:
+                n = whole("n_states", n, 1)
+        values = {
+            "n_states": n,
+            "iterations": whole("iterations", self.iterations, 0),
+            "kmeans": whole("kmeans", self.kmeans, 0),
+            "tol": real("tol", self.tol, "a number (negative: run every iteration)", lambda v: not math.isnan(v)),
+            "ridge": real("ridge", self.ridge, "a finite number ≥ 0 or None", lambda v: math.isfinite(v) and v >= 0, True),
+            "ridge_nonlinear": real("ridge_nonlinear", self.ridge_nonlinear, "a finite number ≥ 0 or None",
+                                    lambda v: math.isfinite(v) and v >= 0, True),
+            "rbf_width": real("rbf_width", self.rbf_width, "a finite number > 0 or None", lambda v: math.isfinite(v) and v > 0, True),
+            "var_floor": real("var_floor", self.var_floor, "a number in [0, 1)", lambda v: 0 <= v < 1),
+        }
+        for name in ("regression", "update_variances", "update_transitions", "duration_regression"):
+            v = getattr(self, name)
+            if not isinstance(v, (bool, np.bool_)):
+                raise ModelError(f"`{name}` must be True or False, got {v!r}")
+            values[name] = bool(v)
+        for name, allowed in (("mode", ("isolated", "embedded")), ("representation", ("euler", "rotvec")),
+                              ("basis", ("auto",) + KINDS)):
+            v = getattr(self, name)
+            if not isinstance(v, str) or v not in allowed:
+                raise ModelError(f"unknown `{name}` {v!r}; expected {', '.join(repr(a) for a in allowed)}")
+        for name, v in values.items():
+            object.__setattr__(self, name, v)
+
     def paper(self) -> TrainConfig:
         """The paper's model as mrhmm ≤ 0.1 trained it: linear basis, 3 states per primitive, ridge 1e-3."""
         from dataclasses import replace
@@ -532,6 +580,21 @@ def warn_rare_primitives(corpus: Corpus, labelled: list) -> None:
                           f"({take.lab_path}: a typo?); list the primitives in corpus.toml to make this an error", stacklevel=3)
 
 
+def warn_constant_factors(corpus: Corpus) -> None:
+    """Warn of factors with the same value in every take (a spread ``factor_scaling`` takes for none): the regression
+    has nothing to learn from them, and a motion at any other value of theirs is extrapolated (or refused); with
+    every factor so, the model is the plain HMM. Before, a column left at one value trained in silence."""
+    std = corpus.factors.std(axis=0)
+    flat = [k for k in range(len(corpus.factor_names)) if not std[k] > 1e-12]  # factor_scaling's rule
+    if not flat:
+        return
+    names = ", ".join(f"{corpus.factor_names[k]} (= {corpus.factors[0, k]:g})" for k in flat)
+    whole = " — every factor, so the model is the plain HMM" if len(flat) == len(corpus.factor_names) else ""
+    warnings.warn(f"{names}: the same in every take{whole}; the regression cannot learn from "
+                  f"{'it' if len(flat) == 1 else 'them'} (give takes that vary {'it' if len(flat) == 1 else 'them'}, or leave the "
+                  "column out)", stacklevel=3)
+
+
 #: the leave-one-take-out chooser of open settings: generation.crossval.choose registers itself on import (it
 #: generates held-out takes, a later stage than training; ``import mrhmm`` always brings it)
 _CHOOSERS: list[Callable] = []
@@ -773,8 +836,9 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         Where each take's features are cached (``model.store``); default: none for a corpus held in memory,
         ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``. With a store the
         features come from the BVH files (keyed by their content), not from motions changed in memory.
-    joints : tuple of str, optional
-        Train on these joints only (the others folded in, ``Motion.select_joints``).
+    joints : tuple of str or 'moving', optional
+        Train on these joints only (the others folded in, ``Motion.select_joints``); 'moving': the joints that move
+        in the first take (``Motion.moving_joints``, as ``--joints moving``).
     chunk_frames : int
         Frames per chunk of takes in the streamed E-step: memory is O(chunk + model), and the result does not
         depend on the chunking beyond rounding.
@@ -794,6 +858,18 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     from .select import candidates, nonlinear_ridge
     from .stream import default_threads
 
+    if not isinstance(corpus, Corpus):  # a folder's name, say: "'str' object has no attribute 'takes'"
+        raise ModelError(f"train needs a Corpus (mrhmm.Corpus.load(folder)), got {type(corpus).__name__} {str(corpus)[:60]!r}")
+    if not isinstance(config, TrainConfig):
+        raise ModelError(f"`config` must be a TrainConfig (mrhmm.TrainConfig(basis=…)), got {type(config).__name__} {str(config)[:60]}")
+    if isinstance(joints, str):  # taken letter by letter: "no joints named g, i, m, n, o, v"
+        if joints != "moving":
+            raise ModelError(f"`joints` must be joint names (a tuple) or 'moving', got the string {joints!r}")
+        joints = tuple(corpus.takes[0].load_motion().moving_joints())
+    if joints is not None:
+        joints = tuple(joints)
+        if not joints or not all(isinstance(j, str) and j for j in joints):  # () meant every joint, in silence
+            raise ModelError(f"`joints` must name joints (None: every joint), got {joints!r}")
     cfg = config
     _check(corpus, cfg)
     for name, value in (("chunk_frames", chunk_frames), ("threads", 1 if threads is None else threads)):
@@ -808,6 +884,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         store.check()  # now, not after the search
     warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
     regression = cfg.regression and corpus.factors.shape[1] > 0
+    if regression:
+        warn_constant_factors(corpus)
     cands = candidates(corpus, cfg, regression)
     selection: dict = {}
     searched = None  # the search's preparation, where it is of this very corpus (its all-takes length scales reused)
