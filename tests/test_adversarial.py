@@ -1099,3 +1099,21 @@ def test_a_factor_the_same_in_every_take_is_said(work, capsys):
             "catch_z = 45.0001 cm, but it is 45 cm in every training take")
     assert shown(1e8 + 1, 1e8, 1e8 + 0.5) == ["100000001", "100000000", "100000000.5"]
     assert shown(12.34567, 1.0, 2.0) == ["12.35", "1", "2"]  # 4 digits where they tell the values apart
+
+
+def test_a_hand_edited_model_is_refused_where_it_is_wrong(work, capsys):
+    """The third adversarial pass of 2026-12-24: one factor unit for six factors loaded (`info` dropped five, generate
+    failed with IndexError), and so did a NaN skeleton offset (generate blamed its own output) and a joint with
+    channels 'Zrotation Zrotation Zrotation' (the BVH reader refuses a repeated channel)."""
+    with np.load(work / "m.npz") as z:
+        meta = json.loads(str(z["meta"]))
+    skel = meta["skeleton"]
+    nan_offsets = [list(o) for o in skel["offsets"]]
+    nan_offsets[1][0] = float("nan")
+    triple = [list(c) for c in skel["channels"]]
+    triple[1] = ["Zrotation"] * 3
+    for edit, said in (({"settings": {**meta["settings"], "factor_units": ["cm"]}}, "factor units ['cm'] are not one string per factor (6)"),
+                       ({"skeleton": {**skel, "offsets": nan_offsets}}, "the skeleton's offsets are not finite numbers"),
+                       ({"skeleton": {**skel, "channels": triple}}, "has channels Zrotation Zrotation Zrotation")):
+        edit_model(work / "m.npz", work / "bad.npz", edit)
+        refused(work, ["generate", "bad.npz", "-o", "x.bvh"], capsys, "bad.npz", said)

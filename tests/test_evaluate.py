@@ -245,3 +245,29 @@ def test_rbf_interpolation_over_factors_that_do_not_all_vary():
                        rtol=1e-9, atol=1e-12)
     same = np.ones((9, 3))  # every take at the same factors: their mean
     assert np.allclose(_rbf_fit(same, F, "linear")(q), F.mean(axis=0))
+
+
+def test_evaluate_refuses_up_front_what_it_could_not_measure(tmp_path, monkeypatch):
+    """The third adversarial pass of 2026-12-24: `--joints` without the hands was an internal error after the training
+    ("operands could not be broadcast (116,3) (116,57)"), a subset with them one too (the ground truth kept all
+    joints), and a factor the same in every take hung: no ball drawn ever fell inside a range of one value."""
+    from mrhmm.errors import MrhmmError
+    from mrhmm.eval import experiment
+    from mrhmm.eval.experiment import check_evaluation, unseen_cases
+    from mrhmm.sim import write_corpus
+
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=5))
+    hips = corpus.map_motions(lambda m: m.select_joints(["Hips"]))
+    with pytest.raises(MrhmmError, match="evaluation measures the catch by the hands; its skeleton of 1 joint has no LeftHand or RightHand"):
+        check_evaluation(hips, 2)
+    upper = ["Hips", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", "LeftArm", "LeftForeArm", "LeftHand",
+             "RightArm", "RightForeArm", "RightHand"]
+    cases = unseen_cases(corpus.map_motions(lambda m: m.select_joints(upper)), 2, 0)
+    assert all(list(c.reference.skeleton.names) == upper for c in cases)
+    flat = replace(corpus, takes=tuple(replace(t, factors=np.where(np.arange(len(t.factors)) == 2, 45.0, t.factors))
+                                       for t in corpus.takes))
+    with pytest.raises(MrhmmError, match="catch_z is the same in every take"):
+        check_evaluation(flat, 2)
+    monkeypatch.setattr(experiment, "MAX_DRAWS", 3)  # a range almost no ball falls in: said, not a hang
+    with pytest.raises(MrhmmError, match=r"of 3 balls the simulated performer threw fell inside"):
+        unseen_cases(corpus, 20, 0)

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_in_motion_units, contact_frame, has_ball
 from ..catch.generate import generate_catch
+from ..catch.hands import hand_point_names
 from ..errors import MrhmmError, check_whole
 from ..io.corpus import Corpus, Take
 from ..model.model import Model
@@ -130,6 +131,10 @@ def take_case(take: Take) -> Case:
                 [s.length for s in take.segments], c - span.start)
 
 
+#: balls drawn at most for the unseen cases inside the training range (the built-in corpus takes ~2 a ball)
+MAX_DRAWS = 100_000
+
+
 def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
     """Balls in no take (the simulated performer's ground truth): n_balls inside the training range, 3 outside."""
     from ..sim import Style, corpus_factors, draw_ball, ground_truth
@@ -138,11 +143,16 @@ def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
     fps = 1 / corpus.frame_time
     inside: list[np.ndarray] = []
+    draws = 0
     while len(inside) < n_balls:
         p, v = draw_ball(rng, Style(), fps)
         f = corpus_factors(p, v)  # in the simulated corpus's units (cm, m/s)
         if np.all((f >= lo) & (f <= hi)):
             inside.append(f)
+        draws += 1
+        if draws >= MAX_DRAWS and len(inside) < n_balls:  # a range the performer's balls (almost) never fall in: it hung
+            raise MrhmmError(f"{corpus.root}: {len(inside)} of {draws:,} balls the simulated performer threw fell inside the "
+                             f"takes' range of every factor; the unseen balls need {n_balls} (a factor with a narrow range?)")
     centre = (lo + hi) / 2
     outside = []
     for k, push in ((0, 0.3), (1, -0.3), (5, 0.3)):  # wider, lower, slower than anything in training
@@ -150,9 +160,11 @@ def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
         f[k] = (hi[k] if push > 0 else lo[k]) + push * (hi[k] - lo[k])
         outside.append(f)
     cases = []
+    names = list(corpus.takes[0].motion.normalized().skeleton.names)
     for k, f in enumerate(inside + outside):
         gt = ground_truth(f, fps=fps)
-        cases.append(Case(f"ball{k + 1:02d}", gt.motion, f, tuple(s.name for s in gt.segments), [s.length for s in gt.segments],
+        truth = gt.motion if list(gt.motion.skeleton.names) == names else gt.motion.select_joints(names)  # the corpus' --joints
+        cases.append(Case(f"ball{k + 1:02d}", truth, f, tuple(s.name for s in gt.segments), [s.length for s in gt.segments],
                           gt.contact_frame, k < len(inside)))
     return cases
 
@@ -240,6 +252,16 @@ def check_evaluation(corpus: Corpus, n_balls: int = 20, seed: int = 0, k: int = 
     if not loto and corpus.meta.get("generator") != "mrhmm.synth":
         raise MrhmmError(f"{corpus.root}: without leave-one-take-out there is nothing to evaluate: unseen balls need a "
                          "simulated corpus (`mrhmm synth`)")
+    flat = [n for n, col in zip(corpus.factor_names, corpus.factors.T) if len(col) and col.min() == col.max()]
+    if flat and corpus.meta.get("generator") == "mrhmm.synth":  # no ball it draws falls inside a range of one value: a hang
+        raise MrhmmError(f"{corpus.root}: {', '.join(flat)} {'is' if len(flat) == 1 else 'are'} the same in every take, so no "
+                         "unseen ball falls inside the training range; give takes that vary it")
+    sk = corpus.takes[0].motion.skeleton
+    if hand_point_names(sk) is None:  # was found after the training: "operands could not be broadcast (116,3) (116,57)"
+        lost = [n for n in ("LeftHand", "RightHand") if n not in sk.names]
+        raise MrhmmError(f"{corpus.root}: evaluation measures the catch by the hands; its skeleton of {sk.n_joints} "
+                         f"joint{'s' if sk.n_joints != 1 else ''} has no {' or '.join(lost)} (keep them in `joints`, or "
+                         "import the hands under these names)")
 
 
 def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 20, seed: int = 0, k: int = 3,

@@ -22,7 +22,7 @@ import numpy as np
 from .._atomic import atomic_write
 from ..errors import ModelError, MrhmmError
 from ..motion.features import WINDOWS, Representation
-from ..motion.skeleton import Skeleton
+from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
 from ..units import with_unit
 from .basis import Basis
 
@@ -511,5 +511,18 @@ class Model:
         unit = self.settings.get("unit_cm", 1.0)
         if isinstance(unit, bool) or not isinstance(unit, (int, float)) or not (math.isfinite(unit) and 1e-6 <= unit <= 1e6):
             raise bad(f"unit_cm = {unit!r} is not a positive number of centimetres per unit")
+        units = self.settings.get("factor_units")  # one a factor: a shorter list dropped factors from `info`
+        if units is not None and not (isinstance(units, list) and len(units) == m and all(isinstance(u, str) for u in units)):
+            raise bad(f"factor units {units!r} are not one string per factor ({m})")
+        sk = self.representation.skeleton  # as the BVH reader would have it: a NaN offset, 'ZZZ' read back
+        for j, chans in enumerate(sk.channels):
+            if not all(c in ROTATIONS + POSITIONS for c in chans) or len(set(chans)) != len(chans):
+                raise bad(f"joint {sk.names[j]!r} has channels {' '.join(map(str, chans))}: each of X/Y/Z position and "
+                          "rotation at most once")
+        if not (np.all(np.isfinite(sk.offsets)) and np.all(np.isfinite(sk.end_offsets))
+                and np.all(np.abs(sk.offsets) < 1e9) and np.all(np.abs(sk.end_offsets) < 1e9)):
+            raise bad("the skeleton's offsets are not finite numbers within 1e9")
+        if sk.offsets.shape != (sk.n_joints, 3) or not all(0 <= p < sk.n_joints for p in sk.end_parents):
+            raise bad("the skeleton's offsets or End Sites do not match its joints")
         if self.baseline is not None:
             self.baseline.validate(where + " (baseline)")
