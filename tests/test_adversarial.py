@@ -1117,3 +1117,12 @@ def test_a_hand_edited_model_is_refused_where_it_is_wrong(work, capsys):
                        ({"skeleton": {**skel, "channels": triple}}, "has channels Zrotation Zrotation Zrotation")):
         edit_model(work / "m.npz", work / "bad.npz", edit)
         refused(work, ["generate", "bad.npz", "-o", "x.bvh"], capsys, "bad.npz", said)
+
+
+def test_info_knows_a_model_by_its_bytes_and_shows_binary_as_escapes(work, capsys):
+    """`train -o model` (no .npz) wrote a model that `info` read as a BVH, printing its binary start as '��>���'."""
+    shutil.copy(work / "m.npz", work / "model")
+    assert "multiple-regression HMM" in ok(work, ["info", "model"], capsys)
+    (work / "pic.bvh").write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
+    err = refused(work, ["info", "pic.bvh"], capsys, "pic.bvh: not a BVH file: it begins '\\ufffdPNG'")
+    assert "\ufffd" not in err

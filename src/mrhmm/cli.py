@@ -28,13 +28,22 @@ def _segments_text(segments) -> str:
     return " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in segments)
 
 
+def _begins(path: Path, signature: bytes) -> bool:
+    """Whether the file at ``path`` begins with ``signature`` (False where it cannot be read: the caller says why)."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(len(signature)) == signature
+    except OSError:
+        return False
+
+
 def _info(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if path.is_dir():
         from .io.corpus import Corpus
 
         print(Corpus.load(path).describe())
-    elif path.suffix.lower() == ".npz":
+    elif path.suffix.lower() == ".npz" or _begins(path, b"PK\x03\x04"):  # a model by its name, or by its bytes (-o model)
         from .model.model import Model
 
         print(Model.load(path).describe())
