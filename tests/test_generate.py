@@ -198,3 +198,11 @@ def test_generate_refuses_arguments_it_cannot_mean(builtin_model, tmp_path):
         mrhmm.train("c")
     with pytest.raises(MrhmmError, match="`config` must be a TrainConfig"):
         mrhmm.train(object.__new__(Corpus), {"basis": "linear"})
+
+
+def test_a_sequence_without_the_contact_is_said(builtin_model):
+    """`sequence="stay prep catch"` under the default constraints applied no contact and said nothing."""
+    import mrhmm
+
+    with pytest.warns(UserWarning, match="the sequence stay prep catch has no 'keep': the catch's contact and holding"):
+        mrhmm.generate(builtin_model, sequence="stay prep catch")

@@ -17,7 +17,7 @@ from ..model.model import Model
 from ..motion.motion import Motion
 from .ball import ball_path, path_json
 from .constraints import catch_constraints
-from .factors import catch_in_motion_units, has_ball
+from .factors import CONTACT_PRIMITIVE, catch_in_motion_units, contact_segment, has_ball
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +65,9 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
             task = catch_constraints(gen.motion, gen.segments, catch, unit)
             missing.extend(_missing_points(gen.motion.skeleton))
+            if contact_segment(gen.segments) is None:  # was silent: a catch without the catch
+                missing.append(f"the sequence {' '.join(s.name for s in gen.segments)} has no '{CONTACT_PRIMITIVE}': the "
+                               "catch's contact and holding constraints are not applied (no frame is the contact)")
             far = _far_pull(gen.motion, gen.segments, catch, unit)
             if far is not None:
                 missing.append(far)
@@ -93,7 +96,6 @@ FAR_PULL = 1 / 3
 def _far_pull(motion: Motion, segments, catch: np.ndarray, unit: float) -> str | None:
     """A warning where the unconstrained motion's hands are further than FAR_PULL × the body's height (its largest
     vertical extent over the frames) from the catch point at the contact frame; None otherwise, or without hands."""
-    from .factors import contact_segment
     from .hands import hand_points, miss_distance
 
     hands, keep = hand_points(motion), contact_segment(segments)
