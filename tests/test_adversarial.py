@@ -1126,3 +1126,15 @@ def test_info_knows_a_model_by_its_bytes_and_shows_binary_as_escapes(work, capsy
     (work / "pic.bvh").write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")
     err = refused(work, ["info", "pic.bvh"], capsys, "pic.bvh: not a BVH file: it begins '\\ufffdPNG'")
     assert "\ufffd" not in err
+
+
+def test_settings_that_do_nothing_are_said(work, capsys):
+    """`--basis linear --rbf-width 2 --ridge-nonlinear 5` and `--no-regression --basis rbf --ridge 3` trained without a
+    word about the settings they never read; the model's own plain-HMM baseline must not warn of them again."""
+    args = ["train", "c", "-o", "u.npz", "--quiet", "--iterations", "1"]
+    rc, out = _main_in(work, [*args, "--basis", "linear", "--rbf-width", "2", "--ridge-nonlinear", "5"], capsys)
+    assert rc == 0 and out.err.count("warning") == 1 and "--ridge-nonlinear, --rbf-width do nothing with the linear basis" in out.err, out.err
+    rc, out = _main_in(work, [*args, "--no-regression", "--basis", "rbf", "--ridge", "3"], capsys)
+    assert rc == 0 and "--ridge, --basis do nothing without regression" in out.err, out.err
+    rc, out = _main_in(work, [*args, "--basis", "rbf", "--rbf-width", "2"], capsys)
+    assert rc == 0 and "warning" not in out.err, out.err

@@ -198,7 +198,7 @@ def _train(args: argparse.Namespace) -> int:
 
             em = _EmBar(args.iterations, "EM (plain-HMM baseline)", show)
             try:
-                model = replace(model, baseline=train(corpus, replace(cfg, regression=False, n_states=model.counts), progress=em, client=client, **opts))
+                model = replace(model, baseline=train(corpus, cfg.plain(model.counts), progress=em, client=client, **opts))
             finally:
                 em.close()
     model.save(args.output)

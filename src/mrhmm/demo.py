@@ -44,7 +44,7 @@ def run_demo(out: Path) -> dict:
     corpus = Corpus.load(corpus_dir)
     print(f"1. simulated capture session: {len(corpus.takes)} takes, {corpus.n_frames} frames -> {corpus_dir}")
     model = train(corpus, progress=lambda it, ll: print(f"   EM iteration {it:2d}  log-likelihood {ll:.1f}"))
-    model = replace(model, baseline=train(corpus, TrainConfig(regression=False, n_states=model.counts)))
+    model = replace(model, baseline=train(corpus, TrainConfig().plain(model.counts)))
     model.save(out / "model.npz")
     print(f"2. trained a {len(model.primitives)}-primitive MRHMM (and the plain HMM as its baseline) -> {out / 'model.npz'}")
     f = unseen_ball(corpus)

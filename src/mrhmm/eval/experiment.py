@@ -21,7 +21,7 @@ model. Per case the MRHMM is paired with every other method: on how many cases i
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -65,7 +65,7 @@ class Trained:
     def on(cls, corpus: Corpus, config: TrainConfig, k: int, unit_cm: float, model: Model | None = None) -> Trained:
         """Train every method on ``corpus`` (``model``: the MRHMM, if already trained with ``config``)."""
         mr = model if model is not None else train(corpus, config)
-        plain = train(corpus, replace(config, regression=False, n_states=mr.counts))
+        plain = train(corpus, config.plain(mr.counts))
         takes = list(corpus.takes)
         seq = mr.default_sequence
         regs = {name: fit_regressor(name, mr, [t for t in takes if t.sequence == seq], seq, unit_cm) for name in REGRESSORS}

@@ -123,6 +123,14 @@ class TrainConfig:
         for name, v in values.items():
             object.__setattr__(self, name, v)
 
+    def plain(self, n_states: int | tuple[int, ...] | None = None) -> TrainConfig:
+        """The plain HMM of the same training (the baseline `train` stores beside a model): no regression, the
+        regression's settings left at their defaults (they would do nothing), ``n_states`` as given (the model's)."""
+        from dataclasses import replace
+
+        return replace(self, regression=False, n_states=self.n_states if n_states is None else n_states, basis="auto",
+                       ridge=None, ridge_nonlinear=None, rbf_width=None)
+
     def paper(self) -> TrainConfig:
         """The paper's model as mrhmm ≤ 0.1 trained it: linear basis, 3 states per primitive, ridge 1e-3."""
         from dataclasses import replace
@@ -580,6 +588,19 @@ def warn_rare_primitives(corpus: Corpus, labelled: list) -> None:
                           f"({take.lab_path}: a typo?); list the primitives in corpus.toml to make this an error", stacklevel=3)
 
 
+def warn_unused_settings(cfg: TrainConfig, regression: bool) -> None:
+    """Warn of settings given that the configuration then never reads (``--basis linear --rbf-width 2`` trained
+    without a word about the width): the radial ones without the radial basis, the nonlinear ridge with the linear
+    one, every regression setting without regression."""
+    given = {"ridge": cfg.ridge, "ridge_nonlinear": cfg.ridge_nonlinear, "rbf_width": cfg.rbf_width}
+    unused = (list(given) + (["basis"] if cfg.basis != "auto" else [])) if not regression else \
+        ["ridge_nonlinear", "rbf_width"] if cfg.basis == "linear" else ["rbf_width"] if cfg.basis == "quadratic" else []
+    named = [n for n in unused if n == "basis" or given.get(n) is not None]
+    if named:
+        why = "without regression (no factors, or regression turned off)" if not regression else f"with the {cfg.basis} basis"
+        warnings.warn(f"{', '.join(f'`{n}`' for n in named)} {'does' if len(named) == 1 else 'do'} nothing {why}", stacklevel=3)
+
+
 def warn_constant_factors(corpus: Corpus) -> None:
     """Warn of factors with the same value in every take (a spread ``factor_scaling`` takes for none): the regression
     has nothing to learn from them, and a motion at any other value of theirs is extrapolated (or refused); with
@@ -886,6 +907,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     regression = cfg.regression and corpus.factors.shape[1] > 0
     if regression:
         warn_constant_factors(corpus)
+    warn_unused_settings(cfg, regression)
     cands = candidates(corpus, cfg, regression)
     selection: dict = {}
     searched = None  # the search's preparation, where it is of this very corpus (its all-takes length scales reused)
