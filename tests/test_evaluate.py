@@ -220,6 +220,16 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
         write_report(other, corpus, tmp_path / "r", full)
     assert {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()} == before  # no temporaries either
     assert plots.plot_names(loto=False, unseen=True) == ["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png"]
+    # a full run's per-joint plot stayed beside a later --unseen-only report that does not show it (the third
+    # adversarial pass of 2026-12-24): mrhmm's own (marked) is removed once the new report is written; yours stays
+    stale = tmp_path / "r" / "per_joint_error.png"
+    stale.write_bytes((tmp_path / "r" / "error_by_factor.png").read_bytes())
+    monkeypatch.undo()
+    write_report(other, corpus, tmp_path / "r", full)
+    assert not stale.exists()
+    stale.write_bytes(b"\x89PNG\r\n\x1a\n yours")
+    write_report(other, corpus, tmp_path / "r", full)
+    assert stale.read_bytes() == b"\x89PNG\r\n\x1a\n yours"
 
 
 def test_rbf_interpolation_over_factors_that_do_not_all_vary():

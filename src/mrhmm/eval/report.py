@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import staged
+from .._outputs import marked
 from ..io.corpus import Corpus
 from ..model.model import Model
 from .experiment import REFERENCE, method_names
@@ -138,4 +139,8 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
         tmp["metrics.json"].write_text(json.dumps(_jsonable(report), indent=1), encoding="utf-8")
         with open(tmp["report.md"], "w", encoding="utf-8", newline="\n") as fh:
             fh.write("\n".join(md))
+    for name in set(plot_names(True, True)) - set(names):  # an earlier run's plot this one does not make (a full run's
+        stale = out / name  # per-joint errors beside an --unseen-only report): mrhmm's own, marked, so removed
+        if stale.is_file() and not stale.is_symlink() and marked(stale):
+            stale.unlink(missing_ok=True)
     return out / "report.md"

@@ -57,7 +57,7 @@ def nonlinear_ridge(basis, given: float | None, ml_scale: float = 1.0) -> float 
 
 def state_layouts(corpus: Corpus, n_states) -> list[tuple[tuple[int, ...], str]]:
     """The state counts to try: the given ones, or 3 on every primitive (the paper; fewer where a primitive is shorter)
-    and one state per FRAMES_PER_STATE frames of a primitive's median length (at least 3, at most its shortest instance)."""
+    and one state per FRAMES_PER_STATE frames of a primitive's median length (at least 3, but at most its shortest instance: fewer where a take labels it shorter)."""
     P = corpus.primitives
     if isinstance(n_states, int):
         return [((n_states,) * len(P), f"{n_states} each")]
