@@ -101,3 +101,23 @@ def test_factor_units_are_rewritten_whatever_their_header_looks_like():
     old = 'unit_cm = 2.0\n\n[factor_units]  # declared by hand\nx = "m"\n\n[ other ]\ny = 1\n'
     new = tomllib.loads(with_factor_units(old, ("a", "b"), ("cm", "m/s")))
     assert new["factor_units"] == {"a": "cm", "b": "m/s"} and new["other"] == {"y": 1} and new["unit_cm"] == 2.0
+
+
+def test_a_recording_counted_twice_is_warned_of(tmp_path):
+    """Two rows naming the same BVH file and labels under different factors loaded in silence (a row copied and not
+    edited); the same BVH under other labels (a long capture's several catches) is not warned of."""
+    import warnings
+
+    from mrhmm.sim import write_corpus
+
+    root = write_corpus(tmp_path / "c", n_takes=3, seed=1)
+    rows = (root / "takes.csv").read_text().split("\n")
+    rows[2] = rows[2].replace("take02.bvh,take02.lab", "take01.bvh,take01.lab")
+    (root / "takes.csv").write_text("\n".join(rows))
+    with pytest.warns(UserWarning, match="takes 'take01' and 'take02' name the same BVH file and labels"):
+        Corpus.load(root)
+    rows[2] = rows[2].replace("take01.bvh,take01.lab", "take01.bvh,take02.lab")
+    (root / "takes.csv").write_text("\n".join(rows))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Corpus.load(root)

@@ -206,9 +206,23 @@ class Corpus:
             takes.append(_read_take(root, f"{csv_path}: line {line_no}", header, row, primitives, meta.get("allow_outside") is True,
                                     motions, resolved))
         check_one_layout([(t.motion, t.bvh_path) for t in takes])
+        _warn_repeated_files(csv_path, takes)
         if not motions:
             takes = _share_skeletons(takes)
         return cls(root, tuple(takes), factor_names, meta)
+
+
+def _warn_repeated_files(csv_path: Path, takes: list[Take]) -> None:
+    """Warn where two takes name the same BVH file and the same labels (a row copied and not edited: one recording
+    counted twice, under two sets of factors); the same BVH under other labels is a long capture's several catches."""
+    first: dict[tuple[str, str | None], str] = {}
+    for t in takes:
+        key = (os.path.normpath(t.bvh_path), os.path.normpath(t.lab_path) if t.lab_path is not None else None)  # no resolve(): 0.4 s a 1,000 takes
+        if key in first:
+            warnings.warn(f"{csv_path}: takes {first[key]!r} and {t.name!r} name the same BVH file and labels "
+                          f"({t.bvh_path.name}): one recording counted twice", stacklevel=4)
+        else:
+            first[key] = t.name
 
 
 def _read_meta(toml_path: Path) -> dict:
