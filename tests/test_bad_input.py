@@ -126,10 +126,12 @@ def small_corpus(tmp_path_factory):
 
 def test_too_few_takes_for_the_regression(small_corpus, tmp_path, capsys):
     model = tmp_path / "m.npz"
-    model.write_bytes(b"PK\x03\x04 the user's old model")
+    assert main(["train", str(small_corpus), "-o", str(model), "--quiet", "--ridge", "0.1", "--iterations", "1"]) == 0
+    old = model.read_bytes()  # the user's old model
+    capsys.readouterr()
     code, err = run(["train", str(small_corpus), "-o", str(model), "--ridge", "0", "--quiet"], capsys)
     assert_one_line(code, err, "singular", "--ridge", "--no-regression")
-    assert model.read_bytes() == b"PK\x03\x04 the user's old model"  # nothing overwritten
+    assert model.read_bytes() == old  # nothing overwritten
 
 
 def test_a_state_that_receives_no_frames(small_corpus, tmp_path, capsys):

@@ -48,7 +48,7 @@ def _tokens(lines: list[str], path: str) -> tuple[list[tuple[str, int]], int]:
             return toks, i
         toks.extend((w, i + 1) for w in words)
     if not toks or toks[0][0].lstrip("\ufeff").upper() != "HIERARCHY":  # not a BVH at all (an image, a CSV, …)
-        shown = repr(toks[0][0][:20]).replace("\ufffd", "\\ufffd")  # bytes that are not UTF-8 as escapes, not as �
+        shown = repr(toks[0][0][:20]).replace("\ufffd", "\\ufffd") if toks else ""  # bytes not UTF-8 as escapes, not �
         first = f"begins {shown} at line {toks[0][1]}" if toks else "is empty"
         raise BvhError(f"{path}: not a BVH file: it {first}, where a BVH begins HIERARCHY")
     raise BvhError(f"{path}: no MOTION section (the file ends at line {len(lines)}: truncated?)")
