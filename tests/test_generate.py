@@ -170,7 +170,7 @@ def test_a_catch_point_far_from_the_models_own_hands_is_warned_of(builtin_model,
     c = contact_segment(gen.segments).start
     own = hand_points(gen.motion)[c].mean(axis=0)
     assert catch_generate._far_pull(gen.motion, gen.segments, catch, 1.0) is None  # 9–13 cm off: nothing said
-    y = gen.motion.positions()[..., 1]
+    y = gen.motion.positions()[[c, 0, gen.motion.n_frames - 1], :, 1]  # standing at the first and last frame
     height = np.max(y.max(axis=1) - y.min(axis=1))
     for d, said in ((0.32 * height, False), (0.34 * height, True)):  # a third of the height, either side
         far = catch_generate._far_pull(gen.motion, gen.segments, own + np.array([d, 0.0, 0.0]), 1.0)

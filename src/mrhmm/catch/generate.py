@@ -95,20 +95,26 @@ FAR_PULL = 1 / 3
 
 def _far_pull(motion: Motion, segments, catch: np.ndarray, unit: float) -> str | None:
     """A warning where the unconstrained motion's hands are further than FAR_PULL × the body's height (its largest
-    vertical extent over the frames) from the catch point at the contact frame; None otherwise, or without hands."""
-    from .hands import hand_points, miss_distance
+    vertical extent at the first, the contact and the last frame: a catch starts and ends standing) from the catch
+    point at the contact frame; None otherwise, or without hands. Forward kinematics of those three frames only:
+    0.25 ms for every frame of a 100-frame catch, on a path whose whole budget is 2 ms."""
+    from ..motion.skeleton import forward_kinematics
+    from .hands import hand_point_rows, miss_distance
 
-    hands, keep = hand_points(motion), contact_segment(segments)
-    if hands is None or keep is None or keep.start >= motion.n_frames:
+    rows, keep = hand_point_rows(motion.skeleton), contact_segment(segments)
+    if rows is None or keep is None or keep.start >= motion.n_frames:
         return None
-    y = motion.positions()[..., 1]
+    c = keep.start
+    joints, ends, _ = forward_kinematics(motion.skeleton, motion.values[[c, 0, motion.n_frames - 1]])
+    y = joints[..., 1]
     height = float(np.max(y.max(axis=1) - y.min(axis=1)))
-    d = miss_distance(hands, keep.start, catch)
+    d = miss_distance(np.concatenate([joints[0], ends[0]])[rows][None], 0, catch)
     if not d > FAR_PULL * height:
         return None
     return (f"the model's own hands are {d * unit:.0f} cm from the catch point at the contact frame, more than a third of the "
-            f"body's height (its joints span {height * unit:.0f} cm, top to bottom): the constraints pull the body that far, which seldom looks natural "
-            "(few takes near these factors?); constraints=False (--no-constraints) gives the model's own motion")
+            f"body's height (its joints span {height * unit:.0f} cm, top to bottom): the constraints pull the body that far, "
+            "which seldom looks natural (few takes near these factors?); constraints=False (--no-constraints) gives the "
+            "model's own motion")
 
 
 def _missing_points(sk) -> list[str]:
