@@ -1138,3 +1138,43 @@ def test_settings_that_do_nothing_are_said(work, capsys):
     assert rc == 0 and "--ridge, --basis do nothing without regression" in out.err, out.err
     rc, out = _main_in(work, [*args, "--basis", "rbf", "--rbf-width", "2"], capsys)
     assert rc == 0 and "warning" not in out.err, out.err
+
+
+def test_the_reviews_edge_cases_of_this_session(work, capsys):
+    """A model whose meta.npy is damaged inside (zlib's error) stopped `train -o` with an internal error, where it was
+    replaced before; a 0-frame BVH printed numpy's "input contained no data"; 'straße' and 'strasse', two files on
+    every file system, were one batch name; a pandas-like row of factors (items(), not a Mapping) was refused; and
+    mrhmm.pins of no frames was an error, where it gave []."""
+    import zipfile
+
+    from mrhmm import generate, pins
+
+    data = bytearray((work / "m.npz").read_bytes())
+    with zipfile.ZipFile(work / "m.npz") as z:
+        info = z.getinfo("meta.npy")
+    local = info.header_offset  # the local header: 30 bytes, then its own name and extra field
+    at = local + 30 + int.from_bytes(data[local + 26 : local + 28], "little") + int.from_bytes(data[local + 28 : local + 30], "little")
+    data[at : at + 8] = b"\xff" * 8  # the start of meta.npy's compressed stream
+    (work / "bad.npz").write_bytes(bytes(data))
+    refused(work, ["info", "bad.npz"], capsys, "bad.npz: not a readable mrhmm model")
+    ok(work, ["train", "c", "-o", "bad.npz", "--quiet", "--basis", "linear", "--iterations", "1"], capsys)
+    assert Model.load(work / "bad.npz")
+    text = (work / "g.bvh").read_text()
+    head = text[: text.index("Frames:")]
+    (work / "zero.bvh").write_text(head + "Frames: 0\nFrame Time: 0.0333333\n")
+    rc, out = _main_in(work, ["info", "zero.bvh"], capsys)
+    assert rc == 0 and "loadtxt" not in out.out + out.err, out.out + out.err
+    (work / "t.csv").write_text("name,vel_x\nstrasse,0.1\nstraße,0.2\n")
+    ok(work, ["generate", "m.npz", "--batch", "t.csv", "-o", "rows"], capsys)
+    assert {p.name for p in (work / "rows").glob("*.bvh")} == {"strasse.bvh", "straße.bvh"}
+
+    class Row:  # a pandas Series' protocol, for this purpose
+        def __init__(self, d):
+            self.d = d
+
+        def items(self):
+            return self.d.items()
+
+    model = Model.load(work / "m.npz")
+    assert generate(model, Row({"vel_x": 0.1}), frames=60, constraints=False).n_frames == 60
+    assert pins("LeftFoot", [], []) == []

@@ -1,5 +1,5 @@
-"""Numbers in text: ``io.numbers.decimal`` reads exactly what numpy's text parser (``np.loadtxt``, which reads a BVH's
-frames) reads, and the same value; Python's float() also took '1_000' and other scripts' digits."""
+"""Numbers in text: ``io.numbers.decimal`` reads a word exactly where numpy's text parser (``np.loadtxt``, which reads a
+BVH's frames) does, and the same value; Python's float() also took '1_000' and other scripts' digits."""
 
 import io
 import itertools
@@ -33,7 +33,8 @@ def same(a, b) -> bool:
 
 
 @pytest.mark.parametrize("word", ["1", "-1.5", "+2", ".5", "5.", "1e3", "1E-3", "-inf", "nan", "Infinity", "0.0083333",
-                                  "1_000", "١٢", "１", "0x10", "1e", "e3", "--1", "1.2.3", "1,5", "+", "."])
+                                  "1_000", "١٢", "１", "0x10", "1e", "e3", "--1", "1.2.3", "1,5", "+", ".",
+                                  "\xa01", "\u20031.5\u2003", " 2 "])  # a non-breaking space around it, pasted from a page
 def test_decimal_reads_what_numpy_reads(word):
     assert same(ours(word), loadtxt_reads(word)), (word, ours(word), loadtxt_reads(word))
 

@@ -778,3 +778,23 @@ def test_a_killed_writes_temporaries_are_cleared_once_stale(tmp_path):
     store.check()
     assert not stale.exists() and not stale_chunk.exists() and fresh.exists() and keep.exists()
     assert all(p.exists() for p in yours)
+
+
+def test_a_chunk_entry_half_written_by_another_process_is_left_to_it(corpus_dir, tmp_path):
+    """A chunk entry is two files, renamed one after the other; a process that found the observations but not yet the
+    summary (another process between its two renames) took it for corrupt, warned and deleted the file the writer was
+    about to map (the review of 2026-12-24's last session). Now such an entry is only recomputed, in silence."""
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    cfg = TrainConfig(iterations=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    summary = min(FeatureStore.beside(folder).root.glob("*/chunks/*.summary.npy"))
+    obs = summary.with_name(summary.name.replace(".summary", ""))
+    summary.unlink()  # as between the writer's two renames
+    before = obs.stat().st_mtime_ns
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    assert_same_model(again, first)
+    assert summary.is_file() and obs.is_file() and obs.stat().st_mtime_ns >= before

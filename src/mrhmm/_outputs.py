@@ -194,6 +194,8 @@ def kind_of_file(path: str | os.PathLike[str]) -> str | None:
 
 
 _MAX_META = 16 << 20
+#: what reading a ZIP member can raise where the member is damaged
+_DAMAGED = (OSError, ValueError, EOFError, RuntimeError, NotImplementedError, zlib.error)
 
 
 def is_model(path: str | os.PathLike[str]) -> bool:
@@ -210,10 +212,13 @@ def is_model(path: str | os.PathLike[str]) -> bool:
             info = z.getinfo("meta.npy")
             if info.file_size > _MAX_META:
                 return False
-            with z.open(info) as fh:
-                meta = np.load(io.BytesIO(fh.read()), allow_pickle=False)
+            try:
+                with z.open(info) as fh:
+                    meta = np.load(io.BytesIO(fh.read()), allow_pickle=False)
+            except _DAMAGED:  # a damaged member (zlib's error, an unknown compression, encryption…): a damaged model of
+                return True  # mrhmm's, which has a member of that name, and which train -o has always replaced
         data = json.loads(str(meta[()]))
-    except (OSError, KeyError, ValueError, RecursionError, zipfile.BadZipFile, EOFError, IndexError, TypeError):
+    except (*_DAMAGED, KeyError, RecursionError, IndexError, TypeError):  # a sniff: it is not one of ours (no meta.npy, …)
         return False
     return isinstance(data, dict) and data.get("format") == "mrhmm-model"
 

@@ -96,7 +96,8 @@ FAR_PULL = 1 / 3
 def _far_pull(motion: Motion, segments, catch: np.ndarray, unit: float) -> str | None:
     """A warning where the unconstrained motion's hands are further than FAR_PULL × the body's height (its largest
     vertical extent at the first, the contact and the last frame: a catch starts and ends standing) from the catch
-    point at the contact frame; None otherwise, or without hands. Forward kinematics of those three frames only:
+    point at the contact frame; None otherwise, or without hands. The height is that of the model's joints (an
+    upper-body `--joints` model's is its hips to its head, ~85 cm). Forward kinematics of those three frames only:
     0.25 ms for every frame of a 100-frame catch, on a path whose whole budget is 2 ms."""
     from ..motion.skeleton import forward_kinematics
     from .hands import hand_point_rows, miss_distance

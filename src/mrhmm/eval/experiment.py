@@ -131,8 +131,9 @@ def take_case(take: Take) -> Case:
                 [s.length for s in take.segments], c - span.start)
 
 
-#: balls drawn at most for the unseen cases inside the training range (the built-in corpus takes ~2 a ball)
-MAX_DRAWS = 100_000
+#: balls drawn at most for the unseen cases inside the training range (the built-in corpus takes ~2 a ball; 10⁶ draws
+#: take ~40 s here, so a narrow range that used to finish slowly still does)
+MAX_DRAWS = 1_000_000
 
 
 def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:

@@ -86,8 +86,9 @@ def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarr
     model that is not a Model (a path: ``Model.load`` it) or factors that are not a mapping of names to numbers (a
     list or an array of values was an AttributeError)."""
     check_model(model)
-    if given is not None and not isinstance(given, Mapping):
-        raise FactorError(f"factors must be a mapping of names to values (dict(zip(model.factor_names, values))), "
+    if given is not None and not (isinstance(given, Mapping) or (callable(getattr(given, "items", None))
+                                                                and not isinstance(given, np.ndarray))):
+        raise FactorError(f"factors must be a dict of names to values (dict(zip(model.factor_names, values))), "
                           f"got {type(given).__name__}")
     v = model.train_factors.mean(axis=0).copy() if len(model.train_factors) else np.zeros(len(model.factor_names))
     for name, value in (given or {}).items():

@@ -249,8 +249,11 @@ def parse_bvh(text: str, path: str = "<string>") -> Motion:
             )
     flat = [w for ws in words for w in ws]
     try:  # numpy's text parser, as the fast path's: np.array(words, dtype=float) is Python's float(), which takes '1_0'
-        values = np.loadtxt(io.StringIO("\n".join(" ".join(flat[f * n_ch : (f + 1) * n_ch]) for f in range(n_frames))),
-                            dtype=float, comments=None, ndmin=2).reshape(n_frames, n_ch)
+        if not flat:  # no frames (or no channels): nothing to parse, and loadtxt warns of no data
+            values = np.zeros((n_frames, n_ch))
+        else:
+            values = np.loadtxt(io.StringIO("\n".join(" ".join(flat[f * n_ch : (f + 1) * n_ch]) for f in range(n_frames))),
+                                dtype=float, comments=None, ndmin=2).reshape(n_frames, n_ch)
     except ValueError:
         k = next(k for k, w in enumerate(flat) if not _is_float(w))
         frame = k // max(n_ch, 1)

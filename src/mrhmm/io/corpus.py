@@ -277,8 +277,9 @@ def plain_name(name: str) -> bool:
 
 def file_key(name: str) -> str:
     """What makes two names one file somewhere: 'NAME.bvh' and 'name.bvh' on a case-insensitive file system
-    (macOS's and Windows' default), 'é' composed and decomposed on a normalising one (macOS)."""
-    return unicodedata.normalize("NFC", name).casefold()
+    (macOS's and Windows' default), 'é' composed and decomposed on a normalising one (macOS). Lower case, character by
+    character, as those systems fold it: casefold() also made 'straße' 'strasse', two files there."""
+    return unicodedata.normalize("NFC", name).lower()
 
 
 def check_take_name(name: str, where: str) -> None:

@@ -7,7 +7,7 @@ header took was one its frames would not. ``decimal`` takes the grammar
 
     [+-] (digits [. [digits]] | . digits) [(e|E) [+-] digits]   or   [+-] (inf | infinity | nan), any case,
 
-with surrounding spaces, and refuses anything else; ``inf`` and ``nan`` are read, so that the caller's check says
+with spaces around it (any of Unicode's), and refuses anything else; ``inf`` and ``nan`` are read, so that the caller's check says
 "not finite", which is what is wrong with them. ``whole`` does the same for int(), ``[+-] digits`` (a frame, a
 count, a size: int() too took '1_0' and '٣').
 """
@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import re
 
-_WHOLE = re.compile(r"\s*[+-]?\d+\s*", re.ASCII)
-_DECIMAL = re.compile(r"\s*[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)\s*", re.ASCII | re.IGNORECASE)
+# spaces around the number: any of Unicode's (a non-breaking one pasted from a web page; float() and numpy take it too);
+# the number itself: ASCII (the scoped (?a:…) makes \d the ten digits)
+_WHOLE = re.compile(r"\s*(?a:[+-]?\d+)\s*")
+_DECIMAL = re.compile(r"\s*(?a:[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan))\s*", re.IGNORECASE)
 
 
 def decimal(text: str) -> float:

@@ -12,6 +12,7 @@ import json
 import math
 import warnings
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -366,7 +367,7 @@ class Model:
             raise ModelError(f"{p}: is a folder, not a model file") from None
         except zipfile.BadZipFile:
             raise ModelError(f"{p}: not a readable mrhmm model (truncated or corrupted? it is not an .npz archive)") from None
-        except (ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile, NotImplementedError) as exc:
+        except (ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile, NotImplementedError, RuntimeError, zlib.error) as exc:
             raise ModelError(f"{p}: not a readable mrhmm model (truncated or corrupted?): {exc}") from None
 
     @classmethod

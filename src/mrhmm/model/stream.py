@@ -225,8 +225,8 @@ def prepare_chunk(chunk: TakeChunk, store_root: str | None, rep: Representation,
 
 def _read_chunk(obs_path: Path, sum_path: Path, chunk: TakeChunk, dim: int):
     """A chunk's cached (summary, jumps), or None if missing; a corrupt entry is reported and removed."""
-    if not (os.path.lexists(obs_path) or os.path.lexists(sum_path)):
-        return None
+    if not (os.path.lexists(obs_path) and os.path.lexists(sum_path)):  # none, or a writer between its two renames (another
+        return None  # process filling the store): recomputed and written again, the one there left alone
     n_obs = int(chunk.layout.bounds[-1])
     n_takes = len(chunk.takes)
     where = obs_path
