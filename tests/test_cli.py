@@ -272,3 +272,21 @@ def test_the_demo_run_again_replaces_its_own_outputs_without_backups(tmp_path, c
     assert main(["demo", str(out)]) == 0
     capsys.readouterr()
     assert not [p.name for p in out.rglob("*.bak*")]
+
+
+def test_the_command_says_each_warning_once(capsys):
+    """`evaluate` trains a model a fold and printed the same training warning once for each (nine times on 8 takes)."""
+    import warnings
+
+    from mrhmm import cli
+
+    before = warnings.showwarning
+    try:
+        cli._one_line_warnings()
+        with warnings.catch_warnings():
+            warnings.simplefilter("always")
+            for text in ("catch_z (= 45): the same in every take", "catch_z (= 45): the same in every take", "another"):
+                warnings.warn(text, stacklevel=1)
+    finally:
+        warnings.showwarning = before
+    assert capsys.readouterr().err.splitlines() == ["mrhmm: warning: catch_z (= 45): the same in every take", "mrhmm: warning: another"]

@@ -789,9 +789,15 @@ def _inputs(args: argparse.Namespace) -> list[Path]:
 
 
 def _one_line_warnings() -> None:
-    """Warnings (ours and numpy's) as one line each, without the source line."""
+    """Warnings (ours and numpy's) as one line each, without the source line, each text once: `evaluate` trains a
+    model a fold, and printed "catch_z (= 45): the same in every take…" once for each of them."""
+    shown: set[str] = set()
+
     def show(message, category, filename, lineno, file=None, line=None) -> None:
         text = str(message).splitlines()[0] if str(message) else category.__name__
+        if text in shown:
+            return
+        shown.add(text)
         print(f"mrhmm: warning: {flag_text(text)}", file=sys.stderr)
 
     warnings.showwarning = show
