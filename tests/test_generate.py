@@ -188,7 +188,7 @@ def test_generate_refuses_arguments_it_cannot_mean(builtin_model, tmp_path):
 
     values = builtin_model.train_factors.mean(axis=0)
     for factors in (list(values), values):
-        with pytest.raises(FactorError, match="factors must be a mapping of names to values"):
+        with pytest.raises(FactorError, match="factors must be a dict of names to values"):
             mrhmm.generate(builtin_model, factors)
     with pytest.raises(FactorError, match=r"generation needs a Model \(mrhmm.Model.load\(path\)\), got str 'm.npz'"):
         mrhmm.generate("m.npz")

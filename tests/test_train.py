@@ -57,7 +57,7 @@ def test_likelihood_never_decreases(tmp_path, rng, mode):
 
 def test_plain_hmm_and_switches(tmp_path, rng):
     corpus, _, _ = sample_corpus(tmp_path / "c", rng, known_model(rng), n_takes=8)
-    plain = train(corpus, TrainConfig(**PAPER, regression=False, iterations=3))
+    plain = train(corpus, TrainConfig(**PAPER, iterations=3).plain())
     assert plain.H.shape == (6, 18, 1) and not plain.regression
     fixed = train(corpus, TrainConfig(**PAPER, update_variances=False, update_transitions=False, iterations=3))
     init = train(corpus, TrainConfig(**PAPER, iterations=0))

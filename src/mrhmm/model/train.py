@@ -792,30 +792,12 @@ def fit_streamed(corpus: Corpus, cfg: TrainConfig, counts: tuple[int, ...], basi
 
 
 def _check(corpus: Corpus, cfg: TrainConfig) -> None:
-    """Refuse settings and corpora that cannot be trained, naming the parameter, take and frames."""
-    if cfg.mode not in ("isolated", "embedded"):
-        raise ModelError(f"unknown training mode {cfg.mode!r}; expected 'isolated' or 'embedded'")
-    if cfg.basis not in KINDS + ("auto",):
-        raise ModelError(f"unknown `basis` {cfg.basis!r}; expected auto, {', '.join(KINDS)}")
+    """Refuse corpora that cannot be trained with ``cfg``, naming the parameter, take and frames (the settings alone are
+    ``TrainConfig.__post_init__``'s)."""
     n = cfg.n_states
-    counts = list(n) if isinstance(n, (tuple, list)) else None if n is None else [n]
-    if counts is not None and not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1 for c in counts):
-        raise ModelError(f"`n_states` must be at least 1, got {n}")
-    if isinstance(n, (tuple, list)) and len(n) != len(corpus.primitives):
+    if isinstance(n, tuple) and len(n) != len(corpus.primitives):
         raise ModelError(f"`n_states` gives {len(n)} counts for the corpus' {len(corpus.primitives)} primitives "
                          f"({' '.join(corpus.primitives)})")
-    for name, value in (("`iterations`", cfg.iterations), ("`kmeans`", cfg.kmeans)):
-        if value < 0:
-            raise ModelError(f"{name} must be 0 or more, got {value}")
-    for name, value in (("`ridge`", cfg.ridge), ("`ridge_nonlinear`", cfg.ridge_nonlinear)):
-        if value is not None and not (math.isfinite(value) and value >= 0):
-            raise ModelError(f"{name} must be a finite number ≥ 0, got {value}")
-    if cfg.rbf_width is not None and not (math.isfinite(cfg.rbf_width) and cfg.rbf_width > 0):
-        raise ModelError(f"`rbf_width` must be a finite number > 0, got {cfg.rbf_width}")
-    if not 0 <= cfg.var_floor < 1:
-        raise ModelError(f"`var_floor` must be in [0, 1); got {cfg.var_floor}")
-    if math.isnan(cfg.tol):
-        raise ModelError("`tol` must be a number (negative: run every iteration), got nan")
     labelled = [t for t in corpus.takes if t.segments]
     if not labelled:
         raise ModelError(f"{corpus.root}: no labelled takes to train on (label them, or use `mrhmm align`)")
