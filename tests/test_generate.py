@@ -198,6 +198,11 @@ def test_generate_refuses_arguments_it_cannot_mean(builtin_model, tmp_path):
         mrhmm.train("c")
     with pytest.raises(MrhmmError, match="`config` must be a TrainConfig"):
         mrhmm.train(object.__new__(Corpus), {"basis": "linear"})
+    for call, said in ((lambda: Corpus.load(5), "Corpus.load needs a folder's path, got int"),  # pathlib's TypeErrors
+                       (lambda: mrhmm.Model.load(5), "Model.load needs a file's path, got int"),
+                       (lambda: builtin_model.save(5), "Model.save needs a file's path, got int")):
+        with pytest.raises(MrhmmError, match=said):
+            call()
 
 
 def test_a_sequence_without_the_contact_is_said(builtin_model):

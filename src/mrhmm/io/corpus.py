@@ -173,6 +173,8 @@ class Corpus:
         CorpusError, BvhError, LabelError
             One line naming the file and the line (or frame) and what was expected.
         """
+        if not isinstance(folder, (str, os.PathLike)):  # Corpus.load(5): pathlib's TypeError, naming nothing
+            raise CorpusError(f"Corpus.load needs a folder's path, got {type(folder).__name__} {str(folder)[:60]!r}")
         root = Path(folder)
         csv_path = root / "takes.csv"
         if not root.is_dir():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import warnings
 import zipfile
 import zlib
@@ -106,6 +107,12 @@ def state_means(H: np.ndarray, xi: np.ndarray) -> np.ndarray:
     S, D3, k = H.shape
     return (xi @ H.reshape(S * D3, k).T).reshape(xi.shape[:-1] + (S, D3))
 
+
+
+def _check_path(path, what: str) -> None:
+    """ModelError unless ``path`` is a path (str or os.PathLike): Model.save(5) was pathlib's TypeError, naming nothing."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ModelError(f"{what} needs a file's path, got {type(path).__name__} {str(path)[:60]!r}")
 
 @dataclass(frozen=True, eq=False)
 class Model:
@@ -344,6 +351,7 @@ class Model:
     def save(self, path: str | Path) -> None:
         """Write the model (and its baseline, if any) to one ``.npz`` atomically; a model that ``load`` would
         refuse (non-finite arrays, say) is refused here, before anything is written."""
+        _check_path(path, "Model.save")
         self.validate(str(path))
         buf = io.BytesIO()
         np.savez_compressed(buf, **self.to_arrays())
@@ -357,6 +365,7 @@ class Model:
         Only the members a model has are read (a large unknown member costs nothing), each after its
         header's shape and type are checked.
         """
+        _check_path(path, "Model.load")
         p = Path(path)
         try:
             with zipfile.ZipFile(p) as zf:
