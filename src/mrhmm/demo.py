@@ -11,7 +11,7 @@ import numpy as np
 from ._atomic import write_files
 from .catch.factors import FACTOR_NAMES
 from .catch.generate import generate_catch
-from .catch.hands import hand_points, miss_distance
+from .catch.hands import contact_distances
 from .eval.metrics import foot_skating
 from .generation.generate import write_generation
 from .io.bvh import format_bvh, read_bvh
@@ -54,10 +54,9 @@ def run_demo(out: Path) -> dict:
     write_files({out / "ground_truth.bvh": format_bvh(gt.motion),  # a simulated take, with its ball: mrhmm's own output,
                  out / "ground_truth.lab": format_lab(list(gt.segments), gt.motion.frame_time),  # replaced by the
                  out / "ground_truth.ball.json": ball_json(gt)})  # next demo without a backup (it kept one each run)
-    hands = hand_points(gen.motion)
-    err = miss_distance(hands, gen.contact_frame, f[:3])
+    err, err_free = contact_distances(model, gen)
     free = gen.unconstrained if gen.unconstrained is not None else gen.motion
-    err_free = miss_distance(hand_points(free), gen.contact_frame, f[:3])
+    err_free = err if err_free is None else err_free
     print(f"3. generated a catch for an unseen ball: position {np.round(f[:3], 1).tolist()} cm, "
           f"velocity {np.round(f[3:], 2).tolist()} m/s ({np.linalg.norm(f[3:]):.1f} m/s)")
     print(f"   hands-to-ball distance at the contact frame ({gen.contact_frame}): constrained (the default) {err:.2f} cm, "
