@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import recover, write_files
-from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, writing
+from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, kind_of_file, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError
 from .io.numbers import decimal, number, whole, whole_number
@@ -28,22 +28,13 @@ def _segments_text(segments) -> str:
     return " ".join(f"{s.name}[{s.start}-{s.end - 1}]" for s in segments)
 
 
-def _begins(path: Path, signature: bytes) -> bool:
-    """Whether the file at ``path`` begins with ``signature`` (False where it cannot be read: the caller says why)."""
-    try:
-        with open(path, "rb") as fh:
-            return fh.read(len(signature)) == signature
-    except OSError:
-        return False
-
-
 def _info(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if path.is_dir():
         from .io.corpus import Corpus
 
         print(Corpus.load(path).describe())
-    elif path.suffix.lower() == ".npz" or _begins(path, b"PK\x03\x04"):  # a model by its name, or by its bytes (-o model)
+    elif path.suffix.lower() == ".npz" or kind_of_file(path) in ("model", "ZIP"):  # by its name, or its bytes (-o model)
         from .model.model import Model
 
         print(Model.load(path).describe())
