@@ -195,8 +195,10 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
         targets = np.asarray(targets, dtype=float)
     except (TypeError, ValueError):
         raise MrhmmError(f"pins on {point}: targets must be numbers, {len(frames)} × 3") from None
-    if targets.shape == (3,) or (not frames and not targets.size):  # one point for every frame; no frames, no points
-        targets = np.broadcast_to(targets.reshape(-1)[:3] if targets.size else np.zeros(3), (len(frames), 3))
+    if not frames and not targets.size:  # no frames, no points
+        targets = np.zeros((0, 3))
+    elif targets.shape == (3,):  # one point for every frame
+        targets = np.broadcast_to(targets, (len(frames), 3))
     if targets.shape != (len(frames), 3):  # by shape, not size: a (3, n) array was reshaped into scrambled points
         raise MrhmmError(f"pins on {point}: {len(frames)} frames need targets of shape ({len(frames)}, 3) (or one (3,) point "
                          f"for all), got shape {targets.shape}")
