@@ -461,7 +461,7 @@ def _deep_bvh(depth: int) -> str:
     (_deep_bvh(3000), "nested more than"),
     (_deep_bvh(5).replace("Frames: 1", "Frames: ²"), "whole number of frames"),
     (_deep_bvh(5).replace("CHANNELS 0", "CHANNELS ³", 1), "channel count"),
-    (_deep_bvh(3).replace("JOINT J2", "JOINT J1"), "repeated: J1"),
+    (_deep_bvh(3).replace("JOINT J2", "JOINT J1"), "joint name 'J1' is used already"),
 ])
 def test_bvh_files_that_once_raised(work, capsys, text, expect):
     (work / "bad.bvh").write_text(text)
@@ -1052,9 +1052,10 @@ def test_numbers_are_ascii_decimals_wherever_they_are_read(work, capsys):
     refused(work, ["generate", "m.npz", "--batch", "t.csv", "-o", "out"], capsys, "t.csv: line 2", "vel_x", "'1_0'")
     refused(work, ["generate", "m.npz", "-o", "x.bvh", "--pin", "LeftHand@3=1_0,0,0"], capsys, "--pin")
     refused(work, ["generate", "m.npz", "-o", "x.bvh", "--factor", "vel_x=1_0"], capsys, "--factor", "is not a number")
-    with pytest.raises(SystemExit) as exc:  # argparse's own refusal: its usage, then the line
+    with pytest.raises(SystemExit) as exc:  # argparse's own refusal, in one line too
         _main_in(work, ["generate", "m.npz", "-o", "x.bvh", "--velocity", "1_0", "0", "0"], capsys)
-    assert exc.value.code == 2 and "argument --velocity: invalid number value: '1_0'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "argument --velocity: invalid number value: '1_0'" in err and err.count("\n") == 1
     with pytest.raises(SystemExit) as exc:  # int() likewise: '1_0' frames were 10
         _main_in(work, ["generate", "m.npz", "-o", "x.bvh", "--frames", "1_0"], capsys)
     assert exc.value.code == 2 and "argument --frames: invalid whole number value: '1_0'" in capsys.readouterr().err

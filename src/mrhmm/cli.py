@@ -557,7 +557,8 @@ def _align(args: argparse.Namespace) -> int:
     mean_err = sum(errs) / len(errs) if errs else 0.0
     for r in results:
         err = "" if r.boundary_error is None else f"  boundary error {r.boundary_error:.2f} frames vs its labels"
-        print(f"{r.take:<20} {_segments_text(r.segments)}{err}")
+        check = "".join(f"  check: {name} {n} frames, about {e:.0f} expected" for name, n, e in r.unusual)
+        print(f"{r.take:<20} {_segments_text(r.segments)}{err}{check}")
     if errs:
         print(f"mean boundary error against the takes' own labels: {mean_err:.2f} frames over {len(errs)} takes")
     print(f"wrote {len(results)} label files to {out}/")
@@ -600,8 +601,21 @@ def _force_option(p: argparse.ArgumentParser) -> None:
                         "(a backup NAME.bak is kept)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, its refusals in one line: what is wrong and where the usage is, where argparse prints the
+    usage (6–12 lines) before the line that says it."""
+
+    def error(self, message: str):  # argparse calls it for every refusal, then exits
+        self.exit(2, f"{self.prog}: error: {message} (usage: {self.prog} --help)\n")
+
+
+def _word(text: str) -> str:
+    """A choice as typed, in any case ('Z' for --up z: the README writes Z up)."""
+    return text.lower()
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mrhmm", description="Motion synthesis with multiple-regression HMMs.")
+    parser = _Parser(prog="mrhmm", description="Motion synthesis with multiple-regression HMMs.")
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"mrhmm {__version__}")
@@ -625,7 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--states", type=_states, default=3, metavar="N|auto",
                    help="states on every primitive (left-to-right, no skips; default 3, the paper's), or auto: per "
                         "primitive, chosen by leave-one-take-out among 3 each and one per 3 frames of its median length")
-    p.add_argument("--basis", choices=["auto", "linear", "quadratic", "rbf"], default="auto",
+    p.add_argument("--basis", type=_word, choices=["auto", "linear", "quadratic", "rbf"], default="auto",
                    help="regression basis ξ(v): auto (default: basis, ridges and width chosen by leave-one-take-out, the "
                         "table printed and stored), linear (the paper's), quadratic, or rbf (radial, centred on the takes, "
                         "one width per factor by a GP's marginal likelihood)")
@@ -644,9 +658,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-variances", action="store_true", help="keep the initial variances (the paper re-estimates means only)")
     p.add_argument("--no-transitions", action="store_true", help="keep the initial transition probabilities")
     p.add_argument("--no-duration-regression", action="store_true", help="duration means independent of the factors")
-    p.add_argument("--mode", choices=["isolated", "embedded"], default="isolated",
+    p.add_argument("--mode", type=_word, choices=["isolated", "embedded"], default="isolated",
                    help="isolated: each labelled instance alone; embedded: whole takes, boundaries can move")
-    p.add_argument("--representation", choices=["euler", "rotvec"], default="euler",
+    p.add_argument("--representation", type=_word, choices=["euler", "rotvec"], default="euler",
                    help="rotations as the file's Euler angles (paper) or rotation vectors about each joint's mean")
     p.add_argument("--kmeans", type=whole_number, default=0, metavar="N",
                    help="refine the equal-split initialisation by up to N rounds of Viterbi segmental k-means (default 0: the paper's)")
@@ -718,7 +732,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
     q.add_argument("--unit-cm", type=number, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
-    q.add_argument("--up", choices=tuple(UP_ROTATIONS), default="y",
+    q.add_argument("--up", type=_word, choices=tuple(UP_ROTATIONS), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
     q.add_argument("--fps", type=number, help="resample every take to this frame rate (files at different rates: one corpus)")
     q.add_argument("--rename", action="append", metavar="OLD=NEW,…",
