@@ -385,11 +385,11 @@ def check_one_layout(motions: Sequence[tuple[Motion, str | Path]], note: str = "
     first, first_path = motions[0]
     for m, path in motions[1:]:
         if not m.skeleton.same_layout(first.skeleton):
-            raise CorpusError(f"{path}: its skeleton (joints, hierarchy, channel orders{note}) differs from {first_path}'s; "
-                              "a corpus needs one skeleton layout")
+            raise CorpusError(f"{path}: its skeleton (joints, hierarchy, channel orders{note}) differs from {first_path}'s: "
+                              f"{first.skeleton.layout_difference(m.skeleton)}; a corpus needs one skeleton layout")
         if not np.isclose(m.frame_time, first.frame_time, rtol=1e-4):
             raise CorpusError(f"{path}: frame time {m.frame_time} s differs from {first_path}'s {first.frame_time} s; "
-                              "a corpus has one frame rate")
+                              "a corpus has one frame rate (`mrhmm corpus import --fps N` resamples every take to N fps)")
 
 
 def _read_motion(path: Path) -> Motion:

@@ -16,7 +16,7 @@ import numpy as np
 from .. import _outputs
 from .._atomic import last_backups, write_files
 from ..errors import BvhError, CorpusError
-from ..motion.joints import rename_joints
+from ..motion.joints import moving_joints, rename_joints
 from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, orientation_warnings, sampled, size_warnings, to_y_up
 from ..motion.resample import check_fps, resample
@@ -25,12 +25,13 @@ from .corpus import Corpus, check_one_layout, check_take_name, file_key, format_
 from .labels import format_lab, read_lab
 
 
-def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str | Path] | None = None,
+def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, labels: str | Path | list[str | Path] | None = None,
                   joints: str | None = None, drop_first: bool = False, unit_cm: float = 1.0, up: str = "y",
                   rename: Mapping[str, str] | None = None, strip_namespace: bool = False, fps: float | None = None) -> Path:
     """Write a corpus folder from BVH files (reduced to ``joints``: 'moving' or 'A,B,…'), with optional labels.
 
-    ``labels``: one label file per BVH, in order ('' leaves that take unlabelled, for ``align`` to label).
+    ``files``: BVH paths (one path alone is one file). ``labels``: one label file per BVH, in order ('' leaves that
+    take unlabelled, for ``align`` to label).
     A file may be given as ``FILE:START-END`` to import only frames START..END (inclusive) as a take of
     its own (one capture holding several catches). ``drop_first`` drops frame 0 (the T-pose of CMU
     conversions); given labels are for the imported frames. The BVHs are written in mrhmm's layout,
@@ -45,6 +46,10 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
     count the file's own frames, labels are in seconds). Each choice is kept in corpus.toml.
     """
     out = Path(out_dir)
+    if isinstance(files, (str, os.PathLike)):  # one file, not its characters one by one
+        files = [files]
+    if isinstance(labels, (str, os.PathLike)):
+        labels = [labels]
     pieces = [parse_piece(str(f)) for f in files]
     paths = [p for p, _ in pieces]
     if not paths:
@@ -68,14 +73,15 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
         if key not in parsed:
             parsed[key] = read_bvh(p, warn=False)
         m = parsed[key]
-        if drop_first:
-            if m.n_frames < 2:
-                raise CorpusError(f"{p}: `drop_first` needs at least 2 frames, the file has {m.n_frames}")
-            m = m.slice(1, m.n_frames)
-        if span is not None:
-            a, b = span
-            if b >= m.n_frames:
-                raise CorpusError(f"{p}: frames {a}-{b} asked for, but the file has {m.n_frames} frames (0-{m.n_frames - 1})")
+        a, b = span if span is not None else (0, m.n_frames - 1)  # the file's own frames, inclusive
+        if span is not None and b >= m.n_frames:
+            raise CorpusError(f"{p}: frames {a}-{b} asked for, but the file has {m.n_frames} frames (0-{m.n_frames - 1})")
+        if drop_first and a == 0:  # frame 0 (the T-pose) is dropped wherever it falls in a piece
+            if b < 1:
+                raise CorpusError(f"{p}: `drop_first` drops frame 0, which is all of "
+                                  + (f"the piece {a}-{b}" if span is not None else f"the file ({m.n_frames} frame)"))
+            a = 1
+        if (a, b) != (0, m.n_frames - 1):
             m = m.slice(a, b + 1)
         if m.n_frames == 0:
             raise CorpusError(f"{p}: no frames to import")
@@ -87,7 +93,7 @@ def import_corpus(files: list[str | Path], out_dir: str | Path, labels: list[str
                 for lab, m in zip(labels, motions)] if labels is not None else None
     keep = None
     if joints:
-        keep = motions[0].moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+        keep = moving_joints(motions) if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
         if not keep:
             raise CorpusError(f"`joints` {joints!r} names no joints; give 'moving' or a comma-separated list")
     names = [p.stem.strip() + (f"_{span[0]}" if span else "") for p, span in pieces]  # takes.csv's cells are read stripped

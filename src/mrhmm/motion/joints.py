@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -55,7 +56,13 @@ def fold_joints(motion: Motion, keep: list[str]) -> Motion:
         if skel.names[j] in keep_set:
             r_pre = base_r
             if not np.allclose(r_pre, np.eye(3), atol=1e-9) and m.n_frames and not np.allclose(r_pre, r_pre[:1], atol=1e-6):
-                raise BvhError(f"{motion.source or 'motion'}: cannot remove a rotating joint above {skel.names[j]!r}")
+                between, a = [], p
+                while a >= 0 and skel.names[a] not in keep_set:
+                    between.append(skel.names[a])
+                    a = skel.parents[a]
+                raise BvhError(f"{motion.source or 'motion'}: cannot fold away {', '.join(repr(n) for n in between[::-1])} "
+                               f"above {skel.names[j]!r}: it rotates over the motion, so folding it would move "
+                               f"{skel.names[j]!r}; keep it in `joints`")
             new_index[j] = len(names)
             names.append(skel.names[j])
             parents.append(-1 if anchor < 0 else new_index[anchor])
@@ -92,8 +99,9 @@ def fold_joints(motion: Motion, keep: list[str]) -> Motion:
     return replace(m, skeleton=new_skel, values=np.concatenate(cols, axis=1))
 
 
-def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
-    """Joints whose rotation changes over the motion, without the digits.
+def moving_joints(motion: Motion | Sequence[Motion], tol_degrees: float = 0.5) -> list[str]:
+    """Joints whose rotation changes over the motion (or over any of several motions of one skeleton: a short or
+    still take among them — a T-pose, a calibration — does not decide alone), without the digits.
 
     The digits are the descendants of joints named ...Hand/Wrist/Foot/Ankle (fingers, thumbs, toes),
     whose captured angles are mostly noise in real mocap. The root is always included, and so are those
@@ -103,16 +111,17 @@ def moving_joints(motion: Motion, tol_degrees: float = 0.5) -> list[str]:
     this gives the 19 body joints.
     """
 
-    m = motion.normalized()
-    skel = m.skeleton
+    ms = [x.normalized() for x in ([motion] if isinstance(motion, Motion) else motion)]
+    skel = ms[0].skeleton
+    ms = [x for x in ms if x.skeleton.same_layout(skel)]  # another layout is refused by the corpus's own check
     starts = skel.channel_starts
     digit = [False] * skel.n_joints
     for j, p in enumerate(skel.parents):
         digit[j] = p >= 0 and (digit[p] or bool(_DIGIT_PARENT.search(skel.names[p])))
 
-    def turn(j: int) -> float:  # the widest range (degrees) any of joint j's channels covers over the motion
-        ang = m.values[:, starts[j] : starts[j + 1]]
-        return float(np.ptp(ang, axis=0).max()) if ang.size else 0.0
+    def turn(j: int) -> float:  # the widest range (degrees) any of joint j's channels covers over any motion
+        return max((float(np.ptp(ang, axis=0).max()) for x in ms if (ang := x.values[:, starts[j] : starts[j + 1]]).size),
+                   default=0.0)
 
     keep = {0}
     for j in range(1, skel.n_joints):

@@ -79,6 +79,24 @@ class Skeleton:
         """True if names, parents and channels agree (offsets may differ)."""
         return (self.names, self.parents, self.channels) == (other.names, other.parents, other.channels)
 
+    def layout_difference(self, other: Skeleton) -> str | None:
+        """The first way ``other``'s layout differs from this one's, in words (None where ``same_layout``): the joints'
+        count, a name, a parent or a joint's channels, each naming the joint."""
+        if self.n_joints != other.n_joints:
+            extra = sorted(set(other.names) - set(self.names))[:3] or sorted(set(self.names) - set(other.names))[:3]
+            return f"{other.n_joints} joints against {self.n_joints} ({', '.join(extra) or 'the same names, repeated'} in one only)"
+        for j, (a, b) in enumerate(zip(self.names, other.names)):
+            if a != b:
+                return f"joint {j} is {b!r}, not {a!r}"
+        for j, (a, b) in enumerate(zip(self.parents, other.parents)):
+            if a != b:
+                was, now = ("no parent" if q < 0 else repr(self.names[q]) for q in (a, b))
+                return f"joint {self.names[j]!r} hangs from {now}, not {was}"
+        for j, (a, b) in enumerate(zip(self.channels, other.channels)):
+            if a != b:
+                return f"joint {self.names[j]!r} has channels {' '.join(b) or 'none'}, not {' '.join(a) or 'none'}"
+        return None
+
 
 def elemental(axis: int, degrees: np.ndarray) -> np.ndarray:
     """Rotation matrices about one coordinate axis for an array of angles: (...,) -> (..., 3, 3)."""
