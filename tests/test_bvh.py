@@ -133,7 +133,7 @@ Frame Time: 0.04
     np.testing.assert_allclose(s.positions(), m.positions()[:, [0, 2]], atol=1e-9)
     np.testing.assert_allclose(s.end_site_positions(), m.end_site_positions(), atol=1e-9)
     rotating = text.replace("1 2 3 -10 5 0 90 0 0", "1 2 3 -10 5 0 80 0 0")
-    with pytest.raises(BvhError, match="rotating joint"):
+    with pytest.raises(BvhError, match="cannot fold away .* rotates over the motion"):
         parse_bvh(rotating).select_joints(["C"])
 
 

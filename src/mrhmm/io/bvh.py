@@ -79,6 +79,7 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
         return val
 
     names: list[str] = []
+    lines: dict[str, int] = {}  # each joint name's line
     parents: list[int] = []
     offsets: list[list[float]] = []
     channels: list[tuple[str, ...]] = []
@@ -96,6 +97,10 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
         take("OFFSET")
         off = [number(), number(), number()]
         me = len(names)
+        if name in lines:
+            raise BvhError(f"{path}: line {name_line}: joint name {name!r} is used already (line {lines[name]}); joint "
+                           "names must be unique")
+        lines[name] = name_line
         names.append(name)
         parents.append(parent)
         offsets.append(off)

@@ -9,6 +9,10 @@ import numpy as np
 from ..errors import BvhError
 from .skeleton import AXIS, POSITIONS, ROTATIONS, Skeleton, forward_kinematics
 
+#: a joint's position channels (below the root) count as constant where they stay within this fraction of the body's
+#: scale (its largest offset or channel value, at least 1) of their first frame: a file's last digits, not a motion
+POSITION_TOLERANCE = 1e-5
+
 
 def frame_rate(frame_time: float) -> float:
     """Frames per second as files and people read it: the whole number 1 / frame_time is within 10⁻⁴ of (a Frame Time
@@ -107,11 +111,17 @@ class Motion:
             if pos_cols:
                 cols = list(pos_cols.values())
                 block = self.values[:, cols]
-                if self.n_frames and np.any(np.ptp(block, axis=0) > 1e-9):
+                # constant to the file's digits: an exporter's last-digit round-off (MotionBuilder writes every joint's
+                # translation, 0.000001 apart from frame to frame) is not a motion
+                tol = POSITION_TOLERANCE * max(1.0, float(np.abs(skel.offsets).max(initial=0.0)), float(np.abs(block).max(initial=0.0)))
+                change = np.abs(block - block[:1]) if self.n_frames else block
+                if change.size and change.max() > tol:
+                    f, c = np.unravel_index(int(np.argmax(change)), change.shape)
                     raise BvhError(
-                        f"{self.source or 'motion'}: joint {skel.names[j]!r} has position channels that change "
-                        "over time; mrhmm's layout keeps translations on the root only"
-                    )
+                        f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its {[ch for ch in chans if ch in POSITIONS][c]} "
+                        f"is {block[f, c]:.6g}, {change[f, c]:.3g} from frame 0's {block[0, c]:.6g}: mrhmm's layout keeps translations "
+                        f"on the root only (a joint's position channels must stay constant, to {tol:.2g}); export the "
+                        "joint without them, or with its translation fixed")
                 if self.n_frames:
                     for a, col in pos_cols.items():
                         offsets[j, a] = self.values[0, col]
