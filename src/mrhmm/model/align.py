@@ -34,6 +34,27 @@ class Alignment:
     segments: tuple[Segment, ...]
     score: float
     boundary_error: float | None
+    #: primitives aligned to an implausible length: (name, frames, the model's expected frames), ``unusual_lengths``
+    unusual: tuple[tuple[str, int, float], ...] = ()
+
+
+#: an aligned primitive shorter than 1/UNUSUAL or longer than UNUSUAL × the model's expected length (and at least
+#: UNUSUAL_FRAMES frames off) is said. On the built-in corpus and seeds 1–2, two hand-labelled takes aligning the other
+#: twelve, every primitive fell within 0.46–1.54 × (the short catch a few frames off); a Z-up capture aligned with Euler
+#: angles near gimbal lock gave a 3-frame prep against 12.5 expected (0.24 ×), and a catch factor 53 cm wrong after it
+UNUSUAL = 3.0
+UNUSUAL_FRAMES = 3
+
+
+def unusual_lengths(segments: tuple[Segment, ...], expected: np.ndarray) -> tuple[tuple[str, int, float], ...]:
+    """The segments whose length n is implausible against the model's expected length e (Σ of its states' mean
+    durations): n < e / UNUSUAL or n > UNUSUAL · e, and |n − e| ≥ UNUSUAL_FRAMES."""
+    out = []
+    for seg, e in zip(segments, expected):
+        n = seg.end - seg.start
+        if (n < e / UNUSUAL or n > UNUSUAL * e) and abs(n - e) >= UNUSUAL_FRAMES:
+            out.append((seg.name, int(n), float(e)))
+    return tuple(out)
 
 
 def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: float = 0.3) -> Alignment:
@@ -58,7 +79,8 @@ def align_take(model: Model, take: Take, sequence: tuple[str, ...], min_spread: 
     err = None
     if take.segments and tuple(s.name for s in take.segments) == sequence:
         err = float(np.mean([abs(a.start - b.start) for a, b in zip(segs[1:], take.segments[1:])])) if len(segs) > 1 else 0.0
-    return Alignment(take.name, segs, float(score), err)
+    expected = np.add.reduceat(d_mean, np.cumsum([0] + [model.count(p) for p in sequence[:-1]]))  # per primitive
+    return Alignment(take.name, segs, float(score), err, unusual_lengths(segs, expected))
 
 
 def flat_start_model(corpus: Corpus, sequence: tuple[str, ...], config: TrainConfig | None = None) -> Model:
@@ -157,6 +179,16 @@ def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] 
     for t, f in zip(corpus.takes, factors):
         seq = sequence or (t.sequence if t.segments else model.default_sequence)
         results.append(align_take(model, replace(t, factors=f), tuple(seq)))
+    odd = [r for r in results if r.unusual]
+    if odd:  # a wrong boundary becomes a wrong factor (corpus factors --from-hands reads the hands at keep's start)
+        name, n, e = odd[0].unusual[0]
+        euler = model.representation.kind == "euler"
+        warnings.warn(f"take {odd[0].take}: {name} aligned to {n} frames, where the model expects about {e:.0f}"
+                      + (f" (and {len(odd) - 1} more take{'s' if len(odd) > 2 else ''} likewise: {', '.join(r.take for r in odd[1:4])}"
+                         f"{', …' if len(odd) > 4 else ''})" if len(odd) > 1 else "")
+                      + ": check those labels before they are used"
+                      + ("; a model trained with --representation rotvec aligns captures whose Euler angles jump (near gimbal lock)"
+                         if euler else ""), stacklevel=2)
     if out_dir is not None:
         write_files(alignment_files(corpus, results, out_dir))
     return results
