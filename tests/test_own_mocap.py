@@ -32,7 +32,7 @@ def chain_bvh(values: np.ndarray, child_channels: str = "Zrotation Xrotation Yro
 
 
 @pytest.mark.filterwarnings("ignore:.*position channels below the root")
-def test_exporter_round_off_in_a_joints_position_channels_is_constant(tmp_path):
+def test_exporter_round_off_in_a_joints_position_channels_is_constant(tmp_path, capsys):
     """MotionBuilder writes every joint's translation: its last digit's round-off is not a motion (it was refused at
     1e-9); a real change is refused naming the frame, the joint, its channel and the amount."""
     rng = np.random.default_rng(0)
@@ -55,6 +55,10 @@ def test_exporter_round_off_in_a_joints_position_channels_is_constant(tmp_path):
     p.write_text(chain_bvh(moving, "Xposition Yposition Zposition Zrotation Xrotation Yrotation"))
     with pytest.raises(BvhError, match=r"frame 13: joint 'C': its Yposition is 10.5, 0.5 from frame 0's 10"):
         read_bvh(p).normalized()
+    assert main(["info", str(p)]) == 2  # described as far as it goes, then why mrhmm cannot take it, in one line
+    out = capsys.readouterr()
+    assert "BVH file" in out.out and "moving       (unknown" in out.out
+    assert out.err.count("\n") == 1 and "frame 13: joint 'C'" in out.err
 
 
 def test_drop_first_and_pieces_count_the_files_own_frames(synth, tmp_path):

@@ -48,7 +48,7 @@ def _info(args: argparse.Namespace) -> int:
         from .catch.hands import missing_joints_note
         from .motion.orient import body_span, orientation_warnings
 
-        layout = motion.normalized()
+        layout = motion.normalized()  # what mrhmm cannot take is said after the description, as the one-line error
         if motion.has_values and motion.n_frames:
             x, y, z = body_span(layout)
             print(f"extent       X {x:.4g}, Y {y:.4g}, Z {z:.4g} (file units; the body's median span over its frames)")

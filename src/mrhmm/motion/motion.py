@@ -154,7 +154,11 @@ class Motion:
         for j in range(skel.n_joints):
             orders.setdefault(skel.rotation_order(j) or "-", []).append(skel.names[j])
         root_pos = "".join(c[0] for c in skel.channels[0] if c.endswith("position"))
-        moving = self.moving_joints()
+        try:
+            moving = self.moving_joints()
+            moving_line = f"moving       {len(moving)} joints ({3 * len(moving) + 3} static values): {' '.join(moving)}"
+        except BvhError:  # a layout mrhmm cannot take (a joint's position changes): the rest is still described
+            moving_line = "moving       (unknown: the file is not in a layout mrhmm takes; see below)"
         return "\n".join([
             f"BVH file     {self.source}",
             f"joints       {skel.n_joints} ({len(skel.end_parents)} End Sites), {skel.n_channels} channels per frame",
@@ -162,6 +166,6 @@ class Motion:
             + (f" (positions {root_pos})" if root_pos else " (no position channels)"),
             "rotation orders " + "; ".join(f"{o}: {len(n)} joint(s)" for o, n in orders.items()),
             f"frames       {self.n_frames} at {self.fps:.4g} fps (Frame Time {self.frame_time_text}), {self.duration:.3f} s",
-            f"moving       {len(moving)} joints ({3 * len(moving) + 3} static values): {' '.join(moving)}",
+            moving_line,
             "joint list   " + " ".join(skel.names),
         ])
