@@ -119,10 +119,10 @@ def _client(args: argparse.Namespace):
 
 
 def _joint_names(corpus, joints: str | None) -> tuple[str, ...] | None:
-    """--joints: 'moving' (the joints that move in the first take) or a comma-separated list ('' names none)."""
+    """--joints: 'moving' (the joints that move in any take) or a comma-separated list ('' names none)."""
     if joints is None:
         return None
-    names = corpus.takes[0].load_motion().moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+    names = corpus.moving_joints() if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
     if not names:
         raise MrhmmError(f"--joints {joints!r} names no joints; give 'moving' or a comma-separated list")
     return tuple(names)
@@ -609,9 +609,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (usage: {self.prog} --help)\n")
 
 
-def _word(text: str) -> str:
-    """A choice as typed, in any case ('Z' for --up z: the README writes Z up)."""
-    return text.lower()
+def _choices(values: Sequence[str]) -> dict:
+    """An option's ``choices`` taken in any case ('Z' for --up z: the README writes Z up); a value that is no choice in
+    any case is passed on as typed, for argparse's refusal to quote as given."""
+    def word(text: str) -> str:
+        return text.lower() if text.lower() in values else text
+    return {"type": word, "choices": values}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -639,7 +642,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--states", type=_states, default=3, metavar="N|auto",
                    help="states on every primitive (left-to-right, no skips; default 3, the paper's), or auto: per "
                         "primitive, chosen by leave-one-take-out among 3 each and one per 3 frames of its median length")
-    p.add_argument("--basis", type=_word, choices=["auto", "linear", "quadratic", "rbf"], default="auto",
+    p.add_argument("--basis", **_choices(["auto", "linear", "quadratic", "rbf"]), default="auto",
                    help="regression basis ξ(v): auto (default: basis, ridges and width chosen by leave-one-take-out, the "
                         "table printed and stored), linear (the paper's), quadratic, or rbf (radial, centred on the takes, "
                         "one width per factor by a GP's marginal likelihood)")
@@ -658,9 +661,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-variances", action="store_true", help="keep the initial variances (the paper re-estimates means only)")
     p.add_argument("--no-transitions", action="store_true", help="keep the initial transition probabilities")
     p.add_argument("--no-duration-regression", action="store_true", help="duration means independent of the factors")
-    p.add_argument("--mode", type=_word, choices=["isolated", "embedded"], default="isolated",
+    p.add_argument("--mode", **_choices(["isolated", "embedded"]), default="isolated",
                    help="isolated: each labelled instance alone; embedded: whole takes, boundaries can move")
-    p.add_argument("--representation", type=_word, choices=["euler", "rotvec"], default="euler",
+    p.add_argument("--representation", **_choices(["euler", "rotvec"]), default="euler",
                    help="rotations as the file's Euler angles (paper) or rotation vectors about each joint's mean")
     p.add_argument("--kmeans", type=whole_number, default=0, metavar="N",
                    help="refine the equal-split initialisation by up to N rounds of Viterbi segmental k-means (default 0: the paper's)")
@@ -730,9 +733,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("-o", "--output", required=True, help="new corpus folder")
     q.add_argument("--labels", nargs="+", help="one HTK .lab per BVH, in the same order ('' leaves that take unlabelled)")
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
-    q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions)")
+    q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions); FILE:START-END still counts the file's own frames")
     q.add_argument("--unit-cm", type=number, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
-    q.add_argument("--up", type=_word, choices=tuple(UP_ROTATIONS), default="y",
+    q.add_argument("--up", **_choices(tuple(UP_ROTATIONS)), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
     q.add_argument("--fps", type=number, help="resample every take to this frame rate (files at different rates: one corpus)")
     q.add_argument("--rename", action="append", metavar="OLD=NEW,…",
@@ -865,7 +868,7 @@ def _joined_axes(argv: list[str]) -> list[str]:
     """``--up -z`` as ``--up=-z``: argparse takes a value that begins with '-' for an option and refused it."""
     out: list[str] = []
     for a in argv:
-        if out and out[-1] == "--up" and a.startswith("-") and a in UP_ROTATIONS:
+        if out and out[-1] == "--up" and a.startswith("-") and a.lower() in UP_ROTATIONS:
             out[-1] = f"--up={a}"
         else:
             out.append(a)
