@@ -104,6 +104,14 @@ class Corpus:
         """A corpus of the takes at the given indices."""
         return Corpus(self.root, tuple(self.takes[i] for i in keep), self.factor_names, self.meta)
 
+    def moving_joints(self) -> list[str]:
+        """``--joints moving`` for this corpus: the joints that move in any of its takes (``motion.joints.moving_joints``,
+        as ``corpus import --joints moving`` decides over its files; a still take does not decide alone). A corpus
+        loaded with ``motions=False`` reads every take's frames for it."""
+        from ..motion.joints import moving_joints
+
+        return moving_joints([t.load_motion() for t in self.takes])
+
     def map_motions(self, fn) -> Corpus:
         """The same corpus with every take's motion transformed by ``fn`` (frame counts must not change)."""
         takes = []

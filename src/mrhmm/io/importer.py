@@ -70,13 +70,13 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
     parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
     for p, span in pieces:
         key = os.path.realpath(p)
-        if key not in parsed:
-            parsed[key] = read_bvh(p, warn=False)
+        if key not in parsed:  # mrhmm's layout before any slice, so that its refusals name the file's own frames
+            parsed[key] = read_bvh(p, warn=False).normalized()
         m = parsed[key]
         a, b = span if span is not None else (0, m.n_frames - 1)  # the file's own frames, inclusive
         if span is not None and b >= m.n_frames:
             raise CorpusError(f"{p}: frames {a}-{b} asked for, but the file has {m.n_frames} frames (0-{m.n_frames - 1})")
-        if drop_first and a == 0:  # frame 0 (the T-pose) is dropped wherever it falls in a piece
+        if drop_first and a == 0 and m.n_frames:  # frame 0 (the T-pose) is dropped wherever it falls in a piece
             if b < 1:
                 raise CorpusError(f"{p}: `drop_first` drops frame 0, which is all of "
                                   + (f"the piece {a}-{b}" if span is not None else f"the file ({m.n_frames} frame)"))
@@ -93,7 +93,11 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
                 for lab, m in zip(labels, motions)] if labels is not None else None
     keep = None
     if joints:
-        keep = moving_joints(motions) if joints == "moving" else [j.strip() for j in joints.split(",") if j.strip()]
+        if joints == "moving":  # decided over every file: one layout first, else which joints move is not defined
+            check_one_layout(list(zip(motions, paths)), ", before --joints moving")
+            keep = moving_joints(motions)
+        else:
+            keep = [j.strip() for j in joints.split(",") if j.strip()]
         if not keep:
             raise CorpusError(f"`joints` {joints!r} names no joints; give 'moving' or a comma-separated list")
     names = [p.stem.strip() + (f"_{span[0]}" if span else "") for p, span in pieces]  # takes.csv's cells are read stripped

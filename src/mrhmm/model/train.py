@@ -841,7 +841,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         features come from the BVH files (keyed by their content), not from motions changed in memory.
     joints : tuple of str or 'moving', optional
         Train on these joints only (the others folded in, ``Motion.select_joints``); 'moving': the joints that move
-        in the first take (``Motion.moving_joints``, as ``--joints moving``).
+        in any take (``Corpus.moving_joints``, as ``--joints moving``).
     chunk_frames : int
         Frames per chunk of takes in the streamed E-step: memory is O(chunk + model), and the result does not
         depend on the chunking beyond rounding.
@@ -868,7 +868,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     if isinstance(joints, str):  # taken letter by letter: "no joints named g, i, m, n, o, v"
         if joints != "moving":
             raise ModelError(f"`joints` must be joint names (a tuple) or 'moving', got the string {joints!r}")
-        joints = tuple(corpus.takes[0].load_motion().moving_joints())
+        joints = tuple(corpus.moving_joints())
     if joints is not None:
         joints = tuple(joints)
         if not joints or not all(isinstance(j, str) and j for j in joints):  # () meant every joint, in silence

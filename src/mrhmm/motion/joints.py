@@ -56,13 +56,15 @@ def fold_joints(motion: Motion, keep: list[str]) -> Motion:
         if skel.names[j] in keep_set:
             r_pre = base_r
             if not np.allclose(r_pre, np.eye(3), atol=1e-9) and m.n_frames and not np.allclose(r_pre, r_pre[:1], atol=1e-6):
-                between, a = [], p
+                turning, a = [], p  # the removed joints above j whose own rotation changes
                 while a >= 0 and skel.names[a] not in keep_set:
-                    between.append(skel.names[a])
+                    if not np.allclose(rot[:, a], rot[:1, a], atol=1e-6):
+                        turning.append(skel.names[a])
                     a = skel.parents[a]
-                raise BvhError(f"{motion.source or 'motion'}: cannot fold away {', '.join(repr(n) for n in between[::-1])} "
-                               f"above {skel.names[j]!r}: it rotates over the motion, so folding it would move "
-                               f"{skel.names[j]!r}; keep it in `joints`")
+                named = ", ".join(repr(n) for n in turning[::-1]) or "the joints"
+                raise BvhError(f"{motion.source or 'motion'}: cannot fold away {named} above {skel.names[j]!r}: "
+                               f"{'it rotates' if len(turning) == 1 else 'they rotate'} over the motion, so folding "
+                               f"would move {skel.names[j]!r}; keep {'it' if len(turning) == 1 else 'them'} in `joints`")
             new_index[j] = len(names)
             names.append(skel.names[j])
             parents.append(-1 if anchor < 0 else new_index[anchor])

@@ -108,9 +108,14 @@ class Motion:
                     src[a] = col
                 channels.append(POSITIONS + rot_names)
                 continue
-            if pos_cols:
+            if pos_cols and self.has_values:  # a header-only motion (no values) keeps its OFFSETs
                 cols = list(pos_cols.values())
                 block = self.values[:, cols]
+                bad = ~np.isfinite(block)
+                if bad.any():
+                    f, c = np.argwhere(bad)[0]
+                    raise BvhError(f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its "
+                                   f"{[ch for ch in chans if ch in POSITIONS][c]} is {block[f, c]}, not a finite number")
                 # constant to the file's digits: an exporter's last-digit round-off (MotionBuilder writes every joint's
                 # translation, 0.000001 apart from frame to frame) is not a motion
                 tol = POSITION_TOLERANCE * max(1.0, float(np.abs(skel.offsets).max(initial=0.0)), float(np.abs(block).max(initial=0.0)))

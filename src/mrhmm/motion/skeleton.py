@@ -83,11 +83,13 @@ class Skeleton:
         """The first way ``other``'s layout differs from this one's, in words (None where ``same_layout``): the joints'
         count, a name, a parent or a joint's channels, each naming the joint."""
         if self.n_joints != other.n_joints:
-            extra = sorted(set(other.names) - set(self.names))[:3] or sorted(set(self.names) - set(other.names))[:3]
-            return f"{other.n_joints} joints against {self.n_joints} ({', '.join(extra) or 'the same names, repeated'} in one only)"
+            more, fewer = sorted(set(other.names) - set(self.names)), sorted(set(self.names) - set(other.names))
+            what = (f"{', '.join(more[:3])}{', …' if len(more) > 3 else ''} only here" if more else
+                    f"no {', '.join(fewer[:3])}{', …' if len(fewer) > 3 else ''} here")
+            return f"{other.n_joints} joints, not {self.n_joints} ({what})"
         for j, (a, b) in enumerate(zip(self.names, other.names)):
             if a != b:
-                return f"joint {j} is {b!r}, not {a!r}"
+                return f"joint {j} (counting from the root, 0) is {b!r}, not {a!r}"
         for j, (a, b) in enumerate(zip(self.parents, other.parents)):
             if a != b:
                 was, now = ("no parent" if q < 0 else repr(self.names[q]) for q in (a, b))
