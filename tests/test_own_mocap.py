@@ -9,9 +9,9 @@ import pytest
 
 from mrhmm import BvhError, Corpus, CorpusError, import_corpus, read_bvh
 from mrhmm.cli import main
-from mrhmm.io.bvh import format_bvh
+from mrhmm.io.bvh import format_bvh, read_bvh_header
 from mrhmm.io.labels import Segment
-from mrhmm.model.align import UNUSUAL, align_corpus, unusual_lengths
+from mrhmm.model.align import align_corpus, unusual_lengths
 from mrhmm.model.train import TrainConfig, train
 from mrhmm.sim import write_corpus
 
@@ -55,6 +55,15 @@ def test_exporter_round_off_in_a_joints_position_channels_is_constant(tmp_path, 
     p.write_text(chain_bvh(moving, "Xposition Yposition Zposition Zrotation Xrotation Yrotation"))
     with pytest.raises(BvhError, match=r"frame 13: joint 'C': its Yposition is 10.5, 0.5 from frame 0's 10"):
         read_bvh(p).normalized()
+    for spec, drop in ((str(p), True), (f"{p}:10-19", False)):  # the file's own frame, under --drop-first and in a piece
+        with pytest.raises(BvhError, match=r"frame 13: joint 'C': its Yposition is 10.5, 0.5 from frame 0's 10"):
+            import_corpus([spec], tmp_path / "out", drop_first=drop)
+    header_only = read_bvh_header(p).normalized()  # no values: the OFFSETs kept (it raised IndexError)
+    assert not header_only.has_values and header_only.skeleton.channels[1] == ("Zrotation", "Xrotation", "Yrotation")
+    inf = moving.copy()
+    inf[5, 6] = np.inf
+    with pytest.raises(BvhError, match="frame 5: joint 'C': its Xposition is inf, not a finite number"):
+        replace(read_bvh(p), values=inf).normalized()
     assert main(["info", str(p)]) == 2  # described as far as it goes, then why mrhmm cannot take it, in one line
     out = capsys.readouterr()
     assert "BVH file" in out.out and "moving       (unknown" in out.out
@@ -87,6 +96,16 @@ def test_moving_joints_are_those_that_move_in_any_file(synth, tmp_path):
     both = Corpus.load(import_corpus([tmp_path / "tpose.bvh", synth / "take01.bvh"], tmp_path / "a", joints="moving"))
     alone = Corpus.load(import_corpus([synth / "take01.bvh"], tmp_path / "b", joints="moving"))
     assert both.skeleton.names == alone.skeleton.names and both.skeleton.n_joints > 5
+    every = Corpus.load(import_corpus([tmp_path / "tpose.bvh", synth / "take01.bvh"], tmp_path / "c"))
+    assert every.moving_joints() == list(alone.skeleton.names)  # train's and evaluate's --joints moving, likewise
+    sk = still.skeleton
+    j = sk.names.index("LeftForeArm")
+    xyz = replace(still, skeleton=replace(sk, channels=tuple(("Xrotation", "Yrotation", "Zrotation") if k == j else c
+                                                              for k, c in enumerate(sk.channels))))
+    (tmp_path / "xyz.bvh").write_text(format_bvh(xyz))
+    with pytest.raises(CorpusError, match="take01.bvh: its skeleton .* before --joints moving.* differs from .*xyz.bvh's: "
+                                          "joint 'LeftForeArm' has channels Zrotation Xrotation Yrotation"):
+        import_corpus([tmp_path / "xyz.bvh", synth / "take01.bvh"], tmp_path / "d", joints="moving")
 
 
 def test_one_path_is_one_file_and_layouts_say_what_differs(synth, tmp_path):
@@ -116,8 +135,21 @@ def test_argparse_refusals_are_one_line_and_choices_take_any_case(synth, tmp_pat
     err = capsys.readouterr().err
     assert exc.value.code == 2 and err.count("\n") == 1, err
     assert err.startswith("mrhmm generate: error: argument --position: expected 3 arguments (usage: mrhmm generate --help)")
-    assert main(["corpus", "import", str(synth / "take01.bvh"), "-o", str(tmp_path / "z"), "--up", "Y"]) == 0
-    assert Corpus.load(tmp_path / "z").meta["up"] == "y"
+    from mrhmm.motion.orient import UP_ROTATIONS, to_y_up
+
+    m = read_bvh(synth / "take01.bvh")
+    for up, inverse in (("Z", "-z"), ("-Z", "z")):  # the body exported with that axis up, then imported with it
+        lying = to_y_up(m, inverse)  # turning Y up to -Z / Z: what a Z / -Z up exporter writes
+        assert np.allclose(UP_ROTATIONS[inverse] @ UP_ROTATIONS[up.lower()], np.eye(3))
+        (tmp_path / f"{up}.bvh").write_text(format_bvh(lying))
+        assert main(["corpus", "import", str(tmp_path / f"{up}.bvh"), "-o", str(tmp_path / up), "--up", up]) == 0
+        back = Corpus.load(tmp_path / up)
+        assert back.meta["up"] == up.lower()
+        np.testing.assert_allclose(back.takes[0].motion.positions(), m.positions(), atol=1e-3)
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["train", str(tmp_path / "Z"), "-o", str(tmp_path / "m.npz"), "--basis", "Bogus"])
+    assert "invalid choice: 'Bogus'" in capsys.readouterr().err  # quoted as typed
 
 
 def test_unusual_lengths_rule():
@@ -126,17 +158,23 @@ def test_unusual_lengths_rule():
     # b: 3 < 12/3 and 9 frames off; c: 2 < 5/3? no (5/3 = 1.67); d: 45 > 3 × 14
     assert unusual_lengths(segs, expected) == (("b", 3, 12.0), ("d", 45, 14.0))
     assert unusual_lengths((Segment(0, 1, "a"),), np.array([3.5])) == ()  # under a third, but 2.5 frames off only
-    assert UNUSUAL == 3.0
 
 
-def test_align_names_the_takes_it_aligned_implausibly(synth):
+def test_align_names_the_takes_it_aligned_implausibly(synth, tmp_path, capsys):
     """The takes whose primitives come out a fraction of the length the model expects are named (a wrong boundary
     becomes a wrong catch factor): on this corpus exactly the three aligned 5–9 frames off their true labels, none of
-    the others (at most 2.2 frames off)."""
+    the others (at most 2.2 frames off); the command marks them in its listing."""
     corpus = Corpus.load(synth)
     model = train(corpus.subset([0, 1]), TrainConfig(regression=False))
+    model.save(tmp_path / "first.npz")
+    capsys.readouterr()
+    assert main(["align", str(synth), "--model", str(tmp_path / "first.npz"), "-o", str(tmp_path / "al")]) == 0
+    out = capsys.readouterr()
+    listed = {line.split()[0] for line in out.out.splitlines() if "  check: " in line}
+    assert "check: prep 3 frames, about 13 expected" in out.out
+    assert out.err.count("\n") == 1 and "representation='rotvec' (--representation rotvec)" in out.err
     with pytest.warns(UserWarning, match=r"take take03: prep aligned to 3 frames, where the model expects about 13 \(and 2 "
                                          r"more takes likewise: take06, take07\)"):
         results = align_corpus(corpus, model, None, None)
     flagged = {r.take for r in results if r.unusual}
-    assert flagged == {r.take for r in results if r.boundary_error > 4} == {"take03", "take06", "take07"}
+    assert flagged == listed == {r.take for r in results if r.boundary_error > 4} == {"take03", "take06", "take07"}

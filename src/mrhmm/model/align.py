@@ -167,6 +167,7 @@ def takes_factors(model: Model, corpus: Corpus) -> np.ndarray:
 
 def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] | None, out_dir: str | Path | None) -> list[Alignment]:
     """Align every take and write ``<take>.lab`` files into ``out_dir`` (all or nothing; None: write nothing)."""
+    flat = model is None
     if model is None:
         if sequence is None:
             labelled = [t for t in corpus.takes if t.segments]
@@ -182,13 +183,14 @@ def align_corpus(corpus: Corpus, model: Model | None, sequence: tuple[str, ...] 
     odd = [r for r in results if r.unusual]
     if odd:  # a wrong boundary becomes a wrong factor (corpus factors --from-hands reads the hands at keep's start)
         name, n, e = odd[0].unusual[0]
-        euler = model.representation.kind == "euler"
+        hint = ("; labelling a take or two by hand and aligning with a model trained on them does better" if flat else
+                "; a model trained with representation='rotvec' (--representation rotvec) aligns captures whose Euler "
+                "angles jump (close to gimbal lock)"
+                if model.representation.kind == "euler" else "")
         warnings.warn(f"take {odd[0].take}: {name} aligned to {n} frames, where the model expects about {e:.0f}"
                       + (f" (and {len(odd) - 1} more take{'s' if len(odd) > 2 else ''} likewise: {', '.join(r.take for r in odd[1:4])}"
                          f"{', …' if len(odd) > 4 else ''})" if len(odd) > 1 else "")
-                      + ": check those labels before they are used"
-                      + ("; a model trained with --representation rotvec aligns captures whose Euler angles jump (near gimbal lock)"
-                         if euler else ""), stacklevel=2)
+                      + ": check those labels before they are used" + hint, stacklevel=2)
     if out_dir is not None:
         write_files(alignment_files(corpus, results, out_dir))
     return results
