@@ -903,15 +903,22 @@ def test_corpus_updates_keep_your_factor_values_and_columns(work, capsys):
 
 
 def test_import_reads_a_file_cut_into_pieces_once(work, capsys, monkeypatch):
-    """Each piece read and hashed the whole file again: 20 pieces of a 108 MB capture took 30 s (2.4 s now)."""
+    """Each piece read and hashed the whole file again: 20 pieces of a 108 MB capture took 30 s (2.4 s now); and the
+    hash was of a second read, not of the bytes parsed. Now each file is read once, parsed once and hashed from it."""
+    import hashlib
+    import tomllib
+
     from mrhmm.io import importer
 
-    reads = []
-    real = importer.read_bvh
-    monkeypatch.setattr(importer, "read_bvh", lambda p, **kw: reads.append(p) or real(p, **kw))
+    parses = []
+    real = importer.parse_bvh
+    monkeypatch.setattr(importer, "parse_bvh", lambda text, where: parses.append(where) or real(text, where))
     ok(work, ["corpus", "import", "c/take01.bvh:0-9", "c/take01.bvh:10-19", "c/take01.bvh:20-29", "c/take02.bvh", "-o", "imp"], capsys)
-    assert len(reads) == 2 and len(Corpus.load(work / "imp").takes) == 4
+    assert len(parses) == 2 and len(Corpus.load(work / "imp").takes) == 4
     assert Corpus.load(work / "imp").takes[1].motion.n_frames == 10
+    sources = tomllib.loads((work / "imp/corpus.toml").read_text())["sources"]
+    assert [s["sha256"] for s in sources] == [hashlib.sha256((work / f"c/{n}").read_bytes()).hexdigest()
+                                             for n in ("take01.bvh",) * 3 + ("take02.bvh",)]
 
 
 def test_import_can_leave_one_take_unlabelled(work, capsys):

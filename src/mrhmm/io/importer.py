@@ -20,7 +20,7 @@ from ..motion.joints import moving_joints, rename_joints
 from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, orientation_warnings, sampled, size_warnings, to_y_up
 from ..motion.resample import check_fps, resample
-from .bvh import format_bvh, read_bvh
+from .bvh import format_bvh, parse_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, file_key, format_takes_csv
 from .labels import format_lab, read_lab
 
@@ -68,10 +68,17 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
     rename = dict(rename or {})
     motions = []
     parsed: dict[str, Motion] = {}  # a file cut into pieces is read once (20 pieces of a 108 MB capture read it 20 times: 38 s)
+    digests: dict[str, str] = {}  # and hashed once, by its real path
     for p, span in pieces:
         key = os.path.realpath(p)
         if key not in parsed:  # mrhmm's layout before any slice, so that its refusals name the file's own frames
-            parsed[key] = read_bvh(p, warn=False).normalized()
+            try:  # read once: the SHA-256 corpus.toml records is of the bytes parsed (a file changed between two reads)
+                data = Path(p).read_bytes()
+            except OSError as exc:
+                raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
+            text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n")  # as read_bvh reads
+            parsed[key] = parse_bvh(text, str(p)).normalized()
+            digests[key] = hashlib.sha256(data).hexdigest()
         m = parsed[key]
         a, b = span if span is not None else (0, m.n_frames - 1)  # the file's own frames, inclusive
         if span is not None and b >= m.n_frames:
@@ -146,7 +153,7 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
         *([f"rename = {{ {', '.join(f'{toml_string(a, RENAME)} = {toml_string(b, RENAME)}' for a, b in rename.items())} }}"]
           if rename else []),
         "",
-        *source_tables(pieces, out),
+        *source_tables(pieces, out, digests),
     ])
     try:  # what is written reads back (a name TOML cannot hold was written, and the corpus could not be loaded)
         tomllib.loads(files[out / "corpus.toml"])
@@ -159,18 +166,16 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
     return out
 
 
-def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path) -> list[str]:
+def source_tables(pieces: list[tuple[Path, tuple[int, int] | None]], out: Path, digests: dict[str, str]) -> list[str]:
     """corpus.toml's ``[[sources]]``: each imported file by its path relative to the corpus folder (never the absolute
-    path of the machine it ran on), its name, SHA-256 and the frames taken, so a copied corpus still says where it came from.
+    path of the machine it ran on), its name, SHA-256 (``digests``, by ``os.path.realpath``: of the bytes import parsed)
+    and the frames taken, so a copied corpus still says where it came from.
     """
     lines = []
-    digests: dict[Path, str] = {}  # a file cut into pieces is hashed once
     for p, span in pieces:
         rel = Path(os.path.relpath(p.resolve(), out.resolve())).as_posix()
-        if p.resolve() not in digests:
-            digests[p.resolve()] = hashlib.sha256(p.read_bytes()).hexdigest()
         lines += ["[[sources]]  # relative to this folder", f"path = {toml_string(rel, str(p))}", f"name = {toml_string(p.name, str(p))}",
-                  f'sha256 = "{digests[p.resolve()]}"']
+                  f'sha256 = "{digests[os.path.realpath(p)]}"']
         if span is not None:
             lines.append(f'frames = "{span[0]}-{span[1]}"')
         lines.append("")
