@@ -130,9 +130,10 @@ def _frame_index(frame, label: str) -> int:
 
 
 def _target(target, label: str) -> np.ndarray:
-    """A constraint's target as (3,) floats, finite and within MAX_TARGET, else MrhmmError."""
+    """A constraint's target as (3,) floats, finite and within MAX_TARGET, else MrhmmError: a read-only copy (a buffer the
+    caller writes again, as a robot's loop does, changed a constraint built from it, past its checks)."""
     try:
-        t = np.asarray(target, dtype=float)
+        t = np.array(target, dtype=float)
     except (TypeError, ValueError):
         t = None
     if t is None or t.size != 3:
@@ -140,6 +141,7 @@ def _target(target, label: str) -> np.ndarray:
     t = t.reshape(3)
     if not all(math.isfinite(v) and abs(v) < MAX_TARGET for v in t.tolist()):  # math, not numpy: a task builds hundreds of these
         raise MrhmmError(f"constraint {label}: target {t.tolist()} is not finite or beyond {MAX_TARGET:g} length units")
+    t.flags.writeable = False
     return t
 
 
@@ -191,10 +193,11 @@ def pins(point: str, frames: Sequence[int], targets: np.ndarray, axes: Sequence[
                                                             and float(f).is_integer())), frames)
         raise MrhmmError(f"pins on {point}: frames must be whole numbers, got {bad!r}")
     frames = [int(f) for f in fr.tolist()]
-    try:
-        targets = np.asarray(targets, dtype=float)
+    try:  # a read-only copy, as PointConstraint's: each pin's target a row of it
+        targets = np.array(targets, dtype=float)
     except (TypeError, ValueError):
         raise MrhmmError(f"pins on {point}: targets must be numbers, {len(frames)} × 3") from None
+    targets.flags.writeable = False
     if not frames and not targets.size:  # no frames, no points
         targets = np.zeros((0, 3))
     elif targets.shape == (3,):  # one point for every frame
@@ -1272,7 +1275,8 @@ def constraint_groups(skel: Skeleton, constraints: Sequence[PointConstraint]) ->
 def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: Representation,
                       constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                       iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
-                      max_turn: float = 30.0, method: str = "auto", *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> ConstrainedResult:
+                      max_turn: float = 30.0, method: str = "auto", *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None,
+                      unit: str = "length units") -> ConstrainedResult:
     """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
 
     Parameters
@@ -1303,6 +1307,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         Called before every Gauss–Newton iteration (and each solve's last convergence check) with the phase:
         "solve", or "reach" once the constraints are known not to be all reachable and the nearest motion is searched
         for (``_reach``: seconds). ``mrhmm generate`` draws it as a progress bar when that takes more than a second.
+    unit : what the warnings call the length unit ("cm", or "length units of 5.6444 cm").
     """
     check_cancel(cancel)
     F = mlpg_factored(means, variances)
@@ -1360,10 +1365,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
     unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
-    warnings = tuple(f"constraint {label} cannot be met: {r:.4g} length units remain (the nearest motion found is returned)"
+    warnings = tuple(f"constraint {label} cannot be met: {r:.4g} {unit} remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
     if len(unmet) > 3:
-        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} length units remain)",)
+        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} {unit} remain)",)
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
 
 
