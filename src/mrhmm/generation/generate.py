@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import threading
 import warnings as _warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import pairwise
 from pathlib import Path
@@ -43,7 +43,8 @@ class Generation:
     units); warnings: range warnings (and constraints that could not be met); mahalanobis: the factors' distance from
     the training takes; constraints: the kinematic constraints the motion was generated under (empty: plain MLPG);
     remaining: (n,) each constraint's remaining distance in the motion's length unit; unconstrained: the plain MLPG
-    motion when constraints were applied.
+    motion when constraints were applied; length_unit_cm: the motion's length unit in cm (its positions, the ball's,
+    pin targets and remaining distances: the model's ``unit_cm``, 5.6444 for a CMU import).
     A task layer may subclass it to carry more (``mrhmm.catch.CatchGeneration`` adds the ball).
     """
 
@@ -57,12 +58,14 @@ class Generation:
     remaining: np.ndarray | None = None
     unconstrained: Motion | None = None
     factor_units: dict[str, str] = field(default_factory=dict)
+    length_unit_cm: float = 1.0
 
     def info(self) -> dict:
         """What OUT.json holds: factors, frames, fps (six digits) and the exact frame time, primitives, state durations, warnings, Mahalanobis distance."""
         return {
             "factors": self.factors,
             "factor_units": self.factor_units,
+            "length_unit_cm": self.length_unit_cm,  # of the motion's positions, the ball's and remaining distances
             "frames": self.motion.n_frames,
             "fps": frame_rate(self.motion.frame_time),
             "frame_time": self.motion.frame_time,
@@ -91,9 +94,11 @@ def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarr
         raise FactorError(f"factors must be a dict of names to values (dict(zip(model.factor_names, values))), "
                           f"got {type(given).__name__}")
     v = model.train_factors.mean(axis=0).copy() if len(model.train_factors) else np.zeros(len(model.factor_names))
-    for name, value in (given or {}).items():
+    for name, value in ({} if given is None else given).items():  # `given or {}` asked a pandas Series for its truth
         if name not in model.factor_names:
             raise FactorError(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names) or '(none)'}")
+        if isinstance(value, (str, bytes, bool, np.bool_)):  # "10" and True were taken as 10 and 1 cm
+            raise FactorError(f"factor {name} = {value!r} is not a number (give a number, not a {type(value).__name__})")
         try:
             val = float(value)
         except (TypeError, ValueError):
@@ -162,8 +167,23 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
         raise FactorError("the state durations at these factors are not finite (factors too far outside the training range)")
     if frames is not None and (isinstance(frames, bool) or not isinstance(frames, (int, np.integer))):
         raise MrhmmError(f"`frames` must be a whole number, got {frames!r}")
-    if primitive_frames is not None and len(primitive_frames) != len(sequence):
-        raise MrhmmError(f"{len(primitive_frames)} primitive lengths for a sequence of {len(sequence)} primitives")
+    if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 1:
+        raise MrhmmError(f"`max_frames` must be a whole number of at least 1, got {max_frames!r}")
+    if primitive_frames is not None:  # [10.5] * 7 was cut to 10 each, [-1, …] blamed `frames`
+        if isinstance(primitive_frames, (str, bytes)) or not isinstance(primitive_frames, Iterable):
+            raise MrhmmError(f"`primitive_frames` must be a list of frame counts, one per primitive, got {primitive_frames!r:.80}")
+        primitive_frames = list(primitive_frames)
+        bad = [n for n in primitive_frames if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1]
+        if bad:
+            raise MrhmmError(f"`primitive_frames` must be whole numbers of at least 1, got {bad[0]!r}")
+        if len(primitive_frames) != len(sequence):
+            raise MrhmmError(f"`primitive_frames`: {len(primitive_frames)} primitive lengths for a sequence of "
+                             f"{len(sequence)} primitives")
+    if frames is not None and frames < 1:
+        raise MrhmmError(f"`frames` must be positive, got {frames}")
+    if frames is not None and frames < model.states_in(sequence):
+        raise MrhmmError(f"`frames` = {frames} cannot hold the {model.states_in(sequence)} states of the sequence "
+                         f"{' '.join(sequence)} (at least one frame each)")
     total = (float(frames) if frames is not None else float(sum(primitive_frames)) if primitive_frames is not None
              else float(np.maximum(np.round(dur_mean), 1.0).sum()))
     if total > max_frames:
@@ -185,6 +205,9 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
 
 
 def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
+    if sequence is not None and not isinstance(sequence, str) and (
+            not isinstance(sequence, Iterable) or not all(isinstance(p, str) for p in sequence)):
+        raise MrhmmError(f"`sequence` must be primitive names (\"stay prep …\" or a list of them), got {sequence!r:.80}")
     seq = model.default_sequence if sequence is None else tuple(sequence.split() if isinstance(sequence, str) else sequence)
     if not seq:
         raise MrhmmError("the primitive sequence is empty")
@@ -217,8 +240,9 @@ def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, d
     means = state_means(model.H[ids], xi)
     frames = np.repeat(np.arange(len(ids)), dur)
     lo, hi = model.static_bounds() if bounded else (None, None)
+    unit = "cm" if gen.length_unit_cm == 1.0 else f"length units of {gen.length_unit_cm:g} cm"
     res = solve_constrained(means[frames], model.var[ids][frames], model.representation, cons, lo, hi,
-                            tolerance=1e-6, warn_distance=1e-2, cancel=cancel, progress=progress)
+                            tolerance=1e-6, warn_distance=1e-2, cancel=cancel, progress=progress, unit=unit)
     motion = model.representation.decode(res.x, model.frame_time, "generated")
     return replace(gen, motion=motion, warnings=gen.warnings + res.warnings, constraints=cons, remaining=res.remaining,
                    unconstrained=gen.motion)
@@ -305,6 +329,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
         The task layer builds on this: ``mrhmm.catch.generate_catch`` adds the ball's path and its constraints.
     """
     check_cancel(cancel)
+    if progress is not None and not callable(progress):  # it was called only once the solve began: 0.2 s of work later
+        raise MrhmmError(f"`progress` must be a function of the phase (\"solve\" or \"reach\"), got {type(progress).__name__}")
     v = resolve_factors(model, factors)
     warn, d = check_range(model, v, allow_extrapolation)
     xi = model.xi(v)
@@ -316,7 +342,8 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     ends = np.cumsum(per_prim)
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
     gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d,
-                     factor_units=dict(zip(model.factor_names, model.factor_units)))
+                     factor_units=dict(zip(model.factor_names, model.factor_units)),
+                     length_unit_cm=float(model.settings.get("unit_cm", 1.0)))
     return _constrain(model, gen, xi, ids, dur, constraints, cancel=cancel, progress=progress) if constraints is not None else gen
 
 
