@@ -221,13 +221,14 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
             where = next((t for t, tmp in zip(targets, tmps) if exc.filename and str(tmp) in str(exc.filename)), targets[0])
             raise _write_error(where, exc) from None
         for t, tmp in zip(targets, tmps):
-            if os.path.lexists(t) and t not in backups:  # the rule by content: a file of another kind
-                kind = _outputs.kind_of_file(tmp)
+            if os.path.lexists(t):  # the rule by content: a file of another kind (a model saved as walk.bvh over a BVH:
+                kind = _outputs.kind_of_file(tmp)  # its name said BVH over BVH, a backup only)
                 reason, _ = _outputs.protection(t, kind, _outputs.json_role(tmp) if kind == "mrhmm JSON" else None)
                 if reason is not None:
                     if not _outputs.policy().force:
                         raise _outputs.OutputError(f"{t}: {reason}; not replaced (use `force` to replace it, keeping a backup)")
-                    backups.append(t)
+                    if t not in backups:
+                        backups.append(t)
             try:
                 if len(targets) <= SYNC_ALL:
                     with open(tmp, "rb+") as fh:  # the writer may have closed the file without syncing it
@@ -274,6 +275,7 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                 except OSError as exc:
                     renamed -= 1
                     raise _write_error(targets[i], exc) from None
+                _outputs.note_written(targets[i])
                 _step()
             for folder in {t.parent for t in targets}:
                 _fsync_dir(folder)

@@ -272,7 +272,36 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None, new_
         have = json_role(target)
         if have is not None and have != new_role:
             return f"holds {have} JSON, not {new_role}", True
+    if written_here(target):  # this process's own earlier output, unchanged: replaced like a generation's
+        return None, False
     return None, (old in ("BVH", "label") and not generated_here(target)) or (old in IMAGE_KINDS and not marked(target))
+
+
+#: what this process wrote, by real path: (device, inode, size, mtime) as each file stood once renamed into place
+_WRITTEN: dict[str, tuple[int, int, int, int]] = {}
+
+
+def _stat_key(path: str | os.PathLike[str]) -> tuple[int, int, int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+def note_written(path: str | os.PathLike[str]) -> None:
+    """Record ``path`` as written by this process (``_atomic.staged``, after its rename)."""
+    key = _stat_key(path)
+    if key is not None:
+        _WRITTEN[_key(path)] = key
+
+
+def written_here(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is, unchanged, a file this process wrote: ``mrhmm.write_bvh`` in a loop replaced its own last
+    output with a backup each time (a BVH without mrhmm's JSON beside counts as yours), 36,000 of them an hour at 10 Hz.
+    A file from another run, or one changed since (its inode, size or time differs), is not."""
+    key = _WRITTEN.get(_key(path))
+    return key is not None and key == _stat_key(path)
 
 
 def generated_here(path: str | os.PathLike[str]) -> bool:
