@@ -30,8 +30,9 @@ def path_json(ball: np.ndarray, decimals: int) -> list[list[float] | None]:
 
 def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], catch: np.ndarray, velocity: np.ndarray,
               unit_cm: float = 1.0, lead_time: float = 1.0) -> tuple[np.ndarray, int | None]:
-    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact, or below the
-    floor y = 0 on its way in), and the contact frame.
+    """Ball centre per frame (F, 3), NaN where not in view (more than ``lead_time`` s before contact, below the floor
+    y = 0 on its way in, or from the frame it falls below the floor after release on: it was drawn 4 m under it), and
+    the contact frame.
 
     At the contact frame the ball is at ``catch``; after it, between the hand points (so a generated
     catch that misses shows as a jump), from the end of keep in the right hand, ballistic after throw.
@@ -63,4 +64,7 @@ def ball_path(motion: Motion, segments: list[Segment] | tuple[Segment, ...], cat
         v0 = (out[release - 1] - out[release - 2]) / ft if release - 2 >= c else np.zeros(3)
         dt = (np.arange(release, n) - (release - 1)) * ft
         out[release:] = ballistic(p0, v0, dt, g)
+        landed = np.flatnonzero(out[release:, 1] < 0)
+        if len(landed):  # through the floor: gone from the frame it reaches it on
+            out[release + landed[0] :] = np.nan
     return out, c
