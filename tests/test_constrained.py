@@ -585,7 +585,7 @@ def test_unreachable_point_warns_and_returns_a_finite_motion(builtin_model):
     with pytest.warns(UserWarning) as caught:  # the pin, and the catch's own constraints it drags out of reach
         motion = mrhmm.generate(builtin_model, frames=100, constraints=[pin("RightHand:end", c, [0.0, 400.0, 40.0])])
     texts = [str(w.message) for w in caught]
-    assert any(re.search(r"cannot be met: \d+(\.\d+)? length units remain", t) for t in texts), texts
+    assert any(re.search(r"cannot be met: \d+(\.\d+)? cm remain", t) for t in texts), texts  # the model's unit by name
     assert np.all(np.isfinite(motion.values))
     # contradictory pins: the same point at two places at once
     two = generate_catch(builtin_model, frames=100, constraints=False,

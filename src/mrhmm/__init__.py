@@ -47,7 +47,7 @@ try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command'
     from .errors import BvhError, Cancelled, CorpusError, FactorError, LabelError, ModelError, MrhmmError
     from .generation import crossval  # noqa: F401  (registers the leave-one-take-out choice of basis, ridges, states)
     from .generation.constrained import PointConstraint, pin, pins
-    from .generation.generate import Generation, generate_detailed
+    from .generation.generate import Generation, generate_detailed, write_generation
     from .generation.mlpg import mlpg
     from .io.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
     from .io.corpus import Corpus, Take
@@ -73,5 +73,5 @@ __all__ = [
     "BvhError", "Cancelled", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",
     "MrhmmError", "PointConstraint", "Segment", "Take", "TrainConfig", "catch", "format_bvh", "format_lab", "generate", "generate_detailed",
     "import_corpus", "mlpg", "parse_bvh", "pin", "pins", "read_bvh", "read_lab", "rename_joints", "resample", "to_y_up", "train", "write_bvh",
-    "write_lab", "writing",
+    "write_generation", "write_lab", "writing",
 ]

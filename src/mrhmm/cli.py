@@ -304,7 +304,8 @@ def _generate(args: argparse.Namespace) -> int:
         print(f"contact   hands {done:.2f} cm from the ball at frame {gen.contact_frame}"
               + (f" (unconstrained MLPG: {free:.2f} cm)" if free is not None else ""))
     if gen.constraints:
-        print(f"constraints {len(gen.constraints)}, largest remaining distance {float(gen.remaining.max()):.2g} (length unit)")
+        unit = "cm" if gen.length_unit_cm == 1.0 else f"length units of {gen.length_unit_cm:g} cm"
+        print(f"constraints {len(gen.constraints)}, largest remaining distance {float(gen.remaining.max()):.2g} {unit}")
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 

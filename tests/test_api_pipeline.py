@@ -1,0 +1,118 @@
+"""mrhmm as a library inside someone else's loop (a robot's, a simulator's): the cases an adversarial pass found on
+2026-12-24 — pandas rows, buffers written again after a pin was built, a file written at every tick, units, the ball
+after the throw, and arguments checked before the work rather than deep inside it."""
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+import mrhmm
+from mrhmm.catch.generate import generate_catch
+
+
+class Row:
+    """What a pandas Series or a DataFrame row is to mrhmm: ``items()``, and no truth value (pandas raises)."""
+
+    def __init__(self, d):
+        self.d = d
+
+    def items(self):
+        return self.d.items()
+
+    def __bool__(self):
+        raise ValueError("The truth value of a Series is ambiguous")
+
+
+FACTORS = {"catch_x": 10.0, "catch_y": 120.0, "catch_z": 45.0}
+
+
+def test_a_row_with_items_is_factors_and_only_numbers_are_values(builtin_model):
+    """``given or {}`` asked a pandas Series for its truth value (pandas' ValueError); "10" and True were taken as 10 and 1."""
+    want = mrhmm.generate(builtin_model, FACTORS, constraints=False)
+    got = mrhmm.generate(builtin_model, Row(FACTORS), constraints=False)
+    np.testing.assert_array_equal(got.values, want.values)
+    for bad, kind in (("10", "str"), (True, "bool"), (np.True_, "bool")):
+        with pytest.raises(mrhmm.FactorError, match=rf"factor catch_x = .* is not a number \(give a number, not a {kind}"):
+            mrhmm.generate(builtin_model, {"catch_x": bad}, constraints=False)
+
+
+def test_a_constraint_keeps_its_target_when_the_callers_buffer_changes():
+    """A robot's loop writes its target array in place: the pin built from it changed too, past its checks (a NaN
+    then reached the solve and the JSON)."""
+    t = np.array([20.0, 130.0, 45.0])
+    c = mrhmm.pin("LeftHand", 40, t)
+    T = np.zeros((3, 3))
+    cs = mrhmm.pins("LeftHand", [1, 2, 3], T)
+    t[0], T[:] = np.nan, 7.0
+    assert c.target.tolist() == [20.0, 130.0, 45.0] and all(p.target.tolist() == [0.0, 0.0, 0.0] for p in cs)
+    with pytest.raises(ValueError):  # read-only: nor can it be changed through the constraint
+        c.target[0] = 1.0
+
+
+def test_a_file_written_at_every_tick_keeps_one_backup(tmp_path, builtin_model, builtin_corpus_dir):
+    """A BVH without mrhmm's JSON beside counts as yours: ``write_bvh`` to one path in a loop kept a backup at every
+    call. Now the first call keeps one of what was there, the next replace this process's own output; a file
+    changed since by someone else is yours again."""
+    motion = mrhmm.generate(builtin_model, FACTORS, constraints=False)
+    target = tmp_path / "latest.bvh"
+    mine = (builtin_corpus_dir / "take01.bvh").read_bytes()  # someone's capture, there first
+    target.write_bytes(mine)
+    for _ in range(5):
+        mrhmm.write_bvh(motion, target)
+    assert sorted(os.listdir(tmp_path)) == ["latest.bvh", "latest.bvh.bak"] and (tmp_path / "latest.bvh.bak").read_bytes() == mine
+    target.write_text(target.read_text() + "\n")  # edited since (its size and time): no longer what this process left
+    mrhmm.write_bvh(motion, target)
+    assert sorted(os.listdir(tmp_path)) == ["latest.bvh", "latest.bvh.bak", "latest.bvh.bak.1"]
+
+
+def test_a_model_saved_under_a_bvh_name_is_known_by_its_bytes(tmp_path, builtin_model, builtin_corpus_dir):
+    """``Model.save('walk.bvh')`` over a capture replaced it with a backup (its name said BVH over BVH); the rule
+    says a model over a BVH is refused."""
+    walk = tmp_path / "walk.bvh"
+    capture = (builtin_corpus_dir / "take01.bvh").read_bytes()
+    walk.write_bytes(capture)
+    with pytest.raises(mrhmm.MrhmmError, match="walk.bvh: holds a BVH file, not a model; not replaced"):
+        builtin_model.save(walk)
+    assert walk.read_bytes() == capture
+    with mrhmm.writing(force=True):
+        builtin_model.save(walk)
+    assert (tmp_path / "walk.bvh.bak").read_bytes() == capture and mrhmm.Model.load(walk).factor_names
+
+
+def test_the_length_unit_is_said(builtin_model):
+    """Remaining distances said "length units"; the JSON said nothing of the positions' unit (a CMU model's is
+    5.6444 cm)."""
+    gen = generate_catch(builtin_model, FACTORS, pins=[mrhmm.pin("Head", 10, [0.0, 400.0, 0.0])])
+    assert gen.info()["length_unit_cm"] == 1.0
+    assert any("cannot be met" in w and " cm remain" in w for w in gen.warnings), gen.warnings
+
+
+def test_the_thrown_ball_stops_at_the_floor_and_a_second_keep_is_said(builtin_model):
+    """After the release the ball's arc went on 4 m under the floor; a second ``keep`` held no ball, silently."""
+    gen = generate_catch(builtin_model, FACTORS)
+    ball = gen.ball
+    seen = ~np.isnan(ball[:, 1])
+    assert np.all(ball[seen, 1] >= 0) and seen[gen.contact_frame]
+    after = np.flatnonzero(~seen)
+    assert after.max() == len(ball) - 1  # hidden to the end once it lands
+    twice = "stay prep catch keep throw follow stay prep catch keep throw follow stay"
+    gen = generate_catch(builtin_model, FACTORS, sequence=twice)
+    assert any("2 'keep' primitives: only the first is the catch" in w for w in gen.warnings)
+
+
+@pytest.mark.parametrize("kwargs, expect", [
+    ({"progress": "yes"}, "`progress` must be a function"),
+    ({"sequence": 123}, "`sequence` must be primitive names"),
+    ({"max_frames": "10"}, "`max_frames` must be a whole number"),
+    ({"primitive_frames": [-1, 20, 20, 20, 20, 20, 20]}, "`primitive_frames` must be whole numbers of at least 1, got -1"),
+    ({"primitive_frames": [10.5] * 7}, "`primitive_frames` must be whole numbers of at least 1, got 10.5"),
+    ({"frames": 10}, "`frames` = 10 cannot hold the 21 states"),
+])
+def test_arguments_are_checked_before_the_work(builtin_model, kwargs, expect):
+    """A bare TypeError from inside the solve (after 0.2 s of work), a truncated 10.5, or another parameter named."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(mrhmm.MrhmmError, match=expect):
+            generate_catch(builtin_model, {}, **kwargs)
