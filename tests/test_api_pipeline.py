@@ -33,7 +33,7 @@ def test_a_row_with_items_is_factors_and_only_numbers_are_values(builtin_model):
     want = mrhmm.generate(builtin_model, FACTORS, constraints=False)
     got = mrhmm.generate(builtin_model, Row(FACTORS), constraints=False)
     np.testing.assert_array_equal(got.values, want.values)
-    for bad, kind in (("10", "str"), (True, "bool"), (np.True_, "bool")):
+    for bad, kind in (("10", "str"), (True, "bool"), (np.True_, "bool"), (np.array(True), "ndarray")):
         with pytest.raises(mrhmm.FactorError, match=rf"factor catch_x = .* is not a number \(give a number, not a {kind}"):
             mrhmm.generate(builtin_model, {"catch_x": bad}, constraints=False)
 
@@ -98,8 +98,33 @@ def test_the_thrown_ball_stops_at_the_floor_and_a_second_keep_is_said(builtin_mo
     after = np.flatnonzero(~seen)
     assert after.max() == len(ball) - 1  # hidden to the end once it lands
     twice = "stay prep catch keep throw follow stay prep catch keep throw follow stay"
-    gen = generate_catch(builtin_model, FACTORS, sequence=twice)
-    assert any("2 'keep' primitives: only the first is the catch" in w for w in gen.warnings)
+    for constraints in (True, False):
+        gen = generate_catch(builtin_model, FACTORS, sequence=twice, constraints=constraints)
+        assert any("2 'keep' primitives: only the first is the catch" in w for w in gen.warnings)
+
+
+def test_a_generator_sequence_and_whole_float_lengths_still_work(builtin_model):
+    """The new checks read a generator before it was used (an empty sequence) and refused 10.0 frames."""
+    seq = builtin_model.default_sequence
+    a = mrhmm.generate_detailed(builtin_model, FACTORS, sequence=(p for p in seq))
+    b = mrhmm.generate_detailed(builtin_model, FACTORS, sequence=seq, primitive_frames=[s.length * 1.0 for s in a.segments])
+    np.testing.assert_array_equal(a.motion.values, b.motion.values)
+    with pytest.raises(mrhmm.MrhmmError, match="write_generation needs a Generation .* got Motion"):
+        mrhmm.write_generation(a.motion, "never.bvh")
+
+
+def test_the_written_here_record_does_not_outlive_a_change(tmp_path, builtin_model):
+    """An edit in place with the mtime put back (rsync --inplace -t, touch -r) still changes the ctime: a backup."""
+    motion = mrhmm.generate(builtin_model, FACTORS, constraints=False)
+    target = tmp_path / "c.bvh"
+    mrhmm.write_bvh(motion, target)
+    st = target.stat()
+    text = target.read_text()
+    target.write_text(text.replace("0.", "1.", 1))  # the same size
+    os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert target.stat().st_size == st.st_size and target.stat().st_mtime_ns == st.st_mtime_ns
+    mrhmm.write_bvh(motion, target)
+    assert (tmp_path / "c.bvh.bak").read_text() == text.replace("0.", "1.", 1)
 
 
 @pytest.mark.parametrize("kwargs, expect", [

@@ -271,11 +271,12 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
             for i in order:
                 renamed += 1  # before: a Ctrl-C just after a rename must leave the journal for the next look to finish
                 try:
+                    st = os.stat(tmps[i])
                     os.replace(tmps[i], targets[i])
                 except OSError as exc:
                     renamed -= 1
                     raise _write_error(targets[i], exc) from None
-                _outputs.note_written(targets[i])
+                _outputs.note_written(targets[i], (st.st_dev, st.st_ino))
                 _step()
             for folder in {t.parent for t in targets}:
                 _fsync_dir(folder)

@@ -104,6 +104,13 @@ def corpus_files(root: str | os.PathLike[str]) -> set[str]:
     index = root / "takes.csv"
     if not index.is_file():
         return set()
+    try:  # one takes.csv, unchanged, is read once: the rule asks of every output, and a 2,000-take index takes 90 ms
+        st = index.stat()
+        stamp = (_key(index), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+    except OSError:
+        stamp = None
+    if stamp is not None and stamp in _INDEXES:
+        return set(_INDEXES[stamp])
     out = {_key(index), _key(root / "corpus.toml")}
     try:
         if index.stat().st_size > _MAX_INDEX_BYTES:
@@ -121,7 +128,15 @@ def corpus_files(root: str | os.PathLike[str]) -> set[str]:
         if cells[1]:
             bvh = root / cells[1]
             out.add(_key(bvh.with_suffix(".ball.json")))
+    if stamp is not None:
+        if len(_INDEXES) >= 64:
+            _INDEXES.clear()
+        _INDEXES[stamp] = frozenset(out)
     return out
+
+
+#: corpus_files' answers by takes.csv's identity and stamp (path, device, inode, size, mtime, ctime)
+_INDEXES: dict[tuple, frozenset[str]] = {}
 
 
 def corpus_of(path: str | os.PathLike[str], levels: int = 3) -> Path | None:
@@ -277,29 +292,31 @@ def protection(target: str | os.PathLike[str], new_kind: str | None = None, new_
     return None, (old in ("BVH", "label") and not generated_here(target)) or (old in IMAGE_KINDS and not marked(target))
 
 
-#: what this process wrote, by real path: (device, inode, size, mtime) as each file stood once renamed into place
-_WRITTEN: dict[str, tuple[int, int, int, int]] = {}
+#: what this process wrote, by real path: (device, inode, size, mtime, ctime) as each file stood once renamed into place
+_WRITTEN: dict[str, tuple[int, int, int, int, int]] = {}
 
 
-def _stat_key(path: str | os.PathLike[str]) -> tuple[int, int, int, int] | None:
+def _stat_key(path: str | os.PathLike[str]) -> tuple[int, int, int, int, int] | None:
     try:
         st = os.stat(path)
     except OSError:
         return None
-    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns  # ctime: no tool can set it back
 
 
-def note_written(path: str | os.PathLike[str]) -> None:
-    """Record ``path`` as written by this process (``_atomic.staged``, after its rename)."""
+def note_written(path: str | os.PathLike[str], inode: tuple[int, int]) -> None:
+    """Record ``path`` as written by this process (``_atomic.staged``, after its rename), if it is still the file
+    renamed there (``inode``: the temporary's device and inode; another program may have replaced it since)."""
     key = _stat_key(path)
-    if key is not None:
+    if key is not None and key[:2] == inode:
         _WRITTEN[_key(path)] = key
 
 
 def written_here(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` is, unchanged, a file this process wrote: ``mrhmm.write_bvh`` in a loop replaced its own last
     output with a backup each time (a BVH without mrhmm's JSON beside counts as yours), 36,000 of them an hour at 10 Hz.
-    A file from another run, or one changed since (its inode, size or time differs), is not."""
+    A file from another run, or one changed since (its inode, size, mtime or ctime differs: an edit in place with its
+    mtime put back still changes the ctime), is not."""
     key = _WRITTEN.get(_key(path))
     return key is not None and key == _stat_key(path)
 

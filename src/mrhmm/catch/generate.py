@@ -65,10 +65,6 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
             task = catch_constraints(gen.motion, gen.segments, catch, unit)
             missing.extend(_missing_points(gen.motion.skeleton))
-            keeps = sum(s.name == CONTACT_PRIMITIVE for s in gen.segments)
-            if keeps > 1:  # was silent: a second keep that holds nothing
-                missing.append(f"the sequence has {keeps} '{CONTACT_PRIMITIVE}' primitives: only the first is the catch "
-                               "(its contact, holding and the ball); the ball is caught once, the others hold no ball")
             if contact_segment(gen.segments) is None:  # was silent: a catch without the catch
                 missing.append(f"the sequence {' '.join(s.name for s in gen.segments)} has no '{CONTACT_PRIMITIVE}': the "
                                "catch's contact and holding constraints are not applied (no frame is the contact)")
@@ -80,6 +76,10 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
                             constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
+    keeps = sum(s.name == CONTACT_PRIMITIVE for s in gen.segments)
+    if ball and keeps > 1:  # was silent: a second keep that holds nothing (with constraints or without)
+        missing.append(f"the sequence has {keeps} '{CONTACT_PRIMITIVE}' primitives: only the first is the catch "
+                       "(its contact, holding and the ball); the ball is caught once, the others hold no ball")
     out = replace(out, warnings=tuple(out.warnings) + tuple(missing))
     if not ball:
         return out

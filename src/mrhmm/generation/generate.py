@@ -97,7 +97,8 @@ def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarr
     for name, value in ({} if given is None else given).items():  # `given or {}` asked a pandas Series for its truth
         if name not in model.factor_names:
             raise FactorError(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names) or '(none)'}")
-        if isinstance(value, (str, bytes, bool, np.bool_)):  # "10" and True were taken as 10 and 1 cm
+        if isinstance(value, (str, bytes, bool, np.bool_)) or (isinstance(value, np.ndarray) and value.dtype.kind in "bUS"):
+            # "10" and True were taken as 10 and 1 cm
             raise FactorError(f"factor {name} = {value!r} is not a number (give a number, not a {type(value).__name__})")
         try:
             val = float(value)
@@ -173,9 +174,11 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
         if isinstance(primitive_frames, (str, bytes)) or not isinstance(primitive_frames, Iterable):
             raise MrhmmError(f"`primitive_frames` must be a list of frame counts, one per primitive, got {primitive_frames!r:.80}")
         primitive_frames = list(primitive_frames)
-        bad = [n for n in primitive_frames if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1]
+        bad = [n for n in primitive_frames if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer, float, np.floating))
+               or not float(n).is_integer() or n < 1]  # 10.0 is ten frames; 10.5 was cut to 10
         if bad:
             raise MrhmmError(f"`primitive_frames` must be whole numbers of at least 1, got {bad[0]!r}")
+        primitive_frames = [int(n) for n in primitive_frames]
         if len(primitive_frames) != len(sequence):
             raise MrhmmError(f"`primitive_frames`: {len(primitive_frames)} primitive lengths for a sequence of "
                              f"{len(sequence)} primitives")
@@ -205,9 +208,12 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
 
 
 def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
-    if sequence is not None and not isinstance(sequence, str) and (
-            not isinstance(sequence, Iterable) or not all(isinstance(p, str) for p in sequence)):
-        raise MrhmmError(f"`sequence` must be primitive names (\"stay prep …\" or a list of them), got {sequence!r:.80}")
+    if sequence is not None and not isinstance(sequence, str):
+        if not isinstance(sequence, Iterable):
+            raise MrhmmError(f"`sequence` must be primitive names (\"stay prep …\" or a list of them), got {sequence!r:.80}")
+        sequence = tuple(sequence)  # once: a generator is read by the check below
+        if not all(isinstance(p, str) for p in sequence):
+            raise MrhmmError(f"`sequence` must be primitive names (\"stay prep …\" or a list of them), got {sequence!r:.80}")
     seq = model.default_sequence if sequence is None else tuple(sequence.split() if isinstance(sequence, str) else sequence)
     if not seq:
         raise MrhmmError("the primitive sequence is empty")
@@ -366,6 +372,9 @@ def output_paths(out: str | Path) -> tuple[Path, Path, Path]:
 
 def write_generation(gen: Generation, out: str | Path) -> list[Path]:
     """Write OUT.bvh, OUT.lab and OUT.json (factors, durations, warnings, ball path) atomically; returns the paths."""
+    if not isinstance(gen, Generation):  # a Motion (mrhmm.generate's) has no segments or info: write_bvh writes it
+        raise MrhmmError(f"write_generation needs a Generation (generate_detailed's, generate_catch's), got "
+                         f"{type(gen).__name__}; mrhmm.write_bvh writes a Motion")
     bvh, lab, js = output_paths(out)
     try:
         info = json.dumps(gen.info(), indent=1, allow_nan=False)
