@@ -39,9 +39,10 @@ class Alignment:
 
 
 #: an aligned primitive shorter than 1/UNUSUAL or longer than UNUSUAL × the model's expected length (and at least
-#: UNUSUAL_FRAMES frames off) is said. On the built-in corpus and seeds 1–2, two hand-labelled takes aligning the other
-#: twelve, every primitive fell within 0.46–1.54 × (the short catch a few frames off); a Z-up capture aligned with Euler
-#: angles near gimbal lock gave a 3-frame prep against 12.5 expected (0.24 ×), and a catch factor 53 cm wrong after it
+#: UNUSUAL_FRAMES frames off) is said. On the built-in corpus, two hand-labelled takes aligning the other twelve, every
+#: primitive fell within 0.46–1.54 × (the short catch a few frames off) and none is said; on seeds 1, 2 and 4 the
+#: takes said are each aligned several frames wrong (README); a Z-up capture aligned with Euler angles near gimbal lock
+#: gave a 3-frame prep against 12.5 expected (0.24 ×), and a catch factor 53 cm wrong after it
 UNUSUAL = 3.0
 UNUSUAL_FRAMES = 3
 

@@ -110,12 +110,13 @@ class Motion:
                 continue
             if pos_cols and self.has_values:  # a header-only motion (no values) keeps its OFFSETs
                 cols = list(pos_cols.values())
+                names = [ch for ch in chans if ch in POSITIONS]  # the block's columns, in the file's order
                 block = self.values[:, cols]
                 bad = ~np.isfinite(block)
                 if bad.any():
                     f, c = np.argwhere(bad)[0]
-                    raise BvhError(f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its "
-                                   f"{[ch for ch in chans if ch in POSITIONS][c]} is {block[f, c]}, not a finite number")
+                    raise BvhError(f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its {names[c]} is "
+                                   f"{block[f, c]}, not a finite number")
                 # constant to the file's digits: an exporter's last-digit round-off (MotionBuilder writes every joint's
                 # translation, 0.000001 apart from frame to frame) is not a motion
                 tol = POSITION_TOLERANCE * max(1.0, float(np.abs(skel.offsets).max(initial=0.0)), float(np.abs(block).max(initial=0.0)))
@@ -123,7 +124,7 @@ class Motion:
                 if change.size and change.max() > tol:
                     f, c = np.unravel_index(int(np.argmax(change)), change.shape)
                     raise BvhError(
-                        f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its {[ch for ch in chans if ch in POSITIONS][c]} "
+                        f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its {names[c]} "
                         f"is {block[f, c]:.6g}, {change[f, c]:.3g} from frame 0's {block[0, c]:.6g}: mrhmm's layout keeps translations "
                         f"on the root only (a joint's position channels must stay constant, to {tol:.2g}); export the "
                         "joint without them, or with its translation fixed")
