@@ -178,3 +178,20 @@ def test_align_names_the_takes_it_aligned_implausibly(synth, tmp_path, capsys):
         results = align_corpus(corpus, model, None, None)
     flagged = {r.take for r in results if r.unusual}
     assert flagged == listed == {r.take for r in results if r.boundary_error > 4} == {"take03", "take06", "take07"}
+
+
+def test_info_says_what_import_would_warn_of_the_unit(tmp_path, capsys):
+    """`info` promised import's warnings with their flags but left out the length unit's (a CMU file stands 23 cm tall)."""
+    p = tmp_path / "small.bvh"
+    p.write_text(chain_bvh(np.zeros((3, 9))))  # a body 20 units tall: 20 cm at import's default --unit-cm 1
+    assert main(["info", str(p)]) == 0
+    warned = [line for line in capsys.readouterr().out.splitlines() if line.startswith("warning")]
+    assert any("stands 20 cm tall" in w and "--unit-cm ≈ 8.5" in w for w in warned), warned
+
+
+def test_an_empty_name_cell_in_a_batch_is_the_rows_number(tmp_path):
+    from mrhmm.generation.batch import read_factor_table
+
+    t = tmp_path / "t.csv"
+    t.write_text("name,catch_x\nfirst,1\n,2\n")
+    assert [r.name for r in read_factor_table(t, ("catch_x",))] == ["first", "row0002"]

@@ -46,13 +46,15 @@ def _info(args: argparse.Namespace) -> int:
             motion = read_bvh(path)
         print(motion.describe())
         from .catch.hands import missing_joints_note
-        from .motion.orient import body_span, orientation_warnings
+        from .motion.orient import body_span, orientation_warnings, size_warnings
 
         layout = motion.normalized()  # what mrhmm cannot take is said after the description, as the one-line error
         if motion.has_values and motion.n_frames:
             x, y, z = body_span(layout)
             print(f"extent       X {x:.4g}, Y {y:.4g}, Z {z:.4g} (file units; the body's median span over its frames)")
-        notes = [*orientation_warnings(layout), missing_joints_note(motion.skeleton)]
+        turned = orientation_warnings(layout)  # as import says them, a unit's too (for import's default --unit-cm 1)
+        sized = size_warnings([layout], 1.0) if motion.has_values and motion.n_frames and not turned else []
+        notes = [*turned, *sized, missing_joints_note(motion.skeleton)]
         for w in [str(w.message) for w in caught] + [flag_text(n) for n in notes if n]:
             print(f"warning      {w}")
     else:

@@ -66,7 +66,7 @@ def read_factor_table(path: str | Path, factor_names: tuple[str, ...]) -> list[B
         for h, cell in zip(header, cells):
             cell = cell.strip()
             if h == NAME and naming:
-                name = cell
+                name = cell or name  # an empty cell: the row's number, as without the column
                 continue
             try:
                 value = decimal(cell)
