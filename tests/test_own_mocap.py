@@ -31,6 +31,14 @@ def chain_bvh(values: np.ndarray, child_channels: str = "Zrotation Xrotation Yro
         *(" ".join(f"{v:.6f}" for v in row) for row in values), ""])
 
 
+def forearm_in_xyz(m):
+    """``m`` with LeftForeArm's channels declared X Y Z (the same numbers): another skeleton layout."""
+    sk = m.skeleton
+    j = sk.names.index("LeftForeArm")
+    return replace(m, skeleton=replace(sk, channels=tuple(("Xrotation", "Yrotation", "Zrotation") if k == j else c
+                                                          for k, c in enumerate(sk.channels))))
+
+
 @pytest.mark.filterwarnings("ignore:.*position channels below the root")
 def test_exporter_round_off_in_a_joints_position_channels_is_constant(tmp_path, capsys):
     """MotionBuilder writes every joint's translation: its last digit's round-off is not a motion (it was refused at
@@ -98,11 +106,7 @@ def test_moving_joints_are_those_that_move_in_any_file(synth, tmp_path):
     assert both.skeleton.names == alone.skeleton.names and both.skeleton.n_joints > 5
     every = Corpus.load(import_corpus([tmp_path / "tpose.bvh", synth / "take01.bvh"], tmp_path / "c"))
     assert every.moving_joints() == list(alone.skeleton.names)  # train's and evaluate's --joints moving, likewise
-    sk = still.skeleton
-    j = sk.names.index("LeftForeArm")
-    xyz = replace(still, skeleton=replace(sk, channels=tuple(("Xrotation", "Yrotation", "Zrotation") if k == j else c
-                                                              for k, c in enumerate(sk.channels))))
-    (tmp_path / "xyz.bvh").write_text(format_bvh(xyz))
+    (tmp_path / "xyz.bvh").write_text(format_bvh(forearm_in_xyz(still)))
     with pytest.raises(CorpusError, match="take01.bvh: its skeleton .* before --joints moving.* differs from .*xyz.bvh's: "
                                           "joint 'LeftForeArm' has channels Zrotation Xrotation Yrotation"):
         import_corpus([tmp_path / "xyz.bvh", synth / "take01.bvh"], tmp_path / "d", joints="moving")
@@ -112,12 +116,7 @@ def test_one_path_is_one_file_and_layouts_say_what_differs(synth, tmp_path):
     """A str was iterated character by character (it opened './m'); files that differ name the first difference, and a
     second frame rate the flag that resamples."""
     assert len(Corpus.load(import_corpus(str(synth / "take01.bvh"), tmp_path / "a")).takes) == 1
-    m = read_bvh(synth / "take02.bvh")
-    sk = m.skeleton
-    j = sk.names.index("LeftForeArm")
-    other = replace(m, skeleton=replace(sk, channels=tuple(("Xrotation", "Yrotation", "Zrotation") if k == j else c
-                                                            for k, c in enumerate(sk.channels))))
-    (tmp_path / "xyz.bvh").write_text(format_bvh(other))
+    (tmp_path / "xyz.bvh").write_text(format_bvh(forearm_in_xyz(read_bvh(synth / "take02.bvh"))))
     with pytest.raises(CorpusError, match="differs from .*take01.bvh's: joint 'LeftForeArm' has channels Xrotation "
                                           "Yrotation Zrotation, not Zrotation Xrotation Yrotation"):
         import_corpus([synth / "take01.bvh", tmp_path / "xyz.bvh"], tmp_path / "b")
