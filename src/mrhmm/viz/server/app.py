@@ -62,7 +62,8 @@ def find_three() -> Path:
         if (c / "build" / "three.module.js").is_file():
             return c
     raise MrhmmError("three.js not found: this mrhmm was installed without its viewer files; install the wheel "
-                     "(pip install mrhmm-*.whl), or in a source checkout run `npm ci` (make demo does), or set MRHMM_THREE")
+                     "(pip install mrhmm-*.whl), or in a source checkout run `npm ci` (make demo does), or set MRHMM_THREE to a "
+                     "three.js package folder (the one holding build/three.module.js: node_modules/three)")
 
 
 class ThreeFiles:
@@ -183,15 +184,17 @@ def points(gen_motion) -> np.ndarray:
 
 def motion_json(gen: CatchGeneration) -> dict:
     """The motion part of an API answer: points per frame (flattened), BVH channel values, labels, segments,
-    the hands' remaining distance from the ball at contact (model units; None without a ball) and, when the motion was
-    generated under constraints, the unconstrained MLPG's distance."""
+    the hands' remaining distance from the ball at contact in cm (``contact_cm``; the model's units times its
+    ``unit_cm``: a CMU model's distances were 5.6× too small under that name; None without a ball) and, when the
+    motion was generated under constraints, the unconstrained MLPG's distance, also in cm."""
     pts = points(gen.motion)
     rows = hand_point_rows(gen.motion.skeleton)
     miss = free = None
     if gen.ball is not None and gen.contact_frame is not None and rows is not None:
-        miss = miss_distance(pts[:, rows], gen.contact_frame, gen.ball[gen.contact_frame])
+        miss = gen.length_unit_cm * miss_distance(pts[:, rows], gen.contact_frame, gen.ball[gen.contact_frame])
         if gen.unconstrained is not None:
-            free = miss_distance(points(gen.unconstrained)[:, rows], gen.contact_frame, gen.ball[gen.contact_frame])
+            free = gen.length_unit_cm * miss_distance(points(gen.unconstrained)[:, rows], gen.contact_frame,
+                                                      gen.ball[gen.contact_frame])
     return {
         "frames": gen.motion.n_frames,
         "positions": np.round(pts, 2).reshape(gen.motion.n_frames, -1).tolist(),

@@ -210,8 +210,8 @@ function show(data, ms) {
   w.hidden = data.warnings.length === 0;
   w.textContent = data.warnings.join(' · ');
   $('status').textContent = `${data.frames} frames, contact at frame ${data.contact_frame}` +
-    (data.contact_cm == null ? '' : `, hands ${(data.contact_cm * state.model.unit_cm).toFixed(1)} cm from the ball`
-      + (data.contact_unconstrained == null ? ' (unconstrained)' : ` (unconstrained: ${(data.contact_unconstrained * state.model.unit_cm).toFixed(1)} cm)`)) + `; generated in ${ms.toFixed(0)} ms`;
+    (data.contact_cm == null ? '' : `, hands ${data.contact_cm.toFixed(1)} cm from the ball`
+      + (data.contact_unconstrained == null ? ' (unconstrained)' : ` (unconstrained: ${data.contact_unconstrained.toFixed(1)} cm)`)) + `; generated in ${ms.toFixed(0)} ms`;
   draw();
 }
 
