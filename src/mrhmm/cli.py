@@ -306,8 +306,9 @@ def _generate(args: argparse.Namespace) -> int:
         print(f"contact   hands {done:.2f} cm from the ball at frame {gen.contact_frame}"
               + (f" (unconstrained MLPG: {free:.2f} cm)" if free is not None else ""))
     if gen.constraints:
-        unit = "cm" if gen.length_unit_cm == 1.0 else f"length units of {gen.length_unit_cm:g} cm"
-        print(f"constraints {len(gen.constraints)}, largest remaining distance {float(gen.remaining.max()):.2g} {unit}")
+        r, u = float(gen.remaining.max()), gen.length_unit_cm
+        print(f"constraints {len(gen.constraints)}, largest remaining distance "
+              + (f"{r:.2g} cm" if u == 1.0 else f"{r:.2g} length units of {u:g} cm ({r * u:.2g} cm)"))
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 
@@ -399,6 +400,14 @@ def _render(args: argparse.Namespace) -> int:
     check_outputs([args.output])
     scene = load_scene(args.motion, args.ball)
     other = read_bvh(args.compare) if args.compare else None
+    if other is not None:  # a ghost in another length unit (a cm corpus beside a CMU model's motion) drawn in the motion's
+        from .viz.scene import length_unit_of, scaled
+
+        mine, theirs = length_unit_of(args.motion), length_unit_of(args.compare)
+        if mine is not None and theirs is not None and not np.isclose(mine, theirs, rtol=1e-6):
+            other = scaled(other, theirs / mine)
+            warnings.warn(f"--compare {args.compare} is in units of {theirs:g} cm, {args.motion} in {mine:g} cm: the ghost is "
+                          f"drawn scaled by {theirs / mine:.4g} to match", stacklevel=1)
     out = render(scene, args.output, compare=other, size=(w, h), sheet=args.sheet, view=view, progress=True)
     print(f"wrote {out}")
     return 0

@@ -1276,7 +1276,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
                       constraints: Sequence[PointConstraint], lower: np.ndarray | None = None, upper: np.ndarray | None = None,
                       iterations: int = 12, tolerance: float = 1e-6, warn_distance: float = 1e-3,
                       max_turn: float = 30.0, method: str = "auto", *, cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None,
-                      unit: str = "length units") -> ConstrainedResult:
+                      unit_cm: float | None = None) -> ConstrainedResult:
     """The most likely static trajectory (T, D) under MLPG that meets ``constraints`` (see the module doc).
 
     Parameters
@@ -1307,7 +1307,8 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         Called before every Gauss–Newton iteration (and each solve's last convergence check) with the phase:
         "solve", or "reach" once the constraints are known not to be all reachable and the nearest motion is searched
         for (``_reach``: seconds). ``mrhmm generate`` draws it as a progress bar when that takes more than a second.
-    unit : what the warnings call the length unit ("cm", or "length units of 5.6444 cm").
+    unit_cm : the length unit in cm, for the warnings ("4.2 cm remain"; "86.79 length units of 5.6444 cm (489.9 cm)
+        remain" for a CMU model); None: "length units".
     """
     check_cancel(cancel)
     F = mlpg_factored(means, variances)
@@ -1365,10 +1366,14 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
     unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
-    warnings = tuple(f"constraint {label} cannot be met: {r:.4g} {unit} remain (the nearest motion found is returned)"
+    def said(r: float) -> str:  # a distance in the motion's unit, with its cm where that is another
+        return (f"{r:.4g} length units" if unit_cm is None else f"{r:.4g} cm" if unit_cm == 1.0 else
+                f"{r:.4g} length units of {unit_cm:g} cm ({r * unit_cm:.4g} cm)")
+
+    warnings = tuple(f"constraint {label} cannot be met: {said(r)} remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
     if len(unmet) > 3:
-        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {unmet[3][0]:.4g} {unit} remain)",)
+        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {said(unmet[3][0])} remain)",)
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
 
 

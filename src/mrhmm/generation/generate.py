@@ -145,7 +145,10 @@ def check_range(model: Model, v: np.ndarray, allow_extrapolation: bool = False) 
             if max(lo[k] - v[k], v[k] - hi[k]) > 0.5 * width:
                 far.append(msg)
     if out or d > d_train:
-        out.append(f"Mahalanobis distance {d:.2f} from the training takes (largest in training {d_train:.2f}); "
+        m, r = len(model.factor_names), model.factor_rank
+        blind = (f" (the {len(model.train_factors)} training takes span {r} of the {m} factor directions: the distance "
+                 "sees only those, the ranges above the others)") if r < m else ""
+        out.append(f"Mahalanobis distance {d:.2f} from the training takes (largest in training {d_train:.2f}){blind}; "
                    "the regression's linear part extrapolates without bound")
     if d > 3 * d_train and d_train > 0:
         far.append(f"Mahalanobis distance {d:.2f} > 3 × the training takes' largest ({d_train:.2f})")
@@ -246,9 +249,8 @@ def _constrain(model: Model, gen: Generation, xi: np.ndarray, ids: np.ndarray, d
     means = state_means(model.H[ids], xi)
     frames = np.repeat(np.arange(len(ids)), dur)
     lo, hi = model.static_bounds() if bounded else (None, None)
-    unit = "cm" if gen.length_unit_cm == 1.0 else f"length units of {gen.length_unit_cm:g} cm"
     res = solve_constrained(means[frames], model.var[ids][frames], model.representation, cons, lo, hi,
-                            tolerance=1e-6, warn_distance=1e-2, cancel=cancel, progress=progress, unit=unit)
+                            tolerance=1e-6, warn_distance=1e-2, cancel=cancel, progress=progress, unit_cm=gen.length_unit_cm)
     motion = model.representation.decode(res.x, model.frame_time, "generated")
     return replace(gen, motion=motion, warnings=gen.warnings + res.warnings, constraints=cons, remaining=res.remaining,
                    unconstrained=gen.motion)

@@ -114,6 +114,18 @@ def _check_path(path, what: str) -> None:
     if not isinstance(path, (str, os.PathLike)):
         raise ModelError(f"{what} needs a file's path, got {type(path).__name__} {str(path)[:60]!r}")
 
+
+def _inside(edge: float, towards: int, digits: int = 4) -> str:
+    """A range's edge at ``digits`` significant digits, rounded towards the inside (``towards`` +1 for the lower
+    edge, −1 for the upper): the shown range is one the user may type back without leaving it (97.915 showed as
+    97.92, above the edge, and was warned about)."""
+    if edge == 0 or not np.isfinite(edge):
+        return f"{edge:.{digits}g}"
+    step = 10.0 ** (int(np.floor(np.log10(abs(edge)))) - digits + 1)
+    q = edge / step
+    r = np.ceil(q - 1e-9) if towards > 0 else np.floor(q + 1e-9)
+    return f"{r * step:.{digits}g}"
+
 @dataclass(frozen=True, eq=False)
 class Model:
     """A trained multiple-regression HMM.
@@ -210,6 +222,12 @@ class Model:
             return np.zeros((f.shape[1], f.shape[1]))
         return np.linalg.pinv(np.atleast_2d(np.cov(f, rowvar=False)))
 
+    @cached_property
+    def factor_rank(self) -> int:
+        """How many directions of the factors the training takes span (the covariance's rank): fewer than the factors
+        (three CMU takes span 2 of 6) and the Mahalanobis distance measures only those."""
+        return int(np.linalg.matrix_rank(self.factor_precision)) if self.factor_precision.size else 0
+
     def mahalanobis(self, factors: np.ndarray) -> np.ndarray:
         """Distance of factors (..., m) from the training takes' mean, in units of their covariance."""
         z = np.asarray(factors, dtype=float) - self.train_factors.mean(axis=0)
@@ -286,8 +304,11 @@ class Model:
             f"sequence     {' '.join(self.default_sequence)} (default)",
             f"baseline     {'plain HMM stored alongside' if self.baseline is not None else 'none'}",
         ]
+        unit_cm = float(self.settings.get("unit_cm", 1.0))
+        lines.append(f"length unit  {'cm' if unit_cm == 1.0 else f'{unit_cm:g} cm'} (the motion's positions, the ball's, "
+                     "--pin targets and remaining distances; factors in their own units)")
         for k, (name, unit) in enumerate(zip(self.factor_names, self.factor_units)):
-            lines.append(f"factor       {name:<10} trained on {with_unit(f'{lo[k]:.4g} .. {hi[k]:.4g}', unit)}")
+            lines.append(f"factor       {name:<10} trained on {with_unit(f'{_inside(lo[k], 1)} .. {_inside(hi[k], -1)}', unit)}")
         # at the training factors' mean: the intercept alone is that only for the linear basis (the radial terms are
         # not 0 there: the intercept was up to 40 % off the generated lengths); each state at least one frame, as
         # generation has it (durations.state_durations: a regression extrapolated below 1 said "-2.3 frames")

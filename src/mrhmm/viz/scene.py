@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -109,6 +109,40 @@ def _positions(positions: object, js: Path) -> np.ndarray:
         else:
             raise MrhmmError(f"{js}: ball position {k} must be [x, y, z] (finite numbers) or null, got {str(p)[:40]}")
     return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def length_unit_of(bvh: str | Path) -> float | None:
+    """The length unit (cm) a BVH's numbers are in, where mrhmm can know it: its generation's OUT.json beside it
+    (``length_unit_cm``), else the ``unit_cm`` of the corpus in its folder (corpus.toml; 1 where it says none); None
+    otherwise (a file of yours: BVH carries no unit)."""
+    import tomllib
+
+    bvh = Path(bvh)
+    js = bvh.with_suffix(".json")
+    try:
+        info = json.loads(js.read_text(encoding="utf-8")) if js.is_file() else None
+    except (OSError, ValueError, RecursionError):
+        info = None
+    if isinstance(info, dict) and isinstance(info.get("length_unit_cm"), (int, float)) and finite_number(info["length_unit_cm"]) \
+            and info["length_unit_cm"] > 0:
+        return float(info["length_unit_cm"])
+    toml = bvh.parent / "corpus.toml"
+    if (bvh.parent / "takes.csv").is_file() and toml.is_file():
+        try:
+            unit = tomllib.loads(toml.read_text(encoding="utf-8")).get("unit_cm", 1.0)
+        except (OSError, ValueError):
+            return None
+        return float(unit) if isinstance(unit, (int, float)) and not isinstance(unit, bool) and unit > 0 else None
+    return None
+
+
+def scaled(motion: Motion, factor: float) -> Motion:
+    """``motion`` with every length times ``factor`` (offsets, End Sites, the root's positions): another length unit."""
+    m = motion.normalized()
+    values = m.values.copy()
+    values[:, :3] *= factor  # the root's positions, first in mrhmm's layout
+    sk = replace(m.skeleton, offsets=m.skeleton.offsets * factor, end_offsets=m.skeleton.end_offsets * factor)
+    return replace(m, skeleton=sk, values=values)
 
 
 def corpus_ball(bvh: Path, motion: Motion) -> np.ndarray | None:
