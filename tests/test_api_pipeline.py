@@ -141,3 +141,51 @@ def test_arguments_are_checked_before_the_work(builtin_model, kwargs, expect):
         warnings.simplefilter("ignore")
         with pytest.raises(mrhmm.MrhmmError, match=expect):
             generate_catch(builtin_model, {}, **kwargs)
+
+
+def test_a_models_length_unit_reaches_every_output(builtin_model):
+    """A CMU model's unit is 5.6444 cm: the viewer's `contact_cm` was in the model's units under a cm name, `info`
+    never said the unit a --pin is in, and the ranges it showed rounded outwards (97.915 as 97.92, then warned of)."""
+    from dataclasses import replace
+
+    from mrhmm.model.model import _inside
+    from mrhmm.viz.server.app import motion_json
+
+    gen = generate_catch(builtin_model, FACTORS, constraints=False)
+    assert motion_json(replace(gen, length_unit_cm=5.6444))["contact_cm"] == pytest.approx(5.6444 * motion_json(gen)["contact_cm"])
+    assert (_inside(97.915, -1), _inside(-121.61, 1), _inside(-0.345731, -1), _inside(1.788, -1)) == ("97.91", "-121.6", "-0.3458", "1.788")
+    cm = replace(builtin_model, settings={**builtin_model.settings, "unit_cm": 5.6444})
+    lines = cm.describe().splitlines()
+    assert "length unit  5.6444 cm (the motion's positions, the ball's, --pin targets" in "\n".join(lines)
+    for k, name in enumerate(cm.factor_names):  # each range as shown lies inside the true one
+        lo, hi = (float(x) for x in next(line for line in lines if f" {name} " in line).split("trained on ")[1].split()[0:3:2])
+        assert cm.factor_min[k] <= lo <= hi <= cm.factor_max[k]
+
+
+def test_the_distance_says_when_the_takes_span_too_few_directions(builtin_model):
+    """Three CMU takes span 2 of 6 factor directions: a vel_y far out read "Mahalanobis distance 0.01", reassuring."""
+    from dataclasses import replace
+
+    from mrhmm.generation.generate import check_range, resolve_factors
+
+    few = replace(builtin_model, train_factors=builtin_model.train_factors[:3])
+    v = resolve_factors(few, {"vel_y": float(few.factor_max[4]) + 0.1})
+    text = " ".join(check_range(few, v, allow_extrapolation=True)[0])
+    assert "the 3 training takes span 2 of the 6 factor directions" in text
+
+
+def test_a_compare_ghost_in_another_unit_is_drawn_in_the_motions(builtin_model, builtin_corpus_dir, tmp_path):
+    """`render --compare` of a cm corpus take beside a CMU model's motion drew the ghost 5.6× too tall, unsaid."""
+    import json
+
+    from mrhmm.viz.scene import length_unit_of, scaled
+
+    gen = mrhmm.generate_detailed(builtin_model, FACTORS)
+    mrhmm.write_generation(gen, tmp_path / "g.bvh")
+    info = json.loads((tmp_path / "g.json").read_text())
+    info["length_unit_cm"] = 5.6444  # as a CMU model's generation says
+    (tmp_path / "g.json").write_text(json.dumps(info))
+    assert length_unit_of(tmp_path / "g.bvh") == 5.6444 and length_unit_of(builtin_corpus_dir / "take01.bvh") == 1.0
+    assert length_unit_of(tmp_path / "nowhere.bvh") is None
+    take = mrhmm.read_bvh(builtin_corpus_dir / "take01.bvh")
+    np.testing.assert_allclose(scaled(take, 0.5).positions(), 0.5 * take.positions(), atol=1e-9)
