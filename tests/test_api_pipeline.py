@@ -36,6 +36,9 @@ def test_a_row_with_items_is_factors_and_only_numbers_are_values(builtin_model):
     for bad, kind in (("10", "str"), (True, "bool"), (np.True_, "bool"), (np.array(True), "ndarray")):
         with pytest.raises(mrhmm.FactorError, match=rf"factor catch_x = .* is not a number \(give a number, not a {kind}"):
             mrhmm.generate(builtin_model, {"catch_x": bad}, constraints=False)
+    with pytest.raises(mrhmm.FactorError) as exc:  # a column of several values (a DataFrame's): its repr in one line
+        mrhmm.generate(builtin_model, {"catch_x": np.ones((2, 2))}, constraints=False)
+    assert "\n" not in str(exc.value) and "is not a number" in str(exc.value)
 
 
 def test_a_constraint_keeps_its_target_when_the_callers_buffer_changes():

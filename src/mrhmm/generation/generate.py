@@ -97,15 +97,16 @@ def resolve_factors(model: Model, given: Mapping[str, float] | None) -> np.ndarr
     for name, value in ({} if given is None else given).items():  # `given or {}` asked a pandas Series for its truth
         if name not in model.factor_names:
             raise FactorError(f"unknown factor {name!r}; the model's factors are {', '.join(model.factor_names) or '(none)'}")
+        said = " ".join(repr(value).split())[:80]  # one line: a 2-D array's or a pandas column's repr is several
         if isinstance(value, (str, bytes, bool, np.bool_)) or (isinstance(value, np.ndarray) and value.dtype.kind in "bUS"):
             # "10" and True were taken as 10 and 1 cm
-            raise FactorError(f"factor {name} = {value!r} is not a number (give a number, not a {type(value).__name__})")
+            raise FactorError(f"factor {name} = {said} is not a number (give a number, not a {type(value).__name__})")
         try:
             val = float(value)
         except (TypeError, ValueError):
-            raise FactorError(f"factor {name} = {value!r} is not a number") from None
+            raise FactorError(f"factor {name} = {said} is not a number") from None
         if not np.isfinite(val):
-            raise FactorError(f"factor {name} = {value!r} is not finite")
+            raise FactorError(f"factor {name} = {said} is not finite")
         v[model.factor_names.index(name)] = val
     return v
 
