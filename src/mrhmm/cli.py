@@ -20,7 +20,7 @@ from ._outputs import check as check_outputs
 from .errors import MrhmmError
 from .io.numbers import decimal, number, whole, whole_number
 from .motion.orient import UP_ROTATIONS
-from .units import cm_per, with_unit
+from .units import cm_per, length_text, with_unit
 
 
 def _segments_text(segments) -> str:
@@ -306,9 +306,8 @@ def _generate(args: argparse.Namespace) -> int:
         print(f"contact   hands {done:.2f} cm from the ball at frame {gen.contact_frame}"
               + (f" (unconstrained MLPG: {free:.2f} cm)" if free is not None else ""))
     if gen.constraints:
-        r, u = float(gen.remaining.max()), gen.length_unit_cm
         print(f"constraints {len(gen.constraints)}, largest remaining distance "
-              + (f"{r:.2g} cm" if u == 1.0 else f"{r:.2g} length units of {u:g} cm ({r * u:.2g} cm)"))
+              f"{length_text(float(gen.remaining.max()), gen.length_unit_cm, 2)}")
     print("wrote     " + " ".join(str(p) for p in paths))
     return 0
 

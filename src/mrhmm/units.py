@@ -38,3 +38,18 @@ def with_unit(text: str, unit: str) -> str:
 def labelled(names: Sequence[str], units: Sequence[str]) -> list[str]:
     """'catch_x (cm)' for each factor ('name' alone for a plain number)."""
     return [f"{n} ({u})" if u else n for n, u in zip(names, units)]
+
+
+def length_unit(unit_cm: float) -> str:
+    """A motion's length unit as said: 'cm', or '5.6444 cm' (a CMU import's)."""
+    return "cm" if unit_cm == 1.0 else f"{unit_cm:g} cm"
+
+
+def length_text(value: float, unit_cm: float | None, digits: int = 4) -> str:
+    """A distance in a motion's length unit as said: '4.2 cm', '86.79 length units of 5.6444 cm (489.9 cm)', or
+    '86.79 length units' where the unit is not known."""
+    if unit_cm is None:
+        return f"{value:.{digits}g} length units"
+    if unit_cm == 1.0:
+        return f"{value:.{digits}g} cm"
+    return f"{value:.{digits}g} length units of {unit_cm:g} cm ({value * unit_cm:.{digits}g} cm)"

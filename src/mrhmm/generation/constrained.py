@@ -46,6 +46,7 @@ from .._blas import one_blas_thread
 from ..errors import Cancelled, MrhmmError
 from ..motion.features import Representation
 from ..motion.skeleton import AXIS, Skeleton, elemental, forward_kinematics
+from ..units import length_text
 from .mlpg import _FAST, Factored, mlpg_factored
 
 END = ":end"  # "LeftHand:end" is the End Site below LeftHand
@@ -1366,14 +1367,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
     unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
-    def said(r: float) -> str:  # a distance in the motion's unit, with its cm where that is another
-        return (f"{r:.4g} length units" if unit_cm is None else f"{r:.4g} cm" if unit_cm == 1.0 else
-                f"{r:.4g} length units of {unit_cm:g} cm ({r * unit_cm:.4g} cm)")
-
-    warnings = tuple(f"constraint {label} cannot be met: {said(r)} remain (the nearest motion found is returned)"
+    warnings = tuple(f"constraint {label} cannot be met: {length_text(r, unit_cm)} remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
     if len(unmet) > 3:
-        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {said(unmet[3][0])} remain)",)
+        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {length_text(unmet[3][0], unit_cm)} remain)",)
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
 
 

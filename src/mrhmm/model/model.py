@@ -25,7 +25,7 @@ from .._atomic import atomic_write
 from ..errors import ModelError, MrhmmError
 from ..motion.features import WINDOWS, Representation
 from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
-from ..units import with_unit
+from ..units import length_unit, with_unit
 from .basis import Basis
 
 FORMAT_VERSION = 1
@@ -108,7 +108,6 @@ def state_means(H: np.ndarray, xi: np.ndarray) -> np.ndarray:
     return (xi @ H.reshape(S * D3, k).T).reshape(xi.shape[:-1] + (S, D3))
 
 
-
 def _check_path(path, what: str) -> None:
     """ModelError unless ``path`` is a path (str or os.PathLike): Model.save(5) was pathlib's TypeError, naming nothing."""
     if not isinstance(path, (str, os.PathLike)):
@@ -125,6 +124,7 @@ def _inside(edge: float, towards: int, digits: int = 4) -> str:
     q = edge / step
     r = np.ceil(q - 1e-9) if towards > 0 else np.floor(q + 1e-9)
     return f"{r * step:.{digits}g}"
+
 
 @dataclass(frozen=True, eq=False)
 class Model:
@@ -304,8 +304,7 @@ class Model:
             f"sequence     {' '.join(self.default_sequence)} (default)",
             f"baseline     {'plain HMM stored alongside' if self.baseline is not None else 'none'}",
         ]
-        unit_cm = float(self.settings.get("unit_cm", 1.0))
-        lines.append(f"length unit  {'cm' if unit_cm == 1.0 else f'{unit_cm:g} cm'} (the motion's positions, the ball's, "
+        lines.append(f"length unit  {length_unit(float(self.settings.get('unit_cm', 1.0)))} (the motion's positions, the ball's, "
                      "--pin targets and remaining distances; factors in their own units)")
         for k, (name, unit) in enumerate(zip(self.factor_names, self.factor_units)):
             lines.append(f"factor       {name:<10} trained on {with_unit(f'{_inside(lo[k], 1)} .. {_inside(hi[k], -1)}', unit)}")
