@@ -104,16 +104,14 @@ def corpus_files(root: str | os.PathLike[str]) -> set[str]:
     index = root / "takes.csv"
     if not index.is_file():
         return set()
-    try:  # one takes.csv, unchanged, is read once: the rule asks of every output, and a 2,000-take index takes 90 ms
-        st = index.stat()
-        stamp = (_key(index), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
-    except OSError:
-        stamp = None
+    # one takes.csv, unchanged, is read once: the rule asks of every output, and a 2,000-take index takes 90 ms
+    st = _stat_key(index)
+    stamp = None if st is None else (_key(index), *st)
     if stamp is not None and stamp in _INDEXES:
         return set(_INDEXES[stamp])
     out = {_key(index), _key(root / "corpus.toml")}
     try:
-        if index.stat().st_size > _MAX_INDEX_BYTES:
+        if st is None or st[2] > _MAX_INDEX_BYTES:  # st[2]: its size
             return out
         rows = list(csv.reader(io.StringIO(index.read_text(encoding="utf-8-sig", errors="replace"))))
     except (OSError, csv.Error):
@@ -135,7 +133,7 @@ def corpus_files(root: str | os.PathLike[str]) -> set[str]:
     return out
 
 
-#: corpus_files' answers by takes.csv's identity and stamp (path, device, inode, size, mtime, ctime)
+#: corpus_files' answers by takes.csv's path and ``_stat_key`` (device, inode, size, mtime, ctime)
 _INDEXES: dict[tuple, frozenset[str]] = {}
 
 

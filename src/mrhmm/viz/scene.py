@@ -115,7 +115,7 @@ def length_unit_of(bvh: str | Path) -> float | None:
     """The length unit (cm) a BVH's numbers are in, where mrhmm can know it: its generation's OUT.json beside it
     (``length_unit_cm``), else the ``unit_cm`` of the corpus in its folder (corpus.toml; 1 where it says none); None
     otherwise (a file of yours: BVH carries no unit)."""
-    import tomllib
+    from ..io.corpus import _read_meta
 
     bvh = Path(bvh)
     js = bvh.with_suffix(".json")
@@ -128,11 +128,10 @@ def length_unit_of(bvh: str | Path) -> float | None:
         return float(info["length_unit_cm"])
     toml = bvh.parent / "corpus.toml"
     if (bvh.parent / "takes.csv").is_file() and toml.is_file():
-        try:
-            unit = tomllib.loads(toml.read_text(encoding="utf-8")).get("unit_cm", 1.0)
-        except (OSError, ValueError):
+        try:  # the corpus's own reading of it (its unit_cm checked there)
+            return float(_read_meta(toml).get("unit_cm", 1.0))
+        except (OSError, MrhmmError):
             return None
-        return float(unit) if isinstance(unit, (int, float)) and not isinstance(unit, bool) and unit > 0 else None
     return None
 
 
