@@ -164,6 +164,15 @@ def copy_corpus(src: Path, dst: Path) -> Path:
     return dst
 
 
+def trained_copy(src: Path, tmp_path: Path, cfg: TrainConfig):
+    """A copy of the corpus at ``src`` in ``tmp_path / "c"`` and its model, trained quietly from the headers through
+    the feature store in 500-frame chunks (so the store holds its chunk entries): (folder, model)."""
+    folder = copy_corpus(src, tmp_path / "c")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return folder, train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+
+
 def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
     folder = copy_corpus(corpus_dir, tmp_path / "c")
     cfg = TrainConfig(iterations=4)
@@ -701,11 +710,8 @@ def test_a_chunk_of_unlabelled_takes_is_skipped(corpus_dir, tmp_path):
 def test_a_corrupt_entry_found_on_a_worker_is_reported_to_the_client(corpus_dir, client, tmp_path):
     """The workers prepare the chunks; a corrupt store entry one of them finds is warned of in the client's process
     (not only in the worker's log), and the model is still the in-process one."""
-    folder = copy_corpus(corpus_dir, tmp_path / "c")
     cfg = TrainConfig(iterations=3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        expected = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    folder, expected = trained_copy(corpus_dir, tmp_path, cfg)
     chunk = min(FeatureStore.beside(folder).root.glob("*/chunks/*[0-9a-f].npy"))
     chunk.write_bytes(chunk.read_bytes()[:200])
     with pytest.warns(UserWarning, match="corrupt feature-store chunk entry") as record:
@@ -784,11 +790,8 @@ def test_a_chunk_entry_half_written_by_another_process_is_left_to_it(corpus_dir,
     """A chunk entry is two files, renamed one after the other; a process that found the observations but not yet the
     summary (another process between its two renames) took it for corrupt, warned and deleted the file the writer was
     about to map (the review of 2026-12-24's last session). Now such an entry is only recomputed, in silence."""
-    folder = copy_corpus(corpus_dir, tmp_path / "c")
     cfg = TrainConfig(iterations=2)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        first = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
+    folder, first = trained_copy(corpus_dir, tmp_path, cfg)
     summary = min(FeatureStore.beside(folder).root.glob("*/chunks/*.summary.npy"))
     obs = summary.with_name(summary.name.replace(".summary", ""))
     summary.unlink()  # as between the writer's two renames
