@@ -55,7 +55,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
         constraints = constraints or contact_ik
     pins = tuple(pins)
     ball = has_ball(model.factor_names)
-    unit = float(model.settings.get("unit_cm", 1.0))
+    unit = model.unit_cm
 
     missing: list[str] = []
 

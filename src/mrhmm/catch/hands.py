@@ -61,7 +61,7 @@ def contact_distances(model, gen) -> tuple[float, float | None] | None:
     hands = hand_points(gen.motion)
     if not has_ball(model.factor_names) or gen.contact_frame is None or hands is None:
         return None
-    unit = float(model.settings.get("unit_cm", 1.0))
+    unit = model.unit_cm
     catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
     free = None if gen.unconstrained is None else miss_distance(hand_points(gen.unconstrained), gen.contact_frame, catch) * unit
     return miss_distance(hands, gen.contact_frame, catch) * unit, free

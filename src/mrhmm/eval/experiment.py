@@ -106,7 +106,7 @@ def method_names() -> list[str]:
 def run_methods(case: Case, trained: Trained, unit_cm: float) -> dict:
     """Every method's Scores on one case, and the contact-time error (frames) of each duration model's own timing."""
     mr = trained.mr
-    catch, _ = catch_in_motion_units(mr.factor_names, case.factors, mr.factor_units, float(mr.settings.get("unit_cm", 1.0)))
+    catch, _ = catch_in_motion_units(mr.factor_names, case.factors, mr.factor_units, mr.unit_cm)
     out: dict = {}
     keep = (case.contact, case.contact + case.lengths[case.sequence.index("keep")]) if "keep" in case.sequence else None
     for method in METHODS:

@@ -352,7 +352,7 @@ def generate_detailed(model: Model, factors: Mapping[str, float] | None = None, 
     segs = tuple(Segment(int(e - n), int(e), p) for p, n, e in zip(seq, per_prim, ends))
     gen = Generation(motion, segs, dur, dict(zip(model.factor_names, map(float, v))), tuple(warn), d,
                      factor_units=dict(zip(model.factor_names, model.factor_units)),
-                     length_unit_cm=float(model.settings.get("unit_cm", 1.0)))
+                     length_unit_cm=model.unit_cm)
     return _constrain(model, gen, xi, ids, dur, constraints, cancel=cancel, progress=progress) if constraints is not None else gen
 
 

@@ -138,7 +138,7 @@ def takes_factors(model: Model, corpus: Corpus) -> np.ndarray:
     if not np.isclose(corpus.frame_time, model.frame_time, rtol=1e-4):
         raise ModelError(f"{corpus.root}: its takes run at {fps:.6g} fps, the model's at {model_fps:.6g}; align with a model "
                          "trained at the corpus's frame rate")
-    unit, model_unit = float(corpus.meta.get("unit_cm", 1.0)), float(model.settings.get("unit_cm", 1.0))
+    unit, model_unit = float(corpus.meta.get("unit_cm", 1.0)), model.unit_cm
     if not np.isclose(unit, model_unit, rtol=1e-6):
         raise ModelError(f"{corpus.root}: its length unit is {unit:g} cm (corpus.toml's unit_cm), the model's {model_unit:g} cm; "
                          "align with a model trained in the corpus's unit")

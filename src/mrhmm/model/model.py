@@ -239,6 +239,11 @@ class Model:
         return float(self.mahalanobis(self.train_factors).max()) if len(self.train_factors) else 0.0
 
     @property
+    def unit_cm(self) -> float:
+        """The length unit of the model's motions in cm (``settings["unit_cm"]``, the corpus's; 1 where none was kept)."""
+        return float(self.settings.get("unit_cm", 1.0))
+
+    @property
     def default_sequence(self) -> tuple[str, ...]:
         """The primitive sequence seen most often in training."""
         return tuple(max(self.sequences.items(), key=lambda kv: kv[1])[0].split())
@@ -304,7 +309,7 @@ class Model:
             f"sequence     {' '.join(self.default_sequence)} (default)",
             f"baseline     {'plain HMM stored alongside' if self.baseline is not None else 'none'}",
         ]
-        lines.append(f"length unit  {length_unit(float(self.settings.get('unit_cm', 1.0)))} (the motion's positions, the ball's, "
+        lines.append(f"length unit  {length_unit(self.unit_cm)} (the motion's positions, the ball's, "
                      "--pin targets and remaining distances; factors in their own units)")
         for k, (name, unit) in enumerate(zip(self.factor_names, self.factor_units)):
             lines.append(f"factor       {name:<10} trained on {with_unit(f'{_inside(lo[k], 1)} .. {_inside(hi[k], -1)}', unit)}")
@@ -448,7 +453,7 @@ class Model:
             raise ModelError(f"{where}: malformed model skeleton (corrupted?): {exc}") from None
         model.validate(where)
         if "factor_units" not in model.settings and model.factor_names and not prefix:
-            units = legacy_units(model.factor_names, float(model.settings.get("unit_cm", 1.0)))
+            units = legacy_units(model.factor_names, model.unit_cm)
             warnings.warn(f"{where}: written before factors had declared units; reading them in the old convention: "
                           + ", ".join(f"{n} {u or '(motion units)'}" for n, u in zip(model.factor_names, units)), stacklevel=3)
             model.settings["factor_units"] = list(units)

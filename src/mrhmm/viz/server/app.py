@@ -233,7 +233,7 @@ def create_app(model: Model, allowed_hosts: set[str] | None = None) -> Starlette
     sk = model.representation.skeleton
     n_joints = sk.n_joints
     bones = [[p, j] for j, p in enumerate(sk.parents) if p >= 0] + [[p, n_joints + e] for e, p in enumerate(sk.end_parents)]
-    unit_cm = float(model.settings.get("unit_cm", 1.0))
+    unit_cm = model.unit_cm
     info = {
         # unit: as declared; to_motion: motion units (per second) in one unit of the factor (1 for a plain number)
         "factors": [{"name": n, "min": float(lo), "max": float(hi), "mean": float(mu), "unit": u,
