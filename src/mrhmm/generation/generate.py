@@ -213,11 +213,10 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
 
 def _sequence(model: Model, sequence: str | tuple[str, ...] | list[str] | None) -> tuple[str, ...]:
     if sequence is not None and not isinstance(sequence, str):
-        if not isinstance(sequence, Iterable):
+        names = tuple(sequence) if isinstance(sequence, Iterable) else None  # once: a generator is read by the check
+        if names is None or not all(isinstance(p, str) for p in names):
             raise MrhmmError(f"`sequence` must be primitive names (\"stay prep …\" or a list of them), got {sequence!r:.80}")
-        sequence = tuple(sequence)  # once: a generator is read by the check below
-        if not all(isinstance(p, str) for p in sequence):
-            raise MrhmmError(f"`sequence` must be primitive names (\"stay prep …\" or a list of them), got {sequence!r:.80}")
+        sequence = names
     seq = model.default_sequence if sequence is None else tuple(sequence.split() if isinstance(sequence, str) else sequence)
     if not seq:
         raise MrhmmError("the primitive sequence is empty")
