@@ -760,6 +760,39 @@ def test_bound_penalty_as_rows_is_the_penalised_objective(rng):
         np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
 
 
+
+def test_extended_reuses_its_multipliers_and_equals_a_fresh_build(rng):
+    """``extended`` computes only the new rows' columns of the multipliers' system and reuses the old block: twice in a
+    row (new rows on the eliminated values and on others, at frames with and without rows, with penalties), the
+    system and the solution equal those of one ``_Eliminated`` built with every row at once."""
+    rep, means, var = tiny_problem(rng, T=12)
+    T, D = means.shape[0], means.shape[1] // 3
+    cons = [pin("C:end", 4, [3.0, 20.0, 4.0]), midpoint("B", "C:end", 7, [-2.0, 18.0, 1.0]),
+            PointConstraint(("A",), (1.0,), 2, np.array([1.0, 2.0, 3.0]), axes=(0, 2))]
+    prob = _Problem(rep, cons)
+    F = mlpg_factored(means, var)
+    x0 = F.x + rng.normal(0, 2, F.x.shape)
+    g, J, frames = prob.linearise(x0)
+    elim = np.arange(len(J)) >= len(J) - 2  # A's rows, on the root: the others' other values by P⁻¹ columns
+    e = _Eliminated(F, J, frames, F.x, elim, {})
+    assert e.lagrange is not None
+    steps = [(np.array([0, 4, 11]), np.array([D - 4, 0, 5])), (np.array([4, 9]), np.array([2, 7]))]  # (frames, values)
+    rows_all, t_all, soft = [J], [frames], [np.zeros(len(J))]
+    grown = e
+    for t, d in steps:
+        rows = np.zeros((len(t), D))
+        rows[np.arange(len(t)), d] = BOUND_WEIGHT
+        rows_all.append(rows)
+        t_all.append(t)
+        soft.append(rng.uniform(0.0, 2.0, len(t)) * (np.arange(len(t)) % 2))  # penalties and equalities
+        grown = grown.extended(rows, t, np.concatenate(soft))
+    Jn, fn, sn = np.concatenate(rows_all), np.concatenate(t_all), np.concatenate(soft)
+    fresh = _Eliminated(F, Jn, fn, F.x, np.concatenate([elim, np.zeros(len(Jn) - len(J), dtype=bool)]), {}, soft=sn)
+    np.testing.assert_allclose(grown._K, fresh._K, rtol=1e-12, atol=1e-12 * np.abs(fresh._K).max())
+    g2 = np.concatenate([g, rng.normal(0, 1, len(Jn) - len(J))])
+    np.testing.assert_allclose(grown.solve(x0, g2), fresh.solve(x0, g2), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(grown.solve_numpy(x0, g2), fresh.solve(x0, g2), rtol=1e-9, atol=1e-9)
+
 def bounded_chain(rng):
     """A random chain whose bounds MLPG violates (the middle half of each value's range over its motion) and two points
     reachable within them (a pose inside the bounds moved by forward kinematics): rep, means, var, MLPG's x, lo, hi and

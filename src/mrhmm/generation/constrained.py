@@ -674,6 +674,15 @@ class _Linearised:
         return self.correct(xu.copy(), cho_solve(self.cho, rhs, check_finite=False))
 
 
+def _gram(W: np.ndarray) -> np.ndarray:
+    """Wᵀ W (m, m) for W (N, m): BLAS's syrk computes its upper triangle (W.T is Fortran-ordered: no copy), half a
+    product's work, mirrored below."""
+    if not W.size:
+        return np.zeros((W.shape[1], W.shape[1]))
+    upper = dsyrk(1.0, W.T)
+    return np.triu(upper) + np.triu(upper, 1).T
+
+
 def _ridged(S: np.ndarray) -> np.ndarray:
     """S (m, m) with a ridge of 10⁻¹⁰ of each diagonal entry (its row's own scale), for dependent rows."""
     S = S.copy()
@@ -1014,7 +1023,7 @@ class _Eliminated:
     P[t, t−1] = l1_t δ_{t−1} + l2_t l1_{t−1} δ_{t−2}, P[t, t−2] = l2_t δ_{t−2}. ``solve`` has ``_Linearised.solve``'s meaning."""
 
     def __init__(self, F: Factored, J: np.ndarray, frames: np.ndarray, base: np.ndarray, elim: np.ndarray, cache: dict,
-                 reuse: _Eliminated | None = None, soft: np.ndarray | None = None) -> None:
+                 reuse: _Eliminated | None = None, soft: np.ndarray | None = None, grown: bool = False) -> None:
         self.F, self.J_all, self.base, self.frames, self.elim, self.cache = F, J, base, frames, elim, cache
         self.soft = np.zeros(len(J)) if soft is None else soft  # penalty rows (``_Linearised``), never eliminated
         if np.any(elim & (self.soft > 0)):
@@ -1036,18 +1045,35 @@ class _Eliminated:
         CO = np.where(other, C, 0.0)
         lag = _Linearised(F, CO, fc, cache, base, factor=False) if np.any(CO != 0) else None
         S = np.zeros((len(C), len(C))) if lag is None else lag.S
-        start = off[fc]
-        order = np.argsort(start, kind="stable")  # W's columns by the frame they start at (``_forward_banded``)
-        W = np.zeros((int(self.k.sum()), len(C)))  # Zᵀ C_Eᵀ: row i's column lives at its frame's reduced unknowns
-        _reduced_columns(CE, fc.astype(np.int64), self.Zt, self.k, off, order, W)
-        _forward_banded(self.cholT, W, start[order].astype(np.int64))  # L W = Zᵀ C_Eᵀ, so C_E M C_Eᵀ = Wᵀ W
+        # ``grown`` (``extended``): ``reuse`` with rows appended, whose multipliers' rows come first here. Only the new rows'
+        # columns of W are computed, and their products with the old ones; the old rows' block of Wᵀ W is reused
+        # (a bounds' round adds 1–60 rows to ~70: it cost as much as the first linearisation's multipliers, ~2 ms)
+        m0 = len(reuse._wtw) if grown and reuse.lagrange is not None else 0
+        W, cols, s0 = self._columns(CE[m0:], fc[m0:])  # L W = Zᵀ C_Eᵀ, so that C_E M C_Eᵀ = Wᵀ W
+        SE = np.empty_like(S)
+        blocks = reuse._w if m0 else []  # W's columns so far, a block an extension: (W, its rows' indices, first row)
         with one_blas_thread():
-            SE = np.empty_like(S)
-            # Wᵀ W's upper triangle (W.T is Fortran-ordered: no copy), half a product's work
-            WtW = dsyrk(1.0, W.T) if W.size else np.zeros((W.shape[1], W.shape[1]))
-            SE[np.ix_(order, order)] = np.triu(WtW) + np.triu(WtW, 1).T
+            SE[np.ix_(m0 + cols, m0 + cols)] = _gram(W[s0:])  # rows before the first column's start are zero
+            if m0:
+                SE[:m0, :m0] = reuse._wtw
+            for W0, cols0, s00 in blocks:
+                r = max(s0, s00)
+                cross = W0[r:].T @ W[r:]
+                SE[np.ix_(cols0, m0 + cols)] = cross
+                SE[np.ix_(m0 + cols, cols0)] = cross.T
+        self._w, self._wtw = blocks + [(W, m0 + cols, s0)], SE  # for a later ``extended``
         self._K = _ridged(S + SE)  # C M Cᵀ, ridged (``with_soft`` adds another S)
         self.lagrange = (C, CE, fc, lag, self._factor())
+
+    def _columns(self, CE: np.ndarray, fc: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """W (N, m) with L W = Zᵀ C_Eᵀ for rows C_E (m, n) at frames fc (m,), its columns sorted by the frame they start
+        at (``_forward_banded``): W[:, j] is row cols[j]'s; and the first row at which any column is nonzero."""
+        start = self.off[fc]
+        cols = np.argsort(start, kind="stable")
+        W = np.zeros((int(self.k.sum()), len(CE)))  # row i's column lives at its frame's reduced unknowns
+        _reduced_columns(CE, fc.astype(np.int64), self.Zt, self.k, self.off, cols, W)
+        _forward_banded(self.cholT, W, start[cols].astype(np.int64))
+        return W, cols, int(start.min()) if len(start) else len(W)
 
     def _factor(self) -> np.ndarray:
         """L_c with C M Cᵀ + S = L_c L_cᵀ (S = diag(soft) on the rows left to multipliers)."""
@@ -1104,7 +1130,7 @@ class _Eliminated:
         multipliers, so that the eliminated rows' factorisation is reused; ``soft`` as in ``_Linearised.extended``."""
         soft = np.concatenate([self.soft, np.zeros(len(rows))]) if soft is None else soft
         return _Eliminated(self.F, np.concatenate([self.J_all, rows]), np.concatenate([self.frames, frames]), self.base,
-                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self, soft=soft)
+                           np.concatenate([self.elim, np.zeros(len(rows), dtype=bool)]), self.cache, reuse=self, soft=soft, grown=True)
 
     def _zt(self, v: np.ndarray) -> np.ndarray:
         """Zᵀ v per frame for v (…, T, n): the reduced unknowns (N, …)."""
