@@ -766,7 +766,7 @@ def test_extended_reuses_its_multipliers_and_equals_a_fresh_build(rng):
     row (new rows on the eliminated values and on others, at frames with and without rows, with penalties), the
     system and the solution equal those of one ``_Eliminated`` built with every row at once."""
     rep, means, var = tiny_problem(rng, T=12)
-    T, D = means.shape[0], means.shape[1] // 3
+    D = means.shape[1] // 3
     cons = [pin("C:end", 4, [3.0, 20.0, 4.0]), midpoint("B", "C:end", 7, [-2.0, 18.0, 1.0]),
             PointConstraint(("A",), (1.0,), 2, np.array([1.0, 2.0, 3.0]), axes=(0, 2))]
     prob = _Problem(rep, cons)

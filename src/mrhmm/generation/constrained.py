@@ -1037,7 +1037,7 @@ class _Eliminated:
         self.lagrange = None
         if np.all(elim):
             return
-        dims, off = self.dims, self.off
+        dims = self.dims
         C, fc = J[~elim], frames[~elim]
         CE = C[:, dims]
         other = np.ones(J.shape[1], dtype=bool)
