@@ -133,6 +133,37 @@ def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
         assert proc.returncode == 0 and out == "caught\n", lines
 
 
+
+@pytest.mark.parametrize("where", ["mrhmm.cli", "mrhmm.catch"])
+@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm"])
+def test_ctrl_c_in_any_module_of_the_commands_start(tmp_path, who, where):
+    """A Ctrl-C at any point of the command's start, made certain here by an import hook (a ``sitecustomize``): in the
+    import of ``mrhmm.cli``, which came after the package's guarded imports and printed a KeyboardInterrupt
+    traceback; and as the ImportError a C extension's start-up makes of it (scipy's "initialization failed", caused by
+    the KeyboardInterrupt), which the guard let through as a 40-line traceback with exit status 1."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    raised = ("raise KeyboardInterrupt" if where == "mrhmm.cli" else
+              "try:\n            raise KeyboardInterrupt\n        except KeyboardInterrupt as e:\n"
+              "            raise ImportError('initialization failed') from e")
+    (tmp_path / "hook").mkdir()
+    (tmp_path / "hook/sitecustomize.py").write_text(f"""import sys
+class Hook:
+    def find_spec(self, name, path=None, target=None):
+        if name != {where!r}:
+            return None
+        {raised}
+sys.meta_path.insert(0, Hook())
+""")
+    args = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm"), "--version"],
+            "python -m mrhmm": [sys.executable, "-m", "mrhmm", "--version"]}[who]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "hook"), *sys.path])}
+    proc = subprocess.run(args, check=False, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert (proc.returncode, proc.stderr, proc.stdout) == (130, "mrhmm: interrupted\n", "")
+
 def test_a_ctrl_c_inside_the_compilers_callback_is_sent_again_not_lost(monkeypatch):
     """numba compiling a kernel (a fresh install's first run) calls back into Python through ctypes, which prints an
     exception raised there as "Exception ignored …" and drops it: the Ctrl-C was lost and the compile broke ("internal

@@ -20,6 +20,8 @@ import os as _os
 import signal as _signal
 import sys as _sys
 
+from ._interrupts import interrupted as _interrupted
+
 
 def _the_command() -> bool:
     """Whether this process is the ``mrhmm`` command — its script, ``python -m mrhmm`` or ``-m mrhmm.cli`` — not a
@@ -59,7 +61,12 @@ try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command'
     from .motion.motion import Motion
     from .motion.orient import to_y_up
     from .motion.resample import resample
-except KeyboardInterrupt:
+
+    if _the_command():  # the command's own module as well: its import is the command's start too (it was unguarded)
+        from . import cli as _cli  # noqa: F401
+except BaseException as _exc:  # a KeyboardInterrupt, or what a C extension's start-up made of one (scipy's ImportError)
+    if not _interrupted(_exc):
+        raise
     _handler = _signal.signal(_signal.SIGINT, _signal.SIG_IGN)  # first: a second Ctrl-C while it exits changes nothing
     if not _the_command():
         _signal.signal(_signal.SIGINT, _handler)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import recover, write_files
+from ._interrupts import interrupted
 from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, kind_of_file, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError
@@ -866,7 +867,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except KeyboardInterrupt:
         return _stopped(argv)
     except Exception as exc:  # a bug: still one line; MRHMM_TRACEBACK=1 shows where
-        if _interrupted(exc):  # Ctrl-C inside a compiled kernel surfaces as numba's SystemError, caused by it
+        if interrupted(exc):  # Ctrl-C inside a compiled kernel surfaces as numba's SystemError, caused by it
             return _stopped(argv)
         if os.environ.get("MRHMM_TRACEBACK"):
             raise
@@ -903,17 +904,6 @@ def _stopped(argv: Sequence[str] | None) -> int:
         with contextlib.suppress(ValueError):  # not the main thread
             signal.signal(signal.SIGINT, signal.SIG_IGN)
     return 130
-
-
-def _interrupted(exc: BaseException) -> bool:
-    """Whether a KeyboardInterrupt is behind ``exc`` (its cause or context, at any depth)."""
-    seen = set()
-    while exc is not None and id(exc) not in seen:
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        seen.add(id(exc))
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 if __name__ == "__main__":
