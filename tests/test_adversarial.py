@@ -449,6 +449,29 @@ def test_values_are_bounded_before_work(work, capsys, args, expect):
     refused(work, args, capsys, expect)
 
 
+_DUMMY_ROOT = """HIERARCHY
+ROOT __0
+{
+OFFSET 0 0 0
+CHANNELS 0
+JOINT Hips
+{
+OFFSET 0 1 0
+CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+End Site
+{
+OFFSET 0 1 0
+}
+}
+}
+MOTION
+Frames: 2
+Frame Time: 0.0333333
+0 1 0 0 0 0
+0 1.2 0 0 0 0
+"""
+
+
 def _deep_bvh(depth: int) -> str:
     lines = ["HIERARCHY", "ROOT J0", "{", "OFFSET 0 0 0", "CHANNELS 3 Xposition Yposition Zposition"]
     for k in range(1, depth):
@@ -462,6 +485,15 @@ def _deep_bvh(depth: int) -> str:
     (_deep_bvh(5).replace("Frames: 1", "Frames: ²"), "whole number of frames"),
     (_deep_bvh(5).replace("CHANNELS 0", "CHANNELS ³", 1), "channel count"),
     (_deep_bvh(3).replace("JOINT J2", "JOINT J1"), "joint name 'J1' is used already"),
+    # Blender writes a bone "Left Hand" as it is named: "expected '{', found 'Hand'" did not say why
+    (_deep_bvh(3).replace("JOINT J2", "JOINT Left Hand"), "line 10: joint name 'Left Hand' has a space"),
+    (_deep_bvh(3).replace("JOINT J2", "JOINT Left  Hand  {"),
+     "'Left Hand' has a space; a BVH name is one word (rename the bone, e.g. to 'Left_Hand'"),
+    # Blender's export of an armature with two root bones: a ROOT "__0" without channels above them
+    (_DUMMY_ROOT, ("frame 1: joint 'Hips': its Yposition is 1.2, 0.2 from frame 0's 1: mrhmm's layout keeps translations on "
+                   "the root only (a joint's position channels must stay constant, to 1.2e-05); the root '__0' has no "
+                   "channels (Blender adds such a root above an armature's several root bones): parent them to one bone, "
+                   "'Hips', and export again")),
 ])
 def test_bvh_files_that_once_raised(work, capsys, text, expect):
     (work / "bad.bvh").write_text(text)

@@ -93,6 +93,11 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
                            "file as UTF-8 (iconv -f latin1 -t utf-8)")
         if depth > MAX_DEPTH:
             raise BvhError(f"{path}: line {name_line}: joints nested more than {MAX_DEPTH} deep")
+        rest = [t for t, ln in toks[pos : pos + 8] if ln == name_line]  # the name's line goes on: a name with a space
+        if rest and rest[0] != "{":  # (Blender writes a bone "Left Hand" so), where '{' was expected
+            words = " ".join([name, *(rest[: rest.index("{")] if "{" in rest else rest)])
+            raise BvhError(f"{path}: line {name_line}: joint name {words!r} has a space; a BVH name is one word (rename "
+                           f"the bone, e.g. to {words.replace(' ', '_')!r}, and export again)")
         take("{")
         take("OFFSET")
         off = [number(), number(), number()]

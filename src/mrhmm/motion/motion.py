@@ -123,11 +123,15 @@ class Motion:
                 change = np.abs(block - block[:1]) if self.n_frames else block
                 if change.size and change.max() > tol:
                     f, c = np.unravel_index(int(np.argmax(change)), change.shape)
+                    # a root without channels above the moving joint: Blender's dummy root over several root bones
+                    dummy = skel.parents[j] == 0 and not skel.channels[0]
+                    fix = (f"; the root {skel.names[0]!r} has no channels (Blender adds such a root above an armature's "
+                           f"several root bones): parent them to one bone, {skel.names[j]!r}, and export again") if dummy else \
+                        "; export the joint without them, or with its translation fixed"
                     raise BvhError(
                         f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its {names[c]} "
                         f"is {block[f, c]:.6g}, {change[f, c]:.3g} from frame 0's {block[0, c]:.6g}: mrhmm's layout keeps translations "
-                        f"on the root only (a joint's position channels must stay constant, to {tol:.2g}); export the "
-                        "joint without them, or with its translation fixed")
+                        f"on the root only (a joint's position channels must stay constant, to {tol:.2g}){fix}")
                 if self.n_frames:
                     for a, col in pos_cols.items():
                         offsets[j, a] = self.values[0, col]
