@@ -489,11 +489,15 @@ def _deep_bvh(depth: int) -> str:
     (_deep_bvh(3).replace("JOINT J2", "JOINT Left Hand"), "line 10: joint name 'Left Hand' has a space"),
     (_deep_bvh(3).replace("JOINT J2", "JOINT Left  Hand  {"),
      "'Left Hand' has a space; a BVH name is one word (rename the bone, e.g. to 'Left_Hand'"),
+    # a line broken otherwise is not taken for a name with a space
+    (_deep_bvh(3).replace("JOINT J2\n{\nOFFSET 0 1 0", "JOINT J2 OFFSET 0 1 0"), "line 10: expected '{', found 'OFFSET'"),
+    (_deep_bvh(3).replace("JOINT J2", "JOINT J2 }"), "line 10: expected '{', found '}'"),
+    (_deep_bvh(3).replace("JOINT J2", "JOINT J2 # the chest"), "line 10: expected '{', found '#'"),
     # Blender's export of an armature with two root bones: a ROOT "__0" without channels above them
     (_DUMMY_ROOT, ("frame 1: joint 'Hips': its Yposition is 1.2, 0.2 from frame 0's 1: mrhmm's layout keeps translations on "
                    "the root only (a joint's position channels must stay constant, to 1.2e-05); the root '__0' has no "
-                   "channels (Blender adds such a root above an armature's several root bones): parent them to one bone, "
-                   "'Hips', and export again")),
+                   "channels (Blender adds such a root above an armature's root bones): make one bone the armature's only "
+                   "root and export again")),
 ])
 def test_bvh_files_that_once_raised(work, capsys, text, expect):
     (work / "bad.bvh").write_text(text)

@@ -134,21 +134,27 @@ def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
 
 
 
-@pytest.mark.parametrize("where", ["mrhmm.cli", "mrhmm.catch"])
-@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm"])
+@pytest.mark.parametrize("where", ["mrhmm.cli", "mrhmm.catch", "mrhmm.catch (no Ctrl-C)"])
+@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm", "python -m mrhmm.cli"])
 def test_ctrl_c_in_any_module_of_the_commands_start(tmp_path, who, where):
     """A Ctrl-C at any point of the command's start, made certain here by an import hook (a ``sitecustomize``): in the
     import of ``mrhmm.cli``, which came after the package's guarded imports and printed a KeyboardInterrupt
     traceback; and as the ImportError a C extension's start-up makes of it (scipy's "initialization failed", caused by
-    the KeyboardInterrupt), which the guard let through as a 40-line traceback with exit status 1."""
+    the KeyboardInterrupt), which the guard let through as a 40-line traceback with exit status 1. An ImportError
+    without a Ctrl-C behind it stays an error. ``python -m mrhmm.cli`` runs the module as __main__ without a second
+    copy of it (runpy's RuntimeWarning when the package imported it first)."""
     import os
     import subprocess
     import sys
     from pathlib import Path
 
-    raised = ("raise KeyboardInterrupt" if where == "mrhmm.cli" else
-              "try:\n            raise KeyboardInterrupt\n        except KeyboardInterrupt as e:\n"
-              "            raise ImportError('initialization failed') from e")
+    if who == "python -m mrhmm.cli" and where == "mrhmm.cli":
+        pytest.skip("runpy runs mrhmm.cli itself: its import is not the package's")
+    raised = {"mrhmm.cli": "raise KeyboardInterrupt",
+              "mrhmm.catch": "try:\n            raise KeyboardInterrupt\n        except KeyboardInterrupt as e:\n"
+                             "            raise ImportError('initialization failed') from e",
+              "mrhmm.catch (no Ctrl-C)": "raise ImportError('initialization failed')"}[where]
+    genuine, where = where.endswith("(no Ctrl-C)"), where.split()[0]
     (tmp_path / "hook").mkdir()
     (tmp_path / "hook/sitecustomize.py").write_text(f"""import sys
 class Hook:
@@ -159,10 +165,17 @@ class Hook:
 sys.meta_path.insert(0, Hook())
 """)
     args = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm"), "--version"],
-            "python -m mrhmm": [sys.executable, "-m", "mrhmm", "--version"]}[who]
+            "python -m mrhmm": [sys.executable, "-m", "mrhmm", "--version"],
+            "python -m mrhmm.cli": [sys.executable, "-W", "error", "-m", "mrhmm.cli", "--version"]}[who]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "hook"), *sys.path])}
     proc = subprocess.run(args, check=False, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
-    assert (proc.returncode, proc.stderr, proc.stdout) == (130, "mrhmm: interrupted\n", "")
+    if genuine:
+        assert proc.returncode == 1 and proc.stderr.rstrip().endswith("ImportError: initialization failed"), proc.stderr
+    else:
+        assert (proc.returncode, proc.stderr, proc.stdout) == (130, "mrhmm: interrupted\n", "")
+    if who == "python -m mrhmm.cli":  # and without the hook: the version, no warning (-W error makes one fatal)
+        proc = subprocess.run(args, check=False, capture_output=True, text=True, cwd=tmp_path, timeout=120)
+        assert (proc.returncode, proc.stderr, proc.stdout) == (0, "", "mrhmm 0.1.0\n")
 
 def test_a_ctrl_c_inside_the_compilers_callback_is_sent_again_not_lost(monkeypatch):
     """numba compiling a kernel (a fresh install's first run) calls back into Python through ctypes, which prints an

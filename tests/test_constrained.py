@@ -776,7 +776,8 @@ def test_extended_reuses_its_multipliers_and_equals_a_fresh_build(rng):
     elim = np.arange(len(J)) >= len(J) - 2  # A's rows, on the root: the others' other values by P⁻¹ columns
     e = _Eliminated(F, J, frames, F.x, elim, {})
     assert e.lagrange is not None
-    steps = [(np.array([0, 4, 11]), np.array([D - 4, 0, 5])), (np.array([4, 9]), np.array([2, 7]))]  # (frames, values)
+    # (frames, values), not in frame order: the columns' order by frame is a permutation (``_columns``)
+    steps = [(np.array([11, 0, 4]), np.array([D - 4, 0, 5])), (np.array([9, 4, 1]), np.array([2, 7, 1]))]
     rows_all, t_all, soft = [J], [frames], [np.zeros(len(J))]
     grown = e
     for t, d in steps:
@@ -786,6 +787,7 @@ def test_extended_reuses_its_multipliers_and_equals_a_fresh_build(rng):
         t_all.append(t)
         soft.append(rng.uniform(0.0, 2.0, len(t)) * (np.arange(len(t)) % 2))  # penalties and equalities
         grown = grown.extended(rows, t, np.concatenate(soft))
+    assert len(grown._w) == 3  # a block of W for the first rows and one for each extension: the old ones reused
     Jn, fn, sn = np.concatenate(rows_all), np.concatenate(t_all), np.concatenate(soft)
     fresh = _Eliminated(F, Jn, fn, F.x, np.concatenate([elim, np.zeros(len(Jn) - len(J), dtype=bool)]), {}, soft=sn)
     np.testing.assert_allclose(grown._K, fresh._K, rtol=1e-12, atol=1e-12 * np.abs(fresh._K).max())

@@ -39,6 +39,13 @@ def _the_command() -> bool:
     return False
 
 
+def _run_as(module: str) -> bool:
+    """Whether the interpreter was started as ``python -m module`` (``-m`` and then that name on its command line)."""
+    from itertools import pairwise
+
+    return any(a == "-m" and b == module for a, b in pairwise(_sys.orig_argv[1:]))
+
+
 try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command's "interrupted", not a traceback
     from . import (
         _numba_cache,  # noqa: F401  (before the kernels: a read-only install must start)
@@ -62,8 +69,8 @@ try:  # the imports take ~1 s; a Ctrl-C in them, at the command, is the command'
     from .motion.orient import to_y_up
     from .motion.resample import resample
 
-    if _the_command():  # the command's own module as well: its import is the command's start too (it was unguarded)
-        from . import cli as _cli  # noqa: F401
+    if _the_command() and not _run_as("mrhmm.cli"):  # the command's own module as well: its import is the command's
+        from . import cli as _cli  # noqa: F401  (start too; it was unguarded. `-m mrhmm.cli` runs it as __main__ itself)
 except BaseException as _exc:  # a KeyboardInterrupt, or what a C extension's start-up made of one (scipy's ImportError)
     if not _interrupted(_exc):
         raise

@@ -54,6 +54,31 @@ def _tokens(lines: list[str], path: str) -> tuple[list[tuple[str, int]], int]:
     raise BvhError(f"{path}: no MOTION section (the file ends at line {len(lines)}: truncated?)")
 
 
+_KEYWORDS = {"ROOT", "JOINT", "END", "SITE", "OFFSET", "CHANNELS", "MOTION", "{", "}"}
+
+
+def _name_with_a_space(toks: list[tuple[str, int]], pos: int, name: str, line: int, path: str) -> None:
+    """BvhError where a joint's name goes on in words before its '{' (Blender writes a bone "Left Hand" so): the name
+    line's further tokens, up to a '{' on it or on the next line, none of them a BVH keyword, a number or a comment's
+    start (then the line is broken otherwise, and ``take("{")``'s "expected '{'" says so)."""
+    words, k = [], pos
+    while k < len(toks) and toks[k][1] == line and toks[k][0] != "{":
+        words.append(toks[k][0])
+        k += 1
+    if not words or k >= len(toks) or toks[k][0] != "{":
+        return
+    for w in words:
+        try:
+            decimal(w)
+            return
+        except ValueError:
+            if w.upper() in _KEYWORDS or w.startswith(("#", "//")):  # a keyword, or what reads as a comment
+                return
+    full = " ".join([name, *words])
+    raise BvhError(f"{path}: line {line}: joint name {full!r} has a space; a BVH name is one word (rename the bone, e.g. to "
+                   f"{full.replace(' ', '_')!r}, and export again)")
+
+
 def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
     pos = 0
 
@@ -93,11 +118,7 @@ def _parse_hierarchy(toks: list[tuple[str, int]], path: str) -> Skeleton:
                            "file as UTF-8 (iconv -f latin1 -t utf-8)")
         if depth > MAX_DEPTH:
             raise BvhError(f"{path}: line {name_line}: joints nested more than {MAX_DEPTH} deep")
-        rest = [t for t, ln in toks[pos : pos + 8] if ln == name_line]  # the name's line goes on: a name with a space
-        if rest and rest[0] != "{":  # (Blender writes a bone "Left Hand" so), where '{' was expected
-            words = " ".join([name, *(rest[: rest.index("{")] if "{" in rest else rest)])
-            raise BvhError(f"{path}: line {name_line}: joint name {words!r} has a space; a BVH name is one word (rename "
-                           f"the bone, e.g. to {words.replace(' ', '_')!r}, and export again)")
+        _name_with_a_space(toks, pos, name, name_line, path)
         take("{")
         take("OFFSET")
         off = [number(), number(), number()]

@@ -126,7 +126,7 @@ class Motion:
                     # a root without channels above the moving joint: Blender's dummy root over several root bones
                     dummy = skel.parents[j] == 0 and not skel.channels[0]
                     fix = (f"; the root {skel.names[0]!r} has no channels (Blender adds such a root above an armature's "
-                           f"several root bones): parent them to one bone, {skel.names[j]!r}, and export again") if dummy else \
+                           "root bones): make one bone the armature's only root and export again") if dummy else \
                         "; export the joint without them, or with its translation fixed"
                     raise BvhError(
                         f"{self.source or 'motion'}: frame {f}: joint {skel.names[j]!r}: its {names[c]} "
