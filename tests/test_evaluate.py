@@ -281,3 +281,28 @@ def test_evaluate_refuses_up_front_what_it_could_not_measure(tmp_path, monkeypat
     monkeypatch.setattr(experiment, "MAX_DRAWS", 3)  # a range almost no ball falls in: said, not a hang
     with pytest.raises(MrhmmError, match=r"of 3 balls the simulated performer threw fell inside"):
         unseen_cases(corpus, 20, 0)
+
+
+def test_unseen_references_are_the_performers_at_the_takes_rate(tmp_path):
+    """The unseen balls' references are ``sim.ground_truth`` at the rate the takes were made at (30 fps), the same
+    balls ``sim.draw_ball`` draws at it: they were made at 1 / 0.0333333 = 30.00003 fps, the Frame Time's digits read
+    as a rate, and every follow-through came out 17 frames where the takes' (and ground_truth's at 30 fps) are 16
+    (0.55 s × 30.00003 rounds up; the researcher's pass of 2026-12-24)."""
+    from mrhmm.eval.experiment import unseen_cases
+    from mrhmm.sim import Style, corpus_factors, draw_ball, ground_truth, write_corpus
+
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=6, seed=3))
+    assert corpus.frame_time == pytest.approx(0.0333333, abs=1e-9)  # the BVH text's digits, not 1/30
+    cases = unseen_cases(corpus, 3, 0)
+    rng = np.random.default_rng(0)
+    lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
+    drawn = []
+    while len(drawn) < 3:  # the draw as unseen_cases makes it, at 30 fps
+        f = corpus_factors(*draw_ball(rng, Style(), 30.0))
+        if np.all((f >= lo) & (f <= hi)):
+            drawn.append(f)
+    for case, f in zip(cases[:3], drawn):
+        np.testing.assert_array_equal(case.factors, f)
+        gt = ground_truth(f)  # its default rate, 30 fps
+        assert case.lengths == [s.length for s in gt.segments]
+        np.testing.assert_array_equal(case.reference.positions(), gt.motion.positions())

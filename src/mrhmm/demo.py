@@ -18,6 +18,7 @@ from .io.bvh import format_bvh, read_bvh
 from .io.corpus import Corpus
 from .io.labels import format_lab
 from .model.train import TrainConfig, train
+from .motion.motion import frame_rate
 from .sim import Style, corpus_factors, draw_ball, ground_truth, write_corpus
 from .sim.session import ball_json
 from .viz.scene import load_scene
@@ -31,7 +32,7 @@ def unseen_ball(corpus: Corpus, seed: int = DEMO_SEED) -> np.ndarray:
     rng = np.random.default_rng(seed)
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
     while True:
-        p, v = draw_ball(rng, Style(), 1 / corpus.frame_time)
+        p, v = draw_ball(rng, Style(), frame_rate(corpus.frame_time))  # the rate the takes were made at
         f = corpus_factors(p, v)  # cm, m/s
         if np.all((f > lo) & (f < hi)):
             return f

@@ -32,7 +32,7 @@ from ..errors import MrhmmError, check_whole
 from ..io.corpus import Corpus, Take
 from ..model.model import Model
 from ..model.train import TrainConfig, train
-from ..motion.motion import Motion
+from ..motion.motion import Motion, frame_rate
 from .baselines import REGRESSORS, FittedRegressor, fit_regressor, knn_blend
 from .metrics import per_joint_rmse, score
 
@@ -142,7 +142,8 @@ def unseen_cases(corpus: Corpus, n_balls: int, seed: int) -> list[Case]:
 
     rng = np.random.default_rng(seed)
     lo, hi = corpus.factors.min(axis=0), corpus.factors.max(axis=0)
-    fps = 1 / corpus.frame_time
+    fps = frame_rate(corpus.frame_time)  # 30 for a Frame Time of 0.0333333, as the takes were made (1 / it, 30.00003,
+    # made every reference's follow-through a frame longer than the takes': 0.55 s × 30.00003 = 16.5000165 rounds up)
     inside: list[np.ndarray] = []
     draws = 0
     while len(inside) < n_balls:

@@ -11,6 +11,7 @@ from ..catch.generate import generate_catch
 from ..catch.hands import hand_points
 from ..io.corpus import Corpus
 from ..model.model import Model
+from ..motion.motion import frame_rate
 from ..units import labelled
 
 
@@ -71,7 +72,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
         if "unseen" in report:
             from ..sim import ground_truth
 
-            truth = hand_points(ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time).motion).mean(axis=1)
+            truth = hand_points(ground_truth(np.array(c["factors"]), fps=frame_rate(corpus.frame_time)).motion).mean(axis=1)
             ax.plot(truth[:, 2], truth[:, 1], ":", label="performer's hands")
         if gen.ball is not None:
             ax.plot(gen.ball[: gen.contact_frame + 1, 2], gen.ball[: gen.contact_frame + 1, 1], "--", label="ball (in)")
@@ -93,7 +94,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
         from ..viz.video import render
 
         c = picks[0]
-        gt = ground_truth(np.array(c["factors"]), fps=1 / corpus.frame_time)
+        gt = ground_truth(np.array(c["factors"]), fps=frame_rate(corpus.frame_time))
         gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), sequence=tuple(s.name for s in gt.segments),
                          primitive_frames=[s.length for s in gt.segments], allow_extrapolation=True)
         labels = [s.name for s in gen.segments for _ in range(s.length)]

@@ -44,8 +44,8 @@ class TrainConfig:
     per primitive as in the paper, plus variances, transitions and durations; the paper's model is ``paper()``.
 
     On three simulated corpora 'auto' picks the radial basis with per-factor widths, which generalised to unseen balls
-    with 24–34 % lower joint error than the paper's linear one at a jerk within 1.2× the performer's. The state counts
-    stay 3 by default: the finer per-primitive counts (one state per 3 frames) gained 0.01–0.06 cm and made the motion
+    with 25–34 % lower joint error than the paper's linear one at a jerk within 1.2× the performer's. The state counts
+    stay 3 by default: the finer per-primitive counts (one state per 3 frames) gained 0.02–0.07 cm and made the motion
     jerkier (1.3–1.5×); n_states=None, under the one-standard-error rule of the search, keeps 3 on those corpora.
 
     n_states: an int forces that many states on every primitive (3 is the paper's); a tuple gives one count per
