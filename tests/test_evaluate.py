@@ -1,6 +1,7 @@
 """Evaluation: metrics on cases with known answers, baselines, and a full run on a tiny corpus."""
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -306,3 +307,31 @@ def test_unseen_references_are_the_performers_at_the_takes_rate(tmp_path):
         gt = ground_truth(f)  # its default rate, 30 fps
         assert case.lengths == [s.length for s in gt.segments]
         np.testing.assert_array_equal(case.reference.positions(), gt.motion.positions())
+
+
+def test_a_methods_answer_is_checked_before_it_is_scored(tmp_path):
+    """A method of one's own (``experiment.Method``) that answers with another frame count, another frame time or no
+    Motion is refused naming the method, the case and what differs: it was numpy's broadcast error, an IndexError,
+    or — for a motion at 60 fps against a 30 fps reference — a jerk eight times too large, taken silently. And foot
+    skating of a motion that is not finite is NaN, as every other metric of it (it read 0)."""
+    from dataclasses import replace as dc_replace
+
+    from mrhmm.errors import MrhmmError
+    from mrhmm.eval import experiment
+    from mrhmm.eval.metrics import foot_skating
+    from mrhmm.sim import write_corpus
+
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=5))
+    case = experiment.unseen_cases(corpus, 1, 0)[0]
+    ref = case.reference
+    method = experiment.Method("mine", lambda tr, c: None)
+    assert experiment.checked_motion(method, case, ref) is ref
+    bad = [(ref.slice(0, 1), "method 'mine' on ball01: 1 frames, where the reference has"),
+           (dc_replace(ref, frame_time=1 / 60), "frame time 0.0166667 s, where the reference's is 0.0333333 s"),
+           (ref.select_joints(list(ref.skeleton.names)[:5]), "its joints differ from the reference's at joint 5 (5 joints against 19"),
+           (ref.positions(), "returned ndarray, not a Motion")]
+    for answer, expect in bad:
+        with pytest.raises(MrhmmError, match=re.escape(expect)):
+            experiment.checked_motion(method, case, answer)
+    assert np.isnan(foot_skating(dc_replace(ref, values=np.full_like(ref.values, np.nan))))
+    assert foot_skating(ref) >= 0.0

@@ -801,3 +801,19 @@ def test_a_chunk_entry_half_written_by_another_process_is_left_to_it(corpus_dir,
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert_same_model(again, first)
     assert summary.is_file() and obs.is_file() and obs.stat().st_mtime_ns >= before
+
+
+def test_a_method_of_your_own_runs_on_the_cluster_too(corpus_dir, client, monkeypatch):
+    """A method appended to the registry (``experiment.METHODS``, as the README shows) is evaluated on the cluster's
+    workers as in-process: the workers' own registry knows only the built-in methods, so the run computed every ball
+    and then failed in its summary with KeyError: 'mean take' (a researcher's pass)."""
+    from mrhmm.eval import experiment
+
+    mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.mr, c).motion)
+    monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
+    corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        there = experiment.evaluate(corpus, TrainConfig(iterations=2), n_balls=1, loto=False, client=client)
+    mean = there["unseen"]["inside"]["mean"]
+    assert mean["unconstrained, mine"]["position_rmse"] == pytest.approx(mean["MRHMM unconstrained"]["position_rmse"], rel=1e-12)

@@ -15,7 +15,14 @@ Methods compared on the same cases, with the same metrics (the registry METHODS;
 Every method is given the reference's primitive lengths. Metrics: joint-position RMSE (cm, forward kinematics),
 joint-angle RMSE (degrees, wrapped), hand-point-to-ball distance at the contact frame (the first frame of ``keep``), the palms' gap from the held
 ball through ``keep``, mean absolute jerk, foot skating (metrics.foot_skating), and contact-time error when the durations come from the
-model. Per case the MRHMM is paired with every other method: on how many cases its error is lower.
+model. Per case REFERENCE (the unconstrained MRHMM) is paired with every other method: on how many cases its error is
+lower, and the Wilcoxon signed-rank p of the differences.
+
+A method of your own: append ``Method(name, motion)`` to METHODS before ``evaluate``; ``motion(trained, case)`` gets the
+methods trained on the training takes (``Trained``: ``.mr``, ``.plain``, ``.takes``, ``.k``) and a ``Case`` (its
+``factors``, ``sequence``, primitive ``lengths`` and ``contact`` frame; ``reference`` is the ground truth it is scored
+against: not for a method to read), and returns a Motion of the reference's frames, joints and frame time
+(``checked_motion``). It is called once per case: a method that fits something fits it there.
 """
 
 from __future__ import annotations
@@ -103,14 +110,39 @@ def method_names() -> list[str]:
     return [m.name for m in METHODS]
 
 
-def run_methods(case: Case, trained: Trained, unit_cm: float) -> dict:
-    """Every method's Scores on one case, and the contact-time error (frames) of each duration model's own timing."""
+def checked_motion(method: Method, case: Case, motion) -> Motion:
+    """``motion``, a method's answer on ``case``, if it can be scored against the case's reference: a Motion of the
+    reference's frames, joints and frame time (the metrics compare frame by frame; jerk divides by the frame time
+    cubed); else MrhmmError naming the method, the case and what differs (it was numpy's broadcast error, or an
+    IndexError, or a jerk eight times too large for a motion at 60 fps)."""
+    ref = case.reference
+    where = f"method {method.name!r} on {case.name}"
+    if not isinstance(motion, Motion):
+        raise MrhmmError(f"{where}: returned {type(motion).__name__}, not a Motion")
+    if motion.n_frames != ref.n_frames:
+        raise MrhmmError(f"{where}: {motion.n_frames} frames, where the reference has {ref.n_frames} (the case's primitive "
+                         f"lengths {list(case.lengths)}, contact at frame {case.contact})")
+    got, want = list(motion.skeleton.names), list(ref.skeleton.names)
+    if got != want:
+        first = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), min(len(got), len(want)))
+        raise MrhmmError(f"{where}: its joints differ from the reference's at joint {first} ({len(got)} joints against "
+                         f"{len(want)}; {got[first] if first < len(got) else 'none'!r} where {want[first] if first < len(want) else 'none'!r})")
+    if abs(motion.frame_time - ref.frame_time) > 1e-5 * ref.frame_time:
+        raise MrhmmError(f"{where}: frame time {motion.frame_time:g} s, where the reference's is {ref.frame_time:g} s")
+    return motion
+
+
+def run_methods(case: Case, trained: Trained, unit_cm: float, methods: list[Method] | None = None) -> dict:
+    """Every method's Scores on one case, and the contact-time error (frames) of each duration model's own timing.
+    ``methods``: the registry as the caller has it (default METHODS): on a Dask worker the module's own list knows
+    only the built-in methods, so ``evaluate`` sends its own."""
     mr = trained.mr
     catch, _ = catch_in_motion_units(mr.factor_names, case.factors, mr.factor_units, mr.unit_cm)
     out: dict = {}
     keep = (case.contact, case.contact + case.lengths[case.sequence.index("keep")]) if "keep" in case.sequence else None
-    for method in METHODS:
-        out[method.name] = score(method.motion(trained, case), case.reference, case.contact, catch, unit_cm, keep)
+    for method in METHODS if methods is None else methods:
+        motion = checked_motion(method, case, method.motion(trained, case))
+        out[method.name] = score(motion, case.reference, case.contact, catch, unit_cm, keep)
         if method.timing is not None:
             model = method.timing(trained)
             free = generate_catch(model, dict(zip(model.factor_names, case.factors)), sequence=case.sequence,
@@ -216,21 +248,22 @@ def _settings(trained: Trained) -> dict:
             **{name: {"setting": r.setting, "loto_cm": r.loto_cm} for name, r in trained.regressors.items()}}
 
 
-def loto_fold(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int) -> tuple[dict, np.ndarray, dict]:
+def loto_fold(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int,
+              methods: list[Method] | None = None) -> tuple[dict, np.ndarray, dict]:
     """Leave take ``n`` out: train every method on the rest and score them on take n. Returns its results, the
     constrained MRHMM's per-joint RMSE (J,) and the settings chosen. Runs in-process or on a Dask worker."""
     rest = corpus.subset([i for i in range(len(corpus.takes)) if i != n])
     trained = Trained.on(rest, config, k, unit)
     case = take_case(corpus.takes[n])
-    res = run_methods(case, trained, unit)
+    res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"] = case.name, case.factors.tolist()
     joint = per_joint_rmse(_generated(trained.mr, case, constraints=True).motion, case.reference, unit)
     return res, joint, _settings(trained)
 
 
-def unseen_case(case: Case, trained: Trained, unit: float) -> dict:
+def unseen_case(case: Case, trained: Trained, unit: float, methods: list[Method] | None = None) -> dict:
     """Every method's results on one unseen ball."""
-    res = run_methods(case, trained, unit)
+    res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
     return res
 
@@ -282,8 +315,11 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
     check_evaluation(corpus, n_balls, seed, k, loto)
     simulated = corpus.meta.get("generator") == "mrhmm.synth"
     unit = unit_cm if unit_cm is not None else float(corpus.meta.get("unit_cm", 1.0))
+    from .. import __version__
+
     report = {"corpus": str(corpus.root), "takes": len(corpus.takes), "frames": corpus.n_frames, "unit_cm": unit,
-              "config": asdict(config), "k": k, "methods": method_names()}
+              "config": asdict(config), "k": k, "methods": method_names(), "seed": seed, "balls": n_balls,
+              "mrhmm": __version__}
     if loto:
         report.update(_leave_one_take_out(corpus, config, k, unit, client, progress))
     if simulated:
@@ -304,7 +340,7 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
         else:
             from ..model.distributed import map_in_order
 
-            unseen = map_in_order(client, unseen_case, cases, trained, unit, on_result=ball_done)
+            unseen = map_in_order(client, unseen_case, cases, trained, unit, list(METHODS), on_result=ball_done)
         report["unseen"] = {
             "settings": _settings(trained),
             "inside": {"cases": [r for r in unseen if r["inside"]], "mean": summarise([r for r in unseen if r["inside"]])},
@@ -333,7 +369,7 @@ def _leave_one_take_out(corpus: Corpus, config: TrainConfig, k: int, unit: float
     else:
         from ..model.distributed import map_in_order
 
-        results = map_in_order(client, loto_fold, folds, corpus, config, unit, k, on_result=tick)
+        results = map_in_order(client, loto_fold, folds, corpus, config, unit, k, list(METHODS), on_result=tick)
     loto = [r for r, _, _ in results]
     return {"loto": {"cases": loto, "mean": summarise(loto), "settings": [st for _, _, st in results]},
             "joints": list(corpus.takes[0].motion.normalized().skeleton.names),

@@ -84,13 +84,16 @@ def foot_skating(motion: Motion, unit_cm: float = 1.0, threshold_cm: float = 2.0
 
     A foot (the joint named in ``feet``) is planted at frame t when its height is within ``threshold_cm`` of its
     lowest height in the motion; for every pair of consecutive planted frames t−1, t the horizontal (X, Z)
-    distance it moved counts. The mean is over those pairs of both feet together (0 if there are none).
+    distance it moved counts. The mean is over those pairs of both feet together (0 if there are none; NaN for a
+    motion whose feet are not all finite).
     """
     sk = motion.skeleton
     missing = [f for f in feet if f not in sk.names]
     if missing:
         raise MrhmmError(f"the skeleton has no {', '.join(missing)} joints to measure foot skating with")
     p = motion.positions()[:, [sk.index(f) for f in feet]] * unit_cm  # (F, n_feet, 3) in cm
+    if not np.all(np.isfinite(p)):  # no lowest height to be planted near: unknown, as every other metric says (it read 0)
+        return float("nan")
     planted = p[:, :, 1] <= p[:, :, 1].min(axis=0) + threshold_cm
     both = planted[1:] & planted[:-1]
     step = np.linalg.norm(np.diff(p[:, :, [0, 2]], axis=0), axis=-1)
