@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "mrhmm"  # read as text: a bad import cannot stop the check
-BASE = {"errors", "_atomic", "_blas", "_cores", "_outputs", "_progress", "units"}  # _outputs: the rule every writer applies; units: what a
+BASE = {"errors", "_atomic", "_blas", "_cores", "_outputs", "_progress", "_version", "units"}  # _outputs: the rule every writer applies; units: what a
 # factor value means; _blas: one BLAS thread for small dense work; _cores: how many processes and threads to run
 # what each folder may import from the package, besides BASE: the stages before it
 ALLOWED = {

@@ -81,7 +81,7 @@ except BaseException as _exc:  # a KeyboardInterrupt, or what a C extension's st
     print("mrhmm: interrupted", file=_sys.stderr)
     raise SystemExit(130) from None
 
-__version__ = "0.1.0"
+from ._version import __version__ as __version__  # one place: pyproject.toml and the evaluation read it too
 
 __all__ = [
     "BvhError", "Cancelled", "Corpus", "CorpusError", "FactorError", "Generation", "LabelError", "Model", "ModelError", "Motion",

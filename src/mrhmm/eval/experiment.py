@@ -315,7 +315,7 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
     check_evaluation(corpus, n_balls, seed, k, loto)
     simulated = corpus.meta.get("generator") == "mrhmm.synth"
     unit = unit_cm if unit_cm is not None else float(corpus.meta.get("unit_cm", 1.0))
-    from .. import __version__
+    from .._version import __version__
 
     report = {"corpus": str(corpus.root), "takes": len(corpus.takes), "frames": corpus.n_frames, "unit_cm": unit,
               "config": asdict(config), "k": k, "methods": method_names(), "seed": seed, "balls": n_balls,
