@@ -335,3 +335,31 @@ def test_a_methods_answer_is_checked_before_it_is_scored(tmp_path):
             experiment.checked_motion(method, case, answer)
     assert np.isnan(foot_skating(dc_replace(ref, values=np.full_like(ref.values, np.nan))))
     assert foot_skating(ref) >= 0.0
+
+
+def test_a_method_of_your_own_through_evaluate_and_the_report(tmp_path, monkeypatch):
+    """The README's snippet: a method appended to the registry is evaluated, written as a row of report.md and
+    metrics.json, named in the report's introduction as the caller's, and drawn in the error-by-factor plot."""
+    import mrhmm
+    from mrhmm.eval import experiment
+    from mrhmm.eval.baselines import knn_blend
+    from mrhmm.eval.report import write_report
+    from mrhmm.sim import write_corpus
+
+    drawn = []
+    import matplotlib.axes
+
+    real = matplotlib.axes.Axes.scatter
+    monkeypatch.setattr(matplotlib.axes.Axes, "scatter", lambda self, *a, **k: drawn.append(k.get("label")) or real(self, *a, **k))
+    mine = experiment.Method("2-NN blend", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, 2))
+    monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=5, seed=2))
+    model = mrhmm.train(corpus, mrhmm.TrainConfig(iterations=3))
+    results = experiment.evaluate(corpus, mrhmm.TrainConfig(iterations=3), n_balls=2, loto=False, model=model)
+    write_report(results, corpus, tmp_path / "out", model)
+    text = (tmp_path / "out/report.md").read_text()
+    assert "Added to the registry by the caller: 2-NN blend." in text and "\n| 2-NN blend | " in text
+    metrics = json.loads((tmp_path / "out/metrics.json").read_text())
+    assert "2-NN blend" in metrics["unseen"]["inside"]["mean"] and metrics["methods"][-1] == "2-NN blend"
+    assert (metrics["seed"], metrics["balls"]) == (0, 2)
+    assert "2-NN blend" in drawn

@@ -103,6 +103,8 @@ METHODS: list[Method] = [
     Method("k-NN blend", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, min(tr.k, len(tr.takes)))),
     *[Method(name, lambda tr, c, name=name: tr.regressors[name].motion(c.factors, c.lengths)) for name in REGRESSORS],
 ]
+#: the built-in methods' names (the report describes them; a method of one's own is appended after them)
+BUILT_IN = tuple(m.name for m in METHODS)
 REFERENCE = "MRHMM unconstrained"  # the model itself, without contact or foot corrections (the issue #14 comparison)
 
 

@@ -13,6 +13,7 @@ from ..io.corpus import Corpus
 from ..model.model import Model
 from ..motion.motion import frame_rate
 from ..units import labelled
+from .experiment import BUILT_IN
 
 
 def plot_names(loto: bool, unseen: bool) -> list[str]:
@@ -43,7 +44,8 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
     f = np.array([c["factors"] for c in cases])
     fig, axes = plt.subplots(2, 3, figsize=(11, 6))
     for k, ax in enumerate(axes.flat[: len(corpus.factor_names)]):
-        for m, mk in (("MRHMM", "o"), ("MRHMM unconstrained", "s"), ("plain HMM", "x"), ("k-NN blend", "^")):
+        own = [m for m in report["methods"] if m not in BUILT_IN]  # a caller's own methods, after four built-in ones
+        for m, mk in zip(["MRHMM", "MRHMM unconstrained", "plain HMM", "k-NN blend", *own], "osx^DvP*<>"):
             ax.scatter(f[:, k], [c[m].contact_cm for c in cases], marker=mk, label=m, s=18)
         ax.set_xlabel(labelled(corpus.factor_names, corpus.factor_units)[k])
         ax.set_ylabel("hands to ball (cm)")
