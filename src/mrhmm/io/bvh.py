@@ -241,6 +241,12 @@ def _parse_header(lines: list[str], path: str, m_idx: int | None = None) -> tupl
     return skel, n_frames, frame_time, ft_text, rest[2:]
 
 
+def bvh_text(data: bytes) -> str:
+    """A BVH file's bytes as the readers take its text: UTF-8 (a BOM dropped; bytes that are not UTF-8 as U+FFFD, which
+    the joint-name check names) with universal newlines (CRLF and CR as LF), as ``open`` in text mode reads it."""
+    return data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
+
+
 def parse_bvh(text: str, path: str = "<string>") -> Motion:
     """Parse BVH text into a Motion.
 
@@ -344,7 +350,7 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
     """
     p = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8-sig", errors="replace")
+        text = bvh_text(Path(path).read_bytes())
     except OSError as exc:
         raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
     motion = parse_bvh(text, p)

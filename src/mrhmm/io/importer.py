@@ -20,7 +20,7 @@ from ..motion.joints import moving_joints, rename_joints
 from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, orientation_warnings, sampled, size_warnings, to_y_up
 from ..motion.resample import check_fps, resample
-from .bvh import format_bvh, parse_bvh
+from .bvh import bvh_text, format_bvh, parse_bvh
 from .corpus import Corpus, check_one_layout, check_take_name, file_key, format_takes_csv
 from .labels import format_lab, read_lab
 
@@ -76,8 +76,7 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
                 data = Path(p).read_bytes()
             except OSError as exc:
                 raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
-            text = data.decode("utf-8-sig", errors="replace").replace("\r\n", "\n").replace("\r", "\n")  # as read_bvh reads
-            parsed[key] = parse_bvh(text, str(p)).normalized()
+            parsed[key] = parse_bvh(bvh_text(data), str(p)).normalized()
             digests[key] = hashlib.sha256(data).hexdigest()
         m = parsed[key]
         a, b = span if span is not None else (0, m.n_frames - 1)  # the file's own frames, inclusive
