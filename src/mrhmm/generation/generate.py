@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_files
-from ..errors import FactorError, MrhmmError
+from ..errors import FactorError, MrhmmError, check_whole
 from ..io.bvh import format_bvh
 from ..io.labels import Segment, format_lab
 from ..model.model import Model, state_means
@@ -172,8 +172,7 @@ def state_plan(model: Model, xi: np.ndarray, sequence: tuple[str, ...], frames: 
         raise FactorError("the state durations at these factors are not finite (factors too far outside the training range)")
     if frames is not None and (isinstance(frames, bool) or not isinstance(frames, (int, np.integer))):
         raise MrhmmError(f"`frames` must be a whole number, got {frames!r}")
-    if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 1:
-        raise MrhmmError(f"`max_frames` must be a whole number of at least 1, got {max_frames!r}")
+    check_whole(max_frames, "max_frames", 1)
     if primitive_frames is not None:  # [10.5] * 7 was cut to 10 each, [-1, …] blamed `frames`
         if isinstance(primitive_frames, (str, bytes)) or not isinstance(primitive_frames, Iterable):
             raise MrhmmError(f"`primitive_frames` must be a list of frame counts, one per primitive, got {primitive_frames!r:.80}")
