@@ -112,6 +112,11 @@ def method_names() -> list[str]:
     return [m.name for m in METHODS]
 
 
+def added_methods(names: list[str]) -> list[str]:
+    """Of a report's ``methods``, those a caller appended to the registry (not BUILT_IN)."""
+    return [m for m in names if m not in BUILT_IN]
+
+
 def checked_motion(method: Method, case: Case, motion) -> Motion:
     """``motion``, a method's answer on ``case``, if it can be scored against the case's reference: a Motion of the
     reference's frames, joints and frame time (the metrics compare frame by frame; jerk divides by the frame time

@@ -13,7 +13,7 @@ from ..io.corpus import Corpus
 from ..model.model import Model
 from ..motion.motion import frame_rate
 from ..units import labelled
-from .experiment import BUILT_IN
+from .experiment import added_methods
 
 
 def plot_names(loto: bool, unseen: bool) -> list[str]:
@@ -41,11 +41,12 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
     import matplotlib.pyplot as plt
 
     cases = report["unseen"]["inside"]["cases"] if "unseen" in report else report["loto"]["cases"]
+    fps = frame_rate(corpus.frame_time)  # the takes' rate, as the evaluation's references were made at
     f = np.array([c["factors"] for c in cases])
     fig, axes = plt.subplots(2, 3, figsize=(11, 6))
+    drawn = ["MRHMM", "MRHMM unconstrained", "plain HMM", "k-NN blend", *added_methods(report["methods"])]  # a caller's too
     for k, ax in enumerate(axes.flat[: len(corpus.factor_names)]):
-        own = [m for m in report["methods"] if m not in BUILT_IN]  # a caller's own methods, after four built-in ones
-        for m, mk in zip(["MRHMM", "MRHMM unconstrained", "plain HMM", "k-NN blend", *own], "osx^DvP*<>"):
+        for m, mk in zip(drawn, "osx^DvP*<>"):
             ax.scatter(f[:, k], [c[m].contact_cm for c in cases], marker=mk, label=m, s=18)
         ax.set_xlabel(labelled(corpus.factor_names, corpus.factor_units)[k])
         ax.set_ylabel("hands to ball (cm)")
@@ -74,7 +75,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
         if "unseen" in report:
             from ..sim import ground_truth
 
-            truth = hand_points(ground_truth(np.array(c["factors"]), fps=frame_rate(corpus.frame_time)).motion).mean(axis=1)
+            truth = hand_points(ground_truth(np.array(c["factors"]), fps=fps).motion).mean(axis=1)
             ax.plot(truth[:, 2], truth[:, 1], ":", label="performer's hands")
         if gen.ball is not None:
             ax.plot(gen.ball[: gen.contact_frame + 1, 2], gen.ball[: gen.contact_frame + 1, 1], "--", label="ball (in)")
@@ -96,7 +97,7 @@ def make_plots(report: dict, corpus: Corpus, model: Model, paths: dict[str, Path
         from ..viz.video import render
 
         c = picks[0]
-        gt = ground_truth(np.array(c["factors"]), fps=frame_rate(corpus.frame_time))
+        gt = ground_truth(np.array(c["factors"]), fps=fps)
         gen = generate_catch(model, dict(zip(model.factor_names, c["factors"])), sequence=tuple(s.name for s in gt.segments),
                          primitive_frames=[s.length for s in gt.segments], allow_extrapolation=True)
         labels = [s.name for s in gen.segments for _ in range(s.length)]

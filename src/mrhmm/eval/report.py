@@ -12,7 +12,7 @@ from .._atomic import staged
 from .._outputs import marked
 from ..io.corpus import Corpus
 from ..model.model import Model
-from .experiment import BUILT_IN, REFERENCE, method_names
+from .experiment import REFERENCE, added_methods, method_names
 from .metrics import Scores
 from .plots import make_plots, plot_names
 
@@ -114,7 +114,7 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
            "is given the reference's primitive lengths (so frames align); the contact-time error is measured separately "
            "with the model's own durations. The last column: on how many cases the unconstrained MRHMM's joint RMSE / hands-to-ball "
            "distance is lower than that method's (Wilcoxon signed-rank p of the joint RMSE)."
-           + (f" Added to the registry by the caller: {', '.join(own)}." if (own := [m for m in report["methods"] if m not in BUILT_IN]) else "")),
+           + (f" Added to the registry by the caller: {', '.join(own)}." if (own := added_methods(report["methods"])) else "")),
           ""]
     if "loto" in report:
         md += ["## Leave one take out", "", "Each take is generated from a model trained on the others, with its own factors.",
