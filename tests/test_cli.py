@@ -334,3 +334,24 @@ def test_the_command_says_each_warning_once(capsys):
     finally:
         warnings.showwarning = before
     assert capsys.readouterr().err.splitlines() == ["mrhmm: warning: catch_z (= 45): the same in every take", "mrhmm: warning: another"]
+
+
+def test_info_says_where_corpus_toml_no_longer_counts_the_takes(tmp_path, capsys):
+    """`synth` records its takes and frames in corpus.toml; with a take removed since, `info` says the record is old."""
+    from mrhmm.sim import write_corpus
+
+    src = write_corpus(tmp_path / "c", n_takes=3, seed=2)
+    assert main(["info", str(src)]) == 0
+    out = capsys.readouterr().out
+    assert "meta         takes = 3\n" in out and "now)" not in out
+    frames = int(next(x for x in out.splitlines() if x.startswith("meta         frames = ")).split("= ")[1])
+    for ext in ("bvh", "lab", "ball.json"):
+        (src / f"take03.{ext}").unlink(missing_ok=True)
+    rows = (src / "takes.csv").read_text().splitlines() if (src / "takes.csv").exists() else None
+    if rows is not None:
+        (src / "takes.csv").write_text("\n".join(r for r in rows if not r.startswith("take03")) + "\n")
+    assert main(["info", str(src)]) == 0
+    out = capsys.readouterr().out
+    assert "meta         takes = 3 (when written; the corpus has 2 now)" in out
+    left = int(next(x for x in out.splitlines() if x.startswith("takes ")).split(", ")[1].split()[0])
+    assert left < frames and f"meta         frames = {frames} (when written; the corpus has {left} now)" in out
