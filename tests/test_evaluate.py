@@ -363,3 +363,35 @@ def test_a_method_of_your_own_through_evaluate_and_the_report(tmp_path, monkeypa
     assert "2-NN blend" in metrics["unseen"]["inside"]["mean"] and metrics["methods"][-1] == "2-NN blend"
     assert (metrics["seed"], metrics["balls"]) == (0, 2)
     assert "2-NN blend" in drawn
+
+
+def test_a_method_of_your_own_learns_once_per_training_set(tmp_path, monkeypatch):
+    """``Method(..., fit=)``: the hook runs once per leave-one-take-out fold (on that fold's training takes, never the
+    held-out one) and once for the unseen balls, before their cases; ``motion`` reads its result as
+    ``trained.fitted[name]``. The method here is the nearest take, its list of takes made by ``fit``: its rows must
+    equal the built-in "nearest take"'s exactly."""
+    import mrhmm
+    from mrhmm.eval import experiment
+    from mrhmm.eval.baselines import knn_blend
+    from mrhmm.sim import write_corpus
+
+    fits, seen = [], []
+
+    def fit(trained):
+        fits.append(tuple(t.name for t in trained.takes))
+        return list(trained.takes)
+
+    def motion(trained, case):
+        seen.append((case.name, tuple(t.name for t in trained.fitted["mine"])))
+        return knn_blend(trained.mr, trained.fitted["mine"], case.factors, case.sequence, case.lengths, 1)
+
+    monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, experiment.Method("mine", motion, fit=fit)])
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=2))
+    names = tuple(t.name for t in corpus.takes)
+    results = experiment.evaluate(corpus, mrhmm.TrainConfig(iterations=2).paper(), n_balls=1, k=2)
+    assert sorted(fits) == sorted([tuple(n for n in names if n != held) for held in names] + [names])
+    unseen = results["unseen"]["inside"]["cases"] + results["unseen"]["outside"]["cases"]
+    assert len(seen) == 4 + len(unseen) and all(case not in took for case, took in seen)  # a fold's case is not in its takes
+    for part in (results["loto"], results["unseen"]["inside"], results["unseen"]["outside"]):
+        for row in part["cases"]:
+            assert row["mine"] == row["nearest take"]

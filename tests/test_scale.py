@@ -809,7 +809,8 @@ def test_a_method_of_your_own_runs_on_the_cluster_too(corpus_dir, client, monkey
     and then failed in its summary with KeyError: 'mean take' (a researcher's pass)."""
     from mrhmm.eval import experiment
 
-    mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.mr, c).motion)
+    mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.fitted["unconstrained, mine"], c).motion,
+                             fit=lambda tr: tr.mr)  # what ``fit`` returned travels to the workers with the training set
     monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
     corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
     with warnings.catch_warnings():

@@ -22,13 +22,17 @@ A method of your own: append ``Method(name, motion)`` to METHODS before ``evalua
 methods trained on the training takes (``Trained``: ``.mr``, ``.plain``, ``.takes``, ``.k``) and a ``Case`` (its
 ``factors``, ``sequence``, primitive ``lengths`` and ``contact`` frame; ``reference`` is the ground truth it is scored
 against: not for a method to read), and returns a Motion of the reference's frames, joints and frame time
-(``checked_motion``). It is called once per case: a method that fits something fits it there.
+(``checked_motion``). It is called once per case. A method that learns from the training takes gives
+``Method(name, motion, fit=fit)``: ``fit(trained)`` runs once per training set (each leave-one-take-out fold, and
+once for the unseen balls), before any of its cases, and ``motion`` reads what it returned as
+``trained.fitted[name]``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -60,23 +64,31 @@ class Case:
 @dataclass(frozen=True, eq=False)
 class Trained:
     """Everything the methods are built from for one training set: the MRHMM, the plain HMM, the training takes, k of
-    the k-NN blend, and the practitioners' methods fitted on those takes (by name)."""
+    the k-NN blend, the practitioners' methods fitted on those takes (by name), and what the registry's own ``fit``
+    hooks returned on them (``fitted``, by method name)."""
 
     mr: Model
     plain: Model
     takes: list[Take]
     k: int
     regressors: dict[str, FittedRegressor] = field(default_factory=dict)
+    fitted: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def on(cls, corpus: Corpus, config: TrainConfig, k: int, unit_cm: float, model: Model | None = None) -> Trained:
-        """Train every method on ``corpus`` (``model``: the MRHMM, if already trained with ``config``)."""
+    def on(cls, corpus: Corpus, config: TrainConfig, k: int, unit_cm: float, model: Model | None = None,
+           methods: Sequence[Method] | None = None) -> Trained:
+        """Train every method on ``corpus`` (``model``: the MRHMM, if already trained with ``config``), then run the
+        ``fit`` of each of ``methods`` (default METHODS) that has one, in order, each seeing what the earlier ones fitted."""
         mr = model if model is not None else train(corpus, config)
         plain = train(corpus, config.plain(mr.counts))
         takes = list(corpus.takes)
         seq = mr.default_sequence
         regs = {name: fit_regressor(name, mr, [t for t in takes if t.sequence == seq], seq, unit_cm) for name in REGRESSORS}
-        return cls(mr, plain, takes, k, regs)
+        trained = cls(mr, plain, takes, k, regs)
+        for m in METHODS if methods is None else methods:
+            if m.fit is not None:
+                trained.fitted[m.name] = m.fit(trained)
+        return trained
 
 
 def _generated(model: Model, case: Case, constraints: bool = False):
@@ -87,11 +99,14 @@ def _generated(model: Model, case: Case, constraints: bool = False):
 @dataclass(frozen=True)
 class Method:
     """One row of the evaluation: ``motion(trained, case)`` generates the case at its primitive lengths; ``timing``
-    gives the model whose own durations are checked against the reference's contact frame (None: not a duration model)."""
+    gives the model whose own durations are checked against the reference's contact frame (None: not a duration model);
+    ``fit(trained)``, if given, learns from one training set's takes once, before its cases (``Trained.on``), and
+    ``motion`` finds its result as ``trained.fitted[name]`` (on a Dask cluster it travels to the workers: picklable)."""
 
     name: str
     motion: Callable[[Trained, Case], Motion]
     timing: Callable[[Trained], Model] | None = None
+    fit: Callable[[Trained], Any] | None = None
 
 
 #: the methods compared, in table order; REFERENCE is paired against every other one
@@ -260,7 +275,7 @@ def loto_fold(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int,
     """Leave take ``n`` out: train every method on the rest and score them on take n. Returns its results, the
     constrained MRHMM's per-joint RMSE (J,) and the settings chosen. Runs in-process or on a Dask worker."""
     rest = corpus.subset([i for i in range(len(corpus.takes)) if i != n])
-    trained = Trained.on(rest, config, k, unit)
+    trained = Trained.on(rest, config, k, unit, methods=methods)
     case = take_case(corpus.takes[n])
     res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"] = case.name, case.factors.tolist()
@@ -330,7 +345,7 @@ def evaluate(corpus: Corpus, config: TrainConfig | None = None, n_balls: int = 2
     if loto:
         report.update(_leave_one_take_out(corpus, config, k, unit, client, progress))
     if simulated:
-        trained = Trained.on(corpus, config, k, unit, model)
+        trained = Trained.on(corpus, config, k, unit, model, list(METHODS))
         cases = unseen_cases(corpus, n_balls, seed)
         finished = [0]
 
