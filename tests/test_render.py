@@ -104,6 +104,21 @@ def test_mp4_gif_and_sheet_decode(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.gif", "m.mp4", "s.png"]  # no temp files left
 
 
+def test_an_mp4_runs_at_the_files_frame_rate(tmp_path):
+    """A Frame Time of 0.0333333 s is 30 fps: the MP4's stream at 30 frames a second on a time base that counts whole
+    frames (15360 ticks a second). At 1 / 0.0333333 = 30.00003 fps its time base was 999991 ticks a second."""
+    import re
+    import subprocess
+
+    import imageio_ffmpeg
+
+    mp4 = render(Scene(parse_bvh(TINY), None, None, None), tmp_path / "m.mp4", size=(64, 48))
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(mp4)], check=False, capture_output=True, text=True)  # "-i" alone exits 1
+    stream = next(line for line in probe.stderr.splitlines() if "Video:" in line)
+    tbn = float(re.search(r"([\d.]+)(k?) tbn", stream).group(1))  # "15360 tbn", "999991.00 tbn"
+    assert " 30 fps" in stream and tbn.is_integer() and tbn % 30 == 0, stream
+
+
 def test_render_command(tmp_path, capsys):
     bvh = tmp_path / "t.bvh"
     bvh.write_text(TINY)

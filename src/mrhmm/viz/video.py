@@ -83,7 +83,7 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
             contact = scene.labels.index(CONTACT_PRIMITIVE)
             frames[int(np.argmin([abs(f - contact) for f in frames]))] = contact
         imgs = render_frames(m, scene.ball, scene.ball_radius, scene.labels, compare, None, size, frames, view=view)
-        return write_images(contact_sheet(imgs)[None], out, m.fps)
+        return write_images(contact_sheet(imgs)[None], out, frame_rate(m.frame_time))
     if out.suffix.lower() == ".gif":  # Pillow's GIF encoder takes every frame at once
         _check_memory(m.n_frames, size, m.source)
     with progress_bar(m.n_frames, f"rendering {out.name}", "frame", progress) as bar:
@@ -94,4 +94,4 @@ def render(scene: Scene, out: str | Path, compare: Motion | None = None, size: t
                 yield img
                 tick(k + 1, m.n_frames)
 
-        return write_images(frames(), out, m.fps)
+        return write_images(frames(), out, frame_rate(m.frame_time))  # 30 for 0.0333333 s: 1 / it gave the MP4 a time base of 999991
