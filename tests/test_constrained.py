@@ -562,6 +562,28 @@ def test_a_sliding_foot_steps(builtin_model):
             assert c.axes == (1,)
 
 
+def test_a_short_lift_between_two_stretches_is_a_step(builtin_model):
+    """A ball inside the training range (a helper's audit) for which the model lifts the left foot for 3 frames
+    between two planted stretches 10 cm apart: the free frames are widened to a step's and the foot steps over them,
+    off the floor. Left free, it slid 10 cm along the floor in those 3 frames (2.7 cm/frame within 2 cm of it)."""
+    f = dict(zip(builtin_model.factor_names, [38.9, 159.9, 47.1, -0.66, -4.03, -8.01]))
+    gen = generate_catch(builtin_model, f)
+    k = gen.motion.skeleton.index("LeftFoot")
+    free, now = gen.unconstrained.positions()[:, k], gen.motion.positions()[:, k]
+    (_, b0), (a1, _) = planted_runs(free[:, 1], PLANTED_CM)[:2]
+    assert 0 < a1 - b0 < 2 * STEP_FRAMES  # the case: a lift of fewer frames than a step
+    mine = [c for c in gen.constraints if c.points == ("LeftFoot",)]
+    steps = [t for t in sorted(c.frame for c in mine if "stepping" in c.name) if t < a1 + 2 * STEP_FRAMES]  # (a later step too)
+    assert len(steps) == 2 * STEP_FRAMES and steps[0] < b0 and steps[-1] >= a1 - 1
+    assert sorted(c.frame for c in mine) == list(range(min(c.frame for c in mine), max(c.frame for c in mine) + 1))
+    assert np.abs(now[a1 + 5, [0, 2]] - now[b0 - 5, [0, 2]]).max() > 5.0  # it does move: a step, not a stand
+    low = now[:, 1] <= now[:, 1].min() + 2.0  # eval.metrics.foot_skating's band
+    speed = np.linalg.norm(np.diff(now[:, [0, 2]], axis=0), axis=1)
+    assert speed[low[1:] & low[:-1]].max() < 0.1
+    assert now[steps[0] : steps[-1] + 1, 1].max() > now[:, 1].min() + 2.0  # lifted clear of it
+    assert max(gen.remaining) < 1e-5
+
+
 def test_feet_constraints_stay_inside_the_motion(builtin_model):
     """Random sideways jumps of the root (short stances, steps at a motion's end, motions cut short): every pin of a
     foot is at a frame of the motion, one per frame. (A step past a short last stance once pinned frame 70 of a

@@ -14,7 +14,8 @@
   fewest pieces for which that split keeps each piece's points within STEP_CM of its mean, by exact dynamic
   programming); each stance is pinned at its mean point in all three coordinates at every frame, and the
   2 × STEP_FRAMES frames between two are a step (``step_constraints``): lift-off over the stance it leaves, a swing
-  STEP_LIFT_CM off the floor, touch-down over the next. (Measured on 20 unseen balls each of seeds 0, 1 and 2: one
+  STEP_LIFT_CM off the floor, touch-down over the next; so are fewer frames than a step's between two such stretches
+  (the model lifts the foot for a moment), widened to a step's. (Measured on 20 unseen balls each of seeds 0, 1 and 2: one
   point per stretch, as before, raised the joint error above the unconstrained motion's on seed 2, 2.35 against
   2.25 cm; with the steps 2.18 / 1.96 / 2.09. A step that slid along the floor, or only lifted at its middle frame,
   left 0.03–0.06 cm/frame of skating: the foot moved sideways while still within 2 cm of the floor.)
@@ -143,6 +144,9 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     position: horizontally (X, Z) at every frame, the height at every ``height_stride``-th frame and the last (every
     frame by default: with every 5th, a hand pinned metres out of reach lifted the feet 1.2 m between those frames,
     even with the feet met exactly); the 2 × STEP_FRAMES frames between two stances are a step (``step_constraints``).
+    Two stretches with fewer frames than a step between them (the model lifts the foot for a moment) are a step too,
+    the free frames widened to one by taking frames off the stances on either side: left free, a foot that had to
+    travel 10 cm in 3 frames between two pins slid along the floor (a ball inside the training range, 2.7 cm/frame).
     A foot planted for more than MAX_FOOT_FRAMES frames in all is pinned at every k-th of them (bounded cost)."""
     sk = motion.skeleton
     present = [f for f in feet if f in sk.names]
@@ -153,20 +157,31 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     for k, foot in enumerate(present):
         runs = planted_runs(pos[:, k, 1], PLANTED_CM / unit_cm)
         stride = max(1, -(-sum(b - a for a, b in runs) // MAX_FOOT_FRAMES))  # 1 for any catch of a few seconds
+        kept, stepped = [], []  # every stance of the foot in time order [lo, hi); stepped[i]: a step between i − 1 and i
         for a, b in runs:
             pieces = [(a + p, a + q) for p, q in stances(pos[a:b, k][:, [0, 2]], STEP_CM / unit_cm)]
             # each stance's frames with its steps' taken off; a stance shorter than its steps is passed through
             inner = [(min(p + (STEP_FRAMES if i > 0 else 0), q), max(q - (STEP_FRAMES if i < len(pieces) - 1 else 0), p))
                      for i, (p, q) in enumerate(pieces)]
-            kept = [(lo, hi) for lo, hi in inner if hi > lo] or [(a, b)]
-            targets = [pos[lo:hi, k].mean(axis=0) for lo, hi in kept]
-            for i, (lo, hi) in enumerate(kept):
-                if i > 0:  # the step from the stance before: lift-off, swing, touch-down over the frames between
-                    out += step_constraints(foot, kept[i - 1][1], lo, targets[i - 1], targets[i], unit_cm)
-                frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
-                tall = set(frames[::height_stride]) | {hi - 1}
-                out += pins(foot, frames, np.broadcast_to(targets[i], (len(frames), 3)), [(0, 1, 2) if t in tall else (0, 2) for t in frames],
-                            [f"{foot} planted at frame {t}" for t in frames], FEET_PRIORITY)
+            here = [[lo, hi] for lo, hi in inner if hi > lo] or [[a, b]]
+            if kept and here[0][0] - kept[-1][1] < 2 * STEP_FRAMES:  # a short lift between two stretches: a step
+                short = 2 * STEP_FRAMES - (here[0][0] - kept[-1][1])
+                before = min((short + 1) // 2, kept[-1][1] - kept[-1][0] - 1)  # each stance keeps a frame at least
+                kept[-1][1] -= before
+                here[0][0] += min(short - before, here[0][1] - here[0][0] - 1)
+                stepped.append(True)
+            elif kept:
+                stepped.append(False)  # off the floor for longer than a step: the model's own swing
+            stepped += [True] * (len(here) - 1)
+            kept += here
+        targets = [pos[lo:hi, k].mean(axis=0) for lo, hi in kept]
+        for i, (lo, hi) in enumerate(kept):
+            if i > 0 and stepped[i - 1]:  # the step from the stance before: lift-off, swing, touch-down over the frames between
+                out += step_constraints(foot, kept[i - 1][1], lo, targets[i - 1], targets[i], unit_cm)
+            frames = sorted(set(range(lo, hi, stride)) | {hi - 1})
+            tall = set(frames[::height_stride]) | {hi - 1}
+            out += pins(foot, frames, np.broadcast_to(targets[i], (len(frames), 3)), [(0, 1, 2) if t in tall else (0, 2) for t in frames],
+                        [f"{foot} planted at frame {t}" for t in frames], FEET_PRIORITY)
     return out
 
 
