@@ -637,6 +637,21 @@ def test_a_failed_temporary_write_names_the_target(work, capsys):
     refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "file is a file, not a folder")
 
 
+def test_a_failed_write_in_a_set_names_the_file_that_failed(tmp_path):
+    """A disk that fills at the third file of a set: the error names that file, not the set's first (a write's
+    OSError carries no file name; `synth` and `corpus import` said take01.bvh wherever the disk filled)."""
+    from mrhmm._atomic import write_files
+
+    def full(tmp: Path) -> None:
+        raise OSError(28, "No space left on device")  # as a write() raises it: no filename
+
+    files = {tmp_path / "take01.bvh": "a", tmp_path / "take02.bvh": b"b", tmp_path / "take03.bvh": full, tmp_path / "take04.bvh": "d"}
+    with pytest.raises(MrhmmError) as err:
+        write_files(files)
+    assert str(err.value) == f"{tmp_path / 'take03.bvh'}: cannot write: No space left on device"
+    assert list(tmp_path.iterdir()) == []
+
+
 def _state(folder: Path) -> dict[str, bytes]:
     """What mrhmm sees in ``folder`` after a run was killed: recover first, as every mrhmm command does."""
     from mrhmm._atomic import recover
@@ -704,6 +719,52 @@ def test_kill_9_corpus_import_leaves_no_corpus_or_the_whole_one(tmp_path):
     assert Corpus.load(out).meta["unit_cm"] == pytest.approx(5.6444)
 
 
+@pytest.mark.parametrize("first", ["a", "b"])
+def test_a_set_killed_across_two_folders_is_finished_from_either(tmp_path, first):
+    """A set written into two folders (``align --apply``: the corpus and its aligned/ folder), killed at every step
+    of its commit (2 temporaries, the journal, 2 renames), then looked at in folder ``first`` before the other: the old
+    set or the new, never a mix. With the journal in one folder only, a look at the other removed its temporaries as
+    a dead run's orphans, and the journal then renamed the rest (a helper's kill -9 of `align --apply`)."""
+    from mrhmm._atomic import recover
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    script = ("import sys; from mrhmm._atomic import write_files; "
+              f"write_files({{{str(a / 'x.txt')!r}: 'new x', {str(b / 'y.txt')!r}: 'new y'}})")
+    clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
+    for step in range(1, 6):
+        (a / "x.txt").write_text("old x"), (b / "y.txt").write_text("old y")
+        r = subprocess.run([sys.executable, "-c", script], env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, check=False,
+                           capture_output=True, text=True)
+        assert r.returncode == -signal.SIGKILL, r.stderr
+        for folder in ((a, b) if first == "a" else (b, a)):
+            recover(folder)
+        got = ((a / "x.txt").read_text(), (b / "y.txt").read_text())
+        assert got in (("old x", "old y"), ("new x", "new y")), f"a mixed set after a kill at step {step}: {got}"
+        assert sorted(p.name for p in (*a.iterdir(), *b.iterdir())) == ["x.txt", "y.txt"], f"left behind at step {step}"
+        assert got == ("new x", "new y") if step >= 3 else got == ("old x", "old y")  # the journal written: finished
+
+
+def test_a_killed_run_not_yet_reaped_counts_as_dead():
+    """A zombie (killed, its parent not yet waiting on it) is not alive: its temporaries and journal are the next
+    run's to recover (os.kill(pid, 0) succeeds on a zombie, so recovery left them)."""
+    from mrhmm._atomic import _alive
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert _alive(child.pid)
+        child.send_signal(signal.SIGKILL)
+        for _ in range(200):  # until the kernel has made it a zombie (its state in /proc)
+            if not _alive(child.pid):
+                break
+            time.sleep(0.01)
+        assert not _alive(child.pid) and os.path.exists(f"/proc/{child.pid}")  # dead, and not reaped: a zombie
+    finally:
+        child.kill()
+        child.wait()
+    assert _alive(os.getpid())
+
+
 def test_kill_9_align_apply_leaves_the_old_corpus_or_the_new(work):
     c = work / "c"
     for take in ("take02", "take05"):  # two unlabelled takes
@@ -762,6 +823,39 @@ def test_numba_cache_falls_back_to_a_private_temporary_folder(monkeypatch, tmp_p
     _numba_cache.configure()
     folder = Path(os.environ["NUMBA_CACHE_DIR"])
     assert folder.parent == tmp_path and folder.stat().st_mode & 0o777 == 0o700
+
+
+def test_numba_cache_given_a_place_it_cannot_use_falls_back_too(monkeypatch, tmp_path):
+    """NUMBA_CACHE_DIR naming a file (or /proc/…, or a folder of another user's): numba raised at the first kernel,
+    a 30-line traceback (a helper's pass, run as another user); the cache goes to a folder of this run's own."""
+    from mrhmm import _numba_cache
+
+    monkeypatch.setattr(_numba_cache.tempfile, "tempdir", str(tmp_path))  # mkdtemp's and gettempdir's
+    (tmp_path / "a-file").write_text("")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "a-file"))
+    _numba_cache.configure()
+    folder = Path(os.environ["NUMBA_CACHE_DIR"])
+    assert folder.parent == tmp_path and folder.is_dir() and folder.stat().st_mode & 0o777 == 0o700
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "new" / "cache"))  # a place it can make: kept
+    _numba_cache.configure()
+    assert os.environ["NUMBA_CACHE_DIR"] == str(tmp_path / "new" / "cache")
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to make a folder another user owns")
+def test_numba_cache_folder_planted_by_another_user_is_not_used(monkeypatch, tmp_path):
+    """Anyone may make /tmp/mrhmm-numba-cache-UID first on a shared machine: mrhmm then used numba's error (a
+    traceback); it now caches in a fresh folder of its own."""
+    from mrhmm import _numba_cache
+
+    monkeypatch.setattr(_numba_cache.tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setattr(_numba_cache, "cache_usable", lambda: False)
+    planted = tmp_path / f"mrhmm-numba-cache-{os.getuid()}"
+    planted.mkdir(mode=0o777)
+    os.chown(planted, 65534, 65534)
+    _numba_cache.configure()
+    folder = Path(os.environ["NUMBA_CACHE_DIR"])
+    assert folder != planted and folder.parent == tmp_path and folder.stat().st_uid == os.getuid()
 
 
 # --------------------------------------------------------------------------------------------- D4, D10: the viewer

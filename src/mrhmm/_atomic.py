@@ -3,8 +3,9 @@
 A set of outputs (one file, or BVH + labels + JSON, or a whole corpus) is written to temporaries beside
 their targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``), synced, then renamed over the targets, ``corpus.toml``
 and ``takes.csv`` last. For more than one file a journal (``.mrhmm-commit-PID-XXXXXXXX.json``, listing the
-renames) is written first, so that a run killed in the middle of its renames is finished by the next
-mrhmm that looks at the folder (``recover``): a reader sees the old set or the new one, never a mix.
+renames) is written first, into every folder the set writes into, so that a run killed in the middle of its
+renames is finished by the next mrhmm that looks at any of them (``recover``): a reader sees the old set or the new
+one, never a mix.
 Temporaries left by a killed run are removed by that same look. New files get the umask's mode, a
 replaced file keeps its own; a backup (``NAME.bak``, ``.bak.1``, …, never overwritten) is kept where the
 rule asks for one.
@@ -37,6 +38,8 @@ _LAST = {"corpus.toml": 1, "takes.csv": 2}  # renamed last: a corpus exists once
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs: it exists and is not a zombie (killed, its parent not yet reaping it: a
+    supervisor or container init that reaps late left its temporaries and journal unrecovered by the next run)."""
     if pid == os.getpid():
         return True
     try:
@@ -45,7 +48,11 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rpartition(b")")[2].split()[:1] != [b"Z"]  # the state after "pid (comm)"
+    except (OSError, IndexError):
+        return True  # no /proc (not Linux): alive, as before
 
 
 _steps = 0
@@ -106,9 +113,16 @@ def recover(folder: str | os.PathLike[str]) -> None:
         if m and not _alive(int(m.group(1))):
             journal = folder / name
             with contextlib.suppress(OSError, ValueError, TypeError):
-                for tmp, target in json.loads(journal.read_text(encoding="utf-8")):
-                    if _ours(Path(tmp), Path(target), m.group(1)) and os.path.isfile(tmp) and not os.path.islink(tmp):
-                        os.replace(tmp, target)
+                pairs = [(Path(tmp), Path(target)) for tmp, target in json.loads(journal.read_text(encoding="utf-8"))]
+                # a commit into several folders has this journal in each, all written before its first rename: with
+                # one missing it was killed before renaming anything (or it has been finished and is being cleared)
+                complete = all(os.path.isfile(t.parent / name) for _, t in pairs)
+                for tmp, target in pairs:
+                    if _ours(tmp, target, m.group(1)) and os.path.isfile(tmp) and not os.path.islink(tmp):
+                        if complete:
+                            os.replace(tmp, target)
+                        else:
+                            os.unlink(tmp)
                 _fsync_dir(folder)
                 journal.unlink()
     for name in names:
@@ -204,7 +218,7 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
             recover(folder)
     backups = _outputs.check(targets, kinds)
     tmps: list[Path] = []
-    journal: Path | None = None
+    journal: list[Path] | None = None  # the commit's journal, one copy in each folder it writes into
     renamed = 0
     try:
         for t in targets:
@@ -250,23 +264,30 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                     _last_backups.append(keep_backup(t))
                 except OSError as exc:
                     raise MrhmmError(f"{t}: cannot keep a backup: {exc.strerror or exc}") from None
-            if len(targets) > 1:
-                last = targets[order[-1]].parent
-                journal = last / f".mrhmm-commit-{os.getpid()}-{secrets.token_hex(4)}.json"
+            if len(targets) > 1:  # the journal in every folder of the commit, before any rename: a look at any of them
+                # finishes it all (with it in one folder only, a look at another removed that folder's temporaries as
+                # orphans first, and the journal then renamed the rest: a mixed set; ``recover``)
+                name = f".mrhmm-commit-{os.getpid()}-{secrets.token_hex(4)}.json"
                 pairs = [[os.path.abspath(tmps[i]), os.path.abspath(targets[i])] for i in order]
-                jtmp = journal.with_name(f".{journal.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp")
-                try:
-                    with open(jtmp, "w", encoding="utf-8") as fh:
-                        json.dump(pairs, fh)
-                        fh.flush()
-                        os.fsync(fh.fileno())
-                    os.replace(jtmp, journal)
-                    _fsync_dir(last)
-                except OSError as exc:
-                    with contextlib.suppress(OSError):
-                        os.unlink(jtmp)
-                    journal = None
-                    raise _write_error(targets[order[-1]], exc) from None
+                journal = []
+                for folder in sorted({t.parent for t in targets}):
+                    jtmp = folder / f".{name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp"
+                    try:
+                        with open(jtmp, "w", encoding="utf-8") as fh:
+                            json.dump(pairs, fh)
+                            fh.flush()
+                            os.fsync(fh.fileno())
+                        os.replace(jtmp, folder / name)
+                        journal.append(folder / name)
+                        _fsync_dir(folder)
+                    except OSError as exc:
+                        with contextlib.suppress(OSError):
+                            os.unlink(jtmp)
+                        for j in journal:
+                            with contextlib.suppress(OSError):
+                                j.unlink()
+                        journal = None
+                        raise _write_error(targets[order[-1]], exc) from None
                 _step()
             for i in order:
                 renamed += 1  # before: a Ctrl-C just after a rename must leave the journal for the next look to finish
@@ -280,18 +301,18 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                 _step()
             for folder in {t.parent for t in targets}:
                 _fsync_dir(folder)
-            if journal is not None:
+            for j in journal or ():
                 with contextlib.suppress(OSError):
-                    journal.unlink()
+                    j.unlink()
     except BaseException:
         if journal is None or renamed == 0:
             with interrupts_ignored():  # a second Ctrl-C (a terminal's, `timeout`'s) left hundreds of them
                 for tmp in tmps:
                     with contextlib.suppress(OSError):
                         os.unlink(tmp)
-                if journal is not None:
+                for j in journal or ():
                     with contextlib.suppress(OSError):
-                        journal.unlink()
+                        j.unlink()
         raise
 
 
@@ -304,13 +325,18 @@ def write_files(files: Mapping[str | os.PathLike[str], Content]) -> list[Path]:
     targets = [Path(p) for p in files]
     with staged(targets) as tmps:
         for tmp, content in zip(tmps, files.values()):
-            if callable(content):
-                content(tmp)
-            elif isinstance(content, bytes):
-                tmp.write_bytes(content)
-            else:
-                with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-                    fh.write(content)
+            try:
+                if callable(content):
+                    content(tmp)
+                elif isinstance(content, bytes):
+                    tmp.write_bytes(content)
+                else:
+                    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+                        fh.write(content)
+            except OSError as exc:  # a write's error has no file name: staged then named the first target, not this one
+                if exc.filename is None:
+                    exc.filename = str(tmp)
+                raise
     return targets
 
 

@@ -1,15 +1,20 @@
 """Where numba caches the compiled kernels: a read-only install must still start (issue #13).
 
 numba (``@njit(cache=True)``) caches beside the source (``__pycache__``) or in the user's cache folder
-(``$XDG_CACHE_HOME/numba``, ``~/.cache/numba``), and raises at import when it can write to neither (a
-read-only install run by a user whose HOME is not writable). Imported before any kernel: when neither
-place is writable and ``NUMBA_CACHE_DIR`` is unset, the cache goes to a per-user folder (mode 0700, ours)
-in the temporary directory.
+(``$XDG_CACHE_HOME/numba``, ``~/.cache/numba``), or in ``NUMBA_CACHE_DIR`` where that is set, and raises at import
+when it cannot write there ("cannot cache function …: no locator available", a 30-line traceback). Imported before
+any kernel: when neither default place is writable and ``NUMBA_CACHE_DIR`` is unset, the cache goes to a per-user
+folder (mode 0700, ours) in the temporary directory; where that folder is another user's (anyone can make
+``/tmp/mrhmm-numba-cache-UID`` first on a shared machine) or cannot be made, and where ``NUMBA_CACHE_DIR`` names a
+place that cannot be written (a file, ``/proc/…``), to a fresh private folder of this run's (``mkdtemp``, removed
+at exit; the kernels are then compiled again by every run, a few seconds).
 """
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -41,17 +46,31 @@ def cache_usable() -> bool:
 
 
 def configure() -> None:
-    if os.environ.get("NUMBA_CACHE_DIR") or cache_usable():
+    given = os.environ.get("NUMBA_CACHE_DIR")
+    if (_writable(Path(given)) if given else cache_usable()):
         return
+    folder = _private_folder()
+    if folder is not None:
+        os.environ["NUMBA_CACHE_DIR"] = str(folder)
+
+
+def _private_folder() -> Path | None:
+    """The per-user cache folder in the temporary directory, if it is ours and writable; else a fresh one of this
+    process's own; None where the temporary directory takes neither (numba's own error is then the honest one)."""
     uid = os.getuid() if hasattr(os, "getuid") else None
     folder = Path(tempfile.gettempdir()) / f"mrhmm-numba-cache-{uid if uid is not None else 'user'}"
     try:
         folder.mkdir(mode=0o700, exist_ok=True)
         if _writable(folder) and (uid is None or folder.stat().st_uid == uid):  # not a folder another user planted
-            os.environ["NUMBA_CACHE_DIR"] = str(folder)
-            return
+            return folder
     except OSError:
-        pass  # no writable temporary directory either: numba's own error is the honest one
+        pass
+    try:
+        fresh = Path(tempfile.mkdtemp(prefix="mrhmm-numba-cache-"))
+    except OSError:
+        return None
+    atexit.register(shutil.rmtree, fresh, True)
+    return fresh
 
 
 configure()
