@@ -1,9 +1,11 @@
 """Rendering: the camera model, occlusion, a golden image, and video files that decode."""
 
+import re
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
+import pytest
 
 from mrhmm import parse_bvh
 from mrhmm.cli import main
@@ -117,6 +119,60 @@ def test_an_mp4_runs_at_the_files_frame_rate(tmp_path):
     stream = next(line for line in probe.stderr.splitlines() if "Video:" in line)
     tbn = float(re.search(r"([\d.]+)(k?) tbn", stream).group(1))  # "15360 tbn", "999991.00 tbn"
     assert " 30 fps" in stream and tbn.is_integer() and tbn % 30 == 0, stream
+
+
+def test_a_video_the_encoder_could_not_finish_is_refused_and_the_old_one_kept(tmp_path, monkeypatch, capfd):
+    """ffmpeg that fails at the file's trailer (a full disk) exits with an error imageio does not raise: the file
+    no player opens was renamed over the target and reported written. Now it is checked, refused in one line naming
+    the output (the disk's cause where it is full), the old file kept; a GIF's full disk no longer prints imageio's
+    traceback beside mrhmm's line."""
+    import gc
+    import shutil
+    from collections import namedtuple
+
+    import imageio.v2 as imageio
+    from PIL import Image
+
+    from mrhmm.errors import MrhmmError
+
+    scene = Scene(parse_bvh(TINY), None, None, None)
+    out = tmp_path / "m.mp4"
+    render(scene, out, size=(64, 48))
+    old = out.read_bytes()
+    real = imageio.get_writer
+
+    class Truncated:  # the writer as ffmpeg leaves it when its trailer cannot be written
+        def __init__(self, tmp, **kw):
+            self.tmp, self.w = tmp, real(tmp, **kw)
+
+        def __enter__(self):
+            return self.w
+
+        def __exit__(self, *exc):
+            self.w.close()
+            with open(self.tmp, "r+b") as fh:
+                fh.truncate(1000)
+
+    monkeypatch.setattr(imageio, "get_writer", Truncated)
+    with pytest.raises(MrhmmError, match=re.escape(f"{out}: cannot write: the video encoder (ffmpeg) could not finish the file")):
+        render(scene, out, size=(64, 48))
+    Usage = namedtuple("Usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10**9, 10**9, 0))
+    with pytest.raises(MrhmmError, match=re.escape(f"{out}: cannot write: No space left on device")):
+        render(scene, out, size=(64, 48))
+    assert out.read_bytes() == old and sorted(p.name for p in tmp_path.iterdir()) == ["m.mp4"]
+
+    def full(self, fp, *a, **k):
+        with open(fp, "wb") as fh:
+            fh.write(b"GIF89a")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Image.Image, "save", full)
+    capfd.readouterr()
+    with pytest.raises(MrhmmError, match=re.escape(f"{tmp_path / 'm.gif'}: cannot write: No space left on device")):
+        render(scene, tmp_path / "m.gif", size=(64, 48))
+    gc.collect()
+    assert "Traceback" not in capfd.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == ["m.mp4"]
 
 
 def test_render_command(tmp_path, capsys):

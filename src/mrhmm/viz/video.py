@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 from collections.abc import Iterable, Iterator
@@ -31,16 +32,48 @@ def write_images(images: Iterable[np.ndarray], path: str | Path, fps: float) -> 
     with atomic_path(path) as tmp:
         if ext == ".png":
             imageio.imwrite(tmp, next(iter(images)))
-        elif ext == ".gif":
-            imageio.mimsave(tmp, list(images), duration=1000.0 / fps, loop=0)
+        elif ext == ".gif":  # Pillow itself: imageio's GIF writer flushed again when collected, after a full disk's
+            from PIL import Image  # error, and printed a traceback under mrhmm's one line
+
+            frames = [Image.fromarray(np.asarray(img)) for img in images]
+            frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=1000.0 / fps, loop=0)
         else:
-            with imageio.get_writer(tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
-                                    ffmpeg_log_level="error",
-                                    output_params=["-metadata", f"comment={IMAGE_MARK.decode()}"]) as w:
-                for img in images:
-                    w.append_data(img)
+            _write_mp4(images, tmp, fps)
         mark_image(tmp)  # mrhmm's own: a later render replaces it without a backup, a figure of yours keeps one
     return path
+
+
+def _write_mp4(images: Iterable[np.ndarray], tmp: Path, fps: float) -> None:
+    """H.264 frames into ``tmp``, checked: ffmpeg that fails to finish the file (a full disk at its trailer) exits
+    with an error imageio does not raise, and a file no player opens was renamed over the target as written. An
+    encoder that stops part way raised imageio's IOError with ffmpeg's command line and the temporary's name. Either
+    is an OSError here, which the atomic write reports as "OUT: cannot write: …" (naming the output, not the
+    temporary), its cause the disk's where it is full."""
+    import errno
+    import shutil
+    import subprocess
+
+    import imageio.v2 as imageio
+    import imageio_ffmpeg
+
+    def failed() -> OSError:
+        with contextlib.suppress(OSError):
+            if shutil.disk_usage(tmp.parent).free < 4 * 2**20:
+                return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return OSError(errno.EIO, "the video encoder (ffmpeg) could not finish the file")
+
+    try:
+        with imageio.get_writer(tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
+                                ffmpeg_log_level="quiet",
+                                output_params=["-metadata", f"comment={IMAGE_MARK.decode()}"]) as w:
+            for img in images:
+                w.append_data(img)
+    except OSError:  # imageio's IOError: ffmpeg gone (its pipe broken)
+        raise failed() from None
+    check = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", str(tmp), "-map", "0:v:0", "-c", "copy",
+                            "-f", "null", "-"], capture_output=True, check=False)  # reads the packets, decodes nothing
+    if check.returncode != 0:
+        raise failed()
 
 
 def _check_memory(frames: int, size: tuple[int, int], source: str | None) -> None:
