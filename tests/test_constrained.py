@@ -12,6 +12,8 @@ from scipy.spatial.transform import Rotation
 import mrhmm
 from mrhmm import _reference as ref
 from mrhmm.catch.constraints import (
+    FEET_PRIORITY,
+    FLOOR_CM,
     MAX_STANCE_FRAMES,
     PLANTED_CM,
     STEP_CM,
@@ -19,6 +21,7 @@ from mrhmm.catch.constraints import (
     STEP_HOLD,
     STEP_LIFT_CM,
     feet_constraints,
+    floor_constraints,
     planted_runs,
     stances,
 )
@@ -899,7 +902,9 @@ def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypa
     """A ball 30 cm lower than any in training (the evaluation's "lower" ball) can be caught within the training
     range of every joint (the motion found is the witness: every constraint met, every value in range); the bounds'
     penalty stage finds it, where their active set alone leaves the feet sliding by centimetres (on the paper's model;
-    the default radial model's crouch is nearer the training range, and the active set alone meets it too)."""
+    the default radial model's crouch is nearer the training range, and the active set alone meets it too). Without
+    the floor: the witness tips the toes 6.4 cm into it (``test_the_feet_stay_above_the_floor``)."""
+    monkeypatch.setattr("mrhmm.catch.generate.FLOOR_ROUNDS", 0)
     rep = paper_model.representation
     lo, hi = paper_model.static_bounds()
     rot = np.arange(rep.dim) < rep.dim - 3
@@ -911,3 +916,32 @@ def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypa
     monkeypatch.setattr("mrhmm.generation.constrained.SOFT_ROUNDS", 0)  # the active set alone
     hard = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     assert hard.remaining.max() > 0.5 and any("cannot be met" in w for w in hard.warnings)
+
+
+def test_the_feet_stay_above_the_floor(paper_model):
+    """The constraints never push a foot point (ankle or toe) more than FLOOR_CM below the lowest height the model's
+    own motion gives it: the lower ball on the paper's model was caught with the toes 6.4 cm in the floor; with the
+    floor's pins (an active set, ``floor_constraints``) the feet stay on it and the contact, which cannot then be met,
+    is warned of. Inside the range (the mean ball) the floor adds nothing."""
+    sk = paper_model.representation.skeleton
+
+    def lowest(motion):  # (4,) the ankles' and the toes' lowest heights
+        joints, ends, _ = forward_kinematics(sk, motion.values)
+        return np.r_[joints[:, [sk.index("LeftFoot"), sk.index("RightFoot")], 1].min(axis=0),
+                     ends[:, [sk.end_site("LeftFoot"), sk.end_site("RightFoot")], 1].min(axis=0)]
+
+    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+    assert np.all(lowest(gen.motion) >= lowest(gen.unconstrained) - FLOOR_CM - 1e-6)
+    floor = [c for c in gen.constraints if "above the floor" in c.name]
+    assert floor and {c.points[0] for c in floor} <= {"LeftFoot", "RightFoot", "LeftFoot:end", "RightFoot:end"}
+    assert all(c.axes == (1,) and c.priority == FEET_PRIORITY for c in floor)
+    assert any("contact" in w and "cannot be met" in w for w in gen.warnings)
+    assert sum("has no" in w for w in gen.warnings) == 0 and len(gen.warnings) == len(set(gen.warnings))  # each said once
+    mean = generate_catch(paper_model, frames=100)
+    assert not any("above the floor" in c.name for c in mean.constraints) and mean.remaining.max() < 1e-5
+    # the rule itself, on a motion whose left foot is lowered 3 cm at frames 10-14 (the root lowered there instead)
+    values = mean.motion.values.copy()
+    values[10:15, 1] -= 3.0  # the root's Y: the whole body, both feet
+    cons = floor_constraints(replace(mean.motion, values=values), mean.motion)
+    assert sorted({c.frame for c in cons}) == list(range(10, 15)) and len(cons) == 4 * 5
+    assert floor_constraints(replace(mean.motion, values=values), mean.motion, pinned={(c.points[0], c.frame) for c in cons}) == []

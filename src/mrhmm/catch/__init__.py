@@ -5,7 +5,7 @@ The only layer that knows about balls; the generic stages (io, motion, model, ge
 * ``factors``  — FACTOR_NAMES (catch position and velocity) and the contact rule (first frame of ``keep``)
 * ``hands``    — the hand points, the miss distance, catch factors read off a recorded take's hands
 * ``ball``     — the ball's path: ballistic in, held through ``keep``/``throw``, ballistic out
-* ``constraints`` — the catch's kinematic constraints: contact, holding, planted feet
+* ``constraints`` — the catch's kinematic constraints: contact, holding, planted feet, the floor
 * ``generate`` — ``generate_catch``: generic generation under those constraints, plus the ball
 """
 

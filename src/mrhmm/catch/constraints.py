@@ -1,4 +1,4 @@
-"""The catch's kinematic constraints for constrained generation (generation.constrained): contact, holding, planted feet.
+"""The catch's kinematic constraints for constrained generation (generation.constrained): contact, holding, planted feet, the floor.
 
 * contact: at the contact frame c (the first frame of ``keep``) the midpoint of the hand points is at the catch
   point and the hands are a ball's diameter apart, on either side of it (along the direction the model's own
@@ -19,6 +19,9 @@
   point per stretch, as before, raised the joint error above the unconstrained motion's on seed 2, 2.35 against
   2.25 cm; with the steps 2.18 / 1.96 / 2.09. A step that slid along the floor, or only lifted at its middle frame,
   left 0.03–0.06 cm/frame of skating: the foot moved sideways while still within 2 cm of the floor.)
+* floor: no foot point (the foot joint, its toe) more than FLOOR_CM below the lowest height the model's own motion
+  gives it — the frames a solve leaves below are pinned at that height and the motion solved again
+  (``floor_constraints``, an active set run by ``generate_catch``).
 """
 
 from __future__ import annotations
@@ -28,9 +31,11 @@ from itertools import pairwise
 
 import numpy as np
 
-from ..generation.constrained import PointConstraint, midpoint, offset, pins
+from ..errors import MrhmmError
+from ..generation.constrained import END, PointConstraint, midpoint, offset, pins
 from ..io.labels import Segment
 from ..motion.motion import Motion
+from ..motion.skeleton import forward_kinematics
 from .ball import BALL_RADIUS_CM
 from .factors import contact_segment
 from .hands import hand_point_names
@@ -48,6 +53,8 @@ STEP_CM = 4.0  # a stance's points within this of its mean (the model's smeared 
 STEP_FRAMES = 4  # a step's frames on either side of a stance's change (tried 2 and 3: the foot moved as fast as a
 # jolt, the motion 1.2–1.6 × as jerky as the performer)
 STEP_HOLD = 2  # a step's first and last frames over the stance it leaves / reaches (``step_constraints``)
+FLOOR_CM = 0.5  # a foot point this far below the model's own lowest height for it is through the floor (floor_constraints)
+FLOOR_ROUNDS = 3  # solves again with the floor's pins at most (``generate_catch``)
 STEP_LIFT_CM = 3.0  # a step's height at its middle above the line between its stances: a step, not a slide along the
 # floor (clear of the 2 cm band eval.metrics.foot_skating counts as planted; 5 cm made the motion jerkier and no better)
 
@@ -183,6 +190,47 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
             out += pins(foot, frames, np.broadcast_to(targets[i], (len(frames), 3)), [(0, 1, 2) if t in tall else (0, 2) for t in frames],
                         [f"{foot} planted at frame {t}" for t in frames], FEET_PRIORITY)
     return out
+
+
+def floor_constraints(motion: Motion, unconstrained: Motion, unit_cm: float = 1.0, feet: Sequence[str] = FEET,
+                      pinned: set[tuple[str, int]] = frozenset()) -> list[PointConstraint]:
+    """The floor under a constrained ``motion``: each foot point (the foot joint, and its toe: ``_toe``) at every frame
+    where it is more than FLOOR_CM below the lowest height the model's own ``unconstrained`` motion ever gives it,
+    pinned at that height (its Y only, priority FEET_PRIORITY). The constraints must not push a foot through the floor
+    the model stands on: a catch below the training range was met by crouching through the legs, the ankles 8–13 cm
+    under it and the toes up to 20 (a helper's audit), and inside the range a pinned ankle let its toe tip 2.9 cm into
+    it. (point, frame) pairs in ``pinned`` are left out (pinned already). Used as an active set (``generate_catch``):
+    the solve again with these, until no frame is below."""
+    sk = motion.skeleton
+    joints, ends, _ = forward_kinematics(sk, motion.values)
+    free_joints, free_ends, _ = forward_kinematics(sk, unconstrained.values)
+    out = []
+    for foot in (f for f in feet if f in sk.names):
+        for point in (foot, _toe(sk, foot)):
+            if point is None:
+                continue
+            if point.endswith(END):
+                e = sk.end_site(point[: -len(END)])
+                y, free = ends[:, e, 1], free_ends[:, e, 1]
+            else:
+                y, free = joints[:, sk.index(point), 1], free_joints[:, sk.index(point), 1]
+            floor = float(free.min())
+            frames = [int(t) for t in np.flatnonzero(y < floor - FLOOR_CM / unit_cm) if (point, int(t)) not in pinned]
+            if frames:
+                out += pins(point, frames, np.array([0.0, floor, 0.0]), (1,),
+                            [f"{point} above the floor at frame {t}" for t in frames], FEET_PRIORITY)
+    return out
+
+
+def _toe(sk, foot: str) -> str | None:
+    """The point below a foot that its toes are: the foot's End Site, else its one child joint (a toe joint); None."""
+    try:
+        sk.end_site(foot)
+        return foot + END
+    except MrhmmError:
+        pass
+    children = [n for n, p in zip(sk.names, sk.parents) if p >= 0 and sk.names[p] == foot]
+    return children[0] if len(children) == 1 else None
 
 
 def catch_constraints(motion: Motion, segments: Sequence[Segment], catch: np.ndarray, unit_cm: float = 1.0, feet: bool = True,

@@ -1,4 +1,4 @@
-"""Catch generation: the generic generation under the catch's constraints (contact, holding, planted feet), plus the ball."""
+"""Catch generation: the generic generation under the catch's constraints (contact, holding, planted feet, the floor), plus the ball."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from ..generation.generate import generate as plain_generate
 from ..model.model import Model
 from ..motion.motion import Motion
 from .ball import ball_path, path_json
-from .constraints import catch_constraints
+from .constraints import FLOOR_ROUNDS, catch_constraints, floor_constraints
 from .factors import CONTACT_PRIMITIVE, catch_in_motion_units, contact_segment, has_ball
 
 
@@ -43,7 +43,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     """``generate_detailed`` under the catch's constraints, and, for a model whose factors are the catch factors, the ball.
 
     constraints: for a catch model, generate under contact (hands on the ball at the first frame of ``keep``),
-    holding (through ``keep``) and planted feet (catch.constraints) — the default; False gives the paper's plain
+    holding (through ``keep``), planted feet and the floor under them (catch.constraints) — the default; False gives the paper's plain
     MLPG. pins: further constraints of the user's (applied either way). contact_ik: deprecated alias of
     ``constraints`` (the post-hoc contact correction it named is gone). A model without catch factors gives a
     CatchGeneration without a ball (and only the pins). cancel, progress: as ``generate_detailed``'s.
@@ -58,8 +58,10 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     unit = model.unit_cm
 
     missing: list[str] = []
+    floor: list[PointConstraint] = []  # the floor's pins found so far (catch.constraints.floor_constraints)
 
     def build(gen: Generation) -> list[PointConstraint]:
+        missing.clear()  # said once, however often the solve runs
         task = []
         if constraints and ball:
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
@@ -71,10 +73,21 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             far = _far_pull(gen.motion, gen.segments, catch, unit)
             if far is not None:
                 missing.append(far)
-        return task + list(pins)
+        return task + list(pins) + floor
 
-    gen = generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
-                            constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
+    def run() -> Generation:
+        return generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
+                                 constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
+
+    gen = run()
+    for _ in range(FLOOR_ROUNDS if constraints and ball else 0):  # an active set: solved again with the frames below pinned
+        if gen.unconstrained is None:
+            break
+        more = floor_constraints(gen.motion, gen.unconstrained, unit, pinned={(c.points[0], c.frame) for c in floor})
+        if not more:
+            break
+        floor += more
+        gen = run()
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
     keeps = sum(s.name == CONTACT_PRIMITIVE for s in gen.segments)
     if ball and keeps > 1:  # was silent: a second keep that holds nothing (with constraints or without)

@@ -2,7 +2,7 @@
 
 Methods compared on the same cases, with the same metrics (the registry METHODS; one entry a method):
 * MRHMM: the model under test (regression on the factors; basis, ridges and states as trained), generated as by
-  default: under the catch's constraints (contact, holding, planted feet; generation.constrained);
+  default: under the catch's constraints (contact, holding, planted feet, the floor; generation.constrained);
 * MRHMM unconstrained: the same model with the paper's plain MLPG (``--no-constraints``): the model's own accuracy,
   which REFERENCE pairs with every other method;
 * plain HMM: the same training without regression (ξ = [1]), with the MRHMM's state counts;
