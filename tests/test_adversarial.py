@@ -637,6 +637,28 @@ def test_a_failed_temporary_write_names_the_target(work, capsys):
     refused(work, ["generate", "m.npz", "-o", "file/x.bvh"], capsys, "file/x.bvh", "file is a file, not a folder")
 
 
+@pytest.mark.parametrize("args", [["train", "c", "-o", "ro/m.npz", "--iterations", "2"], ["evaluate", "c", "-o", "ro/ev"],
+                                  ["generate", "m.npz", "-o", "ro/new/g.bvh"], ["synth", "ro/s", "--takes", "3"]])
+def test_an_output_folder_that_cannot_be_written_is_refused_before_the_work(work, capsys, monkeypatch, args):
+    """-o in a folder the user may not write (or on a read-only disk): refused at once, in one line, where `evaluate`
+    failed after its 18 s of work and `train` after its training (a helper's pass, run as another user; here the
+    folder's permission is what os.access says, as root passes every permission check)."""
+    import mrhmm._outputs
+    import mrhmm.eval.experiment
+    import mrhmm.model.train
+
+    (work / "ro").mkdir()
+    real = os.access
+    monkeypatch.setattr(mrhmm._outputs.os, "access", lambda p, mode: real(p, mode) and Path(p).resolve() != (work / "ro").resolve())
+
+    def no_work(*a, **k):
+        raise AssertionError("the work ran before the output was checked")
+
+    monkeypatch.setattr(mrhmm.model.train, "fit", no_work)
+    monkeypatch.setattr(mrhmm.eval.experiment, "evaluate", no_work)
+    refused(work, args, capsys, f"{Path(args[3] if args[0] != 'synth' else args[1])}", "is not writable")
+
+
 def test_a_failed_write_in_a_set_names_the_file_that_failed(tmp_path):
     """A disk that fills at the third file of a set: the error names that file, not the set's first (a write's
     OSError carries no file name; `synth` and `corpus import` said take01.bvh wherever the disk filled)."""

@@ -442,6 +442,8 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
             parent = parent.parent
         if not parent.is_dir():
             raise OutputError(f"{t}: cannot write: {parent} is a file, not a folder")
+        if not os.access(parent, os.W_OK | os.X_OK):  # found before the work, not after a training's minutes
+            raise OutputError(f"{t}: cannot write: {parent} is not writable (permission denied, or a read-only disk)")
         if not os.path.lexists(t):
             continue
         if not t.is_file() and not (t.is_symlink() and not t.exists()):
