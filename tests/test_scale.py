@@ -277,6 +277,35 @@ def test_feature_store_warm_stale_and_corrupt(corpus_dir, tmp_path):
     assert victim.is_file() and np.isfinite(np.load(other)).all()
 
 
+def test_a_read_only_corpus_keeps_its_feature_store_in_the_users_cache(corpus_dir, tmp_path, monkeypatch):
+    """A corpus one may only read (a shared dataset): training refused ("cannot make the feature store there");
+    the store now goes to ``$XDG_CACHE_HOME/mrhmm/features/KEY``, said once by a warning, warm on the next run, and
+    the model is the same. (The folder's permission is what os.access says: root passes every permission check.)"""
+    import mrhmm.model.store as store_module
+
+    folder = copy_corpus(corpus_dir, tmp_path / "c")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    real = os.access
+    inside = lambda p: Path(p).absolute() == folder or folder in Path(p).absolute().parents
+    monkeypatch.setattr(store_module.os, "access", lambda p, mode: real(p, mode) and not inside(p))
+    cfg = TrainConfig(iterations=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = train(Corpus.load(folder), cfg)
+    store = FeatureStore.for_corpus(folder)
+    assert store.root.parent == tmp_path / "cache" / "mrhmm" / "features" and len(store.root.name) == 16
+    for run in ("cold", "warm"):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model = train(Corpus.load(folder, motions=False), cfg)
+        said = [str(w.message) for w in caught if "cannot be written" in str(w.message)]
+        assert len(said) == 1 and str(store.root) in said[0], (run, said)
+        assert_same_model(model, reference)
+        assert not (folder / ".mrhmm").exists() and len(list(store.root.glob("*/*[0-9a-f].npy"))) == len(Corpus.load(folder).takes)
+    monkeypatch.setattr(store_module.os, "access", real)
+    assert FeatureStore.for_corpus(folder) == FeatureStore.beside(folder)  # writable: beside it, as always
+
+
 def test_feature_store_keys_joints_and_representation(corpus_dir, tmp_path):
     folder = copy_corpus(corpus_dir, tmp_path / "c")
     store = tmp_path / "store"

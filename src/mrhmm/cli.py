@@ -683,7 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-baseline", action="store_true", help="do not store the plain-HMM baseline in the model file")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--feature-store", metavar="DIR",
-                   help="where each take's features are cached (default CORPUS/.mrhmm/features)")
+                   help="where each take's features are cached (default CORPUS/.mrhmm/features; ~/.cache/mrhmm/features/… for a corpus that cannot be written)")
     p.add_argument("--chunk-frames", type=whole_number, default=CHUNK_FRAMES, metavar="N",
                    help=f"the most frames in a chunk of takes in the streamed E-step, give or take the take that crosses it (the corpus is cut into equal chunks; default {CHUNK_FRAMES}; memory grows with it)")
     p.add_argument("--threads", type=whole_number, metavar="N",

@@ -152,6 +152,14 @@ def discard(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
+def _can_make(folder: Path) -> bool:
+    """Whether ``folder`` is a folder one may write into, or could be made as one (its nearest existing ancestor)."""
+    folder = folder.absolute()
+    while not folder.exists() and folder.parent != folder:
+        folder = folder.parent
+    return folder.is_dir() and os.access(folder, os.W_OK | os.X_OK)
+
+
 #: a store's temporary file older than this (seconds) is a write that never finished (``FeatureStore.check``)
 STALE_SECONDS = 86400.0
 _OWN_TMP = re.compile(r"\.[0-9a-f]+(?:\.moments|\.summary)?\.npy\.\d+-[0-9a-f]{8}\.tmp")  # ``write``'s temporaries
@@ -167,6 +175,24 @@ class FeatureStore:
     @classmethod
     def beside(cls, corpus_root: str | Path) -> FeatureStore:
         return cls(Path(corpus_root) / DEFAULT_DIR)
+
+    @classmethod
+    def for_corpus(cls, corpus_root: str | Path) -> FeatureStore:
+        """The default store of a corpus: beside it (``beside``) where that can be written; for a corpus one may only
+        read (a shared dataset, a read-only disk: "cannot make the feature store there" before), the user's cache,
+        ``$XDG_CACHE_HOME/mrhmm/features/KEY`` (``~/.cache``), KEY the first 16 hex digits of the SHA-256 of the
+        corpus folder's real path, so that the next run finds it warm; said by a UserWarning. Beside it where neither
+        can be written (``check`` then says so)."""
+        here = cls.beside(corpus_root)
+        if _can_make(here.root):
+            return here
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mrhmm" / "features"
+        key = hashlib.sha256(os.path.realpath(corpus_root).encode("utf-8", "surrogateescape")).hexdigest()[:16]
+        if not _can_make(base / key):
+            return here
+        warnings.warn(f"{corpus_root}: the corpus folder cannot be written, so its feature store is in {base / key} "
+                      "(feature_store=, --feature-store to choose another place)", stacklevel=3)
+        return cls(base / key)
 
     def entry(self, bvh_hash: str, key: str, what: str = "") -> Path:
         return self.root / key / f"{bvh_hash}{what}.npy"

@@ -837,7 +837,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         Run the E-steps (and the features) on its workers; the model is the same as in-process (``tree_sum``).
     feature_store : FeatureStore or path, optional
         Where each take's features are cached (``model.store``); default: none for a corpus held in memory,
-        ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)``. With a store the
+        ``CORPUS/.mrhmm/features`` for one loaded with ``Corpus.load(..., motions=False)`` (the user's cache for a
+        corpus folder that cannot be written: ``FeatureStore.for_corpus``). With a store the
         features come from the BVH files (keyed by their content), not from motions changed in memory.
     joints : tuple of str or 'moving', optional
         Train on these joints only (the others folded in, ``Motion.select_joints``); 'moving': the joints that move
@@ -882,7 +883,7 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
         raise ModelError("`feature_store` is an empty path: give a folder, or leave it out (the store goes beside the corpus)")
     store = None if feature_store is None and all(t.motion.has_values for t in corpus.takes) else (
         feature_store if isinstance(feature_store, FeatureStore) else
-        FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.beside(Path(corpus.root).absolute()))
+        FeatureStore(Path(feature_store).absolute()) if feature_store is not None else FeatureStore.for_corpus(Path(corpus.root).absolute()))
     if store is not None:
         store.check()  # now, not after the search
     warn_rare_primitives(corpus, [t for t in corpus.takes if t.segments])
