@@ -672,6 +672,11 @@ def test_a_failed_write_in_a_set_names_the_file_that_failed(tmp_path):
         write_files(files)
     assert str(err.value) == f"{tmp_path / 'take03.bvh'}: cannot write: No space left on device"
     assert list(tmp_path.iterdir()) == []
+    # into folders it had to make: they go again (an empty -o folder was left behind), one made before stays
+    (tmp_path / "kept").mkdir()
+    with pytest.raises(MrhmmError):
+        write_files({tmp_path / "kept" / "a.txt": "a", tmp_path / "new" / "deep" / "b.txt": full})
+    assert [p.name for p in tmp_path.iterdir()] == ["kept"] and not list((tmp_path / "kept").iterdir())
 
 
 def _state(folder: Path) -> dict[str, bytes]:

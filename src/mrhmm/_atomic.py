@@ -220,10 +220,13 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
     tmps: list[Path] = []
     journal: list[Path] | None = None  # the commit's journal, one copy in each folder it writes into
     renamed = 0
+    made: list[Path] = []  # the folders this write makes, removed again (if still empty) when it fails
     try:
         for t in targets:
             try:
+                missing = [f for f in (t.parent, *t.parent.parents) if not f.exists()]
                 t.parent.mkdir(parents=True, exist_ok=True)
+                made += [f for f in missing if f not in made]
                 tmp = t.with_name(f".{t.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp{t.suffix}")
                 tmps.append(tmp)  # before it exists: a Ctrl-C between its creation and the append left it behind
                 os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
@@ -313,6 +316,9 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                 for j in journal or ():
                     with contextlib.suppress(OSError):
                         j.unlink()
+                for folder in sorted(made, key=lambda f: len(f.parts), reverse=True):  # an empty -o folder of a
+                    with contextlib.suppress(OSError):  # failed batch, import or evaluation was left behind
+                        folder.rmdir()
         raise
 
 
