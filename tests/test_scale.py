@@ -292,7 +292,8 @@ def test_a_read_only_corpus_keeps_its_feature_store_in_the_users_cache(corpus_di
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         reference = train(Corpus.load(folder), cfg)
-    store = FeatureStore.for_corpus(folder)
+    with pytest.warns(UserWarning, match="the corpus folder cannot be written"):
+        store = FeatureStore.for_corpus(folder)
     assert store.root.parent == tmp_path / "cache" / "mrhmm" / "features" and len(store.root.name) == 16
     for run in ("cold", "warm"):
         with warnings.catch_warnings(record=True) as caught:
