@@ -649,7 +649,7 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_the_work(work
 
     (work / "ro").mkdir()
     real = os.access
-    monkeypatch.setattr(mrhmm._outputs.os, "access", lambda p, mode: real(p, mode) and Path(p).resolve() != (work / "ro").resolve())
+    monkeypatch.setattr(mrhmm._outputs.os, "access", lambda p, mode, **kw: real(p, mode, **kw) and Path(p).resolve() != (work / "ro").resolve())
 
     def no_work(*a, **k):
         raise AssertionError("the work ran before the output was checked")

@@ -175,6 +175,14 @@ def test_a_video_the_encoder_could_not_finish_is_refused_and_the_old_one_kept(tm
     assert "Traceback" not in capfd.readouterr().err and sorted(p.name for p in tmp_path.iterdir()) == ["m.mp4"]
 
 
+def test_an_mp4_named_like_a_protocol_is_written(tmp_path, monkeypatch):
+    """ffmpeg reads "2026-12-25T10:30.mp4" (letters, digits, '-' before a colon) as a protocol's name: the check of
+    the written file, given that name relative, refused a good video ("could not finish the file")."""
+    monkeypatch.chdir(tmp_path)
+    out = render(Scene(parse_bvh(TINY), None, None, None), "2026-12-25T10:30.mp4", size=(64, 48))
+    assert len(list(iio.imiter(tmp_path / out))) == 3
+
+
 def test_render_command(tmp_path, capsys):
     bvh = tmp_path / "t.bvh"
     bvh.write_text(TINY)

@@ -287,7 +287,7 @@ def test_a_read_only_corpus_keeps_its_feature_store_in_the_users_cache(corpus_di
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     real = os.access
     inside = lambda p: Path(p).absolute() == folder or folder in Path(p).absolute().parents
-    monkeypatch.setattr(store_module.os, "access", lambda p, mode: real(p, mode) and not inside(p))
+    monkeypatch.setattr(store_module.os, "access", lambda p, mode, **kw: real(p, mode, **kw) and not inside(p))
     cfg = TrainConfig(iterations=3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

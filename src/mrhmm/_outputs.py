@@ -419,6 +419,14 @@ def _a(kind: str) -> str:
     return ("an " if kind == "MP4" else "a ") + kind
 
 
+def writable_folder(folder: str | os.PathLike[str]) -> bool:
+    """Whether this process may make files in ``folder``: by its effective ids and capabilities (faccessat with
+    AT_EACCESS), not access()'s real ids, which refused a process that can write there (CAP_DAC_OVERRIDE in a
+    container, a setuid wrapper)."""
+    effective = os.access in os.supports_effective_ids
+    return os.access(folder, os.W_OK | os.X_OK, effective_ids=effective)
+
+
 def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None] | None = None,
           roles: Sequence[str | None] | None = None) -> list[Path]:
     """Apply the rule to the outputs ``targets`` before anything is written (kinds default to the suffix's; ``roles``,
@@ -442,7 +450,7 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
             parent = parent.parent
         if not parent.is_dir():
             raise OutputError(f"{t}: cannot write: {parent} is a file, not a folder")
-        if not os.access(parent, os.W_OK | os.X_OK):  # found before the work, not after a training's minutes
+        if not writable_folder(parent):  # found before the work, not after a training's minutes
             raise OutputError(f"{t}: cannot write: {parent} is not writable (permission denied, or a read-only disk)")
         if not os.path.lexists(t):
             continue

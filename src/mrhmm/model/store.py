@@ -157,7 +157,9 @@ def _can_make(folder: Path) -> bool:
     folder = folder.absolute()
     while not folder.exists() and folder.parent != folder:
         folder = folder.parent
-    return folder.is_dir() and os.access(folder, os.W_OK | os.X_OK)
+    from .._outputs import writable_folder
+
+    return folder.is_dir() and writable_folder(folder)
 
 
 #: a store's temporary file older than this (seconds) is a write that never finished (``FeatureStore.check``)

@@ -56,11 +56,11 @@ def _write_mp4(images: Iterable[np.ndarray], tmp: Path, fps: float) -> None:
     import imageio.v2 as imageio
     import imageio_ffmpeg
 
-    def failed() -> OSError:
+    def failed(why: str = "") -> OSError:
         with contextlib.suppress(OSError):
             if shutil.disk_usage(tmp.parent).free < 4 * 2**20:
                 return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return OSError(errno.EIO, "the video encoder (ffmpeg) could not finish the file")
+        return OSError(errno.EIO, "the video encoder (ffmpeg) could not finish the file" + (f" ({why})" if why else ""))
 
     try:
         with imageio.get_writer(tmp, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=2,
@@ -70,10 +70,12 @@ def _write_mp4(images: Iterable[np.ndarray], tmp: Path, fps: float) -> None:
                 w.append_data(img)
     except OSError:  # imageio's IOError: ffmpeg gone (its pipe broken)
         raise failed() from None
-    check = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", str(tmp), "-map", "0:v:0", "-c", "copy",
-                            "-f", "null", "-"], capture_output=True, check=False)  # reads the packets, decodes nothing
+    # "file:" and the absolute path: ffmpeg reads "2026-12-25T10:30.mp4" as a protocol's name before its colon
+    check = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-v", "error", "-i", "file:" + os.path.abspath(tmp), "-map", "0:v:0",
+                            "-c", "copy", "-f", "null", "-"], capture_output=True, check=False)  # reads the packets, decodes nothing
     if check.returncode != 0:
-        raise failed()
+        said = check.stderr.decode(errors="replace").strip().splitlines()
+        raise failed(said[-1].strip()[:200] if said else "")
 
 
 def _check_memory(frames: int, size: tuple[int, int], source: str | None) -> None:
