@@ -772,6 +772,58 @@ def test_a_set_killed_across_two_folders_is_finished_from_either(tmp_path, first
         assert got == ("new x", "new y") if step >= 3 else got == ("old x", "old y")  # the journal written: finished
 
 
+def _killed_write(files: dict, step: int) -> None:
+    """``write_files(files)`` in a process killed at commit step ``step`` (MRHMM_TEST_KILL_AT)."""
+    script = f"from mrhmm._atomic import write_files; write_files({ {str(k): v for k, v in files.items()}!r})"
+    clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
+    r = subprocess.run([sys.executable, "-c", script], env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, check=False,
+                       capture_output=True, text=True)
+    assert r.returncode == -signal.SIGKILL, r.stderr
+
+
+def test_a_set_across_folders_killed_between_its_journals_or_with_a_folder_gone(tmp_path, monkeypatch):
+    """The journal's copies are written one folder after another: a kill between them (made here by removing a
+    copy after a kill just before the first rename) leaves the old set, whichever folder is looked at first. A set
+    whose renames had begun is finished from a folder that holds its copy even when the other folder is gone (it
+    read a missing copy as "killed before renaming" and dropped the rest: a mixed set), and a replay that fails
+    part way keeps the temporaries it still needs for the next look (the orphans' pass removed them)."""
+    import mrhmm._atomic as atomic
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for first in ("a", "b"):
+        shutil.rmtree(a, ignore_errors=True), shutil.rmtree(b, ignore_errors=True)
+        a.mkdir(), b.mkdir()
+        (a / "x").write_text("old"), (b / "y").write_text("old")
+        _killed_write({a / "x": "new", b / "y": "new"}, 3)  # 2 temporaries, the journal's copies: killed there
+        next(b.glob(".mrhmm-commit-*.json")).unlink()  # as if killed before b's copy
+        for folder in ((a, b) if first == "a" else (b, a)):
+            atomic.recover(folder)
+        assert ((a / "x").read_text(), (b / "y").read_text()) == ("old", "old")
+        assert sorted(p.name for p in (*a.iterdir(), *b.iterdir())) == ["x", "y"]
+    shutil.rmtree(a), shutil.rmtree(b)
+    a.mkdir(), b.mkdir()
+    for f in (a / "x1", a / "x2", b / "y"):
+        f.write_text("old")
+    _killed_write({a / "x1": "new", a / "x2": "new", b / "y": "new"}, 5)  # 3 temporaries, the journal, x1 renamed
+    assert (a / "x1").read_text() == "new" and (a / "x2").read_text() == "old"
+    shutil.rmtree(b)  # the other folder gone (deleted, unmounted)
+    atomic.recover(a)
+    assert ((a / "x1").read_text(), (a / "x2").read_text()) == ("new", "new") and sorted(p.name for p in a.iterdir()) == ["x1", "x2"]
+    # a replay that fails part way (b cannot take its file now): a's temporaries stay until a look finishes it
+    b.mkdir()
+    for f in (a / "x1", a / "x2", b / "y"):
+        f.write_text("old")
+    _killed_write({b / "y": "new", a / "x1": "new", a / "x2": "new"}, 4)  # 3 temporaries and the journal: no rename
+    real = os.replace
+    monkeypatch.setattr(atomic.os, "replace", lambda src, dst: (_ for _ in ()).throw(OSError(13, "denied"))
+                        if Path(dst).parent == b else real(src, dst))
+    atomic.recover(a)
+    monkeypatch.setattr(atomic.os, "replace", real)
+    atomic.recover(a), atomic.recover(b)
+    assert [(f.read_text()) for f in (a / "x1", a / "x2", b / "y")] == ["new", "new", "new"]
+    assert sorted(p.name for p in (*a.iterdir(), *b.iterdir())) == ["x1", "x2", "y"]
+
+
 def test_a_killed_run_not_yet_reaped_counts_as_dead():
     """A zombie (killed, its parent not yet waiting on it) is not alive: its temporaries and journal are the next
     run's to recover (os.kill(pid, 0) succeeds on a zombie, so recovery left them)."""

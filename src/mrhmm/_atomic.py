@@ -4,8 +4,8 @@ A set of outputs (one file, or BVH + labels + JSON, or a whole corpus) is writte
 their targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``), synced, then renamed over the targets, ``corpus.toml``
 and ``takes.csv`` last. For more than one file a journal (``.mrhmm-commit-PID-XXXXXXXX.json``, listing the
 renames) is written first, into every folder the set writes into, so that a run killed in the middle of its
-renames is finished by the next mrhmm that looks at any of them (``recover``): a reader sees the old set or the new
-one, never a mix.
+renames is finished by the next mrhmm that looks at any of them (``recover``), and one killed between its journal's
+copies is dropped: a reader sees the old set or the new one, never a mix.
 Temporaries left by a killed run are removed by that same look. New files get the umask's mode, a
 replaced file keeps its own; a backup (``NAME.bak``, ``.bak.1``, …, never overwritten) is kept where the
 rule asks for one.
@@ -114,22 +114,42 @@ def recover(folder: str | os.PathLike[str]) -> None:
             journal = folder / name
             with contextlib.suppress(OSError, ValueError, TypeError):
                 pairs = [(Path(tmp), Path(target)) for tmp, target in json.loads(journal.read_text(encoding="utf-8"))]
-                # a commit into several folders has this journal in each, all written before its first rename: with
-                # one missing it was killed before renaming anything (or it has been finished and is being cleared)
-                complete = all(os.path.isfile(t.parent / name) for _, t in pairs)
+                # A set into several folders has this journal in each, all written before its first rename. It is
+                # replayed where its renames may have begun: every copy is there (or cannot be looked at: a folder
+                # unreadable now), or a temporary is gone from a folder that holds its copy (only a rename takes one
+                # from there). Otherwise it was killed between its copies: its temporaries are removed (the old set).
+                folders = {t.parent for _, t in pairs}
+                held = {f for f in folders if _has(f / name)}
+                started = any(t.parent in held and not os.path.lexists(tmp) for tmp, t in pairs)
+                replay = held == folders or started
                 for tmp, target in pairs:
                     if _ours(tmp, target, m.group(1)) and os.path.isfile(tmp) and not os.path.islink(tmp):
-                        if complete:
+                        if replay:
                             os.replace(tmp, target)
                         else:
                             os.unlink(tmp)
                 _fsync_dir(folder)
                 journal.unlink()
+    try:  # listed again: a journal written since the first listing (a run that died just then), or one whose replay
+        journaled = {m.group(1) for n in os.listdir(folder) if (m := _JOURNAL.match(n))}  # failed part way, still
+    except OSError:  # needs its run's temporaries: they are left for the look that finishes it
+        return
     for name in names:
         m = _TMP.search(name)
-        if name.startswith(".") and m and not _alive(int(m.group(1))):
+        if name.startswith(".") and m and m.group(1) not in journaled and not _alive(int(m.group(1))):
             with contextlib.suppress(OSError):
                 os.unlink(folder / name)
+
+
+def _has(path: Path) -> bool:
+    """Whether ``path`` exists, counting one that cannot be looked at (a folder unreadable now) as there."""
+    try:
+        os.stat(path)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True
+    return True
 
 
 def _ours(tmp: Path, target: Path, pid: str) -> bool:
