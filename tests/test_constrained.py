@@ -14,6 +14,7 @@ from mrhmm import _reference as ref
 from mrhmm.catch.constraints import (
     FEET_PRIORITY,
     FLOOR_CM,
+    FLOOR_ROUNDS,
     MAX_STANCE_FRAMES,
     PLANTED_CM,
     STEP_CM,
@@ -937,7 +938,20 @@ def test_the_feet_stay_above_the_floor(paper_model):
     assert all(c.axes == (1,) and c.priority == FEET_PRIORITY for c in floor)
     assert any("contact" in w and "cannot be met" in w for w in gen.warnings)
     assert sum("has no" in w for w in gen.warnings) == 0 and len(gen.warnings) == len(set(gen.warnings))  # each said once
-    mean = generate_catch(paper_model, frames=100)
+    import mrhmm.catch.generate as catch_generate
+
+    solves = []
+    real = catch_generate.generate_detailed
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(catch_generate, "generate_detailed", lambda *a, **k: solves.append(1) or real(*a, **k))
+        mean = generate_catch(paper_model, frames=100)
+        assert len(solves) == 1  # nothing below the floor: no solve more
+        solves.clear()
+        generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+        assert 2 <= len(solves) <= 1 + FLOOR_ROUNDS
+        mp.setattr(catch_generate, "FLOOR_ROUNDS", 0)  # the rounds run out: said
+        left = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+        assert any(w.startswith("the floor: ") and "below it at" in w for w in left.warnings), left.warnings
     assert not any("above the floor" in c.name for c in mean.constraints) and mean.remaining.max() < 1e-5
     # the rule itself, on a motion whose left foot is lowered 3 cm at frames 10-14 (the root lowered there instead)
     values = mean.motion.values.copy()

@@ -183,6 +183,28 @@ def test_an_mp4_named_like_a_protocol_is_written(tmp_path, monkeypatch):
     assert len(list(iio.imiter(tmp_path / out))) == 3
 
 
+def test_a_gif_plays_at_the_motions_speed(tmp_path):
+    """A GIF's delays are whole hundredths of a second: 30 fps as 3, 4, 3, … (its mean 1/30 s; one delay of 3 for
+    all played 11 % fast), and 120 fps every 3rd frame at 2 and 3 (a delay of 0, as written before, plays at 10 fps
+    in browsers: the motion at a twelfth of its speed). The GIF lasts as long as the frames it keeps."""
+    from PIL import Image
+
+    from mrhmm.viz.video import write_images
+
+    rng = np.random.default_rng(0)
+    for fps, frames, kept in ((30.0, 31, 31), (120.0, 121, 41), (24.0, 25, 25)):
+        images = rng.integers(0, 255, (frames, 8, 8, 3), dtype=np.uint8)  # all different: none merged
+        gif = write_images(images, tmp_path / f"m{fps:g}.gif", fps)
+        with Image.open(gif) as im:
+            delays = []
+            for k in range(im.n_frames):
+                im.seek(k)
+                delays.append(im.info["duration"])
+        assert len(delays) == kept and min(delays) >= 20 and all(d % 10 == 0 for d in delays)
+        step = -(-frames // kept)  # every step-th frame kept, each for step / fps
+        assert sum(delays) == pytest.approx(1000 * kept * step / fps, abs=10)
+
+
 def test_render_command(tmp_path, capsys):
     bvh = tmp_path / "t.bvh"
     bvh.write_text(TINY)

@@ -9,7 +9,7 @@ The public API is the pipeline, stage by stage (each stage is a subpackage; see 
 * generation (``mrhmm.generation``): :func:`generate`, :func:`generate_detailed`, :class:`Generation`, :func:`mlpg`,
   and kinematic constraints for them: :func:`pin`, :func:`pins` (one point at many frames), :class:`PointConstraint` (``mrhmm.generation.constrained``).
   ``mrhmm.generate`` is the catch layer's: for a model whose factors are a catch, it generates under the catch's
-  contact, holding and planted-feet constraints unless ``constraints=False``.
+  contact, holding, planted-feet and floor constraints unless ``constraints=False``.
 * errors: :class:`MrhmmError` and its kinds; :class:`Cancelled` (a generation given a ``cancel`` event that was set)
 
 The catch-and-throw task is its own layer, ``mrhmm.catch`` (``generate_catch``: a generation with the ball's

@@ -4,10 +4,11 @@ numba (``@njit(cache=True)``) caches beside the source (``__pycache__``) or in t
 (``$XDG_CACHE_HOME/numba``, ``~/.cache/numba``), or in ``NUMBA_CACHE_DIR`` where that is set, and raises at import
 when it cannot write there ("cannot cache function …: no locator available", a 30-line traceback). Imported before
 any kernel: when neither default place is writable and ``NUMBA_CACHE_DIR`` is unset, the cache goes to a per-user
-folder (mode 0700, ours) in the temporary directory; where that folder is another user's (anyone can make
-``/tmp/mrhmm-numba-cache-UID`` first on a shared machine) or cannot be made, and where ``NUMBA_CACHE_DIR`` names a
-place that cannot be written (a file, ``/proc/…``), to a fresh private folder of this run's (``mkdtemp``, removed
-at exit; the kernels are then compiled again by every run, a few seconds).
+folder (mode 0700, ours) in the temporary directory, and so does a cache ``NUMBA_CACHE_DIR`` names where that
+cannot be written (a file, ``/proc/…``: the variable is replaced for this process, silently — a warning at import
+would be two lines before the command's own output). Where that folder is another user's (anyone can make
+``/tmp/mrhmm-numba-cache-UID`` first on a shared machine) or cannot be made, a fresh private folder of this run's
+(``mkdtemp``, removed at exit; the kernels are then compiled again by every run, a few seconds).
 """
 
 from __future__ import annotations

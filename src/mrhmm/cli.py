@@ -707,7 +707,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequence", help="primitive sequence, e.g. 'stay prep catch keep throw follow stay'")
     p.add_argument("--allow-extrapolation", action="store_true", help="generate even far outside the training range")
     p.add_argument("--no-constraints", action="store_true",
-                   help="the paper's plain MLPG: no contact, holding or planted-feet constraints (on by default for catch models)")
+                   help="the paper's plain MLPG: no contact, holding, planted-feet or floor constraints (on by default for catch models)")
     p.add_argument("--pin", action="append", metavar="JOINT@FRAME=X,Y,Z",
                    help="a joint (or JOINT:end, its End Site) at a point at a frame (repeatable; applied with or without --no-constraints)")
     p.add_argument("--contact-ik", action="store_true", help=argparse.SUPPRESS)  # deprecated: the default does it

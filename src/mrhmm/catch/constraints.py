@@ -153,7 +153,8 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
     even with the feet met exactly); the 2 × STEP_FRAMES frames between two stances are a step (``step_constraints``).
     Two stretches with fewer frames than a step between them (the model lifts the foot for a moment) are a step too,
     the free frames widened to one by taking frames off the stances on either side: left free, a foot that had to
-    travel 10 cm in 3 frames between two pins slid along the floor (a ball inside the training range, 2.7 cm/frame).
+    travel 10 cm in 3 frames between two pins slid along the floor (a ball inside the training range, 2.7 cm/frame);
+    not where the planted frames are strided (a motion of thousands of frames: the pins' bound holds).
     A foot planted for more than MAX_FOOT_FRAMES frames in all is pinned at every k-th of them (bounded cost)."""
     sk = motion.skeleton
     present = [f for f in feet if f in sk.names]
@@ -171,7 +172,7 @@ def feet_constraints(motion: Motion, unit_cm: float = 1.0, feet: Sequence[str] =
             inner = [(min(p + (STEP_FRAMES if i > 0 else 0), q), max(q - (STEP_FRAMES if i < len(pieces) - 1 else 0), p))
                      for i, (p, q) in enumerate(pieces)]
             here = [[lo, hi] for lo, hi in inner if hi > lo] or [[a, b]]
-            if kept and here[0][0] - kept[-1][1] < 2 * STEP_FRAMES:  # a short lift between two stretches: a step
+            if kept and stride == 1 and here[0][0] - kept[-1][1] < 2 * STEP_FRAMES:  # a short lift between two stretches: a step
                 short = 2 * STEP_FRAMES - (here[0][0] - kept[-1][1])
                 before = min((short + 1) // 2, kept[-1][1] - kept[-1][0] - 1)  # each stance keeps a frame at least
                 kept[-1][1] -= before
@@ -235,6 +236,7 @@ def _toe(sk, foot: str) -> str | None:
 
 def catch_constraints(motion: Motion, segments: Sequence[Segment], catch: np.ndarray, unit_cm: float = 1.0, feet: bool = True,
                       holding: bool = True) -> list[PointConstraint]:
-    """Contact, holding and planted feet for a catch generated as ``motion`` (the unconstrained MLPG motion)."""
+    """Contact, holding and planted feet for a catch generated as ``motion`` (the unconstrained MLPG motion); the floor
+    under the feet is ``floor_constraints``, an active set after the solve (``generate_catch``)."""
     out = contact_constraints(motion, segments, catch, unit_cm, holding)
     return out + (feet_constraints(motion, unit_cm) if feet else [])

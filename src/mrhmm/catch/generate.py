@@ -16,7 +16,7 @@ from ..generation.generate import generate as plain_generate
 from ..model.model import Model
 from ..motion.motion import Motion
 from .ball import ball_path, path_json
-from .constraints import FLOOR_ROUNDS, catch_constraints, floor_constraints
+from .constraints import FLOOR_CM, FLOOR_ROUNDS, catch_constraints, floor_constraints
 from .factors import CONTACT_PRIMITIVE, catch_in_motion_units, contact_segment, has_ball
 
 
@@ -80,11 +80,17 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
                                  constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
 
     gen = run()
-    for _ in range(FLOOR_ROUNDS if constraints and ball else 0):  # an active set: solved again with the frames below pinned
+    mine = {(c.points[0], c.frame) for c in pins if len(c.points) == 1 and 1 in c.axes}  # a foot height the user pins: theirs
+    for done in range(FLOOR_ROUNDS + 1 if constraints and ball else 0):  # an active set: solved again with the frames below pinned
         if gen.unconstrained is None:
             break
-        more = floor_constraints(gen.motion, gen.unconstrained, unit, pinned={(c.points[0], c.frame) for c in floor})
+        more = floor_constraints(gen.motion, gen.unconstrained, unit, pinned={(c.points[0], c.frame) for c in floor} | mine)
         if not more:
+            break
+        if done == FLOOR_ROUNDS:  # said, not left silent
+            points = sorted({c.points[0] for c in more})
+            missing.append(f"the floor: {', '.join(points)} still more than {FLOOR_CM:g} cm below it at {len({c.frame for c in more})} "
+                           f"frame(s) from frame {min(c.frame for c in more)} after {FLOOR_ROUNDS} more solves")
             break
         floor += more
         gen = run()

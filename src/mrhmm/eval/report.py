@@ -104,7 +104,7 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
     n = report["takes"]
     md = [f"# mrhmm evaluation: {report['corpus']}", "",
           (f"{n} takes, {report['frames']} frames. Methods: MRHMM (trained with the settings given — basis, ridges "
-           "and states per primitive as listed under the tables, chosen by leave-one-take-out where they are 'auto'; generated under the catch's contact, holding and planted-feet "
+           "and states per primitive as listed under the tables, chosen by leave-one-take-out where they are 'auto'; generated under the catch's contact, holding, planted-feet and floor "
            "constraints), MRHMM unconstrained (the paper's plain MLPG from the same model), the plain HMM without regression, the nearest take "
            f"time-warped primitive by primitive, the inverse-distance blend of the {report['k']} nearest takes, and the "
            "practitioners' methods over takes time-normalised at their label boundaries: RBF interpolation (scipy, "

@@ -152,7 +152,7 @@ class Corpus:
             elif isinstance(val, dict) and val and all(isinstance(v, str) for v in val.values()):  # rename, factor_units
                 lines.append(f"meta         {key} = " + ", ".join(f"{k} → {v}" if key == "rename" else f"{k}: {v}" for k, v in val.items()))
             elif not isinstance(val, dict):
-                now = {"takes": len(self.takes), "frames": self.n_frames}.get(key)  # synth's record of what it wrote
+                now = {"takes": len(self.takes), "frames": self.n_frames}.get(key) if self.meta.get("generator") == "mrhmm.synth" else None  # synth's record
                 stale = f" (when written; the corpus has {now} now)" if isinstance(val, int) and now is not None and val != now else ""
                 lines.append(f"meta         {key} = {str(val).lower() if isinstance(val, bool) else val}{stale}")
         return "\n".join(lines)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import warnings
 from collections.abc import Iterable, Iterator
@@ -19,10 +20,16 @@ from ..motion.motion import Motion, frame_rate
 from .raycast import contact_sheet, iter_frames, render_frames
 from .scene import Scene
 
+#: a GIF plays at most this many frames a second: its delays are whole hundredths of a second, and browsers play a
+#: delay of 0 or 1 at 10 fps (120 fps was written as 0: a capture at a twelfth of its speed; 30 fps as 3, 11 % fast)
+GIF_MAX_FPS = 50
+
 
 def write_images(images: Iterable[np.ndarray], path: str | Path, fps: float) -> Path:
     """PNG (the first image), GIF or MP4 (h264, yuv420p) at ``fps``, written atomically. ``images``: (N, H, W, 3) or
-    images (H, W, 3) one at a time (an MP4 is encoded as they come; a GIF's encoder takes them all at once)."""
+    images (H, W, 3) one at a time (an MP4 is encoded as they come; a GIF's encoder takes them all at once). A GIF
+    keeps every k-th frame for k = ⌈fps / GIF_MAX_FPS⌉, each held for the whole hundredths of a second that keep
+    frame j at round(100 j k / fps) (30 fps: 3, 4, 3, 3, 4, 3, …), so that it plays at the motion's speed."""
     import imageio.v2 as imageio
 
     path = Path(path)
@@ -35,8 +42,10 @@ def write_images(images: Iterable[np.ndarray], path: str | Path, fps: float) -> 
         elif ext == ".gif":  # Pillow itself: imageio's GIF writer flushed again when collected, after a full disk's
             from PIL import Image  # error, and printed a traceback under mrhmm's one line
 
-            frames = [Image.fromarray(np.asarray(img)) for img in images]
-            frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=1000.0 / fps, loop=0)
+            step = max(1, math.ceil(fps / GIF_MAX_FPS - 1e-9))  # every step-th frame: a GIF's delays are whole
+            frames = [Image.fromarray(np.asarray(img)) for img in list(images)[::step]]  # hundredths of a second
+            edges = np.round(np.arange(len(frames) + 1) * 100.0 * step / fps).astype(int)  # each frame's start, 1/100 s
+            frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=(10 * np.diff(edges)).tolist(), loop=0)
         else:
             _write_mp4(images, tmp, fps)
         mark_image(tmp)  # mrhmm's own: a later render replaces it without a backup, a figure of yours keeps one

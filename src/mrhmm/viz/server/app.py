@@ -3,7 +3,7 @@
 GET  /api/model      the model's factors (training ranges, means), primitives, skeleton points and bones
 POST /api/generate   {"factors": {name: number}, "frames": int | null, "sequence": str | [str] | null,
                       "baseline": bool, "allow_extrapolation": bool, "constraints": bool (default true: contact,
-                      holding, planted feet; "contact_ik" is a deprecated alias)} -> joint positions, BVH channel values,
+                      holding, planted feet, the floor; "contact_ik" is a deprecated alias)} -> joint positions, BVH channel values,
                       labels, ball path, warnings, the hands' remaining distance from the ball (422 for bad requests)
 POST /api/bvh        the same request -> the motion as a BVH file
 A request whose client disconnects before its answer is cancelled (the generation stops; answered 499, unread).
