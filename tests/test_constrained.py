@@ -588,6 +588,42 @@ def test_a_short_lift_between_two_stretches_is_a_step(builtin_model):
     assert max(gen.remaining) < 1e-5
 
 
+def test_feet_constraints_over_random_lifts_and_slides():
+    """Feet planted with random short lifts (1–5 frames, so stretches of 1–11 frames between them) and random sideways
+    jumps, on a skeleton of the feet alone: every pin inside the motion, one a frame, its target finite; between two
+    stances either no frame free or a whole step's; no step over a stance. (With a stance allowed to lose all its
+    frames to the steps beside it, a target was the mean of no frames: NaN — a review's fuzz.)"""
+    from types import SimpleNamespace
+
+    sk = SimpleNamespace(names=["Hips", "LeftFoot", "RightFoot"], index=["Hips", "LeftFoot", "RightFoot"].index)
+    rng = np.random.default_rng(1)
+    for _ in range(400):
+        n = int(rng.integers(3, 120))
+        pos = np.zeros((n, 3, 3))
+        for k in (1, 2):
+            h, t = rng.uniform(0, 1, n), 0
+            while t < n:
+                t += int(rng.integers(1, 12))
+                lift = int(rng.integers(1, 6))
+                h[t : t + lift] = rng.uniform(6, 15)
+                t += lift
+            pos[:, k, 1] = h
+            jumps = np.cumsum(rng.normal(0, 1, (n, 2)) * (rng.random((n, 1)) < 0.2) * 8, axis=0)
+            pos[:, k, 0], pos[:, k, 2] = jumps[:, 0], jumps[:, 1]
+        cons = feet_constraints(SimpleNamespace(skeleton=sk, positions=lambda pos=pos: pos))
+        for foot in ("LeftFoot", "RightFoot"):
+            mine = [c for c in cons if c.points == (foot,)]
+            frames = [c.frame for c in mine]
+            assert all(0 <= f < n for f in frames) and len(frames) == len(set(frames))
+            assert all(np.all(np.isfinite(c.target)) for c in mine)
+            planted = sorted(c.frame for c in mine if "planted" in c.name)
+            stepping = {c.frame for c in mine if "stepping" in c.name}
+            assert not stepping & set(planted)
+            for p, q in itertools.pairwise(planted):
+                free = [t for t in range(p + 1, q) if t not in frames]
+                assert not free or (len(free) == q - p - 1 and len(free) >= 2 * STEP_FRAMES), (p, q, free)
+
+
 def test_feet_constraints_stay_inside_the_motion(builtin_model):
     """Random sideways jumps of the root (short stances, steps at a motion's end, motions cut short): every pin of a
     foot is at a frame of the motion, one per frame. (A step past a short last stance once pinned frame 70 of a
