@@ -303,6 +303,10 @@ def test_a_read_only_corpus_keeps_its_feature_store_in_the_users_cache(corpus_di
         assert len(said) == 1 and str(store.root) in said[0], (run, said)
         assert_same_model(model, reference)
         assert not (folder / ".mrhmm").exists() and len(list(store.root.glob("*/*[0-9a-f].npy"))) == len(Corpus.load(folder).takes)
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/cache")  # ignored (the XDG rule): ~/.cache
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    with pytest.warns(UserWarning, match="cannot be written"):
+        assert FeatureStore.for_corpus(folder).root.parent == tmp_path / "home" / ".cache" / "mrhmm" / "features"
     monkeypatch.setattr(store_module.os, "access", real)
     assert FeatureStore.for_corpus(folder) == FeatureStore.beside(folder)  # writable: beside it, as always
 

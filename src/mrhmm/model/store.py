@@ -188,7 +188,12 @@ class FeatureStore:
         here = cls.beside(corpus_root)
         if _can_make(here.root):
             return here
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "mrhmm" / "features"
+        cache = os.environ.get("XDG_CACHE_HOME", "")
+        if not os.path.isabs(cache):  # unset, or relative: to be ignored (the XDG rule)
+            cache = os.path.join(os.path.expanduser("~"), ".cache")
+        if not os.path.isabs(cache):  # no home to speak of: not a .cache in the working folder
+            return here
+        base = Path(cache) / "mrhmm" / "features"
         key = hashlib.sha256(os.path.realpath(corpus_root).encode("utf-8", "surrogateescape")).hexdigest()[:16]
         if not _can_make(base / key):
             return here
