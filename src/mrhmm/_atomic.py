@@ -240,13 +240,13 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
     tmps: list[Path] = []
     journal: list[Path] | None = None  # the commit's journal, one copy in each folder it writes into
     renamed = 0
-    made: list[Path] = []  # the folders this write makes, removed again (if still empty) when it fails
+    # the folders this write makes, removed again (if still empty) when it fails: once per folder, not per target (a
+    # 10,000-take corpus' 30,000 files looked at every ancestor of theirs: 1.2 s)
+    made = {f for folder in {t.parent for t in targets} for f in (folder, *folder.parents) if not f.exists()}
     try:
         for t in targets:
             try:
-                missing = [f for f in (t.parent, *t.parent.parents) if not f.exists()]
                 t.parent.mkdir(parents=True, exist_ok=True)
-                made += [f for f in missing if f not in made]
                 tmp = t.with_name(f".{t.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp{t.suffix}")
                 tmps.append(tmp)  # before it exists: a Ctrl-C between its creation and the append left it behind
                 os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
