@@ -419,6 +419,13 @@ def _a(kind: str) -> str:
     return ("an " if kind == "MP4" else "a ") + kind
 
 
+def nearest_existing(path: Path) -> Path:
+    """``path``, or its nearest ancestor that exists (where an output's missing folders would be made)."""
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
 def writable_folder(folder: str | os.PathLike[str]) -> bool:
     """Whether this process may make files in ``folder``: by its effective ids and capabilities (faccessat with
     AT_EACCESS), not access()'s real ids, which refused a process that can write there (CAP_DAC_OVERRIDE in a
@@ -445,9 +452,7 @@ def check(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None]
         seen.add(key)
         if t.is_dir():
             raise OutputError(f"{t}: is a folder; give a file name")
-        parent = t.parent
-        while not parent.exists() and parent != parent.parent:
-            parent = parent.parent
+        parent = nearest_existing(t.parent)
         if not parent.is_dir():
             raise OutputError(f"{t}: cannot write: {parent} is a file, not a folder")
         if not writable_folder(parent):  # found before the work, not after a training's minutes

@@ -146,13 +146,15 @@ class Corpus:
         unlabelled = [t.name for t in self.takes if not t.segments]
         if unlabelled:
             lines.append(f"unlabelled   {', '.join(unlabelled)}")
+        # synth's record of what it wrote, said where the corpus no longer holds it (a take removed since)
+        record = {"takes": len(self.takes), "frames": self.n_frames} if self.meta.get("generator") == "mrhmm.synth" else {}
         for key, val in self.meta.items():
             if isinstance(val, list) and val and all(isinstance(v, dict) for v in val):  # [[sources]]: a line, not a dump
                 lines.append(f"meta         {key}: {len(val)} (corpus.toml [[{key}]])")
             elif isinstance(val, dict) and val and all(isinstance(v, str) for v in val.values()):  # rename, factor_units
                 lines.append(f"meta         {key} = " + ", ".join(f"{k} → {v}" if key == "rename" else f"{k}: {v}" for k, v in val.items()))
             elif not isinstance(val, dict):
-                now = {"takes": len(self.takes), "frames": self.n_frames}.get(key) if self.meta.get("generator") == "mrhmm.synth" else None  # synth's record
+                now = record.get(key)
                 stale = f" (when written; the corpus has {now} now)" if isinstance(val, int) and now is not None and val != now else ""
                 lines.append(f"meta         {key} = {str(val).lower() if isinstance(val, bool) else val}{stale}")
         return "\n".join(lines)

@@ -154,11 +154,9 @@ def discard(path: Path) -> None:
 
 def _can_make(folder: Path) -> bool:
     """Whether ``folder`` is a folder one may write into, or could be made as one (its nearest existing ancestor)."""
-    folder = folder.absolute()
-    while not folder.exists() and folder.parent != folder:
-        folder = folder.parent
-    from .._outputs import writable_folder
+    from .._outputs import nearest_existing, writable_folder
 
+    folder = nearest_existing(folder.absolute())
     return folder.is_dir() and writable_folder(folder)
 
 
