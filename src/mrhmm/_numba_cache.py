@@ -19,17 +19,16 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from ._outputs import nearest_existing
+
 _KERNEL_DIRS = ("generation", "model", "motion")
 
 
 def _writable(folder: Path) -> bool:
     """Whether ``folder`` (or, if it does not exist, its nearest existing parent) accepts a new file."""
     try:
-        while not folder.exists():
-            if folder.parent == folder:
-                return False
-            folder = folder.parent
-        if not folder.is_dir():
+        folder = nearest_existing(folder)
+        if not folder.is_dir():  # a file there, or not even the root
             return False
         with tempfile.TemporaryFile(dir=folder):
             return True
