@@ -202,24 +202,31 @@ def floor_constraints(motion: Motion, unconstrained: Motion, unit_cm: float = 1.
     under it and the toes up to 20 (a helper's audit), and inside the range a pinned ankle let its toe tip 2.9 cm into
     it. (point, frame) pairs in ``pinned`` are left out (pinned already). Used as an active set (``generate_catch``):
     the solve again with these, until no frame is below."""
+    out = []
+    heights = _foot_heights(motion, feet)
+    for point, floor in floor_heights(unconstrained, feet).items():
+        frames = [int(t) for t in np.flatnonzero(heights[point] < floor - FLOOR_CM / unit_cm) if (point, int(t)) not in pinned]
+        if frames:
+            out += pins(point, frames, np.array([0.0, floor, 0.0]), (1,),
+                        [f"{point} above the floor at frame {t}" for t in frames], FEET_PRIORITY)
+    return out
+
+
+def floor_heights(unconstrained: Motion, feet: Sequence[str] = FEET) -> dict[str, float]:
+    """The floor of ``floor_constraints``: per foot point (the foot joint, its toe: ``_toe``) the lowest height the
+    model's own ``unconstrained`` motion gives it (a point may go FLOOR_CM below it)."""
+    return {point: float(y.min()) for point, y in _foot_heights(unconstrained, feet).items()}
+
+
+def _foot_heights(motion: Motion, feet: Sequence[str] = FEET) -> dict[str, np.ndarray]:
+    """Per foot point (each foot of ``feet`` in the skeleton, then its toe where it has one) its height (F,)."""
     sk = motion.skeleton
     joints, ends, _ = forward_kinematics(sk, motion.values)
-    free_joints, free_ends, _ = forward_kinematics(sk, unconstrained.values)
-    out = []
+    out = {}
     for foot in (f for f in feet if f in sk.names):
         for point in (foot, _toe(sk, foot)):
-            if point is None:
-                continue
-            if point.endswith(END):
-                e = sk.end_site(point[: -len(END)])
-                y, free = ends[:, e, 1], free_ends[:, e, 1]
-            else:
-                y, free = joints[:, sk.index(point), 1], free_joints[:, sk.index(point), 1]
-            floor = float(free.min())
-            frames = [int(t) for t in np.flatnonzero(y < floor - FLOOR_CM / unit_cm) if (point, int(t)) not in pinned]
-            if frames:
-                out += pins(point, frames, np.array([0.0, floor, 0.0]), (1,),
-                            [f"{point} above the floor at frame {t}" for t in frames], FEET_PRIORITY)
+            if point is not None:
+                out[point] = ends[:, sk.end_site(point[: -len(END)]), 1] if point.endswith(END) else joints[:, sk.index(point), 1]
     return out
 
 
