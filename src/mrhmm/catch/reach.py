@@ -1,0 +1,81 @@
+"""How near the hands can come to the catch point: an oracle for "the ball within the arms' reach".
+
+A constrained catch that leaves the hands short of the ball (``generate_catch`` warns "cannot be met") may be short
+because no body standing where the model stands can reach it, or because the solve found a worse motion than there
+is. ``nearest_reach`` tells the two apart. For the pose x (D,) of the contact frame c alone it solves
+
+    min_x  ‖r(x)‖²      r: the contact's rows (``contact_constraints``: the hands' midpoint − the catch point, and the
+                           hands' offset − a ball's diameter along their direction)
+    s.t.   f(x) = 0     the feet's pins at c (``feet_constraints`` of the unconstrained motion: each planted foot where
+                           the model plants it, a stepping foot on its step's path)
+           y_p(x) ≥ h_p − FLOOR_CM     for every foot point p (ankles, toes): the floor (``floor_heights``)
+           lo_d ≤ x_d ≤ hi_d           every rotation value within the bounds the constrained solve keeps: the
+                                       training range, widened to the unconstrained value where that lies outside
+
+by ``generation.reach.nearest_pose`` (SLSQP) from the unconstrained pose, the generated pose and ``starts`` − 2
+poses drawn uniformly within the bounds (the root's position: the generated one's), and returns the best feasible one. The problem is static — nothing of the model's likelihood or of the frames around c — so it asks
+only what the body can reach from where its feet are, within the joints' training range and above the floor: its
+optimum bounds from below the contact distance of every motion that keeps those rules (up to SLSQP's local minima,
+which the starts guard against; on the evaluation's lower ball of seed 0 sixteen starts end within 0.7 cm of each
+other). "Within the arms' reach" is ``Reach.contact_cm`` ≤ a distance, such as the 2 cm the evaluation asks for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import MrhmmError
+from ..generation.generate import Generation
+from ..generation.reach import distance, nearest_pose
+from ..model.model import Model
+from .constraints import FLOOR_CM, contact_constraints, feet_constraints, floor_heights
+from .factors import catch_in_motion_units, contact_segment, has_ball
+
+STARTS = 16  # SLSQP runs: the unconstrained and the generated pose, and 14 random ones
+
+
+@dataclass(frozen=True, eq=False)
+class Reach:
+    """The nearest reach found: ``contact_cm`` the contact rows' remaining distance ‖r‖ (cm) — the hands' midpoint
+    to the catch point and their spacing to a ball's diameter, together; ``midpoint_cm`` the hands' midpoint to the
+    catch point alone (what the evaluation's "hands to ball at contact" measures); ``pose`` (D,) the static vector
+    of the contact frame that reaches it; ``frame`` the contact frame; ``feasible`` the SLSQP runs that ended
+    feasible (0: none did, and the generated pose is given — the constrained solve keeps the same rules)."""
+
+    contact_cm: float
+    midpoint_cm: float
+    pose: np.ndarray
+    frame: int
+    feasible: int
+
+
+def nearest_reach(model: Model, gen: Generation, starts: int = STARTS, seed: int = 0) -> Reach | None:
+    """The nearest the hands can come to the catch point of ``gen`` (a constrained ``generate_catch`` of ``model``)
+    at its contact frame, standing where its feet stand (see the module doc); None for a model without the catch's
+    factors, a generation without a contact frame, hands or an unconstrained motion (``constraints=False``).
+    starts: SLSQP runs (at least 1: the unconstrained pose; 2 adds the generated one; more add random poses);
+    seed: the random poses'."""
+    if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise MrhmmError(f"`starts` must be a whole number of at least 1, got {starts!r}")
+    keep = contact_segment(gen.segments)
+    if not has_ball(model.factor_names) or keep is None or gen.unconstrained is None or keep.start >= gen.motion.n_frames:
+        return None
+    unit, rep = model.unit_cm, model.representation
+    catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
+    c = keep.start
+    contact = contact_constraints(gen.unconstrained, gen.segments, catch, unit, holding=False)
+    if not contact:
+        return None
+    feet = [k for k in feet_constraints(gen.unconstrained, unit) if k.frame == c]
+    floor = [(p, h - FLOOR_CM / unit) for p, h in floor_heights(gen.unconstrained).items()]
+    xu, xg = rep.encode(gen.unconstrained)[c], rep.encode(gen.motion)[c]
+    lo, hi = model.static_bounds()
+    lo, hi = np.minimum(lo, xu), np.maximum(hi, xu)  # as the constrained solve widens them (``solve_constrained``)
+    rng = np.random.default_rng(seed)
+    rot = np.arange(rep.dim) < rep.dim - 3
+    firsts = [xu, xg] + [np.where(rot, rng.uniform(lo, hi), xg) for _ in range(starts - 2)]
+    found = nearest_pose(rep, contact, firsts[:starts], feet, floor, lo, hi)
+    x = xg if found.x is None else found.x
+    return Reach(distance(rep, contact, x) * unit, distance(rep, contact[:1], x) * unit, x, c, found.feasible)

@@ -1,0 +1,113 @@
+"""The static reach oracle (generation.reach.nearest_pose) against brute-force enumeration, and the catch's use of
+it (catch.reach.nearest_reach): never further than the constrained solve, its pose within the solve's rules."""
+
+import numpy as np
+import pytest
+from test_constrained import LOWER_BALL, tiny_skeleton
+
+from mrhmm.catch.constraints import FLOOR_CM, feet_constraints, floor_heights
+from mrhmm.catch.generate import generate_catch
+from mrhmm.catch.reach import nearest_reach
+from mrhmm.errors import MrhmmError
+from mrhmm.generation.constrained import Kinematics, pin
+from mrhmm.generation.reach import FEASIBLE, distance, nearest_pose
+from mrhmm.motion.features import Representation
+from mrhmm.motion.skeleton import forward_kinematics
+
+
+def _points(rep, x, names):
+    """Positions (n, P, 3) of joints or "J:end" End Sites for poses x (n, D), by the plain forward kinematics (not
+    ``Kinematics``, which the oracle uses)."""
+    joints, ends, _ = forward_kinematics(rep.skeleton, rep.decode(x, 1.0).values)
+    sk = rep.skeleton
+    return np.stack([ends[:, sk.end_site(p[:-4])] if p.endswith(":end") else joints[:, sk.index(p)] for p in names], axis=1)
+
+
+@pytest.mark.parametrize("case", range(4))
+def test_nearest_pose_is_the_brute_force_minimum(case):
+    """Two rotation values free within their bounds (the others held by lower = upper, the root by an equality pin),
+    the chain's End Site pinned out of reach, joint B's height kept above a floor: the oracle's distance is the minimum over a 241 × 241 grid of
+    the two values (to the grid's resolution), never above it, and its pose keeps the floor and the bounds."""
+    rng = np.random.default_rng(100 + case)
+    rep = Representation("euler", tiny_skeleton())
+    D = rep.dim
+    base = rng.normal(0, 20, D)
+    free = rng.choice(D - 3, 2, replace=False)
+    lo, hi = base.copy(), base.copy()
+    lo[free], hi[free] = base[free] - rng.uniform(30, 90, 2), base[free] + rng.uniform(30, 90, 2)
+    target = _points(rep, base[None], ["C:end"])[0, 0] + rng.normal(0, 1, 3) * 25  # mostly out of reach
+    floor = float(_points(rep, base[None], ["B"])[0, 0, 1]) - rng.uniform(0, 4)
+
+    a, b = np.meshgrid(np.linspace(lo[free[0]], hi[free[0]], 241), np.linspace(lo[free[1]], hi[free[1]], 241))
+    grid = np.repeat(base[None], a.size, axis=0)
+    grid[:, free[0]], grid[:, free[1]] = a.ravel(), b.ravel()
+    P = _points(rep, grid, ["C:end", "B"])
+    ok = P[:, 1, 1] >= floor
+    brute = np.linalg.norm(P[ok, 0] - target, axis=1).min()
+
+    corners = [np.where(np.isin(np.arange(D), free), v, base) for v in
+               (np.where(np.arange(D) == free[0], lo, hi), lo, hi, np.where(np.arange(D) == free[0], hi, lo))]
+    root = [pin("Root", 0, _points(rep, base[None], ["Root"])[0, 0])]
+    found = nearest_pose(rep, [pin("C:end", 0, target)], [base, *corners], equal=root, above=[("B", floor)], lower=lo, upper=hi)
+    step = max(hi[free] - lo[free]) / 240 * np.pi / 180 * 30  # the grid's spacing, in length units, at the chain's length
+    assert found.x is not None and found.feasible >= 1
+    assert found.distance <= brute + 1e-9 and found.distance >= brute - step
+    assert np.all(found.x[:D - 3] >= lo[:D - 3] - 1e-12) and np.all(found.x[:D - 3] <= hi[:D - 3] + 1e-12)
+    assert _points(rep, found.x[None], ["B"])[0, 0, 1] >= floor - FEASIBLE
+    assert distance(rep, [pin("C:end", 0, target)], found.x) == pytest.approx(found.distance, abs=1e-12)
+
+
+def test_nearest_pose_keeps_its_equalities_and_meets_what_it_can(rng):
+    """Every value free: a reachable target is met exactly with B held where it is; one 80 units from B is reached
+    as far as the chain below B stretches (C's offset plus its End Site's, straight out), B still held."""
+    rep = Representation("euler", tiny_skeleton())
+    x0 = rng.normal(0, 20, rep.dim)
+    b = Kinematics(rep, ("B",)).positions(x0[None])[0, 0]
+    held = [pin("B", 0, b)]
+    for target, reachable in ((_points(rep, x0[None], ["C:end"])[0, 0] + [1.0, -2.0, 0.5], True), (b + [80.0, 0, 0], False)):
+        found = nearest_pose(rep, [pin("C:end", 0, target)], [x0], equal=held)
+        assert np.abs(_points(rep, found.x[None], ["B"])[0, 0] - b).max() <= FEASIBLE
+        if reachable:
+            assert found.distance < 1e-5
+        else:
+            sk = rep.skeleton
+            stretch = np.linalg.norm(sk.offsets[sk.index("C")]) + np.linalg.norm(sk.end_offsets[0])
+            assert found.distance == pytest.approx(80.0 - stretch, abs=1e-4)
+
+
+def test_nearest_pose_refuses_what_it_cannot_solve():
+    rep = Representation("euler", tiny_skeleton())
+    with pytest.raises(MrhmmError, match="objective"):
+        nearest_pose(rep, [], [np.zeros(rep.dim)])
+    with pytest.raises(MrhmmError, match="starts"):
+        nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(3)])
+    with pytest.raises(MrhmmError, match="lower"):
+        nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=np.ones(rep.dim), upper=np.zeros(rep.dim))
+
+
+def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model):
+    """The evaluation's lower ball (30 cm below any in training) on the paper's model: no pose standing where the
+    feet stand, above the floor and within the joints' training range brings the hands within 2 cm; the oracle is
+    never further than the constrained solve (its pose is a start) and its pose keeps the solve's rules. The
+    training mean's ball is reached exactly."""
+    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+    reach = nearest_reach(paper_model, gen)
+    from mrhmm.catch.hands import contact_distances
+
+    solved = contact_distances(paper_model, gen)[0]
+    assert reach.frame == gen.contact_frame and reach.feasible >= 1
+    assert 2.0 < reach.midpoint_cm <= solved + 1e-6
+    rep, c, unit = paper_model.representation, reach.frame, paper_model.unit_cm
+    lo, hi = paper_model.static_bounds()
+    xu = rep.encode(gen.unconstrained)[c]
+    rot = slice(0, rep.dim - 3)
+    assert np.all(reach.pose[rot] >= np.minimum(lo, xu)[rot] - 1e-9) and np.all(reach.pose[rot] <= np.maximum(hi, xu)[rot] + 1e-9)
+    feet = [k for k in feet_constraints(gen.unconstrained, unit) if k.frame == c]
+    assert feet and distance(rep, feet, reach.pose) <= 10 * FEASIBLE
+    for point, h in floor_heights(gen.unconstrained).items():
+        assert _points(rep, reach.pose[None], [point])[0, 0, 1] >= h - FLOOR_CM / unit - FEASIBLE
+    mean = generate_catch(paper_model, frames=100)
+    assert nearest_reach(paper_model, mean, starts=2).contact_cm < 1e-3
+    assert nearest_reach(paper_model, generate_catch(paper_model, frames=100, constraints=False)) is None
+    with pytest.raises(MrhmmError, match="starts"):
+        nearest_reach(paper_model, mean, starts=0)
