@@ -75,6 +75,9 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     assert report == evaluate(corpus, cfg, n_balls=2, seed=1)  # the same model trained inside
     assert len(report["loto"]["cases"]) == 5 and len(report["unseen"]["inside"]["cases"]) == 2
     assert len(report["unseen"]["outside"]["cases"]) == 3
+    for case in report["unseen"]["outside"]["cases"]:  # the oracle is never further than the constrained solve's own pose
+        assert case["reach_feasible"] >= 1 and 0.0 <= case["reach_cm"] <= case["MRHMM"].contact_cm + 1e-6
+    assert all("reach_cm" not in case for case in report["unseen"]["inside"]["cases"])
     for m in method_names():  # every baseline in both tables
         for table in (report["loto"]["mean"], report["unseen"]["inside"]["mean"], report["unseen"]["outside"]["mean"]):
             assert np.isfinite(table[m]["contact_cm"]) and np.isfinite(table[m]["foot_skating"])
@@ -89,6 +92,8 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     path = write_report(report, corpus, tmp_path / "r", full)
     text = path.read_text()
     assert "Leave one take out" in text and "Caveat" in text and "Unseen balls" in text
+    rows = [line for line in text.splitlines() if line.startswith("| ball0")]
+    assert len(rows) == 3 and all(line.split(" | ")[2] in ("yes", "no") for line in rows)  # within the arms' reach, per ball
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert metrics["takes"] == 5
     from mrhmm._outputs import marked

@@ -16,7 +16,8 @@ Every method is given the reference's primitive lengths. Metrics: joint-position
 joint-angle RMSE (degrees, wrapped), hand-point-to-ball distance at the contact frame (the first frame of ``keep``), the palms' gap from the held
 ball through ``keep``, mean absolute jerk, foot skating (metrics.foot_skating), and contact-time error when the durations come from the
 model. Per case REFERENCE (the unconstrained MRHMM) is paired with every other method: on how many cases its error is
-lower, and the Wilcoxon signed-rank p of the differences.
+lower, and the Wilcoxon signed-rank p of the differences. For each unseen ball outside the training range, the nearest
+any pose reaches it (catch.reach): whether a miss there is the body's (out of the arms' reach) or the solve's.
 
 A method of your own: append ``Method(name, motion)`` to METHODS before ``evaluate``; ``motion(trained, case)`` gets the
 methods trained on the training takes (``Trained``: ``.mr``, ``.plain``, ``.takes``, ``.k``) and a ``Case`` (its
@@ -39,6 +40,7 @@ import numpy as np
 from ..catch.factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_in_motion_units, contact_frame, has_ball
 from ..catch.generate import generate_catch
 from ..catch.hands import hand_point_names
+from ..catch.reach import nearest_reach
 from ..errors import MrhmmError, check_whole
 from ..io.corpus import Corpus, Take
 from ..model.model import Model
@@ -284,9 +286,15 @@ def loto_fold(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int,
 
 
 def unseen_case(case: Case, trained: Trained, unit: float, methods: list[Method] | None = None) -> dict:
-    """Every method's results on one unseen ball."""
+    """Every method's results on one unseen ball; for a ball outside the training range also ``reach_cm``, the
+    nearest any pose brings the hands to it standing where the constrained MRHMM's feet stand (``catch.reach``:
+    whether the ball is within the arms' reach), and ``reach_feasible``, the oracle's starts that ended feasible."""
     res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
+    if not case.inside:
+        reach = nearest_reach(trained.mr, _generated(trained.mr, case, constraints=True))
+        res["reach_cm"] = None if reach is None else reach.midpoint_cm
+        res["reach_feasible"] = None if reach is None else reach.feasible
     return res
 
 

@@ -78,6 +78,30 @@ def catch_table(cases: list[dict]) -> str:
     return "\n".join(lines)
 
 
+#: a ball outside the training range is within the arms' reach where some pose brings the hands this near (the
+#: target of issue #15 for such balls: the constrained MRHMM's hands within 2 cm of it there)
+WITHIN_REACH_CM = 2.0
+
+
+def reach_table(cases: list[dict]) -> str:
+    """Per ball outside the range: the nearest reach of any pose (``reach_cm``, catch.reach), whether that puts it
+    within the arms' reach (≤ WITHIN_REACH_CM), and the constrained and unconstrained MRHMM's hands to ball."""
+    lines = ["| ball | nearest any pose reaches (cm) | within reach | MRHMM hands to ball (cm) | MRHMM unconstrained (cm) |",
+             "|---|---|---|---|---|"]
+    for r in cases:
+        near = r.get("reach_cm")
+        within = "—" if near is None else ("yes" if near <= WITHIN_REACH_CM else "no")
+        lines.append(f"| {r['case']} | {'—' if near is None else f'{near:.2f}'} | {within} | {r['MRHMM'].contact_cm:.2f} | "
+                     f"{r['MRHMM unconstrained'].contact_cm:.2f} |")
+    return "\n".join(lines)
+
+
+REACH_TEXT = ("The nearest any pose reaches: the least distance from the hands' midpoint to the catch point of a pose of "
+              "the contact frame that stands where the constrained MRHMM's feet stand, keeps the feet above the floor and "
+              "every joint angle within the training range (catch.reach, SLSQP from 16 starts; a static bound for any "
+              f"motion under those rules). A ball is within the arms' reach where that is at most {WITHIN_REACH_CM:g} cm.")
+
+
 def _jsonable(obj):
     if isinstance(obj, Scores):
         return asdict(obj)
@@ -133,7 +157,7 @@ def write_report(report: dict, corpus: Corpus, out_dir: str | Path, model: Model
                 "performer's noise-free catch of the same ball. Models trained on all takes."), "", table(ins["mean"]), "",
                catch_table(ins["cases"]), "",
                f"### Outside the training range ({len(outs['cases'])} balls: wider, lower, slower)", "", table(outs["mean"]), "",
-               catch_table(outs["cases"]), ""]
+               catch_table(outs["cases"]), "", REACH_TEXT, "", reach_table(outs["cases"]), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
     with staged([out / name for name in names]) as tmps:
         tmp = dict(zip(names, tmps))
