@@ -7,9 +7,13 @@ The only layer that knows about balls; the generic stages (io, motion, model, ge
 * ``ball``     — the ball's path: ballistic in, held through ``keep``/``throw``, ballistic out
 * ``constraints`` — the catch's kinematic constraints: contact, holding, planted feet, the floor
 * ``generate`` — ``generate_catch``: generic generation under those constraints, plus the ball
+* ``reach``    — ``nearest_reach``: how near any pose of the contact frame can bring the hands to the ball, standing
+  where the feet stand (is a ball the constrained catch misses within the arms' reach?)
 """
 
 from .factors import CONTACT_PRIMITIVE, FACTOR_NAMES, catch_of, contact_frame, has_ball
 from .generate import CatchGeneration, generate_catch
+from .reach import Reach, nearest_reach
 
-__all__ = ["CONTACT_PRIMITIVE", "FACTOR_NAMES", "CatchGeneration", "catch_of", "contact_frame", "generate_catch", "has_ball"]
+__all__ = ["CONTACT_PRIMITIVE", "FACTOR_NAMES", "CatchGeneration", "Reach", "catch_of", "contact_frame", "generate_catch", "has_ball",
+           "nearest_reach"]

@@ -16,8 +16,8 @@ by ``generation.reach.nearest_pose`` (SLSQP) from the unconstrained pose, the ge
 poses drawn uniformly within the bounds (the root's position: the generated one's), and returns the best feasible one. The problem is static — nothing of the model's likelihood or of the frames around c — so it asks
 only what the body can reach from where its feet are, within the joints' training range and above the floor: its
 optimum bounds from below the contact distance of every motion that keeps those rules (up to SLSQP's local minima,
-which the starts guard against; on the evaluation's lower ball of seed 0 sixteen starts end within 0.7 cm of each
-other). "Within the arms' reach" is ``Reach.contact_cm`` ≤ a distance, such as the 2 cm the evaluation asks for.
+which the starts guard against; on the evaluation's lower ball of seed 0 the sixteen starts end between 4.24 and
+4.79 cm). "Within the arms' reach" is ``Reach.midpoint_cm`` ≤ a distance: 2 cm in the evaluation (its hands-to-ball measure).
 """
 
 from __future__ import annotations
