@@ -32,7 +32,8 @@ def test_nearest_pose_is_the_brute_force_minimum(case):
     rep = Representation("euler", tiny_skeleton())
     D = rep.dim
     base = rng.normal(0, 20, D)
-    free = rng.choice(D - 3, 2, replace=False)
+    free = np.array([rng.integers(0, 6), 0])  # the first a rotation of the root or of A, which move B: the floor binds
+    free[1] = rng.choice([d for d in range(D - 3) if d != free[0]])
     lo, hi = base.copy(), base.copy()
     lo[free], hi[free] = base[free] - rng.uniform(30, 90, 2), base[free] + rng.uniform(30, 90, 2)
     target = _points(rep, base[None], ["C:end"])[0, 0] + rng.normal(0, 1, 3) * 25  # mostly out of reach
@@ -96,7 +97,7 @@ def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model)
 
     solved = contact_distances(paper_model, gen)[0]
     assert reach.frame == gen.contact_frame and reach.feasible >= 1
-    assert 2.0 < reach.midpoint_cm <= solved + 1e-6
+    assert 2.0 < reach.midpoint_cm <= solved + 1e-6  # the generated pose keeps the oracle's rules here: a start
     rep, c, unit = paper_model.representation, reach.frame, paper_model.unit_cm
     lo, hi = paper_model.static_bounds()
     xu = rep.encode(gen.unconstrained)[c]
@@ -111,3 +112,29 @@ def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model)
     assert nearest_reach(paper_model, generate_catch(paper_model, frames=100, constraints=False)) is None
     with pytest.raises(MrhmmError, match="starts"):
         nearest_reach(paper_model, mean, starts=0)
+
+
+def test_nearest_pose_keeps_the_best_of_its_starts():
+    """One free rotation (A's Z) bounded to ±150° and a target at −170° around it: the distance has a local minimum
+    at each bound, the nearer one at −150°. Started near +150° alone, SLSQP stays at +150°; with a start near −150°
+    too (before or after it) the −150° pose is kept — the brute-force minimum over 3,001 angles."""
+    rep = Representation("euler", tiny_skeleton())
+    D, a = rep.dim, 3  # A's first channel, Zrotation
+    base = np.zeros(D)
+    lo, hi = base.copy(), base.copy()
+    lo[a], hi[a] = -150.0, 150.0
+    turned = base.copy()
+    turned[a] = -170.0
+    target = _points(rep, turned[None], ["C:end"])[0, 0]
+    root = [pin("Root", 0, np.zeros(3))]
+    grid = np.repeat(base[None], 3001, axis=0)
+    grid[:, a] = np.linspace(-150.0, 150.0, 3001)
+    brute = np.linalg.norm(_points(rep, grid, ["C:end"])[:, 0] - target, axis=1).min()
+    near, far = base.copy(), base.copy()
+    near[a], far[a] = -140.0, 140.0
+    one = nearest_pose(rep, [pin("C:end", 0, target)], [far], equal=root, lower=lo, upper=hi)
+    assert one.x[a] == pytest.approx(150.0, abs=1e-3) and one.distance > brute + 1.0
+    for starts in ([far, near], [near, far]):
+        both = nearest_pose(rep, [pin("C:end", 0, target)], starts, equal=root, lower=lo, upper=hi)
+        assert both.feasible == 2 and both.x[a] == pytest.approx(-150.0, abs=1e-3)
+        assert both.distance == pytest.approx(brute, abs=1e-6)

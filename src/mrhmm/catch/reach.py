@@ -4,19 +4,22 @@ A constrained catch that leaves the hands short of the ball (``generate_catch`` 
 because no body standing where the model stands can reach it, or because the solve found a worse motion than there
 is. ``nearest_reach`` tells the two apart. For the pose x (D,) of the contact frame c alone it solves
 
-    min_x  ‖r(x)‖²      r: the contact's rows (``contact_constraints``: the hands' midpoint − the catch point, and the
-                           hands' offset − a ball's diameter along their direction)
-    s.t.   f(x) = 0     the feet's pins at c (``feet_constraints`` of the unconstrained motion: each planted foot where
+    min_x  ‖m(x) − b‖²  m: the hands' midpoint, b the catch point (``contact_constraints``' contact row)
+    s.t.   s(x) = 0     the hands a ball's diameter apart along their direction (its spacing row: hands that hold it)
+           f(x) = 0     the feet's pins at c (``feet_constraints`` of the unconstrained motion: each planted foot where
                            the model plants it, a stepping foot on its step's path)
            y_p(x) ≥ h_p − FLOOR_CM     for every foot point p (ankles, toes): the floor (``floor_heights``)
            lo_d ≤ x_d ≤ hi_d           every rotation value within the bounds the constrained solve keeps: the
                                        training range, widened to the unconstrained value where that lies outside
 
 by ``generation.reach.nearest_pose`` (SLSQP) from the unconstrained pose, the generated pose and ``starts`` − 2
-poses drawn uniformly within the bounds (the root's position: the generated one's), and returns the best feasible one. The problem is static — nothing of the model's likelihood or of the frames around c — so it asks
+poses drawn uniformly within the bounds (the root's position: the generated one's), and returns the best feasible one.
+It is a relaxation of the solve's rules: the solve pins a foot point that went below h − FLOOR_CM at h exactly (the
+oracle only keeps it above h − FLOOR_CM). So a verdict "out of reach" holds for the solve's rules too, and "within
+reach" asks of the solve at least what its rules allow. The problem is static — nothing of the model's likelihood or of the frames around c — so it asks
 only what the body can reach from where its feet are, within the joints' training range and above the floor: its
 optimum bounds from below the contact distance of every motion that keeps those rules (up to SLSQP's local minima,
-which the starts guard against; on the evaluation's lower ball of seed 0 the sixteen starts end between 4.24 and
+which the starts guard against; on the evaluation's lower ball of seed 0 the sixteen starts end between 4.16 and
 4.79 cm). "Within the arms' reach" is ``Reach.midpoint_cm`` ≤ a distance: 2 cm in the evaluation (its hands-to-ball measure).
 """
 
@@ -38,11 +41,11 @@ STARTS = 16  # SLSQP runs: the unconstrained and the generated pose, and 14 rand
 
 @dataclass(frozen=True, eq=False)
 class Reach:
-    """The nearest reach found: ``contact_cm`` the contact rows' remaining distance ‖r‖ (cm) — the hands' midpoint
-    to the catch point and their spacing to a ball's diameter, together; ``midpoint_cm`` the hands' midpoint to the
-    catch point alone (what the evaluation's "hands to ball at contact" measures); ``pose`` (D,) the static vector
-    of the contact frame that reaches it; ``frame`` the contact frame; ``feasible`` the SLSQP runs that ended
-    feasible (0: none did, and the generated pose is given — the constrained solve keeps the same rules)."""
+    """The nearest reach found: ``midpoint_cm`` the hands' midpoint to the catch point (cm; what the evaluation's
+    "hands to ball at contact" measures), the hands a ball's diameter apart; ``contact_cm`` the contact's rows
+    together (the midpoint's and the spacing's: ≈ midpoint_cm); ``pose`` (D,) the static vector of the contact frame
+    that reaches it; ``frame`` the contact frame; ``feasible`` the SLSQP runs that ended feasible (0: none did, the
+    generated pose is given, and the distances are its own, no verdict)."""
 
     contact_cm: float
     midpoint_cm: float
@@ -76,6 +79,6 @@ def nearest_reach(model: Model, gen: Generation, starts: int = STARTS, seed: int
     rng = np.random.default_rng(seed)
     rot = np.arange(rep.dim) < rep.dim - 3
     firsts = [xu, xg] + [np.where(rot, rng.uniform(lo, hi), xg) for _ in range(starts - 2)]
-    found = nearest_pose(rep, contact, firsts[:starts], feet, floor, lo, hi)
+    found = nearest_pose(rep, contact[:1], firsts[:starts], contact[1:] + feet, floor, lo, hi)  # the hands kept a ball apart
     x = xg if found.x is None else found.x
     return Reach(distance(rep, contact, x) * unit, distance(rep, contact[:1], x) * unit, x, c, found.feasible)
