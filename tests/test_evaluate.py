@@ -75,8 +75,8 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     assert report == evaluate(corpus, cfg, n_balls=2, seed=1)  # the same model trained inside
     assert len(report["loto"]["cases"]) == 5 and len(report["unseen"]["inside"]["cases"]) == 2
     assert len(report["unseen"]["outside"]["cases"]) == 3
-    for case in report["unseen"]["outside"]["cases"]:  # the oracle is never further than the constrained solve's own pose
-        assert case["reach_feasible"] >= 1 and 0.0 <= case["reach_cm"] <= case["MRHMM"].contact_cm + 1e-6
+    for case in report["unseen"]["outside"]["cases"]:  # caught here: the generated pose, one of the oracle's starts, reaches
+        assert case["MRHMM"].contact_cm < 1e-3 and case["reach_feasible"] >= 1 and 0.0 <= case["reach_cm"] < 1e-3
     assert all("reach_cm" not in case for case in report["unseen"]["inside"]["cases"])
     for m in method_names():  # every baseline in both tables
         for table in (report["loto"]["mean"], report["unseen"]["inside"]["mean"], report["unseen"]["outside"]["mean"]):

@@ -90,16 +90,17 @@ def reach_table(cases: list[dict]) -> str:
              "|---|---|---|---|---|"]
     for r in cases:
         near = r.get("reach_cm")
-        within = "—" if near is None else ("yes" if near <= WITHIN_REACH_CM else "no")
+        within = "—" if near is None or not r.get("reach_feasible") else ("yes" if near <= WITHIN_REACH_CM else "no")
         lines.append(f"| {r['case']} | {'—' if near is None else f'{near:.2f}'} | {within} | {r['MRHMM'].contact_cm:.2f} | "
                      f"{r['MRHMM unconstrained'].contact_cm:.2f} |")
     return "\n".join(lines)
 
 
 REACH_TEXT = ("The nearest any pose reaches: the least distance from the hands' midpoint to the catch point of a pose of "
-              "the contact frame that stands where the constrained MRHMM's feet stand, keeps the feet above the floor and "
-              "every joint angle within the training range (catch.reach, SLSQP from 16 starts; a static bound for any "
-              f"motion under those rules). A ball is within the arms' reach where that is at most {WITHIN_REACH_CM:g} cm.")
+              "the contact frame with the hands a ball's diameter apart that stands where the constrained MRHMM's feet "
+              "stand, keeps the feet above the floor and every joint angle within the training range (catch.reach, SLSQP "
+              "from 16 starts; a static bound for any motion under those rules, up to local minima). A ball is within the "
+              f"arms' reach where that is at most {WITHIN_REACH_CM:g} cm (— : no start ended feasible).")
 
 
 def _jsonable(obj):
