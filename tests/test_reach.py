@@ -84,6 +84,8 @@ def test_nearest_pose_refuses_what_it_cannot_solve():
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(3)])
     with pytest.raises(MrhmmError, match="lower"):
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=np.ones(rep.dim), upper=np.zeros(rep.dim))
+    with pytest.raises(MrhmmError, match=r"`upper` must be \d+ values"):
+        nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], upper=np.zeros(rep.dim - 3))
 
 
 def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model):

@@ -91,6 +91,9 @@ def nearest_pose(representation: Representation, objective: Sequence[PointConstr
     starts = [np.asarray(s, dtype=float) for s in starts]
     if not starts or any(s.shape != (D,) or not np.all(np.isfinite(s)) for s in starts):
         raise MrhmmError(f"nearest_pose: `starts` must be one or more finite poses of {D} values")
+    for name, bound in (("lower", lower), ("upper", upper)):
+        if bound is not None and np.shape(bound) != (D,):
+            raise MrhmmError(f"nearest_pose: `{name}` must be {D} values (one per value of the pose), got shape {np.shape(bound)}")
     rot = np.arange(D) < D - 3
     lo = np.where(rot, -np.inf if lower is None else np.asarray(lower, dtype=float), -np.inf)
     hi = np.where(rot, np.inf if upper is None else np.asarray(upper, dtype=float), np.inf)
