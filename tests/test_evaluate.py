@@ -314,6 +314,51 @@ def test_unseen_references_are_the_performers_at_the_takes_rate(tmp_path):
         np.testing.assert_array_equal(case.reference.positions(), gt.motion.positions())
 
 
+def test_the_constrained_catch_is_generated_once_a_case(tmp_path, monkeypatch):
+    """The constrained MRHMM's generation of a case is read by its scores, the per-joint errors (leave one take out)
+    and the reach oracle (outside balls): it is made once a case (an outside ball's can take seconds; it was made
+    twice), and a thread's case is not evicted by another thread's (a Dask worker runs cases in several threads)."""
+    import collections
+    import threading
+
+    from mrhmm.eval import experiment
+
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=2))
+    made = collections.Counter()
+    real = experiment._generated
+
+    def counted(model, case, constraints=False):
+        made[case.name, constraints] += constraints
+        return real(model, case, constraints)
+
+    monkeypatch.setattr(experiment, "_generated", counted)
+    report = evaluate(corpus, TrainConfig(iterations=2), n_balls=1, seed=1)
+    names = [c["case"] for c in report["loto"]["cases"]] + [c["case"] for c in report["unseen"]["inside"]["cases"]
+                                                           + report["unseen"]["outside"]["cases"]]
+    assert len(names) == 4 + 1 + 3 and {made[n, True] for n in names} == {1} and sum(made.values()) == len(names)
+
+    mine, other = experiment.unseen_cases(corpus, 2, 0)[:2]
+    monkeypatch.setattr(experiment, "_generated", lambda model, case, constraints=False: made.update([case.name]) or case.name)
+    tr = experiment.Trained(None, None, [], 1)
+    made.clear()
+    first, second = threading.Event(), threading.Event()
+    got = []
+
+    def in_a_thread():
+        got.append(tr.constrained(mine))
+        first.set()
+        second.wait(10)
+        got.append(tr.constrained(mine))
+
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    first.wait(10)
+    assert tr.constrained(other) == other.name  # this thread's case, between the other thread's two asks
+    second.set()
+    thread.join(10)
+    assert got == [mine.name, mine.name] and made == {mine.name: 1, other.name: 1}
+
+
 def test_a_methods_answer_is_checked_before_it_is_scored(tmp_path):
     """A method of one's own (``experiment.Method``) that answers with another frame count, another frame time or no
     Motion is refused naming the method, the case and what differs: it was numpy's broadcast error, an IndexError,

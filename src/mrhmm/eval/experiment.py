@@ -31,6 +31,7 @@ once for the unseen balls), before any of its cases, and ``motion`` reads what i
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -42,6 +43,7 @@ from ..catch.generate import generate_catch
 from ..catch.hands import hand_point_names
 from ..catch.reach import nearest_reach
 from ..errors import MrhmmError, check_whole
+from ..generation.generate import Generation
 from ..io.corpus import Corpus, Take
 from ..model.model import Model
 from ..model.train import TrainConfig, train
@@ -75,6 +77,18 @@ class Trained:
     k: int
     regressors: dict[str, FittedRegressor] = field(default_factory=dict)
     fitted: dict[str, Any] = field(default_factory=dict)
+    _last: dict[int, tuple] = field(default_factory=dict, repr=False)  # ``constrained``'s: a thread's last case, generation
+
+    def constrained(self, case: Case) -> Generation:
+        """The constrained MRHMM's generation of ``case``, made once however often it is asked for in a row: the
+        method's scores, the per-joint errors and the reach oracle all read it (a catch outside the training range can
+        take seconds). Held for each thread's last case only (by identity; a Dask worker may run cases of one
+        training set in several threads), so a training set's cases do not pile up."""
+        thread = threading.get_ident()
+        last = self._last.get(thread)
+        if last is None or last[0] is not case:
+            last = self._last[thread] = (case, _generated(self.mr, case, constraints=True))
+        return last[1]
 
     @classmethod
     def on(cls, corpus: Corpus, config: TrainConfig, k: int, unit_cm: float, model: Model | None = None,
@@ -113,7 +127,7 @@ class Method:
 
 #: the methods compared, in table order; REFERENCE is paired against every other one
 METHODS: list[Method] = [
-    Method("MRHMM", lambda tr, c: _generated(tr.mr, c, constraints=True).motion, lambda tr: tr.mr),
+    Method("MRHMM", lambda tr, c: tr.constrained(c).motion, lambda tr: tr.mr),
     Method("MRHMM unconstrained", lambda tr, c: _generated(tr.mr, c).motion),
     Method("plain HMM", lambda tr, c: _generated(tr.plain, c).motion, lambda tr: tr.plain),
     Method("nearest take", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, 1)),
@@ -281,7 +295,7 @@ def loto_fold(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int,
     case = take_case(corpus.takes[n])
     res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"] = case.name, case.factors.tolist()
-    joint = per_joint_rmse(_generated(trained.mr, case, constraints=True).motion, case.reference, unit)
+    joint = per_joint_rmse(trained.constrained(case).motion, case.reference, unit)
     return res, joint, _settings(trained)
 
 
@@ -292,7 +306,7 @@ def unseen_case(case: Case, trained: Trained, unit: float, methods: list[Method]
     res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
     if not case.inside:
-        reach = nearest_reach(trained.mr, _generated(trained.mr, case, constraints=True))
+        reach = nearest_reach(trained.mr, trained.constrained(case))
         res["reach_cm"] = None if reach is None else reach.midpoint_cm
         res["reach_feasible"] = None if reach is None else reach.feasible
     return res
