@@ -1,5 +1,6 @@
 """The static reach oracle (generation.reach.nearest_pose) against brute-force enumeration, and the catch's use of
-it (catch.reach.nearest_reach): never further than the constrained solve, its pose within the solve's rules."""
+it (catch.reach.nearest_reach): never further than a constrained solve that holds the ball between the hands, its pose
+within the solve's rules."""
 
 import numpy as np
 import pytest
@@ -26,25 +27,28 @@ def _points(rep, x, names):
 @pytest.mark.parametrize("case", range(4))
 def test_nearest_pose_is_the_brute_force_minimum(case):
     """Two rotation values free within their bounds (the others held by lower = upper, the root by an equality pin),
-    the chain's End Site pinned out of reach, joint B's height kept above a floor: the oracle's distance is the minimum over a 241 × 241 grid of
-    the two values (to the grid's resolution), never above it, and its pose keeps the floor and the bounds."""
+    the chain's End Site pinned out of reach, joint B's height kept above a floor that binds (set above B's height at
+    the minimum without it): the oracle's distance is the minimum over a 241 × 241 grid of the two values (to the
+    grid's resolution), never above it, and its pose keeps the floor and the bounds."""
     rng = np.random.default_rng(100 + case)
     rep = Representation("euler", tiny_skeleton())
     D = rep.dim
     base = rng.normal(0, 20, D)
-    free = np.array([rng.integers(0, 6), 0])  # the first a rotation of the root or of A, which move B: the floor binds
+    free = np.array([rng.integers(0, 6), 0])  # the first a rotation of the root or of A, which move B
     free[1] = rng.choice([d for d in range(D - 3) if d != free[0]])
     lo, hi = base.copy(), base.copy()
     lo[free], hi[free] = base[free] - rng.uniform(30, 90, 2), base[free] + rng.uniform(30, 90, 2)
     target = _points(rep, base[None], ["C:end"])[0, 0] + rng.normal(0, 1, 3) * 25  # mostly out of reach
-    floor = float(_points(rep, base[None], ["B"])[0, 0, 1]) - rng.uniform(0, 4)
 
     a, b = np.meshgrid(np.linspace(lo[free[0]], hi[free[0]], 241), np.linspace(lo[free[1]], hi[free[1]], 241))
     grid = np.repeat(base[None], a.size, axis=0)
     grid[:, free[0]], grid[:, free[1]] = a.ravel(), b.ravel()
     P = _points(rep, grid, ["C:end", "B"])
-    ok = P[:, 1, 1] >= floor
-    brute = np.linalg.norm(P[ok, 0] - target, axis=1).min()
+    miss, y = np.linalg.norm(P[:, 0] - target, axis=1), P[:, 1, 1]
+    floor = y[miss.argmin()] + rng.uniform(0.2, 0.8) * (y.max() - y[miss.argmin()])  # above B at the floorless minimum
+    ok = y >= floor
+    brute = miss[ok].min()
+    assert brute > miss.min() + 1e-3  # the floor binds
 
     corners = [np.where(np.isin(np.arange(D), free), v, base) for v in
                (np.where(np.arange(D) == free[0], lo, hi), lo, hi, np.where(np.arange(D) == free[0], hi, lo))]
@@ -86,12 +90,15 @@ def test_nearest_pose_refuses_what_it_cannot_solve():
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=np.ones(rep.dim), upper=np.zeros(rep.dim))
     with pytest.raises(MrhmmError, match=r"`upper` must be \d+ values"):
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], upper=np.zeros(rep.dim - 3))
+    with pytest.raises(MrhmmError, match="`lower` must be .* not an array of numbers"):
+        nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=[[0.0], [0.0, 1.0]])
 
 
 def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model):
     """The evaluation's lower ball (30 cm below any in training) on the paper's model: no pose standing where the
     feet stand, above the floor and within the joints' training range brings the hands within 2 cm; the oracle is
-    never further than the constrained solve (its pose is a start) and its pose keeps the solve's rules. The
+    never further than the constrained solve (its pose is a start) and its pose keeps the solve's rules, the hands a
+    ball's diameter apart (an equality: minimised with the contact, they were left 0.67 cm off here). The
     training mean's ball is reached exactly."""
     gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     reach = nearest_reach(paper_model, gen)
@@ -107,6 +114,12 @@ def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model)
     assert np.all(reach.pose[rot] >= np.minimum(lo, xu)[rot] - 1e-9) and np.all(reach.pose[rot] <= np.maximum(hi, xu)[rot] + 1e-9)
     feet = [k for k in feet_constraints(gen.unconstrained, unit) if k.frame == c]
     assert feet and distance(rep, feet, reach.pose) <= 10 * FEASIBLE
+    from mrhmm.catch.constraints import contact_constraints
+    from mrhmm.catch.factors import catch_in_motion_units
+
+    catch, _ = catch_in_motion_units(paper_model.factor_names, np.array(list(gen.factors.values())), paper_model.factor_units, unit)
+    spacing = contact_constraints(gen.unconstrained, gen.segments, catch, unit, holding=False)[1:]
+    assert len(spacing) == 1 and distance(rep, spacing, reach.pose) <= FEASIBLE  # the hands a ball's diameter apart: it holds the ball
     for point, h in floor_heights(gen.unconstrained).items():
         assert _points(rep, reach.pose[None], [point])[0, 0, 1] >= h - FLOOR_CM / unit - FEASIBLE
     mean = generate_catch(paper_model, frames=100)

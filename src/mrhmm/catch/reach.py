@@ -14,9 +14,12 @@ is. ``nearest_reach`` tells the two apart. For the pose x (D,) of the contact fr
 
 by ``generation.reach.nearest_pose`` (SLSQP) from the unconstrained pose, the generated pose and ``starts`` − 2
 poses drawn uniformly within the bounds (the root's position: the generated one's), and returns the best feasible one.
-It is a relaxation of the solve's rules: the solve pins a foot point that went below h − FLOOR_CM at h exactly (the
-oracle only keeps it above h − FLOOR_CM). So a verdict "out of reach" holds for the solve's rules too, and "within
-reach" asks of the solve at least what its rules allow. The problem is static — nothing of the model's likelihood or of the frames around c — so it asks
+It relaxes the solve's floor: the solve pins a foot point that went below h − FLOOR_CM at h exactly (the oracle only
+keeps it above h − FLOOR_CM). On the hands it asks more than the solve: they stay a ball's diameter apart, where the
+solve's search for the nearest motion may give that up with the contact (2 of the viewer's 16 corner catches leave it
+1.5 and 7.0 cm off). So its bound is one for motions that hold the ball between the hands: a verdict "out of reach"
+holds for them under the solve's rules, and where a generated pose gave the spacing up the oracle's distance may
+exceed the solve's own (its generated start is then not feasible). The problem is static — nothing of the model's likelihood or of the frames around c — so it asks
 only what the body can reach from where its feet are, within the joints' training range and above the floor: its
 optimum bounds from below the contact distance of every motion that keeps those rules (up to SLSQP's local minima,
 which the starts guard against; on the evaluation's lower ball of seed 0 the sixteen starts end between 4.16 and

@@ -92,8 +92,12 @@ def nearest_pose(representation: Representation, objective: Sequence[PointConstr
     if not starts or any(s.shape != (D,) or not np.all(np.isfinite(s)) for s in starts):
         raise MrhmmError(f"nearest_pose: `starts` must be one or more finite poses of {D} values")
     for name, bound in (("lower", lower), ("upper", upper)):
-        if bound is not None and np.shape(bound) != (D,):
-            raise MrhmmError(f"nearest_pose: `{name}` must be {D} values (one per value of the pose), got shape {np.shape(bound)}")
+        try:
+            shape = None if bound is None else np.asarray(bound, dtype=float).shape
+        except (TypeError, ValueError):  # ragged, or not numbers
+            shape = "not an array of numbers"
+        if shape not in (None, (D,)):
+            raise MrhmmError(f"nearest_pose: `{name}` must be {D} values (one per value of the pose), got {shape}")
     rot = np.arange(D) < D - 3
     lo = np.where(rot, -np.inf if lower is None else np.asarray(lower, dtype=float), -np.inf)
     hi = np.where(rot, np.inf if upper is None else np.asarray(upper, dtype=float), np.inf)
