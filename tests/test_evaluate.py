@@ -357,6 +357,25 @@ def test_the_constrained_catch_is_generated_once_a_case(tmp_path, monkeypatch):
     second.set()
     thread.join(10)
     assert got == [mine.name, mine.name] and made == {mine.name: 1, other.name: 1}
+    from dataclasses import replace as dc_replace
+
+    assert dc_replace(tr, k=2).constrained(mine) == mine.name and made[mine.name] == 2  # a copy does not share the memo
+
+
+def test_the_reach_table_gives_a_verdict_only_where_the_oracle_found_a_pose():
+    """Per outside ball: the oracle's distance and "yes"/"no" against WITHIN_REACH_CM where a start ended feasible;
+    "—" in both columns where none did (its distance is then the generated pose's own, no bound) or it had no contact."""
+    from types import SimpleNamespace
+
+    from mrhmm.eval.report import WITHIN_REACH_CM, reach_table
+
+    def row(name, near, feasible):
+        return {"case": name, "reach_cm": near, "reach_feasible": feasible,
+                "MRHMM": SimpleNamespace(contact_cm=3.0), "MRHMM unconstrained": SimpleNamespace(contact_cm=9.0)}
+
+    lines = reach_table([row("near", WITHIN_REACH_CM, 16), row("far", 4.16, 3), row("lost", 1.5, 0), row("none", None, None)]).splitlines()
+    assert lines[2:] == [f"| near | {WITHIN_REACH_CM:.2f} | yes | 3.00 | 9.00 |", "| far | 4.16 | no | 3.00 | 9.00 |",
+                         "| lost | — | — | 3.00 | 9.00 |", "| none | — | — | 3.00 | 9.00 |"]
 
 
 def test_a_methods_answer_is_checked_before_it_is_scored(tmp_path):

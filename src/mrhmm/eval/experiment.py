@@ -77,7 +77,7 @@ class Trained:
     k: int
     regressors: dict[str, FittedRegressor] = field(default_factory=dict)
     fitted: dict[str, Any] = field(default_factory=dict)
-    _last: dict[int, tuple] = field(default_factory=dict, repr=False)  # ``constrained``'s: a thread's last case, generation
+    _last: dict[int, tuple] = field(default_factory=dict, init=False, repr=False)  # ``constrained``'s: a thread's last case, generation
 
     def constrained(self, case: Case) -> Generation:
         """The constrained MRHMM's generation of ``case``, made once however often it is asked for in a row: the
@@ -302,12 +302,13 @@ def loto_fold(n: int, corpus: Corpus, config: TrainConfig, unit: float, k: int,
 def unseen_case(case: Case, trained: Trained, unit: float, methods: list[Method] | None = None) -> dict:
     """Every method's results on one unseen ball; for a ball outside the training range also ``reach_cm``, the
     nearest any pose brings the hands to it standing where the constrained MRHMM's feet stand (``catch.reach``:
-    whether the ball is within the arms' reach), and ``reach_feasible``, the oracle's starts that ended feasible."""
+    whether the ball is within the arms' reach; None where the oracle has no contact to reach or no start ended
+    feasible), and ``reach_feasible``, the oracle's starts that ended feasible."""
     res = run_methods(case, trained, unit, methods)
     res["case"], res["factors"], res["inside"] = case.name, case.factors.tolist(), case.inside
     if not case.inside:
         reach = nearest_reach(trained.mr, trained.constrained(case))
-        res["reach_cm"] = None if reach is None else reach.midpoint_cm
+        res["reach_cm"] = None if reach is None or not reach.feasible else reach.midpoint_cm  # no start feasible: no verdict
         res["reach_feasible"] = None if reach is None else reach.feasible
     return res
 

@@ -89,8 +89,8 @@ def reach_table(cases: list[dict]) -> str:
     lines = ["| ball | nearest any pose reaches (cm) | within reach | MRHMM hands to ball (cm) | MRHMM unconstrained (cm) |",
              "|---|---|---|---|---|"]
     for r in cases:
-        near = r.get("reach_cm")
-        within = "—" if near is None or not r.get("reach_feasible") else ("yes" if near <= WITHIN_REACH_CM else "no")
+        near = r.get("reach_cm") if r.get("reach_feasible") else None  # no start ended feasible: no verdict
+        within = "—" if near is None else ("yes" if near <= WITHIN_REACH_CM else "no")
         lines.append(f"| {r['case']} | {'—' if near is None else f'{near:.2f}'} | {within} | {r['MRHMM'].contact_cm:.2f} | "
                      f"{r['MRHMM unconstrained'].contact_cm:.2f} |")
     return "\n".join(lines)
@@ -100,7 +100,8 @@ REACH_TEXT = ("The nearest any pose reaches: the least distance from the hands' 
               "the contact frame with the hands a ball's diameter apart that stands where the constrained MRHMM's feet "
               "stand, keeps the feet above the floor and every joint angle within the training range (catch.reach, SLSQP "
               "from 16 starts; a static bound for any motion under those rules, up to local minima). A ball is within the "
-              f"arms' reach where that is at most {WITHIN_REACH_CM:g} cm (— : no start ended feasible).")
+              f"arms' reach where that is at most {WITHIN_REACH_CM:g} cm (— : no verdict: no start ended feasible, or no contact "
+              "frame to reach).")
 
 
 def _jsonable(obj):
