@@ -980,6 +980,7 @@ def test_the_feet_stay_above_the_floor(paper_model):
     real = catch_generate.generate_detailed
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(catch_generate, "generate_detailed", lambda *a, **k: solves.append(1) or real(*a, **k))
+        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)  # the floor's rounds alone (not the aimed solve's, test_reach)
         mean = generate_catch(paper_model, frames=100)
         assert len(solves) == 1  # nothing below the floor: no solve more
         solves.clear()

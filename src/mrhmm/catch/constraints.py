@@ -67,8 +67,10 @@ def planted_runs(heights: np.ndarray, threshold: float, min_length: int = 2) -> 
 
 
 def contact_constraints(motion: Motion, segments: Sequence[Segment], catch: np.ndarray, unit_cm: float = 1.0,
-                        holding: bool = True) -> list[PointConstraint]:
-    """Contact at the first frame of ``keep`` and (``holding``) the hands' offset kept through ``keep``; [] without hands or keep."""
+                        holding: bool = True, aim: tuple[np.ndarray, float] | None = None) -> list[PointConstraint]:
+    """Contact at the first frame of ``keep`` and (``holding``) the hands' offset kept through ``keep``; [] without hands or keep.
+    aim: (point (3,) in motion units, its distance from ``catch`` in cm) — the contact's target where the catch point
+    is out of the arms' reach (``generate_catch``: the nearest point the reach oracle's pose brings the hands to)."""
     names = hand_point_names(motion.skeleton)
     keep = contact_segment(segments)
     if names is None or keep is None or keep.start >= motion.n_frames:
@@ -83,7 +85,10 @@ def contact_constraints(motion: Motion, segments: Sequence[Segment], catch: np.n
     sep = sep / np.linalg.norm(sep) if np.linalg.norm(sep) > 1e-9 else np.array([1.0, 0.0, 0.0])
     sep = sep * 2.0 * BALL_RADIUS_CM / unit_cm
     left, right = names
-    out = [midpoint(left, right, c, catch, name=f"contact (hands' midpoint at the catch point, frame {c})"),
+    contact = (midpoint(left, right, c, catch, name=f"contact (hands' midpoint at the catch point, frame {c})") if aim is None else
+               midpoint(left, right, c, aim[0], name=f"contact (hands' midpoint as near the catch point as the body reaches, "
+                                                     f"{aim[1]:.3g} cm from it, frame {c})"))
+    out = [contact,
            offset(left, right, c, sep, name=f"hands a ball's diameter apart at frame {c}")]
     if holding:
         held = range(c + 1, min(keep.end, motion.n_frames))

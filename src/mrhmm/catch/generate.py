@@ -16,8 +16,9 @@ from ..generation.generate import generate as plain_generate
 from ..model.model import Model
 from ..motion.motion import Motion
 from .ball import ball_path, path_json
-from .constraints import FLOOR_CM, FLOOR_ROUNDS, catch_constraints, floor_constraints
+from .constraints import FLOOR_CM, FLOOR_ROUNDS, contact_constraints, feet_constraints, floor_constraints
 from .factors import CONTACT_PRIMITIVE, catch_in_motion_units, contact_segment, has_ball
+from .reach import nearest_reach
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +48,11 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     MLPG. pins: further constraints of the user's (applied either way). contact_ik: deprecated alias of
     ``constraints`` (the post-hoc contact correction it named is gone). A model without catch factors gives a
     CatchGeneration without a ball (and only the pins). cancel, progress: as ``generate_detailed``'s.
+
+    A catch the solve leaves more than AIM_FROM_CM short of the ball (out of the arms' reach, or beyond what its
+    search for the nearest motion finds) is solved once more with the contact aimed at the point the nearest pose
+    standing where its feet stand brings the hands to (``catch.nearest_reach``), and the aimed motion kept where it
+    is nearer (a warning says so, with both distances); not where the user gave pins, of which that pose knows nothing.
     """
     check_model(model)
     if contact_ik is not None:
@@ -59,13 +65,17 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
 
     missing: list[str] = []
     floor: list[PointConstraint] = []  # the floor's pins found so far (catch.constraints.floor_constraints)
+    aim: list = []  # (point, cm): the contact's target where the catch point is out of reach (below); the catch point itself if empty
+    contact: list[PointConstraint] = []  # the contact's two rows (the midpoint, the spacing), as ``build`` made them last
 
     def build(gen: Generation) -> list[PointConstraint]:
         missing.clear()  # said once, however often the solve runs
         task = []
         if constraints and ball:
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
-            task = catch_constraints(gen.motion, gen.segments, catch, unit)
+            near = contact_constraints(gen.motion, gen.segments, catch, unit, aim=aim[0] if aim else None)
+            contact[:] = near[:2]
+            task = near + feet_constraints(gen.motion, unit)  # catch_constraints, its contact kept
             missing.extend(_missing_points(gen.motion.skeleton))
             if contact_segment(gen.segments) is None:  # was silent: a catch without the catch
                 missing.append(f"the sequence {' '.join(s.name for s in gen.segments)} has no '{CONTACT_PRIMITIVE}': the "
@@ -75,25 +85,49 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
                 missing.append(far)
         return task + list(pins) + floor
 
+    told = [progress]  # the aimed solve below is the search for the nearest motion: told as "reach" throughout
+
     def run() -> Generation:
         return generate_detailed(model, factors, frames, sequence, allow_extrapolation, primitive_frames, max_frames,
-                                 constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=progress)
+                                 constraints=build if (constraints and ball) or pins else None, cancel=cancel, progress=told[0])
 
-    gen = run()
-    mine = {(c.points[0], c.frame) for c in pins if len(c.points) == 1 and 1 in c.axes}  # a foot height the user pins: theirs
-    for done in range(FLOOR_ROUNDS + 1 if constraints and ball else 0):  # an active set: solved again with the frames below pinned
-        if gen.unconstrained is None:
-            break
-        more = floor_constraints(gen.motion, gen.unconstrained, unit, pinned={(c.points[0], c.frame) for c in floor} | mine)
-        if not more:
-            break
-        if done == FLOOR_ROUNDS:  # said, not left silent
-            points = sorted({c.points[0] for c in more})
-            missing.append(f"the floor: {', '.join(points)} still more than {FLOOR_CM:g} cm below it at {len({c.frame for c in more})} "
-                           f"frame(s) from frame {min(c.frame for c in more)} after {FLOOR_ROUNDS} more solves")
-            break
-        floor += more
-        gen = run()
+    def solved() -> Generation:  # the solve, then the floor as an active set: solved again with the frames below pinned
+        floor.clear()
+        gen = run()  # (which checks the pins)
+        mine = {(c.points[0], c.frame) for c in pins if len(c.points) == 1 and 1 in c.axes}  # a foot height the user pins: theirs
+        for done in range(FLOOR_ROUNDS + 1 if constraints and ball else 0):
+            if gen.unconstrained is None:
+                break
+            more = floor_constraints(gen.motion, gen.unconstrained, unit, pinned={(c.points[0], c.frame) for c in floor} | mine)
+            if not more:
+                break
+            if done == FLOOR_ROUNDS:  # said, not left silent
+                points = sorted({c.points[0] for c in more})
+                missing.append(f"the floor: {', '.join(points)} still more than {FLOOR_CM:g} cm below it at {len({c.frame for c in more})} "
+                               f"frame(s) from frame {min(c.frame for c in more)} after {FLOOR_ROUNDS} more solves")
+                break
+            floor.extend(more)
+            gen = run()
+        return gen
+
+    gen = solved()
+    miss = _contact_miss_cm(gen, contact, unit)
+    if miss is not None and miss[0] > AIM_FROM_CM and not pins:  # short of the ball: aimed at the nearest point any pose reaches
+        reach = nearest_reach(model, gen, cancel=cancel, progress=progress)
+        if reach is not None and reach.feasible and reach.midpoint_cm < miss[0] - AIM_GAIN_CM:
+            first, said, point = gen, list(missing), contact[0].target
+            aim.append((reach.midpoint, reach.midpoint_cm))
+            told[0] = None if progress is None else (lambda phase: progress("reach"))
+            aimed = solved()
+            got = _contact_miss_cm(aimed, contact, unit, point)
+            if got is not None and np.hypot(*got) < np.hypot(*miss) - AIM_GAIN_CM:  # the contact's rows together: nearer
+                gen = aimed
+                missing.append(f"the catch point is out of the arms' reach at the contact frame {contact[0].frame}: no pose standing "
+                               f"where the feet stand, above the floor and within the joints' training range brings the hands' "
+                               f"midpoint nearer than {reach.midpoint_cm:.3g} cm (catch.nearest_reach); aimed there, the hands end "
+                               f"{got[0]:.3g} cm from the catch point ({miss[0]:.3g} cm aimed at it)")
+            else:
+                gen, missing[:] = first, said
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
     keeps = sum(s.name == CONTACT_PRIMITIVE for s in gen.segments)
     if ball and keeps > 1:  # was silent: a second keep that holds nothing (with constraints or without)
@@ -107,6 +141,39 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     if not np.all(np.isfinite(path) | np.isnan(path)):  # NaN marks a hidden ball; ±inf is an overflow
         raise MrhmmError("the ball's path at these factors is not finite: too far outside the training range to generate")
     return replace(out, motion=check_finite(gen.motion), ball=path, contact_frame=contact)
+
+
+#: a catch whose hands end further than this from the catch point (cm) asks the reach oracle for the nearest point any
+#: pose reaches (``catch.nearest_reach``: ~1 s, on a path that has taken seconds already), and is solved again aimed
+#: there where that is more than AIM_GAIN_CM nearer; the aimed motion is kept where the contact's two rows together
+#: (√(midpoint² + spacing²): the hands' midpoint to the ball, their distance from a ball's diameter apart) end more
+#: than AIM_GAIN_CM nearer. Measured (2026-12-25): seed 0's lower ball 8.92 → 5.03 cm (the oracle's pose 4.16), the viewer's
+#: low slider corners 20.9–22.1 → 14.2–16.2 cm. Not with pins of the user's: the oracle's pose knows nothing of them
+AIM_FROM_CM = 1.0
+AIM_GAIN_CM = 0.5
+
+
+def _contact_miss_cm(gen: Generation, contact: list[PointConstraint], unit: float,
+                     catch: np.ndarray | None = None) -> tuple[float, float] | None:
+    """(cm) The hands' midpoint to the catch point at the contact frame, and how far the hands are from a ball's
+    diameter apart there: the contact's two rows' remaining distances as the solve measured them (``catch`` None: the
+    midpoint's target was the catch point), else the midpoint measured against ``catch`` (motion units) by forward
+    kinematics of that frame alone; None where ``gen`` was not solved under ``contact``."""
+    if len(contact) < 2 or gen.remaining is None:
+        return None
+    at = [next((i for i, c in enumerate(gen.constraints) if c is row), None) for row in contact]  # the first two, as ``build`` puts them
+    if None in at:
+        return None
+    spacing = float(gen.remaining[at[1]]) * unit
+    if catch is None:
+        return float(gen.remaining[at[0]]) * unit, spacing
+    from ..motion.skeleton import forward_kinematics
+    from .hands import hand_point_rows
+
+    c = contact[0].frame
+    joints, ends, _ = forward_kinematics(gen.motion.skeleton, gen.motion.values[c : c + 1])
+    hands = np.concatenate([joints[0], ends[0]])[hand_point_rows(gen.motion.skeleton)]
+    return float(np.linalg.norm(hands.mean(axis=0) - catch)) * unit, spacing
 
 
 #: the model's own hands further than this fraction of the body's height from the catch point (about an arm's length):

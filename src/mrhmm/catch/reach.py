@@ -24,17 +24,20 @@ only what the body can reach from where its feet are, within the joints' trainin
 optimum bounds from below the contact distance of every motion that keeps those rules (up to SLSQP's local minima,
 which the starts guard against; on the evaluation's lower ball of seed 0 the sixteen starts end between 4.16 and
 4.79 cm). "Within the arms' reach" is ``Reach.midpoint_cm`` ≤ a distance: 2 cm in the evaluation (its hands-to-ball measure).
+``generate_catch`` uses it too: a catch left short is solved again aimed at ``Reach.midpoint`` (catch.generate, AIM_FROM_CM).
 """
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import MrhmmError
+from ..errors import Cancelled, MrhmmError
 from ..generation.generate import Generation
-from ..generation.reach import distance, nearest_pose
+from ..generation.reach import distance, distance_rows, nearest_pose
 from ..model.model import Model
 from .constraints import FLOOR_CM, contact_constraints, feet_constraints, floor_heights
 from .factors import catch_in_motion_units, contact_segment, has_ball
@@ -47,22 +50,25 @@ class Reach:
     """The nearest reach found: ``midpoint_cm`` the hands' midpoint to the catch point (cm; what the evaluation's
     "hands to ball at contact" measures), the hands a ball's diameter apart; ``contact_cm`` the contact's rows
     together (the midpoint's and the spacing's: ≈ midpoint_cm); ``pose`` (D,) the static vector of the contact frame
-    that reaches it; ``frame`` the contact frame; ``feasible`` the SLSQP runs that ended feasible (0: none did, the
-    generated pose is given, and the distances are its own, no verdict)."""
+    that reaches it; ``midpoint`` (3,) its hands' midpoint (motion units: where ``generate_catch`` aims a catch out of
+    reach); ``frame`` the contact frame; ``feasible`` the SLSQP runs that ended feasible (0: none did, the generated
+    pose is given, and the distances are its own, no verdict)."""
 
     contact_cm: float
     midpoint_cm: float
     pose: np.ndarray
+    midpoint: np.ndarray
     frame: int
     feasible: int
 
 
-def nearest_reach(model: Model, gen: Generation, starts: int = STARTS, seed: int = 0) -> Reach | None:
+def nearest_reach(model: Model, gen: Generation, starts: int = STARTS, seed: int = 0, *,
+                  cancel: threading.Event | None = None, progress: Callable[[str], None] | None = None) -> Reach | None:
     """The nearest the hands can come to the catch point of ``gen`` (a constrained ``generate_catch`` of ``model``)
     at its contact frame, standing where its feet stand (see the module doc); None for a model without the catch's
     factors, a generation without a contact frame, hands or an unconstrained motion (``constraints=False``).
     starts: SLSQP runs (at least 1: the unconstrained pose; 2 adds the generated one; more add random poses);
-    seed: the random poses'."""
+    seed: the random poses'; cancel, progress: as ``generate_catch``'s (checked, and told "reach", before each start)."""
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
         raise MrhmmError(f"`starts` must be a whole number of at least 1, got {starts!r}")
     keep = contact_segment(gen.segments)
@@ -82,6 +88,14 @@ def nearest_reach(model: Model, gen: Generation, starts: int = STARTS, seed: int
     rng = np.random.default_rng(seed)
     rot = np.arange(rep.dim) < rep.dim - 3
     firsts = [xu, xg] + [np.where(rot, rng.uniform(lo, hi), xg) for _ in range(starts - 2)]
-    found = nearest_pose(rep, contact[:1], firsts[:starts], contact[1:] + feet, floor, lo, hi)  # the hands kept a ball apart
+
+    def tick() -> None:
+        if cancel is not None and cancel.is_set():
+            raise Cancelled("the reach search cancelled by its caller")
+        if progress is not None:
+            progress("reach")
+
+    found = nearest_pose(rep, contact[:1], firsts[:starts], contact[1:] + feet, floor, lo, hi, tick=tick)  # hands a ball apart
     x = xg if found.x is None else found.x
-    return Reach(distance(rep, contact, x) * unit, distance(rep, contact[:1], x) * unit, x, c, found.feasible)
+    mid = distance_rows(rep, contact[:1], x) + contact[0].target
+    return Reach(distance(rep, contact, x) * unit, distance(rep, contact[:1], x) * unit, x, mid, c, found.feasible)

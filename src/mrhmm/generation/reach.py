@@ -17,7 +17,7 @@ against). The constraints' ``frame`` is not read.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,11 +78,12 @@ class _Rows:
 def nearest_pose(representation: Representation, objective: Sequence[PointConstraint], starts: Sequence[np.ndarray],
                  equal: Sequence[PointConstraint] = (), above: Sequence[tuple[str, float]] = (),
                  lower: np.ndarray | None = None, upper: np.ndarray | None = None,
-                 iterations: int = MAX_ITERATIONS) -> NearestPose:
+                 iterations: int = MAX_ITERATIONS, tick: Callable[[], None] | None = None) -> NearestPose:
     """The pose nearest to meeting ``objective`` under ``equal``, ``above`` and the bounds (see the module doc).
 
     starts: poses (D,) to start SLSQP from (at least one); lower, upper: (D,) bounds of the rotation values (the
-    root's position is never bounded), None for none; iterations: SLSQP's at most, per start."""
+    root's position is never bounded), None for none; iterations: SLSQP's at most, per start; tick: called before
+    each start (it may raise: ``errors.Cancelled`` for a caller gone)."""
     from scipy.optimize import minimize
 
     D = representation.dim
@@ -122,6 +123,8 @@ def nearest_pose(representation: Representation, objective: Sequence[PointConstr
 
     best, best_f, count = None, np.inf, 0
     for x0 in starts:
+        if tick is not None:
+            tick()
         x = minimize(f, np.clip(x0, lo, hi), jac=True, method="SLSQP", bounds=list(zip(lo, hi)), constraints=rules,
                      options={"maxiter": iterations, "ftol": 1e-12}).x
         x = np.clip(x, lo, hi)
@@ -133,6 +136,12 @@ def nearest_pose(representation: Representation, objective: Sequence[PointConstr
     return NearestPose(best, float(np.sqrt(best_f)), count)
 
 
+def distance_rows(representation: Representation, constraints: Sequence[PointConstraint], x: np.ndarray) -> np.ndarray:
+    """r(x) (m,): the constraints' rows Σ_k w_k p_k(x) − target at the pose x (D,) (length units; their ``frame`` not
+    read): for one constraint on all three axes, its point less its target."""
+    return _Rows(representation, [constraints], []).rows(np.asarray(x, dtype=float), constraints)[0]
+
+
 def distance(representation: Representation, constraints: Sequence[PointConstraint], x: np.ndarray) -> float:
     """‖r(x)‖: the constraints' rows at the pose x (D,) (length units; their ``frame`` not read)."""
-    return float(np.linalg.norm(_Rows(representation, [constraints], []).rows(np.asarray(x, dtype=float), constraints)[0]))
+    return float(np.linalg.norm(distance_rows(representation, constraints, x)))
