@@ -158,50 +158,59 @@ def test_nearest_pose_keeps_the_best_of_its_starts():
 def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypatch):
     """A catch the solve leaves short (the lower ball on the paper's model: 25.5 cm) is solved again with the contact
     aimed at where the oracle's pose brings the hands: it ends nearer the ball (15.4 cm; the oracle's pose 12.5), still
-    above the floor, says so in one warning, and its contact row names the aim. Where the aimed motion is no nearer,
-    the first is kept as it was; a ball caught, or a catch with pins of the user's (which the oracle's pose does not
-    know), asks nothing of the oracle; the oracle stops when cancelled."""
+    above the floor, its constraints and warning tell the distance from the ball (not from the aim), and the search is
+    told as "reach" from the oracle on. Where the aimed motion is no nearer, the first is kept as it was; a ball
+    caught, or a catch with pins of the user's (which the oracle's pose does not know), asks nothing of the oracle;
+    a cancel reaches the oracle."""
     import threading
 
     import mrhmm.catch.generate as catch_generate
     from mrhmm.catch.factors import catch_in_motion_units
-    from mrhmm.catch.hands import contact_distances
+    from mrhmm.catch.hands import contact_distances, hand_points
     from mrhmm.catch.reach import Reach
     from mrhmm.errors import Cancelled
 
-    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+    asked, phases, real_reach = [], [], catch_generate.nearest_reach
+
+    def recorded(model, g, **kw):
+        asked.append((len(phases), real_reach(model, g, **kw)))
+        return asked[-1][1]
+
+    monkeypatch.setattr(catch_generate, "nearest_reach", recorded)
+    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, progress=phases.append)
     with monkeypatch.context() as mp:
         mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)  # the solve alone, as before the aim
         first = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     near, before = contact_distances(paper_model, gen)[0], contact_distances(paper_model, first)[0]
     assert near < before - catch_generate.AIM_GAIN_CM and np.all(np.isfinite(gen.motion.values))
+    (at, reach), = asked
+    assert set(phases[at:]) == {"reach"} and "solve" in phases[:at]  # the oracle and the aimed solve: the search
     said = [w for w in gen.warnings if "out of the arms' reach" in w]
-    assert len(said) == 1 and f"the hands end {near:.3g} cm from the catch point ({before:.3g} cm aimed at it)" in said[0]
+    assert len(said) == 1 and said[0].startswith(f"constraint {first.constraints[0].label} cannot be met: {near:.4g} cm remain")
+    assert f"nearer than {reach.midpoint_cm:.3g} cm" in said[0] and f"({before:.3g} cm aimed at the catch point itself)" in said[0]
+    assert not [w for w in gen.warnings if "as near the catch point as the body reaches" in w]
     unit = paper_model.unit_cm
     catch, _ = catch_in_motion_units(paper_model.factor_names, np.array(list(gen.factors.values())), paper_model.factor_units, unit)
-    aimed = gen.constraints[0]
-    assert aimed.name.startswith("contact (hands' midpoint as near the catch point as the body reaches")
-    assert f"nearer than {np.linalg.norm(aimed.target - catch) * unit:.3g} cm" in said[0]  # the aim: the oracle's point
+    assert gen.constraints[0].name == first.constraints[0].name and np.allclose(gen.constraints[0].target, catch)  # as asked
+    assert gen.remaining[0] * unit == pytest.approx(near, rel=1e-9) and gen.info()["constraints"]["max_remaining"] >= near / unit
     assert not [w for w in first.warnings if "arms' reach" in w]
     for point, h in floor_heights(gen.unconstrained).items():  # the floor kept by the aimed motion too
         assert _points(paper_model.representation, paper_model.representation.encode(gen.motion), [point])[:, 0, 1].min() \
             >= h - FLOOR_CM / unit - 1e-6
 
-    from mrhmm.catch.hands import hand_points
-
-    asked = []
+    solves, real = [], catch_generate.generate_detailed
+    called = []
 
     def astray(model, g, **kw):  # an aim where the first motion's hands already are, said to be 0.1 cm from the ball:
         c = g.segments[[s.name for s in g.segments].index("keep")].start  # the aimed motion ends no nearer
-        asked.append(len(solves))
+        called.append(len(solves))
         return Reach(0.1, 0.1, np.zeros(model.representation.dim), hand_points(g.motion)[c].mean(axis=0), c, 1)
 
     monkeypatch.setattr(catch_generate, "nearest_reach", astray)
-    solves, real = [], catch_generate.generate_detailed
     monkeypatch.setattr(catch_generate, "generate_detailed", lambda *a, **k: solves.append(1) or real(*a, **k))
     kept = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     assert np.array_equal(kept.motion.values, first.motion.values) and kept.warnings == first.warnings
-    assert asked and len(solves) > asked[0]  # the aimed motion was solved, then dropped
+    assert called and len(solves) > called[0]  # the aimed motion was solved, then dropped
 
     def never(*a, **k):
         raise AssertionError("the oracle asked for a ball the solve caught")
@@ -212,7 +221,13 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypa
     foot = _points(paper_model.representation, paper_model.representation.encode(first.motion)[:1], ["LeftFoot"])[0, 0]
     pinned = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, pins=[pin("LeftFoot", 0, foot)])  # yours: not aimed
     assert contact_distances(paper_model, pinned)[0] > near + catch_generate.AIM_GAIN_CM
+
     stop = threading.Event()
-    stop.set()
-    with pytest.raises(Cancelled):
-        nearest_reach(paper_model, first, cancel=stop)
+
+    def stopped(model, g, **kw):  # the caller gone just as the oracle starts: generate_catch passes its cancel on
+        stop.set()
+        return real_reach(model, g, **kw)
+
+    monkeypatch.setattr(catch_generate, "nearest_reach", stopped)
+    with pytest.raises(Cancelled, match="reach search"):
+        generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, cancel=stop)

@@ -259,7 +259,8 @@ def test_page_in_headless_chromium(live_server, tmp_path):
         before = page.evaluate("window.mrhmm.responses")
         page.evaluate("""() => { const s = document.getElementById('f_catch_y'); s.value = s.min;
                                  s.dispatchEvent(new Event('input')); }""")
-        page.wait_for_function(f"window.mrhmm.responses > {before} && window.mrhmm.pending === 0", timeout=10000)
+        # out of the arms' reach: the nearest motion's search and the aim at the oracle's reach (10-17 s here)
+        page.wait_for_function(f"window.mrhmm.responses > {before} && window.mrhmm.pending === 0", timeout=60000)
         page.wait_for_timeout(100)
         assert page.evaluate("window.mrhmm.poseKey") != before_key
         # a value outside the training range shows the warning

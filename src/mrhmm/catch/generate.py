@@ -15,6 +15,7 @@ from ..generation.generate import MAX_FRAMES, Generation, check_finite, check_mo
 from ..generation.generate import generate as plain_generate
 from ..model.model import Model
 from ..motion.motion import Motion
+from ..units import length_text
 from .ball import ball_path, path_json
 from .constraints import FLOOR_CM, FLOOR_ROUNDS, contact_constraints, feet_constraints, floor_constraints
 from .factors import CONTACT_PRIMITIVE, catch_in_motion_units, contact_segment, has_ball
@@ -52,7 +53,9 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     A catch the solve leaves more than AIM_FROM_CM short of the ball (out of the arms' reach, or beyond what its
     search for the nearest motion finds) is solved once more with the contact aimed at the point the nearest pose
     standing where its feet stand brings the hands to (``catch.nearest_reach``), and the aimed motion kept where it
-    is nearer (a warning says so, with both distances); not where the user gave pins, of which that pose knows nothing.
+    is nearer (see AIM_GAIN_CM); its ``constraints`` then hold the contact as asked, at the catch point, with its
+    remaining distance from the ball, and its warning says so, with both distances. Not where the user gave pins, of
+    which that pose knows nothing.
     """
     check_model(model)
     if contact_ik is not None:
@@ -115,17 +118,18 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
     if miss is not None and miss[0] > AIM_FROM_CM and not pins:  # short of the ball: aimed at the nearest point any pose reaches
         reach = nearest_reach(model, gen, cancel=cancel, progress=progress)
         if reach is not None and reach.feasible and reach.midpoint_cm < miss[0] - AIM_GAIN_CM:
-            first, said, point = gen, list(missing), contact[0].target
+            first, said, asked = gen, list(missing), contact[0]
             aim.append((reach.midpoint, reach.midpoint_cm))
             told[0] = None if progress is None else (lambda phase: progress("reach"))
             aimed = solved()
-            got = _contact_miss_cm(aimed, contact, unit, point)
-            if got is not None and np.hypot(*got) < np.hypot(*miss) - AIM_GAIN_CM:  # the contact's rows together: nearer
-                gen = aimed
-                missing.append(f"the catch point is out of the arms' reach at the contact frame {contact[0].frame}: no pose standing "
-                               f"where the feet stand, above the floor and within the joints' training range brings the hands' "
-                               f"midpoint nearer than {reach.midpoint_cm:.3g} cm (catch.nearest_reach); aimed there, the hands end "
-                               f"{got[0]:.3g} cm from the catch point ({miss[0]:.3g} cm aimed at it)")
+            got = _contact_miss_cm(aimed, contact, unit, asked.target)
+            if got is not None and got[0] <= miss[0] and np.hypot(*got) < np.hypot(*miss) - AIM_GAIN_CM:  # nearer, both rows
+                text = (f"constraint {asked.label} cannot be met: {length_text(got[0] / unit, unit)} remain: the catch point is out "
+                        f"of the arms' reach — no pose of the contact frame with the hands a ball's diameter apart, standing where "
+                        f"the feet stand, above the floor and within the joints' training range, brings their midpoint nearer than "
+                        f"{reach.midpoint_cm:.3g} cm (catch.nearest_reach); the motion aimed there is returned "
+                        f"({miss[0]:.3g} cm aimed at the catch point itself)")
+                gen = _as_asked(aimed, contact[0], asked, got[0] / unit, text)
             else:
                 gen, missing[:] = first, said
     out = CatchGeneration(**{f: getattr(gen, f) for f in Generation.__dataclass_fields__})
@@ -145,12 +149,26 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
 
 #: a catch whose hands end further than this from the catch point (cm) asks the reach oracle for the nearest point any
 #: pose reaches (``catch.nearest_reach``: ~1 s, on a path that has taken seconds already), and is solved again aimed
-#: there where that is more than AIM_GAIN_CM nearer; the aimed motion is kept where the contact's two rows together
-#: (√(midpoint² + spacing²): the hands' midpoint to the ball, their distance from a ball's diameter apart) end more
-#: than AIM_GAIN_CM nearer. Measured (2026-12-25): seed 0's lower ball 8.92 → 5.03 cm (the oracle's pose 4.16), the viewer's
-#: low slider corners 20.9–22.1 → 14.2–16.2 cm. Not with pins of the user's: the oracle's pose knows nothing of them
+#: there where that is more than AIM_GAIN_CM nearer; the aimed motion is kept where its hands' midpoint is no further
+#: from the ball and the contact's two rows together (√(midpoint² + spacing²): the midpoint's miss, the hands' distance
+#: from a ball's diameter apart) end more than AIM_GAIN_CM nearer. Measured (2026-12-25): seed 0's lower ball 8.92 →
+#: 5.03 cm (the oracle's pose 4.16); three of the viewer's low slider corners 21.2–23.5 → 15.3–21.4 cm; the oracle
+#: 0.5–1.7 s on an idle machine. Not with pins of the user's: the oracle's pose knows nothing of them
 AIM_FROM_CM = 1.0
 AIM_GAIN_CM = 0.5
+
+
+def _as_asked(gen: Generation, aimed: PointConstraint, asked: PointConstraint, remaining: float, text: str) -> Generation:
+    """``gen`` solved with the contact ``aimed`` at the reach oracle's point, told as asked: its constraints with the
+    contact ``asked`` (at the catch point) in its place and ``remaining`` (length units) its distance, and the solve's
+    warning about the aimed row replaced by ``text`` — so OUT.json's largest remaining distance and the warnings give
+    the hands' distance from the ball, not from the aim."""
+    k = next(i for i, c in enumerate(gen.constraints) if c is aimed)
+    left = np.array(gen.remaining, dtype=float)
+    left[k] = remaining
+    said = tuple(text if w.startswith(f"constraint {aimed.label} cannot be met") else w for w in gen.warnings)
+    return replace(gen, constraints=gen.constraints[:k] + (asked,) + gen.constraints[k + 1 :], remaining=left,
+                   warnings=said if text in said else said + (text,))
 
 
 def _contact_miss_cm(gen: Generation, contact: list[PointConstraint], unit: float,
