@@ -94,12 +94,15 @@ def test_nearest_pose_refuses_what_it_cannot_solve():
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=[[0.0], [0.0, 1.0]])
 
 
-def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model):
+def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model, monkeypatch):
     """The evaluation's lower ball (30 cm below any in training) on the paper's model: no pose standing where the
     feet stand, above the floor and within the joints' training range brings the hands within 2 cm; the oracle is
     never further than the constrained solve (its pose is a start) and its pose keeps the solve's rules, the hands a
     ball's diameter apart (an equality: minimised with the contact, they were left 0.67 cm off here). The
-    training mean's ball is reached exactly."""
+    training mean's ball is reached exactly. (The solve alone, not aimed at the oracle's reach: the next test's.)"""
+    import mrhmm.catch.generate as catch_generate
+
+    monkeypatch.setattr(catch_generate, "AIM_FROM_CM", np.inf)
     gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     reach = nearest_reach(paper_model, gen)
     from mrhmm.catch.hands import contact_distances
