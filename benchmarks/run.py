@@ -132,7 +132,7 @@ def speed() -> None:
     row(f"generate, 100-frame catch, {model.basis.kind} basis, {model.offsets[-1]} states", best_time(lambda: generate(model, factors, frames=100), repeat=7, number=50),
         None, "", "< 1 ms")
     import mrhmm
-    from mrhmm.catch.constraints import catch_constraints
+    from mrhmm.catch.constraints import contact_constraints
     from mrhmm.catch.factors import catch_in_motion_units
     from mrhmm.generation.generate import generate_detailed
 
@@ -150,7 +150,7 @@ def speed() -> None:
     row("  … 20 random in-range balls: slowest", max(per_ball), None, "", "")
     unit = float(model.settings.get("unit_cm", 1.0))
     catch, _ = catch_in_motion_units(model.factor_names, model.train_factors.mean(axis=0), model.factor_units, unit)
-    hands_only = lambda gen: catch_constraints(gen.motion, gen.segments, catch, unit, feet=False)
+    hands_only = lambda gen: contact_constraints(gen.motion, gen.segments, catch, unit)
     row("  … contact and holding only, no feet", best_time(lambda: generate_detailed(model, factors, frames=100, constraints=hands_only),
                                                        repeat=7, number=5), None, "", "< 2 ms")
     from mrhmm.viz.raycast import render_frames

@@ -244,11 +244,3 @@ def _toe(sk, foot: str) -> str | None:
         pass
     children = [n for n, p in zip(sk.names, sk.parents) if p >= 0 and sk.names[p] == foot]
     return children[0] if len(children) == 1 else None
-
-
-def catch_constraints(motion: Motion, segments: Sequence[Segment], catch: np.ndarray, unit_cm: float = 1.0, feet: bool = True,
-                      holding: bool = True) -> list[PointConstraint]:
-    """Contact, holding and planted feet for a catch generated as ``motion`` (the unconstrained MLPG motion); the floor
-    under the feet is ``floor_constraints``, an active set after the solve (``generate_catch``)."""
-    out = contact_constraints(motion, segments, catch, unit_cm, holding)
-    return out + (feet_constraints(motion, unit_cm) if feet else [])

@@ -78,7 +78,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             catch, _ = catch_in_motion_units(model.factor_names, np.array(list(gen.factors.values())), model.factor_units, unit)
             near = contact_constraints(gen.motion, gen.segments, catch, unit, aim=aim[0] if aim else None)
             contact[:] = near[:2]
-            task = near + feet_constraints(gen.motion, unit)  # catch_constraints, its contact kept
+            task = near + feet_constraints(gen.motion, unit)  # the floor under them: ``floor_constraints``, below
             missing.extend(_missing_points(gen.motion.skeleton))
             if contact_segment(gen.segments) is None:  # was silent: a catch without the catch
                 missing.append(f"the sequence {' '.join(s.name for s in gen.segments)} has no '{CONTACT_PRIMITIVE}': the "
@@ -185,13 +185,10 @@ def _contact_miss_cm(gen: Generation, contact: list[PointConstraint], unit: floa
     spacing = float(gen.remaining[at[1]]) * unit
     if catch is None:
         return float(gen.remaining[at[0]]) * unit, spacing
-    from ..motion.skeleton import forward_kinematics
-    from .hands import hand_point_rows
+    from .hands import hand_points, miss_distance
 
     c = contact[0].frame
-    joints, ends, _ = forward_kinematics(gen.motion.skeleton, gen.motion.values[c : c + 1])
-    hands = np.concatenate([joints[0], ends[0]])[hand_point_rows(gen.motion.skeleton)]
-    return float(np.linalg.norm(hands.mean(axis=0) - catch)) * unit, spacing
+    return miss_distance(hand_points(gen.motion.slice(c, c + 1)), 0, catch) * unit, spacing
 
 
 #: the model's own hands further than this fraction of the body's height from the catch point (about an arm's length):
