@@ -10,6 +10,7 @@ import numpy as np
 
 from .._atomic import staged
 from .._outputs import marked
+from ..catch.reach import STARTS
 from ..io.corpus import Corpus
 from ..model.model import Model
 from .experiment import REFERENCE, added_methods, method_names
@@ -99,7 +100,7 @@ def reach_table(cases: list[dict]) -> str:
 REACH_TEXT = ("The nearest any pose reaches: the least distance from the hands' midpoint to the catch point of a pose of "
               "the contact frame with the hands a ball's diameter apart that stands where the constrained MRHMM's feet "
               "stand, keeps the feet above the floor and every joint angle within the training range (catch.reach, SLSQP "
-              "from 16 starts; a static bound for any motion under those rules, up to local minima). A ball is within the "
+              f"from {STARTS} starts; a static bound for any motion under those rules, up to local minima). A ball is within the "
               f"arms' reach where that is at most {WITHIN_REACH_CM:g} cm (— : no verdict: no start ended feasible, or no contact "
               "frame to reach).")
 
