@@ -951,6 +951,7 @@ def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypa
     x = rep.encode(gen.motion)
     assert np.all(x[:, rot] >= np.minimum(lo, free)[:, rot] - 1e-6) and np.all(x[:, rot] <= np.maximum(hi, free)[:, rot] + 1e-6)
     monkeypatch.setattr("mrhmm.generation.constrained.SOFT_ROUNDS", 0)  # the active set alone
+    monkeypatch.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)  # its miss as it is (not aimed again: test_reach)
     hard = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
     assert hard.remaining.max() > 0.5 and any("cannot be met" in w for w in hard.warnings)
 
@@ -967,25 +968,24 @@ def test_the_feet_stay_above_the_floor(paper_model):
         return np.r_[joints[:, [sk.index("LeftFoot"), sk.index("RightFoot")], 1].min(axis=0),
                      ends[:, [sk.end_site("LeftFoot"), sk.end_site("RightFoot")], 1].min(axis=0)]
 
-    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
-    assert np.all(lowest(gen.motion) >= lowest(gen.unconstrained) - FLOOR_CM - 1e-6)
-    floor = [c for c in gen.constraints if "above the floor" in c.name]
-    assert floor and {c.points[0] for c in floor} <= {"LeftFoot", "RightFoot", "LeftFoot:end", "RightFoot:end"}
-    assert all(c.axes == (1,) and c.priority == FEET_PRIORITY for c in floor)
-    assert any("contact" in w and "cannot be met" in w for w in gen.warnings)
-    assert sum("has no" in w for w in gen.warnings) == 0 and len(gen.warnings) == len(set(gen.warnings))  # each said once
     import mrhmm.catch.generate as catch_generate
 
     solves = []
     real = catch_generate.generate_detailed
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(catch_generate, "generate_detailed", lambda *a, **k: solves.append(1) or real(*a, **k))
-        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)  # the floor's rounds alone (not the aimed solve's, test_reach)
+        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)  # the floor's rounds alone (the aimed solve's floor: test_reach)
+        gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+        assert 2 <= len(solves) <= 1 + FLOOR_ROUNDS
+        assert np.all(lowest(gen.motion) >= lowest(gen.unconstrained) - FLOOR_CM - 1e-6)
+        floor = [c for c in gen.constraints if "above the floor" in c.name]
+        assert floor and {c.points[0] for c in floor} <= {"LeftFoot", "RightFoot", "LeftFoot:end", "RightFoot:end"}
+        assert all(c.axes == (1,) and c.priority == FEET_PRIORITY for c in floor)
+        assert any("contact" in w and "cannot be met" in w for w in gen.warnings)
+        assert sum("has no" in w for w in gen.warnings) == 0 and len(gen.warnings) == len(set(gen.warnings))  # each said once
+        solves.clear()
         mean = generate_catch(paper_model, frames=100)
         assert len(solves) == 1  # nothing below the floor: no solve more
-        solves.clear()
-        generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
-        assert 2 <= len(solves) <= 1 + FLOOR_ROUNDS
         mp.setattr(catch_generate, "FLOOR_ROUNDS", 0)  # the rounds run out: said
         left = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
         assert any(w.startswith("the floor: ") and "below it at" in w for w in left.warnings), left.warnings

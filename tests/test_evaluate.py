@@ -1,5 +1,6 @@
 """Evaluation: metrics on cases with known answers, baselines, and a full run on a tiny corpus."""
 
+import copy
 import json
 import re
 from dataclasses import replace
@@ -10,7 +11,7 @@ import pytest
 from mrhmm import Corpus
 from mrhmm.cli import main
 from mrhmm.eval.baselines import REGRESSORS, fit_regressor, knn_blend, resample
-from mrhmm.eval.experiment import REFERENCE, evaluate, method_names
+from mrhmm.eval.experiment import REFERENCE, evaluate, method_names, summarise
 from mrhmm.eval.metrics import angle_rmse, contact_distance, foot_skating, mean_abs_jerk, pose_rmse, position_rmse
 from mrhmm.eval.report import write_report
 from mrhmm.model.train import TrainConfig, train
@@ -72,7 +73,8 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
     cfg = TrainConfig(iterations=3)
     full = train(corpus, cfg)
     report = evaluate(corpus, cfg, n_balls=2, seed=1, model=full)
-    assert report == evaluate(corpus, cfg, n_balls=2, seed=1)  # the same model trained inside
+    # the same model trained inside (``model`` serves the unseen balls alone: the folds retrain either way)
+    assert report["unseen"] == evaluate(corpus, cfg, n_balls=2, seed=1, loto=False)["unseen"]
     assert len(report["loto"]["cases"]) == 5 and len(report["unseen"]["inside"]["cases"]) == 2
     assert len(report["unseen"]["outside"]["cases"]) == 3
     for case in report["unseen"]["outside"]["cases"]:  # caught here: the generated pose, one of the oracle's starts, reaches
@@ -100,9 +102,11 @@ def test_evaluate_tiny_corpus(tmp_path, capsys):
 
     for png in ("error_by_factor.png", "per_joint_error.png", "hand_paths.png", "sheet_generated_vs_truth.png"):
         assert (tmp_path / "r" / png).stat().st_size > 1000 and marked(tmp_path / "r" / png)  # mrhmm's own: no backup
-    assert main(["evaluate", str(tmp_path / "c"), "-o", str(tmp_path / "r2"), "--balls", "1"]) == 0
+    three = write_corpus(tmp_path / "c3", n_takes=3, seed=2)  # the command, folds and all, on fewer takes (8 s, not 16)
+    assert main(["evaluate", str(three), "-o", str(tmp_path / "r2"), "--balls", "1"]) == 0
     out = capsys.readouterr().out
-    assert "| MRHMM |" in out and "| RBF interpolation |" in out and "| contextual ProMP |" in out and "| GP regression |" in out
+    assert "leave one take out:" in out and "| MRHMM |" in out and "| RBF interpolation |" in out and "| contextual ProMP |" in out
+    assert "| GP regression |" in out
     assert "chosen by leave-one-take-out on the training takes only" in text
 
 
@@ -216,7 +220,11 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
     write_report(report, corpus, tmp_path / "r", full)
     before = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
     assert sorted(before) == sorted(["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png", "metrics.json", "report.md"])
-    other = evaluate(corpus, cfg, n_balls=1, seed=2, model=full, loto=False)
+    other = copy.deepcopy(report)  # another evaluation's numbers (so every table and plot differs), without its work
+    for part in ("inside", "outside"):
+        for case in other["unseen"][part]["cases"]:
+            case["MRHMM"] = replace(case["MRHMM"], position_rmse=2 * case["MRHMM"].position_rmse + 1.0)
+        other["unseen"][part]["mean"] = summarise(other["unseen"][part]["cases"])
 
     def fail(*args, **kwargs):
         raise KeyboardInterrupt

@@ -60,7 +60,8 @@ def test_range_warnings_and_refusal(model):
     assert any("Mahalanobis" in w for w in gen.warnings)
     with pytest.raises(FactorError, match="far outside.*catch_x.*`allow_extrapolation`"):
         generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
-    generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
+    far = generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True, constraints=False)  # the range
+    assert any("catch_x" in w and "outside the training range" in w for w in far.warnings)  # rule alone: not a 9 s solve out of reach
     with pytest.raises(FactorError, match="unknown factor 'speed'"):
         generate_catch(model, {"speed": 3})
     with pytest.raises(FactorError, match="not a number"):

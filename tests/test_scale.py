@@ -702,23 +702,36 @@ def test_parallel_synth_writes_the_same_corpus(tmp_path):
     assert seen == [(k, 6) for k in range(1, 7)]
 
 
-def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client):
-    from mrhmm.eval.experiment import evaluate
+def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client, monkeypatch):
+    """The folds and the unseen balls on the cluster's workers: every method's every mean as in-process, and the
+    folds' progress told. A method appended to the registry (``experiment.METHODS``, as the README shows) is
+    evaluated there too: the workers' own registry knows only the built-in methods, so the run computed every ball
+    and then failed in its summary with KeyError: 'mean take' (a researcher's pass)."""
+    from mrhmm.eval import experiment
 
+    mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.fitted["unconstrained, mine"], c).motion,
+                             fit=lambda tr: tr.mr)  # what ``fit`` returned travels to the workers with the training set
+    monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
     corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
     cfg = TrainConfig(iterations=2)
     seen = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        here = evaluate(corpus, cfg, n_balls=1)
-        there = evaluate(corpus, cfg, n_balls=1, client=client, progress=lambda k, n: seen.append(k))
+        here = experiment.evaluate(corpus, cfg, n_balls=1)
+        there = experiment.evaluate(corpus, cfg, n_balls=1, client=client, progress=lambda k, n: seen.append(k))
     assert seen == [1, 2, 3, 4]
     assert [c["case"] for c in there["loto"]["cases"]] == [c["case"] for c in here["loto"]["cases"]]
-    for method, row in here["loto"]["mean"].items():
-        for key, value in row.items():
-            if isinstance(value, float):
-                assert there["loto"]["mean"][method][key] == pytest.approx(value, rel=1e-9, abs=1e-9), (method, key)
-    assert there["unseen"]["inside"]["mean"]["MRHMM"] == pytest.approx(here["unseen"]["inside"]["mean"]["MRHMM"], rel=1e-9)
+    for table in (("loto",), ("unseen", "inside"), ("unseen", "outside")):
+        ours, theirs = here, there
+        for key in table:
+            ours, theirs = ours[key], theirs[key]
+        assert set(theirs["mean"]) == set(ours["mean"]) and "unconstrained, mine" in ours["mean"]
+        for method, row in ours["mean"].items():
+            for key, value in row.items():
+                if isinstance(value, float):
+                    assert theirs["mean"][method][key] == pytest.approx(value, rel=1e-9, abs=1e-9), (table, method, key)
+    mean = there["unseen"]["inside"]["mean"]
+    assert mean["unconstrained, mine"]["position_rmse"] == pytest.approx(mean["MRHMM unconstrained"]["position_rmse"], rel=1e-12)
 
 
 def test_a_chunk_of_unlabelled_takes_is_skipped(corpus_dir, tmp_path):
@@ -835,20 +848,3 @@ def test_a_chunk_entry_half_written_by_another_process_is_left_to_it(corpus_dir,
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert_same_model(again, first)
     assert summary.is_file() and obs.is_file() and obs.stat().st_mtime_ns >= before
-
-
-def test_a_method_of_your_own_runs_on_the_cluster_too(corpus_dir, client, monkeypatch):
-    """A method appended to the registry (``experiment.METHODS``, as the README shows) is evaluated on the cluster's
-    workers as in-process: the workers' own registry knows only the built-in methods, so the run computed every ball
-    and then failed in its summary with KeyError: 'mean take' (a researcher's pass)."""
-    from mrhmm.eval import experiment
-
-    mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.fitted["unconstrained, mine"], c).motion,
-                             fit=lambda tr: tr.mr)  # what ``fit`` returned travels to the workers with the training set
-    monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
-    corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        there = experiment.evaluate(corpus, TrainConfig(iterations=2), n_balls=1, loto=False, client=client)
-    mean = there["unseen"]["inside"]["mean"]
-    assert mean["unconstrained, mine"]["position_rmse"] == pytest.approx(mean["MRHMM unconstrained"]["position_rmse"], rel=1e-12)
