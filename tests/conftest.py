@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 
 import numpy as np
 import pytest
+
+
+@pytest.fixture(autouse=True)
+def _environment_as_found():
+    """Every test leaves os.environ as it found it (the higher-scoped fixtures' changes, such as a module's cluster's,
+    already in it). `_numba_cache.configure()`, which a test calls, sets NUMBA_CACHE_DIR itself (monkeypatch restores
+    only what it set): the leaked folder, empty, sent every later subprocess and Dask worker to compile the kernels
+    again — the rest of the suite ran ~1.3× slower."""
+    before = dict(os.environ)
+    yield
+    if dict(os.environ) != before:
+        os.environ.clear()
+        os.environ.update(before)
 
 
 @pytest.fixture
