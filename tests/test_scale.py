@@ -848,3 +848,32 @@ def test_a_chunk_entry_half_written_by_another_process_is_left_to_it(corpus_dir,
         again = train(Corpus.load(folder, motions=False), cfg, chunk_frames=500)
     assert_same_model(again, first)
     assert summary.is_file() and obs.is_file() and obs.stat().st_mtime_ns >= before
+
+
+def test_the_local_workers_drop_only_the_heartbeat_their_closing_breaks():
+    """`train --workers 2` printed, about one run in ten, a worker's "Failed to communicate with scheduler during
+    heartbeat" and a 40-line traceback after writing its model (the scheduler, in the client's process, closing
+    first). The workers' preload drops that record on the worker's logger; its other errors still print."""
+    import logging
+    import threading
+
+    from mrhmm.model import worker_setup
+
+    logger = logging.getLogger("distributed.worker")
+    before = list(logger.filters)
+    thread = threading.Thread(target=worker_setup.dask_setup, args=(None,))  # not the main thread: SIGINT left alone
+    thread.start()
+    thread.join()
+    try:
+        added = [f for f in logger.filters if f not in before]
+        assert len(added) == 1 and isinstance(added[0], worker_setup.ClosingHeartbeat)
+
+        def record(msg):
+            return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, msg, None, None)
+
+        assert not logger.filter(record("Failed to communicate with scheduler during heartbeat."))
+        assert logger.filter(record("Compute Failed")) and logger.filter(record("Worker stream died during communication: %s"))
+    finally:
+        for f in logger.filters[:]:
+            if f not in before:
+                logger.removeFilter(f)
