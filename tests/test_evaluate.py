@@ -165,13 +165,14 @@ def test_practitioners_baselines_from_two_takes(small, name):
     assert m.n_frames == sum(lengths) and np.all(np.isfinite(m.values))
 
 
-def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_path, capsys):
+def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_path, capsys, monkeypatch):
     """Your own report.md is not replaced unasked (it was, without a backup), and with --force it keeps one; its own
     outputs are replaced by a re-run, --unseen-only too (its metrics.json was taken for someone else's); a foreign
     file among the plots is refused before any work (it was after it, with the other plots already replaced); a
     negative --seed is refused before the training (it was an internal error after it)."""
     import time
 
+    monkeypatch.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)  # the files, not the catches (4 s a run)
     c = write_corpus(tmp_path / "c", n_takes=4, seed=3)
     out = tmp_path / "ev"
     out.mkdir()
@@ -211,6 +212,7 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
     plots are drawn) leaves the folder's earlier files as they were, its plots matching its tables."""
     from mrhmm.eval import plots
 
+    monkeypatch.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)  # the files, not the catches
     corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=3))
     cfg = TrainConfig(iterations=2)
     full = train(corpus, cfg)
