@@ -17,9 +17,11 @@ def _environment_as_found():
     again — the rest of the suite ran ~1.3× slower."""
     before = dict(os.environ)
     yield
-    if dict(os.environ) != before:
-        os.environ.clear()
-        os.environ.update(before)
+    for key in set(os.environ) - set(before) - {"PYTEST_CURRENT_TEST"}:  # pytest's own, which it removes itself
+        del os.environ[key]
+    for key, value in before.items():  # by difference: the cluster's threads may read the environment meanwhile
+        if key != "PYTEST_CURRENT_TEST" and os.environ.get(key) != value:
+            os.environ[key] = value
 
 
 @pytest.fixture

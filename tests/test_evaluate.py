@@ -170,19 +170,20 @@ def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_pa
     outputs are replaced by a re-run, --unseen-only too (its metrics.json was taken for someone else's); a foreign
     file among the plots is refused before any work (it was after it, with the other plots already replaced); a
     negative --seed is refused before the training (it was an internal error after it)."""
-    import time
+    import mrhmm.model.train as training
 
     monkeypatch.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)  # the files, not the catches (4 s a run)
+    trained, real_train = [], training.train  # a refusal before the work: nothing trained (the command imports it when run)
+    monkeypatch.setattr(training, "train", lambda *a, **k: trained.append(1) or real_train(*a, **k))
     c = write_corpus(tmp_path / "c", n_takes=4, seed=3)
     out = tmp_path / "ev"
     out.mkdir()
     (out / "report.md").write_text("# my notes\n")
-    t = time.perf_counter()
     assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1"]) == 2
     assert "report.md: holds markdown that mrhmm did not write; not replaced" in capsys.readouterr().err
-    assert (out / "report.md").read_text() == "# my notes\n" and time.perf_counter() - t < 5.0
+    assert (out / "report.md").read_text() == "# my notes\n" and not trained
     assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--force"]) == 0
-    assert (out / "report.md.bak").read_text() == "# my notes\n"
+    assert (out / "report.md.bak").read_text() == "# my notes\n" and trained  # the spy sees the command's training
     assert (out / "report.md").read_text().startswith("# mrhmm evaluation: ")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "4"]) == 0  # its own: no --force
@@ -190,16 +191,15 @@ def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_pa
     assert (out / "metrics.json").read_bytes() != before["metrics.json"]
     (out / "hand_paths.png").write_text("not a plot\n")
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    t = time.perf_counter()
+    trained.clear()
     assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "5"]) == 2
-    assert "hand_paths.png: holds a text file, not a PNG" in capsys.readouterr().err and time.perf_counter() - t < 5.0
+    assert "hand_paths.png: holds a text file, not a PNG" in capsys.readouterr().err and not trained
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     (out / "hand_paths.png").unlink()
     (out / "metrics.json").write_text('{"factors": {}, "frames": 1, "state_durations": []}')  # a generation's JSON
-    t = time.perf_counter()
     assert main(["evaluate", str(c), "-o", str(out), "--unseen-only", "--balls", "1", "--seed", "5"]) == 2
     assert "metrics.json: holds a generation's JSON, not an evaluation's metrics" in capsys.readouterr().err
-    assert time.perf_counter() - t < 5.0  # before the work, not after it
+    assert not trained  # before the work, not after it
     assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--seed", "-1"]) == 2
     assert capsys.readouterr().err.strip() == "mrhmm: error: --seed must be a whole number ≥ 0, got -1"
     assert main(["evaluate", str(c), "-o", str(tmp_path / "e2"), "--balls", "100000000"]) == 2
@@ -222,27 +222,31 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
     write_report(report, corpus, tmp_path / "r", full)
     before = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}
     assert sorted(before) == sorted(["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png", "metrics.json", "report.md"])
-    other = copy.deepcopy(report)  # another evaluation's numbers (so every table and plot differs), without its work
+    other = copy.deepcopy(report)  # another evaluation's numbers and cases (its tables and plots differ), without its work
     for part in ("inside", "outside"):
         for case in other["unseen"][part]["cases"]:
-            case["MRHMM"] = replace(case["MRHMM"], position_rmse=2 * case["MRHMM"].position_rmse + 1.0)
+            case["case"] += " (another)"  # the hand paths' legend
+            m = case["MRHMM"]  # the error-by-factor plot's contact distance, the tables' joint RMSE
+            case["MRHMM"] = replace(m, position_rmse=2 * m.position_rmse + 1.0, contact_cm=2 * m.contact_cm + 1.0)
         other["unseen"][part]["mean"] = summarise(other["unseen"][part]["cases"])
 
     def fail(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("mrhmm.viz.video.render", fail)  # the last plot
-    with pytest.raises(KeyboardInterrupt):
-        write_report(other, corpus, tmp_path / "r", full)
+    with monkeypatch.context() as mp:
+        mp.setattr("mrhmm.viz.video.render", fail)  # the last plot
+        with pytest.raises(KeyboardInterrupt):
+            write_report(other, corpus, tmp_path / "r", full)
     assert {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()} == before  # no temporaries either
     assert plots.plot_names(loto=False, unseen=True) == ["error_by_factor.png", "hand_paths.png", "sheet_generated_vs_truth.png"]
     # a full run's per-joint plot stayed beside a later --unseen-only report that does not show it (the third
     # adversarial pass of 2026-12-24): mrhmm's own (marked) is removed once the new report is written; yours stays
     stale = tmp_path / "r" / "per_joint_error.png"
     stale.write_bytes((tmp_path / "r" / "error_by_factor.png").read_bytes())
-    monkeypatch.undo()
     write_report(other, corpus, tmp_path / "r", full)
     assert not stale.exists()
+    after = {p.name: p.read_bytes() for p in (tmp_path / "r").iterdir()}  # the check above can fail: every file but the
+    assert sorted(after) == sorted(before) and all(after[n] != before[n] for n in before if n != "sheet_generated_vs_truth.png")  # sheet differs
     stale.write_bytes(b"\x89PNG\r\n\x1a\n yours")
     write_report(other, corpus, tmp_path / "r", full)
     assert stale.read_bytes() == b"\x89PNG\r\n\x1a\n yours"

@@ -60,8 +60,10 @@ def test_range_warnings_and_refusal(model):
     assert any("Mahalanobis" in w for w in gen.warnings)
     with pytest.raises(FactorError, match="far outside.*catch_x.*`allow_extrapolation`"):
         generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])})
-    far = generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True, constraints=False)  # the range
-    assert any("catch_x" in w and "outside the training range" in w for w in far.warnings)  # rule alone: not a 9 s solve out of reach
+    with pytest.MonkeyPatch.context() as mp:  # constrained, far out of reach: finite, said (not aimed again: 14 -> 6 s; test_reach)
+        mp.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)
+        far = generate_catch(model, {"catch_x": hi[0] + 2 * (hi[0] - lo[0])}, allow_extrapolation=True)
+    assert np.all(np.isfinite(far.motion.values)) and any("cannot be met" in w for w in far.warnings)
     with pytest.raises(FactorError, match="unknown factor 'speed'"):
         generate_catch(model, {"speed": 3})
     with pytest.raises(FactorError, match="not a number"):

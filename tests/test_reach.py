@@ -192,6 +192,7 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypa
     assert len(said) == 1 and said[0].startswith(f"constraint {first.constraints[0].label} cannot be met: {near:.4g} cm remain")
     assert f"nearer than {reach.midpoint_cm:.3g} cm" in said[0] and f"({before:.3g} cm aimed at the catch point itself)" in said[0]
     assert not [w for w in gen.warnings if "as near the catch point as the body reaches" in w]
+    assert len(gen.warnings) == len(set(gen.warnings)) and not [w for w in gen.warnings if "has no" in w]  # each said once
     unit = paper_model.unit_cm
     catch, _ = catch_in_motion_units(paper_model.factor_names, np.array(list(gen.factors.values())), paper_model.factor_units, unit)
     assert gen.constraints[0].name == first.constraints[0].name and np.allclose(gen.constraints[0].target, catch)  # as asked

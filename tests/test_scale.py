@@ -850,30 +850,30 @@ def test_a_chunk_entry_half_written_by_another_process_is_left_to_it(corpus_dir,
     assert summary.is_file() and obs.is_file() and obs.stat().st_mtime_ns >= before
 
 
-def test_the_local_workers_drop_only_the_heartbeat_their_closing_breaks():
+def test_the_local_workers_drop_only_the_heartbeat_their_closing_breaks(client):
     """`train --workers 2` printed, about one run in ten, a worker's "Failed to communicate with scheduler during
     heartbeat" and a 40-line traceback after writing its model (the scheduler, in the client's process, closing
-    first). The workers' preload drops that record on the worker's logger; its other errors still print."""
+    first). The local cluster's workers carry a filter on their logger that drops that record where its error is the
+    closed connection; a heartbeat that timed out, and the worker's other errors, still print."""
     import logging
-    import threading
 
-    from mrhmm.model import worker_setup
+    from distributed.comm.core import CommClosedError
 
-    logger = logging.getLogger("distributed.worker")
-    before = list(logger.filters)
-    thread = threading.Thread(target=worker_setup.dask_setup, args=(None,))  # not the main thread: SIGINT left alone
-    thread.start()
-    thread.join()
-    try:
-        added = [f for f in logger.filters if f not in before]
-        assert len(added) == 1 and isinstance(added[0], worker_setup.ClosingHeartbeat)
+    from mrhmm.model.worker_setup import ClosingHeartbeat
 
-        def record(msg):
-            return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, msg, None, None)
+    def filters():
+        return [type(f).__name__ for f in logging.getLogger("distributed.worker").filters]
 
-        assert not logger.filter(record("Failed to communicate with scheduler during heartbeat."))
-        assert logger.filter(record("Compute Failed")) and logger.filter(record("Worker stream died during communication: %s"))
-    finally:
-        for f in logger.filters[:]:
-            if f not in before:
-                logger.removeFilter(f)
+    on_workers = client.run(filters)
+    assert len(on_workers) == 2 and all(v == ["ClosingHeartbeat"] for v in on_workers.values())  # every worker's
+    assert "ClosingHeartbeat" not in filters()  # not in the client's own process
+
+    def record(msg, error=None):
+        return logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, msg, None,
+                                 (type(error), error, None) if error else None)
+
+    heartbeat = "Failed to communicate with scheduler during heartbeat."
+    drop = ClosingHeartbeat()
+    assert not drop.filter(record(heartbeat, CommClosedError("in <TCP (closed)>: Stream is closed")))
+    assert drop.filter(record(heartbeat, OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s")))
+    assert drop.filter(record("Compute Failed")) and drop.filter(record("Worker stream died during communication: %s"))

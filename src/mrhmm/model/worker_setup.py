@@ -9,8 +9,9 @@ so whatever the start-up did.
 At the end, the workers' heartbeat races the cluster's closing: a worker whose heartbeat is in flight when the
 scheduler (in the client's process) drops its connection logs "Failed to communicate with scheduler during
 heartbeat" with a 40-line traceback — about one `train --workers 2` in ten, after a model written correctly (a known
-Dask noise: dask/distributed#7105, #9032). On this cluster the scheduler lives as long as the client's command, so
-that failure is its closing, never news: the record is dropped (``ClosingHeartbeat``); the worker's other errors
+Dask noise: dask/distributed#9032). On this cluster the scheduler lives in the command's own process, so a
+connection it closed is its closing: that record is dropped where its error is a closed connection
+(``ClosingHeartbeat``). A heartbeat that timed out (a scheduler that stopped answering) and the worker's other errors
 still print.
 """
 
@@ -22,10 +23,16 @@ import threading
 
 
 class ClosingHeartbeat(logging.Filter):
-    """Drops the worker's "Failed to communicate with scheduler during heartbeat" record (see the module's text)."""
+    """Drops the worker's "Failed to communicate with scheduler during heartbeat" record where its error is the
+    connection closed by the scheduler (``CommClosedError``); see the module's text."""
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return not str(record.msg).startswith("Failed to communicate with scheduler during heartbeat")
+        if not str(record.msg).startswith("Failed to communicate with scheduler during heartbeat"):
+            return True
+        from distributed.comm.core import CommClosedError
+
+        error = record.exc_info[1] if record.exc_info else None
+        return not isinstance(error, CommClosedError)
 
 
 def dask_setup(worker) -> None:  # Dask's preload hook (the worker is not needed)
