@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import MrhmmError
-from ..generation.constrained import PointConstraint
+from ..generation.constrained import PointConstraint, unmet_prefix
 from ..generation.generate import MAX_FRAMES, Generation, check_finite, check_model, generate_detailed
 from ..generation.generate import generate as plain_generate
 from ..model.model import Model
@@ -124,7 +124,7 @@ def generate_catch(model: Model, factors: Mapping[str, float] | None = None, fra
             aimed = solved()
             got = _contact_miss_cm(aimed, contact, unit, asked.target)
             if got is not None and got[0] <= miss[0] and np.hypot(*got) < np.hypot(*miss) - AIM_GAIN_CM:  # nearer, both rows
-                text = (f"constraint {asked.label} cannot be met: {length_text(got[0] / unit, unit)} remain: the catch point is out "
+                text = (f"{unmet_prefix(asked.label)}{length_text(got[0] / unit, unit)} remain: the catch point is out "
                         f"of the arms' reach — no pose of the contact frame with the hands a ball's diameter apart, standing where "
                         f"the feet stand, above the floor and within the joints' training range, brings their midpoint nearer than "
                         f"{reach.midpoint_cm:.3g} cm (catch.nearest_reach); the motion aimed there is returned "
@@ -166,7 +166,7 @@ def _as_asked(gen: Generation, aimed: PointConstraint, asked: PointConstraint, r
     k = next(i for i, c in enumerate(gen.constraints) if c is aimed)
     left = np.array(gen.remaining, dtype=float)
     left[k] = remaining
-    said = tuple(text if w.startswith(f"constraint {aimed.label} cannot be met") else w for w in gen.warnings)
+    said = tuple(text if w.startswith(unmet_prefix(aimed.label)) else w for w in gen.warnings)
     return replace(gen, constraints=gen.constraints[:k] + (asked,) + gen.constraints[k + 1 :], remaining=left,
                    warnings=said if text in said else said + (text,))
 

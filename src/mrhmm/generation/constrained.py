@@ -1393,11 +1393,17 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
     unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
-    warnings = tuple(f"constraint {label} cannot be met: {length_text(r, unit_cm)} remain (the nearest motion found is returned)"
+    warnings = tuple(f"{unmet_prefix(label)}{length_text(r, unit_cm)} remain (the nearest motion found is returned)"
                      for r, label in unmet[:3])
     if len(unmet) > 3:
         warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {length_text(unmet[3][0], unit_cm)} remain)",)
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
+
+
+def unmet_prefix(label: str) -> str:
+    """How the warning for the constraint ``label`` left unmet begins ("constraint LABEL cannot be met: "), here and
+    where a caller restates it (the aimed catch, ``catch.generate``), so that it can find and replace this one."""
+    return f"constraint {label} cannot be met: "
 
 
 def _reach(solve: Callable, representation: Representation, constraints: list[PointConstraint], xu: np.ndarray,
