@@ -996,3 +996,50 @@ def test_the_feet_stay_above_the_floor(paper_model):
     cons = floor_constraints(replace(mean.motion, values=values), mean.motion)
     assert sorted({c.frame for c in cons}) == list(range(10, 15)) and len(cons) == 4 * 5
     assert floor_constraints(replace(mean.motion, values=values), mean.motion, pinned={(c.points[0], c.frame) for c in cons}) == []
+
+
+def test_a_first_solve_the_search_replaces_skips_the_active_set_alone(rng, monkeypatch):
+    """Where the priorities differ and the first solve leaves a constraint unmet, ``_reach``'s motion replaces it: the
+    first solve then stops after the bounds' penalty stage (its active set alone is not tried), which gives the same
+    motion as trying it — bit for bit, on random bounded chains with a point out of reach beside a pinned root — with
+    fewer Gauss–Newton calls; where ``_reach`` finds nothing, the first solve runs whole, as before."""
+    import mrhmm.generation.constrained as C
+
+    real_group, real_newton, calls = C._solve_group, C._newton, []
+
+    def whole(*a, **k):  # the first solve as before: the active set alone tried whatever the error
+        k.pop("search_above", None)
+        return real_group(*a, **k)
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real_newton(*a, **k)
+
+    def run(cons, lo, hi, flow):
+        calls.clear()
+        with monkeypatch.context() as mp:
+            mp.setattr(C, "_newton", counted)
+            if flow == "before":
+                mp.setattr(C, "_solve_group", whole)
+            r = solve_constrained(means, var, rep, cons, lo, hi)
+        return r, len(calls)
+
+    fewer = 0
+    for _ in range(6):
+        rep, means, var, xu, lo, hi, _ = bounded_chain(rng)
+        f = int(rng.integers(len(xu)))
+        root = xu[f, -3:]
+        far = root + 60.0 * rng.normal(size=3) / np.sqrt(3)  # the chain is 28.4 long: out of reach
+        cons = [pin("Root", f, root, priority=100.0), pin("C:end", f, far)]
+        (new, n_new), (old, n_old) = run(cons, lo, hi, "now"), run(cons, lo, hi, "before")
+        assert new.remaining[1] > 1.0 and new.warnings == old.warnings
+        np.testing.assert_array_equal(new.x, old.x)
+        np.testing.assert_array_equal(new.remaining, old.remaining)
+        assert n_new <= n_old
+        fewer += n_new < n_old
+        with monkeypatch.context() as mp:  # the search finds nothing: the first solve whole
+            mp.setattr(C, "_reach", lambda *a, **k: None)
+            (new, _), (old, _) = run(cons, lo, hi, "now"), run(cons, lo, hi, "before")
+        np.testing.assert_array_equal(new.x, old.x)
+        np.testing.assert_array_equal(new.remaining, old.remaining)
+    assert fewer > 0  # the stage skipped is real work somewhere
