@@ -6,7 +6,8 @@
 3. `generate` of a 100-frame catch end to end (factors -> Motion), the paper's plain MLPG; target < 1 ms (the default, auto-selected
    model); and
    ``mrhmm.generate``'s default for a catch model, under contact, holding and planted-feet constraints (and
-   under contact and holding only); target < 2 ms.
+   under contact and holding only); target < 2 ms. And, with no target, the slow path a user meets at the edge of
+   the viewer's sliders: a ball below the arms' reach (seconds: the search for the nearest motion, the reach oracle).
    `train` on the built-in corpus with the default search of basis and ridges (and with the states' search too);
    target < 10 s.
 4. Rendering 100 frames at 640×480; target well under 10 s.
@@ -153,6 +154,17 @@ def speed() -> None:
     hands_only = lambda gen: contact_constraints(gen.motion, gen.segments, catch, unit)
     row("  … contact and holding only, no feet", best_time(lambda: generate_detailed(model, factors, frames=100, constraints=hands_only),
                                                        repeat=7, number=5), None, "", "< 2 ms")
+    # the slow path, timed so that it is seen: a catch the arms cannot reach (the evaluation's "lower" ball, 30 % of the
+    # training range below it: eval.experiment) — the solve, its search for the nearest motion (``_reach``), the floor's
+    # rounds, the reach oracle and the solve aimed at its pose (README, "Aimed at the nearest reach"); one run
+    lower = (lo + hi) / 2
+    k = model.factor_names.index("catch_y")
+    lower[k] = lo[k] - 0.3 * (hi[k] - lo[k])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # it warns: the range, and the constraints it cannot meet
+        far = best_time(lambda: mrhmm.generate(model, dict(zip(model.factor_names, lower)), frames=100, allow_extrapolation=True),
+                        repeat=1)
+    row("  … a ball below the arms' reach, one run", far, None, "", "")
     from mrhmm.viz.raycast import render_frames
 
     motion = generate(model, factors, frames=100)
