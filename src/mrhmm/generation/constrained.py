@@ -1322,9 +1322,6 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         is penalised towards it in the objective and the problem solved again (up to SOFT_ROUNDS rounds); one still
         outside is pinned at the bound by a constraint row weighted ``BOUND_WEIGHT`` (up to BOUND_ROUNDS rounds);
         values still outside after that (only where the constraints cannot all be met) are clipped to the bounds.
-        Where the priorities differ and this first solve leaves a constraint further than ``warn_distance``, the
-        motion ``_reach`` finds replaces it, so the first solve stops after the penalty stage (``search_above``);
-        only where ``_reach`` finds nothing is it run whole (the active set alone tried too), as without priorities.
     iterations, tolerance : Gauss–Newton iterations at most, and the largest |g| (length unit) at which it stops.
     warn_distance : a constraint left further than this (length unit) gets a warning.
     max_turn : the largest change of a rotation value (degrees) one iteration may take (step control only).
@@ -1375,21 +1372,17 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         return remaining
 
     def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False,
-              rough: bool = False, search_above: float = np.inf) -> tuple[np.ndarray, np.ndarray, int, int]:
+              rough: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
         x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
         for _, prob in probs:
             x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough,
-                                          tick, search_above=search_above)
+                                          tick)
             total += steps
             bounded += held
         return x, remaining_of(probs, x), total, bounded
 
     constraints = list(constraints)
-    # rough rounds here only, not in ``_reach``'s solves. Where the priorities differ, a first solve left further than
-    # warn_distance from the constraints is replaced by ``_reach``'s motion: its active set alone is not tried
-    # (``search_above``), only run where ``_reach`` finds nothing
-    search = warn_distance if len({c.priority for c in constraints}) > 1 else np.inf
-    x, remaining, total, bounded = solve(constraints, rough=True, search_above=search)
+    x, remaining, total, bounded = solve(constraints, rough=True)  # rough rounds here only, not in ``_reach``'s solves
     if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
         phase = "reach"
         reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
@@ -1397,9 +1390,6 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             x, _, steps, bounded = reached
             total += steps
             remaining = remaining_of(problems(constraints), x)
-        elif search < np.inf:  # nothing found: the first solve whole
-            x, remaining, steps, bounded = solve(constraints, rough=True)
-            total += steps
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
     unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
@@ -1437,9 +1427,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     catch alone). One weighted compromise over all of them at once, instead, lets a hand pinned metres out of reach
     drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the built-in model, with the
     feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
-    feasible motion, its first stage only): an unreachable catch or pin took 2–9 s here when this was written (4–6 s
-    for the cases measured then), against ~1.5 s for the compromise alone; a catch out of reach now takes 5–12 s in
-    all, its floor's rounds and the aimed solve included (README, "Less work before the search")."""
+    feasible motion, its first stage only): an unreachable catch or pin takes 2–9 s here (4–6 s for the cases
+    measured when it was written), against ~1.5 s for the compromise alone."""
     top = max(c.priority for c in constraints)
     lower = [i for i, c in enumerate(constraints) if c.priority < top]
     unmet = sorted((i for i in lower if remaining[i] > met), key=lambda i: -remaining[i])
@@ -1517,8 +1506,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
-                 method: str, probe: bool = False, rough: bool = False, tick: Callable[[], None] | None = None,
-                 search_above: float = np.inf) -> tuple[np.ndarray, int, int]:
+                 method: str, probe: bool = False, rough: bool = False, tick: Callable[[], None] | None = None
+                 ) -> tuple[np.ndarray, int, int]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
@@ -1545,12 +1534,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
     ``rough``: the rounds to ROUND_TOLERANCE (above); ``solve_constrained``'s first solve only, not ``_reach``'s.
-    ``tick``: called before every iteration (``solve_constrained``'s cancel and progress). ``search_above``: an error
-    (length unit) above which the penalty stage's result is returned without the active set alone being tried — a
-    caller that replaces such a motion by its search's (``solve_constrained``, where ``_reach`` follows; it reads
-    the first solve's remaining distances only to choose which constraints to move, so its motion is the same
-    wherever the penalty stage's distances choose as both stages' would: bit for bit on every case measured, README
-    "Less work before the search"). Returns the trajectory, the iterations taken and how many values the bounds held."""
+    ``tick``: called before every iteration (``solve_constrained``'s cancel and progress). Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
     x0 = x.copy()
@@ -1639,7 +1623,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             if error <= tolerance:
                 break
         tried.append((error, x, int(soft.sum())))
-        if error <= tolerance or error > search_above:
+        if error <= tolerance:
             break
     _, x, held = min(tried, key=lambda r: r[0])
     return x, total, held
