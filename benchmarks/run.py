@@ -156,14 +156,16 @@ def speed() -> None:
                                                        repeat=7, number=5), None, "", "< 2 ms")
     # the slow path, timed so that it is seen: a catch the arms cannot reach (the evaluation's "lower" ball, 30 % of the
     # training range below it: eval.experiment) — the solve, its search for the nearest motion (``_reach``), the floor's
-    # rounds, the reach oracle and the solve aimed at its pose (README, "Aimed at the nearest reach"); one run
+    # rounds, the reach oracle and the solve aimed at its pose (README, "Aimed at the nearest reach"). One call, no
+    # warm-up (the rows above have compiled every kernel it runs): it takes seconds
     lower = (lo + hi) / 2
     k = model.factor_names.index("catch_y")
     lower[k] = lo[k] - 0.3 * (hi[k] - lo[k])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # it warns: the range, and the constraints it cannot meet
-        far = best_time(lambda: mrhmm.generate(model, dict(zip(model.factor_names, lower)), frames=100, allow_extrapolation=True),
-                        repeat=1)
+        t0 = time.perf_counter()
+        mrhmm.generate(model, dict(zip(model.factor_names, lower)), frames=100, allow_extrapolation=True)
+        far = time.perf_counter() - t0
     row("  … a ball below the arms' reach, one run", far, None, "", "")
     from mrhmm.viz.raycast import render_frames
 

@@ -1427,8 +1427,9 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     catch alone). One weighted compromise over all of them at once, instead, lets a hand pinned metres out of reach
     drag the planted feet off the floor: a body that hops (141 cm at the contact frame of the built-in model, with the
     feet's rows 100 × the hand's). Each try is a whole solve (the bisection's from the last
-    feasible motion, its first stage only): an unreachable catch or pin takes 2–9 s here (4–6 s for the cases
-    measured when it was written), against ~1.5 s for the compromise alone."""
+    feasible motion, its first stage only): an unreachable catch or pin took 2–9 s here when this was written (4–6 s
+    for the cases measured then), against ~1.5 s for the compromise alone; a catch out of reach now takes 7–20 s in
+    all, with the floor's rounds and the aimed solve (README, "Aimed at the nearest reach"; `make bench` times one)."""
     top = max(c.priority for c in constraints)
     lower = [i for i, c in enumerate(constraints) if c.priority < top]
     unmet = sorted((i for i in lower if remaining[i] > met), key=lambda i: -remaining[i])
