@@ -157,7 +157,7 @@ def speed() -> None:
     # the slow path, timed so that it is seen: a catch the arms cannot reach (the evaluation's "lower" ball, 30 % of the
     # training range below it: eval.experiment) — the solve, its search for the nearest motion (``_reach``), the floor's
     # rounds, the reach oracle and the solve aimed at its pose (README, "Aimed at the nearest reach"). One call, no
-    # warm-up (the rows above have compiled every kernel it runs): it takes seconds
+    # warm-up: it takes seconds, and numba's kernels come from its disk cache (the rows above have loaded most)
     lower = (lo + hi) / 2
     k = model.factor_names.index("catch_y")
     lower[k] = lo[k] - 0.3 * (hi[k] - lo[k])
