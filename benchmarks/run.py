@@ -13,6 +13,8 @@
 4. Rendering 100 frames at 640×480; target well under 10 s.
 5. Why numba: the forward–backward kernel against a vectorised numpy version (defined here).
 6. Scale (benchmarks/scale.py): synth, train time and peak memory from 10⁴ to 10⁶ frames, in-process and on Dask.
+7. ``run.py reach`` only (benchmarks/reach.py): the README's catches out of the arms' reach, timed, and their motions
+   saved or compared bit for bit with a saved set (a change to the solve against the code before it).
 
 `python benchmarks/run.py [speed] [scale]` runs the sections named (default both).
 """
@@ -94,6 +96,10 @@ def hmmlearn_iteration(corpus: Corpus) -> float | None:
 
 
 def main() -> int:
+    if sys.argv[1:2] == ["reach"]:  # catches out of reach (benchmarks/reach.py), with its own options; not by default
+        import reach
+
+        return reach.main(sys.argv[2:])
     sections = sys.argv[1:] or ["speed", "scale"]
     if "speed" in sections:
         speed()
