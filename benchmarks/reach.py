@@ -26,6 +26,16 @@ from mrhmm.catch.hands import contact_distances
 from mrhmm.sim import write_corpus
 
 
+def lower_ball(model) -> dict:
+    """The evaluation's "lower" ball (``eval.experiment``): the centre of the training factors' box, with ``catch_y``
+    30 % of its range below the lowest."""
+    lo, hi = model.train_factors.min(0), model.train_factors.max(0)
+    ball = dict(zip(model.factor_names, (lo + hi) / 2))
+    k = model.factor_names.index("catch_y")
+    ball["catch_y"] = lo[k] - 0.3 * (hi[k] - lo[k])
+    return ball
+
+
 def cases(default, paper) -> list[tuple[str, object, dict, int | None]]:
     """(name, model, factors, frames): the README table's catches (the viewer's sliders reach 25 % of each factor's
     training range beyond it) and a ball 150 cm out to the side."""
@@ -39,10 +49,8 @@ def cases(default, paper) -> list[tuple[str, object, dict, int | None]]:
         f.update(over)
         return f
 
-    lower = dict(zip(names, (lo + hi) / 2))
-    lower["catch_y"] = lo[1] - 0.3 * w[1]  # the evaluation's "lower" ball (eval.experiment)
     paper_lower = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}  # the tests'
-    return [("seed 0's lower ball, default length", default, lower, None),
+    return [("seed 0's lower ball, default length", default, lower_ball(default), None),
             ("the paper model's lower ball", paper, paper_lower, None),
             ("corner low-left-near", default, at(catch_x=slo[0], catch_y=slo[1], catch_z=slo[2]), None),
             ("corner low-right-far", default, at(catch_x=shi[0], catch_y=slo[1], catch_z=shi[2]), None),

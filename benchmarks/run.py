@@ -164,13 +164,12 @@ def speed() -> None:
     # training range below it: eval.experiment) — the solve, its search for the nearest motion (``_reach``), the floor's
     # rounds, the reach oracle and the solve aimed at its pose (README, "Aimed at the nearest reach"). One call, no
     # warm-up: it takes seconds, and numba's kernels come from its disk cache (the rows above have loaded most)
-    lower = (lo + hi) / 2
-    k = model.factor_names.index("catch_y")
-    lower[k] = lo[k] - 0.3 * (hi[k] - lo[k])
+    from reach import lower_ball
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # it warns: the range, and the constraints it cannot meet
         t0 = time.perf_counter()
-        mrhmm.generate(model, dict(zip(model.factor_names, lower)), frames=100, allow_extrapolation=True)
+        mrhmm.generate(model, lower_ball(model), frames=100, allow_extrapolation=True)
         far = time.perf_counter() - t0
     row("  … a ball below the arms' reach, one run", far, None, "", "")
     from mrhmm.viz.raycast import render_frames
