@@ -712,14 +712,16 @@ def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client, monkeypat
     mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.fitted["unconstrained, mine"], c).motion,
                              fit=lambda tr: tr.mr)  # what ``fit`` returned travels to the workers with the training set
     monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
-    corpus = Corpus.load(corpus_dir).subset([0, 1, 2, 3])
+    # three takes whose folds' and balls' catches are all within reach: ~2 s an evaluation (takes 0-3 had catches out
+    # of reach, whose searches made this test 38 s of the suite's 8.5 min; the cluster's work is the same either way)
+    corpus = Corpus.load(corpus_dir).subset([0, 1, 2])
     cfg = TrainConfig(iterations=2)
     seen = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         here = experiment.evaluate(corpus, cfg, n_balls=1)
         there = experiment.evaluate(corpus, cfg, n_balls=1, client=client, progress=lambda k, n: seen.append(k))
-    assert seen == [1, 2, 3, 4]
+    assert seen == [1, 2, 3]
     assert [c["case"] for c in there["loto"]["cases"]] == [c["case"] for c in here["loto"]["cases"]]
     for table in (("loto",), ("unseen", "inside"), ("unseen", "outside")):
         ours, theirs = here, there
