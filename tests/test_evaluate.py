@@ -69,7 +69,7 @@ def test_nearest_take_baseline_reproduces_a_training_take(tmp_path):
 
 
 def test_evaluate_tiny_corpus(tmp_path, capsys):
-    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=5, seed=2))
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=5, seed=4))  # every catch within reach (seed 2: a fold out of reach, 8 s more)
     cfg = TrainConfig(iterations=3)
     full = train(corpus, cfg)
     report = evaluate(corpus, cfg, n_balls=2, seed=1, model=full)
@@ -172,10 +172,9 @@ def test_evaluate_keeps_your_files_checks_first_and_writes_all_or_nothing(tmp_pa
     negative --seed is refused before the training (it was an internal error after it)."""
     import mrhmm.model.train as training
 
-    monkeypatch.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)  # the files, not the catches (4 s a run)
     trained, real_train = [], training.train  # a refusal before the work: nothing trained (the command imports it when run)
     monkeypatch.setattr(training, "train", lambda *a, **k: trained.append(1) or real_train(*a, **k))
-    c = write_corpus(tmp_path / "c", n_takes=4, seed=3)
+    c = write_corpus(tmp_path / "c", n_takes=4, seed=7)  # its balls within reach: 2-3 s a run (seed 3: 10 s)
     out = tmp_path / "ev"
     out.mkdir()
     (out / "report.md").write_text("# my notes\n")
@@ -212,8 +211,7 @@ def test_a_failed_plot_replaces_none_of_the_evaluations_files(tmp_path, monkeypa
     plots are drawn) leaves the folder's earlier files as they were, its plots matching its tables."""
     from mrhmm.eval import plots
 
-    monkeypatch.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)  # the files, not the catches
-    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=3))
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=4, seed=7))  # its balls within reach (seed 3: a search, 7 s)
     cfg = TrainConfig(iterations=2)
     full = train(corpus, cfg)
     seen = []
@@ -436,7 +434,7 @@ def test_a_method_of_your_own_through_evaluate_and_the_report(tmp_path, monkeypa
     monkeypatch.setattr(matplotlib.axes.Axes, "scatter", lambda self, *a, **k: drawn.append(k.get("label")) or real(self, *a, **k))
     mine = experiment.Method("2-NN blend", lambda tr, c: knn_blend(tr.mr, tr.takes, c.factors, c.sequence, c.lengths, 2))
     monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
-    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=5, seed=2))
+    corpus = Corpus.load(write_corpus(tmp_path / "c", n_takes=5, seed=4))
     model = mrhmm.train(corpus, mrhmm.TrainConfig(iterations=3))
     results = experiment.evaluate(corpus, mrhmm.TrainConfig(iterations=3), n_balls=2, loto=False, model=model)
     write_report(results, corpus, tmp_path / "out", model)
