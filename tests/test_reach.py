@@ -222,9 +222,11 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypa
     monkeypatch.setattr(catch_generate, "nearest_reach", never)
     mean = generate_catch(paper_model, frames=100)
     assert contact_distances(paper_model, mean)[0] < 1e-3
-    foot = _points(paper_model.representation, paper_model.representation.encode(first.motion)[:1], ["LeftFoot"])[0, 0]
-    pinned = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, pins=[pin("LeftFoot", 0, foot)])  # yours: not aimed
-    assert contact_distances(paper_model, pinned)[0] > near + catch_generate.AIM_GAIN_CM
+    # below, every catch counts as short of the ball (AIM_FROM_CM < 0): the mean ball's, caught in 20 ms, stands for the
+    # lower ball's (5 s a solve) where only the branch is the question
+    monkeypatch.setattr(catch_generate, "AIM_FROM_CM", -1.0)
+    foot = _points(paper_model.representation, paper_model.representation.encode(mean.motion)[:1], ["LeftFoot"])[0, 0]
+    generate_catch(paper_model, frames=100, pins=[pin("LeftFoot", 0, foot)])  # yours: the oracle not asked (``never``)
 
     stop = threading.Event()
 
@@ -234,4 +236,4 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypa
 
     monkeypatch.setattr(catch_generate, "nearest_reach", stopped)
     with pytest.raises(Cancelled, match="reach search"):
-        generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, cancel=stop)
+        generate_catch(paper_model, frames=100, cancel=stop)
