@@ -15,6 +15,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import zipfile
@@ -687,20 +688,62 @@ def _state(folder: Path) -> dict[str, bytes]:
     return snapshot(folder) if folder.exists() else {}
 
 
+# A process that has imported mrhmm once and runs each command in a fork of itself (``os.fork``, then ``cli.main``
+# in the child): a kill test's 6-12 runs each paid the interpreter's start and mrhmm's imports (~1.4 s of their
+# ~1.7 s). It has started no thread when it forks (numpy's BLAS pool is fork-safe, as multiprocessing relies on).
+_FORKS = r"""
+import json, os, sys
+from mrhmm.cli import main
+for line in sys.stdin:
+    ask = json.loads(line)
+    pid = os.fork()
+    if pid == 0:
+        os.chdir(ask["cwd"])
+        os.environ.clear()
+        os.environ.update(ask["env"])
+        os.dup2(os.open(os.devnull, os.O_RDONLY), 0)  # not the requests
+        log = os.open(ask["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+        os.dup2(log, 1)
+        os.dup2(log, 2)
+        try:
+            code = main(ask["args"])
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 1
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    print(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]), flush=True)
+"""
+
+
 def _killed_runs(args: list[str], cwd: Path, folder: Path, steps: list[int] | None = None, max_steps: int = 80):
     """Run ``args`` with MRHMM_TEST_KILL_AT=1, 2, … (or the given ``steps``) until it finishes; yield the state after
-    every kill."""
+    every kill. Each run is the command in a fresh process (a fork of one that has imported mrhmm: ``_FORKS``)."""
     clean = {k: v for k, v in os.environ.items() if k != "MRHMM_TEST_KILL_AT"}
-    for step in steps or range(1, max_steps):
-        r = subprocess.run(MRHMM + args, cwd=cwd, env={**clean, "MRHMM_TEST_KILL_AT": str(step)}, capture_output=True, text=True,
-                           check=False)
-        if r.returncode == 0:
-            return
-        assert r.returncode == -signal.SIGKILL, r.stderr
-        yield step, _state(folder)
-    if steps is None:
-        raise AssertionError("the run never finished")
-    subprocess.run(MRHMM + args, cwd=cwd, env=clean, capture_output=True, check=True)
+    fd, name = tempfile.mkstemp(suffix=".log")  # its output: outside the folders the test looks at
+    os.close(fd)
+    log = Path(name)
+    forks = subprocess.Popen([sys.executable, "-c", _FORKS], env=clean, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+
+    def run(env: dict[str, str]) -> int:
+        forks.stdin.write(json.dumps({"args": args, "cwd": str(cwd), "env": env, "log": str(log)}) + "\n")
+        forks.stdin.flush()
+        return int(forks.stdout.readline())
+
+    try:
+        for step in steps or range(1, max_steps):
+            code = run({**clean, "MRHMM_TEST_KILL_AT": str(step)})
+            if code == 0:
+                return
+            assert code == -signal.SIGKILL, log.read_text()
+            yield step, _state(folder)
+        if steps is None:
+            raise AssertionError("the run never finished")
+        assert run(clean) == 0, log.read_text()
+    finally:
+        forks.stdin.close()
+        forks.wait(timeout=60)
+        log.unlink(missing_ok=True)
 
 
 def test_kill_9_generate_leaves_the_old_set_or_the_new(work):
