@@ -680,6 +680,36 @@ def test_a_failed_write_in_a_set_names_the_file_that_failed(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["kept"] and not list((tmp_path / "kept").iterdir())
 
 
+def test_an_output_name_as_long_as_the_file_system_takes_is_written(work, capsys):
+    """A name of up to 255 bytes is a file name Linux takes; `generate -o` with a 240-byte one was refused ("File name
+    too long": its temporaries, named after it, are 32 bytes longer). Their names are now cut to fit, by characters
+    (a two-byte é is not split), and a journal naming such a temporary is still finished by the next look."""
+    import mrhmm._atomic as atomic
+    from mrhmm._atomic import recover, write_files
+
+    stem = "a" * 236
+    rc, out = _main_in(work, ["generate", "m.npz", "-o", f"{stem}.bvh", "--frames", "60"], capsys)
+    assert rc == 0, out.err
+    assert sorted(p.name for p in work.glob(stem + ".*")) == [f"{stem}.{ext}" for ext in ("bvh", "json", "lab")]
+    assert not [p.name for p in work.iterdir() if ".mrhmm-" in p.name]
+    long = {work / ("é" * 125 + ".bvh"): "one", work / ("b" * 251 + ".lab"): "two"}  # 254 and 255 bytes
+    write_files(long)
+    assert {p: p.read_text() for p in long} == long
+    tail = ".mrhmm-999999999-0123abcd.tmp.lab"  # a killed run's, between its journal and its renames
+    tmp = work / atomic._temporary_name("c" * 240 + ".lab", tail, atomic._name_max(work))
+    assert len(os.fsencode(tmp.name)) <= 255 and tmp.name.startswith(".ccc") and tmp.name.endswith(tail)
+    assert len(os.fsencode(atomic._temporary_name("é" * 125, tail, 255))) == 254  # the é that would not fit: whole
+    tmp.write_text("three")
+    (work / ".mrhmm-commit-999999999-0123abcd.json").write_text(json.dumps([[str(tmp), str(work / ("c" * 240 + ".lab"))]]))
+    recover(work)
+    assert (work / ("c" * 240 + ".lab")).read_text() == "three" and not tmp.exists()
+    other = work / atomic._temporary_name("d" * 240 + ".lab", tail, 255)  # named after another file: not moved
+    other.write_text("four")
+    (work / ".mrhmm-commit-999999999-0123abcd.json").write_text(json.dumps([[str(other), str(work / "e.lab")]]))
+    recover(work)
+    assert not (work / "e.lab").exists() and not other.exists()  # an orphan of a dead run: removed
+
+
 def _state(folder: Path) -> dict[str, bytes]:
     """What mrhmm sees in ``folder`` after a run was killed: recover first, as every mrhmm command does."""
     from mrhmm._atomic import recover

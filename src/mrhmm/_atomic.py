@@ -1,8 +1,8 @@
 """All-or-nothing file writes, the one writer of the package; every write first passes ``_outputs.check``.
 
 A set of outputs (one file, or BVH + labels + JSON, or a whole corpus) is written to temporaries beside
-their targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``), synced, then renamed over the targets, ``corpus.toml``
-and ``takes.csv`` last. For more than one file a journal (``.mrhmm-commit-PID-XXXXXXXX.json``, listing the
+their targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``, NAME cut where that would be too long a name), synced,
+then renamed over the targets, ``corpus.toml`` and ``takes.csv`` last. For more than one file a journal (``.mrhmm-commit-PID-XXXXXXXX.json``, listing the
 renames) is written first, into every folder the set writes into, so that a run killed in the middle of its
 renames is finished by the next mrhmm that looks at any of them (``recover``), and one killed between its journal's
 copies is dropped: a reader sees the old set or the new one, never a mix.
@@ -154,9 +154,30 @@ def _has(path: Path) -> bool:
 
 def _ours(tmp: Path, target: Path, pid: str) -> bool:
     """Whether a journal entry is one mrhmm writes: the temporary beside its target, named after it by the same
-    process. A journal planted in a folder (say, a downloaded corpus) cannot move anything anywhere else."""
-    return (tmp.parent == target.parent and tmp.name.startswith(f".{target.name}.mrhmm-{pid}-")
-            and _TMP.search(tmp.name) is not None and not os.path.isdir(target))
+    process (``_temporary_name``). A journal planted in a folder (say, a downloaded corpus) cannot move anything
+    anywhere else."""
+    at = tmp.name.rfind(f".mrhmm-{pid}-")
+    tail = tmp.name[at:] if at > 0 else ""
+    return (tmp.parent == target.parent and re.match(rf"\.mrhmm-{pid}-[0-9a-f]{{8}}\.tmp", tail) is not None
+            and tmp.name == _temporary_name(target.name, tail, _name_max(target.parent)) and not os.path.isdir(target))
+
+
+def _name_max(folder: Path) -> int:
+    """The longest file name (bytes) the file system of ``folder`` takes: 255 on Linux's and macOS's."""
+    try:
+        return os.pathconf(folder, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):  # not asked (no pathconf), or it cannot say
+        return 255
+
+
+def _temporary_name(name: str, tail: str, limit: int) -> str:
+    """``.NAME`` and ``tail`` (``.mrhmm-PID-XXXXXXXX.tmpSUFFIX``), NAME cut by characters until the whole is at most
+    ``limit`` bytes: an output name within ~30 bytes of the limit, which the file system takes, was refused ("File
+    name too long") for what its temporary adds."""
+    cut = name
+    while cut and len(os.fsencode(f".{cut}{tail}")) > limit:
+        cut = cut[:-1]
+    return f".{cut}{tail}"
 
 
 @contextlib.contextmanager
@@ -243,11 +264,14 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
     # the folders this write makes, removed again (if still empty) when it fails: once per folder, not per target (a
     # 10,000-take corpus' 30,000 files looked at every ancestor of theirs: 1.2 s)
     made = {f for folder in {t.parent for t in targets} for f in (folder, *folder.parents) if not f.exists()}
+    limits: dict[Path, int] = {}  # the longest name, per folder (a corpus' 30,000 files are in one)
     try:
         for t in targets:
             try:
                 t.parent.mkdir(parents=True, exist_ok=True)
-                tmp = t.with_name(f".{t.name}.mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp{t.suffix}")
+                if t.parent not in limits:
+                    limits[t.parent] = _name_max(t.parent)
+                tmp = t.with_name(_temporary_name(t.name, f".mrhmm-{os.getpid()}-{secrets.token_hex(4)}.tmp{t.suffix}", limits[t.parent]))
                 tmps.append(tmp)  # before it exists: a Ctrl-C between its creation and the append left it behind
                 os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))  # the umask applies
             except OSError as exc:
