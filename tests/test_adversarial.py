@@ -682,8 +682,10 @@ def test_a_failed_write_in_a_set_names_the_file_that_failed(tmp_path):
 
 def test_an_output_name_as_long_as_the_file_system_takes_is_written(work, capsys):
     """A name of up to 255 bytes is a file name Linux takes; `generate -o` with a 240-byte one was refused ("File name
-    too long": its temporaries, named after it, are 32 bytes longer). Their names are now cut to fit, by characters
-    (a two-byte é is not split), and a journal naming such a temporary is still finished by the next look."""
+    too long": its temporaries, named after it, are ~30 bytes longer), and over a BVH of yours with a 251-byte name
+    (its NAME.ball.json, looked for, would be 256). The temporaries' names are now cut to fit, by characters (a
+    two-byte é is not split), and marked with a hash of the whole name; a journal naming such a temporary is still
+    finished by the next look, and only onto its own target."""
     import mrhmm._atomic as atomic
     from mrhmm._atomic import recover, write_files
 
@@ -691,23 +693,39 @@ def test_an_output_name_as_long_as_the_file_system_takes_is_written(work, capsys
     rc, out = _main_in(work, ["generate", "m.npz", "-o", f"{stem}.bvh", "--frames", "60"], capsys)
     assert rc == 0, out.err
     assert sorted(p.name for p in work.glob(stem + ".*")) == [f"{stem}.{ext}" for ext in ("bvh", "json", "lab")]
+    yours = work / ("y" * 247 + ".bvh")
+    yours.write_bytes((work / f"{stem}.bvh").read_bytes())  # a BVH with no generation's JSON beside it: yours
+    rc, out = _main_in(work, ["generate", "m.npz", "-o", yours.name, "--frames", "61"], capsys)
+    assert rc == 0, out.err
+    assert (work / (yours.name + ".bak")).read_bytes() == (work / f"{stem}.bvh").read_bytes()  # replaced, kept
+    rc, out = _main_in(work, ["render", yours.name, "-o", "sheet.png"], capsys)
+    assert rc == 0, out.err
     assert not [p.name for p in work.iterdir() if ".mrhmm-" in p.name]
     long = {work / ("é" * 125 + ".bvh"): "one", work / ("b" * 251 + ".lab"): "two"}  # 254 and 255 bytes
     write_files(long)
     assert {p: p.read_text() for p in long} == long
-    tail = ".mrhmm-999999999-0123abcd.tmp.lab"  # a killed run's, between its journal and its renames
-    tmp = work / atomic._temporary_name("c" * 240 + ".lab", tail, atomic._name_max(work))
-    assert len(os.fsencode(tmp.name)) <= 255 and tmp.name.startswith(".ccc") and tmp.name.endswith(tail)
-    assert len(os.fsencode(atomic._temporary_name("é" * 125, tail, 255))) == 254  # the é that would not fit: whole
+
+    tail = ".mrhmm-999999999-0123abcd.tmp.lab"  # a dead run's, killed between its journal and its renames
+    mine, other = work / ("c" * 240 + "1.lab"), work / ("c" * 240 + "2.lab")
+    tmp = work / atomic._temporary_name(mine.name, tail, atomic._name_max(work))
+    assert len(os.fsencode(tmp.name)) == 255 and tmp.name.startswith(".ccc") and tmp.name.endswith(tail)
+    for end in (tail, tail + "x"):  # one budget odd, one even: the é that would not fit whole is left out, not split
+        name = os.fsencode(atomic._temporary_name("é" * 125, end, 255))
+        assert len(name) >= 254 and name.decode("utf-8").endswith(end)
+    assert atomic._temporary_name("g.lab", tail, 255) == f".g.lab{tail}"  # a name that fits: as before
+    journal = work / ".mrhmm-commit-999999999-0123abcd.json"
+    for target in (other, work / "e.lab"):  # named after another file (the same first 240 bytes): not moved there
+        tmp.write_text("three")
+        journal.write_text(json.dumps([[str(tmp), str(target)]]))
+        recover(work)
+        assert not target.exists() and not tmp.exists() and not journal.exists()  # an orphan of a dead run: removed
     tmp.write_text("three")
-    (work / ".mrhmm-commit-999999999-0123abcd.json").write_text(json.dumps([[str(tmp), str(work / ("c" * 240 + ".lab"))]]))
+    journal.write_text(json.dumps([[str(tmp), str(mine)]]))
     recover(work)
-    assert (work / ("c" * 240 + ".lab")).read_text() == "three" and not tmp.exists()
-    other = work / atomic._temporary_name("d" * 240 + ".lab", tail, 255)  # named after another file: not moved
-    other.write_text("four")
-    (work / ".mrhmm-commit-999999999-0123abcd.json").write_text(json.dumps([[str(other), str(work / "e.lab")]]))
-    recover(work)
-    assert not (work / "e.lab").exists() and not other.exists()  # an orphan of a dead run: removed
+    assert mine.read_text() == "three" and not tmp.exists()
+    junk = work / (".no" + tail + "X" * 200)  # a planted name with more after the writer's tail: for no target
+    assert not any(atomic._ours(junk, work / n, "999999999") for n in ("notes.txt", "now.lab", "no"))
+    assert atomic._ours(work / f".now.lab{tail}", work / "now.lab", "999999999")
 
 
 def _state(folder: Path) -> dict[str, bytes]:
@@ -720,7 +738,8 @@ def _state(folder: Path) -> dict[str, bytes]:
 
 # A process that has imported mrhmm once and runs each command in a fork of itself (``os.fork``, then ``cli.main``
 # in the child): a kill test's 6-12 runs each paid the interpreter's start and mrhmm's imports (~1.4 s of their
-# ~1.7 s). It has started no thread when it forks (numpy's BLAS pool is fork-safe, as multiprocessing relies on).
+# ~1.7 s). No Python thread runs in it when it forks; its other OS threads are OpenBLAS's pool, which is fork-safe
+# (multiprocessing's fork start method relies on that).
 _FORKS = r"""
 import json, os, sys
 from mrhmm.cli import main
@@ -738,7 +757,7 @@ for line in sys.stdin:
         try:
             code = main(ask["args"])
         except SystemExit as exc:
-            code = exc.code if isinstance(exc.code, int) else 1
+            code = exc.code if isinstance(exc.code, int) else 0 if exc.code is None else 1  # as the interpreter's exit
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

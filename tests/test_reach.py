@@ -217,7 +217,7 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypa
     assert called and len(solves) > called[0]  # the aimed motion was solved, then dropped
 
     def never(*a, **k):
-        raise AssertionError("the oracle asked for a ball the solve caught")
+        raise AssertionError("the oracle asked where it must not be: for a ball the solve caught, or with pins of the user's")
 
     monkeypatch.setattr(catch_generate, "nearest_reach", never)
     mean = generate_catch(paper_model, frames=100)

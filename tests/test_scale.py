@@ -712,8 +712,9 @@ def test_evaluate_on_the_cluster_equals_in_process(corpus_dir, client, monkeypat
     mine = experiment.Method("unconstrained, mine", lambda tr, c: experiment._generated(tr.fitted["unconstrained, mine"], c).motion,
                              fit=lambda tr: tr.mr)  # what ``fit`` returned travels to the workers with the training set
     monkeypatch.setattr(experiment, "METHODS", [*experiment.METHODS, mine])
-    # three takes whose folds' and balls' catches are all within reach: ~2 s an evaluation (takes 0-3 had catches out
-    # of reach, whose searches made this test 38 s of the suite's 8.5 min; the cluster's work is the same either way)
+    # three takes whose folds' and balls' catches are all within reach: ~2 s an evaluation (takes 0-3 had a ball out
+    # of reach, whose search and aimed solve made this test 38 s of the suite's 8.5 min). The aim then runs on no
+    # worker here; off the main thread it runs in the viewer's browser test (a main-thread-only call in it fails that)
     corpus = Corpus.load(corpus_dir).subset([0, 1, 2])
     cfg = TrainConfig(iterations=2)
     seen = []

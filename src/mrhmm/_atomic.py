@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import hashlib
 import json
 import os
 import re
@@ -156,28 +157,34 @@ def _ours(tmp: Path, target: Path, pid: str) -> bool:
     """Whether a journal entry is one mrhmm writes: the temporary beside its target, named after it by the same
     process (``_temporary_name``). A journal planted in a folder (say, a downloaded corpus) cannot move anything
     anywhere else."""
-    at = tmp.name.rfind(f".mrhmm-{pid}-")
-    tail = tmp.name[at:] if at > 0 else ""
-    return (tmp.parent == target.parent and re.match(rf"\.mrhmm-{pid}-[0-9a-f]{{8}}\.tmp", tail) is not None
+    tail = tmp.name[-(len(f".mrhmm-{pid}-") + 12 + len(target.suffix)):]  # as the writer made it, for this target
+    return (tmp.parent == target.parent and re.fullmatch(rf"\.mrhmm-{pid}-[0-9a-f]{{8}}\.tmp{re.escape(target.suffix)}", tail) is not None
             and tmp.name == _temporary_name(target.name, tail, _name_max(target.parent)) and not os.path.isdir(target))
 
 
 def _name_max(folder: Path) -> int:
-    """The longest file name (bytes) the file system of ``folder`` takes: 255 on Linux's and macOS's."""
+    """The longest file name (bytes) a temporary in ``folder`` may have: the file system's, at most 255 (Linux's and
+    macOS's; vfat says 1530 bytes for its 255 characters)."""
     try:
-        return os.pathconf(folder, "PC_NAME_MAX")
+        limit = os.pathconf(folder, "PC_NAME_MAX")
     except (OSError, ValueError, AttributeError):  # not asked (no pathconf), or it cannot say
         return 255
+    return min(limit, 255) if limit > 0 else 255
 
 
 def _temporary_name(name: str, tail: str, limit: int) -> str:
-    """``.NAME`` and ``tail`` (``.mrhmm-PID-XXXXXXXX.tmpSUFFIX``), NAME cut by characters until the whole is at most
-    ``limit`` bytes: an output name within ~30 bytes of the limit, which the file system takes, was refused ("File
-    name too long") for what its temporary adds."""
+    """``.NAME`` and ``tail`` (``.mrhmm-PID-XXXXXXXX.tmpSUFFIX``); where that is longer than ``limit`` bytes, NAME cut
+    by characters and marked with 8 hex digits of its hash, so that the temporary still names its one target: an
+    output name within ~30 bytes of the limit, which the file system takes, was refused ("File name too long") for
+    what its temporary adds."""
+    whole = f".{name}{tail}"
+    if len(os.fsencode(whole)) <= limit:
+        return whole
+    mark = "~" + hashlib.sha256(os.fsencode(name)).hexdigest()[:8]
     cut = name
-    while cut and len(os.fsencode(f".{cut}{tail}")) > limit:
+    while cut and len(os.fsencode(f".{cut}{mark}{tail}")) > limit:
         cut = cut[:-1]
-    return f".{cut}{tail}"
+    return f".{cut}{mark}{tail}"
 
 
 @contextlib.contextmanager

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import csv
+import errno
 import io
 import os
 import zlib
@@ -327,7 +328,19 @@ def generated_here(path: str | os.PathLike[str]) -> bool:
     output of that kind, and then keeps a backup.
     """
     p = Path(path)
-    return any(js.is_file() and kind_of_file(js) == "mrhmm JSON" for js in (p.with_suffix(".json"), p.with_suffix(".ball.json")))
+    return any(is_file(js) and kind_of_file(js) == "mrhmm JSON" for js in (p.with_suffix(".json"), p.with_suffix(".ball.json")))
+
+
+def is_file(path: Path) -> bool:
+    """``path.is_file()``, and False for a name too long to be a file's (a file beside a name near the limit,
+    one suffix longer: ``NAME.ball.json`` beside a 250-byte ``NAME.bvh`` stopped `generate` and `render` with
+    "File name too long")."""
+    try:
+        return path.is_file()
+    except OSError as exc:
+        if exc.errno == errno.ENAMETOOLONG:
+            return False
+        raise
 
 
 # --------------------------------------------------------------------------------------------- images

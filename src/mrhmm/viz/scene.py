@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._outputs import is_file
 from ..errors import MrhmmError
 from ..io.bvh import read_bvh
 from ..io.labels import frame_labels, read_lab
@@ -42,7 +43,7 @@ def load_scene(bvh: str | Path, ball_json: str | Path | None = None) -> Scene:
         ball, radius = _ball_file(Path(ball_json), bvh, motion, asked=True)
         return Scene(motion, labels, ball, radius)
     for js in (bvh.with_suffix(".json"), bvh.with_suffix(".ball.json")):
-        if js.is_file():
+        if is_file(js):
             ball, radius = _beside(lambda js=js: _ball_file(js, bvh, motion, asked=False), "the ball") or (None, None)
             if ball is not None:
                 return Scene(motion, labels, ball, radius)
