@@ -94,16 +94,24 @@ def test_nearest_pose_refuses_what_it_cannot_solve():
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=[[0.0], [0.0, 1.0]])
 
 
-def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model, monkeypatch):
+@pytest.fixture(scope="module")
+def lower_first(paper_model):
+    """The lower ball on the paper's model, the solve alone (not aimed at the oracle's reach): ~5 s, made once for the
+    two tests that read it."""
+    import mrhmm.catch.generate as catch_generate
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)
+        return generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+
+
+def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model, lower_first):
     """The evaluation's lower ball (30 cm below any in training) on the paper's model: no pose standing where the
     feet stand, above the floor and within the joints' training range brings the hands within 2 cm; the oracle is
     never further than the constrained solve (its pose is a start) and its pose keeps the solve's rules, the hands a
     ball's diameter apart (an equality: minimised with the contact, they were left 0.67 cm off here). The
     training mean's ball is reached exactly. (The solve alone, not aimed at the oracle's reach: the next test's.)"""
-    import mrhmm.catch.generate as catch_generate
-
-    monkeypatch.setattr(catch_generate, "AIM_FROM_CM", np.inf)
-    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+    gen = lower_first
     reach = nearest_reach(paper_model, gen)
     from mrhmm.catch.hands import contact_distances
 
@@ -158,7 +166,7 @@ def test_nearest_pose_keeps_the_best_of_its_starts():
         assert both.distance == pytest.approx(brute, abs=1e-6)
 
 
-def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypatch):
+def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, lower_first, monkeypatch):
     """A catch the solve leaves short (the lower ball on the paper's model: 25.5 cm) is solved again with the contact
     aimed at where the oracle's pose brings the hands: it ends nearer the ball (15.4 cm; the oracle's pose 12.5), still
     above the floor, its constraints and warning tell the distance from the ball (not from the aim), and the search is
@@ -181,9 +189,7 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, monkeypa
 
     monkeypatch.setattr(catch_generate, "nearest_reach", recorded)
     gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, progress=phases.append)
-    with monkeypatch.context() as mp:
-        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)  # the solve alone, as before the aim
-        first = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+    first = lower_first  # the solve alone, as before the aim
     near, before = contact_distances(paper_model, gen)[0], contact_distances(paper_model, first)[0]
     assert near < before - catch_generate.AIM_GAIN_CM and np.all(np.isfinite(gen.motion.values))
     (at, reach), = asked
