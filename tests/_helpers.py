@@ -19,6 +19,8 @@ NO_SHARED = f"needs the CMU files of {SHARED / 'data' / 'cmu'} (the shared/ fold
 needs_shared = pytest.mark.skipif(not CMU, reason=NO_SHARED)
 #: for parametrize: every CMU file, or one skipped case that says why
 CMU_CASES = CMU or [pytest.param(None, marks=pytest.mark.skip(reason=NO_SHARED), id="no-shared")]
+#: the evaluation's "lower" ball of the built-in corpus (30 cm below any in training): out of reach on the paper's model
+LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}
 
 
 @contextlib.contextmanager

@@ -54,3 +54,18 @@ def paper_model(builtin_corpus_dir):
     from mrhmm import Corpus, TrainConfig, train
 
     return train(Corpus.load(builtin_corpus_dir), TrainConfig().paper())
+
+
+@pytest.fixture(scope="session")
+def paper_lower(paper_model):
+    """The lower ball (``_helpers.LOWER_BALL``) on the paper's model, solved without the aim at the oracle's reach,
+    and how many solves that took (the first and the floor's rounds): ~5 s, made once for the tests that read it."""
+    from _helpers import LOWER_BALL
+
+    import mrhmm.catch.generate as catch_generate
+
+    solves, real = [], catch_generate.generate_detailed
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)
+        mp.setattr(catch_generate, "generate_detailed", lambda *a, **k: solves.append(1) or real(*a, **k))
+        return catch_generate.generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True), len(solves)

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from _helpers import LOWER_BALL
 from scipy.spatial.transform import Rotation
 
 import mrhmm
@@ -932,10 +933,17 @@ def test_rough_rounds_meet_what_exact_rounds_meet(rng, monkeypatch):
     np.testing.assert_allclose(rough.x, exact.x, atol=1e-9)
 
 
-LOWER_BALL = {"catch_x": 4.8, "catch_y": 42.2, "catch_z": 44.4, "vel_x": 0.1, "vel_y": -4.6, "vel_z": -7.5}
+@pytest.fixture(scope="module")
+def lower_without_floor(paper_model):
+    """The lower ball on the paper's model without the floor's rounds (``FLOOR_ROUNDS`` = 0), not aimed: made once
+    for the two tests that read it (it is caught, so the aim would not run)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("mrhmm.catch.generate.FLOOR_ROUNDS", 0)
+        mp.setattr("mrhmm.catch.generate.AIM_FROM_CM", np.inf)
+        return generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
 
 
-def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypatch):
+def test_a_reachable_catch_below_the_training_range_is_met(paper_model, lower_without_floor, monkeypatch):
     """A ball 30 cm lower than any in training (the evaluation's "lower" ball) can be caught within the training
     range of every joint (the motion found is the witness: every constraint met, every value in range); the bounds'
     penalty stage finds it, where their active set alone leaves the feet sliding by centimetres (on the paper's model;
@@ -945,7 +953,7 @@ def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypa
     rep = paper_model.representation
     lo, hi = paper_model.static_bounds()
     rot = np.arange(rep.dim) < rep.dim - 3
-    gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
+    gen = lower_without_floor
     assert gen.remaining.max() < 1e-3, [c.label for c, r in zip(gen.constraints, gen.remaining) if r >= 1e-3][:3]
     free = rep.encode(gen.unconstrained)
     x = rep.encode(gen.motion)
@@ -956,7 +964,7 @@ def test_a_reachable_catch_below_the_training_range_is_met(paper_model, monkeypa
     assert hard.remaining.max() > 0.5 and any("cannot be met" in w for w in hard.warnings)
 
 
-def test_the_feet_stay_above_the_floor(paper_model):
+def test_the_feet_stay_above_the_floor(paper_model, paper_lower, lower_without_floor):
     """The constraints never push a foot point (ankle or toe) more than FLOOR_CM below the lowest height the model's
     own motion gives it: the lower ball on the paper's model was caught with the toes 6.4 cm in the floor; with the
     floor's pins (an active set, ``floor_constraints``) the feet stay on it and the contact, which cannot then be met,
@@ -970,25 +978,22 @@ def test_the_feet_stay_above_the_floor(paper_model):
 
     import mrhmm.catch.generate as catch_generate
 
+    gen, n_solves = paper_lower  # the floor's rounds alone, not aimed (the aimed solve's floor: test_reach)
+    assert 2 <= n_solves <= 1 + FLOOR_ROUNDS
     solves = []
     real = catch_generate.generate_detailed
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(catch_generate, "generate_detailed", lambda *a, **k: solves.append(1) or real(*a, **k))
-        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)  # the floor's rounds alone (the aimed solve's floor: test_reach)
-        gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
-        assert 2 <= len(solves) <= 1 + FLOOR_ROUNDS
         assert np.all(lowest(gen.motion) >= lowest(gen.unconstrained) - FLOOR_CM - 1e-6)
         floor = [c for c in gen.constraints if "above the floor" in c.name]
         assert floor and {c.points[0] for c in floor} <= {"LeftFoot", "RightFoot", "LeftFoot:end", "RightFoot:end"}
         assert all(c.axes == (1,) and c.priority == FEET_PRIORITY for c in floor)
         assert any("contact" in w and "cannot be met" in w for w in gen.warnings)
         assert sum("has no" in w for w in gen.warnings) == 0 and len(gen.warnings) == len(set(gen.warnings))  # each said once
-        solves.clear()
         mean = generate_catch(paper_model, frames=100)
         assert len(solves) == 1  # nothing below the floor: no solve more
-        mp.setattr(catch_generate, "FLOOR_ROUNDS", 0)  # the rounds run out: said
-        left = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
-        assert any(w.startswith("the floor: ") and "below it at" in w for w in left.warnings), left.warnings
+    left = lower_without_floor  # the rounds run out (none): said
+    assert any(w.startswith("the floor: ") and "below it at" in w for w in left.warnings), left.warnings
     assert not any("above the floor" in c.name for c in mean.constraints) and mean.remaining.max() < 1e-5
     # the rule itself, on a motion whose left foot is lowered 3 cm at frames 10-14 (the root lowered there instead)
     values = mean.motion.values.copy()

@@ -4,7 +4,8 @@ within the solve's rules."""
 
 import numpy as np
 import pytest
-from test_constrained import LOWER_BALL, tiny_skeleton
+from _helpers import LOWER_BALL
+from test_constrained import tiny_skeleton
 
 from mrhmm.catch.constraints import FLOOR_CM, feet_constraints, floor_heights
 from mrhmm.catch.generate import generate_catch
@@ -94,24 +95,13 @@ def test_nearest_pose_refuses_what_it_cannot_solve():
         nearest_pose(rep, [pin("C:end", 0, [0, 0, 0])], [np.zeros(rep.dim)], lower=[[0.0], [0.0, 1.0]])
 
 
-@pytest.fixture(scope="module")
-def lower_first(paper_model):
-    """The lower ball on the paper's model, the solve alone (not aimed at the oracle's reach): ~5 s, made once for the
-    two tests that read it."""
-    import mrhmm.catch.generate as catch_generate
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(catch_generate, "AIM_FROM_CM", np.inf)
-        return generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True)
-
-
-def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model, lower_first):
+def test_the_lower_ball_is_out_of_reach_and_the_mean_ball_within_it(paper_model, paper_lower):
     """The evaluation's lower ball (30 cm below any in training) on the paper's model: no pose standing where the
     feet stand, above the floor and within the joints' training range brings the hands within 2 cm; the oracle is
     never further than the constrained solve (its pose is a start) and its pose keeps the solve's rules, the hands a
     ball's diameter apart (an equality: minimised with the contact, they were left 0.67 cm off here). The
     training mean's ball is reached exactly. (The solve alone, not aimed at the oracle's reach: the next test's.)"""
-    gen = lower_first
+    gen, _ = paper_lower  # the solve alone, not aimed
     reach = nearest_reach(paper_model, gen)
     from mrhmm.catch.hands import contact_distances
 
@@ -166,7 +156,7 @@ def test_nearest_pose_keeps_the_best_of_its_starts():
         assert both.distance == pytest.approx(brute, abs=1e-6)
 
 
-def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, lower_first, monkeypatch):
+def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, paper_lower, monkeypatch):
     """A catch the solve leaves short (the lower ball on the paper's model: 25.5 cm) is solved again with the contact
     aimed at where the oracle's pose brings the hands: it ends nearer the ball (15.4 cm; the oracle's pose 12.5), still
     above the floor, its constraints and warning tell the distance from the ball (not from the aim), and the search is
@@ -189,7 +179,7 @@ def test_a_catch_out_of_reach_is_aimed_at_the_nearest_pose(paper_model, lower_fi
 
     monkeypatch.setattr(catch_generate, "nearest_reach", recorded)
     gen = generate_catch(paper_model, LOWER_BALL, allow_extrapolation=True, progress=phases.append)
-    first = lower_first  # the solve alone, as before the aim
+    first, _ = paper_lower  # the solve alone, as before the aim
     near, before = contact_distances(paper_model, gen)[0], contact_distances(paper_model, first)[0]
     assert near < before - catch_generate.AIM_GAIN_CM and np.all(np.isfinite(gen.motion.values))
     (at, reach), = asked
