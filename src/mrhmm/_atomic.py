@@ -1,11 +1,12 @@
 """All-or-nothing file writes, the one writer of the package; every write first passes ``_outputs.check``.
 
-A set of outputs (one file, or BVH + labels + JSON, or a whole corpus) is written to temporaries beside
-their targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``, NAME cut where that would be too long a name), synced,
-then renamed over the targets, ``corpus.toml`` and ``takes.csv`` last. For more than one file a journal (``.mrhmm-commit-PID-XXXXXXXX.json``, listing the
-renames) is written first, into every folder the set writes into, so that a run killed in the middle of its
-renames is finished by the next mrhmm that looks at any of them (``recover``), and one killed between its journal's
-copies is dropped: a reader sees the old set or the new one, never a mix.
+A set of outputs (one file, or BVH + labels + JSON, or a whole corpus) is written to temporaries beside their
+targets (``.NAME.mrhmm-PID-XXXXXXXX.tmpSUFFIX``, NAME cut where that would be too long a name), synced, then renamed
+over the targets, ``corpus.toml`` and ``takes.csv`` last. For more than one file a journal
+(``.mrhmm-commit-PID-XXXXXXXX.json``, listing the renames) is written first, into every folder the set writes into,
+so that a run killed in the middle of its renames is finished by the next mrhmm that looks at any of them
+(``recover``), and one killed between its journal's copies is dropped: a reader sees the old set or the new one,
+never a mix.
 Temporaries left by a killed run are removed by that same look. New files get the umask's mode, a
 replaced file keeps its own; a backup (``NAME.bak``, ``.bak.1``, …, never overwritten) is kept where the
 rule asks for one.
