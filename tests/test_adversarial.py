@@ -685,7 +685,8 @@ def test_an_output_name_as_long_as_the_file_system_takes_is_written(work, capsys
     too long": its temporaries, named after it, are ~30 bytes longer), and over a BVH of yours with a 251-byte name
     (its NAME.ball.json, looked for, would be 256). The temporaries' names are now cut to fit, by characters (a
     two-byte é is not split), and marked with a hash of the whole name; a journal naming such a temporary is still
-    finished by the next look, and only onto its own target."""
+    finished by the next look, and only onto its own target. A name whose JSON beside it would be too long is refused
+    saying which name and by how much ("File name too long" alone did not)."""
     import mrhmm._atomic as atomic
     from mrhmm._atomic import recover, write_files
 
@@ -700,6 +701,9 @@ def test_an_output_name_as_long_as_the_file_system_takes_is_written(work, capsys
     assert (work / (yours.name + ".bak")).read_bytes() == (work / f"{stem}.bvh").read_bytes()  # replaced, kept
     rc, out = _main_in(work, ["render", yours.name, "-o", "sheet.png"], capsys)
     assert rc == 0, out.err
+    b = "b" * 251  # its .json beside it would be 256 bytes: refused, saying which name and by how much
+    refused(work, ["generate", "m.npz", "-o", f"{b}.bvh", "--frames", "60"], capsys,
+            f"{b}.json: File name too long (that name is 256 bytes; at most 255)")
     assert not [p.name for p in work.iterdir() if ".mrhmm-" in p.name]
     long = {work / ("é" * 125 + ".bvh"): "one", work / ("b" * 251 + ".lab"): "two"}  # 254 and 255 bytes
     write_files(long)

@@ -32,7 +32,7 @@ from typing import IO
 
 from . import _outputs
 from ._cores import interrupts_ignored
-from .errors import MrhmmError
+from .errors import MrhmmError, os_reason
 
 _TMP = re.compile(r"\.mrhmm-(\d+)-[0-9a-f]{8}\.tmp")
 _JOURNAL = re.compile(r"^\.mrhmm-commit-(\d+)-[0-9a-f]{8}\.json$")
@@ -72,7 +72,7 @@ def _step() -> None:
 
 
 def _write_error(target: Path, exc: OSError) -> MrhmmError:
-    return MrhmmError(f"{target}: cannot write: {exc.strerror or exc}")
+    return MrhmmError(f"{target}: cannot write: {os_reason(exc)}")
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -318,7 +318,7 @@ def staged(targets: Sequence[str | os.PathLike[str]], kinds: Sequence[str | None
                 try:
                     _last_backups.append(keep_backup(t))
                 except OSError as exc:
-                    raise MrhmmError(f"{t}: cannot keep a backup: {exc.strerror or exc}") from None
+                    raise MrhmmError(f"{t}: cannot keep a backup: {os_reason(exc)}") from None
             if len(targets) > 1:  # the journal in every folder of the commit, before any rename: a look at any of them
                 # finishes it all (with it in one folder only, a look at another removed that folder's temporaries as
                 # orphans first, and the journal then renamed the rest: a mixed set; ``recover``)

@@ -18,7 +18,7 @@ from ._atomic import recover, write_files
 from ._interrupts import interrupted
 from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, kind_of_file, writing
 from ._outputs import check as check_outputs
-from .errors import MrhmmError
+from .errors import MrhmmError, os_reason
 from .io.numbers import decimal, number, whole, whole_number
 from .motion.orient import UP_ROTATIONS
 from .units import cm_per, length_text, with_unit
@@ -859,7 +859,7 @@ def _main(argv: Sequence[str] | None) -> int:
             _reader_gone()
         raise
     except OSError as exc:
-        return _error(f"{exc.filename or ''}: {exc.strerror or exc}")
+        return _error(f"{exc.filename or ''}: {os_reason(exc)}")
     except MemoryError:
         return _error("out of memory: the request is too large for this machine")
     except RecursionError:

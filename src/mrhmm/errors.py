@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import errno
+import os
+
 
 class MrhmmError(Exception):
     """An error a user can act on: the message names the file, the line or frame, and what was expected."""
@@ -41,3 +44,17 @@ def check_whole(value: object, name: str, low: int, high: int | None = None) -> 
     if not ok or value < low or (high is not None and value > high):  # type: ignore[operator]
         raise MrhmmError(f"`{name}` must be a whole number " + (f"from {low} to {high:,}" if high is not None else f"≥ {low}")
                          + f", got {value!r}")
+
+
+def os_reason(exc: OSError) -> str:
+    """What an OSError says (its strerror), and for a name too long how long against the limit: "File name too long"
+    alone left a user guessing which name and by how much (a ``NAME.json`` beside a 255-byte ``NAME.bvh`` is 256)."""
+    text = exc.strerror or str(exc)
+    if exc.errno == errno.ENAMETOOLONG and exc.filename is not None:
+        path = os.fsencode(exc.filename)
+        name = os.path.basename(path)
+        if len(name) > 255:
+            text += f" (that name is {len(name)} bytes; at most 255)"
+        elif len(path) >= 4096:
+            text += f" (that path is {len(path)} bytes; at most 4095)"
+    return text

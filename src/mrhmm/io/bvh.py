@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import write_text_atomic
-from ..errors import BvhError
+from ..errors import BvhError, os_reason
 from ..motion.motion import Motion
 from ..motion.skeleton import POSITIONS, ROTATIONS, Skeleton
 from .numbers import decimal
@@ -352,7 +352,7 @@ def read_bvh(path: str | Path, warn: bool = True) -> Motion:
     try:
         text = bvh_text(Path(path).read_bytes())
     except OSError as exc:
-        raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
+        raise BvhError(f"{p}: cannot read: {os_reason(exc)}") from None
     motion = parse_bvh(text, p)
     skel = motion.skeleton
     if not warn:
@@ -388,7 +388,7 @@ def read_bvh_header(path: str | Path) -> Motion:
                     if after == 0:
                         break
     except OSError as exc:
-        raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
+        raise BvhError(f"{p}: cannot read: {os_reason(exc)}") from None
     skel, n_frames, frame_time, ft_text, _ = _parse_header(lines, p, m_idx)
     return Motion(skel, np.zeros((n_frames, 0)), frame_time, ft_text, p)
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import _outputs
 from .._atomic import last_backups, write_files
-from ..errors import BvhError, CorpusError
+from ..errors import BvhError, CorpusError, os_reason
 from ..motion.joints import moving_joints, rename_joints
 from ..motion.motion import Motion
 from ..motion.orient import UP_ROTATIONS, orientation_warnings, sampled, size_warnings, to_y_up
@@ -75,7 +75,7 @@ def import_corpus(files: str | Path | list[str | Path], out_dir: str | Path, lab
             try:  # read once: the SHA-256 corpus.toml records is of the bytes parsed (a file changed between two reads)
                 data = Path(p).read_bytes()
             except OSError as exc:
-                raise BvhError(f"{p}: cannot read: {exc.strerror or exc}") from None
+                raise BvhError(f"{p}: cannot read: {os_reason(exc)}") from None
             parsed[key] = parse_bvh(bvh_text(data), str(p)).normalized()
             digests[key] = hashlib.sha256(data).hexdigest()
         m = parsed[key]

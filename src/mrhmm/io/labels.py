@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .._atomic import write_text_atomic
-from ..errors import LabelError
+from ..errors import LabelError, os_reason
 
 UNITS_PER_SECOND = 10_000_000
 
@@ -100,7 +100,7 @@ def read_lab(path: str | Path, frame_time: float, n_frames: int, primitives: set
     try:
         text = Path(path).read_text(encoding="utf-8-sig")
     except OSError as exc:
-        raise LabelError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        raise LabelError(f"{path}: cannot read: {os_reason(exc)}") from None
     except UnicodeDecodeError:
         raise LabelError(f"{path}: not a text file (expected UTF-8 'start end name' lines)") from None
     return to_segments(parse_lab(text, str(path)), frame_time, n_frames, str(path), primitives)
