@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import recover, write_text_atomic
-from ..errors import CorpusError, LabelError, MrhmmError
+from ..errors import CorpusError, LabelError, MrhmmError, os_reason
 from ..motion.motion import Motion
 from ..units import check_unit, with_unit
 from .bvh import read_bvh, read_bvh_header
@@ -330,7 +330,7 @@ def _inside(root: Path, rel: str, where: str, what: str, allow_outside: bool, re
         real = path.resolve() if path.name in ("", ".", "..") or path.is_symlink() else real_folder(path.parent) / path.name
     except (RuntimeError, OSError) as exc:  # Python 3.11's resolve() raises RuntimeError on a symlink loop
         raise CorpusError(f"{where}: {what} {rel!r} cannot be followed: "
-                          + ("a symlink loop" if isinstance(exc, RuntimeError) else exc.strerror or str(exc))) from None
+                          + ("a symlink loop" if isinstance(exc, RuntimeError) else os_reason(exc))) from None
     if real != base and base not in real.parents:
         raise CorpusError(f"{where}: {what} {rel!r} is outside the corpus folder {root} "
                           "(set allow_outside = true at the top of corpus.toml, before any [table], to allow it)")

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..errors import MrhmmError
+from ..errors import MrhmmError, os_reason
 from ..io.bvh import read_bvh
 from ..motion.features import Representation
 from ..motion.motion import Motion
@@ -211,7 +211,7 @@ class FeatureStore:
                 raise NotADirectoryError(0, "a file is there")
             self.root.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise MrhmmError(f"{self.root}: cannot make the feature store there ({exc.strerror or exc}); "
+            raise MrhmmError(f"{self.root}: cannot make the feature store there ({os_reason(exc)}); "
                              "choose another place for it (feature_store=, --feature-store)") from None
         old = time.time() - STALE_SECONDS
         for tmp in (*self.root.glob("*/.*.tmp"), *self.root.glob("*/chunks/.*.tmp")):
@@ -266,7 +266,7 @@ class FeatureStore:
                 os.unlink(tmp)
             if not isinstance(exc, OSError):
                 raise
-            raise MrhmmError(f"{self.root}: cannot write the feature store ({exc.strerror or exc}); "
+            raise MrhmmError(f"{self.root}: cannot write the feature store ({os_reason(exc)}); "
                              "choose another place for it (feature_store=, --feature-store)") from None
 
     def statics(self, bvh_path: str | Path, n_frames: int, rep: Representation, joints: tuple[str, ...] | None,
