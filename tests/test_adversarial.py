@@ -8,6 +8,7 @@ then sees is the old state or the new one.
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import os
@@ -704,6 +705,11 @@ def test_an_output_name_as_long_as_the_file_system_takes_is_written(work, capsys
     b = "b" * 251  # its .json beside it would be 256 bytes: refused, saying which name and by how much
     refused(work, ["generate", "m.npz", "-o", f"{b}.bvh", "--frames", "60"], capsys,
             f"{b}.json: File name too long (that name is 256 bytes; at most 255)")
+    from mrhmm.errors import os_reason
+
+    too_long = errno.ENAMETOOLONG, "File name too long"
+    assert os_reason(OSError(*too_long, "/a" * 2100)) == "File name too long (that path is 4200 bytes; at most 4095)"
+    assert os_reason(OSError(*too_long, 3)) == "File name too long"  # a descriptor's: no name to measure
     assert not [p.name for p in work.iterdir() if ".mrhmm-" in p.name]
     long = {work / ("é" * 125 + ".bvh"): "one", work / ("b" * 251 + ".lab"): "two"}  # 254 and 255 bytes
     write_files(long)

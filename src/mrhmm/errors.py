@@ -50,7 +50,7 @@ def os_reason(exc: OSError) -> str:
     """What an OSError says (its strerror), and for a name too long how long against the limit: "File name too long"
     alone left a user guessing which name and by how much (a ``NAME.json`` beside a 255-byte ``NAME.bvh`` is 256)."""
     text = exc.strerror or str(exc)
-    if exc.errno == errno.ENAMETOOLONG and exc.filename is not None:
+    if exc.errno == errno.ENAMETOOLONG and isinstance(exc.filename, (str, bytes, os.PathLike)):
         path = os.fsencode(exc.filename)
         name = os.path.basename(path)
         if len(name) > 255:
