@@ -32,7 +32,7 @@ from typing import IO
 
 from . import _outputs
 from ._cores import interrupts_ignored
-from .errors import MrhmmError, os_reason
+from .errors import NAME_MAX, MrhmmError, os_reason
 
 _TMP = re.compile(r"\.mrhmm-(\d+)-[0-9a-f]{8}\.tmp")
 _JOURNAL = re.compile(r"^\.mrhmm-commit-(\d+)-[0-9a-f]{8}\.json$")
@@ -164,13 +164,13 @@ def _ours(tmp: Path, target: Path, pid: str) -> bool:
 
 
 def _name_max(folder: Path) -> int:
-    """The longest file name (bytes) a temporary in ``folder`` may have: the file system's, at most 255 (Linux's and
-    macOS's; vfat says 1530 bytes for its 255 characters)."""
+    """The longest file name (bytes) a temporary in ``folder`` may have: the file system's, at most NAME_MAX (255, as
+    Linux's and macOS's; vfat says 1530 bytes for its 255 characters)."""
     try:
         limit = os.pathconf(folder, "PC_NAME_MAX")
     except (OSError, ValueError, AttributeError):  # not asked (no pathconf), or it cannot say
-        return 255
-    return min(limit, 255) if limit > 0 else 255
+        return NAME_MAX
+    return min(limit, NAME_MAX) if limit > 0 else NAME_MAX
 
 
 def _temporary_name(name: str, tail: str, limit: int) -> str:

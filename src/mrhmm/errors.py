@@ -46,6 +46,11 @@ def check_whole(value: object, name: str, low: int, high: int | None = None) -> 
                          + f", got {value!r}")
 
 
+#: The longest file name (bytes) Linux's and macOS's file systems take: what ``os_reason`` measures a name against,
+#: and the most ``_atomic`` lets a temporary's name be.
+NAME_MAX = 255
+
+
 def os_reason(exc: OSError) -> str:
     """What an OSError says (its strerror), and for a name too long how long against the limit: "File name too long"
     alone left a user guessing which name and by how much (a ``NAME.json`` beside a 255-byte ``NAME.bvh`` is 256)."""
@@ -53,8 +58,8 @@ def os_reason(exc: OSError) -> str:
     if exc.errno == errno.ENAMETOOLONG and isinstance(exc.filename, (str, bytes, os.PathLike)):
         path = os.fsencode(exc.filename)
         name = os.path.basename(path)
-        if len(name) > 255:
-            text += f" (that name is {len(name)} bytes; at most 255)"
+        if len(name) > NAME_MAX:
+            text += f" (that name is {len(name)} bytes; at most {NAME_MAX})"
         elif len(path) >= 4096:
             text += f" (that path is {len(path)} bytes; at most 4095)"
     return text
