@@ -933,6 +933,44 @@ def test_rough_rounds_meet_what_exact_rounds_meet(rng, monkeypatch):
     np.testing.assert_allclose(rough.x, exact.x, atol=1e-9)
 
 
+def test_a_rough_stage_that_never_came_near_is_not_run_again(monkeypatch):
+    """Where no round of the rough stage came within ROUND_TOLERANCE of meeting the constraints (a point out of reach),
+    its run again to ``tolerance`` would repeat its every step, so ``_solve_group`` takes that run's result from the rough
+    stage. The oracle is the solve with every ``_newton`` reporting ``closest`` = 0, which runs the stage again: the
+    same motion and warnings, bit for bit, in fewer iterations; on random bounded chains (met, no repeat) the same
+    too. And ``_newton`` itself takes the same steps to any tolerance below its ``closest``."""
+    import mrhmm.generation.constrained as C
+
+    newton = C._newton
+    rep, means, var = tiny_problem(np.random.default_rng(3), T=12)
+    xu = mlpg(means, var)
+    span = xu.max(0) - xu.min(0)
+    far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
+    held = pin("B", 6, Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0], priority=100.0)
+    cases = [(means, var, rep, [pin("C:end", 6, far), held], xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span)]
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        rep_b, means_b, var_b, _, lo, hi, cons = bounded_chain(rng)
+        cases.append((means_b, var_b, rep_b, cons, lo, hi))
+    for i, args in enumerate(cases):
+        ours = solve_constrained(*args)
+        with monkeypatch.context() as m:
+            m.setattr(C, "_newton", lambda *a, **k: newton(*a, **k)[:3] + (0.0,))
+            again = solve_constrained(*args)
+        assert np.array_equal(ours.x, again.x) and ours.warnings == again.warnings and ours.bounded == again.bounded
+        if i == 0:  # out of reach: the repeat skipped
+            assert ours.remaining[0] > 1.0 and ours.iterations < again.iterations
+        else:
+            assert ours.remaining.max() <= 1e-6 and ours.iterations == again.iterations
+    F = mlpg_factored(means, var)
+    prob = _Problem(rep, [pin("C:end", 6, far), held])
+    run = lambda tol: newton(F, prob, F.x.copy(), F.x, {}, 12, tol, 30.0, "auto")
+    x, _, steps, closest = run(1e-3)
+    assert 1.0 < closest < np.inf and steps >= 4  # stalled far from the point, after several steps
+    for tol in (0.999 * closest, 1e-12):
+        x2, _, steps2, closest2 = run(tol)
+        assert np.array_equal(x, x2) and steps2 == steps and closest2 == closest
+
 @pytest.fixture(scope="module")
 def lower_without_floor(paper_model):
     """The lower ball on the paper's model without the floor's rounds (``FLOOR_ROUNDS`` = 0), not aimed: made once

@@ -1549,17 +1549,21 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         return _newton(F, prob, x, base(F), cache, iterations, tol, max_turn, method, lin=lin, first=first, tick=tick)
 
     cache: dict = {}  # columns of P⁻¹, for one F
-    x, lin, total = newton(F, x, cache)
+    x, lin, total, _ = newton(F, x, cache)
     if lo is None:
         return x, total, 0
     start = x, lin, cache
 
-    def stage(penalty: bool, rounds: float) -> tuple[np.ndarray, np.ndarray, int]:
+    def stage(penalty: bool, rounds: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray | None]:
         """The penalty stage (``penalty``) and then the active set, or the active set alone, from ``start``; the
         constraints met to ``rounds`` within the rounds, the last round's motion then to ``tolerance``. Returns the
-        motion before the clip, what the bounds hold (T, D) and the iterations."""
+        motion before the clip, what the bounds hold (T, D), the iterations, and — where ``rounds`` > ``tolerance``
+        and no round's solve came within ``rounds`` of meeting the constraints, so that every solve to a finer
+        tolerance takes the same steps (``_newton``'s ``closest``) — the last round's motion, which the stage run
+        with ``rounds`` = ``tolerance`` would return; else None."""
         x, lin, cache = start
         steps_all = 0
+        closest = np.inf  # the rounds' solves' nearest stop check
         Fk = F
         soft = np.zeros(x.shape, dtype=bool)  # penalised, as rows or in Fk
         in_F = np.zeros(x.shape, dtype=bool)  # penalised in Fk
@@ -1586,8 +1590,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
                 prob.drop_penalties()
                 in_F = soft.copy()
                 Fk, cache, lin = _penalised(means, variances, in_F, at), {}, None
-            x, lin, steps = newton(Fk, x, cache, lin, first=True, tol=rounds)
-            steps_all += steps
+            x, lin, steps, near = newton(Fk, x, cache, lin, first=True, tol=rounds)
+            steps_all, closest = steps_all + steps, min(closest, near)
         for _ in range(BOUND_ROUNDS):
             below = (x < lo - 1e-6) & free
             above = (x > hi + 1e-6) & free
@@ -1601,24 +1605,31 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
             # the first steps: the last linearisation with the new rows added by multipliers (many of them: a fresh
             # linearisation instead, which eliminates those on the feet's values frame by frame)
             lin = lin.extended(_value_jacobian(d, D), t) if lin is not None and len(t) <= MAX_EXTEND else None
-            x, lin, steps = newton(Fk, x, cache, lin, tol=rounds)
-            steps_all += steps
+            x, lin, steps, near = newton(Fk, x, cache, lin, tol=rounds)
+            steps_all, closest = steps_all + steps, min(closest, near)
+        same = x if rounds > tolerance and closest > rounds else None
         if rounds > tolerance:  # the last round's motion brought to the constraints (a few chord steps)
-            x, lin, steps = newton(Fk, x, cache, lin)
+            x, lin, steps, _ = newton(Fk, x, cache, lin)
             steps_all += steps
         soft[prob.bounds_t, prob.bounds_d] = True  # what the bounds hold: penalised, or pinned (each value once)
-        return x, soft, steps_all
+        return x, soft, steps_all, same
 
     # ``rough``: within the rounds the constraints to ROUND_TOLERANCE only (each round only finds which values the next
     # must hold); where that ends short of ``tolerance`` (constraints that cannot all be met), the stage again with
     # every round to ``tolerance``, as without ``rough``. ``_reach``'s solves never: its bisection's verdicts of
-    # feasible or not turn on the last digits of each try (a point out of reach moved 1.9° elsewhere)
+    # feasible or not turn on the last digits of each try (a point out of reach moved 1.9° elsewhere). Where no round
+    # of the rough stage came within ROUND_TOLERANCE (out of reach, as a rule), the stage again to ``tolerance`` would
+    # repeat its every step: its result is the rough stage's before its last solve (``stage``'s ``same``), not run again
     schedule = (ROUND_TOLERANCE, tolerance) if rough and not probe and ROUND_TOLERANCE > tolerance else (tolerance,)
     tried = []
     for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
+        same = None
         for rounds in schedule:  # the active set alone (from the unbounded solution) as well, and the better kept
-            x, soft, steps = stage(penalty, rounds)
-            total += steps
+            if same is not None:  # the stage to ``tolerance``, known (its rounds end as the rough ones did: the same bounds)
+                x = same
+            else:
+                x, soft, steps, same = stage(penalty, rounds)
+                total += steps
             x = np.where(free, np.clip(x, lo, hi), x)  # what the rounds left outside (only where constraints conflict): clipped
             error = _error(prob._points(x) / prob.row_scale)
             if error <= tolerance:
@@ -1638,7 +1649,9 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
     them or when no step reduces ‖g‖ (the nearest the iteration gets). ``first``: take the first step whole (from
     ``lin`` if given, else a fresh linearisation), even from a point that meets the constraints — the objective
     changed (a bound's penalty); the next steps restore them. ``tick``: called before every iteration (it may raise:
-    ``solve_constrained``'s cancel). Returns x, the last linearisation, the iterations."""
+    ``solve_constrained``'s cancel). Returns x, the last linearisation, the iterations, and ``closest``: the smallest
+    error at which it checked whether to stop (inf if it never did) — from the same x, a run to any tolerance below
+    ``closest`` takes the same steps (the check is the one place the tolerance enters)."""
     rot = np.arange(x.shape[1]) < x.shape[1] - 3
     hard = prob.soft() == 0  # penalties' residuals are not meant to vanish
     g = prob.residual(x)
@@ -1648,12 +1661,14 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
         _, J, frames = prob.linearise(x)
         return _linearisation(F, J, frames, prob.kinds(), base, cache, method, prob.soft())
 
-    total = 0
+    total, closest = 0, np.inf
     for _ in range(iterations):
         if tick is not None:
             tick()
-        if not first and _error(g[hard] / scale) <= tolerance:
-            break
+        if not first:
+            closest = min(closest, _error(g[hard] / scale))
+            if closest <= tolerance:
+                break
         size = _norm(g[hard])
         total += 1
         if first:
@@ -1680,7 +1695,7 @@ def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache:
         if found is None:
             break  # no step reduces the constraint error: the nearest the iteration gets
         x, g = found
-    return x, lin, total
+    return x, lin, total, closest
 
 
 def _value_jacobian(d: np.ndarray, D: int) -> np.ndarray:
