@@ -396,3 +396,32 @@ def test_info_gives_each_state_at_least_the_frame_generation_gives_it(builtin_mo
     closing = float(re.findall(r"(-?\d+\.\d)", line)[1])
     gen = generate_detailed(low, dict(zip(m.factor_names, m.factor_mean)), constraints=[])
     assert closing == gen.segments[-1].length == m.count("stay"), line
+
+
+def test_the_searchs_sums_and_fold_means_are_the_m_steps(rng):
+    """The leave-one-take-out search forms each fold's regression sums by BLAS products (``train.regression_sums``, the
+    M-step's own) and a fold's state means as B (A_reg⁻¹ ξ) (``train.ridge_inverse``), not through H = B A_reg⁻¹
+    (S, 3D, k) itself: equal, to rounding, to the sums' definitions (einsum over the takes) and to H ξ (``ridge_solve``
+    and ``model.state_means``), at the radial basis' sizes; and ``ridge_inverse`` refuses what ``ridge_solve`` does."""
+    from mrhmm.errors import ModelError
+    from mrhmm.model.model import state_means
+    from mrhmm.model.train import regression_sums, ridge_inverse, ridge_solve
+
+    n, S, k, D = 40, 6, 46, 30
+    G = rng.uniform(0, 50, (n, S))
+    X = np.c_[np.ones(n), rng.normal(size=(n, k - 1))]
+    S1 = rng.normal(size=(n, S, D)) * G[..., None]
+    A, B = regression_sums(G, S1, X)
+    np.testing.assert_allclose(A, np.einsum("ns,nk,nl->skl", G, X, X), rtol=1e-12, atol=1e-12 * np.abs(A).max())
+    np.testing.assert_allclose(B, np.einsum("nsd,nk->sdk", S1, X), rtol=1e-12, atol=1e-12 * np.abs(B).max())
+    names = [f"state {i}" for i in range(S)]
+    P = np.diag(np.r_[0.0, rng.uniform(0.01, 1.0, k - 1)])  # a penalty matrix, the bias unpenalised
+    for ridge in (P, 0.3):
+        xi = X[int(rng.integers(n))]
+        ours = (B @ (ridge_inverse(A, G.sum(axis=0), ridge, names) @ xi)[:, :, None])[..., 0]
+        theirs = state_means(ridge_solve(A, B, G.sum(axis=0), ridge, names), xi)
+        np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-9 * np.abs(theirs).max())
+    few = regression_sums(G[:3], S1[:3], X[:3])  # 3 takes, 46 regressors, no ridge: singular
+    for solve in (lambda: ridge_inverse(few[0], G[:3].sum(axis=0), 0.0, names), lambda: ridge_solve(*few, G[:3].sum(axis=0), 0.0, names)):
+        with pytest.raises(ModelError, match="the regression for state 0 is singular"):
+            solve()

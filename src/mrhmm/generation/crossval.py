@@ -27,7 +27,6 @@ import numpy as np
 from ..errors import ModelError
 from ..model import train as _train
 from ..model.basis import Basis
-from ..model.model import state_means
 from ..model.select import Candidate, nonlinear_ridge
 from .generate import state_plan
 from .mlpg import mlpg
@@ -50,9 +49,7 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_
         basis = Basis.fit(model.basis.kind, z[keep], width_factor or 1.0,
                           fold_scales(h) if model.basis.kind == "rbf" else None)
         xi = basis.features(z)
-        Xk = xi[keep]
-        A = np.einsum("ns,nk,nl->skl", G[keep], Xk, Xk)
-        B = np.einsum("nsd,nk->sdk", S1[keep], Xk)
+        A, B = _train.regression_sums(G[keep], S1[keep], xi[keep])
         w = G[keep].sum(axis=0)
         # durations refitted without take h (on the fold's basis, at the EM's ridges): a basis centred on take h
         # would otherwise recall its own state durations
@@ -63,12 +60,12 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_
         frames = np.repeat(np.arange(len(ids)), dur)
         var = model.var[ids][frames]
         for q, (lam, nl, sc) in enumerate(pairs):
-            try:
-                H = _train.ridge_solve(A, B, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl, sc)), names)
+            try:  # H ξ_h = B (A_reg⁻¹ ξ_h): the means of take h's states, without H (S, 3D, k) itself
+                inv = _train.ridge_inverse(A, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl, sc)), names)
             except ModelError:
                 errs[q, j] = np.inf
                 continue
-            means = state_means(H[ids], xi[h])
+            means = (B @ (inv @ xi[h])[:, :, None])[ids, :, 0]
             pos = rep.decode(mlpg(means[frames], var), corpus.frame_time).positions()
             errs[q, j] = float(np.sqrt(np.mean(np.sum((pos - ref) ** 2, axis=-1)))) * unit
     with np.errstate(invalid="ignore"):  # an infinite error (a singular fold) gives an infinite mean and nan spread

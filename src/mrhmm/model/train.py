@@ -240,6 +240,12 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
     """Solve X A_reg = B per state: A (S, k, k) symmetric, B (S, d, k) -> X (S, d, k), A_reg = A + ridge·weight·I'
     (not the bias) for a scalar ridge, A + weight·P for a penalty matrix P (k, k) (basis.Basis.penalty). A_reg whose
     condition number exceeds 1e12 (λ_min ≤ 10⁻¹² |λ_max|) is refused with the name of its state; X = B A_reg⁻¹."""
+    return B @ ridge_inverse(A, weight, ridge, what)
+
+
+def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, what: list[str]) -> np.ndarray:
+    """A_reg⁻¹ (S, k, k), ``ridge_solve``'s A_reg (same arguments) checked as it says: for a caller that needs
+    B A_reg⁻¹ ξ for one ξ only (the leave-one-take-out search: B (A_reg⁻¹ ξ), not the (S, d, k) product)."""
     k = A.shape[1]
     reg = A.copy()
     if np.ndim(ridge) == 2:
@@ -265,7 +271,7 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
                     f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
                     f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
                 )
-    return B @ (np.linalg.inv(reg) if inv is None else inv)
+    return np.linalg.inv(reg) if inv is None else inv
 
 
 class Stats(NamedTuple):
@@ -289,10 +295,18 @@ class Stats(NamedTuple):
 def take_statistics(G: np.ndarray, S1: np.ndarray, S2: np.ndarray, xi: np.ndarray, occ: np.ndarray, ll: np.ndarray,
                     chain0: int = 0, seg0: int = 0, align: tuple[tuple[int, str], ...] = ()) -> Stats:
     """Stats from per-take sums G (n, S), S1 and S2 (n, S, 3D) of takes with regressors xi (n, k)."""
-    n, k = xi.shape
-    A = np.stack([(xi * G[:, s, None]).T @ xi for s in range(G.shape[1])]) if G.shape[1] else np.zeros((0, k, k))  # Σ_n G_n ξ_n ξ_nᵀ
-    B = (xi.T @ S1.reshape(n, -1)).reshape(k, G.shape[1], -1).transpose(1, 2, 0)  # Σ_n S_n ξ_nᵀ (S, 3D, k)
+    A, B = regression_sums(G, S1, xi)
     return Stats(G.sum(axis=0), A, B, S2.sum(axis=0), ((chain0, occ),), ((seg0, ll),), align)
+
+
+def regression_sums(G: np.ndarray, S1: np.ndarray, xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The regression's sums over takes n from per-take sums G (n, S) and S1 (n, S, 3D) and regressors xi (n, k):
+    A (S, k, k) = Σ_n G_n ξ_n ξ_nᵀ and B (S, 3D, k) = Σ_n S_n ξ_nᵀ, by BLAS products (a third-order einsum took 10×
+    as long on the radial basis' k = 46)."""
+    n, k = xi.shape
+    A = np.stack([(xi * G[:, s, None]).T @ xi for s in range(G.shape[1])]) if G.shape[1] else np.zeros((0, k, k))
+    B = (xi.T @ S1.reshape(n, -1)).reshape(k, G.shape[1], -1).transpose(1, 2, 0)
+    return A, B
 
 
 def add_stats(a: Stats, b: Stats) -> Stats:
