@@ -324,12 +324,13 @@ def test_radial_nonlinear_ridge_is_searched_as_multiples_of_the_marginal_likelih
 
 
 def test_ridge_solve_refuses_exactly_what_the_eigenvalue_rule_refuses(rng):
-    """ridge_solve skips the eigenvalues where a Cholesky factor and ‖A‖_F ‖A⁻¹‖_F < 1e11 prove the rule passes; the
-    decisions must still be the rule's (oracle: λ_min ≤ 10⁻¹² |λ_max| of each state's A_reg, by numpy's eigvalsh) on
-    batches of well-conditioned, nearly singular (condition numbers 10¹⁰ … 10¹⁴, and within 10⁻⁴ of 10¹², where the
-    bound and the eigenvalues round differently), singular, indefinite and non-finite matrices."""
+    """ridge_solve skips the eigenvalues where a Cholesky factor and ‖A‖_F ‖A⁻¹‖_F < 1e11 prove the rule passes (and
+    ridge_inverse given ξ, the search's, where ‖A‖_F ‖L⁻¹‖_F² < 1e11 does); the decisions must still be the rule's
+    (oracle: λ_min ≤ 10⁻¹² |λ_max| of each state's A_reg, by numpy's eigvalsh) on batches of well-conditioned, nearly
+    singular (condition numbers 10¹⁰ … 10¹⁴, and within 10⁻⁴ of 10¹², where the bound and the eigenvalues round
+    differently), singular, indefinite and non-finite matrices."""
     from mrhmm.errors import ModelError
-    from mrhmm.model.train import ridge_solve
+    from mrhmm.model.train import ridge_inverse, ridge_solve
 
     k, checked = 6, {"accepted": 0, "refused": 0}
     for trial in range(1500):
@@ -352,13 +353,19 @@ def test_ridge_solve_refuses_exactly_what_the_eigenvalue_rule_refuses(rng):
         eig = np.linalg.eigvalsh(np.where(np.isfinite(A), A, 1.0))
         bad = ~np.isfinite(A).all(axis=(1, 2)) | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1]))
         names = [f"state {i}" for i in range(S)]
+        xi = rng.normal(size=k)
         if bad.any():
             with pytest.raises(ModelError, match=f"state {np.flatnonzero(bad)[0]} is singular"):
                 ridge_solve(A, B, np.ones(S), 0.0, names)
+            with pytest.raises(ModelError, match=f"state {np.flatnonzero(bad)[0]} is singular"):
+                ridge_inverse(A, np.ones(S), 0.0, names, xi)
             checked["refused"] += 1
         else:
             X = ridge_solve(A, B, np.ones(S), 0.0, names)
             np.testing.assert_allclose(np.einsum("sdk,skl->sdl", X, A), B, rtol=0, atol=1e-6 * np.abs(B).max() * np.linalg.cond(A).max())
+            y = ridge_inverse(A, np.ones(S), 0.0, names, xi)
+            np.testing.assert_allclose(np.einsum("skl,sl->sk", A, y), np.broadcast_to(xi, (S, k)), rtol=0,
+                                       atol=1e-6 * np.abs(xi).max() * np.linalg.cond(A).max())
             checked["accepted"] += 1
     assert min(checked.values()) > 250, checked
 
@@ -400,7 +407,7 @@ def test_info_gives_each_state_at_least_the_frame_generation_gives_it(builtin_mo
 
 def test_the_searchs_sums_and_fold_means_are_the_m_steps(rng):
     """The leave-one-take-out search forms each fold's regression sums by BLAS products (``train.regression_sums``, the
-    M-step's own) and a fold's state means as B (A_reg⁻¹ ξ) (``train.ridge_inverse``), not through H = B A_reg⁻¹
+    M-step's own) and a fold's state means as B (A_reg⁻¹ ξ) (``train.ridge_inverse`` given ξ), not through H = B A_reg⁻¹
     (S, 3D, k) itself: equal, to rounding, to the sums' definitions (einsum over the takes) and to H ξ (``ridge_solve``
     and ``model.state_means``), at the radial basis' sizes; and ``ridge_inverse`` refuses what ``ridge_solve`` does."""
     from mrhmm.errors import ModelError
@@ -418,10 +425,10 @@ def test_the_searchs_sums_and_fold_means_are_the_m_steps(rng):
     P = np.diag(np.r_[0.0, rng.uniform(0.01, 1.0, k - 1)])  # a penalty matrix, the bias unpenalised
     for ridge in (P, 0.3):
         xi = X[int(rng.integers(n))]
-        ours = (B @ (ridge_inverse(A, G.sum(axis=0), ridge, names) @ xi)[:, :, None])[..., 0]
+        ours = (B @ ridge_inverse(A, G.sum(axis=0), ridge, names, xi)[:, :, None])[..., 0]
         theirs = state_means(ridge_solve(A, B, G.sum(axis=0), ridge, names), xi)
         np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-9 * np.abs(theirs).max())
     few = regression_sums(G[:3], S1[:3], X[:3])  # 3 takes, 46 regressors, no ridge: singular
-    for solve in (lambda: ridge_inverse(few[0], G[:3].sum(axis=0), 0.0, names), lambda: ridge_solve(*few, G[:3].sum(axis=0), 0.0, names)):
+    for solve in (lambda: ridge_inverse(few[0], G[:3].sum(axis=0), 0.0, names, X[0]), lambda: ridge_solve(*few, G[:3].sum(axis=0), 0.0, names)):
         with pytest.raises(ModelError, match="the regression for state 0 is singular"):
             solve()

@@ -61,11 +61,11 @@ def _loto_scores(prep, cfg, model, result, width_factor, pairs, mid, refs, fold_
         var = model.var[ids][frames]
         for q, (lam, nl, sc) in enumerate(pairs):
             try:  # H ξ_h = B (A_reg⁻¹ ξ_h): the means of take h's states, without H (S, 3D, k) itself
-                inv = _train.ridge_inverse(A, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl, sc)), names)
+                y = _train.ridge_inverse(A, w, _train.penalty_of(basis, m, lam, nonlinear_ridge(basis, nl, sc)), names, xi[h])
             except ModelError:
                 errs[q, j] = np.inf
                 continue
-            means = (B @ (inv @ xi[h])[:, :, None])[ids, :, 0]
+            means = (B @ y[:, :, None])[ids, :, 0]
             pos = rep.decode(mlpg(means[frames], var), corpus.frame_time).positions()
             errs[q, j] = float(np.sqrt(np.mean(np.sum((pos - ref) ** 2, axis=-1)))) * unit
     with np.errstate(invalid="ignore"):  # an infinite error (a singular fold) gives an infinite mean and nan spread

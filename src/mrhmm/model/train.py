@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.linalg.lapack import dtrtri
 from scipy.sparse import csr_matrix
 
 from ..errors import ModelError
@@ -243,9 +244,12 @@ def ridge_solve(A: np.ndarray, B: np.ndarray, weight: np.ndarray, ridge: float |
     return B @ ridge_inverse(A, weight, ridge, what)
 
 
-def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, what: list[str]) -> np.ndarray:
-    """A_reg⁻¹ (S, k, k), ``ridge_solve``'s A_reg (same arguments) checked as it says: for a caller that needs
-    B A_reg⁻¹ ξ for one ξ only (the leave-one-take-out search: B (A_reg⁻¹ ξ), not the (S, d, k) product)."""
+def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, what: list[str],
+                  xi: np.ndarray | None = None) -> np.ndarray:
+    """A_reg⁻¹ (S, k, k) of ``ridge_solve``'s A_reg (the same arguments), refused as it says; given regressors ξ (k,),
+    A_reg⁻¹ ξ (S, k) instead, as L⁻ᵀ (L⁻¹ ξ) from the Cholesky factor A_reg = L Lᵀ (a triangular inverse a state, a
+    third of the inverse's cost): for the leave-one-take-out search, which needs H ξ = B (A_reg⁻¹ ξ) for one take's ξ
+    only, not H (S, d, k) itself."""
     k = A.shape[1]
     reg = A.copy()
     if np.ndim(ridge) == 2:
@@ -253,17 +257,26 @@ def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, 
     else:
         idx = np.arange(1, k)
         reg[:, idx, idx] += ridge * weight[:, None]
-    inv = None
+    inv = l_inv = None
+    proven = False
     if k > 1:
         finite = np.isfinite(reg).all(axis=(1, 2))
         if finite.all():
             with contextlib.suppress(np.linalg.LinAlgError):  # not positive definite (or singular): the eigenvalues decide
-                np.linalg.cholesky(reg)
-                inv = np.linalg.inv(reg)
+                L = np.linalg.cholesky(reg)
+                if xi is None:
+                    inv = np.linalg.inv(reg)
+                    size = np.linalg.norm(inv, axis=(1, 2))  # ‖A⁻¹‖_F
+                else:
+                    out = [dtrtri(f, lower=1) for f in L]
+                    if all(info == 0 for _, info in out):
+                        l_inv = np.stack([f for f, _ in out])
+                        size = np.sum(l_inv**2, axis=(1, 2))  # ‖L⁻¹‖_F² = trace A⁻¹ ≥ ‖A⁻¹‖_F
+                proven = (inv is not None or l_inv is not None) and bool(np.all(np.linalg.norm(reg, axis=(1, 2)) * size < 1e11))
         # positive definite with cond₂(A) ≤ ‖A‖_F ‖A⁻¹‖_F below 1e11 for every state passes the eigenvalue test (the
         # decade's margin: near 1e12 both sides' rounding, ~1e-5 relative, could disagree), which then need not be run
         # (in the leave-one-take-out search it cost more than the solves)
-        if inv is None or not np.all(np.linalg.norm(reg, axis=(1, 2)) * np.linalg.norm(inv, axis=(1, 2)) < 1e11):
+        if not proven:
             eig = np.linalg.eigvalsh(np.where(finite[:, None, None], reg, 1.0))  # ascending, per state
             bad = np.flatnonzero(~finite | (eig[:, 0] <= 1e-12 * np.abs(eig[:, -1])))
             if bad.size:
@@ -271,7 +284,11 @@ def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, 
                     f"the regression for {what[bad[0]]} is singular: too few takes with distinct factors for "
                     f"{k - 1} factors (it needs at least {k}); use `ridge` (e.g. 0.1) or the plain HMM (`no_regression`)"
                 )
-    return np.linalg.inv(reg) if inv is None else inv
+    if xi is None:
+        return np.linalg.inv(reg) if inv is None else inv
+    if l_inv is not None:
+        return np.einsum("sji,sj->si", l_inv, l_inv @ xi)  # L⁻ᵀ (L⁻¹ ξ)
+    return np.linalg.solve(reg, np.broadcast_to(xi, reg.shape[:2])[..., None])[..., 0]
 
 
 class Stats(NamedTuple):
