@@ -257,7 +257,7 @@ def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, 
     else:
         idx = np.arange(1, k)
         reg[:, idx, idx] += ridge * weight[:, None]
-    inv = l_inv = None
+    inv = l_inv = size = None  # size: ‖A⁻¹‖_F or a bound on it, per state, where a Cholesky factor exists
     proven = False
     if k > 1:
         finite = np.isfinite(reg).all(axis=(1, 2))
@@ -272,7 +272,7 @@ def ridge_inverse(A: np.ndarray, weight: np.ndarray, ridge: float | np.ndarray, 
                     if all(info == 0 for _, info in out):
                         l_inv = np.stack([f for f, _ in out])
                         size = np.sum(l_inv**2, axis=(1, 2))  # ‖L⁻¹‖_F² = trace A⁻¹ ≥ ‖A⁻¹‖_F
-                proven = (inv is not None or l_inv is not None) and bool(np.all(np.linalg.norm(reg, axis=(1, 2)) * size < 1e11))
+                proven = size is not None and bool(np.all(np.linalg.norm(reg, axis=(1, 2)) * size < 1e11))
         # positive definite with cond₂(A) ≤ ‖A‖_F ‖A⁻¹‖_F below 1e11 for every state passes the eigenvalue test (the
         # decade's margin: near 1e12 both sides' rounding, ~1e-5 relative, could disagree), which then need not be run
         # (in the leave-one-take-out search it cost more than the solves)
