@@ -971,6 +971,7 @@ def test_a_rough_stage_that_never_came_near_is_not_run_again(monkeypatch):
         x2, _, steps2, closest2 = run(tol)
         assert np.array_equal(x, x2) and steps2 == steps and closest2 == closest
 
+
 @pytest.fixture(scope="module")
 def lower_without_floor(paper_model):
     """The lower ball on the paper's model without the floor's rounds (``FLOOR_ROUNDS`` = 0), not aimed: made once
