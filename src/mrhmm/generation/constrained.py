@@ -1372,24 +1372,41 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         return remaining
 
     def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False,
-              rough: bool = False) -> tuple[np.ndarray, np.ndarray, int, int]:
+              rough: bool = False, alone: bool = True) -> tuple[np.ndarray, np.ndarray, int, int]:
         x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
         for _, prob in probs:
             x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough,
-                                          tick)
+                                          tick, alone)
             total += steps
             bounded += held
         return x, remaining_of(probs, x), total, bounded
 
     constraints = list(constraints)
-    x, remaining, total, bounded = solve(constraints, rough=True)  # rough rounds here only, not in ``_reach``'s solves
-    if remaining.max() > warn_distance:  # not all met: where the priorities differ, the nearest motion that meets
-        phase = "reach"
-        reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)  # the higher ones exactly
-        if reached is not None:  # measured against the constraints' own targets
-            x, _, steps, bounded = reached
-            total += steps
-            remaining = remaining_of(problems(constraints), x)
+
+    # The first solve (its rough rounds here only, not in ``_reach``'s solves), and where it leaves constraints unmet and
+    # their priorities differ, the nearest motion that meets the higher ones exactly (``_reach``). It runs without the
+    # bounds' "active set alone" stage (``_solve_group``'s ``alone``) at first: where ``_reach`` finds a motion, that
+    # motion replaces the first solve's, of which only the remaining distances are read (to order the unmet
+    # constraints), and out of reach that stage's stalled steps were 12–15 % of a catch's fresh linearisations. Where
+    # ``_reach`` finds nothing, or the constraints are left unmet by less than ``warn_distance``, the first solve's
+    # motion is the one returned: it is solved again with that stage, as it always was, and ``_reach`` run from it.
+    def first(alone: bool):
+        nonlocal phase
+        x, remaining, total, bounded = solve(constraints, rough=True, alone=alone)
+        reached = None
+        if remaining.max() > warn_distance:
+            phase = "reach"
+            reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)
+        return x, remaining, total, bounded, reached
+
+    x, remaining, total, bounded, reached = first(alone=False)
+    if reached is None and remaining.max() > tolerance:
+        x, remaining, steps, bounded, reached = first(alone=True)
+        total += steps
+    if reached is not None:  # measured against the constraints' own targets
+        x, _, steps, bounded = reached
+        total += steps
+        remaining = remaining_of(problems(constraints), x)
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
     unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
@@ -1507,8 +1524,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
-                 method: str, probe: bool = False, rough: bool = False, tick: Callable[[], None] | None = None
-                 ) -> tuple[np.ndarray, int, int]:
+                 method: str, probe: bool = False, rough: bool = False, tick: Callable[[], None] | None = None,
+                 alone: bool = True) -> tuple[np.ndarray, int, int]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
@@ -1535,6 +1552,8 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
     ``rough``: the rounds to ROUND_TOLERANCE (above); ``solve_constrained``'s first solve only, not ``_reach``'s.
+    ``alone``: the active set alone as well where the penalty stage leaves the constraints unmet (above); False: the
+    penalty stage only (``solve_constrained``'s first try of its first solve).
     ``tick``: called before every iteration (``solve_constrained``'s cancel and progress). Returns the trajectory, the iterations taken and how many values the bounds held."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
@@ -1622,7 +1641,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     # repeat its every step: its result is the rough stage's before its last solve (``stage``'s ``same``), not run again
     schedule = (ROUND_TOLERANCE, tolerance) if rough and not probe and ROUND_TOLERANCE > tolerance else (tolerance,)
     tried = []
-    for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
+    for penalty in (True,) if probe or not alone else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
         same = None
         for rounds in schedule:  # the active set alone (from the unbounded solution) as well, and the better kept
             if same is not None:  # the stage to ``tolerance``, known (its rounds end as the rough ones did: the same bounds)
