@@ -974,13 +974,13 @@ def test_a_rough_stage_that_never_came_near_is_not_run_again(monkeypatch):
 
 
 def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept(monkeypatch):
-    """solve_constrained's first solve leaves the bounds' "active set alone" stage out at first: where ``_reach`` then
-    finds the nearest motion, the first solve's motion is not returned, only its remaining distances read. The oracle
-    is the solve with ``_solve_group`` made to run that stage always (as before): out of reach beside a held point,
-    where ``_reach`` takes over, the same motion, remaining distances and warnings bit for bit in fewer iterations;
-    a lone point out of the rotations' reach (one priority: ``_reach`` finds nothing), the first solve run again with
-    the stage, and so the oracle's motion (the oracle, whose first try has the stage too, runs the whole solve twice);
-    and four random bounded chains (met) the same in the same iterations."""
+    """solve_constrained's first solve leaves the bounds' "active set alone" stage out of a group whose penalty stage
+    leaves its constraints more than ``warn_distance`` off (``alone_within``): ``_reach`` then runs, and where it finds
+    the nearest motion, the first solve's motion is not returned, only its remaining distances read. The oracle is the
+    solve with ``_solve_group`` made to run that stage always (as before): out of reach beside a held point, where
+    ``_reach`` takes over, the same motion, remaining distances and warnings bit for bit in fewer iterations; a lone
+    point out of the rotations' reach (one priority: ``_reach`` finds nothing), the first solve run again with the
+    stage, and so the oracle's motion; and four random bounded chains (met) the same in the same iterations."""
     import mrhmm.generation.constrained as C
 
     group = C._solve_group
@@ -997,20 +997,20 @@ def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept
         rep_b, means_b, var_b, _, lo_b, hi_b, cons = bounded_chain(rng)
         cases.append((means_b, var_b, rep_b, cons, lo_b, hi_b))
     for i, args in enumerate(cases):
-        first = []  # the first solve's ``alone``, try by try (its rough rounds mark it)
+        first = []  # the first solve's ``alone_within``, try by try (its rough rounds mark it)
         with monkeypatch.context() as m:
             m.setattr(C, "_solve_group", lambda *a, first=first: (first.append(a[14]) if a[12] else None, group(*a))[1])
             ours = solve_constrained(*args)
-        assert first == ([False, True] if i == 1 else [False]), first
+        assert first == ([1e-3, np.inf] if i == 1 else [1e-3]), first  # warn_distance, then (nothing found) always
         with monkeypatch.context() as m:
-            m.setattr(C, "_solve_group", lambda *a: group(*a[:14], True))  # ``alone`` always
+            m.setattr(C, "_solve_group", lambda *a: group(*a[:14], np.inf))  # the stage always: the solve as before
             before = solve_constrained(*args)
         assert np.array_equal(ours.x, before.x) and np.array_equal(ours.remaining, before.remaining)
         assert ours.warnings == before.warnings and ours.bounded == before.bounded
         if i == 0:  # _reach takes over: the stage not run
             assert ours.remaining[0] > 1.0 and ours.iterations < before.iterations
-        elif i == 1:  # nothing found: the first solve again, with the stage (the oracle runs the whole one twice)
-            assert ours.remaining[0] > 1.0 and before.iterations / 2 < ours.iterations < before.iterations
+        elif i == 1:  # nothing found: the first solve again, with the stage
+            assert ours.remaining[0] > 1.0 and ours.iterations > before.iterations
         else:
             assert ours.remaining.max() <= 1e-6 and ours.iterations == before.iterations
 

@@ -1372,36 +1372,40 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         return remaining
 
     def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False,
-              rough: bool = False, alone: bool = True) -> tuple[np.ndarray, np.ndarray, int, int]:
-        x, total, bounded, probs = (xu if start is None else start).copy(), 0, 0, problems(cons)
+              rough: bool = False, alone_within: float = np.inf) -> tuple[np.ndarray, np.ndarray, int, int, bool]:
+        """The motion, each constraint's remaining distance, the iterations, the values the bounds held, and whether a
+        group left its "active set alone" stage out (``_solve_group``'s ``alone_within``)."""
+        x, total, bounded, skipped, probs = (xu if start is None else start).copy(), 0, 0, False, problems(cons)
         for _, prob in probs:
-            x, steps, held = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe, rough,
-                                          tick, alone)
+            x, steps, held, skip = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe,
+                                                rough, tick, alone_within)
             total += steps
             bounded += held
-        return x, remaining_of(probs, x), total, bounded
+            skipped |= skip
+        return x, remaining_of(probs, x), total, bounded, skipped
 
     constraints = list(constraints)
 
-    # The first solve (its rough rounds here only, not in ``_reach``'s solves), and where it leaves constraints unmet and
-    # their priorities differ, the nearest motion that meets the higher ones exactly (``_reach``). It runs without the
-    # bounds' "active set alone" stage (``_solve_group``'s ``alone``) at first: where ``_reach`` finds a motion, that
+    # The first solve (its rough rounds here only, not in ``_reach``'s solves), and where it leaves constraints unmet by
+    # more than ``warn_distance`` and their priorities differ, the nearest motion that meets the higher ones exactly
+    # (``_reach``). A group whose penalty stage leaves its constraints that far off leaves the bounds' "active set alone"
+    # stage out at first (``_solve_group``'s ``alone_within``): ``_reach`` then runs, and where it finds a motion, that
     # motion replaces the first solve's, of which only the remaining distances are read (to order the unmet
-    # constraints), and out of reach that stage's stalled steps were 12–15 % of a catch's fresh linearisations. Where
-    # ``_reach`` finds nothing, or the constraints are left unmet by less than ``warn_distance``, the first solve's
-    # motion is the one returned: it is solved again with that stage, as it always was, and ``_reach`` run from it.
-    def first(alone: bool):
+    # constraints); out of reach, that stage's stalled steps were 12–15 % of a catch's fresh linearisations. Where
+    # ``_reach`` finds nothing, the first solve's motion is the one returned: it is solved again with that stage, as it
+    # always was, and ``_reach`` run from it.
+    def first(alone_within: float):
         nonlocal phase
-        x, remaining, total, bounded = solve(constraints, rough=True, alone=alone)
+        x, remaining, total, bounded, skipped = solve(constraints, rough=True, alone_within=alone_within)
         reached = None
         if remaining.max() > warn_distance:
             phase = "reach"
             reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)
-        return x, remaining, total, bounded, reached
+        return x, remaining, total, bounded, skipped, reached
 
-    x, remaining, total, bounded, reached = first(alone=False)
-    if reached is None and remaining.max() > tolerance:
-        x, remaining, steps, bounded, reached = first(alone=True)
+    x, remaining, total, bounded, skipped, reached = first(alone_within=warn_distance)
+    if reached is None and skipped:
+        x, remaining, steps, bounded, _, reached = first(alone_within=np.inf)
         total += steps
     if reached is not None:  # measured against the constraints' own targets
         x, _, steps, bounded = reached
@@ -1477,7 +1481,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
         nonlocal total
         goal = zero  # a lone constraint aims at its target
         if len(moving) > 1:  # several, which may contradict each other: at what they reach on their own
-            x_low, left, steps_alone, _ = solve([constraints[i] for i in lower])
+            x_low, left, steps_alone = solve([constraints[i] for i in lower])[:3]
             total += steps_alone
             goal = offsets(x_low)
             goal[left <= met] = 0.0
@@ -1525,7 +1529,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _Problem, x: np.ndarray,
                  lo: np.ndarray | None, hi: np.ndarray | None, iterations: int, tolerance: float, max_turn: float,
                  method: str, probe: bool = False, rough: bool = False, tick: Callable[[], None] | None = None,
-                 alone: bool = True) -> tuple[np.ndarray, int, int]:
+                 alone_within: float = np.inf) -> tuple[np.ndarray, int, int, bool]:
     """One group of constraints (``prob``) met from x, changing only ``prob.movable``: Gauss–Newton (``_newton``),
     then the bounds lo ≤ x ≤ hi (T, D) kept in two stages.
 
@@ -1552,9 +1556,11 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     random bounds and reachable or unreachable points: met where feasible in 323 of 352, the active set alone in 282,
     never the reverse). ``probe`` (``_reach``'s tries): the first stage only, an unmet result taken as infeasible.
     ``rough``: the rounds to ROUND_TOLERANCE (above); ``solve_constrained``'s first solve only, not ``_reach``'s.
-    ``alone``: the active set alone as well where the penalty stage leaves the constraints unmet (above); False: the
-    penalty stage only (``solve_constrained``'s first try of its first solve).
-    ``tick``: called before every iteration (``solve_constrained``'s cancel and progress). Returns the trajectory, the iterations taken and how many values the bounds held."""
+    ``alone_within``: the active set alone is run only where the penalty stage leaves the constraints (|g|/scale) at most
+    this far off (``solve_constrained``'s first solve: ``warn_distance``, beyond which its search for the nearest motion
+    takes over). Returns the trajectory, the iterations taken, how many values the bounds held, and whether the active
+    set alone was left out.
+    ``tick``: called before every iteration (``solve_constrained``'s cancel and progress)."""
     D = x.shape[1]
     free = prob.movable & (np.arange(D) < D - 3)  # the root's position is not bounded (a task pins the feet instead)
     x0 = x.copy()
@@ -1570,7 +1576,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     cache: dict = {}  # columns of P⁻¹, for one F
     x, lin, total, _ = newton(F, x, cache)
     if lo is None:
-        return x, total, 0
+        return x, total, 0, False
     start = x, lin, cache
 
     def stage(penalty: bool, rounds: float) -> tuple[np.ndarray, np.ndarray, int, np.ndarray | None]:
@@ -1640,8 +1646,11 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
     # of the rough stage came within ROUND_TOLERANCE (out of reach, as a rule), the stage again to ``tolerance`` would
     # repeat its every step: its result is the rough stage's before its last solve (``stage``'s ``same``), not run again
     schedule = (ROUND_TOLERANCE, tolerance) if rough and not probe and ROUND_TOLERANCE > tolerance else (tolerance,)
-    tried = []
-    for penalty in (True,) if probe or not alone else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
+    tried, skipped = [], False
+    for penalty in (True,) if probe else (True, False):  # the penalty stage, then the active set; if that leaves the constraints unmet,
+        if not penalty and tried[0][0] > alone_within:  # so far off that the caller's search takes over: left out
+            skipped = True
+            break
         same = None
         for rounds in schedule:  # the active set alone (from the unbounded solution) as well, and the better kept
             if same is not None:  # the stage to ``tolerance``, known (its rounds end as the rough ones did: the same bounds)
@@ -1657,7 +1666,7 @@ def _solve_group(means: np.ndarray, variances: np.ndarray, F: Factored, prob: _P
         if error <= tolerance:
             break
     _, x, held = min(tried, key=lambda r: r[0])
-    return x, total, held
+    return x, total, held, skipped
 
 
 def _newton(F: Factored, prob: _Problem, x: np.ndarray, base: np.ndarray, cache: dict, iterations: int,
