@@ -974,13 +974,14 @@ def test_a_rough_stage_that_never_came_near_is_not_run_again(monkeypatch):
 
 
 def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept(monkeypatch):
-    """solve_constrained's first solve leaves the bounds' "active set alone" stage out of a group whose penalty stage
-    leaves its constraints more than ``warn_distance`` off (``alone_within``): ``_reach`` then runs, and where it finds
-    the nearest motion, the first solve's motion is not returned, only its remaining distances read. The oracle is the
-    solve with ``_solve_group`` made to run that stage always (as before): out of reach beside a held point, where
-    ``_reach`` takes over, the same motion, remaining distances and warnings bit for bit in fewer iterations; a lone
-    point out of the rotations' reach (one priority: ``_reach`` finds nothing), the first solve run again with the
-    stage, and so the oracle's motion; and four random bounded chains (met) the same in the same iterations."""
+    """solve_constrained's first solve, where the constraints' priorities differ, leaves the bounds' "active set alone"
+    stage out of a group whose penalty stage leaves its constraints more than ``warn_distance`` off (``alone_within``):
+    ``_reach`` then runs, and where it finds the nearest motion, the first solve's motion is not returned, only its
+    remaining distances read. The oracle is the solve with ``_solve_group`` made to run that stage always (as
+    before). Out of reach beside a held point, where ``_reach`` takes over: the same motion, remaining distances and
+    warnings bit for bit, in fewer iterations. Two held points that contradict each other (``_reach`` finds nothing):
+    the first solve run again with the stage, and so the oracle's motion. One priority (a lone point out of the
+    rotations' reach, random bounded chains): the stage as before, in the same iterations."""
     import mrhmm.generation.constrained as C
 
     group = C._solve_group
@@ -989,9 +990,11 @@ def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept
     span = xu.max(0) - xu.min(0)
     lo, hi = xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span
     far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
-    held = pin("B", 6, Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0], priority=100.0)
-    cases = [(means, var, rep, [pin("C:end", 6, far), held], lo, hi),
-             (means, var, rep, [pin("C:end", 6, far, moves=("A", "B", "C"))], lo, hi)]
+    at_b = Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0]
+    held = pin("B", 6, at_b, priority=100.0)
+    cases = [(means, var, rep, [pin("C:end", 6, far), held], lo, hi),  # _reach takes over
+             (means, var, rep, [held, pin("B", 6, at_b + [0.0, 30.0, 0.0], priority=100.0), pin("C:end", 6, far)], lo, hi),
+             (means, var, rep, [pin("C:end", 6, far, moves=("A", "B", "C"))], lo, hi)]  # one priority
     rng = np.random.default_rng(1)
     for _ in range(4):
         rep_b, means_b, var_b, _, lo_b, hi_b, cons = bounded_chain(rng)
@@ -1001,7 +1004,8 @@ def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept
         with monkeypatch.context() as m:
             m.setattr(C, "_solve_group", lambda *a, first=first: (first.append(a[14]) if a[12] else None, group(*a))[1])
             ours = solve_constrained(*args)
-        assert first == ([1e-3, np.inf] if i == 1 else [1e-3]), first  # warn_distance, then (nothing found) always
+        differ = len({c.priority for c in args[3]}) > 1
+        assert first == ([1e-3, np.inf] if i == 1 else [1e-3] if differ else [np.inf]), first
         with monkeypatch.context() as m:
             m.setattr(C, "_solve_group", lambda *a: group(*a[:14], np.inf))  # the stage always: the solve as before
             before = solve_constrained(*args)
@@ -1010,9 +1014,10 @@ def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept
         if i == 0:  # _reach takes over: the stage not run
             assert ours.remaining[0] > 1.0 and ours.iterations < before.iterations
         elif i == 1:  # nothing found: the first solve again, with the stage
-            assert ours.remaining[0] > 1.0 and ours.iterations > before.iterations
+            assert ours.remaining.max() > 1.0 and ours.iterations > before.iterations
         else:
-            assert ours.remaining.max() <= 1e-6 and ours.iterations == before.iterations
+            assert ours.iterations == before.iterations
+            assert i == 2 or ours.remaining.max() <= 1e-6
 
 @pytest.fixture(scope="module")
 def lower_without_floor(paper_model):

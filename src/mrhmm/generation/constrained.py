@@ -1403,7 +1403,9 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
             reached = _reach(solve, representation, constraints, xu, remaining, warn_distance)
         return x, remaining, total, bounded, skipped, reached
 
-    x, remaining, total, bounded, skipped, reached = first(alone_within=warn_distance)
+    # (only where the priorities differ: with one priority ``_reach`` finds nothing, and the stage would be run again)
+    differ = len({c.priority for c in constraints}) > 1
+    x, remaining, total, bounded, skipped, reached = first(alone_within=warn_distance if differ else np.inf)
     if reached is None and skipped:
         x, remaining, steps, bounded, _, reached = first(alone_within=np.inf)
         total += steps
