@@ -916,21 +916,30 @@ def test_rough_rounds_meet_what_exact_rounds_meet(rng, monkeypatch):
 
     checked = 0
     for _ in range(12):
-        rep, means, var, xu, lo, hi, cons = bounded_chain(rng)
+        rep, means, var, _, lo, hi, cons = bounded_chain(rng)
         rough, exact = both(means, var, rep, cons, lo, hi)
         if exact.remaining.max() <= 1e-6:
             assert rough.remaining.max() <= 1e-6
             checked += 1
         assert rough.bounded == exact.bounded and rough.iterations <= exact.iterations + 12
     assert checked >= 6
+    rep, means, var, lo, hi, far, at_b = out_of_reach_chain()
+    cons = [pin("C:end", 6, far), pin("B", 6, at_b, priority=100.0)]  # B held: out of reach
+    rough, exact = both(means, var, rep, cons, lo, hi)
+    assert rough.remaining[0] > 1.0 and rough.warnings
+    np.testing.assert_allclose(rough.x, exact.x, atol=1e-9)
+
+
+def out_of_reach_chain():
+    """The tiny chain of seed 3 (12 frames), bounds 20 % of MLPG's range inside it, and at frame 6 a point 200 units
+    beyond its End Site's (``far``) and B's own position (``at_b``, for a pin that holds B there): with B held, the
+    End Site cannot reach ``far``. Returns (rep, means, var, lo, hi, far, at_b)."""
     rep, means, var = tiny_problem(np.random.default_rng(3), T=12)
     xu = mlpg(means, var)
     span = xu.max(0) - xu.min(0)
     far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
-    cons = [pin("C:end", 6, far), pin("B", 6, Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0], priority=100.0)]  # B held: out of reach
-    rough, exact = both(means, var, rep, cons, xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span)
-    assert rough.remaining[0] > 1.0 and rough.warnings
-    np.testing.assert_allclose(rough.x, exact.x, atol=1e-9)
+    at_b = Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0]
+    return rep, means, var, xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span, far, at_b
 
 
 def test_a_rough_stage_that_never_came_near_is_not_run_again(monkeypatch):
@@ -942,16 +951,13 @@ def test_a_rough_stage_that_never_came_near_is_not_run_again(monkeypatch):
     import mrhmm.generation.constrained as C
 
     newton = C._newton
-    rep, means, var = tiny_problem(np.random.default_rng(3), T=12)
-    xu = mlpg(means, var)
-    span = xu.max(0) - xu.min(0)
-    far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
-    held = pin("B", 6, Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0], priority=100.0)
-    cases = [(means, var, rep, [pin("C:end", 6, far), held], xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span)]
+    rep, means, var, lo, hi, far, at_b = out_of_reach_chain()
+    held = pin("B", 6, at_b, priority=100.0)
+    cases = [(means, var, rep, [pin("C:end", 6, far), held], lo, hi)]
     rng = np.random.default_rng(0)
     for _ in range(4):
-        rep_b, means_b, var_b, _, lo, hi, cons = bounded_chain(rng)
-        cases.append((means_b, var_b, rep_b, cons, lo, hi))
+        rep_b, means_b, var_b, _, lo_b, hi_b, cons = bounded_chain(rng)
+        cases.append((means_b, var_b, rep_b, cons, lo_b, hi_b))
     for i, args in enumerate(cases):
         ours = solve_constrained(*args)
         with monkeypatch.context() as m:
@@ -985,12 +991,7 @@ def test_the_first_solve_runs_the_active_set_alone_only_where_its_motion_is_kept
     import mrhmm.generation.constrained as C
 
     group = C._solve_group
-    rep, means, var = tiny_problem(np.random.default_rng(3), T=12)
-    xu = mlpg(means, var)
-    span = xu.max(0) - xu.min(0)
-    lo, hi = xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span
-    far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
-    at_b = Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0]
+    rep, means, var, lo, hi, far, at_b = out_of_reach_chain()
     held = pin("B", 6, at_b, priority=100.0)
     cases = [(means, var, rep, [pin("C:end", 6, far), held], lo, hi),  # _reach takes over
              (means, var, rep, [held, pin("B", 6, at_b + [0.0, 30.0, 0.0], priority=100.0), pin("C:end", 6, far)], lo, hi),
