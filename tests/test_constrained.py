@@ -756,6 +756,48 @@ def test_a_pin_that_cannot_be_met_ends_no_further_than_the_catch_without_it(buil
             assert max(left.values()) < 1e-5, p.label
 
 
+def three_priorities(seed: int):
+    """The tiny chain of ``seed`` (10 frames) and three pins at frame 5: joint A where MLPG has it (priority 100), B
+    where a random pose puts it (priority 10), and the End Site where another puts it, a little off (priority 2), which
+    as a rule contradicts B's. Returns (rep, means, var, the three pins)."""
+    rng = np.random.default_rng(seed)
+    rep, means, var = tiny_problem(rng, T=10)
+    xu = mlpg(means, var)
+    poses = xu[[5, 5]] + rng.normal(0, 25, (2, xu.shape[1]))
+    poses[:, :3], poses[:, -3:] = xu[5, :3], xu[5, -3:]  # the root where MLPG has it: A is held there
+    at = lambda point, x: Kinematics(rep, (point,)).positions(x)[:, 0]
+    return rep, means, var, [pin("A", 5, at("A", xu[[5]])[0], priority=100.0), pin("B", 5, at("B", poses[:1])[0], priority=10.0),
+                             pin("C:end", 5, at("C:end", poses[1:])[0] + rng.normal(0, 3, 3), priority=2.0)]
+
+
+def test_three_priorities_give_way_in_their_order(monkeypatch):
+    """Three priorities are a strict order (``_by_level``): wherever the priority-10 pin can be met beside the top one
+    (solved without the priority-2 pin), both are met, and the priority-2 pin ends no further off than that motion
+    leaves it, to within the search's resolution (its bisection's last step: REACH_STEPS halvings of the way). The search over all three at once (``_reach``, two priorities: the lower ones furthest off give way
+    first) left the priority-10 pin more than 10⁻³ off in 46 of 87 such chains (seeds 0–99), this in 1. Two
+    priorities never take this path."""
+    import mrhmm.generation.constrained as C
+
+    checked = 0
+    for seed in range(30):
+        rep, means, var, cons = three_priorities(seed)
+        alone = solve_constrained(means, var, rep, cons[:2])
+        ignored = _Problem(rep, cons).remaining(alone.x)[2]  # the priority-2 pin where that motion leaves it
+        if alone.remaining.max() > 1e-6 or ignored < 1e-3:
+            continue
+        ours = solve_constrained(means, var, rep, cons)
+        assert ours.remaining[:2].max() < 1e-4 and ours.remaining[2] <= ignored * (1 + 2.0**-C.REACH_STEPS), (seed, ours.remaining)
+        assert ours.remaining[2] < 1e-3 or ours.warnings[0].startswith(f"constraint {cons[2].label} cannot be met"), ours.warnings
+        checked += 1
+    assert checked >= 20
+    levels = []
+    monkeypatch.setattr(C, "_by_level", lambda *a: levels.append(a) or None)
+    rep, means, var, cons = three_priorities(0)
+    assert solve_constrained(means, var, rep, [cons[0], cons[2]]).remaining[1] > 1.0 and not levels  # two: ``_reach``
+    solve_constrained(means, var, rep, cons)
+    assert len(levels) == 1
+
+
 def test_joint_angles_stay_in_the_training_range(builtin_model):
     rep = builtin_model.representation
     lo, hi = builtin_model.static_bounds()
