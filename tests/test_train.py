@@ -115,3 +115,19 @@ def test_train_config_takes_numpys_scalars_as_pythons():
     assert (cfg.n_states, cfg.iterations, cfg.ridge, cfg.regression) == (2, 4, 0.5, True)
     assert type(cfg.n_states) is int and type(cfg.ridge) is float
     assert TrainConfig(n_states=np.array([3, 4])).n_states == (3, 4) and TrainConfig(n_states=[2, 3]).n_states == (2, 3)
+
+
+def test_train_imported_alone_chooses_the_open_settings(tmp_path):
+    """The leave-one-take-out chooser of open settings (generation.crossval) registers as it is imported, which only
+    the package's `import mrhmm` did; `train` imports it itself, so a program that imports mrhmm.model.train alone (a
+    fresh interpreter: in this one every module is imported already) chooses the states as mrhmm.train does."""
+    import subprocess
+    import sys
+
+    from mrhmm.sim import write_corpus
+
+    write_corpus(tmp_path / "c", n_takes=4, seed=1)
+    code = ("import sys\nfrom mrhmm.io.corpus import Corpus\nfrom mrhmm.model.train import TrainConfig, train\n"
+            "print(train(Corpus.load(sys.argv[1]), TrainConfig(basis='linear', n_states=None, iterations=2)).selection['method'])")
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "c")], capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0 and "leave-one-take-out" in proc.stdout, proc.stderr

@@ -1,7 +1,8 @@
 """Choosing the regression basis, its ridges and the states per primitive by leave-one-take-out error (issue #14).
 
 The candidates come from model.select; importing this module registers :func:`choose` with model.train (which
-runs it whenever a TrainConfig leaves a setting open); it lives here because it generates the held-out takes.
+runs it whenever a TrainConfig leaves a setting open, and imports this module then); it lives here because it
+generates the held-out takes.
 
 For each candidate state layout and basis, EM runs once on all takes; its last E-step gives per take n and state i
 the sufficient statistics G_n(i) = Σ_t γ_t(i) and S_n(i) = Σ_t γ_t(i) o_t. Leaving take h out, the M-step's weighted

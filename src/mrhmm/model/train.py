@@ -648,7 +648,7 @@ def warn_constant_factors(corpus: Corpus) -> None:
 
 
 #: the leave-one-take-out chooser of open settings: generation.crossval.choose registers itself on import (it
-#: generates held-out takes, a later stage than training; ``import mrhmm`` always brings it)
+#: generates held-out takes, a later stage than training, which imports this module); ``train`` imports it at need
 _CHOOSERS: list[Callable] = []
 
 
@@ -926,9 +926,8 @@ def train(corpus: Corpus, config: TrainConfig = TrainConfig(), progress: Callabl
     selection: dict = {}
     searched = None  # the search's preparation, where it is of this very corpus (its all-takes length scales reused)
     if len(cands) > 1:
-        if not _CHOOSERS:
-            raise ModelError("choosing the basis, ridges or states needs mrhmm.generation.crossval (import mrhmm); "
-                             "or give `basis`, `ridge` and `n_states`")
+        if not _CHOOSERS:  # here, not by `import mrhmm`: `from mrhmm.model.train import train` chooses too
+            from ..generation import crossval  # noqa: F401  (registers its chooser)
         search = corpus if len(corpus.takes) <= SEARCH_TAKES else corpus.subset(
             np.unique(np.round(np.linspace(0, len(corpus.takes) - 1, SEARCH_TAKES)).astype(int)).tolist())
         mem = search if joints is None and all(t.motion.has_values for t in search.takes) else \
