@@ -24,6 +24,13 @@ def test_each_turn_is_a_rotation_taking_its_axis_up(up):
     assert np.allclose(q @ AXES[up], [0, 1, 0])
 
 
+def test_the_clis_up_axes_are_the_turns():
+    """`corpus import --up` takes the axes the command keeps itself (its start does not import the body's kernels)."""
+    from mrhmm import cli
+
+    assert cli.UP_AXES == tuple(UP_ROTATIONS)
+
+
 @pytest.mark.parametrize("up", ["z", "-z", "x", "-x", "-y"])
 @pytest.mark.parametrize("root_order", ORDERS)
 def test_a_turned_motion_puts_every_joint_and_end_site_at_q_times_where_it_was(rng, up, root_order):

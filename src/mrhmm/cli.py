@@ -1,4 +1,10 @@
-"""The ``mrhmm`` command: a thin layer over the Python API. Errors print one line and exit with status 2."""
+"""The ``mrhmm`` command: a thin layer over the Python API. Errors print one line and exit with status 2.
+
+This module imports only the standard library and mrhmm's light modules (not numpy, nor a stage of the pipeline:
+the body's kernels are numba's ~0.5 s); each command imports what it needs inside ``main``, where a Ctrl-C is
+"mrhmm: interrupted". So ``--version`` and ``--help`` import no more, and ``python -m mrhmm.cli``, which runs this
+module after the package's import and outside its guard, has no heavy import here to be interrupted in.
+"""
 
 from __future__ import annotations
 
@@ -12,15 +18,12 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 from ._atomic import recover, write_files
 from ._interrupts import interrupted
 from ._outputs import GENERATION_JSON, METRICS_JSON, check_folder, kind_of_file, writing
 from ._outputs import check as check_outputs
 from .errors import MrhmmError, os_reason
 from .io.numbers import decimal, number, whole, whole_number
-from .motion.orient import UP_ROTATIONS
 from .units import cm_per, length_text, with_unit
 
 
@@ -368,6 +371,8 @@ def _generate_batch(args: argparse.Namespace) -> int:
         print(f"mrhmm: warning: {warned - BATCH_WARNED_ROWS} more motions have warnings (each in its NAME.json)", file=sys.stderr)
     print(f"generated {len(rows)} motion{'s' if len(rows) != 1 else ''} into {out} (NAME.bvh, NAME.lab, NAME.json each)")
     if contacts and all(c is not None for c in contacts):
+        import numpy as np
+
         done = np.array([c[0] for c in contacts])
         free = np.array([c[1] for c in contacts if c[1] is not None])
         print(f"contact   hands to ball median {np.median(done):.2f} cm, largest {done.max():.2f}"
@@ -401,6 +406,8 @@ def _render(args: argparse.Namespace) -> int:
     scene = load_scene(args.motion, args.ball)
     other = read_bvh(args.compare) if args.compare else None
     if other is not None:  # a ghost in another length unit (a cm corpus beside a CMU model's motion) drawn in the motion's
+        import numpy as np
+
         from .viz.scene import length_unit_of, scaled
 
         mine, theirs = length_unit_of(args.motion), length_unit_of(args.compare)
@@ -527,6 +534,8 @@ def _renames(specs: list[str] | None) -> dict[str, str]:
 
 
 def _corpus_factors(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .catch.factors import FACTOR_NAMES, FACTOR_UNITS
     from .catch.hands import factors_from_hands
     from .io.corpus import Corpus
@@ -599,6 +608,9 @@ def _demo(args: argparse.Namespace) -> int:
 
 #: The streamed E-step's default chunk size (mrhmm.model.train.CHUNK_FRAMES, kept here so --help imports nothing; a test holds them equal).
 CHUNK_FRAMES = 1 << 16
+#: The up axes `corpus import --up` takes (mrhmm.motion.orient.UP_ROTATIONS' names, kept here for the same reason: the
+#: module imports the body and its kernels, numba's ~0.5 s; a test holds them equal).
+UP_AXES = ("y", "z", "-z", "x", "-x", "-y")
 
 
 def _cluster_arguments(p: argparse.ArgumentParser) -> None:
@@ -747,7 +759,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--joints", help="'moving' (the joints that move; 19 for CMU files) or a comma-separated list")
     q.add_argument("--drop-first", action="store_true", help="drop frame 0 (the T-pose of CMU conversions); FILE:START-END still counts the file's own frames")
     q.add_argument("--unit-cm", type=number, default=1.0, help="centimetres per BVH unit (CMU: 5.6444)")
-    q.add_argument("--up", **_choices(tuple(UP_ROTATIONS)), default="y",
+    q.add_argument("--up", **_choices(UP_AXES), default="y",
                    help="the files' up axis, turned to mrhmm's Y up (Blender and 3ds Max exports: z); default y")
     q.add_argument("--fps", type=number, help="resample every take to this frame rate (files at different rates: one corpus)")
     q.add_argument("--rename", action="append", metavar="OLD=NEW,…",
@@ -844,6 +856,8 @@ def _main(argv: Sequence[str] | None) -> int:
         inputs = _inputs(args)
         for p in inputs + ([Path(args.output)] if getattr(args, "output", None) else []):
             recover(p if p.is_dir() else p.parent)  # finish or undo what a killed mrhmm left
+        import numpy as np  # here, not at the top: see the module's text
+
         with writing(inputs, force=getattr(args, "force", False)), np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy's overflow chatter: results are checked, not warned about
             return int(args.func(args) or 0)
@@ -880,7 +894,7 @@ def _joined_axes(argv: list[str]) -> list[str]:
     """``--up -z`` as ``--up=-z``: argparse takes a value that begins with '-' for an option and refused it."""
     out: list[str] = []
     for a in argv:
-        if out and out[-1] == "--up" and a.startswith("-") and a.lower() in UP_ROTATIONS:
+        if out and out[-1] == "--up" and a.startswith("-") and a.lower() in UP_AXES:
             out[-1] = f"--up={a}"
         else:
             out.append(a)
