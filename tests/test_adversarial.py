@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _helpers import cmu
+from _helpers import cmu, random_bvh_text
 from starlette.testclient import TestClient
 
 from mrhmm import Corpus, Model, MrhmmError, parse_bvh
@@ -988,9 +988,21 @@ def _nobody_can_run_python() -> bool:
 
 @pytest.mark.skipif(not _nobody_can_run_python(), reason="needs root, setpriv and a Python that another user may run")
 def test_read_only_install_with_unwritable_home_starts():
+    """numba raised as a kernel's module was imported, which `--version` did while the package imported the whole API;
+    it imports none now, so a command that runs a kernel is run too (`info` of a BVH: the skeleton's forward
+    kinematics), and a program's first use of the API (`mrhmm.generate` and `mrhmm.train` import all four kernels'
+    modules)."""
     env = {"HOME": "/root", "PATH": os.environ["PATH"]}
-    r = subprocess.run(_as_nobody(*MRHMM, "--version"), env=env, capture_output=True, text=True, cwd="/", check=False)
-    assert r.returncode == 0 and r.stdout.startswith("mrhmm "), r.stderr
+    folder = Path(tempfile.mkdtemp())  # not tmp_path: pytest's folders are root's alone (0700), the other user cannot read them
+    try:
+        folder.chmod(0o755)
+        (folder / "t.bvh").write_text(random_bvh_text(np.random.default_rng(1)))
+        for args, said in (([*MRHMM, "--version"], "mrhmm "), ([*MRHMM, "info", str(folder / "t.bvh")], "BVH file"),
+                           ([sys.executable, "-c", "import mrhmm; mrhmm.generate, mrhmm.train; print('imported')"], "imported")):
+            r = subprocess.run(_as_nobody(*args), env=env, capture_output=True, text=True, cwd="/", check=False)
+            assert r.returncode == 0 and r.stdout.startswith(said) and not r.stderr, (args, r.stdout, r.stderr)
+    finally:
+        shutil.rmtree(folder)
 
 
 def test_numba_cache_falls_back_to_a_private_temporary_folder(monkeypatch, tmp_path):

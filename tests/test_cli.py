@@ -87,11 +87,12 @@ def test_generate_shows_a_bar_while_it_searches_for_a_catch_out_of_reach(builtin
     assert text.index("out of reach") < text.index("cannot be met")  # the bar closed before the warnings
 
 
-@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm", "python -m yours", "python -c"])
-def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
-    """Ctrl-C in the first second, while `import mrhmm` runs (~1 s: numba, scipy): the command printed Python's
-    KeyboardInterrupt traceback; now "mrhmm: interrupted" and 130 as later. A program that imports mrhmm (run as a
-    module too: its argv[0] is '-m' then, as the command's) still gets its KeyboardInterrupt."""
+@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm", "python -m mrhmm.cli", "python -m yours", "python -c"])
+def test_ctrl_c_while_the_api_imports(tmp_path, rng, who):
+    """Ctrl-C in the first second, while the API imports (~1 s: numba, scipy; `import mrhmm` did it all, now the
+    command's or the program's first use does): the command printed Python's KeyboardInterrupt traceback; now "mrhmm:
+    interrupted" and 130 as later. A program that uses mrhmm (run as a module too: its argv[0] is '-m' then, as the
+    command's) still gets its KeyboardInterrupt."""
     import os
     import re
     import signal
@@ -101,13 +102,15 @@ def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
 
     d = make_corpus(tmp_path / "c", rng)
     (tmp_path / "yours").mkdir()
-    (tmp_path / "yours/__init__.py").write_text("import mrhmm\n")
+    (tmp_path / "yours/__init__.py").write_text("from mrhmm import train\n")
     (tmp_path / "yours/__main__.py").write_text("")
-    args = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm"), "info", str(d)],
-            "python -m mrhmm": [sys.executable, "-m", "mrhmm", "info", str(d)],
+    command = ["train", str(d), "-o", str(tmp_path / "m.npz"), "--quiet"]
+    args = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm"), *command],
+            "python -m mrhmm": [sys.executable, "-m", "mrhmm", *command],
+            "python -m mrhmm.cli": [sys.executable, "-m", "mrhmm.cli", *command],
             "python -m yours": [sys.executable, "-m", "yours"],
-            "python -c": [sys.executable, "-c", "try:\n import mrhmm\nexcept KeyboardInterrupt:\n print('caught')"]}[who]
-    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}  # a line as each module's import ends (or fails): mrhmm's last
+            "python -c": [sys.executable, "-c", "try:\n from mrhmm import train\nexcept KeyboardInterrupt:\n print('caught')"]}[who]
+    env = {**os.environ, "PYTHONPROFILEIMPORTTIME": "1"}  # a line as each module's import ends (or fails): train's late
     ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # a background runner's: the child would inherit it
     if ignored:
         signal.signal(signal.SIGINT, signal.default_int_handler)  # reset to the default in the child by exec
@@ -117,14 +120,14 @@ def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
         if ignored:
             signal.signal(signal.SIGINT, signal.SIG_IGN)
     seen = []
-    for line in proc.stderr:  # numpy imported: the package's import is under way, and has ~0.5 s to go
+    for line in proc.stderr:  # numpy imported: train's import (numba, scipy) is under way, and has ~0.5 s to go
         seen.append(line)
         if re.search(r"\|\s+numpy$", line):
             break
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     lines = [ln for ln in (*seen, *err.splitlines(keepends=True)) if not ln.startswith("import time:")]
-    assert not any(re.search(r"\|\s+mrhmm$", ln) for ln in seen), "the import had ended before the Ctrl-C"
+    assert not any(re.search(r"\|\s+mrhmm\.model\.train$", ln) for ln in seen), "the import had ended before the Ctrl-C"
     if who.startswith(("mrhmm", "python -m mrhmm")):
         assert proc.returncode == 130 and lines == ["mrhmm: interrupted\n"], lines
     elif who == "python -m yours":
@@ -133,16 +136,19 @@ def test_ctrl_c_while_the_package_imports(tmp_path, rng, who):
         assert proc.returncode == 0 and out == "caught\n", lines
 
 
-
-@pytest.mark.parametrize("where", ["mrhmm.cli", "mrhmm.catch", "mrhmm.catch (no Ctrl-C)"])
+@pytest.mark.parametrize("where", ["mrhmm._numba_cache", "mrhmm._numba_cache (no Ctrl-C)", "mrhmm.cli", "numpy", "mrhmm.catch",
+                                   "mrhmm.catch (no Ctrl-C)"])
 @pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm", "python -m mrhmm.cli"])
 def test_ctrl_c_in_any_module_of_the_commands_start(tmp_path, who, where):
-    """A Ctrl-C at any point of the command's start, made certain here by an import hook (a ``sitecustomize``): in the
-    import of ``mrhmm.cli``, which came after the package's guarded imports and printed a KeyboardInterrupt
-    traceback; and as the ImportError a C extension's start-up makes of it (scipy's "initialization failed", caused by
-    the KeyboardInterrupt), which the guard let through as a 40-line traceback with exit status 1. An ImportError
-    without a Ctrl-C behind it stays an error. ``python -m mrhmm.cli`` runs the module as __main__ without a second
-    copy of it (runpy's RuntimeWarning when the package imported it first)."""
+    """A Ctrl-C at any point of the command's start, made certain here by an import hook (a ``sitecustomize``), from
+    the package's own import (``mrhmm._numba_cache``) to the API's that `generate` makes: in the import of
+    ``mrhmm.cli``, which came after the package's guarded imports and printed a KeyboardInterrupt traceback; in numpy's,
+    the command's first heavy one (made inside ``main``: under `python -m mrhmm.cli` the module's own imports run
+    outside the package's guard); and as the ImportError a C extension's start-up makes of it (scipy's "initialization
+    failed", caused by the KeyboardInterrupt), which the guard let through as a 40-line traceback with exit status 1 —
+    in ``mrhmm.catch``, which the package imported then and `generate` imports now. An ImportError without a Ctrl-C
+    behind it stays an error. ``python -m mrhmm.cli`` runs the module as __main__ without a second copy of it (runpy's
+    RuntimeWarning when the package imported it first)."""
     import os
     import subprocess
     import sys
@@ -150,11 +156,10 @@ def test_ctrl_c_in_any_module_of_the_commands_start(tmp_path, who, where):
 
     if who == "python -m mrhmm.cli" and where == "mrhmm.cli":
         pytest.skip("runpy runs mrhmm.cli itself: its import is not the package's")
-    raised = {"mrhmm.cli": "raise KeyboardInterrupt",
-              "mrhmm.catch": "try:\n            raise KeyboardInterrupt\n        except KeyboardInterrupt as e:\n"
-                             "            raise ImportError('initialization failed') from e",
-              "mrhmm.catch (no Ctrl-C)": "raise ImportError('initialization failed')"}[where]
     genuine, where = where.endswith("(no Ctrl-C)"), where.split()[0]
+    raised = "raise ImportError('initialization failed')" if genuine else {
+        "mrhmm.catch": "try:\n            raise KeyboardInterrupt\n        except KeyboardInterrupt as e:\n"
+                       "            raise ImportError('initialization failed') from e"}.get(where, "raise KeyboardInterrupt")
     (tmp_path / "hook").mkdir()
     (tmp_path / "hook/sitecustomize.py").write_text(f"""import sys
 class Hook:
@@ -164,18 +169,44 @@ class Hook:
         {raised}
 sys.meta_path.insert(0, Hook())
 """)
-    args = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm"), "--version"],
-            "python -m mrhmm": [sys.executable, "-m", "mrhmm", "--version"],
-            "python -m mrhmm.cli": [sys.executable, "-W", "error", "-m", "mrhmm.cli", "--version"]}[who]
+    command = ["generate", str(tmp_path / "m.npz"), "-o", str(tmp_path / "out.bvh")]  # the model's read after the imports
+    start = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm")], "python -m mrhmm": [sys.executable, "-m", "mrhmm"],
+             "python -m mrhmm.cli": [sys.executable, "-W", "error", "-m", "mrhmm.cli"]}[who]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "hook"), *sys.path])}
-    proc = subprocess.run(args, check=False, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
-    if genuine:
-        assert proc.returncode == 1 and proc.stderr.rstrip().endswith("ImportError: initialization failed"), proc.stderr
+    proc = subprocess.run([*start, *command], check=False, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    if genuine:  # an error still: its traceback in the package's guarded import, the command's one line for a bug later
+        assert proc.returncode == 1 and "ImportError" in proc.stderr and "initialization failed" in proc.stderr, proc.stderr
+        assert "interrupted" not in proc.stderr
     else:
         assert (proc.returncode, proc.stderr, proc.stdout) == (130, "mrhmm: interrupted\n", "")
     if who == "python -m mrhmm.cli":  # and without the hook: the version, no warning (-W error makes one fatal)
-        proc = subprocess.run(args, check=False, capture_output=True, text=True, cwd=tmp_path, timeout=120)
+        proc = subprocess.run([*start, "--version"], check=False, capture_output=True, text=True, cwd=tmp_path, timeout=120)
         assert (proc.returncode, proc.stderr, proc.stdout) == (0, "", "mrhmm 0.1.0\n")
+
+
+@pytest.mark.parametrize("what", ["--version", "--help"])
+@pytest.mark.parametrize("who", ["mrhmm", "python -m mrhmm", "python -m mrhmm.cli"])
+def test_the_commands_start_imports_no_stage_nor_numpy(tmp_path, who, what):
+    """`mrhmm --version` and `--help` took 1.1–1.7 s, nearly all of it the package's import of the whole API (numba's
+    kernels, scipy); the modules in the process at its exit (a ``sitecustomize``'s atexit) hold that they import none
+    of it now, nor numpy."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "hook").mkdir()
+    (tmp_path / "hook/sitecustomize.py").write_text("import atexit, sys\natexit.register(lambda: print(*sys.modules, file=sys.stderr))\n")
+    start = {"mrhmm": [str(Path(sys.executable).parent / "mrhmm")], "python -m mrhmm": [sys.executable, "-m", "mrhmm"],
+             "python -m mrhmm.cli": [sys.executable, "-m", "mrhmm.cli"]}[who]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path / "hook"), *sys.path])}
+    proc = subprocess.run([*start, what], check=False, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    modules = proc.stderr.split()
+    said = "mrhmm 0.1.0\n" if what == "--version" else "usage: mrhmm"
+    assert proc.returncode == 0 and proc.stdout.startswith(said) and "mrhmm._numba_cache" in modules, proc.stderr
+    heavy = [m for m in modules if m.split(".")[0] in ("numpy", "numba", "scipy")
+             or m.startswith(("mrhmm.generation", "mrhmm.model", "mrhmm.motion", "mrhmm.catch"))]
+    assert not heavy, heavy
 
 def test_a_ctrl_c_inside_the_compilers_callback_is_sent_again_not_lost(monkeypatch):
     """numba compiling a kernel (a fresh install's first run) calls back into Python through ctypes, which prints an

@@ -128,6 +128,7 @@ def test_train_imported_alone_chooses_the_open_settings(tmp_path):
 
     write_corpus(tmp_path / "c", n_takes=4, seed=1)
     code = ("import sys\nfrom mrhmm.io.corpus import Corpus\nfrom mrhmm.model.train import TrainConfig, train\n"
+            "assert 'mrhmm.generation.crossval' not in sys.modules\n"
             "print(train(Corpus.load(sys.argv[1]), TrainConfig(basis='linear', n_states=None, iterations=2)).selection['method'])")
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "c")], capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0 and "leave-one-take-out" in proc.stdout, proc.stderr
