@@ -774,8 +774,9 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
     """Three priorities are a strict order (``_by_level``): wherever the priority-10 pin can be met beside the top one
     (solved without the priority-2 pin), both are met, and the priority-2 pin ends no further off than that motion
     leaves it, to within the search's resolution (its bisection's last step: REACH_STEPS halvings of the way). The search over all three at once (``_reach``, two priorities: the lower ones furthest off give way
-    first) left the priority-10 pin more than 10⁻³ off in 46 of 87 such chains (seeds 0–99), this in 1. Two
-    priorities never take this path."""
+    first) left the priority-10 pin more than 10⁻³ off in 46 of 87 such chains (seeds 0–99), this in none. Four
+    priorities with two pins each, some out of reach, with and without bounds: the top ones as near as alone, nothing
+    NaN, the warnings of unmet ones only. Two priorities never take this path."""
     import mrhmm.generation.constrained as C
 
     checked = 0
@@ -790,6 +791,27 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
         assert ours.remaining[2] < 1e-3 or ours.warnings[0].startswith(f"constraint {cons[2].label} cannot be met"), ours.warnings
         checked += 1
     assert checked >= 20
+    # four priorities, two pins each at one frame, some out of reach, with and without bounds; the second level's two
+    # pins one point at two places (both moved at once: their own compromise is the search's goal). The top ones
+    # end where they end alone (the order's first level is them alone), nothing is NaN, and each warning names one
+    # constraint left further than the warning distance
+    for seed in range(6):
+        rng = np.random.default_rng(100 + seed)
+        rep, means, var = tiny_problem(rng, T=10)
+        xu = mlpg(means, var)
+        span = xu.max(0) - xu.min(0) + 1e-3
+        lo, hi = (xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span) if seed % 2 else (None, None)
+        poses = xu[[5] * 8] + rng.normal(0, 25, (8, xu.shape[1]))
+        poses[:, -3:] = xu[5, -3:]
+        points = ["A", "C:end", "C", "C", "B", "C:end", "C:end", "B"]
+        targets = [Kinematics(rep, (p,)).positions(poses[[k]])[0, 0] + (rng.normal(0, 40, 3) if k in (1, 5) else 0.0)
+                   for k, p in enumerate(points)]
+        cons = [pin(p, 5, t, priority=float(q), name=f"{p}#{k}") for k, (p, t, q) in enumerate(zip(points, targets, [100, 100, 20, 20, 5, 5, 1, 1]))]
+        ours = solve_constrained(means, var, rep, cons, lo, hi)
+        alone = solve_constrained(means, var, rep, cons[:2], lo, hi)
+        assert np.all(np.isfinite(ours.x)) and ours.remaining[:2].max() <= alone.remaining.max() + 1e-3, (seed, ours.remaining, alone.remaining)
+        named = {w.split(" cannot be met")[0].removeprefix("constraint ") for w in ours.warnings if w.startswith("constraint ")}
+        assert named <= {c.label for c, r in zip(cons, ours.remaining) if r > 1e-3}, (named, ours.remaining)
     levels = []
     monkeypatch.setattr(C, "_by_level", lambda *a: levels.append(a) or None)
     rep, means, var, cons = three_priorities(0)

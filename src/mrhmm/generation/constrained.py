@@ -69,10 +69,11 @@ class PointConstraint:
 
     points: joint names, or ``"JOINT:end"`` for the End Site below a joint; weights: one per point;
     frame: the frame (0 ≤ frame < T); target: (3,) in the motion's length unit, world coordinates;
-    axes: the coordinates constrained (0, 1, 2 = X, Y, Z); name: what warnings call it; priority: which constraint
-    gives way where constraints cannot all be met (irrelevant when they can): the highest are met exactly, then each
-    lower priority as far as it goes without giving up anything of the higher ones (``_reach``, ``_by_level``), and
-    within one priority its rows are the least-squares compromise;
+    axes: the coordinates constrained (0, 1, 2 = X, Y, Z); name: what warnings call it; priority: which constraints
+    give way where they cannot all be met (irrelevant when they can): the highest are met where they can be, then each
+    lower priority brought as near as the search for the nearest motion finds without giving up what the higher ones
+    reached (``_reach``, ``_by_level``; a search, not a proof of the nearest); in the solve of all of them at once
+    that comes first, the rows are scaled by it;
     moves: the joints whose rotations (for the root, also its position) may change to meet it — () means every
     joint above its points and the root's position. Constraints whose ``moves`` do not overlap are solved as
     separate problems, one after another (``constraint_groups``); constraints whose ``moves`` overlap are one
@@ -1404,7 +1405,7 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         if remaining.max() > warn_distance:
             phase = "reach"
             reached = (_reach(solve, representation, constraints, xu, remaining, warn_distance) if len(levels) < 3 else
-                       _by_level(solve, representation, constraints, xu, remaining, warn_distance))
+                       _by_level(solve, representation, constraints, xu, warn_distance))
         return x, remaining, total, bounded, skipped, reached
 
     # (only where the priorities differ: with one priority ``_reach`` finds nothing, and the stage would be run again)
@@ -1434,7 +1435,7 @@ def unmet_prefix(label: str) -> str:
     return f"constraint {label} cannot be met: "
 
 
-def _reach(solve: Callable, representation: Representation, constraints: list[PointConstraint], xu: np.ndarray,
+def _reach(solve: Callable, representation: Representation, constraints: list[PointConstraint], x_start: np.ndarray,
            remaining: np.ndarray, met: float, steps: int = REACH_STEPS):
     """Where constraints of different priorities cannot all be met: a motion that meets the highest-priority ones
     exactly, and every lower one it can, and brings the rest as far towards their targets as they go; or None (one
@@ -1445,7 +1446,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     feasible problem are the ones moved: each to v + α (g − v), g its goal — its own target if it moves alone, else
     what it reaches when the lower constraints are solved on their own (their least-squares compromise: a hand pinned
     far from the ball it must hold) — with α ∈ [0, 1] the largest at which ``solve`` meets every constraint, by
-    bisection (``steps`` halvings). The start motion is MLPG's, ``xu``; where no set of them held there is feasible
+    bisection (``steps`` halvings). The start motion is ``x_start`` (MLPG's; ``_by_level``'s, the last level's motion),
+    from which the tries at α = 0 are solved; where no set of them held there is feasible
     (MLPG's head with the hands on the ball), or where more than one had to move and the result is nowhere nearer than
     the motion that meets every constraint but the first (solved as the bisection's tries are), that motion is the
     start (or, where nothing was found, the motion without the first two, …): held there, the moved ones are met at
@@ -1488,7 +1490,7 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
         nonlocal total
         goal = zero  # a lone constraint aims at its target
         if len(moving) > 1:  # several, which may contradict each other: at what they reach on their own
-            x_low, left, steps_alone = solve([constraints[i] for i in lower])[:3]
+            x_low, left, steps_alone = solve([constraints[i] for i in lower], x_start)[:3]
             total += steps_alone
             goal = offsets(x_low)
             goal[left <= met] = 0.0
@@ -1506,18 +1508,18 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     # the fewest to move, each try at α = 0: the first, the first two, …, then (many) every unmet one at once
     tries = [unmet[:k] for k in range(1, min(len(unmet), MAX_REACH_TRIES) + 1)]
     tries += [unmet] if len(unmet) > MAX_REACH_TRIES else []
-    from_xu = offsets(xu)
+    from_start = offsets(x_start)
     found, moved = None, []
-    for moving in tries:  # held where MLPG's motion has them
-        trial = solve(at(moving, from_xu, zero, 0.0))
+    for moving in tries:  # held where the start motion has them
+        trial = solve(at(moving, from_start, zero, 0.0), x_start)
         total += trial[2]
         if trial[1].max() <= met:
-            found, moved = search(moving, from_xu, trial), moving
+            found, moved = search(moving, from_start, trial), moving
             break
     # held where the motion that meets every constraint but them has them (met there at α = 0): where nothing was
     # found, or where more than the first had to move (moving the first alone already meets every other one exactly)
     for moving in tries if found is None else tries[:1] if len(moved) > 1 else ():
-        others = solve([c for i, c in enumerate(constraints) if i not in moving], probe=True)  # as the bisection's tries
+        others = solve([c for i, c in enumerate(constraints) if i not in moving], x_start, probe=True)  # as the bisection's tries
         total += others[2]
         if others[1].max() > met:
             continue
@@ -1534,49 +1536,51 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
 
 
 def _by_level(solve: Callable, representation: Representation, constraints: list[PointConstraint], xu: np.ndarray,
-              remaining: np.ndarray, met: float):
+              met: float) -> tuple[np.ndarray, None, int, int]:
     """Where constraints of three or more priorities cannot all be met: the priorities in turn, highest first, each
-    met as far as it goes without giving up anything the higher ones reached — a strict order, as a robot's stack of
-    tasks has it; ``_reach``'s return value, or None.
+    brought as near as the search finds without giving up what the higher ones reached — a strict order, as in a
+    robot's stack of tasks. Returns ``_reach``'s motion, iterations and values held (its remaining distances: None).
 
-    Level ℓ's problem is every higher level held where the last level's motion x has it (a constraint met there at
-    its target; one left more than ``met`` short, at the value x gives it), all at the top priority, and level ℓ at its
-    own: solved from x (``solve``'s first stage and bounds, as the first solve), and where level ℓ is left unmet,
-    ``_reach`` on it (two priorities: the held ones exact, level ℓ brought as near as it goes). Two priorities are
-    ``_reach`` alone, which gives way on the lower constraints furthest off first, whatever their priorities: on 87
-    random chains of a top pin, a pin of priority 10 that the top one lets be met and a pin of priority 2 against it
-    (``test_three_priorities_give_way_in_their_order``'s, seeds 0–99), ``_reach`` over all three left the priority-10
-    pin more than 10⁻³ off in 46, this in 1.
-    Where a level's solve cannot keep what the higher ones reached (a stalled solve), the answer is ``_reach`` over
-    every constraint at once from the first solve's ``remaining`` distances, as before this order."""
-    first = remaining
+    The top priority is solved alone (its own least-squares compromise where it cannot be met). Each lower level ℓ is
+    solved with every higher level held where the last level's motion x has it — a constraint met there (within
+    ``met``) at its target, one left short at the value x gives it — at the top priority, from x; where level ℓ is
+    left unmet, by ``_reach`` from x (two priorities: the held ones exact, level ℓ moved the least it must; held where
+    x has them, the constraints are met at α = 0 there by construction). A level that cannot be had without giving up a
+    held one (a solve that stalls at the edge of reach) ends the order: x, the last level's motion, is the answer.
+    Two priorities are ``_reach`` alone over all of them from MLPG's motion, which gives way on the lower constraints
+    furthest off first, whatever their priorities: on 87 random chains of a top pin, a pin of priority 10 that the top
+    one lets be met and a pin of priority 2 against it (``test_three_priorities_give_way_in_their_order``'s, seeds
+    0–99), ``_reach`` over all three left the priority-10 pin more than 10⁻³ off in 46, this in none (a first version,
+    which searched each level from MLPG's motion and gave the order up for ``_reach`` over all where a level broke,
+    in 1; a review's fuzz of 120 problems of three or four priorities, two to six pins, some out of reach: a level
+    further off than with the levels below it left out in 34 of its levels against 99, at the same median time).
+    Where the top priority is met alone it is met here; otherwise it ends as far off as alone."""
     levels = sorted({c.priority for c in constraints}, reverse=True)
-    top = levels[0]
-    held = [c for c in constraints if c.priority == top]
-    x, total, bounded = None, 0, 0
-    for priority in levels[1:]:
+    held: list[PointConstraint] = []  # the levels so far, at the top priority, where x has them
+    x, total, bounded = xu, 0, 0
+    for priority in levels:
         mine = [c for c in constraints if c.priority == priority]
         cons = held + mine
-        x_l, remaining, steps, bounded_l, _ = solve(cons, start=x, rough=True)
+        x_l, remaining, steps, bounded_l, _ = solve(cons, x, rough=True)
         total += steps
-        if remaining.max() > met:
-            reached = _reach(solve, representation, cons, xu, remaining, met)
+        if held and remaining.max() > met:
+            reached = _reach(solve, representation, cons, x, remaining, met)
             if reached is not None:
                 x_l, _, steps, bounded_l = reached
                 total += steps
                 remaining = _Problem(representation, cons).remaining(x_l)
-        if remaining[: len(held)].max() > met:  # the higher levels not kept: the two-priority search over all
-            reached = _reach(solve, representation, constraints, xu, first, met)
-            return None if reached is None else (reached[0], reached[1], total + reached[2], reached[3])
+        if held and remaining[: len(held)].max() > met:  # this level only at a higher one's cost: the order ends here
+            break
         x, bounded = x_l, bounded_l
+        if priority == levels[-1]:
+            break
         prob = _Problem(representation, mine)
         off = np.split(prob._points(x) / prob.row_scale, np.cumsum(prob.n_axes)[:-1])  # value − target, on each one's axes
         for c, r, d in zip(mine, remaining[len(held) :], off):
+            target = c.target.copy()
             if r > met:  # held where it got to
-                target = c.target.copy()
                 target[list(c.axes)] += d
-                c = replace(c, target=target)
-            held.append(replace(c, priority=top))
+            held.append(replace(c, target=target, priority=levels[0]))
     return x, None, total, bounded
 
 
