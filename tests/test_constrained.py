@@ -776,7 +776,8 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
     leaves it, to within the search's resolution (its bisection's last step: REACH_STEPS halvings of the way). The search over all three at once (``_reach``, two priorities: the lower ones furthest off give way
     first) left the priority-10 pin more than 10⁻³ off in 46 of 87 such chains (seeds 0–99), this in none. Four
     priorities with two pins each, some out of reach, with and without bounds: the top ones as near as alone, nothing
-    NaN, the warnings of unmet ones only. Two priorities never take this path."""
+    NaN, the warnings of unmet ones only. A top pin whose own ``moves`` cannot reach its target, in one group with a
+    lower pin that may move more: met (each level moves what its group may). Two priorities never take this path."""
     import mrhmm.generation.constrained as C
 
     checked = 0
@@ -812,6 +813,24 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
         assert np.all(np.isfinite(ours.x)) and ours.remaining[:2].max() <= alone.remaining.max() + 1e-3, (seed, ours.remaining, alone.remaining)
         named = {w.split(" cannot be met")[0].removeprefix("constraint ") for w in ours.warnings if w.startswith("constraint ")}
         assert named <= {c.label for c, r in zip(cons, ours.remaining) if r > 1e-3}, (named, ours.remaining)
+    # a top pin whose own moves (C) cannot reach its target, in one problem with a lower pin that may move B and C:
+    # as one group they may both move B and C, so the top one is met (solved alone, with its own moves only, it was not)
+    met = 0
+    for seed in range(6):
+        rng = np.random.default_rng(200 + seed)
+        rep, means, var = tiny_problem(rng, T=10)
+        xu = mlpg(means, var)
+        pose = xu[[5]].copy()
+        pose[0, 6:12] += rng.normal(0, 30, 6)  # B's and C's rotations turned
+        at = lambda point, x: Kinematics(rep, (point,)).positions(x)[0, 0]
+        cons = [pin("C:end", 5, at("C:end", pose), moves=("C",), priority=100.0),
+                pin("C", 5, at("C", pose), moves=("B", "C"), priority=10.0),
+                pin("C:end", 5, at("C:end", xu[[5]]) + [200.0, 0.0, 0.0], moves=("B", "C"), priority=2.0)]  # out of reach
+        assert solve_constrained(means, var, rep, cons[:1]).remaining[0] > 0.05  # alone, with its own moves
+        ours = solve_constrained(means, var, rep, cons)
+        assert ours.remaining[0] < 1e-3 and ours.remaining[2] > 150.0, (seed, ours.remaining)
+        met += bool(ours.remaining[:2].max() < 1e-4)
+    assert met >= 5
     levels = []
     monkeypatch.setattr(C, "_by_level", lambda *a: levels.append(a) or None)
     rep, means, var, cons = three_priorities(0)

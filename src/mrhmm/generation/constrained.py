@@ -1365,9 +1365,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         if progress is not None:
             progress(phase)
 
-    def problems(cons: Sequence[PointConstraint]) -> list[tuple[list[int], _Problem]]:
-        return [(idx, _Problem(representation, [cons[i] for i in idx], movable))
-                for idx, movable in constraint_groups(representation.skeleton, cons)]
+    def problems(cons: Sequence[PointConstraint], groups: Callable | None = None) -> list[tuple[list[int], _Problem]]:
+        """``cons`` as problems: (indices, _Problem) by ``constraint_groups``, or by ``groups`` (``_by_level``'s)."""
+        split = (lambda c: constraint_groups(representation.skeleton, c)) if groups is None else groups
+        return [(idx, _Problem(representation, [cons[i] for i in idx], movable)) for idx, movable in split(cons)]
 
     def remaining_of(probs: list[tuple[list[int], _Problem]], x: np.ndarray) -> np.ndarray:
         remaining = np.zeros(sum(len(idx) for idx, _ in probs))
@@ -1376,10 +1377,10 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         return remaining
 
     def solve(cons: Sequence[PointConstraint], start: np.ndarray | None = None, probe: bool = False,
-              rough: bool = False, alone_within: float = np.inf) -> tuple[np.ndarray, np.ndarray, int, int, bool]:
+              rough: bool = False, alone_within: float = np.inf, groups: Callable | None = None) -> tuple[np.ndarray, np.ndarray, int, int, bool]:
         """The motion, each constraint's remaining distance, the iterations, the values the bounds held, and whether a
-        group left its "active set alone" stage out (``_solve_group``'s ``alone_within``)."""
-        x, total, bounded, skipped, probs = (xu if start is None else start).copy(), 0, 0, False, problems(cons)
+        group left its "active set alone" stage out (``_solve_group``'s ``alone_within``); ``groups`` as ``problems``'."""
+        x, total, bounded, skipped, probs = (xu if start is None else start).copy(), 0, 0, False, problems(cons, groups)
         for _, prob in probs:
             x, steps, held, skip = _solve_group(means, variances, F, prob, x, lo, hi, iterations, tolerance, max_turn, method, probe,
                                                 rough, tick, alone_within)
@@ -1420,12 +1421,13 @@ def solve_constrained(means: np.ndarray, variances: np.ndarray, representation: 
         total += steps
         remaining = remaining_of(problems(constraints), x)
     shared = {k for k, n in Counter(c.label for c in constraints).items() if n > 1}  # two pins of one point at one frame:
-    unmet = sorted(((r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
+    # the highest priorities given up first, then the furthest off (a pin above the feet's priority can move them)
+    unmet = sorted(((c.priority, r, c.label + (f" (target {', '.join(f'{v:.4g}' for v in c.target)})" if c.label in shared else ""))  # which is which
                     for c, r in zip(constraints, remaining) if r > warn_distance), reverse=True)
     warnings = tuple(f"{unmet_prefix(label)}{length_text(r, unit_cm)} remain (the nearest motion found is returned)"
-                     for r, label in unmet[:3])
+                     for _, r, label in unmet[:3])
     if len(unmet) > 3:
-        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {length_text(unmet[3][0], unit_cm)} remain)",)
+        warnings += (f"constraints: {len(unmet) - 3} more cannot be met (up to {length_text(max(r for _, r, _ in unmet[3:]), unit_cm)} remain)",)
     return ConstrainedResult(x, xu, remaining, total, bounded, warnings)
 
 
@@ -1446,8 +1448,9 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     feasible problem are the ones moved: each to v + α (g − v), g its goal — its own target if it moves alone, else
     what it reaches when the lower constraints are solved on their own (their least-squares compromise: a hand pinned
     far from the ball it must hold) — with α ∈ [0, 1] the largest at which ``solve`` meets every constraint, by
-    bisection (``steps`` halvings). The start motion is ``x_start`` (MLPG's; ``_by_level``'s, the last level's motion),
-    from which the tries at α = 0 are solved; where no set of them held there is feasible
+    bisection (``steps`` halvings). The start motion is ``x_start`` (MLPG's; in ``_by_level`` the last level's motion
+    where MLPG's finds nothing), from which the tries at α = 0, the lower ones' own compromise and the motion without
+    the moved ones are solved; where no set of them held there is feasible
     (MLPG's head with the hands on the ball), or where more than one had to move and the result is nowhere nearer than
     the motion that meets every constraint but the first (solved as the bisection's tries are), that motion is the
     start (or, where nothing was found, the motion without the first two, …): held there, the moved ones are met at
@@ -1539,32 +1542,45 @@ def _by_level(solve: Callable, representation: Representation, constraints: list
               met: float) -> tuple[np.ndarray, None, int, int]:
     """Where constraints of three or more priorities cannot all be met: the priorities in turn, highest first, each
     brought as near as the search finds without giving up what the higher ones reached — a strict order, as in a
-    robot's stack of tasks. Returns ``_reach``'s motion, iterations and values held (its remaining distances: None).
+    robot's stack of tasks. Returns the last level's motion, its iterations in all and the values its bounds held
+    (``_reach``'s shape; no remaining distances: the caller measures them).
 
-    The top priority is solved alone (its own least-squares compromise where it cannot be met). Each lower level ℓ is
-    solved with every higher level held where the last level's motion x has it — a constraint met there (within
-    ``met``) at its target, one left short at the value x gives it — at the top priority, from x; where level ℓ is
-    left unmet, by ``_reach`` from x (two priorities: the held ones exact, level ℓ moved the least it must; held where
-    x has them, the constraints are met at α = 0 there by construction). A level that cannot be had without giving up a
-    held one (a solve that stalls at the edge of reach) ends the order: x, the last level's motion, is the answer.
-    Two priorities are ``_reach`` alone over all of them from MLPG's motion, which gives way on the lower constraints
-    furthest off first, whatever their priorities: on 87 random chains of a top pin, a pin of priority 10 that the top
-    one lets be met and a pin of priority 2 against it (``test_three_priorities_give_way_in_their_order``'s, seeds
-    0–99), ``_reach`` over all three left the priority-10 pin more than 10⁻³ off in 46, this in none (a first version,
-    which searched each level from MLPG's motion and gave the order up for ``_reach`` over all where a level broke,
-    in 1; a review's fuzz of 120 problems of three or four priorities, two to six pins, some out of reach: a level
-    further off than with the levels below it left out in 34 of its levels against 99, at the same median time).
-    Where the top priority is met alone it is met here; otherwise it ends as far off as alone."""
+    The top priority is solved alone, from MLPG's motion (its own compromise where it cannot be met: on a review's 201
+    random problems further off than the solve of all at once left it in 22, nearer in 122; started from that motion
+    instead, it stalled short of pins it meets from MLPG's in 6 of the test's 87 chains). Each lower level ℓ is solved
+    with every higher level held where the last level's motion x has it — a constraint met there (within ``met``) at
+    its target, one left short at the value x gives it — at the top priority, from x; where level ℓ is left unmet, by
+    ``_reach`` (two priorities: the held ones exact, level ℓ moved the least it must), from MLPG's motion as the search
+    over all constraints is, or, where that finds nothing, from x (where the held ones and level ℓ's, held where x has
+    them, are met at α = 0 by construction; from x first, a catch's right hand pinned at priority 50 gave up all 24 of
+    the ball's rows instead of one). A level that cannot be had without giving up a held one ends the order, with x.
+    Every solve here splits the constraints into the whole problem's groups (``constraint_groups`` of all of them), so
+    that a level may move what its group may, not only what its own ``moves`` name. Two priorities are ``_reach``
+    alone over all of them, which gives way on the lower constraints furthest off first, whatever their priorities
+    (``test_three_priorities_give_way_in_their_order``)."""
+    full = constraint_groups(representation.skeleton, constraints)
+    home = {(constraints[i].points, constraints[i].moves): g for g, (idx, _) in enumerate(full) for i in idx}
+
+    def within(cons: Sequence[PointConstraint]) -> list[tuple[list[int], np.ndarray]]:  # the whole problem's groups, in its order
+        members: dict[int, list[int]] = {}
+        for i, c in enumerate(cons):  # (a held copy keeps its points and moves)
+            members.setdefault(home[c.points, c.moves], []).append(i)
+        return [(members[g], full[g][1]) for g in range(len(full)) if g in members]
+
+    def grouped(cons, *args, **kw):
+        return solve(cons, *args, groups=within, **kw)
+
     levels = sorted({c.priority for c in constraints}, reverse=True)
     held: list[PointConstraint] = []  # the levels so far, at the top priority, where x has them
     x, total, bounded = xu, 0, 0
     for priority in levels:
         mine = [c for c in constraints if c.priority == priority]
         cons = held + mine
-        x_l, remaining, steps, bounded_l, _ = solve(cons, x, rough=True)
+        x_l, remaining, steps, bounded_l, _ = grouped(cons, x, rough=True)
         total += steps
         if held and remaining.max() > met:
-            reached = _reach(solve, representation, cons, x, remaining, met)
+            reached = (_reach(grouped, representation, cons, xu, remaining, met)
+                       or _reach(grouped, representation, cons, x, remaining, met))
             if reached is not None:
                 x_l, _, steps, bounded_l = reached
                 total += steps
