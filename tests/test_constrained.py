@@ -813,6 +813,8 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
         assert np.all(np.isfinite(ours.x)) and ours.remaining[:2].max() <= alone.remaining.max() + 1e-3, (seed, ours.remaining, alone.remaining)
         named = {w.split(" cannot be met")[0].removeprefix("constraint ") for w in ours.warnings if w.startswith("constraint ")}
         assert named <= {c.label for c, r in zip(cons, ours.remaining) if r > 1e-3}, (named, ours.remaining)
+        said = [next(c.priority for c in cons if w.startswith(f"constraint {c.label} ")) for w in ours.warnings if w.startswith("constraint ")]
+        assert said == sorted(said, reverse=True)  # the highest priorities given up are said first
     # a top pin whose own moves (C) cannot reach its target, in one problem with a lower pin that may move B and C:
     # as one group they may both move B and C, so the top one is met (solved alone, with its own moves only, it was not)
     met = 0
