@@ -824,7 +824,7 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
         xu = mlpg(means, var)
         pose = xu[[5]].copy()
         pose[0, 6:12] += rng.normal(0, 30, 6)  # B's and C's rotations turned
-        at = lambda point, x: Kinematics(rep, (point,)).positions(x)[0, 0]
+        at = lambda point, x, rep=rep: Kinematics(rep, (point,)).positions(x)[0, 0]
         cons = [pin("C:end", 5, at("C:end", pose), moves=("C",), priority=100.0),
                 pin("C", 5, at("C", pose), moves=("B", "C"), priority=10.0),
                 pin("C:end", 5, at("C:end", xu[[5]]) + [200.0, 0.0, 0.0], moves=("B", "C"), priority=2.0)]  # out of reach
