@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import signal
 import threading
@@ -104,10 +105,14 @@ def interrupts_kept() -> Iterator[None]:
             signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def pool_worker(parent: int) -> None:
-    """A local process pool's initializer: ``exit_with_parent``, and Ctrl-C taken again from here on. The workers are
-    spawned ignoring it (``interrupts_ignored``) so that their start-up — the imports, done by the time this runs — is
-    quiet; ignoring it for their whole life made a Ctrl-C wait for the chunks of work they were on (22–29 s for
-    ``synth --takes 3000 --workers 2``, against 9 s)."""
+def pool_worker(parent: int, *modules: str) -> None:
+    """A local process pool's initializer: ``exit_with_parent``, the ``modules`` the pool's work needs imported, and
+    Ctrl-C taken again from here on. The workers are spawned ignoring it (``interrupts_ignored``) so that their
+    start-up — the imports, done by the time Ctrl-C is taken — is quiet; ignoring it for their whole life made a
+    Ctrl-C wait for the chunks of work they were on (22–29 s for ``synth --takes 3000 --workers 2``, against 9 s).
+    The package's import is lazy, so the work's own modules (numpy, scipy, the simulator) would otherwise come with
+    the first task, after this: a fresh clone's run caught a worker's "Process SpawnProcess-2:" there."""
     exit_with_parent(parent)
+    for name in modules:
+        importlib.import_module(name)
     signal.signal(signal.SIGINT, signal.default_int_handler)

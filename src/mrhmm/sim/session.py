@@ -101,7 +101,7 @@ def performances(n_takes: int, seed: int, fps: float = 30.0, workers: int = 1) -
     rng = np.random.default_rng(seed)
     before = set(multiprocessing.active_children())
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=pool_worker,
-                               initargs=(os.getpid(),)) if workers > 1 else None
+                               initargs=(os.getpid(), __name__)) if workers > 1 else None  # this module: what _perform needs
     done = 0
     try:
         while done < n_takes:
