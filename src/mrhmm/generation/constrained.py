@@ -618,6 +618,14 @@ class _Problem:
         """(m,) each row's S entry: 0 for an equality, > 0 for a penalty (``_Linearised``)."""
         return np.concatenate([np.zeros(self.n), self.soft_s, np.zeros(len(self.bounds_t))])
 
+    def offsets(self, x: np.ndarray) -> np.ndarray:
+        """(n constraints, 3) each point constraint's Σ w p − target at x on its axes, 0 on the others."""
+        out = np.zeros((len(self.constraints), 3))
+        if self.n:
+            out[np.repeat(np.arange(len(self.constraints)), self.n_axes), [a for c in self.constraints for a in c.axes]] = \
+                self._points(x) / self.row_scale
+        return out
+
     def remaining(self, x: np.ndarray) -> np.ndarray:
         """Each point constraint's remaining distance |Σ w p − target| over its axes."""
         g = self._points(x) / self.row_scale if self.n else np.zeros(0)
@@ -1468,15 +1476,8 @@ def _reach(solve: Callable, representation: Representation, constraints: list[Po
     unmet = sorted((i for i in lower if remaining[i] > met), key=lambda i: -remaining[i])
     if not unmet:
         return None
-    prob = _Problem(representation, [constraints[i] for i in lower])
-    rows = np.repeat(np.arange(len(lower)), prob.n_axes)
-    axes = np.array([a for i in lower for a in constraints[i].axes], dtype=int)
+    offsets = _Problem(representation, [constraints[i] for i in lower]).offsets  # (len(lower), 3): value − target at x
     where = {i: j for j, i in enumerate(lower)}
-
-    def offsets(x: np.ndarray) -> np.ndarray:  # (len(lower), 3): value − target on each lower constraint's axes at x
-        out = np.zeros((len(lower), 3))
-        out[rows, axes] = prob._points(x) / prob.row_scale
-        return out
 
     zero = np.zeros((len(lower), 3))
     total = 0
@@ -1590,13 +1591,8 @@ def _by_level(solve: Callable, representation: Representation, constraints: list
         x, bounded = x_l, bounded_l
         if priority == levels[-1]:
             break
-        prob = _Problem(representation, mine)
-        off = np.split(prob._points(x) / prob.row_scale, np.cumsum(prob.n_axes)[:-1])  # value − target, on each one's axes
-        for c, r, d in zip(mine, remaining[len(held) :], off):
-            target = c.target.copy()
-            if r > met:  # held where it got to
-                target[list(c.axes)] += d
-            held.append(replace(c, target=target, priority=levels[0]))
+        for c, r, d in zip(mine, remaining[len(held) :], _Problem(representation, mine).offsets(x)):
+            held.append(replace(c, target=c.target + d if r > met else c.target, priority=levels[0]))  # unmet: where it got to
     return x, None, total, bounded
 
 
