@@ -76,6 +76,11 @@ def tiny_problem(rng, T=14):
     return Representation("euler", sk), means, var
 
 
+def point_at(rep, point: str, pose: np.ndarray) -> np.ndarray:
+    """(3,) where ``point`` (a joint, or "JOINT:end") is in one static vector ``pose`` (1, D)."""
+    return Kinematics(rep, (point,)).positions(pose)[0, 0]
+
+
 def dense_kkt(means, var, J, frames, b, w=None, at=None):
     """The oracle: min ½ xᵀPx − rᵀx (+ ½ Σ w (x − at)², w and at (T, D), if given) s.t. J x = b, with P and r built
     densely, by one solve of the full KKT system."""
@@ -188,9 +193,9 @@ def test_nullspace_solve_meets_repeated_rows_in_the_least_squares_sense(rng):
     cons = [pin("C:end", 6, [3.0, 20.0, 4.0]), pin("C:end", 6, [5.0, 20.0, 4.0])]
     a = solve_constrained(means, var, rep, cons, method="nullspace")
     b = solve_constrained(means, var, rep, cons, method="lagrange")
-    p = Kinematics(rep, ("C:end",)).positions(a.x[6:7])[0, 0]
+    p = point_at(rep, "C:end", a.x[6:7])
     np.testing.assert_allclose(p, [4.0, 20.0, 4.0], atol=1e-3)  # Gauss–Newton stops where no step lowers |g| further
-    np.testing.assert_allclose(Kinematics(rep, ("C:end",)).positions(b.x[6:7])[0, 0], p, atol=1e-3)
+    np.testing.assert_allclose(point_at(rep, "C:end", b.x[6:7]), p, atol=1e-3)
     assert np.all(np.isfinite(a.x)) and a.warnings
 
 
@@ -248,7 +253,7 @@ def test_groups_split_disjoint_parts_and_order_them(rng):
     first = pin("B", 4, [0.5, 10.0, 0.5], moves=("Root", "A"))
     x = solve_constrained(means, var, rep, [first]).x[4:5].copy()
     x[0, 9:12] += [20.0, -15.0, 10.0]  # where joint C alone, turned, puts its End Site: reachable by C
-    last = pin("C:end", 4, Kinematics(rep, ("C:end",)).positions(x)[0, 0], moves=("C",))
+    last = pin("C:end", 4, point_at(rep, "C:end", x), moves=("C",))
     groups = constraint_groups(sk, [last, first])
     assert [g[0] for g in groups] == [[1], [0]]
     np.testing.assert_array_equal(groups[1][1], joint_dims(sk, [3]))
@@ -337,10 +342,10 @@ def test_frame_nullspaces_match_the_svd(rng):
 
 def test_constraints_are_met_when_reachable(rng):
     rep, means, var = tiny_problem(rng)
-    free = Kinematics(rep, ("C:end",)).positions(mlpg(means, var)[[6]])[0, 0]
+    free = point_at(rep, "C:end", mlpg(means, var)[[6]])
     target = free + [2.0, -1.5, 1.0]  # a few cm from where MLPG puts it: within reach
     res = solve_constrained(means, var, rep, [pin("C:end", 6, target)])
-    np.testing.assert_allclose(Kinematics(rep, ("C:end",)).positions(res.x[[6]])[0, 0], target, atol=1e-6)
+    np.testing.assert_allclose(point_at(rep, "C:end", res.x[[6]]), target, atol=1e-6)
     assert res.warnings == () and res.remaining.max() < 1e-6
 
 
@@ -765,9 +770,8 @@ def three_priorities(seed: int):
     xu = mlpg(means, var)
     poses = xu[[5, 5]] + rng.normal(0, 25, (2, xu.shape[1]))
     poses[:, :3], poses[:, -3:] = xu[5, :3], xu[5, -3:]  # the root where MLPG has it: A is held there
-    at = lambda point, x: Kinematics(rep, (point,)).positions(x)[:, 0]
-    return rep, means, var, [pin("A", 5, at("A", xu[[5]])[0], priority=100.0), pin("B", 5, at("B", poses[:1])[0], priority=10.0),
-                             pin("C:end", 5, at("C:end", poses[1:])[0] + rng.normal(0, 3, 3), priority=2.0)]
+    return rep, means, var, [pin("A", 5, point_at(rep, "A", xu[[5]]), priority=100.0), pin("B", 5, point_at(rep, "B", poses[:1]), priority=10.0),
+                             pin("C:end", 5, point_at(rep, "C:end", poses[1:]) + rng.normal(0, 3, 3), priority=2.0)]
 
 
 def test_three_priorities_give_way_in_their_order(monkeypatch):
@@ -805,7 +809,7 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
         poses = xu[[5] * 8] + rng.normal(0, 25, (8, xu.shape[1]))
         poses[:, -3:] = xu[5, -3:]
         points = ["A", "C:end", "C", "C", "B", "C:end", "C:end", "B"]
-        targets = [Kinematics(rep, (p,)).positions(poses[[k]])[0, 0] + (rng.normal(0, 40, 3) if k in (1, 5) else 0.0)
+        targets = [point_at(rep, p, poses[[k]]) + (rng.normal(0, 40, 3) if k in (1, 5) else 0.0)
                    for k, p in enumerate(points)]
         cons = [pin(p, 5, t, priority=float(q), name=f"{p}#{k}") for k, (p, t, q) in enumerate(zip(points, targets, [100, 100, 20, 20, 5, 5, 1, 1]))]
         ours = solve_constrained(means, var, rep, cons, lo, hi)
@@ -824,10 +828,9 @@ def test_three_priorities_give_way_in_their_order(monkeypatch):
         xu = mlpg(means, var)
         pose = xu[[5]].copy()
         pose[0, 6:12] += rng.normal(0, 30, 6)  # B's and C's rotations turned
-        at = lambda point, x, rep=rep: Kinematics(rep, (point,)).positions(x)[0, 0]
-        cons = [pin("C:end", 5, at("C:end", pose), moves=("C",), priority=100.0),
-                pin("C", 5, at("C", pose), moves=("B", "C"), priority=10.0),
-                pin("C:end", 5, at("C:end", xu[[5]]) + [200.0, 0.0, 0.0], moves=("B", "C"), priority=2.0)]  # out of reach
+        cons = [pin("C:end", 5, point_at(rep, "C:end", pose), moves=("C",), priority=100.0),
+                pin("C", 5, point_at(rep, "C", pose), moves=("B", "C"), priority=10.0),
+                pin("C:end", 5, point_at(rep, "C:end", xu[[5]]) + [200.0, 0.0, 0.0], moves=("B", "C"), priority=2.0)]  # out of reach
         assert solve_constrained(means, var, rep, cons[:1]).remaining[0] > 0.05  # alone, with its own moves
         ours = solve_constrained(means, var, rep, cons)
         assert ours.remaining[0] < 1e-3 and ours.remaining[2] > 150.0, (seed, ours.remaining)
@@ -954,7 +957,7 @@ def bounded_chain(rng):
     lo, hi = xu.min(0) + 0.25 * span, xu.max(0) - 0.25 * span
     frames = rng.choice(T, 2, replace=False)
     pose = np.clip(xu[frames] + rng.normal(0, 5, (2, D)), lo, hi)
-    cons = [pin("C:end", int(f), Kinematics(rep, ("C:end",)).positions(pose[k : k + 1])[0, 0]) for k, f in enumerate(frames)]
+    cons = [pin("C:end", int(f), point_at(rep, "C:end", pose[k : k + 1])) for k, f in enumerate(frames)]
     return rep, means, var, xu, lo, hi, cons
 
 
@@ -979,7 +982,7 @@ def test_bounds_never_leave_constraints_further_than_the_active_set_alone(rng, m
     # a value penalised and then pinned is one value held (a review's case, where the count had read 114 of 108)
     rep, means, var = tiny_problem(np.random.default_rng(5), T=12)
     xu = mlpg(means, var)
-    target = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [3.0, -4.0, 2.0]
+    target = point_at(rep, "C:end", xu[[6]]) + [3.0, -4.0, 2.0]
     span = xu.max(0) - xu.min(0)
     r = solve_constrained(means, var, rep, [pin("C:end", 6, target, moves=("A", "B", "C"))], xu.min(0) + 0.3 * span,
                           xu.max(0) - 0.3 * span)
@@ -1022,8 +1025,8 @@ def out_of_reach_chain():
     rep, means, var = tiny_problem(np.random.default_rng(3), T=12)
     xu = mlpg(means, var)
     span = xu.max(0) - xu.min(0)
-    far = Kinematics(rep, ("C:end",)).positions(xu[[6]])[0, 0] + [200.0, 0.0, 0.0]
-    at_b = Kinematics(rep, ("B",)).positions(xu[[6]])[0, 0]
+    far = point_at(rep, "C:end", xu[[6]]) + [200.0, 0.0, 0.0]
+    at_b = point_at(rep, "B", xu[[6]])
     return rep, means, var, xu.min(0) + 0.2 * span, xu.max(0) - 0.2 * span, far, at_b
 
 
